@@ -1,0 +1,44 @@
+//! The subcommands of `proood`, one module each.
+
+mod datasets;
+mod demo;
+mod eval;
+mod synth;
+
+use clap::{Parser, Subcommand};
+
+/// Stream KITTI-format driving sequences through a ProOOD model: semantic occupancy,
+/// voxel OOD scores and the benchmark metrics of the run.
+#[derive(Debug, Parser)]
+#[command(name = "proood", version, about, long_about = None, propagate_version = true)]
+pub struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Generate the synthetic VAA-KITTI-style benchmark (SemanticKITTI layout, planted anomalies).
+    Synth(synth::SynthArgs),
+    /// Compute SSC and OOD metrics of predictions against ground truth, or merge shard accumulators.
+    Eval(eval::EvalArgs),
+    /// List the built-in dataset descriptors, or show one.
+    Datasets(datasets::DatasetsArgs),
+    /// Run the demo: synthesise a small OOD sequence and evaluate it end to end.
+    Demo(demo::DemoArgs),
+}
+
+/// Runs the parsed command line.
+pub fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
+        Command::Synth(a) => synth::run(a),
+        Command::Eval(a) => eval::run(a),
+        Command::Datasets(a) => datasets::run(a),
+        Command::Demo(a) => demo::run(a),
+    }
+}
+
+/// Parses "00,01,07" into sequence names (whitespace trimmed, empties dropped).
+pub fn parse_list(s: &str) -> Vec<String> {
+    s.split(',').map(str::trim).filter(|p| !p.is_empty()).map(str::to_owned).collect()
+}
