@@ -3,7 +3,11 @@
 mod datasets;
 mod demo;
 mod eval;
+mod infer;
+mod model;
+mod score;
 mod synth;
+mod train;
 
 use clap::{Parser, Subcommand};
 
@@ -22,6 +26,14 @@ enum Command {
     Synth(synth::SynthArgs),
     /// Compute SSC and OOD metrics of predictions against ground truth, or merge shard accumulators.
     Eval(eval::EvalArgs),
+    /// Train a ProOOD model (AdamW, cosine schedule, prototype warm-up, checkpoints).
+    Train(train::TrainArgs),
+    /// Single-process reference inference: predictions, OOD maps and the run report.
+    Infer(infer::InferArgs),
+    /// One OOD score of saved logits / features / prototypes (.npy in, .npy out).
+    Score(score::ScoreArgs),
+    /// Model facts: parameters and FLOPs per part.
+    Model(model::ModelArgs),
     /// List the built-in dataset descriptors, or show one.
     Datasets(datasets::DatasetsArgs),
     /// Run the demo: synthesise a small OOD sequence and evaluate it end to end.
@@ -33,6 +45,10 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Synth(a) => synth::run(a),
         Command::Eval(a) => eval::run(a),
+        Command::Train(a) => train::run(a),
+        Command::Infer(a) => infer::run(a),
+        Command::Score(a) => score::run(a),
+        Command::Model(a) => model::run(a),
         Command::Datasets(a) => datasets::run(a),
         Command::Demo(a) => demo::run(a),
     }

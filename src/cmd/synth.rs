@@ -96,7 +96,22 @@ pub fn run(args: SynthArgs) -> Result<()> {
         }
     };
     let summary = proood_synth::generate(&cfg, &progress).with_context(|| format!("writing the synthetic dataset to {}", cfg.out.display()))?;
+    write_descriptor(&cfg)?;
     println!("{summary}");
     println!("wrote {} in {:.1} s", cfg.out.display(), started.elapsed().as_secs_f64());
+    Ok(())
+}
+
+/// Writes `OUT/dataset.toml`: the synthetic descriptor with this run's grid, so `proood eval`
+/// and the pipeline read the dataset with the right grid without being told.
+fn write_descriptor(cfg: &SynthConfig) -> Result<()> {
+    let grid = proood_formats::grid::GridSpec::kitti_extent(cfg.grid);
+    let text = format!(
+        "# Written by `proood synth`: the descriptor of this dataset (the built-in `synthetic`\n\
+         # one with the grid it was generated at).\n\
+         extends = \"synthetic\"\nname = \"synthetic\"\n\n[grid]\ndims = [{}, {}, {}]\nvoxel_size = {}\norigin = [{:.1}, {:.1}, {:.1}]\n",
+        grid.dims[0], grid.dims[1], grid.dims[2], grid.voxel_size, grid.origin[0], grid.origin[1], grid.origin[2]
+    );
+    proood_formats::atomic::write_bytes(&cfg.out.join("dataset.toml"), text.as_bytes())?;
     Ok(())
 }

@@ -1,0 +1,30 @@
+//! Transport layer of the proood streaming pipeline (decode -> depth -> lift -> refine ->
+//! backbone -> score -> metrics): how one stage's output frame reaches the next stage.
+//! It knows nothing about the model.
+//!
+//! - [`message`]: the frame message layout: a `#[repr(C)]` header with a tensor table,
+//!   followed by 64-byte-aligned tensor bytes; written in place, validated without panics,
+//!   read in place.
+//! - [`transport`]: [`Publisher`] / [`Subscriber`] traits with credit-based backpressure and
+//!   event-driven waits, implemented over iceoryx2 shared memory between processes
+//!   ([`transport::shm`]) and over crossbeam channels between threads
+//!   ([`transport::inproc`]); same bytes, same semantics.
+//! - [`stage`]: the [`Stage`] trait (plan the output, then write it into the loaned buffer)
+//!   and [`run_stage`], the loop that feeds a stage from its input edge to its output edge,
+//!   forwards end-of-stream and failed frames and measures a [`StageProfile`].
+//! - [`testkit`]: synthetic source / forwarder / verifying sink stages used by the tests and
+//!   by the `proood-runtime-testpeer` helper binary.
+
+#![deny(missing_docs)]
+
+pub mod aligned;
+pub mod message;
+pub mod stage;
+pub mod testkit;
+pub mod transport;
+
+pub use aligned::{AlignedBuf, AllocError};
+pub use stage::{OutputPlan, Plan, Stage, StageError, StageProfile, run_stage};
+pub use transport::{
+    CancelFlag, EdgeConfig, LoanedMessage, Publisher, ReceivedMessage, Subscriber, TransportError, WaitPolicy,
+};

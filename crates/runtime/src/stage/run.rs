@@ -1,0 +1,337 @@
+//! [`run_stage`]: the loop that feeds one stage from its input edge and sends its output.
+//!
+//! Per input message: receive (time counted as waiting for input) -> validate ->
+//! end-of-stream: `finish`, forward it, wait until the consumer released everything, stop;
+//! failed frame: forward the failure, continue; otherwise `plan` -> loan (time counted as
+//! waiting for output space) -> write header -> `write` -> send -> release the input.
+//! A source stage (no input edge) is asked to `plan` until it says end of stream.
+
+use std::time::{Duration, Instant};
+
+use super::profile::{LatencyHistogram, StageProfile};
+use super::{OutputPlan, Plan, Stage, StageError};
+use crate::message::{FrameMeta, MessageLayout, MessageView, ParseError};
+use crate::transport::{Publisher, Subscriber, TransportError};
+
+/// What to do when a stage fails on one frame.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FrameErrorPolicy {
+    /// Send a FRAME_FAILED message downstream and go on with the next frame.
+    #[default]
+    Skip,
+    /// Stop the stage with an error.
+    Abort,
+}
+
+/// Options of [`run_stage_with`].
+#[derive(Clone, Debug, Default)]
+pub struct RunOptions {
+    /// Per-frame failure handling.
+    pub on_frame_error: FrameErrorPolicy,
+}
+
+/// Why a stage loop stopped before the end of the stream.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum RunError {
+    /// The input or output edge failed.
+    #[error("stage '{stage}': {source} (last frame {last_frame:?})")]
+    Transport {
+        /// Stage.
+        stage: String,
+        /// Last (sequence, frame) handled.
+        last_frame: Option<(u64, u64)>,
+        /// Cause.
+        source: Box<TransportError>,
+    },
+    /// The input message is not a valid frame message.
+    #[error("stage '{stage}': invalid input message after frame {last_frame:?}: {source}")]
+    BadInput {
+        /// Stage.
+        stage: String,
+        /// Last (sequence, frame) handled.
+        last_frame: Option<(u64, u64)>,
+        /// Cause.
+        source: ParseError,
+    },
+    /// The stage failed (fatally, or on a frame with [`FrameErrorPolicy::Abort`]).
+    #[error("stage '{stage}' failed on frame {frame:?}: {source}")]
+    Stage {
+        /// Stage.
+        stage: String,
+        /// The frame (sequence, frame), if known.
+        frame: Option<(u64, u64)>,
+        /// Cause.
+        source: StageError,
+    },
+    /// The input edge ended without an end-of-stream message (upstream stopped early).
+    #[error("stage '{stage}': the input edge '{edge}' closed without END_OF_STREAM after frame {last_frame:?}; the upstream stage stopped early")]
+    UnexpectedEnd {
+        /// Stage.
+        stage: String,
+        /// Input edge.
+        edge: String,
+        /// Last (sequence, frame) handled.
+        last_frame: Option<(u64, u64)>,
+    },
+    /// The stage answered in a way its edges do not allow.
+    #[error("stage '{stage}': {problem}")]
+    Protocol {
+        /// Stage.
+        stage: String,
+        /// What happened.
+        problem: String,
+    },
+}
+
+/// Runs `stage` with default options (failed frames are skipped). See [`run_stage_with`].
+pub fn run_stage(
+    stage: &mut dyn Stage,
+    input: Option<Box<dyn Subscriber + '_>>,
+    output: Option<Box<dyn Publisher + '_>>,
+) -> Result<StageProfile, RunError> {
+    run_stage_with(stage, input, output, &RunOptions::default())
+}
+
+/// Runs `stage` until the end of the stream: `input` is `None` for a source, `output` is
+/// `None` for a sink. Returns the stage's profile. The output edge is finished (every message
+/// released by the consumer) before this returns `Ok`.
+pub fn run_stage_with(
+    stage: &mut dyn Stage,
+    mut input: Option<Box<dyn Subscriber + '_>>,
+    mut output: Option<Box<dyn Publisher + '_>>,
+    options: &RunOptions,
+) -> Result<StageProfile, RunError> {
+    let mut r = Runner {
+        name: stage.name().to_owned(),
+        profile: StageProfile { stage: stage.name().to_owned(), ..StageProfile::default() },
+        latency: LatencyHistogram::default(),
+        busy: Duration::ZERO,
+        wait_input: Duration::ZERO,
+        wait_output: Duration::ZERO,
+        last: None,
+        options: options.clone(),
+    };
+    let started = Instant::now();
+    let result = r.run(stage, input.as_deref_mut(), output.as_deref_mut());
+    r.profile.wall_s = started.elapsed().as_secs_f64();
+    r.profile.busy_s = r.busy.as_secs_f64();
+    r.profile.wait_input_s = r.wait_input.as_secs_f64();
+    r.profile.wait_output_s = r.wait_output.as_secs_f64();
+    r.profile.latency = r.latency.summary();
+    result.map(|()| r.profile)
+}
+
+struct Runner {
+    name: String,
+    profile: StageProfile,
+    latency: LatencyHistogram,
+    busy: Duration,
+    wait_input: Duration,
+    wait_output: Duration,
+    last: Option<(u64, u64)>,
+    options: RunOptions,
+}
+
+impl Runner {
+    fn transport(&self, source: TransportError) -> RunError {
+        RunError::Transport { stage: self.name.clone(), last_frame: self.last, source: Box::new(source) }
+    }
+
+    fn protocol(&self, problem: String) -> RunError {
+        RunError::Protocol { stage: self.name.clone(), problem }
+    }
+
+    fn run(
+        &mut self,
+        stage: &mut dyn Stage,
+        mut input: Option<&mut (dyn Subscriber + '_)>,
+        mut output: Option<&mut (dyn Publisher + '_)>,
+    ) -> Result<(), RunError> {
+        if let Some(out) = output.as_deref_mut() {
+            out.connect().map_err(|e| self.transport(e))?;
+        }
+        if let Some(inp) = input.as_deref_mut() {
+            inp.connect().map_err(|e| self.transport(e))?;
+        }
+        loop {
+            let received = match input.as_deref_mut() {
+                Some(inp) => {
+                    let t = Instant::now();
+                    let m = inp.recv().map_err(|e| self.transport(e))?;
+                    self.wait_input += t.elapsed();
+                    match m {
+                        Some(m) => Some(m),
+                        None => {
+                            return Err(RunError::UnexpectedEnd {
+                                stage: self.name.clone(),
+                                edge: inp.edge().to_owned(),
+                                last_frame: self.last,
+                            });
+                        }
+                    }
+                }
+                None => None,
+            };
+            let frame_start = Instant::now();
+            let view = match &received {
+                Some(m) => Some(MessageView::parse(m).map_err(|source| RunError::BadInput {
+                    stage: self.name.clone(),
+                    last_frame: self.last,
+                    source,
+                })?),
+                None => None,
+            };
+            if let Some(v) = &view {
+                self.profile.messages_in += 1;
+                self.profile.bytes_in += v.as_bytes().len() as u64;
+                if v.is_end_of_stream() {
+                    return self.end(stage, output, FrameMeta::end_of_stream(v.sequence(), v.frame()));
+                }
+                self.last = Some((v.sequence(), v.frame()));
+                if v.is_failed() {
+                    self.profile.frames_failed_upstream += 1;
+                    let meta = FrameMeta::failed(v.sequence(), v.frame(), v.failure_reason().unwrap_or(""));
+                    if let Some(out) = output.as_deref_mut() {
+                        self.send_control(out, &meta)?;
+                    }
+                    continue;
+                }
+            }
+
+            let t = Instant::now();
+            let planned = stage.plan(view.as_ref());
+            self.busy += t.elapsed();
+            let plan = match planned {
+                Ok(Plan::Send(plan)) => plan,
+                Ok(Plan::Done) => {
+                    if output.is_some() {
+                        return Err(self.protocol(format!(
+                            "plan() returned Done for frame {:?}, but the stage has an output edge and must send one message per frame",
+                            self.last
+                        )));
+                    }
+                    self.profile.frames += 1;
+                    self.latency.record(frame_start.elapsed());
+                    continue;
+                }
+                Ok(Plan::EndOfStream) => {
+                    if input.is_some() {
+                        return Err(self.protocol(
+                            "plan() returned EndOfStream, but only a source stage (no input edge) may end the stream".into(),
+                        ));
+                    }
+                    let (s, f) = self.last.unwrap_or((0, 0));
+                    return self.end(stage, output, FrameMeta::end_of_stream(s, f));
+                }
+                Err(e) => {
+                    let frame = self.last;
+                    self.frame_failed(output.as_deref_mut(), e, frame)?;
+                    continue;
+                }
+            };
+            if input.is_none() {
+                self.last = Some((plan.meta.sequence, plan.meta.frame));
+            }
+            let Some(out) = output.as_deref_mut() else {
+                return Err(self.protocol(format!(
+                    "plan() returned a message to send for frame {:?}, but the stage has no output edge (a sink returns Done)",
+                    self.last
+                )));
+            };
+            match self.send_frame(stage, view.as_ref(), out, &plan)? {
+                Ok(()) => {
+                    self.profile.frames += 1;
+                    self.latency.record(frame_start.elapsed());
+                }
+                Err(e) => {
+                    let frame = Some((plan.meta.sequence, plan.meta.frame));
+                    self.frame_failed(Some(out), e, frame)?;
+                }
+            }
+            // The input is released here, after the output that may have read it in place.
+            drop(received);
+        }
+    }
+
+    /// Loans, writes and sends one planned frame. The outer error stops the loop; the inner
+    /// one is the stage's own failure on this frame.
+    fn send_frame(
+        &mut self,
+        stage: &mut dyn Stage,
+        input: Option<&MessageView<'_>>,
+        out: &mut (dyn Publisher + '_),
+        plan: &OutputPlan,
+    ) -> Result<Result<(), StageError>, RunError> {
+        let len = plan.layout.total_len();
+        let t = Instant::now();
+        let mut loan = out.loan(len).map_err(|e| self.transport(e))?;
+        self.wait_output += t.elapsed();
+        let t = Instant::now();
+        let written = match plan.layout.write(&plan.meta, &mut loan[..]) {
+            Ok(mut writer) => stage.write(input, &mut writer),
+            Err(e) => Err(StageError::from(e)),
+        };
+        self.busy += t.elapsed();
+        if let Err(e) = written {
+            // Dropping the loan gives memory and credit back.
+            return Ok(Err(e));
+        }
+        out.send(loan).map_err(|e| self.transport(e))?;
+        self.profile.messages_out += 1;
+        self.profile.bytes_out += len as u64;
+        Ok(Ok(()))
+    }
+
+    fn frame_failed(
+        &mut self,
+        output: Option<&mut (dyn Publisher + '_)>,
+        error: StageError,
+        frame: Option<(u64, u64)>,
+    ) -> Result<(), RunError> {
+        let fatal = matches!(error, StageError::Fatal(_)) || self.options.on_frame_error == FrameErrorPolicy::Abort;
+        if fatal {
+            return Err(RunError::Stage { stage: self.name.clone(), frame, source: error });
+        }
+        self.profile.frames_failed += 1;
+        let (s, f) = frame.unwrap_or((0, 0));
+        let reason = format!("stage '{}': {error}", self.name);
+        if let Some(out) = output {
+            self.send_control(out, &FrameMeta::failed(s, f, &reason))?;
+        }
+        Ok(())
+    }
+
+    fn send_control(&mut self, out: &mut (dyn Publisher + '_), meta: &FrameMeta) -> Result<(), RunError> {
+        let layout = MessageLayout::control();
+        let t = Instant::now();
+        let mut loan = out.loan(layout.total_len()).map_err(|e| self.transport(e))?;
+        self.wait_output += t.elapsed();
+        layout
+            .write(meta, &mut loan[..])
+            .map_err(|e| self.protocol(format!("writing a control message failed: {e}")))?;
+        out.send(loan).map_err(|e| self.transport(e))?;
+        self.profile.messages_out += 1;
+        self.profile.bytes_out += layout.total_len() as u64;
+        Ok(())
+    }
+
+    fn end(
+        &mut self,
+        stage: &mut dyn Stage,
+        output: Option<&mut (dyn Publisher + '_)>,
+        eos: FrameMeta,
+    ) -> Result<(), RunError> {
+        let t = Instant::now();
+        let finished = stage.finish();
+        self.busy += t.elapsed();
+        finished.map_err(|source| RunError::Stage { stage: self.name.clone(), frame: None, source })?;
+        if let Some(out) = output {
+            self.send_control(out, &eos)?;
+            let t = Instant::now();
+            out.finish().map_err(|e| self.transport(e))?;
+            self.wait_output += t.elapsed();
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,82 @@
+//! `proood infer`: the single-process reference inference.
+
+use anyhow::{Context, Result, bail};
+use proood_engine::infer::{InferOptions, infer};
+use proood_model::{LogitCue, ScoreMethod, ScoreOptions};
+use std::path::PathBuf;
+
+/// Arguments of `proood infer`.
+#[derive(Debug, clap::Args)]
+pub struct InferArgs {
+    /// Dataset root (KITTI layout).
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Dataset descriptor (default: DATA/dataset.toml when present, else semantic-kitti).
+    #[arg(long)]
+    pub dataset: Option<String>,
+    /// Sequences to run.
+    #[arg(long, default_value = "07")]
+    pub sequences: String,
+    /// Checkpoint (.safetensors).
+    #[arg(long, default_value = "models/tiny.safetensors")]
+    pub model: PathBuf,
+    /// Output root: sequences/<seq>/predictions/, sequences/<seq>/ood/, report.json, report.md.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// OOD score: echo, msp, maxlogit, entropy, energy or ass.
+    #[arg(long, default_value = "echo")]
+    pub method: String,
+    /// EchoOOD's local logit cue: voxel (as released) or class-mean (the paper's equation).
+    #[arg(long, default_value = "voxel")]
+    pub logit_cue: String,
+    /// cpu, cuda or cuda:N.
+    #[arg(long, default_value = "cpu")]
+    pub device: String,
+    /// libtorch intra-op threads.
+    #[arg(long, default_value_t = 2)]
+    pub threads: i32,
+}
+
+/// Parses the score options of the command line.
+pub fn score_options(cue: &str) -> Result<ScoreOptions> {
+    let logit_cue = match cue {
+        "voxel" => LogitCue::Voxel,
+        "class-mean" => LogitCue::ClassMean,
+        other => bail!("--logit-cue {other:?}: use voxel or class-mean"),
+    };
+    Ok(ScoreOptions { logit_cue, ..ScoreOptions::default() })
+}
+
+/// Runs the inference and prints the headline metrics.
+pub fn run(args: InferArgs) -> Result<()> {
+    let dataset = super::eval::resolve_dataset(args.dataset.as_deref(), &args.data)?;
+    let method: ScoreMethod = args.method.parse()?;
+    if !args.model.is_file() {
+        bail!("--model {}: no such checkpoint (train one with `proood train`, or use the shipped models/tiny.safetensors)", args.model.display());
+    }
+    let opts = InferOptions {
+        data: args.data.clone(),
+        dataset,
+        sequences: super::parse_list(&args.sequences),
+        model: args.model.clone(),
+        out: args.out.clone(),
+        method,
+        score: score_options(&args.logit_cue)?,
+        device: proood_engine::parse_device(&args.device)?,
+        threads: args.threads.max(1),
+        radii_m: vec![0.8, 1.0, 1.2],
+    };
+    let (metrics, info) = infer(&opts, &|seq, done, total| {
+        eprint!("\rinfer: {seq}: {done}/{total} frames   ");
+        if done == total {
+            eprintln!();
+        }
+    })
+    .with_context(|| format!("inference of {} with {}", args.data.display(), args.model.display()))?;
+    println!("{} frames in {:.1} s ({:.2} fps)", info.frames_written, info.seconds, info.fps);
+    if let Some(m) = metrics {
+        print!("{}", proood_metrics::render_markdown(&m));
+    }
+    println!("wrote {}/sequences/*/{{predictions,ood}}, {}/report.json, report.md", args.out.display(), args.out.display());
+    Ok(())
+}

@@ -1,0 +1,195 @@
+//! `proood train`: train a ProOOD model on a KITTI-layout dataset.
+
+use anyhow::{Context, Result, bail};
+use indicatif::{ProgressBar, ProgressStyle};
+use proood_engine::train::{TrainOptions, train};
+use proood_model::{ModelConfig, ModuleSwitches};
+use std::path::PathBuf;
+
+/// Arguments of `proood train`.
+#[derive(Debug, clap::Args)]
+pub struct TrainArgs {
+    /// Dataset root (KITTI layout with labels/ and depth/).
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Dataset descriptor (default: DATA/dataset.toml when present, else semantic-kitti).
+    #[arg(long)]
+    pub dataset: Option<String>,
+    /// Training sequences.
+    #[arg(long, default_value = "00,01")]
+    pub sequences: String,
+    /// Validation sequences (mIoU every --val-every steps); empty for none.
+    #[arg(long, default_value = "")]
+    pub val_sequences: String,
+    /// Validation frames per validation (evenly spaced over the validation sequences).
+    #[arg(long, default_value_t = 4)]
+    pub val_frames: usize,
+    /// Model size: tiny (CPU) or sgn (the paper's SGN dimensions).
+    #[arg(long, default_value = "tiny")]
+    pub config: String,
+    /// Modules on: any of pgsi,pgtm,pbcl, "all" or "none" (the baseline).
+    #[arg(long, default_value = "all")]
+    pub modules: String,
+    /// Output checkpoint (.safetensors); a .train.json with the training record goes beside it.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Optimiser steps (one frame each).
+    #[arg(long, default_value_t = 1000)]
+    pub steps: usize,
+    /// Seed of the initialisation and of the frame order.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// cpu, cuda or cuda:N.
+    #[arg(long, default_value = "cpu")]
+    pub device: String,
+    /// libtorch intra-op threads.
+    #[arg(long, default_value_t = 2)]
+    pub threads: i32,
+    /// Peak learning rate (AdamW).
+    #[arg(long, default_value_t = 2e-3)]
+    pub lr: f64,
+    /// AdamW weight decay.
+    #[arg(long, default_value_t = 0.01)]
+    pub weight_decay: f64,
+    /// Linear warm-up steps of the learning rate (default: 5 % of --steps).
+    #[arg(long)]
+    pub warmup: Option<usize>,
+    /// Gradient clipping: maximum global L2 norm.
+    #[arg(long, default_value_t = 35.0)]
+    pub clip: f64,
+    /// Step from which prototype EMA updates run (default: the preset's, scaled to --steps when shorter).
+    #[arg(long)]
+    pub proto_ema_start: Option<i64>,
+    /// Step from which mature prototypes are used (default: the preset's, scaled to --steps when shorter).
+    #[arg(long)]
+    pub proto_warmup: Option<i64>,
+    /// Validate every N steps (0: at the end only).
+    #[arg(long, default_value_t = 0)]
+    pub val_every: usize,
+    /// Checkpoint every N steps (0: at the end only).
+    #[arg(long, default_value_t = 100)]
+    pub checkpoint_every: usize,
+    /// Continue from this checkpoint and its .train.json.
+    #[arg(long)]
+    pub resume: Option<PathBuf>,
+}
+
+/// Parses "pgsi,pbcl" / "all" / "none".
+pub fn parse_modules(s: &str) -> Result<ModuleSwitches> {
+    let mut m = ModuleSwitches::BASELINE;
+    for part in super::parse_list(s) {
+        match part.as_str() {
+            "all" => m = ModuleSwitches::ALL,
+            "none" | "baseline" => m = ModuleSwitches::BASELINE,
+            "pgsi" => m.pgsi = true,
+            "pgtm" => m.pgtm = true,
+            "pbcl" => m.pbcl = true,
+            other => bail!("--modules: unknown module {other:?}; use pgsi, pgtm, pbcl, all or none"),
+        }
+    }
+    Ok(m)
+}
+
+/// The model config of a preset adapted to a dataset's grid and classes.
+pub fn model_config(preset: &str, dataset: &proood_formats::dataset::Dataset, modules: ModuleSwitches) -> Result<ModelConfig> {
+    let base = ModelConfig::preset(preset)?;
+    let label = dataset.grid.dims.map(|d| d as i64);
+    // The presets keep their label:feature ratio (2 for tiny and sgn) at any grid.
+    let ratio = [0, 1, 2].map(|a| (base.label_grid[a] / base.feature_grid[a]).max(1));
+    if (0..3).any(|a| label[a] % ratio[a] != 0) {
+        bail!("grid {} is not divisible by the {preset} model's feature stride {ratio:?}", dataset.grid.dims_string());
+    }
+    let feature = [0, 1, 2].map(|a| label[a] / ratio[a]);
+    let mut c = base.with_grids(label, feature).with_modules(modules);
+    c.num_classes = dataset.num_classes() as i64;
+    c.tail_classes = dataset.tail_ids().into_iter().map(i64::from).collect();
+    c.voxel_size = f64::from(dataset.grid.voxel_size);
+    c.grid_origin = dataset.grid.origin.map(f64::from);
+    c.validate()?;
+    Ok(c)
+}
+
+/// Trains with a progress bar.
+pub fn run(args: TrainArgs) -> Result<()> {
+    let dataset = super::eval::resolve_dataset(args.dataset.as_deref(), &args.data)?;
+    let mut config = model_config(&args.config, &dataset, parse_modules(&args.modules)?)?;
+    let steps = args.steps.max(1);
+    // Scale the prototype schedule to short runs, keeping the preset's proportions.
+    let (ema, warm) = (config.prototypes.ema_start_step, config.prototypes.warmup_steps);
+    let scale = |v: i64| if (steps as i64) < 2 * warm { v * steps as i64 / (2 * warm) } else { v };
+    config.prototypes.ema_start_step = args.proto_ema_start.unwrap_or_else(|| scale(ema));
+    config.prototypes.warmup_steps = args.proto_warmup.unwrap_or_else(|| scale(warm));
+    let sequences = super::parse_list(&args.sequences);
+    if sequences.is_empty() {
+        bail!("--sequences is empty");
+    }
+    let opts = TrainOptions {
+        data: args.data.clone(),
+        dataset,
+        sequences,
+        val_sequences: super::parse_list(&args.val_sequences),
+        val_frames: args.val_frames.max(1),
+        config,
+        steps,
+        seed: args.seed,
+        device: proood_engine::parse_device(&args.device)?,
+        threads: args.threads.max(1),
+        lr: args.lr,
+        weight_decay: args.weight_decay,
+        warmup_steps: args.warmup.unwrap_or(steps / 20),
+        clip_norm: args.clip,
+        val_every: args.val_every,
+        checkpoint_every: args.checkpoint_every,
+        out: args.out.clone(),
+        resume: args.resume.clone(),
+    };
+    eprintln!(
+        "train: {} on {} ({}), {} steps, seed {}, prototypes: EMA from step {}, used from step {}",
+        opts.config.name,
+        args.data.display(),
+        opts.sequences.join(","),
+        steps,
+        args.seed,
+        opts.config.prototypes.ema_start_step,
+        opts.config.prototypes.warmup_steps
+    );
+    let bar = ProgressBar::new(steps as u64);
+    bar.set_style(
+        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} ({eta}) {msg}")
+            .map(|s| s.progress_chars("=> "))
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    let started = std::time::Instant::now();
+    let record = train(
+        &opts,
+        &mut |log, _| {
+            bar.set_position(log.step as u64);
+            bar.set_message(format!(
+                "loss {:.3} (ssc {:.3} aux {:.3} tail {:.3} proto {:.3}) lr {:.2e}{}",
+                log.total,
+                log.ssc,
+                log.aux,
+                log.tail,
+                log.proto,
+                log.lr,
+                if log.prototypes_used { " protos on" } else { "" }
+            ));
+        },
+        &mut |v| bar.println(format!("step {}: validation IoU {:.2} mIoU {:.2}", v.step, 100.0 * v.iou, 100.0 * v.miou)),
+    )
+    .with_context(|| format!("training {}", args.out.display()))?;
+    bar.finish_and_clear();
+    let last = record.losses.last();
+    println!(
+        "trained {} steps in {:.0} s; final loss {}; wrote {} and {}",
+        record.step,
+        started.elapsed().as_secs_f64(),
+        last.map(|l| format!("{:.4}", l.total)).unwrap_or_else(|| "n/a".into()),
+        args.out.display(),
+        proood_engine::train::record_path(&args.out).display()
+    );
+    if let Some(v) = record.validations.last() {
+        println!("validation after step {}: IoU {:.2} mIoU {:.2}", v.step, 100.0 * v.iou, 100.0 * v.miou);
+    }
+    Ok(())
+}
