@@ -33,7 +33,8 @@ pub struct RunConfig {
 impl RunConfig {
     /// The metrics of a dataset descriptor: its classes, tail set and OOD ids, AuPRC_r
     /// tolerance radii given in metres and scaled to voxels by the grid's voxel size (0.8,
-    /// 1.0, 1.2 m are 4, 5, 6 voxels of 0.2 m).
+    /// 1.0, 1.2 m are 4, 5, 6 voxels of 0.2 m; at coarse grids radii that round to the same
+    /// count are made distinct, one voxel apart).
     pub fn for_dataset(dataset: &Dataset, radii_m: &[f64], ece: bool) -> Result<Self> {
         let labels = match &dataset.ood {
             Some(o) => LabelConfig { ood_id: o.id, ood_range: o.positive_range },
@@ -46,7 +47,11 @@ impl RunConfig {
             if !(r >= 1.0 && r <= f64::from(crate::ood::MAX_RADIUS)) {
                 return Err(MetricsError::config("radii", format!("{m} m is not 1..={} voxels of {vs} m", crate::ood::MAX_RADIUS)));
             }
-            radii.push(r as u32);
+            // At coarse grids several radii can round to the same voxel count: keep them
+            // distinct (each one voxel more than the previous); the metric names then say
+            // the radius actually used (r x voxel size).
+            let r = (r as u32).max(radii.last().map_or(1, |&p: &u32| p + 1));
+            radii.push(r);
         }
         let config = RunConfig {
             ssc: SscConfig { class_names: dataset.class_names(), tail_classes: dataset.tail_ids(), labels: labels.clone() },
