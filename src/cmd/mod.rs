@@ -1,5 +1,6 @@
 //! The subcommands of `proood`, one module each.
 
+mod ablate;
 mod datasets;
 mod demo;
 mod eval;
@@ -28,6 +29,8 @@ enum Command {
     Eval(eval::EvalArgs),
     /// Train a ProOOD model (AdamW, cosine schedule, prototype warm-up, checkpoints).
     Train(train::TrainArgs),
+    /// The paper's ablation tables (components, scores): trains and evaluates each row.
+    Ablate(ablate::AblateArgs),
     /// Single-process reference inference: predictions, OOD maps and the run report.
     Infer(infer::InferArgs),
     /// One OOD score of saved logits / features / prototypes (.npy in, .npy out).
@@ -46,6 +49,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Synth(a) => synth::run(a),
         Command::Eval(a) => eval::run(a),
         Command::Train(a) => train::run(a),
+        Command::Ablate(a) => ablate::run(a),
         Command::Infer(a) => infer::run(a),
         Command::Score(a) => score::run(a),
         Command::Model(a) => model::run(a),

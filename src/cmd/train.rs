@@ -31,7 +31,7 @@ pub struct TrainArgs {
     #[arg(long, default_value = "all")]
     pub modules: String,
     /// Output checkpoint (.safetensors); a .train.json with the training record goes beside it.
-    #[arg(long)]
+    #[arg(long, default_value = "model.safetensors")]
     pub out: PathBuf,
     /// Optimiser steps (one frame each).
     #[arg(long, default_value_t = 1000)]
@@ -109,8 +109,8 @@ pub fn model_config(preset: &str, dataset: &proood_formats::dataset::Dataset, mo
     Ok(c)
 }
 
-/// Trains with a progress bar.
-pub fn run(args: TrainArgs) -> Result<()> {
+/// The library options of these arguments.
+pub fn options(args: &TrainArgs) -> Result<TrainOptions> {
     let dataset = super::eval::resolve_dataset(args.dataset.as_deref(), &args.data)?;
     let mut config = model_config(&args.config, &dataset, parse_modules(&args.modules)?)?;
     let steps = args.steps.max(1);
@@ -123,7 +123,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
     if sequences.is_empty() {
         bail!("--sequences is empty");
     }
-    let opts = TrainOptions {
+    Ok(TrainOptions {
         data: args.data.clone(),
         dataset,
         sequences,
@@ -142,7 +142,13 @@ pub fn run(args: TrainArgs) -> Result<()> {
         checkpoint_every: args.checkpoint_every,
         out: args.out.clone(),
         resume: args.resume.clone(),
-    };
+    })
+}
+
+/// Trains with a progress bar.
+pub fn run(args: TrainArgs) -> Result<()> {
+    let opts = options(&args)?;
+    let steps = opts.steps;
     eprintln!(
         "train: {} on {} ({}), {} steps, seed {}, prototypes: EMA from step {}, used from step {}",
         opts.config.name,
@@ -164,7 +170,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
         &opts,
         &mut |log, _| {
             bar.set_position(log.step as u64);
-            bar.set_message(format!(
+            let msg = format!(
                 "loss {:.3} (ssc {:.3} aux {:.3} tail {:.3} proto {:.3}) lr {:.2e}{}",
                 log.total,
                 log.ssc,
@@ -173,7 +179,12 @@ pub fn run(args: TrainArgs) -> Result<()> {
                 log.proto,
                 log.lr,
                 if log.prototypes_used { " protos on" } else { "" }
-            ));
+            );
+            // Without a terminal the bar is hidden: log a line every 5 % instead.
+            if bar.is_hidden() && (log.step % (steps / 20).max(1) == 0 || log.step == steps) {
+                eprintln!("step {}/{steps}: {msg}", log.step);
+            }
+            bar.set_message(msg);
         },
         &mut |v| bar.println(format!("step {}: validation IoU {:.2} mIoU {:.2}", v.step, 100.0 * v.iou, 100.0 * v.miou)),
     )

@@ -7,10 +7,12 @@
 //! - [`infer`]: the sequential reference inference of `proood infer`, one frame at a time
 //!   through every part, writing predictions, OOD maps and the run report; the streaming
 //!   pipeline is compared and checked against it;
+//! - [`ablate`]: the paper's ablation tables (components, scores) on any dataset;
 //! - [`outputs`]: where and how per-frame outputs are written (atomically).
 
 #![deny(missing_docs)]
 
+pub mod ablate;
 pub mod error;
 pub mod frames;
 pub mod infer;

@@ -1,0 +1,197 @@
+//! The `backbone` part (checkpoint prefix `backbone`): F' -> F_refined, SSC logits at the label
+//! grid and tail logits (paper Sec. 3.2 "3D backbone", Eq. 11 for the tail head).
+//!
+//! A dense 3D U-Net: level 0 at the feature grid with `feat_channels`, every further level a
+//! stride-2 3x3x3 conv + BN + ReLU and residual blocks; the decoder goes back with 2x2x2
+//! transposed convolutions + BN + ReLU, adds the skip, and runs `decoder_blocks` residual
+//! blocks. Runs in libtorch's channels-last layout (faster on CPU).
+//! Differs from SGN: SGN's backbone uses sparse convolutions and its geometry-aware
+//! diffusion; here every convolution is dense (same receptive fields, more FLOPs).
+//! Runnable alone: build it on `&vs.root() / "backbone"` and load the `backbone` tensors.
+
+use tch::nn::{self, Module, ModuleT};
+use tch::{Device, Kind, Tensor};
+
+use crate::config::ModelConfig;
+use crate::error::{Result, shape_error};
+use crate::heads::{SscHead, TailHead};
+use crate::interfaces::{BackboneOutput, RefineOutput};
+use crate::layers::{ConvBn, ResBlock3d, bn_config, channels_last, voxel_rows};
+
+#[derive(Debug)]
+struct EncoderLevel {
+    down: Option<ConvBn<nn::Conv3D>>,
+    blocks: Vec<ResBlock3d>,
+}
+
+#[derive(Debug)]
+struct DecoderLevel {
+    up: nn::ConvTranspose3D,
+    up_bn: nn::BatchNorm,
+    blocks: Vec<ResBlock3d>,
+}
+
+/// The backbone part with its heads.
+#[derive(Debug)]
+pub struct Backbone {
+    encoder: Vec<EncoderLevel>,
+    decoder: Vec<DecoderLevel>,
+    ssc_head: SscHead,
+    tail_head: Option<TailHead>,
+    grid: [i64; 3],
+    channels: i64,
+    classes: i64,
+    device: Device,
+}
+
+impl Backbone {
+    /// Builds the part on `p` (use `&vs.root() / "backbone"`).
+    pub fn new(p: &nn::Path, cfg: &ModelConfig) -> Result<Backbone> {
+        cfg.validate()?;
+        let levels = &cfg.backbone.levels;
+        let mut encoder = Vec::new();
+        for (l, lv) in levels.iter().enumerate() {
+            let ep = p / format!("enc{l}");
+            let down = (l > 0).then(|| {
+                ConvBn::new3d(
+                    &ep / "down",
+                    &ep / "down_bn",
+                    levels[l - 1].channels,
+                    lv.channels,
+                    3,
+                    2,
+                )
+            });
+            let blocks = (0..lv.blocks)
+                .map(|b| ResBlock3d::new(&(&ep / "blocks" / b), lv.channels))
+                .collect();
+            encoder.push(EncoderLevel { down, blocks });
+        }
+        let mut decoder = Vec::new();
+        for l in 0..levels.len().saturating_sub(1) {
+            let dp = p / format!("dec{l}");
+            let tcfg = nn::ConvTransposeConfig {
+                stride: 2,
+                bias: false,
+                ..Default::default()
+            };
+            let up = nn::conv_transpose3d(
+                &dp / "up",
+                levels[l + 1].channels,
+                levels[l].channels,
+                2,
+                tcfg,
+            );
+            let up_bn = nn::batch_norm3d(&dp / "up_bn", levels[l].channels, bn_config());
+            let blocks = (0..cfg.backbone.decoder_blocks)
+                .map(|b| ResBlock3d::new(&(&dp / "blocks" / b), levels[l].channels))
+                .collect();
+            decoder.push(DecoderLevel { up, up_bn, blocks });
+        }
+        let c = cfg.feat_channels;
+        Ok(Backbone {
+            encoder,
+            decoder,
+            ssc_head: SscHead::new(
+                &(p / "ssc_head"),
+                c,
+                cfg.num_classes,
+                cfg.backbone.head,
+                cfg.backbone.head_layer_norm,
+                cfg.label_grid,
+            ),
+            tail_head: cfg
+                .modules
+                .pgtm
+                .then(|| TailHead::new(&(p / "tail_head"), c, cfg.num_classes)),
+            grid: cfg.feature_grid,
+            channels: c,
+            classes: cfg.num_classes,
+            device: p.device(),
+        })
+    }
+
+    /// The U-Net: x [1, C, x, y, z] -> F_refined at the feature grid [1, C, x, y, z].
+    fn unet(&self, x: &Tensor, train: bool) -> Tensor {
+        let mut skips = Vec::with_capacity(self.encoder.len());
+        let mut x = x.shallow_clone();
+        for lv in &self.encoder {
+            if let Some(d) = &lv.down {
+                x = d.forward(&x, train, true);
+            }
+            for b in &lv.blocks {
+                x = b.forward(&x, train);
+            }
+            skips.push(x.shallow_clone());
+        }
+        for l in (0..self.decoder.len()).rev() {
+            let dl = &self.decoder[l];
+            x = dl.up_bn.forward_t(&dl.up.forward(&x), train).relu() + &skips[l];
+            for b in &dl.blocks {
+                x = b.forward(&x, train);
+            }
+        }
+        x
+    }
+
+    /// Forward pass from F' and I_tail; `train` selects batch-norm batch statistics.
+    pub fn forward_t(
+        &self,
+        features: &Tensor,
+        tail_indices: &Tensor,
+        train: bool,
+    ) -> Result<BackboneOutput> {
+        let [x, y, z] = self.grid;
+        let c = self.channels;
+        if features.size() != [c, x, y, z] {
+            return Err(shape_error(
+                "features",
+                format!("[{c}, {x}, {y}, {z}]"),
+                features.size(),
+            ));
+        }
+        let ts = tail_indices.size();
+        if ts.len() != 1 {
+            return Err(shape_error("tail_indices", "[n]", ts));
+        }
+        let n = x * y * z;
+        let idx = tail_indices.to_device(self.device).to_kind(Kind::Int64);
+        if ts[0] > 0 {
+            let (lo, hi) = (idx.min().int64_value(&[]), idx.max().int64_value(&[]));
+            if lo < 0 || hi >= n {
+                return Err(crate::error::input_error(
+                    "tail_indices",
+                    format!("indices must be in 0..{n}, found {lo}..={hi}"),
+                ));
+            }
+        }
+        let f = channels_last(
+            &features
+                .to_device(self.device)
+                .to_kind(Kind::Float)
+                .unsqueeze(0),
+        );
+        let refined = self.unet(&f, train);
+        let (up, logits) = self.ssc_head.forward(&refined);
+        let tail_logits = match &self.tail_head {
+            Some(h) => h.forward(&voxel_rows(&refined.squeeze_dim(0)), &idx),
+            None => Tensor::zeros([0, self.classes], (Kind::Float, self.device)),
+        };
+        Ok(BackboneOutput {
+            features: up.squeeze_dim(0),
+            logits: logits.squeeze_dim(0),
+            tail_logits,
+            tail_indices: idx,
+        })
+    }
+
+    /// Forward pass from the refine part's output.
+    pub fn forward_refined(&self, refine: &RefineOutput, train: bool) -> Result<BackboneOutput> {
+        self.forward_t(&refine.features, &refine.tail_indices, train)
+    }
+
+    /// Inference forward pass (no gradients, running batch-norm statistics).
+    pub fn forward(&self, refine: &RefineOutput) -> Result<BackboneOutput> {
+        tch::no_grad(|| self.forward_refined(refine, false))
+    }
+}

@@ -1,0 +1,440 @@
+//! Checkpoints: one safetensors file holding every part's weights, the batch-norm statistics,
+//! the prototype buffers, and the `ModelConfig` as JSON in the safetensors metadata
+//! (`__metadata__`: `proood.format` = `proood-model/1`, `proood.config` = the JSON).
+//!
+//! Saving is atomic (a temporary file in the same directory, fsync, rename). Loading is strict
+//! per selected part: every model variable under the part's prefix must be in the file with the
+//! same dtype and shape, and the file may hold nothing else under that prefix (nor under an
+//! unknown prefix); a file written for another config is refused with the differing fields.
+//! Each part (`lift`, `refine`, `backbone`, `prototypes`) can be loaded alone, so the
+//! pipeline's stages each read only their own tensors from the one file.
+
+use std::collections::{BTreeMap, BTreeSet, HashMap};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use safetensors::tensor::{Dtype, SafeTensors, View};
+use tch::nn;
+use tch::{Device, Kind, Tensor};
+
+use crate::backbone::Backbone;
+use crate::config::ModelConfig;
+use crate::error::{ModelError, Result};
+use crate::interfaces::{LiftOutput, RefineOutput};
+use crate::lift::Lift;
+use crate::prototypes::Prototypes;
+use crate::refine::Refine;
+
+/// Format tag stored in the metadata.
+pub const FORMAT: &str = "proood-model/1";
+const KEY_FORMAT: &str = "proood.format";
+const KEY_CONFIG: &str = "proood.config";
+
+/// A separately loadable part of the model (its checkpoint prefix).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Part {
+    /// `lift.*`
+    Lift,
+    /// `refine.*`
+    Refine,
+    /// `backbone.*` (3D network, SSC head, tail head)
+    Backbone,
+    /// `prototypes.*` (buffers)
+    Prototypes,
+}
+
+impl Part {
+    /// All parts.
+    pub const ALL: [Part; 4] = [Part::Lift, Part::Refine, Part::Backbone, Part::Prototypes];
+
+    /// The tensor-name prefix (without the dot).
+    pub fn prefix(self) -> &'static str {
+        match self {
+            Part::Lift => "lift",
+            Part::Refine => "refine",
+            Part::Backbone => "backbone",
+            Part::Prototypes => "prototypes",
+        }
+    }
+
+    fn of_name(name: &str) -> Option<Part> {
+        let head = name.split('.').next()?;
+        Part::ALL.into_iter().find(|p| p.prefix() == head)
+    }
+}
+
+impl std::str::FromStr for Part {
+    type Err = ModelError;
+    fn from_str(s: &str) -> Result<Part> {
+        Part::ALL
+            .into_iter()
+            .find(|p| p.prefix() == s)
+            .ok_or_else(|| ModelError::Input {
+                name: "part".into(),
+                reason: format!("unknown part `{s}`; valid: lift, refine, backbone, prototypes"),
+            })
+    }
+}
+
+fn dtype_of(kind: Kind) -> Option<Dtype> {
+    Some(match kind {
+        Kind::Float => Dtype::F32,
+        Kind::Double => Dtype::F64,
+        Kind::Half => Dtype::F16,
+        Kind::BFloat16 => Dtype::BF16,
+        Kind::Int64 => Dtype::I64,
+        Kind::Int => Dtype::I32,
+        Kind::Uint8 => Dtype::U8,
+        Kind::Int8 => Dtype::I8,
+        Kind::Bool => Dtype::BOOL,
+        _ => return None,
+    })
+}
+
+fn kind_of(dtype: Dtype) -> Option<Kind> {
+    Some(match dtype {
+        Dtype::F32 => Kind::Float,
+        Dtype::F64 => Kind::Double,
+        Dtype::F16 => Kind::Half,
+        Dtype::BF16 => Kind::BFloat16,
+        Dtype::I64 => Kind::Int64,
+        Dtype::I32 => Kind::Int,
+        Dtype::U8 => Kind::Uint8,
+        Dtype::I8 => Kind::Int8,
+        Dtype::BOOL => Kind::Bool,
+        _ => return None,
+    })
+}
+
+struct OwnedView {
+    dtype: Dtype,
+    shape: Vec<usize>,
+    data: Vec<u8>,
+}
+
+impl View for &OwnedView {
+    fn dtype(&self) -> Dtype {
+        self.dtype
+    }
+    fn shape(&self) -> &[usize] {
+        &self.shape
+    }
+    fn data(&self) -> std::borrow::Cow<'_, [u8]> {
+        std::borrow::Cow::Borrowed(&self.data)
+    }
+    fn data_len(&self) -> usize {
+        self.data.len()
+    }
+}
+
+fn ck_err(path: &Path, reason: impl Into<String>) -> ModelError {
+    ModelError::Checkpoint {
+        path: path.to_path_buf(),
+        reason: reason.into(),
+    }
+}
+
+/// Writes every variable of `vs` and `config` to `path` atomically.
+pub fn save_checkpoint(path: &Path, vs: &nn::VarStore, config: &ModelConfig) -> Result<()> {
+    let vars: BTreeMap<String, Tensor> = vs.variables().into_iter().collect();
+    let mut owned = Vec::with_capacity(vars.len());
+    for (name, t) in &vars {
+        let t = t.detach().to_device(Device::Cpu).contiguous();
+        let dtype = dtype_of(t.kind()).ok_or_else(|| {
+            ck_err(
+                path,
+                format!("tensor `{name}`: dtype {:?} cannot be stored", t.kind()),
+            )
+        })?;
+        let numel = t.numel();
+        let mut data = vec![0u8; numel * t.kind().elt_size_in_bytes()];
+        t.f_copy_data_u8(&mut data, numel)?;
+        let shape = t.size().iter().map(|&d| d as usize).collect();
+        owned.push((name.clone(), OwnedView { dtype, shape, data }));
+    }
+    let mut meta = HashMap::new();
+    meta.insert(KEY_FORMAT.to_string(), FORMAT.to_string());
+    meta.insert(KEY_CONFIG.to_string(), config.to_json());
+    let bytes = safetensors::serialize(owned.iter().map(|(n, v)| (n.as_str(), v)), Some(meta))
+        .map_err(|e| ck_err(path, format!("cannot serialise: {e}")))?;
+    let dir = path
+        .parent()
+        .filter(|d| !d.as_os_str().is_empty())
+        .unwrap_or_else(|| Path::new("."));
+    let file_name = path
+        .file_name()
+        .ok_or_else(|| ck_err(path, "path has no file name"))?;
+    let tmp = dir.join(format!(
+        ".{}.tmp-{}",
+        file_name.to_string_lossy(),
+        std::process::id()
+    ));
+    let write = || -> std::io::Result<()> {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(&bytes)?;
+        f.sync_all()?;
+        std::fs::rename(&tmp, path)?;
+        if let Ok(d) = std::fs::File::open(dir) {
+            let _ = d.sync_all();
+        }
+        Ok(())
+    };
+    write().map_err(|e| {
+        let _ = std::fs::remove_file(&tmp);
+        ck_err(path, format!("cannot write (via {}): {e}", tmp.display()))
+    })
+}
+
+struct Stored {
+    kind: Kind,
+    shape: Vec<i64>,
+    data: Vec<u8>,
+}
+
+/// A checkpoint read into memory.
+pub struct Checkpoint {
+    path: PathBuf,
+    config: ModelConfig,
+    tensors: BTreeMap<String, Stored>,
+}
+
+impl std::fmt::Debug for Checkpoint {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Checkpoint")
+            .field("path", &self.path)
+            .field("tensors", &self.tensors.len())
+            .finish()
+    }
+}
+
+impl Checkpoint {
+    /// Reads and parses a checkpoint (tensors and config).
+    pub fn read(path: impl AsRef<Path>) -> Result<Checkpoint> {
+        let path = path.as_ref();
+        let bytes = std::fs::read(path).map_err(|e| ck_err(path, format!("cannot read: {e}")))?;
+        let (_, meta) = SafeTensors::read_metadata(&bytes)
+            .map_err(|e| ck_err(path, format!("not a safetensors file: {e}")))?;
+        let kv = meta.metadata().clone().unwrap_or_default();
+        match kv.get(KEY_FORMAT) {
+            Some(f) if f == FORMAT => {}
+            Some(f) => {
+                return Err(ck_err(
+                    path,
+                    format!("format `{f}`, this build reads `{FORMAT}`"),
+                ));
+            }
+            None => {
+                return Err(ck_err(
+                    path,
+                    format!("no `{KEY_FORMAT}` metadata: not a proood model checkpoint"),
+                ));
+            }
+        }
+        let json = kv
+            .get(KEY_CONFIG)
+            .ok_or_else(|| ck_err(path, format!("no `{KEY_CONFIG}` metadata")))?;
+        let config = ModelConfig::from_json(json)
+            .map_err(|e| ck_err(path, format!("stored config: {e}")))?;
+        let st = SafeTensors::deserialize(&bytes)
+            .map_err(|e| ck_err(path, format!("corrupt tensors: {e}")))?;
+        let mut tensors = BTreeMap::new();
+        for (name, view) in st.iter() {
+            let kind = kind_of(view.dtype()).ok_or_else(|| {
+                ck_err(
+                    path,
+                    format!("tensor `{name}`: unsupported dtype {:?}", view.dtype()),
+                )
+            })?;
+            let shape = view.shape().iter().map(|&d| d as i64).collect();
+            tensors.insert(
+                name.to_string(),
+                Stored {
+                    kind,
+                    shape,
+                    data: view.data().to_vec(),
+                },
+            );
+        }
+        Ok(Checkpoint {
+            path: path.to_path_buf(),
+            config,
+            tensors,
+        })
+    }
+
+    /// The stored config.
+    pub fn config(&self) -> &ModelConfig {
+        &self.config
+    }
+
+    /// The file this was read from.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Names of all stored tensors (sorted).
+    pub fn tensor_names(&self) -> Vec<&str> {
+        self.tensors.keys().map(|s| s.as_str()).collect()
+    }
+
+    /// Errors with every differing field when `expected` is not the stored config.
+    pub fn check_config(&self, expected: &ModelConfig) -> Result<()> {
+        let differences = self.config.differences(expected, "checkpoint", "model");
+        if differences.is_empty() {
+            Ok(())
+        } else {
+            Err(ModelError::ConfigMismatch {
+                path: self.path.clone(),
+                differences,
+            })
+        }
+    }
+
+    /// Strictly copies the tensors of `parts` into the variables of `vs` (which must hold
+    /// exactly those parts' variables).
+    pub fn load_into(&self, vs: &nn::VarStore, parts: &[Part]) -> Result<()> {
+        let selected: BTreeSet<Part> = parts.iter().copied().collect();
+        let part_names: Vec<String> = selected.iter().map(|p| p.prefix().to_string()).collect();
+        let vars: BTreeMap<String, Tensor> = vs.variables().into_iter().collect();
+        let outside: Vec<&String> = vars
+            .keys()
+            .filter(|n| Part::of_name(n).is_none_or(|p| !selected.contains(&p)))
+            .collect();
+        if let Some(n) = outside.first() {
+            return Err(ck_err(
+                &self.path,
+                format!(
+                    "the model holds `{n}`, which is outside the parts being loaded {part_names:?}"
+                ),
+            ));
+        }
+        let in_file: BTreeSet<&String> = self
+            .tensors
+            .keys()
+            .filter(|n| match Part::of_name(n) {
+                Some(p) => selected.contains(&p),
+                None => true, // unknown prefixes are always unexpected
+            })
+            .collect();
+        let missing: Vec<String> = vars
+            .keys()
+            .filter(|n| !self.tensors.contains_key(*n))
+            .cloned()
+            .collect();
+        let unexpected: Vec<String> = in_file
+            .iter()
+            .filter(|n| !vars.contains_key(**n))
+            .map(|n| (*n).clone())
+            .collect();
+        if !missing.is_empty() || !unexpected.is_empty() {
+            return Err(ModelError::CheckpointTensors {
+                path: self.path.clone(),
+                parts: part_names,
+                missing,
+                unexpected,
+            });
+        }
+        for (name, var) in &vars {
+            let st = &self.tensors[name];
+            if st.kind != var.kind() || st.shape != var.size() {
+                return Err(ModelError::CheckpointTensor {
+                    path: self.path.clone(),
+                    name: name.clone(),
+                    expected: format!("{:?} {:?}", var.kind(), var.size()),
+                    found: format!("{:?} {:?}", st.kind, st.shape),
+                });
+            }
+        }
+        tch::no_grad(|| -> Result<()> {
+            for (name, var) in &vars {
+                let st = &self.tensors[name];
+                let src = Tensor::f_from_data_size(&st.data, &st.shape, st.kind)?;
+                let mut dst = var.shallow_clone();
+                dst.f_copy_(&src)?;
+            }
+            Ok(())
+        })
+    }
+
+    /// Builds something on a fresh var store from the stored config and loads `parts` into it.
+    pub fn build<P>(
+        &self,
+        device: Device,
+        parts: &[Part],
+        build: impl FnOnce(&nn::Path, &ModelConfig) -> Result<P>,
+    ) -> Result<LoadedPart<P>> {
+        let vs = nn::VarStore::new(device);
+        let part = build(&vs.root(), &self.config)?;
+        self.load_into(&vs, parts)?;
+        Ok(LoadedPart {
+            vs,
+            part,
+            config: self.config.clone(),
+        })
+    }
+
+    /// The `lift` part alone.
+    pub fn load_lift(&self, device: Device) -> Result<LoadedPart<Lift>> {
+        self.build(device, &[Part::Lift], |root, cfg| {
+            Lift::new(&(root / "lift"), cfg)
+        })
+    }
+
+    /// The `refine` part with the prototypes it consults.
+    pub fn load_refine(&self, device: Device) -> Result<LoadedPart<RefineWithPrototypes>> {
+        self.build(device, &[Part::Refine, Part::Prototypes], |root, cfg| {
+            Ok(RefineWithPrototypes {
+                refine: Refine::new(&(root / "refine"), cfg)?,
+                prototypes: Prototypes::new(&(root / "prototypes"), cfg)?,
+            })
+        })
+    }
+
+    /// The `backbone` part alone.
+    pub fn load_backbone(&self, device: Device) -> Result<LoadedPart<Backbone>> {
+        self.build(device, &[Part::Backbone], |root, cfg| {
+            Backbone::new(&(root / "backbone"), cfg)
+        })
+    }
+
+    /// The prototype buffers alone (for the scoring stage).
+    pub fn load_prototypes(&self, device: Device) -> Result<LoadedPart<Prototypes>> {
+        self.build(device, &[Part::Prototypes], |root, cfg| {
+            Prototypes::new(&(root / "prototypes"), cfg)
+        })
+    }
+}
+
+/// A part loaded on its own var store (the store must outlive the part's use).
+#[derive(Debug)]
+pub struct LoadedPart<P> {
+    /// The variables of the part.
+    pub vs: nn::VarStore,
+    /// The part.
+    pub part: P,
+    /// The config it was built from.
+    pub config: ModelConfig,
+}
+
+impl<P> std::ops::Deref for LoadedPart<P> {
+    type Target = P;
+    fn deref(&self) -> &P {
+        &self.part
+    }
+}
+
+/// The refine stage's model: the part and the prototypes it attends to.
+#[derive(Debug)]
+pub struct RefineWithPrototypes {
+    /// The refine part.
+    pub refine: Refine,
+    /// The prototype buffers (`prototypes.*`).
+    pub prototypes: Prototypes,
+}
+
+impl RefineWithPrototypes {
+    /// Inference forward pass with the stored prototypes.
+    pub fn forward(&self, lift: &LiftOutput) -> Result<RefineOutput> {
+        self.refine.forward(lift, &self.prototypes.view())
+    }
+}

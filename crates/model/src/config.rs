@@ -1,0 +1,745 @@
+//! `ModelConfig`: every shape and hyper-parameter of the ProOOD network, with the two presets
+//! `tiny` (CPU-sized, one code path with `sgn`) and `sgn` (the paper's SGN dimensions).
+//!
+//! The config travels inside every checkpoint (safetensors metadata) and is compared field by
+//! field on load. Defaults of the method's hyper-parameters are the paper's (Sec. 3 and the
+//! implementation details of the supplement) and the released code's where the paper is silent
+//! (see REFERENCE.md section 3).
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{ModelError, Result, config_error};
+
+/// SemanticKITTI tail classes (share < 0.60 %), training ids: other-ground, truck, bicycle,
+/// motorcycle, other-vehicle, trunk, person, bicyclist, motorcyclist, pole, traffic-sign.
+pub const SEMANTIC_KITTI_TAIL: [i64; 11] = [12, 4, 2, 3, 5, 16, 6, 7, 8, 18, 19];
+
+/// The whole network configuration. All shapes are parameters.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelConfig {
+    /// Name of the preset this config started from (informational, but compared on load).
+    /// Example: `"tiny"`.
+    pub name: String,
+    /// Number of classes K including the empty class 0. Example: `20` (SemanticKITTI).
+    pub num_classes: i64,
+    /// Tail classes C_tail (training ids, each in 1..K-1) used by PGTM (Eqs. 8-10).
+    pub tail_classes: Vec<i64>,
+    /// Label (output) grid [X, Y, Z]. Example: `[256, 256, 32]`.
+    pub label_grid: [i64; 3],
+    /// 3D feature grid [x, y, z] of F_coarse / F_refined; each axis must divide the label grid.
+    /// Example: `[128, 128, 16]`.
+    pub feature_grid: [i64; 3],
+    /// Edge of one label-grid voxel in metres. Example: `0.2`.
+    pub voxel_size: f64,
+    /// Velodyne-frame position of the grid corner (voxel (0,0,0)'s lower corner), metres.
+    /// Example: `[0.0, -25.6, -2.0]`.
+    pub grid_origin: [f64; 3],
+    /// Channels C of the 3D features (F_coarse, F_refined and the prototypes).
+    pub feat_channels: i64,
+    /// 2D image encoder.
+    pub encoder: EncoderConfig,
+    /// View transform and depth-guided proposal.
+    pub lift: LiftConfig,
+    /// Auxiliary occupancy head, PGSI and PGTM.
+    pub refine: RefineConfig,
+    /// 3D backbone and heads.
+    pub backbone: BackboneConfig,
+    /// Global EMA prototypes and their maturity gate.
+    pub prototypes: PrototypeConfig,
+    /// Loss weights and the PBCL temperature.
+    pub loss: LossConfig,
+    /// Ablation switches (baseline = all off).
+    pub modules: ModuleSwitches,
+}
+
+/// Residual block type of the image encoder.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BlockKind {
+    /// Two 3x3 convolutions (ResNet-18/34 style); output channels = stage width.
+    Basic,
+    /// 1x1 - 3x3 - 1x1 with expansion 4 (ResNet-50 style, stride on the 3x3).
+    Bottleneck,
+}
+
+/// One encoder stage (torchvision's `layerN`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StageConfig {
+    /// Stage width (bottleneck width for `Bottleneck`). Example: `64`.
+    pub width: i64,
+    /// Number of residual blocks. Example: `3`.
+    pub blocks: usize,
+    /// Stride of the first block (1 or 2).
+    pub stride: i64,
+}
+
+/// ResNet-style 2D encoder with a small top-down fusion neck.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EncoderConfig {
+    /// Residual block type.
+    pub block: BlockKind,
+    /// Channels of the 7x7/2 stem convolution (followed by a 3x3/2 max pool).
+    pub stem_channels: i64,
+    /// Stages after the stem.
+    pub stages: Vec<StageConfig>,
+    /// How many of the last stages are fused by the neck (1 = last stage only). The output
+    /// has the resolution of the first fused stage.
+    pub fuse_stages: usize,
+    /// Channels of the fused 2D feature map F^2D.
+    pub out_channels: i64,
+    /// Per-channel mean subtracted from the RGB image in [0, 1] (ImageNet).
+    pub pixel_mean: [f64; 3],
+    /// Per-channel standard deviation the image is divided by (ImageNet).
+    pub pixel_std: [f64; 3],
+}
+
+/// FLoSP view transform and depth-guided proposal.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LiftConfig {
+    /// Pseudo-LiDAR filter: keep back-projected points with velodyne x >= this (metres).
+    pub min_x: f64,
+    /// Pseudo-LiDAR filter: keep back-projected points with velodyne z < this (metres),
+    /// as the SSC code bases do (`max_high = 80`).
+    pub max_height: f64,
+    /// Kernel of the proposal convolution that fuses F^3D with the visible mask V (odd).
+    pub proposal_kernel: i64,
+}
+
+/// Auxiliary occupancy head g, PGSI (Eqs. 3-5) and PGTM (Eqs. 6-10).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RefineConfig {
+    /// theta of Eq. 3: a voxel is predicted occupied when sigmoid(g(x)) > theta.
+    pub occ_threshold: f64,
+    /// Hidden channels of the auxiliary occupancy head g (3x3x3 conv, BN, ReLU, 1x1x1 conv).
+    pub aux_hidden: i64,
+    /// tau_att of Eq. 4.
+    pub tau_att: f64,
+    /// Initial value of the learnable residual weight alpha_pgsi of Eq. 5.
+    pub alpha_init: f64,
+    /// eta of Eq. 8 (minimum best tail-class cosine similarity).
+    pub eta: f64,
+    /// delta of Eq. 8 (minimum top-1 minus top-2 similarity margin).
+    pub delta: f64,
+    /// K_top of Eq. 8 as a fraction of the proposal voxels (V united with the voxels predicted
+    /// occupied by g). Example: `0.02` (SemanticKITTI), `0.0078` (KITTI-360).
+    pub topk_ratio: f64,
+    /// tau_tail of Eq. 9.
+    pub tau_tail: f64,
+    /// Hidden width of the MLP psi of Eq. 10 (Linear C->h, ReLU, Linear h->C).
+    pub psi_hidden: i64,
+}
+
+/// One level of the 3D U-Net backbone.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LevelConfig {
+    /// Channels at this level (level 0 must equal `feat_channels`).
+    pub channels: i64,
+    /// Residual blocks (two 3x3x3 convolutions each) on the encoder side.
+    pub blocks: usize,
+}
+
+/// Where the SSC head runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum HeadPlacement {
+    /// As SGN/VoxFormer: upsample the features trilinearly to the label grid, then
+    /// LayerNorm + Linear per voxel.
+    LabelGrid,
+    /// LayerNorm + Linear per voxel at the feature grid, then upsample the logits trilinearly
+    /// to the label grid (the features are upsampled too, for the scores). Fewer head FLOPs,
+    /// but on a CPU upsampling K logit channels costs more than the head at the label grid.
+    FeatureGrid,
+}
+
+/// 3D backbone producing F_refined, the SSC head and the tail head phi.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BackboneConfig {
+    /// Levels from fine to coarse; each further level halves the grid (stride-2 conv).
+    pub levels: Vec<LevelConfig>,
+    /// Residual blocks after each skip connection on the decoder side.
+    pub decoder_blocks: usize,
+    /// Where the SSC head runs (the upsampling is trilinear with `align_corners = true`).
+    pub head: HeadPlacement,
+    /// LayerNorm before the SSC head's Linear (SGN: true; `tiny`: false, it costs as much as
+    /// the Linear at the label grid on a CPU).
+    pub head_layer_norm: bool,
+}
+
+/// Global EMA prototypes (Eq. 1) and the maturity gate (Eq. 2 and the released code's rule).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PrototypeConfig {
+    /// EMA momentum beta of Eq. 1.
+    pub beta: f64,
+    /// Training step from which EMA updates are applied (released code: 500).
+    pub ema_start_step: i64,
+    /// t_warm: step from which prototypes may be used (SGN: 750).
+    pub warmup_steps: i64,
+    /// Fraction of non-empty classes whose prototype must be initialised (released: 0.7).
+    pub min_initialised_ratio: f64,
+    /// Minimum mean quality over initialised prototypes, and per class (released: 0.3).
+    pub min_quality: f64,
+    /// Weight of the old quality in its EMA (0.9 old + 0.1 new).
+    pub quality_momentum: f64,
+    /// n_min: minimum GT voxels of a class in a batch for its quality to be measured.
+    pub min_voxels: i64,
+    /// epsilon of q = 1 / (variance + epsilon).
+    pub variance_eps: f64,
+}
+
+/// Loss weights (REFERENCE.md section 3).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LossConfig {
+    /// Weight of the class-weighted SSC cross-entropy.
+    pub ssc_weight: f64,
+    /// Weight of the auxiliary occupancy BCE.
+    pub aux_weight: f64,
+    /// Weight of L_tail (Eq. 11).
+    pub tail_weight: f64,
+    /// Weight of L_proto (Eq. 14).
+    pub proto_weight: f64,
+    /// tau_cl of Eq. 13.
+    pub tau_cl: f64,
+}
+
+/// Ablation switches; the baseline has all three off.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModuleSwitches {
+    /// Prototype-Guided Semantic Imputation (Eqs. 3-5).
+    pub pgsi: bool,
+    /// Prototype-Guided Tail Mining (Eqs. 6-11).
+    pub pgtm: bool,
+    /// Prototype-Based Contrastive Learning (Eqs. 12-14).
+    pub pbcl: bool,
+}
+
+impl ModuleSwitches {
+    /// All modules on (full ProOOD).
+    pub const ALL: ModuleSwitches = ModuleSwitches {
+        pgsi: true,
+        pgtm: true,
+        pbcl: true,
+    };
+    /// All modules off (the baseline network).
+    pub const BASELINE: ModuleSwitches = ModuleSwitches {
+        pgsi: false,
+        pgtm: false,
+        pbcl: false,
+    };
+}
+
+fn imagenet_mean() -> [f64; 3] {
+    [0.485, 0.456, 0.406]
+}
+
+fn imagenet_std() -> [f64; 3] {
+    [0.229, 0.224, 0.225]
+}
+
+fn method_refine(aux_hidden: i64, psi_hidden: i64) -> RefineConfig {
+    RefineConfig {
+        occ_threshold: 0.5,
+        aux_hidden,
+        tau_att: 0.2,
+        alpha_init: 0.2,
+        eta: 0.3,
+        delta: 0.1,
+        topk_ratio: 0.02,
+        tau_tail: 0.1,
+        psi_hidden,
+    }
+}
+
+fn method_prototypes() -> PrototypeConfig {
+    PrototypeConfig {
+        beta: 0.05,
+        ema_start_step: 500,
+        warmup_steps: 750,
+        min_initialised_ratio: 0.7,
+        min_quality: 0.3,
+        quality_momentum: 0.9,
+        min_voxels: 10,
+        variance_eps: 1e-5,
+    }
+}
+
+fn method_loss() -> LossConfig {
+    LossConfig {
+        ssc_weight: 3.0,
+        aux_weight: 0.2,
+        tail_weight: 1.0,
+        proto_weight: 1.0,
+        tau_cl: 0.1,
+    }
+}
+
+impl ModelConfig {
+    /// The CPU-sized model: 16-channel 3D features at 128x128x16, a two-level light U-Net,
+    /// a two-stage ResNet-18-style encoder at 1/8 image resolution with 16 output channels,
+    /// a 1x1x1 proposal conv, and a Linear SSC head (no LayerNorm) on the trilinearly
+    /// upsampled features at the label grid.
+    pub fn tiny() -> ModelConfig {
+        ModelConfig {
+            name: "tiny".into(),
+            num_classes: 20,
+            tail_classes: SEMANTIC_KITTI_TAIL.to_vec(),
+            label_grid: [256, 256, 32],
+            feature_grid: [128, 128, 16],
+            voxel_size: 0.2,
+            grid_origin: [0.0, -25.6, -2.0],
+            feat_channels: 16,
+            encoder: EncoderConfig {
+                block: BlockKind::Basic,
+                stem_channels: 16,
+                stages: vec![
+                    StageConfig {
+                        width: 24,
+                        blocks: 1,
+                        stride: 2,
+                    },
+                    StageConfig {
+                        width: 32,
+                        blocks: 1,
+                        stride: 2,
+                    },
+                ],
+                fuse_stages: 2,
+                out_channels: 16,
+                pixel_mean: imagenet_mean(),
+                pixel_std: imagenet_std(),
+            },
+            lift: LiftConfig {
+                min_x: 0.0,
+                max_height: 80.0,
+                proposal_kernel: 1,
+            },
+            refine: method_refine(8, 16),
+            backbone: BackboneConfig {
+                levels: vec![
+                    LevelConfig {
+                        channels: 16,
+                        blocks: 1,
+                    },
+                    LevelConfig {
+                        channels: 32,
+                        blocks: 1,
+                    },
+                ],
+                decoder_blocks: 0,
+                head: HeadPlacement::LabelGrid,
+                head_layer_norm: false,
+            },
+            prototypes: method_prototypes(),
+            loss: method_loss(),
+            modules: ModuleSwitches::ALL,
+        }
+    }
+
+    /// The paper's SGN dimensions: ResNet-50 encoder (fused at 1/8), 128 channels at
+    /// 128x128x16, logits at 256x256x32 through SGN's header (trilinear x2 upsampling of the
+    /// features, then LayerNorm + Linear). Dense 3x3x3 convolutions replace SGN's sparse ones.
+    pub fn sgn() -> ModelConfig {
+        ModelConfig {
+            name: "sgn".into(),
+            num_classes: 20,
+            tail_classes: SEMANTIC_KITTI_TAIL.to_vec(),
+            label_grid: [256, 256, 32],
+            feature_grid: [128, 128, 16],
+            voxel_size: 0.2,
+            grid_origin: [0.0, -25.6, -2.0],
+            feat_channels: 128,
+            encoder: EncoderConfig {
+                block: BlockKind::Bottleneck,
+                stem_channels: 64,
+                stages: vec![
+                    StageConfig {
+                        width: 64,
+                        blocks: 3,
+                        stride: 1,
+                    },
+                    StageConfig {
+                        width: 128,
+                        blocks: 4,
+                        stride: 2,
+                    },
+                    StageConfig {
+                        width: 256,
+                        blocks: 6,
+                        stride: 2,
+                    },
+                    StageConfig {
+                        width: 512,
+                        blocks: 3,
+                        stride: 2,
+                    },
+                ],
+                fuse_stages: 3,
+                out_channels: 128,
+                pixel_mean: imagenet_mean(),
+                pixel_std: imagenet_std(),
+            },
+            lift: LiftConfig {
+                min_x: 0.0,
+                max_height: 80.0,
+                proposal_kernel: 3,
+            },
+            refine: method_refine(64, 64),
+            backbone: BackboneConfig {
+                levels: vec![
+                    LevelConfig {
+                        channels: 128,
+                        blocks: 2,
+                    },
+                    LevelConfig {
+                        channels: 128,
+                        blocks: 1,
+                    },
+                ],
+                decoder_blocks: 1,
+                head: HeadPlacement::LabelGrid,
+                head_layer_norm: true,
+            },
+            prototypes: method_prototypes(),
+            loss: method_loss(),
+            modules: ModuleSwitches::ALL,
+        }
+    }
+
+    /// A preset by name (`tiny` or `sgn`).
+    pub fn preset(name: &str) -> Result<ModelConfig> {
+        match name {
+            "tiny" => Ok(Self::tiny()),
+            "sgn" => Ok(Self::sgn()),
+            other => Err(ModelError::UnknownPreset {
+                name: other.to_string(),
+            }),
+        }
+    }
+
+    /// The same config on other grids (label grid and feature grid), keeping voxel size and
+    /// origin; for tests and small experiments.
+    pub fn with_grids(mut self, label_grid: [i64; 3], feature_grid: [i64; 3]) -> ModelConfig {
+        self.label_grid = label_grid;
+        self.feature_grid = feature_grid;
+        self
+    }
+
+    /// The same config with other ablation switches.
+    pub fn with_modules(mut self, modules: ModuleSwitches) -> ModelConfig {
+        self.modules = modules;
+        self
+    }
+
+    /// Label-grid voxels per feature-grid voxel along each axis.
+    pub fn grid_factor(&self) -> [i64; 3] {
+        [
+            self.label_grid[0] / self.feature_grid[0].max(1),
+            self.label_grid[1] / self.feature_grid[1].max(1),
+            self.label_grid[2] / self.feature_grid[2].max(1),
+        ]
+    }
+
+    /// Edge lengths (metres) of one feature-grid voxel along x, y, z.
+    pub fn feature_voxel_size(&self) -> [f64; 3] {
+        let f = self.grid_factor();
+        [
+            self.voxel_size * f[0] as f64,
+            self.voxel_size * f[1] as f64,
+            self.voxel_size * f[2] as f64,
+        ]
+    }
+
+    /// Number of voxels of the feature grid.
+    pub fn feature_voxels(&self) -> i64 {
+        self.feature_grid.iter().product()
+    }
+
+    /// Number of voxels of the label grid.
+    pub fn label_voxels(&self) -> i64 {
+        self.label_grid.iter().product()
+    }
+
+    /// Whether the auxiliary occupancy head g exists (it serves PGSI and PGTM).
+    pub fn has_aux_head(&self) -> bool {
+        self.modules.pgsi || self.modules.pgtm
+    }
+
+    /// Image-to-feature-map stride of the encoder output (stem 4 x strides up to the first
+    /// fused stage).
+    pub fn encoder_stride(&self) -> i64 {
+        let first_fused = self
+            .encoder
+            .stages
+            .len()
+            .saturating_sub(self.encoder.fuse_stages);
+        4 * self.encoder.stages[..=first_fused.min(self.encoder.stages.len().saturating_sub(1))]
+            .iter()
+            .map(|s| s.stride)
+            .product::<i64>()
+    }
+
+    /// Checks every constraint between fields; called by every constructor.
+    pub fn validate(&self) -> Result<()> {
+        let k = self.num_classes;
+        if k < 3 {
+            return Err(config_error(
+                "num_classes",
+                format!("need at least 3 (empty + 2), got {k}"),
+            ));
+        }
+        let mut seen = std::collections::BTreeSet::new();
+        for &t in &self.tail_classes {
+            if t < 1 || t >= k {
+                return Err(config_error(
+                    "tail_classes",
+                    format!("class {t} is outside 1..{} (the non-empty classes)", k - 1),
+                ));
+            }
+            if !seen.insert(t) {
+                return Err(config_error(
+                    "tail_classes",
+                    format!("class {t} is listed twice"),
+                ));
+            }
+        }
+        for a in 0..3 {
+            let (l, f) = (self.label_grid[a], self.feature_grid[a]);
+            if l < 1 || f < 1 {
+                return Err(config_error(
+                    "label_grid/feature_grid",
+                    format!("axis {a}: sizes must be positive, got label {l}, feature {f}"),
+                ));
+            }
+            if l % f != 0 {
+                return Err(config_error(
+                    "feature_grid",
+                    format!("axis {a}: feature size {f} does not divide label size {l}"),
+                ));
+            }
+        }
+        if self.voxel_size.is_nan() || self.voxel_size <= 0.0 {
+            return Err(config_error(
+                "voxel_size",
+                format!("must be > 0, got {}", self.voxel_size),
+            ));
+        }
+        if self.feat_channels < 1 {
+            return Err(config_error("feat_channels", "must be >= 1"));
+        }
+        let e = &self.encoder;
+        if e.stages.is_empty() {
+            return Err(config_error("encoder.stages", "need at least one stage"));
+        }
+        if e.fuse_stages < 1 || e.fuse_stages > e.stages.len() {
+            return Err(config_error(
+                "encoder.fuse_stages",
+                format!("must be in 1..={}, got {}", e.stages.len(), e.fuse_stages),
+            ));
+        }
+        for (i, s) in e.stages.iter().enumerate() {
+            if s.width < 1 || s.blocks < 1 || !(s.stride == 1 || s.stride == 2) {
+                return Err(config_error(
+                    &format!("encoder.stages[{i}]"),
+                    format!("width >= 1, blocks >= 1, stride 1 or 2; got {s:?}"),
+                ));
+            }
+        }
+        if e.stem_channels < 1 || e.out_channels < 1 {
+            return Err(config_error(
+                "encoder",
+                "stem_channels and out_channels must be >= 1",
+            ));
+        }
+        if e.pixel_std.iter().any(|s| s.is_nan() || *s <= 0.0) {
+            return Err(config_error("encoder.pixel_std", "every entry must be > 0"));
+        }
+        if self.lift.proposal_kernel < 1 || self.lift.proposal_kernel % 2 == 0 {
+            return Err(config_error("lift.proposal_kernel", "must be odd and >= 1"));
+        }
+        let r = &self.refine;
+        if !(r.occ_threshold > 0.0 && r.occ_threshold < 1.0) {
+            return Err(config_error("refine.occ_threshold", "must be in (0, 1)"));
+        }
+        if !(r.tau_att > 0.0 && r.tau_tail > 0.0) {
+            return Err(config_error(
+                "refine.tau_att/tau_tail",
+                "temperatures must be > 0",
+            ));
+        }
+        if !(r.topk_ratio > 0.0 && r.topk_ratio <= 1.0) {
+            return Err(config_error("refine.topk_ratio", "must be in (0, 1]"));
+        }
+        if r.aux_hidden < 1 || r.psi_hidden < 1 {
+            return Err(config_error("refine.aux_hidden/psi_hidden", "must be >= 1"));
+        }
+        let b = &self.backbone;
+        if b.levels.is_empty() {
+            return Err(config_error("backbone.levels", "need at least one level"));
+        }
+        if b.levels[0].channels != self.feat_channels {
+            return Err(config_error(
+                "backbone.levels[0].channels",
+                format!(
+                    "must equal feat_channels ({}), got {} (prototypes live in this space)",
+                    self.feat_channels, b.levels[0].channels
+                ),
+            ));
+        }
+        if b.levels.iter().any(|l| l.channels < 1) {
+            return Err(config_error("backbone.levels", "channels must be >= 1"));
+        }
+        let div = 1i64 << (b.levels.len() - 1);
+        for a in 0..3 {
+            if self.feature_grid[a] % div != 0 {
+                return Err(config_error(
+                    "backbone.levels",
+                    format!(
+                        "{} levels need every feature-grid axis divisible by {div}; axis {a} is {}",
+                        b.levels.len(),
+                        self.feature_grid[a]
+                    ),
+                ));
+            }
+        }
+        let p = &self.prototypes;
+        if !(p.beta > 0.0 && p.beta <= 1.0) {
+            return Err(config_error("prototypes.beta", "must be in (0, 1]"));
+        }
+        if !(p.quality_momentum >= 0.0 && p.quality_momentum < 1.0) {
+            return Err(config_error(
+                "prototypes.quality_momentum",
+                "must be in [0, 1)",
+            ));
+        }
+        if p.variance_eps.is_nan() || p.variance_eps <= 0.0 {
+            return Err(config_error("prototypes.variance_eps", "must be > 0"));
+        }
+        if self.loss.tau_cl.is_nan() || self.loss.tau_cl <= 0.0 {
+            return Err(config_error("loss.tau_cl", "must be > 0"));
+        }
+        Ok(())
+    }
+
+    /// Field-by-field differences `field: self X, other Y` (empty when equal).
+    pub fn differences(
+        &self,
+        other: &ModelConfig,
+        self_label: &str,
+        other_label: &str,
+    ) -> Vec<String> {
+        let a = serde_json::to_value(self).unwrap_or(serde_json::Value::Null);
+        let b = serde_json::to_value(other).unwrap_or(serde_json::Value::Null);
+        let mut out = Vec::new();
+        diff_values("", &a, &b, self_label, other_label, &mut out);
+        out
+    }
+
+    /// The config as JSON (as stored in checkpoints).
+    pub fn to_json(&self) -> String {
+        serde_json::to_string(self).unwrap_or_default()
+    }
+
+    /// Parses and validates a config from JSON.
+    pub fn from_json(text: &str) -> Result<ModelConfig> {
+        let cfg: ModelConfig = serde_json::from_str(text)
+            .map_err(|e| config_error("<json>", format!("cannot parse model config: {e}")))?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+}
+
+fn diff_values(
+    path: &str,
+    a: &serde_json::Value,
+    b: &serde_json::Value,
+    la: &str,
+    lb: &str,
+    out: &mut Vec<String>,
+) {
+    use serde_json::Value;
+    match (a, b) {
+        (Value::Object(ma), Value::Object(mb)) => {
+            let mut keys: Vec<&String> = ma.keys().chain(mb.keys()).collect();
+            keys.sort();
+            keys.dedup();
+            for k in keys {
+                let p = if path.is_empty() {
+                    k.clone()
+                } else {
+                    format!("{path}.{k}")
+                };
+                match (ma.get(k), mb.get(k)) {
+                    (Some(x), Some(y)) => diff_values(&p, x, y, la, lb, out),
+                    (x, y) => out.push(format!("{p}: {la} {}, {lb} {}", show(x), show(y))),
+                }
+            }
+        }
+        (Value::Array(va), Value::Array(vb)) if va.len() == vb.len() && !is_scalar_array(va) => {
+            for (i, (x, y)) in va.iter().zip(vb).enumerate() {
+                diff_values(&format!("{path}[{i}]"), x, y, la, lb, out);
+            }
+        }
+        _ => {
+            if a != b {
+                out.push(format!("{path}: {la} {a}, {lb} {b}"));
+            }
+        }
+    }
+}
+
+fn is_scalar_array(v: &[serde_json::Value]) -> bool {
+    v.iter().all(|x| !(x.is_object() || x.is_array()))
+}
+
+fn show(v: Option<&serde_json::Value>) -> String {
+    v.map(|x| x.to_string())
+        .unwrap_or_else(|| "<absent>".into())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn presets_validate() {
+        ModelConfig::tiny().validate().unwrap();
+        ModelConfig::sgn().validate().unwrap();
+        assert_eq!(ModelConfig::tiny().encoder_stride(), 8);
+        assert_eq!(ModelConfig::sgn().encoder_stride(), 8);
+    }
+
+    #[test]
+    fn json_round_trip_and_differences() {
+        let a = ModelConfig::tiny();
+        let b = ModelConfig::from_json(&a.to_json()).unwrap();
+        assert_eq!(a, b);
+        let mut c = a.clone();
+        c.backbone.levels[1].channels = 40;
+        c.refine.eta = 0.5;
+        let d = a.differences(&c, "checkpoint", "model");
+        assert_eq!(
+            d,
+            vec![
+                "backbone.levels[1].channels: checkpoint 32, model 40".to_string(),
+                "refine.eta: checkpoint 0.3, model 0.5".to_string()
+            ]
+        );
+    }
+
+    #[test]
+    fn invalid_grid_is_named() {
+        let c = ModelConfig::tiny().with_grids([32, 32, 4], [12, 16, 2]);
+        let e = c.validate().unwrap_err().to_string();
+        assert!(e.contains("feature_grid") && e.contains("axis 0"), "{e}");
+        assert!(ModelConfig::preset("huge").is_err());
+    }
+}

@@ -1,0 +1,157 @@
+//! The `lift` part (checkpoint prefix `lift`): image, depth and projection -> F_coarse and the
+//! visible set V. Paper Sec. 3.2 (2D encoder, view transformation, depth-guided proposal).
+//!
+//! Runnable alone: build it on `&vs.root() / "lift"` and load only the `lift` tensors.
+
+mod encoder;
+mod flosp;
+mod proposal;
+
+use tch::nn;
+use tch::{Device, Kind, Tensor};
+
+use crate::config::ModelConfig;
+use crate::error::{Result, input_error, shape_error};
+use crate::geometry::voxel_centres;
+use crate::interfaces::{FrameInputs, LiftOutput};
+
+use encoder::ImageEncoder;
+use flosp::Flosp;
+use proposal::{GridGeometry, PointFilter, Proposal};
+
+/// Smallest accepted image side (pixels).
+pub const MIN_IMAGE_SIDE: i64 = 8;
+
+/// The lift part: encoder, FLoSP, depth-guided proposal.
+#[derive(Debug)]
+pub struct Lift {
+    encoder: ImageEncoder,
+    flosp: Flosp,
+    proposal: Proposal,
+    geometry: GridGeometry,
+    filter: PointFilter,
+    device: Device,
+}
+
+impl Lift {
+    /// Builds the part on `p` (use `&vs.root() / "lift"`).
+    pub fn new(p: &nn::Path, cfg: &ModelConfig) -> Result<Lift> {
+        cfg.validate()?;
+        let device = p.device();
+        let geometry = GridGeometry {
+            dims: cfg.feature_grid,
+            voxel: cfg.feature_voxel_size(),
+            origin: cfg.grid_origin,
+        };
+        let centres = voxel_centres(cfg.feature_grid, geometry.voxel, cfg.grid_origin, device);
+        Ok(Lift {
+            encoder: ImageEncoder::new(&(p / "encoder"), &cfg.encoder),
+            flosp: Flosp::new(&centres, cfg.feature_grid, cfg.encoder_stride(), device),
+            proposal: Proposal::new(
+                &(p / "proposal"),
+                cfg.encoder.out_channels,
+                cfg.feat_channels,
+                cfg.lift.proposal_kernel,
+            ),
+            geometry,
+            filter: PointFilter {
+                min_x: cfg.lift.min_x,
+                max_height: cfg.lift.max_height,
+            },
+            device,
+        })
+    }
+
+    /// Checks the inputs and brings them to the model's device and float32.
+    fn prepare(&self, inputs: &FrameInputs) -> Result<(Tensor, Tensor)> {
+        let s = inputs.image.size();
+        if s.len() != 3 || s[0] != 3 {
+            return Err(shape_error("image", "[3, H, W]", s));
+        }
+        if s[1] < MIN_IMAGE_SIDE || s[2] < MIN_IMAGE_SIDE {
+            return Err(input_error(
+                "image",
+                format!(
+                    "image {}x{} is smaller than {MIN_IMAGE_SIDE}x{MIN_IMAGE_SIDE}",
+                    s[2], s[1]
+                ),
+            ));
+        }
+        let d = inputs.depth.size();
+        if d != [s[1], s[2]] {
+            return Err(shape_error(
+                "depth",
+                format!("[{}, {}] (the image's H, W)", s[1], s[2]),
+                d,
+            ));
+        }
+        inputs.image_from_velo.validate()?;
+        let image = match inputs.image.kind() {
+            Kind::Uint8 => inputs.image.to_device(self.device).to_kind(Kind::Float) / 255.0,
+            Kind::Float | Kind::Double | Kind::Half | Kind::BFloat16 => {
+                inputs.image.to_device(self.device).to_kind(Kind::Float)
+            }
+            k => {
+                return Err(input_error(
+                    "image",
+                    format!("dtype {k:?} unsupported; pass float32 in [0, 1] or uint8"),
+                ));
+            }
+        };
+        let depth = match inputs.depth.kind() {
+            Kind::Float | Kind::Double | Kind::Half | Kind::BFloat16 => {
+                inputs.depth.to_device(self.device).to_kind(Kind::Float)
+            }
+            k => {
+                return Err(input_error(
+                    "depth",
+                    format!("dtype {k:?} unsupported; pass float32 metres"),
+                ));
+            }
+        };
+        Ok((image, depth))
+    }
+
+    /// The visible set V of a depth map (bool [x, y, z]); also used by tests and tools.
+    pub fn visible_set(&self, inputs: &FrameInputs) -> Result<Tensor> {
+        let (_, depth) = self.prepare(inputs)?;
+        Ok(self.visible_from_depth(&depth, inputs))
+    }
+
+    fn visible_from_depth(&self, depth: &Tensor, inputs: &FrameInputs) -> Tensor {
+        // validate() has checked invertibility, so the inverse exists here.
+        match inputs.image_from_velo.velo_from_pixel_depth() {
+            Some((inv, p4)) => {
+                let pts = proposal::pseudo_lidar(depth, inv, p4, self.filter);
+                proposal::visible_mask(&pts, self.geometry)
+            }
+            None => Tensor::zeros(self.geometry.dims, (Kind::Bool, self.device)),
+        }
+    }
+
+    /// FLoSP's projection of every feature-grid voxel centre (C order): pixel (u, v) [N, 2]
+    /// and whether it lies in an image of `image_hw` = [H, W] in front of the camera [N].
+    pub fn voxel_pixels(
+        &self,
+        proj: &crate::geometry::ImageFromVelo,
+        image_hw: [i64; 2],
+    ) -> (Tensor, Tensor) {
+        self.flosp.project(proj, image_hw)
+    }
+
+    /// Forward pass; `train` selects batch-norm batch statistics.
+    pub fn forward_t(&self, inputs: &FrameInputs, train: bool) -> Result<LiftOutput> {
+        let (image, depth) = self.prepare(inputs)?;
+        let hw = [image.size()[1], image.size()[2]];
+        let feat2d = self.encoder.forward(&image.unsqueeze(0), train);
+        let f3d = self.flosp.forward(&feat2d, &inputs.image_from_velo, hw);
+        let visible = self.visible_from_depth(&depth, inputs);
+        let coarse = self.proposal.forward(&f3d, &visible, train);
+        Ok(LiftOutput { coarse, visible })
+    }
+
+    /// Inference forward pass (no gradients, running batch-norm statistics).
+    pub fn forward(&self, inputs: &FrameInputs) -> Result<LiftOutput> {
+        tch::no_grad(|| self.forward_t(inputs, false))
+    }
+}

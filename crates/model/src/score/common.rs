@@ -1,0 +1,83 @@
+//! Helpers shared by the scores. Layouts: logits class-major [K, N] (C-order; reductions over
+//! classes then run over the outer dimension, which libtorch's CPU kernels do far faster than
+//! over a short inner one), features as a [C, N] view (free for both C-order and
+//! channels-last storage; only matrix products touch it). Also the guarded cosine, min-max
+//! normalisation, the arg-max prediction and the empty-voxel rule.
+
+use tch::{Kind, Tensor};
+
+/// Denominator floor of every cosine: cos(a, b) = a.b / max(|a| |b|, COS_EPS), so a zero
+/// vector on either side gives cosine 0.
+pub(crate) const COS_EPS: f64 = 1e-8;
+
+/// [K, X, Y, Z] -> contiguous float32 [K, N].
+pub(crate) fn class_major(x: &Tensor) -> Tensor {
+    let k = x.size()[0];
+    x.to_kind(Kind::Float).reshape([k, -1]).contiguous()
+}
+
+/// [C, X, Y, Z] -> float32 [C, N] (a view when the storage allows).
+pub(crate) fn channel_view(x: &Tensor) -> Tensor {
+    let c = x.size()[0];
+    x.to_kind(Kind::Float).reshape([c, -1])
+}
+
+/// Column norms |x_i| of x [D, N] -> [N] (through a matrix product, layout-independent).
+pub(crate) fn column_norms(x: &Tensor) -> Tensor {
+    let d = x.size()[0];
+    let ones = Tensor::ones([1, d], (Kind::Float, x.device()));
+    ones.matmul(&x.square()).squeeze_dim(0).sqrt()
+}
+
+/// cos(x_i, table[idx_i]) for columns x [D, N] with norms `x_norms` [N], table [R, D],
+/// idx int64 [N] -> [N].
+pub(crate) fn cosine_to_rows(x: &Tensor, x_norms: &Tensor, table: &Tensor, idx: &Tensor) -> Tensor {
+    let dots = table
+        .matmul(x)
+        .gather(0, &idx.unsqueeze(0), false)
+        .squeeze_dim(0); // [N]
+    let tn = table
+        .square()
+        .sum_dim_intlist(1, false, Kind::Float)
+        .sqrt()
+        .index_select(0, idx);
+    dots / (x_norms * tn).clamp_min(COS_EPS)
+}
+
+/// (s - min) / (max - min) over all elements; all zeros when max == min.
+pub(crate) fn minmax(s: &Tensor) -> Tensor {
+    if s.numel() == 0 {
+        return s.shallow_clone();
+    }
+    let lo = s.min();
+    let hi = s.max();
+    let range = (&hi - &lo).double_value(&[]);
+    if range > 0.0 {
+        (s - lo) / range
+    } else {
+        s.zeros_like()
+    }
+}
+
+/// Sets the voxels of `empty` to the minimum of `s` over the whole grid, taken before.
+pub(crate) fn empty_to_grid_min(s: &Tensor, empty: &Tensor) -> Tensor {
+    let m = s.min();
+    m.expand_as(s).where_self(empty, s)
+}
+
+/// Prediction from class-major logits [K, N]: index of the first maximum (ties -> lowest
+/// class id), int64 [N].
+pub(crate) fn predict(l: &Tensor) -> Tensor {
+    l.max_dim(0, false).1
+}
+
+/// Top-2 softmax gap p1 - p2 per voxel from class-major logits, without materialising the
+/// softmax: (exp(l1 - lse) - exp(l2 - lse)), l2 the maximum with the arg-max entry masked
+/// (a tie at the top gives 0).
+pub(crate) fn softmax_top2_gap(l: &Tensor, l1: &Tensor, pred: &Tensor) -> Tensor {
+    let lse = l.logsumexp(0, false);
+    let l2 = l
+        .scatter_value(0, &pred.unsqueeze(0), f64::NEG_INFINITY)
+        .amax(0, false);
+    (l1 - &lse).exp() - (l2 - lse).exp()
+}

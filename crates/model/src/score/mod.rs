@@ -1,0 +1,166 @@
+//! Voxel OOD scores, all float32 [X, Y, Z], higher = more anomalous: EchoOOD (paper Sec. 3.5,
+//! Eqs. 15-19, as released by default: REFERENCE.md section 4) and the baselines (max softmax,
+//! max logit, entropy, energy, OccOoD's ASS).
+//!
+//! Inputs: logits L [K, X, Y, Z] (class 0 = empty), refined features F [C, X, Y, Z] and global
+//! prototypes P [K-1, C] (row k-1 for class k; a zero row = no usable prototype, e.g. from
+//! `Prototypes::for_scoring`). Everything runs on the logits' device in float32. Ties in the
+//! arg-max go to the lowest class id (torch's documented `argmax`).
+
+mod baselines;
+mod common;
+mod echo_ood;
+
+use std::str::FromStr;
+
+use tch::Tensor;
+
+use crate::error::{ModelError, Result, shape_error};
+
+pub use baselines::{ass, energy, entropy, max_logit, msp};
+pub use echo_ood::{EchoComponents, echo_ood, echo_ood_components};
+
+/// Which form of EchoOOD's local logit cue (Eq. 15).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum LogitCue {
+    /// As released: 1 - cos(l_i, mean(l_i) * 1) per voxel (= 1 - |mu| / sqrt(mu^2 + sigma^2)).
+    #[default]
+    Voxel,
+    /// The paper's Eq. 15 read literally: 1 - cos(l_i, mu_{y_i}) with mu_k the mean logit
+    /// vector over Omega_k = { j | y_j = k, gap_j > tau_conf } (the set Eq. 16 defines; a class
+    /// with empty Omega_k has mu = 0, cosine 0, score 1).
+    ClassMean,
+}
+
+/// Options of the scores.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ScoreOptions {
+    /// Form of the local logit cue.
+    pub logit_cue: LogitCue,
+    /// tau_conf of Eq. 16 (softmax top-2 gap above which a voxel builds local prototypes).
+    pub tau_conf: f64,
+    /// ASS: classes scored with the logit cue (SemanticKITTI instance classes 1..8); other
+    /// non-empty classes use the entropy cue.
+    pub ass_instance_classes: Vec<i64>,
+    /// Baselines (msp, maxlogit, entropy, energy): set predicted-empty voxels to the grid
+    /// minimum taken before that assignment, as EchoOOD does. Off: plain per-voxel scores.
+    pub baseline_empty_to_min: bool,
+}
+
+impl Default for ScoreOptions {
+    fn default() -> Self {
+        ScoreOptions {
+            logit_cue: LogitCue::Voxel,
+            tau_conf: 0.1,
+            ass_instance_classes: (1..=8).collect(),
+            baseline_empty_to_min: false,
+        }
+    }
+}
+
+/// A score by name.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum ScoreMethod {
+    /// EchoOOD.
+    Echo,
+    /// 1 - max softmax probability ("Postpro").
+    Msp,
+    /// -max logit.
+    MaxLogit,
+    /// Softmax entropy (natural log).
+    Entropy,
+    /// Energy: -logsumexp(L) (temperature 1).
+    Energy,
+    /// OccOoD's anomaly score.
+    Ass,
+}
+
+impl ScoreMethod {
+    /// All methods.
+    pub const ALL: [ScoreMethod; 6] = [
+        ScoreMethod::Echo,
+        ScoreMethod::Msp,
+        ScoreMethod::MaxLogit,
+        ScoreMethod::Entropy,
+        ScoreMethod::Energy,
+        ScoreMethod::Ass,
+    ];
+
+    /// The method's name.
+    pub fn name(self) -> &'static str {
+        match self {
+            ScoreMethod::Echo => "echo",
+            ScoreMethod::Msp => "msp",
+            ScoreMethod::MaxLogit => "maxlogit",
+            ScoreMethod::Entropy => "entropy",
+            ScoreMethod::Energy => "energy",
+            ScoreMethod::Ass => "ass",
+        }
+    }
+
+    /// Whether the method needs features and prototypes.
+    pub fn needs_features(self) -> bool {
+        self == ScoreMethod::Echo
+    }
+}
+
+impl std::fmt::Display for ScoreMethod {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for ScoreMethod {
+    type Err = ModelError;
+    fn from_str(s: &str) -> Result<ScoreMethod> {
+        let key = s.trim().to_ascii_lowercase();
+        ScoreMethod::ALL
+            .into_iter()
+            .find(|m| m.name() == key)
+            .ok_or_else(|| ModelError::UnknownScoreMethod {
+                name: s.to_string(),
+                valid: ScoreMethod::ALL.iter().map(|m| m.name()).collect(),
+            })
+    }
+}
+
+/// Computes `method`; `features` and `prototypes` are required for `echo` only.
+pub fn score(
+    method: ScoreMethod,
+    logits: &Tensor,
+    features: Option<&Tensor>,
+    prototypes: Option<&Tensor>,
+    opts: &ScoreOptions,
+) -> Result<Tensor> {
+    match method {
+        ScoreMethod::Echo => {
+            let f = features.ok_or_else(|| {
+                crate::error::input_error("features", "EchoOOD needs the refined features")
+            })?;
+            let p = prototypes.ok_or_else(|| {
+                crate::error::input_error("prototypes", "EchoOOD needs the global prototypes")
+            })?;
+            echo_ood(logits, f, p, opts)
+        }
+        ScoreMethod::Msp => msp(logits, opts),
+        ScoreMethod::MaxLogit => max_logit(logits, opts),
+        ScoreMethod::Entropy => entropy(logits, opts),
+        ScoreMethod::Energy => energy(logits, opts),
+        ScoreMethod::Ass => ass(logits, opts),
+    }
+}
+
+/// Checks logits [K, X, Y, Z] and returns them as class-major float32 [K, N] plus the grid.
+pub(crate) fn flat_logits(logits: &Tensor) -> Result<(Tensor, [i64; 3])> {
+    let s = logits.size();
+    if s.len() != 4 || s[0] < 2 {
+        return Err(shape_error("logits", "[K, X, Y, Z] with K >= 2", s));
+    }
+    if !logits.is_floating_point() {
+        return Err(crate::error::input_error(
+            "logits",
+            format!("float logits expected, got {:?}", logits.kind()),
+        ));
+    }
+    Ok((common::class_major(logits), [s[1], s[2], s[3]]))
+}

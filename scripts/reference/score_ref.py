@@ -1,0 +1,143 @@
+#!/usr/bin/env python3
+"""Independent float64 numpy reference of the voxel OOD scores of proood-model.
+
+Used by crates/model/tests/scores_reference.rs: the test writes logits.npy [K, X, Y, Z],
+features.npy [C, X, Y, Z] and prototypes.npy [K-1, C] (float32) into a directory, runs
+
+    score_ref.py DIR TAU_CONF
+
+and compares with the Rust/tch results. Written from the definitions (REFERENCE.md section 4
+and the paper's Eqs. 15-19), per class with explicit loops, not from the Rust code.
+Outputs (float64 .npy, shape [X, Y, Z]) in DIR:
+  echo_voxel, echo_classmean, echo_global, echo_local_proto, echo_local_logit_voxel,
+  msp, maxlogit, entropy, energy, ass, and msp_emin ... energy_emin (empty voxels set to the
+  grid minimum taken before the assignment).
+"""
+import sys
+from pathlib import Path
+
+import numpy as np
+
+COS_EPS = 1e-8
+
+
+def cos(a, b):
+    """Cosine of matching rows of a and b, [N, D] each; zero vector -> 0."""
+    dot = np.sum(a * b, axis=1)
+    den = np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1)
+    return dot / np.maximum(den, COS_EPS)
+
+
+def minmax(s):
+    lo, hi = s.min(), s.max()
+    if hi > lo:
+        return (s - lo) / (hi - lo)
+    return np.zeros_like(s)
+
+
+def softmax(l):
+    z = l - l.max(axis=1, keepdims=True)
+    e = np.exp(z)
+    return e / e.sum(axis=1, keepdims=True)
+
+
+def entropy(l):
+    p = softmax(l)
+    logp = np.log(np.maximum(p, 1e-300))
+    return -np.sum(np.where(p > 0, p * logp, 0.0), axis=1)
+
+
+def local_logit_voxel(l, empty):
+    k = l.shape[1]
+    mu = l.mean(axis=1, keepdims=True)
+    s = 1.0 - cos(l, np.repeat(mu, k, axis=1))
+    s[empty] = 0.0
+    return s
+
+
+def echo(l, x, protos, tau_conf, cue):
+    n, k = l.shape
+    pred = np.argmax(l, axis=1)  # first index on ties
+    empty = pred == 0
+    # global prototype score
+    table = np.zeros((k, x.shape[1]))
+    table[1:] = protos
+    g = minmax(1.0 - cos(x, table[pred]))
+    # local prototypes from confident voxels
+    p = softmax(l)
+    ps = np.sort(p, axis=1)
+    gap = ps[:, -1] - ps[:, -2]
+    conf = (gap > tau_conf) & ~empty
+    local = np.zeros((k, x.shape[1]))
+    mu_cls = np.zeros((k, k))
+    for c in range(1, k):
+        sel = conf & (pred == c)
+        if sel.any():
+            local[c] = x[sel].mean(axis=0)
+            mu_cls[c] = l[sel].mean(axis=0)
+    raw = 1.0 - cos(x, local[pred])
+    lp = np.zeros(n)
+    for c in range(1, k):
+        sel = pred == c
+        if sel.sum() > 1:
+            lo, hi = raw[sel].min(), raw[sel].max()
+            if hi > lo:
+                lp[sel] = (raw[sel] - lo) / (hi - lo)
+    if cue == "voxel":
+        ll_raw = local_logit_voxel(l, empty)
+    else:
+        ll_raw = 1.0 - cos(l, mu_cls[pred])
+        ll_raw[empty] = 0.0
+    ll = minmax(ll_raw)
+    fused = np.maximum(np.maximum(g, lp), ll)
+    m = fused.min()
+    fused[empty] = m
+    return fused, g, lp, ll
+
+
+def ass(l, inst_classes=range(1, 9)):
+    pred = np.argmax(l, axis=1)
+    empty = pred == 0
+    inst = minmax(local_logit_voxel(l, empty))
+    region = minmax(entropy(l)) * 0.5
+    is_inst = np.isin(pred, list(inst_classes))
+    fused = np.where(is_inst, inst, region)
+    floor = fused[~empty].min() if (~empty).any() else 0.0
+    fused[empty] = floor
+    return fused
+
+
+def main():
+    d = Path(sys.argv[1])
+    tau_conf = float(sys.argv[2])
+    logits = np.load(d / "logits.npy").astype(np.float64)
+    feats = np.load(d / "features.npy").astype(np.float64)
+    protos = np.load(d / "prototypes.npy").astype(np.float64)
+    k = logits.shape[0]
+    grid = logits.shape[1:]
+    l = logits.reshape(k, -1).T
+    x = feats.reshape(feats.shape[0], -1).T
+    out = {}
+    out["echo_voxel"], out["echo_global"], out["echo_local_proto"], out["echo_local_logit_voxel"] = echo(
+        l, x, protos, tau_conf, "voxel")
+    out["echo_classmean"] = echo(l, x, protos, tau_conf, "classmean")[0]
+    p = softmax(l)
+    base = {
+        "msp": 1.0 - p.max(axis=1),
+        "maxlogit": -l.max(axis=1),
+        "entropy": entropy(l),
+        "energy": -(l.max(axis=1) + np.log(np.exp(l - l.max(axis=1, keepdims=True)).sum(axis=1))),
+    }
+    empty = np.argmax(l, axis=1) == 0
+    for name, s in base.items():
+        out[name] = s
+        e = s.copy()
+        e[empty] = s.min()
+        out[name + "_emin"] = e
+    out["ass"] = ass(l)
+    for name, s in out.items():
+        np.save(d / f"{name}.npy", s.reshape(grid))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,33 @@
+//! `proood ablate`: the paper's two ablation tables (components; scores) on a dataset.
+
+use anyhow::{Context, Result};
+use proood_engine::ablate::{AblateOptions, ablate, render};
+use std::path::PathBuf;
+
+/// Arguments of `proood ablate`.
+#[derive(Debug, clap::Args)]
+pub struct AblateArgs {
+    /// Training settings of every row (its --out is ignored: checkpoints go to --out-dir).
+    #[command(flatten)]
+    pub train: super::train::TrainArgs,
+    /// Test sequences (ground truth with anomalies).
+    #[arg(long, default_value = "07")]
+    pub test_sequences: String,
+    /// Checkpoints, ablation.json and ablation.md go here; complete rows are reused.
+    #[arg(long, default_value = "out/ablation")]
+    pub out_dir: PathBuf,
+}
+
+/// Runs the ablation and prints the tables.
+pub fn run(args: AblateArgs) -> Result<()> {
+    let train = super::train::options(&args.train)?;
+    let opts = AblateOptions { train, test_sequences: super::parse_list(&args.test_sequences), out_dir: args.out_dir.clone() };
+    let started = std::time::Instant::now();
+    let a = ablate(&opts, &mut |m| eprintln!("ablate: {m} ({:.0} s)", started.elapsed().as_secs_f64())).context("ablation")?;
+    let md = render(&a);
+    print!("{md}");
+    proood_formats::atomic::write_bytes(&args.out_dir.join("ablation.md"), md.as_bytes())?;
+    proood_formats::atomic::write_bytes(&args.out_dir.join("ablation.json"), serde_json::to_string_pretty(&a)?.as_bytes())?;
+    println!("\nwrote {0}/ablation.md and {0}/ablation.json in {1:.0} s", args.out_dir.display(), started.elapsed().as_secs_f64());
+    Ok(())
+}
