@@ -6,7 +6,9 @@ mod demo;
 mod eval;
 mod infer;
 mod model;
+pub mod run;
 mod score;
+mod stage;
 mod synth;
 mod train;
 
@@ -41,6 +43,11 @@ enum Command {
     Datasets(datasets::DatasetsArgs),
     /// Run the demo: synthesise a small OOD sequence and evaluate it end to end.
     Demo(demo::DemoArgs),
+    /// The streaming pipeline: seven stage processes over shared memory (pipeline.toml).
+    Run(run::RunArgs),
+    /// One stage of a `proood run` as its own process (started by `proood run`).
+    #[command(hide = true)]
+    Stage(stage::StageArgs),
 }
 
 /// Runs the parsed command line.
@@ -55,6 +62,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Model(a) => model::run(a),
         Command::Datasets(a) => datasets::run(a),
         Command::Demo(a) => demo::run(a),
+        Command::Run(a) => run::run(a),
+        Command::Stage(a) => stage::run(a),
     }
 }
 

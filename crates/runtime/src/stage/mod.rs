@@ -82,4 +82,17 @@ pub trait Stage {
     fn finish(&mut self) -> Result<(), StageError> {
         Ok(())
     }
+
+    /// Called for every FRAME_FAILED message that arrives from upstream, before the runner
+    /// forwards it (a sink records skipped frames here; the runner never passes such
+    /// messages to [`Stage::plan`]). Default: nothing.
+    fn upstream_failed(&mut self, _sequence: u64, _frame: u64, _reason: &str) {}
+
+    /// The (sequence, frame) a failed [`Stage::plan`] call was for, when the stage knows it
+    /// better than the runner. The runner otherwise uses the input's frame; a source has no
+    /// input, so without this its failure would carry the previous frame's id. Default:
+    /// `None`.
+    fn failed_frame(&self) -> Option<(u64, u64)> {
+        None
+    }
 }

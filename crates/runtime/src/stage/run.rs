@@ -191,6 +191,7 @@ impl Runner {
                 self.last = Some((v.sequence(), v.frame()));
                 if v.is_failed() {
                     self.profile.frames_failed_upstream += 1;
+                    stage.upstream_failed(v.sequence(), v.frame(), v.failure_reason().unwrap_or(""));
                     let meta = FrameMeta::failed(v.sequence(), v.frame(), v.failure_reason().unwrap_or(""));
                     if let Some(out) = output.as_deref_mut() {
                         self.send_control(out, &meta)?;
@@ -225,7 +226,7 @@ impl Runner {
                     return self.end(stage, output, FrameMeta::end_of_stream(s, f));
                 }
                 Err(e) => {
-                    let frame = self.last;
+                    let frame = if input.is_none() { stage.failed_frame().or(self.last) } else { self.last };
                     self.frame_failed(output.as_deref_mut(), e, frame)?;
                     continue;
                 }

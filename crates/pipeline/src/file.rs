@@ -1,0 +1,181 @@
+//! `pipeline.toml` as written by a user: typed structs that reject unknown keys
+//! (`deny_unknown_fields`), every field optional with its default documented here. Nothing is
+//! checked against the disk here; [`crate::resolve`] does that and produces the
+//! [`ResolvedPipeline`](crate::ResolvedPipeline) the rest of the code receives.
+//!
+//! Relative paths in the file are relative to the directory holding the file; paths given on
+//! the command line are relative to the working directory.
+
+use std::path::PathBuf;
+
+use serde::{Deserialize, Serialize};
+
+/// The whole file.
+#[derive(Debug, Clone, Default, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct PipelineFile {
+    /// How the run is executed and where it writes.
+    #[serde(default)]
+    pub run: RunSection,
+    /// Which frames are streamed.
+    #[serde(default)]
+    pub dataset: DatasetSection,
+    /// The checkpoint.
+    #[serde(default)]
+    pub model: ModelSection,
+    /// The OOD score(s).
+    #[serde(default)]
+    pub score: ScoreSection,
+    /// The metrics of the run.
+    #[serde(default)]
+    pub metrics: MetricsSection,
+    /// Per-stage settings.
+    #[serde(default)]
+    pub stages: StagesSection,
+}
+
+/// `[run]`.
+#[derive(Debug, Clone, Default, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunSection {
+    /// Output root: `sequences/<seq>/{predictions,ood}/`, `report.json`, `report.md`,
+    /// `metrics.state`, `profile.json`. Default `out/run`. Example: `out = "out/kitti-07"`.
+    pub out: Option<PathBuf>,
+    /// `"shm"` (one OS process per stage over iceoryx2 shared memory, the default) or
+    /// `"inproc"` (threads of one process over channels; same bytes, for tests and
+    /// comparisons).
+    pub transport: Option<String>,
+    /// What a frame that fails in a stage (corrupt image, missing depth) does: `"fail"` stops
+    /// the run (default), `"skip"` records the frame in the report and goes on.
+    pub on_frame_error: Option<String>,
+    /// Longest time in seconds a stage waits for its neighbour before calling it hung.
+    /// Default 600 (a paper-size model stage can take seconds per frame on a CPU).
+    pub watchdog_s: Option<u64>,
+    /// Also write `timeline.svg` and `trace.json` (Chrome trace) of the stages over time.
+    /// Default false.
+    pub profile: Option<bool>,
+}
+
+/// `[dataset]`.
+#[derive(Debug, Clone, Default, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct DatasetSection {
+    /// Dataset root in the KITTI layout (`sequences/<seq>/image_2/`, `depth/`, `labels/`).
+    /// Default `data/synthetic`.
+    pub path: Option<PathBuf>,
+    /// Dataset descriptor: a built-in name (`semantic-kitti`, `synthetic`, ...) or a `.toml`
+    /// file. Default: `<path>/dataset.toml` when present (written by `proood synth`), else
+    /// `semantic-kitti`.
+    pub descriptor: Option<String>,
+    /// Sequences, streamed in this order. Default `["07"]`.
+    pub sequences: Option<Vec<String>>,
+    /// Frame numbers to run in every sequence, `"START..END"` with END excluded and either
+    /// side optional (`"..100"`, `"50.."`). Default `".."` (all).
+    pub frames: Option<String>,
+}
+
+/// `[model]`.
+#[derive(Debug, Clone, Default, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelSection {
+    /// The safetensors checkpoint; each model stage loads only its own part of it.
+    /// Default `models/tiny.safetensors`.
+    pub checkpoint: Option<PathBuf>,
+}
+
+/// `[score]`.
+#[derive(Debug, Clone, Default, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct ScoreSection {
+    /// OOD scores: any of `echo`, `msp`, `maxlogit`, `entropy`, `energy`, `ass`. The first is
+    /// written to `ood/` and evaluated; further ones are written to `ood-<method>/`.
+    /// Default `["echo"]`.
+    pub methods: Option<Vec<String>>,
+    /// EchoOOD's local logit cue: `"voxel"` (as released, default) or `"class-mean"` (the
+    /// paper's equation).
+    pub logit_cue: Option<String>,
+}
+
+/// `[metrics]`.
+#[derive(Debug, Clone, Default, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct MetricsSection {
+    /// AuPRC_r tolerance radii in metres, scaled to voxels by the grid's voxel size.
+    /// Default `[0.8, 1.0, 1.2]` (as `proood infer`).
+    pub radii_m: Option<Vec<f64>>,
+}
+
+/// `[stages.*]`.
+#[derive(Debug, Clone, Default, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct StagesSection {
+    /// `[stages.decode]`.
+    #[serde(default)]
+    pub decode: DecodeSection,
+    /// `[stages.depth]`.
+    #[serde(default)]
+    pub depth: DepthSection,
+    /// `[stages.lift]`.
+    #[serde(default)]
+    pub lift: ModelStageSection,
+    /// `[stages.refine]`.
+    #[serde(default)]
+    pub refine: ModelStageSection,
+    /// `[stages.backbone]`.
+    #[serde(default)]
+    pub backbone: ModelStageSection,
+    /// `[stages.score]`.
+    #[serde(default)]
+    pub score: ModelStageSection,
+    /// `[stages.metrics]`.
+    #[serde(default)]
+    pub metrics: MetricsStageSection,
+}
+
+/// `[stages.decode]`: the source; it has no input queue.
+#[derive(Debug, Clone, Default, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct DecodeSection {
+    /// Threads decoding PNGs (and reading ground truth) in parallel. Default 2.
+    pub threads: Option<usize>,
+    /// Frames decoded ahead of the one being sent. Default 4.
+    pub prefetch: Option<usize>,
+}
+
+/// `[stages.depth]`.
+#[derive(Debug, Clone, Default, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct DepthSection {
+    /// Frames that may wait in this stage's input queue. Default 2.
+    pub queue_depth: Option<usize>,
+    /// A TorchScript depth model (`forward(image float [1, 3, H, W] in [0, 1]) -> depth
+    /// in metres with H x W elements`). Default: none, the precomputed maps
+    /// `depth/sequences/<seq>/<frame>.npy` are read.
+    pub model: Option<PathBuf>,
+    /// libtorch intra-op threads of the depth model. Default 1.
+    pub threads: Option<usize>,
+    /// `cpu`, `cuda` or `cuda:N` for the depth model. Default `cpu`.
+    pub device: Option<String>,
+}
+
+/// `[stages.lift]`, `[stages.refine]`, `[stages.backbone]`, `[stages.score]`.
+#[derive(Debug, Clone, Default, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelStageSection {
+    /// libtorch intra-op threads. Default 1 (outputs are byte-identical to
+    /// `proood infer --threads 1`).
+    pub threads: Option<usize>,
+    /// `cpu`, `cuda` or `cuda:N`. Default `cpu`.
+    pub device: Option<String>,
+    /// Frames that may wait in this stage's input queue (shared memory is preallocated for
+    /// them). Default 2.
+    pub queue_depth: Option<usize>,
+}
+
+/// `[stages.metrics]`.
+#[derive(Debug, Clone, Default, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct MetricsStageSection {
+    /// Frames that may wait in this stage's input queue. Default 2.
+    pub queue_depth: Option<usize>,
+}

@@ -1,0 +1,323 @@
+//! [`ResolvedPipeline`]: a pipeline with every default applied, every path made absolute and
+//! checked, the frames of the run listed and the size of every edge's messages computed. The
+//! orchestrator writes it as JSON and passes the file to each stage process
+//! (`proood stage <name> --config FILE`), so every process of a run sees the same plan.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::PipelineError;
+
+/// The seven stages, in stream order.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StageName {
+    /// Images, calibration and ground truth of each frame.
+    Decode,
+    /// Depth maps.
+    Depth,
+    /// 2D encoder, FLoSP, depth-guided proposal.
+    Lift,
+    /// Prototype refinement (PGSI, PGTM).
+    Refine,
+    /// 3D network, SSC head, tail head.
+    Backbone,
+    /// OOD score(s); writes the per-frame outputs.
+    Score,
+    /// Metrics and the report.
+    Metrics,
+}
+
+impl StageName {
+    /// Every stage in stream order.
+    pub const ALL: [StageName; 7] = [
+        StageName::Decode,
+        StageName::Depth,
+        StageName::Lift,
+        StageName::Refine,
+        StageName::Backbone,
+        StageName::Score,
+        StageName::Metrics,
+    ];
+
+    /// Lower-case name (`"decode"`, ...).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            StageName::Decode => "decode",
+            StageName::Depth => "depth",
+            StageName::Lift => "lift",
+            StageName::Refine => "refine",
+            StageName::Backbone => "backbone",
+            StageName::Score => "score",
+            StageName::Metrics => "metrics",
+        }
+    }
+
+    /// Position in the stream (0 = decode).
+    pub fn index(self) -> usize {
+        StageName::ALL.iter().position(|s| *s == self).unwrap_or(0)
+    }
+
+    /// The stage before this one.
+    pub fn upstream(self) -> Option<StageName> {
+        self.index().checked_sub(1).map(|i| StageName::ALL[i])
+    }
+
+    /// The stage after this one.
+    pub fn downstream(self) -> Option<StageName> {
+        StageName::ALL.get(self.index() + 1).copied()
+    }
+
+    /// Name of the edge into this stage (`"<upstream>-<this>"`).
+    pub fn input_edge(self) -> Option<String> {
+        self.upstream().map(|u| edge_name(u, self))
+    }
+
+    /// Name of the edge out of this stage.
+    pub fn output_edge(self) -> Option<String> {
+        self.downstream().map(|d| edge_name(self, d))
+    }
+}
+
+impl std::fmt::Display for StageName {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl std::str::FromStr for StageName {
+    type Err = PipelineError;
+    fn from_str(s: &str) -> Result<StageName, PipelineError> {
+        StageName::ALL.into_iter().find(|n| n.as_str() == s).ok_or_else(|| PipelineError::UnknownStage {
+            name: s.to_owned(),
+            valid: StageName::ALL.iter().map(|n| n.as_str()).collect::<Vec<_>>().join(", "),
+        })
+    }
+}
+
+/// The edge name between two stages.
+pub fn edge_name(from: StageName, to: StageName) -> String {
+    format!("{from}-{to}")
+}
+
+/// How stages talk.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Transport {
+    /// One OS process per stage, iceoryx2 shared memory.
+    Shm,
+    /// Threads of one process, crossbeam channels.
+    Inproc,
+}
+
+/// What a failing frame does.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum OnFrameError {
+    /// Stop the run.
+    Fail,
+    /// Record the frame as skipped and go on.
+    Skip,
+}
+
+/// One shard of a run: frames `[index * N / count, (index + 1) * N / count)` of the run's
+/// N frames in stream order.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Shard {
+    /// 0-based shard index.
+    pub index: u32,
+    /// Number of shards.
+    pub count: u32,
+}
+
+/// Settings of one stage.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StageSettings {
+    /// Which stage.
+    pub name: StageName,
+    /// Threads (libtorch intra-op threads; decode: PNG decoding threads).
+    pub threads: usize,
+    /// libtorch device name.
+    pub device: String,
+    /// Capacity of the input queue (0 for decode, which has none).
+    pub queue_depth: usize,
+    /// decode: frames decoded ahead.
+    pub prefetch: usize,
+    /// depth: a TorchScript depth model instead of the precomputed maps.
+    pub model: Option<PathBuf>,
+}
+
+/// One sequence of the run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SequencePlan {
+    /// Name (`"07"`).
+    pub name: String,
+    /// Camera image size (width, height) of its first frame; every frame must match.
+    pub image_size: (u32, u32),
+    /// Frames of this run (after the frame range and the shard), in order.
+    pub selected: Vec<u32>,
+    /// Frames to stream now: `selected` minus those complete from an earlier run (`--resume`).
+    pub todo: Vec<u32>,
+}
+
+/// One edge between two stages.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EdgePlan {
+    /// `"<from>-<to>"`.
+    pub name: String,
+    /// Producer.
+    pub from: StageName,
+    /// Consumer.
+    pub to: StageName,
+    /// Messages that may exist at once (the consumer's queue depth).
+    pub depth: usize,
+    /// Largest message on the edge, bytes (shared memory is preallocated for `depth` of them).
+    pub max_message_len: usize,
+}
+
+/// The model facts the stages and the edge sizes depend on (read from the checkpoint).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ModelFacts {
+    /// Preset name stored in the checkpoint.
+    pub name: String,
+    /// Label grid [X, Y, Z].
+    pub label_grid: [i64; 3],
+    /// Feature grid [x, y, z].
+    pub feature_grid: [i64; 3],
+    /// Feature channels C.
+    pub channels: i64,
+    /// Classes K.
+    pub classes: i64,
+}
+
+/// A fully resolved pipeline (see the module docs).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ResolvedPipeline {
+    /// The pipeline.toml it came from, if any.
+    pub source: Option<PathBuf>,
+    /// Output root of the per-frame files.
+    pub out: PathBuf,
+    /// Where the run's own files go (`report.*`, `metrics.state`, `profile.json`): `out`, or
+    /// `out/shard-<i>-of-<n>` for a shard.
+    pub run_dir: PathBuf,
+    /// Transport.
+    pub transport: Transport,
+    /// Failing frames.
+    pub on_frame_error: OnFrameError,
+    /// Watchdog of every blocking wait, seconds.
+    pub watchdog_s: u64,
+    /// Write timeline.svg and trace.json.
+    pub profile: bool,
+    /// Whether frames complete from an earlier run are kept (not recomputed).
+    pub resume: bool,
+    /// The shard, if any.
+    pub shard: Option<Shard>,
+    /// Dataset root.
+    pub dataset_root: PathBuf,
+    /// Descriptor: built-in name or absolute path of a `.toml`.
+    pub descriptor: String,
+    /// Descriptor name (for reports).
+    pub dataset_name: String,
+    /// Label grid of the dataset.
+    pub grid: [usize; 3],
+    /// Sequences.
+    pub sequences: Vec<SequencePlan>,
+    /// Checkpoint (absolute).
+    pub checkpoint: PathBuf,
+    /// The checkpoint as the user wrote it (for reports).
+    pub checkpoint_display: String,
+    /// Model facts.
+    pub model: ModelFacts,
+    /// Score methods; the first is written to `ood/` and evaluated.
+    pub methods: Vec<String>,
+    /// EchoOOD's local logit cue name.
+    pub logit_cue: String,
+    /// AuPRC_r radii in metres.
+    pub radii_m: Vec<f64>,
+    /// Stage settings in stream order.
+    pub stages: Vec<StageSettings>,
+    /// Edges in stream order.
+    pub edges: Vec<EdgePlan>,
+}
+
+impl ResolvedPipeline {
+    /// Reads a file written by [`ResolvedPipeline::save`].
+    pub fn load(path: &Path) -> Result<ResolvedPipeline, PipelineError> {
+        let text = std::fs::read_to_string(path).map_err(|e| PipelineError::Io { path: path.to_owned(), source: e })?;
+        serde_json::from_str(&text).map_err(|e| PipelineError::ResolvedFile { path: path.to_owned(), detail: e.to_string() })
+    }
+
+    /// Writes it as JSON, atomically.
+    pub fn save(&self, path: &Path) -> Result<(), PipelineError> {
+        let text = serde_json::to_string_pretty(self)
+            .map_err(|e| PipelineError::ResolvedFile { path: path.to_owned(), detail: e.to_string() })?;
+        proood_formats::atomic::write_bytes(path, text.as_bytes())?;
+        Ok(())
+    }
+
+    /// The dataset descriptor.
+    pub fn dataset(&self) -> Result<proood_formats::dataset::Dataset, PipelineError> {
+        Ok(proood_formats::dataset::Dataset::by_name_or_path(&self.descriptor)?)
+    }
+
+    /// Settings of one stage.
+    pub fn stage(&self, name: StageName) -> &StageSettings {
+        // `stages` holds all seven in order (built by resolve).
+        &self.stages[name.index()]
+    }
+
+    /// The edge into a stage.
+    pub fn input_edge(&self, name: StageName) -> Option<&EdgePlan> {
+        self.edges.iter().find(|e| e.to == name)
+    }
+
+    /// The edge out of a stage.
+    pub fn output_edge(&self, name: StageName) -> Option<&EdgePlan> {
+        self.edges.iter().find(|e| e.from == name)
+    }
+
+    /// The primary score method (written to `ood/`, evaluated).
+    pub fn primary_method(&self) -> &str {
+        self.methods.first().map(String::as_str).unwrap_or("echo")
+    }
+
+    /// Frames streamed now, over all sequences.
+    pub fn frames_todo(&self) -> usize {
+        self.sequences.iter().map(|s| s.todo.len()).sum()
+    }
+
+    /// Frames of the run, over all sequences.
+    pub fn frames_selected(&self) -> usize {
+        self.sequences.iter().map(|s| s.selected.len()).sum()
+    }
+
+    /// The per-frame output files.
+    pub fn output_layout(&self) -> proood_engine::outputs::OutputLayout {
+        proood_engine::outputs::OutputLayout::new(&self.out)
+    }
+
+    /// `out/sequences/<seq>/ood-<method>/<frame>.npy`: the map of an extra score method.
+    pub fn extra_ood_path(&self, seq: &str, frame: u32, method: &str) -> PathBuf {
+        self.out
+            .join("sequences")
+            .join(seq)
+            .join(format!("ood-{method}"))
+            .join(format!("{}.npy", proood_formats::layout::frame_name(frame)))
+    }
+
+    /// `out/metrics/frames/<seq>/<frame>.state`: one frame's metric contribution (kept so a
+    /// resumed run's metrics equal an uninterrupted run's).
+    pub fn frame_state_path(&self, seq: &str, frame: u32) -> PathBuf {
+        self.out
+            .join("metrics")
+            .join("frames")
+            .join(seq)
+            .join(format!("{}.state", proood_formats::layout::frame_name(frame)))
+    }
+
+    /// `run_dir/.proood/`: the resolved pipeline, the run record.
+    pub fn control_dir(&self) -> PathBuf {
+        self.run_dir.join(".proood")
+    }
+}

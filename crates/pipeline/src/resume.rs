@@ -1,0 +1,110 @@
+//! Resuming a stopped run: which frames are complete, and whether the output folder was
+//! written by the same configuration.
+//!
+//! A frame is complete when every file of it exists: the prediction, the primary OOD map, the
+//! map of every extra method and, for a frame with ground truth, its metric contribution
+//! (`metrics/frames/<seq>/<frame>.state`). All are renamed into place only when whole, and
+//! the contribution is written last (by the metrics stage, after the score stage wrote the
+//! maps), so a frame found complete needs no work; any other frame is recomputed. The
+//! metrics stage merges the saved contributions of the complete frames into the run's
+//! accumulator (exact: integer counts and fixed-point sums), so a resumed run's
+//! `report.json` and `metrics.state` equal an uninterrupted run's.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::PipelineError;
+use crate::resolved::ResolvedPipeline;
+
+/// Whether every file of a frame exists (see the module docs).
+pub fn frame_complete(cfg: &ResolvedPipeline, seq: &str, frame: u32, has_gt: bool) -> bool {
+    let out = cfg.output_layout();
+    out.is_complete(seq, frame)
+        && cfg.methods.iter().skip(1).all(|m| cfg.extra_ood_path(seq, frame, m).is_file())
+        && (!has_gt || cfg.frame_state_path(seq, frame).is_file())
+}
+
+/// What must be equal for outputs to be resumable.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Fingerprint {
+    /// Checkpoint path.
+    pub checkpoint: PathBuf,
+    /// Its size in bytes.
+    pub checkpoint_bytes: u64,
+    /// Its modification time, ns since the epoch (0 if unknown).
+    pub checkpoint_mtime_ns: u128,
+    /// Dataset root.
+    pub dataset_root: PathBuf,
+    /// Descriptor.
+    pub descriptor: String,
+    /// Score methods.
+    pub methods: Vec<String>,
+    /// Logit cue.
+    pub logit_cue: String,
+    /// AuPRC_r radii.
+    pub radii_m: Vec<f64>,
+}
+
+impl Fingerprint {
+    /// The fingerprint of a resolved pipeline.
+    pub fn of(cfg: &ResolvedPipeline) -> Fingerprint {
+        let meta = std::fs::metadata(&cfg.checkpoint).ok();
+        let mtime = meta
+            .as_ref()
+            .and_then(|m| m.modified().ok())
+            .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
+            .map_or(0, |d| d.as_nanos());
+        Fingerprint {
+            checkpoint: cfg.checkpoint.clone(),
+            checkpoint_bytes: meta.map_or(0, |m| m.len()),
+            checkpoint_mtime_ns: mtime,
+            dataset_root: cfg.dataset_root.clone(),
+            descriptor: cfg.descriptor.clone(),
+            methods: cfg.methods.clone(),
+            logit_cue: cfg.logit_cue.clone(),
+            radii_m: cfg.radii_m.clone(),
+        }
+    }
+
+    /// `run_dir/.proood/fingerprint.json`.
+    pub fn path(cfg: &ResolvedPipeline) -> PathBuf {
+        cfg.control_dir().join("fingerprint.json")
+    }
+
+    /// Writes it.
+    pub fn save(&self, path: &Path) -> Result<(), PipelineError> {
+        let text = serde_json::to_string_pretty(self).map_err(|e| PipelineError::Run(format!("fingerprint: {e}")))?;
+        proood_formats::atomic::write_bytes(path, text.as_bytes())?;
+        Ok(())
+    }
+
+    /// Errors naming the first difference to the fingerprint saved at `path` (none saved:
+    /// nothing to compare, Ok).
+    pub fn check_against(&self, path: &Path) -> Result<(), PipelineError> {
+        let Ok(text) = std::fs::read_to_string(path) else { return Ok(()) };
+        let Ok(old) = serde_json::from_str::<Fingerprint>(&text) else { return Ok(()) };
+        let diff = |what: &str, was: String, now: String| {
+            PipelineError::key(
+                "command line: ",
+                "--resume",
+                path.display(),
+                format!("the outputs were written with {what} {was}, this run uses {now}"),
+                "resume with the same settings, or write to a new --out (or drop --resume to recompute every frame)",
+            )
+        };
+        if old.checkpoint != self.checkpoint || old.checkpoint_bytes != self.checkpoint_bytes || old.checkpoint_mtime_ns != self.checkpoint_mtime_ns {
+            return Err(diff("checkpoint", old.checkpoint.display().to_string(), format!("{} (or it changed since)", self.checkpoint.display())));
+        }
+        if old.dataset_root != self.dataset_root || old.descriptor != self.descriptor {
+            return Err(diff("dataset", format!("{} ({})", old.dataset_root.display(), old.descriptor), format!("{} ({})", self.dataset_root.display(), self.descriptor)));
+        }
+        if old.methods != self.methods || old.logit_cue != self.logit_cue {
+            return Err(diff("score methods", format!("{:?} / {}", old.methods, old.logit_cue), format!("{:?} / {}", self.methods, self.logit_cue)));
+        }
+        if old.radii_m != self.radii_m {
+            return Err(diff("metrics.radii_m", format!("{:?}", old.radii_m), format!("{:?}", self.radii_m)));
+        }
+        Ok(())
+    }
+}

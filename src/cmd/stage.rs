@@ -1,0 +1,54 @@
+//! `proood stage <name> --run-id ID --config FILE` (hidden): one stage of a `proood run` as
+//! its own process. `proood run` spawns seven of these; the stage's code lives in
+//! `stages/<name>`, the process protocol (ready, start signal, events, exit codes) in
+//! `proood_pipeline::child`.
+
+use anyhow::{Context, Result};
+use proood_pipeline::observe::Event;
+use proood_pipeline::{ResolvedPipeline, StageName, child};
+use proood_runtime::{Stage, StageError};
+use std::path::PathBuf;
+
+/// Arguments of `proood stage`.
+#[derive(Debug, clap::Args)]
+pub struct StageArgs {
+    /// decode, depth, lift, refine, backbone, score or metrics.
+    pub name: String,
+    /// The run id (names the run's shared memory).
+    #[arg(long)]
+    pub run_id: String,
+    /// The resolved pipeline written by `proood run`.
+    #[arg(long)]
+    pub config: PathBuf,
+}
+
+/// The stage value of `name` for the run `cfg` (also used by the in-process transport).
+pub fn build(cfg: &ResolvedPipeline, name: StageName) -> Result<Box<dyn Stage>, StageError> {
+    Ok(match name {
+        StageName::Decode => Box::new(proood_stage_decode::Decode::new(cfg)?),
+        StageName::Depth => Box::new(proood_stage_depth::Depth::new(cfg)?),
+        StageName::Lift => Box::new(proood_stage_lift::LiftStage::new(cfg)?),
+        StageName::Refine => Box::new(proood_stage_refine::RefineStage::new(cfg)?),
+        StageName::Backbone => Box::new(proood_stage_backbone::BackboneStage::new(cfg)?),
+        StageName::Score => Box::new(proood_stage_score::ScoreStage::new(cfg)?),
+        StageName::Metrics => Box::new(proood_stage_metrics::MetricsStage::new(cfg)?),
+    })
+}
+
+/// Runs one stage process; exits with the stage's exit code.
+pub fn run(args: StageArgs) -> Result<()> {
+    let name: StageName = args.name.parse()?;
+    let cfg = ResolvedPipeline::load(&args.config).with_context(|| format!("stage {name}"))?;
+    tch::set_num_threads(cfg.stage(name).threads.max(1) as i32);
+    let stage = match build(&cfg, name) {
+        Ok(s) => s,
+        Err(e) => {
+            let message = format!("set-up failed: {e}");
+            eprintln!("proood stage {name}: {message}");
+            child::emit(&Event::Error { message });
+            child::exit_now(child::EXIT_STAGE_FAILED)
+        }
+    };
+    let code = child::run(&cfg, name, &args.run_id, stage);
+    child::exit_now(code)
+}

@@ -1,0 +1,157 @@
+//! Stage `decode`, the source of the pipeline: every frame of the run in order, with its
+//! camera image, the projection P2 @ [Tr; 0 0 0 1] from the sequence's calibration, and its
+//! ground truth when the dataset has it.
+//!
+//! PNG decoding (and ground-truth reading) runs on a pool of `stages.decode.threads` rayon
+//! threads, `stages.decode.prefetch` frames ahead of the frame being sent; frames still leave
+//! in order. The image is written once, straight into the loaned message, as C x H x W bytes
+//! (the layout the model takes); the ground truth is copied once from the file's buffer.
+//!
+//! Out: `image` u8 [3, H, W], `image_from_velo` f64 [3, 4], `gt` u8 [X, Y, Z] (if present).
+
+use std::collections::VecDeque;
+use std::sync::Arc;
+
+use crossbeam::channel::{Receiver, bounded};
+use proood_formats::image::RgbImage;
+use proood_formats::sequence::SequenceReader;
+use proood_pipeline::schema::{GT, IMAGE, IMAGE_FROM_VELO};
+use proood_pipeline::support::{fatal, frame};
+use proood_pipeline::{ResolvedPipeline, StageName};
+use proood_runtime::message::{DType, FrameMeta, MessageLayout, MessageView, MessageWriter, TensorSpec};
+use proood_runtime::{OutputPlan, Plan, Stage, StageError};
+
+/// The decode stage.
+pub struct Decode {
+    readers: Vec<Arc<SequenceReader>>,
+    image_sizes: Vec<(u32, u32)>,
+    grid: [usize; 3],
+    todo: VecDeque<(usize, u32)>,
+    prefetched: VecDeque<Prefetch>,
+    prefetch: usize,
+    pool: rayon::ThreadPool,
+    current: Option<Decoded>,
+    position: Option<(u64, u64)>,
+}
+
+/// A frame being decoded on the pool.
+struct Prefetch {
+    sequence: usize,
+    frame: u32,
+    result: Receiver<Result<Decoded, String>>,
+}
+
+/// A decoded frame.
+struct Decoded {
+    image: RgbImage,
+    gt: Option<Vec<u8>>,
+    image_from_velo: [f64; 12],
+}
+
+impl Decode {
+    /// Opens every sequence of the run and starts the decoding pool.
+    pub fn new(cfg: &ResolvedPipeline) -> Result<Decode, StageError> {
+        let dataset = cfg.dataset().map_err(fatal)?;
+        let mut readers = Vec::new();
+        for s in &cfg.sequences {
+            readers.push(Arc::new(SequenceReader::open(&cfg.dataset_root, &dataset, &s.name).map_err(fatal)?));
+        }
+        let settings = cfg.stage(StageName::Decode);
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(settings.threads)
+            .thread_name(|i| format!("decode-{i}"))
+            .build()
+            .map_err(fatal)?;
+        let todo = cfg.sequences.iter().enumerate().flat_map(|(i, s)| s.todo.iter().map(move |&f| (i, f))).collect();
+        Ok(Decode {
+            readers,
+            image_sizes: cfg.sequences.iter().map(|s| s.image_size).collect(),
+            grid: cfg.grid,
+            todo,
+            prefetched: VecDeque::new(),
+            prefetch: settings.prefetch,
+            pool,
+            current: None,
+            position: None,
+        })
+    }
+
+    /// Keeps `prefetch` frames decoding ahead.
+    fn refill(&mut self) {
+        while self.prefetched.len() < self.prefetch.max(1) {
+            let Some((sequence, frame)) = self.todo.pop_front() else { return };
+            let (tx, rx) = bounded(1);
+            let reader = Arc::clone(&self.readers[sequence]);
+            self.pool.spawn(move || {
+                let _ = tx.send(read_frame(&reader, frame));
+            });
+            self.prefetched.push_back(Prefetch { sequence, frame, result: rx });
+        }
+    }
+}
+
+/// Reads one frame's files (on a pool thread).
+fn read_frame(reader: &SequenceReader, frame: u32) -> Result<Decoded, String> {
+    let image = reader.image(frame).map_err(|e| e.to_string())?;
+    let gt = reader.gt(frame).map_err(|e| e.to_string())?;
+    let m = proood_engine::frames::image_from_velo(reader.calib()).0;
+    let mut image_from_velo = [0.0; 12];
+    for (i, v) in m.iter().flatten().enumerate() {
+        image_from_velo[i] = *v;
+    }
+    Ok(Decoded { image, gt, image_from_velo })
+}
+
+impl Stage for Decode {
+    fn name(&self) -> &str {
+        "decode"
+    }
+
+    fn plan(&mut self, _input: Option<&MessageView<'_>>) -> Result<Plan, StageError> {
+        self.refill();
+        let Some(next) = self.prefetched.pop_front() else { return Ok(Plan::EndOfStream) };
+        let (sequence, frame_no) = (next.sequence as u64, u64::from(next.frame));
+        self.position = Some((sequence, frame_no));
+        let decoded = next.result.recv().map_err(|_| fatal("a decoding thread died"))?.map_err(frame)?;
+        let (w, h) = (decoded.image.width, decoded.image.height);
+        if (w, h) != self.image_sizes[next.sequence] {
+            let (ew, eh) = self.image_sizes[next.sequence];
+            return Err(frame(format!("image is {w}x{h}, but this sequence's images are {ew}x{eh} (its first frame)")));
+        }
+        let mut specs = vec![
+            TensorSpec::new(IMAGE, DType::U8, &[3, u64::from(h), u64::from(w)]),
+            TensorSpec::new(IMAGE_FROM_VELO, DType::F64, &[3, 4]),
+        ];
+        if let Some(gt) = &decoded.gt {
+            let [x, y, z] = self.grid;
+            if gt.len() != x * y * z {
+                return Err(frame(format!("ground truth has {} voxels, the grid {x}x{y}x{z} has {}", gt.len(), x * y * z)));
+            }
+            specs.push(TensorSpec::new(GT, DType::U8, &[x as u64, y as u64, z as u64]));
+        }
+        self.current = Some(decoded);
+        Ok(Plan::Send(OutputPlan { meta: FrameMeta::frame(sequence, frame_no), layout: MessageLayout::new(&specs)? }))
+    }
+
+    fn write(&mut self, _input: Option<&MessageView<'_>>, out: &mut MessageWriter<'_>) -> Result<(), StageError> {
+        let d = self.current.take().ok_or_else(|| fatal("write without a planned frame"))?;
+        // H x W x 3 (PNG order) -> 3 x H x W, written in place.
+        let plane = d.image.width as usize * d.image.height as usize;
+        let chw = out.tensor_by_name_mut(IMAGE)?;
+        for (p, rgb) in d.image.data.chunks_exact(3).enumerate() {
+            chw[p] = rgb[0];
+            chw[plane + p] = rgb[1];
+            chw[2 * plane + p] = rgb[2];
+        }
+        let index = out.layout().index_of(IMAGE_FROM_VELO).unwrap_or(1);
+        out.tensor_as_mut::<f64>(index)?.copy_from_slice(&d.image_from_velo);
+        if let Some(gt) = &d.gt {
+            out.tensor_by_name_mut(GT)?.copy_from_slice(gt);
+        }
+        Ok(())
+    }
+
+    fn failed_frame(&self) -> Option<(u64, u64)> {
+        self.position
+    }
+}

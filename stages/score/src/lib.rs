@@ -1,0 +1,148 @@
+//! Stage `score`: the frame's OOD score(s) (paper Sec. 3.5: EchoOOD, Eqs. 15-19, or a
+//! baseline), its predicted classes, and its softmax probabilities (for ECE), exactly as
+//! `proood infer` computes them; writes the frame's prediction (`.label`, raw ids) and OOD
+//! map (`.npy`) under the output root, atomically. Loads only the checkpoint's prototypes.
+//!
+//! The logits and features are read in place. The probabilities are computed by libtorch
+//! straight into the loaned message (`softmax(out=...)`, no copy; on a GPU computed there and
+//! copied once); the prediction and the
+//! score are copied once into the loan and the output files are written from the loan.
+//! `gt` is passed through.
+//!
+//! In: `logits` f32 [K, X, Y, Z], `features` f32 [C, X, Y, Z] (EchoOOD), `gt`?
+//! Out: `pred` u8 [X*Y*Z], `scores` f32 [X*Y*Z], `probs` f32 [K, X, Y, Z] (frames with
+//! `gt`), `gt`?
+
+use proood_formats::dataset::Dataset;
+use proood_model::score::score;
+use proood_model::{LogitCue, ScoreMethod, ScoreOptions};
+use proood_pipeline::schema::{FEATURES, GT, LOGITS, PRED, PROBS, SCORES};
+use proood_pipeline::support::{checkpoint, device, fatal, frame, sequence_name};
+use proood_pipeline::tensors::{Outgoing, wrap};
+use proood_pipeline::{ResolvedPipeline, StageName};
+use proood_runtime::message::{DType, FrameMeta, MessageView, MessageWriter};
+use proood_runtime::{OutputPlan, Plan, Stage, StageError};
+use tch::{Device, Kind, Tensor};
+
+/// The score stage.
+pub struct ScoreStage {
+    cfg: ResolvedPipeline,
+    dataset: Dataset,
+    methods: Vec<ScoreMethod>,
+    options: ScoreOptions,
+    prototypes: Tensor,
+    device: Device,
+    pending: Option<Pending>,
+}
+
+/// One planned frame.
+struct Pending {
+    out: Outgoing,
+    logits: Tensor,
+    probs: bool,
+}
+
+impl ScoreStage {
+    /// Loads the prototypes (for EchoOOD's global score) and the score settings.
+    pub fn new(cfg: &ResolvedPipeline) -> Result<ScoreStage, StageError> {
+        let device = device(cfg, StageName::Score)?;
+        let prototypes = checkpoint(cfg)?.load_prototypes(device).map_err(fatal)?.for_scoring();
+        let methods = cfg.methods.iter().map(|m| m.parse::<ScoreMethod>().map_err(fatal)).collect::<Result<_, _>>()?;
+        let logit_cue = if cfg.logit_cue == "class-mean" { LogitCue::ClassMean } else { LogitCue::Voxel };
+        Ok(ScoreStage {
+            cfg: cfg.clone(),
+            dataset: cfg.dataset().map_err(fatal)?,
+            methods,
+            options: ScoreOptions { logit_cue, ..ScoreOptions::default() },
+            prototypes,
+            device,
+            pending: None,
+        })
+    }
+
+    /// One score as float32 [X*Y*Z] on the CPU.
+    fn score(&self, method: ScoreMethod, logits: &Tensor, features: Option<&Tensor>) -> Result<Tensor, StageError> {
+        let s = score(method, logits, features, Some(&self.prototypes), &self.options).map_err(frame)?;
+        Ok(s.to_device(Device::Cpu).to_kind(Kind::Float).contiguous().view([-1]))
+    }
+}
+
+impl Stage for ScoreStage {
+    fn name(&self) -> &str {
+        "score"
+    }
+
+    fn plan(&mut self, input: Option<&MessageView<'_>>) -> Result<Plan, StageError> {
+        let input = input.ok_or_else(|| fatal("score needs an input edge"))?;
+        let seq = sequence_name(&self.cfg, input.sequence())?.to_owned();
+        let frame_no = u32::try_from(input.frame()).map_err(frame)?;
+        let logits = wrap(input, LOGITS)?.to_device(self.device);
+        let features = match input.tensor(FEATURES) {
+            Some(_) => Some(wrap(input, FEATURES)?.to_device(self.device)),
+            None => None,
+        };
+        let (scores, extra) = tch::no_grad(|| -> Result<_, StageError> {
+            let primary = self.methods.first().copied().unwrap_or(ScoreMethod::Echo);
+            let scores = self.score(primary, &logits, features.as_ref())?;
+            let mut extra = Vec::new();
+            for &m in self.methods.iter().skip(1) {
+                extra.push((m, self.score(m, &logits, features.as_ref())?));
+            }
+            Ok((scores, extra))
+        })?;
+        // Extra methods' maps: written now, from libtorch's memory.
+        for (m, s) in &extra {
+            let data = Vec::<f32>::try_from(s).map_err(frame)?;
+            let path = self.cfg.extra_ood_path(&seq, frame_no, m.name());
+            proood_formats::npy::write_npy(&path, &self.cfg.grid, &data).map_err(frame)?;
+        }
+        let pred = tch::no_grad(|| logits.argmax(0, false).to_kind(Kind::Uint8).to_device(Device::Cpu).contiguous().view([-1]));
+        let probs = input.tensor(GT).is_some();
+        let mut out = Outgoing::new().tensor(PRED, pred)?.tensor(SCORES, scores)?;
+        if probs {
+            let shape: Vec<u64> = logits.size().iter().map(|&d| d as u64).collect();
+            out = out.own(PROBS, DType::F32, &shape);
+        }
+        let out = out.pass(input, GT);
+        let layout = out.layout()?;
+        self.pending = Some(Pending { out, logits, probs });
+        Ok(Plan::Send(OutputPlan { meta: FrameMeta::frame(input.sequence(), input.frame()), layout }))
+    }
+
+    fn write(&mut self, input: Option<&MessageView<'_>>, out: &mut MessageWriter<'_>) -> Result<(), StageError> {
+        let p = self.pending.take().ok_or_else(|| fatal("write without a planned frame"))?;
+        p.out.write(input, out)?;
+        if p.probs {
+            // softmax over the classes, computed by libtorch directly into the loan.
+            let size = p.logits.size();
+            let dst = out.tensor_by_name_mut(PROBS)?;
+            // SAFETY: `dst` is the probs slot: numel(logits) f32 values, 64-byte aligned,
+            // exclusively borrowed here; the wrapper is C-contiguous over exactly that slot
+            // and is dropped before the borrow ends.
+            let mut target = unsafe { Tensor::f_from_blob(dst.as_mut_ptr(), &size, &[], Kind::Float, Device::Cpu) }.map_err(frame)?;
+            tch::no_grad(|| -> Result<(), StageError> {
+                if p.logits.device() == Device::Cpu {
+                    let _in_place = p.logits.f_softmax_int_out(&target, 0, Kind::Float).map_err(frame)?;
+                } else {
+                    // On a GPU: the softmax where `proood infer` computes it, then one copy.
+                    target.f_copy_(&p.logits.f_softmax(0, Kind::Float).map_err(frame)?).map_err(frame)?;
+                }
+                Ok(())
+            })?;
+        }
+        let input = input.ok_or_else(|| fatal("score needs an input edge"))?;
+        let seq = sequence_name(&self.cfg, input.sequence())?.to_owned();
+        let frame_no = u32::try_from(input.frame()).map_err(frame)?;
+        let (ip, is) = (out.layout().index_of(PRED), out.layout().index_of(SCORES));
+        let (Some(ip), Some(is)) = (ip, is) else { return Err(fatal("no pred/scores slot")) };
+        let slots = out.tensors_mut();
+        // SAFETY: the scores slot is 64-byte aligned and a whole number of f32 (checked by
+        // align_to's empty prefix and suffix below); every bit pattern is a valid f32.
+        let (head, scores, tail) = unsafe { slots[is].align_to::<f32>() };
+        if !head.is_empty() || !tail.is_empty() {
+            return Err(fatal("scores slot is not f32-aligned"));
+        }
+        self.cfg.output_layout().write_frame(&self.dataset, &seq, frame_no, &*slots[ip], scores).map_err(frame)?;
+        Ok(())
+    }
+}

@@ -1,0 +1,386 @@
+//! End-to-end tests of `proood run` (issue 4), running the real binary as a user would:
+//! seven stage processes over shared memory, or threads; compared byte for byte with the
+//! sequential reference `proood infer --threads 1`; a stage killed with SIGKILL; resume after
+//! the kill; a bad pipeline.toml; frames never lost over a long sequence of small frames;
+//! corrupt frames skipped or fatal as configured.
+
+mod pipeline_support;
+
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use pipeline_support::*;
+
+/// `proood run` arguments for the fixture, 1 libtorch thread per stage.
+fn run_args<'a>(f: &'a Fixture, out: &'a str, seq: &'a str, transport: &'a str) -> Vec<&'a str> {
+    vec![
+        "run", "--data", f.data.to_str().unwrap(), "--model", f.model.to_str().unwrap(), "--sequences", seq, "--out", out,
+        "--transport", transport, "--threads", "1",
+    ]
+}
+
+/// `proood infer --threads 1` of a sequence into `out`.
+fn infer(f: &Fixture, seq: &str, out: &Path) {
+    proood_ok(&[
+        "infer", "--data", f.data.to_str().unwrap(), "--model", f.model.to_str().unwrap(), "--sequences", seq, "--out",
+        out.to_str().unwrap(), "--threads", "1",
+    ]);
+}
+
+fn profile(dir: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(dir.join("profile.json")).unwrap()).unwrap()
+}
+
+#[test]
+fn shm_inproc_and_infer_outputs_are_byte_identical() {
+    let _turn = serial();
+    let f = fixture();
+    let dir = scratch("identical");
+    let (reference, shm, inproc) = (dir.join("infer"), dir.join("shm"), dir.join("inproc"));
+    infer(f, "00,07", &reference);
+    let out = proood_ok(&[run_args(f, shm.to_str().unwrap(), "00,07", "shm"), vec!["--profile"]].concat());
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("6 frames") && stdout.contains("7 stage processes"), "{stdout}");
+    proood_ok(&run_args(f, inproc.to_str().unwrap(), "00,07", "inproc"));
+
+    let expected = frame_outputs(&reference);
+    assert_eq!(expected.len(), 12, "6 frames x (prediction + OOD map)");
+    assert_same_files(&expected, &frame_outputs(&shm), "shm vs infer");
+    assert_same_files(&expected, &frame_outputs(&inproc), "inproc vs infer");
+    let metrics = report_metrics(&reference);
+    assert!(metrics["ssc"]["miou"].is_number() && metrics["ece"].is_object(), "{metrics}");
+    assert_eq!(report_metrics(&shm), metrics, "shm report metrics");
+    assert_eq!(report_metrics(&inproc), metrics, "inproc report metrics");
+    let run = report_run(&shm);
+    assert_eq!(run["mode"], "pipeline");
+    assert_eq!(run["frames_written"], 6);
+    assert_eq!(run["frames_without_gt"], report_run(&reference)["frames_without_gt"]);
+
+    // The profile: seven distinct stage processes, each with its frames and timings.
+    let p = profile(&shm);
+    assert_eq!(p["run"]["distinct_stage_processes"], 7, "{p}");
+    assert_eq!(p["run"]["frames"], 6);
+    let stages = p["stages"].as_array().unwrap();
+    assert_eq!(stages.len(), 7);
+    for s in stages {
+        assert_eq!(s["frames"], 6, "{s}");
+        assert!(s["peak_rss_bytes"].as_u64().unwrap() > 1 << 20, "{s}");
+        assert!(s["latency_ms"]["p99"].as_f64().unwrap() >= s["latency_ms"]["p50"].as_f64().unwrap(), "{s}");
+    }
+    assert!(stages[4]["bytes_out"].as_u64().unwrap() > stages[0]["bytes_out"].as_u64().unwrap(), "backbone sends the most");
+    let trace: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(shm.join("trace.json")).unwrap()).unwrap();
+    let spans = trace["traceEvents"].as_array().unwrap().iter().filter(|e| e["ph"] == "X").count();
+    assert_eq!(spans, 7 * 6, "one span per stage and frame");
+    assert!(std::fs::read_to_string(shm.join("timeline.svg")).unwrap().starts_with("<svg"));
+
+    // The run's accumulator state merges like any shard's.
+    let merged = proood_ok(&["eval", "--merge", shm.join("metrics.state").to_str().unwrap(), "--json", dir.join("merged.json").to_str().unwrap()]);
+    assert!(merged.status.success());
+    let merged: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("merged.json")).unwrap()).unwrap();
+    assert_eq!(merged, metrics, "metrics.state gives the report's metrics");
+}
+
+#[test]
+fn frames_are_never_lost_over_a_long_sequence() {
+    let _turn = serial();
+    let f = fixture();
+    let dir = scratch("long");
+    let reference = dir.join("infer");
+    infer(f, "10", &reference);
+    let out = dir.join("shm");
+    // Queues of one frame: maximal backpressure at every edge.
+    let toml = dir.join("p.toml");
+    std::fs::write(
+        &toml,
+        "[stages.depth]\nqueue_depth = 1\n[stages.lift]\nqueue_depth = 1\n[stages.refine]\nqueue_depth = 1\n\
+         [stages.backbone]\nqueue_depth = 1\n[stages.score]\nqueue_depth = 1\n[stages.metrics]\nqueue_depth = 1\n\
+         [stages.decode]\nprefetch = 8\nthreads = 2\n",
+    )
+    .unwrap();
+    let mut args = run_args(f, out.to_str().unwrap(), "10", "shm");
+    args.insert(1, toml.to_str().unwrap());
+    proood_ok(&args);
+    let expected = frame_outputs(&reference);
+    assert_eq!(expected.len(), 80, "40 frames x 2 files");
+    // Every frame once, every byte as the reference computed it.
+    assert_same_files(&expected, &frame_outputs(&out), "40-frame shm run vs infer");
+    assert_eq!(report_metrics(&out), report_metrics(&reference));
+    let p = profile(&out);
+    for s in p["stages"].as_array().unwrap() {
+        assert_eq!(s["frames"], 40, "{s}");
+        assert_eq!(s["frames_failed"], 0, "{s}");
+    }
+}
+
+#[test]
+fn killed_stage_stops_the_run_cleanly_and_resume_completes_it() {
+    let _turn = serial();
+    let f = fixture();
+    let dir = scratch("kill");
+    let reference = dir.join("infer");
+    infer(f, "09", &reference);
+    let out = dir.join("shm");
+    let args = run_args(f, out.to_str().unwrap(), "09", "shm");
+    // Slow the backbone down so the run is surely in the middle when it is killed.
+    let mut child = Command::new(PROOOD)
+        .args(&args)
+        .env("PROOOD_DEBUG_STAGE_DELAY_MS", "backbone=150")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let record = out.join(".proood/run.json");
+    let predictions = out.join("sequences/09/predictions");
+    let deadline = Instant::now() + Duration::from_secs(120);
+    let count = || std::fs::read_dir(&predictions).map(|d| d.count()).unwrap_or(0);
+    while !(record.is_file() && count() >= 2) {
+        assert!(Instant::now() < deadline, "the run did not get going");
+        assert!(child.try_wait().unwrap().is_none(), "the run ended before the kill");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let run: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&record).unwrap()).unwrap();
+    let pids: Vec<u32> = run["stages"].as_object().unwrap().values().map(|v| v.as_u64().unwrap() as u32).collect();
+    let backbone = run["stages"]["backbone"].as_u64().unwrap().to_string();
+    // The run's shared memory is private to this user.
+    let files = shm_files_of(run["run_id"].as_str().unwrap());
+    assert!(files.len() > 7, "{files:?}");
+    for file in &files {
+        use std::os::unix::fs::PermissionsExt;
+        let mode = std::fs::metadata(file).unwrap().permissions().mode();
+        assert_eq!(mode & 0o077, 0, "{} has mode {mode:o}", file.display());
+    }
+    assert!(Command::new("kill").args(["-9", &backbone]).status().unwrap().success());
+    let started = Instant::now();
+    let output = child.wait_with_output().unwrap();
+    let stopped_in = started.elapsed();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(!output.status.success(), "a killed stage must fail the run:\n{stderr}");
+    assert!(stopped_in < Duration::from_secs(20), "stopping took {stopped_in:?}");
+    assert!(stderr.contains("stage `backbone`") && stderr.contains("signal 9 (SIGKILL)"), "{stderr}");
+    assert!(stderr.contains("last finished frame was 09/0000"), "{stderr}");
+    assert!(stderr.contains("--resume"), "says how to resume:\n{stderr}");
+    for pid in &pids {
+        assert!(!alive(*pid), "stage process {pid} survived the run");
+    }
+    let left = shm_files_of(run["run_id"].as_str().unwrap());
+    assert!(left.is_empty(), "shared memory left behind: {left:?}");
+    let written = count();
+    assert!((2..12).contains(&written), "{written} frames before the kill");
+
+    // Resume: the remaining frames, and the same files as an uninterrupted run.
+    let resumed = proood_ok(&[args.clone(), vec!["--resume"]].concat());
+    let stdout = String::from_utf8_lossy(&resumed.stdout);
+    assert!(stdout.contains("were complete from an earlier run and kept"), "{stdout}");
+    assert_same_files(&frame_outputs(&reference), &frame_outputs(&out), "resumed run vs infer");
+    assert_eq!(report_metrics(&out), report_metrics(&reference), "resumed report metrics");
+    assert_eq!(report_run(&out)["frames_written"], 12);
+}
+
+#[test]
+fn sigterm_to_the_orchestrator_stops_every_stage_and_says_how_to_resume() {
+    let _turn = serial();
+    let f = fixture();
+    let dir = scratch("sigterm");
+    let out = dir.join("shm");
+    let mut child = Command::new(PROOOD)
+        .args(run_args(f, out.to_str().unwrap(), "09", "shm"))
+        .env("PROOOD_DEBUG_STAGE_DELAY_MS", "score=200")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let record = out.join(".proood/run.json");
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while !(record.is_file() && out.join("sequences/09/ood/000000.npy").is_file()) {
+        assert!(Instant::now() < deadline && child.try_wait().unwrap().is_none(), "the run did not get going");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let run: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&record).unwrap()).unwrap();
+    assert!(Command::new("kill").args(["-TERM", &child.id().to_string()]).status().unwrap().success());
+    let output = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(!output.status.success());
+    assert!(stderr.contains("interrupted by signal 15 (SIGTERM)") && stderr.contains("--resume"), "{stderr}");
+    for pid in run["stages"].as_object().unwrap().values() {
+        assert!(!alive(pid.as_u64().unwrap() as u32), "stage {pid} survived");
+    }
+    assert!(shm_files_of(run["run_id"].as_str().unwrap()).is_empty());
+}
+
+#[test]
+fn a_typo_in_pipeline_toml_fails_before_any_process_starts() {
+    let f = fixture();
+    let dir = scratch("typo");
+    let out = dir.join("out");
+    let toml = dir.join("pipeline.toml");
+    std::fs::write(&toml, format!("[run]\nout = \"{}\"\n\n[stages.lift]\nthreads = 1\nqueue_dept = 2\n", out.display())).unwrap();
+    let o = proood(&["run", toml.to_str().unwrap(), "--data", f.data.to_str().unwrap(), "--model", f.model.to_str().unwrap()]);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success());
+    assert!(stderr.contains("unknown field `queue_dept`") && stderr.contains("line 6") && stderr.contains("queue_depth"), "{stderr}");
+    assert!(!out.exists(), "nothing may be written before the configuration is valid");
+
+    // A value error names the key and the fix; so does a checkpoint of another grid.
+    std::fs::write(&toml, "[run]\non_frame_error = \"ignore\"\n").unwrap();
+    let o = proood(&["run", toml.to_str().unwrap(), "--data", f.data.to_str().unwrap(), "--model", f.model.to_str().unwrap()]);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(stderr.contains("`run.on_frame_error`") && stderr.contains("Fix:"), "{stderr}");
+    let other = dir.join("other-grid");
+    proood_ok(&["synth", "--out", other.to_str().unwrap(), "--sequences", "07", "--frames", "1", "--grid", "16,16,4", "--image", "64x32"]);
+    let o = proood(&["run", "--data", other.to_str().unwrap(), "--model", f.model.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(stderr.contains("`--model`") && stderr.contains("[64, 64, 8] grid") && stderr.contains("16x16x4"), "{stderr}");
+    assert!(!out.exists());
+}
+
+#[test]
+fn a_corrupt_frame_is_skipped_or_fatal_as_configured() {
+    let _turn = serial();
+    let f = fixture();
+    let dir = scratch("corrupt");
+    // A copy of sequence 07 whose frame 1 is not a PNG.
+    let data = dir.join("data");
+    for sub in ["sequences/07", "depth/sequences/07", "labels/07"] {
+        copy_dir(&f.data.join(sub), &data.join(sub));
+    }
+    std::fs::copy(f.data.join("dataset.toml"), data.join("dataset.toml")).unwrap();
+    std::fs::write(data.join("sequences/07/image_2/000001.png"), b"not a png").unwrap();
+    let out = dir.join("skip");
+    let base = |out: &str| -> Vec<String> {
+        ["run", "--data", data.to_str().unwrap(), "--model", f.model.to_str().unwrap(), "--sequences", "07", "--out", out, "--threads", "1"]
+            .iter()
+            .map(|s| s.to_string())
+            .collect()
+    };
+    let mut skip = base(out.to_str().unwrap());
+    skip.extend(["--on-frame-error".into(), "skip".into()]);
+    let o = proood_ok(&skip.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(String::from_utf8_lossy(&o.stdout).contains("1 frame(s) skipped"), "{}", String::from_utf8_lossy(&o.stdout));
+    let run = report_run(&out);
+    let skipped = run["frames_skipped"].as_array().unwrap();
+    assert_eq!(skipped.len(), 1, "{run}");
+    assert_eq!(skipped[0][0], "07/000001");
+    assert!(skipped[0][1].as_str().unwrap().contains("000001.png"), "{run}");
+    assert_eq!(run["frames_written"], 2);
+    assert!(!out.join("sequences/07/predictions/000001.label").exists());
+    assert!(std::fs::read_to_string(out.join("report.md")).unwrap().contains("Skipped frames"));
+
+    let fail = dir.join("fail");
+    let o = proood(&base(fail.to_str().unwrap()).iter().map(String::as_str).collect::<Vec<_>>());
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success());
+    assert!(stderr.contains("stage `decode`") && stderr.contains("000001.png") && stderr.contains("failed on frame 07/000001"), "{stderr}");
+}
+
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap().flatten() {
+        let p = e.path();
+        if p.is_dir() {
+            copy_dir(&p, &to.join(e.file_name()));
+        } else {
+            std::fs::copy(&p, to.join(e.file_name())).unwrap();
+        }
+    }
+}
+
+#[test]
+fn the_fixture_model_gives_varied_outputs() {
+    // Byte-identity of constant maps would prove little: the fixture's model must predict
+    // several classes and many distinct OOD scores.
+    let _turn = serial();
+    let f = fixture();
+    let dir = scratch("varied");
+    infer(f, "07", &dir);
+    let label = std::fs::read(dir.join("sequences/07/predictions/000000.label")).unwrap();
+    let mut classes: Vec<u16> = label.chunks_exact(2).map(|b| u16::from_le_bytes([b[0], b[1]])).collect();
+    classes.sort_unstable();
+    classes.dedup();
+    assert!(classes.len() >= 3, "predicted raw classes {classes:?}");
+    let npy = std::fs::read(dir.join("sequences/07/ood/000000.npy")).unwrap();
+    let body = &npy[npy.len() - 64 * 64 * 8 * 4..];
+    let mut scores: Vec<u32> = body.chunks_exact(4).map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+    scores.sort_unstable();
+    scores.dedup();
+    assert!(scores.len() > 1000, "{} distinct OOD scores", scores.len());
+}
+
+#[test]
+fn a_torchscript_depth_model_gives_the_same_outputs_as_the_same_precomputed_depth() {
+    let _turn = serial();
+    let f = fixture();
+    let dir = scratch("depth-model");
+    // Two copies of sequence 07 without its depth maps: one gets a TorchScript model
+    // returning 10 m everywhere, the other precomputed maps of 10 m written by numpy.
+    let (with_model, with_maps) = (dir.join("model-data"), dir.join("maps-data"));
+    for data in [&with_model, &with_maps] {
+        for sub in ["sequences/07", "labels/07"] {
+            copy_dir(&f.data.join(sub), &data.join(sub));
+        }
+        std::fs::copy(f.data.join("dataset.toml"), data.join("dataset.toml")).unwrap();
+    }
+    let script = format!(
+        "import torch, numpy as np, os\n\
+         class Depth(torch.nn.Module):\n\
+         \x20   def forward(self, image):\n\
+         \x20       return torch.full_like(image[:, :1], 10.0)\n\
+         torch.jit.trace(Depth(), torch.zeros(1, 3, 48, 160)).save('{model}')\n\
+         os.makedirs('{maps}/depth/sequences/07', exist_ok=True)\n\
+         for i in range(3):\n\
+         \x20   np.save('{maps}/depth/sequences/07/%06d.npy' % i, np.full((48, 160), 10.0, dtype=np.float32))\n",
+        model = dir.join("depth.pt").display(),
+        maps = with_maps.display()
+    );
+    let python = std::env::var("PROOOD_PYTHON").unwrap_or_else(|_| "python3".into());
+    let st = Command::new(&python).args(["-c", &script]).output().unwrap_or_else(|e| panic!("{python} (set PROOOD_PYTHON, see scripts/env.sh): {e}"));
+    assert!(st.status.success(), "{python} with torch and numpy is required (source scripts/env.sh):\n{}", String::from_utf8_lossy(&st.stderr));
+    let toml = dir.join("p.toml");
+    std::fs::write(&toml, format!("[stages.depth]\nmodel = \"{}\"\n", dir.join("depth.pt").display())).unwrap();
+    let (a, b) = (dir.join("a"), dir.join("b"));
+    let run = |data: &Path, out: &Path, pipeline: Option<&Path>| {
+        let mut args = vec!["run".to_owned()];
+        args.extend(pipeline.map(|p| p.display().to_string()));
+        for (k, v) in [("--data", data.display().to_string()), ("--model", f.model.display().to_string()), ("--sequences", "07".into()), ("--out", out.display().to_string()), ("--threads", "1".into())] {
+            args.push(k.into());
+            args.push(v);
+        }
+        proood_ok(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    };
+    // Without the model the first copy has no depth at all: refused before starting.
+    let o = proood(&["run", "--data", with_model.to_str().unwrap(), "--model", f.model.to_str().unwrap(), "--sequences", "07", "--out", a.to_str().unwrap()]);
+    assert!(String::from_utf8_lossy(&o.stderr).contains("stages.depth.model"), "{}", String::from_utf8_lossy(&o.stderr));
+    run(&with_model, &a, Some(&toml));
+    run(&with_maps, &b, None);
+    assert_eq!(frame_outputs(&a).len(), 6);
+    assert_same_files(&frame_outputs(&a), &frame_outputs(&b), "TorchScript depth vs the same depth precomputed");
+}
+
+#[test]
+fn shards_cover_the_run_and_their_states_merge_into_the_whole_runs_metrics() {
+    let _turn = serial();
+    let f = fixture();
+    let dir = scratch("shards");
+    let reference = dir.join("infer");
+    infer(f, "00,07", &reference);
+    let out = dir.join("out");
+    // Shard 0 from the flag, shard 1 from a Kubernetes Indexed Job's environment.
+    proood_ok(&[run_args(f, out.to_str().unwrap(), "00,07", "shm"), vec!["--shard", "0/2"]].concat());
+    let o = Command::new(PROOOD)
+        .args(run_args(f, out.to_str().unwrap(), "00,07", "inproc"))
+        .env("JOB_COMPLETION_INDEX", "1")
+        .env("JOB_COMPLETION_COUNT", "2")
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(report_run(&out.join("shard-0-of-2"))["frames_written"], 3);
+    assert_eq!(report_run(&out.join("shard-1-of-2"))["frames_written"], 3);
+    assert_same_files(&frame_outputs(&reference), &frame_outputs(&out), "two shards vs infer");
+    let merged = dir.join("merged.json");
+    proood_ok(&[
+        "eval", "--merge", out.join("shard-0-of-2/metrics.state").to_str().unwrap(), out.join("shard-1-of-2/metrics.state").to_str().unwrap(),
+        "--json", merged.to_str().unwrap(),
+    ]);
+    let merged: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&merged).unwrap()).unwrap();
+    assert_eq!(merged, report_metrics(&reference), "merged shards = the whole run");
+}
