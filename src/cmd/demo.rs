@@ -1,10 +1,9 @@
 //! `proood demo`: the README's demo. Synthesises a small OOD sequence (planted anomalies,
-//! a seed the shipped model never saw), runs the shipped model over it, and prints where
-//! the predictions, OOD maps and report are, with the headline metrics.
+//! a seed the shipped model never saw), runs the shipped model over it through the
+//! seven-process pipeline, and prints where the predictions, OOD maps, report and profile
+//! are, with the headline metrics.
 
 use anyhow::{Context, Result, bail};
-use proood_engine::infer::{InferOptions, infer};
-use proood_model::{ScoreMethod, ScoreOptions};
 use std::path::{Path, PathBuf};
 
 /// Arguments of `proood demo`.
@@ -19,8 +18,8 @@ pub struct DemoArgs {
     /// Checkpoint (default: the shipped models/tiny.safetensors).
     #[arg(long)]
     pub model: Option<PathBuf>,
-    /// libtorch intra-op threads.
-    #[arg(long, default_value_t = 2)]
+    /// libtorch intra-op threads of each model stage.
+    #[arg(long, default_value_t = 1)]
     pub threads: i32,
 }
 
@@ -54,40 +53,34 @@ pub fn run(args: DemoArgs) -> Result<()> {
         gt_every: 1,
     };
     super::synth::run(synth)?;
-    println!("2/2 running {} over it -> {}", model.display(), outputs.display());
-    let dataset = super::eval::resolve_dataset(None, &data)?;
-    let opts = InferOptions {
-        data: data.clone(),
-        dataset,
-        sequences: vec!["07".into()],
-        model: model.clone(),
-        out: outputs.clone(),
-        method: ScoreMethod::Echo,
-        score: ScoreOptions::default(),
-        device: tch::Device::Cpu,
-        threads: args.threads.max(1),
-        radii_m: vec![0.8, 1.0, 1.2],
+    println!("2/2 running {} through the seven-stage pipeline -> {}", model.display(), outputs.display());
+    let run = super::run::RunArgs {
+        data: Some(data.clone()),
+        sequences: Some("07".into()),
+        out: Some(outputs.clone()),
+        model: Some(model.clone()),
+        method: Some("echo".into()),
+        threads: Some(args.threads.max(1) as usize),
+        ..Default::default()
     };
-    let (metrics, info) = infer(&opts, &|_, done, total| eprint!("\r  frame {done}/{total}   "))
-        .with_context(|| format!("running {} on {}", model.display(), data.display()))?;
-    eprintln!();
-    println!("\n{} frames in {:.1} s ({:.2} fps)", info.frames_written, info.seconds, info.fps);
-    if let Some(m) = &metrics {
-        let f = |v: Option<f64>| v.map(|x| format!("{:.2}", 100.0 * x)).unwrap_or_else(|| "n/a".into());
-        println!("SSC: IoU {:.2}  mIoU {:.2}  tail mIoU {}", 100.0 * m.ssc.iou, 100.0 * m.ssc.miou, f(m.ssc.tail_miou));
-        let r = &m.ood.auprc_r_standard;
-        println!(
-            "OOD (EchoOOD): AuROC {}  AuPRC_r 0.8/1.0/1.2 m (standard) {} / {} / {}",
-            f(m.ood.auroc),
-            f(r.get("0.8").copied().flatten()),
-            f(r.get("1.0").copied().flatten()),
-            f(r.get("1.2").copied().flatten())
-        );
-    }
+    let started = std::time::Instant::now();
+    super::run::run_pipeline(&run).with_context(|| format!("running {} on {}", model.display(), data.display()))?;
+    let seconds = started.elapsed().as_secs_f64();
+    let report: serde_json::Value = serde_json::from_slice(&std::fs::read(outputs.join("report.json")).context("reading the run's report.json")?)?;
+    let profile: serde_json::Value = serde_json::from_slice(&std::fs::read(outputs.join("profile.json")).context("reading the run's profile.json")?)?;
+    let frames = report["frames"].as_u64().unwrap_or(0);
+    println!("\n{frames} frames in {seconds:.1} s");
+    let f = |v: &serde_json::Value| v.as_f64().map(|x| format!("{:.2}", 100.0 * x)).unwrap_or_else(|| "n/a".into());
+    println!("SSC: IoU {}  mIoU {}  tail mIoU {}", f(&report["ssc"]["iou"]), f(&report["ssc"]["miou"]), f(&report["ssc"]["tail_miou"]));
+    let r = &report["ood"]["auprc_r_standard"];
+    println!("OOD (EchoOOD): AuROC {}  AuPRC_r 0.8/1.0/1.2 m (standard) {} / {} / {}", f(&report["ood"]["auroc"]), f(&r["0.8"]), f(&r["1.0"]), f(&r["1.2"]));
+    let pids: std::collections::BTreeSet<u64> = profile["stages"].as_array().map(|a| a.iter().filter_map(|s| s["pid"].as_u64()).collect()).unwrap_or_default();
+    println!("pipeline: {} stage processes (profile.json)", pids.len());
     println!("\noutputs:");
     println!("  predictions  {}/sequences/07/predictions/<frame>.label", outputs.display());
     println!("  OOD maps     {}/sequences/07/ood/<frame>.npy", outputs.display());
     println!("  report       {}/report.json, {}/report.md", outputs.display(), outputs.display());
+    println!("  profile      {}/profile.json", outputs.display());
     println!("  camera images of the input: {}/sequences/07/image_2/", data.display());
     Ok(())
 }
