@@ -157,8 +157,8 @@ pub fn load_labelled_frames(data: &Path, dataset: &Dataset, sequences: &[String]
     jobs.par_iter().map(|(r, f)| load_frame(r, *f, true)).collect()
 }
 
-/// SSC class weights from the label frequencies of the training frames (ignore and OOD ids
-/// not counted).
+/// SSC class weights 1 / ln(count) from the label counts of the training frames (ignore and
+/// OOD ids not counted; absent classes count as 2).
 pub fn class_weights(frames: &[Frame], num_classes: usize) -> Result<ClassWeights> {
     let mut counts = vec![0f64; num_classes];
     for f in frames {
@@ -172,6 +172,9 @@ pub fn class_weights(frames: &[Frame], num_classes: usize) -> Result<ClassWeight
             }
         }
     }
+    // A class absent from the training frames gets the weight of a class seen twice (the
+    // largest weight); 1 / ln(count) is undefined at 0 and 1.
+    let counts: Vec<f64> = counts.into_iter().map(|c| c.max(2.0)).collect();
     Ok(ClassWeights::from_frequencies(&counts)?)
 }
 
