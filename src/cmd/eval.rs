@@ -2,6 +2,7 @@
 //! frame in bounded memory, or the exact merge of per-shard accumulator state files.
 
 use anyhow::{Context, Result, bail};
+use proood_engine::outputs::OutputLayout;
 use proood_formats::dataset::Dataset;
 use proood_formats::layout::{KittiLayout, frame_name, list_numbered};
 use proood_formats::npy::NpyFile;
@@ -113,6 +114,7 @@ struct FrameRef {
 fn evaluate(gt_root: &Path, pred_root: &Path, args: &EvalArgs, spill: &SpillConfig) -> Result<(serde_json::Value, String)> {
     let dataset = resolve_dataset(args.dataset.as_deref(), gt_root)?;
     let layout = KittiLayout::new(gt_root, &dataset);
+    let outputs = OutputLayout::new(pred_root);
     let pred_seq_root = pred_root.join("sequences");
     let sequences = match &args.sequences {
         Some(s) => super::parse_list(s),
@@ -140,7 +142,7 @@ fn evaluate(gt_root: &Path, pred_root: &Path, args: &EvalArgs, spill: &SpillConf
             bail!("{}: no <frame>.label predictions", dir.display());
         }
         for f in list {
-            if ood_path(pred_root, seq, f).is_file() {
+            if outputs.ood_path(seq, f).is_file() {
                 with_ood += 1;
             }
             frames.push(FrameRef { seq: seq.clone(), frame: f });
@@ -170,7 +172,7 @@ fn evaluate(gt_root: &Path, pred_root: &Path, args: &EvalArgs, spill: &SpillConf
                 layout.voxels_path(&fr.seq, fr.frame, "label").display()
             )
         })?;
-        let pred_path = pred_seq_root.join(&fr.seq).join("predictions").join(format!("{}.label", frame_name(fr.frame)));
+        let pred_path = outputs.prediction_path(&fr.seq, fr.frame);
         let raw = read_label(&pred_path, n)?;
         let mut pred = Vec::with_capacity(n);
         for (v, &r) in raw.iter().enumerate() {
@@ -180,7 +182,7 @@ fn evaluate(gt_root: &Path, pred_root: &Path, args: &EvalArgs, spill: &SpillConf
             }
         }
         if let Some(acc) = &mut run_acc {
-            let path = ood_path(pred_root, &fr.seq, fr.frame);
+            let path = outputs.ood_path(&fr.seq, fr.frame);
             let f = NpyFile::open(&path)?;
             if f.shape() != dims.as_slice() && f.shape() != [n] {
                 bail!("{}: OOD map of shape {:?}, expected {:?} like the ground truth", path.display(), f.shape(), dims);
@@ -218,9 +220,4 @@ fn ssc_markdown(json: &serde_json::Value) -> String {
     let mut s = String::from("| IoU | mIoU | tail mIoU |\n|---:|---:|---:|\n");
     s.push_str(&format!("| {} | {} | {} |\n", f(&ssc["iou"]), f(&ssc["miou"]), f(&ssc["tail_miou"])));
     s
-}
-
-/// `PRED/sequences/<seq>/ood/<frame>.npy`.
-pub fn ood_path(pred_root: &Path, seq: &str, frame: u32) -> PathBuf {
-    pred_root.join("sequences").join(seq).join("ood").join(format!("{}.npy", frame_name(frame)))
 }
