@@ -1,7 +1,7 @@
 //! `proood ablate`: the paper's two ablation tables (components; scores) on a dataset.
 
 use anyhow::{Context, Result};
-use proood_engine::ablate::{AblateOptions, ablate, render};
+use proood_engine::ablate::{AblateOptions, ablate, render, score_checkpoint};
 use std::path::PathBuf;
 
 /// Arguments of `proood ablate`.
@@ -16,6 +16,10 @@ pub struct AblateArgs {
     /// Checkpoints, ablation.json and ablation.md go here; complete rows are reused.
     #[arg(long, default_value = "out/ablation")]
     pub out_dir: PathBuf,
+    /// Only the score table of this existing checkpoint (no training): every score row on the
+    /// test sequences, written to --out-dir/scores.md and scores.json.
+    #[arg(long, value_name = "CHECKPOINT")]
+    pub scores_only: Option<PathBuf>,
 }
 
 /// Runs the ablation and prints the tables.
@@ -23,6 +27,16 @@ pub fn run(args: AblateArgs) -> Result<()> {
     let train = super::train::options(&args.train)?;
     let opts = AblateOptions { train, test_sequences: super::parse_list(&args.test_sequences), out_dir: args.out_dir.clone() };
     let started = std::time::Instant::now();
+    if let Some(ckpt) = &args.scores_only {
+        let a = score_checkpoint(&opts, ckpt, &ckpt.display().to_string()).with_context(|| format!("scoring {}", ckpt.display()))?;
+        let md = render(&a);
+        print!("{md}");
+        std::fs::create_dir_all(&args.out_dir).with_context(|| format!("creating {}", args.out_dir.display()))?;
+        proood_formats::atomic::write_bytes(&args.out_dir.join("scores.md"), md.as_bytes())?;
+        proood_formats::atomic::write_bytes(&args.out_dir.join("scores.json"), serde_json::to_string_pretty(&a)?.as_bytes())?;
+        println!("\nwrote {0}/scores.md and {0}/scores.json in {1:.0} s", args.out_dir.display(), started.elapsed().as_secs_f64());
+        return Ok(());
+    }
     let a = ablate(&opts, &mut |m| eprintln!("ablate: {m} ({:.0} s)", started.elapsed().as_secs_f64())).context("ablation")?;
     let md = render(&a);
     print!("{md}");

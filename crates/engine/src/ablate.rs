@@ -138,6 +138,16 @@ pub fn ablate(opts: &AblateOptions, log: &mut dyn FnMut(&str)) -> Result<Ablatio
     Ok(Ablation { rows, steps: opts.train.steps, test_frames })
 }
 
+/// Evaluates one existing checkpoint with every score row (no training): the score table of
+/// a given model, e.g. the shipped one at full resolution.
+pub fn score_checkpoint(opts: &AblateOptions, ckpt: &std::path::Path, name: &str) -> Result<Ablation> {
+    let (ssc, ood, frames) = evaluate(opts, ckpt, &SCORE_ROWS)?;
+    let record = std::fs::read_to_string(record_path(ckpt)).ok().and_then(|t| serde_json::from_str::<TrainRecord>(&t).ok());
+    let (seconds, steps) = record.map_or((f64::NAN, 0), |r| (r.seconds, r.step));
+    let row = Evaluation { name: name.to_owned(), checkpoint: ckpt.display().to_string(), train_seconds: seconds, ssc, ood };
+    Ok(Ablation { rows: vec![row], steps, test_frames: frames })
+}
+
 /// The two tables in Markdown, laid out like the paper's.
 pub fn render(a: &Ablation) -> String {
     let p = |v: Option<f64>| v.map(|x| format!("{:.2}", 100.0 * x)).unwrap_or_else(|| "n/a".into());
