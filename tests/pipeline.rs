@@ -28,6 +28,14 @@ fn infer(f: &Fixture, seq: &str, out: &Path) {
     ]);
 }
 
+/// The report's metrics without its `candidates` section, which metric state files do not
+/// carry (`proood eval --merge` gives SSC, OOD and ECE only).
+fn ssc_ood_ece(report: &serde_json::Value) -> serde_json::Value {
+    let mut v = report.clone();
+    v.as_object_mut().unwrap().remove("candidates");
+    v
+}
+
 fn profile(dir: &Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(dir.join("profile.json")).unwrap()).unwrap()
 }
@@ -45,7 +53,8 @@ fn shm_inproc_and_infer_outputs_are_byte_identical() {
     proood_ok(&run_args(f, inproc.to_str().unwrap(), "00,07", "inproc"));
 
     let expected = frame_outputs(&reference);
-    assert_eq!(expected.len(), 12, "6 frames x (prediction + OOD map)");
+    assert_eq!(expected.len(), 18, "6 frames x (prediction + OOD map + candidates)");
+    assert_eq!(expected.keys().filter(|k| k.contains("/candidates/")).count(), 6, "{:?}", expected.keys());
     assert_same_files(&expected, &frame_outputs(&shm), "shm vs infer");
     assert_same_files(&expected, &frame_outputs(&inproc), "inproc vs infer");
     let metrics = report_metrics(&reference);
@@ -78,7 +87,8 @@ fn shm_inproc_and_infer_outputs_are_byte_identical() {
     let merged = proood_ok(&["eval", "--merge", shm.join("metrics.state").to_str().unwrap(), "--json", dir.join("merged.json").to_str().unwrap()]);
     assert!(merged.status.success());
     let merged: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("merged.json")).unwrap()).unwrap();
-    assert_eq!(merged, metrics, "metrics.state gives the report's metrics");
+    assert_eq!(merged, ssc_ood_ece(&metrics), "metrics.state gives the report's metrics");
+    assert!(metrics["candidates"]["objects"]["frames"].as_u64().unwrap() > 0, "{metrics}");
 }
 
 #[test]
@@ -102,7 +112,7 @@ fn frames_are_never_lost_over_a_long_sequence() {
     args.insert(1, toml.to_str().unwrap());
     proood_ok(&args);
     let expected = frame_outputs(&reference);
-    assert_eq!(expected.len(), 80, "40 frames x 2 files");
+    assert_eq!(expected.len(), 120, "40 frames x 3 files (prediction, OOD map, candidates)");
     // Every frame once, every byte as the reference computed it.
     assert_same_files(&expected, &frame_outputs(&out), "40-frame shm run vs infer");
     assert_eq!(report_metrics(&out), report_metrics(&reference));
@@ -352,7 +362,7 @@ fn a_torchscript_depth_model_gives_the_same_outputs_as_the_same_precomputed_dept
     assert!(String::from_utf8_lossy(&o.stderr).contains("stages.depth.model"), "{}", String::from_utf8_lossy(&o.stderr));
     run(&with_model, &a, Some(&toml));
     run(&with_maps, &b, None);
-    assert_eq!(frame_outputs(&a).len(), 6);
+    assert_eq!(frame_outputs(&a).len(), 9, "3 frames x (prediction, OOD map, candidates)");
     assert_same_files(&frame_outputs(&a), &frame_outputs(&b), "TorchScript depth vs the same depth precomputed");
 }
 
@@ -382,5 +392,5 @@ fn shards_cover_the_run_and_their_states_merge_into_the_whole_runs_metrics() {
         "--json", merged.to_str().unwrap(),
     ]);
     let merged: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&merged).unwrap()).unwrap();
-    assert_eq!(merged, report_metrics(&reference), "merged shards = the whole run");
+    assert_eq!(merged, ssc_ood_ece(&report_metrics(&reference)), "merged shards = the whole run");
 }

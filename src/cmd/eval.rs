@@ -78,6 +78,8 @@ pub fn resolve_dataset(name: Option<&str>, gt: &Path) -> Result<Dataset> {
     Ok(match name {
         Some(n) => Dataset::by_name_or_path(n)?,
         None if gt.join("dataset.toml").is_file() => Dataset::from_file(&gt.join("dataset.toml"))?,
+        // A packed dataset (`proood mcap pack`) carries the folder's dataset.toml.
+        None if proood_formats::packed::is_packed(gt) && proood_formats::packed::descriptor_text(gt)?.is_some() => Dataset::from_packed(gt)?,
         None => Dataset::builtin("semantic-kitti")?,
     })
 }

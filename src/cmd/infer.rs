@@ -35,6 +35,15 @@ pub struct InferArgs {
     /// libtorch intra-op threads.
     #[arg(long, default_value_t = 2)]
     pub threads: i32,
+    /// OOD candidates (sequences/<seq>/candidates/<frame>.json): voxels with score above this.
+    #[arg(long, default_value_t = proood_engine::labelling::DEFAULT_THRESHOLD)]
+    pub candidates_threshold: f32,
+    /// Smallest OOD candidate, voxels (26-connected).
+    #[arg(long, default_value_t = proood_engine::labelling::DEFAULT_MIN_VOXELS)]
+    pub candidates_min_voxels: usize,
+    /// Also write previews/<seq>/<frame>.png and a contact sheet per sequence.
+    #[arg(long)]
+    pub previews: bool,
 }
 
 /// Parses the score options of the command line.
@@ -65,6 +74,8 @@ pub fn run(args: InferArgs) -> Result<()> {
         device: proood_engine::parse_device(&args.device)?,
         threads: args.threads.max(1),
         radii_m: vec![0.8, 1.0, 1.2],
+        candidates: super::candidates::params(args.candidates_threshold, args.candidates_min_voxels)?,
+        previews: args.previews,
     };
     let (metrics, info) = infer(&opts, &|seq, done, total| {
         eprint!("\rinfer: {seq}: {done}/{total} frames   ");

@@ -1,11 +1,16 @@
 //! The subcommands of `proood`, one module each.
 
 mod ablate;
+mod bench;
+mod calibrate;
+mod candidates;
 mod datasets;
 mod demo;
 mod eval;
 mod infer;
+mod mcap;
 mod model;
+mod preview;
 pub mod run;
 mod score;
 mod stage;
@@ -43,8 +48,21 @@ enum Command {
     Datasets(datasets::DatasetsArgs),
     /// Run the demo: synthesise a small OOD sequence and evaluate it end to end.
     Demo(demo::DemoArgs),
+    /// MCAP: pack a KITTI-layout sequence into one .mcap, or summarise an MCAP file.
+    Mcap(mcap::McapArgs),
     /// The streaming pipeline: seven stage processes over shared memory (pipeline.toml).
     Run(run::RunArgs),
+    /// Throughput, latency and memory figures against baselines of the same run (bench.json, bench.md).
+    Bench(bench::BenchArgs),
+    /// One process of the transport / pass-through benchmarks (started by `proood bench`).
+    #[command(hide = true)]
+    BenchChild(bench::BenchChildArgs),
+    /// OOD candidate objects of an output folder (connected high-score voxels, 3D and 2D boxes).
+    Candidates(candidates::CandidatesArgs),
+    /// The candidates' score threshold for a target voxel recall or precision on a labelled split.
+    Calibrate(calibrate::CalibrateArgs),
+    /// Preview pictures of an output folder: camera + OOD overlay, bird's-eye views, contact sheets.
+    Preview(preview::PreviewArgs),
     /// One stage of a `proood run` as its own process (started by `proood run`).
     #[command(hide = true)]
     Stage(stage::StageArgs),
@@ -62,8 +80,14 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Model(a) => model::run(a),
         Command::Datasets(a) => datasets::run(a),
         Command::Demo(a) => demo::run(a),
+        Command::Mcap(a) => mcap::run(a),
         Command::Run(a) => run::run(a),
         Command::Stage(a) => stage::run(a),
+        Command::Candidates(a) => candidates::run(a),
+        Command::Calibrate(a) => calibrate::run(a),
+        Command::Preview(a) => preview::run(a),
+        Command::Bench(a) => bench::run(a),
+        Command::BenchChild(a) => bench::run_child(a),
     }
 }
 

@@ -61,6 +61,10 @@ pub struct RunArgs {
     /// Also write timeline.svg and trace.json (Chrome trace) of the stages.
     #[arg(long)]
     pub profile: bool,
+    /// Record the run (one sequence) as a Foxglove-viewable MCAP file; `[outputs] mcap = true`
+    /// records every sequence to OUT/mcap/<seq>.mcap.
+    #[arg(long, value_name = "FILE")]
+    pub mcap: Option<PathBuf>,
 }
 
 impl RunArgs {
@@ -81,6 +85,7 @@ impl RunArgs {
             threads: self.threads,
             device: self.device.clone(),
             profile: self.profile,
+            mcap: self.mcap.clone(),
         }
     }
 }
@@ -133,7 +138,19 @@ pub fn run_pipeline(args: &RunArgs) -> Result<RunResult> {
     bar.finish_and_clear();
     match result {
         Ok(summary) => Ok(RunResult { config: cfg, summary }),
-        Err(e) => Err(anyhow::anyhow!("{e}\n{}", resume_hint(&cfg))),
+        Err(e) => Err(anyhow::anyhow!("{e}\n{}{}", partial_report(&cfg, &e.to_string()), resume_hint(&cfg))),
+    }
+}
+
+/// A stopped run's report of the frames complete so far (`"complete": false`), in words.
+fn partial_report(cfg: &ResolvedPipeline, reason: &str) -> String {
+    match proood_stage_metrics::write_partial_report(cfg, reason) {
+        Ok(n) => format!(
+            "A partial report of the {n} complete frame(s) (\"complete\": false) is in {} and {}.\n",
+            cfg.run_dir.join("report.json").display(),
+            cfg.run_dir.join("report.md").display()
+        ),
+        Err(e) => format!("No partial report could be written: {e}\n"),
     }
 }
 

@@ -13,6 +13,9 @@ pub enum EngineError {
     /// The metrics.
     #[error(transparent)]
     Metrics(#[from] proood_metrics::MetricsError),
+    /// Candidates, previews.
+    #[error(transparent)]
+    Labelling(#[from] proood_labelling::LabellingError),
     /// libtorch itself.
     #[error("libtorch: {0}")]
     Torch(#[from] tch::TchError),

@@ -1,13 +1,15 @@
 //! The sequential reference inference of `proood infer`: one process, one frame at a time,
 //! through every part of the model, the chosen OOD score, the per-frame files and the run's
-//! metrics (SSC, OOD and ECE, since the probabilities are at hand). The streaming pipeline
-//! is compared and checked against this path.
+//! metrics (SSC, OOD and ECE, since the probabilities are at hand), the OOD candidate objects
+//! of every frame with their object-level evaluation, and optionally the preview pictures.
+//! The streaming pipeline is compared and checked against this path.
 
 use crate::frames::{Frame, frame_inputs, load_frame};
 use crate::outputs::OutputLayout;
 use crate::{EngineError, Result};
 use proood_formats::dataset::Dataset;
 use proood_formats::sequence::SequenceReader;
+use proood_labelling::{CandidateInput, CandidateParams, CandidateReport, Detection, ObjectCounts};
 use proood_metrics::{FrameInput, RunAccumulator, RunConfig, RunMetrics, SpillConfig, render_markdown};
 use proood_model::score::score;
 use proood_model::{ProoodModel, ScoreMethod, ScoreOptions};
@@ -39,6 +41,10 @@ pub struct InferOptions {
     pub threads: i32,
     /// AuPRC_r radii in metres.
     pub radii_m: Vec<f64>,
+    /// How the OOD candidates written to `candidates/` are found.
+    pub candidates: CandidateParams,
+    /// Also write `previews/<seq>/<frame>.png` and a contact sheet per sequence.
+    pub previews: bool,
 }
 
 /// Per-frame model outputs reduced to what is written and evaluated.
@@ -98,13 +104,16 @@ pub fn run_frame(model: &ProoodModel, frame: &Frame, method: ScoreMethod, opts: 
     })
 }
 
-/// Writes `report.json` (the metrics, same schema as `proood eval`, plus ECE and `run`) and
-/// `report.md`.
-pub fn write_report(out: &OutputLayout, metrics: Option<&RunMetrics>, info: &RunInfo) -> Result<()> {
+/// Writes `report.json` (the metrics, same schema as `proood eval`, plus ECE, `candidates`
+/// and `run`) and `report.md`.
+pub fn write_report(out: &OutputLayout, metrics: Option<&RunMetrics>, candidates: Option<&CandidateReport>, info: &RunInfo) -> Result<()> {
     let mut json = match metrics {
         Some(m) => serde_json::to_value(m).map_err(|e| EngineError::Config(format!("report: {e}")))?,
         None => serde_json::json!({ "frames": 0 }),
     };
+    if let Some(c) = candidates {
+        json["candidates"] = serde_json::to_value(c).map_err(|e| EngineError::Config(format!("report: {e}")))?;
+    }
     json["run"] = serde_json::to_value(info).map_err(|e| EngineError::Config(format!("report: {e}")))?;
     let text = serde_json::to_string_pretty(&json).map_err(|e| EngineError::Config(format!("report: {e}")))?;
     proood_formats::atomic::write_bytes(&out.report_json(), text.as_bytes())?;
@@ -122,6 +131,9 @@ pub fn write_report(out: &OutputLayout, metrics: Option<&RunMetrics>, info: &Run
     match metrics {
         Some(m) => md.push_str(&render_markdown(m)),
         None => md.push_str("No frame had ground truth: no metrics.\n"),
+    }
+    if let Some(c) = candidates {
+        md.push_str(&c.render_markdown());
     }
     if !info.frames_without_gt.is_empty() {
         md.push_str(&format!("\n{} frames had no ground truth and are not in the metrics.\n", info.frames_without_gt.len()));
@@ -155,11 +167,23 @@ pub fn infer(opts: &InferOptions, progress: &(dyn Fn(&str, usize, usize) + Sync)
     let started = Instant::now();
     let mut done = 0;
     let mut without_gt = Vec::new();
+    let mut objects = ObjectCounts::default();
     for reader in &readers {
         for &f in reader.frames() {
             let frame = load_frame(reader, f, true)?;
             let id = frame.id();
             let r = run_frame(&model, &frame, opts.method, &opts.score).map_err(|e| e.in_frame(&id))?;
+            let camera = frame.calib.cam2_from_velo();
+            let size = (frame.image.width, frame.image.height);
+            let detection =
+                write_candidates(&out, &opts.dataset, &frame.seq, f, &r.pred, &r.scores, (&camera, size), &opts.candidates)?;
+            if let Some(gt) = &frame.gt {
+                objects.merge(&proood_labelling::evaluate_frame(&opts.dataset, &id, gt, &detection)?);
+            }
+            if opts.previews {
+                let p = PreviewFrame { image: &frame.image, image_from_velo: &camera, pred: &r.pred, scores: &r.scores, gt: frame.gt.as_deref() };
+                write_preview(&out, &opts.dataset, &frame.seq, f, &p, &detection, &opts.candidates)?;
+            }
             out.write_frame(&opts.dataset, &frame.seq, f, &r.pred, &r.scores)?;
             match &frame.gt {
                 Some(gt) => acc
@@ -185,8 +209,86 @@ pub fn infer(opts: &InferOptions, progress: &(dyn Fn(&str, usize, usize) + Sync)
         seconds,
         fps: done as f64 / seconds.max(1e-9),
     };
-    write_report(&out, metrics.as_ref(), &info)?;
+    let sheets = if opts.previews { write_contact_sheets(&out, &opts.sequences)? } else { Vec::new() };
+    let report = CandidateReport::new(&opts.candidates, (objects.frames > 0).then_some(objects), sheets);
+    write_report(&out, metrics.as_ref(), Some(&report), &info)?;
     Ok((metrics, info))
+}
+
+/// Finds and writes a frame's OOD candidates (`candidates/<frame>.json`, before the frame's
+/// prediction and OOD map, so a complete frame has them); `camera` is `P2 @ [Tr; 0 0 0 1]`
+/// and the image size. Shared by `proood infer` and the pipeline's score stage.
+#[allow(clippy::too_many_arguments)]
+pub fn write_candidates(
+    out: &OutputLayout,
+    dataset: &Dataset,
+    seq: &str,
+    frame: u32,
+    pred: &[u8],
+    scores: &[f32],
+    camera: (&proood_formats::calib::Mat34, (u32, u32)),
+    params: &CandidateParams,
+) -> Result<Detection> {
+    let id = crate::frames::frame_id(seq, frame);
+    let input = CandidateInput { frame_id: &id, dataset, scores, pred, camera: Some(camera) };
+    Ok(proood_labelling::detect_and_write(&out.candidates_path(seq, frame), seq, frame, &input, params)?)
+}
+
+/// What a preview picture is drawn from.
+#[derive(Debug, Clone, Copy)]
+pub struct PreviewFrame<'a> {
+    /// Camera-2 image.
+    pub image: &'a proood_formats::image::RgbImage,
+    /// `P2 @ [Tr; 0 0 0 1]`.
+    pub image_from_velo: &'a proood_formats::calib::Mat34,
+    /// Predicted training ids.
+    pub pred: &'a [u8],
+    /// OOD scores.
+    pub scores: &'a [f32],
+    /// Ground truth (training ids), when present.
+    pub gt: Option<&'a [u8]>,
+}
+
+/// Draws and writes `previews/<seq>/<frame>.png`; voxels above the candidates' threshold are
+/// overlaid on the camera image.
+pub fn write_preview(
+    out: &OutputLayout,
+    dataset: &Dataset,
+    seq: &str,
+    frame: u32,
+    p: &PreviewFrame<'_>,
+    detection: &Detection,
+    params: &CandidateParams,
+) -> Result<()> {
+    let id = crate::frames::frame_id(seq, frame);
+    let input = proood_labelling::preview::PreviewInput {
+        frame_id: &id,
+        dataset,
+        image: p.image,
+        image_from_velo: p.image_from_velo,
+        pred: p.pred,
+        scores: p.scores,
+        gt: p.gt,
+        candidates: &detection.candidates,
+        overlay_threshold: params.threshold,
+    };
+    let img = proood_labelling::preview::render(&input)?;
+    proood_labelling::preview::write_preview(&out.preview_path(seq, frame), &img)?;
+    Ok(())
+}
+
+/// Writes the contact sheet of every sequence that has previews; returns their paths
+/// relative to the output root (`previews/<seq>/contact-sheet.png`).
+pub fn write_contact_sheets(out: &OutputLayout, sequences: &[String]) -> Result<Vec<String>> {
+    let mut made = Vec::new();
+    for seq in sequences {
+        let dir = out.preview_dir(seq);
+        if dir.is_dir() {
+            proood_labelling::sheet::write_contact_sheet(&dir)?;
+            made.push(format!("previews/{seq}/{}", proood_labelling::sheet::SHEET_NAME));
+        }
+    }
+    Ok(made)
 }
 
 /// Checks that a checkpoint's grid and classes fit the dataset, naming both on mismatch.

@@ -21,6 +21,8 @@ pub mod schedule;
 pub mod train;
 
 pub use error::{EngineError, Result};
+/// The labelling outputs (candidates, calibration, previews), for the `proood` binary.
+pub use proood_labelling as labelling;
 
 /// The tch device of a name: "cpu", "cuda" or "cuda:N"; an error when CUDA is asked for and
 /// libtorch has none.

@@ -1,7 +1,9 @@
 //! Per-frame outputs in the layout the SSC code bases use, written atomically:
 //! `OUT/sequences/<seq>/predictions/<frame>.label` (raw ids, uint16) and
-//! `OUT/sequences/<seq>/ood/<frame>.npy` (float32 [X, Y, Z]). A frame is complete when both
-//! exist; `--resume` skips complete frames.
+//! `OUT/sequences/<seq>/ood/<frame>.npy` (float32 [X, Y, Z]), beside them the OOD candidate
+//! objects `OUT/sequences/<seq>/candidates/<frame>.json` (written first) and, when asked, the
+//! preview pictures `OUT/previews/<seq>/<frame>.png`. A frame is complete when the prediction
+//! and the OOD map exist; `--resume` skips complete frames.
 
 use crate::Result;
 use proood_formats::dataset::Dataset;
@@ -33,6 +35,21 @@ impl OutputLayout {
     /// `sequences/<seq>/ood/<frame>.npy`.
     pub fn ood_path(&self, seq: &str, frame: u32) -> PathBuf {
         self.root.join("sequences").join(seq).join("ood").join(format!("{}.npy", frame_name(frame)))
+    }
+
+    /// `sequences/<seq>/candidates/<frame>.json`.
+    pub fn candidates_path(&self, seq: &str, frame: u32) -> PathBuf {
+        self.root.join("sequences").join(seq).join("candidates").join(format!("{}.json", frame_name(frame)))
+    }
+
+    /// `previews/<seq>/`.
+    pub fn preview_dir(&self, seq: &str) -> PathBuf {
+        self.root.join("previews").join(seq)
+    }
+
+    /// `previews/<seq>/<frame>.png`.
+    pub fn preview_path(&self, seq: &str, frame: u32) -> PathBuf {
+        self.preview_dir(seq).join(format!("{}.png", frame_name(frame)))
     }
 
     /// `report.json`.

@@ -164,10 +164,25 @@ impl Dataset {
         Self::from_value(resolve(parse(&text, path)?, path.parent(), path, 0)?, path)
     }
 
-    /// A built-in name or a path to a descriptor file.
+    /// The descriptor attached to a packed `.mcap` dataset (`proood mcap pack` attaches the
+    /// folder's `dataset.toml`); `extends` may name a built-in or a file beside the `.mcap`.
+    pub fn from_packed(path: &Path) -> Result<Dataset> {
+        let text = crate::packed::descriptor_text(path)?.ok_or_else(|| {
+            FormatError::parse(path, "this packed dataset has no dataset.toml attachment; give the descriptor (--dataset NAME or FILE)")
+        })?;
+        let mut origin = path.as_os_str().to_owned();
+        origin.push("#dataset.toml");
+        let origin = PathBuf::from(origin);
+        Self::from_value(resolve(parse(&text, &origin)?, path.parent(), &origin, 0)?, &origin)
+    }
+
+    /// A built-in name, a path to a descriptor file, or a packed `.mcap` dataset (its attached
+    /// descriptor).
     pub fn by_name_or_path(name_or_path: &str) -> Result<Dataset> {
         if builtin_text(name_or_path).is_some() {
             Self::builtin(name_or_path)
+        } else if crate::packed::is_packed(Path::new(name_or_path)) {
+            Self::from_packed(Path::new(name_or_path))
         } else if name_or_path.ends_with(".toml") || Path::new(name_or_path).exists() {
             Self::from_file(Path::new(name_or_path))
         } else {

@@ -20,7 +20,13 @@ pub struct DepthMap {
 /// Reads a depth map; checks the size against the image's when `expected` (width, height)
 /// is given, and rejects NaN, infinite or negative depths with the pixel named.
 pub fn read_depth(path: &Path, expected: Option<(u32, u32)>) -> Result<DepthMap> {
-    let f = NpyFile::open(path)?;
+    depth_from_npy(&NpyFile::open(path)?, expected)
+}
+
+/// A depth map from an opened `.npy` (a file, or an entry of a packed MCAP dataset), with the
+/// checks of [`read_depth`].
+pub fn depth_from_npy(f: &NpyFile, expected: Option<(u32, u32)>) -> Result<DepthMap> {
+    let path = f.path();
     let shape = f.shape().to_vec();
     let (h, w) = match shape.as_slice() {
         [h, w] => (*h, *w),

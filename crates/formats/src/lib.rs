@@ -6,7 +6,8 @@
 //! - [`calib`], [`poses`]: `calib.txt` (P0..P3, Tr) and `poses.txt`.
 //! - [`image`]: camera PNGs; [`depth`]: precomputed depth maps.
 //! - [`grid`]: the voxel grid geometry and the 1:2 label downsampling rule.
-//! - [`sequence`]: one sequence read frame by frame (image, depth, calibration, GT).
+//! - [`sequence`]: one sequence read frame by frame (image, depth, calibration, GT), from a
+//!   folder or from a packed `.mcap` file ([`packed`]).
 //! - [`dataset`]: dataset descriptors (`datasets/*.toml`): classes, tail sets, colours,
 //!   learning maps, OOD ids, file layout; [`layout`]: where each file of a frame lives.
 //!
@@ -22,6 +23,7 @@ pub mod grid;
 pub mod image;
 pub mod layout;
 pub mod npy;
+pub mod packed;
 pub mod poses;
 pub mod sequence;
 pub mod voxels;

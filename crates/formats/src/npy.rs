@@ -175,8 +175,25 @@ pub struct NpyFile {
     path: PathBuf,
     dtype: DType,
     shape: Vec<usize>,
-    map: Mmap,
+    map: Storage,
     data_offset: usize,
+}
+
+/// The bytes of an `.npy`: a mapped file, or bytes read from a container (an MCAP entry).
+enum Storage {
+    Map(Mmap),
+    Owned(Vec<u8>),
+}
+
+impl std::ops::Deref for Storage {
+    type Target = [u8];
+
+    fn deref(&self) -> &[u8] {
+        match self {
+            Storage::Map(m) => m,
+            Storage::Owned(v) => v,
+        }
+    }
 }
 
 impl std::fmt::Debug for NpyFile {
@@ -192,6 +209,16 @@ impl NpyFile {
         // SAFETY: the map is read-only; a file truncated by another process while mapped is
         // outside what this reader defends against (as with any mmap reader).
         let map = unsafe { Mmap::map(&file) }.map_err(|e| FormatError::io(path, e))?;
+        Self::from_storage(Storage::Map(map), path)
+    }
+
+    /// Validates `.npy` bytes held in memory (e.g. an entry of a packed MCAP dataset);
+    /// `origin` names them in errors.
+    pub fn from_bytes(bytes: Vec<u8>, origin: &Path) -> Result<Self> {
+        Self::from_storage(Storage::Owned(bytes), origin)
+    }
+
+    fn from_storage(map: Storage, path: &Path) -> Result<Self> {
         let (dtype, shape, data_offset) = parse_header(&map).map_err(|m| FormatError::parse(path, m))?;
         let n: usize = shape.iter().product();
         let expected = (data_offset + n * dtype.size()) as u64;

@@ -1,25 +1,41 @@
 //! One sequence of a KITTI-layout dataset, frame by frame: the camera image, the
 //! precomputed depth map, the calibration and, where present, the ground truth in training
-//! ids. Used by training, single-process inference and the pipeline's decode stage.
+//! ids. Used by training, single-process inference and the pipeline's stages.
+//!
+//! The dataset is either a folder in the KITTI layout or one `.mcap` file packed from such a
+//! folder ([`crate::packed`]); both give the same bytes to the same parsers, so every value
+//! read is identical.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 use crate::calib::Calib;
 use crate::dataset::Dataset;
-use crate::depth::{DepthMap, read_depth};
-use crate::image::{RgbImage, read_png};
+use crate::depth::{DepthMap, depth_from_npy, read_depth};
+use crate::image::{RgbImage, decode_png};
 use crate::layout::KittiLayout;
 use crate::npy::NpyFile;
-use crate::voxels::{read_bits, read_label};
+use crate::packed::{Kind, PackedDataset, is_packed};
+use crate::voxels::{parse_bits, parse_label, read_bits, read_label};
 use crate::{FormatError, Result};
-use std::path::{Path, PathBuf};
 
 /// A sequence opened for reading.
 #[derive(Debug, Clone)]
 pub struct SequenceReader {
-    layout: KittiLayout,
+    source: Source,
     dataset: Dataset,
     seq: String,
     calib: Calib,
     frames: Vec<u32>,
+}
+
+/// Where the sequence's files are.
+#[derive(Debug, Clone)]
+enum Source {
+    /// A folder in the KITTI layout.
+    Dir(KittiLayout),
+    /// A packed `.mcap` file.
+    Packed(Arc<PackedDataset>),
 }
 
 /// Where a frame's ground truth comes from.
@@ -32,8 +48,12 @@ pub enum GtSource {
 }
 
 impl SequenceReader {
-    /// Opens `seq` under `root`: reads `calib.txt` and lists the frames with an image.
+    /// Opens `seq` under `root` (a KITTI-layout folder, or a `.mcap` file written by
+    /// `proood mcap pack`): reads `calib.txt` and lists the frames with an image.
     pub fn open(root: &Path, dataset: &Dataset, seq: &str) -> Result<Self> {
+        if is_packed(root) {
+            return Self::open_packed(PackedDataset::open(root)?, dataset, seq);
+        }
         let layout = KittiLayout::new(root, dataset);
         let dir = layout.sequence_dir(seq);
         if !dir.is_dir() {
@@ -48,7 +68,26 @@ impl SequenceReader {
         if frames.is_empty() {
             return Err(FormatError::parse(&image_dir, format!("sequence {seq} is empty: no NNNNNN.png images here")));
         }
-        Ok(SequenceReader { layout, dataset: dataset.clone(), seq: seq.to_owned(), calib, frames })
+        Ok(SequenceReader { source: Source::Dir(layout), dataset: dataset.clone(), seq: seq.to_owned(), calib, frames })
+    }
+
+    /// Opens `seq` of an already opened packed dataset (shares its map and index).
+    pub fn open_packed(packed: Arc<PackedDataset>, dataset: &Dataset, seq: &str) -> Result<Self> {
+        let Some(all) = packed.frames(seq) else {
+            return Err(FormatError::parse(
+                packed.path(),
+                format!("sequence {seq} not found; this file packs {}", packed.sequences().join(", ")),
+            ));
+        };
+        let frames: Vec<u32> = all.iter().copied().filter(|&f| packed.has(seq, Kind::Image, f)).collect();
+        if frames.is_empty() {
+            return Err(FormatError::parse(packed.origin(seq, Kind::Image, 0), format!("sequence {seq} is empty: no camera image messages")));
+        }
+        let text = packed.require(seq, Kind::Calib, 0)?;
+        let origin = packed.origin(seq, Kind::Calib, 0);
+        let text = String::from_utf8(text).map_err(|_| FormatError::parse(&origin, "calib.txt is not UTF-8 text"))?;
+        let calib = Calib::parse(&text, &origin)?;
+        Ok(SequenceReader { source: Source::Packed(packed), dataset: dataset.clone(), seq: seq.to_owned(), calib, frames })
     }
 
     /// The sequence name.
@@ -61,9 +100,20 @@ impl SequenceReader {
         &self.calib
     }
 
-    /// The layout (paths).
-    pub fn layout(&self) -> &KittiLayout {
-        &self.layout
+    /// The folder layout (paths), or `None` for a packed `.mcap` dataset.
+    pub fn layout(&self) -> Option<&KittiLayout> {
+        match &self.source {
+            Source::Dir(l) => Some(l),
+            Source::Packed(_) => None,
+        }
+    }
+
+    /// The packed dataset, or `None` for a folder.
+    pub fn packed(&self) -> Option<&Arc<PackedDataset>> {
+        match &self.source {
+            Source::Dir(_) => None,
+            Source::Packed(p) => Some(p),
+        }
     }
 
     /// The dataset descriptor.
@@ -78,34 +128,123 @@ impl SequenceReader {
 
     /// The camera-2 image of a frame.
     pub fn image(&self, frame: u32) -> Result<RgbImage> {
-        read_png(&self.layout.image_path(&self.seq, frame))
+        decode_png(&self.image_png(frame)?, &self.image_origin(frame))
     }
 
-    /// Path of a frame's depth map.
+    /// The camera-2 image of a frame as its PNG file's bytes, unchanged.
+    pub fn image_png(&self, frame: u32) -> Result<Vec<u8>> {
+        match &self.source {
+            Source::Dir(l) => crate::atomic::read_bytes(&l.image_path(&self.seq, frame)),
+            Source::Packed(p) => p.require(&self.seq, Kind::Image, frame),
+        }
+    }
+
+    /// The image's path (or, packed, the entry's name `FILE.mcap#topic/frame`).
+    pub fn image_origin(&self, frame: u32) -> PathBuf {
+        match &self.source {
+            Source::Dir(l) => l.image_path(&self.seq, frame),
+            Source::Packed(p) => p.origin(&self.seq, Kind::Image, frame),
+        }
+    }
+
+    /// Frame timestamps in seconds from `times.txt` (one per line, line i = frame i), or
+    /// `None` when the sequence has none. A line that is not a number is an error naming it.
+    pub fn times(&self) -> Result<Option<Vec<f64>>> {
+        let (text, origin) = match &self.source {
+            Source::Dir(l) => {
+                let p = l.sequence_dir(&self.seq).join("times.txt");
+                if !p.is_file() {
+                    return Ok(None);
+                }
+                (crate::atomic::read_bytes(&p)?, p)
+            }
+            Source::Packed(p) => match p.read(&self.seq, Kind::Times, 0)? {
+                Some(b) => (b, p.origin(&self.seq, Kind::Times, 0)),
+                None => return Ok(None),
+            },
+        };
+        let text = String::from_utf8(text).map_err(|_| FormatError::parse(&origin, "times.txt is not UTF-8 text"))?;
+        text.lines()
+            .enumerate()
+            .filter(|(_, l)| !l.trim().is_empty())
+            .map(|(i, l)| l.trim().parse::<f64>().map_err(|_| FormatError::parse(&origin, format!("line {}: {l:?} is not a time in seconds", i + 1))))
+            .collect::<Result<Vec<_>>>()
+            .map(Some)
+    }
+
+    /// Path of a frame's depth map (or, packed, the entry's name).
     pub fn depth_path(&self, frame: u32) -> PathBuf {
-        self.layout.depth_path(&self.seq, frame)
+        match &self.source {
+            Source::Dir(l) => l.depth_path(&self.seq, frame),
+            Source::Packed(p) => p.origin(&self.seq, Kind::Depth, frame),
+        }
+    }
+
+    /// True when the frame has a precomputed depth map.
+    pub fn has_depth(&self, frame: u32) -> bool {
+        match &self.source {
+            Source::Dir(l) => l.depth_path(&self.seq, frame).is_file(),
+            Source::Packed(p) => p.has(&self.seq, Kind::Depth, frame),
+        }
     }
 
     /// The precomputed depth map of a frame, checked against the image size.
     pub fn depth(&self, frame: u32, image_size: (u32, u32)) -> Result<DepthMap> {
-        read_depth(&self.depth_path(frame), Some(image_size))
+        match &self.source {
+            Source::Dir(_) => read_depth(&self.depth_path(frame), Some(image_size)),
+            Source::Packed(p) => {
+                let npy = NpyFile::from_bytes(p.require(&self.seq, Kind::Depth, frame)?, &self.depth_path(frame))?;
+                depth_from_npy(&npy, Some(image_size))
+            }
+        }
     }
 
     /// Which ground truth exists for a frame, if any.
     pub fn gt_source(&self, frame: u32) -> Option<GtSource> {
-        if self.layout.label_npy_path(&self.seq, frame, "1_1").is_file() {
-            Some(GtSource::LabelsNpy)
-        } else if self.layout.voxels_path(&self.seq, frame, "label").is_file() {
-            Some(GtSource::VoxelLabel)
-        } else {
-            None
+        match &self.source {
+            Source::Dir(l) => {
+                if l.label_npy_path(&self.seq, frame, "1_1").is_file() {
+                    Some(GtSource::LabelsNpy)
+                } else if l.voxels_path(&self.seq, frame, "label").is_file() {
+                    Some(GtSource::VoxelLabel)
+                } else {
+                    None
+                }
+            }
+            Source::Packed(p) => {
+                if p.has(&self.seq, Kind::LabelsNpy, frame) {
+                    Some(GtSource::LabelsNpy)
+                } else if p.has(&self.seq, Kind::VoxelLabel, frame) {
+                    Some(GtSource::VoxelLabel)
+                } else {
+                    None
+                }
+            }
         }
     }
 
     /// Ground truth of a frame in training ids at the dataset grid (255 = ignore), or
     /// `None` when the frame has none.
     pub fn gt(&self, frame: u32) -> Result<Option<Vec<u8>>> {
-        read_gt(&self.layout, &self.dataset, &self.seq, frame)
+        match &self.source {
+            Source::Dir(l) => read_gt(l, &self.dataset, &self.seq, frame),
+            Source::Packed(p) => {
+                let n = self.dataset.grid.len();
+                let seq = &self.seq;
+                if let Some(bytes) = p.read(seq, Kind::LabelsNpy, frame)? {
+                    let f = NpyFile::from_bytes(bytes, &p.origin(seq, Kind::LabelsNpy, frame))?;
+                    return gt_from_npy(&f, &self.dataset).map(Some);
+                }
+                let Some(bytes) = p.read(seq, Kind::VoxelLabel, frame)? else { return Ok(None) };
+                let origin = p.origin(seq, Kind::VoxelLabel, frame);
+                let raw = parse_label(&bytes, n, &origin)?;
+                let invalid = match p.read(seq, Kind::VoxelInvalid, frame)? {
+                    Some(b) => Some(parse_bits(&b, n, &p.origin(seq, Kind::VoxelInvalid, frame))?),
+                    None => None,
+                };
+                self.dataset.labels_from_raw(&raw, invalid.as_deref(), &origin).map(Some)
+            }
+        }
     }
 }
 
@@ -115,20 +254,7 @@ pub fn read_gt(layout: &KittiLayout, dataset: &Dataset, seq: &str, frame: u32) -
     let n = dataset.grid.len();
     let npy = layout.label_npy_path(seq, frame, "1_1");
     if npy.is_file() {
-        let f = NpyFile::open(&npy)?;
-        let g = dataset.grid.dims;
-        if f.shape() != g.as_slice() && f.shape() != [n] {
-            return Err(FormatError::parse(&npy, format!("expected a {} label grid, found shape {:?}", dataset.grid.dims_string(), f.shape())));
-        }
-        let labels = f.to_labels_u8()?;
-        let k = dataset.num_classes() as u8;
-        if let Some(i) = labels.iter().position(|&l| l >= k && l != dataset.ignore_id && !dataset.is_ood_id(l)) {
-            return Err(FormatError::parse(
-                &npy,
-                format!("label {} at voxel {i} is neither a class (0..{}), the ignore id {} nor an OOD id of {}", labels[i], k - 1, dataset.ignore_id, dataset.name),
-            ));
-        }
-        return Ok(Some(labels));
+        return gt_from_npy(&NpyFile::open(&npy)?, dataset).map(Some);
     }
     let label = layout.voxels_path(seq, frame, "label");
     if !label.is_file() {
@@ -138,6 +264,24 @@ pub fn read_gt(layout: &KittiLayout, dataset: &Dataset, seq: &str, frame: u32) -
     let invalid_path = layout.voxels_path(seq, frame, "invalid");
     let invalid = if invalid_path.is_file() { Some(read_bits(&invalid_path, n)?) } else { None };
     dataset.labels_from_raw(&raw, invalid.as_deref(), &label).map(Some)
+}
+
+/// A `_1_1.npy` label grid checked against the grid size and the dataset's label ids.
+fn gt_from_npy(f: &NpyFile, dataset: &Dataset) -> Result<Vec<u8>> {
+    let n = dataset.grid.len();
+    let g = dataset.grid.dims;
+    if f.shape() != g.as_slice() && f.shape() != [n] {
+        return Err(FormatError::parse(f.path(), format!("expected a {} label grid, found shape {:?}", dataset.grid.dims_string(), f.shape())));
+    }
+    let labels = f.to_labels_u8()?;
+    let k = dataset.num_classes() as u8;
+    if let Some(i) = labels.iter().position(|&l| l >= k && l != dataset.ignore_id && !dataset.is_ood_id(l)) {
+        return Err(FormatError::parse(
+            f.path(),
+            format!("label {} at voxel {i} is neither a class (0..{}), the ignore id {} nor an OOD id of {}", labels[i], k - 1, dataset.ignore_id, dataset.name),
+        ));
+    }
+    Ok(labels)
 }
 
 #[cfg(test)]

@@ -26,7 +26,11 @@ pub fn unpack_bits(bytes: &[u8], n: usize) -> Vec<bool> {
 
 /// Reads a bit-packed voxel file (`.bin`, `.invalid`, `.occluded`) of `n` voxels.
 pub fn read_bits(path: &Path, n: usize) -> Result<Vec<bool>> {
-    let bytes = read_bytes(path)?;
+    parse_bits(&read_bytes(path)?, n, path)
+}
+
+/// Unpacks the bytes of a bit-packed voxel file of `n` voxels; `path` names them in errors.
+pub fn parse_bits(bytes: &[u8], n: usize, path: &Path) -> Result<Vec<bool>> {
     let expected = n.div_ceil(8) as u64;
     if bytes.len() as u64 != expected {
         return Err(FormatError::Size {
@@ -46,7 +50,11 @@ pub fn write_bits(path: &Path, bits: &[bool]) -> Result<()> {
 
 /// Reads a `.label` file of `n` raw uint16 ids.
 pub fn read_label(path: &Path, n: usize) -> Result<Vec<u16>> {
-    let bytes = read_bytes(path)?;
+    parse_label(&read_bytes(path)?, n, path)
+}
+
+/// The raw ids in the bytes of a `.label` file of `n` voxels; `path` names them in errors.
+pub fn parse_label(bytes: &[u8], n: usize, path: &Path) -> Result<Vec<u16>> {
     let expected = 2 * n as u64;
     if bytes.len() as u64 != expected {
         return Err(FormatError::Size {

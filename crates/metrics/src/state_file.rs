@@ -78,9 +78,11 @@ pub(crate) fn write_state(
         Some(p) if !p.as_os_str().is_empty() => p,
         _ => Path::new("."),
     };
+    // `.proood-metrics-XXXXXX.tmp-<pid>`: the writer's pid in the name lets `proood run`
+    // remove the file when its writer was killed mid-write (as `.<name>.tmp-<pid>` files).
     let tmp = tempfile::Builder::new()
         .prefix(".proood-metrics-")
-        .suffix(".tmp")
+        .suffix(&format!(".tmp-{}", std::process::id()))
         .tempfile_in(dir)
         .map_err(|e| MetricsError::io(dir, "creating a temporary state file", e))?;
     {

@@ -29,6 +29,9 @@ pub struct PipelineFile {
     /// The metrics of the run.
     #[serde(default)]
     pub metrics: MetricsSection,
+    /// Extra outputs: OOD candidates, previews.
+    #[serde(default)]
+    pub outputs: OutputsSection,
     /// Per-stage settings.
     #[serde(default)]
     pub stages: StagesSection,
@@ -103,6 +106,25 @@ pub struct MetricsSection {
     /// AuPRC_r tolerance radii in metres, scaled to voxels by the grid's voxel size.
     /// Default `[0.8, 1.0, 1.2]` (as `proood infer`).
     pub radii_m: Option<Vec<f64>>,
+}
+
+/// `[outputs]`: outputs beyond predictions, OOD maps and the report.
+#[derive(Debug, Clone, Default, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct OutputsSection {
+    /// OOD candidate objects (`sequences/<seq>/candidates/<frame>.json`, always written):
+    /// voxels with score strictly above this are candidate voxels. Default 0.7. Choose it
+    /// for a target precision or recall with `proood calibrate`.
+    pub candidates_threshold: Option<f32>,
+    /// Smallest candidate object, voxels (26-connected). Default 8.
+    pub candidates_min_voxels: Option<usize>,
+    /// Also write `previews/<seq>/<frame>.png` and `previews/<seq>/contact-sheet.png`.
+    /// Default false.
+    pub previews: Option<bool>,
+    /// Also record the run as Foxglove-viewable MCAP, `mcap/<seq>.mcap` per sequence
+    /// (`mcap/<seq>.shard-<i>-of-<n>.mcap` for a shard). `proood run --mcap FILE` records one
+    /// sequence into FILE instead. Default false.
+    pub mcap: Option<bool>,
 }
 
 /// `[stages.*]`.

@@ -3,7 +3,8 @@
 //!
 //! - configuration: [`file`] (`pipeline.toml` as written, unknown keys rejected), [`overrides`]
 //!   (command-line flags, the cluster shard), [`resolve`] (parse -> resolve, every check
-//!   before a process starts) into [`ResolvedPipeline`] ([`resolved`]);
+//!   before a process starts) into [`ResolvedPipeline`] ([`resolved`]), [`limits`] (queue
+//!   depth, frame size and shared memory per run, against `/dev/shm`);
 //! - data between stages: [`schema`] (what crosses each edge, its largest size) and
 //!   [`tensors`] (libtorch tensors in place over message bytes, and written straight into
 //!   loans);
@@ -18,6 +19,7 @@ pub mod child;
 pub mod error;
 pub mod file;
 pub mod inproc;
+pub mod limits;
 pub mod monitor;
 pub mod observe;
 pub mod orchestrate;
@@ -34,4 +36,4 @@ pub mod tensors;
 
 pub use error::PipelineError;
 pub use overrides::Overrides;
-pub use resolved::{OnFrameError, ResolvedPipeline, StageName, Transport};
+pub use resolved::{McapOutput, OnFrameError, ResolvedPipeline, StageName, Transport};

@@ -40,8 +40,7 @@ pub fn run(
     let control = cfg.control_dir();
     std::fs::create_dir_all(&control).map_err(|e| PipelineError::Io { path: control.clone(), source: e })?;
     remove_stale_run(cfg);
-    remove_temp_files(&cfg.out.join("sequences"));
-    remove_temp_files(&cfg.out.join("metrics"));
+    remove_temp_files(&cfg.out);
     let run_id = new_run_id();
     let config_file: PathBuf = control.join("pipeline.json");
     cfg.save(&config_file)?;
@@ -49,9 +48,13 @@ pub fn run(
     let names = cfg.sequences.iter().map(|s| s.name.clone()).collect();
     let mut monitor = Monitor::new(cfg.frames_todo() as u64, names, cfg.profile);
     let outcome = match cfg.transport {
-        Transport::Shm => run_processes(cfg, &config_file, exe, &run_id, &mut monitor, interrupt, tick)?,
-        Transport::Inproc => run_threads(cfg, factory, &mut monitor, interrupt, tick)?,
+        Transport::Shm => run_processes(cfg, &config_file, exe, &run_id, &mut monitor, interrupt, tick),
+        Transport::Inproc => run_threads(cfg, factory, &mut monitor, interrupt, tick),
     };
+    // Every stage process is reaped by now: what a killed or failed writer left half-written
+    // (a hidden temporary sibling) goes, so every file of the output folder is complete.
+    remove_temp_files(&cfg.out);
+    let outcome = outcome?;
     crate::profile::write_all(cfg, &run_id, &outcome, &monitor)?;
     Ok(RunSummary { run_id, outcome, monitor })
 }
@@ -67,8 +70,10 @@ fn remove_stale_run(cfg: &ResolvedPipeline) {
     }
 }
 
-/// Removes temporary files (`.<name>.tmp-<pid>`) that a killed process left while writing.
-fn remove_temp_files(dir: &Path) {
+/// Removes temporary files (`.<name>.tmp-<pid>`, from `proood_formats::atomic` and the
+/// metrics state files) that a killed process left while writing, under `dir` (the run's
+/// output root: frame files, per-frame metric states, reports).
+pub fn remove_temp_files(dir: &Path) {
     let Ok(entries) = std::fs::read_dir(dir) else { return };
     for e in entries.flatten() {
         let path = e.path();
@@ -85,6 +90,39 @@ fn remove_temp_files(dir: &Path) {
             if writer_gone {
                 let _ = std::fs::remove_file(&path);
             }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn temp_files_of_dead_writers_go_and_those_of_live_ones_stay() {
+        let dir = tempfile::tempdir().unwrap();
+        // A pid that is surely gone: a child that exited and was reaped.
+        let mut child = std::process::Command::new("true").spawn().unwrap();
+        child.wait().unwrap();
+        let dead = child.id();
+        let live = std::process::id();
+        let sub = dir.path().join("sequences/07/predictions");
+        std::fs::create_dir_all(&sub).unwrap();
+        let files = [
+            (sub.join(format!(".000001.label.tmp-{dead}")), false),
+            (dir.path().join(format!("metrics/frames/07/.proood-metrics-Ab3xYz.tmp-{dead}")), false),
+            (dir.path().join(format!(".report.json.tmp-{dead}")), false),
+            (sub.join(format!(".000002.label.tmp-{live}")), true),
+            (sub.join("000000.label"), true),
+            (sub.join(".hidden-not-ours"), true),
+        ];
+        for (f, _) in &files {
+            std::fs::create_dir_all(f.parent().unwrap()).unwrap();
+            std::fs::write(f, b"x").unwrap();
+        }
+        remove_temp_files(dir.path());
+        for (f, stays) in &files {
+            assert_eq!(f.exists(), *stays, "{}", f.display());
         }
     }
 }

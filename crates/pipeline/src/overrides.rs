@@ -40,6 +40,8 @@ pub struct Overrides {
     pub device: Option<String>,
     /// `--profile`.
     pub profile: bool,
+    /// `--mcap FILE`: record the run (one sequence) into this MCAP file.
+    pub mcap: Option<PathBuf>,
 }
 
 /// Parses `"i/n"` (0-based i < n).

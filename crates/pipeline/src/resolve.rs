@@ -15,7 +15,7 @@ use crate::error::PipelineError;
 use crate::file::PipelineFile;
 use crate::overrides::{Overrides, shard_from};
 use crate::resolved::{
-    EdgePlan, ModelFacts, OnFrameError, ResolvedPipeline, SequencePlan, Shard, StageName, StageSettings, Transport,
+    EdgePlan, McapOutput, ModelFacts, OnFrameError, ResolvedPipeline, SequencePlan, Shard, StageName, StageSettings, Transport,
     edge_name,
 };
 use crate::resume::{Fingerprint, frame_complete};
@@ -110,11 +110,11 @@ pub fn resolve(
 
     // [dataset]
     let (dataset_root, src) = pick_path(&cli.data, "--data", &file.dataset.path, "dataset.path", "data/synthetic");
-    if !dataset_root.is_dir() {
+    if !dataset_root.is_dir() && !proood_formats::packed::is_packed(&dataset_root) {
         return Err(src.err(
             dataset_root.display(),
-            "no such directory",
-            "give the dataset root in the KITTI layout (sequences/<seq>/image_2/...), e.g. one written by `proood synth --out DIR`",
+            "no such directory or .mcap file",
+            "give the dataset root in the KITTI layout (sequences/<seq>/image_2/...), e.g. one written by `proood synth --out DIR`, or a .mcap written by `proood mcap pack`",
         ));
     }
     let (descriptor, dataset) = resolve_descriptor(cli, file, &dataset_root, &cwd, &base, &file_origin)?;
@@ -149,7 +149,13 @@ pub fn resolve(
     let mut readers = Vec::new();
     for name in &sequences {
         let reader = SequenceReader::open(&dataset_root, &dataset, name).map_err(|e| {
-            seq_src.err(name, e.to_string(), format!("list sequences that exist under {}/sequences", dataset_root.display()))
+            // The sequence exists but one of its files is bad: the fix is that file.
+            let fix = if dataset_root.join("sequences").join(name).is_dir() {
+                format!("repair or replace the file named above (sequence {name} cannot be read without it)")
+            } else {
+                format!("list sequences that exist under {}/sequences", dataset_root.display())
+            };
+            seq_src.err(name, e.to_string(), fix)
         })?;
         readers.push(reader);
     }
@@ -174,7 +180,7 @@ pub fn resolve(
         let Some(&first) = r.frames().first() else { continue };
         let probe = selected.first().copied().unwrap_or(first);
         let image = r.image(probe)?;
-        if depth_model.is_none() && !selected.is_empty() && !r.depth_path(probe).is_file() {
+        if depth_model.is_none() && !selected.is_empty() && !r.has_depth(probe) {
             return Err(seq_src.err(
                 r.name(),
                 format!("no precomputed depth map {}", r.depth_path(probe).display()),
@@ -243,6 +249,9 @@ pub fn resolve(
     let radii_m = file.metrics.radii_m.clone().unwrap_or_else(|| vec![0.8, 1.0, 1.2]);
     check_radii(&dataset, &radii_m).map_err(|e| from_file("metrics.radii_m").err(format!("{radii_m:?}"), e, "give strictly increasing radii of at least one voxel"))?;
 
+    // [outputs]
+    let outputs = resolve_outputs(file, &file_origin)?;
+
     // [stages.*]
     let stages = resolve_stages(file, cli, &file_origin, depth_model)?;
 
@@ -286,10 +295,11 @@ pub fn resolve(
         radii_m,
         stages,
         edges,
+        outputs,
+        mcap: None,
     };
-    if transport == Transport::Shm {
-        check_shared_memory(&resolved)?;
-    }
+    resolved.mcap = resolve_mcap(cli, file, &resolved)?;
+    crate::limits::check(&resolved, transport == Transport::Shm, env)?;
     if cli.resume {
         Fingerprint::of(&resolved).check_against(&Fingerprint::path(&resolved))?;
         for (plan, reader) in resolved.sequences.clone().iter().zip(&readers) {
@@ -324,11 +334,58 @@ fn resolve_descriptor(
         Some(d) if d.ends_with(".toml") || dir.join(&d).is_file() => absolute(dir, Path::new(&d)).display().to_string(),
         Some(d) => d,
         None if root.join("dataset.toml").is_file() => root.join("dataset.toml").display().to_string(),
+        // A packed dataset carries the folder's dataset.toml as an attachment.
+        None if proood_formats::packed::is_packed(root) && matches!(proood_formats::packed::descriptor_text(root), Ok(Some(_))) => root.display().to_string(),
         None => "semantic-kitti".to_owned(),
     };
     let dataset = Dataset::by_name_or_path(&name)
         .map_err(|e| src.err(&name, e.to_string(), "give a built-in descriptor (semantic-kitti, kitti-360, synthetic, vaa-kitti, ...) or a descriptor .toml"))?;
     Ok((name, dataset))
+}
+
+/// The MCAP recording: `--mcap FILE` (one sequence, no shards), else `[outputs] mcap = true`
+/// (`OUT/mcap/<seq>.mcap`), else none.
+fn resolve_mcap(cli: &Overrides, _file: &PipelineFile, cfg: &ResolvedPipeline) -> Result<Option<McapOutput>, PipelineError> {
+    if let Some(p) = &cli.mcap {
+        let from_cli = |key: &str| Src { origin: "command line: ".into(), key: key.into() };
+        let shown = p.display().to_string();
+        if cfg.sequences.len() != 1 {
+            return Err(from_cli("--mcap").err(&shown, format!("records one sequence, this run has {}", cfg.sequences.len()), "run one sequence, or set [outputs] mcap = true for one file per sequence under OUT/mcap/"));
+        }
+        if cfg.shard.is_some() {
+            return Err(from_cli("--mcap").err(&shown, "every shard would write the same file", "set [outputs] mcap = true (one file per sequence and shard under OUT/mcap/)"));
+        }
+        if p.is_dir() {
+            return Err(from_cli("--mcap").err(&shown, "is a directory", "give the .mcap file to write"));
+        }
+        let abs = if p.is_absolute() { p.clone() } else { std::env::current_dir().map(|d| d.join(p)).unwrap_or_else(|_| p.clone()) };
+        return Ok(Some(McapOutput::File(abs)));
+    }
+    if file_wants_mcap(_file) {
+        return Ok(Some(McapOutput::PerSequence(cfg.out.join("mcap"))));
+    }
+    Ok(None)
+}
+
+/// `[outputs] mcap = true` in the file.
+fn file_wants_mcap(file: &PipelineFile) -> bool {
+    file.outputs.mcap.unwrap_or(false)
+}
+
+/// `[outputs]`: the candidates' threshold (finite) and minimum size (at least 1), previews.
+fn resolve_outputs(file: &PipelineFile, origin: &str) -> Result<crate::resolved::OutputSettings, PipelineError> {
+    let from_file = |key: &str| Src { origin: origin.to_owned(), key: key.into() };
+    let o = &file.outputs;
+    let d = crate::resolved::OutputSettings::default();
+    let threshold = o.candidates_threshold.unwrap_or(d.candidates_threshold);
+    if !threshold.is_finite() {
+        return Err(from_file("outputs.candidates_threshold").err(threshold, "not a finite number", "give a score threshold such as 0.7 (see `proood calibrate`)"));
+    }
+    let min_voxels = o.candidates_min_voxels.unwrap_or(d.candidates_min_voxels);
+    if min_voxels == 0 {
+        return Err(from_file("outputs.candidates_min_voxels").err(0, "must be at least 1", "give the smallest candidate size in voxels, e.g. 8"));
+    }
+    Ok(crate::resolved::OutputSettings { candidates_threshold: threshold, candidates_min_voxels: min_voxels, previews: o.previews.unwrap_or(false) })
 }
 
 fn resolve_stages(file: &PipelineFile, cli: &Overrides, origin: &str, depth_model: Option<PathBuf>) -> Result<Vec<StageSettings>, PipelineError> {
@@ -401,33 +458,6 @@ fn resolve_stages(file: &PipelineFile, cli: &Overrides, origin: &str, depth_mode
     Ok(out)
 }
 
-/// Errors when the edges' preallocated shared memory does not fit the free space of
-/// `/dev/shm` (a run would otherwise fail later, at a first loan, with a bus error).
-fn check_shared_memory(cfg: &ResolvedPipeline) -> Result<(), PipelineError> {
-    let need: u128 = cfg.edges.iter().map(|e| e.depth as u128 * (e.max_message_len as u128 + 128)).sum();
-    let Some(free) = free_bytes(Path::new(proood_runtime::transport::shm::DEV_SHM)) else { return Ok(()) };
-    if need > free as u128 {
-        let per_edge: Vec<String> = cfg.edges.iter().map(|e| format!("{} {} x {:.1} MB", e.name, e.depth, e.max_message_len as f64 / 1e6)).collect();
-        return Err(PipelineError::key(
-            "",
-            "stages.*.queue_depth",
-            per_edge.join(", "),
-            format!("the queues need {:.1} MB of shared memory but /dev/shm has {:.1} MB free", need as f64 / 1e6, free as f64 / 1e6),
-            "lower the queue depths, or enlarge /dev/shm (e.g. docker --shm-size), or use --transport inproc",
-        ));
-    }
-    Ok(())
-}
-
-fn free_bytes(path: &Path) -> Option<u64> {
-    use std::os::unix::ffi::OsStrExt;
-    let c = std::ffi::CString::new(path.as_os_str().as_bytes()).ok()?;
-    let mut s: libc::statvfs = unsafe { std::mem::zeroed() };
-    // SAFETY: `c` is a NUL-terminated path, `s` a valid out-pointer.
-    let rc = unsafe { libc::statvfs(c.as_ptr(), &mut s) };
-    (rc == 0).then(|| s.f_bavail as u64 * s.f_frsize as u64)
-}
-
 /// `base/p` unless `p` is absolute; `.` components removed.
 fn absolute(base: &Path, p: &Path) -> PathBuf {
     let joined = if p.is_absolute() { p.to_owned() } else { base.join(p) };
@@ -498,6 +528,13 @@ mod shipped {
         assert_eq!(f.model.checkpoint.as_deref(), Some(Path::new("models/tiny.safetensors")));
         assert_eq!(f.score.methods, Some(vec!["echo".to_owned()]));
         assert_eq!(f.metrics.radii_m, Some(vec![0.8, 1.0, 1.2]));
+        assert_eq!(f.outputs.candidates_threshold, Some(proood_labelling::DEFAULT_THRESHOLD));
+        assert_eq!(f.outputs.candidates_min_voxels, Some(proood_labelling::DEFAULT_MIN_VOXELS));
+        assert_eq!(f.outputs.previews, Some(false));
+        let e = parse("[outputs]\ncandidate_threshold = 0.5\n", Path::new("p.toml")).unwrap_err().to_string();
+        assert!(e.contains("candidate_threshold"), "{e}");
+        let o = resolve_outputs(&parse("[outputs]\ncandidates_min_voxels = 0\n", Path::new("p.toml")).unwrap(), "p.toml").unwrap_err().to_string();
+        assert!(o.contains("outputs.candidates_min_voxels") && o.contains("at least 1"), "{o}");
         assert_eq!(f.stages.decode.prefetch, Some(4));
         for s in [&f.stages.lift, &f.stages.refine, &f.stages.backbone, &f.stages.score] {
             assert_eq!((s.threads, s.queue_depth, s.device.as_deref()), (Some(1), Some(2), Some("cpu")));

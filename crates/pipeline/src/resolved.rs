@@ -239,6 +239,61 @@ pub struct ResolvedPipeline {
     pub stages: Vec<StageSettings>,
     /// Edges in stream order.
     pub edges: Vec<EdgePlan>,
+    /// `[outputs]`: candidates and previews.
+    #[serde(default)]
+    pub outputs: OutputSettings,
+    /// The run's MCAP recording (`[outputs] mcap = true` or `--mcap FILE`), if any.
+    #[serde(default)]
+    pub mcap: Option<McapOutput>,
+}
+
+/// Where the metrics stage records the run as MCAP (see `proood-mcap`).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum McapOutput {
+    /// `<dir>/<seq>.mcap` per sequence (`<seq>.shard-<i>-of-<n>.mcap` for a shard).
+    PerSequence(PathBuf),
+    /// One file (a run of one sequence).
+    File(PathBuf),
+}
+
+impl McapOutput {
+    /// The recording of sequence `seq` in a run of shard `shard`.
+    pub fn path(&self, seq: &str, shard: Option<Shard>) -> PathBuf {
+        match (self, shard) {
+            (McapOutput::File(p), _) => p.clone(),
+            (McapOutput::PerSequence(d), None) => d.join(format!("{seq}.mcap")),
+            (McapOutput::PerSequence(d), Some(Shard { index, count })) => d.join(format!("{seq}.shard-{index}-of-{count}.mcap")),
+        }
+    }
+}
+
+/// The resolved `[outputs]` table.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct OutputSettings {
+    /// Candidate voxels have score > this.
+    pub candidates_threshold: f32,
+    /// Smallest candidate, voxels.
+    pub candidates_min_voxels: usize,
+    /// Write preview pictures and contact sheets.
+    pub previews: bool,
+}
+
+impl Default for OutputSettings {
+    fn default() -> Self {
+        OutputSettings {
+            candidates_threshold: proood_labelling::DEFAULT_THRESHOLD,
+            candidates_min_voxels: proood_labelling::DEFAULT_MIN_VOXELS,
+            previews: false,
+        }
+    }
+}
+
+impl OutputSettings {
+    /// The candidates' parameters.
+    pub fn candidate_params(&self) -> proood_labelling::CandidateParams {
+        proood_labelling::CandidateParams { threshold: self.candidates_threshold, min_voxels: self.candidates_min_voxels }
+    }
 }
 
 impl ResolvedPipeline {

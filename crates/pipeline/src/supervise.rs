@@ -274,7 +274,10 @@ fn supervise(
 /// Polls every stage; on the first failure (or an interrupt) stops the run with the error.
 fn check(procs: &mut [Proc], monitor: &mut Monitor, interrupt: &Interrupt, rx: &Receiver<Msg>) -> Result<(), PipelineError> {
     if let Some(sig) = interrupt.received() {
-        return Err(PipelineError::Run(format!("interrupted by signal {sig} ({}); the stages were stopped", signal_name(sig))));
+        return Err(PipelineError::Run(format!(
+            "interrupted by signal {sig} ({}); the stages were stopped, the frames in flight abandoned (none of their files is left half-written) and the run's shared memory removed",
+            signal_name(sig)
+        )));
     }
     let failed = procs.iter_mut().any(|p| p.poll().is_some_and(|s| !s.success()));
     if !failed {

@@ -116,7 +116,7 @@ impl Stage for Decode {
         let (w, h) = (decoded.image.width, decoded.image.height);
         if (w, h) != self.image_sizes[next.sequence] {
             let (ew, eh) = self.image_sizes[next.sequence];
-            return Err(frame(format!("image is {w}x{h}, but this sequence's images are {ew}x{eh} (its first frame)")));
+            return Err(frame(format!("{}: image is {w}x{h}, but this sequence's images are {ew}x{eh} (its first frame)", self.readers[next.sequence].image_origin(next.frame).display())));
         }
         let mut specs = vec![
             TensorSpec::new(IMAGE, DType::U8, &[3, u64::from(h), u64::from(w)]),

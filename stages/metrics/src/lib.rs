@@ -9,6 +9,14 @@
 //! the saved contributions of the frames completed before, and its report equals an
 //! uninterrupted run's. Frames that failed upstream are listed as skipped.
 //!
+//! The OOD candidates' object-level evaluation (recall of GT anomaly objects, false
+//! positives per frame; `proood_labelling::evaluate`) is computed here from the frame's
+//! `pred` and `scores` with the run's `[outputs]` parameters (the same candidates the score
+//! stage wrote) and saved beside the frame's contribution as `<frame>.objects.json` (before
+//! the `.state`, which marks the frame complete), so a resumed run's `candidates` section
+//! equals an uninterrupted run's too. With `[outputs] previews = true` the contact sheets are
+//! made at the end and linked from `report.md`.
+//!
 //! In: `pred` u8, `scores` f32, `probs` f32 (frames with ground truth), `gt` u8?  Out: none.
 
 use std::collections::BTreeSet;
@@ -26,6 +34,8 @@ use proood_pipeline::support::{fatal, frame, sequence_name};
 use proood_runtime::message::{MessageView, MessageWriter};
 use proood_runtime::{Plan, Stage, StageError};
 
+pub mod record;
+
 /// The metrics stage.
 pub struct MetricsStage {
     cfg: ResolvedPipeline,
@@ -35,6 +45,12 @@ pub struct MetricsStage {
     skipped: Vec<(String, String)>,
     frames_this_run: u64,
     first_input: Option<Instant>,
+    /// The run's MCAP recording, when asked for ([`record`]).
+    recording: Option<record::RunRecording>,
+    /// Writing the partial report of a stopped run (no metrics.state, `complete: false`).
+    partial: bool,
+    /// Object-level counts of the candidates of this run's frames with ground truth.
+    objects: proood_labelling::ObjectCounts,
 }
 
 impl MetricsStage {
@@ -48,7 +64,18 @@ impl MetricsStage {
             .collect::<Result<_, _>>()?;
         let config = RunConfig::for_dataset(&dataset, &cfg.radii_m, true).map_err(fatal)?;
         let run = RunAccumulator::new(config.clone(), SpillConfig::default()).map_err(fatal)?;
-        Ok(MetricsStage { cfg: cfg.clone(), readers, config, run, skipped: Vec::new(), frames_this_run: 0, first_input: None })
+        Ok(MetricsStage { cfg: cfg.clone(), readers, config, run, skipped: Vec::new(), frames_this_run: 0, first_input: None, recording: record::RunRecording::new(cfg)?, partial: false, objects: Default::default() })
+    }
+
+    /// Queues the frame for the MCAP recording, if the run records one.
+    fn record(&mut self, input: &MessageView<'_>) -> Result<(), StageError> {
+        let Some(rec) = self.recording.as_mut() else { return Ok(()) };
+        let index = input.sequence() as usize;
+        let reader = self.readers.get(index).ok_or_else(|| frame("unknown sequence index"))?;
+        let frame_no = u32::try_from(input.frame()).map_err(frame)?;
+        let (pred, scores) = (input.require_as::<u8>(PRED)?, input.require_as::<f32>(SCORES)?);
+        let gt = input.tensor(GT).and_then(|t| t.as_slice::<u8>());
+        rec.frame(&self.cfg, reader.dataset(), reader, index, frame_no, pred, scores, gt)
     }
 
     /// Accumulates one frame: on its own, saved, then merged into the run.
@@ -58,20 +85,22 @@ impl MetricsStage {
         let id = proood_engine::frames::frame_id(&seq, frame_no);
         let Some(gt) = input.tensor(GT) else { return Ok(()) };
         let gt = gt.as_slice::<u8>().ok_or_else(|| frame("gt is not u8"))?;
-        let frame_input = FrameInput {
-            dims: self.cfg.grid,
-            gt,
-            pred: input.require_as::<u8>(PRED)?,
-            scores: input.require_as::<f32>(SCORES)?,
-            probs: Some(input.require_as::<f32>(PROBS)?),
-        };
+        let (pred, scores) = (input.require_as::<u8>(PRED)?, input.require_as::<f32>(SCORES)?);
+        let frame_input = FrameInput { dims: self.cfg.grid, gt, pred, scores, probs: Some(input.require_as::<f32>(PROBS)?) };
         let mut one = RunAccumulator::new(self.config.clone(), SpillConfig::default()).map_err(fatal)?;
         one.add_frame(&id, frame_input).map_err(frame)?;
+        let dataset = self.readers.first().map(|r| r.dataset()).ok_or_else(|| fatal("no sequence"))?;
+        let input = proood_labelling::CandidateInput { frame_id: &id, dataset, scores, pred, camera: None };
+        let detection = proood_labelling::find_candidates(&input, &self.cfg.outputs.candidate_params()).map_err(frame)?;
+        let counts = proood_labelling::evaluate_frame(dataset, &id, gt, &detection).map_err(frame)?;
         let path = self.cfg.frame_state_path(&seq, frame_no);
         if let Some(dir) = path.parent() {
             std::fs::create_dir_all(dir).map_err(|e| frame(format!("{}: {e}", dir.display())))?;
         }
+        let text = serde_json::to_string(&counts).map_err(frame)?;
+        proood_formats::atomic::write_bytes(&objects_path(&path), text.as_bytes()).map_err(frame)?;
         one.save(&path).map_err(frame)?;
+        self.objects.merge(&counts);
         self.run.merge(one).map_err(fatal)
     }
 }
@@ -84,6 +113,7 @@ impl Stage for MetricsStage {
     fn plan(&mut self, input: Option<&MessageView<'_>>) -> Result<Plan, StageError> {
         let input = input.ok_or_else(|| fatal("metrics needs an input edge"))?;
         self.first_input.get_or_insert_with(Instant::now);
+        self.record(input)?;
         if let Err(e) = self.add(input) {
             let id = sequence_name(&self.cfg, input.sequence()).map(|s| format!("{s}/{:06}", input.frame())).unwrap_or_default();
             self.skipped.push((id, format!("stage 'metrics': {e}")));
@@ -104,6 +134,9 @@ impl Stage for MetricsStage {
 
     /// Merges the frames completed by an earlier run, then writes the report and the state.
     fn finish(&mut self) -> Result<(), StageError> {
+        if let Some(rec) = self.recording.as_mut() {
+            rec.finish()?;
+        }
         let mut frames_written = 0;
         let mut without_gt = Vec::new();
         for (plan, reader) in self.cfg.sequences.iter().zip(&self.readers) {
@@ -120,12 +153,19 @@ impl Stage for MetricsStage {
                     let path = self.cfg.frame_state_path(&plan.name, f);
                     let earlier = RunAccumulator::load(&path, SpillConfig::default()).map_err(fatal)?;
                     self.run.merge(earlier).map_err(fatal)?;
+                    let objects = objects_path(&path);
+                    let text = proood_formats::atomic::read_text(&objects).map_err(fatal)?;
+                    let counts: proood_labelling::ObjectCounts =
+                        serde_json::from_str(&text).map_err(|e| fatal(format!("{}: {e}; delete the frame's files to recompute it", objects.display())))?;
+                    self.objects.merge(&counts);
                 }
             }
         }
         let metrics = if self.run.frames().next().is_some() { Some(self.run.finish().map_err(fatal)?) } else { None };
         std::fs::create_dir_all(&self.cfg.run_dir).map_err(|e| fatal(format!("{}: {e}", self.cfg.run_dir.display())))?;
-        self.run.save(&self.cfg.run_dir.join("metrics.state")).map_err(fatal)?;
+        if !self.partial {
+            self.run.save(&self.cfg.run_dir.join("metrics.state")).map_err(fatal)?;
+        }
         let seconds = match run_started_ns() {
             Some(t0) => now_ns().saturating_sub(t0) as f64 / 1e9,
             None => self.first_input.map_or(0.0, |t| t.elapsed().as_secs_f64()),
@@ -142,6 +182,70 @@ impl Stage for MetricsStage {
             seconds,
             fps: self.frames_this_run as f64 / seconds.max(1e-9),
         };
-        write_report(&OutputLayout::new(&self.cfg.run_dir), metrics.as_ref(), &info).map_err(fatal)
+        let layout = OutputLayout::new(&self.cfg.run_dir);
+        let mut sheets = Vec::new();
+        if self.cfg.outputs.previews {
+            let names: Vec<String> = self.cfg.sequences.iter().map(|s| s.name.clone()).collect();
+            sheets = proood_engine::infer::write_contact_sheets(&self.cfg.output_layout(), &names).map_err(fatal)?;
+            if self.cfg.run_dir != self.cfg.out {
+                sheets = sheets.into_iter().map(|p| format!("../{p}")).collect();
+            }
+        }
+        let objects = (self.objects.frames > 0).then_some(self.objects);
+        let candidates = proood_labelling::CandidateReport::new(&self.cfg.outputs.candidate_params(), objects, sheets);
+        write_report(&layout, metrics.as_ref(), Some(&candidates), &info).map_err(fatal)?;
+        if !self.partial {
+            mark_report(&layout, &self.cfg, None).map_err(fatal)?;
+        }
+        Ok(())
     }
+}
+
+/// `<frame>.objects.json` beside a frame's `<frame>.state`.
+fn objects_path(state: &std::path::Path) -> std::path::PathBuf {
+    state.with_extension("objects.json")
+}
+
+/// After a run was stopped (a signal, a failed stage, a full disk): `report.json` /
+/// `report.md` of the frames that are complete on disk (their saved metric contributions,
+/// merged exactly), marked `"complete": false` with the reason. `metrics.state` is not
+/// written: it stays the state of complete runs only (for `proood eval --merge`).
+/// Returns the number of complete frames.
+pub fn write_partial_report(cfg: &ResolvedPipeline, reason: &str) -> Result<usize, StageError> {
+    let mut all_on_disk = cfg.clone();
+    for plan in &mut all_on_disk.sequences {
+        plan.todo.clear();
+    }
+    let mut stage = MetricsStage::new(&all_on_disk)?;
+    stage.partial = true;
+    stage.finish()?;
+    let layout = OutputLayout::new(&cfg.run_dir);
+    mark_report(&layout, cfg, Some(reason)).map_err(fatal)
+}
+
+/// Adds `run.complete` (and, for a stopped run, `run.stopped` and a note at the top of
+/// report.md) to the report just written. Returns `run.frames_written`.
+fn mark_report(layout: &OutputLayout, cfg: &ResolvedPipeline, stopped: Option<&str>) -> Result<usize, String> {
+    let path = layout.report_json();
+    let text = std::fs::read_to_string(&path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let mut v: serde_json::Value = serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
+    let written = v["run"]["frames_written"].as_u64().unwrap_or(0) as usize;
+    v["run"]["complete"] = serde_json::json!(stopped.is_none());
+    v["run"]["frames_selected"] = serde_json::json!(cfg.frames_selected());
+    if let Some(reason) = stopped {
+        v["run"]["stopped"] = serde_json::json!(reason);
+    }
+    let text = serde_json::to_string_pretty(&v).map_err(|e| e.to_string())?;
+    proood_formats::atomic::write_bytes(&path, text.as_bytes()).map_err(|e| e.to_string())?;
+    if let Some(reason) = stopped {
+        let md_path = layout.report_md();
+        let md = std::fs::read_to_string(&md_path).map_err(|e| format!("{}: {e}", md_path.display()))?;
+        let first = reason.lines().next().unwrap_or(reason);
+        let note = format!(
+            "> **Partial report.** The run was stopped ({first}) after {written} of {} frames; the metrics below are those of the {written} complete frames. Continue with `proood run ... --resume`.\n\n",
+            cfg.frames_selected()
+        );
+        proood_formats::atomic::write_bytes(&md_path, (note + &md).as_bytes()).map_err(|e| e.to_string())?;
+    }
+    Ok(written)
 }

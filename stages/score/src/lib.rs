@@ -1,7 +1,11 @@
 //! Stage `score`: the frame's OOD score(s) (paper Sec. 3.5: EchoOOD, Eqs. 15-19, or a
 //! baseline), its predicted classes, and its softmax probabilities (for ECE), exactly as
 //! `proood infer` computes them; writes the frame's prediction (`.label`, raw ids) and OOD
-//! map (`.npy`) under the output root, atomically. Loads only the checkpoint's prototypes.
+//! map (`.npy`) under the output root, atomically, and before them the frame's OOD candidate
+//! objects (`candidates/<frame>.json`, `[outputs] candidates_threshold` /
+//! `candidates_min_voxels`) and, with `[outputs] previews = true`, its preview picture
+//! (`previews/<seq>/<frame>.png`; the camera image is read again from the dataset), exactly
+//! as `proood infer` writes them. Loads only the checkpoint's prototypes.
 //!
 //! The logits and features are read in place. The probabilities are computed by libtorch
 //! straight into the loaned message (`softmax(out=...)`, no copy; on a GPU computed there and
@@ -13,7 +17,9 @@
 //! Out: `pred` u8 [X*Y*Z], `scores` f32 [X*Y*Z], `probs` f32 [K, X, Y, Z] (frames with
 //! `gt`), `gt`?
 
+use proood_formats::calib::Mat34;
 use proood_formats::dataset::Dataset;
+use proood_formats::sequence::SequenceReader;
 use proood_model::score::score;
 use proood_model::{LogitCue, ScoreMethod, ScoreOptions};
 use proood_pipeline::schema::{FEATURES, GT, LOGITS, PRED, PROBS, SCORES};
@@ -33,6 +39,8 @@ pub struct ScoreStage {
     prototypes: Tensor,
     device: Device,
     pending: Option<Pending>,
+    /// Per sequence of the run: its reader (for previews' images) and `P2 @ [Tr; 0 0 0 1]`.
+    sequences: Vec<(SequenceReader, Mat34)>,
 }
 
 /// One planned frame.
@@ -48,15 +56,23 @@ impl ScoreStage {
         let device = device(cfg, StageName::Score)?;
         let prototypes = checkpoint(cfg)?.load_prototypes(device).map_err(fatal)?.for_scoring();
         let methods = cfg.methods.iter().map(|m| m.parse::<ScoreMethod>().map_err(fatal)).collect::<Result<_, _>>()?;
+        let dataset = cfg.dataset().map_err(fatal)?;
+        let mut sequences = Vec::new();
+        for plan in &cfg.sequences {
+            let reader = SequenceReader::open(&cfg.dataset_root, &dataset, &plan.name).map_err(fatal)?;
+            let camera = reader.calib().cam2_from_velo();
+            sequences.push((reader, camera));
+        }
         let logit_cue = if cfg.logit_cue == "class-mean" { LogitCue::ClassMean } else { LogitCue::Voxel };
         Ok(ScoreStage {
             cfg: cfg.clone(),
-            dataset: cfg.dataset().map_err(fatal)?,
+            dataset,
             methods,
             options: ScoreOptions { logit_cue, ..ScoreOptions::default() },
             prototypes,
             device,
             pending: None,
+            sequences,
         })
     }
 
@@ -142,7 +158,22 @@ impl Stage for ScoreStage {
         if !head.is_empty() || !tail.is_empty() {
             return Err(fatal("scores slot is not f32-aligned"));
         }
-        self.cfg.output_layout().write_frame(&self.dataset, &seq, frame_no, &*slots[ip], scores).map_err(frame)?;
+        let (pred, out) = (&*slots[ip], self.cfg.output_layout());
+        let (reader, camera) = self.sequences.get(input.sequence() as usize).ok_or_else(|| frame("sequence index out of range"))?;
+        let plan = &self.cfg.sequences[input.sequence() as usize];
+        let params = self.cfg.outputs.candidate_params();
+        let detection = proood_engine::infer::write_candidates(&out, &self.dataset, &seq, frame_no, pred, scores, (camera, plan.image_size), &params)
+            .map_err(frame)?;
+        if self.cfg.outputs.previews {
+            let image = reader.image(frame_no).map_err(frame)?;
+            let gt = match input.tensor(GT) {
+                Some(t) => Some(t.as_slice::<u8>().ok_or_else(|| frame("gt is not u8"))?),
+                None => None,
+            };
+            let p = proood_engine::infer::PreviewFrame { image: &image, image_from_velo: camera, pred, scores, gt };
+            proood_engine::infer::write_preview(&out, &self.dataset, &seq, frame_no, &p, &detection, &params).map_err(frame)?;
+        }
+        out.write_frame(&self.dataset, &seq, frame_no, pred, scores).map_err(frame)?;
         Ok(())
     }
 }

@@ -41,6 +41,19 @@ pub use subscriber::ShmSubscriber;
 
 pub(crate) use subscriber::ShmReceived;
 
+/// Shared memory an edge's services and nodes take besides their chunks (management
+/// segments, event bit sets, the node records): an upper bound, so the check before a run
+/// errs on the side of refusing.
+pub const EDGE_OVERHEAD_BYTES: u64 = 256 * 1024;
+
+/// The bytes of `/dev/shm` an edge of `depth` messages of at most `max_message_len` bytes
+/// preallocates (see "Sizing" above): `depth` chunks of the length rounded up to 64 plus
+/// 64 bytes of chunk and user header each, plus [`EDGE_OVERHEAD_BYTES`].
+pub fn edge_shm_bytes(depth: usize, max_message_len: usize) -> u64 {
+    let chunk = (max_message_len.max(1) as u64).div_ceil(64) * 64 + 64;
+    depth as u64 * chunk + EDGE_OVERHEAD_BYTES
+}
+
 use iceoryx2::prelude::ipc;
 use iceoryx2::sample_mut::SampleMut;
 

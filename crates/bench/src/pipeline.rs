@@ -1,0 +1,241 @@
+//! `proood bench pipeline | transports | memory`: the real `proood run` against its
+//! baselines, all started as child processes of the `proood` executable on datasets written
+//! by `proood synth` into the scratch folder.
+//!
+//! - pipeline: end-to-end fps of `proood run` (shm, 1 libtorch thread per stage, the `tiny`
+//!   checkpoint, full-size synthetic frames) against (a) its slowest stage alone: frames /
+//!   that stage's busy time in the same run, read from `profile.json` (goal >= 0.95), and (b)
+//!   the sequential reference `proood infer --threads 1` (one frame in flight);
+//! - transports: the same run over `--transport shm` vs `--transport inproc` (goal: shm
+//!   within 2 %);
+//! - memory: peak RSS (VmHWM, `profile.json` `peak_rss_bytes`) of every stage process for
+//!   10 N vs N frames of a small grid (64 x 64 x 8, 160 x 48 images, an untrained `tiny`
+//!   checkpoint made for that grid; goal: flat, ratio <= 1.05).
+//!
+//! fps of a run is `profile.json` `run.fps`: frames over the time from the start signal
+//! (every stage loaded and ready) to the last stage's exit; `proood infer`'s is its
+//! `report.json` `run.fps` (model loading not counted either).
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use proood_formats::dataset::Dataset;
+use proood_model::{ModelConfig, ProoodModel};
+use serde_json::Value;
+
+use crate::error::{BenchError, Result, io, measurement};
+use crate::report::Section;
+use crate::stats::{Better, Figure};
+use crate::Ctx;
+
+/// What one `proood run` reported.
+#[derive(Clone, Debug)]
+pub struct RunFacts {
+    /// Frames per second of the run.
+    pub fps: f64,
+    /// Frames.
+    pub frames: u64,
+    /// (stage, busy seconds, frames, peak RSS bytes) per stage.
+    pub stages: Vec<(String, f64, u64, u64)>,
+}
+
+impl RunFacts {
+    /// The stage with the largest busy time per frame, and its fps alone.
+    pub fn slowest(&self) -> Option<(String, f64)> {
+        self.stages
+            .iter()
+            .filter(|s| s.2 > 0 && s.1 > 0.0)
+            .map(|s| (s.0.clone(), s.2 as f64 / s.1))
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+    }
+}
+
+/// The runs shared by the `pipeline` and `transports` sections.
+#[derive(Clone, Debug)]
+pub struct Runs {
+    /// Frames per run.
+    pub frames: usize,
+    /// `proood infer --threads 1` fps per repetition.
+    pub infer_fps: Vec<f64>,
+    /// `proood run --transport shm` per repetition.
+    pub shm: Vec<RunFacts>,
+    /// `proood run --transport inproc` per repetition.
+    pub inproc: Vec<RunFacts>,
+}
+
+/// Runs `proood ARGS`, failing with the end of its stderr.
+fn proood(ctx: &Ctx, args: &[&str]) -> Result<()> {
+    let out = Command::new(&ctx.exe)
+        .args(args)
+        .output()
+        .map_err(|e| BenchError::Child { what: format!("{} {}", ctx.exe.display(), args.join(" ")), detail: e.to_string() })?;
+    if !out.status.success() {
+        let err = String::from_utf8_lossy(&out.stderr);
+        let tail: String = err.lines().rev().take(8).collect::<Vec<_>>().into_iter().rev().collect::<Vec<_>>().join("\n");
+        return Err(BenchError::Child { what: format!("proood {}", args.join(" ")), detail: format!("{}: {tail}", out.status) });
+    }
+    Ok(())
+}
+
+fn read_json(path: &Path) -> Result<Value> {
+    let text = std::fs::read_to_string(path).map_err(io(path))?;
+    serde_json::from_str(&text).map_err(|e| BenchError::Json { path: path.to_owned(), field: "(file)".into(), problem: e.to_string() })
+}
+
+fn field<'a>(v: &'a Value, path: &Path, pointer: &str) -> Result<&'a Value> {
+    v.pointer(pointer).ok_or_else(|| BenchError::Json { path: path.to_owned(), field: pointer.into(), problem: "missing".into() })
+}
+
+fn f64_at(v: &Value, path: &Path, pointer: &str) -> Result<f64> {
+    field(v, path, pointer)?
+        .as_f64()
+        .ok_or_else(|| BenchError::Json { path: path.to_owned(), field: pointer.into(), problem: "not a number".into() })
+}
+
+/// Reads `OUT/profile.json` of a finished run.
+pub fn read_profile(out: &Path) -> Result<RunFacts> {
+    let path = out.join("profile.json");
+    let v = read_json(&path)?;
+    let stages = field(&v, &path, "/stages")?
+        .as_array()
+        .ok_or_else(|| BenchError::Json { path: path.clone(), field: "stages".into(), problem: "not an array".into() })?
+        .iter()
+        .map(|s| {
+            (
+                s["stage"].as_str().unwrap_or("?").to_owned(),
+                s["busy_s"].as_f64().unwrap_or(0.0),
+                s["frames"].as_u64().unwrap_or(0),
+                s["peak_rss_bytes"].as_u64().unwrap_or(0),
+            )
+        })
+        .collect();
+    Ok(RunFacts { fps: f64_at(&v, &path, "/run/fps")?, frames: f64_at(&v, &path, "/run/frames")? as u64, stages })
+}
+
+/// An empty pipeline file in the scratch folder, so every setting is a built-in default
+/// or a flag (never the caller's ./pipeline.toml).
+fn empty_pipeline(ctx: &Ctx) -> Result<PathBuf> {
+    let p = ctx.work.join("bench-pipeline.toml");
+    std::fs::write(&p, "# proood bench: built-in defaults, flags override\n").map_err(io(&p))?;
+    Ok(p)
+}
+
+fn run_pipeline(ctx: &Ctx, data: &Path, model: &Path, out: &Path, transport: &str, frames: Option<&str>) -> Result<RunFacts> {
+    let _ = std::fs::remove_dir_all(out);
+    let file = empty_pipeline(ctx)?;
+    let (file, data, model, out) = (file.display().to_string(), data.display().to_string(), model.display().to_string(), out.display().to_string());
+    let mut args = vec!["run", &file, "--data", &data, "--sequences", "07", "--model", &model, "--out", &out, "--transport", transport, "--threads", "1"];
+    if let Some(f) = frames {
+        args.extend(["--frames", f]);
+    }
+    proood(ctx, &args)?;
+    read_profile(Path::new(&out))
+}
+
+/// Writes the full-size synthetic set and measures every run of `pipeline` / `transports`.
+pub fn measure(ctx: &Ctx) -> Result<Runs> {
+    let frames = if ctx.quick { 2 } else { 8 };
+    let reps = if ctx.quick { 1 } else { 3 };
+    if !ctx.model.is_file() {
+        return Err(measurement("pipeline", format!("checkpoint {} not found: run from the repository root or pass --model", ctx.model.display())));
+    }
+    let data = ctx.work.join("pipeline-data");
+    let _ = std::fs::remove_dir_all(&data);
+    let d = data.display().to_string();
+    proood(ctx, &["synth", "--out", &d, "--sequences", "07", "--ood-sequences", "07", "--frames", &frames.to_string()])?;
+    let mut runs = Runs { frames, infer_fps: Vec::new(), shm: Vec::new(), inproc: Vec::new() };
+    for rep in 0..reps {
+        // Interleaved, so a change of the machine's load affects all three alike.
+        let out = ctx.work.join(format!("infer-{rep}"));
+        let _ = std::fs::remove_dir_all(&out);
+        let (m, o) = (ctx.model.display().to_string(), out.display().to_string());
+        proood(ctx, &["infer", "--data", &d, "--sequences", "07", "--model", &m, "--out", &o, "--threads", "1"])?;
+        let report = out.join("report.json");
+        runs.infer_fps.push(f64_at(&read_json(&report)?, &report, "/run/fps")?);
+        runs.shm.push(run_pipeline(ctx, &data, &ctx.model, &ctx.work.join(format!("run-shm-{rep}")), "shm", None)?);
+        runs.inproc.push(run_pipeline(ctx, &data, &ctx.model, &ctx.work.join(format!("run-inproc-{rep}")), "inproc", None)?);
+    }
+    Ok(runs)
+}
+
+/// The `pipeline` section from the runs.
+pub fn pipeline_section(runs: &Runs) -> Section {
+    let mut sec = Section::new(
+        "pipeline",
+        &format!("`proood run` (shm, tiny, 1 thread per stage) on {} full-size synthetic frames vs its slowest stage alone and vs `proood infer --threads 1`", runs.frames),
+    );
+    let fps: Vec<f64> = runs.shm.iter().map(|r| r.fps).collect();
+    let slowest: Vec<f64> = runs.shm.iter().filter_map(|r| r.slowest().map(|s| s.1)).collect();
+    sec.push(
+        "slowest",
+        Figure::new("proood run fps", "frames/s", Better::Higher, fps.clone(), Some(("slowest stage alone (frames / its busy time, same run)", slowest)))
+            .map(|f| f.with_goal(">= 0.95 x the slowest stage", Some(0.95), None)),
+    );
+    sec.push(
+        "sequential",
+        Figure::new("proood run fps", "frames/s", Better::Higher, fps, Some(("proood infer --threads 1 (sequential)", runs.infer_fps.clone())))
+            .map(|f| f.with_goal("well above sequential (> 1)", Some(1.0), None)),
+    );
+    for r in &runs.shm {
+        let busy: Vec<String> = r.stages.iter().map(|s| format!("{} {:.0} ms", s.0, 1e3 * s.1 / (s.2.max(1) as f64))).collect();
+        let slow = r.slowest().map(|s| s.0).unwrap_or_default();
+        sec.notes.push(format!("busy time per frame: {} (slowest: {slow})", busy.join(", ")));
+    }
+    sec.notes.push("the slowest stage's busy time is measured inside the pipeline run, so it includes the slowdown from sharing the cores with the other six stages".into());
+    sec
+}
+
+/// The `transports` section from the runs.
+pub fn transports_section(runs: &Runs) -> Section {
+    let mut sec = Section::new("transports", &format!("`proood run --transport shm` vs `--transport inproc`, {} full-size frames", runs.frames));
+    let shm: Vec<f64> = runs.shm.iter().map(|r| r.fps).collect();
+    let inproc: Vec<f64> = runs.inproc.iter().map(|r| r.fps).collect();
+    sec.push(
+        "fps",
+        Figure::new("proood run --transport shm fps", "frames/s", Better::Higher, shm, Some(("--transport inproc", inproc)))
+            .map(|f| f.with_goal("shm within 2 % of inproc (>= 0.98)", Some(0.98), None)),
+    );
+    sec
+}
+
+/// A `tiny` checkpoint (untrained) at the grid of `data`'s dataset descriptor.
+fn small_checkpoint(data: &Path, out: &Path) -> Result<()> {
+    let desc = data.join("dataset.toml");
+    let dataset = Dataset::from_file(&desc).map_err(|e| measurement("memory", format!("{}: {e}", desc.display())))?;
+    let label = dataset.grid.dims.map(|d| d as i64);
+    let mut c = ModelConfig::tiny().with_grids(label, label.map(|d| d / 2));
+    c.num_classes = dataset.num_classes() as i64;
+    c.tail_classes = dataset.tail_ids().into_iter().map(i64::from).collect();
+    c.voxel_size = f64::from(dataset.grid.voxel_size);
+    c.grid_origin = dataset.grid.origin.map(f64::from);
+    tch::manual_seed(7);
+    ProoodModel::new(&c, tch::Device::Cpu)?.save(out)?;
+    Ok(())
+}
+
+/// The `memory` section: peak RSS of every stage, 10 N vs N frames.
+pub fn memory(ctx: &Ctx) -> Result<Section> {
+    let n: usize = if ctx.quick { 10 } else { 100 };
+    let mut sec = Section::new("memory", &format!("peak RSS (VmHWM) of every stage process of `proood run` (shm) for {} vs {n} frames of a 64x64x8 grid, 160x48 images", 10 * n));
+    let data = ctx.work.join("memory-data");
+    let _ = std::fs::remove_dir_all(&data);
+    let d = data.display().to_string();
+    proood(ctx, &["synth", "--out", &d, "--sequences", "07", "--ood-sequences", "07", "--frames", &(10 * n).to_string(), "--grid", "64,64,8", "--image", "160x48"])?;
+    let model = ctx.work.join("tiny-64x64x8.safetensors");
+    small_checkpoint(&data, &model)?;
+    let few = run_pipeline(ctx, &data, &model, &ctx.work.join("memory-few"), "shm", Some(format!("0..{n}").as_str()))?;
+    let many = run_pipeline(ctx, &data, &model, &ctx.work.join("memory-many"), "shm", None)?;
+    if few.frames != n as u64 || many.frames != 10 * n as u64 {
+        return Err(measurement("memory", format!("runs did {} and {} frames, expected {n} and {}", few.frames, many.frames, 10 * n)));
+    }
+    for (s, b) in many.stages.iter().zip(&few.stages) {
+        let mib = |x: u64| x as f64 / (1u64 << 20) as f64;
+        sec.push(
+            &s.0,
+            Figure::new(&format!("{} peak RSS, {} frames", s.0, 10 * n), "MiB", Better::Lower, vec![mib(s.3)], Some((format!("{n} frames").as_str(), vec![mib(b.3)])))
+                .map(|f| f.with_goal("flat (<= 1.05)", None, Some(1.05))),
+        );
+    }
+    sec.notes.push(format!("fps {:.1} ({n} frames) and {:.1} ({} frames); one run each", few.fps, many.fps, 10 * n));
+    Ok(sec)
+}

@@ -1,0 +1,341 @@
+//! KITTI-layout sequences packed into one MCAP file (`proood mcap pack`), read back
+//! memory-mapped through the file's index, so a dataset can be given as `DIR` or as
+//! `FILE.mcap` and every reader sees the same bytes.
+//!
+//! Every message is the unchanged bytes of one dataset file (the PNG, the `.npy`, the
+//! `calib.txt` text, ...), so the parsers of this crate run on identical input whichever
+//! layout the data came in. One channel per sequence and kind of file, with channel metadata
+//! `sequence` and `kind`, message encoding [`MESSAGE_ENCODING`] and a schema named after the
+//! file format (no schema data: the bytes are the documented file format itself):
+//!
+//! | kind | schema | file it holds |
+//! |---|---|---|
+//! | `image` | `proood.Png` | `sequences/<seq>/<image_dir>/<frame>.png` |
+//! | `calib` | `proood.CalibTxt` | `sequences/<seq>/calib.txt` (one message) |
+//! | `poses` | `proood.PosesTxt` | `sequences/<seq>/poses.txt` (one message, when present) |
+//! | `times` | `proood.TimesTxt` | `sequences/<seq>/times.txt` (one message, when present) |
+//! | `depth` | `proood.Depth` | `depth/sequences/<seq>/<frame>.npy` (float32 metres) |
+//! | `labels_1_1` | `proood.LabelsNpy` | `labels/<seq>/<frame>_1_1.npy` |
+//! | `voxels_label` | `proood.VoxelLabel` | `sequences/<seq>/voxels/<frame>.label` (uint16) |
+//! | `voxels_invalid` | `proood.VoxelBits` | `sequences/<seq>/voxels/<frame>.invalid` (bit-packed) |
+//!
+//! A frame's messages carry the frame number as MCAP `sequence` and its timestamp as log
+//! time (`times.txt`, else frame x 0.1 s). The metadata record `proood.pack.<seq>` lists the
+//! sequence's frames and their log times (`frames`, `log_times_ns`, space-separated): the
+//! reader maps the chunk indexes' (channel, log time) entries back to frames with it, so one
+//! frame is read by decompressing only its chunk. The descriptor `dataset.toml`, when the
+//! dataset had one, is the attachment [`DESCRIPTOR_ATTACHMENT`].
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use mcap::records::{ChunkIndex, MessageIndexEntry};
+use memmap2::Mmap;
+
+use crate::{FormatError, Result};
+
+/// Message encoding of every packed channel: the message is the bytes of one dataset file.
+pub const MESSAGE_ENCODING: &str = "proood.file";
+/// MCAP profile of packed datasets (header record).
+pub const PROFILE: &str = "proood.kitti";
+/// Name of the attached dataset descriptor.
+pub const DESCRIPTOR_ATTACHMENT: &str = "dataset.toml";
+/// Prefix of the per-sequence metadata records.
+pub const SEQUENCE_METADATA: &str = "proood.pack.";
+
+/// The kinds of file a packed sequence holds, with their schema names.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Kind {
+    /// Camera image (PNG bytes).
+    Image,
+    /// `calib.txt`.
+    Calib,
+    /// `poses.txt`.
+    Poses,
+    /// `times.txt`.
+    Times,
+    /// Depth map `.npy`.
+    Depth,
+    /// `_1_1.npy` label grid (training ids).
+    LabelsNpy,
+    /// `.label` raw ids.
+    VoxelLabel,
+    /// `.invalid` bits.
+    VoxelInvalid,
+}
+
+impl Kind {
+    /// Every kind.
+    pub const ALL: [Kind; 8] =
+        [Kind::Image, Kind::Calib, Kind::Poses, Kind::Times, Kind::Depth, Kind::LabelsNpy, Kind::VoxelLabel, Kind::VoxelInvalid];
+
+    /// The `kind` channel metadata value.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Kind::Image => "image",
+            Kind::Calib => "calib",
+            Kind::Poses => "poses",
+            Kind::Times => "times",
+            Kind::Depth => "depth",
+            Kind::LabelsNpy => "labels_1_1",
+            Kind::VoxelLabel => "voxels_label",
+            Kind::VoxelInvalid => "voxels_invalid",
+        }
+    }
+
+    /// The schema name of the channel.
+    pub fn schema(self) -> &'static str {
+        match self {
+            Kind::Image => "proood.Png",
+            Kind::Calib => "proood.CalibTxt",
+            Kind::Poses => "proood.PosesTxt",
+            Kind::Times => "proood.TimesTxt",
+            Kind::Depth => "proood.Depth",
+            Kind::LabelsNpy => "proood.LabelsNpy",
+            Kind::VoxelLabel => "proood.VoxelLabel",
+            Kind::VoxelInvalid => "proood.VoxelBits",
+        }
+    }
+
+    /// True for the kinds with one message per sequence rather than per frame.
+    pub fn per_sequence(self) -> bool {
+        matches!(self, Kind::Calib | Kind::Poses | Kind::Times)
+    }
+
+    /// The kind named `s`.
+    pub fn parse(s: &str) -> Option<Kind> {
+        Kind::ALL.into_iter().find(|k| k.as_str() == s)
+    }
+
+    /// The channel topic of this kind in sequence `seq`.
+    pub fn topic(self, seq: &str) -> String {
+        format!("/kitti/{seq}/{}", self.as_str())
+    }
+}
+
+/// True when `path` is a file (not a folder) whose name ends in `.mcap`: a packed dataset.
+pub fn is_packed(path: &Path) -> bool {
+    path.is_file() && path.extension().is_some_and(|e| e.eq_ignore_ascii_case("mcap"))
+}
+
+/// Where one message lives: its chunk and its entry in the chunk's message index.
+#[derive(Debug, Clone)]
+struct Location {
+    chunk: usize,
+    entry: MessageIndexEntry,
+}
+
+/// The messages of one sequence.
+#[derive(Debug, Default)]
+struct SequenceIndex {
+    frames: Vec<u32>,
+    by_kind: HashMap<Kind, BTreeMap<u64, Location>>,
+    time_of: HashMap<u32, u64>,
+}
+
+/// Largest uncompressed chunk a packed dataset may declare (256 MiB; `proood mcap pack`
+/// writes chunks of a few MB, one frame's largest entry at most).
+pub const MAX_CHUNK_BYTES: u64 = 256 << 20;
+
+/// A packed dataset opened for reading: the file memory-mapped, its summary and the message
+/// locations of every sequence.
+pub struct PackedDataset {
+    path: PathBuf,
+    map: Mmap,
+    summary: mcap::Summary,
+    sequences: BTreeMap<String, SequenceIndex>,
+}
+
+impl std::fmt::Debug for PackedDataset {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("PackedDataset").field("path", &self.path).field("sequences", &self.sequences.keys().collect::<Vec<_>>()).finish()
+    }
+}
+
+impl PackedDataset {
+    /// Maps `path` and reads its summary, chunk and message indexes and the sequences'
+    /// frame tables. Nothing is decompressed.
+    pub fn open(path: &Path) -> Result<Arc<PackedDataset>> {
+        let bad = |m: String| FormatError::parse(path, m);
+        let file = std::fs::File::open(path).map_err(|e| FormatError::io(path, e))?;
+        // SAFETY: read-only map; a file truncated by another process while mapped is outside
+        // what this reader defends against (as with the .npy reader).
+        let map = unsafe { Mmap::map(&file) }.map_err(|e| FormatError::io(path, e))?;
+        let summary = mcap::Summary::read(&map)
+            .map_err(|e| bad(format!("not a readable MCAP file ({e}); is it truncated? re-create it with `proood mcap pack`")))?
+            .ok_or_else(|| bad("MCAP file has no summary section (no index); re-create it with `proood mcap pack`".into()))?;
+        let mut sequences: BTreeMap<String, SequenceIndex> = BTreeMap::new();
+        // Frame tables from the metadata records.
+        for index in &summary.metadata_indexes {
+            let Some(seq) = index.name.strip_prefix(SEQUENCE_METADATA) else { continue };
+            let meta = mcap::read::metadata(&map, index).map_err(|e| bad(format!("metadata record {}: {e}", index.name)))?;
+            let list = |key: &str| -> Result<Vec<u64>> {
+                let text = meta.metadata.get(key).ok_or_else(|| bad(format!("metadata {} has no key {key:?}", index.name)))?;
+                text.split_whitespace()
+                    .map(|t| t.parse::<u64>().map_err(|_| bad(format!("metadata {} key {key}: {t:?} is not a number", index.name))))
+                    .collect()
+            };
+            let frames = list("frames")?;
+            let times = list("log_times_ns")?;
+            if frames.len() != times.len() {
+                return Err(bad(format!("metadata {}: {} frames but {} log times", index.name, frames.len(), times.len())));
+            }
+            let s = sequences.entry(seq.to_owned()).or_default();
+            for (&f, &t) in frames.iter().zip(&times) {
+                let f = u32::try_from(f).map_err(|_| bad(format!("metadata {}: frame {f} is out of range", index.name)))?;
+                s.frames.push(f);
+                s.time_of.insert(f, t);
+            }
+            s.frames.sort_unstable();
+        }
+        if sequences.is_empty() {
+            return Err(bad(format!(
+                "no packed sequence in this MCAP file (no {SEQUENCE_METADATA}<seq> metadata); pack a KITTI-layout folder with `proood mcap pack`"
+            )));
+        }
+        // Message locations from the chunk indexes (message indexes are read, chunks are not).
+        for (ci, chunk) in summary.chunk_indexes.iter().enumerate() {
+            let indexes = summary.read_message_indexes(&map, chunk).map_err(|e| bad(format!("message index of chunk {ci}: {e}")))?;
+            for (channel, entries) in indexes {
+                let (Some(seq), Some(kind)) = (channel.metadata.get("sequence"), channel.metadata.get("kind").and_then(|k| Kind::parse(k))) else {
+                    continue;
+                };
+                let Some(s) = sequences.get_mut(seq) else { continue };
+                let slot = s.by_kind.entry(kind).or_default();
+                for entry in entries {
+                    slot.insert(entry.log_time, Location { chunk: ci, entry });
+                }
+            }
+        }
+        Ok(Arc::new(PackedDataset { path: path.to_owned(), map, summary, sequences }))
+    }
+
+    /// The file.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// The packed sequences, sorted.
+    pub fn sequences(&self) -> Vec<String> {
+        self.sequences.keys().cloned().collect()
+    }
+
+    /// The frames of `seq` (numeric order), or `None` when it is not in the file.
+    pub fn frames(&self, seq: &str) -> Option<&[u32]> {
+        self.sequences.get(seq).map(|s| s.frames.as_slice())
+    }
+
+    /// The log time of a frame (nanoseconds).
+    pub fn log_time(&self, seq: &str, frame: u32) -> Option<u64> {
+        self.sequences.get(seq)?.time_of.get(&frame).copied()
+    }
+
+    fn locate(&self, seq: &str, kind: Kind, frame: Option<u32>) -> Option<&Location> {
+        let s = self.sequences.get(seq)?;
+        let slot = s.by_kind.get(&kind)?;
+        match frame {
+            None => slot.values().next(),
+            Some(f) => slot.get(s.time_of.get(&f)?),
+        }
+    }
+
+    /// True when the file holds this entry (`frame` is ignored for per-sequence kinds).
+    pub fn has(&self, seq: &str, kind: Kind, frame: u32) -> bool {
+        self.locate(seq, kind, (!kind.per_sequence()).then_some(frame)).is_some()
+    }
+
+    /// A name for the entry in messages: `FILE.mcap#/kitti/<seq>/<kind>/<frame>`.
+    pub fn origin(&self, seq: &str, kind: Kind, frame: u32) -> PathBuf {
+        let mut s = self.path.as_os_str().to_owned();
+        if kind.per_sequence() {
+            s.push(format!("#{}", kind.topic(seq)));
+        } else {
+            s.push(format!("#{}/{frame:06}", kind.topic(seq)));
+        }
+        PathBuf::from(s)
+    }
+
+    /// The bytes of an entry (decompressing only its chunk), or `None` when absent.
+    pub fn read(&self, seq: &str, kind: Kind, frame: u32) -> Result<Option<Vec<u8>>> {
+        let Some(loc) = self.locate(seq, kind, (!kind.per_sequence()).then_some(frame)) else { return Ok(None) };
+        let chunk: &ChunkIndex = &self.summary.chunk_indexes[loc.chunk];
+        // The reader allocates a chunk's declared uncompressed size up front: a damaged size
+        // field must be an error, not an allocation of exabytes.
+        let declared = self.chunk_record_uncompressed_size(chunk).unwrap_or(u64::MAX).max(chunk.uncompressed_size);
+        if declared > MAX_CHUNK_BYTES {
+            return Err(FormatError::parse(
+                self.origin(seq, kind, frame),
+                format!("its MCAP chunk declares {declared} bytes uncompressed, more than the {MAX_CHUNK_BYTES} a packed chunk may have; the file is damaged, re-create it with `proood mcap pack`"),
+            ));
+        }
+        let message = self
+            .summary
+            .seek_message(&self.map, chunk, &loc.entry)
+            .map_err(|e| FormatError::parse(self.origin(seq, kind, frame), format!("cannot read this MCAP message ({e}); the file is damaged")))?;
+        Ok(Some(message.data.into_owned()))
+    }
+
+    /// The uncompressed size field of the Chunk record itself (opcode, record length, start
+    /// and end time, then the size), which the reader trusts; `None` when out of the file.
+    fn chunk_record_uncompressed_size(&self, chunk: &ChunkIndex) -> Option<u64> {
+        let at = usize::try_from(chunk.chunk_start_offset).ok()?.checked_add(1 + 8 + 8 + 8)?;
+        let bytes = self.map.get(at..at.checked_add(8)?)?;
+        Some(u64::from_le_bytes(<[u8; 8]>::try_from(bytes).ok()?))
+    }
+
+    /// The bytes of an entry that must exist; the error names the entry and the fix.
+    pub fn require(&self, seq: &str, kind: Kind, frame: u32) -> Result<Vec<u8>> {
+        self.read(seq, kind, frame)?.ok_or_else(|| {
+            FormatError::parse(self.origin(seq, kind, frame), format!("not in this packed dataset (no {} message); re-pack the sequence with it", kind.schema()))
+        })
+    }
+
+    /// The bytes of the attachment `name`, if the file has one.
+    pub fn attachment(&self, name: &str) -> Result<Option<Vec<u8>>> {
+        let Some(index) = self.summary.attachment_indexes.iter().find(|a| a.name == name) else { return Ok(None) };
+        let a = mcap::read::attachment(&self.map, index).map_err(|e| FormatError::parse(&self.path, format!("attachment {name}: {e}")))?;
+        Ok(Some(a.data.into_owned()))
+    }
+}
+
+/// The dataset descriptor attached to a packed dataset, as text, if it has one.
+pub fn descriptor_text(path: &Path) -> Result<Option<String>> {
+    let packed = PackedDataset::open(path)?;
+    match packed.attachment(DESCRIPTOR_ATTACHMENT)? {
+        None => Ok(None),
+        Some(bytes) => String::from_utf8(bytes)
+            .map(Some)
+            .map_err(|_| FormatError::parse(path, format!("attachment {DESCRIPTOR_ATTACHMENT} is not UTF-8 text"))),
+    }
+}
+
+#[cfg(test)]
+mod fuzz_regressions {
+    use super::*;
+
+    /// Fuzz target `mcap` found a packed file (one byte changed inside a zstd-compressed
+    /// chunk) on which the mcap 0.26 crate's chunk decompression asks for 0x0700...0011
+    /// bytes and the process aborts. Not fixed yet (the allocation is inside the mcap crate;
+    /// the fix is to decompress chunks with a bounded output buffer here): run with
+    /// `--ignored` to reproduce. See FUZZING.md.
+    #[test]
+    #[ignore = "open: aborts inside mcap 0.26 chunk decompression (fuzz crash, see FUZZING.md)"]
+    fn a_chunk_declaring_a_huge_uncompressed_size_is_an_error() {
+        let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fuzz/corpus/mcap/regression-huge-chunk-size.mcap");
+        let d = PackedDataset::open(&p).unwrap();
+        let mut errors = 0;
+        for seq in d.sequences() {
+            for &f in d.frames(&seq).unwrap_or_default() {
+                for kind in Kind::ALL {
+                    if let Err(e) = d.read(&seq, kind, f) {
+                        errors += 1;
+                        let e = e.to_string();
+                        assert!(e.contains("regression-huge-chunk-size.mcap#/kitti/") && e.contains("the file is damaged"), "{e}");
+                    }
+                }
+            }
+        }
+        assert!(errors > 0, "the damaged chunk must be reported");
+    }
+}

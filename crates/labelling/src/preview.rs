@@ -1,0 +1,220 @@
+//! The preview picture of one frame, `OUT/previews/<seq>/<frame>.png`:
+//!
+//! ```text
+//! +-------------------------------------------+
+//! | camera image, OOD score overlaid, 2D boxes |
+//! +-------------+-------------+----+----------+
+//! | BEV pred    | BEV score   |bar | BEV GT   |
+//! +-------------+-------------+----+----------+
+//! ```
+//!
+//! - camera: the centre of every voxel with score above `overlay_threshold` projected
+//!   through `P2 @ [Tr; 0 0 0 1]`, drawn as a square of about the voxel's footprint, keeping
+//!   the highest score per pixel, blended over the image in the score colours; candidates'
+//!   2D boxes outlined;
+//! - bird's-eye views (x forward = up, y left = left, `scale` pixels per voxel): predicted
+//!   classes (the topmost non-empty voxel of each column, in the dataset's colours), the OOD
+//!   score (max over z, normalised to the frame's score range) with a colour bar labelled
+//!   with that range, and the ground truth (topmost labelled voxel; OOD voxels in the
+//!   dataset's OOD colour) when present; candidate boxes (x-y extent) outlined in every BEV.
+
+use crate::candidates::Candidate;
+use crate::colors::{BACKGROUND, BOX, TEXT, normalise, score_rgb};
+use crate::draw::{blend, fill, paste, rect, text};
+use crate::error::{Result, check_len};
+use proood_formats::calib::{Mat34, project};
+use proood_formats::dataset::Dataset;
+use proood_formats::image::RgbImage;
+
+/// Gap between panes, pixels.
+pub const GAP: u32 = 4;
+/// Colour bar width, pixels (the labels take as much again).
+pub const BAR: u32 = 16;
+
+/// One frame's inputs (flat C-order slices over the dataset grid).
+#[derive(Debug, Clone, Copy)]
+pub struct PreviewInput<'a> {
+    /// Names the frame in errors.
+    pub frame_id: &'a str,
+    /// The dataset (grid, colours).
+    pub dataset: &'a Dataset,
+    /// The camera-2 image.
+    pub image: &'a RgbImage,
+    /// `P2 @ [Tr; 0 0 0 1]`.
+    pub image_from_velo: &'a Mat34,
+    /// Predicted training ids.
+    pub pred: &'a [u8],
+    /// OOD scores.
+    pub scores: &'a [f32],
+    /// Ground truth in training ids, when present.
+    pub gt: Option<&'a [u8]>,
+    /// The frame's candidates.
+    pub candidates: &'a [Candidate],
+    /// Voxels with a score above this are drawn on the camera image.
+    pub overlay_threshold: f32,
+}
+
+/// Where each pane lies in the picture (top-left corners, pixels).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PreviewLayout {
+    /// Whole picture (width, height).
+    pub size: (u32, u32),
+    /// Pixels per voxel in the BEV panes.
+    pub scale: u32,
+    /// A BEV pane's (width, height): (Y * scale, X * scale).
+    pub pane: (u32, u32),
+    /// Camera pane.
+    pub camera: (u32, u32),
+    /// BEV of the predicted classes.
+    pub bev_pred: (u32, u32),
+    /// BEV of the OOD score.
+    pub bev_score: (u32, u32),
+    /// Colour bar.
+    pub bar: (u32, u32),
+    /// BEV of the ground truth.
+    pub bev_gt: Option<(u32, u32)>,
+}
+
+impl PreviewLayout {
+    /// The layout for a grid of `dims`, an image of `image` (width, height) pixels.
+    pub fn new(dims: [usize; 3], image: (u32, u32), has_gt: bool) -> Self {
+        let scale = (512 / dims[0].max(dims[1]).max(1)).max(1) as u32;
+        let pane = (dims[1] as u32 * scale, dims[0] as u32 * scale);
+        let top = image.1 + GAP;
+        let bev_pred = (0, top);
+        let bev_score = (pane.0 + GAP, top);
+        let bar = (bev_score.0 + pane.0 + GAP, top);
+        let after_bar = bar.0 + 2 * BAR + GAP;
+        let bev_gt = has_gt.then_some((after_bar, top));
+        let row_w = if has_gt { after_bar + pane.0 } else { after_bar };
+        PreviewLayout { size: (image.0.max(row_w), top + pane.1), scale, pane, camera: (0, 0), bev_pred, bev_score, bar, bev_gt }
+    }
+
+    /// The top-left pixel, within a BEV pane at `origin`, of voxel column (x, y).
+    pub fn bev_pixel(&self, dims: [usize; 3], origin: (u32, u32), x: usize, y: usize) -> (u32, u32) {
+        let col = (dims[1] - 1 - y) as u32 * self.scale;
+        let row = (dims[0] - 1 - x) as u32 * self.scale;
+        (origin.0 + col, origin.1 + row)
+    }
+}
+
+/// The frame's score range (min, max).
+fn range(scores: &[f32]) -> (f32, f32) {
+    let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
+    for &s in scores {
+        if s.is_finite() {
+            lo = lo.min(s);
+            hi = hi.max(s);
+        }
+    }
+    if lo > hi { (0.0, 0.0) } else { (lo, hi) }
+}
+
+/// Draws the preview of one frame (see the module docs).
+pub fn render(input: &PreviewInput<'_>) -> Result<RgbImage> {
+    let d = input.dataset;
+    let dims = d.grid.dims;
+    check_len(&format!("scores of {}", input.frame_id), dims, input.scores.len())?;
+    check_len(&format!("predictions of {}", input.frame_id), dims, input.pred.len())?;
+    if let Some(gt) = input.gt {
+        check_len(&format!("ground truth of {}", input.frame_id), dims, gt.len())?;
+    }
+    let img = input.image;
+    let l = PreviewLayout::new(dims, (img.width, img.height), input.gt.is_some());
+    let mut out = RgbImage::new(l.size.0, l.size.1);
+    let (lo, hi) = range(input.scores);
+    camera_pane(&mut out, input, lo, hi);
+    let column = |values: &[u8], skip: &dyn Fn(u8) -> bool, x: usize, y: usize| -> Option<u8> {
+        let base = (x * dims[1] + y) * dims[2];
+        (0..dims[2]).rev().map(|z| values[base + z]).find(|&v| !skip(v))
+    };
+    let s = i64::from(l.scale);
+    for x in 0..dims[0] {
+        for y in 0..dims[1] {
+            let base = (x * dims[1] + y) * dims[2];
+            let (u, v) = l.bev_pixel(dims, l.bev_pred, x, y);
+            let c = column(input.pred, &|p| p == 0, x, y).map_or(BACKGROUND, |p| d.class_rgb(p));
+            fill(&mut out, i64::from(u), i64::from(v), i64::from(u) + s, i64::from(v) + s, c);
+            let m = input.scores[base..base + dims[2]].iter().copied().fold(f32::NEG_INFINITY, f32::max);
+            let (u, v) = l.bev_pixel(dims, l.bev_score, x, y);
+            fill(&mut out, i64::from(u), i64::from(v), i64::from(u) + s, i64::from(v) + s, score_rgb(normalise(m, lo, hi)));
+            if let (Some(gt), Some(origin)) = (input.gt, l.bev_gt) {
+                let c = column(gt, &|g| g == 0 || g == d.ignore_id, x, y).map_or(BACKGROUND, |g| d.class_rgb(g));
+                let (u, v) = l.bev_pixel(dims, origin, x, y);
+                fill(&mut out, i64::from(u), i64::from(v), i64::from(u) + s, i64::from(v) + s, c);
+            }
+        }
+    }
+    colour_bar(&mut out, &l, lo, hi);
+    for origin in [Some(l.bev_pred), Some(l.bev_score), l.bev_gt].into_iter().flatten() {
+        for c in input.candidates {
+            let b = &c.box_voxels;
+            let (u0, v0) = l.bev_pixel(dims, origin, b.max[0], b.max[1]);
+            let (u1, v1) = l.bev_pixel(dims, origin, b.min[0], b.min[1]);
+            rect(&mut out, i64::from(u0), i64::from(v0), i64::from(u1) + s - 1, i64::from(v1) + s - 1, BOX);
+        }
+    }
+    Ok(out)
+}
+
+/// The camera image with the projected high-score voxels and the 2D boxes.
+fn camera_pane(out: &mut RgbImage, input: &PreviewInput<'_>, lo: f32, hi: f32) {
+    let img = input.image;
+    paste(out, img, 0, 0);
+    let (w, h) = (img.width as usize, img.height as usize);
+    let grid = &input.dataset.grid;
+    let m = input.image_from_velo;
+    // Pixels per metre at depth 1: the norm of the first row's rotation part (~ fx).
+    let focal = (m[0] * m[0] + m[1] * m[1] + m[2] * m[2]).sqrt();
+    let mut best = vec![f32::NEG_INFINITY; w * h];
+    for (i, &s) in input.scores.iter().enumerate() {
+        if !(s > input.overlay_threshold) {
+            continue;
+        }
+        let [x, y, z] = grid.coords(i);
+        let c = grid.centre(x, y, z);
+        let (u, v, depth) = project(m, [f64::from(c[0]), f64::from(c[1]), f64::from(c[2])]);
+        if depth < crate::project::NEAR_M || !u.is_finite() || !v.is_finite() {
+            continue;
+        }
+        let r = (0.5 * focal * f64::from(grid.voxel_size) / depth).round().max(1.0) as i64;
+        let (u, v) = (u.floor() as i64, v.floor() as i64);
+        for pv in (v - r).max(0)..(v + r).min(h as i64) {
+            for pu in (u - r).max(0)..(u + r).min(w as i64) {
+                let k = pv as usize * w + pu as usize;
+                best[k] = best[k].max(s);
+            }
+        }
+    }
+    for (k, &s) in best.iter().enumerate() {
+        if s > f32::NEG_INFINITY {
+            blend(out, (k % w) as i64, (k / w) as i64, score_rgb(normalise(s, lo, hi)), 0.7);
+        }
+    }
+    for c in input.candidates {
+        if let Some(b) = c.image_box {
+            let (u0, v0) = (b.u_min.floor() as i64, b.v_min.floor() as i64);
+            let (u1, v1) = ((b.u_max.ceil() as i64 - 1).max(u0), (b.v_max.ceil() as i64 - 1).max(v0));
+            rect(out, u0, v0, u1, v1, BOX);
+        }
+    }
+}
+
+/// A vertical colour bar (high at the top) with the range's ends written beside it.
+fn colour_bar(out: &mut RgbImage, l: &PreviewLayout, lo: f32, hi: f32) {
+    let (u, v) = (i64::from(l.bar.0), i64::from(l.bar.1));
+    let h = i64::from(l.pane.1);
+    for r in 0..h {
+        let t = 1.0 - r as f32 / (h - 1).max(1) as f32;
+        fill(out, u, v + r, u + i64::from(BAR), v + r + 1, score_rgb(t));
+    }
+    let tx = u + i64::from(BAR) + 2;
+    text(out, tx, v, &format!("{hi:.2}"), 1, TEXT);
+    text(out, tx, v + h - 6, &format!("{lo:.2}"), 1, TEXT);
+}
+
+/// Writes a preview PNG atomically.
+pub fn write_preview(path: &std::path::Path, img: &RgbImage) -> Result<()> {
+    proood_formats::image::write_png(path, img)?;
+    Ok(())
+}

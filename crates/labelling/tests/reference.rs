@@ -1,0 +1,215 @@
+//! The labelling outputs against independent computations: 2D boxes and calibrated
+//! thresholds from numpy (`scripts/reference/labelling_ref.py`, run through
+//! `$PROOOD_PYTHON`, else `python3`; a missing interpreter or numpy fails the test), and the
+//! preview picture decoded back from its PNG with a planted high-score voxel located in the
+//! bird's-eye view.
+
+use proood_formats::calib::Calib;
+use proood_formats::dataset::Dataset;
+use proood_formats::grid::GridSpec;
+use proood_formats::image::{RgbImage, read_png};
+use proood_labelling::calibrate::{ScorePool, Target, calibrate};
+use proood_labelling::colors::{BACKGROUND, score_rgb};
+use proood_labelling::preview::{PreviewInput, PreviewLayout, render, write_preview};
+use proood_labelling::{CandidateInput, CandidateParams, find_candidates};
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn python(args: &[&str]) -> String {
+    let py = std::env::var("PROOOD_PYTHON").unwrap_or_else(|_| "python3".to_owned());
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scripts/reference/labelling_ref.py");
+    let out = Command::new(&py)
+        .arg(&script)
+        .args(args)
+        .output()
+        .unwrap_or_else(|e| panic!("cannot run {py} (set PROOOD_PYTHON: source scripts/env.sh): {e}"));
+    assert!(out.status.success(), "{py} {}: {}", script.display(), String::from_utf8_lossy(&out.stderr));
+    String::from_utf8(out.stdout).unwrap()
+}
+
+fn nums(s: &str) -> Vec<f64> {
+    s.split_whitespace().map(|x| x.parse().unwrap()).collect()
+}
+
+fn tmp() -> tempfile::TempDir {
+    tempfile::tempdir().unwrap()
+}
+
+#[test]
+fn image_box_of_a_full_grid_candidate_matches_numpy() {
+    let d = Dataset::builtin("semantic-kitti").unwrap();
+    let g = d.grid;
+    let mut scores = vec![0.0f32; g.len()];
+    let pred = vec![1u8; g.len()];
+    // A 6 x 11 x 5 block of voxels 8-9 m ahead, left of centre.
+    for x in 40..46 {
+        for y in 120..131 {
+            for z in 10..15 {
+                scores[g.index(x, y, z)] = 0.9;
+            }
+        }
+    }
+    let calib = Calib::kitti_odometry_00();
+    let cam = calib.cam2_from_velo();
+    let size = (1226, 370);
+    let input = CandidateInput { frame_id: "t", dataset: &d, scores: &scores, pred: &pred, camera: Some((&cam, size)) };
+    let t0 = std::time::Instant::now();
+    let det = find_candidates(&input, &CandidateParams::default()).unwrap();
+    eprintln!("find_candidates on 256x256x32: {:?}", t0.elapsed());
+    assert_eq!(det.candidates.len(), 1);
+    let c = &det.candidates[0];
+    assert_eq!(c.voxels, 6 * 11 * 5);
+    let dir = tmp();
+    let path = dir.path().join("calib.txt");
+    calib.write(&path).unwrap();
+    // numpy derives the metric box from the voxel indices itself.
+    let lo = [0.2 * 40.0, -25.6 + 0.2 * 120.0, -2.0 + 0.2 * 10.0];
+    let hi = [0.2 * 46.0, -25.6 + 0.2 * 131.0, -2.0 + 0.2 * 15.0];
+    for a in 0..3 {
+        assert!((c.box_m.min[a] - lo[a]).abs() < 1e-5 && (c.box_m.max[a] - hi[a]).abs() < 1e-5, "{:?}", c.box_m);
+    }
+    let args: Vec<String> = [path.display().to_string(), "1226".into(), "370".into()]
+        .into_iter()
+        .chain(lo.iter().chain(&hi).map(|v| format!("{v}")))
+        .collect();
+    let mut a: Vec<&str> = vec!["box2d"];
+    a.extend(args.iter().map(String::as_str));
+    let want = nums(&python(&a));
+    let b = c.image_box.expect("box in front of the camera");
+    let got = [b.u_min, b.v_min, b.u_max, b.v_max];
+    for k in 0..4 {
+        // The Rust box uses the f32 grid's corners: agree to well under a pixel.
+        assert!((got[k] - want[k]).abs() < 1e-3, "{got:?} vs numpy {want:?}");
+    }
+    assert!(b.u_max - b.u_min > 10.0 && b.v_max - b.v_min > 10.0, "{b:?}");
+}
+
+#[test]
+fn calibrated_thresholds_match_numpy() {
+    let mut d = Dataset::builtin("vaa-kitti").unwrap();
+    d.grid = GridSpec::kitti_extent([16, 16, 8]);
+    let n = d.grid.len();
+    let dir = tmp();
+    let mut pool = ScorePool::new();
+    let (mut all_gt, mut all_s) = (Vec::new(), Vec::new());
+    let mut state = 12345u64;
+    let mut rnd = || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        state
+    };
+    for f in 0..3 {
+        let mut gt = vec![0u8; n];
+        let mut s = vec![0f32; n];
+        for i in 0..n {
+            let r = rnd() % 100;
+            gt[i] = if r < 8 { 20 } else if r < 10 { 21 } else if r < 15 { 255 } else { (r % 20) as u8 };
+            // Scores on a 0.01 grid (many ties), higher for anomalies.
+            let base = (rnd() % 70) as f32 / 100.0;
+            s[i] = if gt[i] >= 20 && gt[i] != 255 { base + 0.3 } else { base };
+        }
+        pool.add_frame(&d, &format!("f{f}"), &gt, &s).unwrap();
+        all_gt.extend_from_slice(&gt);
+        all_s.extend_from_slice(&s);
+    }
+    let gp = dir.path().join("gt.npy");
+    let sp = dir.path().join("s.npy");
+    proood_formats::npy::write_npy(&gp, &[all_gt.len()], &all_gt).unwrap();
+    proood_formats::npy::write_npy(&sp, &[all_s.len()], &all_s).unwrap();
+    for (kind, value, target) in [("recall", 0.9, Target::Recall(0.9)), ("recall", 0.5, Target::Recall(0.5)), ("precision", 0.8, Target::Precision(0.8))] {
+        let want = nums(&python(&["calibrate", gp.to_str().unwrap(), sp.to_str().unwrap(), kind, &value.to_string()]));
+        let c = calibrate(&mut pool, target).unwrap();
+        assert_eq!(f64::from(c.operating_score), want[0], "{kind} {value}");
+        assert!((c.precision - want[1]).abs() < 1e-12 && (c.recall - want[2]).abs() < 1e-12, "{c:?} vs {want:?}");
+        assert_eq!((c.true_positives as f64, c.false_positives as f64), (want[3], want[4]));
+        // score > threshold selects exactly score >= operating_score.
+        let selected = all_s.iter().zip(&all_gt).filter(|(s, g)| **g != 255 && **s > c.threshold).count() as u64;
+        assert_eq!(selected, c.true_positives + c.false_positives);
+    }
+}
+
+fn preview_dataset() -> Dataset {
+    let mut d = Dataset::builtin("vaa-kitti").unwrap();
+    d.grid = GridSpec::kitti_extent([16, 16, 4]);
+    d
+}
+
+#[test]
+fn preview_png_has_the_layout_size_and_the_planted_voxel_in_the_bev() {
+    let d = preview_dataset();
+    let g = d.grid;
+    let mut scores = vec![0.0f32; g.len()];
+    let mut pred = vec![0u8; g.len()];
+    let mut gt = vec![0u8; g.len()];
+    // The planted anomaly: voxel (10, 5, 2), score 1, predicted car, GT OOD.
+    scores[g.index(10, 5, 2)] = 1.0;
+    pred[g.index(10, 5, 2)] = 1;
+    gt[g.index(10, 5, 2)] = 20;
+    let image = RgbImage::new(200, 60);
+    let cam = Calib::kitti_odometry_00().scaled_to((1241, 376), (200, 60)).cam2_from_velo();
+    let input = CandidateInput { frame_id: "t", dataset: &d, scores: &scores, pred: &pred, camera: Some((&cam, (200, 60))) };
+    let det = find_candidates(&input, &CandidateParams { threshold: 0.5, min_voxels: 1 }).unwrap();
+    let p = PreviewInput {
+        frame_id: "t",
+        dataset: &d,
+        image: &image,
+        image_from_velo: &cam,
+        pred: &pred,
+        scores: &scores,
+        gt: Some(&gt),
+        candidates: &det.candidates,
+        overlay_threshold: 0.5,
+    };
+    let img = render(&p).unwrap();
+    let dir = tmp();
+    let path: PathBuf = dir.path().join("previews/07/000000.png");
+    write_preview(&path, &img).unwrap();
+    let back = read_png(&path).unwrap();
+    let l = PreviewLayout::new(g.dims, (200, 60), true);
+    assert_eq!((back.width, back.height), l.size);
+    assert_eq!(l.scale, 32);
+    // Inside the planted column (away from the candidate's outline): the top of the ramp.
+    let (u, v) = l.bev_pixel(g.dims, l.bev_score, 10, 5);
+    assert_eq!(back.get(u + 10, v + 10), score_rgb(1.0));
+    let (u0, v0) = l.bev_pixel(g.dims, l.bev_score, 3, 3);
+    assert_eq!(back.get(u0 + 10, v0 + 10), score_rgb(0.0));
+    // Class and GT panes: car colour and the OOD colour at the planted column, background elsewhere.
+    let (u, v) = l.bev_pixel(g.dims, l.bev_pred, 10, 5);
+    assert_eq!(back.get(u + 10, v + 10), d.class_rgb(1));
+    let (u, v) = l.bev_pixel(g.dims, l.bev_gt.unwrap(), 10, 5);
+    assert_eq!(back.get(u + 10, v + 10), d.class_rgb(20));
+    let (u, v) = l.bev_pixel(g.dims, l.bev_pred, 3, 3);
+    assert_eq!(back.get(u + 10, v + 10), BACKGROUND);
+    // The candidate's box outline surrounds the planted column in the BEV.
+    let (u, v) = l.bev_pixel(g.dims, l.bev_score, 10, 5);
+    assert_eq!(back.get(u, v), proood_labelling::colors::BOX);
+    // A contact sheet of two frames.
+    std::fs::copy(&path, dir.path().join("previews/07/000005.png")).unwrap();
+    let sheet = proood_labelling::sheet::write_contact_sheet(&dir.path().join("previews/07")).unwrap();
+    let s = read_png(&sheet).unwrap();
+    let f = l.size.0.div_ceil(proood_labelling::sheet::THUMB_WIDTH);
+    assert_eq!((s.width, s.height), (2 * (l.size.0 / f + 2), l.size.1 / f + 2));
+}
+
+#[test]
+fn preview_rejects_a_grid_mismatch_naming_the_input() {
+    let d = preview_dataset();
+    let image = RgbImage::new(20, 10);
+    let cam = Calib::kitti_odometry_00().cam2_from_velo();
+    let small = vec![0.0f32; 10];
+    let pred = vec![0u8; d.grid.len()];
+    let p = PreviewInput {
+        frame_id: "07/000003",
+        dataset: &d,
+        image: &image,
+        image_from_velo: &cam,
+        pred: &pred,
+        scores: &small,
+        gt: None,
+        candidates: &[],
+        overlay_threshold: 0.5,
+    };
+    let e = render(&p).unwrap_err().to_string();
+    assert!(e.contains("scores of 07/000003") && e.contains("16x16x4"), "{e}");
+}

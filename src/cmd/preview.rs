@@ -1,0 +1,71 @@
+//! `proood preview`: the preview pictures of an existing output folder,
+//! `previews/<seq>/<frame>.png` (camera with the OOD score overlaid, bird's-eye views of the
+//! predicted classes, the OOD score and the ground truth, candidates boxed) and a contact
+//! sheet per sequence. Candidates come from `candidates/<frame>.json` when present (its
+//! threshold is used for the overlay), else they are computed with --threshold/--min-voxels.
+
+use anyhow::{Context, Result};
+use proood_engine::infer::{PreviewFrame, write_contact_sheets, write_preview};
+use proood_engine::labelling::{CandidateInput, Detection, find_candidates, read_candidates};
+use proood_engine::outputs::OutputLayout;
+use proood_formats::sequence::SequenceReader;
+use std::path::PathBuf;
+
+/// Arguments of `proood preview`.
+#[derive(Debug, clap::Args)]
+pub struct PreviewArgs {
+    /// Dataset root (KITTI layout or .mcap): images, calibration, ground truth.
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Output folder of a run: sequences/<seq>/{predictions,ood,candidates}/.
+    #[arg(long)]
+    pub pred: PathBuf,
+    /// Dataset descriptor (default: DATA/dataset.toml when present, else semantic-kitti).
+    #[arg(long)]
+    pub dataset: Option<String>,
+    /// Only these sequences (default: every sequence of the output folder).
+    #[arg(long)]
+    pub sequences: Option<String>,
+    /// Threshold of frames without a candidates file.
+    #[arg(long, default_value_t = proood_engine::labelling::DEFAULT_THRESHOLD)]
+    pub threshold: f32,
+    /// Smallest candidate of frames without a candidates file, voxels.
+    #[arg(long, default_value_t = proood_engine::labelling::DEFAULT_MIN_VOXELS)]
+    pub min_voxels: usize,
+}
+
+/// Draws every frame's preview and the contact sheets.
+pub fn run(args: PreviewArgs) -> Result<()> {
+    let dataset = super::eval::resolve_dataset(args.dataset.as_deref(), &args.data)?;
+    let default = super::candidates::params(args.threshold, args.min_voxels)?;
+    let out = OutputLayout::new(&args.pred);
+    let sequences = super::candidates::output_sequences(&args.pred, args.sequences.as_deref())?;
+    let mut total = 0;
+    for seq in &sequences {
+        let reader = SequenceReader::open(&args.data, &dataset, seq).with_context(|| format!("--data {}: sequence {seq}", args.data.display()))?;
+        let cam = reader.calib().cam2_from_velo();
+        for f in super::candidates::output_frames(&out, seq)? {
+            let (pred, scores) = super::candidates::read_outputs(&out, &dataset, seq, f)?;
+            let path = out.candidates_path(seq, f);
+            let (detection, params) = if path.is_file() {
+                let file = read_candidates(&path)?;
+                let p = proood_engine::labelling::CandidateParams { threshold: file.threshold, min_voxels: file.min_voxels };
+                (Detection { candidates: file.candidates, members: Vec::new() }, p)
+            } else {
+                let id = proood_engine::frames::frame_id(seq, f);
+                let input = CandidateInput { frame_id: &id, dataset: &dataset, scores: &scores, pred: &pred, camera: None };
+                (find_candidates(&input, &default)?, default)
+            };
+            let image = reader.image(f)?;
+            let gt = reader.gt(f)?;
+            let p = PreviewFrame { image: &image, image_from_velo: &cam, pred: &pred, scores: &scores, gt: gt.as_deref() };
+            write_preview(&out, &dataset, seq, f, &p, &detection, &params)?;
+            total += 1;
+        }
+    }
+    for sheet in write_contact_sheets(&out, &sequences)? {
+        println!("wrote {}/{sheet}", args.pred.display());
+    }
+    println!("wrote {total} previews under {}/previews/", args.pred.display());
+    Ok(())
+}

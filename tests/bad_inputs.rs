@@ -1,0 +1,500 @@
+//! Broken datasets through the real `proood` binary (issue 7, "bad inputs"): each case
+//! copies the fixture's sequence 07 (3 frames, 64x64x8 grid, 160x48 images), breaks one
+//! file, and runs `proood infer`, `proood run` (shm) and, where the broken file is ground
+//! truth, `proood eval`. Every run must fail with a non-zero exit and an error naming the
+//! broken file and its problem, without a panic, leaving only complete output files; a
+//! per-frame problem with `--on-frame-error skip` must instead finish the run with that frame
+//! recorded as skipped in report.json and its outputs absent. Small inputs that read better
+//! as files are checked in under `tests/corpus/`.
+
+mod pipeline_support;
+
+use std::ffi::OsStr;
+use std::os::unix::ffi::OsStrExt;
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+use pipeline_support::*;
+use proood_formats::npy::{NpyFile, write_npy};
+
+/// Voxels of the fixture's grid.
+const GRID: [usize; 3] = [64, 64, 8];
+const VOXELS: usize = 64 * 64 * 8;
+
+fn corpus(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/corpus").join(name)
+}
+
+/// A copy of the fixture's sequence 07 (images, voxels, calib, poses, depth, labels).
+fn copy_of_07(dir: &Path) -> PathBuf {
+    let f = fixture();
+    let data = dir.join("data");
+    for sub in ["sequences/07", "depth/sequences/07", "labels/07"] {
+        copy_dir(&f.data.join(sub), &data.join(sub));
+    }
+    std::fs::copy(f.data.join("dataset.toml"), data.join("dataset.toml")).unwrap();
+    data
+}
+
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap().flatten() {
+        let p = e.path();
+        if p.is_dir() {
+            copy_dir(&p, &to.join(e.file_name()));
+        } else {
+            std::fs::copy(&p, to.join(e.file_name())).unwrap();
+        }
+    }
+}
+
+/// What a failed command printed; asserts it failed without a panic.
+fn failed(out: &std::process::Output, what: &str) -> String {
+    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert!(!out.status.success(), "{what} should have failed:\n{}\n{stderr}", String::from_utf8_lossy(&out.stdout));
+    assert!(!stderr.contains("panicked") && !stderr.contains("RUST_BACKTRACE"), "{what}: a panic instead of an error:\n{stderr}");
+    stderr
+}
+
+/// Every file under `root` (hidden ones included) is whole: no temporary file, every
+/// `.label` has the grid's size, every `.npy` parses with the grid's shape, every JSON
+/// parses.
+fn assert_outputs_whole(root: &Path) {
+    fn walk(dir: &Path, files: &mut Vec<PathBuf>) {
+        let Ok(entries) = std::fs::read_dir(dir) else { return };
+        for e in entries.flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                walk(&p, files);
+            } else {
+                files.push(p);
+            }
+        }
+    }
+    let mut files = Vec::new();
+    walk(root, &mut files);
+    for p in files {
+        let name = p.file_name().unwrap().to_string_lossy().into_owned();
+        assert!(!name.contains(".tmp"), "temporary file left behind: {}", p.display());
+        match p.extension().and_then(OsStr::to_str) {
+            Some("label") => assert_eq!(std::fs::metadata(&p).unwrap().len() as usize, VOXELS * 2, "{} is partial", p.display()),
+            Some("npy") => {
+                let f = NpyFile::open(&p).unwrap_or_else(|e| panic!("{} is not a whole .npy: {e}", p.display()));
+                assert_eq!(f.shape(), GRID.as_slice(), "{}", p.display());
+            }
+            Some("json") => {
+                let text = std::fs::read_to_string(&p).unwrap();
+                serde_json::from_str::<serde_json::Value>(&text).unwrap_or_else(|e| panic!("{} is not whole JSON: {e}", p.display()));
+            }
+            _ => {}
+        }
+    }
+}
+
+/// Predictions of the unbroken sequence 07 (for `proood eval` against broken ground truth).
+fn good_predictions() -> &'static Path {
+    static P: OnceLock<PathBuf> = OnceLock::new();
+    P.get_or_init(|| {
+        let f = fixture();
+        let out = scratch("bad-inputs-predictions");
+        proood_ok(&["infer", "--data", f.data.to_str().unwrap(), "--model", f.model.to_str().unwrap(), "--sequences", "07", "--out", out.to_str().unwrap(), "--threads", "1"]);
+        out
+    })
+}
+
+/// One broken dataset and what its error must say.
+struct Case {
+    name: &'static str,
+    /// Breaks the copy of the dataset.
+    edit: fn(&Path),
+    /// Substrings of every error: the file (relative to the data root) and the problem.
+    file: &'static str,
+    problem: &'static str,
+    /// The problem is in frame 000001 only (so `on_frame_error = "skip"` skips it); else
+    /// it is found before any frame runs.
+    per_frame: bool,
+    /// The broken file is ground truth, which `proood eval` reads too.
+    gt: bool,
+    /// Where `proood infer` names another file than `file` (it checks an image against its
+    /// depth map, the pipeline against the sequence's first image).
+    infer_file: Option<&'static str>,
+}
+
+fn check(case: &Case) {
+    let _turn = serial();
+    let f = fixture();
+    let dir = scratch(&format!("bad-{}", case.name));
+    let data = copy_of_07(&dir);
+    (case.edit)(&data);
+    let model = f.model.to_str().unwrap();
+    let common = |out: &Path| -> Vec<String> {
+        ["--data", data.to_str().unwrap(), "--model", model, "--sequences", "07", "--out", out.to_str().unwrap(), "--threads", "1"].map(String::from).to_vec()
+    };
+    let has = |stderr: &str, what: &str| {
+        let file = if what == "infer" { case.infer_file.unwrap_or(case.file) } else { case.file };
+        assert!(stderr.contains(file) && stderr.contains(case.problem), "{}: {what} must name `{file}` and say `{}`:\n{stderr}", case.name, case.problem);
+    };
+
+    // proood infer
+    let out = dir.join("infer");
+    let o = proood(&[vec!["infer".to_owned()], common(&out)].concat().iter().map(String::as_str).collect::<Vec<_>>());
+    has(&failed(&o, "infer"), "infer");
+    assert_outputs_whole(&out);
+    assert!(!out.join("sequences/07/predictions/000001.label").exists(), "{}: infer wrote the broken frame", case.name);
+
+    // proood run (shm): fails, names the file, stops cleanly.
+    let out = dir.join("run");
+    let o = proood(&[vec!["run".to_owned()], common(&out)].concat().iter().map(String::as_str).collect::<Vec<_>>());
+    let stderr = failed(&o, "run");
+    has(&stderr, "run");
+    assert_outputs_whole(&out);
+    if case.per_frame {
+        assert!(stderr.contains("07/000001") && stderr.contains("--resume"), "{}: {stderr}", case.name);
+        assert!(!out.join("sequences/07/predictions/000001.label").exists());
+    } else {
+        assert!(!out.exists(), "{}: nothing may be written before the configuration is valid", case.name);
+    }
+
+    // proood run with on_frame_error = "skip": a recorded skip.
+    if case.per_frame {
+        let out = dir.join("skip");
+        let args = [vec!["run".to_owned()], common(&out), vec!["--on-frame-error".into(), "skip".into()]].concat();
+        let o = proood_ok(&args.iter().map(String::as_str).collect::<Vec<_>>());
+        assert!(String::from_utf8_lossy(&o.stdout).contains("1 frame(s) skipped"), "{}", String::from_utf8_lossy(&o.stdout));
+        let run = report_run(&out);
+        let skipped = run["frames_skipped"].as_array().unwrap_or_else(|| panic!("{}: no frames_skipped in {run}", case.name));
+        assert_eq!(skipped.len(), 1, "{}: {run}", case.name);
+        assert_eq!(skipped[0][0], "07/000001");
+        let why = skipped[0][1].as_str().unwrap();
+        assert!(why.contains(case.problem), "{}: the skip must say why: {why}", case.name);
+        assert_eq!(run["frames_written"], 2);
+        assert!(!out.join("sequences/07/predictions/000001.label").exists());
+        assert!(!out.join("sequences/07/ood/000001.npy").exists());
+        assert!(out.join("sequences/07/ood/000002.npy").is_file());
+        assert_outputs_whole(&out);
+    }
+
+    // proood eval of good predictions against the broken ground truth.
+    if case.gt {
+        let json = dir.join("eval.json");
+        let o = proood(&["eval", "--gt", data.to_str().unwrap(), "--pred", good_predictions().to_str().unwrap(), "--json", json.to_str().unwrap()]);
+        has(&failed(&o, "eval"), "eval");
+        assert!(!json.exists(), "{}: eval wrote a report of broken ground truth", case.name);
+    }
+}
+
+/// Removes every `_1_1.npy`, so ground truth comes from `.label` + `.invalid`.
+fn gt_from_label_files(data: &Path) {
+    std::fs::remove_dir_all(data.join("labels/07")).unwrap();
+}
+
+fn truncate(path: &Path, len: u64) {
+    let f = std::fs::OpenOptions::new().write(true).open(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    f.set_len(len).unwrap();
+}
+
+fn edit_depth(data: &Path, value: f32) {
+    let p = data.join("depth/sequences/07/000001.npy");
+    let npy = NpyFile::open(&p).unwrap();
+    let shape = npy.shape().to_vec();
+    let mut d = npy.to_f32().unwrap();
+    drop(npy);
+    d[3 * 160 + 3] = value;
+    write_npy(&p, &shape, &d).unwrap();
+}
+
+#[test]
+fn truncated_label_file() {
+    check(&Case {
+        name: "truncated-label",
+        edit: |d| {
+            gt_from_label_files(d);
+            truncate(&d.join("sequences/07/voxels/000001.label"), 100);
+        },
+        file: "voxels/000001.label",
+        problem: "expected 65536 bytes (32768 voxels, uint16), found 100",
+        per_frame: true,
+        gt: true,
+        infer_file: None,
+    });
+}
+
+#[test]
+fn truncated_invalid_mask() {
+    check(&Case {
+        name: "truncated-invalid",
+        edit: |d| {
+            gt_from_label_files(d);
+            truncate(&d.join("sequences/07/voxels/000001.invalid"), 17);
+        },
+        file: "voxels/000001.invalid",
+        problem: "found 17",
+        per_frame: true,
+        gt: true,
+        infer_file: None,
+    });
+}
+
+#[test]
+fn label_grid_of_the_wrong_size() {
+    check(&Case {
+        name: "wrong-grid",
+        edit: |d| write_npy(&d.join("labels/07/000001_1_1.npy"), &[32, 32, 4], &vec![0u8; 32 * 32 * 4]).unwrap(),
+        file: "labels/07/000001_1_1.npy",
+        problem: "expected a 64x64x8 label grid, found shape [32, 32, 4]",
+        per_frame: true,
+        gt: true,
+        infer_file: None,
+    });
+}
+
+#[test]
+fn raw_label_id_outside_the_learning_map() {
+    check(&Case {
+        name: "raw-id",
+        edit: |d| {
+            gt_from_label_files(d);
+            let p = d.join("sequences/07/voxels/000001.label");
+            let mut raw = std::fs::read(&p).unwrap();
+            raw[18..20].copy_from_slice(&9999u16.to_le_bytes());
+            std::fs::write(&p, raw).unwrap();
+        },
+        file: "voxels/000001.label",
+        problem: "raw label 9999 at voxel 9 is not in the synthetic learning map",
+        per_frame: true,
+        gt: true,
+        infer_file: None,
+    });
+}
+
+#[test]
+fn training_label_id_out_of_range() {
+    check(&Case {
+        name: "label-300",
+        edit: |d| {
+            let mut l = vec![0f32; VOXELS];
+            l[9] = 300.0;
+            write_npy(&d.join("labels/07/000001_1_1.npy"), &GRID, &l).unwrap();
+        },
+        file: "labels/07/000001_1_1.npy",
+        problem: "label 300 at element 9 is not an integer id",
+        per_frame: true,
+        gt: true,
+        infer_file: None,
+    });
+}
+
+#[test]
+fn missing_calib() {
+    check(&Case {
+        name: "no-calib",
+        edit: |d| std::fs::remove_file(d.join("sequences/07/calib.txt")).unwrap(),
+        file: "sequences/07/calib.txt",
+        problem: "No such file",
+        per_frame: false,
+        gt: false,
+        infer_file: None,
+    });
+}
+
+#[test]
+fn calib_row_with_eleven_numbers() {
+    check(&Case {
+        name: "calib-11",
+        edit: |d| {
+            std::fs::copy(corpus("calib-11-numbers.txt"), d.join("sequences/07/calib.txt")).unwrap();
+        },
+        file: "sequences/07/calib.txt",
+        problem: "row P0 needs 12 numbers (a 3x4 matrix), found 11",
+        per_frame: false,
+        gt: false,
+        infer_file: None,
+    });
+}
+
+#[test]
+fn nan_depth() {
+    check(&Case {
+        name: "depth-nan",
+        edit: |d| edit_depth(d, f32::NAN),
+        file: "depth/sequences/07/000001.npy",
+        problem: "depth NaN at pixel (u=3, v=3)",
+        per_frame: true,
+        gt: false,
+        infer_file: None,
+    });
+}
+
+#[test]
+fn negative_depth() {
+    check(&Case {
+        name: "depth-negative",
+        edit: |d| edit_depth(d, -1.0),
+        file: "depth/sequences/07/000001.npy",
+        problem: "depth -1 at pixel (u=3, v=3)",
+        per_frame: true,
+        gt: false,
+        infer_file: None,
+    });
+}
+
+#[test]
+fn infinite_depth() {
+    check(&Case {
+        name: "depth-inf",
+        edit: |d| edit_depth(d, f32::INFINITY),
+        file: "depth/sequences/07/000001.npy",
+        problem: "depth inf at pixel (u=3, v=3)",
+        per_frame: true,
+        gt: false,
+        infer_file: None,
+    });
+}
+
+#[test]
+fn png_smaller_than_the_sequence() {
+    check(&Case {
+        name: "png-small",
+        edit: |d| {
+            std::fs::copy(corpus("png-80x24.png"), d.join("sequences/07/image_2/000001.png")).unwrap();
+        },
+        file: "000001.png",
+        problem: "80x24",
+        per_frame: true,
+        gt: false,
+        infer_file: Some("depth/sequences/07/000001.npy"),
+    });
+}
+
+#[test]
+fn png_larger_than_the_sequence() {
+    // Larger than the first frame, which sized the shared-memory queues.
+    check(&Case {
+        name: "png-large",
+        edit: |d| {
+            std::fs::copy(corpus("png-320x96.png"), d.join("sequences/07/image_2/000001.png")).unwrap();
+        },
+        file: "000001.png",
+        problem: "320x96",
+        per_frame: true,
+        gt: false,
+        infer_file: Some("depth/sequences/07/000001.npy"),
+    });
+}
+
+#[test]
+fn empty_sequence() {
+    check(&Case {
+        name: "empty",
+        edit: |d| {
+            for sub in ["sequences/07/image_2", "sequences/07/voxels", "depth/sequences/07", "labels/07"] {
+                std::fs::remove_dir_all(d.join(sub)).unwrap();
+                std::fs::create_dir_all(d.join(sub)).unwrap();
+            }
+        },
+        file: "sequences/07/image_2",
+        problem: "sequence 07 is empty",
+        per_frame: false,
+        gt: false,
+        infer_file: None,
+    });
+}
+
+#[test]
+fn non_utf8_file_name() {
+    check(&Case {
+        name: "non-utf8",
+        edit: |d| {
+            let name = OsStr::from_bytes(b"0000\xff1.png");
+            std::fs::copy(d.join("sequences/07/image_2/000001.png"), d.join("sequences/07/image_2").join(name)).unwrap();
+        },
+        file: "sequences/07/image_2/0000",
+        problem: "file name is not valid UTF-8",
+        per_frame: false,
+        gt: false,
+        infer_file: None,
+    });
+}
+
+/// The LiDAR occupancy `.bin` is not an input of this camera-only model (nor of `proood
+/// eval`): a truncated one changes nothing, and is not read.
+#[test]
+fn truncated_bin_is_not_read() {
+    let _turn = serial();
+    let f = fixture();
+    let dir = scratch("bad-truncated-bin");
+    let data = copy_of_07(&dir);
+    for frame in 0..3 {
+        truncate(&data.join(format!("sequences/07/voxels/{frame:06}.bin")), 3);
+    }
+    let out = dir.join("infer");
+    proood_ok(&["infer", "--data", data.to_str().unwrap(), "--model", f.model.to_str().unwrap(), "--sequences", "07", "--out", out.to_str().unwrap(), "--threads", "1"]);
+    assert_same_files(&frame_outputs(good_predictions()), &frame_outputs(&out), "truncated .bin vs intact");
+}
+
+/// Checkpoints that do not fit, and a pipeline.toml with a typo: refused before anything
+/// starts, naming the file.
+#[test]
+fn bad_checkpoints_and_pipeline_files() {
+    let f = fixture();
+    let dir = scratch("bad-checkpoints");
+    let data = f.data.to_str().unwrap();
+    let truncated = dir.join("truncated.safetensors");
+    std::fs::write(&truncated, &std::fs::read(&f.model).unwrap()[..5000]).unwrap();
+    let garbage = dir.join("garbage.safetensors");
+    std::fs::write(&garbage, b"hello\n").unwrap();
+    // The shipped model is trained at the SemanticKITTI grid (256x256x32): a checkpoint of
+    // another configuration.
+    let other = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/tiny.safetensors");
+    let cases: [(&Path, &str); 3] = [
+        (&truncated, "not a safetensors file"),
+        (&garbage, "not a safetensors file"),
+        (&other, "the model predicts a [256, 256, 32] grid but dataset synthetic has 64x64x8"),
+    ];
+    for (model, problem) in cases {
+        let name = model.file_name().unwrap().to_str().unwrap();
+        for cmd in ["infer", "run"] {
+            let out = dir.join(format!("{cmd}-{name}"));
+            let o = proood(&[cmd, "--data", data, "--model", model.to_str().unwrap(), "--sequences", "07", "--out", out.to_str().unwrap()]);
+            let stderr = failed(&o, cmd);
+            assert!(stderr.contains(name) && stderr.contains(problem), "{cmd} {name}:\n{stderr}");
+            assert!(!out.join("sequences").exists(), "{cmd} {name}: outputs before the model was checked");
+        }
+    }
+    let out = dir.join("typo");
+    let o = proood(&["run", corpus("pipeline-typo.toml").to_str().unwrap(), "--data", data, "--model", f.model.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    let stderr = failed(&o, "run pipeline-typo.toml");
+    assert!(stderr.contains("pipeline-typo.toml") && stderr.contains("unknown field `queue_dept`") && stderr.contains("line 6"), "{stderr}");
+    assert!(!out.exists());
+}
+
+/// The limits of `crates/pipeline/src/limits.rs`, checked before anything starts: a queue
+/// deeper than 64 frames, and queues that need more shared memory than `/dev/shm` has free
+/// (the test hook pretends a 1 MB `/dev/shm`; the inproc transport needs none).
+#[test]
+fn limits_are_enforced_before_any_process_starts() {
+    let f = fixture();
+    let dir = scratch("bad-limits");
+    let out = dir.join("out");
+    let toml = dir.join("deep.toml");
+    std::fs::write(&toml, "[stages.refine]\nqueue_depth = 65\n").unwrap();
+    let base = ["--data", f.data.to_str().unwrap(), "--model", f.model.to_str().unwrap(), "--sequences", "07", "--out", out.to_str().unwrap()];
+    let o = proood(&[&["run", toml.to_str().unwrap()], base.as_slice()].concat());
+    let stderr = failed(&o, "queue_depth = 65");
+    assert!(stderr.contains("`stages.refine.queue_depth`") && stderr.contains("limit of 64") && stderr.contains("Fix:"), "{stderr}");
+    assert!(!out.exists());
+
+    let small = |transport: &str| {
+        std::process::Command::new(PROOOD)
+            .args([&["run", "--transport", transport], base.as_slice()].concat())
+            .env("PROOOD_DEBUG_DEV_SHM_FREE_BYTES", "1000000")
+            .output()
+            .unwrap()
+    };
+    let stderr = failed(&small("shm"), "a 1 MB /dev/shm");
+    assert!(stderr.contains("of shared memory but /dev/shm has 1.0 MB free") && stderr.contains("lift-refine 2 x"), "{stderr}");
+    assert!(stderr.contains("--transport inproc"), "{stderr}");
+    assert!(!out.exists(), "nothing may be written before the check");
+    let o = small("inproc");
+    assert!(o.status.success(), "inproc needs no shared memory:\n{}", String::from_utf8_lossy(&o.stderr));
+}
