@@ -2,7 +2,7 @@
 #
 # libtorch comes from the PyPI wheel torch==2.15.0 (the version tch 0.27 is built for),
 # installed once into a venv cached outside the clone and reused by every later run.
-# The same venv carries numpy / scipy / scikit-learn for the independent reference
+# The same venv carries numpy / scipy / scikit-learn / mcap for the independent reference
 # computations the tests compare against.
 #
 # Override the cache with PROOOD_CACHE=/some/dir.
@@ -10,7 +10,7 @@
 PROOOD_TORCH_VERSION="2.15.0"
 PROOOD_CACHE="${PROOOD_CACHE:-$HOME/.cache/proood}"
 PROOOD_VENV="$PROOOD_CACHE/venv-torch-$PROOOD_TORCH_VERSION"
-PROOOD_PY_PACKAGES="torch==$PROOOD_TORCH_VERSION numpy scipy scikit-learn"
+PROOOD_PY_PACKAGES="torch==$PROOOD_TORCH_VERSION numpy scipy scikit-learn mcap"
 
 proood_setup_venv() {
     local stamp="$PROOOD_VENV/.proood-ready"

@@ -56,41 +56,6 @@ fn failed(out: &std::process::Output, what: &str) -> String {
     stderr
 }
 
-/// Every file under `root` (hidden ones included) is whole: no temporary file, every
-/// `.label` has the grid's size, every `.npy` parses with the grid's shape, every JSON
-/// parses.
-fn assert_outputs_whole(root: &Path) {
-    fn walk(dir: &Path, files: &mut Vec<PathBuf>) {
-        let Ok(entries) = std::fs::read_dir(dir) else { return };
-        for e in entries.flatten() {
-            let p = e.path();
-            if p.is_dir() {
-                walk(&p, files);
-            } else {
-                files.push(p);
-            }
-        }
-    }
-    let mut files = Vec::new();
-    walk(root, &mut files);
-    for p in files {
-        let name = p.file_name().unwrap().to_string_lossy().into_owned();
-        assert!(!name.contains(".tmp"), "temporary file left behind: {}", p.display());
-        match p.extension().and_then(OsStr::to_str) {
-            Some("label") => assert_eq!(std::fs::metadata(&p).unwrap().len() as usize, VOXELS * 2, "{} is partial", p.display()),
-            Some("npy") => {
-                let f = NpyFile::open(&p).unwrap_or_else(|e| panic!("{} is not a whole .npy: {e}", p.display()));
-                assert_eq!(f.shape(), GRID.as_slice(), "{}", p.display());
-            }
-            Some("json") => {
-                let text = std::fs::read_to_string(&p).unwrap();
-                serde_json::from_str::<serde_json::Value>(&text).unwrap_or_else(|e| panic!("{} is not whole JSON: {e}", p.display()));
-            }
-            _ => {}
-        }
-    }
-}
-
 /// Predictions of the unbroken sequence 07 (for `proood eval` against broken ground truth).
 fn good_predictions() -> &'static Path {
     static P: OnceLock<PathBuf> = OnceLock::new();
@@ -139,7 +104,7 @@ fn check(case: &Case) {
     let out = dir.join("infer");
     let o = proood(&[vec!["infer".to_owned()], common(&out)].concat().iter().map(String::as_str).collect::<Vec<_>>());
     has(&failed(&o, "infer"), "infer");
-    assert_outputs_whole(&out);
+    assert_outputs_whole(&out, GRID, "bad input");
     assert!(!out.join("sequences/07/predictions/000001.label").exists(), "{}: infer wrote the broken frame", case.name);
 
     // proood run (shm): fails, names the file, stops cleanly.
@@ -147,7 +112,7 @@ fn check(case: &Case) {
     let o = proood(&[vec!["run".to_owned()], common(&out)].concat().iter().map(String::as_str).collect::<Vec<_>>());
     let stderr = failed(&o, "run");
     has(&stderr, "run");
-    assert_outputs_whole(&out);
+    assert_outputs_whole(&out, GRID, "bad input");
     if case.per_frame {
         assert!(stderr.contains("07/000001") && stderr.contains("--resume"), "{}: {stderr}", case.name);
         assert!(!out.join("sequences/07/predictions/000001.label").exists());
@@ -171,7 +136,7 @@ fn check(case: &Case) {
         assert!(!out.join("sequences/07/predictions/000001.label").exists());
         assert!(!out.join("sequences/07/ood/000001.npy").exists());
         assert!(out.join("sequences/07/ood/000002.npy").is_file());
-        assert_outputs_whole(&out);
+        assert_outputs_whole(&out, GRID, "bad input");
     }
 
     // proood eval of good predictions against the broken ground truth.

@@ -14,18 +14,15 @@
 mod pipeline_support;
 
 use std::collections::BTreeMap;
-use std::ffi::OsStr;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
 use pipeline_support::*;
-use proood_formats::npy::NpyFile;
 
 const SEQ: &str = "09";
 const FRAMES: usize = 12;
-const VOXELS: usize = 64 * 64 * 8;
 
 /// `proood infer --threads 1` of sequence 09: the uninterrupted outputs.
 fn reference() -> &'static Path {
@@ -74,6 +71,14 @@ fn predictions(out: &Path) -> usize {
     std::fs::read_dir(out.join(format!("sequences/{SEQ}/predictions"))).map(|d| d.filter(|e| e.as_ref().is_ok_and(|e| !e.file_name().to_string_lossy().starts_with('.'))).count()).unwrap_or(0)
 }
 
+/// Frames complete from the earlier run: their metric contribution, written last by the
+/// metrics stage after the score stage's files, exists (every frame of the fixture has GT).
+fn complete_frames(out: &Path) -> usize {
+    std::fs::read_dir(out.join(format!("metrics/frames/{SEQ}")))
+        .map(|d| d.filter(|e| e.as_ref().is_ok_and(|e| e.file_name().to_string_lossy().ends_with(".state") && !e.file_name().to_string_lossy().starts_with('.'))).count())
+        .unwrap_or(0)
+}
+
 /// Waits until the run has started its stages and written `frames` predictions.
 fn wait_for_frames(child: &mut Child, out: &Path, frames: usize) {
     let deadline = Instant::now() + Duration::from_secs(120);
@@ -108,59 +113,25 @@ fn assert_clean(out: &Path, run_id: &str, pids: &BTreeMap<String, u32>, what: &s
     }
     let left = shm_files_of(run_id);
     assert!(left.is_empty(), "{what}: shared memory left behind: {left:?}");
-    assert_outputs_whole(out, what);
-}
-
-/// Every file under `root`, hidden ones included, is complete: no temporary sibling, every
-/// `.label` of the grid's size, every `.npy` parses with the grid's shape, JSON parses.
-fn assert_outputs_whole(root: &Path, what: &str) {
-    fn walk(dir: &Path, files: &mut Vec<PathBuf>) {
-        let Ok(entries) = std::fs::read_dir(dir) else { return };
-        for e in entries.flatten() {
-            let p = e.path();
-            if p.is_dir() {
-                walk(&p, files);
-            } else {
-                files.push(p);
-            }
-        }
-    }
-    let mut files = Vec::new();
-    walk(root, &mut files);
-    for p in files {
-        let name = p.file_name().unwrap().to_string_lossy().into_owned();
-        assert!(!name.contains(".tmp"), "{what}: temporary file left behind: {}", p.display());
-        match p.extension().and_then(OsStr::to_str) {
-            Some("label") => assert_eq!(std::fs::metadata(&p).unwrap().len() as usize, VOXELS * 2, "{what}: {} is partial", p.display()),
-            Some("npy") => {
-                let f = NpyFile::open(&p).unwrap_or_else(|e| panic!("{what}: {} is not a whole .npy: {e}", p.display()));
-                assert_eq!(f.shape(), [64, 64, 8].as_slice(), "{what}: {}", p.display());
-            }
-            Some("json") => {
-                let text = std::fs::read_to_string(&p).unwrap();
-                serde_json::from_str::<serde_json::Value>(&text).unwrap_or_else(|e| panic!("{what}: {} is not whole JSON: {e}", p.display()));
-            }
-            _ => {}
-        }
-    }
+    assert_outputs_whole(out, [64, 64, 8], what);
 }
 
 /// `--resume` completes the run: the frame files and the report metrics equal the
 /// uninterrupted run's, and the report says it is complete.
 fn resume_completes(out: &Path, what: &str) {
-    let kept = predictions(out);
+    let kept = complete_frames(out);
     let args = [run_args(out), vec!["--resume".into()]].concat();
     let o = proood_ok(&args.iter().map(String::as_str).collect::<Vec<_>>());
     let stdout = String::from_utf8_lossy(&o.stdout);
     if kept > 0 {
-        assert!(stdout.contains("frames were complete from an earlier run and kept"), "{what}: {stdout}");
+        assert!(stdout.contains(&format!("{kept} frames were complete from an earlier run and kept")), "{what}: {stdout}");
     }
     assert_same_files(&frame_outputs(reference()), &frame_outputs(out), &format!("{what}: resumed run vs infer"));
     assert_eq!(report_metrics(out), report_metrics(reference()), "{what}: resumed report metrics");
     let run = report_run(out);
     assert_eq!(run["frames_written"], FRAMES, "{what}: {run}");
     assert_eq!(run["complete"], true, "{what}: {run}");
-    assert_outputs_whole(out, what);
+    assert_outputs_whole(out, [64, 64, 8], what);
 }
 
 #[test]
@@ -263,7 +234,7 @@ fn read_only_output_folder_mid_run_stops_cleanly_and_resume_completes() {
     let script = format!(
         "set -u\nmount --bind '{out}' '{out}' || exit 90\n{run} >'{o}.stdout' 2>'{o}.stderr' &\npid=$!\n\
          n=0; while [ \"$(ls '{out}/sequences/{SEQ}/predictions' 2>/dev/null | wc -l)\" -lt 2 ]; do sleep 0.02; n=$((n+1)); [ $n -gt 6000 ] && exit 91; done\n\
-         mount -o remount,bind,ro '{out}' || exit 92\nwait $pid\necho $? > '{o}.rc'\n",
+         ok=0; for i in $(seq 1 500); do if mount -o remount,bind,ro '{out}' 2>/dev/null; then ok=1; break; fi; sleep 0.01; done; [ $ok = 1 ] || exit 92\nwait $pid\necho $? > '{o}.rc'\n",
         out = out.display(),
         o = o.display(),
         run = shell_run(&out, "score=200"),

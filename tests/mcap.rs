@@ -90,6 +90,21 @@ fn packed_input_equals_folder_input_and_the_recording_reads_back() {
         decoded.push(msgs);
     }
     assert_eq!(decoded[0], decoded[1], "the recordings of the two runs hold the same messages");
+    // A second, independent reader: Foxglove's own `mcap` package for Python.
+    let py = std::process::Command::new(std::env::var("PROOOD_PYTHON").unwrap_or_else(|_| "python3".into()))
+        .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/reference/mcap_read.py"))
+        .arg(&single)
+        .output()
+        .expect("spawn the reference python (set PROOOD_PYTHON; scripts/env.sh installs the `mcap` package)");
+    assert!(py.status.success(), "the Python mcap reader failed on {}: {}", single.display(), String::from_utf8_lossy(&py.stderr));
+    let seen: serde_json::Value = serde_json::from_slice(&py.stdout).unwrap();
+    for (topic, (schema, schema_encoding, encoding)) in &want {
+        assert_eq!(seen["channels"][topic], serde_json::json!([schema, schema_encoding, encoding]), "Python reader: channel {topic}");
+        assert_eq!(seen["counts"][topic], 3, "Python reader: messages on {topic}");
+    }
+    assert_eq!(seen["channels"].as_object().unwrap().len(), want.len(), "Python reader: channels {}", seen["channels"]);
+    assert!(seen["attachments"].as_array().unwrap().iter().any(|a| a == "pipeline.toml"), "Python reader: attachments {}", seen["attachments"]);
+    assert!(!seen["metadata"].as_array().unwrap().is_empty(), "Python reader: no metadata");
     let msgs = &decoded[0];
     for (i, frame) in ["000000", "000001", "000002"].iter().enumerate() {
         let raw = std::fs::read(from_dir.join(format!("sequences/07/predictions/{frame}.label"))).unwrap();

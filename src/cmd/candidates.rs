@@ -15,7 +15,7 @@ use std::path::{Path, PathBuf};
 /// Arguments of `proood candidates`.
 #[derive(Debug, clap::Args)]
 pub struct CandidatesArgs {
-    /// Dataset root (KITTI layout or .mcap): calibration, image sizes, ground truth.
+    /// Dataset root (KITTI layout or .mcap): images, calibration, ground truth.
     #[arg(long)]
     pub data: PathBuf,
     /// Output folder of a run: sequences/<seq>/predictions/<frame>.label and ood/<frame>.npy.
@@ -27,10 +27,10 @@ pub struct CandidatesArgs {
     /// Only these sequences (default: every sequence of the output folder).
     #[arg(long)]
     pub sequences: Option<String>,
-    /// Candidate voxels have a score above this.
+    /// Candidate voxels have a score above this (`preview`: for frames without a candidates file).
     #[arg(long, default_value_t = proood_engine::labelling::DEFAULT_THRESHOLD)]
     pub threshold: f32,
-    /// Smallest candidate, voxels (26-connected).
+    /// Smallest candidate, voxels (26-connected; `preview`: for frames without a candidates file).
     #[arg(long, default_value_t = proood_engine::labelling::DEFAULT_MIN_VOXELS)]
     pub min_voxels: usize,
 }

@@ -61,6 +61,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
         model: Some(model.clone()),
         method: Some("echo".into()),
         threads: Some(args.threads.max(1) as usize),
+        mcap: Some(outputs.join("mcap/07.mcap")),
         ..Default::default()
     };
     let started = std::time::Instant::now();
@@ -81,6 +82,18 @@ pub fn run(args: DemoArgs) -> Result<()> {
     println!("  OOD maps     {}/sequences/07/ood/<frame>.npy", outputs.display());
     println!("  report       {}/report.json, {}/report.md", outputs.display(), outputs.display());
     println!("  profile      {}/profile.json", outputs.display());
+    println!("  candidates   {}/sequences/07/candidates/<frame>.json", outputs.display());
+    println!("  MCAP         {}/mcap/07.mcap (open it in Foxglove; `proood mcap info` summarises it)", outputs.display());
+    let previews = super::candidates::CandidatesArgs {
+        data: data.clone(),
+        pred: outputs.clone(),
+        dataset: None,
+        sequences: Some("07".into()),
+        threshold: proood_engine::labelling::DEFAULT_THRESHOLD,
+        min_voxels: proood_engine::labelling::DEFAULT_MIN_VOXELS,
+    };
+    super::preview::run(previews).context("drawing the previews")?;
+    println!("  previews     {}/previews/07/<frame>.png, contact-sheet.png", outputs.display());
     println!("  camera images of the input: {}/sequences/07/image_2/", data.display());
     Ok(())
 }

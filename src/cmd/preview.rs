@@ -9,30 +9,10 @@ use proood_engine::infer::{PreviewFrame, write_contact_sheets, write_preview};
 use proood_engine::labelling::{CandidateInput, Detection, find_candidates, read_candidates};
 use proood_engine::outputs::OutputLayout;
 use proood_formats::sequence::SequenceReader;
-use std::path::PathBuf;
 
-/// Arguments of `proood preview`.
-#[derive(Debug, clap::Args)]
-pub struct PreviewArgs {
-    /// Dataset root (KITTI layout or .mcap): images, calibration, ground truth.
-    #[arg(long)]
-    pub data: PathBuf,
-    /// Output folder of a run: sequences/<seq>/{predictions,ood,candidates}/.
-    #[arg(long)]
-    pub pred: PathBuf,
-    /// Dataset descriptor (default: DATA/dataset.toml when present, else semantic-kitti).
-    #[arg(long)]
-    pub dataset: Option<String>,
-    /// Only these sequences (default: every sequence of the output folder).
-    #[arg(long)]
-    pub sequences: Option<String>,
-    /// Threshold of frames without a candidates file.
-    #[arg(long, default_value_t = proood_engine::labelling::DEFAULT_THRESHOLD)]
-    pub threshold: f32,
-    /// Smallest candidate of frames without a candidates file, voxels.
-    #[arg(long, default_value_t = proood_engine::labelling::DEFAULT_MIN_VOXELS)]
-    pub min_voxels: usize,
-}
+/// Arguments of `proood preview`: those of `proood candidates` (the threshold and size are
+/// used for frames without a candidates file).
+pub use super::candidates::CandidatesArgs as PreviewArgs;
 
 /// Draws every frame's preview and the contact sheets.
 pub fn run(args: PreviewArgs) -> Result<()> {

@@ -204,3 +204,39 @@ pub fn shm_files_of(run_id: &str) -> Vec<PathBuf> {
     }
     files
 }
+
+/// Every file under `root`, hidden ones included, is whole: no temporary file left, every
+/// `.label` of the `grid`'s size (u16 per voxel), every `.npy` parses with the grid's shape,
+/// every JSON parses. `what` names the case in the failure messages.
+pub fn assert_outputs_whole(root: &Path, grid: [usize; 3], what: &str) {
+    fn walk(dir: &Path, files: &mut Vec<PathBuf>) {
+        let Ok(entries) = std::fs::read_dir(dir) else { return };
+        for e in entries.flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                walk(&p, files);
+            } else {
+                files.push(p);
+            }
+        }
+    }
+    let voxels: usize = grid.iter().product();
+    let mut files = Vec::new();
+    walk(root, &mut files);
+    for p in files {
+        let name = p.file_name().unwrap().to_string_lossy().into_owned();
+        assert!(!name.contains(".tmp"), "{what}: temporary file left behind: {}", p.display());
+        match p.extension().and_then(std::ffi::OsStr::to_str) {
+            Some("label") => assert_eq!(std::fs::metadata(&p).unwrap().len() as usize, voxels * 2, "{what}: {} is partial", p.display()),
+            Some("npy") => {
+                let f = proood_formats::npy::NpyFile::open(&p).unwrap_or_else(|e| panic!("{what}: {} is not a whole .npy: {e}", p.display()));
+                assert_eq!(f.shape(), grid.as_slice(), "{what}: {}", p.display());
+            }
+            Some("json") => {
+                let text = std::fs::read_to_string(&p).unwrap();
+                serde_json::from_str::<serde_json::Value>(&text).unwrap_or_else(|e| panic!("{what}: {} is not whole JSON: {e}", p.display()));
+            }
+            _ => {}
+        }
+    }
+}

@@ -22,6 +22,7 @@ pub mod error;
 pub mod grid;
 pub mod image;
 pub mod layout;
+mod mcap_chunk;
 pub mod npy;
 pub mod packed;
 pub mod poses;

@@ -260,28 +260,11 @@ impl PackedDataset {
     pub fn read(&self, seq: &str, kind: Kind, frame: u32) -> Result<Option<Vec<u8>>> {
         let Some(loc) = self.locate(seq, kind, (!kind.per_sequence()).then_some(frame)) else { return Ok(None) };
         let chunk: &ChunkIndex = &self.summary.chunk_indexes[loc.chunk];
-        // The reader allocates a chunk's declared uncompressed size up front: a damaged size
-        // field must be an error, not an allocation of exabytes.
-        let declared = self.chunk_record_uncompressed_size(chunk).unwrap_or(u64::MAX).max(chunk.uncompressed_size);
-        if declared > MAX_CHUNK_BYTES {
-            return Err(FormatError::parse(
-                self.origin(seq, kind, frame),
-                format!("its MCAP chunk declares {declared} bytes uncompressed, more than the {MAX_CHUNK_BYTES} a packed chunk may have; the file is damaged, re-create it with `proood mcap pack`"),
-            ));
-        }
-        let message = self
-            .summary
-            .seek_message(&self.map, chunk, &loc.entry)
-            .map_err(|e| FormatError::parse(self.origin(seq, kind, frame), format!("cannot read this MCAP message ({e}); the file is damaged")))?;
-        Ok(Some(message.data.into_owned()))
-    }
-
-    /// The uncompressed size field of the Chunk record itself (opcode, record length, start
-    /// and end time, then the size), which the reader trusts; `None` when out of the file.
-    fn chunk_record_uncompressed_size(&self, chunk: &ChunkIndex) -> Option<u64> {
-        let at = usize::try_from(chunk.chunk_start_offset).ok()?.checked_add(1 + 8 + 8 + 8)?;
-        let bytes = self.map.get(at..at.checked_add(8)?)?;
-        Some(u64::from_le_bytes(<[u8; 8]>::try_from(bytes).ok()?))
+        // Read with every length checked (crate::mcap_chunk): the mcap crate would trust a
+        // damaged length inside the chunk and abort on the allocation.
+        crate::mcap_chunk::message_data(&self.map, chunk.chunk_start_offset, loc.entry.offset, MAX_CHUNK_BYTES)
+            .map(Some)
+            .map_err(|e| FormatError::parse(self.origin(seq, kind, frame), format!("cannot read this MCAP message: {e}; the file is damaged, re-create it with `proood mcap pack`")))
     }
 
     /// The bytes of an entry that must exist; the error names the entry and the fix.
@@ -315,12 +298,9 @@ mod fuzz_regressions {
     use super::*;
 
     /// Fuzz target `mcap` found a packed file (one byte changed inside a zstd-compressed
-    /// chunk) on which the mcap 0.26 crate's chunk decompression asks for 0x0700...0011
-    /// bytes and the process aborts. Not fixed yet (the allocation is inside the mcap crate;
-    /// the fix is to decompress chunks with a bounded output buffer here): run with
-    /// `--ignored` to reproduce. See FUZZING.md.
+    /// chunk) on which the mcap 0.26 crate's chunk reading asked for 0x0700...0011 bytes and
+    /// the process aborted. Fixed by reading chunks through `crate::mcap_chunk`.
     #[test]
-    #[ignore = "open: aborts inside mcap 0.26 chunk decompression (fuzz crash, see FUZZING.md)"]
     fn a_chunk_declaring_a_huge_uncompressed_size_is_an_error() {
         let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fuzz/corpus/mcap/regression-huge-chunk-size.mcap");
         let d = PackedDataset::open(&p).unwrap();
