@@ -44,6 +44,10 @@ pub struct Fingerprint {
     pub logit_cue: String,
     /// AuPRC_r radii.
     pub radii_m: Vec<f64>,
+    /// `[outputs]` candidate threshold and smallest size (the candidates files and the
+    /// object-level counts depend on them); `None` in fingerprints of runs made before them.
+    #[serde(default)]
+    pub candidates: Option<(f32, usize)>,
 }
 
 impl Fingerprint {
@@ -64,6 +68,7 @@ impl Fingerprint {
             methods: cfg.methods.clone(),
             logit_cue: cfg.logit_cue.clone(),
             radii_m: cfg.radii_m.clone(),
+            candidates: Some((cfg.outputs.candidates_threshold, cfg.outputs.candidates_min_voxels)),
         }
     }
 
@@ -105,6 +110,44 @@ impl Fingerprint {
         if old.radii_m != self.radii_m {
             return Err(diff("metrics.radii_m", format!("{:?}", old.radii_m), format!("{:?}", self.radii_m)));
         }
+        if old.candidates != self.candidates {
+            let show = |c: Option<(f32, usize)>| c.map_or("no candidates".to_owned(), |(t, n)| format!("threshold {t}, min_voxels {n}"));
+            return Err(diff("outputs.candidates_threshold / candidates_min_voxels", show(old.candidates), show(self.candidates)));
+        }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn fingerprint(candidates: Option<(f32, usize)>) -> Fingerprint {
+        Fingerprint {
+            checkpoint: "m.safetensors".into(),
+            checkpoint_bytes: 10,
+            checkpoint_mtime_ns: 7,
+            dataset_root: "data".into(),
+            descriptor: "synthetic".into(),
+            methods: vec!["echo".into()],
+            logit_cue: "voxel".into(),
+            radii_m: vec![0.8, 1.0, 1.2],
+            candidates,
+        }
+    }
+
+    #[test]
+    fn other_candidate_settings_refuse_the_resume() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("fingerprint.json");
+        fingerprint(Some((0.7, 8))).save(&path).unwrap();
+        assert!(fingerprint(Some((0.7, 8))).check_against(&path).is_ok());
+        let e = fingerprint(Some((0.5, 8))).check_against(&path).unwrap_err().to_string();
+        assert!(e.contains("candidates_threshold") && e.contains("threshold 0.7") && e.contains("threshold 0.5"), "{e}");
+        // A fingerprint of a run made before candidates existed has none: also refused.
+        let old = serde_json::to_string(&fingerprint(None)).unwrap().replace(",\"candidates\":null", "");
+        std::fs::write(&path, old).unwrap();
+        let e = fingerprint(Some((0.7, 8))).check_against(&path).unwrap_err().to_string();
+        assert!(e.contains("no candidates"), "{e}");
     }
 }
