@@ -283,18 +283,6 @@ fn a_corrupt_frame_is_skipped_or_fatal_as_configured() {
     assert!(stderr.contains("stage `decode`") && stderr.contains("000001.png") && stderr.contains("failed on frame 07/000001"), "{stderr}");
 }
 
-fn copy_dir(from: &Path, to: &Path) {
-    std::fs::create_dir_all(to).unwrap();
-    for e in std::fs::read_dir(from).unwrap().flatten() {
-        let p = e.path();
-        if p.is_dir() {
-            copy_dir(&p, &to.join(e.file_name()));
-        } else {
-            std::fs::copy(&p, to.join(e.file_name())).unwrap();
-        }
-    }
-}
-
 #[test]
 fn the_fixture_model_gives_varied_outputs() {
     // Byte-identity of constant maps would prove little: the fixture's model must predict

@@ -240,3 +240,16 @@ pub fn assert_outputs_whole(root: &Path, grid: [usize; 3], what: &str) {
         }
     }
 }
+
+/// Copies the folder `from` to `to`, recursively (to build broken variants of the fixture).
+pub fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap().flatten() {
+        let p = e.path();
+        if p.is_dir() {
+            copy_dir(&p, &to.join(e.file_name()));
+        } else {
+            std::fs::copy(&p, to.join(e.file_name())).unwrap();
+        }
+    }
+}
