@@ -224,6 +224,20 @@ fn shell_run(out: &Path, delay: &str) -> String {
     format!("PROOOD_DEBUG_STAGE_DELAY_MS={delay} '{PROOOD}' {}", args.join(" "))
 }
 
+/// Runs `script` in a user + mount namespace; the `proood run` inside it (stdout, stderr and
+/// exit code in `dir/run.*`) must have failed (`why`) without a panic, naming a file under
+/// `out` with the OS error `os_error`, the stage and how to resume.
+fn run_failed_in_namespace(script: &str, dir: &Path, out: &Path, why: &str, os_error: &str) {
+    let ns = in_namespace(script);
+    assert!(ns.status.success(), "namespace script failed ({}): {}", ns.status, String::from_utf8_lossy(&ns.stderr));
+    let rc: i32 = std::fs::read_to_string(dir.join("run.rc")).unwrap().trim().parse().unwrap();
+    let stderr = std::fs::read_to_string(dir.join("run.stderr")).unwrap();
+    assert_ne!(rc, 0, "{why}:\n{stderr}");
+    assert!(!stderr.contains("panicked") && !stderr.contains("RUST_BACKTRACE"), "{stderr}");
+    assert!(stderr.contains(os_error) && stderr.contains(out.to_str().unwrap()), "names the file and the problem:\n{stderr}");
+    assert!(stderr.contains("stage `") && stderr.contains("--resume"), "{stderr}");
+}
+
 #[test]
 fn read_only_output_folder_mid_run_stops_cleanly_and_resume_completes() {
     let _turn = serial();
@@ -239,14 +253,7 @@ fn read_only_output_folder_mid_run_stops_cleanly_and_resume_completes() {
         o = o.display(),
         run = shell_run(&out, "score=200"),
     );
-    let ns = in_namespace(&script);
-    assert!(ns.status.success(), "namespace script failed ({}): {}", ns.status, String::from_utf8_lossy(&ns.stderr));
-    let rc: i32 = std::fs::read_to_string(dir.join("run.rc")).unwrap().trim().parse().unwrap();
-    let stderr = std::fs::read_to_string(dir.join("run.stderr")).unwrap();
-    assert_ne!(rc, 0, "a read-only output folder must fail the run:\n{stderr}");
-    assert!(!stderr.contains("panicked") && !stderr.contains("RUST_BACKTRACE"), "{stderr}");
-    assert!(stderr.contains("Read-only file system") && stderr.contains(out.to_str().unwrap()), "names the file and the problem:\n{stderr}");
-    assert!(stderr.contains("stage `") && stderr.contains("--resume"), "{stderr}");
+    run_failed_in_namespace(&script, &dir, &out, "a read-only output folder must fail the run", "Read-only file system");
     let (run_id, pids) = run_record(&out);
     assert_clean(&out, &run_id, &pids, "read-only output");
     resume_completes(&out, "read-only output");
@@ -270,14 +277,7 @@ fn full_output_disk_stops_cleanly_and_resume_completes() {
         o = o.display(),
         run = shell_run(&out, "score=50"),
     );
-    let ns = in_namespace(&script);
-    assert!(ns.status.success(), "namespace script failed ({}): {}", ns.status, String::from_utf8_lossy(&ns.stderr));
-    let rc: i32 = std::fs::read_to_string(dir.join("run.rc")).unwrap().trim().parse().unwrap();
-    let stderr = std::fs::read_to_string(dir.join("run.stderr")).unwrap();
-    assert_ne!(rc, 0, "a full disk must fail the run:\n{stderr}");
-    assert!(!stderr.contains("panicked") && !stderr.contains("RUST_BACKTRACE"), "{stderr}");
-    assert!(stderr.contains("No space left on device") && stderr.contains(out.to_str().unwrap()), "names the file and the problem:\n{stderr}");
-    assert!(stderr.contains("stage `") && stderr.contains("--resume"), "{stderr}");
+    run_failed_in_namespace(&script, &dir, &out, "a full disk must fail the run", "No space left on device");
     let written = predictions(&out);
     assert!((1..FRAMES).contains(&written), "{written} frames fit");
     let (run_id, pids) = run_record(&out);
