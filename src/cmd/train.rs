@@ -63,6 +63,12 @@ pub struct TrainArgs {
     /// Step from which mature prototypes are used (default: the preset's, scaled to --steps when shorter).
     #[arg(long)]
     pub proto_warmup: Option<i64>,
+    /// Weight of the semantic scene-class affinity loss (default: the preset's, 1).
+    #[arg(long)]
+    pub sem_scal_weight: Option<f64>,
+    /// Weight of the geometric scene-class affinity loss (default: the preset's, 1).
+    #[arg(long)]
+    pub geo_scal_weight: Option<f64>,
     /// Validate every N steps (0: at the end only).
     #[arg(long, default_value_t = 0)]
     pub val_every: usize,
@@ -119,6 +125,17 @@ pub fn options(args: &TrainArgs) -> Result<TrainOptions> {
     let scale = |v: i64| if (steps as i64) < 2 * warm { v * steps as i64 / (2 * warm) } else { v };
     config.prototypes.ema_start_step = args.proto_ema_start.unwrap_or_else(|| scale(ema));
     config.prototypes.warmup_steps = args.proto_warmup.unwrap_or_else(|| scale(warm));
+    for (flag, value, field) in [
+        ("--sem-scal-weight", args.sem_scal_weight, &mut config.loss.sem_scal_weight),
+        ("--geo-scal-weight", args.geo_scal_weight, &mut config.loss.geo_scal_weight),
+    ] {
+        if let Some(v) = value {
+            if !(v.is_finite() && v >= 0.0) {
+                bail!("{flag} {v}: a loss weight must be a finite number >= 0");
+            }
+            *field = v;
+        }
+    }
     let sequences = super::parse_list(&args.sequences);
     if sequences.is_empty() {
         bail!("--sequences is empty");
@@ -171,12 +188,14 @@ pub fn run(args: TrainArgs) -> Result<()> {
         &mut |log, _| {
             bar.set_position(log.step as u64);
             let msg = format!(
-                "loss {:.3} (ssc {:.3} aux {:.3} tail {:.3} proto {:.3}) lr {:.2e}{}",
+                "loss {:.3} (ssc {:.3} aux {:.3} tail {:.3} proto {:.3} scal {:.3}/{:.3}) lr {:.2e}{}",
                 log.total,
                 log.ssc,
                 log.aux,
                 log.tail,
                 log.proto,
+                log.sem_scal,
+                log.geo_scal,
                 log.lr,
                 if log.prototypes_used { " protos on" } else { "" }
             );

@@ -159,14 +159,18 @@ pub fn render(a: &Ablation) -> String {
     }
     if let Some(full) = a.rows.last() {
         for (proto, label) in [("standard", "standard"), ("released", "released")] {
+            // The radii actually used, by name in metres: at coarse grids they differ from
+            // the requested 0.8 / 1.0 / 1.2 m (0.4 m voxels: 2, 3, 4 voxels = 0.8, 1.2, 1.6 m).
+            let radii: Vec<String> = full.ood.first().map(|(_, o)| o.auprc_r_standard.iter().map(|(n, _)| format!(" AuPRC_r {n} m |")).collect()).unwrap_or_default();
             s.push_str(&format!(
-                "\n### Scores on {} (AuPRC_r {label} protocol)\n\n| score | AuPRC_r 0.8 | AuPRC_r 1.0 | AuPRC_r 1.2 | AuROC |\n|---|---:|---:|---:|---:|\n",
-                full.name
+                "\n### Scores on {} (AuPRC_r {label} protocol)\n\n| score |{} AuROC |\n|---|{}---:|\n",
+                full.name,
+                radii.concat(),
+                "---:|".repeat(radii.len())
             ));
             for (m, o) in &full.ood {
                 let t = if proto == "standard" { &o.auprc_r_standard } else { &o.auprc_r_released };
-                let names: Vec<Option<f64>> = t.iter().map(|(_, v)| *v).collect();
-                let g = |i: usize| p(names.get(i).copied().flatten());
+                let cells: String = t.iter().map(|(_, v)| format!(" {} |", p(*v))).collect();
                 let label = match m.as_str() {
                     "msp" => "MSP (Postpro)",
                     "energy" => "Energy",
@@ -175,7 +179,7 @@ pub fn render(a: &Ablation) -> String {
                     "echo" => "EchoOOD",
                     other => other,
                 };
-                s.push_str(&format!("| {label} | {} | {} | {} | {} |\n", g(0), g(1), g(2), p(o.auroc)));
+                s.push_str(&format!("| {label} |{cells} {} |\n", p(o.auroc)));
             }
         }
     }

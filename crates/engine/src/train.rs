@@ -78,6 +78,12 @@ pub struct StepLog {
     pub tail: f64,
     /// L_proto.
     pub proto: f64,
+    /// Semantic scene-class affinity loss (absent in records written before it existed).
+    #[serde(default)]
+    pub sem_scal: f64,
+    /// Geometric scene-class affinity loss.
+    #[serde(default)]
+    pub geo_scal: f64,
     /// Weighted total.
     pub total: f64,
     /// Whether the prototypes were mature (used by PGSI/PGTM) in this step.
@@ -234,7 +240,7 @@ pub fn train(opts: &TrainOptions, on_step: &mut dyn FnMut(&StepLog, usize), on_v
         }
         opt.backward_step_clip_norm(&losses.total, opts.clip_norm);
         record.step += 1;
-        let log = StepLog { step: record.step, lr, ssc: v.ssc, aux: v.aux, tail: v.tail, proto: v.proto, total: v.total, prototypes_used: outputs.refine.prototypes_used };
+        let log = StepLog { step: record.step, lr, ssc: v.ssc, aux: v.aux, tail: v.tail, proto: v.proto, sem_scal: v.sem_scal, geo_scal: v.geo_scal, total: v.total, prototypes_used: outputs.refine.prototypes_used };
         on_step(&log, opts.steps);
         if record.step % log_every == 0 || record.step == opts.steps {
             record.losses.push(log);

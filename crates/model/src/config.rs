@@ -208,6 +208,14 @@ pub struct LossConfig {
     pub proto_weight: f64,
     /// tau_cl of Eq. 13.
     pub tau_cl: f64,
+    /// Weight of the semantic scene-class affinity loss (MonoScene's `sem_scal`, which the SGN
+    /// code base ProOOD builds on trains with; weight 1 there). Absent in checkpoints written
+    /// before it existed, which were trained without it (0).
+    #[serde(default)]
+    pub sem_scal_weight: f64,
+    /// Weight of the geometric scene-class affinity loss (`geo_scal`; weight 1 in SGN).
+    #[serde(default)]
+    pub geo_scal_weight: f64,
 }
 
 /// Ablation switches; the baseline has all three off.
@@ -279,6 +287,8 @@ fn method_loss() -> LossConfig {
         tail_weight: 1.0,
         proto_weight: 1.0,
         tau_cl: 0.1,
+        sem_scal_weight: 1.0,
+        geo_scal_weight: 1.0,
     }
 }
 

@@ -1,10 +1,10 @@
 //! Training losses and their weighted sum (REFERENCE.md section 3):
 //! 3 x class-weighted SSC cross-entropy + 0.2 x auxiliary occupancy BCE + 1 x L_tail (Eq. 11)
-//! + 1 x L_proto (PBCL, Eq. 14, after maturity).
+//! + 1 x L_proto (PBCL, Eq. 14, after maturity) + 1 x sem_scal + 1 x geo_scal (the scene-class
+//! affinity losses of the SGN code base, `scal`).
 //!
 //! SSC class weights as the SSC code bases compute them: w_k = 1 / ln(f_k + 0.001) with f_k
 //! the class's voxel COUNT over the training set (not a share: ln of a share < 1 is negative).
-//! The SGN/MonoScene scene-class affinity losses (sem_scal, geo_scal) are not included.
 
 use tch::{Kind, Reduction, Tensor};
 
@@ -14,6 +14,7 @@ use crate::interfaces::ModelOutputs;
 use crate::labels::IGNORE;
 use crate::pbcl::pbcl_loss;
 use crate::prototypes::PrototypeView;
+use crate::scal::{geo_scal_loss, sem_scal_loss};
 
 /// SSC cross-entropy class weights.
 #[derive(Debug, Clone, PartialEq)]
@@ -60,6 +61,10 @@ pub struct LossTerms {
     pub tail: Tensor,
     /// L_proto (0 before maturity or with PBCL off).
     pub proto: Tensor,
+    /// Semantic scene-class affinity loss (0 when its weight is 0).
+    pub sem_scal: Tensor,
+    /// Geometric scene-class affinity loss (0 when its weight is 0).
+    pub geo_scal: Tensor,
     /// Weighted sum.
     pub total: Tensor,
 }
@@ -75,6 +80,10 @@ pub struct LossValues {
     pub tail: f64,
     /// L_proto.
     pub proto: f64,
+    /// sem_scal.
+    pub sem_scal: f64,
+    /// geo_scal.
+    pub geo_scal: f64,
     /// Weighted total.
     pub total: f64,
 }
@@ -88,6 +97,8 @@ impl LossTerms {
             aux: v(&self.aux),
             tail: v(&self.tail),
             proto: v(&self.proto),
+            sem_scal: v(&self.sem_scal),
+            geo_scal: v(&self.geo_scal),
             total: v(&self.total),
         }
     }
@@ -207,13 +218,25 @@ pub fn total_loss(
         zero(dev)
     };
     let l = &cfg.loss;
-    let total =
-        &ssc * l.ssc_weight + &aux * l.aux_weight + &tail * l.tail_weight + &proto * l.proto_weight;
+    let logits = &outputs.backbone.logits;
+    let scal = |weight: f64, f: fn(&Tensor, &Tensor) -> Option<Tensor>| {
+        if weight > 0.0 { f(logits, labels).unwrap_or_else(|| zero(dev)) } else { zero(dev) }
+    };
+    let sem_scal = scal(l.sem_scal_weight, sem_scal_loss);
+    let geo_scal = scal(l.geo_scal_weight, geo_scal_loss);
+    let total = &ssc * l.ssc_weight
+        + &aux * l.aux_weight
+        + &tail * l.tail_weight
+        + &proto * l.proto_weight
+        + &sem_scal * l.sem_scal_weight
+        + &geo_scal * l.geo_scal_weight;
     Ok(LossTerms {
         ssc,
         aux,
         tail,
         proto,
+        sem_scal,
+        geo_scal,
         total,
     })
 }

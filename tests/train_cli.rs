@@ -1,0 +1,96 @@
+//! `proood train` and `proood ablate` end to end on a small synthetic set (64x64x8 grid of
+//! 0.8 m voxels, 3 frames a sequence): the checkpoint and its training record, every loss
+//! term logged (the scene-class affinity terms included), bad loss weights refused, and the
+//! ablation's two tables with the AuPRC_r radii the metrics really used at this grid.
+
+mod common;
+
+use common::{run_err, run_ok};
+use std::path::Path;
+
+fn synth(dir: &Path) -> String {
+    let data = dir.join("data");
+    run_ok(&[
+        "synth", "--out", data.to_str().unwrap(), "--sequences", "00,07", "--ood-sequences", "07", "--frames", "3",
+        "--grid", "64,64,8", "--image", "160x48",
+    ]);
+    data.to_str().unwrap().to_owned()
+}
+
+fn read_json(path: &Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+#[test]
+fn train_writes_a_checkpoint_and_a_record_of_every_loss_term() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    let data = synth(dir);
+    let out = dir.join("m.safetensors");
+    run_ok(&[
+        "train", "--data", &data, "--sequences", "00", "--val-sequences", "07", "--val-frames", "1", "--val-every", "3",
+        "--steps", "6", "--seed", "1", "--threads", "1", "--out", out.to_str().unwrap(),
+    ]);
+    assert!(out.is_file());
+    let record = read_json(&dir.join("m.train.json"));
+    assert_eq!(record["step"], 6, "{record}");
+    let losses = record["losses"].as_array().expect("losses");
+    assert!(!losses.is_empty());
+    for l in losses {
+        for term in ["ssc", "aux", "sem_scal", "geo_scal", "total"] {
+            let v = l[term].as_f64().unwrap_or_else(|| panic!("{term} missing in {l}"));
+            assert!(v.is_finite() && v > 0.0, "{term} = {v} in {l}");
+        }
+    }
+    assert_eq!(record["validations"].as_array().map(Vec::len), Some(2), "{record}");
+
+    // Switched off, the terms are logged as 0 and the total is the rest.
+    let off = dir.join("off.safetensors");
+    run_ok(&[
+        "train", "--data", &data, "--sequences", "00", "--steps", "2", "--threads", "1", "--sem-scal-weight", "0",
+        "--geo-scal-weight", "0", "--out", off.to_str().unwrap(),
+    ]);
+    let record = read_json(&dir.join("off.train.json"));
+    for l in record["losses"].as_array().unwrap() {
+        assert_eq!(l["sem_scal"].as_f64(), Some(0.0), "{l}");
+        assert_eq!(l["geo_scal"].as_f64(), Some(0.0), "{l}");
+    }
+
+    let err = run_err(&["train", "--data", &data, "--sequences", "00", "--steps", "1", "--sem-scal-weight=-1", "--out", off.to_str().unwrap()]);
+    assert!(err.contains("--sem-scal-weight") && err.contains(">= 0"), "{err}");
+}
+
+#[test]
+fn ablate_prints_both_tables_with_the_radii_used() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    let data = synth(dir);
+    let out_dir = dir.join("ablation");
+    let args = [
+        "ablate", "--data", &data, "--sequences", "00", "--test-sequences", "07", "--steps", "2", "--threads", "1",
+        "--out-dir", out_dir.to_str().unwrap(),
+    ];
+    let first = run_ok(&args);
+    let md = String::from_utf8_lossy(&first.stdout).into_owned();
+    for row in ["| baseline |", "| +PBCL |", "| +PBCL +PGSI |", "| +PBCL +PGSI +PGTM (ProOOD) |"] {
+        assert!(md.contains(row), "missing {row}:\n{md}");
+    }
+    for score in ["| MSP (Postpro) |", "| Energy |", "| Entropy |", "| ASS (OccOoD) |", "| EchoOOD |"] {
+        assert_eq!(md.matches(score).count(), 2, "{score} once per protocol:\n{md}");
+    }
+    // At 0.8 m voxels 0.8 / 1.0 / 1.2 m round to 1, 1, 2 voxels; the metrics keep the radii
+    // distinct (1, 2, 3 voxels) and name them by the radius used.
+    let json = read_json(&out_dir.join("ablation.json"));
+    let full = &json["rows"][3]["ood"][0][1]["auprc_r_standard"];
+    let names: Vec<&String> = full.as_object().unwrap_or_else(|| panic!("auprc_r_standard: {full}")).keys().collect();
+    assert_eq!(names, ["0.8", "1.6", "2.4"], "{json}");
+    assert!(md.contains("| score | AuPRC_r 0.8 m | AuPRC_r 1.6 m | AuPRC_r 2.4 m | AuROC |"), "{md}");
+    let written = std::fs::read_to_string(out_dir.join("ablation.md")).unwrap();
+    assert!(md.starts_with(&written), "ablation.md is the printed tables:\n{written}");
+
+    // A second run reuses every complete row instead of training again.
+    let second = run_ok(&args);
+    let err = String::from_utf8_lossy(&second.stderr);
+    assert_eq!(err.matches("reusing").count(), 4, "{err}");
+}
