@@ -67,19 +67,35 @@ impl MetricsStage {
         Ok(MetricsStage { cfg: cfg.clone(), readers, config, run, skipped: Vec::new(), frames_this_run: 0, first_input: None, recording: record::RunRecording::new(cfg)?, partial: false, objects: Default::default() })
     }
 
+    /// The frame's OOD candidates, found once for both the object-level evaluation and the
+    /// recording (`None` when neither needs them: no ground truth and no recording).
+    fn candidates(&self, input: &MessageView<'_>) -> Result<Option<proood_labelling::Detection>, StageError> {
+        if self.recording.is_none() && input.tensor(GT).is_none() {
+            return Ok(None);
+        }
+        let seq = sequence_name(&self.cfg, input.sequence())?;
+        let frame_no = u32::try_from(input.frame()).map_err(frame)?;
+        let id = proood_engine::frames::frame_id(seq, frame_no);
+        let (pred, scores) = (input.require_as::<u8>(PRED)?, input.require_as::<f32>(SCORES)?);
+        let dataset = self.readers.first().map(|r| r.dataset()).ok_or_else(|| fatal("no sequence"))?;
+        let input = proood_labelling::CandidateInput { frame_id: &id, dataset, scores, pred, camera: None };
+        proood_labelling::find_candidates(&input, &self.cfg.outputs.candidate_params()).map(Some).map_err(frame)
+    }
+
     /// Queues the frame for the MCAP recording, if the run records one.
-    fn record(&mut self, input: &MessageView<'_>) -> Result<(), StageError> {
+    fn record(&mut self, input: &MessageView<'_>, detection: Option<&proood_labelling::Detection>) -> Result<(), StageError> {
         let Some(rec) = self.recording.as_mut() else { return Ok(()) };
+        let detection = detection.ok_or_else(|| fatal("a recorded frame without candidates"))?;
         let index = input.sequence() as usize;
         let reader = self.readers.get(index).ok_or_else(|| frame("unknown sequence index"))?;
         let frame_no = u32::try_from(input.frame()).map_err(frame)?;
         let (pred, scores) = (input.require_as::<u8>(PRED)?, input.require_as::<f32>(SCORES)?);
         let gt = input.tensor(GT).and_then(|t| t.as_slice::<u8>());
-        rec.frame(&self.cfg, reader.dataset(), reader, index, frame_no, pred, scores, gt)
+        rec.frame(&self.cfg, reader.dataset(), reader, index, frame_no, pred, scores, gt, detection)
     }
 
     /// Accumulates one frame: on its own, saved, then merged into the run.
-    fn add(&mut self, input: &MessageView<'_>) -> Result<(), StageError> {
+    fn add(&mut self, input: &MessageView<'_>, detection: Option<&proood_labelling::Detection>) -> Result<(), StageError> {
         let seq = sequence_name(&self.cfg, input.sequence())?.to_owned();
         let frame_no = u32::try_from(input.frame()).map_err(frame)?;
         let id = proood_engine::frames::frame_id(&seq, frame_no);
@@ -90,9 +106,8 @@ impl MetricsStage {
         let mut one = RunAccumulator::new(self.config.clone(), SpillConfig::default()).map_err(fatal)?;
         one.add_frame(&id, frame_input).map_err(frame)?;
         let dataset = self.readers.first().map(|r| r.dataset()).ok_or_else(|| fatal("no sequence"))?;
-        let input = proood_labelling::CandidateInput { frame_id: &id, dataset, scores, pred, camera: None };
-        let detection = proood_labelling::find_candidates(&input, &self.cfg.outputs.candidate_params()).map_err(frame)?;
-        let counts = proood_labelling::evaluate_frame(dataset, &id, gt, &detection).map_err(frame)?;
+        let detection = detection.ok_or_else(|| fatal("a frame with ground truth without candidates"))?;
+        let counts = proood_labelling::evaluate_frame(dataset, &id, gt, detection).map_err(frame)?;
         let path = self.cfg.frame_state_path(&seq, frame_no);
         if let Some(dir) = path.parent() {
             std::fs::create_dir_all(dir).map_err(|e| frame(format!("{}: {e}", dir.display())))?;
@@ -113,8 +128,11 @@ impl Stage for MetricsStage {
     fn plan(&mut self, input: Option<&MessageView<'_>>) -> Result<Plan, StageError> {
         let input = input.ok_or_else(|| fatal("metrics needs an input edge"))?;
         self.first_input.get_or_insert_with(Instant::now);
-        self.record(input)?;
-        if let Err(e) = self.add(input) {
+        let detection = self.candidates(input);
+        if let Ok(d) = &detection {
+            self.record(input, d.as_ref())?;
+        }
+        if let Err(e) = detection.and_then(|d| self.add(input, d.as_ref())) {
             let id = sequence_name(&self.cfg, input.sequence()).map(|s| format!("{s}/{:06}", input.frame())).unwrap_or_default();
             self.skipped.push((id, format!("stage 'metrics': {e}")));
             return Err(e);

@@ -4,21 +4,20 @@
 //! output untouched (byte-identical runs with and without a recording).
 //!
 //! Per frame the stage only copies the prediction (1 byte a voxel), the score map (4 bytes a
-//! voxel) and the ground truth, and reads the image's PNG bytes; the OOD candidates
-//! (`proood-labelling`, the run's `[outputs]` threshold and size), the per-frame metrics, the point clouds,
-//! protobuf encoding and zstd level-1 compression run on the recorder's own thread
+//! voxel) and the ground truth, reads the image's PNG bytes and takes the boxes of the OOD
+//! candidates the stage found for the frame's evaluation (`proood-labelling`, the run's
+//! `[outputs]` threshold and size; found once per frame); the per-frame metrics, the point
+//! clouds, protobuf encoding and zstd level-1 compression run on the recorder's own thread
 //! (`proood_mcap::BackgroundRecorder`). A recording opens at a sequence's first frame of this
 //! run, so a run that computes no frame (a resumed run with nothing left, a partial report)
 //! writes none.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::PathBuf;
-use std::sync::{Arc, Mutex};
 
-use proood_formats::calib::Mat34;
 use proood_formats::dataset::Dataset;
 use proood_formats::sequence::SequenceReader;
-use proood_labelling::{CandidateInput, CandidateParams, find_candidates};
+use proood_labelling::Detection;
 use proood_mcap::{BackgroundRecorder, CandidateBox, FrameRecord, McapError, RecordingInfo, frame_metrics};
 use proood_pipeline::support::fatal;
 use proood_pipeline::{McapOutput, ResolvedPipeline};
@@ -27,14 +26,10 @@ use proood_runtime::StageError;
 /// Frames waiting for the writer thread at most (each holds about 6 bytes a voxel).
 const QUEUE: usize = 2;
 
-/// The camera of each sequence: `P2 @ [Tr; 0 0 0 1]` and the image size.
-type Cameras = Arc<Mutex<BTreeMap<String, (Mat34, (u32, u32))>>>;
-
 /// The recordings of one run.
 pub struct RunRecording {
     output: McapOutput,
     writer: Option<BackgroundRecorder>,
-    cameras: Cameras,
     opened: BTreeSet<usize>,
     metadata: BTreeMap<String, String>,
     attachments: Vec<(String, String, Vec<u8>)>,
@@ -44,13 +39,9 @@ fn mcap_err(e: McapError) -> StageError {
     fatal(format!("MCAP recording: {e}"))
 }
 
-/// The writer thread's work before a frame is written: its candidates and metrics.
-fn prepare(dataset: &Dataset, params: &CandidateParams, cameras: &Cameras, seq: &str, f: &mut FrameRecord) -> proood_mcap::Result<()> {
-    let id = format!("{seq}/{:06}", f.frame);
-    let camera = cameras.lock().ok().and_then(|c| c.get(seq).copied());
-    let input = CandidateInput { frame_id: &id, dataset, scores: &f.scores, pred: &f.pred, camera: camera.as_ref().map(|(m, s)| (m, *s)) };
-    let found = find_candidates(&input, params).map_err(|e| McapError::Invalid(format!("candidates of {id}: {e}")))?;
-    f.candidates = found
+/// The boxes of a frame's candidates as the recording draws them.
+fn candidate_boxes(detection: &Detection) -> Vec<CandidateBox> {
+    detection
         .candidates
         .iter()
         .map(|c| CandidateBox {
@@ -60,7 +51,11 @@ fn prepare(dataset: &Dataset, params: &CandidateParams, cameras: &Cameras, seq: 
             label: format!("#{} {} max {:.2}, {} voxels", c.id, c.class_name, c.max_score, c.voxels),
             score: f64::from(c.max_score),
         })
-        .collect();
+        .collect()
+}
+
+/// The writer thread's work before a frame is written: its metrics.
+fn prepare(dataset: &Dataset, seq: &str, f: &mut FrameRecord) -> proood_mcap::Result<()> {
     let is_ood = |l: u8| dataset.is_ood_id(l);
     let gt = f.gt.take();
     f.metrics = frame_metrics(seq, f.frame, &dataset.class_names(), &f.pred, &f.scores, f.candidates.len(), gt.as_deref().map(|g| (g, &is_ood as &dyn Fn(u8) -> bool)));
@@ -95,7 +90,7 @@ impl RunRecording {
         }
         let resolved = serde_json::to_vec_pretty(cfg).map_err(|e| fatal(format!("resolved pipeline: {e}")))?;
         attachments.push(("pipeline.resolved.json".to_owned(), "application/json".to_owned(), resolved));
-        Ok(Some(RunRecording { output, writer: None, cameras: Cameras::default(), opened: BTreeSet::new(), metadata, attachments }))
+        Ok(Some(RunRecording { output, writer: None, opened: BTreeSet::new(), metadata, attachments }))
     }
 
     /// Queues one frame of sequence `index` (opening its recording at its first frame).
@@ -110,19 +105,17 @@ impl RunRecording {
         pred: &[u8],
         scores: &[f32],
         gt: Option<&[u8]>,
+        detection: &Detection,
     ) -> Result<(), StageError> {
         let seq = reader.name().to_owned();
         if self.writer.is_none() {
-            let (ds, params, cameras) = (dataset.clone(), cfg.outputs.candidate_params(), Arc::clone(&self.cameras));
-            self.writer = Some(BackgroundRecorder::start_with(QUEUE, move |key, f| prepare(&ds, &params, &cameras, key, f)).map_err(mcap_err)?);
+            let ds = dataset.clone();
+            self.writer = Some(BackgroundRecorder::start_with(QUEUE, move |key, f| prepare(&ds, key, f)).map_err(mcap_err)?);
         }
         let writer = self.writer.as_mut().ok_or_else(|| fatal("MCAP recorder not started"))?;
         if self.opened.insert(index) {
             let plan = cfg.sequences.get(index).ok_or_else(|| fatal(format!("no sequence {index} in the run")))?;
             let calib = reader.calib();
-            if let Ok(mut c) = self.cameras.lock() {
-                c.insert(seq.clone(), (calib.cam2_from_velo(), plan.image_size));
-            }
             let mut metadata = self.metadata.clone();
             metadata.insert("sequence".to_owned(), seq.clone());
             let info = RecordingInfo {
@@ -138,7 +131,15 @@ impl RunRecording {
             writer.open(&seq, self.output.path(&seq, cfg.shard), info).map_err(mcap_err)?;
         }
         let png = reader.image_png(frame).map_err(fatal)?;
-        let record = FrameRecord { frame, png, pred: pred.to_vec(), scores: scores.to_vec(), gt: gt.map(<[u8]>::to_vec), ..FrameRecord::default() };
+        let record = FrameRecord {
+            frame,
+            png,
+            pred: pred.to_vec(),
+            scores: scores.to_vec(),
+            gt: gt.map(<[u8]>::to_vec),
+            candidates: candidate_boxes(detection),
+            ..FrameRecord::default()
+        };
         writer.frame(&seq, record).map_err(mcap_err)
     }
 
