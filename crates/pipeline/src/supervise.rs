@@ -39,6 +39,9 @@ const POLL: Duration = Duration::from_millis(50);
 const SETTLE: Duration = Duration::from_millis(400);
 /// How long a stage gets to exit after SIGTERM.
 const TERM_GRACE: Duration = Duration::from_secs(3);
+/// How long the reports of stages that exited successfully may take to arrive through their
+/// stdout readers.
+const REPORT_GRACE: Duration = Duration::from_secs(10);
 
 /// What a finished run gives back.
 #[derive(Debug, Clone)]
@@ -259,8 +262,17 @@ fn supervise(
             break;
         }
     }
-    drain(rx, procs, monitor, Duration::ZERO);
     let wall_s = started.elapsed().as_secs_f64();
+    // A stage's last lines (its report) can still be in its stdout pipe, not yet forwarded by
+    // the reader thread, when the process has already exited (seen on a loaded machine): wait
+    // for them a moment before calling a report missing.
+    let reports_by = Instant::now() + REPORT_GRACE;
+    loop {
+        drain(rx, procs, monitor, POLL);
+        if monitor.stages.iter().all(|s| s.report.is_some()) || Instant::now() > reports_by {
+            break;
+        }
+    }
     let mut reports = Vec::new();
     for (p, s) in procs.iter().zip(&monitor.stages) {
         match &s.report {
