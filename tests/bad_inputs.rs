@@ -451,3 +451,53 @@ fn limits_are_enforced_before_any_process_starts() {
     let o = small("inproc");
     assert!(o.status.success(), "inproc needs no shared memory:\n{}", String::from_utf8_lossy(&o.stderr));
 }
+
+/// `proood mcap info` reads the header, footer, summary and metadata of untrusted files
+/// through `proood_formats::mcap_summary`, every length checked first (the mcap crate's
+/// `Summary::read` reserved a damaged u32 length, ~4 GiB, before reading it: fuzz target
+/// `mcap`). The fuzz regression input, and copies of a run's recording cut to two thirds,
+/// with the Header's profile length and the `proood.run` Metadata record's name length
+/// damaged to ~4 GiB: each fails naming the file and the damaged record, without a panic.
+#[test]
+fn mcap_info_on_damaged_files() {
+    let f = fixture();
+    let dir = scratch("bad-mcap-info");
+    let info = |file: &Path| failed(&proood(&["mcap", "info", file.to_str().unwrap()]), &format!("mcap info {}", file.display()));
+
+    let regression = dir.join("regression-copy.mcap");
+    std::fs::copy(Path::new(env!("CARGO_MANIFEST_DIR")).join("fuzz/corpus/mcap/regression-oom-channel-metadata.mcap"), &regression).unwrap();
+    let stderr = info(&regression);
+    assert!(stderr.contains("regression-copy.mcap") && stderr.contains("Channel record at offset 9823: metadata value"), "{stderr}");
+
+    let rec = dir.join("rec07.mcap");
+    let out = dir.join("run");
+    let data = f.data.to_str().unwrap();
+    proood_ok(&["run", "--data", data, "--model", f.model.to_str().unwrap(), "--sequences", "07", "--out", out.to_str().unwrap(), "--transport", "inproc", "--threads", "1", "--mcap", rec.to_str().unwrap()]);
+    proood_ok(&["mcap", "info", rec.to_str().unwrap()]);
+    let bytes = std::fs::read(&rec).unwrap();
+
+    let cut = dir.join("cut.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() * 2 / 3]).unwrap();
+    let stderr = info(&cut);
+    assert!(stderr.contains("cut.mcap") && stderr.contains("does not end with the MCAP magic bytes"), "{stderr}");
+
+    // The Header follows the 8 magic bytes: opcode, u64 length, then the profile's u32 length.
+    let mut header = bytes.clone();
+    header[17..21].copy_from_slice(&0xffff_fff0u32.to_le_bytes());
+    let bad_header = dir.join("bad-header.mcap");
+    std::fs::write(&bad_header, &header).unwrap();
+    let stderr = info(&bad_header);
+    assert!(stderr.contains("bad-header.mcap") && stderr.contains("Header record at offset 8: profile: needs 4294967280 bytes"), "{stderr}");
+
+    // The Metadata record (not covered by the summary CRC): opcode, u64 length, name length.
+    let summary = proood_formats::mcap_summary::read_summary(&rec, &bytes).unwrap().unwrap();
+    let index = summary.metadata_indexes.iter().find(|m| m.name == "proood.run").expect("the recording's proood.run metadata");
+    let at = usize::try_from(index.offset).unwrap() + 9;
+    let mut meta = bytes.clone();
+    meta[at..at + 4].copy_from_slice(&u32::MAX.to_le_bytes());
+    let bad_meta = dir.join("bad-metadata.mcap");
+    std::fs::write(&bad_meta, &meta).unwrap();
+    let stderr = info(&bad_meta);
+    let want = format!("Metadata record proood.run at offset {}: name: needs 4294967295 bytes", index.offset);
+    assert!(stderr.contains("bad-metadata.mcap") && stderr.contains(&want), "{want}:\n{stderr}");
+}

@@ -23,6 +23,7 @@ pub mod grid;
 pub mod image;
 pub mod layout;
 mod mcap_chunk;
+pub mod mcap_summary;
 pub mod npy;
 pub mod packed;
 pub mod poses;

@@ -11,14 +11,32 @@
 //! Message = opcode 0x05, u64 record length, u16 channel, u32 sequence, u64 log time,
 //! u64 publish time, then the data.
 
-/// A little-endian cursor over a byte slice that never reads past its end.
-struct Cursor<'a> {
+/// A little-endian cursor over a byte slice that never reads past its end: every length is
+/// checked against the bytes that remain before anything is sliced or allocated. Shared
+/// with [`crate::mcap_summary`].
+pub(crate) struct Cursor<'a> {
     bytes: &'a [u8],
     at: usize,
 }
 
 impl<'a> Cursor<'a> {
-    fn take(&mut self, n: u64, what: &str) -> Result<&'a [u8], String> {
+    /// A cursor at the start of `bytes`.
+    pub(crate) fn new(bytes: &'a [u8]) -> Self {
+        Cursor { bytes, at: 0 }
+    }
+
+    /// Bytes not read yet.
+    pub(crate) fn left(&self) -> usize {
+        self.bytes.len() - self.at
+    }
+
+    /// Bytes read so far.
+    pub(crate) fn position(&self) -> usize {
+        self.at
+    }
+
+    /// The next `n` bytes; an error naming `what` when fewer remain.
+    pub(crate) fn take(&mut self, n: u64, what: &str) -> Result<&'a [u8], String> {
         let n = usize::try_from(n).map_err(|_| format!("{what}: length {n} does not fit in memory"))?;
         let end = self.at.checked_add(n).filter(|&e| e <= self.bytes.len()).ok_or_else(|| {
             format!("{what}: needs {n} bytes at offset {}, only {} left", self.at, self.bytes.len() - self.at)
@@ -28,16 +46,21 @@ impl<'a> Cursor<'a> {
         Ok(s)
     }
 
-    fn u8(&mut self, what: &str) -> Result<u8, String> {
+    pub(crate) fn u8(&mut self, what: &str) -> Result<u8, String> {
         Ok(self.take(1, what)?[0])
     }
 
-    fn u32(&mut self, what: &str) -> Result<u32, String> {
+    pub(crate) fn u16(&mut self, what: &str) -> Result<u16, String> {
+        let b = self.take(2, what)?;
+        Ok(u16::from_le_bytes([b[0], b[1]]))
+    }
+
+    pub(crate) fn u32(&mut self, what: &str) -> Result<u32, String> {
         let b = self.take(4, what)?;
         Ok(u32::from_le_bytes([b[0], b[1], b[2], b[3]]))
     }
 
-    fn u64(&mut self, what: &str) -> Result<u64, String> {
+    pub(crate) fn u64(&mut self, what: &str) -> Result<u64, String> {
         let b = self.take(8, what)?;
         let mut a = [0u8; 8];
         a.copy_from_slice(b);
@@ -53,13 +76,13 @@ const OP_MESSAGE: u8 = 0x05;
 /// bytes are refused. Errors say which field is damaged.
 pub(crate) fn message_data(file: &[u8], chunk_start: u64, offset: u64, max_uncompressed: u64) -> Result<Vec<u8>, String> {
     let start = usize::try_from(chunk_start).ok().filter(|&s| s < file.len()).ok_or_else(|| format!("chunk offset {chunk_start} is past the end of the file"))?;
-    let mut c = Cursor { bytes: &file[start..], at: 0 };
+    let mut c = Cursor::new(&file[start..]);
     let op = c.u8("chunk opcode")?;
     if op != OP_CHUNK {
         return Err(format!("expected a chunk record (opcode 0x06) at offset {chunk_start}, found opcode {op:#04x}"));
     }
     let len = c.u64("chunk record length")?;
-    let mut body = Cursor { bytes: c.take(len, "chunk record")?, at: 0 };
+    let mut body = Cursor::new(c.take(len, "chunk record")?);
     body.u64("chunk start time")?;
     body.u64("chunk end time")?;
     let size = body.u64("chunk uncompressed size")?;
@@ -84,13 +107,13 @@ pub(crate) fn message_data(file: &[u8], chunk_start: u64, offset: u64, max_uncom
         return Err("the chunk's CRC does not match its contents".to_owned());
     }
     let at = usize::try_from(offset).ok().filter(|&o| o < records.len()).ok_or_else(|| format!("message offset {offset} is past the chunk's {} bytes", records.len()))?;
-    let mut m = Cursor { bytes: &records[at..], at: 0 };
+    let mut m = Cursor::new(&records[at..]);
     let op = m.u8("message opcode")?;
     if op != OP_MESSAGE {
         return Err(format!("expected a message record (opcode 0x05) at chunk offset {offset}, found opcode {op:#04x}"));
     }
     let len = m.u64("message record length")?;
-    let mut body = Cursor { bytes: m.take(len, "message record")?, at: 0 };
+    let mut body = Cursor::new(m.take(len, "message record")?);
     body.take(2 + 4 + 8 + 8, "message header")?;
     Ok(body.bytes[body.at..].to_vec())
 }

@@ -25,14 +25,19 @@
 //! reader maps the chunk indexes' (channel, log time) entries back to frames with it, so one
 //! frame is read by decompressing only its chunk. The descriptor `dataset.toml`, when the
 //! dataset had one, is the attachment [`DESCRIPTOR_ATTACHMENT`].
+//!
+//! The footer, summary, metadata, attachment and message index records are read by
+//! [`crate::mcap_summary`], a message out of its chunk by `crate::mcap_chunk`: both check
+//! every length against the bytes really there, so a damaged file is an error naming it,
+//! never an abort or a reservation of what a damaged length declares.
 
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use mcap::records::{ChunkIndex, MessageIndexEntry};
 use memmap2::Mmap;
 
+use crate::mcap_summary::{self, ChunkIndex, MessageIndexEntry, Summary};
 use crate::{FormatError, Result};
 
 /// Message encoding of every packed channel: the message is the bytes of one dataset file.
@@ -143,7 +148,7 @@ pub const MAX_CHUNK_BYTES: u64 = 256 << 20;
 pub struct PackedDataset {
     path: PathBuf,
     map: Mmap,
-    summary: mcap::Summary,
+    summary: Summary,
     sequences: BTreeMap<String, SequenceIndex>,
 }
 
@@ -162,14 +167,15 @@ impl PackedDataset {
         // SAFETY: read-only map; a file truncated by another process while mapped is outside
         // what this reader defends against (as with the .npy reader).
         let map = unsafe { Mmap::map(&file) }.map_err(|e| FormatError::io(path, e))?;
-        let summary = mcap::Summary::read(&map)
-            .map_err(|e| bad(format!("not a readable MCAP file ({e}); is it truncated? re-create it with `proood mcap pack`")))?
+        // Read with every length checked (crate::mcap_summary): the mcap crate reserves what a
+        // damaged string or map length declares before reading it.
+        let summary = mcap_summary::read_summary(path, &map)?
             .ok_or_else(|| bad("MCAP file has no summary section (no index); re-create it with `proood mcap pack`".into()))?;
         let mut sequences: BTreeMap<String, SequenceIndex> = BTreeMap::new();
         // Frame tables from the metadata records.
         for index in &summary.metadata_indexes {
             let Some(seq) = index.name.strip_prefix(SEQUENCE_METADATA) else { continue };
-            let meta = mcap::read::metadata(&map, index).map_err(|e| bad(format!("metadata record {}: {e}", index.name)))?;
+            let meta = mcap_summary::metadata(path, &map, index)?;
             let list = |key: &str| -> Result<Vec<u64>> {
                 let text = meta.metadata.get(key).ok_or_else(|| bad(format!("metadata {} has no key {key:?}", index.name)))?;
                 text.split_whitespace()
@@ -195,9 +201,8 @@ impl PackedDataset {
             )));
         }
         // Message locations from the chunk indexes (message indexes are read, chunks are not).
-        for (ci, chunk) in summary.chunk_indexes.iter().enumerate() {
-            let indexes = summary.read_message_indexes(&map, chunk).map_err(|e| bad(format!("message index of chunk {ci}: {e}")))?;
-            for (channel, entries) in indexes {
+        for ci in 0..summary.chunk_indexes.len() {
+            for (channel, entries) in summary.message_indexes(path, &map, ci)? {
                 let (Some(seq), Some(kind)) = (channel.metadata.get("sequence"), channel.metadata.get("kind").and_then(|k| Kind::parse(k))) else {
                     continue;
                 };
@@ -277,8 +282,8 @@ impl PackedDataset {
     /// The bytes of the attachment `name`, if the file has one.
     pub fn attachment(&self, name: &str) -> Result<Option<Vec<u8>>> {
         let Some(index) = self.summary.attachment_indexes.iter().find(|a| a.name == name) else { return Ok(None) };
-        let a = mcap::read::attachment(&self.map, index).map_err(|e| FormatError::parse(&self.path, format!("attachment {name}: {e}")))?;
-        Ok(Some(a.data.into_owned()))
+        let a = mcap_summary::attachment(&self.path, &self.map, index)?;
+        Ok(Some(a.data.to_vec()))
     }
 }
 
@@ -317,5 +322,40 @@ mod fuzz_regressions {
             }
         }
         assert!(errors > 0, "the damaged chunk must be reported");
+    }
+
+    /// Fuzz target `mcap` found a packed file (a Channel record's metadata string length
+    /// damaged to 0xffffff3c-ish) on which `mcap::Summary::read` (through binrw) reserved the
+    /// declared ~4 GiB before reading: out of memory under libFuzzer's 2 GiB limit. Fixed by
+    /// reading the summary through `crate::mcap_summary`, every length checked first.
+    #[test]
+    fn a_damaged_channel_metadata_length_is_an_error_not_a_reservation() {
+        let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fuzz/corpus/mcap/regression-oom-channel-metadata.mcap");
+        let e = PackedDataset::open(&p).unwrap_err().to_string();
+        assert!(e.contains("regression-oom-channel-metadata.mcap: not a readable MCAP file (Channel record at offset 9823: metadata"), "{e}");
+        assert!(e.contains("re-create it with `proood mcap pack`"), "{e}");
+    }
+
+    /// The valid seed of the fuzz corpus (`proood synth` data, sequence 07, frames 0 and 1,
+    /// 16x16x4 grid, `proood mcap pack`) opens and reads as packed: the values checked were
+    /// read from the file's records by hand (a Python `struct` walk of the summary).
+    #[test]
+    fn the_valid_seed_reads_back() {
+        let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fuzz/corpus/mcap/two-frames-16x16x4.mcap");
+        let d = PackedDataset::open(&p).unwrap();
+        assert_eq!(d.sequences(), vec!["07".to_owned()]);
+        assert_eq!(d.frames("07"), Some(&[0u32, 1][..]));
+        assert_eq!((d.log_time("07", 0), d.log_time("07", 1)), (Some(0), Some(100_000_000)));
+        for f in [0, 1] {
+            for kind in [Kind::Image, Kind::Depth, Kind::Calib] {
+                let bytes = d.require("07", kind, f).unwrap();
+                assert!(!bytes.is_empty(), "{kind:?} {f}");
+            }
+            assert!(d.require("07", Kind::Image, f).unwrap().starts_with(b"\x89PNG\r\n\x1a\n"));
+            assert!(d.require("07", Kind::Depth, f).unwrap().starts_with(b"\x93NUMPY"));
+        }
+        assert!(!d.has("07", Kind::Image, 2));
+        let text = descriptor_text(&p).unwrap().unwrap();
+        assert!(text.starts_with("# Written by `proood synth`") && text.contains("dims = [16, 16, 4]"), "{text}");
     }
 }

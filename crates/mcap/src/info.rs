@@ -7,6 +7,7 @@ use std::fmt;
 use std::path::{Path, PathBuf};
 
 use memmap2::Mmap;
+use proood_formats::mcap_summary::{self, Header};
 
 use crate::{McapError, Result};
 
@@ -54,30 +55,31 @@ pub struct McapInfo {
     pub metadata: BTreeMap<String, BTreeMap<String, String>>,
 }
 
-/// Reads the summary of `path`; a truncated or damaged file is an error naming it.
+/// Reads the summary of `path`; a truncated or damaged file is an error naming it and the
+/// damaged record. The header, footer, summary section and metadata records are read by
+/// [`proood_formats::mcap_summary`], which checks every length against the bytes really
+/// there (the mcap crate's `Summary::read` reserved a damaged u32 length, ~4 GiB, first).
 pub fn info(path: &Path) -> Result<McapInfo> {
     let file = std::fs::File::open(path).map_err(|e| McapError::io(path, e))?;
     // SAFETY: read-only map of a file this process does not write.
     let map = unsafe { Mmap::map(&file) }.map_err(|e| McapError::io(path, e))?;
-    let summary = mcap::Summary::read(&map)
-        .map_err(McapError::mcap(path, "reading the summary"))?
+    let summary = mcap_summary::read_summary(path, &map)?
         .ok_or_else(|| McapError::Invalid(format!("{}: the MCAP file has no summary section; `mcap recover` can rebuild one", path.display())))?;
-    let (profile, library) = match mcap::read::LinearReader::new(&map).map_err(McapError::mcap(path, "reading the header"))?.next() {
-        Some(Ok(mcap::records::Record::Header(h))) => (h.profile, h.library),
-        Some(Err(e)) => return Err(McapError::mcap(path, "reading the header")(e)),
-        _ => (String::new(), String::new()),
-    };
-    let stats = summary.stats.clone().unwrap_or_default();
+    let Header { profile, library } = mcap_summary::header(path, &map)?;
+    let stats = summary.statistics.clone().unwrap_or_default();
     let mut channels: Vec<ChannelInfo> = summary
         .channels
         .values()
-        .map(|c| ChannelInfo {
-            id: c.id,
-            topic: c.topic.clone(),
-            schema: c.schema.as_ref().map(|s| s.name.clone()).unwrap_or_default(),
-            schema_encoding: c.schema.as_ref().map(|s| s.encoding.clone()).unwrap_or_default(),
-            message_encoding: c.message_encoding.clone(),
-            messages: stats.channel_message_counts.get(&c.id).copied().unwrap_or(0),
+        .map(|c| {
+            let schema = summary.schemas.get(&c.schema_id);
+            ChannelInfo {
+                id: c.id,
+                topic: c.topic.clone(),
+                schema: schema.map(|s| s.name.clone()).unwrap_or_default(),
+                schema_encoding: schema.map(|s| s.encoding.clone()).unwrap_or_default(),
+                message_encoding: c.message_encoding.clone(),
+                messages: stats.channel_message_counts.get(&c.id).copied().unwrap_or(0),
+            }
         })
         .collect();
     channels.sort_by_key(|c| c.id);
@@ -87,7 +89,7 @@ pub fn info(path: &Path) -> Result<McapInfo> {
     let attachments = summary.attachment_indexes.iter().map(|a| (a.name.clone(), a.media_type.clone(), a.data_size)).collect();
     let mut metadata = BTreeMap::new();
     for index in &summary.metadata_indexes {
-        let m = mcap::read::metadata(&map, index).map_err(McapError::mcap(path, format!("reading metadata {}", index.name)))?;
+        let m = mcap_summary::metadata(path, &map, index)?;
         metadata.insert(m.name, m.metadata);
     }
     Ok(McapInfo {
