@@ -124,7 +124,7 @@ mod tests {
         // occupied probabilities q = 0.3, 0.9, 0.8, 0.5; occupied targets 0, 1, 1, 0
         let (inter, pred, truth) = (0.9 + 0.8, 0.3 + 0.9 + 0.8 + 0.5, 2.0);
         let true_neg = 0.7 + 0.5; // empty probabilities of the two empty voxels
-        let want: f64 = -(inter / pred as f64).ln() - (inter / truth).ln() - (true_neg / 2.0f64).ln();
+        let want: f64 = -(inter / pred).ln() - (inter / truth).ln() - (true_neg / 2.0f64).ln();
         assert!((l.double_value(&[]) - want).abs() < 1e-5, "{} vs {want}", l.double_value(&[]));
     }
 

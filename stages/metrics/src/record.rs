@@ -122,7 +122,7 @@ impl RunRecording {
                 sequence: seq.clone(),
                 calib: calib.clone(),
                 image_size: plan.image_size,
-                grid: dataset.grid.clone(),
+                grid: dataset.grid,
                 colors: (0..dataset.num_classes()).map(|c| dataset.class_rgb(c as u8)).collect(),
                 times_s: reader.times().map_err(fatal)?,
                 attachments: self.attachments.clone(),
