@@ -122,7 +122,7 @@ mod tests {
     fn geo_scal_matches_a_hand_computation() {
         let l = geo_scal_loss(&logits_of(&PROBS), &labels_of([0, 1, 2, 0])).unwrap();
         // occupied probabilities q = 0.3, 0.9, 0.8, 0.5; occupied targets 0, 1, 1, 0
-        let (inter, pred, truth) = (0.9 + 0.8, 0.3 + 0.9 + 0.8 + 0.5, 2.0);
+        let (inter, pred, truth): (f64, f64, f64) = (0.9 + 0.8, 0.3 + 0.9 + 0.8 + 0.5, 2.0);
         let true_neg = 0.7 + 0.5; // empty probabilities of the two empty voxels
         let want: f64 = -(inter / pred).ln() - (inter / truth).ln() - (true_neg / 2.0f64).ln();
         assert!((l.double_value(&[]) - want).abs() < 1e-5, "{} vs {want}", l.double_value(&[]));
