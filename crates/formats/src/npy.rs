@@ -382,7 +382,13 @@ fn parse_header(bytes: &[u8]) -> std::result::Result<(DType, Vec<usize>, usize),
         }
         shape.push(p.parse::<usize>().map_err(|_| format!("bad dimension '{p}' in the .npy shape"))?);
     }
-    shape.iter().try_fold(1usize, |acc, &d| acc.checked_mul(d)).ok_or("the .npy shape overflows")?;
+    // Elements, then bytes, then header + bytes: each must fit (fuzzing found a shape whose
+    // element count fits a usize but whose byte count does not).
+    shape
+        .iter()
+        .try_fold(dtype.size(), |acc, &d| acc.checked_mul(d))
+        .and_then(|bytes| bytes.checked_add(end))
+        .ok_or("the .npy shape overflows (its byte count does not fit in memory)")?;
     Ok((dtype, shape, end))
 }
 
@@ -406,6 +412,21 @@ fn dict_value<'a>(dict: &'a str, key: &str) -> Option<&'a str> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Fuzzing regression (`fuzz/corpus/npy/regression-byte-count-overflow.npy`): a float16
+    /// shape of 1.3e19 elements fits a usize, its 2.6e19 bytes do not; the byte count
+    /// overflowed (a panic with overflow checks) instead of being an error.
+    #[test]
+    fn a_byte_count_beyond_usize_is_an_error() {
+        let bytes = include_bytes!("../../../fuzz/corpus/npy/regression-byte-count-overflow.npy").to_vec();
+        let e = NpyFile::from_bytes(bytes, Path::new("overflow.npy")).unwrap_err().to_string();
+        assert!(e.contains("overflow.npy") && e.contains("overflows"), "{e}");
+        // The smallest such case, written by hand: u16 (2 bytes) x 2^63 elements.
+        let mut h = header_bytes(DType::U16, &[1usize << 63]);
+        h.extend_from_slice(&[0; 4]);
+        let e = NpyFile::from_bytes(h, Path::new("small.npy")).unwrap_err().to_string();
+        assert!(e.contains("overflows"), "{e}");
+    }
 
     #[test]
     fn header_is_64_aligned_and_known() {
