@@ -23,7 +23,7 @@ proood_setup_venv() {
         python3 -m venv "$PROOOD_VENV" || { echo "proood set-up: python3 -m venv failed" >&2; return 1; }
     fi
     # shellcheck disable=SC2086
-    "$PROOOD_VENV/bin/python3" -m pip install --quiet --disable-pip-version-check $PROOOD_PY_PACKAGES \
+    "$PROOOD_VENV/bin/python3" -m pip install --quiet --disable-pip-version-check --no-cache-dir $PROOOD_PY_PACKAGES \
         || { echo "proood set-up: pip install failed (is PyPI reachable?)" >&2; return 1; }
     echo "$PROOOD_PY_PACKAGES" > "$stamp"
 }

@@ -3,6 +3,7 @@
 //! metrics. This binary is glue: every subcommand is a thin layer over a library crate
 //! (see ARCHITECTURE.md).
 
+mod alloc;
 mod cmd;
 
 use clap::Parser;

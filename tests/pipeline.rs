@@ -76,7 +76,15 @@ fn shm_inproc_and_infer_outputs_are_byte_identical() {
         assert_eq!(s["frames"], 6, "{s}");
         assert!(s["peak_rss_bytes"].as_u64().unwrap() > 1 << 20, "{s}");
         assert!(s["latency_ms"]["p99"].as_f64().unwrap() >= s["latency_ms"]["p50"].as_f64().unwrap(), "{s}");
+        // Each stage's own process CPU time: some, and no more than its wall time allows
+        // on the machine's cores.
+        let (cpu, wall) = (s["cpu_s"].as_f64().unwrap(), s["wall_s"].as_f64().unwrap());
+        let cores = std::thread::available_parallelism().unwrap().get() as f64;
+        assert!(cpu > 0.0 && cpu <= wall * cores + 0.05, "{s}");
     }
+    let cpu = |name: &str| stages.iter().find(|s| s["stage"] == name).unwrap()["cpu_s"].as_f64().unwrap();
+    assert!(cpu("backbone") > cpu("decode"), "the backbone needs more CPU than the PNG decoding: {p}");
+    assert!(profile(&inproc)["stages"][0]["cpu_s"].is_null(), "no per-stage CPU time when stages share a process");
     assert!(stages[4]["bytes_out"].as_u64().unwrap() > stages[0]["bytes_out"].as_u64().unwrap(), "backbone sends the most");
     let trace: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(shm.join("trace.json")).unwrap()).unwrap();
     let spans = trace["traceEvents"].as_array().unwrap().iter().filter(|e| e["ph"] == "X").count();

@@ -28,11 +28,16 @@ fn train_writes_a_checkpoint_and_a_record_of_every_loss_term() {
     let dir = tmp.path();
     let data = synth(dir);
     let out = dir.join("m.safetensors");
-    run_ok(&[
+    let done = run_ok(&[
         "train", "--data", &data, "--sequences", "00", "--val-sequences", "07", "--val-frames", "1", "--val-every", "3",
         "--steps", "6", "--seed", "1", "--threads", "1", "--out", out.to_str().unwrap(),
     ]);
     assert!(out.is_file());
+    // Without a terminal the progress bar is hidden; the validations are still told.
+    let err = String::from_utf8_lossy(&done.stderr);
+    for step in [3, 6] {
+        assert!(err.contains(&format!("step {step}: validation IoU")), "no validation line for step {step}:\n{err}");
+    }
     let record = read_json(&dir.join("m.train.json"));
     assert_eq!(record["step"], 6, "{record}");
     let losses = record["losses"].as_array().expect("losses");

@@ -205,7 +205,11 @@ pub fn run(args: TrainArgs) -> Result<()> {
             }
             bar.set_message(msg);
         },
-        &mut |v| bar.println(format!("step {}: validation IoU {:.2} mIoU {:.2}", v.step, 100.0 * v.iou, 100.0 * v.miou)),
+        &mut |v| {
+            let line = format!("step {}: validation IoU {:.2} mIoU {:.2}", v.step, 100.0 * v.iou, 100.0 * v.miou);
+            // A hidden bar drops what it is asked to print.
+            if bar.is_hidden() { eprintln!("{line}") } else { bar.println(line) }
+        },
     )
     .with_context(|| format!("training {}", args.out.display()))?;
     bar.finish_and_clear();

@@ -5,7 +5,9 @@
 //! - pipeline: end-to-end fps of `proood run` (shm, 1 libtorch thread per stage, the `tiny`
 //!   checkpoint, full-size synthetic frames) against (a) its slowest stage alone: frames /
 //!   that stage's busy time in the same run, read from `profile.json` (goal >= 0.95), and (b)
-//!   the sequential reference `proood infer --threads 1` (one frame in flight);
+//!   the sequential reference `proood infer --threads 1` (one frame in flight), and (c) the
+//!   lower of (a) and the core limit, cores / CPU seconds of all stages per frame (from each
+//!   stage process's getrusage), which is what bounds a run with fewer cores than stages;
 //! - transports: the same run over `--transport shm` vs `--transport inproc` (goal: shm
 //!   within 2 %);
 //! - memory: peak RSS (VmHWM, `profile.json` `peak_rss_bytes`) of every stage process for
@@ -35,8 +37,23 @@ pub struct RunFacts {
     pub fps: f64,
     /// Frames.
     pub frames: u64,
-    /// (stage, busy seconds, frames, peak RSS bytes) per stage.
-    pub stages: Vec<(String, f64, u64, u64)>,
+    /// Every stage.
+    pub stages: Vec<StageFacts>,
+}
+
+/// What `profile.json` says of one stage.
+#[derive(Clone, Debug)]
+pub struct StageFacts {
+    /// Stage name.
+    pub name: String,
+    /// Time in the stage's own code, seconds.
+    pub busy_s: f64,
+    /// Frames it processed.
+    pub frames: u64,
+    /// Peak RSS of its process.
+    pub peak_rss_bytes: u64,
+    /// CPU time of its process during the loop (shm runs), seconds.
+    pub cpu_s: Option<f64>,
 }
 
 impl RunFacts {
@@ -44,9 +61,16 @@ impl RunFacts {
     pub fn slowest(&self) -> Option<(String, f64)> {
         self.stages
             .iter()
-            .filter(|s| s.2 > 0 && s.1 > 0.0)
-            .map(|s| (s.0.clone(), s.2 as f64 / s.1))
+            .filter(|s| s.frames > 0 && s.busy_s > 0.0)
+            .map(|s| (s.name.clone(), s.frames as f64 / s.busy_s))
             .min_by(|a, b| a.1.total_cmp(&b.1))
+    }
+
+    /// The fps the machine's `cores` could give if they did nothing but the stages' work:
+    /// cores / (CPU seconds of all stages per frame). `None` without per-stage CPU times.
+    pub fn core_bound_fps(&self, cores: usize) -> Option<f64> {
+        let cpu: f64 = self.stages.iter().map(|s| s.cpu_s).sum::<Option<f64>>()?;
+        (cpu > 0.0 && self.frames > 0).then(|| cores as f64 * self.frames as f64 / cpu)
     }
 }
 
@@ -100,13 +124,12 @@ pub fn read_profile(out: &Path) -> Result<RunFacts> {
         .as_array()
         .ok_or_else(|| BenchError::Json { path: path.clone(), field: "stages".into(), problem: "not an array".into() })?
         .iter()
-        .map(|s| {
-            (
-                s["stage"].as_str().unwrap_or("?").to_owned(),
-                s["busy_s"].as_f64().unwrap_or(0.0),
-                s["frames"].as_u64().unwrap_or(0),
-                s["peak_rss_bytes"].as_u64().unwrap_or(0),
-            )
+        .map(|s| StageFacts {
+            name: s["stage"].as_str().unwrap_or("?").to_owned(),
+            busy_s: s["busy_s"].as_f64().unwrap_or(0.0),
+            frames: s["frames"].as_u64().unwrap_or(0),
+            peak_rss_bytes: s["peak_rss_bytes"].as_u64().unwrap_or(0),
+            cpu_s: s["cpu_s"].as_f64(),
         })
         .collect();
     Ok(RunFacts { fps: f64_at(&v, &path, "/run/fps")?, frames: f64_at(&v, &path, "/run/frames")? as u64, stages })
@@ -176,8 +199,34 @@ pub fn pipeline_section(runs: &Runs) -> Section {
         Figure::new("proood run fps", "frames/s", Better::Higher, fps, Some(("proood infer --threads 1 (sequential)", runs.infer_fps.clone())))
             .map(|f| f.with_goal("well above sequential (> 1)", Some(1.0), None)),
     );
+    // With fewer cores than stages the slowest stage alone is not reachable: the run can be
+    // no faster than the cores doing nothing but stage work, whichever limit is lower.
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let bound: Vec<f64> = runs
+        .shm
+        .iter()
+        .filter_map(|r| Some(r.core_bound_fps(cores)?.min(r.slowest()?.1)))
+        .collect();
+    if bound.len() == runs.shm.len() {
+        let name = format!("the lower limit of the slowest stage alone and all {cores} cores busy with stage work ({cores} / CPU s of all stages per frame), same run");
+        sec.push(
+            "cores",
+            Figure::new("proood run fps", "frames/s", Better::Higher, runs.shm.iter().map(|r| r.fps).collect(), Some((name.as_str(), bound)))
+                .map(|f| f.with_goal(">= 0.95 x the limit", Some(0.95), None)),
+        );
+    }
     for r in &runs.shm {
-        let busy: Vec<String> = r.stages.iter().map(|s| format!("{} {:.0} ms", s.0, 1e3 * s.1 / (s.2.max(1) as f64))).collect();
+        let busy: Vec<String> = r
+            .stages
+            .iter()
+            .map(|s| {
+                let per = |x: f64| 1e3 * x / (s.frames.max(1) as f64);
+                match s.cpu_s {
+                    Some(c) => format!("{} {:.0} ms (CPU {:.0} ms)", s.name, per(s.busy_s), per(c)),
+                    None => format!("{} {:.0} ms", s.name, per(s.busy_s)),
+                }
+            })
+            .collect();
         let slow = r.slowest().map(|s| s.0).unwrap_or_default();
         sec.notes.push(format!("busy time per frame: {} (slowest: {slow})", busy.join(", ")));
     }
@@ -231,11 +280,39 @@ pub fn memory(ctx: &Ctx) -> Result<Section> {
     for (s, b) in many.stages.iter().zip(&few.stages) {
         let mib = |x: u64| x as f64 / (1u64 << 20) as f64;
         sec.push(
-            &s.0,
-            Figure::new(&format!("{} peak RSS, {} frames", s.0, 10 * n), "MiB", Better::Lower, vec![mib(s.3)], Some((format!("{n} frames").as_str(), vec![mib(b.3)])))
+            &s.name,
+            Figure::new(
+                &format!("{} peak RSS, {} frames", s.name, 10 * n),
+                "MiB",
+                Better::Lower,
+                vec![mib(s.peak_rss_bytes)],
+                Some((format!("{n} frames").as_str(), vec![mib(b.peak_rss_bytes)])),
+            )
                 .map(|f| f.with_goal("flat (<= 1.05)", None, Some(1.05))),
         );
     }
     sec.notes.push(format!("fps {:.1} ({n} frames) and {:.1} ({} frames); one run each", few.fps, many.fps, 10 * n));
     Ok(sec)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn stage(name: &str, busy_s: f64, cpu_s: Option<f64>) -> StageFacts {
+        StageFacts { name: name.into(), busy_s, frames: 4, peak_rss_bytes: 0, cpu_s }
+    }
+
+    #[test]
+    fn the_slowest_stage_and_the_core_limit_come_from_the_stages() {
+        // Hand-worked: 4 frames; busy 1 s and 2 s -> the slowest ("b") alone runs at
+        // 4 / 2 = 2 fps. CPU 1.5 s + 2.5 s = 4 s for 4 frames = 1 s a frame, so two cores
+        // busy with nothing else give 2 fps and one core 1 fps.
+        let r = RunFacts { fps: 1.0, frames: 4, stages: vec![stage("a", 1.0, Some(1.5)), stage("b", 2.0, Some(2.5))] };
+        assert_eq!(r.slowest(), Some(("b".to_owned(), 2.0)));
+        assert_eq!(r.core_bound_fps(2), Some(2.0));
+        assert_eq!(r.core_bound_fps(1), Some(1.0));
+        let without = RunFacts { stages: vec![stage("a", 1.0, Some(1.5)), stage("b", 2.0, None)], ..r };
+        assert_eq!(without.core_bound_fps(2), None, "an inproc run has no per-stage CPU time");
+    }
 }

@@ -1,6 +1,6 @@
-//! The run's `profile.json` (per stage: process id, frames, busy time, time waiting for
-//! input and for output space, latency percentiles, bytes moved, peak RSS; for the run: wall
-//! time and fps), and with `--profile` the stages over time as a Chrome trace
+//! The run's `profile.json` (per stage: process id, frames, busy time, CPU time (shm), time
+//! waiting for input and for output space, latency percentiles, bytes moved, peak RSS; for
+//! the run: wall time and fps), and with `--profile` the stages over time as a Chrome trace
 //! (`trace.json`, open in chrome://tracing or Perfetto) and a timeline picture
 //! (`timeline.svg`).
 
@@ -30,6 +30,8 @@ pub fn profile_json(cfg: &ResolvedPipeline, run_id: &str, outcome: &RunOutcome, 
                 "frames_failed": p.frames_failed,
                 "frames_failed_upstream": p.frames_failed_upstream,
                 "busy_s": p.busy_s,
+                // Per stage only where each stage has a process of its own.
+                "cpu_s": if cfg.transport == Transport::Shm { p.process_cpu_s } else { None },
                 "wait_input_s": p.wait_input_s,
                 "wait_output_s": p.wait_output_s,
                 "wall_s": p.wall_s,

@@ -37,6 +37,7 @@
 pub mod anomalies;
 pub mod appearance;
 pub mod camera;
+pub mod clutter;
 pub mod depth;
 pub mod error;
 pub mod frame;

@@ -98,10 +98,21 @@ impl<'a> Populator<'a> {
     /// Places `parts` at (x, y) on the ground with heading `yaw` if its footprint, grown
     /// by `margin`, is free. Returns whether it was placed.
     pub fn place(&mut self, kind: Kind, parts: Vec<Part>, x: f32, y: f32, yaw: f32, margin: f32) -> bool {
+        self.place_where(kind, parts, x, y, yaw, margin, kind == Kind::Anomaly)
+    }
+
+    /// As [`Populator::place`], but the ego corridor may be used too (road clutter low
+    /// enough for the ego vehicle to pass over).
+    pub fn place_on_road(&mut self, kind: Kind, parts: Vec<Part>, x: f32, y: f32, yaw: f32, margin: f32) -> bool {
+        self.place_where(kind, parts, x, y, yaw, margin, true)
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn place_where(&mut self, kind: Kind, parts: Vec<Part>, x: f32, y: f32, yaw: f32, margin: f32, allow_ego: bool) -> bool {
         let z = self.layout.ground(x, y).1;
         let o = Object::new(kind, V3::new(x, y, z), yaw, parts);
         let r = footprint(&o);
-        if !self.footprints.is_free(&r.grown(margin), kind == Kind::Anomaly) {
+        if !self.footprints.is_free(&r.grown(margin), allow_ego) {
             return false;
         }
         self.footprints.insert(r);

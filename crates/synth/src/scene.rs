@@ -1,8 +1,10 @@
 //! The world of one sequence: its street layout and every object placed along it
-//! (in-distribution objects and, for OOD sequences, planted anomalies), generated once up
-//! front for the whole stretch of street the sequence's frames can see.
+//! (in-distribution objects, known-class clutter on the road and, for OOD sequences,
+//! planted anomalies), generated once up front for the whole stretch of street the
+//! sequence's frames can see.
 
 use crate::anomalies;
+use crate::clutter;
 use crate::populate::populate;
 use crate::shapes::{Kind, Object};
 use crate::world::StreetLayout;
@@ -36,6 +38,8 @@ impl World {
         if ood {
             anomalies::plant(&mut p, seq_key, x_first + 6.0, x_last + grid_reach.max(8.0) - 2.0);
         }
+        // After the anomalies, so that adding clutter leaves where they stand unchanged.
+        clutter::scatter_on_road(&mut p, seq_key, x0, x1);
         let objects = p.objects;
         World { layout, objects }
     }

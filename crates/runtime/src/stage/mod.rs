@@ -12,6 +12,7 @@
 //! [`run_stage`] is the loop around it; a stage never sees which transport it runs on, and
 //! tests can drive it over the in-process transport without processes.
 
+mod cpu;
 mod profile;
 mod run;
 

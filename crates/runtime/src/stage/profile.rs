@@ -141,6 +141,10 @@ pub struct StageProfile {
     pub wall_s: f64,
     /// Time in the stage's own code (plan + write), seconds.
     pub busy_s: f64,
+    /// CPU time (user + system) of the stage's whole process during the loop, seconds:
+    /// the stage's own CPU use when it has a process of its own (shared-memory transport).
+    #[serde(default)]
+    pub process_cpu_s: Option<f64>,
     /// Time blocked waiting for the next input message, seconds.
     pub wait_input_s: f64,
     /// Time blocked waiting for room on the output edge (backpressure), seconds.

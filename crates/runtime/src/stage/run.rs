@@ -113,8 +113,10 @@ pub fn run_stage_with(
         options: options.clone(),
     };
     let started = Instant::now();
+    let cpu_started = super::cpu::process_cpu_time();
     let result = r.run(stage, input.as_deref_mut(), output.as_deref_mut());
     r.profile.wall_s = started.elapsed().as_secs_f64();
+    r.profile.process_cpu_s = cpu_started.zip(super::cpu::process_cpu_time()).map(|(a, b)| b.saturating_sub(a).as_secs_f64());
     r.profile.busy_s = r.busy.as_secs_f64();
     r.profile.wait_input_s = r.wait_input.as_secs_f64();
     r.profile.wait_output_s = r.wait_output.as_secs_f64();
