@@ -7,7 +7,7 @@
 
 use crate::material::{Cell, Material, cell};
 use crate::math::V3;
-use crate::populate::Populator;
+use crate::populate::{Attempt, Populator, along_street};
 use crate::rng::Rng;
 use crate::shapes::{Kind, MIN_HALF, Part, Shape};
 use crate::world::{Parking, ROAD_LEFT, lateral};
@@ -141,40 +141,31 @@ fn build_raw(rng: &mut Rng, kind: AnomalyKind, s: f32, c: Cell) -> Vec<Part> {
 /// many were planted.
 pub fn plant(p: &mut Populator<'_>, seq_key: u64, x0: f32, x1: f32) -> usize {
     let mut rng = Rng::derive(&[seq_key, 0xA60A]);
-    let mut x = x0 + rng.range(0.0, 4.0);
-    let mut planted = 0;
-    while x < x1 {
-        for _attempt in 0..10 {
-            let kind = KINDS[rng.weighted(&[0.3, 0.25, 0.15, 0.15, 0.15])];
-            let s = rng.range(0.4, 2.0);
-            let style = rng.below(usize::from(PALETTES)) as u8 | (rng.below(usize::from(PATTERNS)) as u8) << 4;
-            let parts = build(&mut rng, kind, s, cell(Material::Anomaly, style));
-            let height = parts.iter().map(|q| q.shape.bounds().1.z).fold(0.0f32, f32::max);
-            let Some(seg) = p.layout().segment_at(x).cloned() else { break };
-            let side = rng.below(2);
-            let sd = seg.sides[side];
-            let (y, margin) = match rng.weighted(&[0.3, 0.25, 0.15, 0.3]) {
-                // The ego lane: only objects low enough for the car to pass over.
-                0 if height <= 1.0 => (rng.range(-1.2, 1.2), 0.3),
-                1 => (rng.range(2.4, ROAD_LEFT - 0.6), 0.3),
-                2 if sd.parking != Parking::None => (lateral(side, sd.parking_w / 2.0), 0.3),
-                _ => {
-                    let e = rng.range(sd.sidewalk_start() + 0.3, (sd.verge_start() - 0.3).max(sd.sidewalk_start() + 0.4));
-                    (lateral(side, e), 0.2)
-                }
-            };
-            if seg.in_cross(x, side) && y.abs() > 6.0 {
-                continue;
+    along_street(&mut rng, (x0, x1), 4.0, (5.0, 11.0), 10, |rng, x| {
+        let kind = KINDS[rng.weighted(&[0.3, 0.25, 0.15, 0.15, 0.15])];
+        let s = rng.range(0.4, 2.0);
+        let style = rng.below(usize::from(PALETTES)) as u8 | (rng.below(usize::from(PATTERNS)) as u8) << 4;
+        let parts = build(rng, kind, s, cell(Material::Anomaly, style));
+        let height = parts.iter().map(|q| q.shape.bounds().1.z).fold(0.0f32, f32::max);
+        let Some(seg) = p.layout().segment_at(x).cloned() else { return Attempt::GiveUp };
+        let side = rng.below(2);
+        let sd = seg.sides[side];
+        let (y, margin) = match rng.weighted(&[0.3, 0.25, 0.15, 0.3]) {
+            // The ego lane: only objects low enough for the car to pass over.
+            0 if height <= 1.0 => (rng.range(-1.2, 1.2), 0.3),
+            1 => (rng.range(2.4, ROAD_LEFT - 0.6), 0.3),
+            2 if sd.parking != Parking::None => (lateral(side, sd.parking_w / 2.0), 0.3),
+            _ => {
+                let e = rng.range(sd.sidewalk_start() + 0.3, (sd.verge_start() - 0.3).max(sd.sidewalk_start() + 0.4));
+                (lateral(side, e), 0.2)
             }
-            let jitter = rng.range(-1.5, 1.5);
-            if p.place(Kind::Anomaly, parts, x + jitter, y, rng.range(0.0, 2.0 * PI), margin) {
-                planted += 1;
-                break;
-            }
+        };
+        if seg.in_cross(x, side) && y.abs() > 6.0 {
+            return Attempt::Retry;
         }
-        x += rng.range(5.0, 11.0);
-    }
-    planted
+        let jitter = rng.range(-1.5, 1.5);
+        if p.place(Kind::Anomaly, parts, x + jitter, y, rng.range(0.0, 2.0 * PI), margin) { Attempt::Placed } else { Attempt::Retry }
+    })
 }
 
 #[cfg(test)]

@@ -13,7 +13,7 @@
 use crate::material::{Material, cell};
 use crate::math::V3;
 use crate::objects::{self, Gait};
-use crate::populate::Populator;
+use crate::populate::{Attempt, Populator, along_street};
 use crate::rng::Rng;
 use crate::shapes::{Kind, Part, Shape};
 use crate::world::{LANE_LINE, Parking, ROAD_LEFT, lateral};
@@ -95,39 +95,30 @@ fn height(parts: &[Part]) -> f32 {
 pub fn scatter_on_road(p: &mut Populator<'_>, seq_key: u64, x0: f32, x1: f32) -> usize {
     let mut rng = Rng::derive(&[seq_key, 0xC1u64 << 8 | 0x77]);
     let weights: Vec<f32> = KINDS.iter().map(|k| k.1).collect();
-    let mut x = x0 + rng.range(0.0, 8.0);
-    let mut placed = 0;
-    while x < x1 {
-        for _attempt in 0..8 {
-            let what = KINDS[rng.weighted(&weights)].0;
-            let (kind, parts) = build(&mut rng, what);
-            let low = height(&parts) <= EGO_LANE_MAX_HEIGHT;
-            let Some(seg) = p.layout().segment_at(x).cloned() else { break };
-            let side = rng.below(2);
-            let sd = seg.sides[side];
-            let y = match rng.weighted(&[0.4, 0.35, 0.25]) {
-                0 if low => rng.range(-1.3, 1.3),
-                2 if sd.parking != Parking::None => lateral(side, sd.parking_w / 2.0),
-                _ => rng.range(LANE_LINE + 0.6, ROAD_LEFT - 0.6),
-            };
-            if seg.in_cross(x, side) && y.abs() > 6.0 {
-                continue;
-            }
-            let yaw = match what {
-                ClutterKind::Crossing => FRAC_PI_2 * rng.sign() + rng.range(-0.3, 0.3),
-                _ => rng.range(0.0, 2.0 * PI),
-            };
-            let (x, margin) = (x + rng.range(-1.5, 1.5), 0.3);
-            // Taller clutter must keep its whole footprint out of the ego corridor.
-            let ok = if low { p.place_on_road(kind, parts, x, y, yaw, margin) } else { p.place(kind, parts, x, y, yaw, margin) };
-            if ok {
-                placed += 1;
-                break;
-            }
+    along_street(&mut rng, (x0, x1), 8.0, (8.0, 16.0), 8, |rng, x| {
+        let what = KINDS[rng.weighted(&weights)].0;
+        let (kind, parts) = build(rng, what);
+        let low = height(&parts) <= EGO_LANE_MAX_HEIGHT;
+        let Some(seg) = p.layout().segment_at(x).cloned() else { return Attempt::GiveUp };
+        let side = rng.below(2);
+        let sd = seg.sides[side];
+        let y = match rng.weighted(&[0.4, 0.35, 0.25]) {
+            0 if low => rng.range(-1.3, 1.3),
+            2 if sd.parking != Parking::None => lateral(side, sd.parking_w / 2.0),
+            _ => rng.range(LANE_LINE + 0.6, ROAD_LEFT - 0.6),
+        };
+        if seg.in_cross(x, side) && y.abs() > 6.0 {
+            return Attempt::Retry;
         }
-        x += rng.range(8.0, 16.0);
-    }
-    placed
+        let yaw = match what {
+            ClutterKind::Crossing => FRAC_PI_2 * rng.sign() + rng.range(-0.3, 0.3),
+            _ => rng.range(0.0, 2.0 * PI),
+        };
+        let (x, margin) = (x + rng.range(-1.5, 1.5), 0.3);
+        // Taller clutter must keep its whole footprint out of the ego corridor.
+        let ok = if low { p.place_on_road(kind, parts, x, y, yaw, margin) } else { p.place(kind, parts, x, y, yaw, margin) };
+        if ok { Attempt::Placed } else { Attempt::Retry }
+    })
 }
 
 #[cfg(test)]

@@ -209,6 +209,46 @@ pub fn populate(layout: &StreetLayout, seq_key: u64, x0: f32, x1: f32, x_view: f
     p
 }
 
+/// What one placement attempt of [`along_street`] came to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Attempt {
+    /// Placed: go on to the next spot.
+    Placed,
+    /// Not placed: try again at this spot.
+    Retry,
+    /// Nothing can go at this spot: go on to the next.
+    GiveUp,
+}
+
+/// Walks world x from `x0` (plus up to `start` metres) to `x1`, a spot every `gap` metres
+/// (drawn), and makes up to `attempts` calls of `place(rng, x)` at each spot until one
+/// places something. Returns how many were placed.
+pub fn along_street(
+    rng: &mut Rng,
+    (x0, x1): (f32, f32),
+    start: f32,
+    gap: (f32, f32),
+    attempts: usize,
+    mut place: impl FnMut(&mut Rng, f32) -> Attempt,
+) -> usize {
+    let mut x = x0 + rng.range(0.0, start);
+    let mut placed = 0;
+    while x < x1 {
+        for _ in 0..attempts {
+            match place(rng, x) {
+                Attempt::Placed => {
+                    placed += 1;
+                    break;
+                }
+                Attempt::Retry => {}
+                Attempt::GiveUp => break,
+            }
+        }
+        x += rng.range(gap.0, gap.1);
+    }
+    placed
+}
+
 /// Heading that makes local +x point along the street (0) or against it (pi).
 fn along(rng: &mut Rng) -> f32 {
     (if rng.chance(0.5) { 0.0 } else { PI }) + rng.range(-0.05, 0.05)
