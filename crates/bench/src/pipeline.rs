@@ -157,7 +157,9 @@ fn run_pipeline(ctx: &Ctx, data: &Path, model: &Path, out: &Path, transport: &st
 
 /// Writes the full-size synthetic set and measures every run of `pipeline` / `transports`.
 pub fn measure(ctx: &Ctx) -> Result<Runs> {
-    let frames = if ctx.quick { 2 } else { 8 };
+    // 24 frames: with 8, filling and draining the seven-stage pipeline (about one frame's
+    // time through the stages before the slowest) was a tenth of the run (BENCHMARKS.md).
+    let frames = if ctx.quick { 2 } else { 24 };
     let reps = if ctx.quick { 1 } else { 3 };
     if !ctx.model.is_file() {
         return Err(measurement("pipeline", format!("checkpoint {} not found: run from the repository root or pass --model", ctx.model.display())));
