@@ -8,8 +8,8 @@
 //! again: a third of the CPU time was system time (BENCHMARKS.md, "Kernel time of large
 //! tensors"). jemalloc configured never to purge freed pages (`dirty_decay_ms:-1`) reuses
 //! them from frame to frame; a process's memory then stays at its peak working set, which a
-//! streaming stage reaches with its first frame. `MALLOC_CONF` in the environment still
-//! overrides this at run time.
+//! streaming stage reaches within its first frames (BENCHMARKS.md, the `memory` section).
+//! `MALLOC_CONF` in the environment still overrides this at run time.
 
 #[global_allocator]
 static GLOBAL: tikv_jemallocator::Jemalloc = tikv_jemallocator::Jemalloc;

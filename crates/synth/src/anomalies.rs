@@ -7,9 +7,9 @@
 
 use crate::material::{Cell, Material, cell};
 use crate::math::V3;
-use crate::populate::{Attempt, Populator, along_street};
+use crate::populate::{Attempt, EGO_LANE_MAX_HEIGHT, Populator, along_street};
 use crate::rng::Rng;
-use crate::shapes::{Kind, MIN_HALF, Part, Shape};
+use crate::shapes::{Kind, MIN_HALF, Part, Shape, top_of};
 use crate::world::{Parking, ROAD_LEFT, lateral};
 use std::f32::consts::PI;
 
@@ -146,13 +146,13 @@ pub fn plant(p: &mut Populator<'_>, seq_key: u64, x0: f32, x1: f32) -> usize {
         let s = rng.range(0.4, 2.0);
         let style = rng.below(usize::from(PALETTES)) as u8 | (rng.below(usize::from(PATTERNS)) as u8) << 4;
         let parts = build(rng, kind, s, cell(Material::Anomaly, style));
-        let height = parts.iter().map(|q| q.shape.bounds().1.z).fold(0.0f32, f32::max);
+        let height = top_of(&parts);
         let Some(seg) = p.layout().segment_at(x).cloned() else { return Attempt::GiveUp };
         let side = rng.below(2);
         let sd = seg.sides[side];
         let (y, margin) = match rng.weighted(&[0.3, 0.25, 0.15, 0.3]) {
             // The ego lane: only objects low enough for the car to pass over.
-            0 if height <= 1.0 => (rng.range(-1.2, 1.2), 0.3),
+            0 if height <= EGO_LANE_MAX_HEIGHT => (rng.range(-1.2, 1.2), 0.3),
             1 => (rng.range(2.4, ROAD_LEFT - 0.6), 0.3),
             2 if sd.parking != Parking::None => (lateral(side, sd.parking_w / 2.0), 0.3),
             _ => {
@@ -164,7 +164,8 @@ pub fn plant(p: &mut Populator<'_>, seq_key: u64, x0: f32, x1: f32) -> usize {
             return Attempt::Retry;
         }
         let jitter = rng.range(-1.5, 1.5);
-        if p.place(Kind::Anomaly, parts, x + jitter, y, rng.range(0.0, 2.0 * PI), margin) { Attempt::Placed } else { Attempt::Retry }
+        // Anomalies may reach into the ego corridor (the ego lane's are low enough to pass over).
+        if p.place_on_road(Kind::Anomaly, parts, x + jitter, y, rng.range(0.0, 2.0 * PI), margin) { Attempt::Placed } else { Attempt::Retry }
     })
 }
 

@@ -13,14 +13,11 @@
 use crate::material::{Material, cell};
 use crate::math::V3;
 use crate::objects::{self, Gait};
-use crate::populate::{Attempt, Populator, along_street};
+use crate::populate::{Attempt, EGO_LANE_MAX_HEIGHT, Populator, along_street};
 use crate::rng::Rng;
-use crate::shapes::{Kind, Part, Shape};
+use crate::shapes::{Kind, Part, Shape, top_of};
 use crate::world::{LANE_LINE, Parking, ROAD_LEFT, lateral};
 use std::f32::consts::{FRAC_PI_2, PI};
-
-/// Tallest object allowed in the ego lane (metres above the road).
-pub const EGO_LANE_MAX_HEIGHT: f32 = 1.0;
 
 /// What a piece of clutter is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -86,10 +83,6 @@ pub fn build(rng: &mut Rng, kind: ClutterKind) -> (Kind, Vec<Part>) {
     }
 }
 
-fn height(parts: &[Part]) -> f32 {
-    parts.iter().map(|q| q.shape.bounds().1.z).fold(0.0f32, f32::max)
-}
-
 /// Places clutter along world x in [x0, x1), one piece every 8-16 m, into `p`. Returns
 /// how many pieces were placed.
 pub fn scatter_on_road(p: &mut Populator<'_>, seq_key: u64, x0: f32, x1: f32) -> usize {
@@ -98,7 +91,7 @@ pub fn scatter_on_road(p: &mut Populator<'_>, seq_key: u64, x0: f32, x1: f32) ->
     along_street(&mut rng, (x0, x1), 8.0, (8.0, 16.0), 8, |rng, x| {
         let what = KINDS[rng.weighted(&weights)].0;
         let (kind, parts) = build(rng, what);
-        let low = height(&parts) <= EGO_LANE_MAX_HEIGHT;
+        let low = top_of(&parts) <= EGO_LANE_MAX_HEIGHT;
         let Some(seg) = p.layout().segment_at(x).cloned() else { return Attempt::GiveUp };
         let side = rng.below(2);
         let sd = seg.sides[side];
@@ -145,7 +138,7 @@ mod tests {
                 let r = footprint(o);
                 let ground = layout.ground(o.pos.x, o.pos.y).0;
                 assert!(matches!(ground, Road | LaneMarking | Parking), "{:?} stands on {ground:?}, not the road", o.kind);
-                let top = o.parts.iter().map(|q| q.shape.bounds().1.z).fold(0.0f32, f32::max);
+                let top = top_of(&o.parts);
                 if r.y0 < EGO_CORRIDOR && r.y1 > -EGO_CORRIDOR {
                     in_ego_lane += 1;
                     assert!(top <= EGO_LANE_MAX_HEIGHT, "{:?} {top} m tall in the ego lane", o.kind);

@@ -17,6 +17,10 @@ use std::f32::consts::{FRAC_PI_2, PI};
 /// Half-width of the corridor kept free for the ego vehicle (|y| below it).
 pub const EGO_CORRIDOR: f32 = 1.35;
 
+/// Tallest object allowed in the ego lane (metres above the road): the ego vehicle passes
+/// over it (low anomalies and road clutter).
+pub const EGO_LANE_MAX_HEIGHT: f32 = 1.0;
+
 /// Half-size of the square kept free around a tree trunk.
 const TRUNK_CLEARANCE: f32 = 0.6;
 
@@ -96,13 +100,13 @@ impl<'a> Populator<'a> {
     }
 
     /// Places `parts` at (x, y) on the ground with heading `yaw` if its footprint, grown
-    /// by `margin`, is free. Returns whether it was placed.
+    /// by `margin`, is free and outside the ego corridor. Returns whether it was placed.
     pub fn place(&mut self, kind: Kind, parts: Vec<Part>, x: f32, y: f32, yaw: f32, margin: f32) -> bool {
-        self.place_where(kind, parts, x, y, yaw, margin, kind == Kind::Anomaly)
+        self.place_where(kind, parts, x, y, yaw, margin, false)
     }
 
-    /// As [`Populator::place`], but the ego corridor may be used too (road clutter low
-    /// enough for the ego vehicle to pass over).
+    /// As [`Populator::place`], but the ego corridor may be used too (anomalies, and road
+    /// clutter low enough for the ego vehicle to pass over).
     pub fn place_on_road(&mut self, kind: Kind, parts: Vec<Part>, x: f32, y: f32, yaw: f32, margin: f32) -> bool {
         self.place_where(kind, parts, x, y, yaw, margin, true)
     }

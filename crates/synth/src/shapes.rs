@@ -168,6 +168,11 @@ impl Part {
     }
 }
 
+/// How high `parts` reach above their local z = 0 (0 for nothing above it).
+pub fn top_of(parts: &[Part]) -> f32 {
+    parts.iter().map(|q| q.shape.bounds().1.z).fold(0.0f32, f32::max)
+}
+
 /// What an object is (for placement rules and the summary).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Kind {
