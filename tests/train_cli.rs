@@ -67,6 +67,40 @@ fn train_writes_a_checkpoint_and_a_record_of_every_loss_term() {
 }
 
 #[test]
+fn erase_augmentation_changes_the_training_and_is_kept_on_resume() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    let data = synth(dir);
+    let train = |name: &str, augment: &str, steps: &str| {
+        let out = dir.join(format!("{name}.safetensors"));
+        run_ok(&[
+            "train", "--data", &data, "--sequences", "00", "--steps", steps, "--seed", "4", "--threads", "1", "--augment", augment,
+            "--checkpoint-every", "0", "--out", out.to_str().unwrap(),
+        ]);
+        read_json(&dir.join(format!("{name}.train.json")))
+    };
+    let plain = train("plain", "none", "3");
+    let erased = train("erased", "erase", "3");
+    assert_eq!(plain["augment"], "none", "{plain}");
+    assert_eq!(erased["augment"], "erase", "{erased}");
+    // Same seed and frames; only the images differ, so the losses do (the first step's
+    // image may be left alone: compare all steps).
+    let totals = |r: &serde_json::Value| r["losses"].as_array().unwrap().iter().map(|l| l["total"].as_f64().unwrap()).collect::<Vec<_>>();
+    assert_ne!(totals(&plain), totals(&erased), "erasing changed no step's loss");
+    // And it is deterministic for the seed.
+    assert_eq!(totals(&train("erased-again", "erase", "3")), totals(&erased));
+
+    let ckpt = dir.join("erased.safetensors");
+    let err = run_err(&[
+        "train", "--data", &data, "--sequences", "00", "--steps", "4", "--threads", "1", "--augment", "none", "--resume",
+        ckpt.to_str().unwrap(), "--out", ckpt.to_str().unwrap(),
+    ]);
+    assert!(err.contains("--augment erase") && err.contains("resume with the same"), "{err}");
+    let err = run_err(&["train", "--data", &data, "--sequences", "00", "--steps", "1", "--augment", "cutout"]);
+    assert!(err.contains("--augment \"cutout\"") && err.contains("none, erase, photometric"), "{err}");
+}
+
+#[test]
 fn ablate_prints_both_tables_with_the_radii_used() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path();

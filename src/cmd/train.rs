@@ -78,6 +78,11 @@ pub struct TrainArgs {
     /// Continue from this checkpoint and its .train.json.
     #[arg(long)]
     pub resume: Option<PathBuf>,
+    /// Augmentation of the training images: none, or a comma-separated list of erase (random
+    /// erasing: patches of a random colour or noise) and photometric (random brightness,
+    /// contrast, saturation and hue); depth and labels are untouched.
+    #[arg(long, default_value = "none")]
+    pub augment: String,
 }
 
 /// Parses "pgsi,pbcl" / "all" / "none".
@@ -159,6 +164,8 @@ pub fn options(args: &TrainArgs) -> Result<TrainOptions> {
         checkpoint_every: args.checkpoint_every,
         out: args.out.clone(),
         resume: args.resume.clone(),
+        augment: proood_engine::augment::Augment::parse(&args.augment)
+            .with_context(|| format!("--augment {:?}: use none, erase, photometric or erase,photometric", args.augment))?,
     })
 }
 

@@ -61,8 +61,13 @@ pub fn image_from_velo(calib: &Calib) -> ImageFromVelo {
 
 /// The model's inputs: the image as uint8 [3, H, W], depth [H, W], the projection.
 pub fn frame_inputs(frame: &Frame, device: Device) -> Result<FrameInputs> {
-    let (w, h) = (i64::from(frame.image.width), i64::from(frame.image.height));
-    if (frame.depth.width, frame.depth.height) != (frame.image.width, frame.image.height) {
+    frame_inputs_with_image(frame, &frame.image, device)
+}
+
+/// [`frame_inputs`] with another camera image in place of the frame's (an augmented one).
+pub fn frame_inputs_with_image(frame: &Frame, image: &RgbImage, device: Device) -> Result<FrameInputs> {
+    let (w, h) = (i64::from(image.width), i64::from(image.height));
+    if (frame.depth.width, frame.depth.height) != (image.width, image.height) {
         return Err(EngineError::Config(format!(
             "frame {}: depth map {}x{} but image {}x{}",
             frame.id(),
@@ -72,7 +77,7 @@ pub fn frame_inputs(frame: &Frame, device: Device) -> Result<FrameInputs> {
             h
         )));
     }
-    let image = Tensor::from_slice(&frame.image.data).view([h, w, 3]).permute([2, 0, 1]).contiguous().to_device(device);
+    let image = Tensor::from_slice(&image.data).view([h, w, 3]).permute([2, 0, 1]).contiguous().to_device(device);
     let depth = Tensor::from_slice(&frame.depth.data).view([h, w]).to_device(device);
     Ok(FrameInputs { image, depth, image_from_velo: image_from_velo(&frame.calib) })
 }

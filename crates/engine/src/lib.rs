@@ -2,6 +2,7 @@
 //!
 //! - [`frames`]: a frame's files (image, depth, calibration, GT) decoded and turned into the
 //!   model's input tensors;
+//! - [`augment`]: the training images' augmentation (random erasing);
 //! - [`train`]: the training loop of `proood train` (AdamW, cosine schedule with linear
 //!   warm-up, gradient clipping, periodic validation and checkpoints);
 //! - [`infer`]: the sequential reference inference of `proood infer`, one frame at a time
@@ -13,6 +14,7 @@
 #![deny(missing_docs)]
 
 pub mod ablate;
+pub mod augment;
 pub mod error;
 pub mod frames;
 pub mod infer;

@@ -6,7 +6,8 @@
 //! Deterministic on CPU for a seed: `tch::manual_seed`, a fixed thread count and a frame
 //! order drawn from the seed.
 
-use crate::frames::{Frame, frame_inputs, labels_tensor, load_frame};
+use crate::augment::Augment;
+use crate::frames::{Frame, frame_inputs, frame_inputs_with_image, labels_tensor, load_frame};
 use crate::infer::to_f32_vec;
 use crate::schedule::learning_rate;
 use crate::{EngineError, Result};
@@ -61,6 +62,8 @@ pub struct TrainOptions {
     pub out: PathBuf,
     /// Continue from this checkpoint (and its `.train.json`).
     pub resume: Option<PathBuf>,
+    /// Augmentation of the training images.
+    pub augment: Augment,
 }
 
 /// One logged step.
@@ -118,6 +121,9 @@ pub struct TrainRecord {
     pub losses: Vec<StepLog>,
     /// Validations.
     pub validations: Vec<ValLog>,
+    /// Augmentation of the training images (records before it have none).
+    #[serde(default)]
+    pub augment: Augment,
 }
 
 /// `model.safetensors` -> `model.train.json`.
@@ -210,11 +216,19 @@ pub fn train(opts: &TrainOptions, on_step: &mut dyn FnMut(&StepLog, usize), on_v
                 .map_err(|e| EngineError::Io { path: record_path(ckpt), source: e })?;
             let record: TrainRecord = serde_json::from_str(&text)
                 .map_err(|e| EngineError::Config(format!("{}: {e}", record_path(ckpt).display())))?;
+            if record.augment != opts.augment {
+                return Err(EngineError::Config(format!(
+                    "{}: trained with --augment {} but resumed with --augment {}; resume with the same",
+                    record_path(ckpt).display(),
+                    record.augment.name(),
+                    opts.augment.name()
+                )));
+            }
             (model, record)
         }
         None => (
             ProoodModel::new(&opts.config, opts.device)?,
-            TrainRecord { step: 0, steps: opts.steps, seed: opts.seed, sequences: opts.sequences.clone(), seconds: 0.0, losses: Vec::new(), validations: Vec::new() },
+            TrainRecord { step: 0, steps: opts.steps, seed: opts.seed, sequences: opts.sequences.clone(), seconds: 0.0, losses: Vec::new(), validations: Vec::new(), augment: opts.augment },
         ),
     };
     let frames = load_labelled_frames(&opts.data, &opts.dataset, &opts.sequences, None)?;
@@ -232,7 +246,8 @@ pub fn train(opts: &TrainOptions, on_step: &mut dyn FnMut(&StepLog, usize), on_v
         let lr = learning_rate(opts.lr, step, opts.steps, opts.warmup_steps, 0.01);
         opt.set_lr(lr);
         let gt = frame.gt.as_deref().ok_or_else(|| EngineError::Config(format!("frame {} has no ground truth", frame.id())))?;
-        let batch = TrainBatch { inputs: frame_inputs(frame, opts.device)?, labels: labels_tensor(gt, dims, opts.device) };
+        let image = opts.augment.apply(&frame.image, opts.seed, step);
+        let batch = TrainBatch { inputs: frame_inputs_with_image(frame, &image, opts.device)?, labels: labels_tensor(gt, dims, opts.device) };
         let (outputs, losses) = model.forward_train(&batch).map_err(|e| EngineError::from(e).in_frame(&frame.id()))?;
         let v: LossValues = losses.values();
         if !v.total.is_finite() {
