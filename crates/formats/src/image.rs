@@ -50,6 +50,7 @@ pub fn decode_png(bytes: &[u8], path: &Path) -> Result<RgbImage> {
     let mut reader = decoder.read_info().map_err(bad)?;
     let (width, height) = {
         let info = reader.info();
+        check_palette(info, path)?;
         (info.width, info.height)
     };
     // Refuse absurd sizes before allocating (a corrupt header must not exhaust memory).
@@ -59,6 +60,17 @@ pub fn decode_png(bytes: &[u8], path: &Path) -> Result<RgbImage> {
     let size = reader
         .output_buffer_size()
         .ok_or_else(|| FormatError::parse(path, format!("PNG size {width}x{height} is out of range")))?;
+    // A damaged header can claim far more pixels than the file's bytes can inflate to; refuse
+    // it before allocating the buffer (a 100-byte file once cost an 800 MB allocation).
+    if size as u64 > max_decoded_bytes(bytes.len()) {
+        return Err(FormatError::parse(
+            path,
+            format!(
+                "PNG header claims {width}x{height} ({size} bytes of pixels), more than its {} bytes can hold: the file is truncated or corrupt",
+                bytes.len()
+            ),
+        ));
+    }
     let mut buf = vec![0u8; size];
     let out = reader.next_frame(&mut buf).map_err(bad)?;
     buf.truncate(out.buffer_size());
@@ -76,6 +88,40 @@ pub fn decode_png(bytes: &[u8], path: &Path) -> Result<RgbImage> {
         return Err(FormatError::parse(path, format!("PNG decoded to {} bytes, expected {}", data.len(), n * 3)));
     }
     Ok(RgbImage { width, height, data })
+}
+
+/// Palette checks the png crate (0.18) leaves to its palette expansion, which panics on them:
+/// a `PLTE` that is not a whole number of RGB entries, and a `tRNS` with more entries than
+/// the palette (both found by the `png` fuzz target).
+fn check_palette(info: &png::Info<'_>, path: &Path) -> Result<()> {
+    if info.color_type != png::ColorType::Indexed {
+        return Ok(());
+    }
+    let Some(palette) = info.palette.as_deref() else { return Ok(()) };
+    if palette.len() % 3 != 0 {
+        return Err(FormatError::parse(path, format!("PNG palette (PLTE) has {} bytes, not a whole number of 3-byte RGB entries", palette.len())));
+    }
+    if let Some(trns) = info.trns.as_deref() {
+        if trns.len() > palette.len() / 3 {
+            return Err(FormatError::parse(
+                path,
+                format!("PNG transparency (tRNS) has {} entries but the palette (PLTE) only {}", trns.len(), palette.len() / 3),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// DEFLATE's largest expansion (a 258-byte match coded in two bits): a zlib stream of n bytes
+/// inflates to at most 1032 n bytes.
+const MAX_INFLATE_RATIO: u64 = 1032;
+/// The most the output transformations multiply the inflated bytes by: a 1-bit palette image
+/// with transparency expands to 4 bytes (32 bits) a pixel.
+const MAX_TRANSFORM_EXPANSION: u64 = 32;
+
+/// An upper bound on the decoded bytes of any PNG file of `file_len` bytes.
+fn max_decoded_bytes(file_len: usize) -> u64 {
+    (file_len as u64).saturating_mul(MAX_INFLATE_RATIO * MAX_TRANSFORM_EXPANSION).saturating_add(1 << 16)
 }
 
 /// Encodes an image as PNG bytes (fast compression: these are camera frames, not archives).
@@ -128,6 +174,92 @@ mod tests {
         let e = decode_png(&bytes[..bytes.len() / 2], &p).unwrap_err().to_string();
         assert!(e.contains("000000.png") && e.contains("not a valid PNG"), "{e}");
         assert!(decode_png(b"not a png", &p).is_err());
+    }
+
+    /// A valid PNG whose IHDR claims `width` x `height` (CRC recomputed), its pixels those
+    /// of a 2x2 image.
+    fn lying_header(width: u32, height: u32) -> Vec<u8> {
+        let img = RgbImage { width: 2, height: 2, data: vec![7; 12] };
+        let mut bytes = encode_png(&img).unwrap();
+        // Signature (8), IHDR length (4), "IHDR" (4), width, height, ...; CRC after 13 bytes.
+        bytes[16..20].copy_from_slice(&width.to_be_bytes());
+        bytes[20..24].copy_from_slice(&height.to_be_bytes());
+        let crc = crc32fast::hash(&bytes[12..29]);
+        bytes[29..33].copy_from_slice(&crc.to_be_bytes());
+        bytes
+    }
+
+    #[test]
+    fn a_header_claiming_more_pixels_than_the_file_holds_is_refused_before_allocating() {
+        let bytes = lying_header(16_000, 16_000);
+        assert!(bytes.len() < 200, "{} bytes", bytes.len());
+        let err = decode_png(&bytes, Path::new("image_2/000003.png")).unwrap_err().to_string();
+        assert!(err.contains("image_2/000003.png") && err.contains("16000x16000") && err.contains("truncated or corrupt"), "{err}");
+        // The untouched file decodes, and the bound leaves room for any real compression.
+        assert_eq!(decode_png(&lying_header(2, 2), Path::new("a.png")).unwrap().data, vec![7; 12]);
+        assert!(max_decoded_bytes(1_000_000) > 1241 * 376 * 4 * 1000);
+    }
+
+    #[test]
+    fn a_highly_compressible_image_stays_within_the_bound() {
+        // A uniform full-size camera frame compresses far beyond the ratio of real images.
+        let img = RgbImage { width: 1241, height: 376, data: vec![0; 1241 * 376 * 3] };
+        let bytes = encode_png(&img).unwrap();
+        assert!((1241 * 376 * 3) as u64 <= max_decoded_bytes(bytes.len()), "{} bytes", bytes.len());
+        assert_eq!(decode_png(&bytes, Path::new("a.png")).unwrap(), img);
+    }
+
+    /// A 4x2 indexed 8-bit PNG with the given PLTE and optional tRNS chunk bodies, all
+    /// pixels index 0.
+    fn indexed_png(plte: &[u8], trns: Option<&[u8]>) -> Vec<u8> {
+        fn chunk(out: &mut Vec<u8>, kind: &[u8; 4], body: &[u8]) {
+            out.extend_from_slice(&(body.len() as u32).to_be_bytes());
+            let start = out.len();
+            out.extend_from_slice(kind);
+            out.extend_from_slice(body);
+            let crc = crc32fast::hash(&out[start..]);
+            out.extend_from_slice(&crc.to_be_bytes());
+        }
+        let mut out = b"\x89PNG\r\n\x1a\n".to_vec();
+        let mut ihdr = Vec::new();
+        ihdr.extend_from_slice(&4u32.to_be_bytes());
+        ihdr.extend_from_slice(&2u32.to_be_bytes());
+        ihdr.extend_from_slice(&[8, 3, 0, 0, 0]);
+        chunk(&mut out, b"IHDR", &ihdr);
+        chunk(&mut out, b"PLTE", plte);
+        if let Some(t) = trns {
+            chunk(&mut out, b"tRNS", t);
+        }
+        // Two rows of filter byte 0 and four zero indices, stored (uncompressed) in zlib.
+        let raw = [0u8; 10];
+        let mut z = vec![0x78, 0x01, 0x01, 10, 0, !10, 0xFF];
+        z.extend_from_slice(&raw);
+        let (mut a, mut b) = (1u32, 0u32);
+        for &x in &raw {
+            a = (a + u32::from(x)) % 65521;
+            b = (b + a) % 65521;
+        }
+        z.extend_from_slice(&((b << 16) | a).to_be_bytes());
+        chunk(&mut out, b"IDAT", &z);
+        chunk(&mut out, b"IEND", &[]);
+        out
+    }
+
+    #[test]
+    fn palettes_the_png_crate_would_panic_on_are_errors() {
+        // The well-formed file decodes: index 0 is the first palette entry.
+        let ok = decode_png(&indexed_png(&[10, 20, 30, 40, 50, 60], Some(&[255, 0])), Path::new("ok.png")).unwrap();
+        assert_eq!((ok.width, ok.height), (4, 2));
+        assert_eq!(&ok.data[..3], &[10, 20, 30]);
+        // PLTE of 518 bytes (the fuzz input's), and of 5.
+        for len in [518usize, 5] {
+            let plte: Vec<u8> = (0..len).map(|i| i as u8).collect();
+            let err = decode_png(&indexed_png(&plte, None), Path::new("image_2/000001.png")).unwrap_err().to_string();
+            assert!(err.contains("image_2/000001.png") && err.contains(&format!("{len} bytes")) && err.contains("3-byte RGB entries"), "{err}");
+        }
+        // tRNS with 3 entries for a 2-entry palette.
+        let err = decode_png(&indexed_png(&[1, 2, 3, 4, 5, 6], Some(&[0, 0, 0])), Path::new("b.png")).unwrap_err().to_string();
+        assert!(err.contains("tRNS) has 3 entries") && err.contains("only 2"), "{err}");
     }
 
     #[test]
