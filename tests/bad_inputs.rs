@@ -336,6 +336,23 @@ fn png_larger_than_the_sequence() {
 }
 
 #[test]
+fn png_whose_palette_the_png_crate_panics_on() {
+    // The png fuzz target's finding: a PLTE of 518 bytes, not a whole number of entries (a
+    // 160x48 file with valid CRCs: the fuzz build of the png crate does not check them).
+    check(&Case {
+        name: "png-palette",
+        edit: |d| {
+            std::fs::copy(corpus("png-palette-518-bytes.png"), d.join("sequences/07/image_2/000001.png")).unwrap();
+        },
+        file: "000001.png",
+        problem: "not a whole number of 3-byte RGB entries",
+        per_frame: true,
+        gt: false,
+        infer_file: None,
+    });
+}
+
+#[test]
 fn empty_sequence() {
     check(&Case {
         name: "empty",
