@@ -15,6 +15,7 @@
 use proood_formats::image::RgbImage;
 use proood_synth::rng::Rng;
 use serde::{Deserialize, Serialize};
+use std::borrow::Cow;
 
 /// The augmentations of the training images (none, either or both); written in the training
 /// record as its `--augment` value.
@@ -64,8 +65,12 @@ impl Augment {
         if names.is_empty() { "none".to_owned() } else { names.join(",") }
     }
 
-    /// The image of training step `step` (0-based) under these augmentations.
-    pub fn apply(self, image: &RgbImage, seed: u64, step: usize) -> RgbImage {
+    /// The image of training step `step` (0-based) under these augmentations (borrowed as it
+    /// is when there are none: no copy on the training loop's path).
+    pub fn apply(self, image: &RgbImage, seed: u64, step: usize) -> Cow<'_, RgbImage> {
+        if self == Augment::NONE {
+            return Cow::Borrowed(image);
+        }
         let mut out = image.clone();
         if self.photometric {
             photometric(&mut out, seed, step);
@@ -73,7 +78,7 @@ impl Augment {
         if self.erase {
             erase(&mut out, seed, step);
         }
-        out
+        Cow::Owned(out)
     }
 }
 
@@ -227,7 +232,8 @@ mod tests {
     #[test]
     fn none_leaves_the_image_as_it_is() {
         let img = gradient(64, 32);
-        assert_eq!(Augment::NONE.apply(&img, 3, 7), img);
+        assert_eq!(*Augment::NONE.apply(&img, 3, 7), img);
+        assert!(matches!(Augment::NONE.apply(&img, 3, 7), Cow::Borrowed(_)), "no copy without augmentation");
     }
 
     #[test]
@@ -235,7 +241,7 @@ mod tests {
         let img = grey(200, 100);
         let a = ERASE.apply(&img, 1, 5);
         assert_eq!(a, ERASE.apply(&img, 1, 5));
-        let changed = (0..40).filter(|&s| ERASE.apply(&img, 1, s) != img).count();
+        let changed = (0..40).filter(|&s| *ERASE.apply(&img, 1, s) != img).count();
         // About 70 % of the steps get patches (a patch may repaint grey by chance, rarely).
         assert!((18..=38).contains(&changed), "{changed} of 40 steps erased");
         let other_seed = (0..40).filter(|&s| ERASE.apply(&img, 2, s) != ERASE.apply(&img, 1, s)).count();
@@ -271,7 +277,8 @@ mod tests {
     fn patches_fit_images_smaller_than_a_patch() {
         for (w, h) in [(1, 1), (2, 3), (5, 1)] {
             for step in 0..20 {
-                let out = ERASE.apply(&grey(w, h), 0, step);
+                let img = grey(w, h);
+                let out = ERASE.apply(&img, 0, step);
                 assert_eq!(out.data.len(), (w * h * 3) as usize);
             }
         }
@@ -306,7 +313,7 @@ mod tests {
     fn photometric_distortion_is_seeded_and_changes_some_steps() {
         let img = gradient(50, 20);
         assert_eq!(PHOTOMETRIC.apply(&img, 5, 3), PHOTOMETRIC.apply(&img, 5, 3));
-        let changed = (0..32).filter(|&s| PHOTOMETRIC.apply(&img, 5, s) != img).count();
+        let changed = (0..32).filter(|&s| *PHOTOMETRIC.apply(&img, 5, s) != img).count();
         // All four factors are neutral with probability 1/16.
         assert!((22..=32).contains(&changed), "{changed} of 32 steps distorted");
         let neutral = (0..200).map(|s| photometric_draw(5, s)).filter(|p| p.brightness == 0.0 && p.contrast == 1.0 && p.saturation == 1.0 && p.hue == 0.0).count();

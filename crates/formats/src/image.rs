@@ -101,13 +101,13 @@ fn check_palette(info: &png::Info<'_>, path: &Path) -> Result<()> {
     if palette.len() % 3 != 0 {
         return Err(FormatError::parse(path, format!("PNG palette (PLTE) has {} bytes, not a whole number of 3-byte RGB entries", palette.len())));
     }
-    if let Some(trns) = info.trns.as_deref() {
-        if trns.len() > palette.len() / 3 {
-            return Err(FormatError::parse(
-                path,
-                format!("PNG transparency (tRNS) has {} entries but the palette (PLTE) only {}", trns.len(), palette.len() / 3),
-            ));
-        }
+    if let Some(trns) = info.trns.as_deref()
+        && trns.len() > palette.len() / 3
+    {
+        return Err(FormatError::parse(
+            path,
+            format!("PNG transparency (tRNS) has {} entries but the palette (PLTE) only {}", trns.len(), palette.len() / 3),
+        ));
     }
     Ok(())
 }
