@@ -1,23 +1,29 @@
 //! Voxelisation. The world is rasterised at 0.2 m on a global axis-aligned lattice into a
 //! window along the street (ground columns first, then objects, sampled at voxel centres);
 //! each frame's label grid (in that frame's velodyne coordinates, possibly coarser) is then
-//! resampled from the window: every frame voxel takes the most frequent non-empty
-//! material among sub-samples at 0.2 m spacing (one sample, its centre, at 0.2 m), so
-//! consecutive frames see the same world consistently.
+//! resampled from the window: every frame voxel takes the most frequent non-empty material
+//! among sub-samples a third of a world voxel apart (27 at 0.2 m), so that a voxel a
+//! surface passes through is mostly labelled with it, as labels voxelised from LiDAR points
+//! are (a sample at the centre alone left half of the voxels holding a camera-facing surface
+//! empty, and so half of the depth points in empty voxels). Consecutive frames see the same
+//! world consistently.
 
 use crate::material::{Cell, EMPTY, MATERIALS, Material, cell, code_of};
 use crate::math::{Pose2, V3};
 use crate::raycast::{Blocks, Geom};
 use crate::scene::World;
-use crate::world::GROUND_BOTTOM_Z;
+use crate::world::WORLD_LATTICE_Z;
 use rayon::prelude::*;
 
 /// Edge of a world voxel, metres.
 pub const VOXEL: f32 = 0.2;
 /// The world window covers |y| up to this (metres).
 pub const WINDOW_HALF_Y: f32 = 40.0;
-/// The world window's height in voxels (z from -2.0 to 14.0 m).
+/// The world window's height in voxels (z from -2.05 to 13.95 m).
 pub const WINDOW_Z: usize = 80;
+/// Sub-samples per axis and world voxel when a frame's label grid is sampled: a world cell
+/// reaching at least a sixth of a label voxel into it is seen.
+pub const SAMPLES_PER_WORLD_VOXEL: usize = 3;
 /// Slabs (x indices) per parallel work item.
 const SLAB: usize = 8;
 
@@ -65,7 +71,7 @@ impl WorldWindow {
                     let c = cell(m, 0);
                     let base = (lx * dims[1] + iy) * dims[2];
                     for iz in 0..dims[2] {
-                        if GROUND_BOTTOM_Z + (iz as f32 + 0.5) * VOXEL >= top {
+                        if WORLD_LATTICE_Z + (iz as f32 + 0.5) * VOXEL >= top {
                             break;
                         }
                         chunk[base + iz] = c;
@@ -88,15 +94,15 @@ impl WorldWindow {
                 }
                 let iy0 = (((lo.y - y0) / VOXEL - 0.5).floor().max(0.0)) as usize;
                 let iy1 = (((hi.y - y0) / VOXEL + 0.5).ceil() as i64).clamp(0, dims[1] as i64) as usize;
-                let iz0 = (((lo.z - GROUND_BOTTOM_Z) / VOXEL - 0.5).floor().max(0.0)) as usize;
-                let iz1 = (((hi.z - GROUND_BOTTOM_Z) / VOXEL + 0.5).ceil() as i64).clamp(0, dims[2] as i64) as usize;
+                let iz0 = (((lo.z - WORLD_LATTICE_Z) / VOXEL - 0.5).floor().max(0.0)) as usize;
+                let iz1 = (((hi.z - WORLD_LATTICE_Z) / VOXEL + 0.5).ceil() as i64).clamp(0, dims[2] as i64) as usize;
                 for lx in lx0..=(lx1 as usize) {
                     let x = ((ix0 + (sx0 + lx) as i64) as f32 + 0.5) * VOXEL;
                     for iy in iy0..iy1 {
                         let y = y0 + (iy as f32 + 0.5) * VOXEL;
                         let base = (lx * dims[1] + iy) * dims[2];
                         for iz in iz0..iz1 {
-                            let z = GROUND_BOTTOM_Z + (iz as f32 + 0.5) * VOXEL;
+                            let z = WORLD_LATTICE_Z + (iz as f32 + 0.5) * VOXEL;
                             if let Some(c) = o.sample(V3::new(x, y, z)) {
                                 chunk[base + iz] = c;
                             }
@@ -118,7 +124,7 @@ impl WorldWindow {
             origin: [
                 (self.ix0 as f64 * f64::from(VOXEL) - offset[0]) as f32,
                 (f64::from(-WINDOW_HALF_Y) - offset[1]) as f32,
-                (f64::from(GROUND_BOTTOM_Z) - offset[2]) as f32,
+                (f64::from(WORLD_LATTICE_Z) - offset[2]) as f32,
             ],
             voxel: VOXEL,
         }
@@ -138,7 +144,7 @@ impl WorldWindow {
         };
         let gx = fl(x / f64::from(VOXEL)) - self.ix0;
         let gy = fl((y + f64::from(WINDOW_HALF_Y)) / f64::from(VOXEL));
-        let gz = fl((z - f64::from(GROUND_BOTTOM_Z)) / f64::from(VOXEL));
+        let gz = fl((z - f64::from(WORLD_LATTICE_Z)) / f64::from(VOXEL));
         if gx < 0 || gy < 0 || gz < 0 || gx >= self.dims[0] as i64 || gy >= self.dims[1] as i64 || gz >= self.dims[2] as i64 {
             return EMPTY;
         }
@@ -158,43 +164,40 @@ pub struct FrameGrid {
 }
 
 impl FrameGrid {
-    /// Samples the label grid `label` (origin in the velodyne frame) at vehicle pose `pose`.
+    /// Samples the label grid `label` (origin in the velodyne frame) at vehicle pose `pose`:
+    /// a voxel takes the most frequent non-empty material among its sub-samples,
+    /// `SAMPLES_PER_WORLD_VOXEL` per world voxel along each axis at even spacing, and is
+    /// empty only when all of them are.
     pub fn sample(window: &WorldWindow, pose: &Pose2, label: &Geom) -> FrameGrid {
         let geom = *label;
-        let sub = ((label.voxel / VOXEL) - 1e-3).ceil().max(1.0) as usize;
+        let n = ((label.voxel / VOXEL) * SAMPLES_PER_WORLD_VOXEL as f32 - 1e-3).ceil().max(1.0) as usize;
+        let step = geom.voxel / n as f32;
+        let offsets: Vec<f32> = (0..n).map(|a| (a as f32 + 0.5) * step).collect();
         let slab = geom.dims[1] * geom.dims[2];
         let mut codes = vec![0u8; geom.len()];
         let (s, c) = pose.yaw.sin_cos();
         codes.par_chunks_mut(slab.max(1)).enumerate().for_each(|(ix, out)| {
-            let mut counts = [0u16; MATERIALS.len()];
+            let mut counts = [0u32; MATERIALS.len()];
             for iy in 0..geom.dims[1] {
                 for iz in 0..geom.dims[2] {
-                    let mut best = 0u8;
-                    if sub == 1 {
-                        let x = f64::from(geom.origin[0] + (ix as f32 + 0.5) * geom.voxel);
-                        let y = f64::from(geom.origin[1] + (iy as f32 + 0.5) * geom.voxel);
-                        let z = f64::from(geom.origin[2] + (iz as f32 + 0.5) * geom.voxel);
-                        best = code_of(window.at(c * x - s * y + pose.x, s * x + c * y + pose.y, z));
-                    } else {
-                        counts.fill(0);
-                        let step = geom.voxel / sub as f32;
-                        for a in 0..sub {
-                            let x = f64::from(geom.origin[0] + ix as f32 * geom.voxel + (a as f32 + 0.5) * step);
-                            for b in 0..sub {
-                                let y = f64::from(geom.origin[1] + iy as f32 * geom.voxel + (b as f32 + 0.5) * step);
-                                let (wx, wy) = (c * x - s * y + pose.x, s * x + c * y + pose.y);
-                                for k in 0..sub {
-                                    let z = f64::from(geom.origin[2] + iz as f32 * geom.voxel + (k as f32 + 0.5) * step);
-                                    counts[usize::from(code_of(window.at(wx, wy, z)))] += 1;
-                                }
+                    counts.fill(0);
+                    for &ox in &offsets {
+                        let x = f64::from(geom.origin[0] + ix as f32 * geom.voxel + ox);
+                        for &oy in &offsets {
+                            let y = f64::from(geom.origin[1] + iy as f32 * geom.voxel + oy);
+                            let (wx, wy) = (c * x - s * y + pose.x, s * x + c * y + pose.y);
+                            for &oz in &offsets {
+                                let z = f64::from(geom.origin[2] + iz as f32 * geom.voxel + oz);
+                                counts[usize::from(code_of(window.at(wx, wy, z)))] += 1;
                             }
                         }
-                        let mut n = 0;
-                        for (m, &k) in counts.iter().enumerate().skip(1) {
-                            if k > n {
-                                n = k;
-                                best = m as u8;
-                            }
+                    }
+                    let mut best = 0u8;
+                    let mut most = 0;
+                    for (m, &k) in counts.iter().enumerate().skip(1) {
+                        if k > most {
+                            most = k;
+                            best = m as u8;
                         }
                     }
                     out[iy * geom.dims[2] + iz] = best;
@@ -257,6 +260,30 @@ mod tests {
                 }
             }
             assert_eq!(code != 0, any, "coarse voxel {cx} {cy} {cz}");
+        }
+    }
+
+    #[test]
+    fn every_frame_voxel_a_world_cell_reaches_into_is_labelled_with_it() {
+        // One car cell at world x [1.0, 1.2), y [0.0, 0.2), z [-0.05, 0.15); the frame grid
+        // is shifted by 0.05 m in x and y against the world lattice (and, by the lattice's
+        // origin, in z), so the cell reaches 0.15 m into one frame voxel and 0.05 m into the
+        // next along each axis. All eight are labelled (a centre sample labels only one).
+        let dims = [10, 400, WINDOW_Z];
+        let mut cells = vec![EMPTY; dims[0] * dims[1] * dims[2]];
+        let car = cell(Material::Car, 0);
+        cells[(5 * dims[1] + 200) * dims[2] + 10] = car;
+        let g = Geom { dims, origin: [0.0; 3], voxel: VOXEL };
+        let blocks = Blocks::build(&g, |i| cells[i] != EMPTY);
+        let window = WorldWindow { ix0: 0, dims, cells, blocks };
+        let label = Geom { dims: [10, 10, 10], origin: [0.0, -1.0, -1.0], voxel: 0.2 };
+        let pose = Pose2 { x: 0.05, y: 0.05, yaw: 0.0 };
+        let grid = FrameGrid::sample(&window, &pose, &label);
+        for (i, &code) in grid.codes.iter().enumerate() {
+            let (ix, iy, iz) = (i / 100, (i / 10) % 10, i % 10);
+            let inside = [ix, iy, iz].iter().all(|&k| k == 4 || k == 5);
+            let expected = if inside { Material::Car as u8 } else { 0 };
+            assert_eq!(code, expected, "frame voxel {ix} {iy} {iz}");
         }
     }
 }

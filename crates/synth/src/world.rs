@@ -4,9 +4,11 @@
 //! hedge), and the frontage (buildings, park, yard, parking lot or plaza). Gives the ground
 //! material and surface height at any (x, y), which the voxeliser fills column by column.
 //!
-//! Heights (world z = velodyne z): the road surface is at -1.6 m (top of voxel layer 1 of
-//! the SemanticKITTI grid, 1.6 m under the sensor); kerbs, sidewalks and lawns are one voxel
-//! higher (-1.4 m).
+//! Heights (world z = velodyne z): the road surface is at -1.65 m (1.65 m under the sensor,
+//! inside voxel layer 1 of the SemanticKITTI grid, [-1.8, -1.6)); kerbs, sidewalks and lawns
+//! are one voxel higher (-1.45 m, inside layer 2). The world lattice starts at
+//! `WORLD_LATTICE_Z` so that every horizontal surface lies three quarters up a label voxel,
+//! the voxel that is labelled with it (see there).
 
 use crate::material::Material;
 use crate::noise::fbm2;
@@ -19,11 +21,19 @@ pub const ROAD_LEFT: f32 = 5.3;
 /// The dashed centre line.
 pub const LANE_LINE: f32 = 1.7;
 /// Road surface height.
-pub const ROAD_Z: f32 = -1.6;
+pub const ROAD_Z: f32 = -1.65;
 /// Kerb / sidewalk / lawn height.
-pub const RAISED_Z: f32 = -1.4;
-/// World z of the bottom of the voxel grids (the SemanticKITTI origin).
-pub const GROUND_BOTTOM_Z: f32 = -2.0;
+pub const RAISED_Z: f32 = -1.45;
+/// World z of the bottom of the world's voxel lattice: 0.05 m under the label grids' floor
+/// (the SemanticKITTI origin, -2.0 m). The world is voxelised, and rendered, on this
+/// lattice, so every horizontal surface (road, sidewalk, roof, the top of an object) lies at
+/// -2.0 + (k + 0.75) x 0.2 m: inside the label voxel whose centre is inside the surface's
+/// cell, hence labelled with it, with 0.05 m to spare for the depth noise. Real labels behave
+/// so: they are voxelised from the LiDAR points on the surfaces. A lattice aligned with the
+/// label grid put every horizontal surface on a label-voxel face, and the noisy depth of the
+/// road fell half into the empty voxels above it, which taught the network to ignore the
+/// depth there, where the planted anomalies stand.
+pub const WORLD_LATTICE_Z: f32 = -2.05;
 
 /// The parking strip next to the road, if any.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

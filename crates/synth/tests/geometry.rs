@@ -53,11 +53,18 @@ fn depth_occlusion_and_validity_follow_the_rays() {
 
     let (w, h) = (IMAGE.0 as usize, IMAGE.1 as usize);
     let (mut inside, mut on_surface, mut surface_valid, mut front_valid, mut surface_occluded) = (0, 0, 0, 0, 0);
+    let (mut at_surface, mut in_labelled) = (0, 0);
     for v in 0..h {
         for u in 0..w {
             let z = f64::from(f.render.depth[v * w + u]);
             if z <= 0.0 {
                 continue;
+            }
+            // The surface point itself, as a perfect depth sensor would give it, lies in a
+            // voxel labelled occupied (labels hold the surfaces, as LiDAR-voxelised ones do).
+            if let Some(c) = voxel(&g, cam.back_project(u as f64, v as f64, z)) {
+                at_surface += 1;
+                in_labelled += usize::from(occupied(g.index(c)));
             }
             // Just past the entry face, inside the voxel the ray hit.
             let p = cam.back_project(u as f64, v as f64, z + 0.01);
@@ -75,10 +82,19 @@ fn depth_occlusion_and_validity_follow_the_rays() {
     }
     assert!(inside > 5000, "{inside} pixels see into the grid");
     let frac = |k: usize| k as f64 / inside as f64;
+    let labelled = in_labelled as f64 / at_surface as f64;
+    eprintln!("exact surface points in labelled voxels: {labelled:.4} of {at_surface}");
+    // A label voxel sees a world cell that reaches a sixth of a voxel into it (three
+    // sub-samples per axis); surfaces in the outer sixth of a voxel are missed. With one
+    // sample at the centre this was about a half for the camera-facing faces.
+    assert!(labelled > 0.8, "exact surface points in a voxel labelled occupied: {labelled}");
     assert!(frac(on_surface) > 0.995, "exact depth lands on an occupied voxel or its neighbour: {}", frac(on_surface));
     assert!(frac(surface_valid) > 0.97, "the surfaces the camera sees are valid: {}", frac(surface_valid));
     assert!(frac(front_valid) > 0.97, "free space in front of them is valid and empty: {}", frac(front_valid));
-    assert!(frac(surface_occluded) < 0.02, "seen surfaces are not occluded: {}", frac(surface_occluded));
+    // 2.8 % with the surface-holding labels: a voxel a surface reaches only a sixth into has
+    // its centre behind that surface, and its face neighbours towards the camera can be
+    // labelled too, so nothing marks it observed (one centre sample: under 2 %).
+    assert!(frac(surface_occluded) < 0.035, "seen surfaces are not occluded: {}", frac(surface_occluded));
 
     // The noisy depth file: near pixels back-project onto occupied voxels or neighbours.
     let (_, l) = layout(dir.path());
