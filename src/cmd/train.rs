@@ -69,6 +69,10 @@ pub struct TrainArgs {
     /// Weight of the geometric scene-class affinity loss (default: the preset's, 1).
     #[arg(long)]
     pub geo_scal_weight: Option<f64>,
+    /// Voxels that keep their image features in the depth-guided proposal: visible (only those
+    /// hit by the depth map, as SGN's seed features; the presets' default) or all (every voxel).
+    #[arg(long)]
+    pub image_features: Option<String>,
     /// Validate every N steps (0: at the end only).
     #[arg(long, default_value_t = 0)]
     pub val_every: usize,
@@ -140,6 +144,10 @@ pub fn options(args: &TrainArgs) -> Result<TrainOptions> {
             }
             *field = v;
         }
+    }
+    if let Some(f) = &args.image_features {
+        config.lift.image_features = proood_model::ImageFeatures::parse(f)
+            .with_context(|| format!("--image-features {f:?}: use all or visible"))?;
     }
     let sequences = super::parse_list(&args.sequences);
     if sequences.is_empty() {

@@ -107,6 +107,37 @@ pub struct LiftConfig {
     pub max_height: f64,
     /// Kernel of the proposal convolution that fuses F^3D with the visible mask V (odd).
     pub proposal_kernel: i64,
+    /// Which voxels keep their FLoSP image features before the proposal convolution:
+    /// `visible` (only the voxels in V, as SGN's seed features; the rest enter as zeros and
+    /// are filled by PGSI and the 3D network; both presets) or `all` (every voxel, as
+    /// MonoScene; what a checkpoint without this field was trained with).
+    #[serde(default)]
+    pub image_features: ImageFeatures,
+}
+
+/// The voxels that keep their FLoSP features in the depth-guided proposal (`lift.image_features`).
+/// The serde default is `All`, what every checkpoint written before the field existed used;
+/// the presets choose `Visible` (models/README.md measures why).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ImageFeatures {
+    /// Every voxel (MonoScene's FLoSP): occluded voxels see the features of the surface in front.
+    #[default]
+    All,
+    /// Only the voxels hit by the depth map (SGN's seeds): occupancy elsewhere cannot be read
+    /// from the image alone.
+    Visible,
+}
+
+impl ImageFeatures {
+    /// Parses `all` / `visible`.
+    pub fn parse(s: &str) -> Option<ImageFeatures> {
+        match s {
+            "all" => Some(ImageFeatures::All),
+            "visible" => Some(ImageFeatures::Visible),
+            _ => None,
+        }
+    }
 }
 
 /// Auxiliary occupancy head g, PGSI (Eqs. 3-5) and PGTM (Eqs. 6-10).
@@ -331,6 +362,7 @@ impl ModelConfig {
                 min_x: 0.0,
                 max_height: 80.0,
                 proposal_kernel: 1,
+                image_features: ImageFeatures::Visible,
             },
             refine: method_refine(8, 16),
             backbone: BackboneConfig {
@@ -401,6 +433,7 @@ impl ModelConfig {
                 min_x: 0.0,
                 max_height: 80.0,
                 proposal_kernel: 3,
+                image_features: ImageFeatures::Visible,
             },
             refine: method_refine(64, 64),
             backbone: BackboneConfig {
@@ -743,6 +776,19 @@ mod tests {
                 "refine.eta: checkpoint 0.3, model 0.5".to_string()
             ]
         );
+    }
+
+    #[test]
+    fn a_config_without_image_features_is_one_trained_with_all() {
+        let tiny = ModelConfig::tiny();
+        assert_eq!(tiny.lift.image_features, ImageFeatures::Visible);
+        let json = tiny.to_json();
+        assert!(json.contains("\"image_features\":\"visible\""), "{json}");
+        let old = json.replace(",\"image_features\":\"visible\"", "");
+        assert_ne!(old, json);
+        assert_eq!(ModelConfig::from_json(&old).unwrap().lift.image_features, ImageFeatures::All);
+        let typo = json.replace("\"visible\"", "\"visble\"");
+        assert!(ModelConfig::from_json(&typo).is_err());
     }
 
     #[test]

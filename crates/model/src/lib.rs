@@ -39,7 +39,7 @@ pub mod summary;
 
 pub use backbone::Backbone;
 pub use checkpoint::{Checkpoint, LoadedPart, Part, RefineWithPrototypes, save_checkpoint};
-pub use config::{HeadPlacement, ModelConfig, ModuleSwitches};
+pub use config::{HeadPlacement, ImageFeatures, ModelConfig, ModuleSwitches};
 pub use error::{ModelError, Result};
 pub use geometry::ImageFromVelo;
 pub use interfaces::{BackboneOutput, FrameInputs, LiftOutput, ModelOutputs, RefineOutput};

@@ -14,7 +14,8 @@
 //! the per-channel population variance); q is measured only when the class has >= n_min voxels
 //! in the batch: the first measurement sets q, later ones q <- 0.9 q + 0.1 q_new.
 //!
-//! Gate: prototypes are used (PGSI, PGTM, PBCL, EchoOOD's global score) only when
+//! Gate: prototypes are used (PGSI, PGTM, PBCL; not EchoOOD's global score, which takes
+//! every initialised prototype as the released code does) only when
 //! step >= t_warm, at least `min_initialised_ratio` of the classes are initialised and the
 //! mean quality over initialised classes >= `min_quality`; then class k is usable when it is
 //! initialised and its own quality >= `min_quality` (the paper's per-class gate q_k > theta;
@@ -159,11 +160,13 @@ impl Prototypes {
         }
     }
 
-    /// Prototypes for EchoOOD's global score: usable rows, zero rows elsewhere (zero = no
-    /// prototype, score 1 before normalisation); all zero when not mature.
+    /// Prototypes for EchoOOD's global score, as released (REFERENCE.md section 4): every
+    /// initialised row, zero rows for the classes never observed (zero = no prototype, score 1
+    /// before normalisation). The maturity gate is not applied here: the released scoring
+    /// has none, and with a quality threshold the features' scale does not suit, a gated-out
+    /// class scores 1 in every voxel (models/README.md, "The quality gate").
     pub fn for_scoring(&self) -> Tensor {
-        let v = self.view();
-        v.prototypes * v.usable.to_kind(Kind::Float).unsqueeze(1)
+        self.global.detach() * self.initialised.gt(0.5).to_kind(Kind::Float).unsqueeze(1)
     }
 
     /// Eq. 1: one EMA step from ground-truth voxels. `features` [C, X, Y, Z] (any grad state;

@@ -198,6 +198,47 @@ fn depth_proposal_and_flosp_geometry() {
 }
 
 #[test]
+fn visible_image_features_reach_only_the_voxels_hit_by_depth() {
+    let _rng = rng_lock();
+    let mut cfg = small_tiny();
+    cfg.voxel_size = 0.2;
+    cfg.grid_origin = [0.0, -3.2, -0.8];
+    cfg.lift.proposal_kernel = 1;
+    let depth = Tensor::zeros([H, W], (Kind::Float, Device::Cpu));
+    let _ = depth.get(26).get(22).fill_(1.8); // hits feature voxel (4, 8, 1) only
+    let frame_with = |seed: i64| {
+        tch::manual_seed(seed);
+        FrameInputs {
+            image: Tensor::rand([3, H, W], (Kind::Float, Device::Cpu)),
+            depth: depth.copy(),
+            image_from_velo: simple_camera(),
+        }
+    };
+    let (a, b) = (frame_with(1), frame_with(2));
+    for (features, other_voxels_move) in [
+        (proood_model::ImageFeatures::All, true),
+        (proood_model::ImageFeatures::Visible, false),
+    ] {
+        cfg.lift.image_features = features;
+        tch::manual_seed(0);
+        let vs = nn::VarStore::new(Device::Cpu);
+        let lift = proood_model::Lift::new(&(vs.root() / "lift"), &cfg).unwrap();
+        let (ca, cb) = (lift.forward(&a).unwrap().coarse, lift.forward(&b).unwrap().coarse);
+        let moved = (&ca - &cb).abs().sum_dim_intlist(0, false, Kind::Float).gt(1e-6);
+        // The hit voxel sees the image either way.
+        assert_eq!(moved.get(4).get(8).get(1).int64_value(&[]), 1, "{features:?}");
+        // Voxel (5, 8, 1), centre (2.2, 0.2, -0.2), lies behind the hit on nearly the same
+        // ray: it projects to (23.8, 24.2), inside the image, and is not in V.
+        let (_, inside) = lift.voxel_pixels(&simple_camera(), [H, W]);
+        assert_eq!(inside.get(5 * 32 + 8 * 2 + 1).int64_value(&[]), 1);
+        let behind = moved.get(5).get(8).get(1).int64_value(&[]) == 1;
+        assert_eq!(behind, other_voxels_move, "{features:?}: the voxel behind the hit");
+        let others = moved.to_kind(Kind::Int64).sum(Kind::Int64).int64_value(&[]) - 1;
+        assert_eq!(others > 0, other_voxels_move, "{features:?}: {others} voxels outside V follow the image");
+    }
+}
+
+#[test]
 fn bad_inputs_give_named_errors() {
     let _rng = rng_lock();
     let cfg = small_tiny();

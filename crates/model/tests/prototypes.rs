@@ -66,9 +66,10 @@ fn ema_quality_and_gate_hand_worked() {
     assert!(close(q[0], q1) && q[1] == 0.0 && q[2] == 0.0, "{q:?}");
     assert_eq!(p.step(), 1);
     assert!(!p.is_mature(), "step 1 < t_warm 2");
+    // Scoring takes every initialised prototype, mature or not (as released).
     assert_eq!(
-        p.for_scoring().abs().sum(Kind::Float).double_value(&[]),
-        0.0
+        vec2(&p.for_scoring()),
+        vec![vec![2.0, 1.0], vec![0.0, 4.0], vec![0.0, 0.0]]
     );
 
     // Batch 2: class 1 (4, 1) x3 -> p = (2, 1) + 0.05 ((4, 1) - (2, 1)) = (2.1, 1), q =
@@ -89,7 +90,7 @@ fn ema_quality_and_gate_hand_worked() {
         "{q:?}"
     );
     // Gate: step 2 >= 2, 3/3 initialised >= 0.7, mean quality >= 0.3 -> mature; class 2 has
-    // quality 0 < 0.3 -> not usable, its scoring row is zero.
+    // quality 0 < 0.3 -> not usable by the refinement, but scoring keeps its row.
     assert!(p.is_mature());
     let v = p.view();
     assert_eq!(
@@ -98,7 +99,7 @@ fn ema_quality_and_gate_hand_worked() {
     );
     let s = vec2(&p.for_scoring());
     assert!(
-        close(s[0][0], 2.1) && s[1] == vec![0.0, 0.0] && s[2] == vec![1.0, 2.0],
+        close(s[0][0], 2.1) && s[1] == vec![0.0, 4.0] && s[2] == vec![1.0, 2.0],
         "{s:?}"
     );
 }

@@ -52,6 +52,7 @@ impl Lift {
                 cfg.encoder.out_channels,
                 cfg.feat_channels,
                 cfg.lift.proposal_kernel,
+                cfg.lift.image_features,
             ),
             geometry,
             filter: PointFilter {

@@ -12,6 +12,7 @@
 use tch::nn;
 use tch::{Kind, Tensor};
 
+use crate::config::ImageFeatures;
 use crate::layers::{ConvBn, channels_last};
 
 /// Grid geometry needed to voxelise points.
@@ -83,19 +84,25 @@ pub(crate) fn visible_mask(points: &Tensor, g: GridGeometry) -> Tensor {
 #[derive(Debug)]
 pub(crate) struct Proposal {
     conv: ConvBn<nn::Conv3D>,
+    features: ImageFeatures,
 }
 
 impl Proposal {
-    pub(crate) fn new(p: &nn::Path, c2d: i64, c: i64, k: i64) -> Proposal {
+    pub(crate) fn new(p: &nn::Path, c2d: i64, c: i64, k: i64, features: ImageFeatures) -> Proposal {
         Proposal {
             conv: ConvBn::new3d(p / "conv", p / "bn", c2d + 1, c, k, 1),
+            features,
         }
     }
 
     /// f3d [C2, x, y, z], visible bool [x, y, z] -> F_coarse [C, x, y, z].
     pub(crate) fn forward(&self, f3d: &Tensor, visible: &Tensor, train: bool) -> Tensor {
         let v = visible.to_kind(Kind::Float).unsqueeze(0);
-        let x = channels_last(&Tensor::cat(&[f3d.shallow_clone(), v], 0).unsqueeze(0));
+        let f = match self.features {
+            ImageFeatures::All => f3d.shallow_clone(),
+            ImageFeatures::Visible => f3d * &v,
+        };
+        let x = channels_last(&Tensor::cat(&[f, v], 0).unsqueeze(0));
         self.conv
             .forward(&x, train, true)
             .squeeze_dim(0)

@@ -1,7 +1,7 @@
 //! EchoOOD (paper Sec. 3.5, Eqs. 15-19), as released (REFERENCE.md section 4):
 //!
 //! - global prototype score (Eq. 18): 1 - cos(x_i, p^g_{y_i}); predicted-empty voxels and zero
-//!   (uninitialised / unusable) prototypes count as cosine 0 (score 1); one min-max over the
+//!   (uninitialised) prototypes count as cosine 0 (score 1); one min-max over the
 //!   whole grid, empty voxels included;
 //! - local prototype score (Eqs. 16-17): softmax top-2 gap m_i; voxels with m_i > tau_conf
 //!   build p^l_k = mean feature of confident voxels predicted k (zero if none); score

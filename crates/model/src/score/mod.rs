@@ -3,7 +3,7 @@
 //! max logit, entropy, energy, OccOoD's ASS).
 //!
 //! Inputs: logits L [K, X, Y, Z] (class 0 = empty), refined features F [C, X, Y, Z] and global
-//! prototypes P [K-1, C] (row k-1 for class k; a zero row = no usable prototype, e.g. from
+//! prototypes P [K-1, C] (row k-1 for class k; a zero row = no prototype, e.g. an uninitialised class in
 //! `Prototypes::for_scoring`). Everything runs on the logits' device in float32. Ties in the
 //! arg-max go to the lowest class id (torch's documented `argmax`).
 
