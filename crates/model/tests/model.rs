@@ -162,12 +162,19 @@ fn simple_camera() -> ImageFromVelo {
     ])
 }
 
-#[test]
-fn depth_proposal_and_flosp_geometry() {
-    let _rng = rng_lock();
+/// `small_tiny` on a grid of 0.2 m label voxels (0.4 m feature voxels) from (0, -3.2, -0.8)
+/// in front of `simple_camera`.
+fn camera_grid_tiny() -> ModelConfig {
     let mut cfg = small_tiny();
     cfg.voxel_size = 0.2;
     cfg.grid_origin = [0.0, -3.2, -0.8];
+    cfg
+}
+
+#[test]
+fn depth_proposal_and_flosp_geometry() {
+    let _rng = rng_lock();
+    let cfg = camera_grid_tiny();
     let vs = nn::VarStore::new(Device::Cpu);
     let lift = proood_model::Lift::new(&(vs.root() / "lift"), &cfg).unwrap();
     // Feature voxel (4, 8, 1) (0.4 m voxels) has centre (1.8, 0.2, -0.2): camera
@@ -200,9 +207,7 @@ fn depth_proposal_and_flosp_geometry() {
 #[test]
 fn visible_image_features_reach_only_the_voxels_hit_by_depth() {
     let _rng = rng_lock();
-    let mut cfg = small_tiny();
-    cfg.voxel_size = 0.2;
-    cfg.grid_origin = [0.0, -3.2, -0.8];
+    let mut cfg = camera_grid_tiny();
     cfg.lift.proposal_kernel = 1;
     let depth = Tensor::zeros([H, W], (Kind::Float, Device::Cpu));
     let _ = depth.get(26).get(22).fill_(1.8); // hits feature voxel (4, 8, 1) only
