@@ -54,16 +54,34 @@ fn train_writes_a_checkpoint_and_a_record_of_every_loss_term() {
     let off = dir.join("off.safetensors");
     run_ok(&[
         "train", "--data", &data, "--sequences", "00", "--steps", "2", "--threads", "1", "--sem-scal-weight", "0",
-        "--geo-scal-weight", "0", "--out", off.to_str().unwrap(),
+        "--geo-scal-weight", "0", "--proto-min-quality", "0.1", "--image-features", "all", "--out", off.to_str().unwrap(),
     ]);
     let record = read_json(&dir.join("off.train.json"));
     for l in record["losses"].as_array().unwrap() {
         assert_eq!(l["sem_scal"].as_f64(), Some(0.0), "{l}");
         assert_eq!(l["geo_scal"].as_f64(), Some(0.0), "{l}");
     }
+    // The gate's threshold and the proposal's features go into the checkpoint's config.
+    let config = checkpoint_config(&off);
+    assert_eq!(config["prototypes"]["min_quality"].as_f64(), Some(0.1), "{config}");
+    assert_eq!(config["lift"]["image_features"], "all", "{config}");
+    assert_eq!(checkpoint_config(&out)["lift"]["image_features"], "visible", "the presets' default");
 
     let err = run_err(&["train", "--data", &data, "--sequences", "00", "--steps", "1", "--sem-scal-weight=-1", "--out", off.to_str().unwrap()]);
     assert!(err.contains("--sem-scal-weight") && err.contains(">= 0"), "{err}");
+    let err = run_err(&["train", "--data", &data, "--sequences", "00", "--steps", "1", "--proto-min-quality=-0.5", "--out", off.to_str().unwrap()]);
+    assert!(err.contains("--proto-min-quality") && err.contains(">= 0"), "{err}");
+    let err = run_err(&["train", "--data", &data, "--sequences", "00", "--steps", "1", "--image-features", "seeds", "--out", off.to_str().unwrap()]);
+    assert!(err.contains("--image-features \"seeds\"") && err.contains("all or visible"), "{err}");
+}
+
+/// The model config a checkpoint carries (its safetensors header's `proood.config`).
+fn checkpoint_config(path: &Path) -> serde_json::Value {
+    let bytes = std::fs::read(path).unwrap();
+    let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+    let header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + n]).unwrap();
+    let text = header["__metadata__"]["proood.config"].as_str().unwrap_or_else(|| panic!("no proood.config in {}", path.display()));
+    serde_json::from_str(text).unwrap()
 }
 
 #[test]

@@ -63,6 +63,11 @@ pub struct TrainArgs {
     /// Step from which mature prototypes are used (default: the preset's, scaled to --steps when shorter).
     #[arg(long)]
     pub proto_warmup: Option<i64>,
+    /// Quality threshold of the prototype maturity gate (Eq. 2; default: the preset's, 0.3, the
+    /// released code's). The paper calibrates it to the range of q = 1 / (intra-class
+    /// variance + 1e-5) that the features reach.
+    #[arg(long)]
+    pub proto_min_quality: Option<f64>,
     /// Weight of the semantic scene-class affinity loss (default: the preset's, 1).
     #[arg(long)]
     pub sem_scal_weight: Option<f64>,
@@ -144,6 +149,12 @@ pub fn options(args: &TrainArgs) -> Result<TrainOptions> {
             }
             *field = v;
         }
+    }
+    if let Some(q) = args.proto_min_quality {
+        if !(q.is_finite() && q >= 0.0) {
+            bail!("--proto-min-quality {q}: must be a finite number >= 0");
+        }
+        config.prototypes.min_quality = q;
     }
     if let Some(f) = &args.image_features {
         config.lift.image_features = proood_model::ImageFeatures::parse(f)
