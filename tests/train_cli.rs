@@ -1,11 +1,13 @@
 //! `proood train` and `proood ablate` end to end on a small synthetic set (64x64x8 grid of
 //! 0.8 m voxels, 3 frames a sequence): the checkpoint and its training record, every loss
-//! term logged (the scene-class affinity terms included), bad loss weights refused, and the
+//! term logged (the scene-class affinity terms included), bad loss weights refused, the gate's
+//! threshold and the proposal's features in the checkpoint's config, and the
 //! ablation's two tables with the AuPRC_r radii the metrics really used at this grid.
 
 mod common;
 
 use common::{run_err, run_ok};
+use proood_model::{Checkpoint, ImageFeatures};
 use std::path::Path;
 
 fn synth(dir: &Path) -> String {
@@ -62,10 +64,11 @@ fn train_writes_a_checkpoint_and_a_record_of_every_loss_term() {
         assert_eq!(l["geo_scal"].as_f64(), Some(0.0), "{l}");
     }
     // The gate's threshold and the proposal's features go into the checkpoint's config.
-    let config = checkpoint_config(&off);
-    assert_eq!(config["prototypes"]["min_quality"].as_f64(), Some(0.1), "{config}");
-    assert_eq!(config["lift"]["image_features"], "all", "{config}");
-    assert_eq!(checkpoint_config(&out)["lift"]["image_features"], "visible", "the presets' default");
+    let off_ckpt = Checkpoint::read(&off).unwrap();
+    assert_eq!(off_ckpt.config().prototypes.min_quality, 0.1);
+    assert_eq!(off_ckpt.config().lift.image_features, ImageFeatures::All);
+    let default_ckpt = Checkpoint::read(&out).unwrap();
+    assert_eq!(default_ckpt.config().lift.image_features, ImageFeatures::Visible, "the presets' default");
 
     let err = run_err(&["train", "--data", &data, "--sequences", "00", "--steps", "1", "--sem-scal-weight=-1", "--out", off.to_str().unwrap()]);
     assert!(err.contains("--sem-scal-weight") && err.contains(">= 0"), "{err}");
@@ -73,15 +76,6 @@ fn train_writes_a_checkpoint_and_a_record_of_every_loss_term() {
     assert!(err.contains("--proto-min-quality") && err.contains(">= 0"), "{err}");
     let err = run_err(&["train", "--data", &data, "--sequences", "00", "--steps", "1", "--image-features", "seeds", "--out", off.to_str().unwrap()]);
     assert!(err.contains("--image-features \"seeds\"") && err.contains("all or visible"), "{err}");
-}
-
-/// The model config a checkpoint carries (its safetensors header's `proood.config`).
-fn checkpoint_config(path: &Path) -> serde_json::Value {
-    let bytes = std::fs::read(path).unwrap();
-    let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
-    let header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + n]).unwrap();
-    let text = header["__metadata__"]["proood.config"].as_str().unwrap_or_else(|| panic!("no proood.config in {}", path.display()));
-    serde_json::from_str(text).unwrap()
 }
 
 #[test]

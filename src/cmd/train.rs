@@ -142,19 +142,14 @@ pub fn options(args: &TrainArgs) -> Result<TrainOptions> {
     for (flag, value, field) in [
         ("--sem-scal-weight", args.sem_scal_weight, &mut config.loss.sem_scal_weight),
         ("--geo-scal-weight", args.geo_scal_weight, &mut config.loss.geo_scal_weight),
+        ("--proto-min-quality", args.proto_min_quality, &mut config.prototypes.min_quality),
     ] {
         if let Some(v) = value {
             if !(v.is_finite() && v >= 0.0) {
-                bail!("{flag} {v}: a loss weight must be a finite number >= 0");
+                bail!("{flag} {v}: must be a finite number >= 0");
             }
             *field = v;
         }
-    }
-    if let Some(q) = args.proto_min_quality {
-        if !(q.is_finite() && q >= 0.0) {
-            bail!("--proto-min-quality {q}: must be a finite number >= 0");
-        }
-        config.prototypes.min_quality = q;
     }
     if let Some(f) = &args.image_features {
         config.lift.image_features = proood_model::ImageFeatures::parse(f)
