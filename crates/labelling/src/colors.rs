@@ -17,6 +17,8 @@ const STOPS: [[f32; 3]; 6] = [
 pub const BACKGROUND: [u8; 3] = [24, 24, 24];
 /// Candidate boxes.
 pub const BOX: [u8; 3] = [0, 255, 255];
+/// The ground truth's OOD footprint, outlined in the score pane (outside the score ramp).
+pub const GT_OOD_OUTLINE: [u8; 3] = [0, 255, 0];
 /// Text and frames.
 pub const TEXT: [u8; 3] = [255, 255, 255];
 

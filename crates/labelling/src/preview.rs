@@ -16,11 +16,14 @@
 //!   classes (the topmost non-empty voxel of each column, in the dataset's colours), the OOD
 //!   score (max over z, normalised to the frame's score range) with a colour bar labelled
 //!   with that range, and the ground truth (topmost labelled voxel; OOD voxels in the
-//!   dataset's OOD colour) when present; candidate boxes (x-y extent) outlined in every BEV.
+//!   dataset's OOD colour) when present; candidate boxes (x-y extent) outlined in every BEV;
+//!   with ground truth, the footprint of its OOD voxels (columns holding any) is outlined
+//!   one pixel outside in the score pane, so whether the map lights up on the anomalies can be
+//!   read off the score pane alone.
 
 use crate::candidates::Candidate;
-use crate::colors::{BACKGROUND, BOX, TEXT, normalise, score_rgb};
-use crate::draw::{blend, fill, paste, rect, text};
+use crate::colors::{BACKGROUND, BOX, GT_OOD_OUTLINE, TEXT, normalise, score_rgb};
+use crate::draw::{blend, fill, paste, put, rect, text};
 use crate::error::{Result, check_len};
 use proood_formats::calib::{Mat34, project};
 use proood_formats::dataset::Dataset;
@@ -146,6 +149,9 @@ pub fn render(input: &PreviewInput<'_>) -> Result<RgbImage> {
         }
     }
     colour_bar(&mut out, &l, lo, hi);
+    if let Some(gt) = input.gt {
+        outline_ood_footprint(&mut out, &l, d, gt);
+    }
     for origin in [Some(l.bev_pred), Some(l.bev_score), l.bev_gt].into_iter().flatten() {
         for c in input.candidates {
             let b = &c.box_voxels;
@@ -155,6 +161,47 @@ pub fn render(input: &PreviewInput<'_>) -> Result<RgbImage> {
         }
     }
     Ok(out)
+}
+
+/// Outlines, one pixel outside, the BEV footprint of the ground truth's OOD voxels in the
+/// score pane: a pane pixel gets the outline colour when it is outside the footprint and
+/// one of its 4-neighbours (within the pane) is inside.
+fn outline_ood_footprint(out: &mut RgbImage, l: &PreviewLayout, d: &Dataset, gt: &[u8]) {
+    let dims = d.grid.dims;
+    let (w, h) = (l.pane.0 as usize, l.pane.1 as usize);
+    let s = l.scale as usize;
+    let mut inside = vec![false; w * h];
+    let mut any = false;
+    for x in 0..dims[0] {
+        for y in 0..dims[1] {
+            let base = (x * dims[1] + y) * dims[2];
+            if !gt[base..base + dims[2]].iter().any(|&g| d.is_ood_id(g)) {
+                continue;
+            }
+            any = true;
+            let (u, v) = l.bev_pixel(dims, (0, 0), x, y);
+            for r in v as usize..v as usize + s {
+                inside[r * w + u as usize..r * w + u as usize + s].fill(true);
+            }
+        }
+    }
+    if !any {
+        return;
+    }
+    for r in 0..h {
+        for c in 0..w {
+            if inside[r * w + c] {
+                continue;
+            }
+            let near = (c > 0 && inside[r * w + c - 1])
+                || (c + 1 < w && inside[r * w + c + 1])
+                || (r > 0 && inside[(r - 1) * w + c])
+                || (r + 1 < h && inside[(r + 1) * w + c]);
+            if near {
+                put(out, i64::from(l.bev_score.0) + c as i64, i64::from(l.bev_score.1) + r as i64, GT_OOD_OUTLINE);
+            }
+        }
+    }
 }
 
 /// The camera image with the projected high-score voxels and the 2D boxes.

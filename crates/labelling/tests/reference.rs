@@ -184,6 +184,14 @@ fn preview_png_has_the_layout_size_and_the_planted_voxel_in_the_bev() {
     // The candidate's box outline surrounds the planted column in the BEV.
     let (u, v) = l.bev_pixel(g.dims, l.bev_score, 10, 5);
     assert_eq!(back.get(u, v), proood_labelling::colors::BOX);
+    // The GT anomaly's footprint is outlined one pixel outside, in the score pane only.
+    let outline = proood_labelling::colors::GT_OOD_OUTLINE;
+    for (du, dv) in [(-1i64, 10i64), (32, 10), (10, -1), (10, 32)] {
+        assert_eq!(back.get((i64::from(u) + du) as u32, (i64::from(v) + dv) as u32), outline, "({du}, {dv})");
+    }
+    assert_eq!(back.get(u - 2, v + 10), score_rgb(0.0));
+    let (u, v) = l.bev_pixel(g.dims, l.bev_pred, 10, 5);
+    assert_ne!(back.get(u - 1, v + 10), outline);
     // A contact sheet of two frames.
     std::fs::copy(&path, dir.path().join("previews/07/000005.png")).unwrap();
     let sheet = proood_labelling::sheet::write_contact_sheet(&dir.path().join("previews/07")).unwrap();
