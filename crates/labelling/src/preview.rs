@@ -23,7 +23,7 @@
 
 use crate::candidates::Candidate;
 use crate::colors::{BACKGROUND, BOX, GT_OOD_OUTLINE, TEXT, normalise, score_rgb};
-use crate::draw::{blend, fill, paste, put, rect, text};
+use crate::draw::{blend, fill, paste, rect, text};
 use crate::error::{Result, check_len};
 use proood_formats::calib::{Mat34, project};
 use proood_formats::dataset::Dataset;
@@ -132,6 +132,8 @@ pub fn render(input: &PreviewInput<'_>) -> Result<RgbImage> {
         (0..dims[2]).rev().map(|z| values[base + z]).find(|&v| !skip(v))
     };
     let s = i64::from(l.scale);
+    // Columns holding a GT OOD voxel, filled in the same pass as the GT pane.
+    let mut ood_columns = vec![false; if input.gt.is_some() { dims[0] * dims[1] } else { 0 }];
     for x in 0..dims[0] {
         for y in 0..dims[1] {
             let base = (x * dims[1] + y) * dims[2];
@@ -145,13 +147,12 @@ pub fn render(input: &PreviewInput<'_>) -> Result<RgbImage> {
                 let c = column(gt, &|g| g == 0 || g == d.ignore_id, x, y).map_or(BACKGROUND, |g| d.class_rgb(g));
                 let (u, v) = l.bev_pixel(dims, origin, x, y);
                 fill(&mut out, i64::from(u), i64::from(v), i64::from(u) + s, i64::from(v) + s, c);
+                ood_columns[x * dims[1] + y] = gt[base..base + dims[2]].iter().any(|&g| d.is_ood_id(g));
             }
         }
     }
     colour_bar(&mut out, &l, lo, hi);
-    if let Some(gt) = input.gt {
-        outline_ood_footprint(&mut out, &l, d, gt);
-    }
+    outline_ood_footprint(&mut out, &l, dims, &ood_columns);
     for origin in [Some(l.bev_pred), Some(l.bev_score), l.bev_gt].into_iter().flatten() {
         for c in input.candidates {
             let b = &c.box_voxels;
@@ -163,42 +164,35 @@ pub fn render(input: &PreviewInput<'_>) -> Result<RgbImage> {
     Ok(out)
 }
 
-/// Outlines, one pixel outside, the BEV footprint of the ground truth's OOD voxels in the
-/// score pane: a pane pixel gets the outline colour when it is outside the footprint and
-/// one of its 4-neighbours (within the pane) is inside.
-fn outline_ood_footprint(out: &mut RgbImage, l: &PreviewLayout, d: &Dataset, gt: &[u8]) {
-    let dims = d.grid.dims;
-    let (w, h) = (l.pane.0 as usize, l.pane.1 as usize);
-    let s = l.scale as usize;
-    let mut inside = vec![false; w * h];
-    let mut any = false;
-    for x in 0..dims[0] {
-        for y in 0..dims[1] {
-            let base = (x * dims[1] + y) * dims[2];
-            if !gt[base..base + dims[2]].iter().any(|&g| d.is_ood_id(g)) {
-                continue;
-            }
-            any = true;
-            let (u, v) = l.bev_pixel(dims, (0, 0), x, y);
-            for r in v as usize..v as usize + s {
-                inside[r * w + u as usize..r * w + u as usize + s].fill(true);
-            }
-        }
-    }
-    if !any {
+/// Outlines, one pixel outside, the BEV footprint of the ground truth's OOD columns
+/// (`ood_columns`, x-major; empty without ground truth) in the score pane: each side of an
+/// OOD column that borders a non-OOD column of the grid gets a one-pixel strip in the outline
+/// colour on the neighbour's side.
+fn outline_ood_footprint(out: &mut RgbImage, l: &PreviewLayout, dims: [usize; 3], ood_columns: &[bool]) {
+    if ood_columns.is_empty() {
         return;
     }
-    for r in 0..h {
-        for c in 0..w {
-            if inside[r * w + c] {
+    let s = i64::from(l.scale);
+    let ood = |x: usize, y: usize| ood_columns[x * dims[1] + y];
+    for x in 0..dims[0] {
+        for y in 0..dims[1] {
+            if !ood(x, y) {
                 continue;
             }
-            let near = (c > 0 && inside[r * w + c - 1])
-                || (c + 1 < w && inside[r * w + c + 1])
-                || (r > 0 && inside[(r - 1) * w + c])
-                || (r + 1 < h && inside[(r + 1) * w + c]);
-            if near {
-                put(out, i64::from(l.bev_score.0) + c as i64, i64::from(l.bev_score.1) + r as i64, GT_OOD_OUTLINE);
+            let (u, v) = l.bev_pixel(dims, l.bev_score, x, y);
+            let (u, v) = (i64::from(u), i64::from(v));
+            // Left in the pane is +y, up is +x (`PreviewLayout::bev_pixel`).
+            if y + 1 < dims[1] && !ood(x, y + 1) {
+                fill(out, u - 1, v, u, v + s, GT_OOD_OUTLINE);
+            }
+            if y > 0 && !ood(x, y - 1) {
+                fill(out, u + s, v, u + s + 1, v + s, GT_OOD_OUTLINE);
+            }
+            if x + 1 < dims[0] && !ood(x + 1, y) {
+                fill(out, u, v - 1, u + s, v, GT_OOD_OUTLINE);
+            }
+            if x > 0 && !ood(x - 1, y) {
+                fill(out, u, v + s, u + s, v + s + 1, GT_OOD_OUTLINE);
             }
         }
     }
