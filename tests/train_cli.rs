@@ -127,9 +127,11 @@ fn ablate_prints_both_tables_with_the_radii_used() {
     for row in ["| baseline |", "| +PBCL |", "| +PBCL +PGSI |", "| +PBCL +PGSI +PGTM (ProOOD) |"] {
         assert!(md.contains(row), "missing {row}:\n{md}");
     }
-    for score in ["| MSP (Postpro) |", "| Energy |", "| Entropy |", "| ASS (OccOoD) |", "| EchoOOD |"] {
+    for score in ["| MSP (Postpro) |", "| Energy |", "| Entropy |", "| ASS (OccOoD) |", "| EchoOOD |", "| EchoOOD, paper's logit cue (class-mean) |"] {
         assert_eq!(md.matches(score).count(), 2, "{score} once per protocol:\n{md}");
     }
+    assert!(md.starts_with("Ablations: 2 training steps per row, 3 test frames, seed 0.\n"), "{md}");
+    assert!(!md.contains("## Seed") && !md.contains("Over the"), "one seed, no per-seed sections:\n{md}");
     // At 0.8 m voxels 0.8 / 1.0 / 1.2 m round to 1, 1, 2 voxels; the metrics keep the radii
     // distinct (1, 2, 3 voxels) and name them by the radius used.
     let json = read_json(&out_dir.join("ablation.json"));
@@ -144,4 +146,51 @@ fn ablate_prints_both_tables_with_the_radii_used() {
     let second = run_ok(&args);
     let err = String::from_utf8_lossy(&second.stderr);
     assert_eq!(err.matches("reusing").count(), 4, "{err}");
+}
+
+#[test]
+fn ablate_over_several_seeds_prints_each_seed_and_the_spread() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    let data = synth(dir);
+    let out_dir = dir.join("ablation");
+    let args = [
+        "ablate", "--data", &data, "--sequences", "00", "--test-sequences", "07", "--steps", "2", "--threads", "1",
+        "--seeds", "3,5", "--out-dir", out_dir.to_str().unwrap(),
+    ];
+    let md = String::from_utf8_lossy(&run_ok(&args).stdout).into_owned();
+    assert!(md.starts_with("Ablations: 2 training steps per row, 3 test frames, seeds 3, 5.\n"), "{md}");
+    for seed in [3u64, 5] {
+        assert_eq!(md.matches(&format!("## Seed {seed}\n")).count(), 1, "{md}");
+        let rec = read_json(&out_dir.join(format!("seed-{seed}/pbcl-pgsi-pgtm-proood.train.json")));
+        assert_eq!(rec["seed"], seed, "{rec}");
+    }
+    // The two seeds' checkpoints differ (the seed reached the training).
+    let a = std::fs::read(out_dir.join("seed-3/baseline.safetensors")).unwrap();
+    let b = std::fs::read(out_dir.join("seed-5/baseline.safetensors")).unwrap();
+    assert_ne!(a, b, "seeds 3 and 5 trained the same weights");
+    let over = &md[md.find("## Over the 2 seeds: mean (min-max)").unwrap_or_else(|| panic!("no summary:\n{md}"))..];
+    for row in ["| baseline |", "| +PBCL +PGSI +PGTM (ProOOD) |", "| EchoOOD |", "| MSP (Postpro) |"] {
+        assert!(over.contains(row), "summary lacks {row}:\n{over}");
+    }
+    // Each seed has a best score at the smallest radius, so the win counts add up to at least 2.
+    let wins: usize = over.lines().filter_map(|l| l.strip_suffix(" of 2 seeds |")).map(|l| l.rsplit("| ").next().unwrap().trim().parse::<usize>().unwrap()).sum();
+    assert!(wins >= 2, "win counts add up to {wins}:\n{over}");
+    // The summary's mean lies within its range, and the range is the two seeds' values.
+    let json = read_json(&out_dir.join("ablation.json"));
+    let rows = json["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 8, "{json}");
+    let miou: Vec<f64> = [0, 4].iter().map(|&i| rows[i]["ssc"]["miou"].as_f64().unwrap()).collect();
+    let (lo, hi) = (100.0 * miou[0].min(miou[1]), 100.0 * miou[0].max(miou[1]));
+    let line = over.lines().find(|l| l.starts_with("| baseline | ")).unwrap();
+    let cell = line.split(" | ").nth(2).unwrap();
+    assert_eq!(cell, format!("{:.2} ({lo:.2}-{hi:.2})", 100.0 * ((miou[0] + miou[1]) / 2.0)), "{line}");
+
+    for (bad, says) in [("0,0", "seed 0 is listed twice"), ("0,x", "\"x\" is not a seed"), (",", "--seeds is empty")] {
+        let mut a = args.to_vec();
+        let i = a.iter().position(|v| *v == "3,5").unwrap();
+        a[i] = bad;
+        let err = run_err(&a);
+        assert!(err.contains(says), "--seeds {bad}: {err}");
+    }
 }

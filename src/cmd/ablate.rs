@@ -16,6 +16,11 @@ pub struct AblateArgs {
     /// Checkpoints, ablation.json and ablation.md go here; complete rows are reused.
     #[arg(long, default_value = "out/ablation")]
     pub out_dir: PathBuf,
+    /// Train and evaluate every row once per seed (comma-separated, e.g. 0,1,2; default: the
+    /// --seed value alone), print each seed's tables and the mean and range over the seeds.
+    /// Seed s trains into --out-dir/seed-<s>/ when there are several.
+    #[arg(long)]
+    pub seeds: Option<String>,
     /// Only the score table of this existing checkpoint (no training): every score row on the
     /// test sequences, written to --out-dir/scores.md and scores.json.
     #[arg(long, value_name = "CHECKPOINT")]
@@ -25,7 +30,24 @@ pub struct AblateArgs {
 /// Runs the ablation and prints the tables.
 pub fn run(args: AblateArgs) -> Result<()> {
     let train = super::train::options(&args.train)?;
-    let opts = AblateOptions { train, test_sequences: super::parse_list(&args.test_sequences), out_dir: args.out_dir.clone() };
+    let seeds = match &args.seeds {
+        None => vec![train.seed],
+        Some(list) => {
+            let seeds = super::parse_list(list)
+                .iter()
+                .map(|v| v.parse::<u64>().with_context(|| format!("--seeds {list:?}: {v:?} is not a seed (a non-negative integer)")))
+                .collect::<Result<Vec<u64>>>()?;
+            if seeds.is_empty() {
+                anyhow::bail!("--seeds is empty; give at least one seed, e.g. --seeds 0,1,2");
+            }
+            let mut seen = std::collections::BTreeSet::new();
+            if let Some(d) = seeds.iter().find(|s| !seen.insert(**s)) {
+                anyhow::bail!("--seeds {list:?}: seed {d} is listed twice");
+            }
+            seeds
+        }
+    };
+    let opts = AblateOptions { train, test_sequences: super::parse_list(&args.test_sequences), out_dir: args.out_dir.clone(), seeds };
     let started = std::time::Instant::now();
     if let Some(ckpt) = &args.scores_only {
         let a = score_checkpoint(&opts, ckpt, &ckpt.display().to_string()).with_context(|| format!("scoring {}", ckpt.display()))?;

@@ -2,6 +2,12 @@
 //! a seed the shipped model never saw), runs the shipped model over it through the
 //! seven-process pipeline, and prints where the predictions, OOD maps, report and profile
 //! are, with the headline metrics.
+//!
+//! The demo scores with EchoOOD's local logit cue in the paper's form (`class-mean`), not the
+//! released one that `proood run` / `infer` / `score` default to: the released cue is
+//! 1 - cos(l_i, 1), the angle of a voxel's logits to the all-ones direction, which the
+//! cross-entropy never trains (softmax ignores a common shift of the logits), so where it puts
+//! anomalies depends on the seed (models/README.md, "The released logit cue").
 
 use anyhow::{Context, Result, bail};
 use std::path::{Path, PathBuf};
@@ -21,6 +27,10 @@ pub struct DemoArgs {
     /// libtorch intra-op threads of each model stage.
     #[arg(long, default_value_t = 1)]
     pub threads: i32,
+    /// EchoOOD's local logit cue: class-mean (the paper's equation; the demo's default) or
+    /// voxel (as released; the default of `proood run`, `infer` and `score`).
+    #[arg(long, default_value = "class-mean", value_parser = ["class-mean", "voxel"])]
+    pub logit_cue: String,
 }
 
 /// The shipped checkpoint: `models/tiny.safetensors` under the working directory, else
@@ -60,6 +70,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
         out: Some(outputs.clone()),
         model: Some(model.clone()),
         method: Some("echo".into()),
+        logit_cue: Some(args.logit_cue.clone()),
         threads: Some(args.threads.max(1) as usize),
         mcap: Some(outputs.join("mcap/07.mcap")),
         ..Default::default()
@@ -74,7 +85,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
     let f = |v: &serde_json::Value| v.as_f64().map(|x| format!("{:.2}", 100.0 * x)).unwrap_or_else(|| "n/a".into());
     println!("SSC: IoU {}  mIoU {}  tail mIoU {}", f(&report["ssc"]["iou"]), f(&report["ssc"]["miou"]), f(&report["ssc"]["tail_miou"]));
     let r = &report["ood"]["auprc_r_standard"];
-    println!("OOD (EchoOOD): AuROC {}  AuPRC_r 0.8/1.0/1.2 m (standard) {} / {} / {}", f(&report["ood"]["auroc"]), f(&r["0.8"]), f(&r["1.0"]), f(&r["1.2"]));
+    println!("OOD (EchoOOD, {} logit cue): AuROC {}  AuPRC_r 0.8/1.0/1.2 m (standard) {} / {} / {}", args.logit_cue, f(&report["ood"]["auroc"]), f(&r["0.8"]), f(&r["1.0"]), f(&r["1.2"]));
     let pids: std::collections::BTreeSet<u64> = profile["stages"].as_array().map(|a| a.iter().filter_map(|s| s["pid"].as_u64()).collect()).unwrap_or_default();
     println!("pipeline: {} stage processes (profile.json)", pids.len());
     println!("\noutputs:");

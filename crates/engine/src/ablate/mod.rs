@@ -1,0 +1,207 @@
+//! The ablations of the paper's Tables (components and scores), on any KITTI-layout dataset:
+//! train each module combination with the same budget, then evaluate every checkpoint on the
+//! test sequences, computing every OOD score from one forward pass per frame.
+//!
+//! Component rows follow the paper: baseline, +PBCL, +PBCL+PGSI, +PBCL+PGSI+PGTM (= ProOOD).
+//! Score rows (on the full model): MSP ("Postpro"), energy, entropy, ASS, EchoOOD, and EchoOOD
+//! with the paper's form of its logit cue (Eq. 15, `class-mean`) beside the released one.
+//! With several seeds every row is trained once per seed (`seed-<s>/`), each seed's tables are
+//! printed, then the mean with the range over the seeds and, per score, in how many seeds it
+//! has the best AuPRC_r at the smallest radius.
+//! A checkpoint whose training record says it is complete is reused, so an interrupted
+//! ablation continues where it stopped.
+
+use crate::frames::{frame_inputs, load_frame};
+use crate::infer::to_f32_vec;
+use crate::train::{TrainOptions, TrainRecord, record_path, train};
+use crate::{EngineError, Result};
+use proood_formats::sequence::SequenceReader;
+use proood_metrics::{OodAccumulator, OodMetrics, RunConfig, SpillConfig, SscAccumulator, SscMetrics};
+use proood_model::score::score;
+use proood_model::{LogitCue, ModuleSwitches, ProoodModel, ScoreMethod, ScoreOptions};
+use serde::Serialize;
+use std::path::PathBuf;
+use tch::{Device, Kind};
+
+mod tables;
+
+pub use tables::render;
+
+/// The component rows: (name, switches).
+pub const COMPONENT_ROWS: [(&str, ModuleSwitches); 4] = [
+    ("baseline", ModuleSwitches { pgsi: false, pgtm: false, pbcl: false }),
+    ("+PBCL", ModuleSwitches { pgsi: false, pgtm: false, pbcl: true }),
+    ("+PBCL +PGSI", ModuleSwitches { pgsi: true, pgtm: false, pbcl: true }),
+    ("+PBCL +PGSI +PGTM (ProOOD)", ModuleSwitches { pgsi: true, pgtm: true, pbcl: true }),
+];
+
+/// One score row: its key in `ablation.json`, its label in the tables, the method and the
+/// form of EchoOOD's logit cue.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ScoreRow {
+    /// Key in the JSON (`ood[i][0]`).
+    pub key: &'static str,
+    /// Label in the Markdown tables.
+    pub label: &'static str,
+    /// The score.
+    pub method: ScoreMethod,
+    /// EchoOOD's local logit cue (ignored by the other methods).
+    pub logit_cue: LogitCue,
+}
+
+const fn row(key: &'static str, label: &'static str, method: ScoreMethod, logit_cue: LogitCue) -> ScoreRow {
+    ScoreRow { key, label, method, logit_cue }
+}
+
+/// The score rows, in the paper's order, then EchoOOD with the paper's logit cue.
+pub const SCORE_ROWS: [ScoreRow; 6] = [
+    row("msp", "MSP (Postpro)", ScoreMethod::Msp, LogitCue::Voxel),
+    row("energy", "Energy", ScoreMethod::Energy, LogitCue::Voxel),
+    row("entropy", "Entropy", ScoreMethod::Entropy, LogitCue::Voxel),
+    row("ass", "ASS (OccOoD)", ScoreMethod::Ass, LogitCue::Voxel),
+    row("echo", "EchoOOD", ScoreMethod::Echo, LogitCue::Voxel),
+    row("echo-class-mean", "EchoOOD, paper's logit cue (class-mean)", ScoreMethod::Echo, LogitCue::ClassMean),
+];
+
+/// The row the component table reports (EchoOOD as released).
+const ECHO: ScoreRow = SCORE_ROWS[4];
+
+fn label_of(key: &str) -> &str {
+    SCORE_ROWS.iter().find(|r| r.key == key).map_or(key, |r| r.label)
+}
+
+/// What to ablate.
+#[derive(Debug, Clone)]
+pub struct AblateOptions {
+    /// Training options shared by every row (`config.modules` and `out` are set per row).
+    pub train: TrainOptions,
+    /// Test sequences (with ground truth and anomalies).
+    pub test_sequences: Vec<String>,
+    /// Where the checkpoints and the tables go.
+    pub out_dir: PathBuf,
+    /// Seeds; each row is trained once per seed (`train.seed` is replaced). With more than
+    /// one, seed `s` trains into `out_dir/seed-<s>/`.
+    pub seeds: Vec<u64>,
+}
+
+/// One evaluated checkpoint.
+#[derive(Debug, Clone, Serialize)]
+pub struct Evaluation {
+    /// Row name.
+    pub name: String,
+    /// Training seed (from the training record; `None` when it has none).
+    pub seed: Option<u64>,
+    /// Checkpoint.
+    pub checkpoint: String,
+    /// Training seconds.
+    pub train_seconds: f64,
+    /// SSC metrics.
+    pub ssc: SscMetrics,
+    /// OOD metrics per score method.
+    pub ood: Vec<(String, OodMetrics)>,
+}
+
+/// Both tables' data.
+#[derive(Debug, Clone, Serialize)]
+pub struct Ablation {
+    /// One per component row and seed, seed by seed.
+    pub rows: Vec<Evaluation>,
+    /// The seeds, in order.
+    pub seeds: Vec<u64>,
+    /// Steps per row.
+    pub steps: usize,
+    /// Test frames.
+    pub test_frames: usize,
+}
+
+fn slug(name: &str) -> String {
+    name.chars().map(|c| if c.is_ascii_alphanumeric() { c.to_ascii_lowercase() } else { '-' }).collect::<String>().trim_matches('-').replace("--", "-")
+}
+
+/// A checkpoint's SSC metrics, its OOD metrics per score row (by key) and the frames evaluated.
+pub type Scored = (SscMetrics, Vec<(String, OodMetrics)>, usize);
+
+/// Evaluates a checkpoint with every score row of `methods` on the test sequences.
+pub fn evaluate(opts: &AblateOptions, ckpt: &std::path::Path, methods: &[ScoreRow]) -> Result<Scored> {
+    let d = &opts.train.dataset;
+    let model = ProoodModel::load(ckpt, opts.train.device)?;
+    let config = RunConfig::for_dataset(d, &[0.8, 1.0, 1.2], false)?;
+    let mut ssc = SscAccumulator::new(config.ssc.clone())?;
+    let mut ood: Vec<OodAccumulator> = methods.iter().map(|_| OodAccumulator::new(config.ood.clone(), SpillConfig::default())).collect::<std::result::Result<_, _>>()?;
+    let sopts: Vec<ScoreOptions> = methods.iter().map(|r| ScoreOptions { logit_cue: r.logit_cue, ..ScoreOptions::default() }).collect();
+    let mut frames = 0;
+    for s in &opts.test_sequences {
+        let r = SequenceReader::open(&opts.train.data, d, s)?;
+        for &f in r.frames() {
+            let frame = load_frame(&r, f, true)?;
+            let Some(gt) = &frame.gt else { continue };
+            let id = frame.id();
+            let out = model.forward(&frame_inputs(&frame, model.device())?)?;
+            let logits = &out.backbone.logits;
+            let pred = tch::no_grad(|| logits.argmax(0, false).to_kind(Kind::Uint8).to_device(Device::Cpu).contiguous().view([-1]));
+            let pred = Vec::<u8>::try_from(&pred)?;
+            ssc.add_frame(&id, d.grid.dims, gt, &pred)?;
+            let protos = model.prototypes().for_scoring();
+            for ((m, acc), so) in methods.iter().zip(ood.iter_mut()).zip(&sopts) {
+                let sc = tch::no_grad(|| score(m.method, logits, Some(&out.backbone.features), Some(&protos), so))?;
+                acc.add_frame(&id, d.grid.dims, gt, &to_f32_vec(&sc)?)?;
+            }
+            frames += 1;
+        }
+    }
+    let ood = methods.iter().zip(ood.iter()).map(|(m, a)| Ok((m.key.to_owned(), a.finish()?))).collect::<Result<Vec<_>>>()?;
+    Ok((ssc.metrics(), ood, frames))
+}
+
+/// Trains (or reuses) and evaluates every component row, for every seed.
+pub fn ablate(opts: &AblateOptions, log: &mut dyn FnMut(&str)) -> Result<Ablation> {
+    let seeds = if opts.seeds.is_empty() { vec![opts.train.seed] } else { opts.seeds.clone() };
+    let mut rows = Vec::new();
+    let mut test_frames = 0;
+    let total = COMPONENT_ROWS.len() * seeds.len();
+    for (si, &seed) in seeds.iter().enumerate() {
+        let dir = if seeds.len() == 1 { opts.out_dir.clone() } else { opts.out_dir.join(format!("seed-{seed}")) };
+        std::fs::create_dir_all(&dir).map_err(|e| EngineError::Io { path: dir.clone(), source: e })?;
+        for (i, (name, switches)) in COMPONENT_ROWS.iter().enumerate() {
+            let n = si * COMPONENT_ROWS.len() + i + 1;
+            let tag = if seeds.len() == 1 { format!("[{n}/{total}] {name}") } else { format!("[{n}/{total}] seed {seed}, {name}") };
+            let ckpt = dir.join(format!("{}.safetensors", slug(name)));
+            let done = std::fs::read_to_string(record_path(&ckpt))
+                .ok()
+                .and_then(|t| serde_json::from_str::<TrainRecord>(&t).ok())
+                .filter(|r| r.step >= opts.train.steps && r.seed == seed && ckpt.is_file());
+            let record = match done {
+                Some(r) => {
+                    log(&format!("{tag}: reusing {}", ckpt.display()));
+                    r
+                }
+                None => {
+                    log(&format!("{tag}: training {} steps -> {}", opts.train.steps, ckpt.display()));
+                    let mut t = opts.train.clone();
+                    t.seed = seed;
+                    t.config.modules = *switches;
+                    t.out = ckpt.clone();
+                    t.resume = if ckpt.is_file() && record_path(&ckpt).is_file() { Some(ckpt.clone()) } else { None };
+                    train(&t, &mut |_, _| {}, &mut |_| {})?
+                }
+            };
+            let full = i + 1 == COMPONENT_ROWS.len();
+            let methods: Vec<ScoreRow> = if full { SCORE_ROWS.to_vec() } else { vec![ECHO] };
+            log(&format!("{tag}: evaluating on {}", opts.test_sequences.join(",")));
+            let (ssc, ood, frames) = evaluate(opts, &ckpt, &methods)?;
+            test_frames = frames;
+            rows.push(Evaluation { name: (*name).to_owned(), seed: Some(seed), checkpoint: ckpt.display().to_string(), train_seconds: record.seconds, ssc, ood });
+        }
+    }
+    Ok(Ablation { rows, seeds, steps: opts.train.steps, test_frames })
+}
+
+/// Evaluates one existing checkpoint with every score row (no training): the score table of
+/// a given model, e.g. the shipped one at full resolution.
+pub fn score_checkpoint(opts: &AblateOptions, ckpt: &std::path::Path, name: &str) -> Result<Ablation> {
+    let (ssc, ood, frames) = evaluate(opts, ckpt, &SCORE_ROWS)?;
+    let record = std::fs::read_to_string(record_path(ckpt)).ok().and_then(|t| serde_json::from_str::<TrainRecord>(&t).ok());
+    let (seconds, steps, seed) = record.map_or((f64::NAN, 0, None), |r| (r.seconds, r.step, Some(r.seed)));
+    let row = Evaluation { name: name.to_owned(), seed, checkpoint: ckpt.display().to_string(), train_seconds: seconds, ssc, ood };
+    Ok(Ablation { rows: vec![row], seeds: seed.into_iter().collect(), steps, test_frames: frames })
+}
