@@ -112,16 +112,20 @@ fn erase_augmentation_changes_the_training_and_is_kept_on_resume() {
     assert!(err.contains("--augment \"cutout\"") && err.contains("none, erase, photometric"), "{err}");
 }
 
+/// A small ablation: 2 steps a row on sequence 00, tested on 07, into `out_dir`.
+fn ablate_args<'a>(data: &'a str, out_dir: &'a str, extra: &[&'a str]) -> Vec<&'a str> {
+    let mut args = vec!["ablate", "--data", data, "--sequences", "00", "--test-sequences", "07", "--steps", "2", "--threads", "1", "--out-dir", out_dir];
+    args.extend_from_slice(extra);
+    args
+}
+
 #[test]
 fn ablate_prints_both_tables_with_the_radii_used() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path();
     let data = synth(dir);
     let out_dir = dir.join("ablation");
-    let args = [
-        "ablate", "--data", &data, "--sequences", "00", "--test-sequences", "07", "--steps", "2", "--threads", "1",
-        "--out-dir", out_dir.to_str().unwrap(),
-    ];
+    let args = ablate_args(&data, out_dir.to_str().unwrap(), &[]);
     let first = run_ok(&args);
     let md = String::from_utf8_lossy(&first.stdout).into_owned();
     for row in ["| baseline |", "| +PBCL |", "| +PBCL +PGSI |", "| +PBCL +PGSI +PGTM (ProOOD) |"] {
@@ -154,10 +158,7 @@ fn ablate_over_several_seeds_prints_each_seed_and_the_spread() {
     let dir = tmp.path();
     let data = synth(dir);
     let out_dir = dir.join("ablation");
-    let args = [
-        "ablate", "--data", &data, "--sequences", "00", "--test-sequences", "07", "--steps", "2", "--threads", "1",
-        "--seeds", "3,5", "--out-dir", out_dir.to_str().unwrap(),
-    ];
+    let args = ablate_args(&data, out_dir.to_str().unwrap(), &["--seeds", "3,5"]);
     let md = String::from_utf8_lossy(&run_ok(&args).stdout).into_owned();
     assert!(md.starts_with("Ablations: 2 training steps per row, 3 test frames, seeds 3, 5.\n"), "{md}");
     for seed in [3u64, 5] {
@@ -187,7 +188,7 @@ fn ablate_over_several_seeds_prints_each_seed_and_the_spread() {
     assert_eq!(cell, format!("{:.2} ({lo:.2}-{hi:.2})", 100.0 * ((miou[0] + miou[1]) / 2.0)), "{line}");
 
     for (bad, says) in [("0,0", "seed 0 is listed twice"), ("0,x", "\"x\" is not a seed"), (",", "--seeds is empty")] {
-        let mut a = args.to_vec();
+        let mut a = args.clone();
         let i = a.iter().position(|v| *v == "3,5").unwrap();
         a[i] = bad;
         let err = run_err(&a);
