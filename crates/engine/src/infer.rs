@@ -249,8 +249,8 @@ pub struct PreviewFrame<'a> {
     pub gt: Option<&'a [u8]>,
 }
 
-/// Draws and writes `previews/<seq>/<frame>.png`; voxels above the candidates' threshold are
-/// overlaid on the camera image.
+/// Draws and writes `previews/<seq>/<frame>.png`; voxels above the candidates' threshold and
+/// the frame's brightest 1 % of predicted-occupied voxels are overlaid on the camera image.
 pub fn write_preview(
     out: &OutputLayout,
     dataset: &Dataset,

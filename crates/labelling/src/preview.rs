@@ -8,10 +8,14 @@
 //! +-------------+-------------+----+----------+
 //! ```
 //!
-//! - camera: the centre of every voxel with score above `overlay_threshold` projected
-//!   through `P2 @ [Tr; 0 0 0 1]`, drawn as a square of about the voxel's footprint, keeping
-//!   the highest score per pixel, blended over the image in the score colours; candidates'
-//!   2D boxes outlined;
+//! - camera: the centre of every voxel with score above `overlay_threshold` (the candidates'
+//!   threshold) and of the frame's brightest [`OVERLAY_TOP_SHARE`] of predicted-occupied
+//!   voxels, projected through `P2 @ [Tr; 0 0 0 1]`, drawn as a square of about the voxel's
+//!   footprint, keeping the highest score per pixel, blended over the image in the score
+//!   colours; candidates' 2D boxes outlined. The share is there because a fixed threshold
+//!   suits one score's scale only: 0.7 lies just above the floor of EchoOOD with the released
+//!   logit cue, but above most anomaly voxels with the paper's cue, and MSP or energy spread
+//!   differently again;
 //! - bird's-eye views (x forward = up, y left = left, `scale` pixels per voxel): predicted
 //!   classes (the topmost non-empty voxel of each column, in the dataset's colours), the OOD
 //!   score (max over z, normalised to the frame's score range) with a colour bar labelled
@@ -28,6 +32,23 @@ use crate::error::{Result, check_len};
 use proood_formats::calib::{Mat34, project};
 use proood_formats::dataset::Dataset;
 use proood_formats::image::RgbImage;
+
+/// Share of a frame's predicted-occupied voxels, the highest-scoring, that the camera pane
+/// overlays in any case (besides every voxel above `overlay_threshold`).
+pub const OVERLAY_TOP_SHARE: f64 = 0.01;
+
+/// The camera overlay's cut: voxels scoring above it are drawn. It is the lower of
+/// `threshold` and the score just under the frame's brightest `share` of predicted-occupied
+/// (`pred != 0`) voxels with a finite score; `threshold` alone when there are none.
+pub fn overlay_cut(scores: &[f32], pred: &[u8], threshold: f32, share: f64) -> f32 {
+    let mut occupied: Vec<f32> = scores.iter().zip(pred).filter(|(s, p)| **p != 0 && s.is_finite()).map(|(s, _)| *s).collect();
+    if occupied.is_empty() {
+        return threshold;
+    }
+    let k = ((occupied.len() as f64 * share).ceil() as usize).clamp(1, occupied.len());
+    let (_, kth, _) = occupied.select_nth_unstable_by(k - 1, |a, b| b.total_cmp(a));
+    threshold.min(kth.next_down())
+}
 
 /// Gap between panes, pixels.
 pub const GAP: u32 = 4;
@@ -53,7 +74,8 @@ pub struct PreviewInput<'a> {
     pub gt: Option<&'a [u8]>,
     /// The frame's candidates.
     pub candidates: &'a [Candidate],
-    /// Voxels with a score above this are drawn on the camera image.
+    /// Voxels with a score above this are drawn on the camera image, and so are the frame's
+    /// brightest [`OVERLAY_TOP_SHARE`] of predicted-occupied voxels.
     pub overlay_threshold: f32,
 }
 
@@ -208,8 +230,9 @@ fn camera_pane(out: &mut RgbImage, input: &PreviewInput<'_>, lo: f32, hi: f32) {
     // Pixels per metre at depth 1: the norm of the first row's rotation part (~ fx).
     let focal = (m[0] * m[0] + m[1] * m[1] + m[2] * m[2]).sqrt();
     let mut best = vec![f32::NEG_INFINITY; w * h];
+    let cut = overlay_cut(input.scores, input.pred, input.overlay_threshold, OVERLAY_TOP_SHARE);
     for (i, &s) in input.scores.iter().enumerate() {
-        if !(s > input.overlay_threshold) {
+        if !(s > cut) {
             continue;
         }
         let [x, y, z] = grid.coords(i);

@@ -2,15 +2,15 @@
 //! thresholds from numpy (`scripts/reference/labelling_ref.py`, run through
 //! `$PROOOD_PYTHON`, else `python3`; a missing interpreter or numpy fails the test), and the
 //! preview picture decoded back from its PNG with a planted high-score voxel located in the
-//! bird's-eye view.
+//! bird's-eye view, and the camera overlay's frame-relative cut.
 
-use proood_formats::calib::Calib;
+use proood_formats::calib::{Calib, project};
 use proood_formats::dataset::Dataset;
 use proood_formats::grid::GridSpec;
 use proood_formats::image::{RgbImage, read_png};
 use proood_labelling::calibrate::{ScorePool, Target, calibrate};
 use proood_labelling::colors::{BACKGROUND, score_rgb};
-use proood_labelling::preview::{PreviewInput, PreviewLayout, render, write_preview};
+use proood_labelling::preview::{PreviewInput, PreviewLayout, overlay_cut, render, write_preview};
 use proood_labelling::{CandidateInput, CandidateParams, find_candidates};
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -220,4 +220,70 @@ fn preview_rejects_a_grid_mismatch_naming_the_input() {
     };
     let e = render(&p).unwrap_err().to_string();
     assert!(e.contains("scores of 07/000003") && e.contains("16x16x4"), "{e}");
+}
+
+#[test]
+fn overlay_cut_takes_the_brightest_share_of_occupied_voxels_or_the_threshold() {
+    // Three occupied voxels and one predicted empty: the brightest 1 % of three is one voxel.
+    let scores = [0.1f32, 0.2, 0.3, 0.9];
+    let pred = [1u8, 1, 1, 0];
+    let cut = overlay_cut(&scores, &pred, 0.5, 0.01);
+    let drawn: Vec<f32> = scores.iter().copied().filter(|s| *s > cut).collect();
+    assert_eq!(drawn, [0.3, 0.9], "cut {cut}");
+    // A threshold under the share's score wins: every voxel above it is drawn.
+    assert_eq!(overlay_cut(&scores, &pred, 0.15, 0.01), 0.15);
+    // Ties at the share's score are all drawn; NaN and predicted-empty voxels do not count.
+    let scores = [0.3f32, 0.3, 0.1, f32::NAN, 0.8];
+    let pred = [1u8, 1, 1, 1, 0];
+    let cut = overlay_cut(&scores, &pred, 0.5, 0.34);
+    assert_eq!(scores.iter().filter(|s| **s > cut).count(), 3, "cut {cut}");
+    // No occupied voxel: the threshold alone.
+    assert_eq!(overlay_cut(&[0.9, 0.1], &[0, 0], 0.5, 0.01), 0.5);
+}
+
+#[test]
+fn camera_pane_overlays_the_brightest_occupied_voxel_under_the_threshold() {
+    let d = preview_dataset();
+    let g = d.grid;
+    let (w, h) = (400u32, 120u32);
+    let cam = Calib::kitti_odometry_00().scaled_to((1241, 376), (w, h)).cam2_from_velo();
+    // Voxels whose centre projects into the image, with their pixels.
+    let seen: Vec<(usize, (u32, u32))> = (0..g.len())
+        .filter_map(|i| {
+            let [x, y, z] = g.coords(i);
+            let c = g.centre(x, y, z);
+            let (u, v, depth) = project(&cam, [f64::from(c[0]), f64::from(c[1]), f64::from(c[2])]);
+            (depth > 1.0 && u >= 0.0 && v >= 0.0 && u < f64::from(w) && v < f64::from(h)).then(|| (i, (u as u32, v as u32)))
+        })
+        .collect();
+    assert!(seen.len() >= 2, "the test needs two voxels in view");
+    // The farthest-apart pair in the image: the bright one and a dim one.
+    let (a, b) = seen
+        .iter()
+        .flat_map(|p| seen.iter().map(move |q| (p, q)))
+        .max_by_key(|(p, q)| (i64::from(p.1.0) - i64::from(q.1.0)).abs() + (i64::from(p.1.1) - i64::from(q.1.1)).abs())
+        .unwrap();
+    // Two voxels predicted occupied, both under the threshold of 0.5; the brightest 1 % of two
+    // is voxel a alone. The empty voxels score 0.
+    let mut scores = vec![0.0f32; g.len()];
+    let mut pred = vec![0u8; g.len()];
+    (scores[a.0], scores[b.0]) = (0.3, 0.1);
+    (pred[a.0], pred[b.0]) = (1, 1);
+    let image = RgbImage::new(w, h);
+    let p = PreviewInput {
+        frame_id: "t",
+        dataset: &d,
+        image: &image,
+        image_from_velo: &cam,
+        pred: &pred,
+        scores: &scores,
+        gt: None,
+        candidates: &[],
+        overlay_threshold: 0.5,
+    };
+    let img = render(&p).unwrap();
+    let l = PreviewLayout::new(g.dims, (w, h), false);
+    let at = |(u, v): (u32, u32)| img.get(l.camera.0 + u, l.camera.1 + v);
+    assert_ne!(at(a.1), [0, 0, 0], "the frame's brightest occupied voxel is overlaid");
+    assert_eq!(at(b.1), [0, 0, 0], "a voxel under the threshold and outside the brightest 1 % is not");
 }
