@@ -150,6 +150,12 @@ fn ablate_prints_both_tables_with_the_radii_used() {
     let second = run_ok(&args);
     let err = String::from_utf8_lossy(&second.stderr);
     assert_eq!(err.matches("reusing").count(), 4, "{err}");
+    // Another seed in the same folder trains every row again, from the start.
+    let third = run_ok(&ablate_args(&data, out_dir.to_str().unwrap(), &["--seed", "4"]));
+    let err = String::from_utf8_lossy(&third.stderr);
+    assert_eq!((err.matches("reusing").count(), err.matches("training 2 steps").count()), (0, 4), "{err}");
+    let rec = read_json(&out_dir.join("baseline.train.json"));
+    assert_eq!((rec["seed"].as_u64(), rec["step"].as_u64()), (Some(4), Some(2)), "{rec}");
 }
 
 #[test]

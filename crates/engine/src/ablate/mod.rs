@@ -166,22 +166,24 @@ pub fn ablate(opts: &AblateOptions, log: &mut dyn FnMut(&str)) -> Result<Ablatio
             let n = si * COMPONENT_ROWS.len() + i + 1;
             let tag = if seeds.len() == 1 { format!("[{n}/{total}] {name}") } else { format!("[{n}/{total}] seed {seed}, {name}") };
             let ckpt = dir.join(format!("{}.safetensors", slug(name)));
-            let done = std::fs::read_to_string(record_path(&ckpt))
+            // A checkpoint of this seed is reused when complete and continued when not; one of
+            // another seed is trained over.
+            let earlier = std::fs::read_to_string(record_path(&ckpt))
                 .ok()
                 .and_then(|t| serde_json::from_str::<TrainRecord>(&t).ok())
-                .filter(|r| r.step >= opts.train.steps && r.seed == seed && ckpt.is_file());
-            let record = match done {
-                Some(r) => {
+                .filter(|r| r.seed == seed && ckpt.is_file());
+            let record = match earlier {
+                Some(r) if r.step >= opts.train.steps => {
                     log(&format!("{tag}: reusing {}", ckpt.display()));
                     r
                 }
-                None => {
+                _ => {
                     log(&format!("{tag}: training {} steps -> {}", opts.train.steps, ckpt.display()));
                     let mut t = opts.train.clone();
                     t.seed = seed;
                     t.config.modules = *switches;
                     t.out = ckpt.clone();
-                    t.resume = if ckpt.is_file() && record_path(&ckpt).is_file() { Some(ckpt.clone()) } else { None };
+                    t.resume = earlier.is_some().then(|| ckpt.clone());
                     train(&t, &mut |_, _| {}, &mut |_| {})?
                 }
             };
