@@ -4,13 +4,14 @@
 //! preview picture decoded back from its PNG with a planted high-score voxel located in the
 //! bird's-eye view, and the camera overlay's frame-relative cut.
 
-use proood_formats::calib::{Calib, project};
+use proood_formats::calib::{Calib, Mat34, project};
 use proood_formats::dataset::Dataset;
 use proood_formats::grid::GridSpec;
 use proood_formats::image::{RgbImage, read_png};
 use proood_labelling::calibrate::{ScorePool, Target, calibrate};
 use proood_labelling::colors::{BACKGROUND, score_rgb};
 use proood_labelling::preview::{PreviewInput, PreviewLayout, overlay_cut, render, write_preview};
+use proood_labelling::candidates::Candidate;
 use proood_labelling::{CandidateInput, CandidateParams, find_candidates};
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -135,6 +136,12 @@ fn preview_dataset() -> Dataset {
     d
 }
 
+/// A preview of frame `id` with the candidates' threshold at 0.5.
+fn preview_input<'a>(id: &'a str, d: &'a Dataset, image: &'a RgbImage, cam: &'a Mat34, frame: (&'a [u8], &'a [f32], Option<&'a [u8]>), candidates: &'a [Candidate]) -> PreviewInput<'a> {
+    let (pred, scores, gt) = frame;
+    PreviewInput { frame_id: id, dataset: d, image, image_from_velo: cam, pred, scores, gt, candidates, overlay_threshold: 0.5 }
+}
+
 #[test]
 fn preview_png_has_the_layout_size_and_the_planted_voxel_in_the_bev() {
     let d = preview_dataset();
@@ -150,17 +157,7 @@ fn preview_png_has_the_layout_size_and_the_planted_voxel_in_the_bev() {
     let cam = Calib::kitti_odometry_00().scaled_to((1241, 376), (200, 60)).cam2_from_velo();
     let input = CandidateInput { frame_id: "t", dataset: &d, scores: &scores, pred: &pred, camera: Some((&cam, (200, 60))) };
     let det = find_candidates(&input, &CandidateParams { threshold: 0.5, min_voxels: 1 }).unwrap();
-    let p = PreviewInput {
-        frame_id: "t",
-        dataset: &d,
-        image: &image,
-        image_from_velo: &cam,
-        pred: &pred,
-        scores: &scores,
-        gt: Some(&gt),
-        candidates: &det.candidates,
-        overlay_threshold: 0.5,
-    };
+    let p = preview_input("t", &d, &image, &cam, (&pred, &scores, Some(&gt)), &det.candidates);
     let img = render(&p).unwrap();
     let dir = tmp();
     let path: PathBuf = dir.path().join("previews/07/000000.png");
@@ -207,17 +204,7 @@ fn preview_rejects_a_grid_mismatch_naming_the_input() {
     let cam = Calib::kitti_odometry_00().cam2_from_velo();
     let small = vec![0.0f32; 10];
     let pred = vec![0u8; d.grid.len()];
-    let p = PreviewInput {
-        frame_id: "07/000003",
-        dataset: &d,
-        image: &image,
-        image_from_velo: &cam,
-        pred: &pred,
-        scores: &small,
-        gt: None,
-        candidates: &[],
-        overlay_threshold: 0.5,
-    };
+    let p = preview_input("07/000003", &d, &image, &cam, (&pred, &small, None), &[]);
     let e = render(&p).unwrap_err().to_string();
     assert!(e.contains("scores of 07/000003") && e.contains("16x16x4"), "{e}");
 }
@@ -270,17 +257,7 @@ fn camera_pane_overlays_the_brightest_occupied_voxel_under_the_threshold() {
     (scores[a.0], scores[b.0]) = (0.3, 0.1);
     (pred[a.0], pred[b.0]) = (1, 1);
     let image = RgbImage::new(w, h);
-    let p = PreviewInput {
-        frame_id: "t",
-        dataset: &d,
-        image: &image,
-        image_from_velo: &cam,
-        pred: &pred,
-        scores: &scores,
-        gt: None,
-        candidates: &[],
-        overlay_threshold: 0.5,
-    };
+    let p = preview_input("t", &d, &image, &cam, (&pred, &scores, None), &[]);
     let img = render(&p).unwrap();
     let l = PreviewLayout::new(g.dims, (w, h), false);
     let at = |(u, v): (u32, u32)| img.get(l.camera.0 + u, l.camera.1 + v);
