@@ -29,7 +29,7 @@ pub struct DemoArgs {
     pub threads: i32,
     /// EchoOOD's local logit cue: class-mean (the paper's equation; the demo's default) or
     /// voxel (as released; the default of `proood run`, `infer` and `score`).
-    #[arg(long, default_value = "class-mean", value_parser = ["class-mean", "voxel"])]
+    #[arg(long, default_value = "class-mean", value_parser = clap::builder::PossibleValuesParser::new(proood_model::LogitCue::NAMES))]
     pub logit_cue: String,
 }
 

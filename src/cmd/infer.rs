@@ -48,11 +48,7 @@ pub struct InferArgs {
 
 /// Parses the score options of the command line.
 pub fn score_options(cue: &str) -> Result<ScoreOptions> {
-    let logit_cue = match cue {
-        "voxel" => LogitCue::Voxel,
-        "class-mean" => LogitCue::ClassMean,
-        other => bail!("--logit-cue {other:?}: use voxel or class-mean"),
-    };
+    let Some(logit_cue) = LogitCue::parse(cue) else { bail!("--logit-cue {cue:?}: use voxel or class-mean") };
     Ok(ScoreOptions { logit_cue, ..ScoreOptions::default() })
 }
 

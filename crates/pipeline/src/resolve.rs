@@ -243,7 +243,7 @@ pub fn resolve(
     }
     let methods: Vec<String> = parsed.iter().map(|m| m.name().to_owned()).collect();
     let (logit_cue, cue_src) = pick(cli.logit_cue.clone(), "--logit-cue", file.score.logit_cue.clone(), "score.logit_cue", "voxel");
-    if !matches!(logit_cue.as_str(), "voxel" | "class-mean") {
+    if proood_model::LogitCue::parse(&logit_cue).is_none() {
         return Err(cue_src.err(format!("{logit_cue:?}"), "not a logit cue", "use \"voxel\" (as released) or \"class-mean\" (the paper's equation)"));
     }
     let radii_m = file.metrics.radii_m.clone().unwrap_or_else(|| vec![0.8, 1.0, 1.2]);

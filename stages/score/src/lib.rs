@@ -63,7 +63,8 @@ impl ScoreStage {
             let camera = reader.calib().cam2_from_velo();
             sequences.push((reader, camera));
         }
-        let logit_cue = if cfg.logit_cue == "class-mean" { LogitCue::ClassMean } else { LogitCue::Voxel };
+        // The resolved configuration holds a valid name (checked by `proood run`).
+        let logit_cue = LogitCue::parse(&cfg.logit_cue).unwrap_or_default();
         Ok(ScoreStage {
             cfg: cfg.clone(),
             dataset,

@@ -32,6 +32,20 @@ pub enum LogitCue {
     ClassMean,
 }
 
+impl LogitCue {
+    /// The names the command line and `pipeline.toml` take, in the order of the variants.
+    pub const NAMES: [&'static str; 2] = ["voxel", "class-mean"];
+
+    /// The cue of a name of [`LogitCue::NAMES`]; `None` for any other.
+    pub fn parse(name: &str) -> Option<LogitCue> {
+        match name {
+            "voxel" => Some(LogitCue::Voxel),
+            "class-mean" => Some(LogitCue::ClassMean),
+            _ => None,
+        }
+    }
+}
+
 /// Options of the scores.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ScoreOptions {
@@ -163,4 +177,17 @@ pub(crate) fn flat_logits(logits: &Tensor) -> Result<(Tensor, [i64; 3])> {
         ));
     }
     Ok((common::class_major(logits), [s[1], s[2], s[3]]))
+}
+
+#[cfg(test)]
+mod logit_cue_names {
+    use super::LogitCue;
+
+    #[test]
+    fn every_name_parses_to_its_variant_and_nothing_else_does() {
+        assert_eq!(LogitCue::NAMES.map(LogitCue::parse), [Some(LogitCue::Voxel), Some(LogitCue::ClassMean)]);
+        for bad in ["", "Voxel", "class_mean", "classmean", "paper"] {
+            assert_eq!(LogitCue::parse(bad), None, "{bad:?}");
+        }
+    }
 }
