@@ -106,8 +106,6 @@ pub struct Evaluation {
 pub struct Ablation {
     /// One per component row and seed, seed by seed.
     pub rows: Vec<Evaluation>,
-    /// The seeds, in order.
-    pub seeds: Vec<u64>,
     /// Steps per row.
     pub steps: usize,
     /// Test frames.
@@ -129,6 +127,7 @@ pub fn evaluate(opts: &AblateOptions, ckpt: &std::path::Path, methods: &[ScoreRo
     let mut ssc = SscAccumulator::new(config.ssc.clone())?;
     let mut ood: Vec<OodAccumulator> = methods.iter().map(|_| OodAccumulator::new(config.ood.clone(), SpillConfig::default())).collect::<std::result::Result<_, _>>()?;
     let sopts: Vec<ScoreOptions> = methods.iter().map(|r| ScoreOptions { logit_cue: r.logit_cue, ..ScoreOptions::default() }).collect();
+    let protos = model.prototypes().for_scoring();
     let mut frames = 0;
     for s in &opts.test_sequences {
         let r = SequenceReader::open(&opts.train.data, d, s)?;
@@ -141,7 +140,6 @@ pub fn evaluate(opts: &AblateOptions, ckpt: &std::path::Path, methods: &[ScoreRo
             let pred = tch::no_grad(|| logits.argmax(0, false).to_kind(Kind::Uint8).to_device(Device::Cpu).contiguous().view([-1]));
             let pred = Vec::<u8>::try_from(&pred)?;
             ssc.add_frame(&id, d.grid.dims, gt, &pred)?;
-            let protos = model.prototypes().for_scoring();
             for ((m, acc), so) in methods.iter().zip(ood.iter_mut()).zip(&sopts) {
                 let sc = tch::no_grad(|| score(m.method, logits, Some(&out.backbone.features), Some(&protos), so))?;
                 acc.add_frame(&id, d.grid.dims, gt, &to_f32_vec(&sc)?)?;
@@ -195,7 +193,7 @@ pub fn ablate(opts: &AblateOptions, log: &mut dyn FnMut(&str)) -> Result<Ablatio
             rows.push(Evaluation { name: (*name).to_owned(), seed: Some(seed), checkpoint: ckpt.display().to_string(), train_seconds: record.seconds, ssc, ood });
         }
     }
-    Ok(Ablation { rows, seeds, steps: opts.train.steps, test_frames })
+    Ok(Ablation { rows, steps: opts.train.steps, test_frames })
 }
 
 /// Evaluates one existing checkpoint with every score row (no training): the score table of
@@ -205,5 +203,5 @@ pub fn score_checkpoint(opts: &AblateOptions, ckpt: &std::path::Path, name: &str
     let record = std::fs::read_to_string(record_path(ckpt)).ok().and_then(|t| serde_json::from_str::<TrainRecord>(&t).ok());
     let (seconds, steps, seed) = record.map_or((f64::NAN, 0, None), |r| (r.seconds, r.step, Some(r.seed)));
     let row = Evaluation { name: name.to_owned(), seed, checkpoint: ckpt.display().to_string(), train_seconds: seconds, ssc, ood };
-    Ok(Ablation { rows: vec![row], seeds: seed.into_iter().collect(), steps, test_frames: frames })
+    Ok(Ablation { rows: vec![row], steps, test_frames: frames })
 }

@@ -99,22 +99,15 @@ fn render_over_seeds(s: &mut String, groups: &[&[Evaluation]]) {
 
 /// The tables in Markdown, laid out like the paper's: per seed, then over the seeds.
 pub fn render(a: &Ablation) -> String {
-    let seeds: Vec<String> = a.seeds.iter().map(u64::to_string).collect();
+    // Rows come seed by seed; a group is one seed's consecutive rows.
+    let groups: Vec<&[Evaluation]> = a.rows.chunk_by(|x, y| x.seed == y.seed).collect();
+    let seeds: Vec<String> = groups.iter().filter_map(|g| g[0].seed).map(|v| v.to_string()).collect();
     let seed_note = match seeds.len() {
         0 => String::new(),
         1 => format!(", seed {}", seeds[0]),
         _ => format!(", seeds {}", seeds.join(", ")),
     };
     let mut s = format!("Ablations: {} training steps per row, {} test frames{seed_note}.\n\n", a.steps, a.test_frames);
-    // Rows come seed by seed; a group is one seed's consecutive rows.
-    let mut groups: Vec<&[Evaluation]> = Vec::new();
-    let mut start = 0;
-    for i in 1..=a.rows.len() {
-        if i == a.rows.len() || a.rows[i].seed != a.rows[start].seed {
-            groups.push(&a.rows[start..i]);
-            start = i;
-        }
-    }
     for g in &groups {
         if groups.len() > 1 {
             s.push_str(&format!("## Seed {}\n\n", g[0].seed.map_or("?".into(), |v| v.to_string())));
