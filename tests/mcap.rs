@@ -3,7 +3,8 @@
 //! `.mcap` give byte-identical outputs to the runs from the folder; the run's recording
 //! (`[outputs] mcap = true`, `--mcap FILE`) read back with the mcap crate has every channel,
 //! schema, encoding and message count, its point clouds hold exactly the predicted occupied
-//! voxels and their scores, its boxes the frame's candidates; `proood mcap info`; truncated
+//! voxels and their scores, its boxes the frame's candidates; `proood eval --gt` of the
+//! `.mcap` equals that of the folder; `proood mcap info`; truncated
 //! and corrupt files are errors naming the file (non-zero exit, no panic).
 
 mod pipeline_support;
@@ -72,6 +73,14 @@ fn packed_input_equals_folder_input_and_the_recording_reads_back() {
         assert!(infer_files.get(k) == Some(&expected[k]), "infer from .mcap: {k} differs or is missing");
     }
     assert_eq!(report_metrics(&from_mcap), report_metrics(&from_dir));
+    // `proood eval` reads the ground truth from the .mcap as from the folder.
+    let (eval_dir, eval_mcap) = (dir.join("eval-dir.json"), dir.join("eval-mcap.json"));
+    proood_ok(&["eval", "--gt", s(&f.data), "--pred", s(&reference), "--json", s(&eval_dir)]);
+    proood_ok(&["eval", "--gt", s(&packed), "--pred", s(&reference), "--json", s(&eval_mcap)]);
+    let read = |p: &Path| serde_json::from_str::<serde_json::Value>(&std::fs::read_to_string(p).unwrap()).unwrap();
+    let (by_dir, by_mcap) = (read(&eval_dir), read(&eval_mcap));
+    assert!(by_dir["ssc"]["iou"].as_f64().is_some() && by_dir["ood"]["auroc"].as_f64().is_some(), "{by_dir}");
+    assert_eq!(by_mcap, by_dir, "eval --gt seq07.mcap vs --gt the folder");
 
     // Both recordings: every channel, schema, encoding; 3 messages each.
     let per_seq = from_mcap.join("mcap/07.mcap");

@@ -6,7 +6,10 @@ use proood_engine::outputs::OutputLayout;
 use proood_formats::dataset::Dataset;
 use proood_formats::layout::{KittiLayout, frame_name, list_numbered};
 use proood_formats::npy::NpyFile;
-use proood_formats::sequence::read_gt;
+use proood_formats::packed::{PackedDataset, is_packed};
+use proood_formats::sequence::{SequenceReader, read_gt};
+use std::collections::HashMap;
+use std::sync::Arc;
 use proood_formats::voxels::read_label;
 use proood_metrics::{
     FrameInput, RunAccumulator, RunConfig, RunMetrics, SpillConfig, SscAccumulator, render_markdown,
@@ -16,7 +19,8 @@ use std::path::{Path, PathBuf};
 /// Arguments of `proood eval`.
 #[derive(Debug, clap::Args)]
 pub struct EvalArgs {
-    /// Ground-truth dataset root (labels/<seq>/<frame>_1_1.npy, or sequences/<seq>/voxels/*.label + .invalid).
+    /// Ground-truth dataset root (labels/<seq>/<frame>_1_1.npy, or sequences/<seq>/voxels/*.label + .invalid),
+    /// or a packed dataset (`proood mcap pack`, a .mcap file).
     #[arg(long, required_unless_present = "merge")]
     pub gt: Option<PathBuf>,
     /// Prediction root: sequences/<seq>/predictions/<frame>.label (raw ids) and optional ood/<frame>.npy.
@@ -107,6 +111,49 @@ fn merge_states(files: &[PathBuf], spill: &SpillConfig) -> Result<RunMetrics> {
     Ok(acc.finish()?)
 }
 
+/// Where the ground truth is read from: a KITTI-layout folder (which need hold only the
+/// labels), or a packed `.mcap` dataset.
+enum GtRoot {
+    Dir(KittiLayout),
+    Packed(Arc<PackedDataset>, std::cell::RefCell<HashMap<String, SequenceReader>>),
+}
+
+impl GtRoot {
+    fn open(root: &Path, dataset: &Dataset) -> Result<GtRoot> {
+        Ok(if is_packed(root) {
+            GtRoot::Packed(PackedDataset::open(root)?, Default::default())
+        } else {
+            GtRoot::Dir(KittiLayout::new(root, dataset))
+        })
+    }
+
+    /// The frame's ground truth; a frame without any is an error naming what was looked for.
+    fn read(&self, dataset: &Dataset, seq: &str, frame: u32) -> Result<Vec<u8>> {
+        let id = format!("{seq}/{}", frame_name(frame));
+        match self {
+            GtRoot::Dir(layout) => read_gt(layout, dataset, seq, frame)?.with_context(|| {
+                format!(
+                    "no ground truth for frame {id}: expected {} or {}",
+                    layout.label_npy_path(seq, frame, "1_1").display(),
+                    layout.voxels_path(seq, frame, "label").display()
+                )
+            }),
+            GtRoot::Packed(packed, open) => {
+                let mut open = open.borrow_mut();
+                if !open.contains_key(seq) {
+                    if !packed.sequences().iter().any(|s| s == seq) {
+                        bail!("{}: the packed dataset has no sequence {seq} (it has {})", packed.path().display(), packed.sequences().join(", "));
+                    }
+                    open.insert(seq.to_owned(), SequenceReader::open_packed(packed.clone(), dataset, seq)?);
+                }
+                open[seq].gt(frame)?.with_context(|| {
+                    format!("no ground truth for frame {id} in {}: it packs no labels or voxels for that frame", packed.path().display())
+                })
+            }
+        }
+    }
+}
+
 /// One frame to evaluate.
 struct FrameRef {
     seq: String,
@@ -115,7 +162,7 @@ struct FrameRef {
 
 fn evaluate(gt_root: &Path, pred_root: &Path, args: &EvalArgs, spill: &SpillConfig) -> Result<(serde_json::Value, String)> {
     let dataset = resolve_dataset(args.dataset.as_deref(), gt_root)?;
-    let layout = KittiLayout::new(gt_root, &dataset);
+    let gt_source = GtRoot::open(gt_root, &dataset)?;
     let outputs = OutputLayout::new(pred_root);
     let pred_seq_root = pred_root.join("sequences");
     let sequences = match &args.sequences {
@@ -167,13 +214,7 @@ fn evaluate(gt_root: &Path, pred_root: &Path, args: &EvalArgs, spill: &SpillConf
     let started = std::time::Instant::now();
     for (i, fr) in frames.iter().enumerate() {
         let id = format!("{}/{}", fr.seq, frame_name(fr.frame));
-        let gt = read_gt(&layout, &dataset, &fr.seq, fr.frame)?.with_context(|| {
-            format!(
-                "no ground truth for frame {id}: expected {} or {}",
-                layout.label_npy_path(&fr.seq, fr.frame, "1_1").display(),
-                layout.voxels_path(&fr.seq, fr.frame, "label").display()
-            )
-        })?;
+        let gt = gt_source.read(&dataset, &fr.seq, fr.frame)?;
         let pred_path = outputs.prediction_path(&fr.seq, fr.frame);
         let raw = read_label(&pred_path, n)?;
         let mut pred = Vec::with_capacity(n);

@@ -207,6 +207,11 @@ pub fn validate(model: &ProoodModel, frames: &[Frame], dataset: &Dataset) -> Res
 
 /// Trains; `on_step` sees every step's log (for the progress bar), `on_val` every validation.
 pub fn train(opts: &TrainOptions, on_step: &mut dyn FnMut(&StepLog, usize), on_val: &mut dyn FnMut(&ValLog)) -> Result<TrainRecord> {
+    // The checkpoint's folder is made before the first step, not found missing at the first
+    // checkpoint.
+    if let Some(dir) = opts.out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(|e| EngineError::Io { path: dir.to_path_buf(), source: e })?;
+    }
     tch::set_num_threads(opts.threads);
     tch::manual_seed(opts.seed as i64);
     let (mut model, mut record) = match &opts.resume {
