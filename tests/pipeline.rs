@@ -100,6 +100,41 @@ fn shm_inproc_and_infer_outputs_are_byte_identical() {
 }
 
 #[test]
+fn a_head_that_takes_the_depth_hits_gets_them_through_the_pipeline() {
+    let _turn = serial();
+    let f = fixture();
+    let dir = scratch("label-hits");
+    let model = dir.join("hits.safetensors");
+    make_checkpoint_with(&f.data, &model, |c| c.backbone.head_depth_hits = true);
+    // The hits are part of the trained head: its weight has moved from zero.
+    let m = proood_model::ProoodModel::load(&model, tch::Device::Cpu).unwrap();
+    let w = m.var_store().variables()["backbone.ssc_head.depth_hit.weight"].abs().min().double_value(&[]);
+    assert!(w > 0.0, "every class's hit weight trained away from zero, smallest |w| = {w}");
+    let (reference, shm) = (dir.join("infer"), dir.join("shm"));
+    let (data, model_s) = (f.data.to_str().unwrap(), model.to_str().unwrap());
+    proood_ok(&["infer", "--data", data, "--model", model_s, "--sequences", "07", "--out", reference.to_str().unwrap(), "--threads", "1"]);
+    proood_ok(&[
+        "run", "--data", data, "--model", model_s, "--sequences", "07", "--out", shm.to_str().unwrap(), "--transport", "shm",
+        "--threads", "1",
+    ]);
+    let expected = frame_outputs(&reference);
+    assert_eq!(expected.keys().filter(|k| k.contains("/predictions/")).count(), 3, "{:?}", expected.keys());
+    assert_same_files(&expected, &frame_outputs(&shm), "shm vs infer, a head that takes the depth hits");
+    assert_eq!(report_metrics(&shm), report_metrics(&reference));
+    // The lift stage sent the hits: one bool per label voxel a frame more than in the
+    // fixture model's run (refine passes them on, or the backbone would have refused).
+    let plain = dir.join("plain");
+    proood_ok(&run_args(f, plain.to_str().unwrap(), "07", "shm"));
+    let lift_bytes = |d: &Path| {
+        let p = profile(d);
+        p["stages"].as_array().unwrap().iter().find(|s| s["stage"] == "lift").unwrap()["bytes_out"].as_u64().unwrap()
+    };
+    let more = lift_bytes(&shm) - lift_bytes(&plain);
+    let voxels = 3 * 64 * 64 * 8;
+    assert!((voxels..voxels + 3 * 256).contains(&more), "lift sent {more} bytes more over 3 frames");
+}
+
+#[test]
 fn frames_are_never_lost_over_a_long_sequence() {
     let _turn = serial();
     let f = fixture();

@@ -7,7 +7,7 @@
 mod common;
 
 use common::{run_err, run_ok};
-use proood_model::{Checkpoint, ImageFeatures};
+use proood_model::{Checkpoint, ImageFeatures, ModelConfig};
 use std::path::Path;
 
 fn synth(dir: &Path) -> String {
@@ -52,13 +52,15 @@ fn train_writes_a_checkpoint_and_a_record_of_every_loss_term() {
     }
     assert_eq!(record["validations"].as_array().map(Vec::len), Some(2), "{record}");
 
-    // Switched off, the terms are logged as 0 and the total is the rest.
-    let off = dir.join("off.safetensors");
+    // Switched off, the terms are logged as 0 and the total is the rest. The checkpoint's
+    // folder does not exist yet: training makes it.
+    let off = dir.join("not-yet").join("off.safetensors");
     run_ok(&[
         "train", "--data", &data, "--sequences", "00", "--steps", "2", "--threads", "1", "--sem-scal-weight", "0",
-        "--geo-scal-weight", "0", "--proto-min-quality", "0.1", "--image-features", "all", "--out", off.to_str().unwrap(),
+        "--geo-scal-weight", "0", "--proto-min-quality", "0.1", "--image-features", "all", "--head-depth-hits", "on",
+        "--out", off.to_str().unwrap(),
     ]);
-    let record = read_json(&dir.join("off.train.json"));
+    let record = read_json(&dir.join("not-yet").join("off.train.json"));
     for l in record["losses"].as_array().unwrap() {
         assert_eq!(l["sem_scal"].as_f64(), Some(0.0), "{l}");
         assert_eq!(l["geo_scal"].as_f64(), Some(0.0), "{l}");
@@ -67,8 +69,10 @@ fn train_writes_a_checkpoint_and_a_record_of_every_loss_term() {
     let off_ckpt = Checkpoint::read(&off).unwrap();
     assert_eq!(off_ckpt.config().prototypes.min_quality, 0.1);
     assert_eq!(off_ckpt.config().lift.image_features, ImageFeatures::All);
+    assert!(off_ckpt.config().backbone.head_depth_hits);
     let default_ckpt = Checkpoint::read(&out).unwrap();
     assert_eq!(default_ckpt.config().lift.image_features, ImageFeatures::Visible, "the presets' default");
+    assert_eq!(default_ckpt.config().backbone.head_depth_hits, ModelConfig::tiny().backbone.head_depth_hits, "the preset's");
 
     let err = run_err(&["train", "--data", &data, "--sequences", "00", "--steps", "1", "--sem-scal-weight=-1", "--out", off.to_str().unwrap()]);
     assert!(err.contains("--sem-scal-weight") && err.contains(">= 0"), "{err}");
@@ -76,6 +80,8 @@ fn train_writes_a_checkpoint_and_a_record_of_every_loss_term() {
     assert!(err.contains("--proto-min-quality") && err.contains(">= 0"), "{err}");
     let err = run_err(&["train", "--data", &data, "--sequences", "00", "--steps", "1", "--image-features", "seeds", "--out", off.to_str().unwrap()]);
     assert!(err.contains("--image-features \"seeds\"") && err.contains("all or visible"), "{err}");
+    let err = run_err(&["train", "--data", &data, "--sequences", "00", "--steps", "1", "--head-depth-hits", "yes", "--out", off.to_str().unwrap()]);
+    assert!(err.contains("--head-depth-hits") && err.contains("on") && err.contains("off"), "{err}");
 }
 
 #[test]

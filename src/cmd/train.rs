@@ -78,6 +78,11 @@ pub struct TrainArgs {
     /// hit by the depth map, as SGN's seed features; the presets' default) or all (every voxel).
     #[arg(long)]
     pub image_features: Option<String>,
+    /// Whether the SSC head also takes the depth hits at the label grid (one more input per
+    /// voxel, 1 where a pseudo-LiDAR point of the depth map falls in it): on or off
+    /// (default: the preset's).
+    #[arg(long, value_parser = ["on", "off"])]
+    pub head_depth_hits: Option<String>,
     /// Validate every N steps (0: at the end only).
     #[arg(long, default_value_t = 0)]
     pub val_every: usize,
@@ -154,6 +159,9 @@ pub fn options(args: &TrainArgs) -> Result<TrainOptions> {
     if let Some(f) = &args.image_features {
         config.lift.image_features = proood_model::ImageFeatures::parse(f)
             .with_context(|| format!("--image-features {f:?}: use all or visible"))?;
+    }
+    if let Some(h) = &args.head_depth_hits {
+        config.backbone.head_depth_hits = h == "on";
     }
     let sequences = super::parse_list(&args.sequences);
     if sequences.is_empty() {

@@ -82,6 +82,11 @@ pub fn fixture() -> &'static Fixture {
 /// (OOD voxels ignored), with every prototype gate at 0 so the prototypes are used: its
 /// predictions and OOD scores vary from voxel to voxel, so byte-identity is a strong check.
 pub fn make_checkpoint(data: &Path, out: &Path) {
+    make_checkpoint_with(data, out, |_| {});
+}
+
+/// [`make_checkpoint`] with the config changed by `configure` before the model is built.
+pub fn make_checkpoint_with(data: &Path, out: &Path, configure: impl FnOnce(&mut ModelConfig)) {
     let dataset = Dataset::from_file(&data.join("dataset.toml")).unwrap();
     let label = dataset.grid.dims.map(|d| d as i64);
     let feature = label.map(|d| d / 2);
@@ -94,6 +99,7 @@ pub fn make_checkpoint(data: &Path, out: &Path) {
     c.prototypes.warmup_steps = 0;
     c.prototypes.min_initialised_ratio = 0.0;
     c.prototypes.min_quality = 0.0;
+    configure(&mut c);
     c.validate().unwrap();
     tch::manual_seed(7);
     tch::set_num_threads(2);

@@ -39,6 +39,7 @@ pub struct Backbone {
     ssc_head: SscHead,
     tail_head: Option<TailHead>,
     grid: [i64; 3],
+    label_grid: [i64; 3],
     channels: i64,
     classes: i64,
     device: Device,
@@ -99,12 +100,14 @@ impl Backbone {
                 cfg.backbone.head,
                 cfg.backbone.head_layer_norm,
                 cfg.label_grid,
+                cfg.backbone.head_depth_hits,
             ),
             tail_head: cfg
                 .modules
                 .pgtm
                 .then(|| TailHead::new(&(p / "tail_head"), c, cfg.num_classes)),
             grid: cfg.feature_grid,
+            label_grid: cfg.label_grid,
             channels: c,
             classes: cfg.num_classes,
             device: p.device(),
@@ -134,11 +137,20 @@ impl Backbone {
         x
     }
 
-    /// Forward pass from F' and I_tail; `train` selects batch-norm batch statistics.
+    /// Whether the SSC head takes the label-grid depth hits (`backbone.head_depth_hits`):
+    /// then [`Backbone::forward_t`] needs them.
+    pub fn takes_depth_hits(&self) -> bool {
+        self.ssc_head.takes_depth_hits()
+    }
+
+    /// Forward pass from F', I_tail and, exactly when [`Backbone::takes_depth_hits`], the
+    /// label-grid depth hits (bool [X, Y, Z], [`crate::LiftOutput::label_hits`]); `train`
+    /// selects batch-norm batch statistics.
     pub fn forward_t(
         &self,
         features: &Tensor,
         tail_indices: &Tensor,
+        label_hits: Option<&Tensor>,
         train: bool,
     ) -> Result<BackboneOutput> {
         let [x, y, z] = self.grid;
@@ -154,6 +166,26 @@ impl Backbone {
         if ts.len() != 1 {
             return Err(shape_error("tail_indices", "[n]", ts));
         }
+        let label_hits = match (self.takes_depth_hits(), label_hits) {
+            (true, Some(h)) => {
+                if h.size() != self.label_grid {
+                    return Err(shape_error(
+                        "label_hits",
+                        format!("{:?} (the label grid)", self.label_grid),
+                        h.size(),
+                    ));
+                }
+                Some(h.to_device(self.device))
+            }
+            (true, None) => {
+                return Err(crate::error::input_error(
+                    "label_hits",
+                    "this backbone's SSC head takes the label-grid depth hits \
+                     (backbone.head_depth_hits); pass LiftOutput::label_hits",
+                ));
+            }
+            (false, _) => None,
+        };
         let n = x * y * z;
         let idx = tail_indices.to_device(self.device).to_kind(Kind::Int64);
         if ts[0] > 0 {
@@ -172,7 +204,7 @@ impl Backbone {
                 .unsqueeze(0),
         );
         let refined = self.unet(&f, train);
-        let (up, logits) = self.ssc_head.forward(&refined);
+        let (up, logits) = self.ssc_head.forward(&refined, label_hits.as_ref());
         let tail_logits = match &self.tail_head {
             Some(h) => h.forward(&voxel_rows(&refined.squeeze_dim(0)), &idx),
             None => Tensor::zeros([0, self.classes], (Kind::Float, self.device)),
@@ -185,13 +217,22 @@ impl Backbone {
         })
     }
 
-    /// Forward pass from the refine part's output.
-    pub fn forward_refined(&self, refine: &RefineOutput, train: bool) -> Result<BackboneOutput> {
-        self.forward_t(&refine.features, &refine.tail_indices, train)
+    /// Forward pass from the refine part's output and the lift's label-grid depth hits.
+    pub fn forward_refined(
+        &self,
+        refine: &RefineOutput,
+        label_hits: Option<&Tensor>,
+        train: bool,
+    ) -> Result<BackboneOutput> {
+        self.forward_t(&refine.features, &refine.tail_indices, label_hits, train)
     }
 
     /// Inference forward pass (no gradients, running batch-norm statistics).
-    pub fn forward(&self, refine: &RefineOutput) -> Result<BackboneOutput> {
-        tch::no_grad(|| self.forward_refined(refine, false))
+    pub fn forward(
+        &self,
+        refine: &RefineOutput,
+        label_hits: Option<&Tensor>,
+    ) -> Result<BackboneOutput> {
+        tch::no_grad(|| self.forward_refined(refine, label_hits, false))
     }
 }

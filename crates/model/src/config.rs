@@ -201,6 +201,13 @@ pub struct BackboneConfig {
     /// LayerNorm before the SSC head's Linear (SGN: true; `tiny`: false, it costs as much as
     /// the Linear at the label grid on a CPU).
     pub head_layer_norm: bool,
+    /// The SSC head also sees the depth hits at the label grid: one more input per voxel,
+    /// 1 where a pseudo-LiDAR point of the depth map falls in the label-grid voxel (the
+    /// visible set V at the head's resolution). The feature grid's V reaches the head only
+    /// through the U-Net and the trilinear upsampling, which blur a hit over 2x2x2 label
+    /// voxels and its neighbours. Off in checkpoints written before the field existed.
+    #[serde(default)]
+    pub head_depth_hits: bool,
 }
 
 /// Global EMA prototypes (Eq. 1) and the maturity gate (Eq. 2 and the released code's rule).
@@ -379,6 +386,7 @@ impl ModelConfig {
                 decoder_blocks: 0,
                 head: HeadPlacement::LabelGrid,
                 head_layer_norm: false,
+                head_depth_hits: false,
             },
             prototypes: method_prototypes(),
             loss: method_loss(),
@@ -450,6 +458,7 @@ impl ModelConfig {
                 decoder_blocks: 1,
                 head: HeadPlacement::LabelGrid,
                 head_layer_norm: true,
+                head_depth_hits: false,
             },
             prototypes: method_prototypes(),
             loss: method_loss(),

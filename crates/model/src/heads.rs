@@ -6,7 +6,10 @@
 //! of the features before the head (`HeadPlacement::LabelGrid`, SGN) or of the logits after it
 //! (`HeadPlacement::FeatureGrid`). The features returned for scoring are always the
 //! trilinearly upsampled F_refined, in libtorch's channels-last layout (use `reshape`, not
-//! `view`, on them); the logits are C-order (class-major). Tail head phi: LayerNorm + Linear on the coarse refined
+//! `view`, on them); the logits are C-order (class-major). With `backbone.head_depth_hits`
+//! the head also takes the depth hits at the label grid h (0 or 1 per voxel) as one more
+//! input: logits = fc(norm(f)) + w_hit h, with `ssc_head.depth_hit.weight` w_hit [K]
+//! initialised to zero (a Linear over [f, h] when there is no LayerNorm). Tail head phi: LayerNorm + Linear on the coarse refined
 //! features at I_tail (`tail_head.norm`, `tail_head.fc`), K outputs.
 
 use tch::Tensor;
@@ -41,6 +44,8 @@ pub(crate) struct SscHead {
     head: NormLinearHead,
     placement: HeadPlacement,
     label_grid: [i64; 3],
+    /// w_hit [K] when the head takes the label-grid depth hits.
+    hit_weight: Option<Tensor>,
 }
 
 impl SscHead {
@@ -51,23 +56,41 @@ impl SscHead {
         placement: HeadPlacement,
         layer_norm: bool,
         label_grid: [i64; 3],
+        depth_hits: bool,
     ) -> SscHead {
+        let head = NormLinearHead::new(p, c, classes, layer_norm);
+        // Created after the Linear and constant, so the other weights' random initialisation
+        // is the same with and without it.
+        let hit_weight =
+            depth_hits.then(|| (p / "depth_hit").var("weight", &[classes], nn::Init::Const(0.0)));
         SscHead {
-            head: NormLinearHead::new(p, c, classes, layer_norm),
+            head,
             placement,
             label_grid,
+            hit_weight,
         }
     }
 
-    /// refined [1, C, x, y, z] -> (features [1, C, X, Y, Z], logits [1, K, X, Y, Z]).
-    pub(crate) fn forward(&self, refined: &Tensor) -> (Tensor, Tensor) {
+    /// Whether the head takes the label-grid depth hits.
+    pub(crate) fn takes_depth_hits(&self) -> bool {
+        self.hit_weight.is_some()
+    }
+
+    /// refined [1, C, x, y, z] and, when the head takes them, the label-grid depth hits
+    /// bool [X, Y, Z] -> (features [1, C, X, Y, Z], logits [1, K, X, Y, Z]).
+    pub(crate) fn forward(&self, refined: &Tensor, hits: Option<&Tensor>) -> (Tensor, Tensor) {
         let features = upsample_to(refined, self.label_grid);
-        let logits = match self.placement {
+        let mut logits = match self.placement {
             HeadPlacement::LabelGrid => head_per_voxel(&self.head, &features),
             HeadPlacement::FeatureGrid => {
                 upsample_to(&head_per_voxel(&self.head, refined), self.label_grid)
             }
         };
+        if let (Some(w), Some(h)) = (&self.hit_weight, hits) {
+            let [x, y, z] = self.label_grid;
+            let h = h.to_kind(logits.kind()).view([1, 1, x, y, z]);
+            logits = logits + w.view([1, -1, 1, 1, 1]) * h;
+        }
         (features, logits)
     }
 }

@@ -189,7 +189,9 @@ impl ProoodModel {
     ) -> Result<ModelOutputs> {
         let lift = self.lift.forward_t(inputs, train)?;
         let refine = self.refine.forward_t(&lift, protos, train)?;
-        let backbone = self.backbone.forward_refined(&refine, train)?;
+        let backbone = self
+            .backbone
+            .forward_refined(&refine, lift.label_hits.as_ref(), train)?;
         Ok(ModelOutputs {
             lift,
             refine,

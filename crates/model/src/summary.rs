@@ -273,6 +273,11 @@ impl ModelConfig {
                 }
             }
         }
+        if self.backbone.head_depth_hits {
+            // w_hit [K], one multiply-add per class and label voxel.
+            a.params += kc as u64;
+            a.macs += (kc * nlab) as f64;
+        }
         if upsampled {
             a.macs += 8.0 * (c * nlab) as f64; // features to the label grid
         }

@@ -4,7 +4,7 @@
 
 mod common;
 
-use common::{add_named, rng_lock, small_tiny};
+use common::{add_named, max_abs_diff, rng_lock, small_tiny};
 use proood_model::fixtures::{synthetic_frame, synthetic_labels};
 use proood_model::{
     Checkpoint, FrameInputs, ImageFromVelo, ModelConfig, ModelError, ModuleSwitches, Part,
@@ -94,6 +94,11 @@ fn analytic_counts_match_the_var_store() {
             pgtm: true,
             pbcl: false,
         }),
+        {
+            let mut c = ModelConfig::tiny();
+            c.backbone.head_depth_hits = !c.backbone.head_depth_hits;
+            c
+        },
     ];
     for cfg in cfgs {
         let m = ProoodModel::new(&cfg, Device::Cpu).unwrap();
@@ -244,6 +249,75 @@ fn visible_image_features_reach_only_the_voxels_hit_by_depth() {
 }
 
 #[test]
+fn the_head_adds_its_depth_hit_weight_exactly_at_the_label_voxels_hit() {
+    let _rng = rng_lock();
+    let mut cfg = camera_grid_tiny();
+    cfg.backbone.head_depth_hits = true;
+    // Pixel (u, v) = (22, 26) at depth 1.7 m back-projects to velodyne (1.7, 0.189, -0.189):
+    // label voxel (8, 16, 3) of the 0.2 m grid from (0, -3.2, -0.8), feature voxel (4, 8, 1).
+    let depth = Tensor::zeros([H, W], (Kind::Float, Device::Cpu));
+    let _ = depth.get(26).get(22).fill_(1.7);
+    let inputs = FrameInputs {
+        image: Tensor::rand([3, H, W], (Kind::Float, Device::Cpu)),
+        depth,
+        image_from_velo: simple_camera(),
+    };
+    tch::manual_seed(3);
+    let m = ProoodModel::new(&cfg, Device::Cpu).unwrap();
+    let k = cfg.num_classes;
+    let w = m
+        .var_store()
+        .variables()
+        .remove("backbone.ssc_head.depth_hit.weight")
+        .expect("the head's hit weight is a checkpoint variable");
+    assert_eq!(w.size(), [k]);
+    assert_eq!(w.abs().sum(Kind::Float).double_value(&[]), 0.0, "initialised to zero");
+    tch::no_grad(|| {
+        let _ = w.shallow_clone().copy_(&(Tensor::arange(k, (Kind::Float, Device::Cpu)) + 1.0));
+    });
+    let out = m.forward(&inputs).unwrap();
+    let hits = out.lift.label_hits.as_ref().expect("label-grid hits with head_depth_hits");
+    assert_eq!(hits.size(), cfg.label_grid);
+    assert_eq!(hits.to_kind(Kind::Int64).sum(Kind::Int64).int64_value(&[]), 1);
+    assert_eq!(hits.get(8).get(16).get(3).int64_value(&[]), 1);
+    assert_eq!(out.lift.visible.get(4).get(8).get(1).int64_value(&[]), 1);
+    // The same pass with no hit: the logits differ by w_hit at the hit voxel, nowhere else,
+    // and the features for scoring do not change.
+    let none = Tensor::zeros_like(hits);
+    let bare = m.backbone().forward(&out.refine, Some(&none)).unwrap();
+    let diff = &out.backbone.logits - &bare.logits;
+    let at = diff.select(1, 8).select(1, 16).select(1, 3);
+    assert!(max_abs_diff(&at, &(Tensor::arange(k, (Kind::Float, Device::Cpu)) + 1.0)) < 1e-5);
+    let _ = diff.select(1, 8).select(1, 16).select(1, 3).zero_();
+    assert_eq!(diff.abs().max().double_value(&[]), 0.0);
+    assert!(same(&out.backbone.features, &bare.features));
+    // A head that takes hits refuses to run without them, by name.
+    let err = m.backbone().forward(&out.refine, None).unwrap_err().to_string();
+    assert!(err.contains("label_hits") && err.contains("head_depth_hits"), "{err}");
+    let err = m
+        .backbone()
+        .forward(&out.refine, Some(&Tensor::zeros([2, 2, 2], (Kind::Bool, Device::Cpu))))
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("label_hits"), "{err}");
+    // Without the switch there are no label-grid hits and no hit weight.
+    let plain = ProoodModel::new(&camera_grid_tiny(), Device::Cpu).unwrap();
+    assert!(plain.forward(&inputs).unwrap().lift.label_hits.is_none());
+    assert!(!plain.var_store().variables().contains_key("backbone.ssc_head.depth_hit.weight"));
+}
+
+#[test]
+fn configs_written_before_the_depth_hit_switch_read_it_as_off() {
+    let mut cfg = small_tiny();
+    cfg.backbone.head_depth_hits = true;
+    let json = cfg.to_json();
+    assert_eq!(ModelConfig::from_json(&json).unwrap(), cfg);
+    let old = json.replace(",\"head_depth_hits\":true", "");
+    assert_ne!(old, json);
+    assert!(!ModelConfig::from_json(&old).unwrap().backbone.head_depth_hits);
+}
+
+#[test]
 fn bad_inputs_give_named_errors() {
     let _rng = rng_lock();
     let cfg = small_tiny();
@@ -379,11 +453,13 @@ fn checkpoint_round_trip_and_part_wise_loading() {
     assert!(same(&l.coarse, &want.lift.coarse) && same(&l.visible, &want.lift.visible));
     let r = refine.forward(&l).unwrap();
     assert!(same(&r.features, &want.refine.features));
-    let bo = backbone.forward(&r).unwrap();
+    let bo = backbone.forward(&r, l.label_hits.as_ref()).unwrap();
     assert!(same(&bo.logits, &want.backbone.logits));
     assert!(same(&bo.tail_logits, &want.backbone.tail_logits));
     // Backbone alone on the full model's refine output.
-    let bo2 = backbone.forward(&want.refine).unwrap();
+    let bo2 = backbone
+        .forward(&want.refine, want.lift.label_hits.as_ref())
+        .unwrap();
     assert!(same(&bo2.features, &want.backbone.features));
     // Prototypes alone (scoring stage).
     let protos = ckpt.load_prototypes(Device::Cpu).unwrap();

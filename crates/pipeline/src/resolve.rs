@@ -222,6 +222,7 @@ pub fn resolve(
         feature_grid: mc.feature_grid,
         channels: mc.feat_channels,
         classes: mc.num_classes,
+        label_hits: mc.backbone.head_depth_hits,
     };
 
     // [score], [metrics]
@@ -264,6 +265,7 @@ pub fn resolve(
         channels: model.channels,
         classes: model.classes,
         features_to_score: parsed.iter().any(|m| m.needs_features()),
+        label_hits: model.label_hits,
     };
     let mut edges = Vec::new();
     for to in StageName::ALL.into_iter().skip(1) {

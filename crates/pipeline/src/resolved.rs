@@ -189,6 +189,10 @@ pub struct ModelFacts {
     pub channels: i64,
     /// Classes K.
     pub classes: i64,
+    /// Whether the SSC head takes the label-grid depth hits (`backbone.head_depth_hits`):
+    /// then lift sends `label_hits` and refine passes it on to the backbone.
+    #[serde(default)]
+    pub label_hits: bool,
 }
 
 /// A fully resolved pipeline (see the module docs).

@@ -5,8 +5,8 @@
 //! |---|---|
 //! | decode -> depth | `image` u8 [3,H,W] 1.4 MB, `image_from_velo` f64 [3,4], `gt` u8 [X,Y,Z] 2 MB |
 //! | depth -> lift | + `depth` f32 [H,W] 1.8 MB |
-//! | lift -> refine | `coarse` f32 [C,x,y,z] 16 MB, `visible` bool [x,y,z] 0.26 MB, `gt` |
-//! | refine -> backbone | `features` f32 [C,x,y,z] 16 MB, `tail_indices` i64 [n], `gt` |
+//! | lift -> refine | `coarse` f32 [C,x,y,z] 16 MB, `visible` bool [x,y,z] 0.26 MB, `label_hits` bool [X,Y,Z] 2 MB (heads that take them), `gt` |
+//! | refine -> backbone | `features` f32 [C,x,y,z] 16 MB, `tail_indices` i64 [n], `label_hits`, `gt` |
 //! | backbone -> score | `logits` f32 [K,X,Y,Z] 168 MB, `features` f32 [C,X,Y,Z] 134 MB (EchoOOD only), `gt` |
 //! | score -> metrics | `pred` u8 2 MB, `scores` f32 8 MB, `probs` f32 [K,X,Y,Z] 168 MB (frames with GT), `gt` |
 //!
@@ -32,6 +32,9 @@ pub const GT: &str = "gt";
 pub const COARSE: &str = "coarse";
 /// Visible set V, bool [x, y, z].
 pub const VISIBLE: &str = "visible";
+/// The depth hits at the label grid, bool [X, Y, Z] (lift -> refine -> backbone, only for an
+/// SSC head that takes them).
+pub const LABEL_HITS: &str = "label_hits";
 /// F' (refine -> backbone, feature grid) or upsampled F_refined (backbone -> score, label
 /// grid), f32.
 pub const FEATURES: &str = "features";
@@ -66,6 +69,8 @@ pub struct Shapes {
     pub classes: i64,
     /// Whether the backbone sends the upsampled features (EchoOOD needs them).
     pub features_to_score: bool,
+    /// Whether lift and refine send the label-grid depth hits.
+    pub label_hits: bool,
 }
 
 fn u(v: i64) -> u64 {
@@ -98,10 +103,16 @@ pub fn max_output(from: StageName, s: &Shapes) -> Option<Vec<TensorSpec>> {
         StageName::Lift => {
             strided(&mut v, COARSE, DType::F32, &[c, fx, fy, fz]);
             strided(&mut v, VISIBLE, DType::Bool, &[fx, fy, fz]);
+            if s.label_hits {
+                strided(&mut v, LABEL_HITS, DType::Bool, &[gx, gy, gz]);
+            }
         }
         StageName::Refine => {
             strided(&mut v, FEATURES, DType::F32, &[c, fx, fy, fz]);
             strided(&mut v, TAIL_INDICES, DType::I64, &[fx * fy * fz]);
+            if s.label_hits {
+                strided(&mut v, LABEL_HITS, DType::Bool, &[gx, gy, gz]);
+            }
         }
         StageName::Backbone => {
             strided(&mut v, LOGITS, DType::F32, &[k, gx, gy, gz]);
@@ -141,6 +152,7 @@ mod tests {
             channels: 16,
             classes: 20,
             features_to_score: true,
+            label_hits: false,
         };
         let n = 256 * 256 * 32usize;
         let f = 128 * 128 * 16usize;
@@ -159,5 +171,15 @@ mod tests {
         assert_eq!(max_message_len(StageName::Metrics, &s), None);
         // logits alone: 167.8 MB, as the issue says.
         assert!((mb(20 * n * 4) - 167.77).abs() < 0.01);
+        // A head that takes the label-grid depth hits: one bool per label voxel more on the
+        // lift and refine edges (and their strides companions), nothing more elsewhere.
+        let hits = Shapes { label_hits: true, ..s };
+        let more = |stage| max_message_len(stage, &hits).unwrap() - max_message_len(stage, &s).unwrap();
+        for stage in [StageName::Lift, StageName::Refine] {
+            assert!((n + 24..n + 24 + 256).contains(&more(stage)), "{stage}: {} more bytes", more(stage));
+        }
+        for stage in [StageName::Decode, StageName::Depth, StageName::Backbone, StageName::Score] {
+            assert_eq!(more(stage), 0, "{stage}");
+        }
     }
 }

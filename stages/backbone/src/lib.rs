@@ -8,11 +8,12 @@
 //! features 134 MB); the upsampled features are sent only when a score needs them. The
 //! tail logits are a training output and are not sent.
 //!
-//! In: `features` f32 [C, x, y, z], `tail_indices` i64 [n], `gt`?
+//! In: `features` f32 [C, x, y, z], `tail_indices` i64 [n], `label_hits` bool [X, Y, Z] (a
+//! head that takes them), `gt`?
 //! Out: `logits` f32 [K, X, Y, Z], `features` f32 [C, X, Y, Z] (EchoOOD only), `gt`?
 
 use proood_model::{Backbone, LoadedPart, ScoreMethod};
-use proood_pipeline::schema::{FEATURES, GT, LOGITS, TAIL_INDICES};
+use proood_pipeline::schema::{FEATURES, GT, LABEL_HITS, LOGITS, TAIL_INDICES};
 use proood_pipeline::support::{checkpoint, device, fatal, frame};
 use proood_pipeline::tensors::{Outgoing, wrap};
 use proood_pipeline::{ResolvedPipeline, StageName};
@@ -44,8 +45,9 @@ impl Stage for BackboneStage {
         let input = input.ok_or_else(|| fatal("backbone needs an input edge"))?;
         let features = wrap(input, FEATURES)?;
         let tail = wrap(input, TAIL_INDICES)?;
+        let hits = if self.backbone.takes_depth_hits() { Some(wrap(input, LABEL_HITS)?) } else { None };
         // As ProoodModel::forward: inference mode, running batch-norm statistics.
-        let y = tch::no_grad(|| self.backbone.forward_t(&features, &tail, false)).map_err(frame)?;
+        let y = tch::no_grad(|| self.backbone.forward_t(&features, &tail, hits.as_deref(), false)).map_err(frame)?;
         let mut out = Outgoing::new().tensor(LOGITS, y.logits)?;
         if self.send_features {
             out = out.tensor(FEATURES, y.features)?;

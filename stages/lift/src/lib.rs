@@ -6,10 +6,11 @@
 //! model's layers allocate their outputs). `gt` is passed through (one copy).
 //!
 //! In: `image` u8 [3, H, W], `depth` f32 [H, W], `image_from_velo` f64 [3, 4], `gt`?
-//! Out: `coarse` f32 [C, x, y, z], `visible` bool [x, y, z], `gt`?
+//! Out: `coarse` f32 [C, x, y, z], `visible` bool [x, y, z], `label_hits` bool [X, Y, Z] (a
+//! head that takes them), `gt`?
 
 use proood_model::{FrameInputs, ImageFromVelo, LoadedPart, Lift};
-use proood_pipeline::schema::{COARSE, DEPTH, GT, IMAGE, IMAGE_FROM_VELO, VISIBLE};
+use proood_pipeline::schema::{COARSE, DEPTH, GT, IMAGE, IMAGE_FROM_VELO, LABEL_HITS, VISIBLE};
 use proood_pipeline::support::{checkpoint, device, fatal, frame};
 use proood_pipeline::tensors::{Outgoing, wrap};
 use proood_pipeline::{ResolvedPipeline, StageName};
@@ -46,7 +47,11 @@ impl Stage for LiftStage {
         let rows = [[p[0], p[1], p[2], p[3]], [p[4], p[5], p[6], p[7]], [p[8], p[9], p[10], p[11]]];
         let inputs = FrameInputs { image: image.handle(), depth: depth.handle(), image_from_velo: ImageFromVelo(rows) };
         let lifted = self.lift.forward(&inputs).map_err(frame)?;
-        let out = Outgoing::new().tensor(COARSE, lifted.coarse)?.tensor(VISIBLE, lifted.visible)?.pass(input, GT);
+        let mut out = Outgoing::new().tensor(COARSE, lifted.coarse)?.tensor(VISIBLE, lifted.visible)?;
+        if let Some(hits) = lifted.label_hits {
+            out = out.tensor(LABEL_HITS, hits)?;
+        }
+        let out = out.pass(input, GT);
         let layout = out.layout()?;
         self.pending = Some(out);
         Ok(Plan::Send(OutputPlan { meta: FrameMeta::frame(input.sequence(), input.frame()), layout }))

@@ -29,6 +29,8 @@ pub struct Lift {
     flosp: Flosp,
     proposal: Proposal,
     geometry: GridGeometry,
+    /// The label grid's geometry when the SSC head takes the depth hits there.
+    label_geometry: Option<GridGeometry>,
     filter: PointFilter,
     device: Device,
 }
@@ -55,6 +57,11 @@ impl Lift {
                 cfg.lift.image_features,
             ),
             geometry,
+            label_geometry: cfg.backbone.head_depth_hits.then_some(GridGeometry {
+                dims: cfg.label_grid,
+                voxel: [cfg.voxel_size; 3],
+                origin: cfg.grid_origin,
+            }),
             filter: PointFilter {
                 min_x: cfg.lift.min_x,
                 max_height: cfg.lift.max_height,
@@ -116,17 +123,23 @@ impl Lift {
     /// The visible set V of a depth map (bool [x, y, z]); also used by tests and tools.
     pub fn visible_set(&self, inputs: &FrameInputs) -> Result<Tensor> {
         let (_, depth) = self.prepare(inputs)?;
-        Ok(self.visible_from_depth(&depth, inputs))
+        Ok(self.visible_from_depth(&depth, inputs).0)
     }
 
-    fn visible_from_depth(&self, depth: &Tensor, inputs: &FrameInputs) -> Tensor {
+    /// V at the feature grid and, when the head takes them, the hits at the label grid.
+    fn visible_from_depth(&self, depth: &Tensor, inputs: &FrameInputs) -> (Tensor, Option<Tensor>) {
         // validate() has checked invertibility, so the inverse exists here.
         match inputs.image_from_velo.velo_from_pixel_depth() {
             Some((inv, p4)) => {
                 let pts = proposal::pseudo_lidar(depth, inv, p4, self.filter);
-                proposal::visible_mask(&pts, self.geometry)
+                let label = self.label_geometry.map(|g| proposal::visible_mask(&pts, g));
+                (proposal::visible_mask(&pts, self.geometry), label)
             }
-            None => Tensor::zeros(self.geometry.dims, (Kind::Bool, self.device)),
+            None => (
+                Tensor::zeros(self.geometry.dims, (Kind::Bool, self.device)),
+                self.label_geometry
+                    .map(|g| Tensor::zeros(g.dims, (Kind::Bool, self.device))),
+            ),
         }
     }
 
@@ -146,9 +159,13 @@ impl Lift {
         let hw = [image.size()[1], image.size()[2]];
         let feat2d = self.encoder.forward(&image.unsqueeze(0), train);
         let f3d = self.flosp.forward(&feat2d, &inputs.image_from_velo, hw);
-        let visible = self.visible_from_depth(&depth, inputs);
+        let (visible, label_hits) = self.visible_from_depth(&depth, inputs);
         let coarse = self.proposal.forward(&f3d, &visible, train);
-        Ok(LiftOutput { coarse, visible })
+        Ok(LiftOutput {
+            coarse,
+            visible,
+            label_hits,
+        })
     }
 
     /// Inference forward pass (no gradients, running batch-norm statistics).
