@@ -9,7 +9,6 @@ use proood_formats::npy::NpyFile;
 use proood_formats::packed::{PackedDataset, is_packed};
 use proood_formats::sequence::{SequenceReader, read_gt};
 use std::collections::HashMap;
-use std::sync::Arc;
 use proood_formats::voxels::read_label;
 use proood_metrics::{
     FrameInput, RunAccumulator, RunConfig, RunMetrics, SpillConfig, SscAccumulator, render_markdown,
@@ -112,24 +111,31 @@ fn merge_states(files: &[PathBuf], spill: &SpillConfig) -> Result<RunMetrics> {
 }
 
 /// Where the ground truth is read from: a KITTI-layout folder (which need hold only the
-/// labels), or a packed `.mcap` dataset.
+/// labels), or a packed `.mcap` dataset, opened once for each evaluated sequence.
 enum GtRoot {
     Dir(KittiLayout),
-    Packed(Arc<PackedDataset>, std::cell::RefCell<HashMap<String, SequenceReader>>),
+    Packed(PathBuf, HashMap<String, SequenceReader>),
 }
 
 impl GtRoot {
-    fn open(root: &Path, dataset: &Dataset) -> Result<GtRoot> {
-        Ok(if is_packed(root) {
-            GtRoot::Packed(PackedDataset::open(root)?, Default::default())
-        } else {
-            GtRoot::Dir(KittiLayout::new(root, dataset))
-        })
+    fn open(root: &Path, dataset: &Dataset, sequences: &[String]) -> Result<GtRoot> {
+        if !is_packed(root) {
+            return Ok(GtRoot::Dir(KittiLayout::new(root, dataset)));
+        }
+        let packed = PackedDataset::open(root)?;
+        let packed_sequences = packed.sequences();
+        let mut readers = HashMap::new();
+        for seq in sequences {
+            if !packed_sequences.contains(seq) {
+                bail!("{}: the packed dataset has no sequence {seq} (it has {})", root.display(), packed_sequences.join(", "));
+            }
+            readers.insert(seq.clone(), SequenceReader::open_packed(packed.clone(), dataset, seq)?);
+        }
+        Ok(GtRoot::Packed(root.to_path_buf(), readers))
     }
 
-    /// The frame's ground truth; a frame without any is an error naming what was looked for.
-    fn read(&self, dataset: &Dataset, seq: &str, frame: u32) -> Result<Vec<u8>> {
-        let id = format!("{seq}/{}", frame_name(frame));
+    /// Frame `id`'s ground truth; a frame without any is an error naming what was looked for.
+    fn read(&self, dataset: &Dataset, id: &str, seq: &str, frame: u32) -> Result<Vec<u8>> {
         match self {
             GtRoot::Dir(layout) => read_gt(layout, dataset, seq, frame)?.with_context(|| {
                 format!(
@@ -138,18 +144,9 @@ impl GtRoot {
                     layout.voxels_path(seq, frame, "label").display()
                 )
             }),
-            GtRoot::Packed(packed, open) => {
-                let mut open = open.borrow_mut();
-                if !open.contains_key(seq) {
-                    if !packed.sequences().iter().any(|s| s == seq) {
-                        bail!("{}: the packed dataset has no sequence {seq} (it has {})", packed.path().display(), packed.sequences().join(", "));
-                    }
-                    open.insert(seq.to_owned(), SequenceReader::open_packed(packed.clone(), dataset, seq)?);
-                }
-                open[seq].gt(frame)?.with_context(|| {
-                    format!("no ground truth for frame {id} in {}: it packs no labels or voxels for that frame", packed.path().display())
-                })
-            }
+            GtRoot::Packed(root, readers) => readers[seq].gt(frame)?.with_context(|| {
+                format!("no ground truth for frame {id} in {}: it packs no labels or voxels for that frame", root.display())
+            }),
         }
     }
 }
@@ -162,7 +159,6 @@ struct FrameRef {
 
 fn evaluate(gt_root: &Path, pred_root: &Path, args: &EvalArgs, spill: &SpillConfig) -> Result<(serde_json::Value, String)> {
     let dataset = resolve_dataset(args.dataset.as_deref(), gt_root)?;
-    let gt_source = GtRoot::open(gt_root, &dataset)?;
     let outputs = OutputLayout::new(pred_root);
     let pred_seq_root = pred_root.join("sequences");
     let sequences = match &args.sequences {
@@ -206,6 +202,7 @@ fn evaluate(gt_root: &Path, pred_root: &Path, args: &EvalArgs, spill: &SpillConf
             pred_seq_root.display()
         ),
     };
+    let gt_source = GtRoot::open(gt_root, &dataset, &sequences)?;
     let config = run_config(&dataset, &args.radii_m, false)?;
     let n = dataset.grid.len();
     let dims = dataset.grid.dims;
@@ -214,7 +211,7 @@ fn evaluate(gt_root: &Path, pred_root: &Path, args: &EvalArgs, spill: &SpillConf
     let started = std::time::Instant::now();
     for (i, fr) in frames.iter().enumerate() {
         let id = format!("{}/{}", fr.seq, frame_name(fr.frame));
-        let gt = gt_source.read(&dataset, &fr.seq, fr.frame)?;
+        let gt = gt_source.read(&dataset, &id, &fr.seq, fr.frame)?;
         let pred_path = outputs.prediction_path(&fr.seq, fr.frame);
         let raw = read_label(&pred_path, n)?;
         let mut pred = Vec::with_capacity(n);
