@@ -39,7 +39,6 @@ pub struct Backbone {
     ssc_head: SscHead,
     tail_head: Option<TailHead>,
     grid: [i64; 3],
-    label_grid: [i64; 3],
     channels: i64,
     classes: i64,
     device: Device,
@@ -107,7 +106,6 @@ impl Backbone {
                 .pgtm
                 .then(|| TailHead::new(&(p / "tail_head"), c, cfg.num_classes)),
             grid: cfg.feature_grid,
-            label_grid: cfg.label_grid,
             channels: c,
             classes: cfg.num_classes,
             device: p.device(),
@@ -168,10 +166,11 @@ impl Backbone {
         }
         let label_hits = match (self.takes_depth_hits(), label_hits) {
             (true, Some(h)) => {
-                if h.size() != self.label_grid {
+                let grid = self.ssc_head.label_grid();
+                if h.size() != grid {
                     return Err(shape_error(
                         "label_hits",
-                        format!("{:?} (the label grid)", self.label_grid),
+                        format!("{grid:?} (the label grid)"),
                         h.size(),
                     ));
                 }

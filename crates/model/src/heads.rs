@@ -71,6 +71,11 @@ impl SscHead {
         }
     }
 
+    /// The label grid [X, Y, Z] of the logits.
+    pub(crate) fn label_grid(&self) -> [i64; 3] {
+        self.label_grid
+    }
+
     /// Whether the head takes the label-grid depth hits.
     pub(crate) fn takes_depth_hits(&self) -> bool {
         self.hit_weight.is_some()
