@@ -431,6 +431,13 @@ fn bad_checkpoints_and_pipeline_files() {
             assert!(!out.join("sequences").exists(), "{cmd} {name}: outputs before the model was checked");
         }
     }
+    for cmd in ["infer", "run"] {
+        let out = dir.join(format!("{cmd}-norm"));
+        let o = proood(&[cmd, "--data", data, "--model", f.model.to_str().unwrap(), "--sequences", "07", "--out", out.to_str().unwrap(), "--cue-norm", "paper"]);
+        let stderr = failed(&o, cmd);
+        assert!(stderr.contains("--cue-norm") && stderr.contains("\"paper\"") && stderr.contains("scene"), "{cmd} --cue-norm paper:\n{stderr}");
+        assert!(!out.join("sequences").exists(), "{cmd}: outputs before the option was checked");
+    }
     let out = dir.join("typo");
     let o = proood(&["run", corpus("pipeline-typo.toml").to_str().unwrap(), "--data", data, "--model", f.model.to_str().unwrap(), "--out", out.to_str().unwrap()]);
     let stderr = failed(&o, "run pipeline-typo.toml");

@@ -134,6 +134,33 @@ fn a_head_that_takes_the_depth_hits_gets_them_through_the_pipeline() {
     assert!((voxels..voxels + 3 * 256).contains(&more), "lift sent {more} bytes more over 3 frames");
 }
 
+/// `[score] cue_norm = "scene"` in pipeline.toml reaches the score stage: the pipeline's OOD
+/// maps equal `proood infer --cue-norm scene`'s, and differ from the released normalisation's.
+#[test]
+fn the_papers_cue_normalisation_reaches_the_score_stage() {
+    let _turn = serial();
+    let f = fixture();
+    let dir = scratch("cue-norm");
+    let toml = dir.join("pipeline.toml");
+    std::fs::write(&toml, "[score]\nmethods = [\"echo\"]\nlogit_cue = \"class-mean\"\ncue_norm = \"scene\"\n").unwrap();
+    let (data, model) = (f.data.to_str().unwrap(), f.model.to_str().unwrap());
+    let (scene, released, shm) = (dir.join("scene"), dir.join("released"), dir.join("shm"));
+    for (out, norm) in [(&scene, "scene"), (&released, "released")] {
+        proood_ok(&[
+            "infer", "--data", data, "--model", model, "--sequences", "07", "--out", out.to_str().unwrap(), "--threads", "1",
+            "--logit-cue", "class-mean", "--cue-norm", norm,
+        ]);
+    }
+    proood_ok(&["run", toml.to_str().unwrap(), "--data", data, "--model", model, "--sequences", "07", "--out", shm.to_str().unwrap(), "--threads", "1"]);
+    let expected = frame_outputs(&scene);
+    assert_same_files(&expected, &frame_outputs(&shm), "shm vs infer, scene normalisation");
+    assert_eq!(report_metrics(&shm), report_metrics(&scene));
+    let ood = |m: &std::collections::BTreeMap<String, Vec<u8>>| m.iter().filter(|(k, _)| k.contains("/ood/")).map(|(_, v)| v.clone()).collect::<Vec<_>>();
+    let released_maps = frame_outputs(&released);
+    assert_eq!(ood(&expected).len(), 3);
+    assert!(ood(&expected).iter().zip(ood(&released_maps)).all(|(a, b)| *a != b), "every frame's map changes with the normalisation");
+}
+
 #[test]
 fn frames_are_never_lost_over_a_long_sequence() {
     let _turn = serial();

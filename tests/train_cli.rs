@@ -137,7 +137,7 @@ fn ablate_prints_both_tables_with_the_radii_used() {
     for row in ["| baseline |", "| +PBCL |", "| +PBCL +PGSI |", "| +PBCL +PGSI +PGTM (ProOOD) |"] {
         assert!(md.contains(row), "missing {row}:\n{md}");
     }
-    for score in ["| MSP (Postpro) |", "| Energy |", "| Entropy |", "| ASS (OccOoD) |", "| EchoOOD |", "| EchoOOD, paper's logit cue (class-mean) |"] {
+    for score in ["| MSP (Postpro) |", "| Energy |", "| Entropy |", "| ASS (OccOoD) |", "| EchoOOD |", "| EchoOOD, paper's logit cue (class-mean) |", "| EchoOOD, paper's form (class-mean cue, scene normalisation) |", "| EchoOOD's global prototype cue alone |", "| EchoOOD's local prototype cue alone |", "| EchoOOD's local logit cue alone |"] {
         assert_eq!(md.matches(score).count(), 2, "{score} once per protocol:\n{md}");
     }
     assert!(md.starts_with("Ablations: 2 training steps per row, 3 test frames, seed 0.\n"), "{md}");

@@ -10,6 +10,9 @@ and compares with the Rust/tch results. Written from the definitions (REFERENCE.
 and the paper's Eqs. 15-19), per class with explicit loops, not from the Rust code.
 Outputs (float64 .npy, shape [X, Y, Z]) in DIR:
   echo_voxel, echo_classmean, echo_global, echo_local_proto, echo_local_logit_voxel,
+  echo_scene_voxel, echo_scene_classmean, echo_scene_global, echo_scene_local_proto,
+  echo_scene_local_logit (the paper's normalisation: each cue min-max over the predicted-occupied
+  voxels, 0 at empty ones),
   msp, maxlogit, entropy, energy, ass, and msp_emin ... energy_emin (empty voxels set to the
   grid minimum taken before the assignment).
 """
@@ -35,6 +38,20 @@ def minmax(s):
     return np.zeros_like(s)
 
 
+def minmax_occupied(s, empty):
+    """Min-max over the voxels not in `empty`, written voxel by voxel; 0 at empty voxels."""
+    out = np.zeros_like(s)
+    vals = [s[i] for i in range(len(s)) if not empty[i]]
+    if not vals:
+        return out
+    lo, hi = min(vals), max(vals)
+    if hi > lo:
+        for i in range(len(s)):
+            if not empty[i]:
+                out[i] = (s[i] - lo) / (hi - lo)
+    return out
+
+
 def softmax(l):
     z = l - l.max(axis=1, keepdims=True)
     e = np.exp(z)
@@ -55,14 +72,14 @@ def local_logit_voxel(l, empty):
     return s
 
 
-def echo(l, x, protos, tau_conf, cue):
+def echo(l, x, protos, tau_conf, cue, norm="released"):
     n, k = l.shape
     pred = np.argmax(l, axis=1)  # first index on ties
     empty = pred == 0
     # global prototype score
     table = np.zeros((k, x.shape[1]))
     table[1:] = protos
-    g = minmax(1.0 - cos(x, table[pred]))
+    g_raw = 1.0 - cos(x, table[pred])
     # local prototypes from confident voxels
     p = softmax(l)
     ps = np.sort(p, axis=1)
@@ -76,19 +93,25 @@ def echo(l, x, protos, tau_conf, cue):
             local[c] = x[sel].mean(axis=0)
             mu_cls[c] = l[sel].mean(axis=0)
     raw = 1.0 - cos(x, local[pred])
-    lp = np.zeros(n)
-    for c in range(1, k):
-        sel = pred == c
-        if sel.sum() > 1:
-            lo, hi = raw[sel].min(), raw[sel].max()
-            if hi > lo:
-                lp[sel] = (raw[sel] - lo) / (hi - lo)
     if cue == "voxel":
         ll_raw = local_logit_voxel(l, empty)
     else:
         ll_raw = 1.0 - cos(l, mu_cls[pred])
         ll_raw[empty] = 0.0
-    ll = minmax(ll_raw)
+    if norm == "released":
+        g = minmax(g_raw)
+        lp = np.zeros(n)
+        for c in range(1, k):
+            sel = pred == c
+            if sel.sum() > 1:
+                lo, hi = raw[sel].min(), raw[sel].max()
+                if hi > lo:
+                    lp[sel] = (raw[sel] - lo) / (hi - lo)
+        ll = minmax(ll_raw)
+    else:
+        g = minmax_occupied(g_raw, empty)
+        lp = minmax_occupied(raw, empty)
+        ll = minmax_occupied(ll_raw, empty)
     fused = np.maximum(np.maximum(g, lp), ll)
     m = fused.min()
     fused[empty] = m
@@ -121,6 +144,9 @@ def main():
     out["echo_voxel"], out["echo_global"], out["echo_local_proto"], out["echo_local_logit_voxel"] = echo(
         l, x, protos, tau_conf, "voxel")
     out["echo_classmean"] = echo(l, x, protos, tau_conf, "classmean")[0]
+    out["echo_scene_voxel"], out["echo_scene_global"], out["echo_scene_local_proto"], out["echo_scene_local_logit"] = echo(
+        l, x, protos, tau_conf, "voxel", "scene")
+    out["echo_scene_classmean"] = echo(l, x, protos, tau_conf, "classmean", "scene")[0]
     p = softmax(l)
     base = {
         "msp": 1.0 - p.max(axis=1),

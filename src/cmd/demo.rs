@@ -31,6 +31,11 @@ pub struct DemoArgs {
     /// voxel (as released; the default of `proood run`, `infer` and `score`).
     #[arg(long, default_value = "class-mean", value_parser = clap::builder::PossibleValuesParser::new(proood_model::LogitCue::NAMES))]
     pub logit_cue: String,
+    /// EchoOOD's cue normalisation: released (the default here as in `proood run`, `infer`
+    /// and `score`) or scene (the paper's text: each cue min-max over the predicted-occupied
+    /// voxels).
+    #[arg(long, default_value = "released", value_parser = clap::builder::PossibleValuesParser::new(proood_model::CueNorm::NAMES))]
+    pub cue_norm: String,
 }
 
 /// The shipped checkpoint: `models/tiny.safetensors` under the working directory, else
@@ -71,6 +76,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
         model: Some(model.clone()),
         method: Some("echo".into()),
         logit_cue: Some(args.logit_cue.clone()),
+        cue_norm: Some(args.cue_norm.clone()),
         threads: Some(args.threads.max(1) as usize),
         mcap: Some(outputs.join("mcap/07.mcap")),
         ..Default::default()
@@ -85,7 +91,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
     let f = |v: &serde_json::Value| v.as_f64().map(|x| format!("{:.2}", 100.0 * x)).unwrap_or_else(|| "n/a".into());
     println!("SSC: IoU {}  mIoU {}  tail mIoU {}", f(&report["ssc"]["iou"]), f(&report["ssc"]["miou"]), f(&report["ssc"]["tail_miou"]));
     let r = &report["ood"]["auprc_r_standard"];
-    println!("OOD (EchoOOD, {} logit cue): AuROC {}  AuPRC_r 0.8/1.0/1.2 m (standard) {} / {} / {}", args.logit_cue, f(&report["ood"]["auroc"]), f(&r["0.8"]), f(&r["1.0"]), f(&r["1.2"]));
+    println!("OOD (EchoOOD, {} logit cue, {} cue normalisation): AuROC {}  AuPRC_r 0.8/1.0/1.2 m (standard) {} / {} / {}", args.logit_cue, args.cue_norm, f(&report["ood"]["auroc"]), f(&r["0.8"]), f(&r["1.0"]), f(&r["1.2"]));
     let pids: std::collections::BTreeSet<u64> = profile["stages"].as_array().map(|a| a.iter().filter_map(|s| s["pid"].as_u64()).collect()).unwrap_or_default();
     println!("pipeline: {} stage processes (profile.json)", pids.len());
     println!("\noutputs:");

@@ -2,7 +2,7 @@
 
 use anyhow::{Context, Result, bail};
 use proood_engine::infer::{InferOptions, infer};
-use proood_model::{LogitCue, ScoreMethod, ScoreOptions};
+use proood_model::{CueNorm, LogitCue, ScoreMethod, ScoreOptions};
 use std::path::PathBuf;
 
 /// Arguments of `proood infer`.
@@ -29,6 +29,11 @@ pub struct InferArgs {
     /// EchoOOD's local logit cue: voxel (as released) or class-mean (the paper's equation).
     #[arg(long, default_value = "voxel")]
     pub logit_cue: String,
+    /// EchoOOD's cue normalisation: released (global and logit cues over the grid, local
+    /// prototype cue per class) or scene (the paper's text: each cue over the predicted-occupied
+    /// voxels).
+    #[arg(long, default_value = "released")]
+    pub cue_norm: String,
     /// cpu, cuda or cuda:N.
     #[arg(long, default_value = "cpu")]
     pub device: String,
@@ -47,9 +52,10 @@ pub struct InferArgs {
 }
 
 /// Parses the score options of the command line.
-pub fn score_options(cue: &str) -> Result<ScoreOptions> {
+pub fn score_options(cue: &str, norm: &str) -> Result<ScoreOptions> {
     let Some(logit_cue) = LogitCue::parse(cue) else { bail!("--logit-cue {cue:?}: use voxel or class-mean") };
-    Ok(ScoreOptions { logit_cue, ..ScoreOptions::default() })
+    let Some(cue_norm) = CueNorm::parse(norm) else { bail!("--cue-norm {norm:?}: use released or scene") };
+    Ok(ScoreOptions { logit_cue, cue_norm, ..ScoreOptions::default() })
 }
 
 /// Runs the inference and prints the headline metrics.
@@ -66,7 +72,7 @@ pub fn run(args: InferArgs) -> Result<()> {
         model: args.model.clone(),
         out: args.out.clone(),
         method,
-        score: score_options(&args.logit_cue)?,
+        score: score_options(&args.logit_cue, &args.cue_norm)?,
         device: proood_engine::parse_device(&args.device)?,
         threads: args.threads.max(1),
         radii_m: vec![0.8, 1.0, 1.2],

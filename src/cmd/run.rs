@@ -52,6 +52,9 @@ pub struct RunArgs {
     /// EchoOOD's local logit cue: voxel or class-mean.
     #[arg(long)]
     pub logit_cue: Option<String>,
+    /// EchoOOD's cue normalisation: released or scene (the paper's text).
+    #[arg(long)]
+    pub cue_norm: Option<String>,
     /// libtorch threads of every model stage.
     #[arg(long)]
     pub threads: Option<usize>,
@@ -82,6 +85,7 @@ impl RunArgs {
             model: self.model.clone(),
             methods: self.method.as_deref().map(super::parse_list),
             logit_cue: self.logit_cue.clone(),
+            cue_norm: self.cue_norm.clone(),
             threads: self.threads,
             device: self.device.clone(),
             profile: self.profile,

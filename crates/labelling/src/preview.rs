@@ -12,14 +12,14 @@
 //!   threshold) and of the frame's brightest [`OVERLAY_TOP_SHARE`] of predicted-occupied
 //!   voxels, projected through `P2 @ [Tr; 0 0 0 1]`, drawn as a square of about the voxel's
 //!   footprint, keeping the highest score per pixel, blended over the image in the score
-//!   colours; candidates' 2D boxes outlined. The share is there because a fixed threshold
-//!   suits one score's scale only: 0.7 lies just above the floor of EchoOOD with the released
-//!   logit cue, but above most anomaly voxels with the paper's cue, and MSP or energy spread
-//!   differently again;
+//!   colours on the frame's full score range; candidates' 2D boxes outlined. The share is
+//!   there because a fixed threshold suits one score's scale only: 0.7 lies just above the
+//!   floor of EchoOOD with the released logit cue, but above most anomaly voxels with the
+//!   paper's cue, and MSP or energy spread differently again;
 //! - bird's-eye views (x forward = up, y left = left, `scale` pixels per voxel): predicted
 //!   classes (the topmost non-empty voxel of each column, in the dataset's colours), the OOD
-//!   score (max over z, normalised to the frame's score range) with a colour bar labelled
-//!   with that range, and the ground truth (topmost labelled voxel; OOD voxels in the
+//!   score (max over z, on the frame's robust colour range, [`colour_range`]) with a colour
+//!   bar labelled with that range, and the ground truth (topmost labelled voxel; OOD voxels in the
 //!   dataset's OOD colour) when present; candidate boxes (x-y extent) outlined in every BEV;
 //!   with ground truth, the footprint of its OOD voxels (columns holding any) is outlined
 //!   one pixel outside in the score pane, so whether the map lights up on the anomalies can be
@@ -123,6 +123,38 @@ impl PreviewLayout {
     }
 }
 
+/// Share, in percent, of the score pane's occupied columns that [`colour_range`] leaves
+/// beyond each end of the colour ramp.
+pub const ROBUST_PERCENT: f64 = 2.0;
+
+/// The score colours' range (lo, hi) of a frame's score pane and its colour bar: the [`ROBUST_PERCENT`]-th and (100 - [`ROBUST_PERCENT`])-th percentiles
+/// (nearest rank) of what the score pane shows over the columns holding a predicted-occupied
+/// voxel (each column's maximum score), colours clipped beyond them, as plotting libraries'
+/// "robust" colour limits. The frame's full range would let a handful of voxels set the
+/// scale: EchoOOD as released min-max normalises its local prototype cue per predicted class,
+/// so some voxel of every class scores 1 whatever the scene holds, and most of the map then
+/// sits in the dark half of the ramp. Falls back to the frame's full range when no column is
+/// occupied or the two percentiles coincide.
+pub fn colour_range(scores: &[f32], pred: &[u8], dims: [usize; 3]) -> (f32, f32) {
+    let z = dims[2].max(1);
+    let mut maxima: Vec<f32> = scores
+        .chunks(z)
+        .zip(pred.chunks(z))
+        .filter(|(_, p)| p.iter().any(|&c| c != 0))
+        .map(|(s, _)| s.iter().copied().filter(|v| v.is_finite()).fold(f32::NEG_INFINITY, f32::max))
+        .filter(|m| m.is_finite())
+        .collect();
+    if maxima.is_empty() {
+        return range(scores);
+    }
+    let mut at = |percent: f64| {
+        let k = ((percent / 100.0) * (maxima.len() - 1) as f64).round() as usize;
+        *maxima.select_nth_unstable_by(k, f32::total_cmp).1
+    };
+    let (lo, hi) = (at(ROBUST_PERCENT), at(100.0 - ROBUST_PERCENT));
+    if hi > lo { (lo, hi) } else { range(scores) }
+}
+
 /// The frame's score range (min, max).
 fn range(scores: &[f32]) -> (f32, f32) {
     let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
@@ -147,8 +179,11 @@ pub fn render(input: &PreviewInput<'_>) -> Result<RgbImage> {
     let img = input.image;
     let l = PreviewLayout::new(dims, (img.width, img.height), input.gt.is_some());
     let mut out = RgbImage::new(l.size.0, l.size.1);
-    let (lo, hi) = range(input.scores);
-    camera_pane(&mut out, input, lo, hi);
+    // The overlay draws only the frame's brightest voxels, which the robust range would clip
+    // to one colour: it keeps the full range.
+    let (min, max) = range(input.scores);
+    camera_pane(&mut out, input, min, max);
+    let (lo, hi) = colour_range(input.scores, input.pred, dims);
     let column = |values: &[u8], skip: &dyn Fn(u8) -> bool, x: usize, y: usize| -> Option<u8> {
         let base = (x * dims[1] + y) * dims[2];
         (0..dims[2]).rev().map(|z| values[base + z]).find(|&v| !skip(v))

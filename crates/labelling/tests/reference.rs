@@ -10,7 +10,7 @@ use proood_formats::grid::GridSpec;
 use proood_formats::image::{RgbImage, read_png};
 use proood_labelling::calibrate::{ScorePool, Target, calibrate};
 use proood_labelling::colors::{BACKGROUND, score_rgb};
-use proood_labelling::preview::{PreviewInput, PreviewLayout, overlay_cut, render, write_preview};
+use proood_labelling::preview::{PreviewInput, PreviewLayout, colour_range, overlay_cut, render, write_preview};
 use proood_labelling::candidates::Candidate;
 use proood_labelling::{CandidateInput, CandidateParams, find_candidates};
 use std::path::{Path, PathBuf};
@@ -207,6 +207,44 @@ fn preview_rejects_a_grid_mismatch_naming_the_input() {
     let p = preview_input("07/000003", &d, &image, &cam, (&pred, &small, None), &[]);
     let e = render(&p).unwrap_err().to_string();
     assert!(e.contains("scores of 07/000003") && e.contains("16x16x4"), "{e}");
+}
+
+#[test]
+fn the_colour_range_leaves_the_outliers_of_occupied_columns_out() {
+    // 16 x 16 x 4: columns 0..=100 hold a predicted-occupied voxel at z = 3; column c scores
+    // c / 100 at z = 0 and 0.5 less above, except column 100 (10.0 at z = 0, an outlier). The
+    // pane shows each column's maximum, the z = 0 voxel. The other columns score 50 and are
+    // not part of the range.
+    let d = preview_dataset();
+    let g = d.grid;
+    let mut scores = vec![50.0f32; g.len()];
+    let mut pred = vec![0u8; g.len()];
+    for c in 0..=100usize {
+        let (x, y) = (c / 16, c % 16);
+        let top = if c == 100 { 10.0 } else { c as f32 / 100.0 };
+        for z in 0..4 {
+            scores[g.index(x, y, z)] = if z == 0 { top } else { top - 0.5 };
+        }
+        pred[g.index(x, y, 3)] = 1;
+    }
+    // 101 column maxima 0.00 .. 0.99 and 10.0: nearest ranks 2 and 98 of 0..=100.
+    let (lo, hi) = colour_range(&scores, &pred, g.dims);
+    assert_eq!((lo, hi), (0.02, 0.98));
+    // Drawn on that range: the outlier column clipped at the top of the ramp, column 50 in
+    // the middle, column 1 clipped at the bottom.
+    let image = RgbImage::new(200, 60);
+    let cam = Calib::kitti_odometry_00().scaled_to((1241, 376), (200, 60)).cam2_from_velo();
+    let img = render(&preview_input("t", &d, &image, &cam, (&pred, &scores, None), &[])).unwrap();
+    let l = PreviewLayout::new(g.dims, (200, 60), false);
+    let at = |c: usize| {
+        let (u, v) = l.bev_pixel(g.dims, l.bev_score, c / 16, c % 16);
+        img.get(u + 10, v + 10)
+    };
+    assert_eq!(at(100), score_rgb(1.0));
+    assert_eq!(at(1), score_rgb(0.0));
+    assert_eq!(at(50), score_rgb((0.5 - 0.02) / (0.98 - 0.02)));
+    // Nothing occupied: the frame's full range.
+    assert_eq!(colour_range(&scores, &vec![0u8; g.len()], g.dims), (-0.5, 50.0));
 }
 
 #[test]

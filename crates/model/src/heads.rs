@@ -94,7 +94,9 @@ impl SscHead {
         if let (Some(w), Some(h)) = (&self.hit_weight, hits) {
             let [x, y, z] = self.label_grid;
             let h = h.to_kind(logits.kind()).view([1, 1, x, y, z]);
-            logits = logits + w.view([1, -1, 1, 1, 1]) * h;
+            // One fused multiply-add: no [1, K, X, Y, Z] product beside the result (168 MB at
+            // 256 x 256 x 32 with 20 classes). h is 0 or 1, so this equals logits + w h exactly.
+            logits = logits.addcmul(&w.view([1, -1, 1, 1, 1]), &h);
         }
         (features, logits)
     }

@@ -48,5 +48,5 @@ pub use losses::{ClassWeights, LossTerms, LossValues, total_loss};
 pub use model::{ProoodModel, TrainBatch};
 pub use prototypes::{PrototypeView, Prototypes};
 pub use refine::Refine;
-pub use score::{LogitCue, ScoreMethod, ScoreOptions};
+pub use score::{CueNorm, LogitCue, ScoreMethod, ScoreOptions};
 pub use summary::{ModelSummary, ModuleCost};

@@ -5,7 +5,7 @@
 mod common;
 
 use common::{max_abs_diff, read_npy, run_reference, write_npy};
-use proood_model::score::{self, EchoComponents, LogitCue, ScoreMethod, ScoreOptions};
+use proood_model::score::{self, CueNorm, EchoComponents, LogitCue, ScoreMethod, ScoreOptions};
 use tch::{Device, Kind, Tensor};
 
 const TOL: f64 = 1e-5;
@@ -159,6 +159,7 @@ fn scores_match_numpy_reference() {
             local_proto,
             local_logit,
             fused,
+            ..
         } = score::echo_ood_components(&case.logits, &case.features, &case.prototypes, &opts)
             .unwrap();
         check("echo_global", &global);
@@ -172,6 +173,24 @@ fn scores_match_numpy_reference() {
         check(
             "echo_classmean",
             &score::echo_ood(&case.logits, &case.features, &case.prototypes, &cm).unwrap(),
+        );
+        let scene = ScoreOptions {
+            cue_norm: CueNorm::Scene,
+            ..opts.clone()
+        };
+        let s = score::echo_ood_components(&case.logits, &case.features, &case.prototypes, &scene)
+            .unwrap();
+        check("echo_scene_global", &s.global);
+        check("echo_scene_local_proto", &s.local_proto);
+        check("echo_scene_local_logit", &s.local_logit);
+        check("echo_scene_voxel", &s.fused);
+        let scene_cm = ScoreOptions {
+            logit_cue: LogitCue::ClassMean,
+            ..scene.clone()
+        };
+        check(
+            "echo_scene_classmean",
+            &score::echo_ood(&case.logits, &case.features, &case.prototypes, &scene_cm).unwrap(),
         );
         for m in [
             ScoreMethod::Msp,
@@ -203,28 +222,65 @@ fn scores_match_numpy_reference() {
     }
 }
 
-#[test]
-fn hand_worked_tie_and_single_voxel_class() {
-    // 1 x 1 x 3 grid, K = 3, C = 2. Voxel 0: tie between classes 1 and 2 -> class 1.
-    // Voxel 1: class 2 (only voxel of class 2) -> local proto score 0.
-    // Voxel 2: class 0 (empty) -> fused = grid minimum.
+/// The hand-worked grid: 1 x 1 x 3, K = 3, C = 2. Voxel 0: tie between classes 1 and 2 ->
+/// class 1. Voxel 1: class 2 (its only voxel). Voxel 2: class 0 (empty). Returns the
+/// components under `opts`.
+fn hand_worked(opts: &ScoreOptions) -> EchoComponents {
     let logits =
         Tensor::from_slice(&[0.0f32, 0.0, 5.0, 2.0, 0.0, 0.0, 2.0, 3.0, 0.0]).view([3, 1, 1, 3]);
     let features = Tensor::from_slice(&[1.0f32, 0.0, 1.0, 0.0, 1.0, 1.0]).view([2, 1, 1, 3]);
     let protos = Tensor::from_slice(&[1.0f32, 0.0, 0.0, 0.0]).view([2, 2]);
-    let c =
-        score::echo_ood_components(&logits, &features, &protos, &ScoreOptions::default()).unwrap();
-    let v = |t: &Tensor| Vec::<f32>::try_from(t.reshape([-1])).unwrap();
+    score::echo_ood_components(&logits, &features, &protos, opts).unwrap()
+}
+
+fn flat(t: &Tensor) -> Vec<f32> {
+    Vec::<f32>::try_from(t.reshape([-1])).unwrap()
+}
+
+#[test]
+fn hand_worked_tie_and_single_voxel_class() {
+    // Voxel 1, its class's only voxel -> local proto score 0; voxel 2 empty -> fused = grid
+    // minimum.
+    let c = hand_worked(&ScoreOptions::default());
     // Global raw: voxel0 1 - cos((1,0),(1,0)) = 0; voxel1 prototype of class 2 is zero -> 1;
     // voxel2 empty -> 1. Min-max -> [0, 1, 1].
-    assert_eq!(v(&c.global), vec![0.0, 1.0, 1.0]);
+    assert_eq!(flat(&c.global), vec![0.0, 1.0, 1.0]);
+    // Alone, as a score, the cue takes the fusion's empty rule: the empty voxel at its minimum.
+    assert_eq!(flat(&c.part(score::EchoPart::Global)), vec![0.0, 1.0, 0.0]);
+    assert_eq!(flat(&c.part(score::EchoPart::Fused)), flat(&c.fused));
     // Local proto: each class has one voxel -> 0.
-    assert_eq!(v(&c.local_proto), vec![0.0, 0.0, 0.0]);
+    assert_eq!(flat(&c.local_proto), vec![0.0, 0.0, 0.0]);
     // Fused before the empty rule: max(global, local_proto, local_logit) for voxel 0/1; the empty
     // voxel takes the grid minimum.
-    let f = v(&c.fused);
+    let f = flat(&c.fused);
     assert!((f[2] - f[0].min(f[1]).min(1.0)).abs() < 1e-7, "{f:?}");
     assert_eq!(f[1], 1.0);
+}
+
+#[test]
+fn hand_worked_scene_normalisation() {
+    // The grid of `hand_worked`. Voxel 0: class 1 (tie 1/2), gap 0,
+    // so class 1 has no confident voxel and a zero local prototype: raw local score 1. Voxel 1:
+    // class 2, confident (gap 0.86), its own local prototype: raw 0. Voxel 2: empty.
+    let c = hand_worked(&ScoreOptions {
+        cue_norm: CueNorm::Scene,
+        ..ScoreOptions::default()
+    });
+    // Global raw over the occupied voxels: [0, 1] -> [0, 1]; the empty voxel 0 (released: 1).
+    assert_eq!(flat(&c.global), vec![0.0, 1.0, 0.0]);
+    // Local prototype: one range over the occupied voxels, [1, 0] -> [1, 0]; released gives
+    // 0 to both, each being its class's only voxel.
+    assert_eq!(flat(&c.local_proto), vec![1.0, 0.0, 0.0]);
+    assert_eq!(flat(&c.part(score::EchoPart::LocalProto)), vec![1.0, 0.0, 0.0]);
+    assert_eq!(flat(&hand_worked(&ScoreOptions::default()).local_proto), vec![0.0, 0.0, 0.0]);
+    // Both occupied voxels reach 1 through one cue each; the empty voxel takes the grid minimum,
+    // 0 (its own value).
+    assert_eq!(flat(&c.fused), vec![1.0, 1.0, 0.0]);
+    assert_eq!(CueNorm::parse("scene"), Some(CueNorm::Scene));
+    assert_eq!(CueNorm::parse("Scene"), None);
+    for n in CueNorm::NAMES {
+        assert_eq!(CueNorm::parse(n).unwrap().name(), n);
+    }
 }
 
 #[test]

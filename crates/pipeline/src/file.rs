@@ -97,6 +97,9 @@ pub struct ScoreSection {
     /// EchoOOD's local logit cue: `"voxel"` (as released, default) or `"class-mean"` (the
     /// paper's equation).
     pub logit_cue: Option<String>,
+    /// EchoOOD's cue normalisation: `"released"` (default) or `"scene"` (the paper's text:
+    /// each cue min-max over the frame's predicted-occupied voxels).
+    pub cue_norm: Option<String>,
 }
 
 /// `[metrics]`.

@@ -34,6 +34,8 @@ pub struct Overrides {
     pub methods: Option<Vec<String>>,
     /// `--logit-cue`.
     pub logit_cue: Option<String>,
+    /// `--cue-norm`.
+    pub cue_norm: Option<String>,
     /// `--threads`: libtorch threads of every model stage (and the depth model).
     pub threads: Option<usize>,
     /// `--device`: device of every model stage.

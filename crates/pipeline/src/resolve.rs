@@ -247,6 +247,10 @@ pub fn resolve(
     if proood_model::LogitCue::parse(&logit_cue).is_none() {
         return Err(cue_src.err(format!("{logit_cue:?}"), "not a logit cue", "use \"voxel\" (as released) or \"class-mean\" (the paper's equation)"));
     }
+    let (cue_norm, norm_src) = pick(cli.cue_norm.clone(), "--cue-norm", file.score.cue_norm.clone(), "score.cue_norm", "released");
+    if proood_model::CueNorm::parse(&cue_norm).is_none() {
+        return Err(norm_src.err(format!("{cue_norm:?}"), "not a cue normalisation", "use \"released\" (as released) or \"scene\" (the paper's text)"));
+    }
     let radii_m = file.metrics.radii_m.clone().unwrap_or_else(|| vec![0.8, 1.0, 1.2]);
     check_radii(&dataset, &radii_m).map_err(|e| from_file("metrics.radii_m").err(format!("{radii_m:?}"), e, "give strictly increasing radii of at least one voxel"))?;
 
@@ -294,6 +298,7 @@ pub fn resolve(
         model,
         methods,
         logit_cue,
+        cue_norm,
         radii_m,
         stages,
         edges,
@@ -529,6 +534,7 @@ mod shipped {
         assert_eq!(f.run.watchdog_s, Some(600));
         assert_eq!(f.model.checkpoint.as_deref(), Some(Path::new("models/tiny.safetensors")));
         assert_eq!(f.score.methods, Some(vec!["echo".to_owned()]));
+        assert_eq!((f.score.logit_cue.as_deref(), f.score.cue_norm.as_deref()), (Some("voxel"), Some("released")));
         assert_eq!(f.metrics.radii_m, Some(vec![0.8, 1.0, 1.2]));
         assert_eq!(f.outputs.candidates_threshold, Some(proood_labelling::DEFAULT_THRESHOLD));
         assert_eq!(f.outputs.candidates_min_voxels, Some(proood_labelling::DEFAULT_MIN_VOXELS));

@@ -237,6 +237,8 @@ pub struct ResolvedPipeline {
     pub methods: Vec<String>,
     /// EchoOOD's local logit cue name.
     pub logit_cue: String,
+    /// EchoOOD's cue normalisation name.
+    pub cue_norm: String,
     /// AuPRC_r radii in metres.
     pub radii_m: Vec<f64>,
     /// Stage settings in stream order.

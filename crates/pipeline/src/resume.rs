@@ -42,12 +42,19 @@ pub struct Fingerprint {
     pub methods: Vec<String>,
     /// Logit cue.
     pub logit_cue: String,
+    /// EchoOOD's cue normalisation; "released" in fingerprints of runs made before it.
+    #[serde(default = "released_norm")]
+    pub cue_norm: String,
     /// AuPRC_r radii.
     pub radii_m: Vec<f64>,
     /// `[outputs]` candidate threshold and smallest size (the candidates files and the
     /// object-level counts depend on them); `None` in fingerprints of runs made before them.
     #[serde(default)]
     pub candidates: Option<(f32, usize)>,
+}
+
+fn released_norm() -> String {
+    proood_model::CueNorm::Released.name().to_owned()
 }
 
 impl Fingerprint {
@@ -67,6 +74,7 @@ impl Fingerprint {
             descriptor: cfg.descriptor.clone(),
             methods: cfg.methods.clone(),
             logit_cue: cfg.logit_cue.clone(),
+            cue_norm: cfg.cue_norm.clone(),
             radii_m: cfg.radii_m.clone(),
             candidates: Some((cfg.outputs.candidates_threshold, cfg.outputs.candidates_min_voxels)),
         }
@@ -104,8 +112,9 @@ impl Fingerprint {
         if old.dataset_root != self.dataset_root || old.descriptor != self.descriptor {
             return Err(diff("dataset", format!("{} ({})", old.dataset_root.display(), old.descriptor), format!("{} ({})", self.dataset_root.display(), self.descriptor)));
         }
-        if old.methods != self.methods || old.logit_cue != self.logit_cue {
-            return Err(diff("score methods", format!("{:?} / {}", old.methods, old.logit_cue), format!("{:?} / {}", self.methods, self.logit_cue)));
+        if old.methods != self.methods || old.logit_cue != self.logit_cue || old.cue_norm != self.cue_norm {
+            let show = |f: &Fingerprint| format!("{:?} / logit cue {} / cue norm {}", f.methods, f.logit_cue, f.cue_norm);
+            return Err(diff("score methods", show(&old), show(self)));
         }
         if old.radii_m != self.radii_m {
             return Err(diff("metrics.radii_m", format!("{:?}", old.radii_m), format!("{:?}", self.radii_m)));
@@ -131,6 +140,7 @@ mod tests {
             descriptor: "synthetic".into(),
             methods: vec!["echo".into()],
             logit_cue: "voxel".into(),
+            cue_norm: "released".into(),
             radii_m: vec![0.8, 1.0, 1.2],
             candidates,
         }
@@ -149,5 +159,22 @@ mod tests {
         std::fs::write(&path, old).unwrap();
         let e = fingerprint(Some((0.7, 8))).check_against(&path).unwrap_err().to_string();
         assert!(e.contains("no candidates"), "{e}");
+    }
+
+    #[test]
+    fn another_cue_normalisation_refuses_the_resume_and_old_runs_read_as_released() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("fingerprint.json");
+        let released = fingerprint(Some((0.7, 8)));
+        let scene = Fingerprint { cue_norm: "scene".into(), ..released.clone() };
+        released.save(&path).unwrap();
+        let e = scene.check_against(&path).unwrap_err().to_string();
+        assert!(e.contains("cue norm released") && e.contains("cue norm scene") && e.contains("--resume"), "{e}");
+        // A run made before the setting existed used the released normalisation.
+        let old = serde_json::to_string(&released).unwrap().replace(",\"cue_norm\":\"released\"", "");
+        assert!(!old.contains("cue_norm"), "{old}");
+        std::fs::write(&path, old).unwrap();
+        assert!(released.check_against(&path).is_ok());
+        assert!(scene.check_against(&path).is_err());
     }
 }

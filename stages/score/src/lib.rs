@@ -21,7 +21,7 @@ use proood_formats::calib::Mat34;
 use proood_formats::dataset::Dataset;
 use proood_formats::sequence::SequenceReader;
 use proood_model::score::score;
-use proood_model::{LogitCue, ScoreMethod, ScoreOptions};
+use proood_model::{CueNorm, LogitCue, ScoreMethod, ScoreOptions};
 use proood_pipeline::schema::{FEATURES, GT, LOGITS, PRED, PROBS, SCORES};
 use proood_pipeline::support::{checkpoint, device, fatal, frame, sequence_name};
 use proood_pipeline::tensors::{Outgoing, wrap};
@@ -65,11 +65,12 @@ impl ScoreStage {
         }
         // The resolved configuration holds a valid name (checked by `proood run`).
         let logit_cue = LogitCue::parse(&cfg.logit_cue).unwrap_or_default();
+        let cue_norm = CueNorm::parse(&cfg.cue_norm).unwrap_or_default();
         Ok(ScoreStage {
             cfg: cfg.clone(),
             dataset,
             methods,
-            options: ScoreOptions { logit_cue, ..ScoreOptions::default() },
+            options: ScoreOptions { logit_cue, cue_norm, ..ScoreOptions::default() },
             prototypes,
             device,
             pending: None,

@@ -17,8 +17,8 @@ use crate::train::{TrainOptions, TrainRecord, record_path, train};
 use crate::{EngineError, Result};
 use proood_formats::sequence::SequenceReader;
 use proood_metrics::{OodAccumulator, OodMetrics, RunConfig, SpillConfig, SscAccumulator, SscMetrics};
-use proood_model::score::score;
-use proood_model::{LogitCue, ModuleSwitches, ProoodModel, ScoreMethod, ScoreOptions};
+use proood_model::score::{EchoPart, echo_ood_components, score};
+use proood_model::{CueNorm, LogitCue, ModuleSwitches, ProoodModel, ScoreMethod, ScoreOptions};
 use serde::Serialize;
 use std::path::PathBuf;
 use tch::{Device, Kind};
@@ -47,20 +47,39 @@ pub struct ScoreRow {
     pub method: ScoreMethod,
     /// EchoOOD's local logit cue (ignored by the other methods).
     pub logit_cue: LogitCue,
+    /// EchoOOD's cue normalisation (ignored by the other methods).
+    pub cue_norm: CueNorm,
+    /// The part of EchoOOD scored: the fused score or one cue alone (ignored by the other
+    /// methods).
+    pub part: EchoPart,
 }
 
-const fn row(key: &'static str, label: &'static str, method: ScoreMethod, logit_cue: LogitCue) -> ScoreRow {
-    ScoreRow { key, label, method, logit_cue }
+const fn row(key: &'static str, label: &'static str, method: ScoreMethod) -> ScoreRow {
+    ScoreRow { key, label, method, logit_cue: LogitCue::Voxel, cue_norm: CueNorm::Released, part: EchoPart::Fused }
 }
 
-/// The score rows, in the paper's order, then EchoOOD with the paper's logit cue.
-pub const SCORE_ROWS: [ScoreRow; 6] = [
-    row("msp", "MSP (Postpro)", ScoreMethod::Msp, LogitCue::Voxel),
-    row("energy", "Energy", ScoreMethod::Energy, LogitCue::Voxel),
-    row("entropy", "Entropy", ScoreMethod::Entropy, LogitCue::Voxel),
-    row("ass", "ASS (OccOoD)", ScoreMethod::Ass, LogitCue::Voxel),
-    row("echo", "EchoOOD", ScoreMethod::Echo, LogitCue::Voxel),
-    row("echo-class-mean", "EchoOOD, paper's logit cue (class-mean)", ScoreMethod::Echo, LogitCue::ClassMean),
+const fn echo_row(key: &'static str, label: &'static str, logit_cue: LogitCue, cue_norm: CueNorm) -> ScoreRow {
+    ScoreRow { key, label, method: ScoreMethod::Echo, logit_cue, cue_norm, part: EchoPart::Fused }
+}
+
+const fn cue_row(key: &'static str, label: &'static str, part: EchoPart) -> ScoreRow {
+    ScoreRow { key, label, method: ScoreMethod::Echo, logit_cue: LogitCue::Voxel, cue_norm: CueNorm::Released, part }
+}
+
+/// The score rows, in the paper's order, then EchoOOD with the paper's logit cue, then
+/// EchoOOD as the paper writes it (that cue and the paper's per-scene normalisation), then
+/// each cue of EchoOOD as released alone (the fusion's empty-voxel rule applied to it).
+pub const SCORE_ROWS: [ScoreRow; 10] = [
+    row("msp", "MSP (Postpro)", ScoreMethod::Msp),
+    row("energy", "Energy", ScoreMethod::Energy),
+    row("entropy", "Entropy", ScoreMethod::Entropy),
+    row("ass", "ASS (OccOoD)", ScoreMethod::Ass),
+    echo_row("echo", "EchoOOD", LogitCue::Voxel, CueNorm::Released),
+    echo_row("echo-class-mean", "EchoOOD, paper's logit cue (class-mean)", LogitCue::ClassMean, CueNorm::Released),
+    echo_row("echo-paper", "EchoOOD, paper's form (class-mean cue, scene normalisation)", LogitCue::ClassMean, CueNorm::Scene),
+    cue_row("echo-global", "EchoOOD's global prototype cue alone", EchoPart::Global),
+    cue_row("echo-local-proto", "EchoOOD's local prototype cue alone", EchoPart::LocalProto),
+    cue_row("echo-local-logit", "EchoOOD's local logit cue alone", EchoPart::LocalLogit),
 ];
 
 /// The row the component table reports (EchoOOD as released).
@@ -126,7 +145,7 @@ pub fn evaluate(opts: &AblateOptions, ckpt: &std::path::Path, methods: &[ScoreRo
     let config = RunConfig::for_dataset(d, &[0.8, 1.0, 1.2], false)?;
     let mut ssc = SscAccumulator::new(config.ssc.clone())?;
     let mut ood: Vec<OodAccumulator> = methods.iter().map(|_| OodAccumulator::new(config.ood.clone(), SpillConfig::default())).collect::<std::result::Result<_, _>>()?;
-    let sopts: Vec<ScoreOptions> = methods.iter().map(|r| ScoreOptions { logit_cue: r.logit_cue, ..ScoreOptions::default() }).collect();
+    let sopts: Vec<ScoreOptions> = methods.iter().map(|r| ScoreOptions { logit_cue: r.logit_cue, cue_norm: r.cue_norm, ..ScoreOptions::default() }).collect();
     let protos = model.prototypes().for_scoring();
     let mut frames = 0;
     for s in &opts.test_sequences {
@@ -141,7 +160,12 @@ pub fn evaluate(opts: &AblateOptions, ckpt: &std::path::Path, methods: &[ScoreRo
             let pred = Vec::<u8>::try_from(&pred)?;
             ssc.add_frame(&id, d.grid.dims, gt, &pred)?;
             for ((m, acc), so) in methods.iter().zip(ood.iter_mut()).zip(&sopts) {
-                let sc = tch::no_grad(|| score(m.method, logits, Some(&out.backbone.features), Some(&protos), so))?;
+                let sc = tch::no_grad(|| match (m.method, m.part) {
+                    (ScoreMethod::Echo, part) if part != EchoPart::Fused => {
+                        echo_ood_components(logits, &out.backbone.features, &protos, so).map(|c| c.part(part))
+                    }
+                    _ => score(m.method, logits, Some(&out.backbone.features), Some(&protos), so),
+                })?;
                 acc.add_frame(&id, d.grid.dims, gt, &to_f32_vec(&sc)?)?;
             }
             frames += 1;

@@ -59,6 +59,22 @@ pub(crate) fn minmax(s: &Tensor) -> Tensor {
     }
 }
 
+/// (s - min) / (max - min) with min and max taken over the voxels of `mask` only; 0 outside
+/// `mask`, and everywhere when `mask` is empty or max == min there.
+pub(crate) fn minmax_over(s: &Tensor, mask: &Tensor) -> Tensor {
+    let inside = s.masked_select(mask);
+    if inside.numel() == 0 {
+        return s.zeros_like();
+    }
+    let lo = inside.min().double_value(&[]);
+    let range = inside.max().double_value(&[]) - lo;
+    if range > 0.0 {
+        ((s - lo) / range).where_self(mask, &s.zeros_like())
+    } else {
+        s.zeros_like()
+    }
+}
+
 /// Sets the voxels of `empty` to the minimum of `s` over the whole grid, taken before.
 pub(crate) fn empty_to_grid_min(s: &Tensor, empty: &Tensor) -> Tensor {
     let m = s.min();

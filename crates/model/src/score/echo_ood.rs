@@ -12,13 +12,17 @@
 //!   global min-max;
 //! - fusion (Eq. 19): elementwise max; then every empty voxel gets the grid minimum of the
 //!   fused score taken before that assignment. No final renormalisation.
+//!
+//! `CueNorm::Scene` replaces the three normalisations above by the paper's text: each cue
+//! min-max over the frame's predicted-occupied voxels (empty voxels 0 in every cue).
 
 use tch::{Kind, Tensor};
 
 use super::common::{
-    channel_view, column_norms, cosine_to_rows, empty_to_grid_min, minmax, softmax_top2_gap,
+    channel_view, column_norms, cosine_to_rows, empty_to_grid_min, minmax, minmax_over,
+    softmax_top2_gap,
 };
-use super::{LogitCue, ScoreOptions, flat_logits};
+use super::{CueNorm, LogitCue, ScoreOptions, flat_logits};
 use crate::error::{Result, shape_error};
 
 /// The three cues and the fused score, each [X, Y, Z].
@@ -32,6 +36,36 @@ pub struct EchoComponents {
     pub local_logit: Tensor,
     /// The fused score (what `echo_ood` returns).
     pub fused: Tensor,
+    /// Predicted-empty voxels (bool).
+    pub empty: Tensor,
+}
+
+/// One part of EchoOOD as a score of its own, for ablations of its cues.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum EchoPart {
+    /// The fused score (Eq. 19).
+    Fused,
+    /// The global prototype cue alone (Eq. 18).
+    Global,
+    /// The local prototype cue alone (Eq. 17).
+    LocalProto,
+    /// The local logit cue alone (Eq. 15).
+    LocalLogit,
+}
+
+impl EchoComponents {
+    /// `part` as a score: a cue alone gets the fusion's empty-voxel rule (every predicted-empty
+    /// voxel at the grid minimum of that cue, taken before), so that it ranks the voxels as a
+    /// fused score with only that cue would.
+    pub fn part(&self, part: EchoPart) -> Tensor {
+        let cue = match part {
+            EchoPart::Fused => return self.fused.shallow_clone(),
+            EchoPart::Global => &self.global,
+            EchoPart::LocalProto => &self.local_proto,
+            EchoPart::LocalLogit => &self.local_logit,
+        };
+        empty_to_grid_min(cue, &self.empty)
+    }
 }
 
 /// EchoOOD's fused score [X, Y, Z].
@@ -84,6 +118,27 @@ pub(crate) fn local_logit_raw(
     score.masked_fill(empty, 0.0)
 }
 
+/// The released local prototype normalisation: min-max separately per predicted class over
+/// that class's voxels; 0 for a class with one voxel or max == min, and for empty voxels.
+fn per_class_minmax(lp_raw: &Tensor, pred: &Tensor, occupied: &Tensor, k: i64) -> Tensor {
+    let dev = lp_raw.device();
+    let inf = f64::INFINITY;
+    let mn =
+        Tensor::full([k], inf, (Kind::Float, dev)).index_reduce(0, pred, lp_raw, "amin", true);
+    let mx =
+        Tensor::full([k], -inf, (Kind::Float, dev)).index_reduce(0, pred, lp_raw, "amax", true);
+    let cnt =
+        Tensor::zeros([k], (Kind::Float, dev)).index_add(0, pred, &Tensor::ones_like(lp_raw));
+    let (mn_i, mx_i, cnt_i) = (
+        mn.index_select(0, pred),
+        mx.index_select(0, pred),
+        cnt.index_select(0, pred),
+    );
+    let range = &mx_i - &mn_i;
+    let ok = cnt_i.gt(1.0).logical_and(&range.gt(0.0)).logical_and(occupied);
+    ((lp_raw - &mn_i) / range.clamp_min(f64::MIN_POSITIVE)).where_self(&ok, &lp_raw.zeros_like())
+}
+
 /// All components of EchoOOD.
 pub fn echo_ood_components(
     logits: &Tensor,
@@ -122,43 +177,31 @@ pub fn echo_ood_components(
 
     // Global prototype score (Eq. 18); row 0 = zero prototype for the empty class.
     let p_ext = Tensor::cat(&[Tensor::zeros([1, c], (Kind::Float, dev)), p], 0);
-    let global = minmax(&(1.0 - cosine_to_rows(&x, &xn, &p_ext, &pred)));
+    let global_raw = 1.0 - cosine_to_rows(&x, &xn, &p_ext, &pred);
 
     // Local prototypes from confident voxels (Eq. 16).
     let gap = softmax_top2_gap(&l, &l1, &pred);
-    let confident = gap.gt(opts.tau_conf).logical_and(&empty.logical_not());
+    let occupied = empty.logical_not();
+    let confident = gap.gt(opts.tau_conf).logical_and(&occupied);
     let conf_hot = weighted_one_hot(&pred, &confident.to_kind(Kind::Float), k);
     let p_local = class_means(&x, &conf_hot); // [K, C]
     let lp_raw = 1.0 - cosine_to_rows(&x, &xn, &p_local, &pred); // Eq. 17
-    // Per-predicted-class min-max.
-    let inf = f64::INFINITY;
-    let mn =
-        Tensor::full([k], inf, (Kind::Float, dev)).index_reduce(0, &pred, &lp_raw, "amin", true);
-    let mx =
-        Tensor::full([k], -inf, (Kind::Float, dev)).index_reduce(0, &pred, &lp_raw, "amax", true);
-    let cnt =
-        Tensor::zeros([k], (Kind::Float, dev)).index_add(0, &pred, &Tensor::ones_like(&lp_raw));
-    let (mn_i, mx_i, cnt_i) = (
-        mn.index_select(0, &pred),
-        mx.index_select(0, &pred),
-        cnt.index_select(0, &pred),
-    );
-    let range = &mx_i - &mn_i;
-    let ok = cnt_i
-        .gt(1.0)
-        .logical_and(&range.gt(0.0))
-        .logical_and(&empty.logical_not());
-    let local_proto = ((&lp_raw - &mn_i) / range.clamp_min(f64::MIN_POSITIVE))
-        .where_self(&ok, &lp_raw.zeros_like());
 
-    // Local logit score (Eq. 15).
-    let local_logit = minmax(&local_logit_raw(
-        &l,
-        &pred,
-        &empty,
-        opts.logit_cue,
-        Some(&conf_hot),
-    ));
+    // Local logit score (Eq. 15), empty voxels 0.
+    let ll_raw = local_logit_raw(&l, &pred, &empty, opts.logit_cue, Some(&conf_hot));
+
+    let (global, local_proto, local_logit) = match opts.cue_norm {
+        CueNorm::Released => (
+            minmax(&global_raw),
+            per_class_minmax(&lp_raw, &pred, &occupied, k),
+            minmax(&ll_raw),
+        ),
+        CueNorm::Scene => (
+            minmax_over(&global_raw, &occupied),
+            minmax_over(&lp_raw, &occupied),
+            minmax_over(&ll_raw, &occupied),
+        ),
+    };
 
     // Fusion (Eq. 19).
     let fused = empty_to_grid_min(&global.maximum(&local_proto).maximum(&local_logit), &empty);
@@ -168,5 +211,6 @@ pub fn echo_ood_components(
         local_proto: v(local_proto),
         local_logit: v(local_logit),
         fused: v(fused),
+        empty: v(empty),
     })
 }

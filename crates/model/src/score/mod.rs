@@ -18,7 +18,7 @@ use tch::Tensor;
 use crate::error::{ModelError, Result, shape_error};
 
 pub use baselines::{ass, energy, entropy, max_logit, msp};
-pub use echo_ood::{EchoComponents, echo_ood, echo_ood_components};
+pub use echo_ood::{EchoComponents, EchoPart, echo_ood, echo_ood_components};
 
 /// Which form of EchoOOD's local logit cue (Eq. 15).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -46,11 +46,48 @@ impl LogitCue {
     }
 }
 
+/// How EchoOOD normalises its three cues before the max fusion (Eq. 19).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum CueNorm {
+    /// As released: the global prototype cue min-max over the whole grid, predicted-empty
+    /// voxels included (their cosine counts as 0, score 1); the local prototype cue min-max
+    /// separately per predicted class; the local logit cue min-max over the whole grid with
+    /// predicted-empty voxels at 0.
+    #[default]
+    Released,
+    /// The paper's text (Sec. 3.5, before Eq. 19): "each component score is min-max normalized
+    /// to [0, 1] over the scene", the scores being defined for voxels with y_i > 0: each cue
+    /// min-max over the frame's predicted-occupied voxels, one range per cue (no per-class
+    /// ranges, no empty voxels in the range); predicted-empty voxels 0 in every cue.
+    Scene,
+}
+
+impl CueNorm {
+    /// The names the command line and `pipeline.toml` take, in the order of the variants.
+    pub const NAMES: [&'static str; 2] = ["released", "scene"];
+
+    /// The normalisation of a name of [`CueNorm::NAMES`]; `None` for any other.
+    pub fn parse(name: &str) -> Option<CueNorm> {
+        match name {
+            "released" => Some(CueNorm::Released),
+            "scene" => Some(CueNorm::Scene),
+            _ => None,
+        }
+    }
+
+    /// The name of [`CueNorm::NAMES`] this normalisation goes by.
+    pub fn name(self) -> &'static str {
+        Self::NAMES[self as usize]
+    }
+}
+
 /// Options of the scores.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ScoreOptions {
     /// Form of the local logit cue.
     pub logit_cue: LogitCue,
+    /// EchoOOD's normalisation of its cues.
+    pub cue_norm: CueNorm,
     /// tau_conf of Eq. 16 (softmax top-2 gap above which a voxel builds local prototypes).
     pub tau_conf: f64,
     /// ASS: classes scored with the logit cue (SemanticKITTI instance classes 1..8); other
@@ -65,6 +102,7 @@ impl Default for ScoreOptions {
     fn default() -> Self {
         ScoreOptions {
             logit_cue: LogitCue::Voxel,
+            cue_norm: CueNorm::Released,
             tau_conf: 0.1,
             ass_instance_classes: (1..=8).collect(),
             baseline_empty_to_min: false,
