@@ -11,8 +11,10 @@
 //! - camera: the centre of every voxel with score above `overlay_threshold` (the candidates'
 //!   threshold) and of the frame's brightest [`OVERLAY_TOP_SHARE`] of predicted-occupied
 //!   voxels, projected through `P2 @ [Tr; 0 0 0 1]`, drawn as a square of about the voxel's
-//!   footprint, keeping the highest score per pixel, blended over the image in the score
-//!   colours on the frame's full score range; candidates' 2D boxes outlined. The share is
+//!   footprint, depth-tested against the predicted-occupied voxels (a voxel hidden more than
+//!   one voxel behind a predicted surface is not drawn), keeping the highest score per pixel,
+//!   blended over the image in the score colours on the frame's full score range;
+//!   candidates' 2D boxes outlined. The share is
 //!   there because a fixed threshold suits one score's scale only: 0.7 lies just above the
 //!   floor of EchoOOD with the released logit cue, but above most anomaly voxels with the
 //!   paper's cue, and MSP or energy spread differently again;
@@ -255,33 +257,68 @@ fn outline_ood_footprint(out: &mut RgbImage, l: &PreviewLayout, dims: [usize; 3]
     }
 }
 
-/// The camera image with the projected high-score voxels and the 2D boxes.
+/// A voxel's square in the image: the pixel rows and columns it covers (clipped) and its
+/// camera depth; `None` behind the near plane or wholly off the image.
+struct Footprint {
+    rows: std::ops::Range<i64>,
+    cols: std::ops::Range<i64>,
+    depth: f32,
+}
+
+/// Projects voxel `i`'s centre and sizes its square to about the voxel's footprint.
+fn footprint(input: &PreviewInput<'_>, i: usize, focal: f64) -> Option<Footprint> {
+    let (w, h) = (i64::from(input.image.width), i64::from(input.image.height));
+    let grid = &input.dataset.grid;
+    let [x, y, z] = grid.coords(i);
+    let c = grid.centre(x, y, z);
+    let (u, v, depth) = project(input.image_from_velo, [f64::from(c[0]), f64::from(c[1]), f64::from(c[2])]);
+    if depth < crate::project::NEAR_M || !u.is_finite() || !v.is_finite() {
+        return None;
+    }
+    let r = (0.5 * focal * f64::from(grid.voxel_size) / depth).round().max(1.0) as i64;
+    let (u, v) = (u.floor() as i64, v.floor() as i64);
+    let (rows, cols) = ((v - r).max(0)..(v + r).min(h), (u - r).max(0)..(u + r).min(w));
+    (!rows.is_empty() && !cols.is_empty()).then_some(Footprint { rows, cols, depth: depth as f32 })
+}
+
+/// The camera image with the projected high-score voxels and the 2D boxes. The overlay is
+/// depth-tested against the predicted scene: a pixel shows a voxel only where no
+/// predicted-occupied voxel lies more than one voxel size nearer the camera, so a voxel
+/// hidden behind a surface the camera sees (inside or behind a parked car, say) does not
+/// paint that surface.
 fn camera_pane(out: &mut RgbImage, input: &PreviewInput<'_>, lo: f32, hi: f32) {
     let img = input.image;
     paste(out, img, 0, 0);
     let (w, h) = (img.width as usize, img.height as usize);
-    let grid = &input.dataset.grid;
     let m = input.image_from_velo;
     // Pixels per metre at depth 1: the norm of the first row's rotation part (~ fx).
     let focal = (m[0] * m[0] + m[1] * m[1] + m[2] * m[2]).sqrt();
+    // Nearest predicted-occupied depth per pixel.
+    let mut nearest = vec![f32::INFINITY; w * h];
+    for i in (0..input.pred.len()).filter(|&i| input.pred[i] != 0) {
+        if let Some(f) = footprint(input, i, focal) {
+            for pv in f.rows.clone() {
+                for pu in f.cols.clone() {
+                    let k = pv as usize * w + pu as usize;
+                    nearest[k] = nearest[k].min(f.depth);
+                }
+            }
+        }
+    }
+    let tolerance = input.dataset.grid.voxel_size;
     let mut best = vec![f32::NEG_INFINITY; w * h];
     let cut = overlay_cut(input.scores, input.pred, input.overlay_threshold, OVERLAY_TOP_SHARE);
     for (i, &s) in input.scores.iter().enumerate() {
         if !(s > cut) {
             continue;
         }
-        let [x, y, z] = grid.coords(i);
-        let c = grid.centre(x, y, z);
-        let (u, v, depth) = project(m, [f64::from(c[0]), f64::from(c[1]), f64::from(c[2])]);
-        if depth < crate::project::NEAR_M || !u.is_finite() || !v.is_finite() {
-            continue;
-        }
-        let r = (0.5 * focal * f64::from(grid.voxel_size) / depth).round().max(1.0) as i64;
-        let (u, v) = (u.floor() as i64, v.floor() as i64);
-        for pv in (v - r).max(0)..(v + r).min(h as i64) {
-            for pu in (u - r).max(0)..(u + r).min(w as i64) {
+        let Some(f) = footprint(input, i, focal) else { continue };
+        for pv in f.rows.clone() {
+            for pu in f.cols.clone() {
                 let k = pv as usize * w + pu as usize;
-                best[k] = best[k].max(s);
+                if f.depth <= nearest[k] + tolerance {
+                    best[k] = best[k].max(s);
+                }
             }
         }
     }

@@ -210,6 +210,46 @@ fn preview_rejects_a_grid_mismatch_naming_the_input() {
 }
 
 #[test]
+fn the_camera_overlay_does_not_paint_a_voxel_hidden_behind_a_predicted_surface() {
+    let d = preview_dataset();
+    let g = d.grid;
+    let (w, h) = (400u32, 120u32);
+    let cam = Calib::kitti_odometry_00().scaled_to((1241, 376), (w, h)).cam2_from_velo();
+    let focal = (cam[0] * cam[0] + cam[1] * cam[1] + cam[2] * cam[2]).sqrt();
+    // (voxel, pixel of its centre, depth, half-width of its square) of the voxels in view.
+    let seen: Vec<(usize, (i64, i64), f64, i64)> = (0..g.len())
+        .filter_map(|i| {
+            let [x, y, z] = g.coords(i);
+            let c = g.centre(x, y, z);
+            let (u, v, depth) = project(&cam, [f64::from(c[0]), f64::from(c[1]), f64::from(c[2])]);
+            let r = (0.5 * focal * f64::from(g.voxel_size) / depth).round().max(1.0) as i64;
+            (depth > 1.0 && u >= 0.0 && v >= 0.0 && u < f64::from(w) && v < f64::from(h)).then(|| (i, (u as i64, v as i64), depth, r))
+        })
+        .collect();
+    // A near voxel whose square covers the centre pixel of a voxel more than one voxel farther.
+    let (near, far) = seen
+        .iter()
+        .flat_map(|a| seen.iter().map(move |b| (a, b)))
+        .find(|(a, b)| {
+            b.2 > a.2 + 2.0 * f64::from(g.voxel_size) && (b.1.0 - a.1.0).abs() < a.3 - 1 && (b.1.1 - a.1.1).abs() < a.3 - 1
+        })
+        .expect("the test needs one voxel behind another");
+    let mut scores = vec![0.0f32; g.len()];
+    let mut pred = vec![0u8; g.len()];
+    scores[far.0] = 0.9; // above the threshold of 0.5: drawn when seen
+    pred[far.0] = 1;
+    let image = RgbImage::new(w, h);
+    let l = PreviewLayout::new(g.dims, (w, h), false);
+    let at_far = |pred: &[u8]| {
+        let img = render(&preview_input("t", &d, &image, &cam, (pred, &scores, None), &[])).unwrap();
+        img.get(l.camera.0 + far.1.0 as u32, l.camera.1 + far.1.1 as u32)
+    };
+    assert_ne!(at_far(&pred), [0, 0, 0], "with nothing in front, the far voxel is overlaid");
+    pred[near.0] = 1; // a predicted surface in front of it, scoring 0
+    assert_eq!(at_far(&pred), [0, 0, 0], "hidden behind the near voxel, it is not");
+}
+
+#[test]
 fn the_colour_range_leaves_the_outliers_of_occupied_columns_out() {
     // 16 x 16 x 4: columns 0..=100 hold a predicted-occupied voxel at z = 3; column c scores
     // c / 100 at z = 0 and 0.5 less above, except column 100 (10.0 at z = 0, an outlier). The
