@@ -14,6 +14,9 @@
 //!   10 N vs N frames of a small grid (64 x 64 x 8, 160 x 48 images, an untrained `tiny`
 //!   checkpoint made for that grid; goal: flat, ratio <= 1.05).
 //!
+//! The pipeline section also gives the run's rate once full: frames after the slowest stage's
+//! first over the time between its first and last frame, from the run's `trace.json`.
+//!
 //! fps of a run is `profile.json` `run.fps`: frames over the time from the start signal
 //! (every stage loaded and ready) to the last stage's exit; `proood infer`'s is its
 //! `report.json` `run.fps` (model loading not counted either).
@@ -39,6 +42,10 @@ pub struct RunFacts {
     pub frames: u64,
     /// Every stage.
     pub stages: Vec<StageFacts>,
+    /// The pipeline's rate once full: frames after the slowest stage's first over the time
+    /// from the end of its first frame to the end of its last (`trace.json` of `--profile`);
+    /// `None` without a trace or with fewer than two frames.
+    pub steady_fps: Option<f64>,
 }
 
 /// What `profile.json` says of one stage.
@@ -132,7 +139,31 @@ pub fn read_profile(out: &Path) -> Result<RunFacts> {
             cpu_s: s["cpu_s"].as_f64(),
         })
         .collect();
-    Ok(RunFacts { fps: f64_at(&v, &path, "/run/fps")?, frames: f64_at(&v, &path, "/run/frames")? as u64, stages })
+    let mut facts = RunFacts { fps: f64_at(&v, &path, "/run/fps")?, frames: f64_at(&v, &path, "/run/frames")? as u64, stages, steady_fps: None };
+    let trace = out.join("trace.json");
+    if let (Some((slowest, _)), true) = (facts.slowest(), trace.is_file()) {
+        facts.steady_fps = steady_fps(&read_json(&trace)?, &slowest);
+    }
+    Ok(facts)
+}
+
+/// The steady rate of `stage` in a Chrome trace (`proood run --profile`): its complete
+/// events ("ph": "X", one per frame, in the process its "thread_name" metadata names), as
+/// (n - 1) / (end of the last - end of the first).
+pub fn steady_fps(trace: &Value, stage: &str) -> Option<f64> {
+    let events = trace["traceEvents"].as_array()?;
+    let pid = events
+        .iter()
+        .find(|e| e["ph"] == "M" && e["name"] == "thread_name" && e["args"]["name"] == stage)
+        .and_then(|e| e["pid"].as_u64())?;
+    let mut ends: Vec<f64> = events
+        .iter()
+        .filter(|e| e["ph"] == "X" && e["pid"].as_u64() == Some(pid))
+        .filter_map(|e| Some(e["ts"].as_f64()? + e["dur"].as_f64()?))
+        .collect();
+    ends.sort_by(f64::total_cmp);
+    let span_s = (ends.last()? - ends.first()?) / 1e6;
+    (ends.len() >= 2 && span_s > 0.0).then(|| (ends.len() - 1) as f64 / span_s)
 }
 
 /// An empty pipeline file in the scratch folder, so every setting is a built-in default
@@ -147,7 +178,7 @@ fn run_pipeline(ctx: &Ctx, data: &Path, model: &Path, out: &Path, transport: &st
     let _ = std::fs::remove_dir_all(out);
     let file = empty_pipeline(ctx)?;
     let (file, data, model, out) = (file.display().to_string(), data.display().to_string(), model.display().to_string(), out.display().to_string());
-    let mut args = vec!["run", &file, "--data", &data, "--sequences", "07", "--model", &model, "--out", &out, "--transport", transport, "--threads", "1"];
+    let mut args = vec!["run", &file, "--data", &data, "--sequences", "07", "--model", &model, "--out", &out, "--transport", transport, "--threads", "1", "--profile"];
     if let Some(f) = frames {
         args.extend(["--frames", f]);
     }
@@ -157,9 +188,10 @@ fn run_pipeline(ctx: &Ctx, data: &Path, model: &Path, out: &Path, transport: &st
 
 /// Writes the full-size synthetic set and measures every run of `pipeline` / `transports`.
 pub fn measure(ctx: &Ctx) -> Result<Runs> {
-    // 24 frames: with 8, filling and draining the seven-stage pipeline (about one frame's
-    // time through the stages before the slowest) was a tenth of the run (BENCHMARKS.md).
-    let frames = if ctx.quick { 2 } else { 24 };
+    // 40 frames: filling and draining the seven-stage pipeline (about one frame's time through
+    // the stages before the slowest, and one after) was a tenth of an 8-frame run and, once
+    // the stages got faster, 5 % of a 24-frame one (BENCHMARKS.md).
+    let frames = if ctx.quick { 2 } else { 40 };
     let reps = if ctx.quick { 1 } else { 3 };
     if !ctx.model.is_file() {
         return Err(measurement("pipeline", format!("checkpoint {} not found: run from the repository root or pass --model", ctx.model.display())));
@@ -196,6 +228,22 @@ pub fn pipeline_section(runs: &Runs) -> Section {
         Figure::new("proood run fps", "frames/s", Better::Higher, fps.clone(), Some(("slowest stage alone (frames / its busy time, same run)", slowest)))
             .map(|f| f.with_goal(">= 0.95 x the slowest stage", Some(0.95), None)),
     );
+    // The rate once full, from the trace: what the pipelining reaches without the filling and
+    // draining that the whole run's fps includes.
+    let steady: Vec<f64> = runs.shm.iter().filter_map(|r| r.steady_fps).collect();
+    if steady.len() == runs.shm.len() && !steady.is_empty() {
+        let slowest: Vec<f64> = runs.shm.iter().filter_map(|r| r.slowest().map(|s| s.1)).collect();
+        sec.push(
+            "steady",
+            Figure::new(
+                "proood run fps once full (the slowest stage's first to last frame, trace.json)",
+                "frames/s",
+                Better::Higher,
+                steady,
+                Some(("slowest stage alone (frames / its busy time, same run)", slowest)),
+            ),
+        );
+    }
     sec.push(
         "sequential",
         Figure::new("proood run fps", "frames/s", Better::Higher, fps, Some(("proood infer --threads 1 (sequential)", runs.infer_fps.clone())))
@@ -310,11 +358,28 @@ mod tests {
         // Hand-worked: 4 frames; busy 1 s and 2 s -> the slowest ("b") alone runs at
         // 4 / 2 = 2 fps. CPU 1.5 s + 2.5 s = 4 s for 4 frames = 1 s a frame, so two cores
         // busy with nothing else give 2 fps and one core 1 fps.
-        let r = RunFacts { fps: 1.0, frames: 4, stages: vec![stage("a", 1.0, Some(1.5)), stage("b", 2.0, Some(2.5))] };
+        let r = RunFacts { fps: 1.0, frames: 4, stages: vec![stage("a", 1.0, Some(1.5)), stage("b", 2.0, Some(2.5))], steady_fps: None };
         assert_eq!(r.slowest(), Some(("b".to_owned(), 2.0)));
         assert_eq!(r.core_bound_fps(2), Some(2.0));
         assert_eq!(r.core_bound_fps(1), Some(1.0));
         let without = RunFacts { stages: vec![stage("a", 1.0, Some(1.5)), stage("b", 2.0, None)], ..r };
         assert_eq!(without.core_bound_fps(2), None, "an inproc run has no per-stage CPU time");
+    }
+
+    #[test]
+    fn the_steady_rate_is_the_stages_frames_between_its_first_and_last_end() {
+        // Stage "score" (pid 7) ends frames at 3, 5, 7 and 9 s (ts + dur, microseconds), given
+        // out of order; "lift" (pid 3) runs earlier and faster and is not counted: 3 frames
+        // over 6 s = 0.5 fps.
+        let ev = |pid: u64, ts: f64, dur: f64| serde_json::json!({"ph": "X", "pid": pid, "ts": ts, "dur": dur, "name": "07/000000"});
+        let trace = serde_json::json!({"traceEvents": [
+            {"ph": "M", "name": "thread_name", "pid": 3, "args": {"name": "lift"}},
+            {"ph": "M", "name": "thread_name", "pid": 7, "args": {"name": "score"}},
+            ev(7, 4.0e6, 1.0e6), ev(7, 1.0e6, 2.0e6), ev(3, 0.0, 0.1e6), ev(7, 8.5e6, 0.5e6), ev(7, 6.0e6, 1.0e6), ev(3, 0.2e6, 0.1e6),
+        ]});
+        assert_eq!(steady_fps(&trace, "score"), Some(0.5));
+        assert_eq!(steady_fps(&trace, "metrics"), None, "a stage the trace does not name");
+        let one = serde_json::json!({"traceEvents": [{"ph": "M", "name": "thread_name", "pid": 7, "args": {"name": "score"}}, ev(7, 1.0e6, 2.0e6)]});
+        assert_eq!(steady_fps(&one, "score"), None, "one frame has no rate");
     }
 }
