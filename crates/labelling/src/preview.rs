@@ -9,23 +9,22 @@
 //! ```
 //!
 //! - camera: the centre of every voxel with score above `overlay_threshold` (the candidates'
-//!   threshold) and of the frame's brightest [`OVERLAY_TOP_SHARE`] of predicted-occupied
-//!   voxels, projected through `P2 @ [Tr; 0 0 0 1]`, drawn as a square of about the voxel's
-//!   footprint, depth-tested against the predicted-occupied voxels (a voxel hidden more than
-//!   one voxel behind a predicted surface is not drawn), keeping the highest score per pixel,
-//!   blended over the image in the score colours on the frame's full score range;
-//!   candidates' 2D boxes outlined. The share is
-//!   there because a fixed threshold suits one score's scale only: 0.7 lies just above the
-//!   floor of EchoOOD with the released logit cue, but above most anomaly voxels with the
-//!   paper's cue, and MSP or energy spread differently again;
+//!   threshold) and of the frame's brightest [`OVERLAY_TOP_SHARE`] of predicted-occupied voxels,
+//!   projected through `P2 @ [Tr; 0 0 0 1]`, drawn as a square of about the voxel's footprint,
+//!   depth-tested against the predicted-occupied voxels (a voxel hidden more than one voxel
+//!   behind a predicted surface is not drawn), keeping the highest score per pixel, blended over
+//!   the image in the score colours on the frame's full score range; candidates' 2D boxes
+//!   outlined. The share is there because a fixed threshold suits one score's scale only: 0.7
+//!   lies just above the floor of EchoOOD with the released logit cue, but above most anomaly
+//!   voxels with the paper's cue, and MSP or energy spread differently again;
 //! - bird's-eye views (x forward = up, y left = left, `scale` pixels per voxel): predicted
 //!   classes (the topmost non-empty voxel of each column, in the dataset's colours), the OOD
-//!   score (max over z, on the frame's robust colour range, [`colour_range`]) with a colour
-//!   bar labelled with that range, and the ground truth (topmost labelled voxel; OOD voxels in the
-//!   dataset's OOD colour) when present; candidate boxes (x-y extent) outlined in every BEV;
-//!   with ground truth, the footprint of its OOD voxels (columns holding any) is outlined
-//!   one pixel outside in the score pane, so whether the map lights up on the anomalies can be
-//!   read off the score pane alone.
+//!   score (max over z, on the frame's robust colour range, [`colour_range`]) with a colour bar
+//!   labelled with that range, and the ground truth (topmost labelled voxel; OOD voxels in the
+//!   dataset's OOD colour) when present; candidate boxes (x-y extent) outlined in every BEV; with
+//!   ground truth, the footprint of its OOD voxels (columns holding any) is outlined one pixel
+//!   outside in the score pane, so whether the map lights up on the anomalies can be read off the
+//!   score pane alone.
 
 use crate::candidates::Candidate;
 use crate::colors::{BACKGROUND, BOX, GT_OOD_OUTLINE, TEXT, normalise, score_rgb};
@@ -129,14 +128,15 @@ impl PreviewLayout {
 /// beyond each end of the colour ramp.
 pub const ROBUST_PERCENT: f64 = 2.0;
 
-/// The score colours' range (lo, hi) of a frame's score pane and its colour bar: the [`ROBUST_PERCENT`]-th and (100 - [`ROBUST_PERCENT`])-th percentiles
-/// (nearest rank) of what the score pane shows over the columns holding a predicted-occupied
-/// voxel (each column's maximum score), colours clipped beyond them, as plotting libraries'
-/// "robust" colour limits. The frame's full range would let a handful of voxels set the
-/// scale: EchoOOD as released min-max normalises its local prototype cue per predicted class,
-/// so some voxel of every class scores 1 whatever the scene holds, and most of the map then
-/// sits in the dark half of the ramp. Falls back to the frame's full range when no column is
-/// occupied or the two percentiles coincide.
+/// The score colours' range (lo, hi) of a frame's score pane and its colour bar: the
+/// [`ROBUST_PERCENT`]-th and (100 - [`ROBUST_PERCENT`])-th percentiles (nearest rank) of what
+/// the score pane shows over the columns holding a predicted-occupied voxel (each column's
+/// maximum score), colours clipped beyond them, as plotting libraries' "robust" colour limits.
+/// The frame's full range would let a handful of voxels set the scale: EchoOOD as released
+/// min-max normalises its local prototype cue per predicted class, so some voxel of every class
+/// scores 1 whatever the scene holds, and most of the map then sits in the dark half of the
+/// ramp. Falls back to the frame's full range when no column is occupied or the two percentiles
+/// coincide.
 pub fn colour_range(scores: &[f32], pred: &[u8], dims: [usize; 3]) -> (f32, f32) {
     let z = dims[2].max(1);
     let mut maxima: Vec<f32> = scores
