@@ -26,14 +26,9 @@ pub struct InferArgs {
     /// OOD score: echo, msp, maxlogit, entropy, energy or ass.
     #[arg(long, default_value = "echo")]
     pub method: String,
-    /// EchoOOD's local logit cue: voxel (as released) or class-mean (the paper's equation).
-    #[arg(long, default_value = "voxel")]
-    pub logit_cue: String,
-    /// EchoOOD's cue normalisation: released (global and logit cues over the grid, local
-    /// prototype cue per class) or scene (the paper's text: each cue over the predicted-occupied
-    /// voxels).
-    #[arg(long, default_value = "released")]
-    pub cue_norm: String,
+    /// EchoOOD's form.
+    #[command(flatten)]
+    pub echo: EchoArgs,
     /// cpu, cuda or cuda:N.
     #[arg(long, default_value = "cpu")]
     pub device: String,
@@ -51,11 +46,27 @@ pub struct InferArgs {
     pub previews: bool,
 }
 
-/// Parses the score options of the command line.
-pub fn score_options(cue: &str, norm: &str) -> Result<ScoreOptions> {
-    let Some(logit_cue) = LogitCue::parse(cue) else { bail!("--logit-cue {cue:?}: use voxel or class-mean") };
-    let Some(cue_norm) = CueNorm::parse(norm) else { bail!("--cue-norm {norm:?}: use released or scene") };
-    Ok(ScoreOptions { logit_cue, cue_norm, ..ScoreOptions::default() })
+/// EchoOOD's form on the command line of `proood infer` and `proood score`.
+#[derive(Debug, clap::Args)]
+pub struct EchoArgs {
+    /// EchoOOD's local logit cue: voxel (as released) or class-mean (the paper's equation).
+    #[arg(long, default_value = "voxel")]
+    pub logit_cue: String,
+    /// EchoOOD's cue normalisation: released (global and logit cues over the grid, local
+    /// prototype cue per class) or scene (the paper's text: each cue over the predicted-occupied
+    /// voxels).
+    #[arg(long, default_value = "released")]
+    pub cue_norm: String,
+}
+
+impl EchoArgs {
+    /// The score options these name.
+    pub fn score_options(&self) -> Result<ScoreOptions> {
+        let (cue, norm) = (&self.logit_cue, &self.cue_norm);
+        let Some(logit_cue) = LogitCue::parse(cue) else { bail!("--logit-cue {cue:?}: use voxel or class-mean") };
+        let Some(cue_norm) = CueNorm::parse(norm) else { bail!("--cue-norm {norm:?}: use released or scene") };
+        Ok(ScoreOptions { logit_cue, cue_norm, ..ScoreOptions::default() })
+    }
 }
 
 /// Runs the inference and prints the headline metrics.
@@ -72,7 +83,7 @@ pub fn run(args: InferArgs) -> Result<()> {
         model: args.model.clone(),
         out: args.out.clone(),
         method,
-        score: score_options(&args.logit_cue, &args.cue_norm)?,
+        score: args.echo.score_options()?,
         device: proood_engine::parse_device(&args.device)?,
         threads: args.threads.max(1),
         radii_m: vec![0.8, 1.0, 1.2],

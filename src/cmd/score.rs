@@ -25,14 +25,9 @@ pub struct ScoreArgs {
     /// echo, msp, maxlogit, entropy, energy or ass.
     #[arg(long, default_value = "echo")]
     pub method: String,
-    /// EchoOOD's local logit cue: voxel (as released) or class-mean (the paper's equation).
-    #[arg(long, default_value = "voxel")]
-    pub logit_cue: String,
-    /// EchoOOD's cue normalisation: released (global and logit cues over the grid, local
-    /// prototype cue per class) or scene (the paper's text: each cue over the predicted-occupied
-    /// voxels).
-    #[arg(long, default_value = "released")]
-    pub cue_norm: String,
+    /// EchoOOD's form.
+    #[command(flatten)]
+    pub echo: super::infer::EchoArgs,
 }
 
 fn load(path: &Path, ndim: usize, what: &str) -> Result<Tensor> {
@@ -48,7 +43,7 @@ fn load(path: &Path, ndim: usize, what: &str) -> Result<Tensor> {
 /// Computes the score and writes it.
 pub fn run(args: ScoreArgs) -> Result<()> {
     let method: ScoreMethod = args.method.parse()?;
-    let opts = super::infer::score_options(&args.logit_cue, &args.cue_norm)?;
+    let opts = args.echo.score_options()?;
     let logits = load(&args.logits, 4, "--logits")?;
     let feats = args.feats.as_deref().map(|p| load(p, 4, "--feats")).transpose()?;
     let protos = args.prototypes.as_deref().map(|p| load(p, 2, "--prototypes")).transpose()?;

@@ -146,6 +146,21 @@ pub fn evaluate(opts: &AblateOptions, ckpt: &std::path::Path, methods: &[ScoreRo
     let mut ssc = SscAccumulator::new(config.ssc.clone())?;
     let mut ood: Vec<OodAccumulator> = methods.iter().map(|_| OodAccumulator::new(config.ood.clone(), SpillConfig::default())).collect::<std::result::Result<_, _>>()?;
     let sopts: Vec<ScoreOptions> = methods.iter().map(|r| ScoreOptions { logit_cue: r.logit_cue, cue_norm: r.cue_norm, ..ScoreOptions::default() }).collect();
+    // EchoOOD rows with the same options (the fused score and its cues alone) share one
+    // computation of the components a frame: `echo_slot[i]` indexes `echo_opts`.
+    let mut echo_opts: Vec<&ScoreOptions> = Vec::new();
+    let echo_slot: Vec<Option<usize>> = methods
+        .iter()
+        .zip(&sopts)
+        .map(|(m, so)| {
+            (m.method == ScoreMethod::Echo).then(|| {
+                echo_opts.iter().position(|o| *o == so).unwrap_or_else(|| {
+                    echo_opts.push(so);
+                    echo_opts.len() - 1
+                })
+            })
+        })
+        .collect();
     let protos = model.prototypes().for_scoring();
     let mut frames = 0;
     for s in &opts.test_sequences {
@@ -159,13 +174,12 @@ pub fn evaluate(opts: &AblateOptions, ckpt: &std::path::Path, methods: &[ScoreRo
             let pred = tch::no_grad(|| logits.argmax(0, false).to_kind(Kind::Uint8).to_device(Device::Cpu).contiguous().view([-1]));
             let pred = Vec::<u8>::try_from(&pred)?;
             ssc.add_frame(&id, d.grid.dims, gt, &pred)?;
-            for ((m, acc), so) in methods.iter().zip(ood.iter_mut()).zip(&sopts) {
-                let sc = tch::no_grad(|| match (m.method, m.part) {
-                    (ScoreMethod::Echo, part) if part != EchoPart::Fused => {
-                        echo_ood_components(logits, &out.backbone.features, &protos, so).map(|c| c.part(part))
-                    }
-                    _ => score(m.method, logits, Some(&out.backbone.features), Some(&protos), so),
-                })?;
+            let components = tch::no_grad(|| echo_opts.iter().map(|so| echo_ood_components(logits, &out.backbone.features, &protos, so)).collect::<proood_model::Result<Vec<_>>>())?;
+            for (((m, acc), so), slot) in methods.iter().zip(ood.iter_mut()).zip(&sopts).zip(&echo_slot) {
+                let sc = match slot {
+                    Some(i) => components[*i].part(m.part),
+                    None => tch::no_grad(|| score(m.method, logits, None, None, so))?,
+                };
                 acc.add_frame(&id, d.grid.dims, gt, &to_f32_vec(&sc)?)?;
             }
             frames += 1;
