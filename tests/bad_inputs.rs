@@ -438,6 +438,23 @@ fn bad_checkpoints_and_pipeline_files() {
         assert!(stderr.contains("--cue-norm") && stderr.contains("\"paper\"") && stderr.contains("scene"), "{cmd} --cue-norm paper:\n{stderr}");
         assert!(!out.join("sequences").exists(), "{cmd}: outputs before the option was checked");
     }
+    for cmd in ["infer", "run"] {
+        for (flag, value, says) in [("--unseen", "everywhere", "floor"), ("--unseen-margin", "-1", "--unseen-margin")] {
+            let out = dir.join(format!("{cmd}-{}", &flag[2..]));
+            let arg = format!("{flag}={value}");
+            let o = proood(&[cmd, "--data", data, "--model", f.model.to_str().unwrap(), "--sequences", "07", "--out", out.to_str().unwrap(), &arg]);
+            let stderr = failed(&o, cmd);
+            assert!(stderr.contains(flag) && stderr.contains(value) && stderr.contains(says), "{cmd} {arg}:\n{stderr}");
+            assert!(!out.join("sequences").exists(), "{cmd}: outputs before {flag} was checked");
+        }
+    }
+    let toml = dir.join("negative-margin.toml");
+    std::fs::write(&toml, "[score]\nunseen = \"floor\"\nunseen_margin = -0.5\n").unwrap();
+    let out = dir.join("negative-margin");
+    let o = proood(&["run", toml.to_str().unwrap(), "--data", data, "--model", f.model.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    let stderr = failed(&o, "run negative-margin.toml");
+    assert!(stderr.contains("negative-margin.toml") && stderr.contains("score.unseen_margin") && stderr.contains("-0.5"), "{stderr}");
+    assert!(!out.exists());
     let out = dir.join("typo");
     let o = proood(&["run", corpus("pipeline-typo.toml").to_str().unwrap(), "--data", data, "--model", f.model.to_str().unwrap(), "--out", out.to_str().unwrap()]);
     let stderr = failed(&o, "run pipeline-typo.toml");

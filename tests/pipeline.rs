@@ -161,6 +161,92 @@ fn the_papers_cue_normalisation_reaches_the_score_stage() {
     assert!(ood(&expected).iter().zip(ood(&released_maps)).all(|(a, b)| *a != b), "every frame's map changes with the normalisation");
 }
 
+/// The seen space of a fixture frame computed here, independently of the model crate, in f64:
+/// each voxel centre through `P2 @ [Tr; 0 0 0 1]`, the nearest pixel, the deepest depth of its
+/// 5 x 5 neighbourhood (0 = none: the whole ray is seen), seen when inside the image and no
+/// deeper than that depth plus `margin`.
+fn seen_reference(data: &Path, seq: &str, frame: u32, margin: f64) -> Vec<bool> {
+    let ds = proood_formats::dataset::Dataset::from_file(&data.join("dataset.toml")).unwrap();
+    let calib_path = data.join(format!("sequences/{seq}/calib.txt"));
+    let calib = proood_formats::calib::Calib::parse(&std::fs::read_to_string(&calib_path).unwrap(), &calib_path).unwrap();
+    let m = calib.cam2_from_velo();
+    let depth_path = data.join(format!("depth/sequences/{seq}/{frame:06}.npy"));
+    let depth = proood_formats::npy::read_npy::<f32>(&depth_path, None).unwrap();
+    let image = proood_formats::image::read_png(&data.join(format!("sequences/{seq}/image_2/{frame:06}.png"))).unwrap();
+    let (w, h) = (image.width as i64, image.height as i64);
+    assert_eq!(depth.len() as i64, w * h);
+    let filled = |u: i64, v: i64| {
+        let mut d = 0f32;
+        for pv in (v - 2).max(0)..(v + 3).min(h) {
+            for pu in (u - 2).max(0)..(u + 3).min(w) {
+                d = d.max(depth[(pv * w + pu) as usize]);
+            }
+        }
+        f64::from(d)
+    };
+    let g = ds.grid;
+    let mut seen = vec![false; g.len()];
+    for x in 0..g.dims[0] {
+        for y in 0..g.dims[1] {
+            for z in 0..g.dims[2] {
+                let c = [x, y, z].map(|i| i as f64 + 0.5);
+                let p: Vec<f64> = (0..3).map(|a| f64::from(g.origin[a]) + c[a] * f64::from(g.voxel_size)).collect();
+                let row = |r: usize| m[4 * r] * p[0] + m[4 * r + 1] * p[1] + m[4 * r + 2] * p[2] + m[4 * r + 3];
+                let zc = row(2);
+                if zc <= 1e-6 {
+                    continue;
+                }
+                let (u, v) = ((row(0) / zc).round() as i64, (row(1) / zc).round() as i64);
+                if u < 0 || u >= w || v < 0 || v >= h {
+                    continue;
+                }
+                let d = filled(u, v);
+                seen[g.index(x, y, z)] = d == 0.0 || zc <= d + margin;
+            }
+        }
+    }
+    seen
+}
+
+#[test]
+fn unseen_voxels_are_floored_alike_by_the_pipeline_and_infer_and_nowhere_else() {
+    let _turn = serial();
+    let f = fixture();
+    let dir = scratch("unseen");
+    let (data, model) = (f.data.to_str().unwrap(), f.model.to_str().unwrap());
+    let (keep, floor, shm) = (dir.join("keep"), dir.join("floor"), dir.join("shm"));
+    for (out, rule) in [(&keep, "keep"), (&floor, "floor")] {
+        proood_ok(&[
+            "infer", "--data", data, "--model", model, "--sequences", "07", "--out", out.to_str().unwrap(), "--threads", "1",
+            "--unseen", rule, "--unseen-margin", "1.6",
+        ]);
+    }
+    let toml = dir.join("pipeline.toml");
+    std::fs::write(&toml, "[score]\nunseen = \"floor\"\nunseen_margin = 1.6\n").unwrap();
+    proood_ok(&["run", toml.to_str().unwrap(), "--data", data, "--model", model, "--sequences", "07", "--out", shm.to_str().unwrap(), "--threads", "1"]);
+    assert_same_files(&frame_outputs(&floor), &frame_outputs(&shm), "shm vs infer, unseen floored");
+    assert_eq!(report_metrics(&shm), report_metrics(&floor));
+    let ds = proood_formats::dataset::Dataset::from_file(&f.data.join("dataset.toml")).unwrap();
+    let shape = ds.grid.dims;
+    let mut floored_total = 0;
+    for frame in 0..3u32 {
+        let map = |root: &Path| proood_formats::npy::read_npy::<f32>(&root.join(format!("sequences/07/ood/{frame:06}.npy")), Some(&shape)).unwrap();
+        let (k, fl) = (map(&keep), map(&floor));
+        let min = k.iter().copied().fold(f32::INFINITY, f32::min);
+        let seen = seen_reference(&f.data, "07", frame, 1.6);
+        // Seen voxels keep their score; unseen ones are at the kept map's minimum. Voxel
+        // centres within float rounding of a pixel edge or of the margin may fall either way.
+        let wrong = (0..k.len()).filter(|&i| if seen[i] { fl[i] != k[i] } else { fl[i] != min }).count();
+        assert!(wrong * 2000 <= k.len(), "frame {frame}: {wrong} of {} voxels disagree with the reference seen space", k.len());
+        assert!(fl.iter().zip(&k).all(|(a, b)| a == b || *a == min), "frame {frame}: a voxel changed to something other than the minimum");
+        let floored = fl.iter().zip(&k).filter(|(a, b)| a != b).count();
+        let unseen = seen.iter().filter(|s| !**s).count();
+        assert!(unseen * 10 > k.len() && unseen * 10 < 9 * k.len(), "frame {frame}: {unseen} unseen of {}", k.len());
+        floored_total += floored;
+    }
+    assert!(floored_total > 0, "the rule changed no voxel");
+}
+
 #[test]
 fn frames_are_never_lost_over_a_long_sequence() {
     let _turn = serial();

@@ -36,6 +36,14 @@ pub struct DemoArgs {
     /// voxels).
     #[arg(long, default_value = "released", value_parser = clap::builder::PossibleValuesParser::new(proood_model::CueNorm::NAMES))]
     pub cue_norm: String,
+    /// Voxels the camera did not see in the frame: floor (the demo's default: the OOD maps and
+    /// candidates claim only what the camera saw) or keep (scores as published; the default
+    /// of `proood run` and `infer`).
+    #[arg(long, default_value = "floor", value_parser = clap::builder::PossibleValuesParser::new(proood_model::Unseen::NAMES))]
+    pub unseen: String,
+    /// Metres behind the depth surface still counted as seen.
+    #[arg(long, default_value_t = proood_model::seen::DEFAULT_MARGIN)]
+    pub unseen_margin: f64,
 }
 
 /// The shipped checkpoint: `models/tiny.safetensors` under the working directory, else
@@ -77,6 +85,8 @@ pub fn run(args: DemoArgs) -> Result<()> {
         method: Some("echo".into()),
         logit_cue: Some(args.logit_cue.clone()),
         cue_norm: Some(args.cue_norm.clone()),
+        unseen: Some(args.unseen.clone()),
+        unseen_margin: Some(args.unseen_margin),
         threads: Some(args.threads.max(1) as usize),
         mcap: Some(outputs.join("mcap/07.mcap")),
         ..Default::default()
@@ -91,7 +101,8 @@ pub fn run(args: DemoArgs) -> Result<()> {
     let f = |v: &serde_json::Value| v.as_f64().map(|x| format!("{:.2}", 100.0 * x)).unwrap_or_else(|| "n/a".into());
     println!("SSC: IoU {}  mIoU {}  tail mIoU {}", f(&report["ssc"]["iou"]), f(&report["ssc"]["miou"]), f(&report["ssc"]["tail_miou"]));
     let r = &report["ood"]["auprc_r_standard"];
-    println!("OOD (EchoOOD, {} logit cue, {} cue normalisation): AuROC {}  AuPRC_r 0.8/1.0/1.2 m (standard) {} / {} / {}", args.logit_cue, args.cue_norm, f(&report["ood"]["auroc"]), f(&r["0.8"]), f(&r["1.0"]), f(&r["1.2"]));
+    let unseen = if args.unseen == proood_model::Unseen::Floor.name() { format!("unseen space floored beyond {} m", args.unseen_margin) } else { "unseen space kept".to_owned() };
+    println!("OOD (EchoOOD, {} logit cue, {} cue normalisation, {unseen}): AuROC {}  AuPRC_r 0.8/1.0/1.2 m (standard) {} / {} / {}", args.logit_cue, args.cue_norm, f(&report["ood"]["auroc"]), f(&r["0.8"]), f(&r["1.0"]), f(&r["1.2"]));
     let pids: std::collections::BTreeSet<u64> = profile["stages"].as_array().map(|a| a.iter().filter_map(|s| s["pid"].as_u64()).collect()).unwrap_or_default();
     println!("pipeline: {} stage processes (profile.json)", pids.len());
     println!("\noutputs:");

@@ -2,7 +2,7 @@
 
 use anyhow::{Context, Result, bail};
 use proood_engine::infer::{InferOptions, infer};
-use proood_model::{CueNorm, LogitCue, ScoreMethod, ScoreOptions};
+use proood_model::{CueNorm, LogitCue, ScoreMethod, ScoreOptions, Unseen};
 use std::path::PathBuf;
 
 /// Arguments of `proood infer`.
@@ -29,6 +29,9 @@ pub struct InferArgs {
     /// EchoOOD's form.
     #[command(flatten)]
     pub echo: EchoArgs,
+    /// What the map says about space the camera did not see.
+    #[command(flatten)]
+    pub unseen: UnseenArgs,
     /// cpu, cuda or cuda:N.
     #[arg(long, default_value = "cpu")]
     pub device: String,
@@ -69,6 +72,31 @@ impl EchoArgs {
     }
 }
 
+/// The rule for unseen voxels on the command line of `proood infer` (`proood run` and
+/// `proood demo` take the same two flags).
+#[derive(Debug, clap::Args)]
+pub struct UnseenArgs {
+    /// Voxels the camera did not see in the frame (outside the image, or deeper than
+    /// --unseen-margin behind the depth surface): keep their scores (as published) or floor
+    /// them to the grid's minimum.
+    #[arg(long, default_value = "keep", value_parser = clap::builder::PossibleValuesParser::new(Unseen::NAMES))]
+    pub unseen: String,
+    /// Metres behind the depth surface still counted as seen.
+    #[arg(long, default_value_t = proood_model::seen::DEFAULT_MARGIN)]
+    pub unseen_margin: f64,
+}
+
+impl UnseenArgs {
+    /// `opts` with this rule.
+    pub fn apply(&self, opts: ScoreOptions) -> Result<ScoreOptions> {
+        let Some(unseen) = Unseen::parse(&self.unseen) else { bail!("--unseen {:?}: use keep or floor", self.unseen) };
+        if !(self.unseen_margin.is_finite() && self.unseen_margin >= 0.0) {
+            bail!("--unseen-margin {}: give a depth in metres >= 0", self.unseen_margin);
+        }
+        Ok(ScoreOptions { unseen, unseen_margin: self.unseen_margin, ..opts })
+    }
+}
+
 /// Runs the inference and prints the headline metrics.
 pub fn run(args: InferArgs) -> Result<()> {
     let dataset = super::eval::resolve_dataset(args.dataset.as_deref(), &args.data)?;
@@ -83,7 +111,7 @@ pub fn run(args: InferArgs) -> Result<()> {
         model: args.model.clone(),
         out: args.out.clone(),
         method,
-        score: args.echo.score_options()?,
+        score: args.unseen.apply(args.echo.score_options()?)?,
         device: proood_engine::parse_device(&args.device)?,
         threads: args.threads.max(1),
         radii_m: vec![0.8, 1.0, 1.2],

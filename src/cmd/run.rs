@@ -55,6 +55,13 @@ pub struct RunArgs {
     /// EchoOOD's cue normalisation: released or scene (the paper's text).
     #[arg(long)]
     pub cue_norm: Option<String>,
+    /// Voxels the camera did not see: keep their scores or floor them to the grid minimum;
+    /// overrides score.unseen.
+    #[arg(long)]
+    pub unseen: Option<String>,
+    /// Metres behind the depth surface still counted as seen; overrides score.unseen_margin.
+    #[arg(long)]
+    pub unseen_margin: Option<f64>,
     /// libtorch threads of every model stage.
     #[arg(long)]
     pub threads: Option<usize>,
@@ -86,6 +93,8 @@ impl RunArgs {
             methods: self.method.as_deref().map(super::parse_list),
             logit_cue: self.logit_cue.clone(),
             cue_norm: self.cue_norm.clone(),
+            unseen: self.unseen.clone(),
+            unseen_margin: self.unseen_margin,
             threads: self.threads,
             device: self.device.clone(),
             profile: self.profile,

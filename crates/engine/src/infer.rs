@@ -11,8 +11,8 @@ use proood_formats::dataset::Dataset;
 use proood_formats::sequence::SequenceReader;
 use proood_labelling::{CandidateInput, CandidateParams, CandidateReport, Detection, ObjectCounts};
 use proood_metrics::{FrameInput, RunAccumulator, RunConfig, RunMetrics, SpillConfig, render_markdown};
-use proood_model::score::score;
-use proood_model::{ProoodModel, ScoreMethod, ScoreOptions};
+use proood_model::score::{floor_unseen, score};
+use proood_model::{ProoodModel, ScoreMethod, ScoreOptions, Unseen};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -89,14 +89,18 @@ pub fn to_f32_vec(t: &Tensor) -> Result<Vec<f32>> {
     Ok(Vec::<f32>::try_from(&flat)?)
 }
 
-/// Runs the model, the score and the softmax of one frame.
+/// Runs the model, the score (with the options' rule for unseen voxels) and the softmax of
+/// one frame.
 pub fn run_frame(model: &ProoodModel, frame: &Frame, method: ScoreMethod, opts: &ScoreOptions) -> Result<FrameResult> {
     let inputs = frame_inputs(frame, model.device())?;
     let out = model.forward(&inputs)?;
     tch::no_grad(|| {
         let logits = &out.backbone.logits;
         let protos = model.prototypes().for_scoring();
-        let s = score(method, logits, Some(&out.backbone.features), Some(&protos), opts)?;
+        let mut s = score(method, logits, Some(&out.backbone.features), Some(&protos), opts)?;
+        if opts.unseen == Unseen::Floor {
+            s = floor_unseen(&s, &model.lift().seen_space(&inputs, opts.unseen_margin)?)?;
+        }
         let pred = logits.argmax(0, false).to_kind(Kind::Uint8).to_device(Device::Cpu).contiguous().view([-1]);
         let pred = Vec::<u8>::try_from(&pred)?;
         let probs = to_f32_vec(&logits.softmax(0, Kind::Float))?;

@@ -39,16 +39,27 @@ use proood_formats::image::RgbImage;
 pub const OVERLAY_TOP_SHARE: f64 = 0.01;
 
 /// The camera overlay's cut: voxels scoring above it are drawn. It is the lower of
-/// `threshold` and the score just under the frame's brightest `share` of predicted-occupied
-/// (`pred != 0`) voxels with a finite score; `threshold` alone when there are none.
+/// `threshold` and the score just under the frame's brightest `share` of the predicted-occupied
+/// (`pred != 0`) voxels the map makes a claim about (a finite score above the grid's minimum,
+/// [`claims`]); `threshold` alone when there are none.
 pub fn overlay_cut(scores: &[f32], pred: &[u8], threshold: f32, share: f64) -> f32 {
-    let mut occupied: Vec<f32> = scores.iter().zip(pred).filter(|(s, p)| **p != 0 && s.is_finite()).map(|(s, _)| *s).collect();
+    let floor = range(scores).0;
+    let mut occupied: Vec<f32> = scores.iter().zip(pred).filter(|(s, p)| **p != 0 && claims(**s, floor)).map(|(s, _)| *s).collect();
     if occupied.is_empty() {
         return threshold;
     }
     let k = ((occupied.len() as f64 * share).ceil() as usize).clamp(1, occupied.len());
     let (_, kth, _) = occupied.select_nth_unstable_by(k - 1, |a, b| b.total_cmp(a));
     threshold.min(kth.next_down())
+}
+
+/// Whether a score says anything: finite and above the grid's minimum `floor`. A voxel at the
+/// minimum is one the map makes no claim about: EchoOOD puts predicted-empty voxels there, and
+/// `unseen = "floor"` the voxels the camera did not see. The previews' statistics (the overlay's
+/// top share, the colour range) are taken over the claims only, so a map floored over most of
+/// the grid is drawn on the scale of what it does claim.
+pub fn claims(score: f32, floor: f32) -> bool {
+    score.is_finite() && score > floor
 }
 
 /// Gap between panes, pixels.
@@ -131,7 +142,7 @@ pub const ROBUST_PERCENT: f64 = 2.0;
 /// The score colours' range (lo, hi) of a frame's score pane and its colour bar: the
 /// [`ROBUST_PERCENT`]-th and (100 - [`ROBUST_PERCENT`])-th percentiles (nearest rank) of what
 /// the score pane shows over the columns holding a predicted-occupied voxel (each column's
-/// maximum score), colours clipped beyond them, as plotting libraries' "robust" colour limits.
+/// maximum score) whose maximum is a claim ([`claims`]), colours clipped beyond them, as plotting libraries' "robust" colour limits.
 /// The frame's full range would let a handful of voxels set the scale: EchoOOD as released
 /// min-max normalises its local prototype cue per predicted class, so some voxel of every class
 /// scores 1 whatever the scene holds, and most of the map then sits in the dark half of the
@@ -139,12 +150,13 @@ pub const ROBUST_PERCENT: f64 = 2.0;
 /// coincide.
 pub fn colour_range(scores: &[f32], pred: &[u8], dims: [usize; 3]) -> (f32, f32) {
     let z = dims[2].max(1);
+    let floor = range(scores).0;
     let mut maxima: Vec<f32> = scores
         .chunks(z)
         .zip(pred.chunks(z))
         .filter(|(_, p)| p.iter().any(|&c| c != 0))
         .map(|(s, _)| s.iter().copied().filter(|v| v.is_finite()).fold(f32::NEG_INFINITY, f32::max))
-        .filter(|m| m.is_finite())
+        .filter(|&m| claims(m, floor))
         .collect();
     if maxima.is_empty() {
         return range(scores);

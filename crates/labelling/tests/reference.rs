@@ -307,6 +307,37 @@ fn overlay_cut_takes_the_brightest_share_of_occupied_voxels_or_the_threshold() {
 }
 
 #[test]
+fn a_map_floored_over_most_of_the_grid_is_drawn_on_the_scale_of_what_it_claims() {
+    // 100 predicted-occupied voxels: 90 floored to the grid minimum (-1, as `unseen = "floor"`
+    // leaves them), 10 claiming 0.1 .. 1.0. The floor is no part of the statistics: the
+    // overlay draws the brightest 1 % of the 10 claims (one voxel), not of all 100 (which
+    // would be the floor's whole population, at -1, hence every claim).
+    let mut scores = vec![-1.0f32; 100];
+    for (k, s) in scores.iter_mut().take(10).enumerate() {
+        *s = (k + 1) as f32 / 10.0;
+    }
+    let pred = vec![1u8; 100];
+    let cut = overlay_cut(&scores, &pred, 2.0, 0.01);
+    assert_eq!(scores.iter().filter(|s| **s > cut).count(), 1, "cut {cut}");
+    // Floored columns leave the colour range too: 16 x 16 x 4, 10 columns claiming
+    // 0.1 .. 1.0, 200 occupied columns at the floor.
+    let d = preview_dataset();
+    let g = d.grid;
+    let mut scores = vec![-1.0f32; g.len()];
+    let mut pred = vec![0u8; g.len()];
+    for c in 0..210usize {
+        let (x, y) = (c / 16, c % 16);
+        pred[g.index(x, y, 0)] = 1;
+        if c < 10 {
+            scores[g.index(x, y, 0)] = (c + 1) as f32 / 10.0;
+        }
+    }
+    // Nearest ranks 2 % and 98 % of the 10 claims: 0.1 and 1.0 (not -1 and 0.x).
+    let (lo, hi) = colour_range(&scores, &pred, g.dims);
+    assert!((lo - 0.1).abs() < 1e-6 && (hi - 1.0).abs() < 1e-6, "({lo}, {hi})");
+}
+
+#[test]
 fn camera_pane_overlays_the_brightest_occupied_voxel_under_the_threshold() {
     let d = preview_dataset();
     let g = d.grid;

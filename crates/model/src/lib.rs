@@ -35,6 +35,7 @@ pub mod prototypes;
 pub mod refine;
 pub mod scal;
 pub mod score;
+pub mod seen;
 pub mod summary;
 
 pub use backbone::Backbone;
@@ -48,5 +49,5 @@ pub use losses::{ClassWeights, LossTerms, LossValues, total_loss};
 pub use model::{ProoodModel, TrainBatch};
 pub use prototypes::{PrototypeView, Prototypes};
 pub use refine::Refine;
-pub use score::{CueNorm, LogitCue, ScoreMethod, ScoreOptions};
+pub use score::{CueNorm, LogitCue, ScoreMethod, ScoreOptions, Unseen};
 pub use summary::{ModelSummary, ModuleCost};

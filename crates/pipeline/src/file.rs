@@ -100,6 +100,11 @@ pub struct ScoreSection {
     /// EchoOOD's cue normalisation: `"released"` (default) or `"scene"` (the paper's text:
     /// each cue min-max over the frame's predicted-occupied voxels).
     pub cue_norm: Option<String>,
+    /// Voxels the camera did not see in the frame: `"keep"` their scores (as published,
+    /// default) or `"floor"` them to the grid's minimum.
+    pub unseen: Option<String>,
+    /// Metres behind the depth surface still counted as seen. Default 1.2.
+    pub unseen_margin: Option<f64>,
 }
 
 /// `[metrics]`.

@@ -36,6 +36,10 @@ pub struct Overrides {
     pub logit_cue: Option<String>,
     /// `--cue-norm`.
     pub cue_norm: Option<String>,
+    /// `--unseen`.
+    pub unseen: Option<String>,
+    /// `--unseen-margin`.
+    pub unseen_margin: Option<f64>,
     /// `--threads`: libtorch threads of every model stage (and the depth model).
     pub threads: Option<usize>,
     /// `--device`: device of every model stage.

@@ -251,6 +251,19 @@ pub fn resolve(
     if proood_model::CueNorm::parse(&cue_norm).is_none() {
         return Err(norm_src.err(format!("{cue_norm:?}"), "not a cue normalisation", "use \"released\" (as released) or \"scene\" (the paper's text)"));
     }
+    let (unseen, unseen_src) = pick(cli.unseen.clone(), "--unseen", file.score.unseen.clone(), "score.unseen", "keep");
+    if proood_model::Unseen::parse(&unseen).is_none() {
+        return Err(unseen_src.err(format!("{unseen:?}"), "not a rule for unseen voxels", "use \"keep\" (scores as published) or \"floor\" (unseen voxels at the grid minimum)"));
+    }
+    let (unseen_margin, margin_src) = match (cli.unseen_margin, file.score.unseen_margin) {
+        (Some(m), _) => (m, from_cli("--unseen-margin")),
+        (None, Some(m)) => (m, from_file("score.unseen_margin")),
+        (None, None) => (proood_model::seen::DEFAULT_MARGIN, from_file("score.unseen_margin")),
+    };
+    if !(unseen_margin.is_finite() && unseen_margin >= 0.0) {
+        return Err(margin_src.err(unseen_margin, "is not a depth of at least 0 m", "give the metres behind the depth surface still counted as seen, e.g. 1.2"));
+    }
+    let floor_unseen = unseen == proood_model::Unseen::Floor.name();
     let radii_m = file.metrics.radii_m.clone().unwrap_or_else(|| vec![0.8, 1.0, 1.2]);
     check_radii(&dataset, &radii_m).map_err(|e| from_file("metrics.radii_m").err(format!("{radii_m:?}"), e, "give strictly increasing radii of at least one voxel"))?;
 
@@ -270,6 +283,7 @@ pub fn resolve(
         classes: model.classes,
         features_to_score: parsed.iter().any(|m| m.needs_features()),
         label_hits: model.label_hits,
+        seen: floor_unseen,
     };
     let mut edges = Vec::new();
     for to in StageName::ALL.into_iter().skip(1) {
@@ -299,6 +313,8 @@ pub fn resolve(
         methods,
         logit_cue,
         cue_norm,
+        unseen,
+        unseen_margin,
         radii_m,
         stages,
         edges,

@@ -239,6 +239,13 @@ pub struct ResolvedPipeline {
     pub logit_cue: String,
     /// EchoOOD's cue normalisation name.
     pub cue_norm: String,
+    /// The rule for voxels the camera did not see (`keep` / `floor`); with `floor`, lift
+    /// sends the frame's seen space and refine and backbone pass it on to the score stage.
+    #[serde(default = "keep")]
+    pub unseen: String,
+    /// Metres behind the depth surface still counted as seen.
+    #[serde(default = "default_margin")]
+    pub unseen_margin: f64,
     /// AuPRC_r radii in metres.
     pub radii_m: Vec<f64>,
     /// Stage settings in stream order.
@@ -381,4 +388,12 @@ impl ResolvedPipeline {
     pub fn control_dir(&self) -> PathBuf {
         self.run_dir.join(".proood")
     }
+}
+
+fn keep() -> String {
+    proood_model::Unseen::Keep.name().to_owned()
+}
+
+fn default_margin() -> f64 {
+    proood_model::seen::DEFAULT_MARGIN
 }

@@ -45,6 +45,10 @@ pub struct Fingerprint {
     /// EchoOOD's cue normalisation; "released" in fingerprints of runs made before it.
     #[serde(default = "released_norm")]
     pub cue_norm: String,
+    /// The rule for unseen voxels and its margin; `keep` in fingerprints of runs made before
+    /// it (the margin is then unused).
+    #[serde(default = "keep_unseen")]
+    pub unseen: (String, f64),
     /// AuPRC_r radii.
     pub radii_m: Vec<f64>,
     /// `[outputs]` candidate threshold and smallest size (the candidates files and the
@@ -55,6 +59,15 @@ pub struct Fingerprint {
 
 fn released_norm() -> String {
     proood_model::CueNorm::Released.name().to_owned()
+}
+
+fn keep_unseen() -> (String, f64) {
+    (proood_model::Unseen::Keep.name().to_owned(), proood_model::seen::DEFAULT_MARGIN)
+}
+
+/// The unseen rule as it bears on the outputs: the margin matters only when flooring.
+fn unseen_rule(u: &(String, f64)) -> String {
+    if u.0 == proood_model::Unseen::Floor.name() { format!("unseen floor (margin {} m)", u.1) } else { format!("unseen {}", u.0) }
 }
 
 impl Fingerprint {
@@ -75,6 +88,7 @@ impl Fingerprint {
             methods: cfg.methods.clone(),
             logit_cue: cfg.logit_cue.clone(),
             cue_norm: cfg.cue_norm.clone(),
+            unseen: (cfg.unseen.clone(), cfg.unseen_margin),
             radii_m: cfg.radii_m.clone(),
             candidates: Some((cfg.outputs.candidates_threshold, cfg.outputs.candidates_min_voxels)),
         }
@@ -112,8 +126,8 @@ impl Fingerprint {
         if old.dataset_root != self.dataset_root || old.descriptor != self.descriptor {
             return Err(diff("dataset", format!("{} ({})", old.dataset_root.display(), old.descriptor), format!("{} ({})", self.dataset_root.display(), self.descriptor)));
         }
-        if old.methods != self.methods || old.logit_cue != self.logit_cue || old.cue_norm != self.cue_norm {
-            let show = |f: &Fingerprint| format!("{:?} / logit cue {} / cue norm {}", f.methods, f.logit_cue, f.cue_norm);
+        if old.methods != self.methods || old.logit_cue != self.logit_cue || old.cue_norm != self.cue_norm || unseen_rule(&old.unseen) != unseen_rule(&self.unseen) {
+            let show = |f: &Fingerprint| format!("{:?} / logit cue {} / cue norm {} / {}", f.methods, f.logit_cue, f.cue_norm, unseen_rule(&f.unseen));
             return Err(diff("score methods", show(&old), show(self)));
         }
         if old.radii_m != self.radii_m {
@@ -141,6 +155,7 @@ mod tests {
             methods: vec!["echo".into()],
             logit_cue: "voxel".into(),
             cue_norm: "released".into(),
+            unseen: keep_unseen(),
             radii_m: vec![0.8, 1.0, 1.2],
             candidates,
         }
@@ -176,5 +191,27 @@ mod tests {
         std::fs::write(&path, old).unwrap();
         assert!(released.check_against(&path).is_ok());
         assert!(scene.check_against(&path).is_err());
+    }
+
+    #[test]
+    fn another_unseen_rule_or_margin_refuses_the_resume_and_old_runs_read_as_keep() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("fingerprint.json");
+        let keep = fingerprint(Some((0.7, 8)));
+        let floor = Fingerprint { unseen: ("floor".into(), 1.2), ..keep.clone() };
+        floor.save(&path).unwrap();
+        let e = keep.check_against(&path).unwrap_err().to_string();
+        assert!(e.contains("unseen floor (margin 1.2 m)") && e.contains("unseen keep"), "{e}");
+        let wider = Fingerprint { unseen: ("floor".into(), 2.0), ..keep.clone() };
+        assert!(wider.check_against(&path).unwrap_err().to_string().contains("margin 2 m"));
+        // Keeping every score: the margin plays no part.
+        keep.save(&path).unwrap();
+        assert!(Fingerprint { unseen: ("keep".into(), 3.0), ..keep.clone() }.check_against(&path).is_ok());
+        // A run made before the setting existed kept every score.
+        let old = serde_json::to_string(&keep).unwrap().replace(",\"unseen\":[\"keep\",1.2]", "");
+        assert!(!old.contains("unseen"), "{old}");
+        std::fs::write(&path, old).unwrap();
+        assert!(keep.check_against(&path).is_ok());
+        assert!(floor.check_against(&path).is_err());
     }
 }

@@ -5,9 +5,9 @@
 //! |---|---|
 //! | decode -> depth | `image` u8 [3,H,W] 1.4 MB, `image_from_velo` f64 [3,4], `gt` u8 [X,Y,Z] 2 MB |
 //! | depth -> lift | + `depth` f32 [H,W] 1.8 MB |
-//! | lift -> refine | `coarse` f32 [C,x,y,z] 16 MB, `visible` bool [x,y,z] 0.26 MB, `label_hits` bool [X,Y,Z] 2 MB (heads that take them), `gt` |
-//! | refine -> backbone | `features` f32 [C,x,y,z] 16 MB, `tail_indices` i64 [n], `label_hits`, `gt` |
-//! | backbone -> score | `logits` f32 [K,X,Y,Z] 168 MB, `features` f32 [C,X,Y,Z] 134 MB (EchoOOD only), `gt` |
+//! | lift -> refine | `coarse` f32 [C,x,y,z] 16 MB, `visible` bool [x,y,z] 0.26 MB, `label_hits` bool [X,Y,Z] 2 MB (heads that take them), `seen` bool [X,Y,Z] 2 MB (`unseen = "floor"`), `gt` |
+//! | refine -> backbone | `features` f32 [C,x,y,z] 16 MB, `tail_indices` i64 [n], `label_hits`, `seen`, `gt` |
+//! | backbone -> score | `logits` f32 [K,X,Y,Z] 168 MB, `features` f32 [C,X,Y,Z] 134 MB (EchoOOD only), `seen`, `gt` |
 //! | score -> metrics | `pred` u8 2 MB, `scores` f32 8 MB, `probs` f32 [K,X,Y,Z] 168 MB (frames with GT), `gt` |
 //!
 //! A tensor produced by libtorch in a layout other than C order (the backbone's
@@ -35,6 +35,9 @@ pub const VISIBLE: &str = "visible";
 /// The depth hits at the label grid, bool [X, Y, Z] (lift -> refine -> backbone, only for an
 /// SSC head that takes them).
 pub const LABEL_HITS: &str = "label_hits";
+/// The frame's seen space at the label grid, bool [X, Y, Z] (lift -> refine -> backbone ->
+/// score, only with `[score] unseen = "floor"`).
+pub const SEEN: &str = "seen";
 /// F' (refine -> backbone, feature grid) or upsampled F_refined (backbone -> score, label
 /// grid), f32.
 pub const FEATURES: &str = "features";
@@ -71,6 +74,8 @@ pub struct Shapes {
     pub features_to_score: bool,
     /// Whether lift and refine send the label-grid depth hits.
     pub label_hits: bool,
+    /// Whether lift, refine and backbone send the seen space.
+    pub seen: bool,
 }
 
 fn u(v: i64) -> u64 {
@@ -106,6 +111,9 @@ pub fn max_output(from: StageName, s: &Shapes) -> Option<Vec<TensorSpec>> {
             if s.label_hits {
                 strided(&mut v, LABEL_HITS, DType::Bool, &[gx, gy, gz]);
             }
+            if s.seen {
+                strided(&mut v, SEEN, DType::Bool, &[gx, gy, gz]);
+            }
         }
         StageName::Refine => {
             strided(&mut v, FEATURES, DType::F32, &[c, fx, fy, fz]);
@@ -113,11 +121,17 @@ pub fn max_output(from: StageName, s: &Shapes) -> Option<Vec<TensorSpec>> {
             if s.label_hits {
                 strided(&mut v, LABEL_HITS, DType::Bool, &[gx, gy, gz]);
             }
+            if s.seen {
+                strided(&mut v, SEEN, DType::Bool, &[gx, gy, gz]);
+            }
         }
         StageName::Backbone => {
             strided(&mut v, LOGITS, DType::F32, &[k, gx, gy, gz]);
             if s.features_to_score {
                 strided(&mut v, FEATURES, DType::F32, &[c, gx, gy, gz]);
+            }
+            if s.seen {
+                strided(&mut v, SEEN, DType::Bool, &[gx, gy, gz]);
             }
         }
         StageName::Score => {
@@ -153,6 +167,7 @@ mod tests {
             classes: 20,
             features_to_score: true,
             label_hits: false,
+            seen: false,
         };
         let n = 256 * 256 * 32usize;
         let f = 128 * 128 * 16usize;
@@ -179,6 +194,16 @@ mod tests {
             assert!((n + 24..n + 24 + 256).contains(&more(stage)), "{stage}: {} more bytes", more(stage));
         }
         for stage in [StageName::Decode, StageName::Depth, StageName::Backbone, StageName::Score] {
+            assert_eq!(more(stage), 0, "{stage}");
+        }
+        // `unseen = "floor"`: one bool per label voxel more from lift, refine and backbone
+        // (the seen space travels to the score stage), nothing more elsewhere.
+        let seen = Shapes { seen: true, ..s };
+        let more = |stage| max_message_len(stage, &seen).unwrap() - max_message_len(stage, &s).unwrap();
+        for stage in [StageName::Lift, StageName::Refine, StageName::Backbone] {
+            assert!((n + 24..n + 24 + 256).contains(&more(stage)), "{stage}: {} more bytes", more(stage));
+        }
+        for stage in [StageName::Decode, StageName::Depth, StageName::Score] {
             assert_eq!(more(stage), 0, "{stage}");
         }
     }

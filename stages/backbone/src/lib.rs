@@ -9,11 +9,12 @@
 //! tail logits are a training output and are not sent.
 //!
 //! In: `features` f32 [C, x, y, z], `tail_indices` i64 [n], `label_hits` bool [X, Y, Z] (a
-//! head that takes them), `gt`?
-//! Out: `logits` f32 [K, X, Y, Z], `features` f32 [C, X, Y, Z] (EchoOOD only), `gt`?
+//! head that takes them), `seen`?, `gt`?
+//! Out: `logits` f32 [K, X, Y, Z], `features` f32 [C, X, Y, Z] (EchoOOD only), `seen`?
+//! (passed through for the score stage), `gt`?
 
 use proood_model::{Backbone, LoadedPart, ScoreMethod};
-use proood_pipeline::schema::{FEATURES, GT, LABEL_HITS, LOGITS, TAIL_INDICES};
+use proood_pipeline::schema::{FEATURES, GT, LABEL_HITS, LOGITS, SEEN, TAIL_INDICES};
 use proood_pipeline::support::{checkpoint, device, fatal, frame};
 use proood_pipeline::tensors::{Outgoing, wrap};
 use proood_pipeline::{ResolvedPipeline, StageName};
@@ -52,7 +53,7 @@ impl Stage for BackboneStage {
         if self.send_features {
             out = out.tensor(FEATURES, y.features)?;
         }
-        let out = out.pass(input, GT);
+        let out = out.pass(input, SEEN).pass(input, GT);
         let layout = out.layout()?;
         self.pending = Some(out);
         Ok(Plan::Send(OutputPlan { meta: FrameMeta::frame(input.sequence(), input.frame()), layout }))

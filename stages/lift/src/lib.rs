@@ -7,10 +7,11 @@
 //!
 //! In: `image` u8 [3, H, W], `depth` f32 [H, W], `image_from_velo` f64 [3, 4], `gt`?
 //! Out: `coarse` f32 [C, x, y, z], `visible` bool [x, y, z], `label_hits` bool [X, Y, Z] (a
-//! head that takes them), `gt`?
+//! head that takes them), `seen` bool [X, Y, Z] (the frame's seen space, with `[score]
+//! unseen = "floor"`), `gt`?
 
-use proood_model::{FrameInputs, ImageFromVelo, LoadedPart, Lift};
-use proood_pipeline::schema::{COARSE, DEPTH, GT, IMAGE, IMAGE_FROM_VELO, LABEL_HITS, VISIBLE};
+use proood_model::{FrameInputs, ImageFromVelo, LoadedPart, Lift, Unseen};
+use proood_pipeline::schema::{COARSE, DEPTH, GT, IMAGE, IMAGE_FROM_VELO, LABEL_HITS, SEEN, VISIBLE};
 use proood_pipeline::support::{checkpoint, device, fatal, frame};
 use proood_pipeline::tensors::{Outgoing, wrap};
 use proood_pipeline::{ResolvedPipeline, StageName};
@@ -20,6 +21,8 @@ use proood_runtime::{OutputPlan, Plan, Stage, StageError};
 /// The lift stage.
 pub struct LiftStage {
     lift: LoadedPart<Lift>,
+    /// With `[score] unseen = "floor"`: the depth margin of the seen space it sends.
+    seen_margin: Option<f64>,
     pending: Option<Outgoing>,
 }
 
@@ -27,7 +30,8 @@ impl LiftStage {
     /// Loads the lift part of the run's checkpoint.
     pub fn new(cfg: &ResolvedPipeline) -> Result<LiftStage, StageError> {
         let lift = checkpoint(cfg)?.load_lift(device(cfg, StageName::Lift)?).map_err(fatal)?;
-        Ok(LiftStage { lift, pending: None })
+        let seen_margin = (cfg.unseen == Unseen::Floor.name()).then_some(cfg.unseen_margin);
+        Ok(LiftStage { lift, seen_margin, pending: None })
     }
 }
 
@@ -50,6 +54,9 @@ impl Stage for LiftStage {
         let mut out = Outgoing::new().tensor(COARSE, lifted.coarse)?.tensor(VISIBLE, lifted.visible)?;
         if let Some(hits) = lifted.label_hits {
             out = out.tensor(LABEL_HITS, hits)?;
+        }
+        if let Some(margin) = self.seen_margin {
+            out = out.tensor(SEEN, self.lift.seen_space(&inputs, margin).map_err(frame)?)?;
         }
         let out = out.pass(input, GT);
         let layout = out.layout()?;

@@ -78,6 +78,8 @@ impl RunRecording {
         metadata.insert("score_methods".to_owned(), cfg.methods.join(","));
         metadata.insert("logit_cue".to_owned(), cfg.logit_cue.clone());
         metadata.insert("cue_norm".to_owned(), cfg.cue_norm.clone());
+        metadata.insert("unseen".to_owned(), cfg.unseen.clone());
+        metadata.insert("unseen_margin_m".to_owned(), cfg.unseen_margin.to_string());
         metadata.insert("ood_points".to_owned(), "occupied voxels (predicted class != 0) with their score".to_owned());
         metadata.insert("candidate_threshold".to_owned(), params.threshold.to_string());
         metadata.insert("candidate_min_voxels".to_owned(), params.min_voxels.to_string());

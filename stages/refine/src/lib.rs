@@ -3,14 +3,14 @@
 //! checkpoint (`refine.*`, `prototypes.*`).
 //!
 //! F_coarse and V are read in place from the message; F' and I_tail are copied once into
-//! the loan. `label_hits` and `gt` are passed through.
+//! the loan. `label_hits`, `seen` and `gt` are passed through.
 //!
-//! In: `coarse` f32 [C, x, y, z], `visible` bool [x, y, z], `label_hits`?, `gt`?
+//! In: `coarse` f32 [C, x, y, z], `visible` bool [x, y, z], `label_hits`?, `seen`?, `gt`?
 //! Out: `features` f32 [C, x, y, z], `tail_indices` i64 [n], `label_hits`? (passed through
-//! for the backbone), `gt`?
+//! for the backbone), `seen`? (for the score stage), `gt`?
 
 use proood_model::{LiftOutput, LoadedPart, RefineWithPrototypes};
-use proood_pipeline::schema::{COARSE, FEATURES, GT, LABEL_HITS, TAIL_INDICES, VISIBLE};
+use proood_pipeline::schema::{COARSE, FEATURES, GT, LABEL_HITS, SEEN, TAIL_INDICES, VISIBLE};
 use proood_pipeline::support::{checkpoint, device, fatal, frame};
 use proood_pipeline::tensors::{Outgoing, wrap};
 use proood_pipeline::{ResolvedPipeline, StageName};
@@ -42,7 +42,7 @@ impl Stage for RefineStage {
         let refined = self.refine.forward(&lifted).map_err(frame)?;
         // F' may be a view of F_coarse (modules off, prototypes not mature): `write` copies
         // it while the input message is still held, and nothing is kept after that.
-        let out = Outgoing::new().tensor(FEATURES, refined.features)?.tensor(TAIL_INDICES, refined.tail_indices)?.pass(input, LABEL_HITS).pass(input, GT);
+        let out = Outgoing::new().tensor(FEATURES, refined.features)?.tensor(TAIL_INDICES, refined.tail_indices)?.pass(input, LABEL_HITS).pass(input, SEEN).pass(input, GT);
         let layout = out.layout()?;
         self.pending = Some(out);
         Ok(Plan::Send(OutputPlan { meta: FrameMeta::frame(input.sequence(), input.frame()), layout }))

@@ -13,16 +13,20 @@
 //! score are copied once into the loan and the output files are written from the loan.
 //! `gt` is passed through.
 //!
-//! In: `logits` f32 [K, X, Y, Z], `features` f32 [C, X, Y, Z] (EchoOOD), `gt`?
+//! With `[score] unseen = "floor"` every score's voxels outside the frame's seen space (sent
+//! by lift) take the grid minimum, as in `proood infer --unseen floor`.
+//!
+//! In: `logits` f32 [K, X, Y, Z], `features` f32 [C, X, Y, Z] (EchoOOD), `seen` bool
+//! [X, Y, Z] (`unseen = "floor"`), `gt`?
 //! Out: `pred` u8 [X*Y*Z], `scores` f32 [X*Y*Z], `probs` f32 [K, X, Y, Z] (frames with
 //! `gt`), `gt`?
 
 use proood_formats::calib::Mat34;
 use proood_formats::dataset::Dataset;
 use proood_formats::sequence::SequenceReader;
-use proood_model::score::score;
-use proood_model::{CueNorm, LogitCue, ScoreMethod, ScoreOptions};
-use proood_pipeline::schema::{FEATURES, GT, LOGITS, PRED, PROBS, SCORES};
+use proood_model::score::{floor_unseen, score};
+use proood_model::{CueNorm, LogitCue, ScoreMethod, ScoreOptions, Unseen};
+use proood_pipeline::schema::{FEATURES, GT, LOGITS, PRED, PROBS, SCORES, SEEN};
 use proood_pipeline::support::{checkpoint, device, fatal, frame, sequence_name};
 use proood_pipeline::tensors::{Outgoing, wrap};
 use proood_pipeline::{ResolvedPipeline, StageName};
@@ -66,11 +70,12 @@ impl ScoreStage {
         // The resolved configuration holds a valid name (checked by `proood run`).
         let logit_cue = LogitCue::parse(&cfg.logit_cue).unwrap_or_default();
         let cue_norm = CueNorm::parse(&cfg.cue_norm).unwrap_or_default();
+        let unseen = Unseen::parse(&cfg.unseen).unwrap_or_default();
         Ok(ScoreStage {
             cfg: cfg.clone(),
             dataset,
             methods,
-            options: ScoreOptions { logit_cue, cue_norm, ..ScoreOptions::default() },
+            options: ScoreOptions { logit_cue, cue_norm, unseen, unseen_margin: cfg.unseen_margin, ..ScoreOptions::default() },
             prototypes,
             device,
             pending: None,
@@ -78,9 +83,12 @@ impl ScoreStage {
         })
     }
 
-    /// One score as float32 [X*Y*Z] on the CPU.
-    fn score(&self, method: ScoreMethod, logits: &Tensor, features: Option<&Tensor>) -> Result<Tensor, StageError> {
-        let s = score(method, logits, features, Some(&self.prototypes), &self.options).map_err(frame)?;
+    /// One score as float32 [X*Y*Z] on the CPU, with unseen voxels floored when `seen` is given.
+    fn score(&self, method: ScoreMethod, logits: &Tensor, features: Option<&Tensor>, seen: Option<&Tensor>) -> Result<Tensor, StageError> {
+        let mut s = score(method, logits, features, Some(&self.prototypes), &self.options).map_err(frame)?;
+        if let Some(seen) = seen {
+            s = floor_unseen(&s, seen).map_err(frame)?;
+        }
         Ok(s.to_device(Device::Cpu).to_kind(Kind::Float).contiguous().view([-1]))
     }
 }
@@ -99,12 +107,16 @@ impl Stage for ScoreStage {
             Some(_) => Some(wrap(input, FEATURES)?.to_device(self.device)),
             None => None,
         };
+        let seen = match self.options.unseen {
+            Unseen::Keep => None,
+            Unseen::Floor => Some(wrap(input, SEEN)?.to_device(self.device)),
+        };
         let (scores, extra) = tch::no_grad(|| -> Result<_, StageError> {
             let primary = self.methods.first().copied().unwrap_or(ScoreMethod::Echo);
-            let scores = self.score(primary, &logits, features.as_ref())?;
+            let scores = self.score(primary, &logits, features.as_ref(), seen.as_ref())?;
             let mut extra = Vec::new();
             for &m in self.methods.iter().skip(1) {
-                extra.push((m, self.score(m, &logits, features.as_ref())?));
+                extra.push((m, self.score(m, &logits, features.as_ref(), seen.as_ref())?));
             }
             Ok((scores, extra))
         })?;

@@ -17,8 +17,8 @@ use crate::train::{TrainOptions, TrainRecord, record_path, train};
 use crate::{EngineError, Result};
 use proood_formats::sequence::SequenceReader;
 use proood_metrics::{OodAccumulator, OodMetrics, RunConfig, SpillConfig, SscAccumulator, SscMetrics};
-use proood_model::score::{EchoPart, echo_ood_components, score};
-use proood_model::{CueNorm, LogitCue, ModuleSwitches, ProoodModel, ScoreMethod, ScoreOptions};
+use proood_model::score::{EchoPart, echo_ood_components, floor_unseen, score};
+use proood_model::{CueNorm, LogitCue, ModuleSwitches, ProoodModel, ScoreMethod, ScoreOptions, Unseen};
 use serde::Serialize;
 use std::path::PathBuf;
 use tch::{Device, Kind};
@@ -52,24 +52,28 @@ pub struct ScoreRow {
     /// The part of EchoOOD scored: the fused score or one cue alone (ignored by the other
     /// methods).
     pub part: EchoPart,
+    /// The rule for voxels the camera did not see (`ScoreOptions::unseen`, default margin).
+    pub unseen: Unseen,
 }
 
 const fn row(key: &'static str, label: &'static str, method: ScoreMethod) -> ScoreRow {
-    ScoreRow { key, label, method, logit_cue: LogitCue::Voxel, cue_norm: CueNorm::Released, part: EchoPart::Fused }
+    ScoreRow { key, label, method, logit_cue: LogitCue::Voxel, cue_norm: CueNorm::Released, part: EchoPart::Fused, unseen: Unseen::Keep }
 }
 
 const fn echo_row(key: &'static str, label: &'static str, logit_cue: LogitCue, cue_norm: CueNorm) -> ScoreRow {
-    ScoreRow { key, label, method: ScoreMethod::Echo, logit_cue, cue_norm, part: EchoPart::Fused }
+    ScoreRow { key, label, method: ScoreMethod::Echo, logit_cue, cue_norm, part: EchoPart::Fused, unseen: Unseen::Keep }
 }
 
 const fn cue_row(key: &'static str, label: &'static str, part: EchoPart) -> ScoreRow {
-    ScoreRow { key, label, method: ScoreMethod::Echo, logit_cue: LogitCue::Voxel, cue_norm: CueNorm::Released, part }
+    ScoreRow { key, label, method: ScoreMethod::Echo, logit_cue: LogitCue::Voxel, cue_norm: CueNorm::Released, part, unseen: Unseen::Keep }
 }
 
 /// The score rows, in the paper's order, then EchoOOD with the paper's logit cue, then
 /// EchoOOD as the paper writes it (that cue and the paper's per-scene normalisation), then
-/// each cue of EchoOOD as released alone (the fusion's empty-voxel rule applied to it).
-pub const SCORE_ROWS: [ScoreRow; 10] = [
+/// each cue of EchoOOD as released alone (the fusion's empty-voxel rule applied to it), then
+/// the demo's form: EchoOOD with the paper's logit cue and the voxels the camera did not see
+/// floored (`unseen = "floor"`, not the paper's).
+pub const SCORE_ROWS: [ScoreRow; 11] = [
     row("msp", "MSP (Postpro)", ScoreMethod::Msp),
     row("energy", "Energy", ScoreMethod::Energy),
     row("entropy", "Entropy", ScoreMethod::Entropy),
@@ -80,6 +84,7 @@ pub const SCORE_ROWS: [ScoreRow; 10] = [
     cue_row("echo-global", "EchoOOD's global prototype cue alone", EchoPart::Global),
     cue_row("echo-local-proto", "EchoOOD's local prototype cue alone", EchoPart::LocalProto),
     cue_row("echo-local-logit", "EchoOOD's local logit cue alone", EchoPart::LocalLogit),
+    ScoreRow { unseen: Unseen::Floor, ..echo_row("echo-class-mean-floor", "EchoOOD, class-mean cue, unseen voxels floored (the demo's)", LogitCue::ClassMean, CueNorm::Released) },
 ];
 
 /// The row the component table reports (EchoOOD as released).
@@ -169,17 +174,26 @@ pub fn evaluate(opts: &AblateOptions, ckpt: &std::path::Path, methods: &[ScoreRo
             let frame = load_frame(&r, f, true)?;
             let Some(gt) = &frame.gt else { continue };
             let id = frame.id();
-            let out = model.forward(&frame_inputs(&frame, model.device())?)?;
+            let inputs = frame_inputs(&frame, model.device())?;
+            let out = model.forward(&inputs)?;
+            let seen = if methods.iter().any(|m| m.unseen == Unseen::Floor) {
+                Some(model.lift().seen_space(&inputs, proood_model::seen::DEFAULT_MARGIN)?)
+            } else {
+                None
+            };
             let logits = &out.backbone.logits;
             let pred = tch::no_grad(|| logits.argmax(0, false).to_kind(Kind::Uint8).to_device(Device::Cpu).contiguous().view([-1]));
             let pred = Vec::<u8>::try_from(&pred)?;
             ssc.add_frame(&id, d.grid.dims, gt, &pred)?;
             let components = tch::no_grad(|| echo_opts.iter().map(|so| echo_ood_components(logits, &out.backbone.features, &protos, so)).collect::<proood_model::Result<Vec<_>>>())?;
             for (((m, acc), so), slot) in methods.iter().zip(ood.iter_mut()).zip(&sopts).zip(&echo_slot) {
-                let sc = match slot {
+                let mut sc = match slot {
                     Some(i) => components[*i].part(m.part),
                     None => tch::no_grad(|| score(m.method, logits, None, None, so))?,
                 };
+                if let (Unseen::Floor, Some(seen)) = (m.unseen, &seen) {
+                    sc = floor_unseen(&sc, seen)?;
+                }
                 acc.add_frame(&id, d.grid.dims, gt, &to_f32_vec(&sc)?)?;
             }
             frames += 1;

@@ -14,6 +14,7 @@ use crate::config::ModelConfig;
 use crate::error::{Result, input_error, shape_error};
 use crate::geometry::voxel_centres;
 use crate::interfaces::{FrameInputs, LiftOutput};
+use crate::seen::{SeenGrid, seen_space};
 
 use encoder::ImageEncoder;
 use flosp::Flosp;
@@ -31,6 +32,8 @@ pub struct Lift {
     geometry: GridGeometry,
     /// The label grid's geometry when the SSC head takes the depth hits there.
     label_geometry: Option<GridGeometry>,
+    /// The label grid, for the seen space.
+    label_grid: SeenGrid,
     filter: PointFilter,
     device: Device,
 }
@@ -62,6 +65,11 @@ impl Lift {
                 voxel: [cfg.voxel_size; 3],
                 origin: cfg.grid_origin,
             }),
+            label_grid: SeenGrid {
+                dims: cfg.label_grid,
+                voxel: cfg.voxel_size,
+                origin: cfg.grid_origin,
+            },
             filter: PointFilter {
                 min_x: cfg.lift.min_x,
                 max_height: cfg.lift.max_height,
@@ -124,6 +132,13 @@ impl Lift {
     pub fn visible_set(&self, inputs: &FrameInputs) -> Result<Tensor> {
         let (_, depth) = self.prepare(inputs)?;
         Ok(self.visible_from_depth(&depth, inputs).0)
+    }
+
+    /// The frame's seen space at the label grid (bool [X, Y, Z], [`crate::seen`]): what
+    /// `ScoreOptions::unseen = Floor` keeps. Not a part of the network.
+    pub fn seen_space(&self, inputs: &FrameInputs, margin: f64) -> Result<Tensor> {
+        let (_, depth) = self.prepare(inputs)?;
+        seen_space(&depth, &inputs.image_from_velo, self.label_grid, margin)
     }
 
     /// V at the feature grid and, when the head takes them, the hits at the label grid.

@@ -81,6 +81,57 @@ impl CueNorm {
     }
 }
 
+/// What a score map says about voxels the camera did not see in this frame (a product
+/// addition, not the paper's method; [`crate::seen`] defines the seen space).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Unseen {
+    /// Every voxel keeps its score (EchoOOD and the baselines as published).
+    #[default]
+    Keep,
+    /// Voxels outside the seen space take the grid minimum, as predicted-empty voxels do in
+    /// EchoOOD: the map claims nothing where the frame holds no evidence.
+    Floor,
+}
+
+impl Unseen {
+    /// The names the command line and `pipeline.toml` take, in the order of the variants.
+    pub const NAMES: [&'static str; 2] = ["keep", "floor"];
+
+    /// The rule of a name of [`Unseen::NAMES`]; `None` for any other.
+    pub fn parse(name: &str) -> Option<Unseen> {
+        match name {
+            "keep" => Some(Unseen::Keep),
+            "floor" => Some(Unseen::Floor),
+            _ => None,
+        }
+    }
+
+    /// The name of [`Unseen::NAMES`] this rule goes by.
+    pub fn name(self) -> &'static str {
+        Self::NAMES[self as usize]
+    }
+}
+
+/// Sets the voxels of `scores` [X, Y, Z] outside `seen` (bool, same shape) to the grid's
+/// minimum score, taken before the assignment ([`Unseen::Floor`]).
+pub fn floor_unseen(scores: &Tensor, seen: &Tensor) -> Result<Tensor> {
+    if seen.size() != scores.size() {
+        return Err(shape_error(
+            "seen",
+            format!("{:?} (the score grid)", scores.size()),
+            seen.size(),
+        ));
+    }
+    if seen.kind() != tch::Kind::Bool {
+        return Err(crate::error::input_error(
+            "seen",
+            format!("bool mask expected, got {:?}", seen.kind()),
+        ));
+    }
+    let floor = scores.min().to_device(scores.device());
+    Ok(scores.where_self(&seen.to_device(scores.device()), &floor))
+}
+
 /// Options of the scores.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ScoreOptions {
@@ -96,6 +147,11 @@ pub struct ScoreOptions {
     /// Baselines (msp, maxlogit, entropy, energy): set predicted-empty voxels to the grid
     /// minimum taken before that assignment, as EchoOOD does. Off: plain per-voxel scores.
     pub baseline_empty_to_min: bool,
+    /// What the map says about voxels the camera did not see (applied by the callers that
+    /// hold the frame's depth map: `proood infer` and the pipeline, after the score).
+    pub unseen: Unseen,
+    /// Metres behind the depth surface still counted as seen ([`crate::seen::seen_space`]).
+    pub unseen_margin: f64,
 }
 
 impl Default for ScoreOptions {
@@ -106,6 +162,8 @@ impl Default for ScoreOptions {
             tau_conf: 0.1,
             ass_instance_classes: (1..=8).collect(),
             baseline_empty_to_min: false,
+            unseen: Unseen::Keep,
+            unseen_margin: crate::seen::DEFAULT_MARGIN,
         }
     }
 }
@@ -215,6 +273,42 @@ pub(crate) fn flat_logits(logits: &Tensor) -> Result<(Tensor, [i64; 3])> {
         ));
     }
     Ok((common::class_major(logits), [s[1], s[2], s[3]]))
+}
+
+#[cfg(test)]
+mod unseen_rule {
+    use super::*;
+    use tch::{Device, Kind};
+
+    #[test]
+    fn floor_puts_unseen_voxels_at_the_grid_minimum_and_keeps_the_rest() {
+        let s = Tensor::from_slice(&[0.5f32, -1.0, 2.0, 0.25]).view([2, 2, 1]);
+        let seen = Tensor::from_slice(&[true, true, false, false]).view([2, 2, 1]);
+        let f = floor_unseen(&s, &seen).unwrap();
+        assert_eq!(Vec::<f32>::try_from(&f.view([-1])).unwrap(), [0.5, -1.0, -1.0, -1.0]);
+        // Nothing seen: the whole grid at the minimum; everything seen: unchanged.
+        let none = Tensor::zeros([2, 2, 1], (Kind::Bool, Device::Cpu));
+        assert_eq!(Vec::<f32>::try_from(&floor_unseen(&s, &none).unwrap().view([-1])).unwrap(), [-1.0; 4]);
+        assert!(floor_unseen(&s, &none.logical_not()).unwrap().equal(&s));
+    }
+
+    #[test]
+    fn a_mask_of_another_shape_or_kind_is_refused_by_name() {
+        let s = Tensor::zeros([2, 2, 1], (Kind::Float, Device::Cpu));
+        let e = floor_unseen(&s, &Tensor::ones([2, 2, 2], (Kind::Bool, Device::Cpu))).unwrap_err();
+        assert!(e.to_string().contains("seen"), "{e}");
+        let e = floor_unseen(&s, &Tensor::ones([2, 2, 1], (Kind::Uint8, Device::Cpu))).unwrap_err();
+        assert!(e.to_string().contains("bool"), "{e}");
+    }
+
+    #[test]
+    fn every_name_parses_to_its_variant_and_back() {
+        assert_eq!(Unseen::NAMES.map(Unseen::parse), [Some(Unseen::Keep), Some(Unseen::Floor)]);
+        assert_eq!([Unseen::Keep.name(), Unseen::Floor.name()], Unseen::NAMES);
+        for bad in ["", "Floor", "mask", "drop"] {
+            assert_eq!(Unseen::parse(bad), None, "{bad:?}");
+        }
+    }
 }
 
 #[cfg(test)]
