@@ -1,8 +1,9 @@
 //! `proood score`: one OOD score of saved logits / features / prototypes (.npy in, .npy out),
-//! for verification and research; the pipeline's score stage calls the same code.
+//! for verification and research; the pipeline's score stage calls the same code. `--seen`
+//! applies the unseen-space floor of `--unseen floor` with a mask given as a file.
 
 use anyhow::{Context, Result, bail};
-use proood_formats::npy::{NpyFile, write_npy};
+use proood_formats::npy::{DType, NpyFile, write_npy};
 use proood_model::ScoreMethod;
 use std::path::{Path, PathBuf};
 use tch::Tensor;
@@ -28,6 +29,24 @@ pub struct ScoreArgs {
     /// EchoOOD's form.
     #[command(flatten)]
     pub echo: super::infer::EchoArgs,
+    /// The frame's seen space [X, Y, Z], bool or uint8 .npy (nonzero = seen): voxels outside it
+    /// are floored to the grid's minimum score, as `--unseen floor` does in `proood infer`.
+    #[arg(long, value_name = "MASK.npy")]
+    pub seen: Option<PathBuf>,
+}
+
+/// A bool / uint8 mask of `shape` (nonzero = true).
+fn load_mask(path: &Path, shape: &[i64]) -> Result<Tensor> {
+    let f = NpyFile::open(path)?;
+    if !matches!(f.dtype(), DType::Bool | DType::U8) {
+        bail!("{}: --seen must be a bool or uint8 mask, found dtype {:?}", path.display(), f.dtype());
+    }
+    let found: Vec<i64> = f.shape().iter().map(|&d| d as i64).collect();
+    if found != shape {
+        bail!("{}: --seen has shape {found:?}, the score grid is {shape:?}", path.display());
+    }
+    let bytes: Vec<bool> = f.data_bytes().iter().map(|&b| b != 0).collect();
+    Ok(Tensor::from_slice(&bytes).view(shape))
 }
 
 fn load(path: &Path, ndim: usize, what: &str) -> Result<Tensor> {
@@ -50,7 +69,10 @@ pub fn run(args: ScoreArgs) -> Result<()> {
     if method.needs_features() && (feats.is_none() || protos.is_none()) {
         bail!("--method {method} needs --feats and --prototypes");
     }
-    let s = proood_model::score::score(method, &logits, feats.as_ref(), protos.as_ref(), &opts)?;
+    let mut s = proood_model::score::score(method, &logits, feats.as_ref(), protos.as_ref(), &opts)?;
+    if let Some(path) = &args.seen {
+        s = proood_model::score::floor_unseen(&s, &load_mask(path, &s.size())?)?;
+    }
     let shape: Vec<usize> = s.size().iter().map(|&d| d as usize).collect();
     let data = proood_engine::infer::to_f32_vec(&s)?;
     write_npy(&args.out, &shape, &data)?;
