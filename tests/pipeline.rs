@@ -134,6 +134,32 @@ fn a_head_that_takes_the_depth_hits_gets_them_through_the_pipeline() {
     assert!((voxels..voxels + 3 * 256).contains(&more), "lift sent {more} bytes more over 3 frames");
 }
 
+#[test]
+fn a_head_that_takes_the_dense_hits_gets_the_point_counts_through_the_pipeline() {
+    let _turn = serial();
+    let f = fixture();
+    let dir = scratch("dense-hits");
+    let model = dir.join("dense.safetensors");
+    make_checkpoint_with(&f.data, &model, |c| {
+        c.backbone.head_depth_hits = true;
+        c.backbone.head_dense_hits = 2;
+    });
+    let m = proood_model::ProoodModel::load(&model, tch::Device::Cpu).unwrap();
+    assert_eq!(m.config().backbone.head_dense_hits, 2);
+    let w = m.var_store().variables()["backbone.ssc_head.dense_hit.weight"].abs().max().double_value(&[]);
+    assert!(w > 0.0, "the dense-hit weight trained away from zero (the fixture's voxels hold several points)");
+    let (reference, shm) = (dir.join("infer"), dir.join("shm"));
+    let (data, model_s) = (f.data.to_str().unwrap(), model.to_str().unwrap());
+    proood_ok(&["infer", "--data", data, "--model", model_s, "--sequences", "07", "--out", reference.to_str().unwrap(), "--threads", "1"]);
+    proood_ok(&[
+        "run", "--data", data, "--model", model_s, "--sequences", "07", "--out", shm.to_str().unwrap(), "--transport", "shm",
+        "--threads", "1",
+    ]);
+    // The counts (not a bool mask, which this head refuses) reached the backbone unchanged.
+    assert_same_files(&frame_outputs(&reference), &frame_outputs(&shm), "shm vs infer, a head that takes the dense hits");
+    assert_eq!(report_metrics(&shm), report_metrics(&reference));
+}
+
 /// `[score] cue_norm = "scene"` in pipeline.toml reaches the score stage: the pipeline's OOD
 /// maps equal `proood infer --cue-norm scene`'s, and differ from the released normalisation's.
 #[test]

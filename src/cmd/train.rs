@@ -83,6 +83,11 @@ pub struct TrainArgs {
     /// (default: the preset's).
     #[arg(long, value_parser = ["on", "off"])]
     pub head_depth_hits: Option<String>,
+    /// With --head-depth-hits on: N > 0 gives the SSC head a second hit input, 1 where N or
+    /// more depth points fall in the label voxel (a surface the depth map is sure of); 0: off
+    /// (default: the preset's).
+    #[arg(long, value_name = "N")]
+    pub head_dense_hits: Option<u32>,
     /// Validate every N steps (0: at the end only).
     #[arg(long, default_value_t = 0)]
     pub val_every: usize,
@@ -163,6 +168,10 @@ pub fn options(args: &TrainArgs) -> Result<TrainOptions> {
     if let Some(h) = &args.head_depth_hits {
         config.backbone.head_depth_hits = h == "on";
     }
+    if let Some(n) = args.head_dense_hits {
+        config.backbone.head_dense_hits = n;
+    }
+    config.validate().context("the training options give an invalid model configuration")?;
     let sequences = super::parse_list(&args.sequences);
     if sequences.is_empty() {
         bail!("--sequences is empty");

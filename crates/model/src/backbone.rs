@@ -100,6 +100,7 @@ impl Backbone {
                 cfg.backbone.head_layer_norm,
                 cfg.label_grid,
                 cfg.backbone.head_depth_hits,
+                u8::try_from(cfg.backbone.head_dense_hits).unwrap_or(u8::MAX),
             ),
             tail_head: cfg
                 .modules
@@ -172,6 +173,17 @@ impl Backbone {
                         "label_hits",
                         format!("{grid:?} (the label grid)"),
                         h.size(),
+                    ));
+                }
+                let counts_needed = self.ssc_head.dense_hits().is_some();
+                if counts_needed && h.kind() != Kind::Uint8 || !matches!(h.kind(), Kind::Uint8 | Kind::Bool) {
+                    return Err(crate::error::input_error(
+                        "label_hits",
+                        format!(
+                            "{:?} given; pass points per voxel as uint8 (LiftOutput::label_hits){}",
+                            h.kind(),
+                            if counts_needed { ", which this head's dense hits need" } else { " or a bool mask" }
+                        ),
                     ));
                 }
                 Some(h.to_device(self.device))

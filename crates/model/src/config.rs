@@ -208,6 +208,13 @@ pub struct BackboneConfig {
     /// voxels and its neighbours. Off in checkpoints written before the field existed.
     #[serde(default)]
     pub head_depth_hits: bool,
+    /// With `head_depth_hits`: 0 (off) or N, a second input per label voxel, 1 where N or more
+    /// pseudo-LiDAR points fall in it, with its own weights w_dense [K]. A single point is as
+    /// often depth noise in free space as a surface; many points are a surface the depth map
+    /// is sure of (on the training sequences 72 % of the hit label voxels are occupied, 90 %
+    /// of those with 40 points or more). Off in checkpoints written before the field existed.
+    #[serde(default)]
+    pub head_dense_hits: u32,
 }
 
 /// Global EMA prototypes (Eq. 1) and the maturity gate (Eq. 2 and the released code's rule).
@@ -387,6 +394,7 @@ impl ModelConfig {
                 head: HeadPlacement::LabelGrid,
                 head_layer_norm: false,
                 head_depth_hits: false,
+                head_dense_hits: 0,
             },
             prototypes: method_prototypes(),
             loss: method_loss(),
@@ -459,6 +467,7 @@ impl ModelConfig {
                 head: HeadPlacement::LabelGrid,
                 head_layer_norm: true,
                 head_depth_hits: false,
+                head_dense_hits: 0,
             },
             prototypes: method_prototypes(),
             loss: method_loss(),
@@ -546,6 +555,19 @@ impl ModelConfig {
             return Err(config_error(
                 "num_classes",
                 format!("need at least 3 (empty + 2), got {k}"),
+            ));
+        }
+        let dense = self.backbone.head_dense_hits;
+        if dense > 0 && !self.backbone.head_depth_hits {
+            return Err(config_error(
+                "backbone.head_dense_hits",
+                format!("{dense} needs backbone.head_depth_hits on (the dense hits are a second hit input)"),
+            ));
+        }
+        if dense > u32::from(u8::MAX) {
+            return Err(config_error(
+                "backbone.head_dense_hits",
+                format!("{dense} points is more than the 255 a hit count holds"),
             ));
         }
         let mut seen = std::collections::BTreeSet::new();

@@ -9,7 +9,10 @@
 //! `view`, on them); the logits are C-order (class-major). With `backbone.head_depth_hits`
 //! the head also takes the depth hits at the label grid h (0 or 1 per voxel) as one more
 //! input: logits = fc(norm(f)) + w_hit h, with `ssc_head.depth_hit.weight` w_hit [K]
-//! initialised to zero (a Linear over [f, h] when there is no LayerNorm). Tail head phi: LayerNorm + Linear on the coarse refined
+//! initialised to zero (a Linear over [f, h] when there is no LayerNorm). The hits arrive as
+//! points per voxel (uint8; h = count > 0; a bool mask is taken as it is). With
+//! `backbone.head_dense_hits` = N it adds w_dense d, d = 1 where N or more points fall in the
+//! voxel (`ssc_head.dense_hit.weight` [K], zero-initialised). Tail head phi: LayerNorm + Linear on the coarse refined
 //! features at I_tail (`tail_head.norm`, `tail_head.fc`), K outputs.
 
 use tch::Tensor;
@@ -46,6 +49,8 @@ pub(crate) struct SscHead {
     label_grid: [i64; 3],
     /// w_hit [K] when the head takes the label-grid depth hits.
     hit_weight: Option<Tensor>,
+    /// (N, w_dense [K]) when it also takes the dense hits (N or more points).
+    dense: Option<(u8, Tensor)>,
 }
 
 impl SscHead {
@@ -57,17 +62,23 @@ impl SscHead {
         layer_norm: bool,
         label_grid: [i64; 3],
         depth_hits: bool,
+        dense_hits: u8,
     ) -> SscHead {
         let head = NormLinearHead::new(p, c, classes, layer_norm);
         // Created after the Linear and constant, so the other weights' random initialisation
         // is the same with and without it.
         let hit_weight =
             depth_hits.then(|| (p / "depth_hit").var("weight", &[classes], nn::Init::Const(0.0)));
+        let dense = (depth_hits && dense_hits > 0).then(|| {
+            let w = (p / "dense_hit").var("weight", &[classes], nn::Init::Const(0.0));
+            (dense_hits, w)
+        });
         SscHead {
             head,
             placement,
             label_grid,
             hit_weight,
+            dense,
         }
     }
 
@@ -81,8 +92,14 @@ impl SscHead {
         self.hit_weight.is_some()
     }
 
+    /// The dense-hit threshold N (points per voxel) when the head takes the dense hits.
+    pub(crate) fn dense_hits(&self) -> Option<u8> {
+        self.dense.as_ref().map(|(n, _)| *n)
+    }
+
     /// refined [1, C, x, y, z] and, when the head takes them, the label-grid depth hits
-    /// bool [X, Y, Z] -> (features [1, C, X, Y, Z], logits [1, K, X, Y, Z]).
+    /// [X, Y, Z] (points per voxel, or a bool mask when the head takes no dense hits) ->
+    /// (features [1, C, X, Y, Z], logits [1, K, X, Y, Z]).
     pub(crate) fn forward(&self, refined: &Tensor, hits: Option<&Tensor>) -> (Tensor, Tensor) {
         let features = upsample_to(refined, self.label_grid);
         let mut logits = match self.placement {
@@ -91,12 +108,17 @@ impl SscHead {
                 upsample_to(&head_per_voxel(&self.head, refined), self.label_grid)
             }
         };
-        if let (Some(w), Some(h)) = (&self.hit_weight, hits) {
+        if let (Some(w), Some(counts)) = (&self.hit_weight, hits) {
             let [x, y, z] = self.label_grid;
-            let h = h.to_kind(logits.kind()).view([1, 1, x, y, z]);
+            let hit = if counts.kind() == tch::Kind::Bool { counts.shallow_clone() } else { counts.gt(0) };
+            let h = hit.to_kind(logits.kind()).view([1, 1, x, y, z]);
             // One fused multiply-add: no [1, K, X, Y, Z] product beside the result (168 MB at
             // 256 x 256 x 32 with 20 classes). h is 0 or 1, so this equals logits + w h exactly.
             logits = logits.addcmul(&w.view([1, -1, 1, 1, 1]), &h);
+            if let Some((n, wd)) = &self.dense {
+                let d = counts.ge(i64::from(*n)).to_kind(logits.kind()).view([1, 1, x, y, z]);
+                logits = logits.addcmul(&wd.view([1, -1, 1, 1, 1]), &d);
+            }
         }
         (features, logits)
     }

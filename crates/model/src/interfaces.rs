@@ -35,8 +35,9 @@ pub struct LiftOutput {
     pub coarse: Tensor,
     /// Visible set V: bool [x, y, z], voxels hit by the depth map's pseudo-LiDAR points.
     pub visible: Tensor,
-    /// The same hits at the label grid, bool [X, Y, Z], for the SSC head; `Some` exactly when
-    /// the config's `backbone.head_depth_hits` is on.
+    /// The same hits at the label grid as points per voxel, uint8 [X, Y, Z] saturated at 255
+    /// (nonzero = hit), for the SSC head; `Some` exactly when the config's
+    /// `backbone.head_depth_hits` is on.
     pub label_hits: Option<Tensor>,
 }
 

@@ -274,9 +274,10 @@ impl ModelConfig {
             }
         }
         if self.backbone.head_depth_hits {
-            // w_hit [K], one multiply-add per class and label voxel.
-            a.params += kc as u64;
-            a.macs += (kc * nlab) as f64;
+            // w_hit [K] (and w_dense [K]), one multiply-add per class and label voxel each.
+            let inputs: i64 = if self.backbone.head_dense_hits > 0 { 2 } else { 1 };
+            a.params += (inputs * kc) as u64;
+            a.macs += (inputs * kc * nlab) as f64;
         }
         if upsampled {
             a.macs += 8.0 * (c * nlab) as f64; // features to the label grid

@@ -99,6 +99,12 @@ fn analytic_counts_match_the_var_store() {
             c.backbone.head_depth_hits = !c.backbone.head_depth_hits;
             c
         },
+        {
+            let mut c = ModelConfig::tiny();
+            c.backbone.head_depth_hits = true;
+            c.backbone.head_dense_hits = 40;
+            c
+        },
     ];
     for cfg in cfgs {
         let m = ProoodModel::new(&cfg, Device::Cpu).unwrap();
@@ -304,6 +310,84 @@ fn the_head_adds_its_depth_hit_weight_exactly_at_the_label_voxels_hit() {
     let plain = ProoodModel::new(&camera_grid_tiny(), Device::Cpu).unwrap();
     assert!(plain.forward(&inputs).unwrap().lift.label_hits.is_none());
     assert!(!plain.var_store().variables().contains_key("backbone.ssc_head.depth_hit.weight"));
+}
+
+#[test]
+fn dense_hits_add_their_weight_only_where_enough_points_fall() {
+    let _rng = rng_lock();
+    let mut cfg = camera_grid_tiny();
+    cfg.backbone.head_depth_hits = true;
+    cfg.backbone.head_dense_hits = 3;
+    let depth = Tensor::zeros([H, W], (Kind::Float, Device::Cpu));
+    let _ = depth.get(26).get(22).fill_(1.7);
+    let inputs = FrameInputs {
+        image: Tensor::rand([3, H, W], (Kind::Float, Device::Cpu)),
+        depth,
+        image_from_velo: simple_camera(),
+    };
+    tch::manual_seed(3);
+    let m = ProoodModel::new(&cfg, Device::Cpu).unwrap();
+    let k = cfg.num_classes;
+    let mut vars = m.var_store().variables();
+    let w_hit = vars.remove("backbone.ssc_head.depth_hit.weight").unwrap();
+    let w_dense = vars.remove("backbone.ssc_head.dense_hit.weight").expect("the dense weight is a checkpoint variable");
+    assert_eq!(w_dense.abs().sum(Kind::Float).double_value(&[]), 0.0, "initialised to zero");
+    let ramp = Tensor::arange(k, (Kind::Float, Device::Cpu)) + 1.0;
+    tch::no_grad(|| {
+        let _ = w_hit.shallow_clone().copy_(&ramp);
+        let _ = w_dense.shallow_clone().copy_(&(&ramp * 100.0));
+    });
+    // The lift part sends points per voxel: one point, in label voxel (8, 16, 3).
+    let out = m.forward(&inputs).unwrap();
+    let hits = out.lift.label_hits.as_ref().unwrap();
+    assert_eq!(hits.kind(), Kind::Uint8);
+    assert_eq!(hits.to_kind(Kind::Int64).sum(Kind::Int64).int64_value(&[]), 1);
+    assert_eq!(hits.get(8).get(16).get(3).int64_value(&[]), 1);
+    // Counts given by hand: 2 points (under N = 3) add w_hit; 3 and 255 add w_hit + w_dense.
+    let counts = Tensor::zeros_like(hits);
+    let _ = counts.get(1).get(1).get(1).fill_(2);
+    let _ = counts.get(2).get(2).get(2).fill_(3);
+    let _ = counts.get(3).get(3).get(3).fill_(255);
+    let with = m.backbone().forward(&out.refine, Some(&counts)).unwrap();
+    let bare = m.backbone().forward(&out.refine, Some(&Tensor::zeros_like(hits))).unwrap();
+    let diff = &with.logits - &bare.logits;
+    let at = |i: i64| diff.select(1, i).select(1, i).select(1, i);
+    assert!(max_abs_diff(&at(1), &ramp) < 1e-4);
+    assert!(max_abs_diff(&at(2), &(&ramp * 101.0)) < 1e-3);
+    assert!(max_abs_diff(&at(3), &(&ramp * 101.0)) < 1e-3);
+    for i in 1..=3 {
+        let _ = at(i).zero_();
+    }
+    assert_eq!(diff.abs().max().double_value(&[]), 0.0, "nowhere else");
+    // Dense hits need the counts: a bool mask is refused by name.
+    let err = m.backbone().forward(&out.refine, Some(&counts.gt(0))).unwrap_err().to_string();
+    assert!(err.contains("label_hits") && err.contains("uint8"), "{err}");
+    // A head without dense hits takes the counts exactly as the bool mask of their hits.
+    let mut plain_cfg = cfg.clone();
+    plain_cfg.backbone.head_dense_hits = 0;
+    tch::manual_seed(3);
+    let plain = ProoodModel::new(&plain_cfg, Device::Cpu).unwrap();
+    let a = plain.backbone().forward(&out.refine, Some(&counts)).unwrap();
+    let b = plain.backbone().forward(&out.refine, Some(&counts.gt(0))).unwrap();
+    assert!(same(&a.logits, &b.logits));
+}
+
+#[test]
+fn dense_hits_need_the_depth_hits_and_old_configs_read_them_as_off() {
+    let mut cfg = small_tiny();
+    cfg.backbone.head_dense_hits = 40;
+    let e = cfg.validate().unwrap_err().to_string();
+    assert!(e.contains("backbone.head_dense_hits") && e.contains("head_depth_hits"), "{e}");
+    cfg.backbone.head_depth_hits = true;
+    cfg.validate().unwrap();
+    cfg.backbone.head_dense_hits = 300;
+    assert!(cfg.validate().unwrap_err().to_string().contains("255"));
+    cfg.backbone.head_dense_hits = 40;
+    let json = cfg.to_json();
+    assert_eq!(ModelConfig::from_json(&json).unwrap(), cfg);
+    let old = json.replace(",\"head_dense_hits\":40", "");
+    assert_ne!(old, json);
+    assert_eq!(ModelConfig::from_json(&old).unwrap().backbone.head_dense_hits, 0);
 }
 
 #[test]

@@ -5,7 +5,7 @@
 //! |---|---|
 //! | decode -> depth | `image` u8 [3,H,W] 1.4 MB, `image_from_velo` f64 [3,4], `gt` u8 [X,Y,Z] 2 MB |
 //! | depth -> lift | + `depth` f32 [H,W] 1.8 MB |
-//! | lift -> refine | `coarse` f32 [C,x,y,z] 16 MB, `visible` bool [x,y,z] 0.26 MB, `label_hits` bool [X,Y,Z] 2 MB (heads that take them), `seen` bool [X,Y,Z] 2 MB (`unseen = "floor"`), `gt` |
+//! | lift -> refine | `coarse` f32 [C,x,y,z] 16 MB, `visible` bool [x,y,z] 0.26 MB, `label_hits` u8 [X,Y,Z] 2 MB (points per voxel; heads that take them), `seen` bool [X,Y,Z] 2 MB (`unseen = "floor"`), `gt` |
 //! | refine -> backbone | `features` f32 [C,x,y,z] 16 MB, `tail_indices` i64 [n], `label_hits`, `seen`, `gt` |
 //! | backbone -> score | `logits` f32 [K,X,Y,Z] 168 MB, `features` f32 [C,X,Y,Z] 134 MB (EchoOOD only), `seen`, `gt` |
 //! | score -> metrics | `pred` u8 2 MB, `scores` f32 8 MB, `probs` f32 [K,X,Y,Z] 168 MB (frames with GT), `gt` |
@@ -32,8 +32,8 @@ pub const GT: &str = "gt";
 pub const COARSE: &str = "coarse";
 /// Visible set V, bool [x, y, z].
 pub const VISIBLE: &str = "visible";
-/// The depth hits at the label grid, bool [X, Y, Z] (lift -> refine -> backbone, only for an
-/// SSC head that takes them).
+/// The depth hits at the label grid as points per voxel, u8 [X, Y, Z] saturated at 255
+/// (lift -> refine -> backbone, only for an SSC head that takes them).
 pub const LABEL_HITS: &str = "label_hits";
 /// The frame's seen space at the label grid, bool [X, Y, Z] (lift -> refine -> backbone ->
 /// score, only with `[score] unseen = "floor"`).
@@ -109,7 +109,7 @@ pub fn max_output(from: StageName, s: &Shapes) -> Option<Vec<TensorSpec>> {
             strided(&mut v, COARSE, DType::F32, &[c, fx, fy, fz]);
             strided(&mut v, VISIBLE, DType::Bool, &[fx, fy, fz]);
             if s.label_hits {
-                strided(&mut v, LABEL_HITS, DType::Bool, &[gx, gy, gz]);
+                strided(&mut v, LABEL_HITS, DType::U8, &[gx, gy, gz]);
             }
             if s.seen {
                 strided(&mut v, SEEN, DType::Bool, &[gx, gy, gz]);
@@ -119,7 +119,7 @@ pub fn max_output(from: StageName, s: &Shapes) -> Option<Vec<TensorSpec>> {
             strided(&mut v, FEATURES, DType::F32, &[c, fx, fy, fz]);
             strided(&mut v, TAIL_INDICES, DType::I64, &[fx * fy * fz]);
             if s.label_hits {
-                strided(&mut v, LABEL_HITS, DType::Bool, &[gx, gy, gz]);
+                strided(&mut v, LABEL_HITS, DType::U8, &[gx, gy, gz]);
             }
             if s.seen {
                 strided(&mut v, SEEN, DType::Bool, &[gx, gy, gz]);

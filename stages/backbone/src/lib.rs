@@ -8,8 +8,8 @@
 //! features 134 MB); the upsampled features are sent only when a score needs them. The
 //! tail logits are a training output and are not sent.
 //!
-//! In: `features` f32 [C, x, y, z], `tail_indices` i64 [n], `label_hits` bool [X, Y, Z] (a
-//! head that takes them), `seen`?, `gt`?
+//! In: `features` f32 [C, x, y, z], `tail_indices` i64 [n], `label_hits` u8 [X, Y, Z] (points
+//! per voxel, a head that takes them), `seen`?, `gt`?
 //! Out: `logits` f32 [K, X, Y, Z], `features` f32 [C, X, Y, Z] (EchoOOD only), `seen`?
 //! (passed through for the score stage), `gt`?
 

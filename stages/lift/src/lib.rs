@@ -6,8 +6,8 @@
 //! model's layers allocate their outputs). `gt` is passed through (one copy).
 //!
 //! In: `image` u8 [3, H, W], `depth` f32 [H, W], `image_from_velo` f64 [3, 4], `gt`?
-//! Out: `coarse` f32 [C, x, y, z], `visible` bool [x, y, z], `label_hits` bool [X, Y, Z] (a
-//! head that takes them), `seen` bool [X, Y, Z] (the frame's seen space, with `[score]
+//! Out: `coarse` f32 [C, x, y, z], `visible` bool [x, y, z], `label_hits` u8 [X, Y, Z] (points
+//! per voxel, a head that takes them), `seen` bool [X, Y, Z] (the frame's seen space, with `[score]
 //! unseen = "floor"`), `gt`?
 
 use proood_model::{FrameInputs, ImageFromVelo, LoadedPart, Lift, Unseen};

@@ -141,19 +141,20 @@ impl Lift {
         seen_space(&depth, &inputs.image_from_velo, self.label_grid, margin)
     }
 
-    /// V at the feature grid and, when the head takes them, the hits at the label grid.
+    /// V at the feature grid and, when the head takes them, the hits at the label grid (points
+    /// per voxel, uint8).
     fn visible_from_depth(&self, depth: &Tensor, inputs: &FrameInputs) -> (Tensor, Option<Tensor>) {
         // validate() has checked invertibility, so the inverse exists here.
         match inputs.image_from_velo.velo_from_pixel_depth() {
             Some((inv, p4)) => {
                 let pts = proposal::pseudo_lidar(depth, inv, p4, self.filter);
-                let label = self.label_geometry.map(|g| proposal::visible_mask(&pts, g));
+                let label = self.label_geometry.map(|g| proposal::hit_counts(&pts, g));
                 (proposal::visible_mask(&pts, self.geometry), label)
             }
             None => (
                 Tensor::zeros(self.geometry.dims, (Kind::Bool, self.device)),
                 self.label_geometry
-                    .map(|g| Tensor::zeros(g.dims, (Kind::Bool, self.device))),
+                    .map(|g| Tensor::zeros(g.dims, (Kind::Uint8, self.device))),
             ),
         }
     }

@@ -62,6 +62,24 @@ pub(crate) fn pseudo_lidar(
 
 /// Visible set V: bool [x, y, z], true where at least one point falls in the voxel.
 pub(crate) fn visible_mask(points: &Tensor, g: GridGeometry) -> Tensor {
+    let (idx, n_vox) = voxel_indices(points, g);
+    let mut mask = Tensor::zeros([n_vox], (Kind::Bool, points.device()));
+    let _ = mask.index_fill_(0, &idx, 1);
+    mask.view([g.dims[0], g.dims[1], g.dims[2]])
+}
+
+/// Points per voxel, saturated at 255: uint8 [x, y, z] (nonzero exactly where
+/// [`visible_mask`] is true).
+pub(crate) fn hit_counts(points: &Tensor, g: GridGeometry) -> Tensor {
+    let (idx, n_vox) = voxel_indices(points, g);
+    idx.bincount::<Tensor>(None, n_vox)
+        .clamp_max(i64::from(u8::MAX))
+        .to_kind(Kind::Uint8)
+        .view([g.dims[0], g.dims[1], g.dims[2]])
+}
+
+/// The flat (C-order) voxel index of every point inside the grid, and the voxel count.
+fn voxel_indices(points: &Tensor, g: GridGeometry) -> (Tensor, i64) {
     let dev = points.device();
     let n_vox = g.dims.iter().product::<i64>();
     let mut inside = Tensor::ones([points.size()[0]], (Kind::Bool, dev));
@@ -74,10 +92,7 @@ pub(crate) fn visible_mask(points: &Tensor, g: GridGeometry) -> Tensor {
         let stride: i64 = g.dims[a + 1..].iter().product();
         flat += i.to_kind(Kind::Int64).clamp(0, g.dims[a] - 1) * stride;
     }
-    let idx = flat.masked_select(&inside);
-    let mut mask = Tensor::zeros([n_vox], (Kind::Bool, dev));
-    let _ = mask.index_fill_(0, &idx, 1);
-    mask.view([g.dims[0], g.dims[1], g.dims[2]])
+    (flat.masked_select(&inside), n_vox)
 }
 
 /// The proposal convolution fusing F^3D and V into F_coarse.
