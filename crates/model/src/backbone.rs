@@ -176,7 +176,12 @@ impl Backbone {
                     ));
                 }
                 let counts_needed = self.ssc_head.dense_hits().is_some();
-                if counts_needed && h.kind() != Kind::Uint8 || !matches!(h.kind(), Kind::Uint8 | Kind::Bool) {
+                let accepted = if counts_needed {
+                    h.kind() == Kind::Uint8
+                } else {
+                    matches!(h.kind(), Kind::Uint8 | Kind::Bool)
+                };
+                if !accepted {
                     return Err(crate::error::input_error(
                         "label_hits",
                         format!(
