@@ -36,6 +36,19 @@ fn ssc_ood_ece(report: &serde_json::Value) -> serde_json::Value {
     v
 }
 
+/// `proood infer` and a `proood run` over shared memory of sequence 07 with `model`, into
+/// `dir/infer` and `dir/shm`.
+fn infer_and_shm_run(f: &Fixture, model: &Path, dir: &Path) -> (std::path::PathBuf, std::path::PathBuf) {
+    let (reference, shm) = (dir.join("infer"), dir.join("shm"));
+    let (data, model_s) = (f.data.to_str().unwrap(), model.to_str().unwrap());
+    proood_ok(&["infer", "--data", data, "--model", model_s, "--sequences", "07", "--out", reference.to_str().unwrap(), "--threads", "1"]);
+    proood_ok(&[
+        "run", "--data", data, "--model", model_s, "--sequences", "07", "--out", shm.to_str().unwrap(), "--transport", "shm",
+        "--threads", "1",
+    ]);
+    (reference, shm)
+}
+
 fn profile(dir: &Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(dir.join("profile.json")).unwrap()).unwrap()
 }
@@ -110,13 +123,7 @@ fn a_head_that_takes_the_depth_hits_gets_them_through_the_pipeline() {
     let m = proood_model::ProoodModel::load(&model, tch::Device::Cpu).unwrap();
     let w = m.var_store().variables()["backbone.ssc_head.depth_hit.weight"].abs().min().double_value(&[]);
     assert!(w > 0.0, "every class's hit weight trained away from zero, smallest |w| = {w}");
-    let (reference, shm) = (dir.join("infer"), dir.join("shm"));
-    let (data, model_s) = (f.data.to_str().unwrap(), model.to_str().unwrap());
-    proood_ok(&["infer", "--data", data, "--model", model_s, "--sequences", "07", "--out", reference.to_str().unwrap(), "--threads", "1"]);
-    proood_ok(&[
-        "run", "--data", data, "--model", model_s, "--sequences", "07", "--out", shm.to_str().unwrap(), "--transport", "shm",
-        "--threads", "1",
-    ]);
+    let (reference, shm) = infer_and_shm_run(f, &model, &dir);
     let expected = frame_outputs(&reference);
     assert_eq!(expected.keys().filter(|k| k.contains("/predictions/")).count(), 3, "{:?}", expected.keys());
     assert_same_files(&expected, &frame_outputs(&shm), "shm vs infer, a head that takes the depth hits");
@@ -148,13 +155,7 @@ fn a_head_that_takes_the_dense_hits_gets_the_point_counts_through_the_pipeline()
     assert_eq!(m.config().backbone.head_dense_hits, 2);
     let w = m.var_store().variables()["backbone.ssc_head.dense_hit.weight"].abs().max().double_value(&[]);
     assert!(w > 0.0, "the dense-hit weight trained away from zero (the fixture's voxels hold several points)");
-    let (reference, shm) = (dir.join("infer"), dir.join("shm"));
-    let (data, model_s) = (f.data.to_str().unwrap(), model.to_str().unwrap());
-    proood_ok(&["infer", "--data", data, "--model", model_s, "--sequences", "07", "--out", reference.to_str().unwrap(), "--threads", "1"]);
-    proood_ok(&[
-        "run", "--data", data, "--model", model_s, "--sequences", "07", "--out", shm.to_str().unwrap(), "--transport", "shm",
-        "--threads", "1",
-    ]);
+    let (reference, shm) = infer_and_shm_run(f, &model, &dir);
     // The counts (not a bool mask, which this head refuses) reached the backbone unchanged.
     assert_same_files(&frame_outputs(&reference), &frame_outputs(&shm), "shm vs infer, a head that takes the dense hits");
     assert_eq!(report_metrics(&shm), report_metrics(&reference));

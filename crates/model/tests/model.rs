@@ -254,20 +254,25 @@ fn visible_image_features_reach_only_the_voxels_hit_by_depth() {
     }
 }
 
+/// A random image and a depth map with one point: pixel (u, v) = (22, 26) at 1.7 m
+/// back-projects to velodyne (1.7, 0.189, -0.189), label voxel (8, 16, 3) of the 0.2 m grid
+/// from (0, -3.2, -0.8), feature voxel (4, 8, 1).
+fn one_point_inputs() -> FrameInputs {
+    let depth = Tensor::zeros([H, W], (Kind::Float, Device::Cpu));
+    let _ = depth.get(26).get(22).fill_(1.7);
+    FrameInputs {
+        image: Tensor::rand([3, H, W], (Kind::Float, Device::Cpu)),
+        depth,
+        image_from_velo: simple_camera(),
+    }
+}
+
 #[test]
 fn the_head_adds_its_depth_hit_weight_exactly_at_the_label_voxels_hit() {
     let _rng = rng_lock();
     let mut cfg = camera_grid_tiny();
     cfg.backbone.head_depth_hits = true;
-    // Pixel (u, v) = (22, 26) at depth 1.7 m back-projects to velodyne (1.7, 0.189, -0.189):
-    // label voxel (8, 16, 3) of the 0.2 m grid from (0, -3.2, -0.8), feature voxel (4, 8, 1).
-    let depth = Tensor::zeros([H, W], (Kind::Float, Device::Cpu));
-    let _ = depth.get(26).get(22).fill_(1.7);
-    let inputs = FrameInputs {
-        image: Tensor::rand([3, H, W], (Kind::Float, Device::Cpu)),
-        depth,
-        image_from_velo: simple_camera(),
-    };
+    let inputs = one_point_inputs();
     tch::manual_seed(3);
     let m = ProoodModel::new(&cfg, Device::Cpu).unwrap();
     let k = cfg.num_classes;
@@ -318,13 +323,7 @@ fn dense_hits_add_their_weight_only_where_enough_points_fall() {
     let mut cfg = camera_grid_tiny();
     cfg.backbone.head_depth_hits = true;
     cfg.backbone.head_dense_hits = 3;
-    let depth = Tensor::zeros([H, W], (Kind::Float, Device::Cpu));
-    let _ = depth.get(26).get(22).fill_(1.7);
-    let inputs = FrameInputs {
-        image: Tensor::rand([3, H, W], (Kind::Float, Device::Cpu)),
-        depth,
-        image_from_velo: simple_camera(),
-    };
+    let inputs = one_point_inputs();
     tch::manual_seed(3);
     let m = ProoodModel::new(&cfg, Device::Cpu).unwrap();
     let k = cfg.num_classes;
