@@ -145,6 +145,8 @@ fn packed_input_equals_folder_input_and_the_recording_reads_back() {
     let run = &info.metadata["proood.run"];
     assert_eq!(run["model_sha256"], proood_mcap::hash::sha256_file(&f.model).unwrap());
     assert_eq!(run["tool_version"], env!("CARGO_PKG_VERSION"));
+    // The score's settings that shaped the OOD maps (this run's defaults).
+    assert_eq!((&run["logit_cue"], &run["cue_norm"], &run["unseen"], &run["unseen_margin_m"]), (&"voxel".into(), &"released".into(), &"keep".into(), &"1.2".into()));
     // The --mcap run had no file argument: `proood run` used ./pipeline.toml when present.
     assert!(proood_mcap::info(&single).unwrap().attachments.iter().any(|a| a.0 == "pipeline.resolved.json"));
     let text = String::from_utf8_lossy(&proood_ok(&["mcap", "info", s(&per_seq)]).stdout).into_owned();
