@@ -128,7 +128,7 @@ fn a_head_that_takes_the_depth_hits_gets_them_through_the_pipeline() {
     assert_eq!(expected.keys().filter(|k| k.contains("/predictions/")).count(), 3, "{:?}", expected.keys());
     assert_same_files(&expected, &frame_outputs(&shm), "shm vs infer, a head that takes the depth hits");
     assert_eq!(report_metrics(&shm), report_metrics(&reference));
-    // The lift stage sent the hits: one bool per label voxel a frame more than in the
+    // The lift stage sent the hits: one byte (points) per label voxel a frame more than in the
     // fixture model's run (refine passes them on, or the backbone would have refused).
     let plain = dir.join("plain");
     proood_ok(&run_args(f, plain.to_str().unwrap(), "07", "shm"));

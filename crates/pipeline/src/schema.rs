@@ -186,7 +186,7 @@ mod tests {
         assert_eq!(max_message_len(StageName::Metrics, &s), None);
         // logits alone: 167.8 MB, as the issue says.
         assert!((mb(20 * n * 4) - 167.77).abs() < 0.01);
-        // A head that takes the label-grid depth hits: one bool per label voxel more on the
+        // A head that takes the label-grid depth hits: one byte per label voxel more on the
         // lift and refine edges (and their strides companions), nothing more elsewhere.
         let hits = Shapes { label_hits: true, ..s };
         let more = |stage| max_message_len(stage, &hits).unwrap() - max_message_len(stage, &s).unwrap();
