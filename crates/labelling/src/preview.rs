@@ -142,8 +142,8 @@ pub const ROBUST_PERCENT: f64 = 2.0;
 /// The score colours' range (lo, hi) of a frame's score pane and its colour bar: the
 /// [`ROBUST_PERCENT`]-th and (100 - [`ROBUST_PERCENT`])-th percentiles (nearest rank) of what
 /// the score pane shows over the columns holding a predicted-occupied voxel (each column's
-/// maximum score) whose maximum is a claim ([`claims`]), colours clipped beyond them, as plotting libraries' "robust" colour limits.
-/// The frame's full range would let a handful of voxels set the scale: EchoOOD as released
+/// maximum score) whose maximum is a claim ([`claims`]), colours clipped beyond them, as
+/// plotting libraries' "robust" colour limits. The frame's full range would let a handful of voxels set the scale: EchoOOD as released
 /// min-max normalises its local prototype cue per predicted class, so some voxel of every class
 /// scores 1 whatever the scene holds, and most of the map then sits in the dark half of the
 /// ramp. Falls back to the frame's full range when no column is occupied or the two percentiles
@@ -277,6 +277,13 @@ struct Footprint {
     depth: f32,
 }
 
+impl Footprint {
+    /// The flat (row-major) indices of the pixels it covers in an image `width` wide.
+    fn pixels(&self, width: usize) -> impl Iterator<Item = usize> + '_ {
+        self.rows.clone().flat_map(move |pv| self.cols.clone().map(move |pu| pv as usize * width + pu as usize))
+    }
+}
+
 /// Projects voxel `i`'s centre and sizes its square to about the voxel's footprint.
 fn footprint(input: &PreviewInput<'_>, i: usize, focal: f64) -> Option<Footprint> {
     let (w, h) = (i64::from(input.image.width), i64::from(input.image.height));
@@ -309,11 +316,8 @@ fn camera_pane(out: &mut RgbImage, input: &PreviewInput<'_>, lo: f32, hi: f32) {
     let mut nearest = vec![f32::INFINITY; w * h];
     for i in (0..input.pred.len()).filter(|&i| input.pred[i] != 0) {
         if let Some(f) = footprint(input, i, focal) {
-            for pv in f.rows.clone() {
-                for pu in f.cols.clone() {
-                    let k = pv as usize * w + pu as usize;
-                    nearest[k] = nearest[k].min(f.depth);
-                }
+            for k in f.pixels(w) {
+                nearest[k] = nearest[k].min(f.depth);
             }
         }
     }
@@ -325,12 +329,9 @@ fn camera_pane(out: &mut RgbImage, input: &PreviewInput<'_>, lo: f32, hi: f32) {
             continue;
         }
         let Some(f) = footprint(input, i, focal) else { continue };
-        for pv in f.rows.clone() {
-            for pu in f.cols.clone() {
-                let k = pv as usize * w + pu as usize;
-                if f.depth <= nearest[k] + tolerance {
-                    best[k] = best[k].max(s);
-                }
+        for k in f.pixels(w) {
+            if f.depth <= nearest[k] + tolerance {
+                best[k] = best[k].max(s);
             }
         }
     }

@@ -80,6 +80,15 @@ impl Lift {
 
     /// Checks the inputs and brings them to the model's device and float32.
     fn prepare(&self, inputs: &FrameInputs) -> Result<(Tensor, Tensor)> {
+        let depth = self.prepare_depth(inputs)?;
+        let image = inputs.image.to_device(self.device).to_kind(Kind::Float);
+        let image = if inputs.image.kind() == Kind::Uint8 { image / 255.0 } else { image };
+        Ok((image, depth))
+    }
+
+    /// Checks every input (as [`Lift::prepare`]) and brings only the depth map to the
+    /// model's device and float32: what the depth-only outputs (V, the seen space) need.
+    fn prepare_depth(&self, inputs: &FrameInputs) -> Result<Tensor> {
         let s = inputs.image.size();
         if s.len() != 3 || s[0] != 3 {
             return Err(shape_error("image", "[3, H, W]", s));
@@ -102,42 +111,36 @@ impl Lift {
             ));
         }
         inputs.image_from_velo.validate()?;
-        let image = match inputs.image.kind() {
-            Kind::Uint8 => inputs.image.to_device(self.device).to_kind(Kind::Float) / 255.0,
-            Kind::Float | Kind::Double | Kind::Half | Kind::BFloat16 => {
-                inputs.image.to_device(self.device).to_kind(Kind::Float)
-            }
+        match inputs.image.kind() {
+            Kind::Uint8 | Kind::Float | Kind::Double | Kind::Half | Kind::BFloat16 => {}
             k => {
                 return Err(input_error(
                     "image",
                     format!("dtype {k:?} unsupported; pass float32 in [0, 1] or uint8"),
                 ));
             }
-        };
-        let depth = match inputs.depth.kind() {
+        }
+        match inputs.depth.kind() {
             Kind::Float | Kind::Double | Kind::Half | Kind::BFloat16 => {
-                inputs.depth.to_device(self.device).to_kind(Kind::Float)
+                Ok(inputs.depth.to_device(self.device).to_kind(Kind::Float))
             }
-            k => {
-                return Err(input_error(
-                    "depth",
-                    format!("dtype {k:?} unsupported; pass float32 metres"),
-                ));
-            }
-        };
-        Ok((image, depth))
+            k => Err(input_error(
+                "depth",
+                format!("dtype {k:?} unsupported; pass float32 metres"),
+            )),
+        }
     }
 
     /// The visible set V of a depth map (bool [x, y, z]); also used by tests and tools.
     pub fn visible_set(&self, inputs: &FrameInputs) -> Result<Tensor> {
-        let (_, depth) = self.prepare(inputs)?;
+        let depth = self.prepare_depth(inputs)?;
         Ok(self.visible_from_depth(&depth, inputs).0)
     }
 
     /// The frame's seen space at the label grid (bool [X, Y, Z], [`crate::seen`]): what
     /// `ScoreOptions::unseen = Floor` keeps. Not a part of the network.
     pub fn seen_space(&self, inputs: &FrameInputs, margin: f64) -> Result<Tensor> {
-        let (_, depth) = self.prepare(inputs)?;
+        let depth = self.prepare_depth(inputs)?;
         seen_space(&depth, &inputs.image_from_velo, self.label_grid, margin)
     }
 

@@ -128,8 +128,7 @@ pub fn floor_unseen(scores: &Tensor, seen: &Tensor) -> Result<Tensor> {
             format!("bool mask expected, got {:?}", seen.kind()),
         ));
     }
-    let floor = scores.min().to_device(scores.device());
-    Ok(scores.where_self(&seen.to_device(scores.device()), &floor))
+    Ok(common::empty_to_grid_min(scores, &seen.to_device(scores.device()).logical_not()))
 }
 
 /// Options of the scores.
