@@ -161,6 +161,36 @@ fn a_head_that_takes_the_dense_hits_gets_the_point_counts_through_the_pipeline()
     assert_eq!(report_metrics(&shm), report_metrics(&reference));
 }
 
+#[test]
+fn a_head_that_takes_the_hit_colour_gets_it_through_the_pipeline() {
+    let _turn = serial();
+    let f = fixture();
+    let dir = scratch("hit-colour");
+    let model = dir.join("colour.safetensors");
+    make_checkpoint_with(&f.data, &model, |c| {
+        c.backbone.head_depth_hits = true;
+        c.backbone.head_hit_colour = true;
+    });
+    let m = proood_model::ProoodModel::load(&model, tch::Device::Cpu).unwrap();
+    assert!(m.config().backbone.head_hit_colour);
+    let w = m.var_store().variables()["backbone.ssc_head.hit_colour.fc2.weight"].abs().max().double_value(&[]);
+    assert!(w > 0.0, "the colour MLP's output layer trained away from zero");
+    let (reference, shm) = infer_and_shm_run(f, &model, &dir);
+    // The colour (three bytes per label voxel) reached the backbone unchanged, or it would
+    // have refused the frame or given other outputs.
+    assert_same_files(&frame_outputs(&reference), &frame_outputs(&shm), "shm vs infer, a head that takes the hit colour");
+    assert_eq!(report_metrics(&shm), report_metrics(&reference));
+    let lift_bytes = |d: &Path| {
+        let p = profile(d);
+        p["stages"].as_array().unwrap().iter().find(|s| s["stage"] == "lift").unwrap()["bytes_out"].as_u64().unwrap()
+    };
+    let plain = dir.join("plain");
+    proood_ok(&run_args(f, plain.to_str().unwrap(), "07", "shm"));
+    let more = lift_bytes(&shm) - lift_bytes(&plain);
+    let voxels = 3 * 64 * 64 * 8;
+    assert!((4 * voxels..4 * voxels + 6 * 256).contains(&more), "lift sent {more} bytes more over 3 frames (hits and colour)");
+}
+
 /// `[score] cue_norm = "scene"` in pipeline.toml reaches the score stage: the pipeline's OOD
 /// maps equal `proood infer --cue-norm scene`'s, and differ from the released normalisation's.
 #[test]

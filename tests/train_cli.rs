@@ -58,7 +58,7 @@ fn train_writes_a_checkpoint_and_a_record_of_every_loss_term() {
     run_ok(&[
         "train", "--data", &data, "--sequences", "00", "--steps", "2", "--threads", "1", "--sem-scal-weight", "0",
         "--geo-scal-weight", "0", "--proto-min-quality", "0.1", "--image-features", "all", "--head-depth-hits", "on",
-        "--head-dense-hits", "5", "--out", off.to_str().unwrap(),
+        "--head-dense-hits", "5", "--head-hit-colour", "on", "--out", off.to_str().unwrap(),
     ]);
     let record = read_json(&dir.join("not-yet").join("off.train.json"));
     for l in record["losses"].as_array().unwrap() {
@@ -71,6 +71,7 @@ fn train_writes_a_checkpoint_and_a_record_of_every_loss_term() {
     assert_eq!(off_ckpt.config().lift.image_features, ImageFeatures::All);
     assert!(off_ckpt.config().backbone.head_depth_hits);
     assert_eq!(off_ckpt.config().backbone.head_dense_hits, 5);
+    assert!(off_ckpt.config().backbone.head_hit_colour);
     let default_ckpt = Checkpoint::read(&out).unwrap();
     assert_eq!(default_ckpt.config().lift.image_features, ImageFeatures::Visible, "the presets' default");
     assert_eq!(default_ckpt.config().backbone.head_depth_hits, ModelConfig::tiny().backbone.head_depth_hits, "the preset's");
@@ -86,6 +87,9 @@ fn train_writes_a_checkpoint_and_a_record_of_every_loss_term() {
     // Dense hits are a second hit input: refused, by name, without the depth hits.
     let err = run_err(&["train", "--data", &data, "--sequences", "00", "--steps", "1", "--head-dense-hits", "20", "--out", off.to_str().unwrap()]);
     assert!(err.contains("backbone.head_dense_hits") && err.contains("head_depth_hits"), "{err}");
+    // So is the hit colour, which is the hit voxels' colour.
+    let err = run_err(&["train", "--data", &data, "--sequences", "00", "--steps", "1", "--head-hit-colour", "on", "--out", off.to_str().unwrap()]);
+    assert!(err.contains("backbone.head_hit_colour") && err.contains("head_depth_hits"), "{err}");
 }
 
 #[test]

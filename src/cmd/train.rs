@@ -88,6 +88,11 @@ pub struct TrainArgs {
     /// (default: the preset's).
     #[arg(long, value_name = "N")]
     pub head_dense_hits: Option<u32>,
+    /// With --head-depth-hits on: the SSC head also sees the mean colour of the pixels whose
+    /// depth points fall in each hit label voxel (the image at the head's resolution): on or
+    /// off (default: the preset's).
+    #[arg(long, value_parser = ["on", "off"])]
+    pub head_hit_colour: Option<String>,
     /// Validate every N steps (0: at the end only).
     #[arg(long, default_value_t = 0)]
     pub val_every: usize,
@@ -170,6 +175,9 @@ pub fn options(args: &TrainArgs) -> Result<TrainOptions> {
     }
     if let Some(n) = args.head_dense_hits {
         config.backbone.head_dense_hits = n;
+    }
+    if let Some(h) = &args.head_hit_colour {
+        config.backbone.head_hit_colour = h == "on";
     }
     config.validate().context("the training options give an invalid model configuration")?;
     let sequences = super::parse_list(&args.sequences);

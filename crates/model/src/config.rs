@@ -215,6 +215,15 @@ pub struct BackboneConfig {
     /// of those with 40 points or more). Off in checkpoints written before the field existed.
     #[serde(default)]
     pub head_dense_hits: u32,
+    /// With `head_depth_hits`: the SSC head also sees the image at its own resolution, the
+    /// mean colour of the pixels whose pseudo-LiDAR points fall in each hit label voxel
+    /// ([`crate::LiftOutput::label_colour`]), through a small MLP added to the upsampled
+    /// F_refined of those voxels (so EchoOOD and the prototypes see it too). The feature grid
+    /// is twice as coarse as the label grid, so without it a low object on the road shares
+    /// its features with the road under it. Needs the head at the label grid. Off in
+    /// checkpoints written before the field existed.
+    #[serde(default)]
+    pub head_hit_colour: bool,
 }
 
 /// Global EMA prototypes (Eq. 1) and the maturity gate (Eq. 2 and the released code's rule).
@@ -395,6 +404,7 @@ impl ModelConfig {
                 head_layer_norm: false,
                 head_depth_hits: false,
                 head_dense_hits: 0,
+                head_hit_colour: false,
             },
             prototypes: method_prototypes(),
             loss: method_loss(),
@@ -468,6 +478,7 @@ impl ModelConfig {
                 head_layer_norm: true,
                 head_depth_hits: false,
                 head_dense_hits: 0,
+                head_hit_colour: false,
             },
             prototypes: method_prototypes(),
             loss: method_loss(),
@@ -568,6 +579,18 @@ impl ModelConfig {
             return Err(config_error(
                 "backbone.head_dense_hits",
                 format!("{dense} points is more than the 255 a hit count holds"),
+            ));
+        }
+        if self.backbone.head_hit_colour && !self.backbone.head_depth_hits {
+            return Err(config_error(
+                "backbone.head_hit_colour",
+                "needs backbone.head_depth_hits on (the colour is that of the hit label voxels)",
+            ));
+        }
+        if self.backbone.head_hit_colour && self.backbone.head != HeadPlacement::LabelGrid {
+            return Err(config_error(
+                "backbone.head_hit_colour",
+                "needs backbone.head = \"label_grid\" (the colour is added to the label-grid features before the head)",
             ));
         }
         let mut seen = std::collections::BTreeSet::new();

@@ -12,7 +12,11 @@
 //! initialised to zero (a Linear over [f, h] when there is no LayerNorm). The hits arrive as
 //! points per voxel (uint8; h = count > 0; a bool mask is taken as it is). With
 //! `backbone.head_dense_hits` = N it adds w_dense d, d = 1 where N or more points fall in the
-//! voxel (`ssc_head.dense_hit.weight` [K], zero-initialised). Tail head phi: LayerNorm + Linear on the coarse refined
+//! voxel (`ssc_head.dense_hit.weight` [K], zero-initialised). With `backbone.head_hit_colour`
+//! the hit voxels' mean pixel colour c (uint8 RGB, [`crate::LiftOutput::label_colour`]) goes
+//! through a two-layer MLP, f += fc2(relu(fc1(c / 127.5 - 1))) at every hit voxel, before the
+//! head (`ssc_head.hit_colour.fc1` 3 -> 16, `.fc2` 16 -> C, zero-initialised, so training
+//! starts from the head without it); the features returned for scoring include it. Tail head phi: LayerNorm + Linear on the coarse refined
 //! features at I_tail (`tail_head.norm`, `tail_head.fc`), K outputs.
 
 use tch::Tensor;
@@ -51,6 +55,44 @@ pub(crate) struct SscHead {
     hit_weight: Option<Tensor>,
     /// (N, w_dense [K]) when it also takes the dense hits (N or more points).
     dense: Option<(u8, Tensor)>,
+    /// The colour MLP when it takes the hit voxels' colour.
+    colour: Option<HitColour>,
+}
+
+/// Hidden width of the hit-colour MLP.
+const HIT_COLOUR_HIDDEN: i64 = 16;
+
+/// The hit voxels' colour into the label-grid features: f += fc2(relu(fc1(c / 127.5 - 1))).
+#[derive(Debug)]
+struct HitColour {
+    fc1: nn::Linear,
+    fc2: nn::Linear,
+}
+
+impl HitColour {
+    fn new(p: &nn::Path, c: i64) -> HitColour {
+        let zero = nn::LinearConfig {
+            ws_init: nn::Init::Const(0.0),
+            bs_init: Some(nn::Init::Const(0.0)),
+            bias: true,
+        };
+        HitColour {
+            fc1: nn::linear(p / "fc1", 3, HIT_COLOUR_HIDDEN, Default::default()),
+            fc2: nn::linear(p / "fc2", HIT_COLOUR_HIDDEN, c, zero),
+        }
+    }
+
+    /// features [1, C, X, Y, Z], colour uint8 [3, X, Y, Z], hits [X, Y, Z] (points or bool)
+    /// -> features with the colour term added at the hit voxels (channels-last).
+    fn add_to(&self, features: &Tensor, colour: &Tensor, hits: &Tensor) -> Tensor {
+        let s = features.size();
+        let hit = if hits.kind() == tch::Kind::Bool { hits.shallow_clone() } else { hits.gt(0) };
+        let idx = hit.view([-1]).nonzero().squeeze_dim(1);
+        let rgb = colour.view([3, -1]).index_select(1, &idx).tr().to_kind(features.kind()) / 127.5 - 1.0;
+        let delta = rgb.apply(&self.fc1).relu().apply(&self.fc2); // [n, C]
+        let rows = features.permute([0, 2, 3, 4, 1]).reshape([-1, s[1]]).index_add(0, &idx, &delta);
+        rows.view([1, s[2], s[3], s[4], s[1]]).permute([0, 4, 1, 2, 3])
+    }
 }
 
 impl SscHead {
@@ -63,6 +105,7 @@ impl SscHead {
         label_grid: [i64; 3],
         depth_hits: bool,
         dense_hits: u8,
+        hit_colour: bool,
     ) -> SscHead {
         let head = NormLinearHead::new(p, c, classes, layer_norm);
         // Created after the Linear and constant, so the other weights' random initialisation
@@ -73,12 +116,14 @@ impl SscHead {
             let w = (p / "dense_hit").var("weight", &[classes], nn::Init::Const(0.0));
             (dense_hits, w)
         });
+        let colour = (depth_hits && hit_colour).then(|| HitColour::new(&(p / "hit_colour"), c));
         SscHead {
             head,
             placement,
             label_grid,
             hit_weight,
             dense,
+            colour,
         }
     }
 
@@ -92,16 +137,29 @@ impl SscHead {
         self.hit_weight.is_some()
     }
 
+    /// Whether the head takes the hit voxels' colour.
+    pub(crate) fn takes_colour(&self) -> bool {
+        self.colour.is_some()
+    }
+
     /// The dense-hit threshold N (points per voxel) when the head takes the dense hits.
     pub(crate) fn dense_hits(&self) -> Option<u8> {
         self.dense.as_ref().map(|(n, _)| *n)
     }
 
     /// refined [1, C, x, y, z] and, when the head takes them, the label-grid depth hits
-    /// [X, Y, Z] (points per voxel, or a bool mask when the head takes no dense hits) ->
-    /// (features [1, C, X, Y, Z], logits [1, K, X, Y, Z]).
-    pub(crate) fn forward(&self, refined: &Tensor, hits: Option<&Tensor>) -> (Tensor, Tensor) {
-        let features = upsample_to(refined, self.label_grid);
+    /// [X, Y, Z] (points per voxel, or a bool mask when the head takes no dense hits) and the
+    /// hit voxels' colour [3, X, Y, Z] -> (features [1, C, X, Y, Z], logits [1, K, X, Y, Z]).
+    pub(crate) fn forward(
+        &self,
+        refined: &Tensor,
+        hits: Option<&Tensor>,
+        colour: Option<&Tensor>,
+    ) -> (Tensor, Tensor) {
+        let mut features = upsample_to(refined, self.label_grid);
+        if let (Some(mlp), Some(c), Some(h)) = (&self.colour, colour, hits) {
+            features = mlp.add_to(&features, c, h);
+        }
         let mut logits = match self.placement {
             HeadPlacement::LabelGrid => head_per_voxel(&self.head, &features),
             HeadPlacement::FeatureGrid => {

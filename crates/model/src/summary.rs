@@ -279,6 +279,12 @@ impl ModelConfig {
             a.params += (inputs * kc) as u64;
             a.macs += (inputs * kc * nlab) as f64;
         }
+        if self.backbone.head_hit_colour {
+            // The colour MLP 3 -> 16 -> C, counted at every label voxel (an upper bound: it
+            // runs at the hit voxels only).
+            a.params += (3 * 16 + 16 + 16 * c + c) as u64;
+            a.macs += ((3 * 16 + 16 * c) * nlab) as f64;
+        }
         if upsampled {
             a.macs += 8.0 * (c * nlab) as f64; // features to the label grid
         }

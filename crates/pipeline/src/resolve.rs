@@ -223,6 +223,7 @@ pub fn resolve(
         channels: mc.feat_channels,
         classes: mc.num_classes,
         label_hits: mc.backbone.head_depth_hits,
+        label_colour: mc.backbone.head_hit_colour,
     };
 
     // [score], [metrics]
@@ -283,6 +284,7 @@ pub fn resolve(
         classes: model.classes,
         features_to_score: parsed.iter().any(|m| m.needs_features()),
         label_hits: model.label_hits,
+        label_colour: model.label_colour,
         seen: floor_unseen,
     };
     let mut edges = Vec::new();

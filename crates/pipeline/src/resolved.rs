@@ -193,6 +193,10 @@ pub struct ModelFacts {
     /// then lift sends `label_hits` and refine passes it on to the backbone.
     #[serde(default)]
     pub label_hits: bool,
+    /// Whether the SSC head takes the hit voxels' colour (`backbone.head_hit_colour`): then
+    /// lift sends `label_colour` and refine passes it on to the backbone.
+    #[serde(default)]
+    pub label_colour: bool,
 }
 
 /// A fully resolved pipeline (see the module docs).

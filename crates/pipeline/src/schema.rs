@@ -35,6 +35,9 @@ pub const VISIBLE: &str = "visible";
 /// The depth hits at the label grid as points per voxel, u8 [X, Y, Z] saturated at 255
 /// (lift -> refine -> backbone, only for an SSC head that takes them).
 pub const LABEL_HITS: &str = "label_hits";
+/// The mean colour of the pixels whose depth points fall in each label voxel, u8 [3, X, Y, Z]
+/// (lift -> refine -> backbone, only for an SSC head that takes it).
+pub const LABEL_COLOUR: &str = "label_colour";
 /// The frame's seen space at the label grid, bool [X, Y, Z] (lift -> refine -> backbone ->
 /// score, only with `[score] unseen = "floor"`).
 pub const SEEN: &str = "seen";
@@ -74,6 +77,8 @@ pub struct Shapes {
     pub features_to_score: bool,
     /// Whether lift and refine send the label-grid depth hits.
     pub label_hits: bool,
+    /// Whether lift and refine send the hit voxels' colour.
+    pub label_colour: bool,
     /// Whether lift, refine and backbone send the seen space.
     pub seen: bool,
 }
@@ -111,6 +116,9 @@ pub fn max_output(from: StageName, s: &Shapes) -> Option<Vec<TensorSpec>> {
             if s.label_hits {
                 strided(&mut v, LABEL_HITS, DType::U8, &[gx, gy, gz]);
             }
+            if s.label_colour {
+                strided(&mut v, LABEL_COLOUR, DType::U8, &[3, gx, gy, gz]);
+            }
             if s.seen {
                 strided(&mut v, SEEN, DType::Bool, &[gx, gy, gz]);
             }
@@ -120,6 +128,9 @@ pub fn max_output(from: StageName, s: &Shapes) -> Option<Vec<TensorSpec>> {
             strided(&mut v, TAIL_INDICES, DType::I64, &[fx * fy * fz]);
             if s.label_hits {
                 strided(&mut v, LABEL_HITS, DType::U8, &[gx, gy, gz]);
+            }
+            if s.label_colour {
+                strided(&mut v, LABEL_COLOUR, DType::U8, &[3, gx, gy, gz]);
             }
             if s.seen {
                 strided(&mut v, SEEN, DType::Bool, &[gx, gy, gz]);
@@ -167,6 +178,7 @@ mod tests {
             classes: 20,
             features_to_score: true,
             label_hits: false,
+            label_colour: false,
             seen: false,
         };
         let n = 256 * 256 * 32usize;
@@ -192,6 +204,16 @@ mod tests {
         let more = |stage| max_message_len(stage, &hits).unwrap() - max_message_len(stage, &s).unwrap();
         for stage in [StageName::Lift, StageName::Refine] {
             assert!((n + 24..n + 24 + 256).contains(&more(stage)), "{stage}: {} more bytes", more(stage));
+        }
+        for stage in [StageName::Decode, StageName::Depth, StageName::Backbone, StageName::Score] {
+            assert_eq!(more(stage), 0, "{stage}");
+        }
+        // A head that also takes the hit colour: three more bytes (RGB) per label voxel on the
+        // same two edges, nothing more elsewhere.
+        let colour = Shapes { label_hits: true, label_colour: true, ..s.clone() };
+        let more = |stage| max_message_len(stage, &colour).unwrap() - max_message_len(stage, &hits).unwrap();
+        for stage in [StageName::Lift, StageName::Refine] {
+            assert!((3 * n + 32..3 * n + 32 + 256).contains(&more(stage)), "{stage}: {} more bytes", more(stage));
         }
         for stage in [StageName::Decode, StageName::Depth, StageName::Backbone, StageName::Score] {
             assert_eq!(more(stage), 0, "{stage}");

@@ -13,8 +13,8 @@
 //! Out: `logits` f32 [K, X, Y, Z], `features` f32 [C, X, Y, Z] (EchoOOD only), `seen`?
 //! (passed through for the score stage), `gt`?
 
-use proood_model::{Backbone, LoadedPart, ScoreMethod};
-use proood_pipeline::schema::{FEATURES, GT, LABEL_HITS, LOGITS, SEEN, TAIL_INDICES};
+use proood_model::{Backbone, LabelInputs, LoadedPart, ScoreMethod};
+use proood_pipeline::schema::{FEATURES, GT, LABEL_COLOUR, LABEL_HITS, LOGITS, SEEN, TAIL_INDICES};
 use proood_pipeline::support::{checkpoint, device, fatal, frame};
 use proood_pipeline::tensors::{Outgoing, wrap};
 use proood_pipeline::{ResolvedPipeline, StageName};
@@ -47,8 +47,10 @@ impl Stage for BackboneStage {
         let features = wrap(input, FEATURES)?;
         let tail = wrap(input, TAIL_INDICES)?;
         let hits = if self.backbone.takes_depth_hits() { Some(wrap(input, LABEL_HITS)?) } else { None };
+        let colour = if self.backbone.takes_hit_colour() { Some(wrap(input, LABEL_COLOUR)?) } else { None };
+        let label = LabelInputs { hits: hits.as_deref(), colour: colour.as_deref() };
         // As ProoodModel::forward: inference mode, running batch-norm statistics.
-        let y = tch::no_grad(|| self.backbone.forward_t(&features, &tail, hits.as_deref(), false)).map_err(frame)?;
+        let y = tch::no_grad(|| self.backbone.forward_t(&features, &tail, label, false)).map_err(frame)?;
         let mut out = Outgoing::new().tensor(LOGITS, y.logits)?;
         if self.send_features {
             out = out.tensor(FEATURES, y.features)?;

@@ -11,7 +11,7 @@
 //! unseen = "floor"`), `gt`?
 
 use proood_model::{FrameInputs, ImageFromVelo, LoadedPart, Lift, Unseen};
-use proood_pipeline::schema::{COARSE, DEPTH, GT, IMAGE, IMAGE_FROM_VELO, LABEL_HITS, SEEN, VISIBLE};
+use proood_pipeline::schema::{COARSE, DEPTH, GT, IMAGE, IMAGE_FROM_VELO, LABEL_COLOUR, LABEL_HITS, SEEN, VISIBLE};
 use proood_pipeline::support::{checkpoint, device, fatal, frame};
 use proood_pipeline::tensors::{Outgoing, wrap};
 use proood_pipeline::{ResolvedPipeline, StageName};
@@ -54,6 +54,9 @@ impl Stage for LiftStage {
         let mut out = Outgoing::new().tensor(COARSE, lifted.coarse)?.tensor(VISIBLE, lifted.visible)?;
         if let Some(hits) = lifted.label_hits {
             out = out.tensor(LABEL_HITS, hits)?;
+        }
+        if let Some(colour) = lifted.label_colour {
+            out = out.tensor(LABEL_COLOUR, colour)?;
         }
         if let Some(margin) = self.seen_margin {
             out = out.tensor(SEEN, self.lift.seen_space(&inputs, margin).map_err(frame)?)?;

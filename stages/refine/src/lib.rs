@@ -10,7 +10,7 @@
 //! for the backbone), `seen`? (for the score stage), `gt`?
 
 use proood_model::{LiftOutput, LoadedPart, RefineWithPrototypes};
-use proood_pipeline::schema::{COARSE, FEATURES, GT, LABEL_HITS, SEEN, TAIL_INDICES, VISIBLE};
+use proood_pipeline::schema::{COARSE, FEATURES, GT, LABEL_COLOUR, LABEL_HITS, SEEN, TAIL_INDICES, VISIBLE};
 use proood_pipeline::support::{checkpoint, device, fatal, frame};
 use proood_pipeline::tensors::{Outgoing, wrap};
 use proood_pipeline::{ResolvedPipeline, StageName};
@@ -38,11 +38,11 @@ impl Stage for RefineStage {
 
     fn plan(&mut self, input: Option<&MessageView<'_>>) -> Result<Plan, StageError> {
         let input = input.ok_or_else(|| fatal("refine needs an input edge"))?;
-        let lifted = LiftOutput { coarse: wrap(input, COARSE)?.handle(), visible: wrap(input, VISIBLE)?.handle(), label_hits: None };
+        let lifted = LiftOutput { coarse: wrap(input, COARSE)?.handle(), visible: wrap(input, VISIBLE)?.handle(), label_hits: None, label_colour: None };
         let refined = self.refine.forward(&lifted).map_err(frame)?;
         // F' may be a view of F_coarse (modules off, prototypes not mature): `write` copies
         // it while the input message is still held, and nothing is kept after that.
-        let out = Outgoing::new().tensor(FEATURES, refined.features)?.tensor(TAIL_INDICES, refined.tail_indices)?.pass(input, LABEL_HITS).pass(input, SEEN).pass(input, GT);
+        let out = Outgoing::new().tensor(FEATURES, refined.features)?.tensor(TAIL_INDICES, refined.tail_indices)?.pass(input, LABEL_HITS).pass(input, LABEL_COLOUR).pass(input, SEEN).pass(input, GT);
         let layout = out.layout()?;
         self.pending = Some(out);
         Ok(Plan::Send(OutputPlan { meta: FrameMeta::frame(input.sequence(), input.frame()), layout }))
