@@ -112,6 +112,12 @@ fn shm_inproc_and_infer_outputs_are_byte_identical() {
     assert!(metrics["candidates"]["objects"]["frames"].as_u64().unwrap() > 0, "{metrics}");
 }
 
+/// Bytes the lift stage sent over a run (its profile).
+fn lift_bytes(run: &Path) -> u64 {
+    let p = profile(run);
+    p["stages"].as_array().unwrap().iter().find(|s| s["stage"] == "lift").unwrap()["bytes_out"].as_u64().unwrap()
+}
+
 #[test]
 fn a_head_that_takes_the_depth_hits_gets_them_through_the_pipeline() {
     let _turn = serial();
@@ -132,10 +138,6 @@ fn a_head_that_takes_the_depth_hits_gets_them_through_the_pipeline() {
     // fixture model's run (refine passes them on, or the backbone would have refused).
     let plain = dir.join("plain");
     proood_ok(&run_args(f, plain.to_str().unwrap(), "07", "shm"));
-    let lift_bytes = |d: &Path| {
-        let p = profile(d);
-        p["stages"].as_array().unwrap().iter().find(|s| s["stage"] == "lift").unwrap()["bytes_out"].as_u64().unwrap()
-    };
     let more = lift_bytes(&shm) - lift_bytes(&plain);
     let voxels = 3 * 64 * 64 * 8;
     assert!((voxels..voxels + 3 * 256).contains(&more), "lift sent {more} bytes more over 3 frames");
@@ -180,10 +182,6 @@ fn a_head_that_takes_the_hit_colour_gets_it_through_the_pipeline() {
     // have refused the frame or given other outputs.
     assert_same_files(&frame_outputs(&reference), &frame_outputs(&shm), "shm vs infer, a head that takes the hit colour");
     assert_eq!(report_metrics(&shm), report_metrics(&reference));
-    let lift_bytes = |d: &Path| {
-        let p = profile(d);
-        p["stages"].as_array().unwrap().iter().find(|s| s["stage"] == "lift").unwrap()["bytes_out"].as_u64().unwrap()
-    };
     let plain = dir.join("plain");
     proood_ok(&run_args(f, plain.to_str().unwrap(), "07", "shm"));
     let more = lift_bytes(&shm) - lift_bytes(&plain);
