@@ -2,11 +2,13 @@
 //! at the label grid and the tail head phi of PGTM (Eq. 11).
 //!
 //! SSC head as SGN/VoxFormer's `Header`: per-voxel LayerNorm + Linear (`ssc_head.norm`,
-//! `ssc_head.fc`; the LayerNorm is optional, `backbone.head_layer_norm`, off for `tiny`), with trilinear upsampling (`align_corners = true`) to the label grid, either
-//! of the features before the head (`HeadPlacement::LabelGrid`, SGN) or of the logits after it
-//! (`HeadPlacement::FeatureGrid`). The features returned for scoring are always the
-//! trilinearly upsampled F_refined, in libtorch's channels-last layout (use `reshape`, not
-//! `view`, on them); the logits are C-order (class-major). With `backbone.head_depth_hits`
+//! `ssc_head.fc`; the LayerNorm is optional, `backbone.head_layer_norm`, off for `tiny`),
+//! with trilinear upsampling (`align_corners = true`) to the label grid, either of the
+//! features before the head (`HeadPlacement::LabelGrid`, SGN) or of the logits after it
+//! (`HeadPlacement::FeatureGrid`). The features returned for scoring are the trilinearly
+//! upsampled F_refined (plus the hit-colour term below when the head takes it), in libtorch's
+//! channels-last layout (use `reshape`, not `view`, on them); the logits are C-order
+//! (class-major). With `backbone.head_depth_hits`
 //! the head also takes the depth hits at the label grid h (0 or 1 per voxel) as one more
 //! input: logits = fc(norm(f)) + w_hit h, with `ssc_head.depth_hit.weight` w_hit [K]
 //! initialised to zero (a Linear over [f, h] when there is no LayerNorm). The hits arrive as
@@ -16,8 +18,10 @@
 //! the hit voxels' mean pixel colour c (uint8 RGB, [`crate::LiftOutput::label_colour`]) goes
 //! through a two-layer MLP, f += fc2(relu(fc1(c / 127.5 - 1))) at every hit voxel, before the
 //! head (`ssc_head.hit_colour.fc1` 3 -> 16, `.fc2` 16 -> C, zero-initialised, so training
-//! starts from the head without it); the features returned for scoring include it. Tail head phi: LayerNorm + Linear on the coarse refined
-//! features at I_tail (`tail_head.norm`, `tail_head.fc`), K outputs.
+//! starts from the head without it); the features returned for scoring include it.
+//!
+//! Tail head phi: LayerNorm + Linear on the coarse refined features at I_tail
+//! (`tail_head.norm`, `tail_head.fc`), K outputs.
 
 use tch::Tensor;
 use tch::nn;

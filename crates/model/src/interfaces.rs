@@ -84,7 +84,8 @@ pub struct RefineOutput {
 /// Output of `Backbone`.
 #[derive(Debug)]
 pub struct BackboneOutput {
-    /// F_refined upsampled to the label grid [C, X, Y, Z] (what EchoOOD and the prototypes use).
+    /// F_refined upsampled to the label grid [C, X, Y, Z], plus the hit-colour term when the
+    /// head takes it (what EchoOOD and the prototypes use).
     pub features: Tensor,
     /// SSC logits [K, X, Y, Z] on the label grid.
     pub logits: Tensor,
