@@ -143,11 +143,11 @@ pub const ROBUST_PERCENT: f64 = 2.0;
 /// [`ROBUST_PERCENT`]-th and (100 - [`ROBUST_PERCENT`])-th percentiles (nearest rank) of what
 /// the score pane shows over the columns holding a predicted-occupied voxel (each column's
 /// maximum score) whose maximum is a claim ([`claims`]), colours clipped beyond them, as
-/// plotting libraries' "robust" colour limits. The frame's full range would let a handful of voxels set the scale: EchoOOD as released
-/// min-max normalises its local prototype cue per predicted class, so some voxel of every class
-/// scores 1 whatever the scene holds, and most of the map then sits in the dark half of the
-/// ramp. Falls back to the frame's full range when no column is occupied or the two percentiles
-/// coincide.
+/// plotting libraries' "robust" colour limits. The frame's full range would let a handful of
+/// voxels set the scale: EchoOOD as released min-max normalises its local prototype cue per
+/// predicted class, so some voxel of every class scores 1 whatever the scene holds, and most of
+/// the map then sits in the dark half of the ramp. Falls back to the frame's full range when no
+/// column is occupied or the two percentiles coincide.
 pub fn colour_range(scores: &[f32], pred: &[u8], dims: [usize; 3]) -> (f32, f32) {
     let z = dims[2].max(1);
     let floor = range(scores).0;

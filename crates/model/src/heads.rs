@@ -63,8 +63,8 @@ pub(crate) struct SscHead {
     colour: Option<HitColour>,
 }
 
-/// Hidden width of the hit-colour MLP.
-const HIT_COLOUR_HIDDEN: i64 = 16;
+/// Hidden width of the hit-colour MLP (also counted by the model summary).
+pub(crate) const HIT_COLOUR_HIDDEN: i64 = 16;
 
 /// The hit voxels' colour into the label-grid features: f += fc2(relu(fc1(c / 127.5 - 1))).
 #[derive(Debug)]
@@ -86,11 +86,10 @@ impl HitColour {
         }
     }
 
-    /// features [1, C, X, Y, Z], colour uint8 [3, X, Y, Z], hits [X, Y, Z] (points or bool)
-    /// -> features with the colour term added at the hit voxels (channels-last).
-    fn add_to(&self, features: &Tensor, colour: &Tensor, hits: &Tensor) -> Tensor {
+    /// features [1, C, X, Y, Z], colour uint8 [3, X, Y, Z], hit bool [X, Y, Z] -> features with
+    /// the colour term added at the hit voxels (channels-last).
+    fn add_to(&self, features: &Tensor, colour: &Tensor, hit: &Tensor) -> Tensor {
         let s = features.size();
-        let hit = if hits.kind() == tch::Kind::Bool { hits.shallow_clone() } else { hits.gt(0) };
         let idx = hit.view([-1]).nonzero().squeeze_dim(1);
         let rgb = colour.view([3, -1]).index_select(1, &idx).tr().to_kind(features.kind()) / 127.5 - 1.0;
         let delta = rgb.apply(&self.fc1).relu().apply(&self.fc2); // [n, C]
@@ -160,8 +159,10 @@ impl SscHead {
         hits: Option<&Tensor>,
         colour: Option<&Tensor>,
     ) -> (Tensor, Tensor) {
+        // The hit mask h, once for the colour term and w_hit.
+        let hit = hits.map(|c| if c.kind() == tch::Kind::Bool { c.shallow_clone() } else { c.gt(0) });
         let mut features = upsample_to(refined, self.label_grid);
-        if let (Some(mlp), Some(c), Some(h)) = (&self.colour, colour, hits) {
+        if let (Some(mlp), Some(c), Some(h)) = (&self.colour, colour, &hit) {
             features = mlp.add_to(&features, c, h);
         }
         let mut logits = match self.placement {
@@ -170,9 +171,8 @@ impl SscHead {
                 upsample_to(&head_per_voxel(&self.head, refined), self.label_grid)
             }
         };
-        if let (Some(w), Some(counts)) = (&self.hit_weight, hits) {
+        if let (Some(w), Some(counts), Some(hit)) = (&self.hit_weight, hits, &hit) {
             let [x, y, z] = self.label_grid;
-            let hit = if counts.kind() == tch::Kind::Bool { counts.shallow_clone() } else { counts.gt(0) };
             let h = hit.to_kind(logits.kind()).view([1, 1, x, y, z]);
             // One fused multiply-add: no [1, K, X, Y, Z] product beside the result (168 MB at
             // 256 x 256 x 32 with 20 classes). h is 0 or 1, so this equals logits + w h exactly.

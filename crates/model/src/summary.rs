@@ -280,10 +280,11 @@ impl ModelConfig {
             a.macs += (inputs * kc * nlab) as f64;
         }
         if self.backbone.head_hit_colour {
-            // The colour MLP 3 -> 16 -> C, counted at every label voxel (an upper bound: it
-            // runs at the hit voxels only).
-            a.params += (3 * 16 + 16 + 16 * c + c) as u64;
-            a.macs += ((3 * 16 + 16 * c) * nlab) as f64;
+            // The colour MLP 3 -> hidden -> C, counted at every label voxel (an upper bound:
+            // it runs at the hit voxels only).
+            let hid = crate::heads::HIT_COLOUR_HIDDEN;
+            a.params += (3 * hid + hid + hid * c + c) as u64;
+            a.macs += ((3 * hid + hid * c) * nlab) as f64;
         }
         if upsampled {
             a.macs += 8.0 * (c * nlab) as f64; // features to the label grid
