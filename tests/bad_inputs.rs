@@ -439,7 +439,12 @@ fn bad_checkpoints_and_pipeline_files() {
         assert!(!out.join("sequences").exists(), "{cmd}: outputs before the option was checked");
     }
     for cmd in ["infer", "run"] {
-        for (flag, value, says) in [("--unseen", "everywhere", "floor"), ("--unseen-margin", "-1", "--unseen-margin")] {
+        for (flag, value, says) in [
+            ("--unseen", "everywhere", "floor"),
+            ("--unseen-margin", "-1", "--unseen-margin"),
+            ("--depth-conflict", "300", "255"),
+            ("--depth-conflict-height", "0.1", "one voxel"),
+        ] {
             let out = dir.join(format!("{cmd}-{}", &flag[2..]));
             let arg = format!("{flag}={value}");
             let o = proood(&[cmd, "--data", data, "--model", f.model.to_str().unwrap(), "--sequences", "07", "--out", out.to_str().unwrap(), &arg]);
@@ -454,6 +459,13 @@ fn bad_checkpoints_and_pipeline_files() {
     let o = proood(&["run", toml.to_str().unwrap(), "--data", data, "--model", f.model.to_str().unwrap(), "--out", out.to_str().unwrap()]);
     let stderr = failed(&o, "run negative-margin.toml");
     assert!(stderr.contains("negative-margin.toml") && stderr.contains("score.unseen_margin") && stderr.contains("-0.5"), "{stderr}");
+    assert!(!out.exists());
+    let toml = dir.join("negative-conflict.toml");
+    std::fs::write(&toml, "[score]\ndepth_conflict = -1\n").unwrap();
+    let out = dir.join("negative-conflict");
+    let o = proood(&["run", toml.to_str().unwrap(), "--data", data, "--model", f.model.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    let stderr = failed(&o, "run negative-conflict.toml");
+    assert!(stderr.contains("negative-conflict.toml") && stderr.contains("score.depth_conflict") && stderr.contains("-1") && stderr.contains("255"), "{stderr}");
     assert!(!out.exists());
     let out = dir.join("typo");
     let o = proood(&["run", corpus("pipeline-typo.toml").to_str().unwrap(), "--data", data, "--model", f.model.to_str().unwrap(), "--out", out.to_str().unwrap()]);

@@ -303,6 +303,59 @@ fn unseen_voxels_are_floored_alike_by_the_pipeline_and_infer_and_nowhere_else() 
 }
 
 #[test]
+fn depth_conflicts_are_occupied_alike_by_the_pipeline_and_infer_and_only_above_the_ground() {
+    let _turn = serial();
+    let f = fixture();
+    let dir = scratch("depth-conflict");
+    let (data, model) = (f.data.to_str().unwrap(), f.model.to_str().unwrap());
+    let (off, on, shm) = (dir.join("off"), dir.join("on"), dir.join("shm"));
+    // The fixture's head does not take the depth hits: lift computes them for the score alone.
+    for (out, points) in [(&off, "0"), (&on, "1")] {
+        proood_ok(&[
+            "infer", "--data", data, "--model", model, "--sequences", "07", "--out", out.to_str().unwrap(), "--threads", "1",
+            "--depth-conflict", points, "--depth-conflict-height", "2.4",
+        ]);
+    }
+    let toml = dir.join("pipeline.toml");
+    std::fs::write(&toml, "[score]\ndepth_conflict = 1\ndepth_conflict_height = 2.4\n").unwrap();
+    proood_ok(&["run", toml.to_str().unwrap(), "--data", data, "--model", model, "--sequences", "07", "--out", shm.to_str().unwrap(), "--threads", "1"]);
+    assert_same_files(&frame_outputs(&on), &frame_outputs(&shm), "shm vs infer, depth conflicts occupied");
+    assert_eq!(report_metrics(&shm), report_metrics(&on));
+    let ds = proood_formats::dataset::Dataset::from_file(&f.data.join("dataset.toml")).unwrap();
+    let ground: Vec<u8> = ["road", "parking", "sidewalk", "other-ground", "terrain"].iter().map(|n| ds.class_id(n).unwrap()).collect();
+    assert_eq!(ground.iter().map(|&g| i64::from(g)).collect::<Vec<_>>(), proood_model::score::SEMANTIC_KITTI_GROUND);
+    let g = ds.grid;
+    let mut claimed_total = 0;
+    for frame in 0..3u32 {
+        let map = |root: &Path| proood_formats::npy::read_npy::<f32>(&root.join(format!("sequences/07/ood/{frame:06}.npy")), Some(&g.dims)).unwrap();
+        let (a, b) = (map(&off), map(&on));
+        // The predictions are the network's, with or without the rule.
+        let labels = |root: &Path| std::fs::read(root.join(format!("sequences/07/predictions/{frame:06}.label"))).unwrap();
+        assert_eq!(labels(&off), labels(&on), "frame {frame}: the rule changed the predictions");
+        let raw = labels(&on);
+        let pred: Vec<u8> = raw.chunks(2).map(|c| ds.raw_to_train(u16::from_le_bytes([c[0], c[1]]))).collect();
+        let [min_a, min_b] = [&a, &b].map(|m| m.iter().copied().fold(f32::INFINITY, f32::min));
+        for x in 0..g.dims[0] {
+            for y in 0..g.dims[1] {
+                let top = (0..g.dims[2]).rev().find(|&z| ground.contains(&pred[g.index(x, y, z)]));
+                for z in 0..g.dims[2] {
+                    let i = g.index(x, y, z);
+                    // The rule only adds claims: every voxel scored without it is scored with it.
+                    assert!(a[i] == min_a || b[i] > min_b, "frame {frame}: voxel {x},{y},{z} lost its score");
+                    if a[i] == min_a && b[i] > min_b {
+                        claimed_total += 1;
+                        let above = top.map(|t| z as i64 - t as i64);
+                        assert_eq!(pred[i], 0, "frame {frame}: newly scored voxel {x},{y},{z} is not predicted empty");
+                        assert!(above.is_some_and(|d| (1..=3).contains(&d)), "frame {frame}: newly scored voxel {x},{y},{z} is {above:?} voxels above the column's ground");
+                    }
+                }
+            }
+        }
+    }
+    assert!(claimed_total > 0, "the rule scored no voxel");
+}
+
+#[test]
 fn frames_are_never_lost_over_a_long_sequence() {
     let _turn = serial();
     let f = fixture();

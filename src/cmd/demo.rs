@@ -44,6 +44,14 @@ pub struct DemoArgs {
     /// Metres behind the depth surface still counted as seen.
     #[arg(long, default_value_t = proood_model::seen::DEFAULT_MARGIN)]
     pub unseen_margin: f64,
+    /// Score predicted-empty voxels holding at least this many depth points just above the
+    /// predicted ground as occupied: the objects the network missed (the demo's default 5; 0,
+    /// the default of `proood run` and `infer`, scores as published).
+    #[arg(long, default_value_t = proood_engine::ablate::DEMO_DEPTH_CONFLICT)]
+    pub depth_conflict: u8,
+    /// The depth-conflict rule's highest voxel above the ground, metres.
+    #[arg(long, default_value_t = proood_model::score::DEFAULT_DEPTH_CONFLICT_HEIGHT)]
+    pub depth_conflict_height: f64,
 }
 
 /// The shipped checkpoint: `models/tiny.safetensors` under the working directory, else
@@ -87,6 +95,8 @@ pub fn run(args: DemoArgs) -> Result<()> {
         cue_norm: Some(args.cue_norm.clone()),
         unseen: Some(args.unseen.clone()),
         unseen_margin: Some(args.unseen_margin),
+        depth_conflict: Some(i64::from(args.depth_conflict)),
+        depth_conflict_height: Some(args.depth_conflict_height),
         threads: Some(args.threads.max(1) as usize),
         mcap: Some(outputs.join("mcap/07.mcap")),
         ..Default::default()
@@ -102,7 +112,8 @@ pub fn run(args: DemoArgs) -> Result<()> {
     println!("SSC: IoU {}  mIoU {}  tail mIoU {}", f(&report["ssc"]["iou"]), f(&report["ssc"]["miou"]), f(&report["ssc"]["tail_miou"]));
     let r = &report["ood"]["auprc_r_standard"];
     let unseen = if args.unseen == proood_model::Unseen::Floor.name() { format!("unseen space floored beyond {} m", args.unseen_margin) } else { "unseen space kept".to_owned() };
-    println!("OOD (EchoOOD, {} logit cue, {} cue normalisation, {unseen}): AuROC {}  AuPRC_r 0.8/1.0/1.2 m (standard) {} / {} / {}", args.logit_cue, args.cue_norm, f(&report["ood"]["auroc"]), f(&r["0.8"]), f(&r["1.0"]), f(&r["1.2"]));
+    let conflict = if args.depth_conflict > 0 { format!(", depth conflicts of {} points occupied", args.depth_conflict) } else { String::new() };
+    println!("OOD (EchoOOD, {} logit cue, {} cue normalisation, {unseen}{conflict}): AuROC {}  AuPRC_r 0.8/1.0/1.2 m (standard) {} / {} / {}", args.logit_cue, args.cue_norm, f(&report["ood"]["auroc"]), f(&r["0.8"]), f(&r["1.0"]), f(&r["1.2"]));
     let pids: std::collections::BTreeSet<u64> = profile["stages"].as_array().map(|a| a.iter().filter_map(|s| s["pid"].as_u64()).collect()).unwrap_or_default();
     println!("pipeline: {} stage processes (profile.json)", pids.len());
     println!("\noutputs:");

@@ -32,6 +32,9 @@ pub struct InferArgs {
     /// What the map says about space the camera did not see.
     #[command(flatten)]
     pub unseen: UnseenArgs,
+    /// What the map says about objects the depth map sees and the network does not.
+    #[command(flatten)]
+    pub depth_conflict: DepthConflictArgs,
     /// cpu, cuda or cuda:N.
     #[arg(long, default_value = "cpu")]
     pub device: String,
@@ -97,9 +100,34 @@ impl UnseenArgs {
     }
 }
 
+/// The depth-conflict rule on the command line of `proood infer` (`proood run` and `proood demo`
+/// take the same two flags).
+#[derive(Debug, clap::Args)]
+pub struct DepthConflictArgs {
+    /// Score a voxel the network predicts empty as occupied (by its best non-empty class) when
+    /// the depth map puts at least this many points in it and it stands just above the ground
+    /// predicted in its column: objects the network missed. 0: off (as published).
+    #[arg(long, default_value_t = 0)]
+    pub depth_conflict: u8,
+    /// The rule's highest voxel above the column's ground, metres.
+    #[arg(long, default_value_t = proood_model::score::DEFAULT_DEPTH_CONFLICT_HEIGHT)]
+    pub depth_conflict_height: f64,
+}
+
+impl DepthConflictArgs {
+    /// `opts` with this rule, on a grid of `voxel_size` metres.
+    pub fn apply(&self, opts: ScoreOptions, voxel_size: f64) -> Result<ScoreOptions> {
+        if !(self.depth_conflict_height.is_finite() && self.depth_conflict_height >= voxel_size - 1e-6) {
+            bail!("--depth-conflict-height {}: give a height of at least one voxel ({voxel_size} m), e.g. 0.8", self.depth_conflict_height);
+        }
+        Ok(ScoreOptions { depth_conflict: self.depth_conflict, depth_conflict_height: self.depth_conflict_height, ..opts })
+    }
+}
+
 /// Runs the inference and prints the headline metrics.
 pub fn run(args: InferArgs) -> Result<()> {
     let dataset = super::eval::resolve_dataset(args.dataset.as_deref(), &args.data)?;
+    let voxel_size = f64::from(dataset.grid.voxel_size);
     let method: ScoreMethod = args.method.parse()?;
     if !args.model.is_file() {
         bail!("--model {}: no such checkpoint (train one with `proood train`, or use the shipped models/tiny.safetensors)", args.model.display());
@@ -111,7 +139,7 @@ pub fn run(args: InferArgs) -> Result<()> {
         model: args.model.clone(),
         out: args.out.clone(),
         method,
-        score: args.unseen.apply(args.echo.score_options()?)?,
+        score: args.depth_conflict.apply(args.unseen.apply(args.echo.score_options()?)?, voxel_size)?,
         device: proood_engine::parse_device(&args.device)?,
         threads: args.threads.max(1),
         radii_m: vec![0.8, 1.0, 1.2],

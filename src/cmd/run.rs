@@ -62,6 +62,15 @@ pub struct RunArgs {
     /// Metres behind the depth surface still counted as seen; overrides score.unseen_margin.
     #[arg(long)]
     pub unseen_margin: Option<f64>,
+    /// Score predicted-empty voxels holding at least this many depth points just above the
+    /// predicted ground as occupied (objects the network missed; 0: off); overrides
+    /// score.depth_conflict.
+    #[arg(long)]
+    pub depth_conflict: Option<i64>,
+    /// The depth-conflict rule's highest voxel above the ground, metres; overrides
+    /// score.depth_conflict_height.
+    #[arg(long)]
+    pub depth_conflict_height: Option<f64>,
     /// libtorch threads of every model stage.
     #[arg(long)]
     pub threads: Option<usize>,
@@ -95,6 +104,8 @@ impl RunArgs {
             cue_norm: self.cue_norm.clone(),
             unseen: self.unseen.clone(),
             unseen_margin: self.unseen_margin,
+            depth_conflict: self.depth_conflict,
+            depth_conflict_height: self.depth_conflict_height,
             threads: self.threads,
             device: self.device.clone(),
             profile: self.profile,

@@ -1,6 +1,7 @@
 //! `proood score`: one OOD score of saved logits / features / prototypes (.npy in, .npy out),
 //! for verification and research; the pipeline's score stage calls the same code. `--seen`
-//! applies the unseen-space floor of `--unseen floor` with a mask given as a file.
+//! applies the unseen-space floor of `--unseen floor` with a mask given as a file, `--hits`
+//! the depth-conflict rule of `--depth-conflict N` with the depth points per voxel as a file.
 
 use anyhow::{Context, Result, bail};
 use proood_formats::npy::{DType, NpyFile, write_npy};
@@ -33,6 +34,33 @@ pub struct ScoreArgs {
     /// are floored to the grid's minimum score, as `--unseen floor` does in `proood infer`.
     #[arg(long, value_name = "MASK.npy")]
     pub seen: Option<PathBuf>,
+    /// The frame's depth points per label voxel [X, Y, Z], uint8 .npy: with --depth-conflict N,
+    /// predicted-empty voxels holding N or more just above the predicted ground are scored as
+    /// occupied, as in `proood infer --depth-conflict N`.
+    #[arg(long, value_name = "HITS.npy")]
+    pub hits: Option<PathBuf>,
+    /// The depth-conflict rule's depth points (needs --hits); 0: off.
+    #[arg(long, default_value_t = 0)]
+    pub depth_conflict: u8,
+    /// The rule's highest voxel above the column's ground, metres.
+    #[arg(long, default_value_t = proood_model::score::DEFAULT_DEPTH_CONFLICT_HEIGHT)]
+    pub depth_conflict_height: f64,
+    /// The grid's voxel size, metres (for --depth-conflict-height).
+    #[arg(long, default_value_t = 0.2)]
+    pub voxel_size: f64,
+}
+
+/// The depth points per voxel, a uint8 grid of `shape`.
+fn load_hits(path: &Path, shape: &[i64]) -> Result<Tensor> {
+    let f = NpyFile::open(path)?;
+    if f.dtype() != DType::U8 {
+        bail!("{}: --hits must be uint8 depth points per voxel, found dtype {:?}", path.display(), f.dtype());
+    }
+    let found: Vec<i64> = f.shape().iter().map(|&d| d as i64).collect();
+    if found != shape {
+        bail!("{}: --hits has shape {found:?}, the logits' grid is {shape:?}", path.display());
+    }
+    Ok(Tensor::from_slice(f.data_bytes()).view(shape))
 }
 
 /// A bool / uint8 mask of `shape` (nonzero = true).
@@ -69,6 +97,21 @@ pub fn run(args: ScoreArgs) -> Result<()> {
     if method.needs_features() && (feats.is_none() || protos.is_none()) {
         bail!("--method {method} needs --feats and --prototypes");
     }
+    let logits = match (&args.hits, args.depth_conflict) {
+        (None, 0) => logits,
+        (None, _) => bail!("--depth-conflict {} needs --hits (the depth points per voxel)", args.depth_conflict),
+        (Some(path), n) => {
+            if n == 0 {
+                bail!("--hits {} needs --depth-conflict N > 0 (the depth points a voxel must hold)", path.display());
+            }
+            if !(args.voxel_size > 0.0 && args.depth_conflict_height >= args.voxel_size - 1e-6) {
+                bail!("--depth-conflict-height {} and --voxel-size {}: give a voxel size > 0 and a height of at least one voxel", args.depth_conflict_height, args.voxel_size);
+            }
+            let opts = proood_model::ScoreOptions { depth_conflict: n, depth_conflict_height: args.depth_conflict_height, ..opts.clone() };
+            let hits = load_hits(path, &logits.size()[1..])?;
+            proood_model::score::occupy_depth_conflicts(&logits, &hits, &opts.depth_conflict_rule(args.voxel_size))?.0
+        }
+    };
     let mut s = proood_model::score::score(method, &logits, feats.as_ref(), protos.as_ref(), &opts)?;
     if let Some(path) = &args.seen {
         s = proood_model::score::floor_unseen(&s, &load_mask(path, &s.size())?)?;

@@ -11,7 +11,7 @@ use proood_formats::dataset::Dataset;
 use proood_formats::sequence::SequenceReader;
 use proood_labelling::{CandidateInput, CandidateParams, CandidateReport, Detection, ObjectCounts};
 use proood_metrics::{FrameInput, RunAccumulator, RunConfig, RunMetrics, SpillConfig, render_markdown};
-use proood_model::score::{floor_unseen, score};
+use proood_model::score::{floor_unseen, occupy_depth_conflicts, score};
 use proood_model::{ProoodModel, ScoreMethod, ScoreOptions, Unseen};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
@@ -89,15 +89,25 @@ pub fn to_f32_vec(t: &Tensor) -> Result<Vec<f32>> {
     Ok(Vec::<f32>::try_from(&flat)?)
 }
 
-/// Runs the model, the score (with the options' rule for unseen voxels) and the softmax of
-/// one frame.
+/// Runs the model, the score (with the options' rules for depth conflicts and unseen voxels)
+/// and the softmax of one frame.
 pub fn run_frame(model: &ProoodModel, frame: &Frame, method: ScoreMethod, opts: &ScoreOptions) -> Result<FrameResult> {
     let inputs = frame_inputs(frame, model.device())?;
     let out = model.forward(&inputs)?;
     tch::no_grad(|| {
         let logits = &out.backbone.logits;
         let protos = model.prototypes().for_scoring();
-        let mut s = score(method, logits, Some(&out.backbone.features), Some(&protos), opts)?;
+        let rule = opts.depth_conflict_rule(model.config().voxel_size);
+        let scored = if rule.is_on() {
+            let hits = match &out.lift.label_hits {
+                Some(h) => h.shallow_clone(),
+                None => model.lift().label_hit_counts(&inputs)?,
+            };
+            occupy_depth_conflicts(logits, &hits, &rule)?.0
+        } else {
+            logits.shallow_clone()
+        };
+        let mut s = score(method, &scored, Some(&out.backbone.features), Some(&protos), opts)?;
         if opts.unseen == Unseen::Floor {
             s = floor_unseen(&s, &model.lift().seen_space(&inputs, opts.unseen_margin)?)?;
         }

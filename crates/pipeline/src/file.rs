@@ -105,6 +105,12 @@ pub struct ScoreSection {
     pub unseen: Option<String>,
     /// Metres behind the depth surface still counted as seen. Default 1.2.
     pub unseen_margin: Option<f64>,
+    /// The depth-conflict rule: a voxel the network predicts empty that holds at least this
+    /// many depth points and stands just above the predicted ground is scored as occupied.
+    /// 0 (default) = off, as published.
+    pub depth_conflict: Option<i64>,
+    /// The rule's highest voxel above the column's ground, metres. Default 0.8.
+    pub depth_conflict_height: Option<f64>,
 }
 
 /// `[metrics]`.

@@ -40,6 +40,10 @@ pub struct Overrides {
     pub unseen: Option<String>,
     /// `--unseen-margin`.
     pub unseen_margin: Option<f64>,
+    /// `--depth-conflict`.
+    pub depth_conflict: Option<i64>,
+    /// `--depth-conflict-height`.
+    pub depth_conflict_height: Option<f64>,
     /// `--threads`: libtorch threads of every model stage (and the depth model).
     pub threads: Option<usize>,
     /// `--device`: device of every model stage.

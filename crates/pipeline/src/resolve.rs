@@ -265,6 +265,27 @@ pub fn resolve(
         return Err(margin_src.err(unseen_margin, "is not a depth of at least 0 m", "give the metres behind the depth surface still counted as seen, e.g. 1.2"));
     }
     let floor_unseen = unseen == proood_model::Unseen::Floor.name();
+    let (depth_conflict, conflict_src) = match (cli.depth_conflict, file.score.depth_conflict) {
+        (Some(n), _) => (n, from_cli("--depth-conflict")),
+        (None, Some(n)) => (n, from_file("score.depth_conflict")),
+        (None, None) => (0, from_file("score.depth_conflict")),
+    };
+    let Ok(depth_conflict) = u8::try_from(depth_conflict) else {
+        return Err(conflict_src.err(depth_conflict, "is not a count of depth points from 0 to 255", "give the depth points a voxel must hold, e.g. 5, or 0 to turn the rule off"));
+    };
+    let (depth_conflict_height, height_src) = match (cli.depth_conflict_height, file.score.depth_conflict_height) {
+        (Some(h), _) => (h, from_cli("--depth-conflict-height")),
+        (None, Some(h)) => (h, from_file("score.depth_conflict_height")),
+        (None, None) => (proood_model::score::DEFAULT_DEPTH_CONFLICT_HEIGHT, from_file("score.depth_conflict_height")),
+    };
+    let voxel = f64::from(dataset.grid.voxel_size);
+    if !(depth_conflict_height.is_finite() && depth_conflict_height >= voxel - 1e-6) {
+        return Err(height_src.err(
+            depth_conflict_height,
+            format!("is not a height of at least one voxel ({voxel} m)"),
+            "give the metres above the ground the rule looks, e.g. 0.8",
+        ));
+    }
     let radii_m = file.metrics.radii_m.clone().unwrap_or_else(|| vec![0.8, 1.0, 1.2]);
     check_radii(&dataset, &radii_m).map_err(|e| from_file("metrics.radii_m").err(format!("{radii_m:?}"), e, "give strictly increasing radii of at least one voxel"))?;
 
@@ -283,9 +304,10 @@ pub fn resolve(
         channels: model.channels,
         classes: model.classes,
         features_to_score: parsed.iter().any(|m| m.needs_features()),
-        label_hits: model.label_hits,
+        label_hits: model.label_hits || depth_conflict > 0,
         label_colour: model.label_colour,
         seen: floor_unseen,
+        hits_to_score: depth_conflict > 0,
     };
     let mut edges = Vec::new();
     for to in StageName::ALL.into_iter().skip(1) {
@@ -317,6 +339,8 @@ pub fn resolve(
         cue_norm,
         unseen,
         unseen_margin,
+        depth_conflict,
+        depth_conflict_height,
         radii_m,
         stages,
         edges,
@@ -553,6 +577,9 @@ mod shipped {
         assert_eq!(f.model.checkpoint.as_deref(), Some(Path::new("models/tiny.safetensors")));
         assert_eq!(f.score.methods, Some(vec!["echo".to_owned()]));
         assert_eq!((f.score.logit_cue.as_deref(), f.score.cue_norm.as_deref()), (Some("voxel"), Some("released")));
+        assert_eq!((f.score.unseen.as_deref(), f.score.unseen_margin), (Some("keep"), Some(proood_model::seen::DEFAULT_MARGIN)));
+        assert_eq!(f.score.depth_conflict, Some(0));
+        assert_eq!(f.score.depth_conflict_height, Some(proood_model::score::DEFAULT_DEPTH_CONFLICT_HEIGHT));
         assert_eq!(f.metrics.radii_m, Some(vec![0.8, 1.0, 1.2]));
         assert_eq!(f.outputs.candidates_threshold, Some(proood_labelling::DEFAULT_THRESHOLD));
         assert_eq!(f.outputs.candidates_min_voxels, Some(proood_labelling::DEFAULT_MIN_VOXELS));

@@ -250,6 +250,13 @@ pub struct ResolvedPipeline {
     /// Metres behind the depth surface still counted as seen.
     #[serde(default = "default_margin")]
     pub unseen_margin: f64,
+    /// The depth-conflict rule's depth points (0 = off); when on, lift sends the label-grid
+    /// depth hits and refine and backbone pass them on to the score stage.
+    #[serde(default)]
+    pub depth_conflict: u8,
+    /// The rule's highest voxel above the column's ground, metres.
+    #[serde(default = "default_conflict_height")]
+    pub depth_conflict_height: f64,
     /// AuPRC_r radii in metres.
     pub radii_m: Vec<f64>,
     /// Stage settings in stream order.
@@ -400,4 +407,8 @@ fn keep() -> String {
 
 fn default_margin() -> f64 {
     proood_model::seen::DEFAULT_MARGIN
+}
+
+fn default_conflict_height() -> f64 {
+    proood_model::score::DEFAULT_DEPTH_CONFLICT_HEIGHT
 }

@@ -49,6 +49,9 @@ pub struct Fingerprint {
     /// it (the margin is then unused).
     #[serde(default = "keep_unseen")]
     pub unseen: (String, f64),
+    /// The depth-conflict rule's points and height; off in fingerprints of runs made before it.
+    #[serde(default = "no_depth_conflict")]
+    pub depth_conflict: (u8, f64),
     /// AuPRC_r radii.
     pub radii_m: Vec<f64>,
     /// `[outputs]` candidate threshold and smallest size (the candidates files and the
@@ -63,6 +66,15 @@ fn released_norm() -> String {
 
 fn keep_unseen() -> (String, f64) {
     (proood_model::Unseen::Keep.name().to_owned(), proood_model::seen::DEFAULT_MARGIN)
+}
+
+fn no_depth_conflict() -> (u8, f64) {
+    (0, proood_model::score::DEFAULT_DEPTH_CONFLICT_HEIGHT)
+}
+
+/// The depth-conflict rule as it bears on the outputs: the height matters only when it is on.
+fn conflict_rule(d: &(u8, f64)) -> String {
+    if d.0 > 0 { format!("depth conflict {} points (up to {} m)", d.0, d.1) } else { "no depth conflict".to_owned() }
 }
 
 /// The unseen rule as it bears on the outputs: the margin matters only when flooring.
@@ -89,6 +101,7 @@ impl Fingerprint {
             logit_cue: cfg.logit_cue.clone(),
             cue_norm: cfg.cue_norm.clone(),
             unseen: (cfg.unseen.clone(), cfg.unseen_margin),
+            depth_conflict: (cfg.depth_conflict, cfg.depth_conflict_height),
             radii_m: cfg.radii_m.clone(),
             candidates: Some((cfg.outputs.candidates_threshold, cfg.outputs.candidates_min_voxels)),
         }
@@ -126,8 +139,8 @@ impl Fingerprint {
         if old.dataset_root != self.dataset_root || old.descriptor != self.descriptor {
             return Err(diff("dataset", format!("{} ({})", old.dataset_root.display(), old.descriptor), format!("{} ({})", self.dataset_root.display(), self.descriptor)));
         }
-        if old.methods != self.methods || old.logit_cue != self.logit_cue || old.cue_norm != self.cue_norm || unseen_rule(&old.unseen) != unseen_rule(&self.unseen) {
-            let show = |f: &Fingerprint| format!("{:?} / logit cue {} / cue norm {} / {}", f.methods, f.logit_cue, f.cue_norm, unseen_rule(&f.unseen));
+        if old.methods != self.methods || old.logit_cue != self.logit_cue || old.cue_norm != self.cue_norm || unseen_rule(&old.unseen) != unseen_rule(&self.unseen) || conflict_rule(&old.depth_conflict) != conflict_rule(&self.depth_conflict) {
+            let show = |f: &Fingerprint| format!("{:?} / logit cue {} / cue norm {} / {} / {}", f.methods, f.logit_cue, f.cue_norm, unseen_rule(&f.unseen), conflict_rule(&f.depth_conflict));
             return Err(diff("score methods", show(&old), show(self)));
         }
         if old.radii_m != self.radii_m {
@@ -156,6 +169,7 @@ mod tests {
             logit_cue: "voxel".into(),
             cue_norm: "released".into(),
             unseen: keep_unseen(),
+            depth_conflict: no_depth_conflict(),
             radii_m: vec![0.8, 1.0, 1.2],
             candidates,
         }
@@ -213,5 +227,27 @@ mod tests {
         std::fs::write(&path, old).unwrap();
         assert!(keep.check_against(&path).is_ok());
         assert!(floor.check_against(&path).is_err());
+    }
+
+    #[test]
+    fn another_depth_conflict_rule_refuses_the_resume_and_old_runs_read_as_off() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("fingerprint.json");
+        let off = fingerprint(Some((0.7, 8)));
+        let on = Fingerprint { depth_conflict: (5, 0.8), ..off.clone() };
+        on.save(&path).unwrap();
+        let e = off.check_against(&path).unwrap_err().to_string();
+        assert!(e.contains("depth conflict 5 points (up to 0.8 m)") && e.contains("no depth conflict"), "{e}");
+        let higher = Fingerprint { depth_conflict: (5, 1.2), ..off.clone() };
+        assert!(higher.check_against(&path).unwrap_err().to_string().contains("up to 1.2 m"));
+        // Off: the height plays no part.
+        off.save(&path).unwrap();
+        assert!(Fingerprint { depth_conflict: (0, 3.0), ..off.clone() }.check_against(&path).is_ok());
+        // A run made before the rule existed had it off.
+        let old = serde_json::to_string(&off).unwrap().replace(",\"depth_conflict\":[0,0.8]", "");
+        assert!(!old.contains("depth_conflict"), "{old}");
+        std::fs::write(&path, old).unwrap();
+        assert!(off.check_against(&path).is_ok());
+        assert!(on.check_against(&path).is_err());
     }
 }

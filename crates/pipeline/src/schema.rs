@@ -5,9 +5,9 @@
 //! |---|---|
 //! | decode -> depth | `image` u8 [3,H,W] 1.4 MB, `image_from_velo` f64 [3,4], `gt` u8 [X,Y,Z] 2 MB |
 //! | depth -> lift | + `depth` f32 [H,W] 1.8 MB |
-//! | lift -> refine | `coarse` f32 [C,x,y,z] 16 MB, `visible` bool [x,y,z] 0.26 MB, `label_hits` u8 [X,Y,Z] 2 MB (points per voxel; heads that take them), `seen` bool [X,Y,Z] 2 MB (`unseen = "floor"`), `gt` |
+//! | lift -> refine | `coarse` f32 [C,x,y,z] 16 MB, `visible` bool [x,y,z] 0.26 MB, `label_hits` u8 [X,Y,Z] 2 MB (points per voxel; heads that take them, or `[score] depth_conflict` > 0), `seen` bool [X,Y,Z] 2 MB (`unseen = "floor"`), `gt` |
 //! | refine -> backbone | `features` f32 [C,x,y,z] 16 MB, `tail_indices` i64 [n], `label_hits`, `seen`, `gt` |
-//! | backbone -> score | `logits` f32 [K,X,Y,Z] 168 MB, `features` f32 [C,X,Y,Z] 134 MB (EchoOOD only), `seen`, `gt` |
+//! | backbone -> score | `logits` f32 [K,X,Y,Z] 168 MB, `features` f32 [C,X,Y,Z] 134 MB (EchoOOD only), `label_hits` (`depth_conflict` > 0), `seen`, `gt` |
 //! | score -> metrics | `pred` u8 2 MB, `scores` f32 8 MB, `probs` f32 [K,X,Y,Z] 168 MB (frames with GT), `gt` |
 //!
 //! A tensor produced by libtorch in a layout other than C order (the backbone's
@@ -33,7 +33,8 @@ pub const COARSE: &str = "coarse";
 /// Visible set V, bool [x, y, z].
 pub const VISIBLE: &str = "visible";
 /// The depth hits at the label grid as points per voxel, u8 [X, Y, Z] saturated at 255
-/// (lift -> refine -> backbone, only for an SSC head that takes them).
+/// (lift -> refine -> backbone for an SSC head that takes them; on to score with the
+/// `[score] depth_conflict` rule).
 pub const LABEL_HITS: &str = "label_hits";
 /// The mean colour of the pixels whose depth points fall in each label voxel, u8 [3, X, Y, Z]
 /// (lift -> refine -> backbone, only for an SSC head that takes it).
@@ -81,6 +82,9 @@ pub struct Shapes {
     pub label_colour: bool,
     /// Whether lift, refine and backbone send the seen space.
     pub seen: bool,
+    /// Whether the backbone passes the label-grid depth hits on to the score stage (its
+    /// depth-conflict rule; `label_hits` must then be set too).
+    pub hits_to_score: bool,
 }
 
 fn u(v: i64) -> u64 {
@@ -141,6 +145,9 @@ pub fn max_output(from: StageName, s: &Shapes) -> Option<Vec<TensorSpec>> {
             if s.features_to_score {
                 strided(&mut v, FEATURES, DType::F32, &[c, gx, gy, gz]);
             }
+            if s.hits_to_score {
+                strided(&mut v, LABEL_HITS, DType::U8, &[gx, gy, gz]);
+            }
             if s.seen {
                 strided(&mut v, SEEN, DType::Bool, &[gx, gy, gz]);
             }
@@ -180,6 +187,7 @@ mod tests {
             label_hits: false,
             label_colour: false,
             seen: false,
+            hits_to_score: false,
         };
         let n = 256 * 256 * 32usize;
         let f = 128 * 128 * 16usize;
@@ -220,12 +228,20 @@ mod tests {
         }
         // `unseen = "floor"`: one bool per label voxel more from lift, refine and backbone
         // (the seen space travels to the score stage), nothing more elsewhere.
-        let seen = Shapes { seen: true, ..s };
+        let seen = Shapes { seen: true, ..s.clone() };
         let more = |stage| max_message_len(stage, &seen).unwrap() - max_message_len(stage, &s).unwrap();
         for stage in [StageName::Lift, StageName::Refine, StageName::Backbone] {
             assert!((n + 24..n + 24 + 256).contains(&more(stage)), "{stage}: {} more bytes", more(stage));
         }
         for stage in [StageName::Decode, StageName::Depth, StageName::Score] {
+            assert_eq!(more(stage), 0, "{stage}");
+        }
+        // `depth_conflict` > 0: the hits travel on from the backbone to the score stage too,
+        // one byte per label voxel more on that edge than for a head that takes them.
+        let to_score = Shapes { label_hits: true, hits_to_score: true, ..s };
+        let more = |stage| max_message_len(stage, &to_score).unwrap() - max_message_len(stage, &hits).unwrap();
+        assert!((n + 24..n + 24 + 256).contains(&more(StageName::Backbone)), "{} more bytes", more(StageName::Backbone));
+        for stage in [StageName::Decode, StageName::Depth, StageName::Lift, StageName::Refine, StageName::Score] {
             assert_eq!(more(stage), 0, "{stage}");
         }
     }

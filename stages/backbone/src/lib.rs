@@ -9,9 +9,9 @@
 //! tail logits are a training output and are not sent.
 //!
 //! In: `features` f32 [C, x, y, z], `tail_indices` i64 [n], `label_hits` u8 [X, Y, Z] (points
-//! per voxel, a head that takes them), `seen`?, `gt`?
-//! Out: `logits` f32 [K, X, Y, Z], `features` f32 [C, X, Y, Z] (EchoOOD only), `seen`?
-//! (passed through for the score stage), `gt`?
+//! per voxel, a head that takes them or `[score] depth_conflict` > 0), `seen`?, `gt`?
+//! Out: `logits` f32 [K, X, Y, Z], `features` f32 [C, X, Y, Z] (EchoOOD only), `label_hits`
+//! (`depth_conflict` > 0) and `seen`? (passed through for the score stage), `gt`?
 
 use proood_model::{Backbone, LabelInputs, LoadedPart, ScoreMethod};
 use proood_pipeline::schema::{FEATURES, GT, LABEL_COLOUR, LABEL_HITS, LOGITS, SEEN, TAIL_INDICES};
@@ -25,6 +25,8 @@ use proood_runtime::{OutputPlan, Plan, Stage, StageError};
 pub struct BackboneStage {
     backbone: LoadedPart<Backbone>,
     send_features: bool,
+    /// With `[score] depth_conflict` > 0: pass the label-grid depth hits on to the score stage.
+    pass_hits: bool,
     pending: Option<Outgoing>,
 }
 
@@ -33,7 +35,7 @@ impl BackboneStage {
     pub fn new(cfg: &ResolvedPipeline) -> Result<BackboneStage, StageError> {
         let backbone = checkpoint(cfg)?.load_backbone(device(cfg, StageName::Backbone)?).map_err(fatal)?;
         let send_features = cfg.methods.iter().any(|m| m.parse::<ScoreMethod>().is_ok_and(|m| m.needs_features()));
-        Ok(BackboneStage { backbone, send_features, pending: None })
+        Ok(BackboneStage { backbone, send_features, pass_hits: cfg.depth_conflict > 0, pending: None })
     }
 }
 
@@ -54,6 +56,9 @@ impl Stage for BackboneStage {
         let mut out = Outgoing::new().tensor(LOGITS, y.logits)?;
         if self.send_features {
             out = out.tensor(FEATURES, y.features)?;
+        }
+        if self.pass_hits {
+            out = out.pass(input, LABEL_HITS);
         }
         let out = out.pass(input, SEEN).pass(input, GT);
         let layout = out.layout()?;

@@ -7,7 +7,7 @@
 //!
 //! In: `image` u8 [3, H, W], `depth` f32 [H, W], `image_from_velo` f64 [3, 4], `gt`?
 //! Out: `coarse` f32 [C, x, y, z], `visible` bool [x, y, z], `label_hits` u8 [X, Y, Z] (points
-//! per voxel, a head that takes them), `seen` bool [X, Y, Z] (the frame's seen space, with `[score]
+//! per voxel, a head that takes them or `[score] depth_conflict` > 0), `seen` bool [X, Y, Z] (the frame's seen space, with `[score]
 //! unseen = "floor"`), `gt`?
 
 use proood_model::{FrameInputs, ImageFromVelo, LoadedPart, Lift, Unseen};
@@ -23,6 +23,9 @@ pub struct LiftStage {
     lift: LoadedPart<Lift>,
     /// With `[score] unseen = "floor"`: the depth margin of the seen space it sends.
     seen_margin: Option<f64>,
+    /// With `[score] depth_conflict` > 0: send the label-grid depth hits even when the SSC
+    /// head does not take them.
+    hits_for_score: bool,
     pending: Option<Outgoing>,
 }
 
@@ -31,7 +34,7 @@ impl LiftStage {
     pub fn new(cfg: &ResolvedPipeline) -> Result<LiftStage, StageError> {
         let lift = checkpoint(cfg)?.load_lift(device(cfg, StageName::Lift)?).map_err(fatal)?;
         let seen_margin = (cfg.unseen == Unseen::Floor.name()).then_some(cfg.unseen_margin);
-        Ok(LiftStage { lift, seen_margin, pending: None })
+        Ok(LiftStage { lift, seen_margin, hits_for_score: cfg.depth_conflict > 0, pending: None })
     }
 }
 
@@ -52,8 +55,10 @@ impl Stage for LiftStage {
         let inputs = FrameInputs { image: image.handle(), depth: depth.handle(), image_from_velo: ImageFromVelo(rows) };
         let lifted = self.lift.forward(&inputs).map_err(frame)?;
         let mut out = Outgoing::new().tensor(COARSE, lifted.coarse)?.tensor(VISIBLE, lifted.visible)?;
-        if let Some(hits) = lifted.label_hits {
-            out = out.tensor(LABEL_HITS, hits)?;
+        match lifted.label_hits {
+            Some(hits) => out = out.tensor(LABEL_HITS, hits)?,
+            None if self.hits_for_score => out = out.tensor(LABEL_HITS, self.lift.label_hit_counts(&inputs).map_err(frame)?)?,
+            None => {}
         }
         if let Some(colour) = lifted.label_colour {
             out = out.tensor(LABEL_COLOUR, colour)?;

@@ -13,20 +13,24 @@
 //! score are copied once into the loan and the output files are written from the loan.
 //! `gt` is passed through.
 //!
-//! With `[score] unseen = "floor"` every score's voxels outside the frame's seen space (sent
-//! by lift) take the grid minimum, as in `proood infer --unseen floor`.
+//! With `[score] depth_conflict = N` > 0 every score first treats as occupied the
+//! predicted-empty voxels holding N or more depth points just above the predicted ground
+//! (`label_hits`, sent by lift; `proood_model::score::DepthConflict`), as in `proood infer
+//! --depth-conflict N`; the predictions stay the network's. With `[score] unseen = "floor"`
+//! every score's voxels outside the frame's seen space (sent by lift) take the grid minimum,
+//! as in `proood infer --unseen floor`.
 //!
-//! In: `logits` f32 [K, X, Y, Z], `features` f32 [C, X, Y, Z] (EchoOOD), `seen` bool
-//! [X, Y, Z] (`unseen = "floor"`), `gt`?
+//! In: `logits` f32 [K, X, Y, Z], `features` f32 [C, X, Y, Z] (EchoOOD), `label_hits` u8
+//! [X, Y, Z] (`depth_conflict` > 0), `seen` bool [X, Y, Z] (`unseen = "floor"`), `gt`?
 //! Out: `pred` u8 [X*Y*Z], `scores` f32 [X*Y*Z], `probs` f32 [K, X, Y, Z] (frames with
 //! `gt`), `gt`?
 
 use proood_formats::calib::Mat34;
 use proood_formats::dataset::Dataset;
 use proood_formats::sequence::SequenceReader;
-use proood_model::score::{floor_unseen, score};
+use proood_model::score::{floor_unseen, occupy_depth_conflicts, score};
 use proood_model::{CueNorm, LogitCue, ScoreMethod, ScoreOptions, Unseen};
-use proood_pipeline::schema::{FEATURES, GT, LOGITS, PRED, PROBS, SCORES, SEEN};
+use proood_pipeline::schema::{FEATURES, GT, LABEL_HITS, LOGITS, PRED, PROBS, SCORES, SEEN};
 use proood_pipeline::support::{checkpoint, device, fatal, frame, sequence_name};
 use proood_pipeline::tensors::{Outgoing, wrap};
 use proood_pipeline::{ResolvedPipeline, StageName};
@@ -75,7 +79,15 @@ impl ScoreStage {
             cfg: cfg.clone(),
             dataset,
             methods,
-            options: ScoreOptions { logit_cue, cue_norm, unseen, unseen_margin: cfg.unseen_margin, ..ScoreOptions::default() },
+            options: ScoreOptions {
+                logit_cue,
+                cue_norm,
+                unseen,
+                unseen_margin: cfg.unseen_margin,
+                depth_conflict: cfg.depth_conflict,
+                depth_conflict_height: cfg.depth_conflict_height,
+                ..ScoreOptions::default()
+            },
             prototypes,
             device,
             pending: None,
@@ -111,12 +123,19 @@ impl Stage for ScoreStage {
             Unseen::Keep => None,
             Unseen::Floor => Some(wrap(input, SEEN)?.to_device(self.device)),
         };
+        let rule = self.options.depth_conflict_rule(f64::from(self.dataset.grid.voxel_size));
         let (scores, extra) = tch::no_grad(|| -> Result<_, StageError> {
+            // The logits the scores see: the network's, or with the depth conflicts occupied.
+            let scored = if rule.is_on() {
+                occupy_depth_conflicts(&logits, &wrap(input, LABEL_HITS)?.to_device(self.device), &rule).map_err(frame)?.0
+            } else {
+                logits.shallow_clone()
+            };
             let primary = self.methods.first().copied().unwrap_or(ScoreMethod::Echo);
-            let scores = self.score(primary, &logits, features.as_ref(), seen.as_ref())?;
+            let scores = self.score(primary, &scored, features.as_ref(), seen.as_ref())?;
             let mut extra = Vec::new();
             for &m in self.methods.iter().skip(1) {
-                extra.push((m, self.score(m, &logits, features.as_ref(), seen.as_ref())?));
+                extra.push((m, self.score(m, &scored, features.as_ref(), seen.as_ref())?));
             }
             Ok((scores, extra))
         })?;

@@ -17,11 +17,11 @@ use crate::train::{TrainOptions, TrainRecord, record_path, train};
 use crate::{EngineError, Result};
 use proood_formats::sequence::SequenceReader;
 use proood_metrics::{OodAccumulator, OodMetrics, RunConfig, SpillConfig, SscAccumulator, SscMetrics};
-use proood_model::score::{EchoPart, echo_ood_components, floor_unseen, score};
+use proood_model::score::{EchoPart, echo_ood_components, floor_unseen, occupy_depth_conflicts, score};
 use proood_model::{CueNorm, LogitCue, ModuleSwitches, ProoodModel, ScoreMethod, ScoreOptions, Unseen};
 use serde::Serialize;
 use std::path::PathBuf;
-use tch::{Device, Kind};
+use tch::{Device, Kind, Tensor};
 
 mod tables;
 
@@ -54,26 +54,30 @@ pub struct ScoreRow {
     pub part: EchoPart,
     /// The rule for voxels the camera did not see (`ScoreOptions::unseen`, default margin).
     pub unseen: Unseen,
+    /// The depth-conflict rule's depth points (`ScoreOptions::depth_conflict`, default
+    /// height; 0 = off).
+    pub depth_conflict: u8,
 }
 
 const fn row(key: &'static str, label: &'static str, method: ScoreMethod) -> ScoreRow {
-    ScoreRow { key, label, method, logit_cue: LogitCue::Voxel, cue_norm: CueNorm::Released, part: EchoPart::Fused, unseen: Unseen::Keep }
+    ScoreRow { key, label, method, logit_cue: LogitCue::Voxel, cue_norm: CueNorm::Released, part: EchoPart::Fused, unseen: Unseen::Keep, depth_conflict: 0 }
 }
 
 const fn echo_row(key: &'static str, label: &'static str, logit_cue: LogitCue, cue_norm: CueNorm) -> ScoreRow {
-    ScoreRow { key, label, method: ScoreMethod::Echo, logit_cue, cue_norm, part: EchoPart::Fused, unseen: Unseen::Keep }
+    ScoreRow { key, label, method: ScoreMethod::Echo, logit_cue, cue_norm, part: EchoPart::Fused, unseen: Unseen::Keep, depth_conflict: 0 }
 }
 
 const fn cue_row(key: &'static str, label: &'static str, part: EchoPart) -> ScoreRow {
-    ScoreRow { key, label, method: ScoreMethod::Echo, logit_cue: LogitCue::Voxel, cue_norm: CueNorm::Released, part, unseen: Unseen::Keep }
+    ScoreRow { key, label, method: ScoreMethod::Echo, logit_cue: LogitCue::Voxel, cue_norm: CueNorm::Released, part, unseen: Unseen::Keep, depth_conflict: 0 }
 }
 
 /// The score rows, in the paper's order, then EchoOOD with the paper's logit cue, then
 /// EchoOOD as the paper writes it (that cue and the paper's per-scene normalisation), then
 /// each cue of EchoOOD as released alone (the fusion's empty-voxel rule applied to it), then
-/// the demo's form: EchoOOD with the paper's logit cue and the voxels the camera did not see
-/// floored (`unseen = "floor"`, not the paper's).
-pub const SCORE_ROWS: [ScoreRow; 11] = [
+/// EchoOOD with the paper's logit cue and the voxels the camera did not see floored (`unseen =
+/// "floor"`, not the paper's), then the demo's form: the same with the depth conflicts
+/// occupied (`depth_conflict = 5`, not the paper's).
+pub const SCORE_ROWS: [ScoreRow; 12] = [
     row("msp", "MSP (Postpro)", ScoreMethod::Msp),
     row("energy", "Energy", ScoreMethod::Energy),
     row("entropy", "Entropy", ScoreMethod::Entropy),
@@ -84,8 +88,17 @@ pub const SCORE_ROWS: [ScoreRow; 11] = [
     cue_row("echo-global", "EchoOOD's global prototype cue alone", EchoPart::Global),
     cue_row("echo-local-proto", "EchoOOD's local prototype cue alone", EchoPart::LocalProto),
     cue_row("echo-local-logit", "EchoOOD's local logit cue alone", EchoPart::LocalLogit),
-    ScoreRow { unseen: Unseen::Floor, ..echo_row("echo-class-mean-floor", "EchoOOD, class-mean cue, unseen voxels floored (the demo's)", LogitCue::ClassMean, CueNorm::Released) },
+    ScoreRow { unseen: Unseen::Floor, ..echo_row("echo-class-mean-floor", "EchoOOD, class-mean cue, unseen voxels floored", LogitCue::ClassMean, CueNorm::Released) },
+    ScoreRow {
+        unseen: Unseen::Floor,
+        depth_conflict: DEMO_DEPTH_CONFLICT,
+        ..echo_row("echo-class-mean-floor-conflict", "EchoOOD, class-mean cue, unseen floored, depth conflicts occupied (the demo's)", LogitCue::ClassMean, CueNorm::Released)
+    },
 ];
+
+/// The demo's depth-conflict rule: 5 depth points (models/README.md, "Objects the depth map
+/// sees and the network misses").
+pub const DEMO_DEPTH_CONFLICT: u8 = 5;
 
 /// The row the component table reports (EchoOOD as released).
 const ECHO: ScoreRow = SCORE_ROWS[4];
@@ -150,7 +163,7 @@ pub fn evaluate(opts: &AblateOptions, ckpt: &std::path::Path, methods: &[ScoreRo
     let config = RunConfig::for_dataset(d, &[0.8, 1.0, 1.2], false)?;
     let mut ssc = SscAccumulator::new(config.ssc.clone())?;
     let mut ood: Vec<OodAccumulator> = methods.iter().map(|_| OodAccumulator::new(config.ood.clone(), SpillConfig::default())).collect::<std::result::Result<_, _>>()?;
-    let sopts: Vec<ScoreOptions> = methods.iter().map(|r| ScoreOptions { logit_cue: r.logit_cue, cue_norm: r.cue_norm, ..ScoreOptions::default() }).collect();
+    let sopts: Vec<ScoreOptions> = methods.iter().map(|r| ScoreOptions { logit_cue: r.logit_cue, cue_norm: r.cue_norm, depth_conflict: r.depth_conflict, ..ScoreOptions::default() }).collect();
     // EchoOOD rows with the same options (the fused score and its cues alone) share one
     // computation of the components a frame: `echo_slot[i]` indexes `echo_opts`.
     let mut echo_opts: Vec<&ScoreOptions> = Vec::new();
@@ -185,11 +198,32 @@ pub fn evaluate(opts: &AblateOptions, ckpt: &std::path::Path, methods: &[ScoreRo
             let pred = tch::no_grad(|| logits.argmax(0, false).to_kind(Kind::Uint8).to_device(Device::Cpu).contiguous().view([-1]));
             let pred = Vec::<u8>::try_from(&pred)?;
             ssc.add_frame(&id, d.grid.dims, gt, &pred)?;
-            let components = tch::no_grad(|| echo_opts.iter().map(|so| echo_ood_components(logits, &out.backbone.features, &protos, so)).collect::<proood_model::Result<Vec<_>>>())?;
+            // The logits each row's score sees (the depth-conflict rule's, when on).
+            let logits_for = |so: &ScoreOptions| -> Result<Tensor> {
+                let rule = so.depth_conflict_rule(model.config().voxel_size);
+                if !rule.is_on() {
+                    return Ok(logits.shallow_clone());
+                }
+                let hits = match &out.lift.label_hits {
+                    Some(h) => h.shallow_clone(),
+                    None => model.lift().label_hit_counts(&inputs)?,
+                };
+                Ok(tch::no_grad(|| occupy_depth_conflicts(logits, &hits, &rule))?.0)
+            };
+            let components = echo_opts
+                .iter()
+                .map(|so| {
+                    let l = logits_for(so)?;
+                    Ok(tch::no_grad(|| echo_ood_components(&l, &out.backbone.features, &protos, so))?)
+                })
+                .collect::<Result<Vec<_>>>()?;
             for (((m, acc), so), slot) in methods.iter().zip(ood.iter_mut()).zip(&sopts).zip(&echo_slot) {
                 let mut sc = match slot {
                     Some(i) => components[*i].part(m.part),
-                    None => tch::no_grad(|| score(m.method, logits, None, None, so))?,
+                    None => {
+                        let l = logits_for(so)?;
+                        tch::no_grad(|| score(m.method, &l, None, None, so))?
+                    }
                 };
                 if let (Unseen::Floor, Some(seen)) = (m.unseen, &seen) {
                     sc = floor_unseen(&sc, seen)?;

@@ -154,6 +154,22 @@ impl Lift {
         seen_space(&depth, &inputs.image_from_velo, self.label_grid, margin)
     }
 
+    /// The depth map's points per label voxel (uint8 [X, Y, Z], saturated at 255), whether or
+    /// not the SSC head takes them: what the score's depth-conflict rule reads
+    /// ([`crate::score::DepthConflict`]). Not a part of the network.
+    pub fn label_hit_counts(&self, inputs: &FrameInputs) -> Result<Tensor> {
+        let depth = self.prepare_depth(inputs)?;
+        let g = GridGeometry {
+            dims: self.label_grid.dims,
+            voxel: [self.label_grid.voxel; 3],
+            origin: self.label_grid.origin,
+        };
+        Ok(match inputs.image_from_velo.velo_from_pixel_depth() {
+            Some((inv, p4)) => proposal::hit_counts(&proposal::pseudo_lidar(&depth, inv, p4, self.filter).0, g),
+            None => Tensor::zeros(g.dims, (Kind::Uint8, self.device)),
+        })
+    }
+
     /// V at the feature grid and, when the head takes them, the hits at the label grid (points
     /// per voxel, uint8) and, with `image` given and the head taking it, the hit voxels'
     /// colour.

@@ -9,6 +9,7 @@
 
 mod baselines;
 mod common;
+mod depth_conflict;
 mod echo_ood;
 
 use std::str::FromStr;
@@ -18,6 +19,7 @@ use tch::Tensor;
 use crate::error::{ModelError, Result, shape_error};
 
 pub use baselines::{ass, energy, entropy, max_logit, msp};
+pub use depth_conflict::{DepthConflict, SEMANTIC_KITTI_GROUND, conflicting_voxels, occupy_depth_conflicts};
 pub use echo_ood::{EchoComponents, EchoPart, echo_ood, echo_ood_components};
 
 /// Which form of EchoOOD's local logit cue (Eq. 15).
@@ -151,6 +153,25 @@ pub struct ScoreOptions {
     pub unseen: Unseen,
     /// Metres behind the depth surface still counted as seen ([`crate::seen::seen_space`]).
     pub unseen_margin: f64,
+    /// The depth-conflict rule ([`DepthConflict`]): the depth points a predicted-empty voxel
+    /// just above the ground must hold to be scored as occupied; 0 = off (as published).
+    /// Applied by the callers that hold the frame's depth map, before the score.
+    pub depth_conflict: u8,
+    /// The rule's highest voxel above the column's ground, in metres.
+    pub depth_conflict_height: f64,
+    /// The classes the rule counts as ground.
+    pub ground_classes: Vec<i64>,
+}
+
+impl ScoreOptions {
+    /// The depth-conflict rule of these options on a grid of `voxel_size` metres.
+    pub fn depth_conflict_rule(&self, voxel_size: f64) -> DepthConflict {
+        DepthConflict {
+            min_points: self.depth_conflict,
+            max_voxels: (self.depth_conflict_height / voxel_size + 1e-6).floor() as i64,
+            ground_classes: self.ground_classes.clone(),
+        }
+    }
 }
 
 impl Default for ScoreOptions {
@@ -163,9 +184,15 @@ impl Default for ScoreOptions {
             baseline_empty_to_min: false,
             unseen: Unseen::Keep,
             unseen_margin: crate::seen::DEFAULT_MARGIN,
+            depth_conflict: 0,
+            depth_conflict_height: DEFAULT_DEPTH_CONFLICT_HEIGHT,
+            ground_classes: SEMANTIC_KITTI_GROUND.to_vec(),
         }
     }
 }
+
+/// The depth-conflict rule's default height above the ground, metres (four 0.2 m voxels).
+pub const DEFAULT_DEPTH_CONFLICT_HEIGHT: f64 = 0.8;
 
 /// A score by name.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
