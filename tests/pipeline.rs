@@ -6,7 +6,7 @@
 
 mod pipeline_support;
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -263,24 +263,35 @@ fn seen_reference(data: &Path, seq: &str, frame: u32, margin: f64) -> Vec<bool> 
     seen
 }
 
+/// A score rule's two `proood infer` runs on the fixture's sequence 07 (`flags[0]` without the
+/// rule, `flags[1]` with it) and the pipeline with `toml` (the rule): checks that the pipeline's
+/// per-frame files and metrics equal the second run's, and returns both infer output folders.
+fn rule_runs(test: &str, flags: [&[&str]; 2], toml: &str) -> (PathBuf, PathBuf) {
+    let f = fixture();
+    let dir = scratch(test);
+    let (data, model) = (f.data.to_str().unwrap(), f.model.to_str().unwrap());
+    let (without, with, shm) = (dir.join("without"), dir.join("with"), dir.join("shm"));
+    for (out, extra) in [(&without, flags[0]), (&with, flags[1])] {
+        let base = ["infer", "--data", data, "--model", model, "--sequences", "07", "--out", out.to_str().unwrap(), "--threads", "1"];
+        proood_ok(&[&base[..], extra].concat());
+    }
+    let path = dir.join("pipeline.toml");
+    std::fs::write(&path, toml).unwrap();
+    proood_ok(&["run", path.to_str().unwrap(), "--data", data, "--model", model, "--sequences", "07", "--out", shm.to_str().unwrap(), "--threads", "1"]);
+    assert_same_files(&frame_outputs(&with), &frame_outputs(&shm), &format!("{test}: shm vs infer"));
+    assert_eq!(report_metrics(&shm), report_metrics(&with));
+    (without, with)
+}
+
 #[test]
 fn unseen_voxels_are_floored_alike_by_the_pipeline_and_infer_and_nowhere_else() {
     let _turn = serial();
     let f = fixture();
-    let dir = scratch("unseen");
-    let (data, model) = (f.data.to_str().unwrap(), f.model.to_str().unwrap());
-    let (keep, floor, shm) = (dir.join("keep"), dir.join("floor"), dir.join("shm"));
-    for (out, rule) in [(&keep, "keep"), (&floor, "floor")] {
-        proood_ok(&[
-            "infer", "--data", data, "--model", model, "--sequences", "07", "--out", out.to_str().unwrap(), "--threads", "1",
-            "--unseen", rule, "--unseen-margin", "1.6",
-        ]);
-    }
-    let toml = dir.join("pipeline.toml");
-    std::fs::write(&toml, "[score]\nunseen = \"floor\"\nunseen_margin = 1.6\n").unwrap();
-    proood_ok(&["run", toml.to_str().unwrap(), "--data", data, "--model", model, "--sequences", "07", "--out", shm.to_str().unwrap(), "--threads", "1"]);
-    assert_same_files(&frame_outputs(&floor), &frame_outputs(&shm), "shm vs infer, unseen floored");
-    assert_eq!(report_metrics(&shm), report_metrics(&floor));
+    let (keep, floor) = rule_runs(
+        "unseen",
+        [&["--unseen", "keep", "--unseen-margin", "1.6"], &["--unseen", "floor", "--unseen-margin", "1.6"]],
+        "[score]\nunseen = \"floor\"\nunseen_margin = 1.6\n",
+    );
     let ds = proood_formats::dataset::Dataset::from_file(&f.data.join("dataset.toml")).unwrap();
     let shape = ds.grid.dims;
     let mut floored_total = 0;
@@ -306,21 +317,12 @@ fn unseen_voxels_are_floored_alike_by_the_pipeline_and_infer_and_nowhere_else() 
 fn depth_conflicts_are_occupied_alike_by_the_pipeline_and_infer_and_only_above_the_ground() {
     let _turn = serial();
     let f = fixture();
-    let dir = scratch("depth-conflict");
-    let (data, model) = (f.data.to_str().unwrap(), f.model.to_str().unwrap());
-    let (off, on, shm) = (dir.join("off"), dir.join("on"), dir.join("shm"));
     // The fixture's head does not take the depth hits: lift computes them for the score alone.
-    for (out, points) in [(&off, "0"), (&on, "1")] {
-        proood_ok(&[
-            "infer", "--data", data, "--model", model, "--sequences", "07", "--out", out.to_str().unwrap(), "--threads", "1",
-            "--depth-conflict", points, "--depth-conflict-height", "2.4",
-        ]);
-    }
-    let toml = dir.join("pipeline.toml");
-    std::fs::write(&toml, "[score]\ndepth_conflict = 1\ndepth_conflict_height = 2.4\n").unwrap();
-    proood_ok(&["run", toml.to_str().unwrap(), "--data", data, "--model", model, "--sequences", "07", "--out", shm.to_str().unwrap(), "--threads", "1"]);
-    assert_same_files(&frame_outputs(&on), &frame_outputs(&shm), "shm vs infer, depth conflicts occupied");
-    assert_eq!(report_metrics(&shm), report_metrics(&on));
+    let (off, on) = rule_runs(
+        "depth-conflict",
+        [&["--depth-conflict", "0", "--depth-conflict-height", "2.4"], &["--depth-conflict", "1", "--depth-conflict-height", "2.4"]],
+        "[score]\ndepth_conflict = 1\ndepth_conflict_height = 2.4\n",
+    );
     let ds = proood_formats::dataset::Dataset::from_file(&f.data.join("dataset.toml")).unwrap();
     let ground: Vec<u8> = ["road", "parking", "sidewalk", "other-ground", "terrain"].iter().map(|n| ds.class_id(n).unwrap()).collect();
     assert_eq!(ground.iter().map(|&g| i64::from(g)).collect::<Vec<_>>(), proood_model::score::SEMANTIC_KITTI_GROUND);
