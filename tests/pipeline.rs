@@ -264,9 +264,10 @@ fn seen_reference(data: &Path, seq: &str, frame: u32, margin: f64) -> Vec<bool> 
 }
 
 /// A score rule's two `proood infer` runs on the fixture's sequence 07 (`flags[0]` without the
-/// rule, `flags[1]` with it) and the pipeline with `toml` (the rule): checks that the pipeline's
-/// per-frame files and metrics equal the second run's, and returns both infer output folders.
-fn rule_runs(test: &str, flags: [&[&str]; 2], toml: &str) -> (PathBuf, PathBuf) {
+/// rule, `flags[1]` with it) and the pipeline with `toml` (the rule) and `run_extra`: checks
+/// that the pipeline's per-frame files and metrics equal the second run's, and returns both
+/// infer output folders.
+fn rule_runs(test: &str, flags: [&[&str]; 2], toml: &str, run_extra: &[&str]) -> (PathBuf, PathBuf) {
     let f = fixture();
     let dir = scratch(test);
     let (data, model) = (f.data.to_str().unwrap(), f.model.to_str().unwrap());
@@ -277,7 +278,8 @@ fn rule_runs(test: &str, flags: [&[&str]; 2], toml: &str) -> (PathBuf, PathBuf) 
     }
     let path = dir.join("pipeline.toml");
     std::fs::write(&path, toml).unwrap();
-    proood_ok(&["run", path.to_str().unwrap(), "--data", data, "--model", model, "--sequences", "07", "--out", shm.to_str().unwrap(), "--threads", "1"]);
+    let run = ["run", path.to_str().unwrap(), "--data", data, "--model", model, "--sequences", "07", "--out", shm.to_str().unwrap(), "--threads", "1"];
+    proood_ok(&[&run[..], run_extra].concat());
     assert_same_files(&frame_outputs(&with), &frame_outputs(&shm), &format!("{test}: shm vs infer"));
     assert_eq!(report_metrics(&shm), report_metrics(&with));
     (without, with)
@@ -291,6 +293,7 @@ fn unseen_voxels_are_floored_alike_by_the_pipeline_and_infer_and_nowhere_else() 
         "unseen",
         [&["--unseen", "keep", "--unseen-margin", "1.6"], &["--unseen", "floor", "--unseen-margin", "1.6"]],
         "[score]\nunseen = \"floor\"\nunseen_margin = 1.6\n",
+        &[],
     );
     let ds = proood_formats::dataset::Dataset::from_file(&f.data.join("dataset.toml")).unwrap();
     let shape = ds.grid.dims;
@@ -318,11 +321,25 @@ fn depth_conflicts_are_occupied_alike_by_the_pipeline_and_infer_and_only_above_t
     let _turn = serial();
     let f = fixture();
     // The fixture's head does not take the depth hits: lift computes them for the score alone.
+    let recording = scratch("depth-conflict-mcap").join("07.mcap");
     let (off, on) = rule_runs(
         "depth-conflict",
         [&["--depth-conflict", "0", "--depth-conflict-height", "2.4"], &["--depth-conflict", "1", "--depth-conflict-height", "2.4"]],
         "[score]\ndepth_conflict = 1\ndepth_conflict_height = 2.4\n",
+        &["--mcap", recording.to_str().unwrap()],
     );
+    // The recording's OOD points: one per voxel the scores saw occupied, the rule's included.
+    let bytes = std::fs::read(&recording).unwrap();
+    let mut ood_points = Vec::new();
+    for m in proood_mcap::mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        if m.channel.topic == proood_mcap::channels::OOD {
+            use proood_mcap::foxglove::Decode;
+            let cloud = proood_mcap::foxglove::messages::PointCloud::decode(&m.data[..]).unwrap();
+            ood_points.push(cloud.data.len() / cloud.point_stride as usize);
+        }
+    }
+    assert_eq!(ood_points.len(), 3, "one OOD cloud a frame");
     let ds = proood_formats::dataset::Dataset::from_file(&f.data.join("dataset.toml")).unwrap();
     let ground: Vec<u8> = ["road", "parking", "sidewalk", "other-ground", "terrain"].iter().map(|n| ds.class_id(n).unwrap()).collect();
     assert_eq!(ground.iter().map(|&g| i64::from(g)).collect::<Vec<_>>(), proood_model::score::SEMANTIC_KITTI_GROUND);
@@ -337,6 +354,8 @@ fn depth_conflicts_are_occupied_alike_by_the_pipeline_and_infer_and_only_above_t
         let raw = labels(&on);
         let pred: Vec<u8> = raw.chunks(2).map(|c| ds.raw_to_train(u16::from_le_bytes([c[0], c[1]]))).collect();
         let [min_a, min_b] = [&a, &b].map(|m| m.iter().copied().fold(f32::INFINITY, f32::min));
+        let newly_scored = (0..a.len()).filter(|&i| a[i] == min_a && b[i] > min_b).count();
+        assert_eq!(ood_points[frame as usize], pred.iter().filter(|&&c| c != 0).count() + newly_scored, "frame {frame}: MCAP OOD points");
         for x in 0..g.dims[0] {
             for y in 0..g.dims[1] {
                 let top = (0..g.dims[2]).rev().find(|&z| ground.contains(&pred[g.index(x, y, z)]));

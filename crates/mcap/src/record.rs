@@ -12,7 +12,7 @@
 //! | `/camera/calibration` | `foxglove.CameraCalibration` | protobuf | K, P = P2, size |
 //! | `/tf` | `foxglove.FrameTransform` | protobuf | `camera` in `velodyne` (inverse of Tr) |
 //! | `/occupancy` | `foxglove.PointCloud` | protobuf | occupied voxel centres, class colour + id |
-//! | `/ood` | `foxglove.PointCloud` | protobuf | the same voxels with their float32 `score` |
+//! | `/ood` | `foxglove.PointCloud` | protobuf | the same voxels (with the score's depth-conflict rule, also the voxels it occupies) with their float32 `score` |
 //! | `/ood/candidates` | `foxglove.SceneUpdate` | protobuf | a cube + text label per candidate |
 //! | `/metrics` | `proood.FrameMetrics` | json | the frame's metrics |
 //!
@@ -106,6 +106,10 @@ pub struct FrameRecord {
     pub png: Vec<u8>,
     /// Predicted training id per voxel (grid order).
     pub pred: Vec<u8>,
+    /// The classes the OOD scores saw, when they differ from `pred` (the score's
+    /// depth-conflict rule occupies voxels the network predicts empty): the OOD points are
+    /// the voxels this holds occupied. `None`: those of `pred`.
+    pub scored_pred: Option<Vec<u8>>,
     /// OOD score per voxel.
     pub scores: Vec<f32>,
     /// The frame's OOD candidates.
@@ -201,12 +205,13 @@ impl Recorder {
     /// Writes one frame on every channel.
     pub fn write_frame(&mut self, f: &FrameRecord) -> Result<()> {
         let n = self.info.grid.len();
-        if f.pred.len() != n || f.scores.len() != n {
+        if f.pred.len() != n || f.scores.len() != n || f.scored_pred.as_ref().is_some_and(|s| s.len() != n) {
             return Err(McapError::Invalid(format!(
-                "{}: frame {:06} has {} predictions and {} scores, the grid {} has {n} voxels",
+                "{}: frame {:06} has {} predictions ({} scored) and {} scores, the grid {} has {n} voxels",
                 self.path.display(),
                 f.frame,
                 f.pred.len(),
+                f.scored_pred.as_ref().map_or(f.pred.len(), Vec::len),
                 f.scores.len(),
                 self.info.grid.dims_string()
             )));
@@ -216,7 +221,7 @@ impl Recorder {
         let calib = encode(&camera_calibration(&self.info.calib, self.info.image_size, ns))?;
         let tf = encode(&velodyne_to_camera(&self.info.calib, ns))?;
         let occupancy = encode(&occupancy_cloud(&self.info.grid, &f.pred, &self.info.colors, ns))?;
-        let ood = encode(&ood_cloud(&self.info.grid, &f.pred, &f.scores, ns))?;
+        let ood = encode(&ood_cloud(&self.info.grid, f.scored_pred.as_deref().unwrap_or(&f.pred), &f.scores, ns))?;
         let boxes = encode(&candidates_update(&f.candidates, ns))?;
         let metrics = serde_json::to_vec(&f.metrics).map_err(|e| McapError::Invalid(format!("metrics of frame {:06}: {e}", f.frame)))?;
         for (i, data) in [image, calib, tf, occupancy, ood, boxes, metrics].iter().enumerate() {

@@ -162,12 +162,16 @@ fn recording_has_every_channel_and_decodes() {
     pred[15] = 1;
     let scores: Vec<f32> = (0..16).map(|i| i as f32 / 16.0).collect();
     let boxes = vec![CandidateBox { id: 4, min: [0.0, -1.0, 0.0], max: [0.4, 0.2, 0.6], label: "#4".into(), score: 0.9 }];
+    // Frame 2's scores saw voxel 4 occupied too (the score's depth-conflict rule).
+    let mut scored = pred.clone();
+    scored[4] = 9;
     for frame in 0..3u32 {
         let n_boxes = if frame == 1 { 1 } else { 0 };
         let f = FrameRecord {
             frame,
             png: png.clone(),
             pred: pred.clone(),
+            scored_pred: (frame == 2).then(|| scored.clone()),
             scores: scores.clone(),
             candidates: boxes[..n_boxes].to_vec(),
             metrics: serde_json::json!({"frame": frame}),
@@ -178,6 +182,9 @@ fn recording_has_every_channel_and_decodes() {
     // A frame of the wrong grid is an error naming the file.
     let e = rec.write_frame(&FrameRecord { frame: 3, pred: vec![0; 5], scores: vec![0.0; 5], ..FrameRecord::default() }).unwrap_err().to_string();
     assert!(e.contains("07.mcap") && e.contains("5 predictions"), "{e}");
+    let short = FrameRecord { frame: 3, pred: pred.clone(), scored_pred: Some(vec![0; 5]), scores: scores.clone(), ..FrameRecord::default() };
+    let e = rec.write_frame(&short).unwrap_err().to_string();
+    assert!(e.contains("07.mcap") && e.contains("5 scored"), "{e}");
     assert!(!path.exists(), "written under a temporary name until finished");
     rec.finish().unwrap();
 
@@ -211,6 +218,11 @@ fn recording_has_every_channel_and_decodes() {
     let ood = PointCloud::decode(&msgs[channels::OOD][0].2[..]).unwrap();
     let scores_back: Vec<f32> = ood.data.chunks_exact(16).map(|q| f32::from_le_bytes(q[12..16].try_into().unwrap())).collect();
     assert_eq!(scores_back, vec![3.0 / 16.0, 9.0 / 16.0, 15.0 / 16.0]);
+    // Frame 2: the OOD points are the voxels its scores saw occupied, the occupancy the network's.
+    let ood2 = PointCloud::decode(&msgs[channels::OOD][2].2[..]).unwrap();
+    let scores_back: Vec<f32> = ood2.data.chunks_exact(16).map(|q| f32::from_le_bytes(q[12..16].try_into().unwrap())).collect();
+    assert_eq!(scores_back, vec![3.0 / 16.0, 4.0 / 16.0, 9.0 / 16.0, 15.0 / 16.0]);
+    assert_eq!(PointCloud::decode(&msgs[channels::OCCUPANCY][2].2[..]).unwrap().data.len(), 3 * 17);
     let su = SceneUpdate::decode(&msgs[channels::CANDIDATES][1].2[..]).unwrap();
     assert_eq!(su.entities.len(), 1);
     let cube = &su.entities[0].cubes[0];

@@ -8,7 +8,7 @@
 //! | lift -> refine | `coarse` f32 [C,x,y,z] 16 MB, `visible` bool [x,y,z] 0.26 MB, `label_hits` u8 [X,Y,Z] 2 MB (points per voxel; heads that take them, or `[score] depth_conflict` > 0), `seen` bool [X,Y,Z] 2 MB (`unseen = "floor"`), `gt` |
 //! | refine -> backbone | `features` f32 [C,x,y,z] 16 MB, `tail_indices` i64 [n], `label_hits`, `seen`, `gt` |
 //! | backbone -> score | `logits` f32 [K,X,Y,Z] 168 MB, `features` f32 [C,X,Y,Z] 134 MB (EchoOOD only), `label_hits` (`depth_conflict` > 0), `seen`, `gt` |
-//! | score -> metrics | `pred` u8 2 MB, `scores` f32 8 MB, `probs` f32 [K,X,Y,Z] 168 MB (frames with GT), `gt` |
+//! | score -> metrics | `pred` u8 2 MB, `scores` f32 8 MB, `scored_pred` u8 2 MB (`depth_conflict` > 0), `probs` f32 [K,X,Y,Z] 168 MB (frames with GT), `gt` |
 //!
 //! A tensor produced by libtorch in a layout other than C order (the backbone's
 //! channels-last features) travels in its own memory order with a companion
@@ -53,6 +53,10 @@ pub const LOGITS: &str = "logits";
 pub const PRED: &str = "pred";
 /// The primary OOD score, f32 [X, Y, Z].
 pub const SCORES: &str = "scores";
+/// The classes the scores saw, u8 [X, Y, Z]: `pred` with the voxels of the `[score]
+/// depth_conflict` rule occupied (score -> metrics, only with the rule, for the MCAP's OOD
+/// points).
+pub const SCORED_PRED: &str = "scored_pred";
 /// Softmax probabilities, f32 [K, X, Y, Z] (class-major).
 pub const PROBS: &str = "probs";
 
@@ -155,6 +159,9 @@ pub fn max_output(from: StageName, s: &Shapes) -> Option<Vec<TensorSpec>> {
         StageName::Score => {
             v.push(TensorSpec::new(PRED, DType::U8, &[gx, gy, gz]));
             v.push(TensorSpec::new(SCORES, DType::F32, &[gx, gy, gz]));
+            if s.hits_to_score {
+                v.push(TensorSpec::new(SCORED_PRED, DType::U8, &[gx, gy, gz]));
+            }
             v.push(TensorSpec::new(PROBS, DType::F32, &[k, gx, gy, gz]));
         }
         StageName::Metrics => return None,
@@ -237,11 +244,14 @@ mod tests {
             assert_eq!(more(stage), 0, "{stage}");
         }
         // `depth_conflict` > 0: the hits travel on from the backbone to the score stage too,
-        // one byte per label voxel more on that edge than for a head that takes them.
+        // and the score stage sends the classes its scores saw: one byte per label voxel more
+        // on each of those two edges than for a head that takes the hits.
         let to_score = Shapes { label_hits: true, hits_to_score: true, ..s };
         let more = |stage| max_message_len(stage, &to_score).unwrap() - max_message_len(stage, &hits).unwrap();
-        assert!((n + 24..n + 24 + 256).contains(&more(StageName::Backbone)), "{} more bytes", more(StageName::Backbone));
-        for stage in [StageName::Decode, StageName::Depth, StageName::Lift, StageName::Refine, StageName::Score] {
+        for stage in [StageName::Backbone, StageName::Score] {
+            assert!((n..n + 24 + 256).contains(&more(stage)), "{stage}: {} more bytes", more(stage));
+        }
+        for stage in [StageName::Decode, StageName::Depth, StageName::Lift, StageName::Refine] {
             assert_eq!(more(stage), 0, "{stage}");
         }
     }

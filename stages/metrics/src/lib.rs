@@ -17,7 +17,9 @@
 //! equals an uninterrupted run's too. With `[outputs] previews = true` the contact sheets are
 //! made at the end and linked from `report.md`.
 //!
-//! In: `pred` u8, `scores` f32, `probs` f32 (frames with ground truth), `gt` u8?  Out: none.
+//! In: `pred` u8, `scores` f32, `scored_pred` u8 (`[score] depth_conflict` > 0: the MCAP's OOD
+//! points are the voxels it holds occupied), `probs` f32 (frames with ground truth), `gt` u8?
+//! Out: none.
 
 use std::collections::BTreeSet;
 use std::time::Instant;
@@ -29,7 +31,7 @@ use proood_metrics::{FrameInput, RunAccumulator, RunConfig, SpillConfig};
 use proood_pipeline::ResolvedPipeline;
 use proood_pipeline::observe::{now_ns, run_started_ns};
 use proood_pipeline::resume::frame_complete;
-use proood_pipeline::schema::{GT, PRED, PROBS, SCORES};
+use proood_pipeline::schema::{GT, PRED, PROBS, SCORED_PRED, SCORES};
 use proood_pipeline::support::{fatal, frame, sequence_name};
 use proood_runtime::message::{MessageView, MessageWriter};
 use proood_runtime::{Plan, Stage, StageError};
@@ -91,7 +93,8 @@ impl MetricsStage {
         let frame_no = u32::try_from(input.frame()).map_err(frame)?;
         let (pred, scores) = (input.require_as::<u8>(PRED)?, input.require_as::<f32>(SCORES)?);
         let gt = input.tensor(GT).and_then(|t| t.as_slice::<u8>());
-        rec.frame(&self.cfg, reader.dataset(), reader, index, frame_no, pred, scores, gt, detection)
+        let scored_pred = input.tensor(SCORED_PRED).and_then(|t| t.as_slice::<u8>());
+        rec.frame(&self.cfg, reader.dataset(), reader, index, frame_no, (pred, scored_pred), scores, gt, detection)
     }
 
     /// Accumulates one frame: on its own, saved, then merged into the run.

@@ -80,7 +80,14 @@ impl RunRecording {
         metadata.insert("cue_norm".to_owned(), cfg.cue_norm.clone());
         metadata.insert("unseen".to_owned(), cfg.unseen.clone());
         metadata.insert("unseen_margin_m".to_owned(), cfg.unseen_margin.to_string());
-        metadata.insert("ood_points".to_owned(), "occupied voxels (predicted class != 0) with their score".to_owned());
+        metadata.insert("depth_conflict".to_owned(), cfg.depth_conflict.to_string());
+        metadata.insert("depth_conflict_height_m".to_owned(), cfg.depth_conflict_height.to_string());
+        let ood_points = if cfg.depth_conflict > 0 {
+            "voxels the scores saw occupied (predicted class != 0, or occupied by the depth-conflict rule) with their score"
+        } else {
+            "occupied voxels (predicted class != 0) with their score"
+        };
+        metadata.insert("ood_points".to_owned(), ood_points.to_owned());
         metadata.insert("candidate_threshold".to_owned(), params.threshold.to_string());
         metadata.insert("candidate_min_voxels".to_owned(), params.min_voxels.to_string());
         if let Some(s) = cfg.shard {
@@ -105,7 +112,7 @@ impl RunRecording {
         reader: &SequenceReader,
         index: usize,
         frame: u32,
-        pred: &[u8],
+        (pred, scored_pred): (&[u8], Option<&[u8]>),
         scores: &[f32],
         gt: Option<&[u8]>,
         detection: &Detection,
@@ -138,6 +145,7 @@ impl RunRecording {
             frame,
             png,
             pred: pred.to_vec(),
+            scored_pred: scored_pred.map(<[u8]>::to_vec),
             scores: scores.to_vec(),
             gt: gt.map(<[u8]>::to_vec),
             candidates: candidate_boxes(detection),

@@ -22,15 +22,15 @@
 //!
 //! In: `logits` f32 [K, X, Y, Z], `features` f32 [C, X, Y, Z] (EchoOOD), `label_hits` u8
 //! [X, Y, Z] (`depth_conflict` > 0), `seen` bool [X, Y, Z] (`unseen = "floor"`), `gt`?
-//! Out: `pred` u8 [X*Y*Z], `scores` f32 [X*Y*Z], `probs` f32 [K, X, Y, Z] (frames with
-//! `gt`), `gt`?
+//! Out: `pred` u8 [X*Y*Z], `scores` f32 [X*Y*Z], `scored_pred` u8 [X*Y*Z] (the classes the
+//! scores saw, `depth_conflict` > 0), `probs` f32 [K, X, Y, Z] (frames with `gt`), `gt`?
 
 use proood_formats::calib::Mat34;
 use proood_formats::dataset::Dataset;
 use proood_formats::sequence::SequenceReader;
 use proood_model::score::{floor_unseen, occupy_depth_conflicts, score};
 use proood_model::{CueNorm, LogitCue, ScoreMethod, ScoreOptions, Unseen};
-use proood_pipeline::schema::{FEATURES, GT, LABEL_HITS, LOGITS, PRED, PROBS, SCORES, SEEN};
+use proood_pipeline::schema::{FEATURES, GT, LABEL_HITS, LOGITS, PRED, PROBS, SCORED_PRED, SCORES, SEEN};
 use proood_pipeline::support::{checkpoint, device, fatal, frame, sequence_name};
 use proood_pipeline::tensors::{Outgoing, wrap};
 use proood_pipeline::{ResolvedPipeline, StageName};
@@ -124,7 +124,7 @@ impl Stage for ScoreStage {
             Unseen::Floor => Some(wrap(input, SEEN)?.to_device(self.device)),
         };
         let rule = self.options.depth_conflict_rule(f64::from(self.dataset.grid.voxel_size));
-        let (scores, extra) = tch::no_grad(|| -> Result<_, StageError> {
+        let (scores, extra, scored_pred) = tch::no_grad(|| -> Result<_, StageError> {
             // The logits the scores see: the network's, or with the depth conflicts occupied.
             let scored = if rule.is_on() {
                 occupy_depth_conflicts(&logits, &wrap(input, LABEL_HITS)?.to_device(self.device), &rule).map_err(frame)?.0
@@ -137,7 +137,9 @@ impl Stage for ScoreStage {
             for &m in self.methods.iter().skip(1) {
                 extra.push((m, self.score(m, &scored, features.as_ref(), seen.as_ref())?));
             }
-            Ok((scores, extra))
+            // With the rule, the classes the scores saw (for the MCAP's OOD points).
+            let scored_pred = rule.is_on().then(|| scored.argmax(0, false).to_kind(Kind::Uint8).to_device(Device::Cpu).contiguous().view([-1]));
+            Ok((scores, extra, scored_pred))
         })?;
         // Extra methods' maps: written now, from libtorch's memory.
         for (m, s) in &extra {
@@ -148,6 +150,9 @@ impl Stage for ScoreStage {
         let pred = tch::no_grad(|| logits.argmax(0, false).to_kind(Kind::Uint8).to_device(Device::Cpu).contiguous().view([-1]));
         let probs = input.tensor(GT).is_some();
         let mut out = Outgoing::new().tensor(PRED, pred)?.tensor(SCORES, scores)?;
+        if let Some(scored_pred) = scored_pred {
+            out = out.tensor(SCORED_PRED, scored_pred)?;
+        }
         if probs {
             let shape: Vec<u64> = logits.size().iter().map(|&d| d as u64).collect();
             out = out.own(PROBS, DType::F32, &shape);
