@@ -111,7 +111,7 @@ pub fn run_frame(model: &ProoodModel, frame: &Frame, method: ScoreMethod, opts: 
         if opts.unseen == Unseen::Floor {
             s = floor_unseen(&s, &model.lift().seen_space(&inputs, opts.unseen_margin)?)?;
         }
-        let pred = logits.argmax(0, false).to_kind(Kind::Uint8).to_device(Device::Cpu).contiguous().view([-1]);
+        let pred = proood_model::score::predicted_classes(logits).to_kind(Kind::Uint8).to_device(Device::Cpu).contiguous().view([-1]);
         let pred = Vec::<u8>::try_from(&pred)?;
         let probs = to_f32_vec(&logits.softmax(0, Kind::Float))?;
         Ok(FrameResult { pred, scores: to_f32_vec(&s)?, probs })

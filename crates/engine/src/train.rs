@@ -197,7 +197,7 @@ pub fn validate(model: &ProoodModel, frames: &[Frame], dataset: &Dataset) -> Res
     for f in frames {
         let Some(gt) = &f.gt else { continue };
         let out = model.forward(&frame_inputs(f, model.device())?)?;
-        let pred = tch::no_grad(|| out.backbone.logits.argmax(0, false).to_kind(Kind::Uint8).to_device(Device::Cpu).contiguous().view([-1]));
+        let pred = tch::no_grad(|| proood_model::score::predicted_classes(&out.backbone.logits).to_kind(Kind::Uint8).to_device(Device::Cpu).contiguous().view([-1]));
         let pred = Vec::<u8>::try_from(&pred)?;
         acc.add_frame(&f.id(), dataset.grid.dims, gt, &pred)?;
     }

@@ -28,7 +28,7 @@
 use proood_formats::calib::Mat34;
 use proood_formats::dataset::Dataset;
 use proood_formats::sequence::SequenceReader;
-use proood_model::score::{floor_unseen, occupy_depth_conflicts, score};
+use proood_model::score::{floor_unseen, occupy_depth_conflicts, predicted_classes, score};
 use proood_model::{CueNorm, LogitCue, ScoreMethod, ScoreOptions, Unseen};
 use proood_pipeline::schema::{FEATURES, GT, LABEL_HITS, LOGITS, PRED, PROBS, SCORED_PRED, SCORES, SEEN};
 use proood_pipeline::support::{checkpoint, device, fatal, frame, sequence_name};
@@ -138,7 +138,7 @@ impl Stage for ScoreStage {
                 extra.push((m, self.score(m, &scored, features.as_ref(), seen.as_ref())?));
             }
             // With the rule, the classes the scores saw (for the MCAP's OOD points).
-            let scored_pred = rule.is_on().then(|| scored.argmax(0, false).to_kind(Kind::Uint8).to_device(Device::Cpu).contiguous().view([-1]));
+            let scored_pred = rule.is_on().then(|| predicted_classes(&scored).to_kind(Kind::Uint8).to_device(Device::Cpu).contiguous().view([-1]));
             Ok((scores, extra, scored_pred))
         })?;
         // Extra methods' maps: written now, from libtorch's memory.
@@ -147,7 +147,7 @@ impl Stage for ScoreStage {
             let path = self.cfg.extra_ood_path(&seq, frame_no, m.name());
             proood_formats::npy::write_npy(&path, &self.cfg.grid, &data).map_err(frame)?;
         }
-        let pred = tch::no_grad(|| logits.argmax(0, false).to_kind(Kind::Uint8).to_device(Device::Cpu).contiguous().view([-1]));
+        let pred = tch::no_grad(|| predicted_classes(&logits).to_kind(Kind::Uint8).to_device(Device::Cpu).contiguous().view([-1]));
         let probs = input.tensor(GT).is_some();
         let mut out = Outgoing::new().tensor(PRED, pred)?.tensor(SCORES, scores)?;
         if let Some(scored_pred) = scored_pred {

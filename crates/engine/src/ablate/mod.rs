@@ -195,7 +195,7 @@ pub fn evaluate(opts: &AblateOptions, ckpt: &std::path::Path, methods: &[ScoreRo
                 None
             };
             let logits = &out.backbone.logits;
-            let pred = tch::no_grad(|| logits.argmax(0, false).to_kind(Kind::Uint8).to_device(Device::Cpu).contiguous().view([-1]));
+            let pred = tch::no_grad(|| proood_model::score::predicted_classes(logits).to_kind(Kind::Uint8).to_device(Device::Cpu).contiguous().view([-1]));
             let pred = Vec::<u8>::try_from(&pred)?;
             ssc.add_frame(&id, d.grid.dims, gt, &pred)?;
             // The logits each row's score sees (the depth-conflict rule's, when on).

@@ -14,14 +14,14 @@
 
 use tch::{Kind, Tensor};
 
-use super::common::{empty_to_grid_min, minmax, predict};
+use super::common::{empty_to_grid_min, minmax};
 use super::echo_ood::local_logit_raw;
-use super::{LogitCue, ScoreOptions, flat_logits};
+use super::{LogitCue, ScoreOptions, flat_logits, predicted_classes};
 use crate::error::Result;
 
 fn finish(s: Tensor, l: &Tensor, grid: [i64; 3], opts: &ScoreOptions) -> Tensor {
     let s = if opts.baseline_empty_to_min {
-        empty_to_grid_min(&s, &predict(l).eq(0))
+        empty_to_grid_min(&s, &predicted_classes(l).eq(0))
     } else {
         s
     };
@@ -65,7 +65,7 @@ pub fn energy(logits: &Tensor, opts: &ScoreOptions) -> Result<Tensor> {
 pub fn ass(logits: &Tensor, opts: &ScoreOptions) -> Result<Tensor> {
     let (l, grid) = flat_logits(logits)?;
     let k = l.size()[0];
-    let pred = predict(&l);
+    let pred = predicted_classes(&l);
     let empty = pred.eq(0);
     let inst_cue = minmax(&local_logit_raw(&l, &pred, &empty, LogitCue::Voxel, None));
     let region_cue = minmax(&entropy_flat(&l)) * 0.5;

@@ -2,7 +2,7 @@
 //! classes then run over the outer dimension, which libtorch's CPU kernels do far faster than
 //! over a short inner one), features as a [C, N] view (free for both C-order and
 //! channels-last storage; only matrix products touch it). Also the guarded cosine, min-max
-//! normalisation, the arg-max prediction and the empty-voxel rule.
+//! normalisation and the empty-voxel rule (the arg-max prediction is `super::predicted_classes`).
 
 use tch::{Kind, Tensor};
 
@@ -81,11 +81,6 @@ pub(crate) fn empty_to_grid_min(s: &Tensor, empty: &Tensor) -> Tensor {
     m.expand_as(s).where_self(empty, s)
 }
 
-/// Prediction from class-major logits [K, N]: index of the first maximum (ties -> lowest
-/// class id), int64 [N].
-pub(crate) fn predict(l: &Tensor) -> Tensor {
-    l.max_dim(0, false).1
-}
 
 /// Top-2 softmax gap p1 - p2 per voxel from class-major logits, without materialising the
 /// softmax: (exp(l1 - lse) - exp(l2 - lse)), l2 the maximum with the arg-max entry masked

@@ -63,7 +63,7 @@ pub fn conflicting_voxels(logits: &Tensor, hits: &Tensor, rule: &DepthConflict) 
     if !rule.is_on() {
         return Ok(Tensor::zeros(&s[1..], (Kind::Bool, device)));
     }
-    let pred = logits.argmax(0, false);
+    let pred = super::predicted_classes(logits);
     let mut ground = Tensor::zeros(&s[1..], (Kind::Bool, device));
     for &c in &rule.ground_classes {
         ground = ground.logical_or(&pred.eq(c));
