@@ -7,8 +7,8 @@
 //!
 //! In: `image` u8 [3, H, W], `depth` f32 [H, W], `image_from_velo` f64 [3, 4], `gt`?
 //! Out: `coarse` f32 [C, x, y, z], `visible` bool [x, y, z], `label_hits` u8 [X, Y, Z] (points
-//! per voxel, a head that takes them or `[score] depth_conflict` > 0), `seen` bool [X, Y, Z] (the frame's seen space, with `[score]
-//! unseen = "floor"`), `gt`?
+//! per voxel, a head that takes them or `[score] depth_conflict` > 0), `seen` bool [X, Y, Z]
+//! (the frame's seen space, with `[score] unseen = "floor"`), `gt`?
 
 use proood_model::{FrameInputs, ImageFromVelo, LoadedPart, Lift, Unseen};
 use proood_pipeline::schema::{COARSE, DEPTH, GT, IMAGE, IMAGE_FROM_VELO, LABEL_COLOUR, LABEL_HITS, SEEN, VISIBLE};
