@@ -117,7 +117,7 @@ pub struct DepthConflictArgs {
 impl DepthConflictArgs {
     /// `opts` with this rule, on a grid of `voxel_size` metres.
     pub fn apply(&self, opts: ScoreOptions, voxel_size: f64) -> Result<ScoreOptions> {
-        if !(self.depth_conflict_height.is_finite() && self.depth_conflict_height >= voxel_size - 1e-6) {
+        if !proood_model::score::DepthConflict::height_is_valid(self.depth_conflict_height, voxel_size) {
             bail!("--depth-conflict-height {}: give a height of at least one voxel ({voxel_size} m), e.g. 0.8", self.depth_conflict_height);
         }
         Ok(ScoreOptions { depth_conflict: self.depth_conflict, depth_conflict_height: self.depth_conflict_height, ..opts })

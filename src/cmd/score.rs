@@ -52,27 +52,27 @@ pub struct ScoreArgs {
 
 /// The depth points per voxel, a uint8 grid of `shape`.
 fn load_hits(path: &Path, shape: &[i64]) -> Result<Tensor> {
+    let f = open_byte_grid(path, "--hits", &[DType::U8], "uint8 depth points per voxel", shape, "the logits' grid")?;
+    Ok(Tensor::from_slice(f.data_bytes()).view(shape))
+}
+
+/// The one-byte-per-voxel grid of `flag`'s file: one of `dtypes` (`wanted` names them in the
+/// error) and of `shape`, the `grid`'s.
+fn open_byte_grid(path: &Path, flag: &str, dtypes: &[DType], wanted: &str, shape: &[i64], grid: &str) -> Result<NpyFile> {
     let f = NpyFile::open(path)?;
-    if f.dtype() != DType::U8 {
-        bail!("{}: --hits must be uint8 depth points per voxel, found dtype {:?}", path.display(), f.dtype());
+    if !dtypes.contains(&f.dtype()) {
+        bail!("{}: {flag} must be {wanted}, found dtype {:?}", path.display(), f.dtype());
     }
     let found: Vec<i64> = f.shape().iter().map(|&d| d as i64).collect();
     if found != shape {
-        bail!("{}: --hits has shape {found:?}, the logits' grid is {shape:?}", path.display());
+        bail!("{}: {flag} has shape {found:?}, {grid} is {shape:?}", path.display());
     }
-    Ok(Tensor::from_slice(f.data_bytes()).view(shape))
+    Ok(f)
 }
 
 /// A bool / uint8 mask of `shape` (nonzero = true).
 fn load_mask(path: &Path, shape: &[i64]) -> Result<Tensor> {
-    let f = NpyFile::open(path)?;
-    if !matches!(f.dtype(), DType::Bool | DType::U8) {
-        bail!("{}: --seen must be a bool or uint8 mask, found dtype {:?}", path.display(), f.dtype());
-    }
-    let found: Vec<i64> = f.shape().iter().map(|&d| d as i64).collect();
-    if found != shape {
-        bail!("{}: --seen has shape {found:?}, the score grid is {shape:?}", path.display());
-    }
+    let f = open_byte_grid(path, "--seen", &[DType::Bool, DType::U8], "a bool or uint8 mask", shape, "the score grid")?;
     let bytes: Vec<bool> = f.data_bytes().iter().map(|&b| b != 0).collect();
     Ok(Tensor::from_slice(&bytes).view(shape))
 }
@@ -104,12 +104,12 @@ pub fn run(args: ScoreArgs) -> Result<()> {
             if n == 0 {
                 bail!("--hits {} needs --depth-conflict N > 0 (the depth points a voxel must hold)", path.display());
             }
-            if !(args.voxel_size > 0.0 && args.depth_conflict_height >= args.voxel_size - 1e-6) {
+            if !(args.voxel_size > 0.0 && proood_model::score::DepthConflict::height_is_valid(args.depth_conflict_height, args.voxel_size)) {
                 bail!("--depth-conflict-height {} and --voxel-size {}: give a voxel size > 0 and a height of at least one voxel", args.depth_conflict_height, args.voxel_size);
             }
             let opts = proood_model::ScoreOptions { depth_conflict: n, depth_conflict_height: args.depth_conflict_height, ..opts.clone() };
             let hits = load_hits(path, &logits.size()[1..])?;
-            proood_model::score::occupy_depth_conflicts(&logits, &hits, &opts.depth_conflict_rule(args.voxel_size))?.0
+            proood_model::score::occupy_depth_conflicts(&logits, &proood_model::score::predicted_classes(&logits), &hits, &opts.depth_conflict_rule(args.voxel_size))?.0
         }
     };
     let mut s = proood_model::score::score(method, &logits, feats.as_ref(), protos.as_ref(), &opts)?;

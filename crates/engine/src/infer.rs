@@ -11,8 +11,8 @@ use proood_formats::dataset::Dataset;
 use proood_formats::sequence::SequenceReader;
 use proood_labelling::{CandidateInput, CandidateParams, CandidateReport, Detection, ObjectCounts};
 use proood_metrics::{FrameInput, RunAccumulator, RunConfig, RunMetrics, SpillConfig, render_markdown};
-use proood_model::score::{floor_unseen, occupy_depth_conflicts, score};
-use proood_model::{ProoodModel, ScoreMethod, ScoreOptions, Unseen};
+use proood_model::score::{floor_unseen, occupy_depth_conflicts, predicted_classes, score};
+use proood_model::{FrameInputs, ModelOutputs, ProoodModel, ScoreMethod, ScoreOptions, Unseen};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -89,6 +89,23 @@ pub fn to_f32_vec(t: &Tensor) -> Result<Vec<f32>> {
     Ok(Vec::<f32>::try_from(&flat)?)
 }
 
+/// The logits the scores see under `opts`' depth-conflict rule: the network's own, or with the
+/// rule's voxels occupied. `pred` are their predicted classes
+/// ([`proood_model::score::predicted_classes`]); the depth points are the SSC head's hits when
+/// it takes them, else counted from the frame's inputs.
+pub fn logits_for_scores(model: &ProoodModel, inputs: &FrameInputs, out: &ModelOutputs, pred: &Tensor, opts: &ScoreOptions) -> Result<Tensor> {
+    let logits = &out.backbone.logits;
+    let rule = opts.depth_conflict_rule(model.config().voxel_size);
+    if !rule.is_on() {
+        return Ok(logits.shallow_clone());
+    }
+    let hits = match &out.lift.label_hits {
+        Some(h) => h.shallow_clone(),
+        None => model.lift().label_hit_counts(inputs)?,
+    };
+    Ok(tch::no_grad(|| occupy_depth_conflicts(logits, pred, &hits, &rule))?.0)
+}
+
 /// Runs the model, the score (with the options' rules for depth conflicts and unseen voxels)
 /// and the softmax of one frame.
 pub fn run_frame(model: &ProoodModel, frame: &Frame, method: ScoreMethod, opts: &ScoreOptions) -> Result<FrameResult> {
@@ -97,22 +114,13 @@ pub fn run_frame(model: &ProoodModel, frame: &Frame, method: ScoreMethod, opts: 
     tch::no_grad(|| {
         let logits = &out.backbone.logits;
         let protos = model.prototypes().for_scoring();
-        let rule = opts.depth_conflict_rule(model.config().voxel_size);
-        let scored = if rule.is_on() {
-            let hits = match &out.lift.label_hits {
-                Some(h) => h.shallow_clone(),
-                None => model.lift().label_hit_counts(&inputs)?,
-            };
-            occupy_depth_conflicts(logits, &hits, &rule)?.0
-        } else {
-            logits.shallow_clone()
-        };
+        let classes = predicted_classes(logits);
+        let scored = logits_for_scores(model, &inputs, &out, &classes, opts)?;
         let mut s = score(method, &scored, Some(&out.backbone.features), Some(&protos), opts)?;
         if opts.unseen == Unseen::Floor {
             s = floor_unseen(&s, &model.lift().seen_space(&inputs, opts.unseen_margin)?)?;
         }
-        let pred = proood_model::score::predicted_classes(logits).to_kind(Kind::Uint8).to_device(Device::Cpu).contiguous().view([-1]);
-        let pred = Vec::<u8>::try_from(&pred)?;
+        let pred = Vec::<u8>::try_from(&classes.to_kind(Kind::Uint8).to_device(Device::Cpu).contiguous().view([-1]))?;
         let probs = to_f32_vec(&logits.softmax(0, Kind::Float))?;
         Ok(FrameResult { pred, scores: to_f32_vec(&s)?, probs })
     })

@@ -279,7 +279,7 @@ pub fn resolve(
         (None, None) => (proood_model::score::DEFAULT_DEPTH_CONFLICT_HEIGHT, from_file("score.depth_conflict_height")),
     };
     let voxel = f64::from(dataset.grid.voxel_size);
-    if !(depth_conflict_height.is_finite() && depth_conflict_height >= voxel - 1e-6) {
+    if !proood_model::score::DepthConflict::height_is_valid(depth_conflict_height, voxel) {
         return Err(height_src.err(
             depth_conflict_height,
             format!("is not a height of at least one voxel ({voxel} m)"),

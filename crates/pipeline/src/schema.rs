@@ -8,7 +8,7 @@
 //! | lift -> refine | `coarse` f32 [C,x,y,z] 16 MB, `visible` bool [x,y,z] 0.26 MB, `label_hits` u8 [X,Y,Z] 2 MB (points per voxel; heads that take them, or `[score] depth_conflict` > 0), `seen` bool [X,Y,Z] 2 MB (`unseen = "floor"`), `gt` |
 //! | refine -> backbone | `features` f32 [C,x,y,z] 16 MB, `tail_indices` i64 [n], `label_hits`, `seen`, `gt` |
 //! | backbone -> score | `logits` f32 [K,X,Y,Z] 168 MB, `features` f32 [C,X,Y,Z] 134 MB (EchoOOD only), `label_hits` (`depth_conflict` > 0), `seen`, `gt` |
-//! | score -> metrics | `pred` u8 2 MB, `scores` f32 8 MB, `scored_pred` u8 2 MB (`depth_conflict` > 0), `probs` f32 [K,X,Y,Z] 168 MB (frames with GT), `gt` |
+//! | score -> metrics | `pred` u8 2 MB, `scores` f32 8 MB, `scored_pred` u8 2 MB (`depth_conflict` > 0, runs that record an MCAP), `probs` f32 [K,X,Y,Z] 168 MB (frames with GT), `gt` |
 //!
 //! A tensor produced by libtorch in a layout other than C order (the backbone's
 //! channels-last features) travels in its own memory order with a companion
@@ -54,8 +54,8 @@ pub const PRED: &str = "pred";
 /// The primary OOD score, f32 [X, Y, Z].
 pub const SCORES: &str = "scores";
 /// The classes the scores saw, u8 [X, Y, Z]: `pred` with the voxels of the `[score]
-/// depth_conflict` rule occupied (score -> metrics, only with the rule, for the MCAP's OOD
-/// points).
+/// depth_conflict` rule occupied (score -> metrics, only with the rule in a run that records
+/// an MCAP, for its OOD points; the edge is sized for it whenever the rule is on).
 pub const SCORED_PRED: &str = "scored_pred";
 /// Softmax probabilities, f32 [K, X, Y, Z] (class-major).
 pub const PROBS: &str = "probs";

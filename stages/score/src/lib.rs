@@ -23,7 +23,8 @@
 //! In: `logits` f32 [K, X, Y, Z], `features` f32 [C, X, Y, Z] (EchoOOD), `label_hits` u8
 //! [X, Y, Z] (`depth_conflict` > 0), `seen` bool [X, Y, Z] (`unseen = "floor"`), `gt`?
 //! Out: `pred` u8 [X*Y*Z], `scores` f32 [X*Y*Z], `scored_pred` u8 [X*Y*Z] (the classes the
-//! scores saw, `depth_conflict` > 0), `probs` f32 [K, X, Y, Z] (frames with `gt`), `gt`?
+//! scores saw, `depth_conflict` > 0 in a run that records an MCAP), `probs` f32 [K, X, Y, Z]
+//! (frames with `gt`), `gt`?
 
 use proood_formats::calib::Mat34;
 use proood_formats::dataset::Dataset;
@@ -124,10 +125,11 @@ impl Stage for ScoreStage {
             Unseen::Floor => Some(wrap(input, SEEN)?.to_device(self.device)),
         };
         let rule = self.options.depth_conflict_rule(f64::from(self.dataset.grid.voxel_size));
+        let classes = tch::no_grad(|| predicted_classes(&logits));
         let (scores, extra, scored_pred) = tch::no_grad(|| -> Result<_, StageError> {
             // The logits the scores see: the network's, or with the depth conflicts occupied.
             let scored = if rule.is_on() {
-                occupy_depth_conflicts(&logits, &wrap(input, LABEL_HITS)?.to_device(self.device), &rule).map_err(frame)?.0
+                occupy_depth_conflicts(&logits, &classes, &wrap(input, LABEL_HITS)?.to_device(self.device), &rule).map_err(frame)?.0
             } else {
                 logits.shallow_clone()
             };
@@ -137,8 +139,9 @@ impl Stage for ScoreStage {
             for &m in self.methods.iter().skip(1) {
                 extra.push((m, self.score(m, &scored, features.as_ref(), seen.as_ref())?));
             }
-            // With the rule, the classes the scores saw (for the MCAP's OOD points).
-            let scored_pred = rule.is_on().then(|| predicted_classes(&scored).to_kind(Kind::Uint8).to_device(Device::Cpu).contiguous().view([-1]));
+            // With the rule, the classes the scores saw, for the MCAP's OOD points: only a run
+            // that records one needs them.
+            let scored_pred = (rule.is_on() && self.cfg.mcap.is_some()).then(|| predicted_classes(&scored).to_kind(Kind::Uint8).to_device(Device::Cpu).contiguous().view([-1]));
             Ok((scores, extra, scored_pred))
         })?;
         // Extra methods' maps: written now, from libtorch's memory.
@@ -147,7 +150,7 @@ impl Stage for ScoreStage {
             let path = self.cfg.extra_ood_path(&seq, frame_no, m.name());
             proood_formats::npy::write_npy(&path, &self.cfg.grid, &data).map_err(frame)?;
         }
-        let pred = tch::no_grad(|| predicted_classes(&logits).to_kind(Kind::Uint8).to_device(Device::Cpu).contiguous().view([-1]));
+        let pred = classes.to_kind(Kind::Uint8).to_device(Device::Cpu).contiguous().view([-1]);
         let probs = input.tensor(GT).is_some();
         let mut out = Outgoing::new().tensor(PRED, pred)?.tensor(SCORES, scores)?;
         if let Some(scored_pred) = scored_pred {

@@ -12,16 +12,16 @@
 //! ablation continues where it stopped.
 
 use crate::frames::{frame_inputs, load_frame};
-use crate::infer::to_f32_vec;
+use crate::infer::{logits_for_scores, to_f32_vec};
 use crate::train::{TrainOptions, TrainRecord, record_path, train};
 use crate::{EngineError, Result};
 use proood_formats::sequence::SequenceReader;
 use proood_metrics::{OodAccumulator, OodMetrics, RunConfig, SpillConfig, SscAccumulator, SscMetrics};
-use proood_model::score::{EchoPart, echo_ood_components, floor_unseen, occupy_depth_conflicts, score};
+use proood_model::score::{EchoPart, echo_ood_components, floor_unseen, predicted_classes, score};
 use proood_model::{CueNorm, LogitCue, ModuleSwitches, ProoodModel, ScoreMethod, ScoreOptions, Unseen};
 use serde::Serialize;
 use std::path::PathBuf;
-use tch::{Device, Kind, Tensor};
+use tch::{Device, Kind};
 
 mod tables;
 
@@ -195,21 +195,11 @@ pub fn evaluate(opts: &AblateOptions, ckpt: &std::path::Path, methods: &[ScoreRo
                 None
             };
             let logits = &out.backbone.logits;
-            let pred = tch::no_grad(|| proood_model::score::predicted_classes(logits).to_kind(Kind::Uint8).to_device(Device::Cpu).contiguous().view([-1]));
-            let pred = Vec::<u8>::try_from(&pred)?;
+            let classes = tch::no_grad(|| predicted_classes(logits));
+            let pred = Vec::<u8>::try_from(&classes.to_kind(Kind::Uint8).to_device(Device::Cpu).contiguous().view([-1]))?;
             ssc.add_frame(&id, d.grid.dims, gt, &pred)?;
             // The logits each row's score sees (the depth-conflict rule's, when on).
-            let logits_for = |so: &ScoreOptions| -> Result<Tensor> {
-                let rule = so.depth_conflict_rule(model.config().voxel_size);
-                if !rule.is_on() {
-                    return Ok(logits.shallow_clone());
-                }
-                let hits = match &out.lift.label_hits {
-                    Some(h) => h.shallow_clone(),
-                    None => model.lift().label_hit_counts(&inputs)?,
-                };
-                Ok(tch::no_grad(|| occupy_depth_conflicts(logits, &hits, &rule))?.0)
-            };
+            let logits_for = |so: &ScoreOptions| logits_for_scores(&model, &inputs, &out, &classes, so);
             let components = echo_opts
                 .iter()
                 .map(|so| {

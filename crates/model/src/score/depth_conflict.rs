@@ -42,33 +42,39 @@ impl DepthConflict {
     pub fn is_on(&self) -> bool {
         self.min_points > 0 && self.max_voxels > 0
     }
+
+    /// Whether `height_m` (the rule's highest voxel above the ground, metres) reaches at least
+    /// one voxel of `voxel_size` metres: what every caller that takes the height checks.
+    pub fn height_is_valid(height_m: f64, voxel_size: f64) -> bool {
+        height_m.is_finite() && height_m >= voxel_size - 1e-6
+    }
 }
 
-/// The voxels the rule takes (bool [X, Y, Z]): predicted empty in `logits` [K, X, Y, Z], at
-/// least `min_points` in `hits` (points per voxel, uint8 [X, Y, Z]) and 1 to `max_voxels`
-/// voxels above the highest predicted ground voxel of their column.
-pub fn conflicting_voxels(logits: &Tensor, hits: &Tensor, rule: &DepthConflict) -> Result<Tensor> {
-    let s = logits.size();
-    if s.len() != 4 || s[0] < 2 {
-        return Err(shape_error("logits", "[K, X, Y, Z] with K >= 2", s));
+/// The voxels the rule takes (bool [X, Y, Z]): predicted empty in `pred` (the predicted
+/// classes, int64 [X, Y, Z], [`super::predicted_classes`] of the logits), at least `min_points`
+/// in `hits` (points per voxel, uint8 [X, Y, Z]) and 1 to `max_voxels` voxels above the highest
+/// predicted ground voxel of their column.
+pub fn conflicting_voxels(pred: &Tensor, hits: &Tensor, rule: &DepthConflict) -> Result<Tensor> {
+    let s = pred.size();
+    if s.len() != 3 {
+        return Err(shape_error("predicted classes", "[X, Y, Z]", s));
     }
-    if hits.size() != s[1..] {
-        return Err(shape_error("label_hits", format!("{:?} (the logits' grid)", &s[1..]), hits.size()));
+    if hits.size() != s {
+        return Err(shape_error("label_hits", format!("{s:?} (the logits' grid)"), hits.size()));
     }
     if hits.kind() != Kind::Uint8 {
         return Err(input_error("label_hits", format!("uint8 points per voxel expected, got {:?}", hits.kind())));
     }
-    let device = logits.device();
+    let device = pred.device();
     let hits = hits.to_device(device);
     if !rule.is_on() {
-        return Ok(Tensor::zeros(&s[1..], (Kind::Bool, device)));
+        return Ok(Tensor::zeros(&s, (Kind::Bool, device)));
     }
-    let pred = super::predicted_classes(logits);
-    let mut ground = Tensor::zeros(&s[1..], (Kind::Bool, device));
+    let mut ground = Tensor::zeros(&s, (Kind::Bool, device));
     for &c in &rule.ground_classes {
         ground = ground.logical_or(&pred.eq(c));
     }
-    let z = Tensor::arange(s[3], (Kind::Int64, device)).view([1, 1, s[3]]);
+    let z = Tensor::arange(s[2], (Kind::Int64, device)).view([1, 1, s[2]]);
     // The highest ground voxel of each column, -1 where the column has none.
     let top = z.where_self(&ground, &Tensor::from(-1i64).to_device(device)).amax([2], true);
     let above = &z - &top;
@@ -80,11 +86,20 @@ pub fn conflicting_voxels(logits: &Tensor, hits: &Tensor, rule: &DepthConflict) 
         .logical_and(&above.le(rule.max_voxels)))
 }
 
-/// `logits` with the empty logit of every voxel of [`conflicting_voxels`] set just below that
-/// voxel's best non-empty logit, so that its arg-max is that class; the other voxels unchanged.
-/// Returns the logits for the scores and the number of voxels changed.
-pub fn occupy_depth_conflicts(logits: &Tensor, hits: &Tensor, rule: &DepthConflict) -> Result<(Tensor, i64)> {
-    let mask = conflicting_voxels(logits, hits, rule)?;
+/// `logits` [K, X, Y, Z] with the empty logit of every voxel of [`conflicting_voxels`] set
+/// just below that voxel's best non-empty logit, so that its arg-max is that class; the other
+/// voxels unchanged. `pred` are the logits' predicted classes ([`super::predicted_classes`]),
+/// which the caller holds anyway. Returns the logits for the scores and the number of voxels
+/// changed.
+pub fn occupy_depth_conflicts(logits: &Tensor, pred: &Tensor, hits: &Tensor, rule: &DepthConflict) -> Result<(Tensor, i64)> {
+    let s = logits.size();
+    if s.len() != 4 || s[0] < 2 {
+        return Err(shape_error("logits", "[K, X, Y, Z] with K >= 2", s));
+    }
+    if pred.size() != s[1..] {
+        return Err(shape_error("predicted classes", format!("{:?} (the logits' grid)", &s[1..]), pred.size()));
+    }
+    let mask = conflicting_voxels(pred, hits, rule)?;
     let n = mask.sum(Kind::Int64).int64_value(&[]);
     if n == 0 {
         return Ok((logits.shallow_clone(), 0));
@@ -98,6 +113,7 @@ pub fn occupy_depth_conflicts(logits: &Tensor, hits: &Tensor, rule: &DepthConfli
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::score::predicted_classes;
     use tch::Device;
 
     const ROAD: i64 = 9;
@@ -131,11 +147,11 @@ mod tests {
         // Column 1: no ground at all.
         let logits = logits_of(&[[ROAD, ROAD, 0, 0, 0, 0], [0, 0, 0, 0, 0, 0]]);
         let hits = Tensor::from_slice(&[9u8, 9, 9, 4, 9, 9, 9, 9, 9, 9, 9, 9]).view([1, 2, 6]);
-        let m = conflicting_voxels(&logits, &hits, &rule(5, 2)).unwrap();
+        let m = conflicting_voxels(&predicted_classes(&logits), &hits, &rule(5, 2)).unwrap();
         // z 2 (1 above, 9 points): taken; z 3 (2 above, 4 points): too few; z 4 (3 above): too
         // high; road voxels are not empty; column 1 has no ground.
         assert_eq!(flags(&m), [false, false, true, false, false, false, false, false, false, false, false, false]);
-        let m = conflicting_voxels(&logits, &hits, &rule(4, 3)).unwrap();
+        let m = conflicting_voxels(&predicted_classes(&logits), &hits, &rule(4, 3)).unwrap();
         assert_eq!(flags(&m)[..6], [false, false, true, true, true, false]);
     }
 
@@ -144,15 +160,15 @@ mod tests {
         // Road at z 0, a car at z 1, empty z 2: the highest ground voxel is z 0, so z 2 is 2 above.
         let logits = logits_of(&[[ROAD, CAR, 0, 0, 0, 0], [0; 6]]);
         let hits = Tensor::full([1, 2, 6], 20, (Kind::Uint8, Device::Cpu));
-        assert_eq!(flags(&conflicting_voxels(&logits, &hits, &rule(1, 1)).unwrap())[..6], [false; 6]);
-        assert_eq!(flags(&conflicting_voxels(&logits, &hits, &rule(1, 2)).unwrap())[..6], [false, false, true, false, false, false]);
+        assert_eq!(flags(&conflicting_voxels(&predicted_classes(&logits), &hits, &rule(1, 1)).unwrap())[..6], [false; 6]);
+        assert_eq!(flags(&conflicting_voxels(&predicted_classes(&logits), &hits, &rule(1, 2)).unwrap())[..6], [false, false, true, false, false, false]);
     }
 
     #[test]
     fn taken_voxels_get_their_best_occupied_class_and_nothing_else_changes() {
         let logits = logits_of(&[[ROAD, 0, 0, 0, 0, 0], [ROAD, 0, 0, 0, 0, 0]]);
         let hits = Tensor::from_slice(&[0u8, 7, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0]).view([1, 2, 6]);
-        let (l, n) = occupy_depth_conflicts(&logits, &hits, &rule(5, 4)).unwrap();
+        let (l, n) = occupy_depth_conflicts(&logits, &predicted_classes(&logits), &hits, &rule(5, 4)).unwrap();
         assert_eq!(n, 1);
         let pred = Vec::<i64>::try_from(&l.argmax(0, false).view([-1])).unwrap();
         assert_eq!(pred[..6], [ROAD, CAR, 0, 0, 0, 0]);
@@ -169,18 +185,22 @@ mod tests {
         let logits = logits_of(&[[ROAD, 0, 0, 0, 0, 0], [0; 6]]);
         let hits = Tensor::full([1, 2, 6], 255, (Kind::Uint8, Device::Cpu));
         for r in [rule(0, 4), rule(5, 0)] {
-            let (l, n) = occupy_depth_conflicts(&logits, &hits, &r).unwrap();
+            let (l, n) = occupy_depth_conflicts(&logits, &predicted_classes(&logits), &hits, &r).unwrap();
             assert_eq!(n, 0);
             assert!(l.equal(&logits));
         }
     }
 
     #[test]
-    fn hits_of_another_grid_or_kind_are_refused_by_name() {
+    fn hits_or_predictions_of_another_grid_or_kind_are_refused_by_name() {
         let logits = logits_of(&[[ROAD, 0, 0, 0, 0, 0], [0; 6]]);
-        let e = conflicting_voxels(&logits, &Tensor::zeros([1, 2, 5], (Kind::Uint8, Device::Cpu)), &rule(5, 4)).unwrap_err();
+        let e = conflicting_voxels(&predicted_classes(&logits), &Tensor::zeros([1, 2, 5], (Kind::Uint8, Device::Cpu)), &rule(5, 4)).unwrap_err();
         assert!(e.to_string().contains("label_hits"), "{e}");
-        let e = conflicting_voxels(&logits, &Tensor::zeros([1, 2, 6], (Kind::Float, Device::Cpu)), &rule(5, 4)).unwrap_err();
+        let e = conflicting_voxels(&predicted_classes(&logits), &Tensor::zeros([1, 2, 6], (Kind::Float, Device::Cpu)), &rule(5, 4)).unwrap_err();
         assert!(e.to_string().contains("uint8"), "{e}");
+        // Predicted classes of another grid than the logits' are refused too.
+        let hits = Tensor::zeros([1, 2, 6], (Kind::Uint8, Device::Cpu));
+        let e = occupy_depth_conflicts(&logits, &Tensor::zeros([1, 2, 5], (Kind::Int64, Device::Cpu)), &hits, &rule(5, 4)).unwrap_err();
+        assert!(e.to_string().contains("predicted classes"), "{e}");
     }
 }
