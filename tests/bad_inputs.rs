@@ -1,4 +1,4 @@
-//! Broken datasets through the real `proood` binary (issue 7, "bad inputs"): each case
+//! Broken datasets through the real `proood` binary: each case
 //! copies the fixture's sequence 07 (3 frames, 64x64x8 grid, 160x48 images), breaks one
 //! file, and runs `proood infer`, `proood run` (shm) and, where the broken file is ground
 //! truth, `proood eval`. Every run must fail with a non-zero exit and an error naming the
@@ -68,9 +68,6 @@ struct Case {
     per_frame: bool,
     /// The broken file is ground truth, which `proood eval` reads too.
     gt: bool,
-    /// Where `proood infer` names another file than `file` (it checks an image against its
-    /// depth map, the pipeline against the sequence's first image).
-    infer_file: Option<&'static str>,
 }
 
 fn check(case: &Case) {
@@ -84,7 +81,7 @@ fn check(case: &Case) {
         ["--data", data.to_str().unwrap(), "--model", model, "--sequences", "07", "--out", out.to_str().unwrap(), "--threads", "1"].map(String::from).to_vec()
     };
     let has = |stderr: &str, what: &str| {
-        let file = if what == "infer" { case.infer_file.unwrap_or(case.file) } else { case.file };
+        let file = case.file;
         assert!(stderr.contains(file) && stderr.contains(case.problem), "{}: {what} must name `{file}` and say `{}`:\n{stderr}", case.name, case.problem);
     };
 
@@ -168,7 +165,6 @@ fn truncated_label_file() {
         problem: "expected 65536 bytes (32768 voxels, uint16), found 100",
         per_frame: true,
         gt: true,
-        infer_file: None,
     });
 }
 
@@ -184,7 +180,6 @@ fn truncated_invalid_mask() {
         problem: "found 17",
         per_frame: true,
         gt: true,
-        infer_file: None,
     });
 }
 
@@ -197,7 +192,6 @@ fn label_grid_of_the_wrong_size() {
         problem: "expected a 64x64x8 label grid, found shape [32, 32, 4]",
         per_frame: true,
         gt: true,
-        infer_file: None,
     });
 }
 
@@ -216,7 +210,6 @@ fn raw_label_id_outside_the_learning_map() {
         problem: "raw label 9999 at voxel 9 is not in the synthetic learning map",
         per_frame: true,
         gt: true,
-        infer_file: None,
     });
 }
 
@@ -233,7 +226,6 @@ fn training_label_id_out_of_range() {
         problem: "label 300 at element 9 is not an integer id",
         per_frame: true,
         gt: true,
-        infer_file: None,
     });
 }
 
@@ -246,7 +238,6 @@ fn missing_calib() {
         problem: "No such file",
         per_frame: false,
         gt: false,
-        infer_file: None,
     });
 }
 
@@ -261,7 +252,6 @@ fn calib_row_with_eleven_numbers() {
         problem: "row P0 needs 12 numbers (a 3x4 matrix), found 11",
         per_frame: false,
         gt: false,
-        infer_file: None,
     });
 }
 
@@ -274,7 +264,6 @@ fn nan_depth() {
         problem: "depth NaN at pixel (u=3, v=3)",
         per_frame: true,
         gt: false,
-        infer_file: None,
     });
 }
 
@@ -287,7 +276,6 @@ fn negative_depth() {
         problem: "depth -1 at pixel (u=3, v=3)",
         per_frame: true,
         gt: false,
-        infer_file: None,
     });
 }
 
@@ -300,7 +288,6 @@ fn infinite_depth() {
         problem: "depth inf at pixel (u=3, v=3)",
         per_frame: true,
         gt: false,
-        infer_file: None,
     });
 }
 
@@ -315,7 +302,6 @@ fn png_smaller_than_the_sequence() {
         problem: "80x24",
         per_frame: true,
         gt: false,
-        infer_file: Some("depth/sequences/07/000001.npy"),
     });
 }
 
@@ -331,7 +317,6 @@ fn png_larger_than_the_sequence() {
         problem: "320x96",
         per_frame: true,
         gt: false,
-        infer_file: Some("depth/sequences/07/000001.npy"),
     });
 }
 
@@ -348,7 +333,6 @@ fn png_whose_palette_the_png_crate_panics_on() {
         problem: "not a whole number of 3-byte RGB entries",
         per_frame: true,
         gt: false,
-        infer_file: None,
     });
 }
 
@@ -366,7 +350,6 @@ fn empty_sequence() {
         problem: "sequence 07 is empty",
         per_frame: false,
         gt: false,
-        infer_file: None,
     });
 }
 
@@ -382,7 +365,6 @@ fn non_utf8_file_name() {
         problem: "file name is not valid UTF-8",
         per_frame: false,
         gt: false,
-        infer_file: None,
     });
 }
 
@@ -435,7 +417,7 @@ fn bad_checkpoints_and_pipeline_files() {
         let out = dir.join(format!("{cmd}-norm"));
         let o = proood(&[cmd, "--data", data, "--model", f.model.to_str().unwrap(), "--sequences", "07", "--out", out.to_str().unwrap(), "--cue-norm", "paper"]);
         let stderr = failed(&o, cmd);
-        assert!(stderr.contains("--cue-norm") && stderr.contains("\"paper\"") && stderr.contains("scene"), "{cmd} --cue-norm paper:\n{stderr}");
+        assert!(stderr.contains("--cue-norm") && stderr.contains("paper") && stderr.contains("scene"), "{cmd} --cue-norm paper:\n{stderr}");
         assert!(!out.join("sequences").exists(), "{cmd}: outputs before the option was checked");
     }
     for cmd in ["infer", "run"] {
@@ -465,7 +447,7 @@ fn bad_checkpoints_and_pipeline_files() {
     let out = dir.join("negative-conflict");
     let o = proood(&["run", toml.to_str().unwrap(), "--data", data, "--model", f.model.to_str().unwrap(), "--out", out.to_str().unwrap()]);
     let stderr = failed(&o, "run negative-conflict.toml");
-    assert!(stderr.contains("negative-conflict.toml") && stderr.contains("score.depth_conflict") && stderr.contains("-1") && stderr.contains("255"), "{stderr}");
+    assert!(stderr.contains("negative-conflict.toml") && stderr.contains("`score.depth_conflict`") && stderr.contains("-1") && stderr.contains("Fix:"), "{stderr}");
     assert!(!out.exists());
     let out = dir.join("typo");
     let o = proood(&["run", corpus("pipeline-typo.toml").to_str().unwrap(), "--data", data, "--model", f.model.to_str().unwrap(), "--out", out.to_str().unwrap()]);

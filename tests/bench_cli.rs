@@ -1,4 +1,4 @@
-//! End-to-end test of `proood bench` (issue 6): `proood bench transport metrics --quick`
+//! End-to-end test of `proood bench`: `proood bench transport metrics --quick`
 //! runs the real binary (two-process iceoryx2 transport through `proood bench-child`, the
 //! metrics accumulator against the straightforward global-sort evaluation) and writes
 //! `bench.json` + `bench.md`. Checked: the schema (every figure with samples, a consistent

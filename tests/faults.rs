@@ -1,4 +1,4 @@
-//! Faults during a real `proood run` (issue 7, "faults during a run"): seven stage processes
+//! Faults during a real `proood run`: seven stage processes
 //! over shared memory on the fixture's 12-frame sequence 09, one stage slowed by the test
 //! hook `PROOOD_DEBUG_STAGE_DELAY_MS` so the run is surely in the middle when the fault hits.
 //! Faults: `kill -9` of each stage in turn at a random frame; SIGINT and SIGTERM to the

@@ -112,7 +112,7 @@ fn candidates_calibrate_and_preview_on_a_synthetic_run() {
 
     // Previews and the contact sheet.
     run_ok(&["preview", "--data", d, "--pred", p]);
-    let layout = proood_engine::labelling::preview::PreviewLayout::new([64, 64, 8], (160, 48), true);
+    let layout = proood_labelling::preview::PreviewLayout::new([64, 64, 8], (160, 48), true);
     for frame in 0..3 {
         let img = proood_formats::image::read_png(&pred.join(format!("previews/{SEQ}/{frame:06}.png"))).unwrap();
         assert_eq!((img.width, img.height), layout.size);

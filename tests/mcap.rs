@@ -1,4 +1,4 @@
-//! End-to-end tests of MCAP in and out (issue 5, sections 1 and 2) with the real binary:
+//! End-to-end tests of MCAP in and out with the real binary:
 //! `proood mcap pack` of the fixture's sequence 07; `proood run` and `proood infer` from the
 //! `.mcap` give byte-identical outputs to the runs from the folder; the run's recording
 //! (`[outputs] mcap = true`, `--mcap FILE`) read back with the mcap crate has every channel,

@@ -1,4 +1,4 @@
-//! End-to-end tests of `proood run` (issue 4), running the real binary as a user would:
+//! End-to-end tests of `proood run`, running the real binary as a user would:
 //! seven stage processes over shared memory, or threads; compared byte for byte with the
 //! sequential reference `proood infer --threads 1`; a stage killed with SIGKILL; resume after
 //! the kill; a bad pipeline.toml; frames never lost over a long sequence of small frames;
@@ -141,52 +141,6 @@ fn a_head_that_takes_the_depth_hits_gets_them_through_the_pipeline() {
     let more = lift_bytes(&shm) - lift_bytes(&plain);
     let voxels = 3 * 64 * 64 * 8;
     assert!((voxels..voxels + 3 * 256).contains(&more), "lift sent {more} bytes more over 3 frames");
-}
-
-#[test]
-fn a_head_that_takes_the_dense_hits_gets_the_point_counts_through_the_pipeline() {
-    let _turn = serial();
-    let f = fixture();
-    let dir = scratch("dense-hits");
-    let model = dir.join("dense.safetensors");
-    make_checkpoint_with(&f.data, &model, |c| {
-        c.backbone.head_depth_hits = true;
-        c.backbone.head_dense_hits = 2;
-    });
-    let m = proood_model::ProoodModel::load(&model, tch::Device::Cpu).unwrap();
-    assert_eq!(m.config().backbone.head_dense_hits, 2);
-    let w = m.var_store().variables()["backbone.ssc_head.dense_hit.weight"].abs().max().double_value(&[]);
-    assert!(w > 0.0, "the dense-hit weight trained away from zero (the fixture's voxels hold several points)");
-    let (reference, shm) = infer_and_shm_run(f, &model, &dir);
-    // The counts (not a bool mask, which this head refuses) reached the backbone unchanged.
-    assert_same_files(&frame_outputs(&reference), &frame_outputs(&shm), "shm vs infer, a head that takes the dense hits");
-    assert_eq!(report_metrics(&shm), report_metrics(&reference));
-}
-
-#[test]
-fn a_head_that_takes_the_hit_colour_gets_it_through_the_pipeline() {
-    let _turn = serial();
-    let f = fixture();
-    let dir = scratch("hit-colour");
-    let model = dir.join("colour.safetensors");
-    make_checkpoint_with(&f.data, &model, |c| {
-        c.backbone.head_depth_hits = true;
-        c.backbone.head_hit_colour = true;
-    });
-    let m = proood_model::ProoodModel::load(&model, tch::Device::Cpu).unwrap();
-    assert!(m.config().backbone.head_hit_colour);
-    let w = m.var_store().variables()["backbone.ssc_head.hit_colour.fc2.weight"].abs().max().double_value(&[]);
-    assert!(w > 0.0, "the colour MLP's output layer trained away from zero");
-    let (reference, shm) = infer_and_shm_run(f, &model, &dir);
-    // The colour (three bytes per label voxel) reached the backbone unchanged, or it would
-    // have refused the frame or given other outputs.
-    assert_same_files(&frame_outputs(&reference), &frame_outputs(&shm), "shm vs infer, a head that takes the hit colour");
-    assert_eq!(report_metrics(&shm), report_metrics(&reference));
-    let plain = dir.join("plain");
-    proood_ok(&run_args(f, plain.to_str().unwrap(), "07", "shm"));
-    let more = lift_bytes(&shm) - lift_bytes(&plain);
-    let voxels = 3 * 64 * 64 * 8;
-    assert!((4 * voxels..4 * voxels + 6 * 256).contains(&more), "lift sent {more} bytes more over 3 frames (hits and colour)");
 }
 
 /// `[score] cue_norm = "scene"` in pipeline.toml reaches the score stage: the pipeline's OOD

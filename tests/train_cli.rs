@@ -1,8 +1,8 @@
 //! `proood train` and `proood ablate` end to end on a small synthetic set (64x64x8 grid of
 //! 0.8 m voxels, 3 frames a sequence): the checkpoint and its training record, every loss
-//! term logged (the scene-class affinity terms included), bad loss weights refused, the gate's
-//! threshold and the proposal's features in the checkpoint's config, and the
-//! ablation's two tables with the AuPRC_r radii the metrics really used at this grid.
+//! term logged (the scene-class affinity terms included), config fields set by `--set` and
+//! by a config file, bad keys and values refused by name, and the ablation's two tables with
+//! the AuPRC_r radii the metrics really used at this grid.
 
 mod common;
 
@@ -56,9 +56,9 @@ fn train_writes_a_checkpoint_and_a_record_of_every_loss_term() {
     // folder does not exist yet: training makes it.
     let off = dir.join("not-yet").join("off.safetensors");
     run_ok(&[
-        "train", "--data", &data, "--sequences", "00", "--steps", "2", "--threads", "1", "--sem-scal-weight", "0",
-        "--geo-scal-weight", "0", "--proto-min-quality", "0.1", "--image-features", "all", "--head-depth-hits", "on",
-        "--head-dense-hits", "5", "--head-hit-colour", "on", "--out", off.to_str().unwrap(),
+        "train", "--data", &data, "--sequences", "00", "--steps", "2", "--threads", "1", "--set", "loss.sem_scal_weight=0",
+        "--set", "loss.geo_scal_weight=0", "--set", "prototypes.min_quality=0.1", "--set", "lift.image_features=all", "--set",
+        "backbone.head_depth_hits=true", "--out", off.to_str().unwrap(),
     ]);
     let record = read_json(&dir.join("not-yet").join("off.train.json"));
     for l in record["losses"].as_array().unwrap() {
@@ -70,26 +70,27 @@ fn train_writes_a_checkpoint_and_a_record_of_every_loss_term() {
     assert_eq!(off_ckpt.config().prototypes.min_quality, 0.1);
     assert_eq!(off_ckpt.config().lift.image_features, ImageFeatures::All);
     assert!(off_ckpt.config().backbone.head_depth_hits);
-    assert_eq!(off_ckpt.config().backbone.head_dense_hits, 5);
-    assert!(off_ckpt.config().backbone.head_hit_colour);
     let default_ckpt = Checkpoint::read(&out).unwrap();
     assert_eq!(default_ckpt.config().lift.image_features, ImageFeatures::Visible, "the presets' default");
     assert_eq!(default_ckpt.config().backbone.head_depth_hits, ModelConfig::tiny().backbone.head_depth_hits, "the preset's");
 
-    let err = run_err(&["train", "--data", &data, "--sequences", "00", "--steps", "1", "--sem-scal-weight=-1", "--out", off.to_str().unwrap()]);
-    assert!(err.contains("--sem-scal-weight") && err.contains(">= 0"), "{err}");
-    let err = run_err(&["train", "--data", &data, "--sequences", "00", "--steps", "1", "--proto-min-quality=-0.5", "--out", off.to_str().unwrap()]);
-    assert!(err.contains("--proto-min-quality") && err.contains(">= 0"), "{err}");
-    let err = run_err(&["train", "--data", &data, "--sequences", "00", "--steps", "1", "--image-features", "seeds", "--out", off.to_str().unwrap()]);
-    assert!(err.contains("--image-features \"seeds\"") && err.contains("all or visible"), "{err}");
-    let err = run_err(&["train", "--data", &data, "--sequences", "00", "--steps", "1", "--head-depth-hits", "yes", "--out", off.to_str().unwrap()]);
-    assert!(err.contains("--head-depth-hits") && err.contains("on") && err.contains("off"), "{err}");
-    // Dense hits are a second hit input: refused, by name, without the depth hits.
-    let err = run_err(&["train", "--data", &data, "--sequences", "00", "--steps", "1", "--head-dense-hits", "20", "--out", off.to_str().unwrap()]);
-    assert!(err.contains("backbone.head_dense_hits") && err.contains("head_depth_hits"), "{err}");
-    // So is the hit colour, which is the hit voxels' colour.
-    let err = run_err(&["train", "--data", &data, "--sequences", "00", "--steps", "1", "--head-hit-colour", "on", "--out", off.to_str().unwrap()]);
-    assert!(err.contains("backbone.head_hit_colour") && err.contains("head_depth_hits"), "{err}");
+    // A config file gives the same network as its preset; --set names bad keys and values.
+    let file = dir.join("tiny.toml");
+    let printed = run_ok(&["model", "info", "--config", "tiny", "--toml"]);
+    std::fs::write(&file, &printed.stdout).unwrap();
+    let from_file = dir.join("from-file.safetensors");
+    run_ok(&["train", "--data", &data, "--sequences", "00", "--steps", "1", "--threads", "1", "--config", file.to_str().unwrap(), "--out", from_file.to_str().unwrap()]);
+    assert_eq!(Checkpoint::read(&from_file).unwrap().config().feat_channels, ModelConfig::tiny().feat_channels);
+    let err = run_err(&["train", "--data", &data, "--sequences", "00", "--steps", "1", "--set", "loss.sem_scal_weight=-1", "--out", off.to_str().unwrap()]);
+    assert!(err.contains("loss.sem_scal_weight") && err.contains(">= 0"), "{err}");
+    let err = run_err(&["train", "--data", &data, "--sequences", "00", "--steps", "1", "--set", "prototypes.min_quality=-0.5", "--out", off.to_str().unwrap()]);
+    assert!(err.contains("prototypes.min_quality") && err.contains(">= 0"), "{err}");
+    let err = run_err(&["train", "--data", &data, "--sequences", "00", "--steps", "1", "--set", "lift.image_features=seeds", "--out", off.to_str().unwrap()]);
+    assert!(err.contains("lift.image_features") && err.contains("seeds") && err.contains("visible"), "{err}");
+    let err = run_err(&["train", "--data", &data, "--sequences", "00", "--steps", "1", "--set", "backbone.head_dense_hits=5", "--out", off.to_str().unwrap()]);
+    assert!(err.contains("no field `head_dense_hits` in `backbone`") && err.contains("head_depth_hits"), "{err}");
+    let err = run_err(&["train", "--data", &data, "--sequences", "00", "--steps", "1", "--set", "backbone", "--out", off.to_str().unwrap()]);
+    assert!(err.contains("KEY=VALUE"), "{err}");
 }
 
 #[test]

@@ -1,11 +1,11 @@
 //! Fuzz target: `pipeline.toml` text into its typed sections (`PipelineFile`, unknown keys
 //! rejected): never a panic, and a file that parses serialises back to TOML that parses to
-//! the same sections. The module is `crates/pipeline/src/file.rs` itself, included by path
-//! (the pipeline crate needs libtorch, which a fuzz build should not).
+//! the same sections. The module is `crates/config/src/file.rs` itself, included by path
+//! (the config crate needs libtorch, which a fuzz build should not).
 #![no_main]
 
 #[allow(dead_code)]
-#[path = "../../crates/pipeline/src/file.rs"]
+#[path = "../../crates/config/src/file.rs"]
 mod file;
 
 use libfuzzer_sys::fuzz_target;

@@ -1,7 +1,7 @@
 //! `proood ablate`: the paper's two ablation tables (components; scores) on a dataset.
 
 use anyhow::{Context, Result};
-use proood_engine::ablate::{AblateOptions, ablate, render, score_checkpoint};
+use proood_train::ablate::{AblateOptions, ablate, render, score_checkpoint};
 use std::path::PathBuf;
 
 /// Arguments of `proood ablate`.

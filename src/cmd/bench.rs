@@ -22,9 +22,9 @@ pub struct BenchArgs {
     /// Folder of bench.json and bench.md (and the scratch folder `work/`, removed at the end).
     #[arg(long, default_value = "out/bench")]
     pub out: PathBuf,
-    /// The full-size tiny checkpoint.
-    #[arg(long, default_value = "models/tiny.safetensors")]
-    pub model: PathBuf,
+    /// The full-size tiny checkpoint (default: the shipped one).
+    #[arg(long)]
+    pub model: Option<PathBuf>,
     /// passthrough: stage processes in the chain (source, forwarders, sink).
     #[arg(long, default_value_t = 3)]
     pub stages: usize,
@@ -56,7 +56,10 @@ pub fn run(a: BenchArgs) -> Result<()> {
         work: work.clone(),
         quick: a.quick,
         full: a.full,
-        model: a.model.clone(),
+        model: match &a.model {
+            Some(m) => m.clone(),
+            None => proood_config::shipped::tiny_checkpoint(&|k| std::env::var(k).ok())?,
+        },
         passthrough: proood_bench::passthrough::PassthroughSpec { stages: a.stages, frame_mib: a.frame_mib, frames: a.frames },
     };
     let result = proood_bench::run(&ctx, &a.sections, &mut |s| eprintln!("proood bench: {s} ..."));

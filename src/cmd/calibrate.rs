@@ -3,8 +3,8 @@
 //! `proood_labelling::calibrate`). Prints it and saves it as JSON.
 
 use anyhow::{Context, Result, bail};
-use proood_engine::labelling::calibrate::{ScorePool, Target, calibrate};
-use proood_engine::outputs::OutputLayout;
+use proood_labelling::calibrate::{ScorePool, Target, calibrate};
+use proood_outputs::OutputLayout;
 use proood_formats::sequence::SequenceReader;
 use std::path::PathBuf;
 
@@ -49,7 +49,7 @@ pub fn run(args: CalibrateArgs) -> Result<()> {
         for f in super::candidates::output_frames(&out, &seq)? {
             let Some(gt) = reader.gt(f)? else { continue };
             let (_, scores) = super::candidates::read_outputs(&out, &dataset, &seq, f)?;
-            pool.add_frame(&dataset, &proood_engine::frames::frame_id(&seq, f), &gt, &scores)?;
+            pool.add_frame(&dataset, &proood_outputs::frame_id(&seq, f), &gt, &scores)?;
         }
     }
     if pool.frames() == 0 {

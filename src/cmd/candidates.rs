@@ -4,8 +4,8 @@
 //! output-folder readers shared by `proood calibrate` and `proood preview`.
 
 use anyhow::{Context, Result, bail};
-use proood_engine::labelling::{CandidateInput, CandidateParams, ObjectCounts, evaluate_frame};
-use proood_engine::outputs::OutputLayout;
+use proood_labelling::{CandidateInput, CandidateParams, ObjectCounts, evaluate_frame};
+use proood_outputs::OutputLayout;
 use proood_formats::dataset::Dataset;
 use proood_formats::layout::list_numbered;
 use proood_formats::npy::NpyFile;
@@ -28,10 +28,10 @@ pub struct CandidatesArgs {
     #[arg(long)]
     pub sequences: Option<String>,
     /// Candidate voxels have a score above this (`preview`: for frames without a candidates file).
-    #[arg(long, default_value_t = proood_engine::labelling::DEFAULT_THRESHOLD)]
+    #[arg(long, default_value_t = proood_labelling::DEFAULT_THRESHOLD)]
     pub threshold: f32,
     /// Smallest candidate, voxels (26-connected; `preview`: for frames without a candidates file).
-    #[arg(long, default_value_t = proood_engine::labelling::DEFAULT_MIN_VOXELS)]
+    #[arg(long, default_value_t = proood_labelling::DEFAULT_MIN_VOXELS)]
     pub min_voxels: usize,
 }
 
@@ -123,10 +123,10 @@ pub fn run(args: CandidatesArgs) -> Result<()> {
         let frames = output_frames(&out, &seq)?;
         let mut n = 0;
         for &f in &frames {
-            let id = proood_engine::frames::frame_id(&seq, f);
+            let id = proood_outputs::frame_id(&seq, f);
             let (pred, scores) = read_outputs(&out, &dataset, &seq, f)?;
             let input = CandidateInput { frame_id: &id, dataset: &dataset, scores: &scores, pred: &pred, camera: Some((&cam, size)) };
-            let det = proood_engine::labelling::detect_and_write(&out.candidates_path(&seq, f), &seq, f, &input, &p)?;
+            let det = proood_labelling::detect_and_write(&out.candidates_path(&seq, f), &seq, f, &input, &p)?;
             if let Some(gt) = reader.gt(f)? {
                 objects.merge(&evaluate_frame(&dataset, &id, &gt, &det)?);
             }

@@ -7,10 +7,10 @@
 //! released one that `proood run` / `infer` / `score` default to: the released cue is
 //! 1 - cos(l_i, 1), the angle of a voxel's logits to the all-ones direction, which the
 //! cross-entropy never trains (softmax ignores a common shift of the logits), so where it puts
-//! anomalies depends on the seed (models/README.md, "The released logit cue").
+//! anomalies depends on the seed (docs/results.md, "The released and the paper's logit cue").
 
 use anyhow::{Context, Result, bail};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 /// Arguments of `proood demo`.
 #[derive(Debug, clap::Args)]
@@ -21,55 +21,28 @@ pub struct DemoArgs {
     /// Frames of the synthetic OOD sequence.
     #[arg(long, default_value_t = 6)]
     pub frames: usize,
-    /// Checkpoint (default: the shipped models/tiny.safetensors).
+    /// Checkpoint (default: the shipped tiny model).
     #[arg(long)]
     pub model: Option<PathBuf>,
     /// libtorch intra-op threads of each model stage.
     #[arg(long, default_value_t = 1)]
-    pub threads: i32,
-    /// EchoOOD's local logit cue: class-mean (the paper's equation; the demo's default) or
-    /// voxel (as released; the default of `proood run`, `infer` and `score`).
-    #[arg(long, default_value = "class-mean", value_parser = clap::builder::PossibleValuesParser::new(proood_model::LogitCue::NAMES))]
-    pub logit_cue: String,
-    /// EchoOOD's cue normalisation: released (the default here as in `proood run`, `infer`
-    /// and `score`) or scene (the paper's text: each cue min-max over the predicted-occupied
-    /// voxels).
-    #[arg(long, default_value = "released", value_parser = clap::builder::PossibleValuesParser::new(proood_model::CueNorm::NAMES))]
-    pub cue_norm: String,
-    /// Voxels the camera did not see in the frame: floor (the demo's default: the OOD maps and
-    /// candidates claim only what the camera saw) or keep (scores as published; the default
-    /// of `proood run` and `infer`).
-    #[arg(long, default_value = "floor", value_parser = clap::builder::PossibleValuesParser::new(proood_model::Unseen::NAMES))]
-    pub unseen: String,
-    /// Metres behind the depth surface still counted as seen.
-    #[arg(long, default_value_t = proood_model::seen::DEFAULT_MARGIN)]
-    pub unseen_margin: f64,
-    /// Score predicted-empty voxels holding at least this many depth points just above the
-    /// predicted ground as occupied: the objects the network missed (the demo's default 5; 0,
-    /// the default of `proood run` and `infer`, scores as published).
-    #[arg(long, default_value_t = proood_engine::ablate::DEMO_DEPTH_CONFLICT)]
-    pub depth_conflict: u8,
-    /// The depth-conflict rule's highest voxel above the ground, metres.
-    #[arg(long, default_value_t = proood_model::score::DEFAULT_DEPTH_CONFLICT_HEIGHT)]
-    pub depth_conflict_height: f64,
-}
-
-/// The shipped checkpoint: `models/tiny.safetensors` under the working directory, else
-/// beside the sources this binary was built from.
-pub fn shipped_model() -> PathBuf {
-    let local = PathBuf::from("models/tiny.safetensors");
-    if local.is_file() {
-        return local;
-    }
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("models/tiny.safetensors")
+    pub threads: usize,
+    /// The score options. The demo's own defaults: EchoOOD with the paper's logit cue
+    /// (class-mean), the unseen space floored, depth conflicts of 5 points occupied;
+    /// `--logit-cue voxel --unseen keep --depth-conflict 0` scores as published.
+    #[command(flatten)]
+    pub score: proood_config::ScoreFlags,
 }
 
 /// Runs the demo.
 pub fn run(args: DemoArgs) -> Result<()> {
-    let model = args.model.clone().unwrap_or_else(shipped_model);
-    if !model.is_file() {
-        bail!("the demo needs a trained checkpoint: {} does not exist (see models/README.md)", model.display());
+    let options = args.score.apply(&proood_model::ScoreOptions::demo(), 0.2)?;
+    if let Some(m) = &args.model
+        && !m.is_file()
+    {
+        bail!("--model {}: no such checkpoint (leave --model out for the shipped tiny model)", m.display());
     }
+    let model_name = args.model.as_ref().map_or_else(|| proood_config::shipped::TINY_DISPLAY.to_owned(), |m| m.display().to_string());
     let data = args.out.join("data");
     let outputs = args.out.join("run");
     println!("1/2 synthesising an OOD sequence with planted anomalies -> {}", data.display());
@@ -84,25 +57,28 @@ pub fn run(args: DemoArgs) -> Result<()> {
         gt_every: 1,
     };
     super::synth::run(synth)?;
-    println!("2/2 running {} through the seven-stage pipeline -> {}", model.display(), outputs.display());
+    println!("2/2 running {model_name} through the seven-stage pipeline -> {}", outputs.display());
+    // An empty pipeline file: every setting is a built-in default or one of these flags,
+    // never the working folder's pipeline.toml.
+    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    let empty = args.out.join("demo-pipeline.toml");
+    std::fs::write(&empty, "# The demo's settings are all flags of `proood demo`.\n").with_context(|| format!("writing {}", empty.display()))?;
     let run = super::run::RunArgs {
-        data: Some(data.clone()),
-        sequences: Some("07".into()),
-        out: Some(outputs.clone()),
-        model: Some(model.clone()),
-        method: Some("echo".into()),
-        logit_cue: Some(args.logit_cue.clone()),
-        cue_norm: Some(args.cue_norm.clone()),
-        unseen: Some(args.unseen.clone()),
-        unseen_margin: Some(args.unseen_margin),
-        depth_conflict: Some(i64::from(args.depth_conflict)),
-        depth_conflict_height: Some(args.depth_conflict_height),
-        threads: Some(args.threads.max(1) as usize),
-        mcap: Some(outputs.join("mcap/07.mcap")),
+        pipeline: super::run::PipelineArgs {
+            pipeline: Some(empty),
+            data: Some(data.clone()),
+            sequences: Some("07".into()),
+            out: Some(outputs.clone()),
+            model: args.model.clone(),
+            score: proood_config::ScoreFlags::of(&options),
+            mcap: Some(outputs.join("mcap/07.mcap")),
+            ..Default::default()
+        },
+        threads: Some(args.threads.max(1)),
         ..Default::default()
     };
     let started = std::time::Instant::now();
-    super::run::run_pipeline(&run).with_context(|| format!("running {} on {}", model.display(), data.display()))?;
+    super::run::run_pipeline(&run).with_context(|| format!("running {model_name} on {}", data.display()))?;
     let seconds = started.elapsed().as_secs_f64();
     let report: serde_json::Value = serde_json::from_slice(&std::fs::read(outputs.join("report.json")).context("reading the run's report.json")?)?;
     let profile: serde_json::Value = serde_json::from_slice(&std::fs::read(outputs.join("profile.json")).context("reading the run's profile.json")?)?;
@@ -111,9 +87,18 @@ pub fn run(args: DemoArgs) -> Result<()> {
     let f = |v: &serde_json::Value| v.as_f64().map(|x| format!("{:.2}", 100.0 * x)).unwrap_or_else(|| "n/a".into());
     println!("SSC: IoU {}  mIoU {}  tail mIoU {}", f(&report["ssc"]["iou"]), f(&report["ssc"]["miou"]), f(&report["ssc"]["tail_miou"]));
     let r = &report["ood"]["auprc_r_standard"];
-    let unseen = if args.unseen == proood_model::Unseen::Floor.name() { format!("unseen space floored beyond {} m", args.unseen_margin) } else { "unseen space kept".to_owned() };
-    let conflict = if args.depth_conflict > 0 { format!(", depth conflicts of {} points occupied", args.depth_conflict) } else { String::new() };
-    println!("OOD (EchoOOD, {} logit cue, {} cue normalisation, {unseen}{conflict}): AuROC {}  AuPRC_r 0.8/1.0/1.2 m (standard) {} / {} / {}", args.logit_cue, args.cue_norm, f(&report["ood"]["auroc"]), f(&r["0.8"]), f(&r["1.0"]), f(&r["1.2"]));
+    let unseen = if options.needs_seen() { format!("unseen space floored beyond {} m", options.unseen_margin) } else { "unseen space kept".to_owned() };
+    let conflict = if options.needs_hits() { format!(", depth conflicts of {} points occupied", options.depth_conflict) } else { String::new() };
+    println!(
+        "OOD ({}, {} logit cue, {} cue normalisation, {unseen}{conflict}): AuROC {}  AuPRC_r 0.8/1.0/1.2 m (standard) {} / {} / {}",
+        options.primary(),
+        options.logit_cue.name(),
+        options.cue_norm.name(),
+        f(&report["ood"]["auroc"]),
+        f(&r["0.8"]),
+        f(&r["1.0"]),
+        f(&r["1.2"])
+    );
     let pids: std::collections::BTreeSet<u64> = profile["stages"].as_array().map(|a| a.iter().filter_map(|s| s["pid"].as_u64()).collect()).unwrap_or_default();
     println!("pipeline: {} stage processes (profile.json)", pids.len());
     println!("\noutputs:");
@@ -128,8 +113,8 @@ pub fn run(args: DemoArgs) -> Result<()> {
         pred: outputs.clone(),
         dataset: None,
         sequences: Some("07".into()),
-        threshold: proood_engine::labelling::DEFAULT_THRESHOLD,
-        min_voxels: proood_engine::labelling::DEFAULT_MIN_VOXELS,
+        threshold: proood_labelling::DEFAULT_THRESHOLD,
+        min_voxels: proood_labelling::DEFAULT_MIN_VOXELS,
     };
     super::preview::run(previews).context("drawing the previews")?;
     println!("  previews     {}/previews/07/<frame>.png, contact-sheet.png", outputs.display());

@@ -2,7 +2,7 @@
 //! frame in bounded memory, or the exact merge of per-shard accumulator state files.
 
 use anyhow::{Context, Result, bail};
-use proood_engine::outputs::OutputLayout;
+use proood_outputs::OutputLayout;
 use proood_formats::dataset::Dataset;
 use proood_formats::layout::{KittiLayout, frame_name, list_numbered};
 use proood_formats::npy::NpyFile;

@@ -15,20 +15,27 @@ pub struct ModelArgs {
 enum ModelCommand {
     /// Parameters and FLOPs per frame of each part.
     Info {
-        /// tiny or sgn.
+        /// A preset (tiny, sgn) or a model config file (.toml).
         #[arg(long, default_value = "tiny")]
         config: String,
         /// Camera image WIDTHxHEIGHT the FLOPs are counted for.
         #[arg(long, default_value = "1226x370")]
         image: String,
+        /// Print the model config as TOML (a file for `proood train --config`) instead.
+        #[arg(long)]
+        toml: bool,
     },
 }
 
 /// Prints the summary.
 pub fn run(args: ModelArgs) -> Result<()> {
     match args.command {
-        ModelCommand::Info { config, image } => {
-            let c = ModelConfig::preset(&config)?;
+        ModelCommand::Info { config, image, toml } => {
+            let c = ModelConfig::preset_or_file(&config)?;
+            if toml {
+                print!("{}", c.to_toml());
+                return Ok(());
+            }
             let (w, h) = super::synth::parse_image(&image)?;
             let s = c.summary([i64::from(h), i64::from(w)]);
             println!("model `{}`: label grid {:?}, feature grid {:?}, {} channels, image {w}x{h}\n", c.name, c.label_grid, c.feature_grid, c.feat_channels);

@@ -5,9 +5,8 @@
 //! threshold is used for the overlay), else they are computed with --threshold/--min-voxels.
 
 use anyhow::{Context, Result};
-use proood_engine::infer::{PreviewFrame, write_contact_sheets, write_preview};
-use proood_engine::labelling::{CandidateInput, Detection, find_candidates, read_candidates};
-use proood_engine::outputs::OutputLayout;
+use proood_labelling::{CandidateInput, Detection, find_candidates, read_candidates};
+use proood_outputs::{FrameResults, OutputLayout, PreviewInputs, write_contact_sheets, write_preview};
 use proood_formats::sequence::SequenceReader;
 
 /// Arguments of `proood preview`: those of `proood candidates` (the threshold and size are
@@ -29,17 +28,18 @@ pub fn run(args: PreviewArgs) -> Result<()> {
             let path = out.candidates_path(seq, f);
             let (detection, params) = if path.is_file() {
                 let file = read_candidates(&path)?;
-                let p = proood_engine::labelling::CandidateParams { threshold: file.threshold, min_voxels: file.min_voxels };
+                let p = proood_labelling::CandidateParams { threshold: file.threshold, min_voxels: file.min_voxels };
                 (Detection { candidates: file.candidates, members: Vec::new() }, p)
             } else {
-                let id = proood_engine::frames::frame_id(seq, f);
+                let id = proood_outputs::frame_id(seq, f);
                 let input = CandidateInput { frame_id: &id, dataset: &dataset, scores: &scores, pred: &pred, camera: None };
                 (find_candidates(&input, &default)?, default)
             };
             let image = reader.image(f)?;
             let gt = reader.gt(f)?;
-            let p = PreviewFrame { image: &image, image_from_velo: &cam, pred: &pred, scores: &scores, gt: gt.as_deref() };
-            write_preview(&out, &dataset, seq, f, &p, &detection, &params)?;
+            let size = (image.width, image.height);
+            let r = FrameResults { seq, frame: f, pred: &pred, scores: &scores, extra: &[], camera: (&cam, size) };
+            write_preview(&out, &dataset, &r, &PreviewInputs { image: &image, gt: gt.as_deref() }, &detection, &params)?;
             total += 1;
         }
     }

@@ -5,18 +5,20 @@
 
 use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
+use proood_config::{OnFrameError, Overrides, ResolvedPipeline, ScoreFlags, StageName, Transport};
 use proood_pipeline::monitor::Monitor;
 use proood_pipeline::orchestrate::RunSummary;
 use proood_pipeline::signals::Interrupt;
-use proood_pipeline::{Overrides, ResolvedPipeline, StageName, Transport};
 use std::path::{Path, PathBuf};
 
-/// Arguments of `proood run`; every flag overrides the file.
+/// What `proood run` and `proood infer` share: the pipeline file and every flag that
+/// overrides it.
 #[derive(Debug, Clone, Default, clap::Args)]
-pub struct RunArgs {
-    /// The pipeline description (default: ./pipeline.toml when present, else built-in defaults).
+pub struct PipelineArgs {
+    /// The pipeline description (default: ./pipeline.toml when present, else the built-in
+    /// defaults, which `proood run --print-config` shows).
     pub pipeline: Option<PathBuf>,
-    /// Dataset root (KITTI layout); overrides dataset.path.
+    /// Dataset root (KITTI layout, or a .mcap packed by `proood mcap pack`); overrides dataset.path.
     #[arg(long)]
     pub data: Option<PathBuf>,
     /// Dataset descriptor (built-in name or .toml); overrides dataset.descriptor.
@@ -31,85 +33,82 @@ pub struct RunArgs {
     /// Output root; overrides run.out.
     #[arg(long)]
     pub out: Option<PathBuf>,
-    /// shm (stage processes, default) or inproc (threads); overrides run.transport.
-    #[arg(long)]
-    pub transport: Option<String>,
     /// Keep frames whose outputs are complete from an earlier run; compute the rest.
     #[arg(long)]
     pub resume: bool,
     /// Run shard INDEX/COUNT of the frames (default: JOB_COMPLETION_INDEX/_COUNT or SLURM_ARRAY_TASK_ID/_COUNT when set).
     #[arg(long)]
     pub shard: Option<String>,
-    /// fail or skip; overrides run.on_frame_error.
-    #[arg(long)]
-    pub on_frame_error: Option<String>,
-    /// Checkpoint; overrides model.checkpoint.
+    /// What a frame that fails in a stage does; overrides run.on_frame_error.
+    #[arg(long, value_enum)]
+    pub on_frame_error: Option<OnFrameError>,
+    /// Checkpoint; overrides model.checkpoint (default: the shipped tiny model).
     #[arg(long)]
     pub model: Option<PathBuf>,
-    /// OOD score(s), comma-separated; the first is written to ood/ and evaluated.
+    /// The score options (override `[score]`).
+    #[command(flatten)]
+    pub score: ScoreFlags,
+    /// OOD candidates: voxels with score above this; overrides outputs.candidates_threshold.
     #[arg(long)]
-    pub method: Option<String>,
-    /// EchoOOD's local logit cue: voxel or class-mean.
+    pub candidates_threshold: Option<f32>,
+    /// Smallest OOD candidate, voxels (26-connected); overrides outputs.candidates_min_voxels.
     #[arg(long)]
-    pub logit_cue: Option<String>,
-    /// EchoOOD's cue normalisation: released or scene (the paper's text).
+    pub candidates_min_voxels: Option<usize>,
+    /// Also write previews/<seq>/<frame>.png and a contact sheet per sequence.
     #[arg(long)]
-    pub cue_norm: Option<String>,
-    /// Voxels the camera did not see: keep their scores or floor them to the grid minimum;
-    /// overrides score.unseen.
-    #[arg(long)]
-    pub unseen: Option<String>,
-    /// Metres behind the depth surface still counted as seen; overrides score.unseen_margin.
-    #[arg(long)]
-    pub unseen_margin: Option<f64>,
-    /// Score predicted-empty voxels holding at least this many depth points just above the
-    /// predicted ground as occupied (objects the network missed; 0: off); overrides
-    /// score.depth_conflict.
-    #[arg(long)]
-    pub depth_conflict: Option<i64>,
-    /// The depth-conflict rule's highest voxel above the ground, metres; overrides
-    /// score.depth_conflict_height.
-    #[arg(long)]
-    pub depth_conflict_height: Option<f64>,
-    /// libtorch threads of every model stage.
-    #[arg(long)]
-    pub threads: Option<usize>,
+    pub previews: bool,
     /// Device of every model stage (cpu, cuda, cuda:N).
     #[arg(long)]
     pub device: Option<String>,
-    /// Also write timeline.svg and trace.json (Chrome trace) of the stages.
-    #[arg(long)]
-    pub profile: bool,
     /// Record the run (one sequence) as a Foxglove-viewable MCAP file; `[outputs] mcap = true`
     /// records every sequence to OUT/mcap/<seq>.mcap.
     #[arg(long, value_name = "FILE")]
     pub mcap: Option<PathBuf>,
 }
 
+/// Arguments of `proood run`; every flag overrides the file.
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct RunArgs {
+    /// The pipeline file and its overrides.
+    #[command(flatten)]
+    pub pipeline: PipelineArgs,
+    /// How the stages run: shm (one process per stage, default), inproc (threads) or
+    /// sequential (in line in one thread, as `proood infer`); overrides run.transport.
+    #[arg(long, value_enum)]
+    pub transport: Option<Transport>,
+    /// libtorch threads of every model stage.
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Also write timeline.svg and trace.json (Chrome trace) of the stages.
+    #[arg(long)]
+    pub profile: bool,
+    /// Print the built-in default pipeline.toml (every key, with its default) and exit.
+    #[arg(long)]
+    pub print_config: bool,
+}
+
 impl RunArgs {
     fn overrides(&self) -> Overrides {
+        let p = &self.pipeline;
         Overrides {
-            data: self.data.clone(),
-            descriptor: self.dataset.clone(),
-            sequences: self.sequences.as_deref().map(super::parse_list),
-            frames: self.frames.clone(),
-            out: self.out.clone(),
-            transport: self.transport.clone(),
-            resume: self.resume,
-            shard: self.shard.clone(),
-            on_frame_error: self.on_frame_error.clone(),
-            model: self.model.clone(),
-            methods: self.method.as_deref().map(super::parse_list),
-            logit_cue: self.logit_cue.clone(),
-            cue_norm: self.cue_norm.clone(),
-            unseen: self.unseen.clone(),
-            unseen_margin: self.unseen_margin,
-            depth_conflict: self.depth_conflict,
-            depth_conflict_height: self.depth_conflict_height,
+            data: p.data.clone(),
+            descriptor: p.dataset.clone(),
+            sequences: p.sequences.as_deref().map(super::parse_list),
+            frames: p.frames.clone(),
+            out: p.out.clone(),
+            transport: self.transport,
+            resume: p.resume,
+            shard: p.shard.clone(),
+            on_frame_error: p.on_frame_error,
+            model: p.model.clone(),
+            score: p.score.clone(),
+            candidates_threshold: p.candidates_threshold,
+            candidates_min_voxels: p.candidates_min_voxels,
+            previews: p.previews,
             threads: self.threads,
-            device: self.device.clone(),
+            device: p.device.clone(),
             profile: self.profile,
-            mcap: self.mcap.clone(),
+            mcap: p.mcap.clone(),
         }
     }
 }
@@ -125,22 +124,23 @@ pub struct RunResult {
 
 /// Resolves `args` into the pipeline that would run (nothing is started).
 pub fn resolve(args: &RunArgs) -> Result<ResolvedPipeline> {
-    let file_path = match &args.pipeline {
+    let file_path = match &args.pipeline.pipeline {
         Some(p) => Some(p.clone()),
         None => Some(PathBuf::from("pipeline.toml")).filter(|p| p.is_file()),
     };
     let file = match &file_path {
-        Some(p) => proood_pipeline::resolve::read(p)?,
+        Some(p) => proood_config::resolve::read(p)?,
         None => Default::default(),
     };
-    Ok(proood_pipeline::resolve::resolve(&file, file_path.as_deref(), &args.overrides(), &|k| std::env::var(k).ok())?)
+    Ok(proood_config::resolve::resolve(&file, file_path.as_deref(), &args.overrides(), &|k| std::env::var(k).ok())?)
 }
 
-/// Runs the pipeline of `args` with a progress bar; for `proood run` and `proood demo`.
+/// Runs the pipeline of `args` with a progress bar; for `proood run`, `infer` and `demo`.
 pub fn run_pipeline(args: &RunArgs) -> Result<RunResult> {
     let cfg = resolve(args)?;
     let exe = std::env::current_exe().context("locating the proood binary to start the stage processes")?;
-    if cfg.transport == Transport::Inproc {
+    if cfg.transport != Transport::Shm {
+        // One process: libtorch's intra-op thread count is process-wide.
         let threads = cfg.stages.iter().filter(|s| s.name != StageName::Decode).map(|s| s.threads).max().unwrap_or(1);
         tch::set_num_threads(threads as i32);
     }
@@ -181,7 +181,7 @@ fn partial_report(cfg: &ResolvedPipeline, reason: &str) -> String {
 /// How to continue a stopped run.
 fn resume_hint(cfg: &ResolvedPipeline) -> String {
     let mut argv: Vec<String> = std::env::args().collect();
-    if argv.get(1).map(String::as_str) == Some("run") && !argv.iter().any(|a| a == "--resume") {
+    if matches!(argv.get(1).map(String::as_str), Some("run" | "infer")) && !argv.iter().any(|a| a == "--resume") {
         argv.push("--resume".into());
         format!("Frames written so far are complete and kept in {}; continue with:\n  {}", cfg.out.display(), argv.join(" "))
     } else {
@@ -191,12 +191,17 @@ fn resume_hint(cfg: &ResolvedPipeline) -> String {
 
 /// `proood run`: runs and prints the summary.
 pub fn run(args: RunArgs) -> Result<()> {
+    if args.print_config {
+        print!("{}", proood_config::shipped::DEFAULT_PIPELINE_TOML);
+        return Ok(());
+    }
     let r = run_pipeline(&args)?;
     print_summary(&r);
     Ok(())
 }
 
-fn print_summary(r: &RunResult) {
+/// The summary of a finished run.
+pub fn print_summary(r: &RunResult) {
     let cfg = &r.config;
     let s = &r.summary;
     let frames = s.monitor.stages[StageName::Metrics.index()].frames;
@@ -204,9 +209,10 @@ fn print_summary(r: &RunResult) {
     let how = match cfg.transport {
         Transport::Shm => format!("{} stage processes over shared memory", pids.len()),
         Transport::Inproc => "stage threads over channels".to_owned(),
+        Transport::Sequential => "the stages in line in one thread".to_owned(),
     };
     println!(
-        "proood run: {frames} frames of {} in {:.1} s ({:.2} fps), {how}",
+        "proood: {frames} frames of {} in {:.1} s ({:.2} fps), {how}",
         cfg.sequences.iter().map(|s| s.name.as_str()).collect::<Vec<_>>().join(","),
         s.outcome.wall_s,
         frames as f64 / s.outcome.wall_s.max(1e-9)

@@ -1,11 +1,13 @@
-//! `proood score`: one OOD score of saved logits / features / prototypes (.npy in, .npy out),
-//! for verification and research; the pipeline's score stage calls the same code. `--seen`
-//! applies the unseen-space floor of `--unseen floor` with a mask given as a file, `--hits`
-//! the depth-conflict rule of `--depth-conflict N` with the depth points per voxel as a file.
+//! `proood score`: OOD scores of saved logits / features / prototypes (.npy in, .npy out), for
+//! verification and research, through the same function as the pipeline's score stage
+//! (`proood_model::score::score_frame`) and the same score flags as `proood run`. The
+//! unseen-space floor takes the seen space as a file (`--seen`), the depth-conflict rule the
+//! depth points per voxel (`--hits`).
 
 use anyhow::{Context, Result, bail};
 use proood_formats::npy::{DType, NpyFile, write_npy};
-use proood_model::ScoreMethod;
+use proood_model::score::{ScoreInputs, score_frame};
+use proood_model::{ScoreOptions, Unseen};
 use std::path::{Path, PathBuf};
 use tch::Tensor;
 
@@ -15,36 +17,27 @@ pub struct ScoreArgs {
     /// Logits [K, X, Y, Z], float32 .npy.
     #[arg(long)]
     pub logits: PathBuf,
-    /// Refined features [C, X, Y, Z], float32 .npy (needed by echo).
+    /// Refined features [C, X, Y, Z], float32 .npy (needed by EchoOOD and its cues).
     #[arg(long)]
     pub feats: Option<PathBuf>,
-    /// Global prototypes [K-1, C], float32 .npy; a zero row = uninitialised (needed by echo).
+    /// Global prototypes [K-1, C], float32 .npy; a zero row = uninitialised (needed by EchoOOD).
     #[arg(long)]
     pub prototypes: Option<PathBuf>,
-    /// Output score grid [X, Y, Z], float32 .npy.
+    /// Output score grid [X, Y, Z], float32 .npy (the first method's; with several methods
+    /// the others go beside it as <out stem>-<method>.npy).
     #[arg(long)]
     pub out: PathBuf,
-    /// echo, msp, maxlogit, entropy, energy or ass.
-    #[arg(long, default_value = "echo")]
-    pub method: String,
-    /// EchoOOD's form.
+    /// The score options (default: EchoOOD as released, every rule off).
     #[command(flatten)]
-    pub echo: super::infer::EchoArgs,
-    /// The frame's seen space [X, Y, Z], bool or uint8 .npy (nonzero = seen): voxels outside it
-    /// are floored to the grid's minimum score, as `--unseen floor` does in `proood infer`.
+    pub score: proood_config::ScoreFlags,
+    /// The frame's seen space [X, Y, Z], bool or uint8 .npy (nonzero = seen): needed by
+    /// `--unseen floor`, which puts every voxel outside it at the grid's minimum score.
     #[arg(long, value_name = "MASK.npy")]
     pub seen: Option<PathBuf>,
-    /// The frame's depth points per label voxel [X, Y, Z], uint8 .npy: with --depth-conflict N,
-    /// predicted-empty voxels holding N or more just above the predicted ground are scored as
-    /// occupied, as in `proood infer --depth-conflict N`.
+    /// The frame's depth points per label voxel [X, Y, Z], uint8 .npy: needed by
+    /// `--depth-conflict N`.
     #[arg(long, value_name = "HITS.npy")]
     pub hits: Option<PathBuf>,
-    /// The depth-conflict rule's depth points (needs --hits); 0: off.
-    #[arg(long, default_value_t = 0)]
-    pub depth_conflict: u8,
-    /// The rule's highest voxel above the column's ground, metres.
-    #[arg(long, default_value_t = proood_model::score::DEFAULT_DEPTH_CONFLICT_HEIGHT)]
-    pub depth_conflict_height: f64,
     /// The grid's voxel size, metres (for --depth-conflict-height).
     #[arg(long, default_value_t = 0.2)]
     pub voxel_size: f64,
@@ -87,38 +80,50 @@ fn load(path: &Path, ndim: usize, what: &str) -> Result<Tensor> {
     Ok(Tensor::from_slice(&data).view(shape.as_slice()))
 }
 
-/// Computes the score and writes it.
+/// Computes the scores and writes them.
 pub fn run(args: ScoreArgs) -> Result<()> {
-    let method: ScoreMethod = args.method.parse()?;
-    let opts = args.echo.score_options()?;
+    if !(args.voxel_size.is_finite() && args.voxel_size > 0.0) {
+        bail!("--voxel-size {}: give the grid's voxel edge in metres, e.g. 0.2", args.voxel_size);
+    }
+    let mut given = args.score.clone();
+    // `--seen` alone means the floor, as before the flag group existed.
+    if args.seen.is_some() && given.unseen.is_none() {
+        given.unseen = Some(Unseen::Floor);
+    }
+    let opts = given.apply(&ScoreOptions::default(), args.voxel_size)?;
     let logits = load(&args.logits, 4, "--logits")?;
+    let grid = logits.size()[1..].to_vec();
     let feats = args.feats.as_deref().map(|p| load(p, 4, "--feats")).transpose()?;
     let protos = args.prototypes.as_deref().map(|p| load(p, 2, "--prototypes")).transpose()?;
-    if method.needs_features() && (feats.is_none() || protos.is_none()) {
-        bail!("--method {method} needs --feats and --prototypes");
+    if opts.needs_features() && (feats.is_none() || protos.is_none()) {
+        bail!("--method {} needs --feats and --prototypes", opts.primary());
     }
-    let logits = match (&args.hits, args.depth_conflict) {
-        (None, 0) => logits,
-        (None, _) => bail!("--depth-conflict {} needs --hits (the depth points per voxel)", args.depth_conflict),
-        (Some(path), n) => {
-            if n == 0 {
-                bail!("--hits {} needs --depth-conflict N > 0 (the depth points a voxel must hold)", path.display());
-            }
-            if !(args.voxel_size > 0.0 && proood_model::score::DepthConflict::height_is_valid(args.depth_conflict_height, args.voxel_size)) {
-                bail!("--depth-conflict-height {} and --voxel-size {}: give a voxel size > 0 and a height of at least one voxel", args.depth_conflict_height, args.voxel_size);
-            }
-            let opts = proood_model::ScoreOptions { depth_conflict: n, depth_conflict_height: args.depth_conflict_height, ..opts.clone() };
-            let hits = load_hits(path, &logits.size()[1..])?;
-            proood_model::score::occupy_depth_conflicts(&logits, &proood_model::score::predicted_classes(&logits), &hits, &opts.depth_conflict_rule(args.voxel_size))?.0
-        }
+    let hits = match (&args.hits, opts.needs_hits()) {
+        (None, false) => None,
+        (None, true) => bail!("--depth-conflict {} needs --hits (the depth points per voxel)", opts.depth_conflict),
+        (Some(path), false) => bail!("--hits {} needs --depth-conflict N > 0 (the depth points a voxel must hold)", path.display()),
+        (Some(path), true) => Some(load_hits(path, &grid)?),
     };
-    let mut s = proood_model::score::score(method, &logits, feats.as_ref(), protos.as_ref(), &opts)?;
-    if let Some(path) = &args.seen {
-        s = proood_model::score::floor_unseen(&s, &load_mask(path, &s.size())?)?;
+    let seen = match (&args.seen, opts.needs_seen()) {
+        (None, false) => None,
+        (None, true) => bail!("--unseen floor needs --seen (the frame's seen space)"),
+        (Some(path), false) => bail!("--seen {} with --unseen keep: drop one of them", path.display()),
+        (Some(path), true) => Some(load_mask(path, &grid)?),
+    };
+    let inputs = ScoreInputs { logits: &logits, features: feats.as_ref(), prototypes: protos.as_ref(), hits: hits.as_ref(), seen: seen.as_ref(), voxel_size: args.voxel_size };
+    let scored = score_frame(&inputs, &opts)?;
+    let shape: Vec<usize> = grid.iter().map(|&d| d as usize).collect();
+    for (i, (method, s)) in scored.scores.iter().enumerate() {
+        let path = if i == 0 { args.out.clone() } else { sibling(&args.out, method.name()) };
+        let data = Vec::<f32>::try_from(&s.to_device(tch::Device::Cpu).to_kind(tch::Kind::Float).contiguous().view([-1]))?;
+        write_npy(&path, &shape, &data)?;
+        eprintln!("wrote {} ({method}, shape {shape:?})", path.display());
     }
-    let shape: Vec<usize> = s.size().iter().map(|&d| d as usize).collect();
-    let data = proood_engine::infer::to_f32_vec(&s)?;
-    write_npy(&args.out, &shape, &data)?;
-    eprintln!("wrote {} ({method}, shape {shape:?})", args.out.display());
     Ok(())
+}
+
+/// `<dir>/<stem>-<method>.npy` beside `out`.
+fn sibling(out: &Path, method: &str) -> PathBuf {
+    let stem = out.file_stem().map_or_else(|| "scores".into(), |s| s.to_string_lossy().into_owned());
+    out.with_file_name(format!("{stem}-{method}.npy"))
 }

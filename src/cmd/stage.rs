@@ -4,8 +4,9 @@
 //! `proood_pipeline::child`.
 
 use anyhow::{Context, Result};
+use proood_config::{ResolvedPipeline, StageName};
+use proood_pipeline::child;
 use proood_pipeline::observe::Event;
-use proood_pipeline::{ResolvedPipeline, StageName, child};
 use proood_runtime::{Stage, StageError};
 use std::path::PathBuf;
 
@@ -22,16 +23,16 @@ pub struct StageArgs {
     pub config: PathBuf,
 }
 
-/// The stage value of `name` for the run `cfg` (also used by the in-process transport).
+/// The stage value of `name` for the run `cfg` (the same for every executor).
 pub fn build(cfg: &ResolvedPipeline, name: StageName) -> Result<Box<dyn Stage>, StageError> {
     Ok(match name {
-        StageName::Decode => Box::new(proood_stage_decode::Decode::new(cfg)?),
-        StageName::Depth => Box::new(proood_stage_depth::Depth::new(cfg)?),
-        StageName::Lift => Box::new(proood_stage_lift::LiftStage::new(cfg)?),
-        StageName::Refine => Box::new(proood_stage_refine::RefineStage::new(cfg)?),
-        StageName::Backbone => Box::new(proood_stage_backbone::BackboneStage::new(cfg)?),
-        StageName::Score => Box::new(proood_stage_score::ScoreStage::new(cfg)?),
-        StageName::Metrics => Box::new(proood_stage_metrics::MetricsStage::new(cfg)?),
+        StageName::Decode => Box::new(proood_stage_decode::Decode::stage(cfg)?),
+        StageName::Depth => Box::new(proood_stage_depth::Depth::stage(cfg)?),
+        StageName::Lift => Box::new(proood_stage_lift::LiftStage::stage(cfg)?),
+        StageName::Refine => Box::new(proood_stage_refine::RefineStage::stage(cfg)?),
+        StageName::Backbone => Box::new(proood_stage_backbone::BackboneStage::stage(cfg)?),
+        StageName::Score => Box::new(proood_stage_score::ScoreStage::stage(cfg)?),
+        StageName::Metrics => Box::new(proood_stage_metrics::MetricsStage::stage(cfg)?),
     })
 }
 

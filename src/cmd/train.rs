@@ -2,8 +2,8 @@
 
 use anyhow::{Context, Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
-use proood_engine::train::{TrainOptions, train};
-use proood_model::{ModelConfig, ModuleSwitches};
+use proood_train::train::{TrainOptions, train};
+use proood_model::ModelConfig;
 use std::path::PathBuf;
 
 /// Arguments of `proood train`.
@@ -24,12 +24,17 @@ pub struct TrainArgs {
     /// Validation frames per validation (evenly spaced over the validation sequences).
     #[arg(long, default_value_t = 4)]
     pub val_frames: usize,
-    /// Model size: tiny (CPU) or sgn (the paper's SGN dimensions).
+    /// The network: a preset (tiny, the CPU model; sgn, the paper's SGN dimensions with dense
+    /// 3D convolutions) or a model config file (.toml; `proood model info --config tiny --toml`
+    /// prints one to start from). Its grid and classes follow the dataset.
     #[arg(long, default_value = "tiny")]
     pub config: String,
-    /// Modules on: any of pgsi,pgtm,pbcl, "all" or "none" (the baseline).
-    #[arg(long, default_value = "all")]
-    pub modules: String,
+    /// Sets one field of the model config, by its dotted path: e.g. `--set
+    /// prototypes.min_quality=0.1`, `--set backbone.head_depth_hits=true`, `--set
+    /// modules.pgtm=false`, `--set lift.image_features=all`. Repeatable; applied in order,
+    /// after the dataset's grid and classes and the prototype schedule's scaling.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
     /// Output checkpoint (.safetensors); a .train.json with the training record goes beside it.
     #[arg(long, default_value = "model.safetensors")]
     pub out: PathBuf,
@@ -57,42 +62,6 @@ pub struct TrainArgs {
     /// Gradient clipping: maximum global L2 norm.
     #[arg(long, default_value_t = 35.0)]
     pub clip: f64,
-    /// Step from which prototype EMA updates run (default: the preset's, scaled to --steps when shorter).
-    #[arg(long)]
-    pub proto_ema_start: Option<i64>,
-    /// Step from which mature prototypes are used (default: the preset's, scaled to --steps when shorter).
-    #[arg(long)]
-    pub proto_warmup: Option<i64>,
-    /// Quality threshold of the prototype maturity gate (Eq. 2; default: the preset's, 0.3, the
-    /// released code's). The paper calibrates it to the range of q = 1 / (intra-class
-    /// variance + 1e-5) that the features reach.
-    #[arg(long)]
-    pub proto_min_quality: Option<f64>,
-    /// Weight of the semantic scene-class affinity loss (default: the preset's, 1).
-    #[arg(long)]
-    pub sem_scal_weight: Option<f64>,
-    /// Weight of the geometric scene-class affinity loss (default: the preset's, 1).
-    #[arg(long)]
-    pub geo_scal_weight: Option<f64>,
-    /// Voxels that keep their image features in the depth-guided proposal: visible (only those
-    /// hit by the depth map, as SGN's seed features; the presets' default) or all (every voxel).
-    #[arg(long)]
-    pub image_features: Option<String>,
-    /// Whether the SSC head also takes the depth hits at the label grid (one more input per
-    /// voxel, 1 where a pseudo-LiDAR point of the depth map falls in it): on or off
-    /// (default: the preset's).
-    #[arg(long, value_parser = ["on", "off"])]
-    pub head_depth_hits: Option<String>,
-    /// With --head-depth-hits on: N > 0 gives the SSC head a second hit input, 1 where N or
-    /// more depth points fall in the label voxel (a surface the depth map is sure of); 0: off
-    /// (default: the preset's).
-    #[arg(long, value_name = "N")]
-    pub head_dense_hits: Option<u32>,
-    /// With --head-depth-hits on: the SSC head also sees the mean colour of the pixels whose
-    /// depth points fall in each hit label voxel (the image at the head's resolution): on or
-    /// off (default: the preset's).
-    #[arg(long, value_parser = ["on", "off"])]
-    pub head_hit_colour: Option<String>,
     /// Validate every N steps (0: at the end only).
     #[arg(long, default_value_t = 0)]
     pub val_every: usize,
@@ -109,25 +78,9 @@ pub struct TrainArgs {
     pub augment: String,
 }
 
-/// Parses "pgsi,pbcl" / "all" / "none".
-pub fn parse_modules(s: &str) -> Result<ModuleSwitches> {
-    let mut m = ModuleSwitches::BASELINE;
-    for part in super::parse_list(s) {
-        match part.as_str() {
-            "all" => m = ModuleSwitches::ALL,
-            "none" | "baseline" => m = ModuleSwitches::BASELINE,
-            "pgsi" => m.pgsi = true,
-            "pgtm" => m.pgtm = true,
-            "pbcl" => m.pbcl = true,
-            other => bail!("--modules: unknown module {other:?}; use pgsi, pgtm, pbcl, all or none"),
-        }
-    }
-    Ok(m)
-}
-
-/// The model config of a preset adapted to a dataset's grid and classes.
-pub fn model_config(preset: &str, dataset: &proood_formats::dataset::Dataset, modules: ModuleSwitches) -> Result<ModelConfig> {
-    let base = ModelConfig::preset(preset)?;
+/// The model config of a preset or file adapted to a dataset's grid and classes.
+pub fn model_config(preset: &str, dataset: &proood_formats::dataset::Dataset) -> Result<ModelConfig> {
+    let base = ModelConfig::preset_or_file(preset)?;
     let label = dataset.grid.dims.map(|d| d as i64);
     // The presets keep their label:feature ratio (2 for tiny and sgn) at any grid.
     let ratio = [0, 1, 2].map(|a| (base.label_grid[a] / base.feature_grid[a]).max(1));
@@ -135,7 +88,7 @@ pub fn model_config(preset: &str, dataset: &proood_formats::dataset::Dataset, mo
         bail!("grid {} is not divisible by the {preset} model's feature stride {ratio:?}", dataset.grid.dims_string());
     }
     let feature = [0, 1, 2].map(|a| label[a] / ratio[a]);
-    let mut c = base.with_grids(label, feature).with_modules(modules);
+    let mut c = base.with_grids(label, feature);
     c.num_classes = dataset.num_classes() as i64;
     c.tail_classes = dataset.tail_ids().into_iter().map(i64::from).collect();
     c.voxel_size = f64::from(dataset.grid.voxel_size);
@@ -147,37 +100,16 @@ pub fn model_config(preset: &str, dataset: &proood_formats::dataset::Dataset, mo
 /// The library options of these arguments.
 pub fn options(args: &TrainArgs) -> Result<TrainOptions> {
     let dataset = super::eval::resolve_dataset(args.dataset.as_deref(), &args.data)?;
-    let mut config = model_config(&args.config, &dataset, parse_modules(&args.modules)?)?;
+    let mut config = model_config(&args.config, &dataset)?;
     let steps = args.steps.max(1);
     // Scale the prototype schedule to short runs, keeping the preset's proportions.
     let (ema, warm) = (config.prototypes.ema_start_step, config.prototypes.warmup_steps);
     let scale = |v: i64| if (steps as i64) < 2 * warm { v * steps as i64 / (2 * warm) } else { v };
-    config.prototypes.ema_start_step = args.proto_ema_start.unwrap_or_else(|| scale(ema));
-    config.prototypes.warmup_steps = args.proto_warmup.unwrap_or_else(|| scale(warm));
-    for (flag, value, field) in [
-        ("--sem-scal-weight", args.sem_scal_weight, &mut config.loss.sem_scal_weight),
-        ("--geo-scal-weight", args.geo_scal_weight, &mut config.loss.geo_scal_weight),
-        ("--proto-min-quality", args.proto_min_quality, &mut config.prototypes.min_quality),
-    ] {
-        if let Some(v) = value {
-            if !(v.is_finite() && v >= 0.0) {
-                bail!("{flag} {v}: must be a finite number >= 0");
-            }
-            *field = v;
-        }
-    }
-    if let Some(f) = &args.image_features {
-        config.lift.image_features = proood_model::ImageFeatures::parse(f)
-            .with_context(|| format!("--image-features {f:?}: use all or visible"))?;
-    }
-    if let Some(h) = &args.head_depth_hits {
-        config.backbone.head_depth_hits = h == "on";
-    }
-    if let Some(n) = args.head_dense_hits {
-        config.backbone.head_dense_hits = n;
-    }
-    if let Some(h) = &args.head_hit_colour {
-        config.backbone.head_hit_colour = h == "on";
+    config.prototypes.ema_start_step = scale(ema);
+    config.prototypes.warmup_steps = scale(warm);
+    for kv in &args.set {
+        let Some((key, value)) = kv.split_once('=') else { bail!("--set {kv:?}: write KEY=VALUE, e.g. --set prototypes.min_quality=0.1") };
+        config.set(key.trim(), value.trim()).with_context(|| format!("--set {kv}"))?;
     }
     config.validate().context("the training options give an invalid model configuration")?;
     let sequences = super::parse_list(&args.sequences);
@@ -193,7 +125,7 @@ pub fn options(args: &TrainArgs) -> Result<TrainOptions> {
         config,
         steps,
         seed: args.seed,
-        device: proood_engine::parse_device(&args.device)?,
+        device: proood_config::device::parse_device(&args.device)?,
         threads: args.threads.max(1),
         lr: args.lr,
         weight_decay: args.weight_decay,
@@ -203,7 +135,7 @@ pub fn options(args: &TrainArgs) -> Result<TrainOptions> {
         checkpoint_every: args.checkpoint_every,
         out: args.out.clone(),
         resume: args.resume.clone(),
-        augment: proood_engine::augment::Augment::parse(&args.augment)
+        augment: proood_train::augment::Augment::parse(&args.augment)
             .with_context(|| format!("--augment {:?}: use none, erase, photometric or erase,photometric", args.augment))?,
     })
 }
@@ -266,7 +198,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
         started.elapsed().as_secs_f64(),
         last.map(|l| format!("{:.4}", l.total)).unwrap_or_else(|| "n/a".into()),
         args.out.display(),
-        proood_engine::train::record_path(&args.out).display()
+        proood_train::train::record_path(&args.out).display()
     );
     if let Some(v) = record.validations.last() {
         println!("validation after step {}: IoU {:.2} mIoU {:.2}", v.step, 100.0 * v.iou, 100.0 * v.miou);

@@ -108,12 +108,12 @@ pub fn make_checkpoint_with(data: &Path, out: &Path, configure: impl FnOnce(&mut
     let readers: Vec<_> = ["00", "07"].iter().map(|s| proood_formats::sequence::SequenceReader::open(data, &dataset, s).unwrap()).collect();
     for step in 0..12 {
         let reader = &readers[step % 2];
-        let frame = proood_engine::frames::load_frame(reader, reader.frames()[step / 2 % 3], true).unwrap();
+        let frame = proood_train::frames::load_frame(reader, reader.frames()[step / 2 % 3], true).unwrap();
         let gt = frame.gt.clone().expect("every synthetic frame has GT");
         let labels = Tensor::from_slice(&gt).view(label);
         // OOD ids (>= K) are not training classes: ignore them.
         let labels = labels.where_scalarother(&labels.lt(c.num_classes), 255).to_kind(Kind::Uint8);
-        let batch = proood_model::TrainBatch { inputs: proood_engine::frames::frame_inputs(&frame, Device::Cpu).unwrap(), labels };
+        let batch = proood_model::TrainBatch { inputs: proood_train::frames::frame_inputs(&frame, Device::Cpu).unwrap(), labels };
         let (_, losses) = m.forward_train(&batch).unwrap();
         opt.backward_step(&losses.total);
     }

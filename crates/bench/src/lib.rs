@@ -1,4 +1,4 @@
-//! `proood-bench`: the measurements behind `proood bench` (issue 6). Every figure is a
+//! `proood-bench`: the measurements behind `proood bench`. Every figure is a
 //! ratio against a baseline measured in the same run, with min / median / max over
 //! repetitions, written to `bench.json` (schema [`report::SCHEMA`]) and `bench.md`.
 //!

@@ -109,7 +109,7 @@ fn time_frame(model: &ProoodModel, frame: &proood_model::FrameInputs) -> Result<
         let t1 = Instant::now();
         let refine = model.refine().forward(&lift, &model.prototypes().view())?;
         let t2 = Instant::now();
-        let back = model.backbone().forward(&refine, proood_model::LabelInputs::of(&lift))?;
+        let back = model.backbone().forward(&refine, lift.label_hits.as_ref())?;
         let _ = back.logits.sum(Kind::Float).double_value(&[]);
         let t3 = Instant::now();
         let protos = model.prototypes().for_scoring();

@@ -81,7 +81,7 @@ pub struct Figure {
     pub value: Summary,
     /// The baseline (absent for a figure that is itself a baseline-free fact).
     pub baseline: Option<Baseline>,
-    /// The goal on the ratio, if the issue sets one.
+    /// The goal on the ratio, if the benchmark sets one.
     pub goal: Option<Goal>,
 }
 

@@ -1,22 +1,15 @@
-//! What crosses each edge: tensor names, dtypes and the largest shapes, from which the
-//! orchestrator sizes each edge's shared memory before any process starts.
+//! The edge contract: what crosses each edge of the pipeline, written once. From this one
+//! table follow the size of every edge's shared memory ([`plan_edges`]), the tensors a stage
+//! must make and those the runtime carries on unchanged for it (the side channels: ground
+//! truth, the depth hits, the seen space; [`EdgePlan::contract`]), and the table of
+//! `stages/README.md` ([`markdown_table`], checked by a test).
 //!
-//! | edge | tensors (tiny model, 1226x370 image, 256x256x32 grid) |
-//! |---|---|
-//! | decode -> depth | `image` u8 [3,H,W] 1.4 MB, `image_from_velo` f64 [3,4], `gt` u8 [X,Y,Z] 2 MB |
-//! | depth -> lift | + `depth` f32 [H,W] 1.8 MB |
-//! | lift -> refine | `coarse` f32 [C,x,y,z] 16 MB, `visible` bool [x,y,z] 0.26 MB, `label_hits` u8 [X,Y,Z] 2 MB (points per voxel; heads that take them, or `[score] depth_conflict` > 0), `seen` bool [X,Y,Z] 2 MB (`unseen = "floor"`), `gt` |
-//! | refine -> backbone | `features` f32 [C,x,y,z] 16 MB, `tail_indices` i64 [n], `label_hits`, `seen`, `gt` |
-//! | backbone -> score | `logits` f32 [K,X,Y,Z] 168 MB, `features` f32 [C,X,Y,Z] 134 MB (EchoOOD only), `label_hits` (`depth_conflict` > 0), `seen`, `gt` |
-//! | score -> metrics | `pred` u8 2 MB, `scores` f32 8 MB, `scored_pred` u8 2 MB (`depth_conflict` > 0, runs that record an MCAP), `probs` f32 [K,X,Y,Z] 168 MB (frames with GT), `gt` |
-//!
-//! A tensor produced by libtorch in a layout other than C order (the backbone's
-//! channels-last features) travels in its own memory order with a companion
-//! `<name>.strides` i64 tensor, so the consumer rebuilds exactly the same strides and
-//! libtorch runs exactly the same kernels as in `proood infer` (byte-identical results).
-//! `gt` is optional on every edge (frames without ground truth carry none).
+//! Whether a tensor is on an edge depends on the run ([`When`], decided at resolve time from
+//! the checkpoint and the score options); whether it is in a given frame's message, for the
+//! two tensors that exist only for frames with ground truth, on the frame ([`Presence`]).
 
 use proood_runtime::message::{DType, MessageLayout, TensorSpec};
+use serde::{Deserialize, Serialize};
 
 use crate::resolved::StageName;
 
@@ -32,15 +25,9 @@ pub const GT: &str = "gt";
 pub const COARSE: &str = "coarse";
 /// Visible set V, bool [x, y, z].
 pub const VISIBLE: &str = "visible";
-/// The depth hits at the label grid as points per voxel, u8 [X, Y, Z] saturated at 255
-/// (lift -> refine -> backbone for an SSC head that takes them; on to score with the
-/// `[score] depth_conflict` rule).
+/// The depth hits at the label grid as points per voxel, u8 [X, Y, Z] saturated at 255.
 pub const LABEL_HITS: &str = "label_hits";
-/// The mean colour of the pixels whose depth points fall in each label voxel, u8 [3, X, Y, Z]
-/// (lift -> refine -> backbone, only for an SSC head that takes it).
-pub const LABEL_COLOUR: &str = "label_colour";
-/// The frame's seen space at the label grid, bool [X, Y, Z] (lift -> refine -> backbone ->
-/// score, only with `[score] unseen = "floor"`).
+/// The frame's seen space at the label grid, bool [X, Y, Z].
 pub const SEEN: &str = "seen";
 /// F' (refine -> backbone, feature grid) or upsampled F_refined (backbone -> score, label
 /// grid), f32.
@@ -49,23 +36,192 @@ pub const FEATURES: &str = "features";
 pub const TAIL_INDICES: &str = "tail_indices";
 /// SSC logits, f32 [K, X, Y, Z].
 pub const LOGITS: &str = "logits";
-/// Predicted training ids, u8 [X, Y, Z].
+/// Predicted training ids, u8 [X*Y*Z].
 pub const PRED: &str = "pred";
-/// The primary OOD score, f32 [X, Y, Z].
+/// The primary OOD score, f32 [X*Y*Z].
 pub const SCORES: &str = "scores";
-/// The classes the scores saw, u8 [X, Y, Z]: `pred` with the voxels of the `[score]
-/// depth_conflict` rule occupied (score -> metrics, only with the rule in a run that records
-/// an MCAP, for its OOD points; the edge is sized for it whenever the rule is on).
+/// The classes the scores saw (`pred` with the depth-conflict rule's voxels occupied), u8.
 pub const SCORED_PRED: &str = "scored_pred";
 /// Softmax probabilities, f32 [K, X, Y, Z] (class-major).
 pub const PROBS: &str = "probs";
 
-/// The companion tensor holding the strides of `name`.
-pub fn strides_name(name: &str) -> String {
-    format!("{name}.strides")
+/// One dimension of a tensor, resolved against the run's [`Shapes`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Dim {
+    /// A fixed size.
+    Fixed(u64),
+    /// Image height H (the run's largest).
+    Height,
+    /// Image width W.
+    Width,
+    /// Classes K.
+    Classes,
+    /// Feature channels C.
+    Channels,
+    /// Feature grid axis 0, 1, 2.
+    Feature(usize),
+    /// Label grid axis 0, 1, 2.
+    Label(usize),
+    /// Every voxel of the label grid (X * Y * Z).
+    LabelVoxels,
+    /// Up to every voxel of the feature grid (x * y * z): a list of feature voxels.
+    FeatureVoxels,
 }
 
-/// The shapes every edge size depends on.
+/// When a tensor is on its edge at all.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum When {
+    /// Always.
+    Always,
+    /// The label-grid depth hits travel from lift: the SSC head takes them, or the
+    /// depth-conflict rule is on.
+    Hits,
+    /// The depth-conflict rule is on (the score stage needs the hits).
+    HitsToScore,
+    /// `[score] unseen = "floor"` (the score stage needs the seen space).
+    Seen,
+    /// A score needs the label-grid features (EchoOOD and its cues).
+    EchoFeatures,
+    /// The depth-conflict rule is on in a run that records an MCAP (its OOD points).
+    ScoredPred,
+}
+
+/// Whether a tensor on its edge is in every frame's message.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Presence {
+    /// Every frame.
+    EveryFrame,
+    /// Frames with ground truth only.
+    FramesWithGt,
+}
+
+/// Who puts a tensor on an edge.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Origin {
+    /// The producing stage computes it.
+    Made,
+    /// The runtime passes it on unchanged from the producer's input.
+    Carried,
+}
+
+/// One tensor of an edge.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TensorDef {
+    /// Its name in the message.
+    pub name: &'static str,
+    /// Element type.
+    pub dtype: DType,
+    /// Shape (the largest, for a list).
+    pub dims: &'static [Dim],
+    /// Whether it may travel with a `<name>.strides` companion (a libtorch result in its own
+    /// memory order).
+    pub strided: bool,
+    /// When it is on the edge.
+    pub when: When,
+    /// Whether every frame holds it.
+    pub presence: Presence,
+    /// Made or carried.
+    pub origin: Origin,
+    /// What it is, for the docs.
+    pub what: &'static str,
+}
+
+/// The tensors of one edge, named by its producer.
+#[derive(Debug, Clone, Copy)]
+pub struct EdgeDef {
+    /// The producing stage (the consumer is the next one).
+    pub from: StageName,
+    /// Its tensors.
+    pub tensors: &'static [TensorDef],
+}
+
+const fn made(name: &'static str, dtype: DType, dims: &'static [Dim], strided: bool, when: When, what: &'static str) -> TensorDef {
+    TensorDef { name, dtype, dims, strided, when, presence: Presence::EveryFrame, origin: Origin::Made, what }
+}
+
+const fn carried(def: TensorDef, when: When) -> TensorDef {
+    TensorDef { origin: Origin::Carried, when, ..def }
+}
+
+use Dim::{Channels, Classes, Feature, FeatureVoxels, Fixed, Height, Label, LabelVoxels, Width};
+
+const LABEL_GRID: &[Dim] = &[Label(0), Label(1), Label(2)];
+const FEATURE_GRID: &[Dim] = &[Feature(0), Feature(1), Feature(2)];
+
+const GT_DEF: TensorDef = TensorDef {
+    name: GT,
+    dtype: DType::U8,
+    dims: LABEL_GRID,
+    strided: false,
+    when: When::Always,
+    presence: Presence::FramesWithGt,
+    origin: Origin::Made,
+    what: "ground truth in training ids (frames that have it)",
+};
+const IMAGE_DEF: TensorDef = made(IMAGE, DType::U8, &[Fixed(3), Height, Width], false, When::Always, "camera image, RGB, channels first");
+const PROJECTION_DEF: TensorDef = made(IMAGE_FROM_VELO, DType::F64, &[Fixed(3), Fixed(4)], false, When::Always, "P2 @ [Tr; 0 0 0 1]");
+const HITS_DEF: TensorDef = made(LABEL_HITS, DType::U8, LABEL_GRID, true, When::Hits, "depth points per label voxel (saturated at 255)");
+const SEEN_DEF: TensorDef = made(SEEN, DType::Bool, LABEL_GRID, true, When::Seen, "the frame's seen space");
+const GT_CARRIED: TensorDef = carried(GT_DEF, When::Always);
+
+/// Every edge of the pipeline, in stream order.
+pub const EDGES: [EdgeDef; 6] = [
+    EdgeDef { from: StageName::Decode, tensors: &[IMAGE_DEF, PROJECTION_DEF, GT_DEF] },
+    EdgeDef {
+        from: StageName::Depth,
+        tensors: &[
+            carried(IMAGE_DEF, When::Always),
+            carried(PROJECTION_DEF, When::Always),
+            made(DEPTH, DType::F32, &[Height, Width], false, When::Always, "depth map, metres"),
+            GT_CARRIED,
+        ],
+    },
+    EdgeDef {
+        from: StageName::Lift,
+        tensors: &[
+            made(COARSE, DType::F32, &[Channels, Feature(0), Feature(1), Feature(2)], true, When::Always, "F_coarse"),
+            made(VISIBLE, DType::Bool, FEATURE_GRID, true, When::Always, "visible set V"),
+            HITS_DEF,
+            SEEN_DEF,
+            GT_CARRIED,
+        ],
+    },
+    EdgeDef {
+        from: StageName::Refine,
+        tensors: &[
+            made(FEATURES, DType::F32, &[Channels, Feature(0), Feature(1), Feature(2)], true, When::Always, "F' (PGSI, PGTM)"),
+            made(TAIL_INDICES, DType::I64, &[FeatureVoxels], true, When::Always, "I_tail, flat feature-grid indices"),
+            carried(HITS_DEF, When::Hits),
+            carried(SEEN_DEF, When::Seen),
+            GT_CARRIED,
+        ],
+    },
+    EdgeDef {
+        from: StageName::Backbone,
+        tensors: &[
+            made(LOGITS, DType::F32, &[Classes, Label(0), Label(1), Label(2)], true, When::Always, "SSC logits"),
+            made(FEATURES, DType::F32, &[Channels, Label(0), Label(1), Label(2)], true, When::EchoFeatures, "F_refined at the label grid"),
+            carried(HITS_DEF, When::HitsToScore),
+            carried(SEEN_DEF, When::Seen),
+            GT_CARRIED,
+        ],
+    },
+    EdgeDef {
+        from: StageName::Score,
+        tensors: &[
+            made(PRED, DType::U8, &[LabelVoxels], false, When::Always, "predicted training ids"),
+            made(SCORES, DType::F32, &[LabelVoxels], false, When::Always, "the primary OOD score"),
+            made(SCORED_PRED, DType::U8, &[LabelVoxels], false, When::ScoredPred, "the classes the scores saw"),
+            TensorDef {
+                presence: Presence::FramesWithGt,
+                ..made(PROBS, DType::F32, &[Classes, Label(0), Label(1), Label(2)], false, When::Always, "softmax probabilities (for ECE)")
+            },
+            GT_CARRIED,
+        ],
+    },
+];
+
+/// The shapes and settings of a run that the contract depends on.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Shapes {
     /// Largest camera image (width, height).
@@ -78,130 +234,240 @@ pub struct Shapes {
     pub channels: i64,
     /// Classes K.
     pub classes: i64,
-    /// Whether the backbone sends the upsampled features (EchoOOD needs them).
-    pub features_to_score: bool,
-    /// Whether lift and refine send the label-grid depth hits.
-    pub label_hits: bool,
-    /// Whether lift and refine send the hit voxels' colour.
-    pub label_colour: bool,
-    /// Whether lift, refine and backbone send the seen space.
+    /// The SSC head takes the label-grid depth hits.
+    pub head_hits: bool,
+    /// The depth-conflict rule is on.
+    pub depth_conflict: bool,
+    /// `[score] unseen = "floor"`.
     pub seen: bool,
-    /// Whether the backbone passes the label-grid depth hits on to the score stage (its
-    /// depth-conflict rule; `label_hits` must then be set too).
-    pub hits_to_score: bool,
+    /// A score needs the features.
+    pub echo_features: bool,
+    /// The run records an MCAP.
+    pub mcap: bool,
 }
 
-fn u(v: i64) -> u64 {
-    v.max(0) as u64
-}
-
-/// A tensor and its strides companion.
-fn strided(out: &mut Vec<TensorSpec>, name: &str, dtype: DType, shape: &[u64]) {
-    out.push(TensorSpec::new(name, dtype, shape));
-    out.push(TensorSpec::new(&strides_name(name), DType::I64, &[shape.len() as u64]));
-}
-
-/// The largest message `from` sends (every optional tensor present, `tail_indices` as long
-/// as the feature grid). `None` for metrics, which sends nothing.
-pub fn max_output(from: StageName, s: &Shapes) -> Option<Vec<TensorSpec>> {
-    let (w, h) = (u64::from(s.image.0), u64::from(s.image.1));
-    let [gx, gy, gz] = s.label_grid.map(u);
-    let [fx, fy, fz] = s.feature_grid.map(u);
-    let (c, k) = (u(s.channels), u(s.classes));
-    let gt = TensorSpec::new(GT, DType::U8, &[gx, gy, gz]);
-    let mut v = Vec::new();
-    match from {
-        StageName::Decode | StageName::Depth => {
-            v.push(TensorSpec::new(IMAGE, DType::U8, &[3, h, w]));
-            v.push(TensorSpec::new(IMAGE_FROM_VELO, DType::F64, &[3, 4]));
-            if from == StageName::Depth {
-                v.push(TensorSpec::new(DEPTH, DType::F32, &[h, w]));
-            }
+impl Shapes {
+    /// Whether a tensor that is on under `when` is on in this run.
+    pub fn on(&self, when: When) -> bool {
+        match when {
+            When::Always => true,
+            When::Hits => self.head_hits || self.depth_conflict,
+            When::HitsToScore => self.depth_conflict,
+            When::Seen => self.seen,
+            When::EchoFeatures => self.echo_features,
+            When::ScoredPred => self.depth_conflict && self.mcap,
         }
-        StageName::Lift => {
-            strided(&mut v, COARSE, DType::F32, &[c, fx, fy, fz]);
-            strided(&mut v, VISIBLE, DType::Bool, &[fx, fy, fz]);
-            if s.label_hits {
-                strided(&mut v, LABEL_HITS, DType::U8, &[gx, gy, gz]);
-            }
-            if s.label_colour {
-                strided(&mut v, LABEL_COLOUR, DType::U8, &[3, gx, gy, gz]);
-            }
-            if s.seen {
-                strided(&mut v, SEEN, DType::Bool, &[gx, gy, gz]);
-            }
-        }
-        StageName::Refine => {
-            strided(&mut v, FEATURES, DType::F32, &[c, fx, fy, fz]);
-            strided(&mut v, TAIL_INDICES, DType::I64, &[fx * fy * fz]);
-            if s.label_hits {
-                strided(&mut v, LABEL_HITS, DType::U8, &[gx, gy, gz]);
-            }
-            if s.label_colour {
-                strided(&mut v, LABEL_COLOUR, DType::U8, &[3, gx, gy, gz]);
-            }
-            if s.seen {
-                strided(&mut v, SEEN, DType::Bool, &[gx, gy, gz]);
-            }
-        }
-        StageName::Backbone => {
-            strided(&mut v, LOGITS, DType::F32, &[k, gx, gy, gz]);
-            if s.features_to_score {
-                strided(&mut v, FEATURES, DType::F32, &[c, gx, gy, gz]);
-            }
-            if s.hits_to_score {
-                strided(&mut v, LABEL_HITS, DType::U8, &[gx, gy, gz]);
-            }
-            if s.seen {
-                strided(&mut v, SEEN, DType::Bool, &[gx, gy, gz]);
-            }
-        }
-        StageName::Score => {
-            v.push(TensorSpec::new(PRED, DType::U8, &[gx, gy, gz]));
-            v.push(TensorSpec::new(SCORES, DType::F32, &[gx, gy, gz]));
-            if s.hits_to_score {
-                v.push(TensorSpec::new(SCORED_PRED, DType::U8, &[gx, gy, gz]));
-            }
-            v.push(TensorSpec::new(PROBS, DType::F32, &[k, gx, gy, gz]));
-        }
-        StageName::Metrics => return None,
     }
-    v.push(gt);
-    Some(v)
+
+    fn size(&self, d: Dim) -> u64 {
+        let u = |v: i64| v.max(0) as u64;
+        match d {
+            Dim::Fixed(n) => n,
+            Dim::Height => u64::from(self.image.1),
+            Dim::Width => u64::from(self.image.0),
+            Dim::Classes => u(self.classes),
+            Dim::Channels => u(self.channels),
+            Dim::Feature(a) => u(self.feature_grid[a]),
+            Dim::Label(a) => u(self.label_grid[a]),
+            Dim::LabelVoxels => self.label_grid.iter().map(|&v| u(v)).product(),
+            Dim::FeatureVoxels => self.feature_grid.iter().map(|&v| u(v)).product(),
+        }
+    }
 }
 
-/// Bytes of the largest message `from` sends.
-pub fn max_message_len(from: StageName, s: &Shapes) -> Option<usize> {
-    let specs = max_output(from, s)?;
+/// One tensor of an edge in a resolved run.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct PlannedTensor {
+    /// Name.
+    pub name: String,
+    /// Element type name (`u8`, `f32`, ...).
+    pub dtype: String,
+    /// Largest shape.
+    pub shape: Vec<u64>,
+    /// Passed on unchanged from the producer's input.
+    pub carried: bool,
+    /// Only in frames with ground truth.
+    pub frames_with_gt: bool,
+}
+
+/// One edge of a resolved run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EdgePlan {
+    /// `"<from>-<to>"`.
+    pub name: String,
+    /// Producer.
+    pub from: StageName,
+    /// Consumer.
+    pub to: StageName,
+    /// Messages that may exist at once (the consumer's queue depth).
+    pub depth: usize,
+    /// Largest message on the edge, bytes (shared memory is preallocated for `depth` of them).
+    pub max_message_len: usize,
+    /// Its tensors in this run.
+    pub tensors: Vec<PlannedTensor>,
+}
+
+impl EdgePlan {
+    /// Whether tensor `name` is on this edge in this run.
+    pub fn has(&self, name: &str) -> bool {
+        self.tensors.iter().any(|t| t.name == name)
+    }
+
+    /// The runtime's view of the contract: what the producer's adapter carries and allows.
+    pub fn contract(&self) -> proood_runtime::Contract {
+        proood_runtime::Contract {
+            edge: self.name.clone(),
+            carried: self.tensors.iter().filter(|t| t.carried).map(|t| t.name.clone()).collect(),
+            allowed: self.tensors.iter().map(|t| t.name.clone()).collect(),
+        }
+    }
+}
+
+/// The tensors of the edge out of `from` in a run of `shapes`, with their largest shapes.
+pub fn tensors_of(from: StageName, shapes: &Shapes) -> Vec<(&'static TensorDef, Vec<u64>)> {
+    EDGES
+        .iter()
+        .find(|e| e.from == from)
+        .map(|e| e.tensors.iter().filter(|t| shapes.on(t.when)).map(|t| (t, t.dims.iter().map(|&d| shapes.size(d)).collect())).collect())
+        .unwrap_or_default()
+}
+
+/// The largest message of the edge out of `from`: every tensor of the run present, lists as
+/// long as they can be, every strided tensor with its companion. `None` for the metrics stage,
+/// which sends nothing.
+pub fn max_message_len(from: StageName, shapes: &Shapes) -> Option<usize> {
+    EDGES.iter().find(|e| e.from == from)?;
+    let mut specs = Vec::new();
+    for (t, shape) in tensors_of(from, shapes) {
+        specs.push(TensorSpec::new(t.name, t.dtype, &shape));
+        if t.strided {
+            specs.push(TensorSpec::new(&proood_runtime::tensors::strides_name(t.name), DType::I64, &[shape.len() as u64]));
+        }
+    }
     MessageLayout::new(&specs).ok().map(|l| l.total_len())
+}
+
+/// Every edge of a run: its tensors and sizes; `depth(to)` is the consumer's queue depth.
+pub fn plan_edges(shapes: &Shapes, depth: &dyn Fn(StageName) -> usize) -> Vec<EdgePlan> {
+    EDGES
+        .iter()
+        .filter_map(|e| {
+            let to = e.from.downstream()?;
+            let tensors = tensors_of(e.from, shapes)
+                .into_iter()
+                .map(|(t, shape)| PlannedTensor {
+                    name: t.name.to_owned(),
+                    dtype: t.dtype.to_string(),
+                    shape,
+                    carried: t.origin == Origin::Carried,
+                    frames_with_gt: t.presence == Presence::FramesWithGt,
+                })
+                .collect();
+            Some(EdgePlan {
+                name: crate::resolved::edge_name(e.from, to),
+                from: e.from,
+                to,
+                depth: depth(to),
+                max_message_len: max_message_len(e.from, shapes)?,
+                tensors,
+            })
+        })
+        .collect()
+}
+
+fn when_text(w: When) -> &'static str {
+    match w {
+        When::Always => "",
+        When::Hits => " (the head takes the hits, or `depth_conflict` > 0)",
+        When::HitsToScore => " (`depth_conflict` > 0)",
+        When::Seen => " (`unseen = \"floor\"`)",
+        When::EchoFeatures => " (EchoOOD and its cues)",
+        When::ScoredPred => " (`depth_conflict` > 0 in a run recording an MCAP)",
+    }
+}
+
+fn dim_text(d: Dim) -> String {
+    match d {
+        Dim::Fixed(n) => n.to_string(),
+        Dim::Height => "H".into(),
+        Dim::Width => "W".into(),
+        Dim::Classes => "K".into(),
+        Dim::Channels => "C".into(),
+        Dim::Feature(a) => ["x", "y", "z"][a].into(),
+        Dim::Label(a) => ["X", "Y", "Z"][a].into(),
+        Dim::LabelVoxels => "X*Y*Z".into(),
+        Dim::FeatureVoxels => "n <= x*y*z".into(),
+    }
+}
+
+/// The edge table of `stages/README.md` for a run of `shapes` (sizes in MB of its largest
+/// message tensor by tensor): generated here, checked against the file by a test.
+pub fn markdown_table(shapes: &Shapes) -> String {
+    let mut s = String::from("| edge | tensor | dtype | shape | size | who | when |\n|---|---|---|---|---|---|---|\n");
+    for e in &EDGES {
+        let Some(to) = e.from.downstream() else { continue };
+        for t in e.tensors {
+            let shape: Vec<String> = t.dims.iter().map(|&d| dim_text(d)).collect();
+            let bytes: u64 = t.dims.iter().map(|&d| shapes.size(d)).product::<u64>() * t.dtype.size() as u64;
+            let who = match t.origin {
+                Origin::Made => format!("made by {}", e.from),
+                Origin::Carried => "carried".to_owned(),
+            };
+            let mut when = when_text(t.when).trim().trim_start_matches('(').trim_end_matches(')').to_owned();
+            if t.presence == Presence::FramesWithGt {
+                when = if when.is_empty() { "frames with ground truth".into() } else { format!("{when}, frames with ground truth") };
+            }
+            s.push_str(&format!(
+                "| {}-{} | `{}` | {} | [{}] | {:.1} MB | {} | {} |\n",
+                e.from,
+                to,
+                t.name,
+                t.dtype,
+                shape.join(", "),
+                bytes as f64 / 1e6,
+                who,
+                if when.is_empty() { "always".into() } else { when }
+            ));
+        }
+    }
+    s
+}
+
+/// The shapes of the shipped `tiny` model on a full-size SemanticKITTI frame with every
+/// optional tensor on (the figures of the docs table).
+pub fn tiny_full_size() -> Shapes {
+    Shapes {
+        image: (1226, 370),
+        label_grid: [256, 256, 32],
+        feature_grid: [128, 128, 16],
+        channels: 16,
+        classes: 20,
+        head_hits: true,
+        depth_conflict: true,
+        seen: true,
+        echo_features: true,
+        mcap: true,
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
 
+    fn base() -> Shapes {
+        Shapes { head_hits: false, depth_conflict: false, seen: false, mcap: false, ..tiny_full_size() }
+    }
+
     #[test]
     fn full_size_edges_have_the_documented_sizes() {
         // tiny at 256x256x32, 1226x370: hand-computed tensor bytes (64-byte alignment and
         // the 1920-byte header add at most a few KB).
-        let s = Shapes {
-            image: (1226, 370),
-            label_grid: [256, 256, 32],
-            feature_grid: [128, 128, 16],
-            channels: 16,
-            classes: 20,
-            features_to_score: true,
-            label_hits: false,
-            label_colour: false,
-            seen: false,
-            hits_to_score: false,
-        };
+        let s = base();
         let n = 256 * 256 * 32usize;
         let f = 128 * 128 * 16usize;
-        let mb = |x: usize| x as f64 / 1e6;
         let check = |stage, tensor_bytes: usize| {
             let len = max_message_len(stage, &s).unwrap();
-            assert!(len >= tensor_bytes && len < tensor_bytes + 4096, "{stage}: {len} vs {tensor_bytes} ({} MB)", mb(len));
+            assert!(len >= tensor_bytes && len < tensor_bytes + 4096, "{stage}: {len} vs {tensor_bytes}");
         };
         let image = 3 * 370 * 1226;
         check(StageName::Decode, image + 96 + n);
@@ -211,48 +477,57 @@ mod tests {
         check(StageName::Backbone, 20 * n * 4 + 32 + 16 * n * 4 + 32 + n);
         check(StageName::Score, n + 4 * n + 20 * n * 4 + n);
         assert_eq!(max_message_len(StageName::Metrics, &s), None);
-        // logits alone: 167.8 MB, as the issue says.
-        assert!((mb(20 * n * 4) - 167.77).abs() < 0.01);
-        // A head that takes the label-grid depth hits: one byte per label voxel more on the
-        // lift and refine edges (and their strides companions), nothing more elsewhere.
-        let hits = Shapes { label_hits: true, ..s };
-        let more = |stage| max_message_len(stage, &hits).unwrap() - max_message_len(stage, &s).unwrap();
+        // The label-grid hits: one byte per label voxel more from lift and refine (a head that
+        // takes them), and on to the score stage only with the depth-conflict rule, which also
+        // adds the scored classes to the score stage's edge in a run recording an MCAP.
+        let more = |a: &Shapes, stage| max_message_len(stage, a).unwrap() - max_message_len(stage, &s).unwrap();
+        let hits = Shapes { head_hits: true, ..base() };
         for stage in [StageName::Lift, StageName::Refine] {
-            assert!((n + 24..n + 24 + 256).contains(&more(stage)), "{stage}: {} more bytes", more(stage));
+            assert!((n + 24..n + 24 + 256).contains(&more(&hits, stage)), "{stage}");
         }
         for stage in [StageName::Decode, StageName::Depth, StageName::Backbone, StageName::Score] {
-            assert_eq!(more(stage), 0, "{stage}");
+            assert_eq!(more(&hits, stage), 0, "{stage}");
         }
-        // A head that also takes the hit colour: three more bytes (RGB) per label voxel on the
-        // same two edges, nothing more elsewhere.
-        let colour = Shapes { label_hits: true, label_colour: true, ..s.clone() };
-        let more = |stage| max_message_len(stage, &colour).unwrap() - max_message_len(stage, &hits).unwrap();
-        for stage in [StageName::Lift, StageName::Refine] {
-            assert!((3 * n + 32..3 * n + 32 + 256).contains(&more(stage)), "{stage}: {} more bytes", more(stage));
-        }
-        for stage in [StageName::Decode, StageName::Depth, StageName::Backbone, StageName::Score] {
-            assert_eq!(more(stage), 0, "{stage}");
-        }
-        // `unseen = "floor"`: one bool per label voxel more from lift, refine and backbone
-        // (the seen space travels to the score stage), nothing more elsewhere.
-        let seen = Shapes { seen: true, ..s.clone() };
-        let more = |stage| max_message_len(stage, &seen).unwrap() - max_message_len(stage, &s).unwrap();
+        let rule = Shapes { depth_conflict: true, ..base() };
         for stage in [StageName::Lift, StageName::Refine, StageName::Backbone] {
-            assert!((n + 24..n + 24 + 256).contains(&more(stage)), "{stage}: {} more bytes", more(stage));
+            assert!((n + 24..n + 24 + 256).contains(&more(&rule, stage)), "{stage}");
         }
-        for stage in [StageName::Decode, StageName::Depth, StageName::Score] {
-            assert_eq!(more(stage), 0, "{stage}");
+        assert_eq!(more(&rule, StageName::Score), 0, "no scored classes without a recording");
+        let recorded = Shapes { depth_conflict: true, mcap: true, ..base() };
+        assert!((n..n + 256).contains(&more(&recorded, StageName::Score)));
+        // The seen space: one bool per label voxel more from lift, refine and backbone.
+        let seen = Shapes { seen: true, ..base() };
+        for stage in [StageName::Lift, StageName::Refine, StageName::Backbone] {
+            assert!((n + 24..n + 24 + 256).contains(&more(&seen, stage)), "{stage}");
         }
-        // `depth_conflict` > 0: the hits travel on from the backbone to the score stage too,
-        // and the score stage sends the classes its scores saw: one byte per label voxel more
-        // on each of those two edges than for a head that takes the hits.
-        let to_score = Shapes { label_hits: true, hits_to_score: true, ..s };
-        let more = |stage| max_message_len(stage, &to_score).unwrap() - max_message_len(stage, &hits).unwrap();
-        for stage in [StageName::Backbone, StageName::Score] {
-            assert!((n..n + 24 + 256).contains(&more(stage)), "{stage}: {} more bytes", more(stage));
+        assert_eq!(more(&seen, StageName::Score), 0);
+        // No score needs the features: the backbone sends the logits alone.
+        let plain = Shapes { echo_features: false, ..base() };
+        assert!(max_message_len(StageName::Backbone, &plain).unwrap() < 20 * n * 4 + n + 4096);
+    }
+
+    #[test]
+    fn carried_tensors_are_made_upstream_and_every_edge_carries_the_ground_truth() {
+        for (i, e) in EDGES.iter().enumerate() {
+            assert!(e.tensors.iter().any(|t| t.name == GT), "{}", e.from);
+            for t in e.tensors.iter().filter(|t| t.origin == Origin::Carried) {
+                let before = &EDGES[i - 1];
+                assert!(before.tensors.iter().any(|u| u.name == t.name && u.dtype == t.dtype), "{} carries {} that {} does not send", e.from, t.name, before.from);
+            }
         }
-        for stage in [StageName::Decode, StageName::Depth, StageName::Lift, StageName::Refine] {
-            assert_eq!(more(stage), 0, "{stage}");
-        }
+        let plans = plan_edges(&tiny_full_size(), &|_| 2);
+        assert_eq!(plans.len(), 6);
+        let score = plans.iter().find(|e| e.from == StageName::Score).unwrap();
+        assert_eq!(score.contract().carried, vec![GT]);
+        let backbone = plans.iter().find(|e| e.from == StageName::Backbone).unwrap().contract();
+        assert_eq!(backbone.carried, vec![LABEL_HITS, SEEN, GT]);
+        assert_eq!(backbone.allowed, vec![LOGITS, FEATURES, LABEL_HITS, SEEN, GT]);
+    }
+
+    #[test]
+    fn the_stages_readme_holds_the_generated_table() {
+        let readme = include_str!("../../../stages/README.md");
+        let table = markdown_table(&tiny_full_size());
+        assert!(readme.contains(&table), "stages/README.md must hold the edge table generated by proood_config::edges::markdown_table(&tiny_full_size()):\n{table}");
     }
 }

@@ -5,10 +5,37 @@
 //!
 //! Relative paths in the file are relative to the directory holding the file; paths given on
 //! the command line are relative to the working directory.
+//!
+//! The module needs only serde, clap and the score names (`proood_model::score::names`,
+//! plain Rust): the `pipeline.toml` fuzz target compiles it as it is.
 
 use std::path::PathBuf;
 
+use proood_model::{CueNorm, LogitCue, ScoreMethod, Unseen};
 use serde::{Deserialize, Serialize};
+
+/// How stages talk.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum Transport {
+    /// One OS process per stage, iceoryx2 shared memory.
+    Shm,
+    /// Threads of one process, crossbeam channels.
+    Inproc,
+    /// The stages called in line, one frame at a time, in one thread (`proood infer`).
+    Sequential,
+}
+
+/// What a failing frame does.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum OnFrameError {
+    /// Stop the run.
+    Fail,
+    /// Record the frame as skipped and go on.
+    Skip,
+}
+
 
 /// The whole file.
 #[derive(Debug, Clone, Default, PartialEq, Deserialize, Serialize)]
@@ -44,13 +71,14 @@ pub struct RunSection {
     /// Output root: `sequences/<seq>/{predictions,ood}/`, `report.json`, `report.md`,
     /// `metrics.state`, `profile.json`. Default `out/run`. Example: `out = "out/kitti-07"`.
     pub out: Option<PathBuf>,
-    /// `"shm"` (one OS process per stage over iceoryx2 shared memory, the default) or
+    /// `"shm"` (one OS process per stage over iceoryx2 shared memory, the default),
     /// `"inproc"` (threads of one process over channels; same bytes, for tests and
-    /// comparisons).
-    pub transport: Option<String>,
+    /// comparisons) or `"sequential"` (the stages called in line in one thread, as
+    /// `proood infer` runs them).
+    pub transport: Option<Transport>,
     /// What a frame that fails in a stage (corrupt image, missing depth) does: `"fail"` stops
     /// the run (default), `"skip"` records the frame in the report and goes on.
-    pub on_frame_error: Option<String>,
+    pub on_frame_error: Option<OnFrameError>,
     /// Longest time in seconds a stage waits for its neighbour before calling it hung.
     /// Default 600 (a paper-size model stage can take seconds per frame on a CPU).
     pub watchdog_s: Option<u64>,
@@ -82,7 +110,7 @@ pub struct DatasetSection {
 #[serde(deny_unknown_fields)]
 pub struct ModelSection {
     /// The safetensors checkpoint; each model stage loads only its own part of it.
-    /// Default `models/tiny.safetensors`.
+    /// Default: the shipped `tiny` model, built into the binary.
     pub checkpoint: Option<PathBuf>,
 }
 
@@ -90,25 +118,26 @@ pub struct ModelSection {
 #[derive(Debug, Clone, Default, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct ScoreSection {
-    /// OOD scores: any of `echo`, `msp`, `maxlogit`, `entropy`, `energy`, `ass`. The first is
+    /// OOD scores: any of `echo`, `echo-global`, `echo-local-proto`, `echo-local-logit` (one
+    /// of EchoOOD's cues alone), `msp`, `maxlogit`, `entropy`, `energy`, `ass`. The first is
     /// written to `ood/` and evaluated; further ones are written to `ood-<method>/`.
     /// Default `["echo"]`.
-    pub methods: Option<Vec<String>>,
+    pub methods: Option<Vec<ScoreMethod>>,
     /// EchoOOD's local logit cue: `"voxel"` (as released, default) or `"class-mean"` (the
     /// paper's equation).
-    pub logit_cue: Option<String>,
+    pub logit_cue: Option<LogitCue>,
     /// EchoOOD's cue normalisation: `"released"` (default) or `"scene"` (the paper's text:
     /// each cue min-max over the frame's predicted-occupied voxels).
-    pub cue_norm: Option<String>,
+    pub cue_norm: Option<CueNorm>,
     /// Voxels the camera did not see in the frame: `"keep"` their scores (as published,
     /// default) or `"floor"` them to the grid's minimum.
-    pub unseen: Option<String>,
+    pub unseen: Option<Unseen>,
     /// Metres behind the depth surface still counted as seen. Default 1.2.
     pub unseen_margin: Option<f64>,
     /// The depth-conflict rule: a voxel the network predicts empty that holds at least this
     /// many depth points and stands just above the predicted ground is scored as occupied.
-    /// 0 (default) = off, as published.
-    pub depth_conflict: Option<i64>,
+    /// 0 (default) = off, as published; at most 255.
+    pub depth_conflict: Option<u8>,
     /// The rule's highest voxel above the column's ground, metres. Default 0.8.
     pub depth_conflict_height: Option<f64>,
 }

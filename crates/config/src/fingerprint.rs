@@ -1,29 +1,13 @@
-//! Resuming a stopped run: which frames are complete, and whether the output folder was
-//! written by the same configuration.
-//!
-//! A frame is complete when every file of it exists: the prediction, the primary OOD map, the
-//! map of every extra method and, for a frame with ground truth, its metric contribution
-//! (`metrics/frames/<seq>/<frame>.state`). All are renamed into place only when whole, and
-//! the contribution is written last (by the metrics stage, after the score stage wrote the
-//! maps), so a frame found complete needs no work; any other frame is recomputed. The
-//! metrics stage merges the saved contributions of the complete frames into the run's
-//! accumulator (exact: integer counts and fixed-point sums), so a resumed run's
-//! `report.json` and `metrics.state` equal an uninterrupted run's.
+//! Resuming a stopped run: whether the output folder was written by the same configuration
+//! ([`Fingerprint`], saved in `run_dir/.proood/fingerprint.json`). Which frames are complete
+//! is the output folder's to say ([`proood_outputs::OutputLayout::is_complete`]).
 
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use crate::error::PipelineError;
+use crate::error::ConfigError;
 use crate::resolved::ResolvedPipeline;
-
-/// Whether every file of a frame exists (see the module docs).
-pub fn frame_complete(cfg: &ResolvedPipeline, seq: &str, frame: u32, has_gt: bool) -> bool {
-    let out = cfg.output_layout();
-    out.is_complete(seq, frame)
-        && cfg.methods.iter().skip(1).all(|m| cfg.extra_ood_path(seq, frame, m).is_file())
-        && (!has_gt || cfg.frame_state_path(seq, frame).is_file())
-}
 
 /// What must be equal for outputs to be resumable.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -97,11 +81,11 @@ impl Fingerprint {
             checkpoint_mtime_ns: mtime,
             dataset_root: cfg.dataset_root.clone(),
             descriptor: cfg.descriptor.clone(),
-            methods: cfg.methods.clone(),
-            logit_cue: cfg.logit_cue.clone(),
-            cue_norm: cfg.cue_norm.clone(),
-            unseen: (cfg.unseen.clone(), cfg.unseen_margin),
-            depth_conflict: (cfg.depth_conflict, cfg.depth_conflict_height),
+            methods: cfg.score.methods.iter().map(|m| m.name().to_owned()).collect(),
+            logit_cue: cfg.score.logit_cue.name().to_owned(),
+            cue_norm: cfg.score.cue_norm.name().to_owned(),
+            unseen: (cfg.score.unseen.name().to_owned(), cfg.score.unseen_margin),
+            depth_conflict: (cfg.score.depth_conflict, cfg.score.depth_conflict_height),
             radii_m: cfg.radii_m.clone(),
             candidates: Some((cfg.outputs.candidates_threshold, cfg.outputs.candidates_min_voxels)),
         }
@@ -113,19 +97,19 @@ impl Fingerprint {
     }
 
     /// Writes it.
-    pub fn save(&self, path: &Path) -> Result<(), PipelineError> {
-        let text = serde_json::to_string_pretty(self).map_err(|e| PipelineError::Run(format!("fingerprint: {e}")))?;
+    pub fn save(&self, path: &Path) -> Result<(), ConfigError> {
+        let text = serde_json::to_string_pretty(self).map_err(|e| ConfigError::Internal(format!("fingerprint: {e}")))?;
         proood_formats::atomic::write_bytes(path, text.as_bytes())?;
         Ok(())
     }
 
     /// Errors naming the first difference to the fingerprint saved at `path` (none saved:
     /// nothing to compare, Ok).
-    pub fn check_against(&self, path: &Path) -> Result<(), PipelineError> {
+    pub fn check_against(&self, path: &Path) -> Result<(), ConfigError> {
         let Ok(text) = std::fs::read_to_string(path) else { return Ok(()) };
         let Ok(old) = serde_json::from_str::<Fingerprint>(&text) else { return Ok(()) };
         let diff = |what: &str, was: String, now: String| {
-            PipelineError::key(
+            ConfigError::key(
                 "command line: ",
                 "--resume",
                 path.display(),

@@ -17,7 +17,7 @@ use std::path::Path;
 
 use proood_runtime::transport::shm::{DEV_SHM, edge_shm_bytes};
 
-use crate::error::PipelineError;
+use crate::error::ConfigError;
 use crate::resolved::ResolvedPipeline;
 
 /// Largest queue depth of a stage.
@@ -35,10 +35,10 @@ fn mb(bytes: u64) -> String {
 
 /// Checks the queue depths and edge sizes of `cfg` (any transport), and for `shm` the
 /// shared memory of the run against the limit and the free space of `/dev/shm`.
-pub fn check(cfg: &ResolvedPipeline, shm: bool, env: &dyn Fn(&str) -> Option<String>) -> Result<(), PipelineError> {
+pub fn check(cfg: &ResolvedPipeline, shm: bool, env: &dyn Fn(&str) -> Option<String>) -> Result<(), ConfigError> {
     for s in &cfg.stages {
         if s.queue_depth > MAX_QUEUE_DEPTH {
-            return Err(PipelineError::key(
+            return Err(ConfigError::key(
                 "",
                 &format!("stages.{}.queue_depth", s.name),
                 s.queue_depth,
@@ -49,7 +49,7 @@ pub fn check(cfg: &ResolvedPipeline, shm: bool, env: &dyn Fn(&str) -> Option<Str
     }
     for e in &cfg.edges {
         if e.max_message_len as u64 > MAX_MESSAGE_BYTES {
-            return Err(PipelineError::key(
+            return Err(ConfigError::key(
                 "",
                 &format!("edge {}", e.name),
                 mb(e.max_message_len as u64),
@@ -64,7 +64,7 @@ pub fn check(cfg: &ResolvedPipeline, shm: bool, env: &dyn Fn(&str) -> Option<Str
     let need: u64 = cfg.edges.iter().map(|e| edge_shm_bytes(e.depth, e.max_message_len)).sum();
     let per_edge = || cfg.edges.iter().map(|e| format!("{} {} x {}", e.name, e.depth, mb(e.max_message_len as u64))).collect::<Vec<_>>().join(", ");
     if need > MAX_RUN_SHM_BYTES {
-        return Err(PipelineError::key(
+        return Err(ConfigError::key(
             "",
             "stages.*.queue_depth",
             per_edge(),
@@ -78,7 +78,7 @@ pub fn check(cfg: &ResolvedPipeline, shm: bool, env: &dyn Fn(&str) -> Option<Str
     };
     let Some(free) = free else { return Ok(()) };
     if need > free {
-        return Err(PipelineError::key(
+        return Err(ConfigError::key(
             "",
             "stages.*.queue_depth",
             per_edge(),

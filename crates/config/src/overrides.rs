@@ -4,8 +4,9 @@
 
 use std::path::PathBuf;
 
-use crate::error::PipelineError;
-use crate::resolved::Shard;
+use crate::error::ConfigError;
+use crate::resolved::{OnFrameError, Shard, Transport};
+use crate::score_flags::ScoreFlags;
 
 /// Values given on the command line (`None` / `false`: keep the file's).
 #[derive(Debug, Clone, Default)]
@@ -21,29 +22,23 @@ pub struct Overrides {
     /// `--out`.
     pub out: Option<PathBuf>,
     /// `--transport`.
-    pub transport: Option<String>,
+    pub transport: Option<Transport>,
     /// `--resume`.
     pub resume: bool,
     /// `--shard i/n`.
     pub shard: Option<String>,
     /// `--on-frame-error`.
-    pub on_frame_error: Option<String>,
+    pub on_frame_error: Option<OnFrameError>,
     /// `--model`.
     pub model: Option<PathBuf>,
-    /// `--method` (comma-separated list).
-    pub methods: Option<Vec<String>>,
-    /// `--logit-cue`.
-    pub logit_cue: Option<String>,
-    /// `--cue-norm`.
-    pub cue_norm: Option<String>,
-    /// `--unseen`.
-    pub unseen: Option<String>,
-    /// `--unseen-margin`.
-    pub unseen_margin: Option<f64>,
-    /// `--depth-conflict`.
-    pub depth_conflict: Option<i64>,
-    /// `--depth-conflict-height`.
-    pub depth_conflict_height: Option<f64>,
+    /// The score flags (`--method`, `--logit-cue`, ...).
+    pub score: ScoreFlags,
+    /// `--candidates-threshold`.
+    pub candidates_threshold: Option<f32>,
+    /// `--candidates-min-voxels`.
+    pub candidates_min_voxels: Option<usize>,
+    /// `--previews`.
+    pub previews: bool,
     /// `--threads`: libtorch threads of every model stage (and the depth model).
     pub threads: Option<usize>,
     /// `--device`: device of every model stage.
@@ -55,9 +50,9 @@ pub struct Overrides {
 }
 
 /// Parses `"i/n"` (0-based i < n).
-pub fn parse_shard(key: &str, value: &str) -> Result<Shard, PipelineError> {
+pub fn parse_shard(key: &str, value: &str) -> Result<Shard, ConfigError> {
     let bad = |problem: &str| {
-        PipelineError::key("command line: ", key, value, problem, "give the shard as INDEX/COUNT with 0 <= INDEX < COUNT, e.g. --shard 0/4")
+        ConfigError::key("command line: ", key, value, problem, "give the shard as INDEX/COUNT with 0 <= INDEX < COUNT, e.g. --shard 0/4")
     };
     let (i, n) = value.split_once('/').ok_or_else(|| bad("not of the form INDEX/COUNT"))?;
     let index: u32 = i.trim().parse().map_err(|_| bad("INDEX is not a number"))?;
@@ -72,7 +67,7 @@ pub fn parse_shard(key: &str, value: &str) -> Result<Shard, PipelineError> {
 /// `JOB_COMPLETION_INDEX` with `JOB_COMPLETION_COUNT` (set the count from the Indexed Job's
 /// `completions` in the pod spec), or `SLURM_ARRAY_TASK_ID` with `SLURM_ARRAY_TASK_COUNT`
 /// (and `SLURM_ARRAY_TASK_MIN` as the first id, default 0).
-pub fn shard_from(cli: Option<&str>, env: &dyn Fn(&str) -> Option<String>) -> Result<Option<Shard>, PipelineError> {
+pub fn shard_from(cli: Option<&str>, env: &dyn Fn(&str) -> Option<String>) -> Result<Option<Shard>, ConfigError> {
     if let Some(v) = cli {
         return parse_shard("--shard", v).map(Some);
     }
@@ -80,17 +75,17 @@ pub fn shard_from(cli: Option<&str>, env: &dyn Fn(&str) -> Option<String>) -> Re
     for (index_var, count_var, min_var) in pairs {
         let Some(index) = env(index_var) else { continue };
         let count = env(count_var).ok_or_else(|| {
-            PipelineError::key("environment: ", index_var, &index, format!("{count_var} is not set, so the number of shards is unknown"), format!("set {count_var} to the number of shards, or pass --shard INDEX/COUNT"))
+            ConfigError::key("environment: ", index_var, &index, format!("{count_var} is not set, so the number of shards is unknown"), format!("set {count_var} to the number of shards, or pass --shard INDEX/COUNT"))
         })?;
-        let num = |var: &str, v: &str| -> Result<u32, PipelineError> {
-            v.trim().parse().map_err(|_| PipelineError::key("environment: ", var, v, "not a number", "unset it or give a non-negative integer"))
+        let num = |var: &str, v: &str| -> Result<u32, ConfigError> {
+            v.trim().parse().map_err(|_| ConfigError::key("environment: ", var, v, "not a number", "unset it or give a non-negative integer"))
         };
         let min = match min_var.and_then(env) {
             Some(m) => num(min_var.unwrap_or_default(), &m)?,
             None => 0,
         };
         let i = num(index_var, &index)?.checked_sub(min).ok_or_else(|| {
-            PipelineError::key("environment: ", index_var, &index, "below SLURM_ARRAY_TASK_MIN", "check the array's index range")
+            ConfigError::key("environment: ", index_var, &index, "below SLURM_ARRAY_TASK_MIN", "check the array's index range")
         })?;
         return parse_shard(index_var, &format!("{i}/{}", num(count_var, &count)?)).map(Some);
     }

@@ -7,7 +7,11 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use crate::error::PipelineError;
+use proood_model::ScoreOptions;
+
+use crate::edges::EdgePlan;
+pub use crate::file::{OnFrameError, Transport};
+use crate::error::ConfigError;
 
 /// The seven stages, in stream order.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
@@ -87,9 +91,9 @@ impl std::fmt::Display for StageName {
 }
 
 impl std::str::FromStr for StageName {
-    type Err = PipelineError;
-    fn from_str(s: &str) -> Result<StageName, PipelineError> {
-        StageName::ALL.into_iter().find(|n| n.as_str() == s).ok_or_else(|| PipelineError::UnknownStage {
+    type Err = ConfigError;
+    fn from_str(s: &str) -> Result<StageName, ConfigError> {
+        StageName::ALL.into_iter().find(|n| n.as_str() == s).ok_or_else(|| ConfigError::UnknownStage {
             name: s.to_owned(),
             valid: StageName::ALL.iter().map(|n| n.as_str()).collect::<Vec<_>>().join(", "),
         })
@@ -99,26 +103,6 @@ impl std::str::FromStr for StageName {
 /// The edge name between two stages.
 pub fn edge_name(from: StageName, to: StageName) -> String {
     format!("{from}-{to}")
-}
-
-/// How stages talk.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Transport {
-    /// One OS process per stage, iceoryx2 shared memory.
-    Shm,
-    /// Threads of one process, crossbeam channels.
-    Inproc,
-}
-
-/// What a failing frame does.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum OnFrameError {
-    /// Stop the run.
-    Fail,
-    /// Record the frame as skipped and go on.
-    Skip,
 }
 
 /// One shard of a run: frames `[index * N / count, (index + 1) * N / count)` of the run's
@@ -161,21 +145,6 @@ pub struct SequencePlan {
     pub todo: Vec<u32>,
 }
 
-/// One edge between two stages.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct EdgePlan {
-    /// `"<from>-<to>"`.
-    pub name: String,
-    /// Producer.
-    pub from: StageName,
-    /// Consumer.
-    pub to: StageName,
-    /// Messages that may exist at once (the consumer's queue depth).
-    pub depth: usize,
-    /// Largest message on the edge, bytes (shared memory is preallocated for `depth` of them).
-    pub max_message_len: usize,
-}
-
 /// The model facts the stages and the edge sizes depend on (read from the checkpoint).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ModelFacts {
@@ -190,13 +159,10 @@ pub struct ModelFacts {
     /// Classes K.
     pub classes: i64,
     /// Whether the SSC head takes the label-grid depth hits (`backbone.head_depth_hits`):
-    /// then lift sends `label_hits` and refine passes it on to the backbone.
-    #[serde(default)]
+    /// then lift sends `label_hits` and refine carries it on to the backbone.
     pub label_hits: bool,
-    /// Whether the SSC head takes the hit voxels' colour (`backbone.head_hit_colour`): then
-    /// lift sends `label_colour` and refine passes it on to the backbone.
-    #[serde(default)]
-    pub label_colour: bool,
+    /// Edge of a label voxel, metres.
+    pub voxel_size: f64,
 }
 
 /// A fully resolved pipeline (see the module docs).
@@ -237,26 +203,9 @@ pub struct ResolvedPipeline {
     pub checkpoint_display: String,
     /// Model facts.
     pub model: ModelFacts,
-    /// Score methods; the first is written to `ood/` and evaluated.
-    pub methods: Vec<String>,
-    /// EchoOOD's local logit cue name.
-    pub logit_cue: String,
-    /// EchoOOD's cue normalisation name.
-    pub cue_norm: String,
-    /// The rule for voxels the camera did not see (`keep` / `floor`); with `floor`, lift
-    /// sends the frame's seen space and refine and backbone pass it on to the score stage.
-    #[serde(default = "keep")]
-    pub unseen: String,
-    /// Metres behind the depth surface still counted as seen.
-    #[serde(default = "default_margin")]
-    pub unseen_margin: f64,
-    /// The depth-conflict rule's depth points (0 = off); when on, lift sends the label-grid
-    /// depth hits and refine and backbone pass them on to the score stage.
-    #[serde(default)]
-    pub depth_conflict: u8,
-    /// The rule's highest voxel above the column's ground, metres.
-    #[serde(default = "default_conflict_height")]
-    pub depth_conflict_height: f64,
+    /// The score options: methods (the first written to `ood/` and evaluated), EchoOOD's
+    /// form, the unseen-space floor and the depth-conflict rule.
+    pub score: ScoreOptions,
     /// AuPRC_r radii in metres.
     pub radii_m: Vec<f64>,
     /// Stage settings in stream order.
@@ -264,10 +213,8 @@ pub struct ResolvedPipeline {
     /// Edges in stream order.
     pub edges: Vec<EdgePlan>,
     /// `[outputs]`: candidates and previews.
-    #[serde(default)]
     pub outputs: OutputSettings,
     /// The run's MCAP recording (`[outputs] mcap = true` or `--mcap FILE`), if any.
-    #[serde(default)]
     pub mcap: Option<McapOutput>,
 }
 
@@ -322,21 +269,21 @@ impl OutputSettings {
 
 impl ResolvedPipeline {
     /// Reads a file written by [`ResolvedPipeline::save`].
-    pub fn load(path: &Path) -> Result<ResolvedPipeline, PipelineError> {
-        let text = std::fs::read_to_string(path).map_err(|e| PipelineError::Io { path: path.to_owned(), source: e })?;
-        serde_json::from_str(&text).map_err(|e| PipelineError::ResolvedFile { path: path.to_owned(), detail: e.to_string() })
+    pub fn load(path: &Path) -> Result<ResolvedPipeline, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Io { path: path.to_owned(), source: e })?;
+        serde_json::from_str(&text).map_err(|e| ConfigError::ResolvedFile { path: path.to_owned(), detail: e.to_string() })
     }
 
     /// Writes it as JSON, atomically.
-    pub fn save(&self, path: &Path) -> Result<(), PipelineError> {
+    pub fn save(&self, path: &Path) -> Result<(), ConfigError> {
         let text = serde_json::to_string_pretty(self)
-            .map_err(|e| PipelineError::ResolvedFile { path: path.to_owned(), detail: e.to_string() })?;
+            .map_err(|e| ConfigError::ResolvedFile { path: path.to_owned(), detail: e.to_string() })?;
         proood_formats::atomic::write_bytes(path, text.as_bytes())?;
         Ok(())
     }
 
     /// The dataset descriptor.
-    pub fn dataset(&self) -> Result<proood_formats::dataset::Dataset, PipelineError> {
+    pub fn dataset(&self) -> Result<proood_formats::dataset::Dataset, ConfigError> {
         Ok(proood_formats::dataset::Dataset::by_name_or_path(&self.descriptor)?)
     }
 
@@ -356,9 +303,14 @@ impl ResolvedPipeline {
         self.edges.iter().find(|e| e.from == name)
     }
 
+    /// The edge out of a stage, which must exist (every stage but metrics has one).
+    pub fn edge_out(&self, name: StageName) -> Result<&EdgePlan, ConfigError> {
+        self.output_edge(name).ok_or_else(|| ConfigError::Internal(format!("stage {name} has no output edge")))
+    }
+
     /// The primary score method (written to `ood/`, evaluated).
-    pub fn primary_method(&self) -> &str {
-        self.methods.first().map(String::as_str).unwrap_or("echo")
+    pub fn primary_method(&self) -> proood_model::ScoreMethod {
+        self.score.primary()
     }
 
     /// Frames streamed now, over all sequences.
@@ -372,43 +324,37 @@ impl ResolvedPipeline {
     }
 
     /// The per-frame output files.
-    pub fn output_layout(&self) -> proood_engine::outputs::OutputLayout {
-        proood_engine::outputs::OutputLayout::new(&self.out)
+    pub fn output_layout(&self) -> proood_outputs::OutputLayout {
+        proood_outputs::OutputLayout::new(&self.out)
     }
 
-    /// `out/sequences/<seq>/ood-<method>/<frame>.npy`: the map of an extra score method.
-    pub fn extra_ood_path(&self, seq: &str, frame: u32, method: &str) -> PathBuf {
-        self.out
-            .join("sequences")
-            .join(seq)
-            .join(format!("ood-{method}"))
-            .join(format!("{}.npy", proood_formats::layout::frame_name(frame)))
+    /// Where the run's own files go (`report.*`, `metrics.state`, `profile.json`).
+    pub fn run_layout(&self) -> proood_outputs::OutputLayout {
+        proood_outputs::OutputLayout::new(&self.run_dir)
     }
 
-    /// `out/metrics/frames/<seq>/<frame>.state`: one frame's metric contribution (kept so a
-    /// resumed run's metrics equal an uninterrupted run's).
-    pub fn frame_state_path(&self, seq: &str, frame: u32) -> PathBuf {
-        self.out
-            .join("metrics")
-            .join("frames")
-            .join(seq)
-            .join(format!("{}.state", proood_formats::layout::frame_name(frame)))
+    /// The extra score methods' names (their maps go to `ood-<method>/`).
+    pub fn extra_methods(&self) -> Vec<&'static str> {
+        self.score.methods.iter().skip(1).map(|m| m.name()).collect()
+    }
+
+    /// Whether every file of a frame exists (see [`proood_outputs::OutputLayout::is_complete`]).
+    pub fn frame_complete(&self, seq: &str, frame: u32, has_gt: bool) -> bool {
+        self.output_layout().is_complete(seq, frame, &self.extra_methods(), has_gt)
+    }
+
+    /// The libtorch device of a stage (validated when resolved).
+    pub fn device(&self, stage: StageName) -> Result<tch::Device, ConfigError> {
+        crate::device::parse_device(&self.stage(stage).device)
+    }
+
+    /// The sequence name of a message's sequence index.
+    pub fn sequence_name(&self, index: u64) -> Option<&str> {
+        self.sequences.get(index as usize).map(|s| s.name.as_str())
     }
 
     /// `run_dir/.proood/`: the resolved pipeline, the run record.
     pub fn control_dir(&self) -> PathBuf {
         self.run_dir.join(".proood")
     }
-}
-
-fn keep() -> String {
-    proood_model::Unseen::Keep.name().to_owned()
-}
-
-fn default_margin() -> f64 {
-    proood_model::seen::DEFAULT_MARGIN
-}
-
-fn default_conflict_height() -> f64 {
-    proood_model::score::DEFAULT_DEPTH_CONFLICT_HEIGHT
 }

@@ -1,4 +1,4 @@
-//! MCAP in and out for proood (issue 5):
+//! MCAP in and out for proood:
 //!
 //! - [`record`]: a run's recording, one file per sequence, that Foxglove opens with no
 //!   plugin: the camera image (`foxglove.CompressedImage`, the PNG's bytes), the calibration

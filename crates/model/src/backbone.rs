@@ -15,7 +15,7 @@ use tch::{Device, Kind, Tensor};
 use crate::config::ModelConfig;
 use crate::error::{Result, shape_error};
 use crate::heads::{SscHead, TailHead};
-use crate::interfaces::{BackboneOutput, LabelInputs, RefineOutput};
+use crate::interfaces::{BackboneOutput, RefineOutput};
 use crate::layers::{ConvBn, ResBlock3d, bn_config, channels_last, voxel_rows};
 
 #[derive(Debug)]
@@ -100,8 +100,6 @@ impl Backbone {
                 cfg.backbone.head_layer_norm,
                 cfg.label_grid,
                 cfg.backbone.head_depth_hits,
-                u8::try_from(cfg.backbone.head_dense_hits).unwrap_or(u8::MAX),
-                cfg.backbone.head_hit_colour,
             ),
             tail_head: cfg
                 .modules
@@ -143,12 +141,6 @@ impl Backbone {
         self.ssc_head.takes_depth_hits()
     }
 
-    /// Whether the SSC head takes the hit voxels' colour (`backbone.head_hit_colour`): then
-    /// [`Backbone::forward_t`] needs it.
-    pub fn takes_hit_colour(&self) -> bool {
-        self.ssc_head.takes_colour()
-    }
-
     /// Checks the label-grid depth hits against what the head takes.
     fn check_hits(&self, hits: Option<&Tensor>) -> Result<Option<Tensor>> {
         match (self.takes_depth_hits(), hits) {
@@ -161,20 +153,10 @@ impl Backbone {
                         h.size(),
                     ));
                 }
-                let counts_needed = self.ssc_head.dense_hits().is_some();
-                let accepted = if counts_needed {
-                    h.kind() == Kind::Uint8
-                } else {
-                    matches!(h.kind(), Kind::Uint8 | Kind::Bool)
-                };
-                if !accepted {
+                if !matches!(h.kind(), Kind::Uint8 | Kind::Bool) {
                     return Err(crate::error::input_error(
                         "label_hits",
-                        format!(
-                            "{:?} given; pass points per voxel as uint8 (LiftOutput::label_hits){}",
-                            h.kind(),
-                            if counts_needed { ", which this head's dense hits need" } else { " or a bool mask" }
-                        ),
+                        format!("{:?} given; pass points per voxel as uint8 (LiftOutput::label_hits) or a bool mask", h.kind()),
                     ));
                 }
                 Ok(Some(h.to_device(self.device)))
@@ -188,43 +170,14 @@ impl Backbone {
         }
     }
 
-    /// Checks the hit voxels' colour against what the head takes.
-    fn check_colour(&self, colour: Option<&Tensor>) -> Result<Option<Tensor>> {
-        match (self.takes_hit_colour(), colour) {
-            (true, Some(c)) => {
-                let [x, y, z] = self.ssc_head.label_grid();
-                if c.size() != [3, x, y, z] {
-                    return Err(shape_error(
-                        "label_colour",
-                        format!("[3, {x}, {y}, {z}] (RGB at the label grid)"),
-                        c.size(),
-                    ));
-                }
-                if c.kind() != Kind::Uint8 {
-                    return Err(crate::error::input_error(
-                        "label_colour",
-                        format!("{:?} given; pass uint8 RGB (LiftOutput::label_colour)", c.kind()),
-                    ));
-                }
-                Ok(Some(c.to_device(self.device)))
-            }
-            (true, None) => Err(crate::error::input_error(
-                "label_colour",
-                "this backbone's SSC head takes the hit voxels' colour \
-                 (backbone.head_hit_colour); pass LiftOutput::label_colour",
-            )),
-            (false, _) => Ok(None),
-        }
-    }
-
-    /// Forward pass from F', I_tail and the label-grid inputs the head takes
-    /// ([`Backbone::takes_depth_hits`], [`Backbone::takes_hit_colour`]; see
-    /// [`crate::LabelInputs`]); `train` selects batch-norm batch statistics.
+    /// Forward pass from F', I_tail and, when the head takes them
+    /// ([`Backbone::takes_depth_hits`]), the label-grid depth hits; `train` selects batch-norm
+    /// batch statistics.
     pub fn forward_t(
         &self,
         features: &Tensor,
         tail_indices: &Tensor,
-        label: LabelInputs<'_>,
+        hits: Option<&Tensor>,
         train: bool,
     ) -> Result<BackboneOutput> {
         let [x, y, z] = self.grid;
@@ -240,8 +193,7 @@ impl Backbone {
         if ts.len() != 1 {
             return Err(shape_error("tail_indices", "[n]", ts));
         }
-        let label_hits = self.check_hits(label.hits)?;
-        let label_colour = self.check_colour(label.colour)?;
+        let label_hits = self.check_hits(hits)?;
         let n = x * y * z;
         let idx = tail_indices.to_device(self.device).to_kind(Kind::Int64);
         if ts[0] > 0 {
@@ -260,7 +212,7 @@ impl Backbone {
                 .unsqueeze(0),
         );
         let refined = self.unet(&f, train);
-        let (up, logits) = self.ssc_head.forward(&refined, label_hits.as_ref(), label_colour.as_ref());
+        let (up, logits) = self.ssc_head.forward(&refined, label_hits.as_ref());
         let tail_logits = match &self.tail_head {
             Some(h) => h.forward(&voxel_rows(&refined.squeeze_dim(0)), &idx),
             None => Tensor::zeros([0, self.classes], (Kind::Float, self.device)),
@@ -273,18 +225,13 @@ impl Backbone {
         })
     }
 
-    /// Forward pass from the refine part's output and the lift's label-grid inputs.
-    pub fn forward_refined(
-        &self,
-        refine: &RefineOutput,
-        label: LabelInputs<'_>,
-        train: bool,
-    ) -> Result<BackboneOutput> {
-        self.forward_t(&refine.features, &refine.tail_indices, label, train)
+    /// Forward pass from the refine part's output and the lift's label-grid hits.
+    pub fn forward_refined(&self, refine: &RefineOutput, hits: Option<&Tensor>, train: bool) -> Result<BackboneOutput> {
+        self.forward_t(&refine.features, &refine.tail_indices, hits, train)
     }
 
     /// Inference forward pass (no gradients, running batch-norm statistics).
-    pub fn forward(&self, refine: &RefineOutput, label: LabelInputs<'_>) -> Result<BackboneOutput> {
-        tch::no_grad(|| self.forward_refined(refine, label, false))
+    pub fn forward(&self, refine: &RefineOutput, hits: Option<&Tensor>) -> Result<BackboneOutput> {
+        tch::no_grad(|| self.forward_refined(refine, hits, false))
     }
 }

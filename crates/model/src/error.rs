@@ -88,15 +88,6 @@ pub enum ModelError {
         differences: Vec<String>,
     },
 
-    /// A score method name that does not exist.
-    #[error("unknown score method `{name}`; valid names: {}", valid.join(", "))]
-    UnknownScoreMethod {
-        /// The name that was given.
-        name: String,
-        /// The valid names.
-        valid: Vec<&'static str>,
-    },
-
     /// An unknown preset name.
     #[error("unknown model preset `{name}`; valid presets: tiny, sgn")]
     UnknownPreset {

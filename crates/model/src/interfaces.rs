@@ -39,30 +39,6 @@ pub struct LiftOutput {
     /// (nonzero = hit), for the SSC head; `Some` exactly when the config's
     /// `backbone.head_depth_hits` is on.
     pub label_hits: Option<Tensor>,
-    /// The mean colour of the pixels whose points fall in each label-grid voxel, uint8
-    /// [3, X, Y, Z] (RGB; 0 where no point falls), for the SSC head; `Some` exactly when the
-    /// config's `backbone.head_hit_colour` is on.
-    pub label_colour: Option<Tensor>,
-}
-
-/// What the SSC head takes from `Lift` at the label grid, besides F' (each `Some` exactly when
-/// the config asks for it): the depth hits and the hit voxels' colour.
-#[derive(Debug, Clone, Copy, Default)]
-pub struct LabelInputs<'a> {
-    /// [`LiftOutput::label_hits`].
-    pub hits: Option<&'a Tensor>,
-    /// [`LiftOutput::label_colour`].
-    pub colour: Option<&'a Tensor>,
-}
-
-impl<'a> LabelInputs<'a> {
-    /// The label-grid inputs of a lift output.
-    pub fn of(lift: &'a LiftOutput) -> LabelInputs<'a> {
-        LabelInputs {
-            hits: lift.label_hits.as_ref(),
-            colour: lift.label_colour.as_ref(),
-        }
-    }
 }
 
 /// Output of `Refine`, input of `Backbone` (features and tail indices).
@@ -84,8 +60,8 @@ pub struct RefineOutput {
 /// Output of `Backbone`.
 #[derive(Debug)]
 pub struct BackboneOutput {
-    /// F_refined upsampled to the label grid [C, X, Y, Z], plus the hit-colour term when the
-    /// head takes it (what EchoOOD and the prototypes use).
+    /// F_refined upsampled to the label grid [C, X, Y, Z] (what EchoOOD and the prototypes
+    /// use).
     pub features: Tensor,
     /// SSC logits [K, X, Y, Z] on the label grid.
     pub logits: Tensor,

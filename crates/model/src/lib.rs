@@ -43,11 +43,11 @@ pub use checkpoint::{Checkpoint, LoadedPart, Part, RefineWithPrototypes, save_ch
 pub use config::{HeadPlacement, ImageFeatures, ModelConfig, ModuleSwitches};
 pub use error::{ModelError, Result};
 pub use geometry::ImageFromVelo;
-pub use interfaces::{BackboneOutput, FrameInputs, LabelInputs, LiftOutput, ModelOutputs, RefineOutput};
+pub use interfaces::{BackboneOutput, FrameInputs, LiftOutput, ModelOutputs, RefineOutput};
 pub use lift::Lift;
 pub use losses::{ClassWeights, LossTerms, LossValues, total_loss};
 pub use model::{ProoodModel, TrainBatch};
 pub use prototypes::{PrototypeView, Prototypes};
 pub use refine::Refine;
-pub use score::{CueNorm, LogitCue, ScoreMethod, ScoreOptions, Unseen};
+pub use score::{CueNorm, LogitCue, ScoreMethod, ScoreOptionError, ScoreOptions, Unseen};
 pub use summary::{ModelSummary, ModuleCost};

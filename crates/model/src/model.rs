@@ -16,7 +16,7 @@ use crate::backbone::Backbone;
 use crate::checkpoint::{Checkpoint, Part, save_checkpoint};
 use crate::config::ModelConfig;
 use crate::error::{Result, input_error};
-use crate::interfaces::{FrameInputs, LabelInputs, ModelOutputs};
+use crate::interfaces::{FrameInputs, ModelOutputs};
 use crate::labels::{downsample_labels, prepare_labels};
 use crate::lift::Lift;
 use crate::losses::{ClassWeights, LossTerms, total_loss};
@@ -191,7 +191,7 @@ impl ProoodModel {
         let refine = self.refine.forward_t(&lift, protos, train)?;
         let backbone = self
             .backbone
-            .forward_refined(&refine, LabelInputs::of(&lift), train)?;
+            .forward_refined(&refine, lift.label_hits.as_ref(), train)?;
         Ok(ModelOutputs {
             lift,
             refine,

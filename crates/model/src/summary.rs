@@ -274,17 +274,9 @@ impl ModelConfig {
             }
         }
         if self.backbone.head_depth_hits {
-            // w_hit [K] (and w_dense [K]), one multiply-add per class and label voxel each.
-            let inputs: i64 = if self.backbone.head_dense_hits > 0 { 2 } else { 1 };
-            a.params += (inputs * kc) as u64;
-            a.macs += (inputs * kc * nlab) as f64;
-        }
-        if self.backbone.head_hit_colour {
-            // The colour MLP 3 -> hidden -> C, counted at every label voxel (an upper bound:
-            // it runs at the hit voxels only).
-            let hid = crate::heads::HIT_COLOUR_HIDDEN;
-            a.params += (3 * hid + hid + hid * c + c) as u64;
-            a.macs += ((3 * hid + hid * c) * nlab) as f64;
+            // w_hit [K], one multiply-add per class and label voxel.
+            a.params += kc as u64;
+            a.macs += (kc * nlab) as f64;
         }
         if upsampled {
             a.macs += 8.0 * (c * nlab) as f64; // features to the label grid

@@ -7,7 +7,7 @@ mod common;
 use common::{add_named, max_abs_diff, rng_lock, small_tiny};
 use proood_model::fixtures::{synthetic_frame, synthetic_labels};
 use proood_model::{
-    Checkpoint, FrameInputs, ImageFromVelo, LabelInputs, ModelConfig, ModelError, ModuleSwitches,
+    Checkpoint, FrameInputs, ImageFromVelo, ModelConfig, ModelError, ModuleSwitches,
     Part, ProoodModel, TrainBatch, save_checkpoint,
 };
 use tch::nn::{self, OptimizerConfig};
@@ -97,18 +97,6 @@ fn analytic_counts_match_the_var_store() {
         {
             let mut c = ModelConfig::tiny();
             c.backbone.head_depth_hits = !c.backbone.head_depth_hits;
-            c
-        },
-        {
-            let mut c = ModelConfig::tiny();
-            c.backbone.head_depth_hits = true;
-            c.backbone.head_dense_hits = 40;
-            c
-        },
-        {
-            let mut c = ModelConfig::tiny();
-            c.backbone.head_depth_hits = true;
-            c.backbone.head_hit_colour = true;
             c
         },
     ];
@@ -261,8 +249,8 @@ fn visible_image_features_reach_only_the_voxels_hit_by_depth() {
 }
 
 /// The backbone's label-grid inputs with the depth hits only.
-fn hits_only(hits: &Tensor) -> LabelInputs<'_> {
-    LabelInputs { hits: Some(hits), colour: None }
+fn hits_only(hits: &Tensor) -> Option<&Tensor> {
+    Some(hits)
 }
 
 /// A random image and a depth map with one point: pixel (u, v) = (22, 26) at 1.7 m
@@ -314,7 +302,7 @@ fn the_head_adds_its_depth_hit_weight_exactly_at_the_label_voxels_hit() {
     assert_eq!(diff.abs().max().double_value(&[]), 0.0);
     assert!(same(&out.backbone.features, &bare.features));
     // A head that takes hits refuses to run without them, by name.
-    let err = m.backbone().forward(&out.refine, LabelInputs::default()).unwrap_err().to_string();
+    let err = m.backbone().forward(&out.refine, None).unwrap_err().to_string();
     assert!(err.contains("label_hits") && err.contains("head_depth_hits"), "{err}");
     let err = m
         .backbone()
@@ -326,173 +314,6 @@ fn the_head_adds_its_depth_hit_weight_exactly_at_the_label_voxels_hit() {
     let plain = ProoodModel::new(&camera_grid_tiny(), Device::Cpu).unwrap();
     assert!(plain.forward(&inputs).unwrap().lift.label_hits.is_none());
     assert!(!plain.var_store().variables().contains_key("backbone.ssc_head.depth_hit.weight"));
-}
-
-#[test]
-fn dense_hits_add_their_weight_only_where_enough_points_fall() {
-    let _rng = rng_lock();
-    let mut cfg = camera_grid_tiny();
-    cfg.backbone.head_depth_hits = true;
-    cfg.backbone.head_dense_hits = 3;
-    let inputs = one_point_inputs();
-    tch::manual_seed(3);
-    let m = ProoodModel::new(&cfg, Device::Cpu).unwrap();
-    let k = cfg.num_classes;
-    let mut vars = m.var_store().variables();
-    let w_hit = vars.remove("backbone.ssc_head.depth_hit.weight").unwrap();
-    let w_dense = vars.remove("backbone.ssc_head.dense_hit.weight").expect("the dense weight is a checkpoint variable");
-    assert_eq!(w_dense.abs().sum(Kind::Float).double_value(&[]), 0.0, "initialised to zero");
-    let ramp = Tensor::arange(k, (Kind::Float, Device::Cpu)) + 1.0;
-    tch::no_grad(|| {
-        let _ = w_hit.shallow_clone().copy_(&ramp);
-        let _ = w_dense.shallow_clone().copy_(&(&ramp * 100.0));
-    });
-    // The lift part sends points per voxel: one point, in label voxel (8, 16, 3).
-    let out = m.forward(&inputs).unwrap();
-    let hits = out.lift.label_hits.as_ref().unwrap();
-    assert_eq!(hits.kind(), Kind::Uint8);
-    assert_eq!(hits.to_kind(Kind::Int64).sum(Kind::Int64).int64_value(&[]), 1);
-    assert_eq!(hits.get(8).get(16).get(3).int64_value(&[]), 1);
-    // Counts given by hand: 2 points (under N = 3) add w_hit; 3 and 255 add w_hit + w_dense.
-    let counts = Tensor::zeros_like(hits);
-    let _ = counts.get(1).get(1).get(1).fill_(2);
-    let _ = counts.get(2).get(2).get(2).fill_(3);
-    let _ = counts.get(3).get(3).get(3).fill_(255);
-    let with = m.backbone().forward(&out.refine, hits_only(&counts)).unwrap();
-    let bare = m.backbone().forward(&out.refine, hits_only(&Tensor::zeros_like(hits))).unwrap();
-    let diff = &with.logits - &bare.logits;
-    let at = |i: i64| diff.select(1, i).select(1, i).select(1, i);
-    assert!(max_abs_diff(&at(1), &ramp) < 1e-4);
-    assert!(max_abs_diff(&at(2), &(&ramp * 101.0)) < 1e-3);
-    assert!(max_abs_diff(&at(3), &(&ramp * 101.0)) < 1e-3);
-    for i in 1..=3 {
-        let _ = at(i).zero_();
-    }
-    assert_eq!(diff.abs().max().double_value(&[]), 0.0, "nowhere else");
-    // Dense hits need the counts: a bool mask is refused by name.
-    let err = m.backbone().forward(&out.refine, hits_only(&counts.gt(0))).unwrap_err().to_string();
-    assert!(err.contains("label_hits") && err.contains("uint8"), "{err}");
-    // A head without dense hits takes the counts exactly as the bool mask of their hits.
-    let mut plain_cfg = cfg.clone();
-    plain_cfg.backbone.head_dense_hits = 0;
-    tch::manual_seed(3);
-    let plain = ProoodModel::new(&plain_cfg, Device::Cpu).unwrap();
-    let a = plain.backbone().forward(&out.refine, hits_only(&counts)).unwrap();
-    let b = plain.backbone().forward(&out.refine, hits_only(&counts.gt(0))).unwrap();
-    assert!(same(&a.logits, &b.logits));
-}
-
-#[test]
-fn the_hit_colour_is_the_mean_colour_of_the_voxels_points_and_changes_only_the_hit_voxels() {
-    let _rng = rng_lock();
-    let mut cfg = camera_grid_tiny();
-    cfg.backbone.head_depth_hits = true;
-    cfg.backbone.head_hit_colour = true;
-    // Pixels (22, 26) and (23, 26) at 1.7 m both fall in label voxel (8, 16, 3) (velodyne y
-    // 0.189 and 0.170); (22, 27) falls in (8, 16, 2) (z -0.208).
-    let mut inputs = one_point_inputs();
-    let _ = inputs.depth.get(26).get(23).fill_(1.7);
-    let _ = inputs.depth.get(27).get(22).fill_(1.7);
-    inputs.image = Tensor::rand([3, H, W], (Kind::Float, Device::Cpu));
-    tch::manual_seed(5);
-    let m = ProoodModel::new(&cfg, Device::Cpu).unwrap();
-    let vars = m.var_store().variables();
-    let fc1_w = &vars["backbone.ssc_head.hit_colour.fc1.weight"];
-    let fc1_b = &vars["backbone.ssc_head.hit_colour.fc1.bias"];
-    let fc2_w = &vars["backbone.ssc_head.hit_colour.fc2.weight"];
-    let fc2_b = &vars["backbone.ssc_head.hit_colour.fc2.bias"];
-    assert_eq!(fc2_w.size(), [cfg.feat_channels, 16]);
-    assert_eq!(fc2_w.abs().sum(Kind::Float).double_value(&[]) + fc2_b.abs().sum(Kind::Float).double_value(&[]), 0.0, "initialised to zero");
-    tch::no_grad(|| {
-        let _ = fc2_w.shallow_clone().copy_(&(Tensor::randn(fc2_w.size(), (Kind::Float, Device::Cpu))));
-        let _ = fc2_b.shallow_clone().copy_(&(Tensor::randn(fc2_b.size(), (Kind::Float, Device::Cpu))));
-    });
-    let out = m.forward(&inputs).unwrap();
-    let colour = out.lift.label_colour.as_ref().expect("label_colour with head_hit_colour");
-    assert_eq!(colour.kind(), Kind::Uint8);
-    assert_eq!(colour.size(), [3, cfg.label_grid[0], cfg.label_grid[1], cfg.label_grid[2]]);
-    let px = |u: i64, v: i64| inputs.image.select(2, u).select(1, v); // [3]
-    let expect_a = ((px(22, 26) + px(23, 26)) / 2.0 * 255.0).round();
-    let expect_b = (px(22, 27) * 255.0).round();
-    let at = |t: &Tensor, z: i64| t.select(1, 8).select(1, 16).select(1, z).to_kind(Kind::Float);
-    assert!(max_abs_diff(&at(colour, 3), &expect_a) < 1e-3, "mean of the two pixels");
-    assert!(max_abs_diff(&at(colour, 2), &expect_b) < 1e-3, "the one pixel");
-    let rest = colour.to_kind(Kind::Int64);
-    let _ = rest.select(1, 8).select(1, 16).select(1, 3).zero_();
-    let _ = rest.select(1, 8).select(1, 16).select(1, 2).zero_();
-    assert_eq!(rest.abs().sum(Kind::Int64).int64_value(&[]), 0, "0 where no point falls");
-    // The features for scoring carry f + fc2(relu(fc1(c / 127.5 - 1))) at the hit voxels only.
-    let hits = out.lift.label_hits.as_ref().unwrap();
-    let black = Tensor::zeros_like(colour);
-    let bare = m.backbone().forward(&out.refine, LabelInputs { hits: Some(hits), colour: Some(&black) }).unwrap();
-    let diff = &out.backbone.features - &bare.features;
-    let mlp = |c: &Tensor| {
-        let x = c / 127.5 - 1.0;
-        (fc1_w.matmul(&x) + fc1_b).relu().matmul(&fc2_w.tr()) + fc2_b
-    };
-    let mlp = |c: &Tensor| -> Tensor { tch::no_grad(|| mlp(c)) };
-    let expect = |c: Tensor| &mlp(&c) - &mlp(&Tensor::zeros([3], (Kind::Float, Device::Cpu)));
-    assert!(max_abs_diff(&at(&diff, 3), &expect(at(colour, 3))) < 1e-4);
-    assert!(max_abs_diff(&at(&diff, 2), &expect(at(colour, 2))) < 1e-4);
-    let d = diff.copy();
-    let _ = d.select(1, 8).select(1, 16).select(1, 3).zero_();
-    let _ = d.select(1, 8).select(1, 16).select(1, 2).zero_();
-    assert_eq!(d.abs().max().double_value(&[]), 0.0, "nowhere else");
-    // Without hits the colour reaches nothing.
-    let none = Tensor::zeros_like(hits);
-    let a = m.backbone().forward(&out.refine, LabelInputs { hits: Some(&none), colour: Some(colour) }).unwrap();
-    let b = m.backbone().forward(&out.refine, LabelInputs { hits: Some(&none), colour: Some(&black) }).unwrap();
-    assert!(same(&a.features, &b.features) && same(&a.logits, &b.logits));
-    // The colour is required, as uint8 RGB at the label grid.
-    let err = m.backbone().forward(&out.refine, hits_only(hits)).unwrap_err().to_string();
-    assert!(err.contains("label_colour") && err.contains("head_hit_colour"), "{err}");
-    let err = m.backbone().forward(&out.refine, LabelInputs { hits: Some(hits), colour: Some(&colour.to_kind(Kind::Float)) }).unwrap_err().to_string();
-    assert!(err.contains("label_colour") && err.contains("uint8"), "{err}");
-    let err = m.backbone().forward(&out.refine, LabelInputs { hits: Some(hits), colour: Some(&colour.narrow(0, 0, 2)) }).unwrap_err().to_string();
-    assert!(err.contains("label_colour") && err.contains("[3,"), "{err}");
-    // A model without it has neither the output nor the variables.
-    let mut plain_cfg = cfg.clone();
-    plain_cfg.backbone.head_hit_colour = false;
-    let plain = ProoodModel::new(&plain_cfg, Device::Cpu).unwrap();
-    assert!(plain.forward(&inputs).unwrap().lift.label_colour.is_none());
-    assert!(!plain.var_store().variables().keys().any(|k| k.contains("hit_colour")));
-}
-
-#[test]
-fn the_hit_colour_needs_the_depth_hits_and_the_head_at_the_label_grid_and_old_configs_read_it_as_off() {
-    let mut cfg = small_tiny();
-    cfg.backbone.head_hit_colour = true;
-    let e = cfg.validate().unwrap_err().to_string();
-    assert!(e.contains("backbone.head_hit_colour") && e.contains("head_depth_hits"), "{e}");
-    cfg.backbone.head_depth_hits = true;
-    cfg.validate().unwrap();
-    cfg.backbone.head = proood_model::HeadPlacement::FeatureGrid;
-    let e = cfg.validate().unwrap_err().to_string();
-    assert!(e.contains("backbone.head_hit_colour") && e.contains("label_grid"), "{e}");
-    cfg.backbone.head = proood_model::HeadPlacement::LabelGrid;
-    let json = cfg.to_json();
-    assert_eq!(ModelConfig::from_json(&json).unwrap(), cfg);
-    let old = json.replace(",\"head_hit_colour\":true", "");
-    assert_ne!(old, json);
-    assert!(!ModelConfig::from_json(&old).unwrap().backbone.head_hit_colour);
-}
-
-#[test]
-fn dense_hits_need_the_depth_hits_and_old_configs_read_them_as_off() {
-    let mut cfg = small_tiny();
-    cfg.backbone.head_dense_hits = 40;
-    let e = cfg.validate().unwrap_err().to_string();
-    assert!(e.contains("backbone.head_dense_hits") && e.contains("head_depth_hits"), "{e}");
-    cfg.backbone.head_depth_hits = true;
-    cfg.validate().unwrap();
-    cfg.backbone.head_dense_hits = 300;
-    assert!(cfg.validate().unwrap_err().to_string().contains("255"));
-    cfg.backbone.head_dense_hits = 40;
-    let json = cfg.to_json();
-    assert_eq!(ModelConfig::from_json(&json).unwrap(), cfg);
-    let old = json.replace(",\"head_dense_hits\":40", "");
-    assert_ne!(old, json);
-    assert_eq!(ModelConfig::from_json(&old).unwrap().backbone.head_dense_hits, 0);
 }
 
 #[test]
@@ -642,12 +463,12 @@ fn checkpoint_round_trip_and_part_wise_loading() {
     assert!(same(&l.coarse, &want.lift.coarse) && same(&l.visible, &want.lift.visible));
     let r = refine.forward(&l).unwrap();
     assert!(same(&r.features, &want.refine.features));
-    let bo = backbone.forward(&r, proood_model::LabelInputs::of(&l)).unwrap();
+    let bo = backbone.forward(&r, l.label_hits.as_ref()).unwrap();
     assert!(same(&bo.logits, &want.backbone.logits));
     assert!(same(&bo.tail_logits, &want.backbone.tail_logits));
     // Backbone alone on the full model's refine output.
     let bo2 = backbone
-        .forward(&want.refine, LabelInputs::of(&want.lift))
+        .forward(&want.refine, want.lift.label_hits.as_ref())
         .unwrap();
     assert!(same(&bo2.features, &want.backbone.features));
     // Prototypes alone (scoring stage).

@@ -276,11 +276,6 @@ fn hand_worked_scene_normalisation() {
     // Both occupied voxels reach 1 through one cue each; the empty voxel takes the grid minimum,
     // 0 (its own value).
     assert_eq!(flat(&c.fused), vec![1.0, 1.0, 0.0]);
-    assert_eq!(CueNorm::parse("scene"), Some(CueNorm::Scene));
-    assert_eq!(CueNorm::parse("Scene"), None);
-    for n in CueNorm::NAMES {
-        assert_eq!(CueNorm::parse(n).unwrap().name(), n);
-    }
 }
 
 #[test]
@@ -290,7 +285,7 @@ fn method_names_parse() {
     }
     let e = "softmax".parse::<ScoreMethod>().unwrap_err().to_string();
     assert!(
-        e.contains("softmax") && e.contains("echo, msp, maxlogit, entropy, energy, ass"),
+        e.contains("softmax") && e.contains("echo, echo-global, echo-local-proto, echo-local-logit, msp, maxlogit, entropy, energy, ass"),
         "{e}"
     );
     let bad = score::score(

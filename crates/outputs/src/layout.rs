@@ -1,9 +1,13 @@
-//! Per-frame outputs in the layout the SSC code bases use, written atomically:
-//! `OUT/sequences/<seq>/predictions/<frame>.label` (raw ids, uint16) and
-//! `OUT/sequences/<seq>/ood/<frame>.npy` (float32 [X, Y, Z]), beside them the OOD candidate
-//! objects `OUT/sequences/<seq>/candidates/<frame>.json` (written first) and, when asked, the
-//! preview pictures `OUT/previews/<seq>/<frame>.png`. A frame is complete when the prediction
-//! and the OOD map exist; `--resume` skips complete frames.
+//! The output folder, [`OutputLayout`]: where every file of a run lives, in the layout the SSC
+//! code bases use (`sequences/<seq>/predictions/<frame>.label`, raw ids, uint16;
+//! `sequences/<seq>/ood/<frame>.npy`, float32 [X, Y, Z]), beside them the OOD candidate objects
+//! (`candidates/<frame>.json`), the maps of extra score methods (`ood-<method>/`), the preview
+//! pictures (`previews/<seq>/`), the per-frame metric contributions
+//! (`metrics/frames/<seq>/<frame>.state` and `.objects.json`) and the run's report.
+//!
+//! A frame is complete when every file of it exists ([`OutputLayout::is_complete`]): all are
+//! renamed into place only when whole, and the metric contribution is written last, so a
+//! frame found complete needs no work and `--resume` recomputes every other frame.
 
 use crate::Result;
 use proood_formats::dataset::Dataset;
@@ -62,14 +66,39 @@ impl OutputLayout {
         self.root.join("report.md")
     }
 
-    /// True when both files of the frame exist (they are only ever renamed into place whole).
-    pub fn is_complete(&self, seq: &str, frame: u32) -> bool {
-        self.prediction_path(seq, frame).is_file() && self.ood_path(seq, frame).is_file()
+    /// `sequences/<seq>/ood-<method>/<frame>.npy`: the map of an extra score method.
+    pub fn extra_ood_path(&self, seq: &str, frame: u32, method: &str) -> PathBuf {
+        self.root.join("sequences").join(seq).join(format!("ood-{method}")).join(format!("{}.npy", frame_name(frame)))
+    }
+
+    /// `metrics/frames/<seq>/<frame>.state`: one frame's metric contribution (kept so a resumed
+    /// run's metrics equal an uninterrupted run's).
+    pub fn frame_state_path(&self, seq: &str, frame: u32) -> PathBuf {
+        self.root.join("metrics").join("frames").join(seq).join(format!("{}.state", frame_name(frame)))
+    }
+
+    /// `metrics/frames/<seq>/<frame>.objects.json`: the frame's object-level candidate counts.
+    pub fn frame_objects_path(&self, seq: &str, frame: u32) -> PathBuf {
+        self.frame_state_path(seq, frame).with_extension("objects.json")
+    }
+
+    /// `metrics.state`: the run's metric accumulator (for `proood eval --merge`).
+    pub fn metrics_state(&self) -> PathBuf {
+        self.root.join("metrics.state")
+    }
+
+    /// Whether every file of a frame exists: the prediction, the primary OOD map, the map of
+    /// every extra method and, for a frame with ground truth, its metric contribution.
+    pub fn is_complete(&self, seq: &str, frame: u32, extra_methods: &[&str], has_gt: bool) -> bool {
+        self.prediction_path(seq, frame).is_file()
+            && self.ood_path(seq, frame).is_file()
+            && extra_methods.iter().all(|m| self.extra_ood_path(seq, frame, m).is_file())
+            && (!has_gt || self.frame_state_path(seq, frame).is_file())
     }
 
     /// Writes a frame's prediction (training ids -> raw ids through the inverse map) and OOD
-    /// map; the OOD map is written last, so a frame with an OOD map is complete.
-    pub fn write_frame(&self, dataset: &Dataset, seq: &str, frame: u32, pred: &[u8], ood: &[f32]) -> Result<()> {
+    /// map; the OOD map is written last, so a frame with an OOD map has its prediction.
+    pub fn write_prediction_and_map(&self, dataset: &Dataset, seq: &str, frame: u32, pred: &[u8], ood: &[f32]) -> Result<()> {
         let dims = dataset.grid.dims;
         proood_formats::voxels::write_label(&self.prediction_path(seq, frame), &dataset.raw_from_train(pred))?;
         proood_formats::npy::write_npy(&self.ood_path(seq, frame), &dims, ood)?;

@@ -17,7 +17,8 @@ use proood_runtime::transport::shm::{RunPaths, ShmPublisher, ShmSubscriber};
 use proood_runtime::{EdgeConfig, Publisher, Stage, Subscriber, TransportError, WaitPolicy};
 
 use crate::observe::{Event, Observed, StageReport, peak_rss_bytes, set_run_started};
-use crate::resolved::{EdgePlan, OnFrameError, ResolvedPipeline, StageName};
+use proood_config::edges::EdgePlan;
+use proood_config::{OnFrameError, ResolvedPipeline, StageName};
 
 /// Exit code: normal end.
 pub const EXIT_OK: i32 = 0;

@@ -1,51 +1,17 @@
-//! [`PipelineError`]: why a pipeline could not be resolved or run. Configuration errors name
-//! the key (`dataset.path`, or the command-line flag that set it), what is wrong with the
-//! value, and the fix, so one message is enough to correct the file.
+//! [`PipelineError`]: why a run could not be started or did not finish: its configuration
+//! (a [`ConfigError`] naming the key and the fix), or the run itself (a stage, the transport,
+//! a signal, the output folder).
 
 use std::path::PathBuf;
 
-/// An error of the pipeline crate.
+use proood_config::ConfigError;
+
+/// An error of the orchestrator.
 #[derive(Debug, thiserror::Error)]
 pub enum PipelineError {
-    /// `pipeline.toml` does not parse: a syntax error, an unknown key or a wrong type
-    /// (toml's message names the key and the line).
-    #[error("{path}: {detail}")]
-    Toml {
-        /// The file.
-        path: PathBuf,
-        /// toml's message, with the fix appended.
-        detail: String,
-    },
-    /// A key has a value that cannot work.
-    #[error("{origin}`{key}` = {value}: {problem}. Fix: {fix}")]
-    Key {
-        /// "pipeline.toml: " / "command line: " (or empty).
-        origin: String,
-        /// The key, e.g. `dataset.path`, or the flag, e.g. `--data`.
-        key: String,
-        /// The value as given.
-        value: String,
-        /// What is wrong.
-        problem: String,
-        /// How to fix it.
-        fix: String,
-    },
-    /// Not a stage name.
-    #[error("unknown stage `{name}`; the stages are {valid}")]
-    UnknownStage {
-        /// The name.
-        name: String,
-        /// The valid names.
-        valid: String,
-    },
-    /// The resolved-pipeline file given to a stage process is unreadable.
-    #[error("{path}: not a resolved pipeline file: {detail}")]
-    ResolvedFile {
-        /// The file.
-        path: PathBuf,
-        /// Why.
-        detail: String,
-    },
+    /// The configuration.
+    #[error(transparent)]
+    Config(#[from] ConfigError),
     /// A file could not be read or written.
     #[error("{path}: {source}")]
     Io {
@@ -54,26 +20,10 @@ pub enum PipelineError {
         /// The error.
         source: std::io::Error,
     },
-    /// A data file.
+    /// A file of the output folder.
     #[error(transparent)]
     Format(#[from] proood_formats::FormatError),
-    /// The checkpoint.
-    #[error(transparent)]
-    Model(#[from] proood_model::ModelError),
     /// The run itself failed (a stage, the transport, a signal).
     #[error("{0}")]
     Run(String),
-}
-
-impl PipelineError {
-    /// A [`PipelineError::Key`].
-    pub fn key(origin: &str, key: &str, value: impl std::fmt::Display, problem: impl Into<String>, fix: impl Into<String>) -> Self {
-        PipelineError::Key {
-            origin: origin.to_owned(),
-            key: key.to_owned(),
-            value: value.to_string(),
-            problem: problem.into(),
-            fix: fix.into(),
-        }
-    }
 }

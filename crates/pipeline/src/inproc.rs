@@ -18,7 +18,7 @@ use crate::child::{describe, edge_config, frame_policy, is_neighbour_failure};
 use crate::error::PipelineError;
 use crate::monitor::Monitor;
 use crate::observe::{Event, Observed, StageReport, now_ns, peak_rss_bytes, set_run_started};
-use crate::resolved::{ResolvedPipeline, StageName};
+use proood_config::{ResolvedPipeline, StageName};
 use crate::signals::Interrupt;
 use crate::supervise::RunOutcome;
 

@@ -6,7 +6,7 @@
 use std::time::Instant;
 
 use crate::observe::{Event, StageReport};
-use crate::resolved::StageName;
+use proood_config::StageName;
 
 /// One busy interval of one stage.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

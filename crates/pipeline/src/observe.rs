@@ -5,14 +5,14 @@
 //! fails, so the orchestrator knows progress, the slowest stage, and the last frame of a
 //! stage that dies.
 
-use std::sync::OnceLock;
-use std::time::{Duration, SystemTime, UNIX_EPOCH};
+use std::time::Duration;
 
+use proood_config::StageName;
+pub use proood_runtime::clock::{now_ns, run_started_ns, set_run_started};
 use proood_runtime::message::{MessageView, MessageWriter};
 use proood_runtime::{Plan, Stage, StageError, StageProfile};
 use serde::{Deserialize, Serialize};
 
-use crate::resolved::StageName;
 
 /// Prefix of every protocol line on a stage process's stdout.
 pub const LINE_PREFIX: &str = "@proood ";
@@ -81,24 +81,6 @@ impl Event {
     pub fn from_line(line: &str) -> Option<Event> {
         serde_json::from_str(line.strip_prefix(LINE_PREFIX)?).ok()
     }
-}
-
-/// Nanoseconds since the Unix epoch.
-pub fn now_ns() -> u64 {
-    SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_nanos() as u64).unwrap_or(0)
-}
-
-static RUN_STARTED_NS: OnceLock<u64> = OnceLock::new();
-
-/// Records when the run started streaming (the orchestrator's start signal); the metrics
-/// stage reports the run's wall time from it.
-pub fn set_run_started(ns: u64) {
-    let _ = RUN_STARTED_NS.set(ns);
-}
-
-/// When the run started streaming (ns since the epoch), if known.
-pub fn run_started_ns() -> Option<u64> {
-    RUN_STARTED_NS.get().copied()
 }
 
 /// Peak resident memory of this process (VmHWM of /proc/self/status), bytes; 0 if unknown.

@@ -1,5 +1,5 @@
-//! `proood run` after resolution: prepare the output folder, run the stages on the chosen
-//! transport, write the profile. The stage values come from a [`Factory`] given by the binary
+//! A run after resolution: prepare the output folder, run the stages on the chosen
+//! executor, write the profile. The stage values come from a [`Factory`] given by the binary
 //! (the stages live in `stages/<name>`, above this crate).
 
 use std::path::{Path, PathBuf};
@@ -7,8 +7,8 @@ use std::path::{Path, PathBuf};
 use crate::error::PipelineError;
 use crate::inproc::{Factory, run_threads};
 use crate::monitor::Monitor;
-use crate::resolved::{ResolvedPipeline, Transport};
-use crate::resume::Fingerprint;
+use proood_config::{ResolvedPipeline, Transport};
+use proood_config::fingerprint::Fingerprint;
 use crate::signals::Interrupt;
 use crate::supervise::{RunOutcome, cleanup, run_processes};
 
@@ -50,6 +50,7 @@ pub fn run(
     let outcome = match cfg.transport {
         Transport::Shm => run_processes(cfg, &config_file, exe, &run_id, &mut monitor, interrupt, tick),
         Transport::Inproc => run_threads(cfg, factory, &mut monitor, interrupt, tick),
+        Transport::Sequential => crate::sequential::run_in_line(cfg, factory, &mut monitor, interrupt, tick),
     };
     // Every stage process is reaped by now: what a killed or failed writer left half-written
     // (a hidden temporary sibling) goes, so every file of the output folder is complete.

@@ -11,7 +11,7 @@ use serde_json::json;
 
 use crate::error::PipelineError;
 use crate::monitor::Monitor;
-use crate::resolved::{ResolvedPipeline, StageName, Transport};
+use proood_config::{ResolvedPipeline, StageName, Transport};
 use crate::supervise::RunOutcome;
 
 /// `profile.json` of a finished run.
@@ -55,7 +55,7 @@ pub fn profile_json(cfg: &ResolvedPipeline, run_id: &str, outcome: &RunOutcome, 
     json!({
         "run": {
             "run_id": run_id,
-            "transport": match cfg.transport { Transport::Shm => "shm", Transport::Inproc => "inproc" },
+            "transport": match cfg.transport { Transport::Shm => "shm", Transport::Inproc => "inproc", Transport::Sequential => "sequential" },
             "orchestrator_pid": std::process::id(),
             "wall_s": outcome.wall_s,
             "frames": frames,

@@ -28,7 +28,7 @@ use crate::child::{EXIT_NEIGHBOUR_FAILED, EXIT_NO_START, EXIT_STAGE_FAILED};
 use crate::error::PipelineError;
 use crate::monitor::Monitor;
 use crate::observe::{Event, StageReport, now_ns};
-use crate::resolved::{ResolvedPipeline, StageName};
+use proood_config::{ResolvedPipeline, StageName};
 use crate::signals::Interrupt;
 
 /// Lines of a stage's stderr kept for error messages.

@@ -19,11 +19,16 @@
 use std::marker::PhantomData;
 use std::ops::Deref;
 
-use proood_runtime::StageError;
-use proood_runtime::message::{DType, MessageLayout, MessageView, MessageWriter, TensorSpec};
 use tch::{Device, Kind, Tensor};
 
-use crate::schema::strides_name;
+use crate::message::{DType, MessageLayout, MessageView, MessageWriter, TensorSpec};
+use crate::stage::StageError;
+
+/// The companion tensor holding the strides of `name` (sent with a tensor whose memory order
+/// is not C order).
+pub fn strides_name(name: &str) -> String {
+    format!("{name}.strides")
+}
 
 /// The libtorch kind of a message dtype.
 pub fn kind_of(dtype: DType) -> Result<Kind, StageError> {
@@ -152,26 +157,38 @@ pub fn wrap<'a>(view: &MessageView<'a>, name: &str) -> Result<InPlace<'a>, Stage
     Ok(InPlace { tensor, _bytes: PhantomData })
 }
 
-enum Item {
+/// Fills a tensor's slot of the loaned message (every byte), for tensors a stage writes itself.
+type Fill<'f> = Box<dyn FnOnce(&mut [u8]) -> Result<(), StageError> + 'f>;
+
+enum Item<'f> {
     Torch { spec: TensorSpec, tensor: Tensor, stride: Vec<i64>, with_strides: bool },
     Pass { spec: TensorSpec },
-    Own { spec: TensorSpec },
+    Fill { spec: TensorSpec, fill: Fill<'f> },
 }
 
-/// The tensors a stage sends for one frame (see the module docs).
+impl Item<'_> {
+    fn name(&self) -> &str {
+        match self {
+            Item::Torch { spec, .. } | Item::Pass { spec } | Item::Fill { spec, .. } => &spec.name,
+        }
+    }
+}
+
+/// The tensors a stage sends for one frame (see the module docs). `'f` is the lifetime of
+/// what [`Outgoing::fill`] closures borrow.
 #[derive(Default)]
-pub struct Outgoing {
-    items: Vec<Item>,
+pub struct Outgoing<'f> {
+    items: Vec<Item<'f>>,
 }
 
-impl Outgoing {
+impl<'f> Outgoing<'f> {
     /// Nothing yet.
-    pub fn new() -> Outgoing {
-        Outgoing::default()
+    pub fn new() -> Outgoing<'f> {
+        Outgoing { items: Vec::new() }
     }
 
     /// A libtorch result, sent in its own memory order (copied once into the loan).
-    pub fn tensor(mut self, name: &str, tensor: Tensor) -> Result<Outgoing, StageError> {
+    pub fn tensor(mut self, name: &str, tensor: Tensor) -> Result<Outgoing<'f>, StageError> {
         let size = tensor.size();
         let kind = tensor.kind();
         let dtype = dtype_of(kind)?;
@@ -184,9 +201,12 @@ impl Outgoing {
     }
 
     /// Passes tensor `name` (and its strides companion) of the input through unchanged, if
-    /// the input has it.
-    pub fn pass(mut self, input: &MessageView<'_>, name: &str) -> Outgoing {
+    /// the input has it and this message does not hold it already.
+    pub fn pass(mut self, input: &MessageView<'_>, name: &str) -> Outgoing<'f> {
         for n in [name.to_owned(), strides_name(name)] {
+            if self.has(&n) {
+                continue;
+            }
             if let Some(t) = input.tensor(&n) {
                 self.items.push(Item::Pass { spec: TensorSpec::new(&n, t.dtype(), t.shape()) });
             }
@@ -194,11 +214,38 @@ impl Outgoing {
         self
     }
 
-    /// A tensor the stage fills itself after [`Outgoing::write`] (e.g. with
-    /// `MessageWriter::tensor_as_mut`).
-    pub fn own(mut self, name: &str, dtype: DType, shape: &[u64]) -> Outgoing {
-        self.items.push(Item::Own { spec: TensorSpec::new(name, dtype, shape) });
+    /// A tensor of `dtype` and `shape` that `fill` writes straight into the loaned message
+    /// (every byte of the slot it is given), when the message is written.
+    pub fn fill(mut self, name: &str, dtype: DType, shape: &[u64], fill: impl FnOnce(&mut [u8]) -> Result<(), StageError> + 'f) -> Outgoing<'f> {
+        self.items.push(Item::Fill { spec: TensorSpec::new(name, dtype, shape), fill: Box::new(fill) });
         self
+    }
+
+    /// A tensor of `dtype` copied from `values` (host memory) into the loan.
+    pub fn values<T: crate::message::Element>(self, name: &str, dtype: DType, shape: &[u64], values: Vec<T>) -> Outgoing<'f> {
+        let name_owned = name.to_owned();
+        self.fill(name, dtype, shape, move |dst| {
+            if !T::matches(dtype) {
+                return Err(StageError::Fatal(format!("internal: `{name_owned}` is {dtype}, its values are {}", T::NAME)));
+            }
+            let dst = crate::message::cast_mut::<T>(dst)
+                .ok_or_else(|| StageError::Fatal(format!("internal: the slot of `{name_owned}` is not {}-aligned", T::NAME)))?;
+            if dst.len() != values.len() {
+                return Err(StageError::Fatal(format!("internal: `{name_owned}` has {} values, its slot {}", values.len(), dst.len())));
+            }
+            dst.copy_from_slice(&values);
+            Ok(())
+        })
+    }
+
+    /// Whether the message holds a tensor of this name.
+    pub fn has(&self, name: &str) -> bool {
+        self.items.iter().any(|i| i.name() == name)
+    }
+
+    /// The names of the tensors the stage itself made (not passed through), in order.
+    pub fn made(&self) -> Vec<&str> {
+        self.items.iter().filter(|i| !matches!(i, Item::Pass { .. })).map(Item::name).collect()
     }
 
     /// The message layout to loan.
@@ -212,15 +259,14 @@ impl Outgoing {
                         specs.push(TensorSpec::new(&strides_name(&spec.name), DType::I64, &[spec.shape.len() as u64]));
                     }
                 }
-                Item::Pass { spec } | Item::Own { spec } => specs.push(spec.clone()),
+                Item::Pass { spec } | Item::Fill { spec, .. } => specs.push(spec.clone()),
             }
         }
         Ok(MessageLayout::new(&specs)?)
     }
 
-    /// Writes every libtorch result and passed-through tensor into the loaned message;
-    /// tensors declared with [`Outgoing::own`] are left to the caller. Consumes `self`, so
-    /// no result (which may view the input message) is kept past the frame.
+    /// Writes every tensor into the loaned message. Consumes `self`, so no result (which may
+    /// view the input message) is kept past the frame.
     pub fn write(self, input: Option<&MessageView<'_>>, out: &mut MessageWriter<'_>) -> Result<(), StageError> {
         for item in self.items {
             match item {
@@ -247,7 +293,7 @@ impl Outgoing {
                     let src = input.require(&spec.name)?.bytes();
                     out.tensor_by_name_mut(&spec.name)?.copy_from_slice(src);
                 }
-                Item::Own { .. } => {}
+                Item::Fill { spec, fill } => fill(out.tensor_by_name_mut(&spec.name)?)?,
             }
         }
         Ok(())
@@ -257,8 +303,8 @@ impl Outgoing {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use proood_runtime::AlignedBuf;
-    use proood_runtime::message::FrameMeta;
+    use crate::AlignedBuf;
+    use crate::message::FrameMeta;
 
     #[test]
     fn density_and_orders() {
@@ -278,13 +324,12 @@ mod tests {
         let cl = base.permute([0, 2, 3, 1]).contiguous().permute([0, 3, 1, 2]).squeeze_dim(0);
         assert!(!cl.is_contiguous());
         let gt = Tensor::from_slice(&[7u8, 8, 9]);
-        let out = Outgoing::new().tensor("f", cl.shallow_clone()).unwrap().tensor("g", gt).unwrap().own("x", DType::U8, &[2]);
+        let out = Outgoing::new().tensor("f", cl.shallow_clone()).unwrap().tensor("g", gt).unwrap().values::<u8>("x", DType::U8, &[2], vec![1, 2]);
         let layout = out.layout().unwrap();
         assert_eq!(layout.len(), 4, "f, f.strides, g, x");
         let mut buf = AlignedBuf::zeroed(layout.total_len()).unwrap();
         let mut w = layout.write(&FrameMeta::frame(0, 5), &mut buf[..]).unwrap();
         out.write(None, &mut w).unwrap();
-        w.tensor_by_name_mut("x").unwrap().copy_from_slice(&[1, 2]);
         let view = MessageView::parse(&buf).unwrap();
         let f = wrap(&view, "f").unwrap();
         assert_eq!(f.stride(), cl.stride());

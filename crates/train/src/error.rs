@@ -1,9 +1,9 @@
-//! Errors of training and inference: each wraps the failing layer's error and, where it
+//! Errors of training and the ablation: each wraps the failing layer's error and, where it
 //! helps, names the frame.
 
-/// An error of the engine.
+/// An error of training or the ablation.
 #[derive(Debug, thiserror::Error)]
-pub enum EngineError {
+pub enum TrainError {
     /// A data file.
     #[error(transparent)]
     Format(#[from] proood_formats::FormatError),
@@ -13,9 +13,6 @@ pub enum EngineError {
     /// The metrics.
     #[error(transparent)]
     Metrics(#[from] proood_metrics::MetricsError),
-    /// Candidates, previews.
-    #[error(transparent)]
-    Labelling(#[from] proood_labelling::LabellingError),
     /// libtorch itself.
     #[error("libtorch: {0}")]
     Torch(#[from] tch::TchError),
@@ -25,7 +22,7 @@ pub enum EngineError {
         /// "seq/NNNNNN".
         frame: String,
         /// Why.
-        source: Box<EngineError>,
+        source: Box<TrainError>,
     },
     /// Bad options.
     #[error("{0}")]
@@ -40,15 +37,15 @@ pub enum EngineError {
     },
 }
 
-impl EngineError {
+impl TrainError {
     /// Wraps `self` with the frame it happened in.
-    pub fn in_frame(self, frame: &str) -> EngineError {
+    pub fn in_frame(self, frame: &str) -> TrainError {
         match self {
-            e @ EngineError::Frame { .. } => e,
-            e => EngineError::Frame { frame: frame.to_owned(), source: Box::new(e) },
+            e @ TrainError::Frame { .. } => e,
+            e => TrainError::Frame { frame: frame.to_owned(), source: Box::new(e) },
         }
     }
 }
 
 /// Result of this crate.
-pub type Result<T, E = EngineError> = std::result::Result<T, E>;
+pub type Result<T, E = TrainError> = std::result::Result<T, E>;

@@ -1,6 +1,6 @@
 //! A frame's files decoded into memory, and the model's input tensors made from them.
 
-use crate::{EngineError, Result};
+use crate::{TrainError, Result};
 use proood_formats::calib::{Calib, Mat34};
 use proood_formats::depth::DepthMap;
 use proood_formats::image::RgbImage;
@@ -68,7 +68,7 @@ pub fn frame_inputs(frame: &Frame, device: Device) -> Result<FrameInputs> {
 pub fn frame_inputs_with_image(frame: &Frame, image: &RgbImage, device: Device) -> Result<FrameInputs> {
     let (w, h) = (i64::from(image.width), i64::from(image.height));
     if (frame.depth.width, frame.depth.height) != (image.width, image.height) {
-        return Err(EngineError::Config(format!(
+        return Err(TrainError::Config(format!(
             "frame {}: depth map {}x{} but image {}x{}",
             frame.id(),
             frame.depth.width,
@@ -85,4 +85,10 @@ pub fn frame_inputs_with_image(frame: &Frame, image: &RgbImage, device: Device) 
 /// Ground truth as a uint8 tensor [X, Y, Z].
 pub fn labels_tensor(gt: &[u8], dims: [usize; 3], device: Device) -> Tensor {
     Tensor::from_slice(gt).view([dims[0] as i64, dims[1] as i64, dims[2] as i64]).to_device(device)
+}
+
+/// A float tensor as a flat `Vec<f32>` on the CPU.
+pub fn to_f32_vec(t: &Tensor) -> Result<Vec<f32>> {
+    let flat = t.to_device(Device::Cpu).to_kind(tch::Kind::Float).contiguous().view([-1]);
+    Ok(Vec::<f32>::try_from(&flat)?)
 }

@@ -7,10 +7,9 @@
 //! order drawn from the seed.
 
 use crate::augment::Augment;
-use crate::frames::{Frame, frame_inputs, frame_inputs_with_image, labels_tensor, load_frame};
-use crate::infer::to_f32_vec;
+use crate::frames::{Frame, frame_inputs, frame_inputs_with_image, labels_tensor, load_frame, to_f32_vec};
 use crate::schedule::learning_rate;
-use crate::{EngineError, Result};
+use crate::{TrainError, Result};
 use proood_formats::dataset::Dataset;
 use proood_formats::sequence::SequenceReader;
 use proood_metrics::{RunConfig, SscAccumulator};
@@ -115,7 +114,7 @@ pub struct TrainRecord {
     pub seed: u64,
     /// Training sequences.
     pub sequences: Vec<String>,
-    /// Seconds of training (all sessions).
+    /// Seconds of training (all runs of it, resumes included).
     pub seconds: f64,
     /// Losses every `log_every` steps.
     pub losses: Vec<StepLog>,
@@ -156,7 +155,7 @@ pub fn load_labelled_frames(data: &Path, dataset: &Dataset, sequences: &[String]
         let r = SequenceReader::open(data, dataset, s)?;
         let frames: Vec<u32> = r.frames().iter().copied().filter(|&f| r.gt_source(f).is_some()).collect();
         if frames.is_empty() {
-            return Err(EngineError::Config(format!("sequence {s} under {} has no frame with ground truth", data.display())));
+            return Err(TrainError::Config(format!("sequence {s} under {} has no frame with ground truth", data.display())));
         }
         let picked: Vec<u32> = match limit {
             Some(k) if k < frames.len() => (0..k).map(|i| frames[i * frames.len() / k]).collect(),
@@ -210,7 +209,7 @@ pub fn train(opts: &TrainOptions, on_step: &mut dyn FnMut(&StepLog, usize), on_v
     // The checkpoint's folder is made before the first step, not found missing at the first
     // checkpoint.
     if let Some(dir) = opts.out.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).map_err(|e| EngineError::Io { path: dir.to_path_buf(), source: e })?;
+        std::fs::create_dir_all(dir).map_err(|e| TrainError::Io { path: dir.to_path_buf(), source: e })?;
     }
     tch::set_num_threads(opts.threads);
     tch::manual_seed(opts.seed as i64);
@@ -218,11 +217,11 @@ pub fn train(opts: &TrainOptions, on_step: &mut dyn FnMut(&StepLog, usize), on_v
         Some(ckpt) => {
             let model = ProoodModel::load(ckpt, opts.device)?;
             let text = std::fs::read_to_string(record_path(ckpt))
-                .map_err(|e| EngineError::Io { path: record_path(ckpt), source: e })?;
+                .map_err(|e| TrainError::Io { path: record_path(ckpt), source: e })?;
             let record: TrainRecord = serde_json::from_str(&text)
-                .map_err(|e| EngineError::Config(format!("{}: {e}", record_path(ckpt).display())))?;
+                .map_err(|e| TrainError::Config(format!("{}: {e}", record_path(ckpt).display())))?;
             if record.augment != opts.augment {
-                return Err(EngineError::Config(format!(
+                return Err(TrainError::Config(format!(
                     "{}: trained with --augment {} but resumed with --augment {}; resume with the same",
                     record_path(ckpt).display(),
                     record.augment.name(),
@@ -250,13 +249,13 @@ pub fn train(opts: &TrainOptions, on_step: &mut dyn FnMut(&StepLog, usize), on_v
         let frame = &frames[shuffled(n, opts.seed, epoch)[step % n]];
         let lr = learning_rate(opts.lr, step, opts.steps, opts.warmup_steps, 0.01);
         opt.set_lr(lr);
-        let gt = frame.gt.as_deref().ok_or_else(|| EngineError::Config(format!("frame {} has no ground truth", frame.id())))?;
+        let gt = frame.gt.as_deref().ok_or_else(|| TrainError::Config(format!("frame {} has no ground truth", frame.id())))?;
         let image = opts.augment.apply(&frame.image, opts.seed, step);
         let batch = TrainBatch { inputs: frame_inputs_with_image(frame, &image, opts.device)?, labels: labels_tensor(gt, dims, opts.device) };
-        let (outputs, losses) = model.forward_train(&batch).map_err(|e| EngineError::from(e).in_frame(&frame.id()))?;
+        let (outputs, losses) = model.forward_train(&batch).map_err(|e| TrainError::from(e).in_frame(&frame.id()))?;
         let v: LossValues = losses.values();
         if !v.total.is_finite() {
-            return Err(EngineError::Config(format!("step {}: the loss is {} on frame {}; lower --lr", step + 1, v.total, frame.id())));
+            return Err(TrainError::Config(format!("step {}: the loss is {} on frame {}; lower --lr", step + 1, v.total, frame.id())));
         }
         opt.backward_step_clip_norm(&losses.total, opts.clip_norm);
         record.step += 1;
@@ -286,7 +285,7 @@ pub fn train(opts: &TrainOptions, on_step: &mut dyn FnMut(&StepLog, usize), on_v
 
 fn save(model: &ProoodModel, record: &TrainRecord, out: &Path) -> Result<()> {
     model.save(out)?;
-    let text = serde_json::to_string_pretty(record).map_err(|e| EngineError::Config(e.to_string()))?;
+    let text = serde_json::to_string_pretty(record).map_err(|e| TrainError::Config(e.to_string()))?;
     proood_formats::atomic::write_bytes(&record_path(out), text.as_bytes())?;
     Ok(())
 }

@@ -8,65 +8,56 @@
 //! features 134 MB); the upsampled features are sent only when a score needs them. The
 //! tail logits are a training output and are not sent.
 //!
-//! In: `features` f32 [C, x, y, z], `tail_indices` i64 [n], `label_hits` u8 [X, Y, Z] (points
-//! per voxel, a head that takes them or `[score] depth_conflict` > 0), `seen`?, `gt`?
-//! Out: `logits` f32 [K, X, Y, Z], `features` f32 [C, X, Y, Z] (EchoOOD only), `label_hits`
-//! (`depth_conflict` > 0) and `seen`? (passed through for the score stage), `gt`?
+//! In: `features` f32 [C, x, y, z], `tail_indices` i64 [n], `label_hits` u8 [X, Y, Z] (a head
+//! that takes them, or `[score] depth_conflict` > 0), `seen`?, `gt`?
+//! Out: `logits` f32 [K, X, Y, Z], `features` f32 [C, X, Y, Z] (EchoOOD), `label_hits`
+//! (`depth_conflict` > 0), `seen`?, `gt`? (the last three carried on by the runtime).
 
-use proood_model::{Backbone, LabelInputs, LoadedPart, ScoreMethod};
-use proood_pipeline::schema::{FEATURES, GT, LABEL_COLOUR, LABEL_HITS, LOGITS, SEEN, TAIL_INDICES};
-use proood_pipeline::support::{checkpoint, device, fatal, frame};
-use proood_pipeline::tensors::{Outgoing, wrap};
-use proood_pipeline::{ResolvedPipeline, StageName};
-use proood_runtime::message::{FrameMeta, MessageView, MessageWriter};
-use proood_runtime::{OutputPlan, Plan, Stage, StageError};
+use proood_config::edges::{FEATURES, LABEL_HITS, LOGITS, TAIL_INDICES};
+use proood_config::{ResolvedPipeline, StageName};
+use proood_model::{Backbone, Checkpoint, LoadedPart};
+use proood_runtime::message::MessageView;
+use proood_runtime::{Outgoing, Process, ProcessStage, StageError, wrap};
 
 /// The backbone stage.
 pub struct BackboneStage {
     backbone: LoadedPart<Backbone>,
     send_features: bool,
-    /// With `[score] depth_conflict` > 0: pass the label-grid depth hits on to the score stage.
-    pass_hits: bool,
-    pending: Option<Outgoing>,
+}
+
+fn fatal(e: impl std::fmt::Display) -> StageError {
+    StageError::Fatal(e.to_string())
 }
 
 impl BackboneStage {
     /// Loads the backbone part of the run's checkpoint.
     pub fn new(cfg: &ResolvedPipeline) -> Result<BackboneStage, StageError> {
-        let backbone = checkpoint(cfg)?.load_backbone(device(cfg, StageName::Backbone)?).map_err(fatal)?;
-        let send_features = cfg.methods.iter().any(|m| m.parse::<ScoreMethod>().is_ok_and(|m| m.needs_features()));
-        Ok(BackboneStage { backbone, send_features, pass_hits: cfg.depth_conflict > 0, pending: None })
+        let backbone = Checkpoint::read(&cfg.checkpoint).map_err(fatal)?.load_backbone(cfg.device(StageName::Backbone).map_err(fatal)?).map_err(fatal)?;
+        let send_features = cfg.edge_out(StageName::Backbone).map_err(fatal)?.has(FEATURES);
+        Ok(BackboneStage { backbone, send_features })
+    }
+
+    /// The stage under its output edge's contract.
+    pub fn stage(cfg: &ResolvedPipeline) -> Result<ProcessStage<BackboneStage>, StageError> {
+        Ok(ProcessStage::new(BackboneStage::new(cfg)?, cfg.edge_out(StageName::Backbone).map_err(fatal)?.contract()))
     }
 }
 
-impl Stage for BackboneStage {
+impl Process for BackboneStage {
     fn name(&self) -> &str {
         "backbone"
     }
 
-    fn plan(&mut self, input: Option<&MessageView<'_>>) -> Result<Plan, StageError> {
-        let input = input.ok_or_else(|| fatal("backbone needs an input edge"))?;
+    fn process(&mut self, input: &MessageView<'_>) -> Result<Outgoing<'static>, StageError> {
         let features = wrap(input, FEATURES)?;
         let tail = wrap(input, TAIL_INDICES)?;
         let hits = if self.backbone.takes_depth_hits() { Some(wrap(input, LABEL_HITS)?) } else { None };
-        let colour = if self.backbone.takes_hit_colour() { Some(wrap(input, LABEL_COLOUR)?) } else { None };
-        let label = LabelInputs { hits: hits.as_deref(), colour: colour.as_deref() };
         // As ProoodModel::forward: inference mode, running batch-norm statistics.
-        let y = tch::no_grad(|| self.backbone.forward_t(&features, &tail, label, false)).map_err(frame)?;
+        let y = tch::no_grad(|| self.backbone.forward_t(&features, &tail, hits.as_deref(), false)).map_err(|e| StageError::Frame(e.to_string()))?;
         let mut out = Outgoing::new().tensor(LOGITS, y.logits)?;
         if self.send_features {
             out = out.tensor(FEATURES, y.features)?;
         }
-        if self.pass_hits {
-            out = out.pass(input, LABEL_HITS);
-        }
-        let out = out.pass(input, SEEN).pass(input, GT);
-        let layout = out.layout()?;
-        self.pending = Some(out);
-        Ok(Plan::Send(OutputPlan { meta: FrameMeta::frame(input.sequence(), input.frame()), layout }))
-    }
-
-    fn write(&mut self, input: Option<&MessageView<'_>>, out: &mut MessageWriter<'_>) -> Result<(), StageError> {
-        self.pending.take().ok_or_else(|| fatal("write without a planned frame"))?.write(input, out)
+        Ok(out)
     }
 }

@@ -13,13 +13,13 @@ use std::collections::VecDeque;
 use std::sync::Arc;
 
 use crossbeam::channel::{Receiver, bounded};
+use proood_config::edges::{GT, IMAGE, IMAGE_FROM_VELO};
+use proood_config::{ResolvedPipeline, StageName};
+use proood_formats::calib::Calib;
 use proood_formats::image::RgbImage;
 use proood_formats::sequence::SequenceReader;
-use proood_pipeline::schema::{GT, IMAGE, IMAGE_FROM_VELO};
-use proood_pipeline::support::{fatal, frame};
-use proood_pipeline::{ResolvedPipeline, StageName};
-use proood_runtime::message::{DType, FrameMeta, MessageLayout, MessageView, MessageWriter, TensorSpec};
-use proood_runtime::{OutputPlan, Plan, Stage, StageError};
+use proood_runtime::message::{DType, FrameMeta};
+use proood_runtime::{Outgoing, Source, SourceStage, StageError};
 
 /// The decode stage.
 pub struct Decode {
@@ -30,7 +30,6 @@ pub struct Decode {
     prefetched: VecDeque<Prefetch>,
     prefetch: usize,
     pool: rayon::ThreadPool,
-    current: Option<Decoded>,
     position: Option<(u64, u64)>,
 }
 
@@ -46,6 +45,14 @@ struct Decoded {
     image: RgbImage,
     gt: Option<Vec<u8>>,
     image_from_velo: [f64; 12],
+}
+
+fn fatal(e: impl std::fmt::Display) -> StageError {
+    StageError::Fatal(e.to_string())
+}
+
+fn failed(e: impl std::fmt::Display) -> StageError {
+    StageError::Frame(e.to_string())
 }
 
 impl Decode {
@@ -71,9 +78,13 @@ impl Decode {
             prefetched: VecDeque::new(),
             prefetch: settings.prefetch,
             pool,
-            current: None,
             position: None,
         })
+    }
+
+    /// The stage under its output edge's contract.
+    pub fn stage(cfg: &ResolvedPipeline) -> Result<SourceStage<Decode>, StageError> {
+        Ok(SourceStage::new(Decode::new(cfg)?, cfg.edge_out(StageName::Decode).map_err(fatal)?.contract()))
     }
 
     /// Keeps `prefetch` frames decoding ahead.
@@ -90,68 +101,65 @@ impl Decode {
     }
 }
 
+/// P2 @ [Tr; 0 0 0 1] of a sequence's calibration, row-major (the model's own product, so the
+/// lift stage sees exactly what a single-process run computes).
+fn image_from_velo(calib: &Calib) -> [f64; 12] {
+    let rows = |m: &proood_formats::calib::Mat34| [[m[0], m[1], m[2], m[3]], [m[4], m[5], m[6], m[7]], [m[8], m[9], m[10], m[11]]];
+    let m = proood_model::ImageFromVelo::from_p_tr(rows(&calib.p[2]), rows(&calib.tr)).0;
+    let mut out = [0.0; 12];
+    for (i, v) in m.iter().flatten().enumerate() {
+        out[i] = *v;
+    }
+    out
+}
+
 /// Reads one frame's files (on a pool thread).
 fn read_frame(reader: &SequenceReader, frame: u32) -> Result<Decoded, String> {
     let image = reader.image(frame).map_err(|e| e.to_string())?;
     let gt = reader.gt(frame).map_err(|e| e.to_string())?;
-    let m = proood_engine::frames::image_from_velo(reader.calib()).0;
-    let mut image_from_velo = [0.0; 12];
-    for (i, v) in m.iter().flatten().enumerate() {
-        image_from_velo[i] = *v;
-    }
-    Ok(Decoded { image, gt, image_from_velo })
+    Ok(Decoded { image, gt, image_from_velo: image_from_velo(reader.calib()) })
 }
 
-impl Stage for Decode {
+impl Source for Decode {
     fn name(&self) -> &str {
         "decode"
     }
 
-    fn plan(&mut self, _input: Option<&MessageView<'_>>) -> Result<Plan, StageError> {
+    fn next(&mut self) -> Result<Option<(FrameMeta, Outgoing<'static>)>, StageError> {
         self.refill();
-        let Some(next) = self.prefetched.pop_front() else { return Ok(Plan::EndOfStream) };
+        let Some(next) = self.prefetched.pop_front() else { return Ok(None) };
         let (sequence, frame_no) = (next.sequence as u64, u64::from(next.frame));
         self.position = Some((sequence, frame_no));
-        let decoded = next.result.recv().map_err(|_| fatal("a decoding thread died"))?.map_err(frame)?;
-        let (w, h) = (decoded.image.width, decoded.image.height);
+        let d = next.result.recv().map_err(|_| fatal("a decoding thread died"))?.map_err(failed)?;
+        let (w, h) = (d.image.width, d.image.height);
         if (w, h) != self.image_sizes[next.sequence] {
             let (ew, eh) = self.image_sizes[next.sequence];
-            return Err(frame(format!("{}: image is {w}x{h}, but this sequence's images are {ew}x{eh} (its first frame)", self.readers[next.sequence].image_origin(next.frame).display())));
+            return Err(failed(format!("{}: image is {w}x{h}, but this sequence's images are {ew}x{eh} (its first frame)", self.readers[next.sequence].image_origin(next.frame).display())));
         }
-        let mut specs = vec![
-            TensorSpec::new(IMAGE, DType::U8, &[3, u64::from(h), u64::from(w)]),
-            TensorSpec::new(IMAGE_FROM_VELO, DType::F64, &[3, 4]),
-        ];
-        if let Some(gt) = &decoded.gt {
+        let image = d.image;
+        let mut out = Outgoing::new()
+            .fill(IMAGE, DType::U8, &[3, u64::from(h), u64::from(w)], move |chw| {
+                // H x W x 3 (PNG order) -> 3 x H x W, written in place.
+                let plane = image.width as usize * image.height as usize;
+                for (p, rgb) in image.data.chunks_exact(3).enumerate() {
+                    chw[p] = rgb[0];
+                    chw[plane + p] = rgb[1];
+                    chw[2 * plane + p] = rgb[2];
+                }
+                Ok(())
+            })
+            .values(IMAGE_FROM_VELO, DType::F64, &[3, 4], d.image_from_velo.to_vec());
+        if let Some(gt) = d.gt {
             let [x, y, z] = self.grid;
             if gt.len() != x * y * z {
-                return Err(frame(format!("ground truth has {} voxels, the grid {x}x{y}x{z} has {}", gt.len(), x * y * z)));
+                return Err(failed(format!("ground truth has {} voxels, the grid {x}x{y}x{z} has {}", gt.len(), x * y * z)));
             }
-            specs.push(TensorSpec::new(GT, DType::U8, &[x as u64, y as u64, z as u64]));
+            out = out.values(GT, DType::U8, &[x as u64, y as u64, z as u64], gt);
         }
-        self.current = Some(decoded);
-        Ok(Plan::Send(OutputPlan { meta: FrameMeta::frame(sequence, frame_no), layout: MessageLayout::new(&specs)? }))
+        Ok(Some((FrameMeta::frame(sequence, frame_no), out)))
     }
 
-    fn write(&mut self, _input: Option<&MessageView<'_>>, out: &mut MessageWriter<'_>) -> Result<(), StageError> {
-        let d = self.current.take().ok_or_else(|| fatal("write without a planned frame"))?;
-        // H x W x 3 (PNG order) -> 3 x H x W, written in place.
-        let plane = d.image.width as usize * d.image.height as usize;
-        let chw = out.tensor_by_name_mut(IMAGE)?;
-        for (p, rgb) in d.image.data.chunks_exact(3).enumerate() {
-            chw[p] = rgb[0];
-            chw[plane + p] = rgb[1];
-            chw[2 * plane + p] = rgb[2];
-        }
-        let index = out.layout().index_of(IMAGE_FROM_VELO).unwrap_or(1);
-        out.tensor_as_mut::<f64>(index)?.copy_from_slice(&d.image_from_velo);
-        if let Some(gt) = &d.gt {
-            out.tensor_by_name_mut(GT)?.copy_from_slice(gt);
-        }
-        Ok(())
-    }
-
-    fn failed_frame(&self) -> Option<(u64, u64)> {
+    fn position(&self) -> Option<(u64, u64)> {
         self.position
     }
 }

@@ -1,7 +1,7 @@
 //! Stage `metrics`, the sink: the run's SSC, OOD and ECE metrics (as `proood infer`:
 //! `proood_metrics::RunAccumulator` with probabilities), and at the end `report.json` /
-//! `report.md` (the same schema, `run.mode = "pipeline"`) and `metrics.state` (for
-//! `proood eval --merge` of shards).
+//! `report.md` (`proood_outputs::write_report`; `run.mode` is `"infer"` when the stages run in
+//! line, else `"pipeline"`) and `metrics.state` (for `proood eval --merge` of shards).
 //!
 //! Every frame with ground truth is first accumulated on its own and saved as
 //! `metrics/frames/<seq>/<frame>.state`, then merged into the run's accumulator; merges are
@@ -24,19 +24,24 @@
 use std::collections::BTreeSet;
 use std::time::Instant;
 
-use proood_engine::infer::{RunInfo, write_report};
-use proood_engine::outputs::OutputLayout;
+use proood_config::edges::{GT, PRED, PROBS, SCORED_PRED, SCORES};
+use proood_config::{ResolvedPipeline, Transport};
 use proood_formats::sequence::SequenceReader;
 use proood_metrics::{FrameInput, RunAccumulator, RunConfig, SpillConfig};
-use proood_pipeline::ResolvedPipeline;
-use proood_pipeline::observe::{now_ns, run_started_ns};
-use proood_pipeline::resume::frame_complete;
-use proood_pipeline::schema::{GT, PRED, PROBS, SCORED_PRED, SCORES};
-use proood_pipeline::support::{fatal, frame, sequence_name};
-use proood_runtime::message::{MessageView, MessageWriter};
-use proood_runtime::{Plan, Stage, StageError};
+use proood_outputs::{RunInfo, frame_id, write_report};
+use proood_runtime::clock::{now_ns, run_started_ns};
+use proood_runtime::message::MessageView;
+use proood_runtime::{Sink, SinkStage, StageError};
 
 pub mod record;
+
+fn fatal(e: impl std::fmt::Display) -> StageError {
+    StageError::Fatal(e.to_string())
+}
+
+fn failed(e: impl std::fmt::Display) -> StageError {
+    StageError::Frame(e.to_string())
+}
 
 /// The metrics stage.
 pub struct MetricsStage {
@@ -49,10 +54,13 @@ pub struct MetricsStage {
     first_input: Option<Instant>,
     /// The run's MCAP recording, when asked for ([`record`]).
     recording: Option<record::RunRecording>,
-    /// Writing the partial report of a stopped run (no metrics.state, `complete: false`).
-    partial: bool,
+    /// Writing the partial report of a stopped run (no metrics.state, `complete: false`): why
+    /// it stopped.
+    stopped: Option<String>,
     /// Object-level counts of the candidates of this run's frames with ground truth.
     objects: proood_labelling::ObjectCounts,
+    /// Frames complete on disk, counted by `finish`.
+    frames_written: usize,
 }
 
 impl MetricsStage {
@@ -66,7 +74,16 @@ impl MetricsStage {
             .collect::<Result<_, _>>()?;
         let config = RunConfig::for_dataset(&dataset, &cfg.radii_m, true).map_err(fatal)?;
         let run = RunAccumulator::new(config.clone(), SpillConfig::default()).map_err(fatal)?;
-        Ok(MetricsStage { cfg: cfg.clone(), readers, config, run, skipped: Vec::new(), frames_this_run: 0, first_input: None, recording: record::RunRecording::new(cfg)?, partial: false, objects: Default::default() })
+        Ok(MetricsStage { cfg: cfg.clone(), readers, config, run, skipped: Vec::new(), frames_this_run: 0, first_input: None, recording: record::RunRecording::new(cfg)?, stopped: None, objects: Default::default(), frames_written: 0 })
+    }
+
+    /// The stage (a sink: no output edge).
+    pub fn stage(cfg: &ResolvedPipeline) -> Result<SinkStage<MetricsStage>, StageError> {
+        Ok(SinkStage::new(MetricsStage::new(cfg)?))
+    }
+
+    fn sequence_name(&self, index: u64) -> Result<&str, StageError> {
+        self.cfg.sequence_name(index).ok_or_else(|| failed(format!("sequence index {index} is not in the run ({} sequences)", self.cfg.sequences.len())))
     }
 
     /// The frame's OOD candidates, found once for both the object-level evaluation and the
@@ -75,13 +92,13 @@ impl MetricsStage {
         if self.recording.is_none() && input.tensor(GT).is_none() {
             return Ok(None);
         }
-        let seq = sequence_name(&self.cfg, input.sequence())?;
-        let frame_no = u32::try_from(input.frame()).map_err(frame)?;
-        let id = proood_engine::frames::frame_id(seq, frame_no);
+        let seq = self.sequence_name(input.sequence())?;
+        let frame_no = u32::try_from(input.frame()).map_err(failed)?;
+        let id = frame_id(seq, frame_no);
         let (pred, scores) = (input.require_as::<u8>(PRED)?, input.require_as::<f32>(SCORES)?);
         let dataset = self.readers.first().map(|r| r.dataset()).ok_or_else(|| fatal("no sequence"))?;
         let input = proood_labelling::CandidateInput { frame_id: &id, dataset, scores, pred, camera: None };
-        proood_labelling::find_candidates(&input, &self.cfg.outputs.candidate_params()).map(Some).map_err(frame)
+        proood_labelling::find_candidates(&input, &self.cfg.outputs.candidate_params()).map(Some).map_err(failed)
     }
 
     /// Queues the frame for the MCAP recording, if the run records one.
@@ -89,8 +106,8 @@ impl MetricsStage {
         let Some(rec) = self.recording.as_mut() else { return Ok(()) };
         let detection = detection.ok_or_else(|| fatal("a recorded frame without candidates"))?;
         let index = input.sequence() as usize;
-        let reader = self.readers.get(index).ok_or_else(|| frame("unknown sequence index"))?;
-        let frame_no = u32::try_from(input.frame()).map_err(frame)?;
+        let reader = self.readers.get(index).ok_or_else(|| failed("unknown sequence index"))?;
+        let frame_no = u32::try_from(input.frame()).map_err(failed)?;
         let (pred, scores) = (input.require_as::<u8>(PRED)?, input.require_as::<f32>(SCORES)?);
         let gt = input.tensor(GT).and_then(|t| t.as_slice::<u8>());
         let scored_pred = input.tensor(SCORED_PRED).and_then(|t| t.as_slice::<u8>());
@@ -99,57 +116,53 @@ impl MetricsStage {
 
     /// Accumulates one frame: on its own, saved, then merged into the run.
     fn add(&mut self, input: &MessageView<'_>, detection: Option<&proood_labelling::Detection>) -> Result<(), StageError> {
-        let seq = sequence_name(&self.cfg, input.sequence())?.to_owned();
-        let frame_no = u32::try_from(input.frame()).map_err(frame)?;
-        let id = proood_engine::frames::frame_id(&seq, frame_no);
+        let seq = self.sequence_name(input.sequence())?.to_owned();
+        let frame_no = u32::try_from(input.frame()).map_err(failed)?;
+        let id = frame_id(&seq, frame_no);
         let Some(gt) = input.tensor(GT) else { return Ok(()) };
-        let gt = gt.as_slice::<u8>().ok_or_else(|| frame("gt is not u8"))?;
+        let gt = gt.as_slice::<u8>().ok_or_else(|| failed("gt is not u8"))?;
         let (pred, scores) = (input.require_as::<u8>(PRED)?, input.require_as::<f32>(SCORES)?);
         let frame_input = FrameInput { dims: self.cfg.grid, gt, pred, scores, probs: Some(input.require_as::<f32>(PROBS)?) };
         let mut one = RunAccumulator::new(self.config.clone(), SpillConfig::default()).map_err(fatal)?;
-        one.add_frame(&id, frame_input).map_err(frame)?;
+        one.add_frame(&id, frame_input).map_err(failed)?;
         let dataset = self.readers.first().map(|r| r.dataset()).ok_or_else(|| fatal("no sequence"))?;
         let detection = detection.ok_or_else(|| fatal("a frame with ground truth without candidates"))?;
-        let counts = proood_labelling::evaluate_frame(dataset, &id, gt, detection).map_err(frame)?;
-        let path = self.cfg.frame_state_path(&seq, frame_no);
+        let counts = proood_labelling::evaluate_frame(dataset, &id, gt, detection).map_err(failed)?;
+        let layout = self.cfg.output_layout();
+        let path = layout.frame_state_path(&seq, frame_no);
         if let Some(dir) = path.parent() {
-            std::fs::create_dir_all(dir).map_err(|e| frame(format!("{}: {e}", dir.display())))?;
+            std::fs::create_dir_all(dir).map_err(|e| failed(format!("{}: {e}", dir.display())))?;
         }
-        let text = serde_json::to_string(&counts).map_err(frame)?;
-        proood_formats::atomic::write_bytes(&objects_path(&path), text.as_bytes()).map_err(frame)?;
-        one.save(&path).map_err(frame)?;
+        let text = serde_json::to_string(&counts).map_err(failed)?;
+        proood_formats::atomic::write_bytes(&layout.frame_objects_path(&seq, frame_no), text.as_bytes()).map_err(failed)?;
+        one.save(&path).map_err(failed)?;
         self.objects.merge(&counts);
         self.run.merge(one).map_err(fatal)
     }
 }
 
-impl Stage for MetricsStage {
+impl Sink for MetricsStage {
     fn name(&self) -> &str {
         "metrics"
     }
 
-    fn plan(&mut self, input: Option<&MessageView<'_>>) -> Result<Plan, StageError> {
-        let input = input.ok_or_else(|| fatal("metrics needs an input edge"))?;
+    fn consume(&mut self, input: &MessageView<'_>) -> Result<(), StageError> {
         self.first_input.get_or_insert_with(Instant::now);
         let detection = self.candidates(input);
         if let Ok(d) = &detection {
             self.record(input, d.as_ref())?;
         }
         if let Err(e) = detection.and_then(|d| self.add(input, d.as_ref())) {
-            let id = sequence_name(&self.cfg, input.sequence()).map(|s| format!("{s}/{:06}", input.frame())).unwrap_or_default();
+            let id = self.cfg.sequence_name(input.sequence()).map(|s| format!("{s}/{:06}", input.frame())).unwrap_or_default();
             self.skipped.push((id, format!("stage 'metrics': {e}")));
             return Err(e);
         }
         self.frames_this_run += 1;
-        Ok(Plan::Done)
-    }
-
-    fn write(&mut self, _input: Option<&MessageView<'_>>, _out: &mut MessageWriter<'_>) -> Result<(), StageError> {
-        Err(fatal("metrics sends nothing"))
+        Ok(())
     }
 
     fn upstream_failed(&mut self, sequence: u64, frame_no: u64, reason: &str) {
-        let seq = sequence_name(&self.cfg, sequence).unwrap_or("?");
+        let seq = self.cfg.sequence_name(sequence).unwrap_or("?");
         self.skipped.push((format!("{seq}/{frame_no:06}"), reason.to_owned()));
     }
 
@@ -164,17 +177,17 @@ impl Stage for MetricsStage {
             let todo: BTreeSet<u32> = plan.todo.iter().copied().collect();
             for &f in &plan.selected {
                 let has_gt = reader.gt_source(f).is_some();
-                if !frame_complete(&self.cfg, &plan.name, f, has_gt) {
+                if !self.cfg.frame_complete(&plan.name, f, has_gt) {
                     continue;
                 }
                 frames_written += 1;
                 if !has_gt {
-                    without_gt.push(proood_engine::frames::frame_id(&plan.name, f));
+                    without_gt.push(frame_id(&plan.name, f));
                 } else if !todo.contains(&f) {
-                    let path = self.cfg.frame_state_path(&plan.name, f);
-                    let earlier = RunAccumulator::load(&path, SpillConfig::default()).map_err(fatal)?;
+                    let layout = self.cfg.output_layout();
+                    let earlier = RunAccumulator::load(&layout.frame_state_path(&plan.name, f), SpillConfig::default()).map_err(fatal)?;
                     self.run.merge(earlier).map_err(fatal)?;
-                    let objects = objects_path(&path);
+                    let objects = layout.frame_objects_path(&plan.name, f);
                     let text = proood_formats::atomic::read_text(&objects).map_err(fatal)?;
                     let counts: proood_labelling::ObjectCounts =
                         serde_json::from_str(&text).map_err(|e| fatal(format!("{}: {e}; delete the frame's files to recompute it", objects.display())))?;
@@ -184,47 +197,43 @@ impl Stage for MetricsStage {
         }
         let metrics = if self.run.frames().next().is_some() { Some(self.run.finish().map_err(fatal)?) } else { None };
         std::fs::create_dir_all(&self.cfg.run_dir).map_err(|e| fatal(format!("{}: {e}", self.cfg.run_dir.display())))?;
-        if !self.partial {
-            self.run.save(&self.cfg.run_dir.join("metrics.state")).map_err(fatal)?;
+        let run_layout = self.cfg.run_layout();
+        if self.stopped.is_none() {
+            self.run.save(&run_layout.metrics_state()).map_err(fatal)?;
         }
         let seconds = match run_started_ns() {
             Some(t0) => now_ns().saturating_sub(t0) as f64 / 1e9,
             None => self.first_input.map_or(0.0, |t| t.elapsed().as_secs_f64()),
         };
         let info = RunInfo {
-            mode: "pipeline".into(),
+            mode: if self.cfg.transport == Transport::Sequential { "infer" } else { "pipeline" }.into(),
             dataset: self.cfg.dataset_name.clone(),
             sequences: self.cfg.sequences.iter().map(|s| s.name.clone()).collect(),
             model: self.cfg.checkpoint_display.clone(),
-            method: self.cfg.primary_method().to_owned(),
+            method: self.cfg.primary_method().name().to_owned(),
             frames_written,
             frames_without_gt: without_gt,
             frames_skipped: std::mem::take(&mut self.skipped),
             seconds,
             fps: self.frames_this_run as f64 / seconds.max(1e-9),
+            complete: self.stopped.is_none(),
+            frames_selected: self.cfg.frames_selected(),
+            stopped: self.stopped.clone(),
         };
-        let layout = OutputLayout::new(&self.cfg.run_dir);
         let mut sheets = Vec::new();
         if self.cfg.outputs.previews {
             let names: Vec<String> = self.cfg.sequences.iter().map(|s| s.name.clone()).collect();
-            sheets = proood_engine::infer::write_contact_sheets(&self.cfg.output_layout(), &names).map_err(fatal)?;
+            sheets = proood_outputs::write_contact_sheets(&self.cfg.output_layout(), &names).map_err(fatal)?;
             if self.cfg.run_dir != self.cfg.out {
                 sheets = sheets.into_iter().map(|p| format!("../{p}")).collect();
             }
         }
         let objects = (self.objects.frames > 0).then_some(self.objects);
         let candidates = proood_labelling::CandidateReport::new(&self.cfg.outputs.candidate_params(), objects, sheets);
-        write_report(&layout, metrics.as_ref(), Some(&candidates), &info).map_err(fatal)?;
-        if !self.partial {
-            mark_report(&layout, &self.cfg, None).map_err(fatal)?;
-        }
+        write_report(&run_layout, metrics.as_ref(), Some(&candidates), &info).map_err(fatal)?;
+        self.frames_written = frames_written;
         Ok(())
     }
-}
-
-/// `<frame>.objects.json` beside a frame's `<frame>.state`.
-fn objects_path(state: &std::path::Path) -> std::path::PathBuf {
-    state.with_extension("objects.json")
 }
 
 /// After a run was stopped (a signal, a failed stage, a full disk): `report.json` /
@@ -238,35 +247,7 @@ pub fn write_partial_report(cfg: &ResolvedPipeline, reason: &str) -> Result<usiz
         plan.todo.clear();
     }
     let mut stage = MetricsStage::new(&all_on_disk)?;
-    stage.partial = true;
+    stage.stopped = Some(reason.to_owned());
     stage.finish()?;
-    let layout = OutputLayout::new(&cfg.run_dir);
-    mark_report(&layout, cfg, Some(reason)).map_err(fatal)
-}
-
-/// Adds `run.complete` (and, for a stopped run, `run.stopped` and a note at the top of
-/// report.md) to the report just written. Returns `run.frames_written`.
-fn mark_report(layout: &OutputLayout, cfg: &ResolvedPipeline, stopped: Option<&str>) -> Result<usize, String> {
-    let path = layout.report_json();
-    let text = std::fs::read_to_string(&path).map_err(|e| format!("{}: {e}", path.display()))?;
-    let mut v: serde_json::Value = serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
-    let written = v["run"]["frames_written"].as_u64().unwrap_or(0) as usize;
-    v["run"]["complete"] = serde_json::json!(stopped.is_none());
-    v["run"]["frames_selected"] = serde_json::json!(cfg.frames_selected());
-    if let Some(reason) = stopped {
-        v["run"]["stopped"] = serde_json::json!(reason);
-    }
-    let text = serde_json::to_string_pretty(&v).map_err(|e| e.to_string())?;
-    proood_formats::atomic::write_bytes(&path, text.as_bytes()).map_err(|e| e.to_string())?;
-    if let Some(reason) = stopped {
-        let md_path = layout.report_md();
-        let md = std::fs::read_to_string(&md_path).map_err(|e| format!("{}: {e}", md_path.display()))?;
-        let first = reason.lines().next().unwrap_or(reason);
-        let note = format!(
-            "> **Partial report.** The run was stopped ({first}) after {written} of {} frames; the metrics below are those of the {written} complete frames. Continue with `proood run ... --resume`.\n\n",
-            cfg.frames_selected()
-        );
-        proood_formats::atomic::write_bytes(&md_path, (note + &md).as_bytes()).map_err(|e| e.to_string())?;
-    }
-    Ok(written)
+    Ok(stage.frames_written)
 }

@@ -19,9 +19,12 @@ use proood_formats::dataset::Dataset;
 use proood_formats::sequence::SequenceReader;
 use proood_labelling::Detection;
 use proood_mcap::{BackgroundRecorder, CandidateBox, FrameRecord, McapError, RecordingInfo, frame_metrics};
-use proood_pipeline::support::fatal;
-use proood_pipeline::{McapOutput, ResolvedPipeline};
+use proood_config::{McapOutput, ResolvedPipeline};
 use proood_runtime::StageError;
+
+fn fatal(e: impl std::fmt::Display) -> StageError {
+    StageError::Fatal(e.to_string())
+}
 
 /// Frames waiting for the writer thread at most (each holds about 6 bytes a voxel).
 const QUEUE: usize = 2;
@@ -75,14 +78,10 @@ impl RunRecording {
         metadata.insert("model_config".to_owned(), cfg.model.name.clone());
         metadata.insert("dataset".to_owned(), cfg.dataset_name.clone());
         metadata.insert("dataset_path".to_owned(), cfg.dataset_root.display().to_string());
-        metadata.insert("score_methods".to_owned(), cfg.methods.join(","));
-        metadata.insert("logit_cue".to_owned(), cfg.logit_cue.clone());
-        metadata.insert("cue_norm".to_owned(), cfg.cue_norm.clone());
-        metadata.insert("unseen".to_owned(), cfg.unseen.clone());
-        metadata.insert("unseen_margin_m".to_owned(), cfg.unseen_margin.to_string());
-        metadata.insert("depth_conflict".to_owned(), cfg.depth_conflict.to_string());
-        metadata.insert("depth_conflict_height_m".to_owned(), cfg.depth_conflict_height.to_string());
-        let ood_points = if cfg.depth_conflict > 0 {
+        for (k, v) in cfg.score.describe() {
+            metadata.insert(k.to_owned(), v);
+        }
+        let ood_points = if cfg.score.needs_hits() {
             "voxels the scores saw occupied (predicted class != 0, or occupied by the depth-conflict rule) with their score"
         } else {
             "occupied voxels (predicted class != 0) with their score"

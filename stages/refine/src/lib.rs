@@ -3,52 +3,49 @@
 //! checkpoint (`refine.*`, `prototypes.*`).
 //!
 //! F_coarse and V are read in place from the message; F' and I_tail are copied once into
-//! the loan. `label_hits`, `seen` and `gt` are passed through.
+//! the loan. `label_hits`, `seen` and `gt` are carried on by the runtime.
 //!
 //! In: `coarse` f32 [C, x, y, z], `visible` bool [x, y, z], `label_hits`?, `seen`?, `gt`?
-//! Out: `features` f32 [C, x, y, z], `tail_indices` i64 [n], `label_hits`? (passed through
-//! for the backbone), `seen`? (for the score stage), `gt`?
+//! Out: `features` f32 [C, x, y, z], `tail_indices` i64 [n], `label_hits`?, `seen`?, `gt`?
 
-use proood_model::{LiftOutput, LoadedPart, RefineWithPrototypes};
-use proood_pipeline::schema::{COARSE, FEATURES, GT, LABEL_COLOUR, LABEL_HITS, SEEN, TAIL_INDICES, VISIBLE};
-use proood_pipeline::support::{checkpoint, device, fatal, frame};
-use proood_pipeline::tensors::{Outgoing, wrap};
-use proood_pipeline::{ResolvedPipeline, StageName};
-use proood_runtime::message::{FrameMeta, MessageView, MessageWriter};
-use proood_runtime::{OutputPlan, Plan, Stage, StageError};
+use proood_config::edges::{COARSE, FEATURES, TAIL_INDICES, VISIBLE};
+use proood_config::{ResolvedPipeline, StageName};
+use proood_model::{Checkpoint, LiftOutput, LoadedPart, RefineWithPrototypes};
+use proood_runtime::message::MessageView;
+use proood_runtime::{Outgoing, Process, ProcessStage, StageError, wrap};
 
 /// The refine stage.
 pub struct RefineStage {
     refine: LoadedPart<RefineWithPrototypes>,
-    pending: Option<Outgoing>,
+}
+
+fn fatal(e: impl std::fmt::Display) -> StageError {
+    StageError::Fatal(e.to_string())
 }
 
 impl RefineStage {
     /// Loads the refine part and the prototypes of the run's checkpoint.
     pub fn new(cfg: &ResolvedPipeline) -> Result<RefineStage, StageError> {
-        let refine = checkpoint(cfg)?.load_refine(device(cfg, StageName::Refine)?).map_err(fatal)?;
-        Ok(RefineStage { refine, pending: None })
+        let refine = Checkpoint::read(&cfg.checkpoint).map_err(fatal)?.load_refine(cfg.device(StageName::Refine).map_err(fatal)?).map_err(fatal)?;
+        Ok(RefineStage { refine })
+    }
+
+    /// The stage under its output edge's contract.
+    pub fn stage(cfg: &ResolvedPipeline) -> Result<ProcessStage<RefineStage>, StageError> {
+        Ok(ProcessStage::new(RefineStage::new(cfg)?, cfg.edge_out(StageName::Refine).map_err(fatal)?.contract()))
     }
 }
 
-impl Stage for RefineStage {
+impl Process for RefineStage {
     fn name(&self) -> &str {
         "refine"
     }
 
-    fn plan(&mut self, input: Option<&MessageView<'_>>) -> Result<Plan, StageError> {
-        let input = input.ok_or_else(|| fatal("refine needs an input edge"))?;
-        let lifted = LiftOutput { coarse: wrap(input, COARSE)?.handle(), visible: wrap(input, VISIBLE)?.handle(), label_hits: None, label_colour: None };
-        let refined = self.refine.forward(&lifted).map_err(frame)?;
-        // F' may be a view of F_coarse (modules off, prototypes not mature): `write` copies
-        // it while the input message is still held, and nothing is kept after that.
-        let out = Outgoing::new().tensor(FEATURES, refined.features)?.tensor(TAIL_INDICES, refined.tail_indices)?.pass(input, LABEL_HITS).pass(input, LABEL_COLOUR).pass(input, SEEN).pass(input, GT);
-        let layout = out.layout()?;
-        self.pending = Some(out);
-        Ok(Plan::Send(OutputPlan { meta: FrameMeta::frame(input.sequence(), input.frame()), layout }))
-    }
-
-    fn write(&mut self, input: Option<&MessageView<'_>>, out: &mut MessageWriter<'_>) -> Result<(), StageError> {
-        self.pending.take().ok_or_else(|| fatal("write without a planned frame"))?.write(input, out)
+    fn process(&mut self, input: &MessageView<'_>) -> Result<Outgoing<'static>, StageError> {
+        let lifted = LiftOutput { coarse: wrap(input, COARSE)?.handle(), visible: wrap(input, VISIBLE)?.handle(), label_hits: None };
+        let refined = self.refine.forward(&lifted).map_err(|e| StageError::Frame(e.to_string()))?;
+        // F' may be a view of F_coarse (modules off, prototypes not mature): the runtime copies
+        // it into the output while the input message is still held.
+        Outgoing::new().tensor(FEATURES, refined.features)?.tensor(TAIL_INDICES, refined.tail_indices)
     }
 }

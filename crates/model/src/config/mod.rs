@@ -6,6 +6,8 @@
 //! implementation details of the supplement) and the released code's where the paper is silent
 //! (see REFERENCE.md section 3).
 
+mod set;
+
 use serde::{Deserialize, Serialize};
 
 use crate::error::{ModelError, Result, config_error};
@@ -117,7 +119,7 @@ pub struct LiftConfig {
 
 /// The voxels that keep their FLoSP features in the depth-guided proposal (`lift.image_features`).
 /// The serde default is `All`, what every checkpoint written before the field existed used;
-/// the presets choose `Visible` (models/README.md measures why).
+/// the presets choose `Visible` (docs/results.md measures why).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum ImageFeatures {
@@ -208,22 +210,6 @@ pub struct BackboneConfig {
     /// voxels and its neighbours. Off in checkpoints written before the field existed.
     #[serde(default)]
     pub head_depth_hits: bool,
-    /// With `head_depth_hits`: 0 (off) or N, a second input per label voxel, 1 where N or more
-    /// pseudo-LiDAR points fall in it, with its own weights w_dense [K]. A single point is as
-    /// often depth noise in free space as a surface; many points are a surface the depth map
-    /// is sure of (on the training sequences 72 % of the hit label voxels are occupied, 90 %
-    /// of those with 40 points or more). Off in checkpoints written before the field existed.
-    #[serde(default)]
-    pub head_dense_hits: u32,
-    /// With `head_depth_hits`: the SSC head also sees the image at its own resolution, the
-    /// mean colour of the pixels whose pseudo-LiDAR points fall in each hit label voxel
-    /// ([`crate::LiftOutput::label_colour`]), through a small MLP added to the upsampled
-    /// F_refined of those voxels (so EchoOOD and the prototypes see it too). The feature grid
-    /// is twice as coarse as the label grid, so without it a low object on the road shares
-    /// its features with the road under it. Needs the head at the label grid. Off in
-    /// checkpoints written before the field existed.
-    #[serde(default)]
-    pub head_hit_colour: bool,
 }
 
 /// Global EMA prototypes (Eq. 1) and the maturity gate (Eq. 2 and the released code's rule).
@@ -403,8 +389,6 @@ impl ModelConfig {
                 head: HeadPlacement::LabelGrid,
                 head_layer_norm: false,
                 head_depth_hits: false,
-                head_dense_hits: 0,
-                head_hit_colour: false,
             },
             prototypes: method_prototypes(),
             loss: method_loss(),
@@ -477,8 +461,6 @@ impl ModelConfig {
                 head: HeadPlacement::LabelGrid,
                 head_layer_norm: true,
                 head_depth_hits: false,
-                head_dense_hits: 0,
-                head_hit_colour: false,
             },
             prototypes: method_prototypes(),
             loss: method_loss(),
@@ -566,31 +548,6 @@ impl ModelConfig {
             return Err(config_error(
                 "num_classes",
                 format!("need at least 3 (empty + 2), got {k}"),
-            ));
-        }
-        let dense = self.backbone.head_dense_hits;
-        if dense > 0 && !self.backbone.head_depth_hits {
-            return Err(config_error(
-                "backbone.head_dense_hits",
-                format!("{dense} needs backbone.head_depth_hits on (the dense hits are a second hit input)"),
-            ));
-        }
-        if dense > u32::from(u8::MAX) {
-            return Err(config_error(
-                "backbone.head_dense_hits",
-                format!("{dense} points is more than the 255 a hit count holds"),
-            ));
-        }
-        if self.backbone.head_hit_colour && !self.backbone.head_depth_hits {
-            return Err(config_error(
-                "backbone.head_hit_colour",
-                "needs backbone.head_depth_hits on (the colour is that of the hit label voxels)",
-            ));
-        }
-        if self.backbone.head_hit_colour && self.backbone.head != HeadPlacement::LabelGrid {
-            return Err(config_error(
-                "backbone.head_hit_colour",
-                "needs backbone.head = \"label_grid\" (the colour is added to the label-grid features before the head)",
             ));
         }
         let mut seen = std::collections::BTreeSet::new();
@@ -722,6 +679,20 @@ impl ModelConfig {
         }
         if self.loss.tau_cl.is_nan() || self.loss.tau_cl <= 0.0 {
             return Err(config_error("loss.tau_cl", "must be > 0"));
+        }
+        let l = &self.loss;
+        for (name, w) in [
+            ("loss.ssc_weight", l.ssc_weight),
+            ("loss.aux_weight", l.aux_weight),
+            ("loss.tail_weight", l.tail_weight),
+            ("loss.proto_weight", l.proto_weight),
+            ("loss.sem_scal_weight", l.sem_scal_weight),
+            ("loss.geo_scal_weight", l.geo_scal_weight),
+            ("prototypes.min_quality", p.min_quality),
+        ] {
+            if !(w.is_finite() && w >= 0.0) {
+                return Err(config_error(name, format!("must be a finite number >= 0, got {w}")));
+            }
         }
         Ok(())
     }

@@ -24,7 +24,6 @@ use proposal::{GridGeometry, PointFilter, Proposal};
 struct DepthHits {
     visible: Tensor,
     label_hits: Option<Tensor>,
-    label_colour: Option<Tensor>,
 }
 
 /// Smallest accepted image side (pixels).
@@ -41,8 +40,6 @@ pub struct Lift {
     label_geometry: Option<GridGeometry>,
     /// The label grid, for the seen space.
     label_grid: SeenGrid,
-    /// Whether the SSC head also takes the hit voxels' colour (`backbone.head_hit_colour`).
-    hit_colour: bool,
     filter: PointFilter,
     device: Device,
 }
@@ -79,7 +76,6 @@ impl Lift {
                 voxel: cfg.voxel_size,
                 origin: cfg.grid_origin,
             },
-            hit_colour: cfg.backbone.head_hit_colour,
             filter: PointFilter {
                 min_x: cfg.lift.min_x,
                 max_height: cfg.lift.max_height,
@@ -144,7 +140,7 @@ impl Lift {
     /// The visible set V of a depth map (bool [x, y, z]); also used by tests and tools.
     pub fn visible_set(&self, inputs: &FrameInputs) -> Result<Tensor> {
         let depth = self.prepare_depth(inputs)?;
-        Ok(self.visible_from_depth(&depth, inputs, None).visible)
+        Ok(self.visible_from_depth(&depth, inputs).visible)
     }
 
     /// The frame's seen space at the label grid (bool [X, Y, Z], [`crate::seen`]): what
@@ -165,36 +161,26 @@ impl Lift {
             origin: self.label_grid.origin,
         };
         Ok(match inputs.image_from_velo.velo_from_pixel_depth() {
-            Some((inv, p4)) => proposal::hit_counts(&proposal::pseudo_lidar(&depth, inv, p4, self.filter).0, g),
+            Some((inv, p4)) => proposal::hit_counts(&proposal::pseudo_lidar(&depth, inv, p4, self.filter), g),
             None => Tensor::zeros(g.dims, (Kind::Uint8, self.device)),
         })
     }
 
     /// V at the feature grid and, when the head takes them, the hits at the label grid (points
-    /// per voxel, uint8) and, with `image` given and the head taking it, the hit voxels'
-    /// colour.
-    fn visible_from_depth(&self, depth: &Tensor, inputs: &FrameInputs, image: Option<&Tensor>) -> DepthHits {
-        let colour_geometry = self.label_geometry.filter(|_| self.hit_colour && image.is_some());
+    /// per voxel, uint8).
+    fn visible_from_depth(&self, depth: &Tensor, inputs: &FrameInputs) -> DepthHits {
         // validate() has checked invertibility, so the inverse exists here.
         match inputs.image_from_velo.velo_from_pixel_depth() {
             Some((inv, p4)) => {
-                let (pts, pixels) = proposal::pseudo_lidar(depth, inv, p4, self.filter);
+                let pts = proposal::pseudo_lidar(depth, inv, p4, self.filter);
                 DepthHits {
                     visible: proposal::visible_mask(&pts, self.geometry),
                     label_hits: self.label_geometry.map(|g| proposal::hit_counts(&pts, g)),
-                    label_colour: colour_geometry
-                        .zip(image)
-                        .map(|(g, im)| proposal::hit_colours(&pts, &pixels, im, g)),
                 }
             }
             None => DepthHits {
                 visible: Tensor::zeros(self.geometry.dims, (Kind::Bool, self.device)),
-                label_hits: self
-                    .label_geometry
-                    .map(|g| Tensor::zeros(g.dims, (Kind::Uint8, self.device))),
-                label_colour: colour_geometry.map(|g| {
-                    Tensor::zeros([3, g.dims[0], g.dims[1], g.dims[2]], (Kind::Uint8, self.device))
-                }),
+                label_hits: self.label_geometry.map(|g| Tensor::zeros(g.dims, (Kind::Uint8, self.device))),
             },
         }
     }
@@ -215,13 +201,12 @@ impl Lift {
         let hw = [image.size()[1], image.size()[2]];
         let feat2d = self.encoder.forward(&image.unsqueeze(0), train);
         let f3d = self.flosp.forward(&feat2d, &inputs.image_from_velo, hw);
-        let hits = self.visible_from_depth(&depth, inputs, Some(&image));
+        let hits = self.visible_from_depth(&depth, inputs);
         let coarse = self.proposal.forward(&f3d, &hits.visible, train);
         Ok(LiftOutput {
             coarse,
             visible: hits.visible,
             label_hits: hits.label_hits,
-            label_colour: hits.label_colour,
         })
     }
 

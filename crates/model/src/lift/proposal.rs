@@ -30,14 +30,8 @@ pub(crate) struct PointFilter {
     pub(crate) max_height: f64,
 }
 
-/// Back-projects every pixel with a positive finite depth; returns velodyne points [M, 3] and
-/// the flat pixel index (v * W + u) of every point [M] (int64).
-pub(crate) fn pseudo_lidar(
-    depth: &Tensor,
-    inv_m: [[f64; 3]; 3],
-    p4: [f64; 3],
-    filter: PointFilter,
-) -> (Tensor, Tensor) {
+/// Back-projects every pixel with a positive finite depth; returns velodyne points [M, 3].
+pub(crate) fn pseudo_lidar(depth: &Tensor, inv_m: [[f64; 3]; 3], p4: [f64; 3], filter: PointFilter) -> Tensor {
     let dev = depth.device();
     let size = depth.size();
     let (h, w) = (size[0], size[1]);
@@ -46,7 +40,6 @@ pub(crate) fn pseudo_lidar(
     let u = Tensor::arange(w, opts).view([1, w]).expand([h, w], false);
     let d = depth.to_kind(Kind::Float);
     let valid = d.gt(0.0).logical_and(&d.isfinite());
-    let pixels = Tensor::arange(h * w, (Kind::Int64, dev)).view([h, w]).masked_select(&valid);
     let d = d.masked_select(&valid);
     let u = u.masked_select(&valid);
     let v = v.masked_select(&valid);
@@ -59,7 +52,7 @@ pub(crate) fn pseudo_lidar(
         .ge(filter.min_x)
         .logical_and(&pts.select(1, 2).lt(filter.max_height));
     let idx = keep.nonzero().squeeze_dim(1);
-    (pts.index_select(0, &idx), pixels.index_select(0, &idx))
+    pts.index_select(0, &idx)
 }
 
 /// Visible set V: bool [x, y, z], true where at least one point falls in the voxel.
@@ -78,23 +71,6 @@ pub(crate) fn hit_counts(points: &Tensor, g: GridGeometry) -> Tensor {
         .clamp_max(i64::from(u8::MAX))
         .to_kind(Kind::Uint8)
         .view([g.dims[0], g.dims[1], g.dims[2]])
-}
-
-/// The mean colour of the pixels whose points fall in each voxel: uint8 [3, x, y, z] (rounded;
-/// 0 where no point falls). `image` [3, H, W] float in [0, 1], `pixels` [M] the flat pixel
-/// index of every point (from [`pseudo_lidar`]).
-pub(crate) fn hit_colours(points: &Tensor, pixels: &Tensor, image: &Tensor, g: GridGeometry) -> Tensor {
-    let (flat, inside, n_vox) = voxel_indices_inside(points, g);
-    let idx = flat.masked_select(&inside);
-    let pix = pixels.masked_select(&inside);
-    let colours = image.to_kind(Kind::Float).view([3, -1]).index_select(1, &pix); // [3, m]
-    let sums = Tensor::zeros([3, n_vox], (Kind::Float, points.device())).index_add(1, &idx, &colours);
-    let counts = idx.bincount::<Tensor>(None, n_vox).clamp_min(1).to_kind(Kind::Float);
-    (sums / counts * 255.0)
-        .round()
-        .clamp(0.0, 255.0)
-        .to_kind(Kind::Uint8)
-        .view([3, g.dims[0], g.dims[1], g.dims[2]])
 }
 
 /// The flat (C-order) voxel index of every point inside the grid, and the voxel count.

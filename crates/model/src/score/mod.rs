@@ -11,108 +11,20 @@ mod baselines;
 mod common;
 mod depth_conflict;
 mod echo_ood;
-
-use std::str::FromStr;
+mod frame;
+mod names;
+mod options;
 
 use tch::Tensor;
 
-use crate::error::{ModelError, Result, shape_error};
+use crate::error::{Result, shape_error};
 
 pub use baselines::{ass, energy, entropy, max_logit, msp};
 pub use depth_conflict::{DepthConflict, SEMANTIC_KITTI_GROUND, conflicting_voxels, occupy_depth_conflicts};
 pub use echo_ood::{EchoComponents, EchoPart, echo_ood, echo_ood_components};
-
-/// Which form of EchoOOD's local logit cue (Eq. 15).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub enum LogitCue {
-    /// As released: 1 - cos(l_i, mean(l_i) * 1) per voxel (= 1 - |mu| / sqrt(mu^2 + sigma^2)).
-    #[default]
-    Voxel,
-    /// The paper's Eq. 15 read literally: 1 - cos(l_i, mu_{y_i}) with mu_k the mean logit
-    /// vector over Omega_k = { j | y_j = k, gap_j > tau_conf } (the set Eq. 16 defines; a class
-    /// with empty Omega_k has mu = 0, cosine 0, score 1).
-    ClassMean,
-}
-
-impl LogitCue {
-    /// The names the command line and `pipeline.toml` take, in the order of the variants.
-    pub const NAMES: [&'static str; 2] = ["voxel", "class-mean"];
-
-    /// The cue of a name of [`LogitCue::NAMES`]; `None` for any other.
-    pub fn parse(name: &str) -> Option<LogitCue> {
-        match name {
-            "voxel" => Some(LogitCue::Voxel),
-            "class-mean" => Some(LogitCue::ClassMean),
-            _ => None,
-        }
-    }
-}
-
-/// How EchoOOD normalises its three cues before the max fusion (Eq. 19).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub enum CueNorm {
-    /// As released: the global prototype cue min-max over the whole grid, predicted-empty
-    /// voxels included (their cosine counts as 0, score 1); the local prototype cue min-max
-    /// separately per predicted class; the local logit cue min-max over the whole grid with
-    /// predicted-empty voxels at 0.
-    #[default]
-    Released,
-    /// The paper's text (Sec. 3.5, before Eq. 19): "each component score is min-max normalized
-    /// to [0, 1] over the scene", the scores being defined for voxels with y_i > 0: each cue
-    /// min-max over the frame's predicted-occupied voxels, one range per cue (no per-class
-    /// ranges, no empty voxels in the range); predicted-empty voxels 0 in every cue.
-    Scene,
-}
-
-impl CueNorm {
-    /// The names the command line and `pipeline.toml` take, in the order of the variants.
-    pub const NAMES: [&'static str; 2] = ["released", "scene"];
-
-    /// The normalisation of a name of [`CueNorm::NAMES`]; `None` for any other.
-    pub fn parse(name: &str) -> Option<CueNorm> {
-        match name {
-            "released" => Some(CueNorm::Released),
-            "scene" => Some(CueNorm::Scene),
-            _ => None,
-        }
-    }
-
-    /// The name of [`CueNorm::NAMES`] this normalisation goes by.
-    pub fn name(self) -> &'static str {
-        Self::NAMES[self as usize]
-    }
-}
-
-/// What a score map says about voxels the camera did not see in this frame (a product
-/// addition, not the paper's method; [`crate::seen`] defines the seen space).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub enum Unseen {
-    /// Every voxel keeps its score (EchoOOD and the baselines as published).
-    #[default]
-    Keep,
-    /// Voxels outside the seen space take the grid minimum, as predicted-empty voxels do in
-    /// EchoOOD: the map claims nothing where the frame holds no evidence.
-    Floor,
-}
-
-impl Unseen {
-    /// The names the command line and `pipeline.toml` take, in the order of the variants.
-    pub const NAMES: [&'static str; 2] = ["keep", "floor"];
-
-    /// The rule of a name of [`Unseen::NAMES`]; `None` for any other.
-    pub fn parse(name: &str) -> Option<Unseen> {
-        match name {
-            "keep" => Some(Unseen::Keep),
-            "floor" => Some(Unseen::Floor),
-            _ => None,
-        }
-    }
-
-    /// The name of [`Unseen::NAMES`] this rule goes by.
-    pub fn name(self) -> &'static str {
-        Self::NAMES[self as usize]
-    }
-}
+pub use frame::{ScoreInputs, ScoredFrame, score_frame};
+pub use names::{CueNorm, LogitCue, ScoreMethod, UnknownScoreMethod, Unseen};
+pub use options::{DEFAULT_DEPTH_CONFLICT_HEIGHT, DEMO_DEPTH_CONFLICT, ScoreOptionError, ScoreOptions};
 
 /// Sets the voxels of `scores` [X, Y, Z] outside `seen` (bool, same shape) to the grid's
 /// minimum score, taken before the assignment ([`Unseen::Floor`]).
@@ -133,133 +45,6 @@ pub fn floor_unseen(scores: &Tensor, seen: &Tensor) -> Result<Tensor> {
     Ok(common::empty_to_grid_min(scores, &seen.to_device(scores.device()).logical_not()))
 }
 
-/// Options of the scores.
-#[derive(Debug, Clone, PartialEq)]
-pub struct ScoreOptions {
-    /// Form of the local logit cue.
-    pub logit_cue: LogitCue,
-    /// EchoOOD's normalisation of its cues.
-    pub cue_norm: CueNorm,
-    /// tau_conf of Eq. 16 (softmax top-2 gap above which a voxel builds local prototypes).
-    pub tau_conf: f64,
-    /// ASS: classes scored with the logit cue (SemanticKITTI instance classes 1..8); other
-    /// non-empty classes use the entropy cue.
-    pub ass_instance_classes: Vec<i64>,
-    /// Baselines (msp, maxlogit, entropy, energy): set predicted-empty voxels to the grid
-    /// minimum taken before that assignment, as EchoOOD does. Off: plain per-voxel scores.
-    pub baseline_empty_to_min: bool,
-    /// What the map says about voxels the camera did not see (applied by the callers that
-    /// hold the frame's depth map: `proood infer` and the pipeline, after the score).
-    pub unseen: Unseen,
-    /// Metres behind the depth surface still counted as seen ([`crate::seen::seen_space`]).
-    pub unseen_margin: f64,
-    /// The depth-conflict rule ([`DepthConflict`]): the depth points a predicted-empty voxel
-    /// just above the ground must hold to be scored as occupied; 0 = off (as published).
-    /// Applied by the callers that hold the frame's depth map, before the score.
-    pub depth_conflict: u8,
-    /// The rule's highest voxel above the column's ground, in metres.
-    pub depth_conflict_height: f64,
-    /// The classes the rule counts as ground.
-    pub ground_classes: Vec<i64>,
-}
-
-impl ScoreOptions {
-    /// The depth-conflict rule of these options on a grid of `voxel_size` metres.
-    pub fn depth_conflict_rule(&self, voxel_size: f64) -> DepthConflict {
-        DepthConflict {
-            min_points: self.depth_conflict,
-            max_voxels: (self.depth_conflict_height / voxel_size + 1e-6).floor() as i64,
-            ground_classes: self.ground_classes.clone(),
-        }
-    }
-}
-
-impl Default for ScoreOptions {
-    fn default() -> Self {
-        ScoreOptions {
-            logit_cue: LogitCue::Voxel,
-            cue_norm: CueNorm::Released,
-            tau_conf: 0.1,
-            ass_instance_classes: (1..=8).collect(),
-            baseline_empty_to_min: false,
-            unseen: Unseen::Keep,
-            unseen_margin: crate::seen::DEFAULT_MARGIN,
-            depth_conflict: 0,
-            depth_conflict_height: DEFAULT_DEPTH_CONFLICT_HEIGHT,
-            ground_classes: SEMANTIC_KITTI_GROUND.to_vec(),
-        }
-    }
-}
-
-/// The depth-conflict rule's default height above the ground, metres (four 0.2 m voxels).
-pub const DEFAULT_DEPTH_CONFLICT_HEIGHT: f64 = 0.8;
-
-/// A score by name.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub enum ScoreMethod {
-    /// EchoOOD.
-    Echo,
-    /// 1 - max softmax probability ("Postpro").
-    Msp,
-    /// -max logit.
-    MaxLogit,
-    /// Softmax entropy (natural log).
-    Entropy,
-    /// Energy: -logsumexp(L) (temperature 1).
-    Energy,
-    /// OccOoD's anomaly score.
-    Ass,
-}
-
-impl ScoreMethod {
-    /// All methods.
-    pub const ALL: [ScoreMethod; 6] = [
-        ScoreMethod::Echo,
-        ScoreMethod::Msp,
-        ScoreMethod::MaxLogit,
-        ScoreMethod::Entropy,
-        ScoreMethod::Energy,
-        ScoreMethod::Ass,
-    ];
-
-    /// The method's name.
-    pub fn name(self) -> &'static str {
-        match self {
-            ScoreMethod::Echo => "echo",
-            ScoreMethod::Msp => "msp",
-            ScoreMethod::MaxLogit => "maxlogit",
-            ScoreMethod::Entropy => "entropy",
-            ScoreMethod::Energy => "energy",
-            ScoreMethod::Ass => "ass",
-        }
-    }
-
-    /// Whether the method needs features and prototypes.
-    pub fn needs_features(self) -> bool {
-        self == ScoreMethod::Echo
-    }
-}
-
-impl std::fmt::Display for ScoreMethod {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.name())
-    }
-}
-
-impl FromStr for ScoreMethod {
-    type Err = ModelError;
-    fn from_str(s: &str) -> Result<ScoreMethod> {
-        let key = s.trim().to_ascii_lowercase();
-        ScoreMethod::ALL
-            .into_iter()
-            .find(|m| m.name() == key)
-            .ok_or_else(|| ModelError::UnknownScoreMethod {
-                name: s.to_string(),
-                valid: ScoreMethod::ALL.iter().map(|m| m.name()).collect(),
-            })
-    }
-}
-
 /// Computes `method`; `features` and `prototypes` are required for `echo` only.
 pub fn score(
     method: ScoreMethod,
@@ -277,6 +62,20 @@ pub fn score(
                 crate::error::input_error("prototypes", "EchoOOD needs the global prototypes")
             })?;
             echo_ood(logits, f, p, opts)
+        }
+        ScoreMethod::EchoGlobal | ScoreMethod::EchoLocalProto | ScoreMethod::EchoLocalLogit => {
+            let f = features.ok_or_else(|| {
+                crate::error::input_error("features", "EchoOOD's cues need the refined features")
+            })?;
+            let p = prototypes.ok_or_else(|| {
+                crate::error::input_error("prototypes", "EchoOOD's cues need the global prototypes")
+            })?;
+            let part = match method {
+                ScoreMethod::EchoGlobal => EchoPart::Global,
+                ScoreMethod::EchoLocalProto => EchoPart::LocalProto,
+                _ => EchoPart::LocalLogit,
+            };
+            Ok(echo_ood_components(logits, f, p, opts)?.part(part))
         }
         ScoreMethod::Msp => msp(logits, opts),
         ScoreMethod::MaxLogit => max_logit(logits, opts),
@@ -334,15 +133,6 @@ mod unseen_rule {
         let e = floor_unseen(&s, &Tensor::ones([2, 2, 1], (Kind::Uint8, Device::Cpu))).unwrap_err();
         assert!(e.to_string().contains("bool"), "{e}");
     }
-
-    #[test]
-    fn every_name_parses_to_its_variant_and_back() {
-        assert_eq!(Unseen::NAMES.map(Unseen::parse), [Some(Unseen::Keep), Some(Unseen::Floor)]);
-        assert_eq!([Unseen::Keep.name(), Unseen::Floor.name()], Unseen::NAMES);
-        for bad in ["", "Floor", "mask", "drop"] {
-            assert_eq!(Unseen::parse(bad), None, "{bad:?}");
-        }
-    }
 }
 
 #[cfg(test)]
@@ -363,18 +153,5 @@ mod prediction {
         let p = Vec::<i64>::try_from(&predicted_classes(&t)).unwrap();
         assert_eq!(p, [0, 1, 1, 1, 1, 1]);
         assert!(predicted_classes(&t).equal(&t.argmax(0, false)));
-    }
-}
-
-#[cfg(test)]
-mod logit_cue_names {
-    use super::LogitCue;
-
-    #[test]
-    fn every_name_parses_to_its_variant_and_nothing_else_does() {
-        assert_eq!(LogitCue::NAMES.map(LogitCue::parse), [Some(LogitCue::Voxel), Some(LogitCue::ClassMean)]);
-        for bad in ["", "Voxel", "class_mean", "classmean", "paper"] {
-            assert_eq!(LogitCue::parse(bad), None, "{bad:?}");
-        }
     }
 }

@@ -58,6 +58,12 @@ pub const HEADER_LEN: usize = core::mem::size_of::<MessageHeader>();
 const _: () = assert!(HEADER_LEN == 1920);
 const _: () = assert!(HEADER_LEN.is_multiple_of(ALIGN));
 
+/// Views a tensor slot's bytes as `[T]`; `None` if the length or alignment does not fit
+/// (every slot of a message is 64-byte aligned).
+pub fn cast_mut<T: Element>(bytes: &mut [u8]) -> Option<&mut [T]> {
+    dtype::cast_slice_mut(bytes)
+}
+
 /// Rounds `n` up to the next multiple of [`ALIGN`]; `None` on overflow.
 pub(crate) fn align_up(n: u64) -> Option<u64> {
     let a = ALIGN as u64;

@@ -17,7 +17,7 @@ mod profile;
 mod run;
 
 pub use profile::{LatencyHistogram, LatencySummary, StageProfile};
-pub use run::{FrameErrorPolicy, RunError, RunOptions, run_stage, run_stage_with};
+pub use run::{Flow, FrameErrorPolicy, RunError, RunOptions, StageRunner, run_stage, run_stage_with};
 
 use crate::message::{FrameMeta, LayoutError, MessageLayout, MessageView, MessageWriter, MissingTensor};
 

@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 use super::profile::{LatencyHistogram, StageProfile};
 use super::{OutputPlan, Plan, Stage, StageError};
 use crate::message::{FrameMeta, MessageLayout, MessageView, ParseError};
-use crate::transport::{Publisher, Subscriber, TransportError};
+use crate::transport::{Publisher, ReceivedMessage, Subscriber, TransportError};
 
 /// What to do when a stage fails on one frame.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -102,29 +102,38 @@ pub fn run_stage_with(
     mut output: Option<Box<dyn Publisher + '_>>,
     options: &RunOptions,
 ) -> Result<StageProfile, RunError> {
-    let mut r = Runner {
-        name: stage.name().to_owned(),
-        profile: StageProfile { stage: stage.name().to_owned(), ..StageProfile::default() },
-        latency: LatencyHistogram::default(),
-        busy: Duration::ZERO,
-        wait_input: Duration::ZERO,
-        wait_output: Duration::ZERO,
-        last: None,
-        options: options.clone(),
-    };
-    let started = Instant::now();
-    let cpu_started = super::cpu::process_cpu_time();
-    let result = r.run(stage, input.as_deref_mut(), output.as_deref_mut());
-    r.profile.wall_s = started.elapsed().as_secs_f64();
-    r.profile.process_cpu_s = cpu_started.zip(super::cpu::process_cpu_time()).map(|(a, b)| b.saturating_sub(a).as_secs_f64());
-    r.profile.busy_s = r.busy.as_secs_f64();
-    r.profile.wait_input_s = r.wait_input.as_secs_f64();
-    r.profile.wait_output_s = r.wait_output.as_secs_f64();
-    r.profile.latency = r.latency.summary();
-    result.map(|()| r.profile)
+    let mut r = StageRunner::new(stage.name(), options);
+    let result = (|| {
+        r.connect(input.as_deref_mut(), output.as_deref_mut())?;
+        loop {
+            let received = match input.as_deref_mut() {
+                Some(inp) => Some(r.receive(inp)?),
+                None => None,
+            };
+            if r.step(stage, received, output.as_deref_mut())? == Flow::Ended {
+                if let Some(out) = output.as_deref_mut() {
+                    r.finish_output(out)?;
+                }
+                return Ok(());
+            }
+        }
+    })();
+    let profile = r.into_profile();
+    result.map(|()| profile)
 }
 
-struct Runner {
+/// After one [`StageRunner::step`]: more to come, or the stream ended (end-of-stream sent).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Flow {
+    /// The next message.
+    Continue,
+    /// The stage finished and forwarded end-of-stream; finish the output edge.
+    Ended,
+}
+
+/// The stage loop one message at a time: [`run_stage_with`] drives it over a transport, and
+/// an executor that runs every stage in line in one thread drives each stage's runner itself.
+pub struct StageRunner {
     name: String,
     profile: StageProfile,
     latency: LatencyHistogram,
@@ -133,9 +142,65 @@ struct Runner {
     wait_output: Duration,
     last: Option<(u64, u64)>,
     options: RunOptions,
+    started: Instant,
+    cpu_started: Option<Duration>,
 }
 
-impl Runner {
+impl StageRunner {
+    /// A runner for the stage called `name`.
+    pub fn new(name: &str, options: &RunOptions) -> StageRunner {
+        StageRunner {
+            name: name.to_owned(),
+            profile: StageProfile { stage: name.to_owned(), ..StageProfile::default() },
+            latency: LatencyHistogram::default(),
+            busy: Duration::ZERO,
+            wait_input: Duration::ZERO,
+            wait_output: Duration::ZERO,
+            last: None,
+            options: options.clone(),
+            started: Instant::now(),
+            cpu_started: super::cpu::process_cpu_time(),
+        }
+    }
+
+    /// Completes both edges' handshakes.
+    pub fn connect(&mut self, input: Option<&mut (dyn Subscriber + '_)>, output: Option<&mut (dyn Publisher + '_)>) -> Result<(), RunError> {
+        if let Some(out) = output {
+            out.connect().map_err(|e| self.transport(e))?;
+        }
+        if let Some(inp) = input {
+            inp.connect().map_err(|e| self.transport(e))?;
+        }
+        Ok(())
+    }
+
+    /// Receives the next input message (the time counts as waiting for input).
+    pub fn receive(&mut self, input: &mut (dyn Subscriber + '_)) -> Result<ReceivedMessage, RunError> {
+        let t = Instant::now();
+        let m = input.recv().map_err(|e| self.transport(e))?;
+        self.wait_input += t.elapsed();
+        m.ok_or_else(|| RunError::UnexpectedEnd { stage: self.name.clone(), edge: input.edge().to_owned(), last_frame: self.last })
+    }
+
+    /// Waits until the consumer has released every message sent.
+    pub fn finish_output(&mut self, out: &mut (dyn Publisher + '_)) -> Result<(), RunError> {
+        let t = Instant::now();
+        out.finish().map_err(|e| self.transport(e))?;
+        self.wait_output += t.elapsed();
+        Ok(())
+    }
+
+    /// The stage's profile.
+    pub fn into_profile(mut self) -> StageProfile {
+        self.profile.wall_s = self.started.elapsed().as_secs_f64();
+        self.profile.process_cpu_s = self.cpu_started.zip(super::cpu::process_cpu_time()).map(|(a, b)| b.saturating_sub(a).as_secs_f64());
+        self.profile.busy_s = self.busy.as_secs_f64();
+        self.profile.wait_input_s = self.wait_input.as_secs_f64();
+        self.profile.wait_output_s = self.wait_output.as_secs_f64();
+        self.profile.latency = self.latency.summary();
+        self.profile
+    }
+
     fn transport(&self, source: TransportError) -> RunError {
         RunError::Transport { stage: self.name.clone(), last_frame: self.last, source: Box::new(source) }
     }
@@ -144,117 +209,90 @@ impl Runner {
         RunError::Protocol { stage: self.name.clone(), problem }
     }
 
-    fn run(
-        &mut self,
-        stage: &mut dyn Stage,
-        mut input: Option<&mut (dyn Subscriber + '_)>,
-        mut output: Option<&mut (dyn Publisher + '_)>,
-    ) -> Result<(), RunError> {
-        if let Some(out) = output.as_deref_mut() {
-            out.connect().map_err(|e| self.transport(e))?;
-        }
-        if let Some(inp) = input.as_deref_mut() {
-            inp.connect().map_err(|e| self.transport(e))?;
-        }
-        loop {
-            let received = match input.as_deref_mut() {
-                Some(inp) => {
-                    let t = Instant::now();
-                    let m = inp.recv().map_err(|e| self.transport(e))?;
-                    self.wait_input += t.elapsed();
-                    match m {
-                        Some(m) => Some(m),
-                        None => {
-                            return Err(RunError::UnexpectedEnd {
-                                stage: self.name.clone(),
-                                edge: inp.edge().to_owned(),
-                                last_frame: self.last,
-                            });
-                        }
-                    }
-                }
-                None => None,
-            };
-            let frame_start = Instant::now();
-            let view = match &received {
-                Some(m) => Some(MessageView::parse(m).map_err(|source| RunError::BadInput {
-                    stage: self.name.clone(),
-                    last_frame: self.last,
-                    source,
-                })?),
-                None => None,
-            };
-            if let Some(v) = &view {
-                self.profile.messages_in += 1;
-                self.profile.bytes_in += v.as_bytes().len() as u64;
-                if v.is_end_of_stream() {
-                    return self.end(stage, output, FrameMeta::end_of_stream(v.sequence(), v.frame()));
-                }
-                self.last = Some((v.sequence(), v.frame()));
-                if v.is_failed() {
-                    self.profile.frames_failed_upstream += 1;
-                    stage.upstream_failed(v.sequence(), v.frame(), v.failure_reason().unwrap_or(""));
-                    let meta = FrameMeta::failed(v.sequence(), v.frame(), v.failure_reason().unwrap_or(""));
-                    if let Some(out) = output.as_deref_mut() {
-                        self.send_control(out, &meta)?;
-                    }
-                    continue;
-                }
+    /// Handles one input message (`None` for a source: asks it for its next frame): validate
+    /// -> end-of-stream: `finish`, forward it ([`Flow::Ended`]); failed frame: forward the
+    /// failure; otherwise `plan` -> loan (time counted as waiting for output space) -> write
+    /// header -> `write` -> send, then release the input.
+    pub fn step(&mut self, stage: &mut dyn Stage, received: Option<ReceivedMessage>, mut output: Option<&mut (dyn Publisher + '_)>) -> Result<Flow, RunError> {
+        let is_source = received.is_none();
+        let frame_start = Instant::now();
+        let view = match &received {
+            Some(m) => Some(MessageView::parse(m).map_err(|source| RunError::BadInput { stage: self.name.clone(), last_frame: self.last, source })?),
+            None => None,
+        };
+        if let Some(v) = &view {
+            self.profile.messages_in += 1;
+            self.profile.bytes_in += v.as_bytes().len() as u64;
+            if v.is_end_of_stream() {
+                let eos = FrameMeta::end_of_stream(v.sequence(), v.frame());
+                self.end(stage, output, eos)?;
+                return Ok(Flow::Ended);
             }
+            self.last = Some((v.sequence(), v.frame()));
+            if v.is_failed() {
+                self.profile.frames_failed_upstream += 1;
+                stage.upstream_failed(v.sequence(), v.frame(), v.failure_reason().unwrap_or(""));
+                let meta = FrameMeta::failed(v.sequence(), v.frame(), v.failure_reason().unwrap_or(""));
+                if let Some(out) = output {
+                    self.send_control(out, &meta)?;
+                }
+                return Ok(Flow::Continue);
+            }
+        }
 
-            let t = Instant::now();
-            let planned = stage.plan(view.as_ref());
-            self.busy += t.elapsed();
-            let plan = match planned {
-                Ok(Plan::Send(plan)) => plan,
-                Ok(Plan::Done) => {
-                    if output.is_some() {
-                        return Err(self.protocol(format!(
-                            "plan() returned Done for frame {:?}, but the stage has an output edge and must send one message per frame",
-                            self.last
-                        )));
-                    }
-                    self.profile.frames += 1;
-                    self.latency.record(frame_start.elapsed());
-                    continue;
+        let t = Instant::now();
+        let planned = stage.plan(view.as_ref());
+        self.busy += t.elapsed();
+        let plan = match planned {
+            Ok(Plan::Send(plan)) => plan,
+            Ok(Plan::Done) => {
+                if output.is_some() {
+                    return Err(self.protocol(format!(
+                        "plan() returned Done for frame {:?}, but the stage has an output edge and must send one message per frame",
+                        self.last
+                    )));
                 }
-                Ok(Plan::EndOfStream) => {
-                    if input.is_some() {
-                        return Err(self.protocol(
-                            "plan() returned EndOfStream, but only a source stage (no input edge) may end the stream".into(),
-                        ));
-                    }
-                    let (s, f) = self.last.unwrap_or((0, 0));
-                    return self.end(stage, output, FrameMeta::end_of_stream(s, f));
-                }
-                Err(e) => {
-                    let frame = if input.is_none() { stage.failed_frame().or(self.last) } else { self.last };
-                    self.frame_failed(output.as_deref_mut(), e, frame)?;
-                    continue;
-                }
-            };
-            if input.is_none() {
-                self.last = Some((plan.meta.sequence, plan.meta.frame));
+                self.profile.frames += 1;
+                self.latency.record(frame_start.elapsed());
+                return Ok(Flow::Continue);
             }
-            let Some(out) = output.as_deref_mut() else {
-                return Err(self.protocol(format!(
-                    "plan() returned a message to send for frame {:?}, but the stage has no output edge (a sink returns Done)",
-                    self.last
-                )));
-            };
-            match self.send_frame(stage, view.as_ref(), out, &plan)? {
-                Ok(()) => {
-                    self.profile.frames += 1;
-                    self.latency.record(frame_start.elapsed());
+            Ok(Plan::EndOfStream) => {
+                if !is_source {
+                    return Err(self.protocol("plan() returned EndOfStream, but only a source stage (no input edge) may end the stream".into()));
                 }
-                Err(e) => {
-                    let frame = Some((plan.meta.sequence, plan.meta.frame));
-                    self.frame_failed(Some(out), e, frame)?;
-                }
+                let (s, f) = self.last.unwrap_or((0, 0));
+                self.end(stage, output, FrameMeta::end_of_stream(s, f))?;
+                return Ok(Flow::Ended);
             }
-            // The input is released here, after the output that may have read it in place.
-            drop(received);
+            Err(e) => {
+                let frame = if is_source { stage.failed_frame().or(self.last) } else { self.last };
+                self.frame_failed(output, e, frame)?;
+                return Ok(Flow::Continue);
+            }
+        };
+        if is_source {
+            self.last = Some((plan.meta.sequence, plan.meta.frame));
         }
+        let Some(out) = output.as_deref_mut() else {
+            return Err(self.protocol(format!(
+                "plan() returned a message to send for frame {:?}, but the stage has no output edge (a sink returns Done)",
+                self.last
+            )));
+        };
+        match self.send_frame(stage, view.as_ref(), out, &plan)? {
+            Ok(()) => {
+                self.profile.frames += 1;
+                self.latency.record(frame_start.elapsed());
+            }
+            Err(e) => {
+                let frame = Some((plan.meta.sequence, plan.meta.frame));
+                self.frame_failed(Some(out), e, frame)?;
+            }
+        }
+        // The input is released here, after the output that may have read it in place.
+        drop(view);
+        drop(received);
+        Ok(Flow::Continue)
     }
 
     /// Loans, writes and sends one planned frame. The outer error stops the loop; the inner
@@ -331,9 +369,6 @@ impl Runner {
         finished.map_err(|source| RunError::Stage { stage: self.name.clone(), frame: None, source })?;
         if let Some(out) = output {
             self.send_control(out, &eos)?;
-            let t = Instant::now();
-            out.finish().map_err(|e| self.transport(e))?;
-            self.wait_output += t.elapsed();
         }
         Ok(())
     }

@@ -11,13 +11,12 @@
 //! A checkpoint whose training record says it is complete is reused, so an interrupted
 //! ablation continues where it stopped.
 
-use crate::frames::{frame_inputs, load_frame};
-use crate::infer::{logits_for_scores, to_f32_vec};
+use crate::frames::{frame_inputs, load_frame, to_f32_vec};
 use crate::train::{TrainOptions, TrainRecord, record_path, train};
-use crate::{EngineError, Result};
+use crate::{Result, TrainError};
 use proood_formats::sequence::SequenceReader;
 use proood_metrics::{OodAccumulator, OodMetrics, RunConfig, SpillConfig, SscAccumulator, SscMetrics};
-use proood_model::score::{EchoPart, echo_ood_components, floor_unseen, predicted_classes, score};
+use proood_model::score::{DEMO_DEPTH_CONFLICT, ScoreInputs, predicted_classes, score_frame};
 use proood_model::{CueNorm, LogitCue, ModuleSwitches, ProoodModel, ScoreMethod, ScoreOptions, Unseen};
 use serde::Serialize;
 use std::path::PathBuf;
@@ -35,23 +34,20 @@ pub const COMPONENT_ROWS: [(&str, ModuleSwitches); 4] = [
     ("+PBCL +PGSI +PGTM (ProOOD)", ModuleSwitches { pgsi: true, pgtm: true, pbcl: true }),
 ];
 
-/// One score row: its key in `ablation.json`, its label in the tables, the method and the
-/// form of EchoOOD's logit cue.
+/// One score row: its key in `ablation.json`, its label in the tables, the score method and
+/// the options it is computed under.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct ScoreRow {
     /// Key in the JSON (`ood[i][0]`).
     pub key: &'static str,
     /// Label in the Markdown tables.
     pub label: &'static str,
-    /// The score.
+    /// The score (EchoOOD, one of its cues alone, or a baseline).
     pub method: ScoreMethod,
-    /// EchoOOD's local logit cue (ignored by the other methods).
+    /// EchoOOD's local logit cue (ignored by the baselines).
     pub logit_cue: LogitCue,
-    /// EchoOOD's cue normalisation (ignored by the other methods).
+    /// EchoOOD's cue normalisation (ignored by the baselines).
     pub cue_norm: CueNorm,
-    /// The part of EchoOOD scored: the fused score or one cue alone (ignored by the other
-    /// methods).
-    pub part: EchoPart,
     /// The rule for voxels the camera did not see (`ScoreOptions::unseen`, default margin).
     pub unseen: Unseen,
     /// The depth-conflict rule's depth points (`ScoreOptions::depth_conflict`, default
@@ -59,16 +55,26 @@ pub struct ScoreRow {
     pub depth_conflict: u8,
 }
 
+impl ScoreRow {
+    /// The score options of this row, its method alone.
+    pub fn options(&self) -> ScoreOptions {
+        ScoreOptions {
+            methods: vec![self.method],
+            logit_cue: self.logit_cue,
+            cue_norm: self.cue_norm,
+            unseen: self.unseen,
+            depth_conflict: self.depth_conflict,
+            ..ScoreOptions::default()
+        }
+    }
+}
+
 const fn row(key: &'static str, label: &'static str, method: ScoreMethod) -> ScoreRow {
-    ScoreRow { key, label, method, logit_cue: LogitCue::Voxel, cue_norm: CueNorm::Released, part: EchoPart::Fused, unseen: Unseen::Keep, depth_conflict: 0 }
+    ScoreRow { key, label, method, logit_cue: LogitCue::Voxel, cue_norm: CueNorm::Released, unseen: Unseen::Keep, depth_conflict: 0 }
 }
 
 const fn echo_row(key: &'static str, label: &'static str, logit_cue: LogitCue, cue_norm: CueNorm) -> ScoreRow {
-    ScoreRow { key, label, method: ScoreMethod::Echo, logit_cue, cue_norm, part: EchoPart::Fused, unseen: Unseen::Keep, depth_conflict: 0 }
-}
-
-const fn cue_row(key: &'static str, label: &'static str, part: EchoPart) -> ScoreRow {
-    ScoreRow { key, label, method: ScoreMethod::Echo, logit_cue: LogitCue::Voxel, cue_norm: CueNorm::Released, part, unseen: Unseen::Keep, depth_conflict: 0 }
+    ScoreRow { key, label, method: ScoreMethod::Echo, logit_cue, cue_norm, unseen: Unseen::Keep, depth_conflict: 0 }
 }
 
 /// The score rows, in the paper's order, then EchoOOD with the paper's logit cue, then
@@ -85,9 +91,9 @@ pub const SCORE_ROWS: [ScoreRow; 12] = [
     echo_row("echo", "EchoOOD", LogitCue::Voxel, CueNorm::Released),
     echo_row("echo-class-mean", "EchoOOD, paper's logit cue (class-mean)", LogitCue::ClassMean, CueNorm::Released),
     echo_row("echo-paper", "EchoOOD, paper's form (class-mean cue, scene normalisation)", LogitCue::ClassMean, CueNorm::Scene),
-    cue_row("echo-global", "EchoOOD's global prototype cue alone", EchoPart::Global),
-    cue_row("echo-local-proto", "EchoOOD's local prototype cue alone", EchoPart::LocalProto),
-    cue_row("echo-local-logit", "EchoOOD's local logit cue alone", EchoPart::LocalLogit),
+    row("echo-global", "EchoOOD's global prototype cue alone", ScoreMethod::EchoGlobal),
+    row("echo-local-proto", "EchoOOD's local prototype cue alone", ScoreMethod::EchoLocalProto),
+    row("echo-local-logit", "EchoOOD's local logit cue alone", ScoreMethod::EchoLocalLogit),
     ScoreRow { unseen: Unseen::Floor, ..echo_row("echo-class-mean-floor", "EchoOOD, class-mean cue, unseen voxels floored", LogitCue::ClassMean, CueNorm::Released) },
     ScoreRow {
         unseen: Unseen::Floor,
@@ -95,10 +101,6 @@ pub const SCORE_ROWS: [ScoreRow; 12] = [
         ..echo_row("echo-class-mean-floor-conflict", "EchoOOD, class-mean cue, unseen floored, depth conflicts occupied (the demo's)", LogitCue::ClassMean, CueNorm::Released)
     },
 ];
-
-/// The demo's depth-conflict rule: 5 depth points (models/README.md, "Objects the depth map
-/// sees and the network misses").
-pub const DEMO_DEPTH_CONFLICT: u8 = 5;
 
 /// The row the component table reports (EchoOOD as released).
 const ECHO: ScoreRow = SCORE_ROWS[4];
@@ -156,6 +158,24 @@ fn slug(name: &str) -> String {
 /// A checkpoint's SSC metrics, its OOD metrics per score row (by key) and the frames evaluated.
 pub type Scored = (SscMetrics, Vec<(String, OodMetrics)>, usize);
 
+/// The rows grouped by their options less the method: each group is scored by one
+/// [`score_frame`] call a frame (EchoOOD's components computed once for the fused score and
+/// its cues alone). Returns (options with the group's methods, the rows' indices).
+fn groups(rows: &[ScoreRow]) -> Vec<(ScoreOptions, Vec<usize>)> {
+    let mut groups: Vec<(ScoreOptions, Vec<usize>)> = Vec::new();
+    for (i, r) in rows.iter().enumerate() {
+        let o = r.options();
+        match groups.iter_mut().find(|(g, _)| ScoreOptions { methods: o.methods.clone(), ..g.clone() } == o && !g.methods.contains(&r.method)) {
+            Some((g, members)) => {
+                g.methods.push(r.method);
+                members.push(i);
+            }
+            None => groups.push((o, vec![i])),
+        }
+    }
+    groups
+}
+
 /// Evaluates a checkpoint with every score row of `methods` on the test sequences.
 pub fn evaluate(opts: &AblateOptions, ckpt: &std::path::Path, methods: &[ScoreRow]) -> Result<Scored> {
     let d = &opts.train.dataset;
@@ -163,23 +183,9 @@ pub fn evaluate(opts: &AblateOptions, ckpt: &std::path::Path, methods: &[ScoreRo
     let config = RunConfig::for_dataset(d, &[0.8, 1.0, 1.2], false)?;
     let mut ssc = SscAccumulator::new(config.ssc.clone())?;
     let mut ood: Vec<OodAccumulator> = methods.iter().map(|_| OodAccumulator::new(config.ood.clone(), SpillConfig::default())).collect::<std::result::Result<_, _>>()?;
-    let sopts: Vec<ScoreOptions> = methods.iter().map(|r| ScoreOptions { logit_cue: r.logit_cue, cue_norm: r.cue_norm, depth_conflict: r.depth_conflict, ..ScoreOptions::default() }).collect();
-    // EchoOOD rows with the same options (the fused score and its cues alone) share one
-    // computation of the components a frame: `echo_slot[i]` indexes `echo_opts`.
-    let mut echo_opts: Vec<&ScoreOptions> = Vec::new();
-    let echo_slot: Vec<Option<usize>> = methods
-        .iter()
-        .zip(&sopts)
-        .map(|(m, so)| {
-            (m.method == ScoreMethod::Echo).then(|| {
-                echo_opts.iter().position(|o| *o == so).unwrap_or_else(|| {
-                    echo_opts.push(so);
-                    echo_opts.len() - 1
-                })
-            })
-        })
-        .collect();
+    let groups = groups(methods);
     let protos = model.prototypes().for_scoring();
+    let voxel_size = model.config().voxel_size;
     let mut frames = 0;
     for s in &opts.test_sequences {
         let r = SequenceReader::open(&opts.train.data, d, s)?;
@@ -189,36 +195,33 @@ pub fn evaluate(opts: &AblateOptions, ckpt: &std::path::Path, methods: &[ScoreRo
             let id = frame.id();
             let inputs = frame_inputs(&frame, model.device())?;
             let out = model.forward(&inputs)?;
-            let seen = if methods.iter().any(|m| m.unseen == Unseen::Floor) {
+            let seen = if groups.iter().any(|(o, _)| o.needs_seen()) {
                 Some(model.lift().seen_space(&inputs, proood_model::seen::DEFAULT_MARGIN)?)
             } else {
                 None
+            };
+            let hits = match (&out.lift.label_hits, groups.iter().any(|(o, _)| o.needs_hits())) {
+                (_, false) => None,
+                (Some(h), true) => Some(h.shallow_clone()),
+                (None, true) => Some(model.lift().label_hit_counts(&inputs)?),
             };
             let logits = &out.backbone.logits;
             let classes = tch::no_grad(|| predicted_classes(logits));
             let pred = Vec::<u8>::try_from(&classes.to_kind(Kind::Uint8).to_device(Device::Cpu).contiguous().view([-1]))?;
             ssc.add_frame(&id, d.grid.dims, gt, &pred)?;
-            // The logits each row's score sees (the depth-conflict rule's, when on).
-            let logits_for = |so: &ScoreOptions| logits_for_scores(&model, &inputs, &out, &classes, so);
-            let components = echo_opts
-                .iter()
-                .map(|so| {
-                    let l = logits_for(so)?;
-                    Ok(tch::no_grad(|| echo_ood_components(&l, &out.backbone.features, &protos, so))?)
-                })
-                .collect::<Result<Vec<_>>>()?;
-            for (((m, acc), so), slot) in methods.iter().zip(ood.iter_mut()).zip(&sopts).zip(&echo_slot) {
-                let mut sc = match slot {
-                    Some(i) => components[*i].part(m.part),
-                    None => {
-                        let l = logits_for(so)?;
-                        tch::no_grad(|| score(m.method, &l, None, None, so))?
-                    }
+            for (options, members) in &groups {
+                let inputs = ScoreInputs {
+                    logits,
+                    features: Some(&out.backbone.features),
+                    prototypes: Some(&protos),
+                    hits: hits.as_ref(),
+                    seen: seen.as_ref(),
+                    voxel_size,
                 };
-                if let (Unseen::Floor, Some(seen)) = (m.unseen, &seen) {
-                    sc = floor_unseen(&sc, seen)?;
+                let scored = score_frame(&inputs, options)?;
+                for (&row, (_, s)) in members.iter().zip(&scored.scores) {
+                    ood[row].add_frame(&id, d.grid.dims, gt, &to_f32_vec(s)?)?;
                 }
-                acc.add_frame(&id, d.grid.dims, gt, &to_f32_vec(&sc)?)?;
             }
             frames += 1;
         }
@@ -235,7 +238,7 @@ pub fn ablate(opts: &AblateOptions, log: &mut dyn FnMut(&str)) -> Result<Ablatio
     let total = COMPONENT_ROWS.len() * seeds.len();
     for (si, &seed) in seeds.iter().enumerate() {
         let dir = if seeds.len() == 1 { opts.out_dir.clone() } else { opts.out_dir.join(format!("seed-{seed}")) };
-        std::fs::create_dir_all(&dir).map_err(|e| EngineError::Io { path: dir.clone(), source: e })?;
+        std::fs::create_dir_all(&dir).map_err(|e| TrainError::Io { path: dir.clone(), source: e })?;
         for (i, (name, switches)) in COMPONENT_ROWS.iter().enumerate() {
             let n = si * COMPONENT_ROWS.len() + i + 1;
             let tag = if seeds.len() == 1 { format!("[{n}/{total}] {name}") } else { format!("[{n}/{total}] seed {seed}, {name}") };

@@ -1,0 +1,56 @@
+//! `[model]`: the checkpoint (the shipped one built into the binary by default), read once
+//! to check its grid and classes against the dataset and to learn what its parts exchange.
+
+use std::path::PathBuf;
+
+use proood_formats::dataset::Dataset;
+use proood_model::Checkpoint;
+
+use super::{Ctx, absolute};
+use crate::error::ConfigError;
+use crate::resolved::ModelFacts;
+
+/// The resolved `[model]` section.
+pub(crate) struct ModelPart {
+    pub checkpoint: PathBuf,
+    pub display: String,
+    pub facts: ModelFacts,
+}
+
+pub(crate) fn resolve(ctx: &Ctx<'_>, dataset: &Dataset, env: &dyn Fn(&str) -> Option<String>) -> Result<ModelPart, ConfigError> {
+    let (checkpoint, src, display) = match (&ctx.cli.model, &ctx.file.model.checkpoint) {
+        (Some(p), _) => (absolute(&ctx.cwd, p), ctx.from_cli("--model"), p.display().to_string()),
+        (None, Some(p)) => (absolute(&ctx.base, p), ctx.from_file("model.checkpoint"), p.display().to_string()),
+        (None, None) => (crate::shipped::tiny_checkpoint(env)?, ctx.from_file("model.checkpoint"), crate::shipped::TINY_DISPLAY.to_owned()),
+    };
+    if !checkpoint.is_file() {
+        return Err(src.err(checkpoint.display(), "no such checkpoint", "train one with `proood train --out FILE`, or leave the key out for the shipped tiny model"));
+    }
+    let ckpt = Checkpoint::read(&checkpoint).map_err(|e| src.err(checkpoint.display(), e.to_string(), "give a checkpoint written by `proood train` or `proood model import`"))?;
+    let mc = ckpt.config();
+    let grid: Vec<i64> = dataset.grid.dims.iter().map(|&d| d as i64).collect();
+    if mc.label_grid.as_slice() != grid.as_slice() {
+        return Err(src.err(
+            checkpoint.display(),
+            format!("the model predicts a {:?} grid but dataset {} has {}", mc.label_grid, dataset.name, dataset.grid.dims_string()),
+            "use a model trained at this grid, or the dataset it was trained for",
+        ));
+    }
+    if mc.num_classes as usize != dataset.num_classes() {
+        return Err(src.err(
+            checkpoint.display(),
+            format!("the model has {} classes but dataset {} has {}", mc.num_classes, dataset.name, dataset.num_classes()),
+            "use a model trained on this dataset's classes",
+        ));
+    }
+    let facts = ModelFacts {
+        name: mc.name.clone(),
+        label_grid: mc.label_grid,
+        feature_grid: mc.feature_grid,
+        channels: mc.feat_channels,
+        classes: mc.num_classes,
+        label_hits: mc.backbone.head_depth_hits,
+        voxel_size: mc.voxel_size,
+    };
+    Ok(ModelPart { checkpoint, display, facts })
+}

@@ -1,0 +1,82 @@
+//! `[stages.*]`: threads, device and queue depth of every stage, the decoder's prefetch and
+//! the depth stage's TorchScript model.
+
+use std::path::PathBuf;
+
+use super::{Ctx, Src, absolute};
+use crate::error::ConfigError;
+use crate::resolved::{StageName, StageSettings};
+
+/// `stages.depth.model`, checked to exist.
+pub(crate) fn depth_model(ctx: &Ctx<'_>) -> Result<Option<PathBuf>, ConfigError> {
+    let Some(p) = &ctx.file.stages.depth.model else { return Ok(None) };
+    let p = absolute(&ctx.base, p);
+    if !p.is_file() {
+        return Err(ctx.from_file("stages.depth.model").err(p.display(), "no such file", "give a TorchScript file (torch.jit.save), or remove the key to read precomputed depth maps"));
+    }
+    Ok(Some(p))
+}
+
+pub(crate) fn resolve(ctx: &Ctx<'_>, depth_model: Option<PathBuf>) -> Result<Vec<StageSettings>, ConfigError> {
+    let (s, cli) = (&ctx.file.stages, ctx.cli);
+    let positive = |key: &str, v: Option<usize>, default: usize| -> Result<usize, ConfigError> {
+        match v {
+            Some(0) => Err(ctx.from_file(key).err(0, "must be at least 1", "give a positive number")),
+            Some(n) if n > 256 => Err(ctx.from_file(key).err(n, "is more than 256", "give a smaller number")),
+            Some(n) => Ok(n),
+            None => Ok(default),
+        }
+    };
+    let device = |key: &str, v: &Option<String>| -> Result<String, ConfigError> {
+        let (d, src): (String, Src) = ctx.pick(&cli.device, "--device", v, key, "cpu".to_owned());
+        crate::device::parse_device(&d).map_err(|e| match e {
+            ConfigError::Key { problem, fix, .. } => src.err(format!("{d:?}"), problem, fix),
+            other => other,
+        })?;
+        Ok(d)
+    };
+    let threads = |key: &str, v: Option<usize>| -> Result<usize, ConfigError> {
+        match cli.threads {
+            Some(0) => Err(ctx.from_cli("--threads").err(0, "must be at least 1", "give a positive number")),
+            Some(n) => Ok(n),
+            None => positive(key, v, 1),
+        }
+    };
+    let mut out = vec![
+        StageSettings {
+            name: StageName::Decode,
+            threads: positive("stages.decode.threads", s.decode.threads, 2)?,
+            device: "cpu".into(),
+            queue_depth: 0,
+            prefetch: positive("stages.decode.prefetch", s.decode.prefetch, 4)?,
+            model: None,
+        },
+        StageSettings {
+            name: StageName::Depth,
+            threads: threads("stages.depth.threads", s.depth.threads)?,
+            device: device("stages.depth.device", &s.depth.device)?,
+            queue_depth: positive("stages.depth.queue_depth", s.depth.queue_depth, 2)?,
+            prefetch: 0,
+            model: depth_model,
+        },
+    ];
+    for (name, sec) in [(StageName::Lift, &s.lift), (StageName::Refine, &s.refine), (StageName::Backbone, &s.backbone), (StageName::Score, &s.score)] {
+        out.push(StageSettings {
+            name,
+            threads: threads(&format!("stages.{name}.threads"), sec.threads)?,
+            device: device(&format!("stages.{name}.device"), &sec.device)?,
+            queue_depth: positive(&format!("stages.{name}.queue_depth"), sec.queue_depth, 2)?,
+            prefetch: 0,
+            model: None,
+        });
+    }
+    out.push(StageSettings {
+        name: StageName::Metrics,
+        threads: 1,
+        device: "cpu".into(),
+        queue_depth: positive("stages.metrics.queue_depth", s.metrics.queue_depth, 2)?,
+        prefetch: 0,
+        model: None,
+    });
+    Ok(out)
+}
