@@ -26,6 +26,7 @@ pub fn run(args: DatasetsArgs) -> Result<()> {
             if let Some(o) = &d.ood {
                 println!("OOD id {} (AuROC positives {}..={})", o.id, o.positive_range[0], o.positive_range[1]);
             }
+            println!("ground-truth ids: {}", d.gt_ids_text());
             println!("{:>3}  {:<16} {:>6}  {:>7}  tail", "id", "class", "raw", "rgb");
             for c in &d.classes {
                 let rgb = d.class_rgb(c.id);

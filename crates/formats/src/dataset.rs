@@ -1,6 +1,12 @@
 //! Dataset descriptors (`datasets/*.toml`): the class list with tail flags, colours, the
-//! learning map and its inverse, the OOD id, the grid and the file layout. Class names, ids,
+//! learning map and its inverse, the OOD ids, the grid and the file layout. Class names, ids,
 //! tail sets and colours come from these files, never from constants in code.
+//!
+//! The ground-truth ids a dataset's label files may hold are exactly its classes 0..K-1, the
+//! ignore id and the OOD ids it declares (`[ood] label_ids`, by default the OOD id alone);
+//! the readers refuse any other ([`Dataset::check_gt`]). At evaluation every id of `[ood]
+//! positive_range` counts as OOD (REFERENCE.md section 5), but a reader never lets through
+//! an id the dataset does not declare.
 //!
 //! A descriptor may `extends = "<name>"` another (a built-in name or a sibling file): tables
 //! merge key by key, arrays and values of the child replace the parent's. Unknown keys are
@@ -45,8 +51,14 @@ pub struct ClassInfo {
 pub struct OodSpec {
     /// The OOD training id (20 in the VAA sets): the seeds of the AuPRC_r dilation.
     pub id: u8,
-    /// Ground-truth ids counted as OOD for AuROC, inclusive.
+    /// Ground-truth ids counted as OOD at evaluation (AuROC positives, left out of SSC and
+    /// of our ECE), inclusive.
     pub positive_range: [u8; 2],
+    /// The OOD ids this dataset's ground truth really holds, each in `positive_range` and
+    /// `id` among them; a label file holding another id outside the classes and the ignore id
+    /// is an error. Absent in a descriptor: `[id]`; resolved descriptors always list them.
+    #[serde(default)]
+    pub label_ids: Vec<u8>,
     /// RGB colour of OOD voxels in pictures.
     #[serde(default = "default_ood_color")]
     pub color: [u8; 3],
@@ -54,6 +66,13 @@ pub struct OodSpec {
 
 fn default_ood_color() -> [u8; 3] {
     [255, 0, 255]
+}
+
+impl OodSpec {
+    /// True when the dataset declares `id` as an OOD id of its ground truth.
+    pub fn declares(&self, id: u8) -> bool {
+        if self.label_ids.is_empty() { id == self.id } else { self.label_ids.contains(&id) }
+    }
 }
 
 /// Where a frame's files live, relative to the dataset root.
@@ -206,6 +225,32 @@ impl Dataset {
             return Err(bad(format!("a dataset needs 2..=250 classes, found {k}")));
         }
         let ignore = raw.labels.ignore_id;
+        let mut ood = raw.ood;
+        if let Some(o) = &mut ood {
+            let [lo, hi] = o.positive_range;
+            if usize::from(lo) < k || lo > hi || (lo..=hi).contains(&ignore) {
+                return Err(bad(format!(
+                    "[ood] positive_range = [{lo}, {hi}] must lie above the classes (0..={}) and below the ignore id {ignore}",
+                    k - 1
+                )));
+            }
+            if !(lo..=hi).contains(&o.id) {
+                return Err(bad(format!("[ood] id = {} lies outside positive_range = [{lo}, {hi}]", o.id)));
+            }
+            if o.label_ids.is_empty() {
+                o.label_ids.push(o.id);
+            }
+            o.label_ids.sort_unstable();
+            o.label_ids.dedup();
+            if let Some(l) = o.label_ids.iter().find(|&&l| !(lo..=hi).contains(&l)) {
+                return Err(bad(format!(
+                    "[ood] label_ids: {l} lies outside positive_range = [{lo}, {hi}] (an OOD id of the ground truth must count as OOD at evaluation)"
+                )));
+            }
+            if !o.label_ids.contains(&o.id) {
+                return Err(bad(format!("[ood] label_ids = {:?} must include the OOD id {} (the seeds of AuPRC_r)", o.label_ids, o.id)));
+            }
+        }
         let mut to_train = BTreeMap::new();
         for &[r, t] in raw.labels.learning_map.iter() {
             let raw_id = u16::try_from(r).map_err(|_| bad(format!("learning_map: raw id {r} exceeds 65535")))?;
@@ -216,12 +261,18 @@ impl Dataset {
             let train = if t == 0 && r != 0 { ignore } else { t as u8 };
             to_train.insert(raw_id, train);
         }
-        let ood_range = raw.ood.as_ref().map(|o| o.positive_range);
         for &[r, t] in raw.labels.extra_learning_map.iter() {
             let raw_id = u16::try_from(r).map_err(|_| bad(format!("extra_learning_map: raw id {r} exceeds 65535")))?;
-            let in_ood = ood_range.is_some_and(|[lo, hi]| t >= u32::from(lo) && t <= u32::from(hi));
-            if t as usize >= k && !in_ood {
-                return Err(bad(format!("extra_learning_map: {r} -> {t} is neither a class nor in the OOD range")));
+            let declared = u8::try_from(t).is_ok_and(|t| ood.as_ref().is_some_and(|o| o.declares(t)));
+            if t as usize >= k && !declared {
+                let ids = match &ood {
+                    Some(o) => format!("[ood] label_ids = {:?}", o.label_ids),
+                    None => "the descriptor has no [ood] table".to_owned(),
+                };
+                return Err(bad(format!(
+                    "extra_learning_map: {r} -> {t} is neither a class (0..={}) nor an OOD id of the dataset ({ids})",
+                    k - 1
+                )));
             }
             to_train.insert(raw_id, t as u8);
         }
@@ -244,7 +295,7 @@ impl Dataset {
             grid: raw.grid,
             ignore_id: ignore,
             classes: raw.classes,
-            ood: raw.ood,
+            ood,
             layout: raw.layout,
             splits: raw.splits,
             to_train,
@@ -290,8 +341,9 @@ impl Dataset {
     }
 
     /// Training-id ground truth from a `.label` grid and its `.invalid` mask: invalid voxels
-    /// become the ignore id. A raw id outside the learning map is an error naming the id, the
-    /// voxel and `source`.
+    /// become the ignore id. A raw id outside the learning map is an error naming `source`,
+    /// the voxel (index and x, y, z), the id and the map's raw ids; the result is checked
+    /// with [`Dataset::check_gt`] like any other ground truth.
     pub fn labels_from_raw(&self, raw: &[u16], invalid: Option<&[bool]>, source: &Path) -> Result<Vec<u8>> {
         let lut = self.lut();
         let mut out = Vec::with_capacity(raw.len());
@@ -302,12 +354,73 @@ impl Dataset {
             if t == NOT_MAPPED {
                 return Err(FormatError::parse(
                     source,
-                    format!("raw label {r} at voxel {i} is not in the {} learning map", self.name),
+                    format!(
+                        "raw label {r} at {} is not in the {} learning map, whose raw ids are {}; fix the file, or map the id in the dataset descriptor's learning_map",
+                        self.voxel_text(i),
+                        self.name,
+                        ranges_text(self.to_train.keys().copied())
+                    ),
                 ));
             }
             out.push(if invalid.is_some_and(|inv| inv[i]) { self.ignore_id } else { t as u8 });
         }
+        self.check_gt(&out, source)?;
         Ok(out)
+    }
+
+    /// True when `id` may appear in this dataset's ground truth: a class, the ignore id, or
+    /// an OOD id the descriptor declares (`[ood] label_ids`).
+    pub fn is_gt_id(&self, id: u8) -> bool {
+        usize::from(id) < self.num_classes() || id == self.ignore_id || self.ood.as_ref().is_some_and(|o| o.declares(id))
+    }
+
+    /// The ground-truth ids of this dataset in words, e.g. "classes 0..=19, the ignore id
+    /// 255 and the OOD id 20".
+    pub fn gt_ids_text(&self) -> String {
+        let classes = format!("classes 0..={}", self.num_classes() - 1);
+        let ids: Vec<u8> = match &self.ood {
+            Some(o) if o.label_ids.is_empty() => vec![o.id],
+            Some(o) => o.label_ids.clone(),
+            None => Vec::new(),
+        };
+        match ids.as_slice() {
+            [] => format!("{classes} and the ignore id {} ({} declares no OOD ids)", self.ignore_id, self.name),
+            [one] => format!("{classes}, the ignore id {} and the OOD id {one}", self.ignore_id),
+            many => format!("{classes}, the ignore id {} and the OOD ids {}", self.ignore_id, ranges_text(many.iter().map(|&l| u16::from(l)))),
+        }
+    }
+
+    /// Checks that every voxel of a ground-truth grid in training ids holds an id of this
+    /// dataset ([`Dataset::is_gt_id`]); the error names `source`, the first bad voxel (index
+    /// and x, y, z), its value and the valid ids.
+    pub fn check_gt(&self, labels: &[u8], source: &Path) -> Result<()> {
+        let mut valid = [false; 256];
+        for (id, v) in valid.iter_mut().enumerate() {
+            *v = self.is_gt_id(id as u8);
+        }
+        match labels.iter().position(|&l| !valid[usize::from(l)]) {
+            None => Ok(()),
+            Some(i) => Err(FormatError::parse(
+                source,
+                format!(
+                    "label {} at {} is not a ground-truth id of dataset {}, whose ids are {}; fix the label file, or declare the id in the dataset descriptor's [ood] label_ids",
+                    labels[i],
+                    self.voxel_text(i),
+                    self.name,
+                    self.gt_ids_text()
+                ),
+            )),
+        }
+    }
+
+    /// A voxel of this dataset's grid by its flat C-order index, for messages:
+    /// "voxel 9 (x=0, y=1, z=1)".
+    pub fn voxel_text(&self, index: usize) -> String {
+        let [_, ny, nz] = self.grid.dims;
+        if ny == 0 || nz == 0 {
+            return format!("voxel {index}");
+        }
+        format!("voxel {index} (x={}, y={}, z={})", index / (ny * nz), index / nz % ny, index % nz)
     }
 
     /// Raw ids for predicted training ids (for writing `.label` predictions).
@@ -330,7 +443,8 @@ impl Dataset {
         [bgr[2], bgr[1], bgr[0]]
     }
 
-    /// True when `id` is an OOD ground-truth id of this dataset.
+    /// True when `id` counts as OOD at evaluation (`[ood] positive_range`, 20..=254 in the
+    /// VAA sets). Which ids a label file may hold is [`Dataset::is_gt_id`].
     pub fn is_ood_id(&self, id: u8) -> bool {
         self.ood.as_ref().is_some_and(|o| id >= o.positive_range[0] && id <= o.positive_range[1] && id != self.ignore_id)
     }
@@ -345,6 +459,28 @@ impl Dataset {
 }
 
 const NOT_MAPPED: u16 = u16::MAX;
+
+/// Ascending ids as "0-2, 10, 11, 13": runs of three or more as ranges.
+fn ranges_text(ids: impl IntoIterator<Item = u16>) -> String {
+    let mut ids: Vec<u16> = ids.into_iter().collect();
+    ids.sort_unstable();
+    ids.dedup();
+    let mut parts = Vec::new();
+    let mut i = 0;
+    while i < ids.len() {
+        let mut j = i;
+        while j + 1 < ids.len() && ids[j + 1] == ids[j] + 1 {
+            j += 1;
+        }
+        if j >= i + 2 {
+            parts.push(format!("{}-{}", ids[i], ids[j]));
+        } else {
+            parts.extend(ids[i..=j].iter().map(u16::to_string));
+        }
+        i = j + 1;
+    }
+    parts.join(", ")
+}
 
 fn builtin_text(name: &str) -> Option<&'static str> {
     BUILTIN.iter().find(|(n, _)| *n == name).map(|(_, t)| *t)
@@ -441,6 +577,52 @@ mod tests {
         let e = d.labels_from_raw(&[0, 777], None, Path::new("seq/000000.label")).unwrap_err().to_string();
         assert!(e.contains("777") && e.contains("voxel 1") && e.contains("000000.label"), "{e}");
         assert_eq!(Dataset::builtin("vaa-kitti").unwrap().layout.image_dir, "image");
+    }
+
+    #[test]
+    fn ground_truth_ids_are_the_ones_the_descriptor_declares() {
+        let d = Dataset::builtin("synthetic").unwrap();
+        assert_eq!(d.ood.as_ref().unwrap().label_ids, vec![20]);
+        assert!([0, 1, 19, 20, 255].iter().all(|&id| d.is_gt_id(id)));
+        assert!([21, 77, 254].iter().all(|&id| !d.is_gt_id(id)));
+        assert!(d.is_ood_id(77), "77 still counts as OOD at evaluation");
+        for name in ["vaa-kitti", "vaa-kitti-360", "vaa-stu"] {
+            assert_eq!(Dataset::builtin(name).unwrap().ood.unwrap().label_ids, vec![20], "{name}");
+        }
+        let kitti = Dataset::builtin("semantic-kitti").unwrap();
+        assert!(!kitti.is_gt_id(20) && kitti.is_gt_id(19) && kitti.is_gt_id(255));
+        let k360 = Dataset::builtin("kitti-360").unwrap();
+        assert!(k360.is_gt_id(18) && !k360.is_gt_id(19));
+        let mut small = d.clone();
+        small.grid.dims = [2, 2, 2];
+        small.check_gt(&[0, 1, 19, 20, 255, 0, 0, 0], Path::new("l.npy")).unwrap();
+        let e = small.check_gt(&[0, 0, 0, 0, 0, 0, 0, 77], Path::new("l.npy")).unwrap_err().to_string();
+        assert!(
+            e.contains("l.npy: label 77 at voxel 7 (x=1, y=1, z=1) is not a ground-truth id of dataset synthetic, whose ids are classes 0..=19, the ignore id 255 and the OOD id 20"),
+            "{e}"
+        );
+        assert!(e.contains("[ood] label_ids"), "the fix: {e}");
+
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("mine.toml");
+        let write = |ood: &str| std::fs::write(&p, format!("extends = \"vaa-kitti\"\nname = \"mine\"\n{ood}")).unwrap();
+        write("[ood]\nlabel_ids = [21, 20]\n");
+        let mine = Dataset::from_file(&p).unwrap();
+        assert_eq!(mine.ood.as_ref().unwrap().label_ids, vec![20, 21]);
+        assert!(mine.is_gt_id(21) && !mine.is_gt_id(22));
+        assert!(mine.gt_ids_text().ends_with("the OOD ids 20, 21"), "{}", mine.gt_ids_text());
+        for (ood, says) in [
+            ("[ood]\nlabel_ids = [19, 20]\n", "[ood] label_ids: 19 lies outside positive_range = [20, 254]"),
+            ("[ood]\nlabel_ids = [21]\n", "[ood] label_ids = [21] must include the OOD id 20"),
+            ("[ood]\nlabel_id = [20]\n", "label_id"),
+            ("[ood]\npositive_range = [19, 254]\n", "[ood] positive_range = [19, 254] must lie above the classes (0..=19)"),
+            ("[labels]\nextra_learning_map = [[2, 77]]\n", "extra_learning_map: 2 -> 77 is neither a class (0..=19) nor an OOD id of the dataset ([ood] label_ids = [20])"),
+        ] {
+            write(ood);
+            let e = Dataset::from_file(&p).unwrap_err().to_string();
+            assert!(e.contains("mine.toml") && e.contains(says), "{ood}: {e}");
+        }
+        assert_eq!(ranges_text([0u16, 1, 2, 10, 11, 13, 30, 31, 32, 99]), "0-2, 10, 11, 13, 30-32, 99");
     }
 
     #[test]

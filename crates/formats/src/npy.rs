@@ -303,6 +303,14 @@ impl NpyFile {
     /// Label grids as u8 ids, from u8 or from any integer or float dtype holding integral
     /// values in 0..=255 (the released preprocessing stores `_1_1` labels as float32).
     pub fn to_labels_u8(&self) -> Result<Vec<u8>> {
+        self.try_labels_u8().map_err(|(i, v)| {
+            FormatError::parse(&self.path, format!("label {v} at element {i} is not an integer id in 0..=255"))
+        })
+    }
+
+    /// As [`NpyFile::to_labels_u8`], the error being the first element that is not an
+    /// integral id in 0..=255, as (index, value), for callers that name it themselves.
+    pub fn try_labels_u8(&self) -> std::result::Result<Vec<u8>, (usize, f64)> {
         if self.dtype == DType::U8 {
             return Ok(self.data_bytes().to_vec());
         }
@@ -310,10 +318,7 @@ impl NpyFile {
         let mut out = Vec::with_capacity(values.len());
         for (i, v) in values.into_iter().enumerate() {
             if !(v >= 0.0 && v <= 255.0 && v.fract() == 0.0) {
-                return Err(FormatError::parse(
-                    &self.path,
-                    format!("label {v} at element {i} is not an integer id in 0..=255"),
-                ));
+                return Err((i, v));
             }
             out.push(v as u8);
         }

@@ -266,21 +266,20 @@ pub fn read_gt(layout: &KittiLayout, dataset: &Dataset, seq: &str, frame: u32) -
     dataset.labels_from_raw(&raw, invalid.as_deref(), &label).map(Some)
 }
 
-/// A `_1_1.npy` label grid checked against the grid size and the dataset's label ids.
+/// A `_1_1.npy` label grid (uint8, or any numeric dtype holding integral ids, as the
+/// released preprocessing's float32) checked against the grid size and the dataset's
+/// ground-truth ids ([`Dataset::check_gt`]). Errors name the file, the voxel (index and x,
+/// y, z) and the value.
 fn gt_from_npy(f: &NpyFile, dataset: &Dataset) -> Result<Vec<u8>> {
     let n = dataset.grid.len();
     let g = dataset.grid.dims;
     if f.shape() != g.as_slice() && f.shape() != [n] {
         return Err(FormatError::parse(f.path(), format!("expected a {} label grid, found shape {:?}", dataset.grid.dims_string(), f.shape())));
     }
-    let labels = f.to_labels_u8()?;
-    let k = dataset.num_classes() as u8;
-    if let Some(i) = labels.iter().position(|&l| l >= k && l != dataset.ignore_id && !dataset.is_ood_id(l)) {
-        return Err(FormatError::parse(
-            f.path(),
-            format!("label {} at voxel {i} is neither a class (0..{}), the ignore id {} nor an OOD id of {}", labels[i], k - 1, dataset.ignore_id, dataset.name),
-        ));
-    }
+    let labels = f.try_labels_u8().map_err(|(i, v)| {
+        FormatError::parse(f.path(), format!("label {v} at {} is not an integer id in 0..=255", dataset.voxel_text(i)))
+    })?;
+    dataset.check_gt(&labels, f.path())?;
     Ok(labels)
 }
 
@@ -319,14 +318,36 @@ mod tests {
         let f: Vec<f32> = (0..16).map(|i| if i == 5 { 20.0 } else { 9.0 }).collect();
         write_npy(&l.label_npy_path("07", 0, "1_1"), &[4, 2, 2], &f).unwrap();
         assert_eq!(r.gt(0).unwrap().unwrap()[5], 20);
-        let bad: Vec<u8> = (0..16).map(|i| if i == 7 { 42 } else { 0 }).collect();
-        write_npy(&l.label_npy_path("07", 0, "1_1"), &[4, 2, 2], &bad).unwrap();
-        assert_eq!(r.gt(0).unwrap().unwrap()[7], 42, "20..=254 are OOD ids in the synthetic set");
+        // 20 is the synthetic set's one OOD id; SemanticKITTI declares none.
         let mut kitti = Dataset::builtin("semantic-kitti").unwrap();
         kitti.grid.dims = [4, 2, 2];
-        let e = read_gt(&KittiLayout::new(dir.path(), &kitti), &kitti, "07", 0).unwrap_err().to_string();
+        let kitti_layout = KittiLayout::new(dir.path(), &kitti);
+        let e = read_gt(&kitti_layout, &kitti, "07", 0).unwrap_err().to_string();
+        assert!(e.contains("000000_1_1.npy") && e.contains("label 20 at voxel 5 (x=1, y=0, z=1)"), "{e}");
+        assert!(e.contains("classes 0..=19 and the ignore id 255 (semantic-kitti declares no OOD ids)"), "{e}");
+        // 42 lies in the AuROC range 20..=254 but is no id of either dataset.
+        let bad: Vec<u8> = (0..16).map(|i| if i == 7 { 42 } else { 0 }).collect();
+        write_npy(&l.label_npy_path("07", 0, "1_1"), &[4, 2, 2], &bad).unwrap();
+        let e = r.gt(0).unwrap_err().to_string();
+        assert!(e.contains("000000_1_1.npy: label 42 at voxel 7 (x=1, y=1, z=1) is not a ground-truth id of dataset synthetic"), "{e}");
+        assert!(e.contains("classes 0..=19, the ignore id 255 and the OOD id 20"), "{e}");
+        let e = read_gt(&kitti_layout, &kitti, "07", 0).unwrap_err().to_string();
         assert!(e.contains("label 42 at voxel 7"), "{e}");
+        // float32: integral values only, within u8.
+        for (v, says) in [(20.5f32, "label 20.5 at voxel 3 (x=0, y=1, z=1)"), (256.0, "label 256 at voxel 3"), (-1.0, "label -1 at voxel 3"), (f32::NAN, "label NaN at voxel 3")] {
+            let f: Vec<f32> = (0..16).map(|i| if i == 3 { v } else { 0.0 }).collect();
+            write_npy(&l.label_npy_path("07", 0, "1_1"), &[4, 2, 2], &f).unwrap();
+            let e = r.gt(0).unwrap_err().to_string();
+            assert!(e.contains(says) && e.contains("is not an integer id in 0..=255"), "{v}: {e}");
+        }
         write_npy(&l.label_npy_path("07", 0, "1_1"), &[2, 2, 2], &[0u8; 8]).unwrap();
         assert!(r.gt(0).unwrap_err().to_string().contains("expected a 4x2x2 label grid"));
+        // .label: a raw id outside the map names the voxel and the map's ids.
+        std::fs::remove_file(l.label_npy_path("07", 0, "1_1")).unwrap();
+        let mut raw = raw;
+        raw[9] = 77;
+        write_label(&l.voxels_path("07", 0, "label"), &raw).unwrap();
+        let e = r.gt(0).unwrap_err().to_string();
+        assert!(e.contains("000000.label: raw label 77 at voxel 9 (x=2, y=0, z=1) is not in the synthetic learning map, whose raw ids are 0-2, 10, 11, 13"), "{e}");
     }
 }
