@@ -16,6 +16,7 @@ use std::sync::OnceLock;
 
 use pipeline_support::*;
 use proood_formats::npy::{NpyFile, write_npy};
+use proood_runtime::message::MAX_REASON_LEN;
 
 /// Voxels of the fixture's grid.
 const GRID: [usize; 3] = [64, 64, 8];
@@ -75,10 +76,15 @@ struct Case {
 
 fn check(case: &Case) {
     let _turn = serial();
-    let f = fixture();
     let dir = scratch(&format!("bad-{}", case.name));
     let data = copy_of_07(&dir);
     (case.edit)(&data);
+    check_at(case, &dir, &data);
+}
+
+/// The checks of [`check`] on a dataset already broken: `data` is a folder or a packed `.mcap`.
+fn check_at(case: &Case, dir: &Path, data: &Path) {
+    let f = fixture();
     let model = f.model.to_str().unwrap();
     let common = |out: &Path| -> Vec<String> {
         ["--data", data.to_str().unwrap(), "--model", model, "--sequences", "07", "--out", out.to_str().unwrap(), "--threads", "1"].map(String::from).to_vec()
@@ -119,7 +125,12 @@ fn check(case: &Case) {
         assert_eq!(skipped.len(), 1, "{}: {run}", case.name);
         assert_eq!(skipped[0][0], "07/000001");
         let why = skipped[0][1].as_str().unwrap();
-        assert!(why.contains(case.problem), "{}: the skip must say why: {why}", case.name);
+        // The reason travels in the frame message, cut at its limit (MAX_REASON_LEN bytes):
+        // after the file it says the problem, or as much of it as fits.
+        let cut = why.len() + 4 > MAX_REASON_LEN;
+        let after_file = why.split_once(&format!("{}: ", case.file)).map(|(_, rest)| rest);
+        let says = why.contains(case.problem) || (cut && after_file.is_some_and(|r| r.len() >= 20 && case.problem.starts_with(r)));
+        assert!(says, "{}: the skip must say why: {why}", case.name);
         assert_eq!(run["frames_written"], 2);
         assert!(!out.join("sequences/07/predictions/000001.label").exists());
         assert!(!out.join("sequences/07/ood/000001.npy").exists());
@@ -213,7 +224,7 @@ fn raw_label_id_outside_the_learning_map() {
             std::fs::write(&p, raw).unwrap();
         },
         file: "voxels/000001.label",
-        problem: "raw label 9999 at voxel 9 is not in the synthetic learning map",
+        problem: "raw label 9999 at voxel 9 (x=0, y=1, z=1) is not in the synthetic learning map",
         per_frame: true,
         gt: true,
         infer_file: None,
@@ -230,11 +241,101 @@ fn training_label_id_out_of_range() {
             write_npy(&d.join("labels/07/000001_1_1.npy"), &GRID, &l).unwrap();
         },
         file: "labels/07/000001_1_1.npy",
-        problem: "label 300 at element 9 is not an integer id",
+        problem: "label 300 at voxel 9 (x=0, y=1, z=1) is not an integer id in 0..=255",
         per_frame: true,
         gt: true,
         infer_file: None,
     });
+}
+
+/// The ground-truth id the synthetic descriptor declares as OOD is 20 alone (`[ood]
+/// label_ids`); 77 lies in the AuROC range 20..=254 but is no id of this dataset.
+const UNDECLARED: &str = "label 77 at voxel 9 (x=0, y=1, z=1) is not a ground-truth id of dataset synthetic, whose ids are classes 0..=19, the ignore id 255 and the OOD id 20";
+
+/// Sets voxel 9 (x=0, y=1, z=1) of frame 000001's `_1_1.npy` to `value`, keeping its dtype
+/// (uint8, as `proood synth` writes it).
+fn set_label_npy(data: &Path, value: u8) {
+    let p = data.join("labels/07/000001_1_1.npy");
+    let npy = NpyFile::open(&p).unwrap();
+    let shape = npy.shape().to_vec();
+    let mut l = npy.to_vec::<u8>().unwrap();
+    drop(npy);
+    l[9] = value;
+    write_npy(&p, &shape, &l).unwrap();
+}
+
+/// Sets voxel 9 of frame 000001's `.label` (ground truth from `.label` files) to raw `value`.
+fn set_raw_label(data: &Path, value: u16) {
+    gt_from_label_files(data);
+    let p = data.join("sequences/07/voxels/000001.label");
+    let mut raw = std::fs::read(&p).unwrap();
+    raw[18..20].copy_from_slice(&value.to_le_bytes());
+    std::fs::write(&p, raw).unwrap();
+}
+
+#[test]
+fn training_label_id_the_dataset_does_not_declare() {
+    check(&Case {
+        name: "label-77",
+        edit: |d| set_label_npy(d, 77),
+        file: "labels/07/000001_1_1.npy",
+        problem: UNDECLARED,
+        per_frame: true,
+        gt: true,
+        infer_file: None,
+    });
+}
+
+#[test]
+fn float_training_label_that_is_not_an_integer() {
+    check(&Case {
+        name: "label-fraction",
+        edit: |d| {
+            let p = d.join("labels/07/000001_1_1.npy");
+            let mut l: Vec<f32> = NpyFile::open(&p).unwrap().to_labels_u8().unwrap().into_iter().map(f32::from).collect();
+            l[9] = 20.5;
+            write_npy(&p, &GRID, &l).unwrap();
+        },
+        file: "labels/07/000001_1_1.npy",
+        problem: "label 20.5 at voxel 9 (x=0, y=1, z=1) is not an integer id in 0..=255",
+        per_frame: true,
+        gt: true,
+        infer_file: None,
+    });
+}
+
+#[test]
+fn raw_label_77_outside_the_learning_map() {
+    check(&Case {
+        name: "raw-77",
+        edit: |d| set_raw_label(d, 77),
+        file: "voxels/000001.label",
+        problem: "raw label 77 at voxel 9 (x=0, y=1, z=1) is not in the synthetic learning map, whose raw ids are 0-2, 10, 11, 13, 15, 16, 18, 20, 30-32",
+        per_frame: true,
+        gt: true,
+        infer_file: None,
+    });
+}
+
+/// The same ground truth packed into an `.mcap` (`proood mcap pack`): the packed reader runs
+/// the same checks on the same bytes, and names the entry.
+#[test]
+fn undeclared_label_ids_in_a_packed_dataset() {
+    let _turn = serial();
+    let raw_77 = "raw label 77 at voxel 9 (x=0, y=1, z=1) is not in the synthetic learning map";
+    let cases = [
+        Case { name: "packed-label-77", edit: |d| set_label_npy(d, 77), file: "packed-label-77.mcap#/kitti/07/labels_1_1/000001", problem: UNDECLARED, per_frame: true, gt: true, infer_file: None },
+        Case { name: "packed-raw-77", edit: |d| set_raw_label(d, 77), file: "packed-raw-77.mcap#/kitti/07/voxels_label/000001", problem: raw_77, per_frame: true, gt: true, infer_file: None },
+    ];
+    for case in &cases {
+        let dir = scratch(&format!("bad-{}", case.name));
+        let data = copy_of_07(&dir);
+        (case.edit)(&data);
+        let packed = dir.join(format!("{}.mcap", case.name));
+        proood_ok(&["mcap", "pack", "--data", data.to_str().unwrap(), "--sequence", "07", "--out", packed.to_str().unwrap()]);
+        std::fs::remove_dir_all(&data).unwrap();
+        check_at(case, &dir, &packed);
+    }
 }
 
 #[test]
