@@ -17,13 +17,20 @@ structure with the Rust crate:
       standard: sklearn.metrics.average_precision_score;
       released: tie groups by np.unique, cumulative tp / fp from the highest score down,
                 recall = tp / (2 * #seeds), np.trapezoid over the points (no point at recall 0).
-  - ECE: the released helper's loop over np.linspace(0, 1, 16) bins, (lo, hi] masks.
+  - ECE, ours: the released helper's first loop over np.linspace(0, 1, 16) bins, (lo, hi]
+    masks, GT 255 and GT OOD voxels left out.
+  - ECE, released protocol (tools/test_ece.py of the ProOOD repository, written again from
+    its definition): every voxel but GT 255; bins by np.digitize(conf, edges[1:-1],
+    right=True) clipped to 0..14; sem: max softmax vs argmax == GT; tail: the helper's
+    ignore list (non-tail classes, 0, 255), so GT OOD voxels stay; geo: P(occupied) =
+    sum softmax[1:] binned as is, accuracy = share of GT > 0 (GT OOD occupied).
 
 Manifest: {"cases": [{"name", "dims": [X, Y, Z], "class_names": [...], "tail": [...],
            "ood_id", "ood_range": [lo, hi], "radii": [...], "voxel_size", "ece": bool,
            "frames": [{"gt": file, "pred": file, "scores": file, "probs": file or null}]}]}
 gt / pred are uint8, scores and probs float32 little endian; probs laid out [K, X, Y, Z].
-Output: {name: {"ssc": {...}, "ood": {...}, "ece": {...} or null, "frames": n}}.
+Output: {name: {"ssc": {...}, "ood": {...}, "ece": {...} or null, "ece_released": {...} or
+null, "frames": n}}.
 """
 
 import json
@@ -166,6 +173,46 @@ def ece_metrics(gts, probs, k, tail, lo, hi):
     }
 
 
+def released_ece(conf, acc_value, n_bins=15):
+    """sum_m |B_m| * |mean(acc_value) - mean(conf)| over B_m / N, with the helper's binning."""
+    if conf.size == 0:
+        return None
+    edges = np.linspace(0.0, 1.0, n_bins + 1)
+    idx = np.clip(np.digitize(conf, edges[1:-1], right=True), 0, n_bins - 1)
+    total = 0.0
+    for m in range(n_bins):
+        in_bin = idx == m
+        count = int(in_bin.sum())
+        if count:
+            total += count * abs(acc_value[in_bin].mean() - conf[in_bin].mean())
+    return float(total / conf.size)
+
+
+def ece_released_metrics(gts, probs, k, tail):
+    confs, corrects, tails, occs, occupied = [], [], [], [], []
+    for gt, p in zip(gts, probs):
+        p = p.reshape(k, -1).astype(np.float64)
+        keep = gt != 255
+        g = gt[keep].astype(np.int64)
+        pk = p[:, keep]
+        confs.append(pk.max(axis=0))
+        corrects.append((pk.argmax(axis=0) == g).astype(np.float64))
+        # The helper's ignore list for the tail figure names the other classes, 0 and 255;
+        # every id it does not name (the tail classes, the OOD ids) stays.
+        others = [c for c in range(k) if c not in tail]
+        tails.append(~np.isin(g, others))
+        occs.append(pk[1:].sum(axis=0))
+        occupied.append((g > 0).astype(np.float64))
+    conf = np.concatenate(confs)
+    correct = np.concatenate(corrects)
+    is_tail = np.concatenate(tails)
+    return {
+        "sem": released_ece(conf, correct),
+        "tail": released_ece(conf[is_tail], correct[is_tail]),
+        "geo": released_ece(np.concatenate(occs), np.concatenate(occupied)),
+    }
+
+
 def run_case(directory, case):
     dims = tuple(case["dims"])
     n = int(np.prod(dims))
@@ -182,6 +229,7 @@ def run_case(directory, case):
         "ssc": ssc_metrics(gts, preds, k, case["class_names"], case["tail"], lo, hi),
         "ood": ood_metrics(gts, scores, dims, case["ood_id"], lo, hi, case["radii"], case["voxel_size"]),
         "ece": ece_metrics(gts, probs, k, case["tail"], lo, hi) if case["ece"] else None,
+        "ece_released": ece_released_metrics(gts, probs, k, case["tail"]) if case["ece"] else None,
         "frames": len(case["frames"]),
     }
 

@@ -211,6 +211,7 @@ impl RunAccumulator {
             ssc: self.ssc.metrics(),
             ood: self.ood.finish()?,
             ece: self.ece.as_ref().map(|e| e.metrics()),
+            ece_released: self.ece.as_ref().and_then(|e| e.metrics_released()),
             frames: self.frames.len() as u64,
         })
     }
@@ -226,16 +227,30 @@ impl RunAccumulator {
         write_state(path, &header, |w| self.ood.write_body(w, path))
     }
 
-    /// Loads a file written by [`RunAccumulator::save`], checking that its parts agree.
+    /// Loads a file written by [`RunAccumulator::save`], checking that its parts agree. A
+    /// file of format version 1 (before the released ECE protocol) loads with that
+    /// protocol's figures unknown.
     pub fn load(path: &Path, spill: SpillConfig) -> Result<Self> {
         let bad = |detail: String| MetricsError::Format { path: path.to_path_buf(), detail };
         let opened = open_state(path)?;
+        let version = opened.version;
         let header = opened.header;
         let Some(run) = header.run.filter(|_| header.kind == "run") else {
             return Err(bad(format!("kind {:?} holds no run accumulator (load it as an OOD accumulator)", header.kind)));
         };
         let ssc = SscAccumulator::from_state(run.ssc)?;
-        let ece = run.ece.map(EceAccumulator::from_state).transpose()?;
+        let ece = match run.ece {
+            Some(mut state) if version < 2 => {
+                // Version 1 held no released-protocol bins; whatever it says is not read.
+                state.released = None;
+                Some(EceAccumulator::from_state(state)?)
+            }
+            Some(state) if state.released.is_none() => {
+                return Err(bad(format!("format version {version} ECE state has no `released` bins; the file is damaged")));
+            }
+            Some(state) => Some(EceAccumulator::from_state(state)?),
+            None => None,
+        };
         if let Some(e) = &ece
             && e.state().config != EceConfig::from_ssc(ssc.config())
         {

@@ -1,20 +1,43 @@
-//! Expected calibration error (REFERENCE.md section 5, "ECE", the released helper):
-//! 15 equal-width confidence bins on (lo, hi], ECE = sum_b |B_b| * |acc_b - conf_b| / N.
+//! Expected calibration error (REFERENCE.md section 5, "ECE"): 15 equal-width confidence
+//! bins on (lo, hi], ECE = sum_b |B_b| * |acc_b - conf_b| / N, in two protocols computed in
+//! the same pass over the same voxels.
 //!
+//! **Ours** (`ece` in reports):
 //! - `sem`: confidence = max softmax, correct = (argmax == GT); first maximum wins on ties.
 //! - `tail`: as `sem`, only voxels whose GT is a tail class.
 //! - `geo`: P(occupied) = sum of softmax[1..] (summed in f64 in class order, clamped to
 //!   [0, 1] against rounding); predicted occupied iff P > 0.5; confidence = max(P, 1 - P);
 //!   correct iff predicted occupancy == GT occupancy (GT != 0).
-//! - GT 255 and GT OOD voxels are left out (N counts only the rest).
-//! - Bin edges are e_i = i * (1/15) in f64 (what `numpy.linspace(0, 1, 16)` gives), e_15 = 1.
-//!   A confidence <= 0 or > 1 falls in no bin but still counts in N, as in the released
-//!   helper's `(conf > lo) & (conf <= hi)` masks.
+//! - GT 255 and GT OOD voxels (the OOD range, 20..=254) are left out (N counts only the rest).
+//! - A confidence <= 0 or > 1 falls in no bin but still counts in N (the `(conf > lo) &
+//!   (conf <= hi)` masks of the released helper's first version). Probabilities themselves
+//!   must be in [0, 1] (NaN or anything else is an error naming frame, class and voxel); a
+//!   `geo` sum may exceed 1 by rounding.
+//!
+//! **Released** (`ece_released`): the released helper (`tools/test_ece.py` of the ProOOD
+//! repository, `ece_score_segmentation` and `ece_score_geometric`), whose figures the paper's
+//! ECE table reports:
+//! - every voxel but GT 255 is evaluated, GT OOD voxels included;
+//! - `sem`: max softmax and argmax == GT as ours, so a GT OOD voxel is always wrong;
+//! - `tail`: the helper drops the ids it is given (the non-tail classes, empty and 255), so a
+//!   GT OOD voxel stays: voxels whose GT is a tail class or in the OOD range;
+//! - `geo`: the bins hold P(occupied) itself (not max(P, 1 - P)), unclamped, and `acc` is the
+//!   share of GT-occupied voxels in the bin (GT != 0, so GT OOD voxels count as occupied):
+//!   ECE = sum_b |#occupied_b - sum_b P| / N;
+//! - binning as the helper's `np.digitize(conf, edges[1:-1], right=True)` then clip: every
+//!   voxel falls in a bin, a confidence <= 1/15 (0 included) in the first, > 14/15 (above 1
+//!   included) in the last.
+//!
+//! Both: bin edges are e_i = i * (1/15) in f64 (what `numpy.linspace(0, 1, 16)` gives),
+//! e_15 = 1; the released helper applies the softmax to the logits itself, here the caller's
+//! probabilities are used as given.
 //!
 //! Merges are exact and order-independent: per bin the accumulator keeps the voxel count and
 //! the number correct as u64, and the sum of confidences as a u128 fixed-point number in units
-//! of 2^-90. Every f32 confidence >= 2^-67 and every f64 `geo` confidence (>= 0.5) is an exact
-//! multiple of 2^-90, so these sums are exact; smaller confidences are truncated by < 2^-90.
+//! of 2^-90. Every f32 confidence >= 2^-67, every f64 `geo` confidence of ours (>= 0.5) and
+//! every released `geo` P(occupied) >= 2^-38 is an exact multiple of 2^-90, so these sums are
+//! exact; smaller confidences are truncated by < 2^-90 (each voxel alike, so merges stay
+//! exact).
 
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -94,10 +117,22 @@ impl EceBins {
     fn add(&mut self, conf: f64, correct: bool) {
         self.total += 1;
         if let Some(b) = bin_of(conf) {
-            self.count[b] += 1;
-            self.correct[b] += correct as u64;
-            self.conf_sum[b] += to_fixed(conf);
+            self.add_to(b, conf, correct);
         }
+    }
+
+    /// Adds a voxel as the released helper bins it: always in a bin ([`released_bin_of`]).
+    #[inline]
+    fn add_released(&mut self, conf: f64, correct: bool) {
+        self.total += 1;
+        self.add_to(released_bin_of(conf), conf, correct);
+    }
+
+    #[inline]
+    fn add_to(&mut self, b: usize, conf: f64, correct: bool) {
+        self.count[b] += 1;
+        self.correct[b] += correct as u64;
+        self.conf_sum[b] += to_fixed(conf);
     }
 
     fn checked_merge(&self, other: &EceBins) -> Result<EceBins> {
@@ -145,12 +180,52 @@ fn bin_of(conf: f64) -> Option<usize> {
     Some(b)
 }
 
+/// The bin of the released helper: `np.digitize(conf, edges[1:-1], right=True)` clipped to
+/// 0..=14, i.e. the number of inner edges below `conf`; every confidence has one (NaN is
+/// refused before).
+fn released_bin_of(conf: f64) -> usize {
+    if conf <= edge(1) {
+        0
+    } else if conf > edge(ECE_BINS - 1) {
+        ECE_BINS - 1
+    } else {
+        bin_of(conf).unwrap_or(ECE_BINS - 1)
+    }
+}
+
 fn to_fixed(conf: f64) -> u128 {
-    // Exact scaling by a power of two; `as` truncates toward zero (conf > 0 here).
+    // Exact scaling by a power of two; `as` truncates toward zero (conf >= 0 here).
     (conf * 2f64.powi(FRAC_BITS)) as u128
 }
 
-/// ECE figures of a run, fractions in [0, 1]; `None` where no voxel was evaluated.
+/// The bins of the three variants of one protocol.
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EceVariants {
+    /// `sem` bins.
+    pub sem: EceBins,
+    /// `tail` bins.
+    pub tail: EceBins,
+    /// `geo` bins.
+    pub geo: EceBins,
+}
+
+impl EceVariants {
+    fn checked_merge(&self, other: &EceVariants) -> Result<EceVariants> {
+        Ok(EceVariants {
+            sem: self.sem.checked_merge(&other.sem)?,
+            tail: self.tail.checked_merge(&other.tail)?,
+            geo: self.geo.checked_merge(&other.geo)?,
+        })
+    }
+
+    fn metrics(&self) -> EceMetrics {
+        EceMetrics { sem: self.sem.ece(), tail: self.tail.ece(), geo: self.geo.ece() }
+    }
+}
+
+/// ECE figures of a run (one protocol), fractions in [0, 1]; `None` where no voxel was
+/// evaluated.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct EceMetrics {
@@ -168,12 +243,16 @@ pub struct EceMetrics {
 pub struct EceState {
     /// Classes and OOD ids.
     pub config: EceConfig,
-    /// `sem` bins.
+    /// `sem` bins (ours).
     pub sem: EceBins,
-    /// `tail` bins.
+    /// `tail` bins (ours).
     pub tail: EceBins,
-    /// `geo` bins.
+    /// `geo` bins (ours).
     pub geo: EceBins,
+    /// The bins of the released protocol; `None` in state files of format version 1, which
+    /// predate it (and in whatever merges such a file): its figures are then unknown.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub released: Option<EceVariants>,
     /// Frames added.
     pub frames: u64,
 }
@@ -185,11 +264,10 @@ pub struct EceAccumulator {
     tail_mask: [bool; 256],
 }
 
-/// Bins of one frame, computed before anything is added.
+/// Bins of one frame (or of a merged accumulator), computed before anything is added.
 pub(crate) struct EceFrame {
-    sem: EceBins,
-    tail: EceBins,
-    geo: EceBins,
+    ours: EceVariants,
+    released: Option<EceVariants>,
 }
 
 impl EceAccumulator {
@@ -200,6 +278,7 @@ impl EceAccumulator {
             sem: EceBins::default(),
             tail: EceBins::default(),
             geo: EceBins::default(),
+            released: Some(EceVariants::default()),
             frames: 0,
         })
     }
@@ -244,7 +323,7 @@ impl EceAccumulator {
         let tail_mask = &self.tail_mask;
         let n_chunks = n.div_ceil(CHUNK);
         type ChunkErr = (usize, Option<usize>, u8); // (voxel, Some(class) for NaN | None for a bad gt, gt)
-        let chunks: Vec<std::result::Result<EceFrame, ChunkErr>> = (0..n_chunks)
+        let chunks: Vec<std::result::Result<(EceVariants, EceVariants), ChunkErr>> = (0..n_chunks)
             .into_par_iter()
             .map(|c| {
                 let i0 = c * CHUNK;
@@ -255,7 +334,9 @@ impl EceAccumulator {
                 let mut occ = vec![0f64; len];
                 for class in 0..k {
                     let row = &probs[class * n + i0..class * n + i1];
-                    if let Some(j) = row.iter().position(|v| v.is_nan()) {
+                    // NaN, and anything outside [0, 1] (no softmax gives it; in the fixed-point
+                    // sums an infinite or huge value would overflow).
+                    if let Some(j) = row.iter().position(|v| !(0.0..=1.0).contains(v)) {
                         return Err((i0 + j, Some(class), 0));
                     }
                     if class == 0 {
@@ -271,38 +352,50 @@ impl EceAccumulator {
                         occ[j] += v as f64;
                     }
                 }
-                let mut out = EceFrame { sem: EceBins::default(), tail: EceBins::default(), geo: EceBins::default() };
+                let (mut ours, mut released) = (EceVariants::default(), EceVariants::default());
                 for j in 0..len {
                     let g = gt[i0 + j];
-                    match labels.kind(g) {
-                        GtKind::Ignore | GtKind::OodSeed | GtKind::OodOther => continue,
+                    let ood = match labels.kind(g) {
+                        GtKind::Ignore => continue,
                         GtKind::Invalid => return Err((i0 + j, None, g)),
                         GtKind::Class if g as usize >= k => return Err((i0 + j, None, g)),
-                        GtKind::Empty | GtKind::Class => {}
-                    }
+                        GtKind::Empty | GtKind::Class => false,
+                        GtKind::OodSeed | GtKind::OodOther => true,
+                    };
                     let conf = best[j] as f64;
+                    // Predicted ids are classes, below the OOD range: a GT OOD voxel is never
+                    // correct.
                     let correct = arg[j] == g;
-                    out.sem.add(conf, correct);
+                    // Released: every voxel but 255; P(occupied) binned as is, GT OOD occupied.
+                    released.sem.add_released(conf, correct);
+                    if tail_mask[g as usize] || ood {
+                        released.tail.add_released(conf, correct);
+                    }
+                    released.geo.add_released(occ[j], g != 0);
+                    if ood {
+                        continue;
+                    }
+                    ours.sem.add(conf, correct);
                     if tail_mask[g as usize] {
-                        out.tail.add(conf, correct);
+                        ours.tail.add(conf, correct);
                     }
                     let p = occ[j].clamp(0.0, 1.0);
                     let pred_occupied = p > 0.5;
-                    out.geo.add(p.max(1.0 - p), pred_occupied == (g != 0));
+                    ours.geo.add(p.max(1.0 - p), pred_occupied == (g != 0));
                 }
-                Ok(out)
+                Ok((ours, released))
             })
             .collect();
-        let mut total = EceFrame { sem: EceBins::default(), tail: EceBins::default(), geo: EceBins::default() };
+        let (mut ours, mut released) = (EceVariants::default(), EceVariants::default());
         for chunk in chunks {
             match chunk {
-                Ok(c) => {
-                    total.sem = total.sem.checked_merge(&c.sem)?;
-                    total.tail = total.tail.checked_merge(&c.tail)?;
-                    total.geo = total.geo.checked_merge(&c.geo)?;
+                Ok((o, r)) => {
+                    ours = ours.checked_merge(&o)?;
+                    released = released.checked_merge(&r)?;
                 }
                 Err((index, Some(class), _)) => {
-                    return Err(MetricsError::NanProbability { frame: frame.to_string(), class, index });
+                    let value = probs[class * n + index];
+                    return Err(MetricsError::BadProbability { frame: frame.to_string(), class, index, value });
                 }
                 Err((index, None, value)) => {
                     return Err(MetricsError::InvalidLabel {
@@ -315,17 +408,23 @@ impl EceAccumulator {
                 }
             }
         }
-        Ok(total)
+        Ok(EceFrame { ours, released: Some(released) })
     }
 
     /// The state after adding `bins` worth `frames` frames (checked, nothing changed yet).
+    /// The released bins stay unknown once either side lacks them.
     pub(crate) fn stage(&self, bins: &EceFrame, frames: u64) -> Result<EceState> {
         let s = &self.state;
+        let released = match (&s.released, &bins.released) {
+            (Some(a), Some(b)) => Some(a.checked_merge(b)?),
+            _ => None,
+        };
         Ok(EceState {
             config: s.config.clone(),
-            sem: s.sem.checked_merge(&bins.sem)?,
-            tail: s.tail.checked_merge(&bins.tail)?,
-            geo: s.geo.checked_merge(&bins.geo)?,
+            sem: s.sem.checked_merge(&bins.ours.sem)?,
+            tail: s.tail.checked_merge(&bins.ours.tail)?,
+            geo: s.geo.checked_merge(&bins.ours.geo)?,
+            released,
             frames: s.frames.checked_add(frames).ok_or(MetricsError::Overflow { what: "ECE frames" })?,
         })
     }
@@ -345,7 +444,10 @@ impl EceAccumulator {
             });
         }
         let o = &other.state;
-        let bins = EceFrame { sem: o.sem.clone(), tail: o.tail.clone(), geo: o.geo.clone() };
+        let bins = EceFrame {
+            ours: EceVariants { sem: o.sem.clone(), tail: o.tail.clone(), geo: o.geo.clone() },
+            released: o.released.clone(),
+        };
         self.stage(&bins, o.frames)
     }
 
@@ -356,9 +458,15 @@ impl EceAccumulator {
         Ok(())
     }
 
-    /// The ECE figures of everything added so far.
+    /// The ECE figures of everything added so far, our protocol (GT OOD voxels left out).
     pub fn metrics(&self) -> EceMetrics {
         EceMetrics { sem: self.state.sem.ece(), tail: self.state.tail.ece(), geo: self.state.geo.ece() }
+    }
+
+    /// The ECE figures of the released helper's protocol (every voxel but 255), or `None`
+    /// when part of the state came from a file that predates it (format version 1).
+    pub fn metrics_released(&self) -> Option<EceMetrics> {
+        self.state.released.as_ref().map(EceVariants::metrics)
     }
 }
 
@@ -423,6 +531,61 @@ mod tests {
             assert!((v.unwrap() - 0.40).abs() < 1e-7, "{v:?}");
         }
         assert_eq!(acc.state().sem.total, 2);
+    }
+
+    #[test]
+    fn released_bins_take_every_confidence() {
+        assert_eq!(released_bin_of(-1.0), 0);
+        assert_eq!(released_bin_of(0.0), 0);
+        assert_eq!(released_bin_of(1e-30), 0);
+        assert_eq!(released_bin_of(1.0 / 15.0), 0);
+        assert_eq!(released_bin_of(1.0 / 15.0 + 1e-12), 1);
+        assert_eq!(released_bin_of(1.0), 14);
+        assert_eq!(released_bin_of(1.0 + 1e-7), 14);
+        for i in 1..ECE_BINS {
+            assert_eq!(released_bin_of(edge(i)), i - 1);
+            assert_eq!(released_bin_of(edge(i) + 1e-12), i.min(ECE_BINS - 1));
+        }
+    }
+
+    /// Hand-worked, K = 2 (class 1 tail), dyadic probabilities so every sum is exact:
+    ///   a: p = (17/32, 15/32), GT 0;  b: p = (15/32, 17/32), GT 1;  c: p = (1, 0), GT 0;
+    ///   d: p = (1/4, 3/4), GT 20 (OOD);  e: GT 255 (left out by both).
+    /// Ours (a, b, c): sem: a, b correct at 17/32 (bin 7), c correct at 1 (bin 14):
+    ///   (|2 - 34/32| + 0) / 3 = 0.3125; tail (b): |1 - 17/32| = 0.46875;
+    ///   geo: a predicted empty (P = 15/32), b occupied, both correct at 17/32 (bin 7), c at 1:
+    ///   0.3125.
+    /// Released (a, b, c, d): sem adds d, wrong at 3/4 (bin 11): (30/32 + 3/4) / 4 = 0.421875;
+    ///   tail is b and d: (15/32 + 3/4) / 2 = 0.609375; geo bins P itself: a (15/32) and b
+    ///   (17/32) share bin 7 with one occupied: |1 - 1| = 0; c: P = 0 in bin 0, empty: 0;
+    ///   d: P = 3/4, occupied (GT OOD): |1 - 3/4| = 1/4: 0.25 / 4 = 0.0625.
+    #[test]
+    fn hand_worked_released_protocol() {
+        let mut acc = EceAccumulator::new(config()).unwrap();
+        let probs = [17.0f32 / 32.0, 15.0 / 32.0, 1.0, 0.25, 0.5, 15.0 / 32.0, 17.0 / 32.0, 0.0, 0.75, 0.5];
+        acc.add_frame("f", [1, 1, 5], &probs, &[0, 1, 0, 20, 255]).unwrap();
+        let (ours, released) = (acc.metrics(), acc.metrics_released().unwrap());
+        let close = |a: Option<f64>, b: f64| (a.unwrap() - b).abs() < 1e-12;
+        assert!(close(ours.sem, 0.3125) && close(ours.tail, 0.46875) && close(ours.geo, 0.3125), "{ours:?}");
+        assert!(close(released.sem, 0.421875) && close(released.tail, 0.609375) && close(released.geo, 0.0625), "{released:?}");
+        assert_eq!((acc.state().sem.total, acc.state().released.as_ref().unwrap().sem.total), (3, 4));
+    }
+
+    #[test]
+    fn released_bins_are_unknown_once_a_part_lacks_them() {
+        let p = [0.3f32, 0.9, 0.7, 0.1];
+        let mut a = EceAccumulator::new(config()).unwrap();
+        a.add_frame("1", [1, 1, 2], &p, &[1, 20]).unwrap();
+        let mut old = a.state().clone();
+        old.released = None;
+        let old = EceAccumulator::from_state(old).unwrap();
+        let mut b = EceAccumulator::new(config()).unwrap();
+        b.add_frame("2", [1, 1, 2], &p, &[1, 0]).unwrap();
+        b.merge(&old).unwrap();
+        assert!(b.metrics_released().is_none());
+        assert!(b.metrics().sem.is_some());
+        let json = serde_json::to_value(b.state()).unwrap();
+        assert!(json.get("released").is_none(), "{json}");
     }
 
     #[test]

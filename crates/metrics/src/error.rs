@@ -62,15 +62,17 @@ pub enum MetricsError {
         index: usize,
     },
 
-    /// A class probability is NaN.
-    #[error("frame {frame}: probability of class {class} at voxel {index} is NaN")]
-    NanProbability {
+    /// A class probability is NaN or outside [0, 1].
+    #[error("frame {frame}: probability of class {class} at voxel {index} is {value}, not a probability in [0, 1]")]
+    BadProbability {
         /// Frame id given by the caller.
         frame: String,
         /// Class index (row of the [K, N] probability array).
         class: usize,
         /// Flat voxel index.
         index: usize,
+        /// The value found.
+        value: f32,
     },
 
     /// Per-frame input is missing or given where the configuration does not expect it.

@@ -32,7 +32,11 @@
 //! - **ECE** ([`EceAccumulator`]): 15 equal-width bins on (lo, hi];
 //!   ECE = sum_b |B_b| |acc_b - conf_b| / N for `sem` (max softmax, argmax == GT), `tail`
 //!   (tail-class GT only) and `geo` (P(occupied) = sum softmax[1..], predicted occupied iff
-//!   P > 0.5, confidence max(P, 1 - P)). GT 255 and GT OOD voxels are left out.
+//!   P > 0.5, confidence max(P, 1 - P)). Two protocols in one pass: ours (`ece`) leaves GT
+//!   255 and GT OOD voxels out; `released` (`ece_released`, the released helper, as the
+//!   paper's ECE table) leaves out only GT 255: a GT OOD voxel is wrong for `sem`, stays in
+//!   `tail`, is occupied for `geo`, whose bins hold P(occupied) itself with acc = share of
+//!   GT-occupied voxels; every confidence falls in a bin (its `np.digitize` + clip).
 //!
 //! # Bounded memory, exact results
 //! The whole-run curves need every distinct score of the run with its (positives, negatives)
@@ -70,7 +74,7 @@ mod ssc;
 pub mod state_file;
 
 pub use accumulator::{FrameInput, RunAccumulator, RunConfig};
-pub use ece::{ECE_BINS, EceAccumulator, EceBins, EceConfig, EceMetrics, EceState};
+pub use ece::{ECE_BINS, EceAccumulator, EceBins, EceConfig, EceMetrics, EceState, EceVariants};
 pub use error::{MetricsError, Result};
 pub use labels::{DEFAULT_OOD_ID, DEFAULT_OOD_RANGE, IGNORE_ID, LabelConfig};
 pub use named::NamedValues;

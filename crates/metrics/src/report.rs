@@ -9,9 +9,12 @@
 //!          "auprc_r_standard": {"0.8": .., "1.0": .., "1.2": ..},
 //!          "voxels": .., "positives": .., "seeds": .., "dilated_positives": {"0.8": .., ...}},
 //!  "ece": {"sem": .., "tail": .., "geo": ..},
+//!  "ece_released": {"sem": .., "tail": .., "geo": ..},
 //!  "frames": ..}
 //! ```
-//! `ece` is left out when the run has no probabilities.
+//! `ece` is our protocol (GT OOD voxels left out), `ece_released` the released helper's
+//! (every voxel but 255, as the paper's ECE table); both are left out when the run has no
+//! probabilities, and `ece_released` when a merged state file predates it.
 
 use std::fmt::Write;
 
@@ -29,9 +32,13 @@ pub struct RunMetrics {
     pub ssc: SscMetrics,
     /// OOD detection.
     pub ood: OodMetrics,
-    /// Calibration, when probabilities were given.
+    /// Calibration, our protocol (GT OOD voxels left out), when probabilities were given.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub ece: Option<EceMetrics>,
+    /// Calibration in the released helper's protocol (every voxel but 255), when
+    /// probabilities were given and every merged part has it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ece_released: Option<EceMetrics>,
     /// Frames evaluated.
     pub frames: u64,
 }
@@ -86,12 +93,23 @@ pub fn render_markdown(m: &RunMetrics) -> String {
 
     if let Some(e) = &m.ece {
         let _ = writeln!(out, "\nCalibration (%, 15 bins)\n");
-        out.push_str(&row(&["ECE sem".to_string(), "ECE tail".to_string(), "ECE geo".to_string()]));
-        out.push_str(&rule(0, 3));
-        out.push_str(&row(&[pct(e.sem), pct(e.tail), pct(e.geo)]));
+        out.push_str(&row(&["Protocol".to_string(), "ECE sem".to_string(), "ECE tail".to_string(), "ECE geo".to_string()]));
+        out.push_str(&rule(1, 3));
+        out.push_str(&row(&["proood".to_string(), pct(e.sem), pct(e.tail), pct(e.geo)]));
+        let r = m.ece_released.as_ref();
+        out.push_str(&row(&["released".to_string(), pct(r.and_then(|r| r.sem)), pct(r.and_then(|r| r.tail)), pct(r.and_then(|r| r.geo))]));
+        let _ = writeln!(out, "\n{ECE_PROTOCOLS}");
+        if r.is_none() {
+            let _ = writeln!(out, "The released protocol is n/a: a merged state file predates it (re-create it with this proood).");
+        }
     }
     out
 }
+
+/// What the two ECE rows are, printed under the table.
+pub const ECE_PROTOCOLS: &str = "ECE `proood` (report.json `ece`) leaves ground-truth OOD voxels out; `released` \
+(`ece_released`) is the released helper's, which the paper's ECE table reports: every voxel but 255, a GT OOD voxel \
+wrong for sem and in tail, occupied for geo, and geo binning P(occupied) itself.";
 
 #[cfg(test)]
 mod tests {
@@ -120,6 +138,7 @@ mod tests {
                 dilated_positives: NamedValues(vec![("0.8".into(), 3)]),
             },
             ece: None,
+            ece_released: None,
             frames: 2,
         };
         let md = render_markdown(&m);
@@ -134,5 +153,18 @@ mod tests {
         assert_eq!(json["ood"]["auprc_r_standard"]["1.0"], serde_json::Value::Null);
         let back: RunMetrics = serde_json::from_value(json).unwrap();
         assert_eq!(back, m);
+
+        // Both ECE protocols, one row each, and which is which.
+        let e = |v: f64| EceMetrics { sem: Some(v), tail: Some(v + 0.1), geo: None };
+        let with_ece = RunMetrics { ece: Some(e(0.2)), ece_released: Some(e(0.4)), ..m.clone() };
+        let md = render_markdown(&with_ece);
+        assert!(md.contains("| Protocol | ECE sem | ECE tail | ECE geo |"), "{md}");
+        assert!(md.contains("| proood | 20.00 | 30.00 | n/a |") && md.contains("| released | 40.00 | 50.00 | n/a |"), "{md}");
+        assert!(md.contains(ECE_PROTOCOLS) && !md.contains("predates"), "{md}");
+        let json = serde_json::to_value(&with_ece).unwrap();
+        assert_eq!((json["ece"]["sem"].as_f64(), json["ece_released"]["sem"].as_f64()), (Some(0.2), Some(0.4)));
+        let old = RunMetrics { ece_released: None, ..with_ece };
+        let md = render_markdown(&old);
+        assert!(md.contains("| released | n/a | n/a | n/a |") && md.contains("predates"), "{md}");
     }
 }

@@ -3,7 +3,8 @@
 //! Layout:
 //! ```text
 //! 8 bytes   magic "PROOODMS" (proood metrics state)
-//! u32 LE    format version (1)
+//! u32 LE    format version (2; version 1 files, without the released ECE protocol's
+//!           bins, are still read: that protocol's figures are then unknown)
 //! u64 LE    header length H
 //! H bytes   JSON header (UTF-8): format name, kind ("ood" or "run"), a layout note,
 //!           the OOD protocol + totals, and for "run" the SSC matrix, ECE bins and frame ids
@@ -25,8 +26,10 @@ use crate::ssc::SscState;
 
 /// First bytes of a state file.
 pub const MAGIC: &[u8; 8] = b"PROOODMS";
-/// Format version written and read.
-pub const VERSION: u32 = 1;
+/// Format version written (2: the ECE state holds the released protocol's bins too).
+pub const VERSION: u32 = 2;
+/// Oldest format version read (1: no released ECE bins).
+pub const OLDEST_VERSION: u32 = 1;
 /// Format name in the JSON header.
 pub(crate) const FORMAT_NAME: &str = "proood-metrics accumulator state";
 /// Largest JSON header accepted.
@@ -105,6 +108,8 @@ pub(crate) struct OpenedState {
     pub file: File,
     pub header: StateHeader,
     pub body_offset: u64,
+    /// The file's format version, [`OLDEST_VERSION`]..=[`VERSION`].
+    pub version: u32,
 }
 
 /// Opens and checks a state file (magic, version, header); the run is read later.
@@ -119,8 +124,10 @@ pub(crate) fn open_state(path: &Path) -> Result<OpenedState> {
     let mut v = [0u8; 4];
     v.copy_from_slice(&fixed[8..12]);
     let version = u32::from_le_bytes(v);
-    if version != VERSION {
-        return Err(bad(format!("format version {version}, this build reads version {VERSION}")));
+    if !(OLDEST_VERSION..=VERSION).contains(&version) {
+        return Err(bad(format!(
+            "format version {version}, this build reads versions {OLDEST_VERSION}..={VERSION}; write it again with this proood"
+        )));
     }
     let mut l = [0u8; 8];
     l.copy_from_slice(&fixed[12..20]);
@@ -135,5 +142,5 @@ pub(crate) fn open_state(path: &Path) -> Result<OpenedState> {
     if header.format != FORMAT_NAME {
         return Err(bad(format!("format {:?}, expected {FORMAT_NAME:?}", header.format)));
     }
-    Ok(OpenedState { file, header, body_offset: 20 + len })
+    Ok(OpenedState { file, header, body_offset: 20 + len, version })
 }

@@ -133,6 +133,25 @@ fn reference_cases_match() {
     assert!((hand["auprc_r_released"]["0.2"].as_f64().unwrap() - 4.0 / 15.0).abs() < 1e-12);
     // Sanity of the no-OOD case: undefined OOD figures are null on both sides.
     assert!(reference["no_ood_at_all"]["ood"]["auroc"].is_null());
+    // ECE: with GT OOD voxels (GT 20 blobs and 21..=254) the released protocol, which keeps
+    // them, differs from ours in every variant; without any, sem and tail agree (same voxels,
+    // no confidence outside (0, 1]) while geo still differs (P(occupied) binned as is).
+    for name in ["random_13x11x9", "odd_7x5x3", "default_radii", "kitti360"] {
+        let r = &reference[name];
+        assert!(r["ood"]["positives"].as_u64().unwrap() > 0, "{name}");
+        for variant in ["sem", "tail", "geo"] {
+            let (a, b) = (r["ece"][variant].as_f64().unwrap(), r["ece_released"][variant].as_f64().unwrap());
+            assert!((a - b).abs() > 1e-4, "{name} {variant}: ours {a} vs released {b}");
+        }
+    }
+    let none = &reference["no_ood_at_all"];
+    for variant in ["sem", "tail"] {
+        assert_close(&format!("no_ood_at_all {variant}"), none["ece"][variant].as_f64().unwrap(), none["ece_released"][variant].as_f64().unwrap(), 1e-12);
+    }
+}
+
+fn assert_close(what: &str, a: f64, b: f64, tol: f64) {
+    assert!((a - b).abs() <= tol, "{what}: {a} vs {b}");
 }
 
 #[test]
@@ -297,6 +316,43 @@ fn state_file_is_self_describing_and_checked() {
     assert_eq!(reloaded.finish().unwrap(), expected);
     let md = render_markdown(&expected);
     assert!(md.contains("| ECE sem | ECE tail | ECE geo |") && md.contains("| released |"), "{md}");
+    assert!(expected.ece.is_some() && expected.ece_released.is_some());
+
+    // Format version 1 (before the released ECE protocol): the same file without the
+    // `released` bins still loads; that protocol is unknown, everything else identical, and
+    // it stays unknown through a merge with a version-2 shard.
+    let v1 = dir.path().join("v1.pmstate");
+    let mut old_header = header.clone();
+    old_header["run"]["ece"].as_object_mut().unwrap().remove("released").expect("v2 writes the released bins");
+    let old_json = serde_json::to_vec(&old_header).unwrap();
+    let mut b = Vec::new();
+    b.extend_from_slice(state_file::MAGIC);
+    b.extend_from_slice(&1u32.to_le_bytes());
+    b.extend_from_slice(&(old_json.len() as u64).to_le_bytes());
+    b.extend_from_slice(&old_json);
+    b.extend_from_slice(&bytes[20 + len..]);
+    std::fs::write(&v1, &b).unwrap();
+    let old = RunAccumulator::load(&v1, SpillConfig::default()).unwrap().finish().unwrap();
+    assert_eq!(old.ece_released, None);
+    assert_eq!(old, proood_metrics::RunMetrics { ece_released: None, ..expected.clone() });
+    assert!(render_markdown(&old).contains("predates"));
+    let more = random_case("more", 63, [9, 7, 5], kitti(vec![1, 2], true), 4, &FrameSpec::default());
+    let mut newer = accumulate(&more, [3], SpillConfig::default());
+    newer.merge(RunAccumulator::load(&v1, SpillConfig::default()).unwrap()).unwrap();
+    let merged = newer.finish().unwrap();
+    assert!(merged.ece.is_some() && merged.ece_released.is_none() && merged.frames == 4, "{merged:?}");
+    // A v2 file whose ECE state lacks the bins is damaged; a version from the future is refused.
+    let v2_without = dir.path().join("v2-without.pmstate");
+    b[8..12].copy_from_slice(&2u32.to_le_bytes());
+    std::fs::write(&v2_without, &b).unwrap();
+    let e = RunAccumulator::load(&v2_without, SpillConfig::default()).unwrap_err().to_string();
+    assert!(e.contains("v2-without.pmstate") && e.contains("no `released` bins"), "{e}");
+    let future = dir.path().join("v3.pmstate");
+    let mut b = bytes.clone();
+    b[8..12].copy_from_slice(&3u32.to_le_bytes());
+    std::fs::write(&future, &b).unwrap();
+    let e = RunAccumulator::load(&future, SpillConfig::default()).unwrap_err().to_string();
+    assert!(e.contains("format version 3, this build reads versions 1..=2"), "{e}");
 }
 
 /// The SSC configuration of a built-in dataset descriptor.
