@@ -568,6 +568,44 @@ fn a_corrupt_frame_is_skipped_or_fatal_as_configured() {
     assert!(stderr.contains("stage `decode`") && stderr.contains("000001.png") && stderr.contains("failed on frame 07/000001"), "{stderr}");
 }
 
+/// ECE in both protocols: ours (`ece`, GT OOD voxels left out) and the released helper's
+/// (`ece_released`, every voxel but 255), side by side in report.json, in report.md's table
+/// with the line saying which is which, and in `proood eval --merge` of the run's state,
+/// exactly. Sequence 07 has planted anomalies, so the two differ.
+#[test]
+fn the_report_gives_ece_in_both_protocols_and_they_differ_where_there_are_anomalies() {
+    let _turn = serial();
+    let f = fixture();
+    let dir = scratch("ece-protocols");
+    let out = dir.join("run");
+    proood_ok(&run_args(f, out.to_str().unwrap(), "07", "inproc"));
+    let metrics = report_metrics(&out);
+    assert!(metrics["ood"]["positives"].as_u64().unwrap() > 0, "sequence 07 has GT OOD voxels: {metrics}");
+    let (ours, released) = (&metrics["ece"], &metrics["ece_released"]);
+    for variant in ["sem", "tail", "geo"] {
+        let (a, b) = (ours[variant].as_f64(), released[variant].as_f64());
+        assert!(a.is_some_and(|v| (0.0..=1.0).contains(&v)) && b.is_some_and(|v| (0.0..=1.0).contains(&v)), "{variant}: {metrics}");
+    }
+    assert_ne!(ours["sem"], released["sem"], "GT OOD voxels are in the released sem figure only: {metrics}");
+    assert_ne!(ours["geo"], released["geo"], "{metrics}");
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    let pct = |v: &serde_json::Value| format!("{:.2}", 100.0 * v.as_f64().unwrap());
+    for (row, e) in [("proood", ours), ("released", released)] {
+        let want = format!("| {row} | {} | {} | {} |", pct(&e["sem"]), pct(&e["tail"]), pct(&e["geo"]));
+        assert!(md.contains(&want), "{want} missing from report.md:\n{md}");
+    }
+    assert!(md.contains("| Protocol | ECE sem | ECE tail | ECE geo |") && md.contains("`ece_released`") && md.contains("leaves ground-truth OOD voxels out"), "{md}");
+
+    // `proood eval --merge` of the run's state: the same figures, both protocols printed.
+    let json = dir.join("merged.json");
+    let o = proood_ok(&["eval", "--merge", out.join("metrics.state").to_str().unwrap(), "--json", json.to_str().unwrap()]);
+    let merged: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(merged["ece"], metrics["ece"]);
+    assert_eq!(merged["ece_released"], metrics["ece_released"]);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(stdout.contains("| released |") && stdout.contains("| proood |") && stdout.contains("`ece_released`"), "{stdout}");
+}
+
 #[test]
 fn the_fixture_model_gives_varied_outputs() {
     // Byte-identity of constant maps would prove little: the fixture's model must predict
