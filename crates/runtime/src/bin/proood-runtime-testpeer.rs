@@ -1,6 +1,7 @@
-//! Test and measurement peer for proood-runtime: one OS process playing one role on
-//! shared-memory edges, so the integration tests (via `CARGO_BIN_EXE_proood-runtime-testpeer`)
-//! and the throughput measurement run real separate processes.
+//! Test peer for proood-runtime: one OS process playing one role on shared-memory edges, so
+//! the integration tests (via `CARGO_BIN_EXE_proood-runtime-testpeer`) run real separate
+//! processes. Throughput is measured by `proood bench transport` (crates/bench), the one
+//! benchmark path of the transport.
 //!
 //! ```text
 //! proood-runtime-testpeer produce  --run R --out E --frames N --len BYTES [--depth D] [--record-times] [--fail F,F]
@@ -8,9 +9,6 @@
 //! proood-runtime-testpeer consume  --run R --in E [--depth D] [--hold-ms MS] [--record-times]
 //!                                  [--stall-after N] [--digest] [--expect-failed F,F]
 //! proood-runtime-testpeer idle-subscriber --run R --in E      (connects, then waits forever)
-//! proood-runtime-testpeer bench-produce --run R --out E --frames N --len BYTES
-//! proood-runtime-testpeer bench-consume --run R --in E
-//! proood-runtime-testpeer bench [--mib 1,16,128] [--total-gib G] [--idle-s S]   (spawns the roles above)
 //! proood-runtime-testpeer cleanup --run R                 (removes the run's iceoryx2 resources)
 //! common: --timeout-s S (watchdog, default 60)  --check-ms MS (wake interval, default 100)
 //!         --report PATH (JSON report)  --grow (PowerOfTwo shared memory instead of a fixed pool)
@@ -21,14 +19,12 @@
 
 use std::collections::HashMap;
 use std::io::Write as _;
-use std::process::{Child, Command, Stdio};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
-use proood_runtime::message::{FrameMeta, MessageView, MessageWriter};
-use proood_runtime::stage::{OutputPlan, Plan, StageProfile};
-use proood_runtime::testkit::{Forward, SyntheticSource, VerifyReport, VerifySink, now_ns};
+use proood_runtime::stage::StageProfile;
+use proood_runtime::testkit::{Forward, SyntheticSource, VerifyReport, VerifySink};
 use proood_runtime::transport::shm::{RunPaths, ShmPublisher, ShmSubscriber, cleanup_run};
-use proood_runtime::{EdgeConfig, Publisher, Stage, StageError, Subscriber, run_stage};
+use proood_runtime::{EdgeConfig, Publisher, Subscriber, run_stage};
 
 /// The JSON report of one role.
 #[derive(serde::Serialize, serde::Deserialize, Default, Debug)]
@@ -100,9 +96,6 @@ fn main() {
         "forward" => forward(&args, &mut report),
         "consume" => consume(&args, &mut report),
         "idle-subscriber" => idle_subscriber(&args),
-        "bench-produce" => bench_produce(&args, &mut report),
-        "bench-consume" => bench_consume(&args, &mut report),
-        "bench" => bench(&args),
         "cleanup" => cleanup(&args),
         other => Err(format!("unknown role {other:?}")),
     };
@@ -218,285 +211,6 @@ impl Publisher for CountingPublisher {
         self.calls.set(self.inner.backpressure_handler_calls());
         r
     }
-}
-
-// ---- throughput measurement ----
-
-/// Writes every payload byte of every frame (memset to the frame's byte value).
-struct FillSource {
-    frames: u64,
-    len: u64,
-    next: u64,
-}
-
-impl Stage for FillSource {
-    fn name(&self) -> &str {
-        "bench-fill"
-    }
-    fn plan(&mut self, _input: Option<&MessageView<'_>>) -> Result<Plan, StageError> {
-        if self.next == self.frames {
-            return Ok(Plan::EndOfStream);
-        }
-        self.next += 1;
-        Ok(Plan::Send(OutputPlan {
-            meta: FrameMeta::frame(0, self.next - 1),
-            layout: SyntheticSource::layout(self.len)?,
-        }))
-    }
-    fn write(&mut self, _input: Option<&MessageView<'_>>, out: &mut MessageWriter<'_>) -> Result<(), StageError> {
-        out.tensor_mut(0)?.fill((self.next - 1) as u8);
-        Ok(())
-    }
-}
-
-/// Reads every payload byte (sums u64 words) and checks the sum; records when each frame
-/// was done.
-struct ReadSink {
-    done_ns: Vec<u64>,
-    bad: u64,
-}
-
-impl Stage for ReadSink {
-    fn name(&self) -> &str {
-        "bench-read"
-    }
-    fn plan(&mut self, input: Option<&MessageView<'_>>) -> Result<Plan, StageError> {
-        let v = input.ok_or_else(|| StageError::Fatal("no input".into()))?;
-        let t = v.require("payload")?;
-        let bytes = t.bytes();
-        let sum = bytes
-            .chunks_exact(8)
-            .fold(0u64, |acc, w| acc.wrapping_add(u64::from_le_bytes([w[0], w[1], w[2], w[3], w[4], w[5], w[6], w[7]])));
-        let b = v.frame() as u8 as u64;
-        let expected = ((bytes.len() / 8) as u64).wrapping_mul(b * 0x0101_0101_0101_0101);
-        if sum != expected {
-            self.bad += 1;
-        }
-        self.done_ns.push(now_ns());
-        Ok(Plan::Done)
-    }
-    fn write(&mut self, _: Option<&MessageView<'_>>, _: &mut MessageWriter<'_>) -> Result<(), StageError> {
-        Err(StageError::Fatal("sink".into()))
-    }
-}
-
-fn bench_produce(args: &Args, report: &mut Report) -> Result<(), String> {
-    let len = args.num("len", None)?;
-    let max = SyntheticSource::layout(len).map_err(|e| e.to_string())?.total_len() as u64;
-    let out = publisher(args, max)?;
-    ready("READY");
-    let mut source = FillSource { frames: args.num("frames", None)?, len, next: 0 };
-    report.profile = Some(run_stage(&mut source, None, Some(Box::new(out))).map_err(|e| e.to_string())?);
-    Ok(())
-}
-
-fn bench_consume(args: &Args, report: &mut Report) -> Result<(), String> {
-    let inp = subscriber(args)?;
-    ready("READY");
-    let mut sink = ReadSink { done_ns: Vec::new(), bad: 0 };
-    let result = run_stage(&mut sink, Some(Box::new(inp)), None);
-    report.plan_times_ns = sink.done_ns;
-    report.verify = Some(VerifyReport { error_count: sink.bad, ..VerifyReport::default() });
-    report.profile = Some(result.map_err(|e| e.to_string())?);
-    Ok(())
-}
-
-/// A child process that is killed (and reaped) when dropped, so no error path of the bench
-/// leaves peers behind.
-struct Kid(Child);
-
-impl Drop for Kid {
-    fn drop(&mut self) {
-        if let Ok(None) = self.0.try_wait() {
-            let _ = self.0.kill();
-        }
-        let _ = self.0.wait();
-    }
-}
-
-fn spawn(role: &str, extra: &[String]) -> Result<Kid, String> {
-    let exe = std::env::current_exe().map_err(|e| e.to_string())?;
-    Command::new(exe)
-        .arg(role)
-        .args(extra)
-        .stdout(Stdio::piped())
-        .spawn()
-        .map(Kid)
-        .map_err(|e| format!("spawning {role}: {e}"))
-}
-
-/// Reads the child's stdout byte by byte (no read-ahead that could swallow a later line)
-/// until a line equal to `word`.
-fn wait_line(child: &mut Kid, word: &str) -> Result<(), String> {
-    use std::io::Read;
-    let out = child.0.stdout.as_mut().ok_or("no stdout")?;
-    let mut line = Vec::new();
-    let mut byte = [0u8; 1];
-    loop {
-        if out.read(&mut byte).map_err(|e| e.to_string())? == 0 {
-            return Err(format!("child ended before printing {word}"));
-        }
-        if byte[0] == b'\n' {
-            if line == word.as_bytes() {
-                return Ok(());
-            }
-            line.clear();
-        } else {
-            line.push(byte[0]);
-        }
-    }
-}
-
-fn read_report(path: &std::path::Path) -> Result<Report, String> {
-    let s = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
-    serde_json::from_str(&s).map_err(|e| e.to_string())
-}
-
-/// CPU seconds (user + system) a process used so far, from `/proc/<pid>/stat`.
-fn cpu_seconds(pid: u32) -> Result<f64, String> {
-    let s = std::fs::read_to_string(format!("/proc/{pid}/stat")).map_err(|e| e.to_string())?;
-    let after = s.rsplit_once(')').map(|(_, a)| a).ok_or("bad stat")?;
-    let f: Vec<&str> = after.split_whitespace().collect();
-    // Fields after "(comm)": state is index 0, utime index 11, stime index 12.
-    let ticks: f64 = f.get(11).and_then(|v| v.parse().ok()).unwrap_or(0.0)
-        + f.get(12).and_then(|v| v.parse().ok()).unwrap_or(0.0);
-    let hz = Command::new("getconf")
-        .arg("CLK_TCK")
-        .output()
-        .ok()
-        .and_then(|o| String::from_utf8_lossy(&o.stdout).trim().parse::<f64>().ok())
-        .unwrap_or(100.0);
-    Ok(ticks / hz)
-}
-
-fn bench(args: &Args) -> Result<(), String> {
-    let sizes = match args.0.get("mib") {
-        Some(_) => args.list("mib")?,
-        None => vec![1, 16, 128],
-    };
-    let total_gib = args.num("total-gib", Some(4))?;
-    let dir = std::env::temp_dir().join(format!("proood-bench-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).map_err(|e| e.to_string())?;
-    println!("| message | frames | depth | 2-process shm GB/s (write+read every byte) | memcpy GB/s | 1-process write+read GB/s | iceoryx2 handler calls |");
-    println!("|---|---|---|---|---|---|---|");
-    for mib in sizes {
-        let len = mib << 20;
-        let frames = ((total_gib << 30) / len).clamp(8, 4000);
-        let run = format!("bench-{}-{mib}", std::process::id());
-        let depth = args.num("depth", Some(2))?.to_string();
-        let (prep, crep) = (dir.join(format!("p{mib}.json")), dir.join(format!("c{mib}.json")));
-        let common = |role_args: &[&str], report: &std::path::Path| -> Vec<String> {
-            let mut v: Vec<String> = role_args.iter().map(|s| s.to_string()).collect();
-            v.extend(["--run".into(), run.clone(), "--depth".into(), depth.clone()]);
-            v.extend(["--report".into(), report.display().to_string()]);
-            if args.flag("grow") {
-                v.push("--grow".into());
-            }
-            v
-        };
-        let mut c = spawn("bench-consume", &common(&["--in", "bench"], &crep))?;
-        wait_line(&mut c, "READY")?;
-        let mut p = spawn(
-            "bench-produce",
-            &common(&["--out", "bench", "--frames", &frames.to_string(), "--len", &len.to_string()], &prep),
-        )?;
-        let ps = p.0.wait().map_err(|e| e.to_string())?;
-        let cs = c.0.wait().map_err(|e| e.to_string())?;
-        let _ = cleanup_run(&run);
-        let (pr, cr) = (read_report(&prep)?, read_report(&crep)?);
-        if !ps.success() || !cs.success() {
-            return Err(format!("bench {mib} MiB failed: producer {:?}, consumer {:?}", pr.error, cr.error));
-        }
-        if cr.verify.as_ref().map(|v| v.error_count).unwrap_or(1) != 0 {
-            return Err(format!("bench {mib} MiB: consumer read wrong bytes"));
-        }
-        // Steady state: skip the frames that first touch each shared-memory chunk (page
-        // faults), then from one frame done to the last one done at the consumer.
-        let t = &cr.plan_times_ns;
-        if t.len() < 4 {
-            return Err(format!("bench {mib} MiB: only {} frames timed", t.len()));
-        }
-        let first = (args.num("depth", Some(2))? as usize + 1).min(t.len() - 2);
-        let span = (t[t.len() - 1] - t[first]) as f64 / 1e9;
-        let shm_gbs = (t.len() - 1 - first) as f64 * len as f64 / span / 1e9;
-
-        // Baselines in this process, same bytes.
-        let mut src = vec![0u8; len as usize];
-        let mut dst = vec![0u8; len as usize];
-        src.fill(1);
-        dst.copy_from_slice(&src);
-        let reps = frames.min(64);
-        let t0 = Instant::now();
-        for i in 0..reps {
-            src[0] = i as u8;
-            dst.copy_from_slice(&src);
-        }
-        std::hint::black_box(&dst);
-        let memcpy = reps as f64 * len as f64 / t0.elapsed().as_secs_f64() / 1e9;
-        let t0 = Instant::now();
-        let mut acc = 0u64;
-        for i in 0..reps {
-            dst.fill(i as u8);
-            acc = dst.chunks_exact(8).fold(acc, |a, w| {
-                a.wrapping_add(u64::from_le_bytes([w[0], w[1], w[2], w[3], w[4], w[5], w[6], w[7]]))
-            });
-        }
-        std::hint::black_box(acc);
-        let one_proc = reps as f64 * len as f64 / t0.elapsed().as_secs_f64() / 1e9;
-        println!(
-            "| {mib} MiB | {frames} | {depth} | {shm_gbs:.1} | {memcpy:.1} | {one_proc:.1} | {} |",
-            pr.backpressure_handler_calls
-        );
-    }
-
-    // Idle CPU: a connected subscriber waiting for data that never comes.
-    let run = format!("bench-idle-{}", std::process::id());
-    let base = ["--run".to_string(), run.clone(), "--timeout-s".into(), "600".into()];
-    let mut s = spawn("idle-subscriber", &[&["--in".to_string(), "idle".into()], &base[..]].concat())?;
-    wait_line(&mut s, "READY")?;
-    let runp = RunPaths::new(&run).map_err(|e| e.to_string())?;
-    let mut cfg = EdgeConfig::new(2, 4096);
-    cfg.wait.timeout = Some(Duration::from_secs(600));
-    let mut p = ShmPublisher::create(&runp, "idle", &cfg).map_err(|e| e.to_string())?;
-    p.connect().map_err(|e| e.to_string())?;
-    wait_line(&mut s, "CONNECTED")?;
-    let secs = args.num("idle-s", Some(5))? as f64;
-    let c0 = cpu_seconds(s.0.id())?;
-    std::thread::sleep(Duration::from_secs_f64(secs));
-    let c1 = cpu_seconds(s.0.id())?;
-    println!(
-        "\nidle subscriber (blocked in recv, check interval 100 ms): {:.3} CPU-s over {secs} s = {:.2} % of one core",
-        c1 - c0,
-        (c1 - c0) / secs * 100.0
-    );
-    drop(s);
-    drop(p);
-    let _ = cleanup_run(&run);
-
-    // Blocked producer: the consumer stalls on its first frame, the producer fills the
-    // queue and waits for credits.
-    let run = format!("bench-blocked-{}", std::process::id());
-    let base = ["--run".to_string(), run.clone(), "--timeout-s".into(), "600".into(), "--depth".into(), "2".into()];
-    let mut c = spawn("consume", &[&["--in".to_string(), "e".into(), "--stall-after".into(), "0".into()], &base[..]].concat())?;
-    wait_line(&mut c, "READY")?;
-    let p = spawn(
-        "produce",
-        &[&["--out".to_string(), "e".into(), "--frames".into(), "1000000".into(), "--len".into(), "1000".into()], &base[..]].concat(),
-    )?;
-    wait_line(&mut c, "STALLED")?;
-    std::thread::sleep(Duration::from_millis(300));
-    let c0 = cpu_seconds(p.0.id())?;
-    std::thread::sleep(Duration::from_secs_f64(secs));
-    let c1 = cpu_seconds(p.0.id())?;
-    println!(
-        "producer blocked by backpressure (in loan, check interval 100 ms): {:.3} CPU-s over {secs} s = {:.2} % of one core",
-        c1 - c0,
-        (c1 - c0) / secs * 100.0
-    );
-    drop((c, p));
-    let _ = cleanup_run(&run);
-    let _ = std::fs::remove_dir_all(&dir);
-    Ok(())
 }
 
 fn cleanup(args: &Args) -> Result<(), String> {
