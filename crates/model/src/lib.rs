@@ -33,6 +33,7 @@ pub mod model;
 pub mod pbcl;
 pub mod prototypes;
 pub mod refine;
+pub mod released;
 pub mod scal;
 pub mod score;
 pub mod seen;

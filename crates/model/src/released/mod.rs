@@ -1,0 +1,23 @@
+//! The authors' released ProOOD-SGN network (github 7uHeng/ProOOD, tag v1.0; SGN's modules),
+//! ported to tch module by module in the released order and shapes, so that its four
+//! published checkpoints run in every stage of the product. `docs/released-sgn.md` states the
+//! network (graph, shapes, keys, every quirk); `scripts/reference/released_sgn/` is the
+//! independent plain-PyTorch statement of the forward the port is tested against.
+//!
+//! Variable paths equal the released state-dict keys (`img_backbone.layer1.0.conv1.weight`,
+//! `pts_bbox_head.sdb.aspp.reduce.weight`, ...), so an imported checkpoint loads by name.
+//! Where the released code behaves oddly, the port reproduces it and says so at the code
+//! (the zero input prototypes that make PGSI a no-op, tail mining over all-zero similarities
+//! and its tie-breaking, the projection without P2's translation, the pseudo-LiDAR with P0's
+//! intrinsics, the 1x1x1 sparse convolution's transposed weight). The paper's intended
+//! behaviour stays in the project's own presets (`tiny`, `sgn-dense`).
+//!
+//! The network is three parts, as the pipeline's model stages run them ([`parts`]):
+//! lift (image branch, view transform, depth branch), refine (SGB over the seeds, the prior
+//! MLP for the others, PGSI, PGTM) and backbone (SDB, the x2 upsampling, the SSC header).
+
+pub mod config;
+pub mod parts;
+
+pub use config::{CalibrationSource, ReleasedConfig, TailTieBreak};
+pub use parts::{BackboneOut, Calibration, LiftInputs, LiftOut, RefineOut};
