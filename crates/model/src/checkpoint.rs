@@ -27,8 +27,8 @@ use crate::refine::Refine;
 
 /// Format tag stored in the metadata.
 pub const FORMAT: &str = "proood-model/1";
-const KEY_FORMAT: &str = "proood.format";
-const KEY_CONFIG: &str = "proood.config";
+pub(crate) const KEY_FORMAT: &str = "proood.format";
+pub(crate) const KEY_CONFIG: &str = "proood.config";
 
 /// A separately loadable part of the model (its checkpoint prefix).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
@@ -127,7 +127,7 @@ impl View for &OwnedView {
     }
 }
 
-fn ck_err(path: &Path, reason: impl Into<String>) -> ModelError {
+pub(crate) fn ck_err(path: &Path, reason: impl Into<String>) -> ModelError {
     ModelError::Checkpoint {
         path: path.to_path_buf(),
         reason: reason.into(),
@@ -139,23 +139,33 @@ pub fn save_checkpoint(path: &Path, vs: &nn::VarStore, config: &ModelConfig) -> 
     let vars: BTreeMap<String, Tensor> = vs.variables().into_iter().collect();
     let mut owned = Vec::with_capacity(vars.len());
     for (name, t) in &vars {
-        let t = t.detach().to_device(Device::Cpu).contiguous();
-        let dtype = dtype_of(t.kind()).ok_or_else(|| {
-            ck_err(
-                path,
-                format!("tensor `{name}`: dtype {:?} cannot be stored", t.kind()),
-            )
-        })?;
-        let numel = t.numel();
-        let mut data = vec![0u8; numel * t.kind().elt_size_in_bytes()];
-        t.f_copy_data_u8(&mut data, numel)?;
-        let shape = t.size().iter().map(|&d| d as usize).collect();
-        owned.push((name.clone(), OwnedView { dtype, shape, data }));
+        owned.push((name.clone(), stored_of(path, name, t)?));
     }
     let mut meta = HashMap::new();
     meta.insert(KEY_FORMAT.to_string(), FORMAT.to_string());
     meta.insert(KEY_CONFIG.to_string(), config.to_json());
-    let bytes = safetensors::serialize(owned.iter().map(|(n, v)| (n.as_str(), v)), Some(meta))
+    write_file(path, &owned, meta)
+}
+
+/// A tensor's bytes on the CPU, as stored.
+pub(crate) fn stored_of(path: &Path, name: &str, t: &Tensor) -> Result<Stored> {
+    let t = t.detach().to_device(Device::Cpu).contiguous();
+    dtype_of(t.kind()).ok_or_else(|| ck_err(path, format!("tensor `{name}`: dtype {:?} cannot be stored", t.kind())))?;
+    let numel = t.numel();
+    let mut data = vec![0u8; numel * t.kind().elt_size_in_bytes()];
+    t.f_copy_data_u8(&mut data, numel)?;
+    Ok(Stored { kind: t.kind(), shape: t.size(), data })
+}
+
+/// Writes tensors and metadata as one safetensors file, atomically (a temporary sibling,
+/// fsync, rename).
+pub(crate) fn write_file(path: &Path, tensors: &[(String, Stored)], meta: HashMap<String, String>) -> Result<()> {
+    let mut views = Vec::with_capacity(tensors.len());
+    for (name, st) in tensors {
+        let dtype = dtype_of(st.kind).ok_or_else(|| ck_err(path, format!("tensor `{name}`: dtype {:?} cannot be stored", st.kind)))?;
+        views.push((name.as_str(), OwnedView { dtype, shape: st.shape.iter().map(|&d| d as usize).collect(), data: st.data.clone() }));
+    }
+    let bytes = safetensors::serialize(views.iter().map(|(n, v)| (*n, v)), Some(meta))
         .map_err(|e| ck_err(path, format!("cannot serialise: {e}")))?;
     let dir = path
         .parent()
@@ -185,10 +195,40 @@ pub fn save_checkpoint(path: &Path, vs: &nn::VarStore, config: &ModelConfig) -> 
     })
 }
 
-struct Stored {
-    kind: Kind,
-    shape: Vec<i64>,
-    data: Vec<u8>,
+/// A safetensors file read into memory: its metadata and its tensors by name.
+pub(crate) fn read_file(path: &Path) -> Result<(HashMap<String, String>, BTreeMap<String, Stored>)> {
+    let bytes = std::fs::read(path).map_err(|e| ck_err(path, format!("cannot read: {e}")))?;
+    let (_, meta) = SafeTensors::read_metadata(&bytes).map_err(|e| ck_err(path, format!("not a safetensors file: {e}")))?;
+    let kv = meta.metadata().clone().unwrap_or_default();
+    let st = SafeTensors::deserialize(&bytes).map_err(|e| ck_err(path, format!("corrupt tensors: {e}")))?;
+    let mut tensors = BTreeMap::new();
+    for (name, view) in st.iter() {
+        let kind = kind_of(view.dtype()).ok_or_else(|| ck_err(path, format!("tensor `{name}`: unsupported dtype {:?}", view.dtype())))?;
+        let shape = view.shape().iter().map(|&d| d as i64).collect();
+        tensors.insert(name.to_string(), Stored { kind, shape, data: view.data().to_vec() });
+    }
+    Ok((kv, tensors))
+}
+
+/// The network a checkpoint holds (metadata `proood.network`; absent in the project's own
+/// checkpoints).
+pub const KEY_NETWORK: &str = "proood.network";
+/// `proood.network` of an imported released ProOOD-SGN checkpoint.
+pub const NETWORK_RELEASED_SGN: &str = "released-sgn";
+
+/// One stored tensor.
+#[derive(Debug, Clone)]
+pub(crate) struct Stored {
+    pub(crate) kind: Kind,
+    pub(crate) shape: Vec<i64>,
+    pub(crate) data: Vec<u8>,
+}
+
+impl Stored {
+    /// As a tensor on the CPU.
+    pub(crate) fn to_tensor(&self) -> Result<Tensor> {
+        Ok(Tensor::f_from_data_size(&self.data, &self.shape, self.kind)?)
+    }
 }
 
 /// A checkpoint read into memory.
@@ -211,55 +251,21 @@ impl Checkpoint {
     /// Reads and parses a checkpoint (tensors and config).
     pub fn read(path: impl AsRef<Path>) -> Result<Checkpoint> {
         let path = path.as_ref();
-        let bytes = std::fs::read(path).map_err(|e| ck_err(path, format!("cannot read: {e}")))?;
-        let (_, meta) = SafeTensors::read_metadata(&bytes)
-            .map_err(|e| ck_err(path, format!("not a safetensors file: {e}")))?;
-        let kv = meta.metadata().clone().unwrap_or_default();
+        let (kv, tensors) = read_file(path)?;
         match kv.get(KEY_FORMAT) {
             Some(f) if f == FORMAT => {}
-            Some(f) => {
-                return Err(ck_err(
-                    path,
-                    format!("format `{f}`, this build reads `{FORMAT}`"),
-                ));
-            }
-            None => {
-                return Err(ck_err(
-                    path,
-                    format!("no `{KEY_FORMAT}` metadata: not a proood model checkpoint"),
-                ));
-            }
+            Some(f) => return Err(ck_err(path, format!("format `{f}`, this build reads `{FORMAT}`"))),
+            None => return Err(ck_err(path, format!("no `{KEY_FORMAT}` metadata: not a proood model checkpoint"))),
         }
-        let json = kv
-            .get(KEY_CONFIG)
-            .ok_or_else(|| ck_err(path, format!("no `{KEY_CONFIG}` metadata")))?;
-        let config = ModelConfig::from_json(json)
-            .map_err(|e| ck_err(path, format!("stored config: {e}")))?;
-        let st = SafeTensors::deserialize(&bytes)
-            .map_err(|e| ck_err(path, format!("corrupt tensors: {e}")))?;
-        let mut tensors = BTreeMap::new();
-        for (name, view) in st.iter() {
-            let kind = kind_of(view.dtype()).ok_or_else(|| {
-                ck_err(
-                    path,
-                    format!("tensor `{name}`: unsupported dtype {:?}", view.dtype()),
-                )
-            })?;
-            let shape = view.shape().iter().map(|&d| d as i64).collect();
-            tensors.insert(
-                name.to_string(),
-                Stored {
-                    kind,
-                    shape,
-                    data: view.data().to_vec(),
-                },
-            );
+        if let Some(n) = kv.get(KEY_NETWORK) {
+            return Err(ck_err(
+                path,
+                format!("holds the `{n}` network, not one of the project's own (tiny, sgn-dense): it runs in `proood run` / `infer`, but cannot be trained or ablated"),
+            ));
         }
-        Ok(Checkpoint {
-            path: path.to_path_buf(),
-            config,
-            tensors,
-        })
+        let json = kv.get(KEY_CONFIG).ok_or_else(|| ck_err(path, format!("no `{KEY_CONFIG}` metadata")))?;
+        let config = ModelConfig::from_json(json).map_err(|e| ck_err(path, format!("stored config: {e}")))?;
+        Ok(Checkpoint { path: path.to_path_buf(), config, tensors })
     }
 
     /// The stored config.

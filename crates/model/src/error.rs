@@ -88,6 +88,17 @@ pub enum ModelError {
         differences: Vec<String>,
     },
 
+    /// A released checkpoint that does not fit the network it is imported as.
+    #[error("{path}: cannot import as {config}:\n{}", problems.join("\n"))]
+    Import {
+        /// The released file.
+        path: PathBuf,
+        /// The preset it was imported as.
+        config: String,
+        /// One line per problem (missing, unexpected or mis-shaped keys, by name).
+        problems: Vec<String>,
+    },
+
     /// An unknown preset name.
     #[error("unknown model preset `{name}`; valid presets: tiny, sgn")]
     UnknownPreset {

@@ -16,8 +16,13 @@
 //! lift (image branch, view transform, depth branch), refine (SGB over the seeds, the prior
 //! MLP for the others, PGSI, PGTM) and backbone (SDB, the x2 upsampling, the SSC header).
 
+pub mod checkpoint;
 pub mod config;
+pub mod import;
 pub mod parts;
+pub mod unused_keys;
 
+pub use checkpoint::{LoadedReleased, ReleasedCheckpoint, Source};
 pub use config::{CalibrationSource, ReleasedConfig, TailTieBreak};
+pub use import::{ExpectedTensor, ImportSummary, import};
 pub use parts::{BackboneOut, Calibration, LiftInputs, LiftOut, RefineOut};

@@ -1,0 +1,142 @@
+//! `proood model import`'s checks and conversion: a released (mmcv) checkpoint, read into a
+//! plain safetensors file by `read_pth.py` (torch.load with `weights_only=True`, run by the
+//! command with the project's Python), becomes this product's checkpoint of the released
+//! network ([`super::checkpoint`]).
+//!
+//! Strict: every tensor the inference forward reads must be there with its dtype and shape;
+//! every key the released checkpoints store but no forward reads ([`super::unused_keys`]) must
+//! be there with its shape too, and each batch norm's `num_batches_tracked` counter; any other
+//! key is unexpected. All problems are listed by name with both shapes, and nothing is written
+//! then. The converted file keeps the inference tensors only, under their released names.
+
+use std::collections::{BTreeMap, BTreeSet, HashMap};
+use std::path::Path;
+
+use tch::Kind;
+
+use super::checkpoint::{KEY_SOURCE_FILE, KEY_SOURCE_META, KEY_SOURCE_SHA256, Source};
+use super::config::ReleasedConfig;
+use super::unused_keys::{UNUSED, shape};
+use crate::checkpoint::{FORMAT, KEY_CONFIG, KEY_FORMAT, KEY_NETWORK, NETWORK_RELEASED_SGN, Stored, read_file, write_file};
+use crate::error::{ModelError, Result};
+
+/// One tensor the network expects.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ExpectedTensor {
+    /// Its released key.
+    pub name: String,
+    /// Its dtype.
+    pub kind: Kind,
+    /// Its shape.
+    pub shape: Vec<i64>,
+}
+
+/// What an import kept and left out.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ImportSummary {
+    /// Tensors written (those the inference forward reads).
+    pub kept: usize,
+    /// Stored-but-unused tensors checked and left out.
+    pub unused: usize,
+    /// `num_batches_tracked` counters checked and left out.
+    pub counters: usize,
+    /// Values in the written tensors.
+    pub values: i64,
+}
+
+/// The most problems listed by name; the rest are counted.
+const MAX_LISTED: usize = 40;
+
+fn describe(kind: Kind, shape: &[i64]) -> String {
+    format!("{} {shape:?}", match kind {
+        Kind::Float => "float32",
+        Kind::Int64 => "int64",
+        Kind::Bool => "bool",
+        k => return format!("{k:?} {shape:?}"),
+    })
+}
+
+/// Checks `raw` (the released checkpoint as written by `read_pth.py`) against the network of
+/// `config`, whose inference tensors are `inference`, and writes the converted checkpoint to
+/// `out` (atomically; nothing when any check fails). `source` says where `raw` came from.
+pub fn import(raw: &Path, config: &ReleasedConfig, inference: &[ExpectedTensor], source: &Source, out: &Path) -> Result<ImportSummary> {
+    let (meta, tensors) = read_file(raw)?;
+    let k = config.num_classes;
+    let mut expected: BTreeMap<String, (Kind, Vec<i64>, bool)> = BTreeMap::new();
+    for t in inference {
+        expected.insert(t.name.clone(), (t.kind, t.shape.clone(), true));
+    }
+    for (name, dims) in UNUSED {
+        expected.insert((*name).to_owned(), (Kind::Float, shape(dims, k), false));
+    }
+    let norms: Vec<String> = expected.keys().filter_map(|n| n.strip_suffix(".running_mean").map(str::to_owned)).collect();
+    for base in norms {
+        expected.insert(format!("{base}.num_batches_tracked"), (Kind::Int64, Vec::new(), false));
+    }
+    let mut problems = Vec::new();
+    for (name, (kind, shape, _)) in &expected {
+        match tensors.get(name) {
+            None => problems.push(format!("missing: {name} ({})", describe(*kind, shape))),
+            Some(st) if st.kind != *kind || st.shape != *shape => {
+                problems.push(format!("mis-shaped: {name}: the file has {}, {} needs {}", describe(st.kind, &st.shape), config.name, describe(*kind, shape)))
+            }
+            Some(_) => {}
+        }
+    }
+    let known: BTreeSet<&String> = expected.keys().collect();
+    for (name, st) in &tensors {
+        if !known.contains(name) {
+            problems.push(format!("unexpected: {name} ({})", describe(st.kind, &st.shape)));
+        }
+    }
+    if !problems.is_empty() {
+        let total = problems.len();
+        problems.sort_by_key(|p| !p.starts_with("mis-shaped"));
+        if let Some(hint) = class_hint(&tensors, config) {
+            problems.insert(0, hint);
+        }
+        if total > MAX_LISTED {
+            problems.truncate(MAX_LISTED);
+            problems.push(format!("... and {} more", total - MAX_LISTED));
+        }
+        return Err(ModelError::Import { path: source_path(raw, source), config: config.name.clone(), problems });
+    }
+    let kept: Vec<(String, Stored)> = expected.iter().filter(|(_, (_, _, used))| *used).map(|(n, _)| (n.clone(), tensors[n].clone())).collect();
+    let values = kept.iter().map(|(_, s)| s.shape.iter().product::<i64>()).sum();
+    let mut out_meta = HashMap::new();
+    out_meta.insert(KEY_FORMAT.to_owned(), FORMAT.to_owned());
+    out_meta.insert(KEY_NETWORK.to_owned(), NETWORK_RELEASED_SGN.to_owned());
+    out_meta.insert(KEY_CONFIG.to_owned(), config.to_json());
+    out_meta.insert(KEY_SOURCE_FILE.to_owned(), source.file.clone());
+    out_meta.insert(KEY_SOURCE_SHA256.to_owned(), source.sha256.clone());
+    out_meta.insert(KEY_SOURCE_META.to_owned(), meta.get(KEY_SOURCE_META).cloned().unwrap_or_else(|| source.meta.clone()));
+    write_file(out, &kept, out_meta)?;
+    let unused = UNUSED.len();
+    Ok(ImportSummary { kept: kept.len(), unused, counters: expected.len() - kept.len() - unused, values })
+}
+
+/// The released file's name for errors (the raw file is a temporary conversion of it).
+fn source_path(raw: &Path, source: &Source) -> std::path::PathBuf {
+    if source.file.is_empty() { raw.to_path_buf() } else { source.file.clone().into() }
+}
+
+/// When the file's SSC header has another class count than `config`: which preset fits.
+fn class_hint(tensors: &BTreeMap<String, Stored>, config: &ReleasedConfig) -> Option<String> {
+    let header = tensors.get("pts_bbox_head.ssc_header.mlp_head.1.weight")?;
+    let k = *header.shape.first()?;
+    if k == config.num_classes {
+        return None;
+    }
+    let fits: Vec<&str> = ReleasedConfig::PRESETS
+        .iter()
+        .copied()
+        .filter(|p| !p.ends_with("-small"))
+        .filter(|p| ReleasedConfig::preset(p).is_ok_and(|c| c.num_classes == k))
+        .collect();
+    Some(format!(
+        "the file's SSC header has {k} classes, {} has {}{}",
+        config.name,
+        config.num_classes,
+        if fits.is_empty() { String::new() } else { format!(": import it with --config {}", fits.join(" or ")) }
+    ))
+}
