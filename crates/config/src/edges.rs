@@ -17,6 +17,16 @@ use crate::resolved::StageName;
 pub const IMAGE: &str = "image";
 /// P2 @ [Tr; 0 0 0 1], f64 [3, 4].
 pub const IMAGE_FROM_VELO: &str = "image_from_velo";
+/// The sequence's P0, P2 and Tr, f64 [3, 3, 4] (the released network back-projects with P0
+/// and projects with P2's 3 x 3 block).
+pub const CALIB: &str = "calib";
+/// The released network's depth-branch occupancy logit, f32 [x, y, z] (seeds: > 0).
+pub const OCCUPANCY: &str = "occupancy";
+/// The released network's guidance feature, f32 [8, x, y, z].
+pub const GUIDANCE: &str = "guidance";
+/// The released network's SDB output at the feature grid, f32 [64, x, y, z]: the score stage
+/// upsamples it (x2 trilinear) into the features EchoOOD scores.
+pub const HEAD_FEATURES: &str = "head_features";
 /// Depth map in metres, f32 [H, W].
 pub const DEPTH: &str = "depth";
 /// Ground truth in training ids, u8 [X, Y, Z] (only for frames that have it).
@@ -95,6 +105,17 @@ pub enum Presence {
     FramesWithGt,
 }
 
+/// Which networks send a tensor.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Family {
+    /// Every network.
+    Any,
+    /// The project's network (`tiny`, `sgn-dense`).
+    Proood,
+    /// The released ProOOD-SGN.
+    Released,
+}
+
 /// Who puts a tensor on an edge.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Origin {
@@ -122,6 +143,8 @@ pub struct TensorDef {
     pub presence: Presence,
     /// Made or carried.
     pub origin: Origin,
+    /// Which networks send it.
+    pub family: Family,
     /// What it is, for the docs.
     pub what: &'static str,
 }
@@ -136,7 +159,11 @@ pub struct EdgeDef {
 }
 
 const fn made(name: &'static str, dtype: DType, dims: &'static [Dim], strided: bool, when: When, what: &'static str) -> TensorDef {
-    TensorDef { name, dtype, dims, strided, when, presence: Presence::EveryFrame, origin: Origin::Made, what }
+    TensorDef { name, dtype, dims, strided, when, presence: Presence::EveryFrame, origin: Origin::Made, family: Family::Any, what }
+}
+
+const fn only(family: Family, def: TensorDef) -> TensorDef {
+    TensorDef { family, ..def }
 }
 
 const fn carried(def: TensorDef, when: When) -> TensorDef {
@@ -156,22 +183,26 @@ const GT_DEF: TensorDef = TensorDef {
     when: When::Always,
     presence: Presence::FramesWithGt,
     origin: Origin::Made,
+    family: Family::Any,
     what: "ground truth in training ids (frames that have it)",
 };
 const IMAGE_DEF: TensorDef = made(IMAGE, DType::U8, &[Fixed(3), Height, Width], false, When::Always, "camera image, RGB, channels first");
 const PROJECTION_DEF: TensorDef = made(IMAGE_FROM_VELO, DType::F64, &[Fixed(3), Fixed(4)], false, When::Always, "P2 @ [Tr; 0 0 0 1]");
+const CALIB_DEF: TensorDef = made(CALIB, DType::F64, &[Fixed(3), Fixed(3), Fixed(4)], false, When::Always, "P0, P2, Tr");
+const GUIDANCE_DEF: TensorDef = only(Family::Released, made(GUIDANCE, DType::F32, &[Fixed(8), Feature(0), Feature(1), Feature(2)], true, When::Always, "guidance feature"));
 const HITS_DEF: TensorDef = made(LABEL_HITS, DType::U8, LABEL_GRID, true, When::Hits, "depth points per label voxel (saturated at 255)");
 const SEEN_DEF: TensorDef = made(SEEN, DType::Bool, LABEL_GRID, true, When::Seen, "the frame's seen space");
 const GT_CARRIED: TensorDef = carried(GT_DEF, When::Always);
 
 /// Every edge of the pipeline, in stream order.
 pub const EDGES: [EdgeDef; 6] = [
-    EdgeDef { from: StageName::Decode, tensors: &[IMAGE_DEF, PROJECTION_DEF, GT_DEF] },
+    EdgeDef { from: StageName::Decode, tensors: &[IMAGE_DEF, PROJECTION_DEF, CALIB_DEF, GT_DEF] },
     EdgeDef {
         from: StageName::Depth,
         tensors: &[
             carried(IMAGE_DEF, When::Always),
             carried(PROJECTION_DEF, When::Always),
+            carried(CALIB_DEF, When::Always),
             made(DEPTH, DType::F32, &[Height, Width], false, When::Always, "depth map, metres"),
             GT_CARRIED,
         ],
@@ -179,8 +210,10 @@ pub const EDGES: [EdgeDef; 6] = [
     EdgeDef {
         from: StageName::Lift,
         tensors: &[
-            made(COARSE, DType::F32, &[Channels, Feature(0), Feature(1), Feature(2)], true, When::Always, "F_coarse"),
-            made(VISIBLE, DType::Bool, FEATURE_GRID, true, When::Always, "visible set V"),
+            made(COARSE, DType::F32, &[Channels, Feature(0), Feature(1), Feature(2)], true, When::Always, "F_coarse (the released network: after the bottleneck)"),
+            only(Family::Proood, made(VISIBLE, DType::Bool, FEATURE_GRID, true, When::Always, "visible set V")),
+            only(Family::Released, made(OCCUPANCY, DType::F32, FEATURE_GRID, true, When::Always, "depth-branch occupancy logit")),
+            GUIDANCE_DEF,
             HITS_DEF,
             SEEN_DEF,
             GT_CARRIED,
@@ -191,6 +224,7 @@ pub const EDGES: [EdgeDef; 6] = [
         tensors: &[
             made(FEATURES, DType::F32, &[Channels, Feature(0), Feature(1), Feature(2)], true, When::Always, "F' (PGSI, PGTM)"),
             made(TAIL_INDICES, DType::I64, &[FeatureVoxels], true, When::Always, "I_tail, flat feature-grid indices"),
+            carried(GUIDANCE_DEF, When::Always),
             carried(HITS_DEF, When::Hits),
             carried(SEEN_DEF, When::Seen),
             GT_CARRIED,
@@ -200,7 +234,8 @@ pub const EDGES: [EdgeDef; 6] = [
         from: StageName::Backbone,
         tensors: &[
             made(LOGITS, DType::F32, &[Classes, Label(0), Label(1), Label(2)], true, When::Always, "SSC logits"),
-            made(FEATURES, DType::F32, &[Channels, Label(0), Label(1), Label(2)], true, When::EchoFeatures, "F_refined at the label grid"),
+            only(Family::Proood, made(FEATURES, DType::F32, &[Channels, Label(0), Label(1), Label(2)], true, When::EchoFeatures, "F_refined at the label grid")),
+            only(Family::Released, made(HEAD_FEATURES, DType::F32, &[Fixed(64), Feature(0), Feature(1), Feature(2)], true, When::EchoFeatures, "SDB output (upsampled by the score stage)")),
             carried(HITS_DEF, When::HitsToScore),
             carried(SEEN_DEF, When::Seen),
             GT_CARRIED,
@@ -244,9 +279,21 @@ pub struct Shapes {
     pub echo_features: bool,
     /// The run records an MCAP.
     pub mcap: bool,
+    /// The checkpoint's network.
+    pub network: proood_model::NetworkKind,
 }
 
 impl Shapes {
+    /// Whether a tensor of `def` is on its edge in this run.
+    pub fn has(&self, def: &TensorDef) -> bool {
+        let family = match def.family {
+            Family::Any => true,
+            Family::Proood => self.network == proood_model::NetworkKind::Proood,
+            Family::Released => self.network == proood_model::NetworkKind::ReleasedSgn,
+        };
+        family && self.on(def.when)
+    }
+
     /// Whether a tensor that is on under `when` is on in this run.
     pub fn on(&self, when: When) -> bool {
         match when {
@@ -328,7 +375,7 @@ pub fn tensors_of(from: StageName, shapes: &Shapes) -> Vec<(&'static TensorDef, 
     EDGES
         .iter()
         .find(|e| e.from == from)
-        .map(|e| e.tensors.iter().filter(|t| shapes.on(t.when)).map(|t| (t, t.dims.iter().map(|&d| shapes.size(d)).collect())).collect())
+        .map(|e| e.tensors.iter().filter(|t| shapes.has(t)).map(|t| (t, t.dims.iter().map(|&d| shapes.size(d)).collect())).collect())
         .unwrap_or_default()
 }
 
@@ -403,7 +450,7 @@ fn dim_text(d: Dim) -> String {
 /// The edge table of `stages/README.md` for a run of `shapes` (sizes in MB of its largest
 /// message tensor by tensor): generated here, checked against the file by a test.
 pub fn markdown_table(shapes: &Shapes) -> String {
-    let mut s = String::from("| edge | tensor | dtype | shape | size | who | when |\n|---|---|---|---|---|---|---|\n");
+    let mut s = String::from("| edge | tensor | dtype | shape | size (tiny) | who | network | when |\n|---|---|---|---|---|---|---|---|\n");
     for e in &EDGES {
         let Some(to) = e.from.downstream() else { continue };
         for t in e.tensors {
@@ -417,14 +464,19 @@ pub fn markdown_table(shapes: &Shapes) -> String {
             if t.presence == Presence::FramesWithGt {
                 when = if when.is_empty() { "frames with ground truth".into() } else { format!("{when}, frames with ground truth") };
             }
+            let network = match t.family {
+                Family::Any => "all",
+                Family::Proood => "proood",
+                Family::Released => "released",
+            };
+            let size = if t.family == Family::Released { "-".to_owned() } else { format!("{:.1} MB", bytes as f64 / 1e6) };
             s.push_str(&format!(
-                "| {}-{} | `{}` | {} | [{}] | {:.1} MB | {} | {} |\n",
+                "| {}-{} | `{}` | {} | [{}] | {size} | {} | {network} | {} |\n",
                 e.from,
                 to,
                 t.name,
                 t.dtype,
                 shape.join(", "),
-                bytes as f64 / 1e6,
                 who,
                 if when.is_empty() { "always".into() } else { when }
             ));
@@ -447,6 +499,7 @@ pub fn tiny_full_size() -> Shapes {
         seen: true,
         echo_features: true,
         mcap: true,
+        network: proood_model::NetworkKind::Proood,
     }
 }
 
@@ -470,8 +523,8 @@ mod tests {
             assert!(len >= tensor_bytes && len < tensor_bytes + 4096, "{stage}: {len} vs {tensor_bytes}");
         };
         let image = 3 * 370 * 1226;
-        check(StageName::Decode, image + 96 + n);
-        check(StageName::Depth, image + 96 + 4 * 370 * 1226 + n);
+        check(StageName::Decode, image + 96 + 288 + n);
+        check(StageName::Depth, image + 96 + 288 + 4 * 370 * 1226 + n);
         check(StageName::Lift, 16 * f * 4 + 32 + f + 24 + n);
         check(StageName::Refine, 16 * f * 4 + 32 + 8 * f + 8 + n);
         check(StageName::Backbone, 20 * n * 4 + 32 + 16 * n * 4 + 32 + n);
@@ -522,6 +575,15 @@ mod tests {
         let backbone = plans.iter().find(|e| e.from == StageName::Backbone).unwrap().contract();
         assert_eq!(backbone.carried, vec![LABEL_HITS, SEEN, GT]);
         assert_eq!(backbone.allowed, vec![LOGITS, FEATURES, LABEL_HITS, SEEN, GT]);
+        // The released network sends its own tensors between the model stages.
+        let released = Shapes { network: proood_model::NetworkKind::ReleasedSgn, channels: 128, head_hits: false, ..tiny_full_size() };
+        let plans = plan_edges(&released, &|_| 2);
+        let names = |from: StageName| plans.iter().find(|e| e.from == from).unwrap().contract().allowed;
+        assert_eq!(names(StageName::Lift), vec![COARSE, OCCUPANCY, GUIDANCE, LABEL_HITS, SEEN, GT]);
+        assert_eq!(names(StageName::Refine), vec![FEATURES, TAIL_INDICES, GUIDANCE, LABEL_HITS, SEEN, GT]);
+        assert_eq!(names(StageName::Backbone), vec![LOGITS, HEAD_FEATURES, LABEL_HITS, SEEN, GT]);
+        let refine = plans.iter().find(|e| e.from == StageName::Refine).unwrap().contract();
+        assert_eq!(refine.carried, vec![GUIDANCE, LABEL_HITS, SEEN, GT]);
     }
 
     #[test]

@@ -148,6 +148,8 @@ pub struct SequencePlan {
 /// The model facts the stages and the edge sizes depend on (read from the checkpoint).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ModelFacts {
+    /// Which network the checkpoint holds.
+    pub network: proood_model::NetworkKind,
     /// Preset name stored in the checkpoint.
     pub name: String,
     /// Label grid [X, Y, Z].

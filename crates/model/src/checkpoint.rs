@@ -252,6 +252,11 @@ impl Checkpoint {
     pub fn read(path: impl AsRef<Path>) -> Result<Checkpoint> {
         let path = path.as_ref();
         let (kv, tensors) = read_file(path)?;
+        Checkpoint::from_parts(path, kv, tensors)
+    }
+
+    /// A checkpoint of a file already read ([`read_file`]).
+    pub(crate) fn from_parts(path: &Path, kv: HashMap<String, String>, tensors: BTreeMap<String, Stored>) -> Result<Checkpoint> {
         match kv.get(KEY_FORMAT) {
             Some(f) if f == FORMAT => {}
             Some(f) => return Err(ck_err(path, format!("format `{f}`, this build reads `{FORMAT}`"))),
@@ -442,5 +447,94 @@ impl RefineWithPrototypes {
     /// Inference forward pass with the stored prototypes.
     pub fn forward(&self, lift: &LiftOutput) -> Result<RefineOutput> {
         self.refine.forward(lift, &self.prototypes.view())
+    }
+}
+
+/// Which network a checkpoint holds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum NetworkKind {
+    /// The project's ProOOD network (`tiny`, `sgn-dense`, or a config of its own).
+    Proood,
+    /// The authors' released ProOOD-SGN, imported by `proood model import`.
+    ReleasedSgn,
+}
+
+/// What the rest of the product needs to know of a checkpoint's network before loading it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NetworkFacts {
+    /// The network.
+    pub kind: NetworkKind,
+    /// Its preset or config name.
+    pub name: String,
+    /// Label grid [X, Y, Z].
+    pub label_grid: [i64; 3],
+    /// Feature grid [x, y, z].
+    pub feature_grid: [i64; 3],
+    /// Channels of the features between lift, refine and backbone.
+    pub channels: i64,
+    /// Classes K.
+    pub classes: i64,
+    /// Whether the SSC head takes the label-grid depth hits.
+    pub head_hits: bool,
+    /// Edge of a label voxel, metres.
+    pub voxel_size: f64,
+    /// The grid's origin, metres.
+    pub grid_origin: [f64; 3],
+}
+
+/// A checkpoint of either network.
+#[derive(Debug)]
+pub enum AnyCheckpoint {
+    /// The project's network.
+    Proood(Checkpoint),
+    /// The released ProOOD-SGN.
+    Released(crate::released::ReleasedCheckpoint),
+}
+
+impl AnyCheckpoint {
+    /// Reads a checkpoint of either network (by its `proood.network` metadata).
+    pub fn read(path: impl AsRef<Path>) -> Result<AnyCheckpoint> {
+        let path = path.as_ref();
+        let (kv, tensors) = read_file(path)?;
+        if crate::released::checkpoint::is_released(&kv) {
+            Ok(AnyCheckpoint::Released(crate::released::ReleasedCheckpoint::from_parts(path, kv, tensors)?))
+        } else {
+            Ok(AnyCheckpoint::Proood(Checkpoint::from_parts(path, kv, tensors)?))
+        }
+    }
+
+    /// The facts of its network.
+    pub fn facts(&self) -> NetworkFacts {
+        match self {
+            AnyCheckpoint::Proood(c) => {
+                let m = c.config();
+                NetworkFacts {
+                    kind: NetworkKind::Proood,
+                    name: m.name.clone(),
+                    label_grid: m.label_grid,
+                    feature_grid: m.feature_grid,
+                    channels: m.feat_channels,
+                    classes: m.num_classes,
+                    head_hits: m.backbone.head_depth_hits,
+                    voxel_size: m.voxel_size,
+                    grid_origin: m.grid_origin,
+                }
+            }
+            AnyCheckpoint::Released(c) => {
+                let r = c.config();
+                NetworkFacts {
+                    kind: NetworkKind::ReleasedSgn,
+                    name: r.name.clone(),
+                    label_grid: r.label_grid,
+                    feature_grid: r.feature_grid(),
+                    channels: crate::released::config::EMBED,
+                    classes: r.num_classes,
+                    head_hits: false,
+                    voxel_size: r.voxel_size,
+                    grid_origin: r.grid_origin(),
+                }
+            }
+        }
     }
 }

@@ -40,7 +40,7 @@ pub mod seen;
 pub mod summary;
 
 pub use backbone::Backbone;
-pub use checkpoint::{Checkpoint, LoadedPart, Part, RefineWithPrototypes, save_checkpoint};
+pub use checkpoint::{AnyCheckpoint, Checkpoint, LoadedPart, NetworkFacts, NetworkKind, Part, RefineWithPrototypes, save_checkpoint};
 pub use config::{HeadPlacement, ImageFeatures, ModelConfig, ModuleSwitches};
 pub use error::{ModelError, Result};
 pub use geometry::ImageFromVelo;

@@ -7,13 +7,14 @@
 //! in order. The image is written once, straight into the loaned message, as C x H x W bytes
 //! (the layout the model takes); the ground truth is copied once from the file's buffer.
 //!
-//! Out: `image` u8 [3, H, W], `image_from_velo` f64 [3, 4], `gt` u8 [X, Y, Z] (if present).
+//! Out: `image` u8 [3, H, W], `image_from_velo` f64 [3, 4], `calib` f64 [3, 3, 4] (P0, P2,
+//! Tr), `gt` u8 [X, Y, Z] (if present).
 
 use std::collections::VecDeque;
 use std::sync::Arc;
 
 use crossbeam::channel::{Receiver, bounded};
-use proood_config::edges::{GT, IMAGE, IMAGE_FROM_VELO};
+use proood_config::edges::{CALIB, GT, IMAGE, IMAGE_FROM_VELO};
 use proood_config::{ResolvedPipeline, StageName};
 use proood_formats::calib::Calib;
 use proood_formats::image::RgbImage;
@@ -45,6 +46,8 @@ struct Decoded {
     image: RgbImage,
     gt: Option<Vec<u8>>,
     image_from_velo: [f64; 12],
+    /// P0, P2, Tr row-major.
+    calib: [f64; 36],
 }
 
 fn fatal(e: impl std::fmt::Display) -> StageError {
@@ -117,7 +120,12 @@ fn image_from_velo(calib: &Calib) -> [f64; 12] {
 fn read_frame(reader: &SequenceReader, frame: u32) -> Result<Decoded, String> {
     let image = reader.image(frame).map_err(|e| e.to_string())?;
     let gt = reader.gt(frame).map_err(|e| e.to_string())?;
-    Ok(Decoded { image, gt, image_from_velo: image_from_velo(reader.calib()) })
+    let c = reader.calib();
+    let mut calib = [0.0; 36];
+    for (i, m) in [&c.p[0], &c.p[2], &c.tr].into_iter().enumerate() {
+        calib[12 * i..12 * (i + 1)].copy_from_slice(&m[..]);
+    }
+    Ok(Decoded { image, gt, image_from_velo: image_from_velo(c), calib })
 }
 
 impl Source for Decode {
@@ -148,7 +156,8 @@ impl Source for Decode {
                 }
                 Ok(())
             })
-            .values(IMAGE_FROM_VELO, DType::F64, &[3, 4], d.image_from_velo.to_vec());
+            .values(IMAGE_FROM_VELO, DType::F64, &[3, 4], d.image_from_velo.to_vec())
+            .values(CALIB, DType::F64, &[3, 3, 4], d.calib.to_vec());
         if let Some(gt) = d.gt {
             let [x, y, z] = self.grid;
             if gt.len() != x * y * z {

@@ -136,6 +136,7 @@ pub fn resolve(file: &PipelineFile, file_path: Option<&Path>, cli: &Overrides, e
         seen: score.needs_seen(),
         echo_features: score.needs_features(),
         mcap: mcap.is_some(),
+        network: model.facts.network,
     };
     let edges = plan_edges(&shapes, &|to| stages[to.index()].queue_depth);
 

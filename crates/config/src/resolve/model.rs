@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 
 use proood_formats::dataset::Dataset;
-use proood_model::Checkpoint;
+use proood_model::AnyCheckpoint;
 
 use super::{Ctx, absolute};
 use crate::error::ConfigError;
@@ -26,31 +26,41 @@ pub(crate) fn resolve(ctx: &Ctx<'_>, dataset: &Dataset, env: &dyn Fn(&str) -> Op
     if !checkpoint.is_file() {
         return Err(src.err(checkpoint.display(), "no such checkpoint", "train one with `proood train --out FILE`, or leave the key out for the shipped tiny model"));
     }
-    let ckpt = Checkpoint::read(&checkpoint).map_err(|e| src.err(checkpoint.display(), e.to_string(), "give a checkpoint written by `proood train` or `proood model import`"))?;
-    let mc = ckpt.config();
+    let ckpt = AnyCheckpoint::read(&checkpoint).map_err(|e| src.err(checkpoint.display(), e.to_string(), "give a checkpoint written by `proood train` or `proood model import`"))?;
+    let m = ckpt.facts();
     let grid: Vec<i64> = dataset.grid.dims.iter().map(|&d| d as i64).collect();
-    if mc.label_grid.as_slice() != grid.as_slice() {
+    if m.label_grid.as_slice() != grid.as_slice() {
         return Err(src.err(
             checkpoint.display(),
-            format!("the model predicts a {:?} grid but dataset {} has {}", mc.label_grid, dataset.name, dataset.grid.dims_string()),
+            format!("the model predicts a {:?} grid but dataset {} has {}", m.label_grid, dataset.name, dataset.grid.dims_string()),
             "use a model trained at this grid, or the dataset it was trained for",
         ));
     }
-    if mc.num_classes as usize != dataset.num_classes() {
+    if m.classes as usize != dataset.num_classes() {
         return Err(src.err(
             checkpoint.display(),
-            format!("the model has {} classes but dataset {} has {}", mc.num_classes, dataset.name, dataset.num_classes()),
+            format!("the model has {} classes but dataset {} has {}", m.classes, dataset.name, dataset.num_classes()),
             "use a model trained on this dataset's classes",
         ));
     }
+    let origin = dataset.grid.origin.map(f64::from);
+    let voxel = f64::from(dataset.grid.voxel_size);
+    if (m.voxel_size - voxel).abs() > 1e-4 || m.grid_origin.iter().zip(origin).any(|(a, b)| (a - b).abs() > 1e-4) {
+        return Err(src.err(
+            checkpoint.display(),
+            format!("the model's grid is {} m voxels from {:?}, dataset {}'s {voxel} m voxels from {origin:?}", m.voxel_size, m.grid_origin, dataset.name),
+            "use a model made for this dataset's grid",
+        ));
+    }
     let facts = ModelFacts {
-        name: mc.name.clone(),
-        label_grid: mc.label_grid,
-        feature_grid: mc.feature_grid,
-        channels: mc.feat_channels,
-        classes: mc.num_classes,
-        label_hits: mc.backbone.head_depth_hits,
-        voxel_size: mc.voxel_size,
+        network: m.kind,
+        name: m.name.clone(),
+        label_grid: m.label_grid,
+        feature_grid: m.feature_grid,
+        channels: m.channels,
+        classes: m.classes,
+        label_hits: m.head_hits,
+        voxel_size: m.voxel_size,
     };
     Ok(ModelPart { checkpoint, display, facts })
 }

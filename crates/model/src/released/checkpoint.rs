@@ -97,6 +97,11 @@ impl ReleasedCheckpoint {
     pub fn read(path: impl AsRef<Path>) -> Result<ReleasedCheckpoint> {
         let path = path.as_ref();
         let (kv, tensors) = read_file(path)?;
+        ReleasedCheckpoint::from_parts(path, kv, tensors)
+    }
+
+    /// A checkpoint of a file already read.
+    pub(crate) fn from_parts(path: &Path, kv: HashMap<String, String>, tensors: BTreeMap<String, Stored>) -> Result<ReleasedCheckpoint> {
         if kv.get(KEY_FORMAT).map(String::as_str) != Some(FORMAT) {
             return Err(ck_err(path, format!("no `{KEY_FORMAT}` = `{FORMAT}` metadata: not a proood model checkpoint (a released .pth is imported with `proood model import`)")));
         }
