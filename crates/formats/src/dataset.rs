@@ -43,6 +43,14 @@ pub struct ClassInfo {
     /// A tail (rare) class.
     #[serde(default)]
     pub tail: bool,
+    /// An instance (thing) class: OccOoD's anomaly score (ASS) scores it with the logit cue,
+    /// the other non-empty classes with the entropy.
+    #[serde(default)]
+    pub instance: bool,
+    /// A ground class: the depth-conflict rule looks just above the highest voxel of its column
+    /// predicted as one of these.
+    #[serde(default)]
+    pub ground: bool,
 }
 
 /// The out-of-distribution labelling of an OOD benchmark.
@@ -319,6 +327,16 @@ impl Dataset {
         self.classes.iter().filter(|c| c.tail).map(|c| c.id).collect()
     }
 
+    /// Ids of the instance classes (OccOoD's ASS).
+    pub fn instance_ids(&self) -> Vec<u8> {
+        self.classes.iter().filter(|c| c.instance).map(|c| c.id).collect()
+    }
+
+    /// Ids of the ground classes (the depth-conflict rule).
+    pub fn ground_ids(&self) -> Vec<u8> {
+        self.classes.iter().filter(|c| c.ground).map(|c| c.id).collect()
+    }
+
     /// The training id of a class name.
     pub fn class_id(&self, name: &str) -> Option<u8> {
         self.classes.iter().find(|c| c.name == name).map(|c| c.id)
@@ -550,6 +568,8 @@ mod tests {
         let d = Dataset::builtin("semantic-kitti").unwrap();
         assert_eq!(d.num_classes(), 20);
         assert_eq!(d.tail_ids(), vec![2, 3, 4, 5, 6, 7, 8, 12, 16, 18, 19]);
+        assert_eq!(d.instance_ids(), (1..=8).collect::<Vec<u8>>(), "OccOoD's SemanticKITTI instance classes");
+        assert_eq!(d.ground_ids(), vec![9, 10, 11, 12, 17]);
         assert_eq!(d.raw_to_train(10), 1);
         assert_eq!(d.raw_to_train(252), 1, "moving car is car");
         assert_eq!(d.raw_to_train(0), 0);
@@ -563,6 +583,9 @@ mod tests {
         assert_eq!(d.class_rgb(1), [100, 150, 245], "car: BGR 245,150,100");
         assert!(d.ood.is_none());
         assert_eq!(Dataset::builtin("kitti-360").unwrap().tail_ids().len(), 7);
+        assert_eq!(Dataset::builtin("kitti-360").unwrap().instance_ids(), (1..=6).collect::<Vec<u8>>(), "OccOoD's KITTI-360 instance classes");
+        assert_eq!(Dataset::builtin("kitti-360").unwrap().ground_ids(), vec![7, 8, 9, 10, 14]);
+        assert_eq!(Dataset::builtin("vaa-kitti-360").unwrap().instance_ids(), (1..=6).collect::<Vec<u8>>());
         assert_eq!(Dataset::builtin("kitti-360").unwrap().num_classes(), 19);
     }
 

@@ -19,6 +19,10 @@ pub(crate) fn resolve(ctx: &Ctx<'_>, dataset: &Dataset) -> Result<(ScoreOptions,
         unseen_margin: f.unseen_margin.unwrap_or(d.unseen_margin),
         depth_conflict: f.depth_conflict.unwrap_or(d.depth_conflict),
         depth_conflict_height: f.depth_conflict_height.unwrap_or(d.depth_conflict_height),
+        // The dataset's descriptor names its instance (thing) and ground classes; a descriptor
+        // without the flags keeps SemanticKITTI's.
+        ass_instance_classes: nonempty(dataset.instance_ids()).unwrap_or(d.ass_instance_classes.clone()),
+        ground_classes: nonempty(dataset.ground_ids()).unwrap_or(d.ground_classes.clone()),
         ..d
     };
     let voxel = f64::from(dataset.grid.voxel_size);
@@ -28,4 +32,8 @@ pub(crate) fn resolve(ctx: &Ctx<'_>, dataset: &Dataset) -> Result<(ScoreOptions,
     proood_metrics::RunConfig::for_dataset(dataset, &radii_m, true)
         .map_err(|e| ctx.from_file("metrics.radii_m").err(format!("{radii_m:?}"), e.to_string(), "give strictly increasing radii of at least one voxel"))?;
     Ok((score, radii_m))
+}
+
+fn nonempty(ids: Vec<u8>) -> Option<Vec<i64>> {
+    (!ids.is_empty()).then(|| ids.into_iter().map(i64::from).collect())
 }
