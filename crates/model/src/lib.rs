@@ -36,6 +36,7 @@ pub mod refine;
 pub mod scal;
 pub mod score;
 pub mod seen;
+pub mod sparse;
 pub mod summary;
 
 pub use backbone::Backbone;
