@@ -2,11 +2,15 @@
 //! convs against a dense `conv3d` over the zero-filled grid read at the active sites (k = 1,
 //! 3, 5, dilation 2, with and without bias, C_in != C_out, both lookups, border / single /
 //! zero / many sites), the released 1x1x1 quirk against a hand computation, rulebooks shared
-//! vs rebuilt, checkpoint keys, gradients, and the errors for bad input.
+//! vs rebuilt, scatter mean / max against plain loops, checkpoint keys, gradients, and the
+//! errors for bad input.
+
+use std::collections::BTreeMap;
 
 use proood_model::ModelError;
 use proood_model::sparse::{
-    Lookup, OneByOne, Rulebook, Sites, SubMConv3d, SubMConvConfig, site_batch_norm, subm_conv3d,
+    Cells, Lookup, OneByOne, Rulebook, Sites, SubMConv3d, SubMConvConfig, site_batch_norm,
+    subm_conv3d,
 };
 use tch::nn::{self, ModuleT};
 use tch::{Device, Kind, Tensor};
@@ -543,6 +547,114 @@ fn rulebook_shared_by_two_layers_equals_rebuilt() {
     assert_eq!(sites.cached_rulebooks(), 2);
 }
 
+/// Plain-loop cells: BTreeMap over floor(coord / s) in lexicographic order.
+fn naive_cells(coords: &[[i64; 3]], s: [i64; 3]) -> (Vec<[i64; 3]>, Vec<i64>) {
+    let mut map: BTreeMap<[i64; 3], Vec<usize>> = BTreeMap::new();
+    for (i, c) in coords.iter().enumerate() {
+        map.entry([c[0] / s[0], c[1] / s[1], c[2] / s[2]])
+            .or_default()
+            .push(i);
+    }
+    let cells: Vec<[i64; 3]> = map.keys().copied().collect();
+    let mut site_cell = vec![0i64; coords.len()];
+    for (ci, members) in map.values().enumerate() {
+        for &m in members {
+            site_cell[m] = ci as i64;
+        }
+    }
+    (cells, site_cell)
+}
+
+#[test]
+fn scatter_mean_and_max_against_plain_loops() {
+    let mut rng = Rng(17);
+    for (grid, n, s) in [
+        ([8, 8, 8], 200, [2, 2, 2]),
+        ([7, 5, 3], 60, [2, 3, 1]),
+        ([16, 8, 8], 400, [6, 6, 6]),
+        ([9, 9, 9], 1, [4, 4, 4]),
+        ([4, 4, 4], 64, [1, 1, 1]),
+    ] {
+        let coords = random_coords(&mut rng, grid, n, n >= 8);
+        let sites = Sites::new(&coords_tensor(&coords), grid).unwrap();
+        let cells = Cells::new(&sites, s).unwrap();
+        let (naive, site_cell) = naive_cells(&coords, s);
+        let m = naive.len();
+        assert_eq!(cells.len(), m as i64);
+        assert_eq!(cells.grid(), [0, 1, 2].map(|a| (grid[a] + s[a] - 1) / s[a]));
+        let got: Vec<i64> = Vec::try_from(cells.coords().flatten(0, -1)).unwrap();
+        assert_eq!(
+            got,
+            naive.iter().flatten().copied().collect::<Vec<_>>(),
+            "cell order"
+        );
+        assert_eq!(Vec::<i64>::try_from(cells.site_cell()).unwrap(), site_cell);
+
+        let c = 5usize;
+        let f = rng.floats(n * c);
+        let ft = Tensor::from_slice(&f).reshape([n as i64, c as i64]);
+        let mut sum = vec![0f64; m * c];
+        let mut cnt = vec![0f64; m];
+        let mut max = vec![f32::NEG_INFINITY; m * c];
+        for i in 0..n {
+            let ci = site_cell[i] as usize;
+            cnt[ci] += 1.0;
+            for ch in 0..c {
+                sum[ci * c + ch] += f[i * c + ch] as f64;
+                max[ci * c + ch] = max[ci * c + ch].max(f[i * c + ch]);
+            }
+        }
+        let mean: Vec<f64> = (0..m * c).map(|j| sum[j] / cnt[j / c]).collect();
+        let mean_t = Tensor::from_slice(&mean).reshape([m as i64, c as i64]);
+        assert_close(
+            &cells.scatter_mean(&ft).unwrap(),
+            &mean_t,
+            1e-6,
+            "scatter_mean",
+        );
+        let max_t = Tensor::from_slice(&max).reshape([m as i64, c as i64]);
+        assert!(
+            cells.scatter_max(&ft).unwrap().equal(&max_t),
+            "scatter_max is exact"
+        );
+        let sum_t = Tensor::from_slice(&sum).reshape([m as i64, c as i64]);
+        assert_close(
+            &cells.scatter_sum(&ft).unwrap(),
+            &sum_t,
+            1e-6,
+            "scatter_sum",
+        );
+        // gather back: each site gets its cell's row
+        let back = cells.gather(&max_t).unwrap();
+        let expect: Vec<f32> = (0..n * c)
+            .map(|j| max[site_cell[j / c] as usize * c + j % c])
+            .collect();
+        assert_eq!(Vec::<f32>::try_from(back.flatten(0, -1)).unwrap(), expect);
+        // the cells as sites on the cell grid
+        let cs = cells.sites().unwrap();
+        assert_eq!((cs.len(), cs.grid()), (m as i64, cells.grid()));
+        // deterministic: the same twice, bit for bit
+        assert!(
+            cells
+                .scatter_mean(&ft)
+                .unwrap()
+                .equal(&cells.scatter_mean(&ft).unwrap())
+        );
+    }
+    // zero sites
+    let empty = Sites::new(
+        &Tensor::zeros([0, 3], (Kind::Int64, Device::Cpu)),
+        [4, 4, 4],
+    )
+    .unwrap();
+    let cells = Cells::cubic(&empty, 2).unwrap();
+    assert!(cells.is_empty());
+    let f = Tensor::zeros([0, 3], (Kind::Float, Device::Cpu));
+    assert_eq!(cells.scatter_mean(&f).unwrap().size(), [0, 3]);
+    assert_eq!(cells.scatter_max(&f).unwrap().size(), [0, 3]);
+    assert_eq!(cells.gather(&f).unwrap().size(), [0, 3]);
+}
+
 #[test]
 fn lookup_find_dense_round_trip_and_mask() {
     let mut rng = Rng(23);
@@ -808,6 +920,14 @@ fn bad_conv_inputs_are_refused_by_name() {
     );
     expect_err(Rulebook::build(&sites, 2, 1), &["kernel", "odd", "2"]);
     expect_err(sites.rulebook(3, 0), &["dilation", "0"]);
+    // cells
+    let cells = Cells::cubic(&sites, 2).unwrap();
+    expect_err(
+        cells.scatter_mean(&f.narrow(0, 0, 1)),
+        &["features", "[3, C]", "[1, 4]"],
+    );
+    expect_err(cells.gather(&f), &["cell features", "[2, C]", "[3, 4]"]);
+    expect_err(Cells::new(&sites, [2, 0, 2]), &["cell_size", "[2, 0, 2]"]);
     // dense helpers
     expect_err(sites.to_dense(&f.narrow(0, 0, 2)), &["features", "[3, C]"]);
     expect_err(

@@ -12,6 +12,7 @@
 //! | [`Rulebook`] | per kernel offset, the (input site, output site) pairs of a submanifold conv with kernel `k` and dilation `d` |
 //! | [`SubMConv3d`], [`subm_conv3d`] | the convolution (gather-GEMM-scatter), weights `[C_out, k, k, k, C_in]` as in spconv >= 2.2 checkpoints |
 //! | [`OneByOne`] | which matrix a 1x1x1 conv applies: the released `W.reshape(C_in, C_out)` or the usual `W^T` |
+//! | [`Cells`] | sites grouped into cells `floor(coord / s)`: deterministic scatter mean / max, gather back, the cells as new sites (SGB's down-sampling, SGFE's multi-scale means) |
 //! | [`site_batch_norm`] | BatchNorm1d over site features with PyTorch's initialisation |
 //!
 //! # Conventions
@@ -31,16 +32,20 @@
 //!   ([`OneByOne::AsReleased`] or [`OneByOne::Standard`]); kernels > 1 are unaffected.
 //! * **Devices**: everything runs with tch ops on the device of the coordinates (CPU or
 //!   CUDA). Host synchronisation happens only where a size must be known on the host:
-//!   validating coordinates at [`Sites::new`] (one scalar) and building a rulebook (the pair
-//!   count of each offset, one sync per kernel slice). [`SubMConv3d::forward`] itself issues no host transfer.
+//!   validating coordinates at [`Sites::new`] (one scalar), building a rulebook (the pair
+//!   count of each offset, one sync per kernel slice), and [`Cells::new`] (the number of
+//!   cells). [`SubMConv3d::forward`] itself issues no host transfer.
 //! * **Determinism**: within one kernel offset every output site receives at most one pair,
 //!   so the scatter (`index_add_`) never adds twice into one row and the convolution is
 //!   deterministic on CUDA too (offsets are accumulated one after the other, in order).
+//!   Cell means and maxima use a sorted segment reduction, not atomics.
 
 mod conv;
+mod pool;
 mod rulebook;
 mod sites;
 
 pub use conv::{OneByOne, SubMConv3d, SubMConvConfig, site_batch_norm, subm_conv3d};
+pub use pool::Cells;
 pub use rulebook::Rulebook;
 pub use sites::{DENSE_LOOKUP_MAX_VOXELS, Lookup, Sites};
