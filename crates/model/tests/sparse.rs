@@ -919,6 +919,8 @@ fn bad_conv_inputs_are_refused_by_name() {
         &["dilation", "0"],
     );
     expect_err(Rulebook::build(&sites, 2, 1), &["kernel", "odd", "2"]);
+    expect_err(Rulebook::build(&sites, 33, 1), &["kernel", "1..=31", "33"]);
+    expect_err(sites.rulebook(3, 1 << 20), &["dilation", "1048576"]);
     expect_err(sites.rulebook(3, 0), &["dilation", "0"]);
     // cells
     let cells = Cells::cubic(&sites, 2).unwrap();

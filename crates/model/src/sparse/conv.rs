@@ -19,7 +19,7 @@
 use tch::Tensor;
 use tch::nn::{self, Init};
 
-use super::rulebook::Rulebook;
+use super::rulebook::{MAX_DILATION, MAX_KERNEL, Rulebook};
 use super::sites::{Sites, check_site_features};
 use crate::error::{Result, config_error, input_error, shape_error};
 use crate::layers::bn_config;
@@ -88,7 +88,8 @@ pub struct SubMConv3d {
 }
 
 impl SubMConv3d {
-    /// Creates the variables on `p`. `kernel` must be odd; sizes and dilation >= 1.
+    /// Creates the variables on `p`. `kernel` must be odd (at most [`MAX_KERNEL`]), sizes >= 1,
+    /// dilation in 1..=[`MAX_DILATION`].
     pub fn new(
         p: &nn::Path,
         c_in: i64,
@@ -102,16 +103,21 @@ impl SubMConv3d {
                 format!("C_in and C_out must be >= 1, found C_in {c_in}, C_out {c_out}"),
             ));
         }
-        if kernel < 1 || kernel % 2 == 0 {
+        if !(1..=MAX_KERNEL).contains(&kernel) || kernel % 2 == 0 {
             return Err(config_error(
                 "subm_conv.kernel",
-                format!("a submanifold conv needs an odd kernel size >= 1, found {kernel}"),
+                format!(
+                    "a submanifold conv needs an odd kernel size in 1..={MAX_KERNEL}, found {kernel}"
+                ),
             ));
         }
-        if cfg.dilation < 1 {
+        if !(1..=MAX_DILATION).contains(&cfg.dilation) {
             return Err(config_error(
                 "subm_conv.dilation",
-                format!("dilation must be >= 1, found {}", cfg.dilation),
+                format!(
+                    "dilation must be in 1..={MAX_DILATION}, found {}",
+                    cfg.dilation
+                ),
             ));
         }
         let fan_in = c_in * kernel * kernel * kernel;

@@ -47,5 +47,5 @@ mod sites;
 
 pub use conv::{OneByOne, SubMConv3d, SubMConvConfig, site_batch_norm, subm_conv3d};
 pub use pool::Cells;
-pub use rulebook::Rulebook;
+pub use rulebook::{MAX_DILATION, MAX_KERNEL, Rulebook};
 pub use sites::{DENSE_LOOKUP_MAX_VOXELS, Lookup, Sites};

@@ -28,6 +28,12 @@ use tch::{Device, Kind, Tensor};
 use super::sites::Sites;
 use crate::error::{Result, input_error};
 
+/// Largest kernel size accepted (31: 29,791 offsets).
+pub const MAX_KERNEL: i64 = 31;
+
+/// Largest dilation accepted (2^16, far above any grid size in use).
+pub const MAX_DILATION: i64 = 1 << 16;
+
 /// The (input, output) site pairs of every kernel offset (see the module documentation).
 #[derive(Debug)]
 pub struct Rulebook {
@@ -43,19 +49,21 @@ pub struct Rulebook {
 }
 
 impl Rulebook {
-    /// Builds the rulebook of a submanifold conv with an odd `kernel` (>= 1) and `dilation`
-    /// (>= 1) on `sites`, without using or filling the sites' cache.
+    /// Builds the rulebook of a submanifold conv with an odd `kernel` (1..=[`MAX_KERNEL`]) and
+    /// `dilation` (1..=[`MAX_DILATION`]) on `sites`, without using or filling the sites' cache.
     pub fn build(sites: &Sites, kernel: i64, dilation: i64) -> Result<Rulebook> {
-        if kernel < 1 || kernel % 2 == 0 {
+        if !(1..=MAX_KERNEL).contains(&kernel) || kernel % 2 == 0 {
             return Err(input_error(
                 "kernel",
-                format!("a submanifold conv needs an odd kernel size >= 1, found {kernel}"),
+                format!(
+                    "a submanifold conv needs an odd kernel size in 1..={MAX_KERNEL}, found {kernel}"
+                ),
             ));
         }
-        if dilation < 1 {
+        if !(1..=MAX_DILATION).contains(&dilation) {
             return Err(input_error(
                 "dilation",
-                format!("dilation must be >= 1, found {dilation}"),
+                format!("dilation must be in 1..={MAX_DILATION}, found {dilation}"),
             ));
         }
         let k = kernel;
