@@ -137,8 +137,8 @@ fn assert_close(a: &Tensor, b: &Tensor, tol: f64, what: &str) {
     if a.numel() == 0 {
         return;
     }
-    let a = a.to_kind(Kind::Double);
-    let b = b.to_kind(Kind::Double);
+    let a = a.to_device(Device::Cpu).to_kind(Kind::Double);
+    let b = b.to_device(Device::Cpu).to_kind(Kind::Double);
     let scale = b.abs().max().double_value(&[]).max(1e-30);
     let diff = (&a - &b).abs().max().double_value(&[]);
     assert!(
@@ -162,9 +162,10 @@ struct Case {
     bias: bool,
 }
 
-fn check_case(rng: &mut Rng, case: &Case, lookup: Lookup) {
+fn check_case(rng: &mut Rng, case: &Case, lookup: Lookup, device: Device) {
     let coords = random_coords(rng, case.grid, case.n, case.n >= 8);
-    let sites = Sites::with_lookup(&coords_tensor(&coords), case.grid, lookup).unwrap();
+    let sites =
+        Sites::with_lookup(&coords_tensor(&coords).to_device(device), case.grid, lookup).unwrap();
     assert_eq!(sites.lookup(), lookup);
     let feats = Tensor::from_slice(&rng.floats(case.n * case.c_in as usize))
         .reshape([case.n as i64, case.c_in]);
@@ -173,17 +174,34 @@ fn check_case(rng: &mut Rng, case: &Case, lookup: Lookup) {
         .bias
         .then(|| Tensor::from_slice(&rng.floats(case.c_out as usize)));
     let rb = sites.rulebook(case.k, case.dilation).unwrap();
-    let ours = subm_conv3d(&feats, &w, b.as_ref(), &rb, OneByOne::Standard).unwrap();
+    let ours = subm_conv3d(
+        &feats.to_device(device),
+        &w.to_device(device),
+        b.as_ref().map(|b| b.to_device(device)).as_ref(),
+        &rb,
+        OneByOne::Standard,
+    )
+    .unwrap();
+    assert_eq!(ours.device(), device);
     let reference = dense_reference(&coords, case.grid, &feats, &w, b.as_ref(), case.dilation);
     assert_close(
         &ours,
         &reference,
         1e-5,
         &format!(
-            "grid {:?} n {} k {} d {} {}->{} bias {} {lookup:?}",
+            "grid {:?} n {} k {} d {} {}->{} bias {} {lookup:?} {device:?}",
             case.grid, case.n, case.k, case.dilation, case.c_in, case.c_out, case.bias
         ),
     );
+}
+
+/// The CPU, and the first CUDA device when there is one (the same tests then check the GPU).
+fn devices() -> Vec<Device> {
+    let mut d = vec![Device::Cpu];
+    if tch::Cuda::is_available() {
+        d.push(Device::Cuda(0));
+    }
+    d
 }
 
 #[test]
@@ -314,9 +332,11 @@ fn subm_conv_equals_dense_conv3d_at_the_sites() {
             bias: true,
         },
     ];
-    for case in &cases {
-        for lookup in [Lookup::Dense, Lookup::Sorted] {
-            check_case(&mut rng, case, lookup);
+    for device in devices() {
+        for case in &cases {
+            for lookup in [Lookup::Dense, Lookup::Sorted] {
+                check_case(&mut rng, case, lookup, device);
+            }
         }
     }
 }
@@ -568,78 +588,90 @@ fn naive_cells(coords: &[[i64; 3]], s: [i64; 3]) -> (Vec<[i64; 3]>, Vec<i64>) {
 #[test]
 fn scatter_mean_and_max_against_plain_loops() {
     let mut rng = Rng(17);
-    for (grid, n, s) in [
-        ([8, 8, 8], 200, [2, 2, 2]),
-        ([7, 5, 3], 60, [2, 3, 1]),
-        ([16, 8, 8], 400, [6, 6, 6]),
-        ([9, 9, 9], 1, [4, 4, 4]),
-        ([4, 4, 4], 64, [1, 1, 1]),
-    ] {
-        let coords = random_coords(&mut rng, grid, n, n >= 8);
-        let sites = Sites::new(&coords_tensor(&coords), grid).unwrap();
-        let cells = Cells::new(&sites, s).unwrap();
-        let (naive, site_cell) = naive_cells(&coords, s);
-        let m = naive.len();
-        assert_eq!(cells.len(), m as i64);
-        assert_eq!(cells.grid(), [0, 1, 2].map(|a| (grid[a] + s[a] - 1) / s[a]));
-        let got: Vec<i64> = Vec::try_from(cells.coords().flatten(0, -1)).unwrap();
-        assert_eq!(
-            got,
-            naive.iter().flatten().copied().collect::<Vec<_>>(),
-            "cell order"
-        );
-        assert_eq!(Vec::<i64>::try_from(cells.site_cell()).unwrap(), site_cell);
+    for device in devices() {
+        for (grid, n, s) in [
+            ([8, 8, 8], 200, [2, 2, 2]),
+            ([7, 5, 3], 60, [2, 3, 1]),
+            ([16, 8, 8], 400, [6, 6, 6]),
+            ([9, 9, 9], 1, [4, 4, 4]),
+            ([4, 4, 4], 64, [1, 1, 1]),
+        ] {
+            let coords = random_coords(&mut rng, grid, n, n >= 8);
+            let sites = Sites::new(&coords_tensor(&coords).to_device(device), grid).unwrap();
+            let cells = Cells::new(&sites, s).unwrap();
+            let (naive, site_cell) = naive_cells(&coords, s);
+            let m = naive.len();
+            assert_eq!(cells.len(), m as i64);
+            assert_eq!(cells.grid(), [0, 1, 2].map(|a| (grid[a] + s[a] - 1) / s[a]));
+            let got: Vec<i64> =
+                Vec::try_from(cells.coords().flatten(0, -1).to_device(Device::Cpu)).unwrap();
+            assert_eq!(
+                got,
+                naive.iter().flatten().copied().collect::<Vec<_>>(),
+                "cell order"
+            );
+            assert_eq!(Vec::<i64>::try_from(cells.site_cell()).unwrap(), site_cell);
 
-        let c = 5usize;
-        let f = rng.floats(n * c);
-        let ft = Tensor::from_slice(&f).reshape([n as i64, c as i64]);
-        let mut sum = vec![0f64; m * c];
-        let mut cnt = vec![0f64; m];
-        let mut max = vec![f32::NEG_INFINITY; m * c];
-        for i in 0..n {
-            let ci = site_cell[i] as usize;
-            cnt[ci] += 1.0;
-            for ch in 0..c {
-                sum[ci * c + ch] += f[i * c + ch] as f64;
-                max[ci * c + ch] = max[ci * c + ch].max(f[i * c + ch]);
+            let c = 5usize;
+            let f = rng.floats(n * c);
+            let ft = Tensor::from_slice(&f)
+                .reshape([n as i64, c as i64])
+                .to_device(device);
+            let mut sum = vec![0f64; m * c];
+            let mut cnt = vec![0f64; m];
+            let mut max = vec![f32::NEG_INFINITY; m * c];
+            for i in 0..n {
+                let ci = site_cell[i] as usize;
+                cnt[ci] += 1.0;
+                for ch in 0..c {
+                    sum[ci * c + ch] += f[i * c + ch] as f64;
+                    max[ci * c + ch] = max[ci * c + ch].max(f[i * c + ch]);
+                }
             }
+            let mean: Vec<f64> = (0..m * c).map(|j| sum[j] / cnt[j / c]).collect();
+            let mean_t = Tensor::from_slice(&mean).reshape([m as i64, c as i64]);
+            assert_close(
+                &cells.scatter_mean(&ft).unwrap(),
+                &mean_t,
+                1e-6,
+                "scatter_mean",
+            );
+            let max_t = Tensor::from_slice(&max).reshape([m as i64, c as i64]);
+            assert!(
+                cells
+                    .scatter_max(&ft)
+                    .unwrap()
+                    .to_device(Device::Cpu)
+                    .equal(&max_t),
+                "scatter_max is exact"
+            );
+            let sum_t = Tensor::from_slice(&sum).reshape([m as i64, c as i64]);
+            assert_close(
+                &cells.scatter_sum(&ft).unwrap(),
+                &sum_t,
+                1e-6,
+                "scatter_sum",
+            );
+            // gather back: each site gets its cell's row
+            let back = cells.gather(&max_t.to_device(device)).unwrap();
+            let expect: Vec<f32> = (0..n * c)
+                .map(|j| max[site_cell[j / c] as usize * c + j % c])
+                .collect();
+            assert_eq!(
+                Vec::<f32>::try_from(back.flatten(0, -1).to_device(Device::Cpu)).unwrap(),
+                expect
+            );
+            // the cells as sites on the cell grid
+            let cs = cells.sites().unwrap();
+            assert_eq!((cs.len(), cs.grid()), (m as i64, cells.grid()));
+            // deterministic: the same twice, bit for bit
+            assert!(
+                cells
+                    .scatter_mean(&ft)
+                    .unwrap()
+                    .equal(&cells.scatter_mean(&ft).unwrap())
+            );
         }
-        let mean: Vec<f64> = (0..m * c).map(|j| sum[j] / cnt[j / c]).collect();
-        let mean_t = Tensor::from_slice(&mean).reshape([m as i64, c as i64]);
-        assert_close(
-            &cells.scatter_mean(&ft).unwrap(),
-            &mean_t,
-            1e-6,
-            "scatter_mean",
-        );
-        let max_t = Tensor::from_slice(&max).reshape([m as i64, c as i64]);
-        assert!(
-            cells.scatter_max(&ft).unwrap().equal(&max_t),
-            "scatter_max is exact"
-        );
-        let sum_t = Tensor::from_slice(&sum).reshape([m as i64, c as i64]);
-        assert_close(
-            &cells.scatter_sum(&ft).unwrap(),
-            &sum_t,
-            1e-6,
-            "scatter_sum",
-        );
-        // gather back: each site gets its cell's row
-        let back = cells.gather(&max_t).unwrap();
-        let expect: Vec<f32> = (0..n * c)
-            .map(|j| max[site_cell[j / c] as usize * c + j % c])
-            .collect();
-        assert_eq!(Vec::<f32>::try_from(back.flatten(0, -1)).unwrap(), expect);
-        // the cells as sites on the cell grid
-        let cs = cells.sites().unwrap();
-        assert_eq!((cs.len(), cs.grid()), (m as i64, cells.grid()));
-        // deterministic: the same twice, bit for bit
-        assert!(
-            cells
-                .scatter_mean(&ft)
-                .unwrap()
-                .equal(&cells.scatter_mean(&ft).unwrap())
-        );
     }
     // zero sites
     let empty = Sites::new(
