@@ -562,6 +562,11 @@ fn rulebook_shared_by_two_layers_equals_rebuilt() {
         .forward_sites(&a.forward_sites(&feats, &sites).unwrap(), &sites)
         .unwrap();
     assert!(y_shared.equal(&y_cached));
+    // sites, rulebooks and cells can move to another thread (a pipeline stage's worker)
+    fn assert_send<T: Send>() {}
+    assert_send::<Sites>();
+    assert_send::<Rulebook>();
+    assert_send::<Cells>();
     // and a second kernel size adds a second cache entry
     sites.rulebook(5, 1).unwrap();
     assert_eq!(sites.cached_rulebooks(), 2);
