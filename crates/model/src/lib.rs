@@ -37,6 +37,7 @@ pub mod released;
 pub mod scal;
 pub mod score;
 pub mod seen;
+pub mod sparse;
 pub mod summary;
 
 pub use backbone::Backbone;
