@@ -8,15 +8,79 @@
 //! Differs from SGN: SGN's backbone uses sparse convolutions and its geometry-aware
 //! diffusion; here every convolution is dense (same receptive fields, more FLOPs).
 //! Runnable alone: build it on `&vs.root() / "backbone"` and load the `backbone` tensors.
+//!
+//! Its configuration ([`BackboneConfig`], [`LevelConfig`], [`HeadPlacement`];
+//! `ModelConfig::backbone`, re-exported by [`crate::config`]) is here too, with the checks of
+//! its own fields.
 
+use serde::{Deserialize, Serialize};
 use tch::nn::{self, Module, ModuleT};
 use tch::{Device, Kind, Tensor};
 
 use crate::config::ModelConfig;
-use crate::error::{Result, shape_error};
+use crate::error::{Result, config_error, shape_error};
 use crate::heads::{SscHead, TailHead};
 use crate::interfaces::{BackboneOutput, RefineOutput};
 use crate::layers::{ConvBn, ResBlock3d, bn_config, channels_last, voxel_rows};
+
+/// One level of the 3D U-Net backbone.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LevelConfig {
+    /// Channels at this level (level 0 must equal `feat_channels`).
+    pub channels: i64,
+    /// Residual blocks (two 3x3x3 convolutions each) on the encoder side.
+    pub blocks: usize,
+}
+
+/// Where the SSC head runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum HeadPlacement {
+    /// As SGN/VoxFormer: upsample the features trilinearly to the label grid, then
+    /// LayerNorm + Linear per voxel.
+    LabelGrid,
+    /// LayerNorm + Linear per voxel at the feature grid, then upsample the logits trilinearly
+    /// to the label grid (the features are upsampled too, for the scores). Fewer head FLOPs,
+    /// but on a CPU upsampling K logit channels costs more than the head at the label grid.
+    FeatureGrid,
+}
+
+/// 3D backbone producing F_refined, the SSC head and the tail head phi.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BackboneConfig {
+    /// Levels from fine to coarse; each further level halves the grid (stride-2 conv).
+    pub levels: Vec<LevelConfig>,
+    /// Residual blocks after each skip connection on the decoder side.
+    pub decoder_blocks: usize,
+    /// Where the SSC head runs (the upsampling is trilinear with `align_corners = true`).
+    pub head: HeadPlacement,
+    /// LayerNorm before the SSC head's Linear (SGN: true; `tiny`: false, it costs as much as
+    /// the Linear at the label grid on a CPU).
+    pub head_layer_norm: bool,
+    /// The SSC head also sees the depth hits at the label grid: one more input per voxel,
+    /// 1 where a pseudo-LiDAR point of the depth map falls in the label-grid voxel (the
+    /// visible set V at the head's resolution). The feature grid's V reaches the head only
+    /// through the U-Net and the trilinear upsampling, which blur a hit over 2x2x2 label
+    /// voxels and its neighbours. Off in checkpoints written before the field existed.
+    #[serde(default)]
+    pub head_depth_hits: bool,
+}
+
+impl BackboneConfig {
+    /// Checks the backbone's own fields (errors name them `backbone.*`); level 0's channels and
+    /// the levels against the feature grid are checked by [`ModelConfig::validate`].
+    pub(crate) fn validate(&self) -> Result<()> {
+        if self.levels.is_empty() {
+            return Err(config_error("backbone.levels", "need at least one level"));
+        }
+        if self.levels.iter().any(|l| l.channels < 1) {
+            return Err(config_error("backbone.levels", "channels must be >= 1"));
+        }
+        Ok(())
+    }
+}
 
 #[derive(Debug)]
 struct EncoderLevel {

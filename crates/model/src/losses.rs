@@ -5,16 +5,69 @@
 //!
 //! SSC class weights as the SSC code bases compute them: w_k = 1 / ln(f_k + 0.001) with f_k
 //! the class's voxel COUNT over the training set (not a share: ln of a share < 1 is negative).
+//!
+//! The weights and the PBCL temperature ([`LossConfig`]; `ModelConfig::loss`, re-exported by
+//! [`crate::config`]) are here too, with the checks of their own fields.
 
+use serde::{Deserialize, Serialize};
 use tch::{Kind, Reduction, Tensor};
 
 use crate::config::ModelConfig;
-use crate::error::{Result, input_error};
+use crate::error::{Result, config_error, input_error};
 use crate::interfaces::ModelOutputs;
 use crate::labels::IGNORE;
 use crate::pbcl::pbcl_loss;
 use crate::prototypes::PrototypeView;
 use crate::scal::{geo_scal_loss, sem_scal_loss};
+
+/// Loss weights (REFERENCE.md section 3).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LossConfig {
+    /// Weight of the class-weighted SSC cross-entropy.
+    pub ssc_weight: f64,
+    /// Weight of the auxiliary occupancy BCE.
+    pub aux_weight: f64,
+    /// Weight of L_tail (Eq. 11).
+    pub tail_weight: f64,
+    /// Weight of L_proto (Eq. 14).
+    pub proto_weight: f64,
+    /// tau_cl of Eq. 13.
+    pub tau_cl: f64,
+    /// Weight of the semantic scene-class affinity loss (MonoScene's `sem_scal`, which the SGN
+    /// code base ProOOD builds on trains with; weight 1 there). Absent in checkpoints written
+    /// before it existed, which were trained without it (0).
+    #[serde(default)]
+    pub sem_scal_weight: f64,
+    /// Weight of the geometric scene-class affinity loss (`geo_scal`; weight 1 in SGN).
+    #[serde(default)]
+    pub geo_scal_weight: f64,
+}
+
+impl LossConfig {
+    /// Checks the loss's own fields (errors name them `loss.*`).
+    pub(crate) fn validate(&self) -> Result<()> {
+        if self.tau_cl.is_nan() || self.tau_cl <= 0.0 {
+            return Err(config_error("loss.tau_cl", "must be > 0"));
+        }
+        for (name, w) in [
+            ("loss.ssc_weight", self.ssc_weight),
+            ("loss.aux_weight", self.aux_weight),
+            ("loss.tail_weight", self.tail_weight),
+            ("loss.proto_weight", self.proto_weight),
+            ("loss.sem_scal_weight", self.sem_scal_weight),
+            ("loss.geo_scal_weight", self.geo_scal_weight),
+        ] {
+            if !(w.is_finite() && w >= 0.0) {
+                return Err(config_error(
+                    name,
+                    format!("must be a finite number >= 0, got {w}"),
+                ));
+            }
+        }
+        Ok(())
+    }
+}
 
 /// SSC cross-entropy class weights.
 #[derive(Debug, Clone, PartialEq)]
@@ -70,7 +123,7 @@ pub struct LossTerms {
 }
 
 /// Loss values for logging.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct LossValues {
     /// SSC cross-entropy.
     pub ssc: f64,

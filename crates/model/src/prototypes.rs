@@ -21,13 +21,65 @@
 //! initialised and its own quality >= `min_quality` (the paper's per-class gate q_k > theta;
 //! its batch count condition |Omega_k| >= n_min is applied when q is measured, because at
 //! inference there is no batch).
+//!
+//! Their configuration ([`PrototypeConfig`]; `ModelConfig::prototypes`, re-exported by
+//! [`crate::config`]) is here too, with the checks of its own fields.
 
+use serde::{Deserialize, Serialize};
 use tch::nn;
 use tch::{Kind, Tensor};
 
-use crate::config::{ModelConfig, PrototypeConfig};
-use crate::error::{Result, input_error, shape_error};
+use crate::config::ModelConfig;
+use crate::error::{Result, config_error, input_error, shape_error};
 use crate::layers::voxel_rows;
+
+/// Global EMA prototypes (Eq. 1) and the maturity gate (Eq. 2 and the released code's rule).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PrototypeConfig {
+    /// EMA momentum beta of Eq. 1.
+    pub beta: f64,
+    /// Training step from which EMA updates are applied (released code: 500).
+    pub ema_start_step: i64,
+    /// t_warm: step from which prototypes may be used (SGN: 750).
+    pub warmup_steps: i64,
+    /// Fraction of non-empty classes whose prototype must be initialised (released: 0.7).
+    pub min_initialised_ratio: f64,
+    /// Minimum mean quality over initialised prototypes, and per class (released: 0.3).
+    pub min_quality: f64,
+    /// Weight of the old quality in its EMA (0.9 old + 0.1 new).
+    pub quality_momentum: f64,
+    /// n_min: minimum GT voxels of a class in a batch for its quality to be measured.
+    pub min_voxels: i64,
+    /// epsilon of q = 1 / (variance + epsilon).
+    pub variance_eps: f64,
+}
+
+impl PrototypeConfig {
+    /// Checks the prototypes' own fields (errors name them `prototypes.*`).
+    pub(crate) fn validate(&self) -> Result<()> {
+        if !(self.beta > 0.0 && self.beta <= 1.0) {
+            return Err(config_error("prototypes.beta", "must be in (0, 1]"));
+        }
+        if !(self.quality_momentum >= 0.0 && self.quality_momentum < 1.0) {
+            return Err(config_error(
+                "prototypes.quality_momentum",
+                "must be in [0, 1)",
+            ));
+        }
+        if self.variance_eps.is_nan() || self.variance_eps <= 0.0 {
+            return Err(config_error("prototypes.variance_eps", "must be > 0"));
+        }
+        let q = self.min_quality;
+        if !(q.is_finite() && q >= 0.0) {
+            return Err(config_error(
+                "prototypes.min_quality",
+                format!("must be a finite number >= 0, got {q}"),
+            ));
+        }
+        Ok(())
+    }
+}
 
 /// The prototype buffers and their update rule.
 #[derive(Debug)]

@@ -1,5 +1,11 @@
 //! `ModelConfig`: every shape and hyper-parameter of the ProOOD network, with the two presets
-//! `tiny` (CPU-sized, one code path with `sgn`) and `sgn` (the paper's SGN dimensions).
+//! `tiny` (CPU-sized, one code path with `sgn`) and `sgn` (the paper's SGN dimensions), the
+//! ablation switches, the checks between parts and the field-by-field differences.
+//!
+//! Each part's own config lives beside the part and checks its own fields: the encoder and the
+//! lift in `lift/config.rs`, refine in `refine/config.rs`, the backbone in `backbone.rs`, the
+//! prototypes in `prototypes.rs`, the losses in `losses.rs`; all are re-exported here.
+//! `set.rs` reads a config from a TOML file and sets fields by their dotted paths.
 //!
 //! The config travels inside every checkpoint (safetensors metadata) and is compared field by
 //! field on load. Defaults of the method's hyper-parameters are the paper's (Sec. 3 and the
@@ -9,6 +15,12 @@
 mod set;
 
 use serde::{Deserialize, Serialize};
+
+pub use crate::backbone::{BackboneConfig, HeadPlacement, LevelConfig};
+pub use crate::lift::config::{BlockKind, EncoderConfig, ImageFeatures, LiftConfig, StageConfig};
+pub use crate::losses::LossConfig;
+pub use crate::prototypes::PrototypeConfig;
+pub use crate::refine::config::RefineConfig;
 
 use crate::error::{ModelError, Result, config_error};
 
@@ -53,209 +65,6 @@ pub struct ModelConfig {
     pub loss: LossConfig,
     /// Ablation switches (baseline = all off).
     pub modules: ModuleSwitches,
-}
-
-/// Residual block type of the image encoder.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum BlockKind {
-    /// Two 3x3 convolutions (ResNet-18/34 style); output channels = stage width.
-    Basic,
-    /// 1x1 - 3x3 - 1x1 with expansion 4 (ResNet-50 style, stride on the 3x3).
-    Bottleneck,
-}
-
-/// One encoder stage (torchvision's `layerN`).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct StageConfig {
-    /// Stage width (bottleneck width for `Bottleneck`). Example: `64`.
-    pub width: i64,
-    /// Number of residual blocks. Example: `3`.
-    pub blocks: usize,
-    /// Stride of the first block (1 or 2).
-    pub stride: i64,
-}
-
-/// ResNet-style 2D encoder with a small top-down fusion neck.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct EncoderConfig {
-    /// Residual block type.
-    pub block: BlockKind,
-    /// Channels of the 7x7/2 stem convolution (followed by a 3x3/2 max pool).
-    pub stem_channels: i64,
-    /// Stages after the stem.
-    pub stages: Vec<StageConfig>,
-    /// How many of the last stages are fused by the neck (1 = last stage only). The output
-    /// has the resolution of the first fused stage.
-    pub fuse_stages: usize,
-    /// Channels of the fused 2D feature map F^2D.
-    pub out_channels: i64,
-    /// Per-channel mean subtracted from the RGB image in [0, 1] (ImageNet).
-    pub pixel_mean: [f64; 3],
-    /// Per-channel standard deviation the image is divided by (ImageNet).
-    pub pixel_std: [f64; 3],
-}
-
-/// FLoSP view transform and depth-guided proposal.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct LiftConfig {
-    /// Pseudo-LiDAR filter: keep back-projected points with velodyne x >= this (metres).
-    pub min_x: f64,
-    /// Pseudo-LiDAR filter: keep back-projected points with velodyne z < this (metres),
-    /// as the SSC code bases do (`max_high = 80`).
-    pub max_height: f64,
-    /// Kernel of the proposal convolution that fuses F^3D with the visible mask V (odd).
-    pub proposal_kernel: i64,
-    /// Which voxels keep their FLoSP image features before the proposal convolution:
-    /// `visible` (only the voxels in V, as SGN's seed features; the rest enter as zeros and
-    /// are filled by PGSI and the 3D network; both presets) or `all` (every voxel, as
-    /// MonoScene; what a checkpoint without this field was trained with).
-    #[serde(default)]
-    pub image_features: ImageFeatures,
-}
-
-/// The voxels that keep their FLoSP features in the depth-guided proposal (`lift.image_features`).
-/// The serde default is `All`, what every checkpoint written before the field existed used;
-/// the presets choose `Visible` (docs/results.md measures why).
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum ImageFeatures {
-    /// Every voxel (MonoScene's FLoSP): occluded voxels see the features of the surface in front.
-    #[default]
-    All,
-    /// Only the voxels hit by the depth map (SGN's seeds): occupancy elsewhere cannot be read
-    /// from the image alone.
-    Visible,
-}
-
-impl ImageFeatures {
-    /// Parses `all` / `visible`.
-    pub fn parse(s: &str) -> Option<ImageFeatures> {
-        match s {
-            "all" => Some(ImageFeatures::All),
-            "visible" => Some(ImageFeatures::Visible),
-            _ => None,
-        }
-    }
-}
-
-/// Auxiliary occupancy head g, PGSI (Eqs. 3-5) and PGTM (Eqs. 6-10).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct RefineConfig {
-    /// theta of Eq. 3: a voxel is predicted occupied when sigmoid(g(x)) > theta.
-    pub occ_threshold: f64,
-    /// Hidden channels of the auxiliary occupancy head g (3x3x3 conv, BN, ReLU, 1x1x1 conv).
-    pub aux_hidden: i64,
-    /// tau_att of Eq. 4.
-    pub tau_att: f64,
-    /// Initial value of the learnable residual weight alpha_pgsi of Eq. 5.
-    pub alpha_init: f64,
-    /// eta of Eq. 8 (minimum best tail-class cosine similarity).
-    pub eta: f64,
-    /// delta of Eq. 8 (minimum top-1 minus top-2 similarity margin).
-    pub delta: f64,
-    /// K_top of Eq. 8 as a fraction of the proposal voxels (V united with the voxels predicted
-    /// occupied by g). Example: `0.02` (SemanticKITTI), `0.0078` (KITTI-360).
-    pub topk_ratio: f64,
-    /// tau_tail of Eq. 9.
-    pub tau_tail: f64,
-    /// Hidden width of the MLP psi of Eq. 10 (Linear C->h, ReLU, Linear h->C).
-    pub psi_hidden: i64,
-}
-
-/// One level of the 3D U-Net backbone.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct LevelConfig {
-    /// Channels at this level (level 0 must equal `feat_channels`).
-    pub channels: i64,
-    /// Residual blocks (two 3x3x3 convolutions each) on the encoder side.
-    pub blocks: usize,
-}
-
-/// Where the SSC head runs.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum HeadPlacement {
-    /// As SGN/VoxFormer: upsample the features trilinearly to the label grid, then
-    /// LayerNorm + Linear per voxel.
-    LabelGrid,
-    /// LayerNorm + Linear per voxel at the feature grid, then upsample the logits trilinearly
-    /// to the label grid (the features are upsampled too, for the scores). Fewer head FLOPs,
-    /// but on a CPU upsampling K logit channels costs more than the head at the label grid.
-    FeatureGrid,
-}
-
-/// 3D backbone producing F_refined, the SSC head and the tail head phi.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct BackboneConfig {
-    /// Levels from fine to coarse; each further level halves the grid (stride-2 conv).
-    pub levels: Vec<LevelConfig>,
-    /// Residual blocks after each skip connection on the decoder side.
-    pub decoder_blocks: usize,
-    /// Where the SSC head runs (the upsampling is trilinear with `align_corners = true`).
-    pub head: HeadPlacement,
-    /// LayerNorm before the SSC head's Linear (SGN: true; `tiny`: false, it costs as much as
-    /// the Linear at the label grid on a CPU).
-    pub head_layer_norm: bool,
-    /// The SSC head also sees the depth hits at the label grid: one more input per voxel,
-    /// 1 where a pseudo-LiDAR point of the depth map falls in the label-grid voxel (the
-    /// visible set V at the head's resolution). The feature grid's V reaches the head only
-    /// through the U-Net and the trilinear upsampling, which blur a hit over 2x2x2 label
-    /// voxels and its neighbours. Off in checkpoints written before the field existed.
-    #[serde(default)]
-    pub head_depth_hits: bool,
-}
-
-/// Global EMA prototypes (Eq. 1) and the maturity gate (Eq. 2 and the released code's rule).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct PrototypeConfig {
-    /// EMA momentum beta of Eq. 1.
-    pub beta: f64,
-    /// Training step from which EMA updates are applied (released code: 500).
-    pub ema_start_step: i64,
-    /// t_warm: step from which prototypes may be used (SGN: 750).
-    pub warmup_steps: i64,
-    /// Fraction of non-empty classes whose prototype must be initialised (released: 0.7).
-    pub min_initialised_ratio: f64,
-    /// Minimum mean quality over initialised prototypes, and per class (released: 0.3).
-    pub min_quality: f64,
-    /// Weight of the old quality in its EMA (0.9 old + 0.1 new).
-    pub quality_momentum: f64,
-    /// n_min: minimum GT voxels of a class in a batch for its quality to be measured.
-    pub min_voxels: i64,
-    /// epsilon of q = 1 / (variance + epsilon).
-    pub variance_eps: f64,
-}
-
-/// Loss weights (REFERENCE.md section 3).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct LossConfig {
-    /// Weight of the class-weighted SSC cross-entropy.
-    pub ssc_weight: f64,
-    /// Weight of the auxiliary occupancy BCE.
-    pub aux_weight: f64,
-    /// Weight of L_tail (Eq. 11).
-    pub tail_weight: f64,
-    /// Weight of L_proto (Eq. 14).
-    pub proto_weight: f64,
-    /// tau_cl of Eq. 13.
-    pub tau_cl: f64,
-    /// Weight of the semantic scene-class affinity loss (MonoScene's `sem_scal`, which the SGN
-    /// code base ProOOD builds on trains with; weight 1 there). Absent in checkpoints written
-    /// before it existed, which were trained without it (0).
-    #[serde(default)]
-    pub sem_scal_weight: f64,
-    /// Weight of the geometric scene-class affinity loss (`geo_scal`; weight 1 in SGN).
-    #[serde(default)]
-    pub geo_scal_weight: f64,
 }
 
 /// Ablation switches; the baseline has all three off.
@@ -541,8 +350,30 @@ impl ModelConfig {
             .product::<i64>()
     }
 
-    /// Checks every constraint between fields; called by every constructor.
+    /// Checks every constraint between fields; called by every constructor. Each part checks
+    /// its own fields; here are the network-wide fields and the checks between parts.
     pub fn validate(&self) -> Result<()> {
+        self.validate_classes()?;
+        self.validate_grids()?;
+        if self.voxel_size.is_nan() || self.voxel_size <= 0.0 {
+            return Err(config_error(
+                "voxel_size",
+                format!("must be > 0, got {}", self.voxel_size),
+            ));
+        }
+        if self.feat_channels < 1 {
+            return Err(config_error("feat_channels", "must be >= 1"));
+        }
+        self.encoder.validate()?;
+        self.lift.validate()?;
+        self.refine.validate()?;
+        self.validate_levels()?;
+        self.prototypes.validate()?;
+        self.loss.validate()
+    }
+
+    /// At least 3 classes; the tail classes are distinct non-empty classes.
+    fn validate_classes(&self) -> Result<()> {
         let k = self.num_classes;
         if k < 3 {
             return Err(config_error(
@@ -565,6 +396,11 @@ impl ModelConfig {
                 ));
             }
         }
+        Ok(())
+    }
+
+    /// Positive grid sizes; each feature-grid axis divides the label-grid axis.
+    fn validate_grids(&self) -> Result<()> {
         for a in 0..3 {
             let (l, f) = (self.label_grid[a], self.feature_grid[a]);
             if l < 1 || f < 1 {
@@ -580,77 +416,25 @@ impl ModelConfig {
                 ));
             }
         }
-        if self.voxel_size.is_nan() || self.voxel_size <= 0.0 {
-            return Err(config_error(
-                "voxel_size",
-                format!("must be > 0, got {}", self.voxel_size),
-            ));
-        }
-        if self.feat_channels < 1 {
-            return Err(config_error("feat_channels", "must be >= 1"));
-        }
-        let e = &self.encoder;
-        if e.stages.is_empty() {
-            return Err(config_error("encoder.stages", "need at least one stage"));
-        }
-        if e.fuse_stages < 1 || e.fuse_stages > e.stages.len() {
-            return Err(config_error(
-                "encoder.fuse_stages",
-                format!("must be in 1..={}, got {}", e.stages.len(), e.fuse_stages),
-            ));
-        }
-        for (i, s) in e.stages.iter().enumerate() {
-            if s.width < 1 || s.blocks < 1 || !(s.stride == 1 || s.stride == 2) {
-                return Err(config_error(
-                    &format!("encoder.stages[{i}]"),
-                    format!("width >= 1, blocks >= 1, stride 1 or 2; got {s:?}"),
-                ));
-            }
-        }
-        if e.stem_channels < 1 || e.out_channels < 1 {
-            return Err(config_error(
-                "encoder",
-                "stem_channels and out_channels must be >= 1",
-            ));
-        }
-        if e.pixel_std.iter().any(|s| s.is_nan() || *s <= 0.0) {
-            return Err(config_error("encoder.pixel_std", "every entry must be > 0"));
-        }
-        if self.lift.proposal_kernel < 1 || self.lift.proposal_kernel % 2 == 0 {
-            return Err(config_error("lift.proposal_kernel", "must be odd and >= 1"));
-        }
-        let r = &self.refine;
-        if !(r.occ_threshold > 0.0 && r.occ_threshold < 1.0) {
-            return Err(config_error("refine.occ_threshold", "must be in (0, 1)"));
-        }
-        if !(r.tau_att > 0.0 && r.tau_tail > 0.0) {
-            return Err(config_error(
-                "refine.tau_att/tau_tail",
-                "temperatures must be > 0",
-            ));
-        }
-        if !(r.topk_ratio > 0.0 && r.topk_ratio <= 1.0) {
-            return Err(config_error("refine.topk_ratio", "must be in (0, 1]"));
-        }
-        if r.aux_hidden < 1 || r.psi_hidden < 1 {
-            return Err(config_error("refine.aux_hidden/psi_hidden", "must be >= 1"));
-        }
+        Ok(())
+    }
+
+    /// The backbone's levels: level 0 has `feat_channels` (the prototypes' space), and every
+    /// feature-grid axis halves once per further level.
+    fn validate_levels(&self) -> Result<()> {
         let b = &self.backbone;
-        if b.levels.is_empty() {
-            return Err(config_error("backbone.levels", "need at least one level"));
-        }
-        if b.levels[0].channels != self.feat_channels {
+        if let Some(first) = b.levels.first()
+            && first.channels != self.feat_channels
+        {
             return Err(config_error(
                 "backbone.levels[0].channels",
                 format!(
                     "must equal feat_channels ({}), got {} (prototypes live in this space)",
-                    self.feat_channels, b.levels[0].channels
+                    self.feat_channels, first.channels
                 ),
             ));
         }
-        if b.levels.iter().any(|l| l.channels < 1) {
-            return Err(config_error("backbone.levels", "channels must be >= 1"));
-        }
+        b.validate()?;
         let div = 1i64 << (b.levels.len() - 1);
         for a in 0..3 {
             if self.feature_grid[a] % div != 0 {
@@ -662,36 +446,6 @@ impl ModelConfig {
                         self.feature_grid[a]
                     ),
                 ));
-            }
-        }
-        let p = &self.prototypes;
-        if !(p.beta > 0.0 && p.beta <= 1.0) {
-            return Err(config_error("prototypes.beta", "must be in (0, 1]"));
-        }
-        if !(p.quality_momentum >= 0.0 && p.quality_momentum < 1.0) {
-            return Err(config_error(
-                "prototypes.quality_momentum",
-                "must be in [0, 1)",
-            ));
-        }
-        if p.variance_eps.is_nan() || p.variance_eps <= 0.0 {
-            return Err(config_error("prototypes.variance_eps", "must be > 0"));
-        }
-        if self.loss.tau_cl.is_nan() || self.loss.tau_cl <= 0.0 {
-            return Err(config_error("loss.tau_cl", "must be > 0"));
-        }
-        let l = &self.loss;
-        for (name, w) in [
-            ("loss.ssc_weight", l.ssc_weight),
-            ("loss.aux_weight", l.aux_weight),
-            ("loss.tail_weight", l.tail_weight),
-            ("loss.proto_weight", l.proto_weight),
-            ("loss.sem_scal_weight", l.sem_scal_weight),
-            ("loss.geo_scal_weight", l.geo_scal_weight),
-            ("prototypes.min_quality", p.min_quality),
-        ] {
-            if !(w.is_finite() && w >= 0.0) {
-                return Err(config_error(name, format!("must be a finite number >= 0, got {w}")));
             }
         }
         Ok(())
@@ -814,6 +568,25 @@ mod tests {
         assert_eq!(ModelConfig::from_json(&old).unwrap().lift.image_features, ImageFeatures::All);
         let typo = json.replace("\"visible\"", "\"visble\"");
         assert!(ModelConfig::from_json(&typo).is_err());
+    }
+
+    #[test]
+    fn every_part_checks_its_fields_under_their_paths() {
+        for (key, value, field) in [
+            ("tail_classes", "[4, 4]", "tail_classes"),
+            ("encoder.fuse_stages", "3", "encoder.fuse_stages"),
+            ("lift.proposal_kernel", "2", "lift.proposal_kernel"),
+            ("refine.topk_ratio", "0.0", "refine.topk_ratio"),
+            ("feat_channels", "8", "backbone.levels[0].channels"),
+            ("backbone.levels[1].channels", "0", "backbone.levels"),
+            ("feature_grid", "[128, 128, 1]", "backbone.levels"),
+            ("prototypes.min_quality", "-0.5", "prototypes.min_quality"),
+            ("loss.tau_cl", "0", "loss.tau_cl"),
+            ("loss.sem_scal_weight", "-1", "loss.sem_scal_weight"),
+        ] {
+            let e = ModelConfig::tiny().set(key, value).unwrap_err().to_string();
+            assert!(e.contains(&format!("`{field}`: ")), "{key}={value}: {e}");
+        }
     }
 
     #[test]

@@ -10,8 +10,9 @@
 use tch::nn::{self, Module};
 use tch::{Device, Kind, Tensor};
 
-use crate::config::EncoderConfig;
 use crate::layers::{ConvBn, ResBlock2d};
+
+use super::config::EncoderConfig;
 
 /// ResNet-style encoder with a fusion neck.
 #[derive(Debug)]

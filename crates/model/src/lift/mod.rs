@@ -3,6 +3,7 @@
 //!
 //! Runnable alone: build it on `&vs.root() / "lift"` and load only the `lift` tensors.
 
+pub(crate) mod config;
 mod encoder;
 mod flosp;
 mod proposal;

@@ -12,8 +12,9 @@
 use tch::nn;
 use tch::{Kind, Tensor};
 
-use crate::config::ImageFeatures;
 use crate::layers::{ConvBn, channels_last};
+
+use super::config::ImageFeatures;
 
 /// Grid geometry needed to voxelise points.
 #[derive(Debug, Clone, Copy)]

@@ -7,6 +7,7 @@
 //! logit) exists when PGSI or PGTM is on; its BCE loss has weight 0.2. When a module is off, or
 //! the prototypes are not mature, its step is the identity.
 
+pub(crate) mod config;
 mod pgsi;
 mod pgtm;
 
