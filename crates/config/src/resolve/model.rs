@@ -19,8 +19,8 @@ pub(crate) struct ModelPart {
 
 pub(crate) fn resolve(ctx: &Ctx<'_>, dataset: &Dataset, env: &dyn Fn(&str) -> Option<String>) -> Result<ModelPart, ConfigError> {
     let (checkpoint, src, display) = match (&ctx.cli.model, &ctx.file.model.checkpoint) {
-        (Some(p), _) => (absolute(&ctx.cwd, p), ctx.from_cli("--model"), p.display().to_string()),
-        (None, Some(p)) => (absolute(&ctx.base, p), ctx.from_file("model.checkpoint"), p.display().to_string()),
+        (Some(p), _) => (absolute(&ctx.cwd, p), ctx.from_cli("--model"), absolute(&ctx.cwd, p).display().to_string()),
+        (None, Some(p)) => (absolute(&ctx.base, p), ctx.from_file("model.checkpoint"), absolute(&ctx.base, p).display().to_string()),
         (None, None) => (crate::shipped::tiny_checkpoint(env)?, ctx.from_file("model.checkpoint"), crate::shipped::TINY_DISPLAY.to_owned()),
     };
     if !checkpoint.is_file() {
