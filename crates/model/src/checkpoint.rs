@@ -288,6 +288,11 @@ impl Checkpoint {
         self.tensors.keys().map(|s| s.as_str()).collect()
     }
 
+    /// The shape of a stored tensor.
+    pub fn tensor_shape(&self, name: &str) -> Option<Vec<i64>> {
+        self.tensors.get(name).map(|s| s.shape.clone())
+    }
+
     /// Errors with every differing field when `expected` is not the stored config.
     pub fn check_config(&self, expected: &ModelConfig) -> Result<()> {
         let differences = self.config.differences(expected, "checkpoint", "model");

@@ -122,7 +122,7 @@ fn source_path(raw: &Path, source: &Source) -> std::path::PathBuf {
 
 /// When the file's SSC header has another class count than `config`: which preset fits.
 fn class_hint(tensors: &BTreeMap<String, Stored>, config: &ReleasedConfig) -> Option<String> {
-    let header = tensors.get("pts_bbox_head.ssc_header.mlp_head.1.weight")?;
+    let header = tensors.get(HEADER_WEIGHT)?;
     let k = *header.shape.first()?;
     if k == config.num_classes {
         return None;
@@ -139,4 +139,38 @@ fn class_hint(tensors: &BTreeMap<String, Stored>, config: &ReleasedConfig) -> Op
         config.num_classes,
         if fits.is_empty() { String::new() } else { format!(": import it with --config {}", fits.join(" or ")) }
     ))
+}
+
+/// The released SSC header's weight: its first dimension is the class count.
+const HEADER_WEIGHT: &str = "pts_bbox_head.ssc_header.mlp_head.1.weight";
+
+/// The full-size preset whose class count equals that of the SSC header in `raw` (the
+/// converted released checkpoint): `proood-sgn` (20 classes, SemanticKITTI) or
+/// `proood-sgn-kitti360` (19). Reads the safetensors header only.
+pub fn preset_of_raw(raw: &Path) -> Result<ReleasedConfig> {
+    use std::io::Read;
+    let err = |m: String| crate::checkpoint::ck_err(raw, m);
+    let mut f = std::fs::File::open(raw).map_err(|e| err(format!("cannot read: {e}")))?;
+    let mut len = [0u8; 8];
+    f.read_exact(&mut len).map_err(|e| err(format!("not a safetensors file: {e}")))?;
+    let n = u64::from_le_bytes(len);
+    if n > 100 << 20 {
+        return Err(err(format!("not a safetensors file: a {n}-byte header")));
+    }
+    let mut head = vec![0u8; n as usize];
+    f.read_exact(&mut head).map_err(|e| err(format!("not a safetensors file: {e}")))?;
+    let json: serde_json::Value = serde_json::from_slice(&head).map_err(|e| err(format!("not a safetensors file: {e}")))?;
+    let k = json
+        .get(HEADER_WEIGHT)
+        .and_then(|t| t.get("shape"))
+        .and_then(|s| s.get(0))
+        .and_then(serde_json::Value::as_i64)
+        .ok_or_else(|| err(format!("no `{HEADER_WEIGHT}`: not a released ProOOD-SGN checkpoint (name a preset with --config to see every missing key)")))?;
+    for name in ReleasedConfig::PRESETS.iter().filter(|p| !p.ends_with("-small")) {
+        let c = ReleasedConfig::preset(name)?;
+        if c.num_classes == k {
+            return Ok(c);
+        }
+    }
+    Err(err(format!("the SSC header has {k} classes; the released presets have 20 (proood-sgn) and 19 (proood-sgn-kitti360)")))
 }

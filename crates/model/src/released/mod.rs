@@ -24,5 +24,9 @@ pub mod unused_keys;
 
 pub use checkpoint::{LoadedReleased, ReleasedCheckpoint, Source};
 pub use config::{CalibrationSource, ReleasedConfig, TailTieBreak};
-pub use import::{ExpectedTensor, ImportSummary, import};
+pub use import::{ExpectedTensor, ImportSummary, import, preset_of_raw};
+
+/// `read_pth.py`: reads a released (mmcv) `.pth` into a plain safetensors file; run by
+/// `proood model import` with the project's Python.
+pub const READ_PTH_PY: &str = include_str!("read_pth.py");
 pub use parts::{BackboneOut, Calibration, LiftInputs, LiftOut, RefineOut};
