@@ -15,9 +15,22 @@
 //! The network is three parts, as the pipeline's model stages run them ([`parts`]):
 //! lift (image branch, view transform, depth branch), refine (SGB over the seeds, the prior
 //! MLP for the others, PGSI, PGTM) and backbone (SDB, the x2 upsampling, the SSC header).
+//!
+//! The lift part is [`ReleasedLift`] ([`lift`]): the image branch ([`image`]), the view
+//! transform ([`view`]) with the camera each data set's loader uses ([`camera`]), the
+//! pseudo-LiDAR, voxelisation and point MLP ([`points`]), and the BEV U-Net and seg head of
+//! the depth branch.
 
+pub mod camera;
 pub mod config;
+mod depth_branch;
+pub mod image;
+pub mod lift;
 pub mod parts;
+pub mod points;
+pub mod view;
 
+pub use camera::ReleasedCamera;
 pub use config::{CalibrationSource, ReleasedConfig, TailTieBreak};
+pub use lift::{LiftTrace, ReleasedLift};
 pub use parts::{BackboneOut, Calibration, LiftInputs, LiftOut, RefineOut};
