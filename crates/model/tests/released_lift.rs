@@ -304,12 +304,24 @@ fn full_size_timing() {
     let _ = part.trace(&inputs, Some(&soft)).unwrap(); // warm-up
     let mut times = Vec::new();
     for _ in 0..3 {
-        let t0 = Instant::now();
+        let (t0, c0) = (Instant::now(), cpu_seconds());
         let t = part.trace(&inputs, Some(&soft)).unwrap();
-        times.push(t0.elapsed().as_secs_f64());
+        times.push((t0.elapsed().as_secs_f64(), cpu_seconds().zip(c0).map(|(b, a)| b - a)));
         assert_eq!(t.out.features.size(), [128, 128, 128, 16]);
         println!("points {}, voxels {}", t.points.size()[0], t.voxels.voxels.size()[0]);
     }
-    times.sort_by(f64::total_cmp);
-    println!("released lift, full size, {threads} threads, without the sparse stage: median {:.2} s (runs {times:?})", times[1]);
+    times.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let (wall, cpu) = times[1];
+    println!(
+        "released lift, full size, {threads} threads, without the sparse stage: median {wall:.2} s wall, {} CPU (runs {times:?})",
+        cpu.map_or("?".to_owned(), |c| format!("{c:.2} s"))
+    );
+}
+
+/// This process's user + system CPU time (Linux `/proc/self/stat`, 100 ticks a second).
+fn cpu_seconds() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    let fields: Vec<&str> = stat.rsplit_once(')')?.1.split_whitespace().collect();
+    let ticks: f64 = fields.get(11)?.parse::<f64>().ok()? + fields.get(12)?.parse::<f64>().ok()?;
+    Some(ticks / 100.0)
 }
