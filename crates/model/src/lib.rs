@@ -20,6 +20,7 @@
 pub mod backbone;
 pub mod checkpoint;
 pub mod config;
+pub mod depth_rules;
 pub mod error;
 pub mod fixtures;
 pub mod geometry;
@@ -42,6 +43,7 @@ pub mod summary;
 
 pub use backbone::Backbone;
 pub use checkpoint::{AnyCheckpoint, Checkpoint, LoadedPart, NetworkFacts, NetworkKind, Part, RefineWithPrototypes, save_checkpoint};
+pub use depth_rules::DepthRules;
 pub use config::{HeadPlacement, ImageFeatures, ModelConfig, ModuleSwitches};
 pub use error::{ModelError, Result};
 pub use geometry::ImageFromVelo;

@@ -6,7 +6,7 @@
 pub(crate) mod config;
 mod encoder;
 mod flosp;
-mod proposal;
+pub(crate) mod proposal;
 
 use tch::nn;
 use tch::{Device, Kind, Tensor};
@@ -15,7 +15,8 @@ use crate::config::ModelConfig;
 use crate::error::{Result, input_error, shape_error};
 use crate::geometry::voxel_centres;
 use crate::interfaces::{FrameInputs, LiftOutput};
-use crate::seen::{SeenGrid, seen_space};
+use crate::depth_rules::DepthRules;
+use crate::seen::SeenGrid;
 
 use encoder::ImageEncoder;
 use flosp::Flosp;
@@ -39,8 +40,8 @@ pub struct Lift {
     geometry: GridGeometry,
     /// The label grid's geometry when the SSC head takes the depth hits there.
     label_geometry: Option<GridGeometry>,
-    /// The label grid, for the seen space.
-    label_grid: SeenGrid,
+    /// The product's rules over the label grid (hits, seen space), with this model's filter.
+    rules: DepthRules,
     filter: PointFilter,
     device: Device,
 }
@@ -72,11 +73,11 @@ impl Lift {
                 voxel: [cfg.voxel_size; 3],
                 origin: cfg.grid_origin,
             }),
-            label_grid: SeenGrid {
-                dims: cfg.label_grid,
-                voxel: cfg.voxel_size,
-                origin: cfg.grid_origin,
-            },
+            rules: DepthRules::with_filter(
+                SeenGrid { dims: cfg.label_grid, voxel: cfg.voxel_size, origin: cfg.grid_origin },
+                PointFilter { min_x: cfg.lift.min_x, max_height: cfg.lift.max_height },
+                device,
+            ),
             filter: PointFilter {
                 min_x: cfg.lift.min_x,
                 max_height: cfg.lift.max_height,
@@ -148,7 +149,7 @@ impl Lift {
     /// `ScoreOptions::unseen = Floor` keeps. Not a part of the network.
     pub fn seen_space(&self, inputs: &FrameInputs, margin: f64) -> Result<Tensor> {
         let depth = self.prepare_depth(inputs)?;
-        seen_space(&depth, &inputs.image_from_velo, self.label_grid, margin)
+        self.rules.seen(&depth, &inputs.image_from_velo, margin)
     }
 
     /// The depth map's points per label voxel (uint8 [X, Y, Z], saturated at 255), whether or
@@ -156,15 +157,7 @@ impl Lift {
     /// ([`crate::score::DepthConflict`]). Not a part of the network.
     pub fn label_hit_counts(&self, inputs: &FrameInputs) -> Result<Tensor> {
         let depth = self.prepare_depth(inputs)?;
-        let g = GridGeometry {
-            dims: self.label_grid.dims,
-            voxel: [self.label_grid.voxel; 3],
-            origin: self.label_grid.origin,
-        };
-        Ok(match inputs.image_from_velo.velo_from_pixel_depth() {
-            Some((inv, p4)) => proposal::hit_counts(&proposal::pseudo_lidar(&depth, inv, p4, self.filter), g),
-            None => Tensor::zeros(g.dims, (Kind::Uint8, self.device)),
-        })
+        self.rules.hits(&depth, &inputs.image_from_velo)
     }
 
     /// V at the feature grid and, when the head takes them, the hits at the label grid (points
