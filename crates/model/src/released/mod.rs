@@ -16,8 +16,16 @@
 //! lift (image branch, view transform, depth branch), refine (SGB over the seeds, the prior
 //! MLP for the others, PGSI, PGTM) and backbone (SDB, the x2 upsampling, the SSC header).
 
+pub mod backbone;
 pub mod config;
+mod dense;
 pub mod parts;
+pub mod prototypes;
+pub mod refine;
+mod sdb;
 
+pub use backbone::{ReleasedBackbone, upsample_features};
 pub use config::{CalibrationSource, ReleasedConfig, TailTieBreak};
 pub use parts::{BackboneOut, Calibration, LiftInputs, LiftOut, RefineOut};
+pub use prototypes::{ReleasedPrototypeModule, scoring_prototypes};
+pub use refine::{ReleasedRefine, Seeds};
