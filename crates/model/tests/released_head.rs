@@ -5,8 +5,10 @@
 //! The fixture is made once per test binary through the reference scripts with
 //! `$PROOOD_PYTHON` (source scripts/env.sh): two checkpoints (as released, and with active
 //! input prototypes so PGSI and tail mining really act), a synthetic frame, the reference's
-//! intermediates (stable and torch tail tie-breaks), and each checkpoint as safetensors.
-//! `PROOOD_RELEASED_FIXTURE=DIR` keeps the fixture in DIR and reuses what is already there.
+//! intermediates (stable and torch tail tie-breaks), and each checkpoint as safetensors. It is
+//! kept under the test target's temporary directory, keyed by a hash of the reference scripts
+//! (about 400 MB; made again when a script changes); `PROOOD_RELEASED_FIXTURE=DIR` puts it
+//! in DIR instead.
 //!
 //! SGB is not in the crate yet: the refine comparisons feed the reference's `sgb_out`.
 //! Every comparison runs on one libtorch thread.
@@ -47,7 +49,7 @@ fn run_script(script: &str, args: &[&str]) {
 
 /// .pth (mmcv) -> .safetensors with the state dict's names, dtypes and shapes unchanged.
 const PTH_TO_SAFETENSORS: &str = r#"
-import json, struct, sys, torch
+import json, os, struct, sys, torch
 sd = torch.load(sys.argv[1], map_location="cpu", weights_only=True)["state_dict"]
 names = {torch.float32: "F32", torch.int64: "I64", torch.bool: "BOOL"}
 header, blobs, off = {}, [], 0
@@ -58,11 +60,12 @@ for k, t in sd.items():
     off += len(b)
 h = json.dumps(header).encode()
 h += b" " * ((8 - len(h) % 8) % 8)
-with open(sys.argv[2], "wb") as f:
+with open(sys.argv[2] + ".part", "wb") as f:
     f.write(struct.pack("<Q", len(h)))
     f.write(h)
     for b in blobs:
         f.write(b)
+os.replace(sys.argv[2] + ".part", sys.argv[2])
 "#;
 
 fn to_safetensors(pth: &Path, out: &Path) {
@@ -70,54 +73,86 @@ fn to_safetensors(pth: &Path, out: &Path) {
     assert!(o.status.success(), "converting {}: {}", pth.display(), String::from_utf8_lossy(&o.stderr));
 }
 
+/// The fixture's folder: `$PROOOD_RELEASED_FIXTURE`, else a folder under the test target's
+/// temporary directory named by a hash of the reference scripts (a changed script makes a new
+/// fixture; folders of other hashes are removed).
+fn fixture_dir() -> PathBuf {
+    if let Some(d) = std::env::var_os("PROOOD_RELEASED_FIXTURE") {
+        std::fs::create_dir_all(&d).unwrap();
+        return PathBuf::from(d);
+    }
+    use std::hash::{Hash, Hasher};
+    let scripts = reference_dir().join("released_sgn");
+    let mut names: Vec<PathBuf> = std::fs::read_dir(&scripts).unwrap().map(|e| e.unwrap().path()).filter(|p| p.extension().is_some_and(|e| e == "py")).collect();
+    names.sort();
+    let mut h = std::collections::hash_map::DefaultHasher::new();
+    for n in &names {
+        std::fs::read(n).unwrap().hash(&mut h);
+    }
+    PTH_TO_SAFETENSORS.hash(&mut h);
+    let name = format!("released-head-{:016x}", h.finish());
+    let root = Path::new(env!("CARGO_TARGET_TMPDIR"));
+    for e in std::fs::read_dir(root).into_iter().flatten().flatten() {
+        let n = e.file_name().to_string_lossy().into_owned();
+        if n.starts_with("released-head-") && n != name {
+            let _ = std::fs::remove_dir_all(e.path());
+        }
+    }
+    let dir = root.join(name);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
 fn fixture() -> &'static Fixture {
     static F: OnceLock<Fixture> = OnceLock::new();
     F.get_or_init(|| {
-        let dir = match std::env::var_os("PROOOD_RELEASED_FIXTURE") {
-            Some(d) => {
-                std::fs::create_dir_all(&d).unwrap();
-                PathBuf::from(d)
-            }
-            None => tempfile::tempdir().unwrap().keep(),
-        };
+        let dir = fixture_dir();
         let s = |p: &Path| p.to_str().unwrap().to_owned();
         let frame = dir.join("frame");
-        if !frame.join("calib.txt").exists() {
-            run_script("synthetic_frame.py", &[&s(&frame), "--size", "small"]);
-        }
         let image = s(&frame.join("image_2/000000.png"));
         let depth = s(&frame.join("depth/000000.npy"));
         let calib = s(&frame.join("calib.txt"));
-        let ckpt = |name: &str, extra: &[&str]| {
-            let pth = dir.join(format!("{name}.pth"));
-            let st = dir.join(format!("{name}.safetensors"));
-            if !st.exists() {
-                let mut args = vec![s(&pth), "--calib-variant".into(), "small".into()];
-                args.extend(extra.iter().map(|a| a.to_string()));
-                run_script("make_checkpoint.py", &args.iter().map(String::as_str).collect::<Vec<_>>());
-                to_safetensors(&pth, &st);
+        let checkpoints = [("released", vec![]), ("active", vec!["--active-input-prototypes"])];
+        let dumps = [("ref-stable", "released", vec![]), ("ref-torch", "released", vec!["--tail-tie-break", "torch", "--skip-large"]), ("ref-active", "active", vec!["--skip-large"])];
+        let pth = |name: &str| dir.join(format!("{name}.pth"));
+        let st = |name: &str| dir.join(format!("{name}.safetensors"));
+        if !dir.join("fixture.done").exists() {
+            if !dir.join("frame.done").exists() {
+                run_script("synthetic_frame.py", &[&s(&frame), "--size", "small"]);
+                std::fs::write(dir.join("frame.done"), "").unwrap();
             }
-            (pth, st)
-        };
-        let (released_pth, released) = ckpt("released", &[]);
-        let (active_pth, active) = ckpt("active", &["--active-input-prototypes"]);
-        let dump = |pth: &Path, name: &str, extra: &[&str]| {
-            let out = dir.join(name);
-            if !out.join("manifest.json").exists() {
-                let mut args = vec!["--checkpoint", &s(pth), "--image", &image, "--depth", &depth, "--calib", &calib, "--variant", "small", "--out"]
-                    .into_iter()
-                    .map(str::to_owned)
-                    .collect::<Vec<_>>();
-                args.push(s(&out));
-                args.extend(extra.iter().map(|a| a.to_string()));
-                run_script("run_reference.py", &args.iter().map(String::as_str).collect::<Vec<_>>());
+            let make_pth = |name: &str| {
+                let (_, extra) = checkpoints.iter().find(|(n, _)| *n == name).unwrap();
+                if !pth(name).exists() {
+                    let part = dir.join(format!("{name}.part.pth"));
+                    let mut args = vec![s(&part), "--calib-variant".into(), "small".into()];
+                    args.extend(extra.iter().map(|a| a.to_string()));
+                    run_script("make_checkpoint.py", &args.iter().map(String::as_str).collect::<Vec<_>>());
+                    std::fs::rename(&part, pth(name)).unwrap();
+                }
+            };
+            for (name, _) in &checkpoints {
+                if !st(name).exists() {
+                    make_pth(name);
+                    to_safetensors(&pth(name), &st(name));
+                }
             }
-            out
-        };
-        let stable = dump(&released_pth, "ref-stable", &[]);
-        let torch = dump(&released_pth, "ref-torch", &["--tail-tie-break", "torch", "--skip-large"]);
-        let active_dump = dump(&active_pth, "ref-active", &[]);
-        Fixture { released, active, stable, torch, active_dump }
+            for (out, ckpt, extra) in &dumps {
+                let out = dir.join(out);
+                if !out.join("manifest.json").exists() {
+                    make_pth(ckpt);
+                    let mut args: Vec<String> = ["--checkpoint", &s(&pth(ckpt)), "--image", &image, "--depth", &depth, "--calib", &calib, "--variant", "small", "--out", &s(&out)].iter().map(|a| a.to_string()).collect();
+                    args.extend(extra.iter().map(|a| a.to_string()));
+                    run_script("run_reference.py", &args.iter().map(String::as_str).collect::<Vec<_>>());
+                }
+            }
+            // The .pth files only feed the reference runs.
+            for (name, _) in &checkpoints {
+                let _ = std::fs::remove_file(pth(name));
+            }
+            std::fs::write(dir.join("fixture.done"), "").unwrap();
+        }
+        Fixture { released: st("released"), active: st("active"), stable: dir.join("ref-stable"), torch: dir.join("ref-torch"), active_dump: dir.join("ref-active") }
     })
 }
 
