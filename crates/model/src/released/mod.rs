@@ -19,27 +19,37 @@
 //! The lift part is [`ReleasedLift`] ([`lift`]): the image branch ([`image`]), the view
 //! transform ([`view`]) with the camera each data set's loader uses ([`camera`]), the
 //! pseudo-LiDAR, voxelisation and point MLP ([`points`]), and the BEV U-Net and seg head of
-//! the depth branch.
+//! the depth branch. The refine part is [`ReleasedRefine`] ([`refine`], with the prototype
+//! modules of [`prototypes`]); the backbone part is [`ReleasedBackbone`] ([`backbone`]: SDB,
+//! the x2 upsampling, the header).
 
+pub mod backbone;
 pub mod camera;
 pub mod checkpoint;
 pub mod config;
+mod dense;
 mod depth_branch;
 pub mod image;
 pub mod import;
 pub mod lift;
 pub mod parts;
 pub mod points;
+pub mod prototypes;
+pub mod refine;
+mod sdb;
 pub mod unused_keys;
 pub mod view;
 
+pub use backbone::{ReleasedBackbone, upsample_features};
 pub use camera::ReleasedCamera;
 pub use checkpoint::{LoadedReleased, ReleasedCheckpoint, Source};
 pub use config::{CalibrationSource, ReleasedConfig, TailTieBreak};
 pub use import::{ExpectedTensor, ImportSummary, import, preset_of_raw};
 pub use lift::{LiftTrace, ReleasedLift};
+pub use parts::{BackboneOut, Calibration, LiftInputs, LiftOut, RefineOut};
+pub use prototypes::{ReleasedPrototypeModule, scoring_prototypes};
+pub use refine::{ReleasedRefine, Seeds};
 
 /// `read_pth.py`: reads a released (mmcv) `.pth` into a plain safetensors file; run by
 /// `proood model import` with the project's Python.
 pub const READ_PTH_PY: &str = include_str!("read_pth.py");
-pub use parts::{BackboneOut, Calibration, LiftInputs, LiftOut, RefineOut};
