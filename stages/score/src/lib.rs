@@ -5,25 +5,29 @@
 //! [`proood_outputs::write_frame`]: the OOD candidate objects, the preview picture with
 //! `[outputs] previews = true` (the camera image is read again from the dataset), the extra
 //! methods' maps, the prediction (`.label`, raw ids) and the OOD map (`.npy`), atomically.
-//! Loads only the checkpoint's prototypes.
+//! Loads only the checkpoint's prototypes (the released network: its output prototype
+//! module, every row).
 //!
 //! The logits and features are read in place. The probabilities are computed by libtorch
 //! straight into the loaned message (`softmax(out=...)`, no copy; on a GPU computed there and
 //! copied once). `gt` is carried on by the runtime.
 //!
-//! In: `logits` f32 [K, X, Y, Z], `features` f32 [C, X, Y, Z] (EchoOOD), `label_hits` u8
+//! In: `logits` f32 [K, X, Y, Z], `features` f32 [C, X, Y, Z] (EchoOOD; the released network:
+//! `head_features` f32 [64, x, y, z], upsampled x2 here as its header does), `label_hits` u8
 //! [X, Y, Z] (`depth_conflict` > 0), `seen` bool [X, Y, Z] (`unseen = "floor"`), `gt`?
 //! Out: `pred` u8 [X*Y*Z], `scores` f32 [X*Y*Z], `scored_pred` u8 [X*Y*Z] (the classes the
 //! scores saw: `depth_conflict` > 0 in a run recording an MCAP), `probs` f32 [K, X, Y, Z]
 //! (frames with `gt`), `gt`?
 
-use proood_config::edges::{FEATURES, GT, LABEL_HITS, LOGITS, PRED, PROBS, SCORED_PRED, SCORES, SEEN};
+use proood_config::edges::{FEATURES, GT, HEAD_FEATURES, LABEL_HITS, LOGITS, PRED, PROBS, SCORED_PRED, SCORES, SEEN};
 use proood_config::{ResolvedPipeline, StageName};
 use proood_formats::calib::Mat34;
 use proood_formats::dataset::Dataset;
 use proood_formats::sequence::SequenceReader;
 use proood_model::score::{ScoreInputs, score_frame};
-use proood_model::{Checkpoint, ScoreOptions};
+use proood_model::released::checkpoint::prefixes;
+use proood_model::released::{ReleasedPrototypeModule, scoring_prototypes, upsample_features};
+use proood_model::{AnyCheckpoint, ScoreOptions};
 use proood_outputs::{FrameResults, OutputLayout, PreviewInputs, write_frame};
 use proood_runtime::message::{DType, MessageView};
 use proood_runtime::{Outgoing, Process, ProcessStage, StageError, wrap};
@@ -34,6 +38,7 @@ pub struct ScoreStage {
     dataset: Dataset,
     options: ScoreOptions,
     voxel_size: f64,
+    label_grid: [i64; 3],
     prototypes: Tensor,
     device: Device,
     send_scored_pred: bool,
@@ -65,7 +70,13 @@ impl ScoreStage {
     /// Loads the prototypes (for EchoOOD's global score) and the score settings.
     pub fn new(cfg: &ResolvedPipeline) -> Result<ScoreStage, StageError> {
         let device = cfg.device(StageName::Score).map_err(fatal)?;
-        let prototypes = Checkpoint::read(&cfg.checkpoint).map_err(fatal)?.load_prototypes(device).map_err(fatal)?.for_scoring();
+        let prototypes = match AnyCheckpoint::read(&cfg.checkpoint).map_err(fatal)? {
+            AnyCheckpoint::Proood(c) => c.load_prototypes(device).map_err(fatal)?.for_scoring(),
+            AnyCheckpoint::Released(c) => {
+                let output = c.build(device, prefixes::SCORING, |p, r| Ok(ReleasedPrototypeModule::output(p, r))).map_err(fatal)?;
+                scoring_prototypes(&output)
+            }
+        };
         let dataset = cfg.dataset().map_err(fatal)?;
         let mut sequences = Vec::new();
         for plan in &cfg.sequences {
@@ -77,6 +88,7 @@ impl ScoreStage {
             dataset,
             options: cfg.score.clone(),
             voxel_size: cfg.model.voxel_size,
+            label_grid: cfg.model.label_grid,
             prototypes,
             device,
             send_scored_pred: cfg.edge_out(StageName::Score).map_err(fatal)?.has(SCORED_PRED),
@@ -102,9 +114,12 @@ impl Process for ScoreStage {
         let (seq, reader, camera, image_size) = self.sequences.get(input.sequence() as usize).ok_or_else(|| failed("sequence index out of range"))?;
         let frame_no = u32::try_from(input.frame()).map_err(failed)?;
         let logits = wrap(input, LOGITS)?.to_device(self.device);
-        let features = match input.tensor(FEATURES) {
-            Some(_) => Some(wrap(input, FEATURES)?.to_device(self.device)),
-            None => None,
+        let features = if input.tensor(FEATURES).is_some() {
+            Some(wrap(input, FEATURES)?.to_device(self.device))
+        } else if input.tensor(HEAD_FEATURES).is_some() {
+            Some(upsample_features(&wrap(input, HEAD_FEATURES)?.to_device(self.device), self.label_grid))
+        } else {
+            None
         };
         let hits = if self.options.needs_hits() { Some(wrap(input, LABEL_HITS)?.to_device(self.device)) } else { None };
         let seen = if self.options.needs_seen() { Some(wrap(input, SEEN)?.to_device(self.device)) } else { None };
