@@ -20,9 +20,14 @@ pub mod checkpoint;
 pub mod config;
 pub mod import;
 pub mod parts;
+pub mod sgfe;
+mod site_coords;
+pub mod sparse_block;
 pub mod unused_keys;
 
 pub use checkpoint::{LoadedReleased, ReleasedCheckpoint, Source};
 pub use config::{CalibrationSource, ReleasedConfig, TailTieBreak};
 pub use import::{ExpectedTensor, ImportSummary, import};
 pub use parts::{BackboneOut, Calibration, LiftInputs, LiftOut, RefineOut};
+pub use sgfe::{SGFE_SCALES, Sgfe};
+pub use sparse_block::SparseBlock;
