@@ -34,10 +34,15 @@ pub mod import;
 pub mod lift;
 pub mod network;
 pub mod parts;
+pub mod point_stage;
 pub mod points;
 pub mod prototypes;
 pub mod refine;
 mod sdb;
+pub mod sgb;
+pub mod sgfe;
+mod site_coords;
+pub mod sparse_block;
 pub mod unused_keys;
 pub mod view;
 
@@ -49,8 +54,12 @@ pub use import::{ExpectedTensor, ImportSummary, import, preset_of_raw};
 pub use lift::{LiftTrace, ReleasedLift};
 pub use network::inference_tensors;
 pub use parts::{BackboneOut, Calibration, LiftInputs, LiftOut, RefineOut};
+pub use point_stage::{POINT_CHANNELS, PointStage};
 pub use prototypes::{ReleasedPrototypeModule, scoring_prototypes};
 pub use refine::{ReleasedRefine, Seeds};
+pub use sgb::{SGB_CELL, Sgb};
+pub use sgfe::{SGFE_SCALES, Sgfe};
+pub use sparse_block::SparseBlock;
 
 /// `read_pth.py`: reads a released (mmcv) `.pth` into a plain safetensors file; run by
 /// `proood model import` with the project's Python.
