@@ -23,7 +23,9 @@ const GRID: [usize; 3] = [64, 64, 8];
 const VOXELS: usize = 64 * 64 * 8;
 
 fn corpus(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/corpus").join(name)
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/corpus")
+        .join(name)
 }
 
 /// A copy of the fixture's sequence 07 (images, voxels, calib, poses, depth, labels).
@@ -40,8 +42,15 @@ fn copy_of_07(dir: &Path) -> PathBuf {
 /// What a failed command printed; asserts it failed without a panic.
 fn failed(out: &std::process::Output, what: &str) -> String {
     let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
-    assert!(!out.status.success(), "{what} should have failed:\n{}\n{stderr}", String::from_utf8_lossy(&out.stdout));
-    assert!(!stderr.contains("panicked") && !stderr.contains("RUST_BACKTRACE"), "{what}: a panic instead of an error:\n{stderr}");
+    assert!(
+        !out.status.success(),
+        "{what} should have failed:\n{}\n{stderr}",
+        String::from_utf8_lossy(&out.stdout)
+    );
+    assert!(
+        !stderr.contains("panicked") && !stderr.contains("RUST_BACKTRACE"),
+        "{what}: a panic instead of an error:\n{stderr}"
+    );
     stderr
 }
 
@@ -51,7 +60,19 @@ fn good_predictions() -> &'static Path {
     P.get_or_init(|| {
         let f = fixture();
         let out = scratch("bad-inputs-predictions");
-        proood_ok(&["infer", "--data", f.data.to_str().unwrap(), "--model", f.model.to_str().unwrap(), "--sequences", "07", "--out", out.to_str().unwrap(), "--threads", "1"]);
+        proood_ok(&[
+            "infer",
+            "--data",
+            f.data.to_str().unwrap(),
+            "--model",
+            f.model.to_str().unwrap(),
+            "--sequences",
+            "07",
+            "--out",
+            out.to_str().unwrap(),
+            "--threads",
+            "1",
+        ]);
         out
     })
 }
@@ -84,49 +105,105 @@ fn check_at(case: &Case, dir: &Path, data: &Path) {
     let f = fixture();
     let model = f.model.to_str().unwrap();
     let common = |out: &Path| -> Vec<String> {
-        ["--data", data.to_str().unwrap(), "--model", model, "--sequences", "07", "--out", out.to_str().unwrap(), "--threads", "1"].map(String::from).to_vec()
+        [
+            "--data",
+            data.to_str().unwrap(),
+            "--model",
+            model,
+            "--sequences",
+            "07",
+            "--out",
+            out.to_str().unwrap(),
+            "--threads",
+            "1",
+        ]
+        .map(String::from)
+        .to_vec()
     };
     let has = |stderr: &str, what: &str| {
         let file = case.file;
-        assert!(stderr.contains(file) && stderr.contains(case.problem), "{}: {what} must name `{file}` and say `{}`:\n{stderr}", case.name, case.problem);
+        assert!(
+            stderr.contains(file) && stderr.contains(case.problem),
+            "{}: {what} must name `{file}` and say `{}`:\n{stderr}",
+            case.name,
+            case.problem
+        );
     };
 
     // proood infer
     let out = dir.join("infer");
-    let o = proood(&[vec!["infer".to_owned()], common(&out)].concat().iter().map(String::as_str).collect::<Vec<_>>());
+    let o = proood(
+        &[vec!["infer".to_owned()], common(&out)]
+            .concat()
+            .iter()
+            .map(String::as_str)
+            .collect::<Vec<_>>(),
+    );
     has(&failed(&o, "infer"), "infer");
     assert_outputs_whole(&out, GRID, "bad input");
-    assert!(!out.join("sequences/07/predictions/000001.label").exists(), "{}: infer wrote the broken frame", case.name);
+    assert!(
+        !out.join("sequences/07/predictions/000001.label").exists(),
+        "{}: infer wrote the broken frame",
+        case.name
+    );
 
     // proood run (shm): fails, names the file, stops cleanly.
     let out = dir.join("run");
-    let o = proood(&[vec!["run".to_owned()], common(&out)].concat().iter().map(String::as_str).collect::<Vec<_>>());
+    let o = proood(
+        &[vec!["run".to_owned()], common(&out)]
+            .concat()
+            .iter()
+            .map(String::as_str)
+            .collect::<Vec<_>>(),
+    );
     let stderr = failed(&o, "run");
     has(&stderr, "run");
     assert_outputs_whole(&out, GRID, "bad input");
     if case.per_frame {
-        assert!(stderr.contains("07/000001") && stderr.contains("--resume"), "{}: {stderr}", case.name);
+        assert!(
+            stderr.contains("07/000001") && stderr.contains("--resume"),
+            "{}: {stderr}",
+            case.name
+        );
         assert!(!out.join("sequences/07/predictions/000001.label").exists());
     } else {
-        assert!(!out.exists(), "{}: nothing may be written before the configuration is valid", case.name);
+        assert!(
+            !out.exists(),
+            "{}: nothing may be written before the configuration is valid",
+            case.name
+        );
     }
 
     // proood run with on_frame_error = "skip": a recorded skip.
     if case.per_frame {
         let out = dir.join("skip");
-        let args = [vec!["run".to_owned()], common(&out), vec!["--on-frame-error".into(), "skip".into()]].concat();
+        let args = [
+            vec!["run".to_owned()],
+            common(&out),
+            vec!["--on-frame-error".into(), "skip".into()],
+        ]
+        .concat();
         let o = proood_ok(&args.iter().map(String::as_str).collect::<Vec<_>>());
-        assert!(String::from_utf8_lossy(&o.stdout).contains("1 frame(s) skipped"), "{}", String::from_utf8_lossy(&o.stdout));
+        assert!(
+            String::from_utf8_lossy(&o.stdout).contains("1 frame(s) skipped"),
+            "{}",
+            String::from_utf8_lossy(&o.stdout)
+        );
         let run = report_run(&out);
-        let skipped = run["frames_skipped"].as_array().unwrap_or_else(|| panic!("{}: no frames_skipped in {run}", case.name));
+        let skipped = run["frames_skipped"]
+            .as_array()
+            .unwrap_or_else(|| panic!("{}: no frames_skipped in {run}", case.name));
         assert_eq!(skipped.len(), 1, "{}: {run}", case.name);
         assert_eq!(skipped[0][0], "07/000001");
         let why = skipped[0][1].as_str().unwrap();
         // The reason travels in the frame message, cut at its limit (MAX_REASON_LEN bytes):
         // after the file it says the problem, or as much of it as fits.
         let cut = why.len() + 4 > MAX_REASON_LEN;
-        let after_file = why.split_once(&format!("{}: ", case.file)).map(|(_, rest)| rest);
-        let says = why.contains(case.problem) || (cut && after_file.is_some_and(|r| r.len() >= 20 && case.problem.starts_with(r)));
+        let after_file = why
+            .split_once(&format!("{}: ", case.file))
+            .map(|(_, rest)| rest);
+        let says = why.contains(case.problem)
+            || (cut && after_file.is_some_and(|r| r.len() >= 20 && case.problem.starts_with(r)));
         assert!(says, "{}: the skip must say why: {why}", case.name);
         assert_eq!(run["frames_written"], 2);
         assert!(!out.join("sequences/07/predictions/000001.label").exists());
@@ -138,9 +215,21 @@ fn check_at(case: &Case, dir: &Path, data: &Path) {
     // proood eval of good predictions against the broken ground truth.
     if case.gt {
         let json = dir.join("eval.json");
-        let o = proood(&["eval", "--gt", data.to_str().unwrap(), "--pred", good_predictions().to_str().unwrap(), "--json", json.to_str().unwrap()]);
+        let o = proood(&[
+            "eval",
+            "--gt",
+            data.to_str().unwrap(),
+            "--pred",
+            good_predictions().to_str().unwrap(),
+            "--json",
+            json.to_str().unwrap(),
+        ]);
         has(&failed(&o, "eval"), "eval");
-        assert!(!json.exists(), "{}: eval wrote a report of broken ground truth", case.name);
+        assert!(
+            !json.exists(),
+            "{}: eval wrote a report of broken ground truth",
+            case.name
+        );
     }
 }
 
@@ -150,7 +239,10 @@ fn gt_from_label_files(data: &Path) {
 }
 
 fn truncate(path: &Path, len: u64) {
-    let f = std::fs::OpenOptions::new().write(true).open(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let f = std::fs::OpenOptions::new()
+        .write(true)
+        .open(path)
+        .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     f.set_len(len).unwrap();
 }
 
@@ -198,7 +290,14 @@ fn truncated_invalid_mask() {
 fn label_grid_of_the_wrong_size() {
     check(&Case {
         name: "wrong-grid",
-        edit: |d| write_npy(&d.join("labels/07/000001_1_1.npy"), &[32, 32, 4], &vec![0u8; 32 * 32 * 4]).unwrap(),
+        edit: |d| {
+            write_npy(
+                &d.join("labels/07/000001_1_1.npy"),
+                &[32, 32, 4],
+                &vec![0u8; 32 * 32 * 4],
+            )
+            .unwrap()
+        },
         file: "labels/07/000001_1_1.npy",
         problem: "expected a 64x64x8 label grid, found shape [32, 32, 4]",
         per_frame: true,
@@ -283,7 +382,13 @@ fn float_training_label_that_is_not_an_integer() {
         name: "label-fraction",
         edit: |d| {
             let p = d.join("labels/07/000001_1_1.npy");
-            let mut l: Vec<f32> = NpyFile::open(&p).unwrap().to_labels_u8().unwrap().into_iter().map(f32::from).collect();
+            let mut l: Vec<f32> = NpyFile::open(&p)
+                .unwrap()
+                .to_labels_u8()
+                .unwrap()
+                .into_iter()
+                .map(f32::from)
+                .collect();
             l[9] = 20.5;
             write_npy(&p, &GRID, &l).unwrap();
         },
@@ -313,15 +418,38 @@ fn undeclared_label_ids_in_a_packed_dataset() {
     let _turn = serial();
     let raw_77 = "raw label 77 at voxel 9 (x=0, y=1, z=1) is not in the synthetic learning map";
     let cases = [
-        Case { name: "packed-label-77", edit: |d| set_label_npy(d, 77), file: "packed-label-77.mcap#/kitti/07/labels_1_1/000001", problem: UNDECLARED, per_frame: true, gt: true },
-        Case { name: "packed-raw-77", edit: |d| set_raw_label(d, 77), file: "packed-raw-77.mcap#/kitti/07/voxels_label/000001", problem: raw_77, per_frame: true, gt: true },
+        Case {
+            name: "packed-label-77",
+            edit: |d| set_label_npy(d, 77),
+            file: "packed-label-77.mcap#/kitti/07/labels_1_1/000001",
+            problem: UNDECLARED,
+            per_frame: true,
+            gt: true,
+        },
+        Case {
+            name: "packed-raw-77",
+            edit: |d| set_raw_label(d, 77),
+            file: "packed-raw-77.mcap#/kitti/07/voxels_label/000001",
+            problem: raw_77,
+            per_frame: true,
+            gt: true,
+        },
     ];
     for case in &cases {
         let dir = scratch(&format!("bad-{}", case.name));
         let data = copy_of_07(&dir);
         (case.edit)(&data);
         let packed = dir.join(format!("{}.mcap", case.name));
-        proood_ok(&["mcap", "pack", "--data", data.to_str().unwrap(), "--sequence", "07", "--out", packed.to_str().unwrap()]);
+        proood_ok(&[
+            "mcap",
+            "pack",
+            "--data",
+            data.to_str().unwrap(),
+            "--sequence",
+            "07",
+            "--out",
+            packed.to_str().unwrap(),
+        ]);
         std::fs::remove_dir_all(&data).unwrap();
         check_at(case, &dir, &packed);
     }
@@ -344,7 +472,11 @@ fn calib_row_with_eleven_numbers() {
     check(&Case {
         name: "calib-11",
         edit: |d| {
-            std::fs::copy(corpus("calib-11-numbers.txt"), d.join("sequences/07/calib.txt")).unwrap();
+            std::fs::copy(
+                corpus("calib-11-numbers.txt"),
+                d.join("sequences/07/calib.txt"),
+            )
+            .unwrap();
         },
         file: "sequences/07/calib.txt",
         problem: "row P0 needs 12 numbers (a 3x4 matrix), found 11",
@@ -394,7 +526,11 @@ fn png_smaller_than_the_sequence() {
     check(&Case {
         name: "png-small",
         edit: |d| {
-            std::fs::copy(corpus("png-80x24.png"), d.join("sequences/07/image_2/000001.png")).unwrap();
+            std::fs::copy(
+                corpus("png-80x24.png"),
+                d.join("sequences/07/image_2/000001.png"),
+            )
+            .unwrap();
         },
         file: "000001.png",
         problem: "80x24",
@@ -409,7 +545,11 @@ fn png_larger_than_the_sequence() {
     check(&Case {
         name: "png-large",
         edit: |d| {
-            std::fs::copy(corpus("png-320x96.png"), d.join("sequences/07/image_2/000001.png")).unwrap();
+            std::fs::copy(
+                corpus("png-320x96.png"),
+                d.join("sequences/07/image_2/000001.png"),
+            )
+            .unwrap();
         },
         file: "000001.png",
         problem: "320x96",
@@ -425,7 +565,11 @@ fn png_whose_palette_the_png_crate_panics_on() {
     check(&Case {
         name: "png-palette",
         edit: |d| {
-            std::fs::copy(corpus("png-palette-518-bytes.png"), d.join("sequences/07/image_2/000001.png")).unwrap();
+            std::fs::copy(
+                corpus("png-palette-518-bytes.png"),
+                d.join("sequences/07/image_2/000001.png"),
+            )
+            .unwrap();
         },
         file: "000001.png",
         problem: "not a whole number of 3-byte RGB entries",
@@ -439,7 +583,12 @@ fn empty_sequence() {
     check(&Case {
         name: "empty",
         edit: |d| {
-            for sub in ["sequences/07/image_2", "sequences/07/voxels", "depth/sequences/07", "labels/07"] {
+            for sub in [
+                "sequences/07/image_2",
+                "sequences/07/voxels",
+                "depth/sequences/07",
+                "labels/07",
+            ] {
                 std::fs::remove_dir_all(d.join(sub)).unwrap();
                 std::fs::create_dir_all(d.join(sub)).unwrap();
             }
@@ -457,7 +606,11 @@ fn non_utf8_file_name() {
         name: "non-utf8",
         edit: |d| {
             let name = OsStr::from_bytes(b"0000\xff1.png");
-            std::fs::copy(d.join("sequences/07/image_2/000001.png"), d.join("sequences/07/image_2").join(name)).unwrap();
+            std::fs::copy(
+                d.join("sequences/07/image_2/000001.png"),
+                d.join("sequences/07/image_2").join(name),
+            )
+            .unwrap();
         },
         file: "sequences/07/image_2/0000",
         problem: "file name is not valid UTF-8",
@@ -478,8 +631,24 @@ fn truncated_bin_is_not_read() {
         truncate(&data.join(format!("sequences/07/voxels/{frame:06}.bin")), 3);
     }
     let out = dir.join("infer");
-    proood_ok(&["infer", "--data", data.to_str().unwrap(), "--model", f.model.to_str().unwrap(), "--sequences", "07", "--out", out.to_str().unwrap(), "--threads", "1"]);
-    assert_same_files(&frame_outputs(good_predictions()), &frame_outputs(&out), "truncated .bin vs intact");
+    proood_ok(&[
+        "infer",
+        "--data",
+        data.to_str().unwrap(),
+        "--model",
+        f.model.to_str().unwrap(),
+        "--sequences",
+        "07",
+        "--out",
+        out.to_str().unwrap(),
+        "--threads",
+        "1",
+    ]);
+    assert_same_files(
+        &frame_outputs(good_predictions()),
+        &frame_outputs(&out),
+        "truncated .bin vs intact",
+    );
 }
 
 /// Checkpoints that do not fit, and a pipeline.toml with a typo: refused before anything
@@ -499,24 +668,61 @@ fn bad_checkpoints_and_pipeline_files() {
     let cases: [(&Path, &str); 3] = [
         (&truncated, "not a safetensors file"),
         (&garbage, "not a safetensors file"),
-        (&other, "the model predicts a [256, 256, 32] grid but dataset synthetic has 64x64x8"),
+        (
+            &other,
+            "the model predicts a [256, 256, 32] grid but dataset synthetic has 64x64x8",
+        ),
     ];
     for (model, problem) in cases {
         let name = model.file_name().unwrap().to_str().unwrap();
         for cmd in ["infer", "run"] {
             let out = dir.join(format!("{cmd}-{name}"));
-            let o = proood(&[cmd, "--data", data, "--model", model.to_str().unwrap(), "--sequences", "07", "--out", out.to_str().unwrap()]);
+            let o = proood(&[
+                cmd,
+                "--data",
+                data,
+                "--model",
+                model.to_str().unwrap(),
+                "--sequences",
+                "07",
+                "--out",
+                out.to_str().unwrap(),
+            ]);
             let stderr = failed(&o, cmd);
-            assert!(stderr.contains(name) && stderr.contains(problem), "{cmd} {name}:\n{stderr}");
-            assert!(!out.join("sequences").exists(), "{cmd} {name}: outputs before the model was checked");
+            assert!(
+                stderr.contains(name) && stderr.contains(problem),
+                "{cmd} {name}:\n{stderr}"
+            );
+            assert!(
+                !out.join("sequences").exists(),
+                "{cmd} {name}: outputs before the model was checked"
+            );
         }
     }
     for cmd in ["infer", "run"] {
         let out = dir.join(format!("{cmd}-norm"));
-        let o = proood(&[cmd, "--data", data, "--model", f.model.to_str().unwrap(), "--sequences", "07", "--out", out.to_str().unwrap(), "--cue-norm", "paper"]);
+        let o = proood(&[
+            cmd,
+            "--data",
+            data,
+            "--model",
+            f.model.to_str().unwrap(),
+            "--sequences",
+            "07",
+            "--out",
+            out.to_str().unwrap(),
+            "--cue-norm",
+            "paper",
+        ]);
         let stderr = failed(&o, cmd);
-        assert!(stderr.contains("--cue-norm") && stderr.contains("paper") && stderr.contains("scene"), "{cmd} --cue-norm paper:\n{stderr}");
-        assert!(!out.join("sequences").exists(), "{cmd}: outputs before the option was checked");
+        assert!(
+            stderr.contains("--cue-norm") && stderr.contains("paper") && stderr.contains("scene"),
+            "{cmd} --cue-norm paper:\n{stderr}"
+        );
+        assert!(
+            !out.join("sequences").exists(),
+            "{cmd}: outputs before the option was checked"
+        );
     }
     for cmd in ["infer", "run"] {
         for (flag, value, says) in [
@@ -527,30 +733,90 @@ fn bad_checkpoints_and_pipeline_files() {
         ] {
             let out = dir.join(format!("{cmd}-{}", &flag[2..]));
             let arg = format!("{flag}={value}");
-            let o = proood(&[cmd, "--data", data, "--model", f.model.to_str().unwrap(), "--sequences", "07", "--out", out.to_str().unwrap(), &arg]);
+            let o = proood(&[
+                cmd,
+                "--data",
+                data,
+                "--model",
+                f.model.to_str().unwrap(),
+                "--sequences",
+                "07",
+                "--out",
+                out.to_str().unwrap(),
+                &arg,
+            ]);
             let stderr = failed(&o, cmd);
-            assert!(stderr.contains(flag) && stderr.contains(value) && stderr.contains(says), "{cmd} {arg}:\n{stderr}");
-            assert!(!out.join("sequences").exists(), "{cmd}: outputs before {flag} was checked");
+            assert!(
+                stderr.contains(flag) && stderr.contains(value) && stderr.contains(says),
+                "{cmd} {arg}:\n{stderr}"
+            );
+            assert!(
+                !out.join("sequences").exists(),
+                "{cmd}: outputs before {flag} was checked"
+            );
         }
     }
     let toml = dir.join("negative-margin.toml");
     std::fs::write(&toml, "[score]\nunseen = \"floor\"\nunseen_margin = -0.5\n").unwrap();
     let out = dir.join("negative-margin");
-    let o = proood(&["run", toml.to_str().unwrap(), "--data", data, "--model", f.model.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    let o = proood(&[
+        "run",
+        toml.to_str().unwrap(),
+        "--data",
+        data,
+        "--model",
+        f.model.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
     let stderr = failed(&o, "run negative-margin.toml");
-    assert!(stderr.contains("negative-margin.toml") && stderr.contains("score.unseen_margin") && stderr.contains("-0.5"), "{stderr}");
+    assert!(
+        stderr.contains("negative-margin.toml")
+            && stderr.contains("score.unseen_margin")
+            && stderr.contains("-0.5"),
+        "{stderr}"
+    );
     assert!(!out.exists());
     let toml = dir.join("negative-conflict.toml");
     std::fs::write(&toml, "[score]\ndepth_conflict = -1\n").unwrap();
     let out = dir.join("negative-conflict");
-    let o = proood(&["run", toml.to_str().unwrap(), "--data", data, "--model", f.model.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    let o = proood(&[
+        "run",
+        toml.to_str().unwrap(),
+        "--data",
+        data,
+        "--model",
+        f.model.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
     let stderr = failed(&o, "run negative-conflict.toml");
-    assert!(stderr.contains("negative-conflict.toml") && stderr.contains("`score.depth_conflict`") && stderr.contains("-1") && stderr.contains("Fix:"), "{stderr}");
+    assert!(
+        stderr.contains("negative-conflict.toml")
+            && stderr.contains("`score.depth_conflict`")
+            && stderr.contains("-1")
+            && stderr.contains("Fix:"),
+        "{stderr}"
+    );
     assert!(!out.exists());
     let out = dir.join("typo");
-    let o = proood(&["run", corpus("pipeline-typo.toml").to_str().unwrap(), "--data", data, "--model", f.model.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    let o = proood(&[
+        "run",
+        corpus("pipeline-typo.toml").to_str().unwrap(),
+        "--data",
+        data,
+        "--model",
+        f.model.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
     let stderr = failed(&o, "run pipeline-typo.toml");
-    assert!(stderr.contains("pipeline-typo.toml") && stderr.contains("unknown field `queue_dept`") && stderr.contains("line 6"), "{stderr}");
+    assert!(
+        stderr.contains("pipeline-typo.toml")
+            && stderr.contains("unknown field `queue_dept`")
+            && stderr.contains("line 6"),
+        "{stderr}"
+    );
     assert!(!out.exists());
 }
 
@@ -564,10 +830,24 @@ fn limits_are_enforced_before_any_process_starts() {
     let out = dir.join("out");
     let toml = dir.join("deep.toml");
     std::fs::write(&toml, "[stages.refine]\nqueue_depth = 65\n").unwrap();
-    let base = ["--data", f.data.to_str().unwrap(), "--model", f.model.to_str().unwrap(), "--sequences", "07", "--out", out.to_str().unwrap()];
+    let base = [
+        "--data",
+        f.data.to_str().unwrap(),
+        "--model",
+        f.model.to_str().unwrap(),
+        "--sequences",
+        "07",
+        "--out",
+        out.to_str().unwrap(),
+    ];
     let o = proood(&[&["run", toml.to_str().unwrap()], base.as_slice()].concat());
     let stderr = failed(&o, "queue_depth = 65");
-    assert!(stderr.contains("`stages.refine.queue_depth`") && stderr.contains("limit of 64") && stderr.contains("Fix:"), "{stderr}");
+    assert!(
+        stderr.contains("`stages.refine.queue_depth`")
+            && stderr.contains("limit of 64")
+            && stderr.contains("Fix:"),
+        "{stderr}"
+    );
     assert!(!out.exists());
 
     let small = |transport: &str| {
@@ -578,11 +858,19 @@ fn limits_are_enforced_before_any_process_starts() {
             .unwrap()
     };
     let stderr = failed(&small("shm"), "a 1 MB /dev/shm");
-    assert!(stderr.contains("of shared memory but /dev/shm has 1.0 MB free") && stderr.contains("lift-refine 2 x"), "{stderr}");
+    assert!(
+        stderr.contains("of shared memory but /dev/shm has 1.0 MB free")
+            && stderr.contains("lift-refine 2 x"),
+        "{stderr}"
+    );
     assert!(stderr.contains("--transport inproc"), "{stderr}");
     assert!(!out.exists(), "nothing may be written before the check");
     let o = small("inproc");
-    assert!(o.status.success(), "inproc needs no shared memory:\n{}", String::from_utf8_lossy(&o.stderr));
+    assert!(
+        o.status.success(),
+        "inproc needs no shared memory:\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
 }
 
 /// `proood mcap info` reads the header, footer, summary and metadata of untrusted files
@@ -595,24 +883,57 @@ fn limits_are_enforced_before_any_process_starts() {
 fn mcap_info_on_damaged_files() {
     let f = fixture();
     let dir = scratch("bad-mcap-info");
-    let info = |file: &Path| failed(&proood(&["mcap", "info", file.to_str().unwrap()]), &format!("mcap info {}", file.display()));
+    let info = |file: &Path| {
+        failed(
+            &proood(&["mcap", "info", file.to_str().unwrap()]),
+            &format!("mcap info {}", file.display()),
+        )
+    };
 
     let regression = dir.join("regression-copy.mcap");
-    std::fs::copy(Path::new(env!("CARGO_MANIFEST_DIR")).join("fuzz/corpus/mcap/regression-oom-channel-metadata.mcap"), &regression).unwrap();
+    std::fs::copy(
+        Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("fuzz/corpus/mcap/regression-oom-channel-metadata.mcap"),
+        &regression,
+    )
+    .unwrap();
     let stderr = info(&regression);
-    assert!(stderr.contains("regression-copy.mcap") && stderr.contains("Channel record at offset 9823: metadata value"), "{stderr}");
+    assert!(
+        stderr.contains("regression-copy.mcap")
+            && stderr.contains("Channel record at offset 9823: metadata value"),
+        "{stderr}"
+    );
 
     let rec = dir.join("rec07.mcap");
     let out = dir.join("run");
     let data = f.data.to_str().unwrap();
-    proood_ok(&["run", "--data", data, "--model", f.model.to_str().unwrap(), "--sequences", "07", "--out", out.to_str().unwrap(), "--transport", "inproc", "--threads", "1", "--mcap", rec.to_str().unwrap()]);
+    proood_ok(&[
+        "run",
+        "--data",
+        data,
+        "--model",
+        f.model.to_str().unwrap(),
+        "--sequences",
+        "07",
+        "--out",
+        out.to_str().unwrap(),
+        "--transport",
+        "inproc",
+        "--threads",
+        "1",
+        "--mcap",
+        rec.to_str().unwrap(),
+    ]);
     proood_ok(&["mcap", "info", rec.to_str().unwrap()]);
     let bytes = std::fs::read(&rec).unwrap();
 
     let cut = dir.join("cut.mcap");
     std::fs::write(&cut, &bytes[..bytes.len() * 2 / 3]).unwrap();
     let stderr = info(&cut);
-    assert!(stderr.contains("cut.mcap") && stderr.contains("does not end with the MCAP magic bytes"), "{stderr}");
+    assert!(
+        stderr.contains("cut.mcap") && stderr.contains("does not end with the MCAP magic bytes"),
+        "{stderr}"
+    );
 
     // The Header follows the 8 magic bytes: opcode, u64 length, then the profile's u32 length.
     let mut header = bytes.clone();
@@ -620,17 +941,33 @@ fn mcap_info_on_damaged_files() {
     let bad_header = dir.join("bad-header.mcap");
     std::fs::write(&bad_header, &header).unwrap();
     let stderr = info(&bad_header);
-    assert!(stderr.contains("bad-header.mcap") && stderr.contains("Header record at offset 8: profile: needs 4294967280 bytes"), "{stderr}");
+    assert!(
+        stderr.contains("bad-header.mcap")
+            && stderr.contains("Header record at offset 8: profile: needs 4294967280 bytes"),
+        "{stderr}"
+    );
 
     // The Metadata record (not covered by the summary CRC): opcode, u64 length, name length.
-    let summary = proood_formats::mcap_summary::read_summary(&rec, &bytes).unwrap().unwrap();
-    let index = summary.metadata_indexes.iter().find(|m| m.name == "proood.run").expect("the recording's proood.run metadata");
+    let summary = proood_formats::mcap_summary::read_summary(&rec, &bytes)
+        .unwrap()
+        .unwrap();
+    let index = summary
+        .metadata_indexes
+        .iter()
+        .find(|m| m.name == "proood.run")
+        .expect("the recording's proood.run metadata");
     let at = usize::try_from(index.offset).unwrap() + 9;
     let mut meta = bytes.clone();
     meta[at..at + 4].copy_from_slice(&u32::MAX.to_le_bytes());
     let bad_meta = dir.join("bad-metadata.mcap");
     std::fs::write(&bad_meta, &meta).unwrap();
     let stderr = info(&bad_meta);
-    let want = format!("Metadata record proood.run at offset {}: name: needs 4294967295 bytes", index.offset);
-    assert!(stderr.contains("bad-metadata.mcap") && stderr.contains(&want), "{want}:\n{stderr}");
+    let want = format!(
+        "Metadata record proood.run at offset {}: name: needs 4294967295 bytes",
+        index.offset
+    );
+    assert!(
+        stderr.contains("bad-metadata.mcap") && stderr.contains(&want),
+        "{want}:\n{stderr}"
+    );
 }

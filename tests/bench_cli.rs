@@ -9,8 +9,13 @@ use std::process::Command;
 
 fn summary_ok(v: &serde_json::Value, what: &str) {
     let (min, med, max) = (v["min"].as_f64(), v["median"].as_f64(), v["max"].as_f64());
-    let (Some(min), Some(med), Some(max)) = (min, med, max) else { panic!("{what}: summary {v}") };
-    assert!(min <= med && med <= max && min.is_finite() && max.is_finite(), "{what}: {v}");
+    let (Some(min), Some(med), Some(max)) = (min, med, max) else {
+        panic!("{what}: summary {v}")
+    };
+    assert!(
+        min <= med && med <= max && min.is_finite() && max.is_finite(),
+        "{what}: {v}"
+    );
     assert!(v["n"].as_u64().unwrap_or(0) >= 1, "{what}: {v}");
 }
 
@@ -45,12 +50,22 @@ fn bench_transport_and_metrics_quick() {
         for f in figures {
             let name = f["name"].as_str().expect("figure name");
             assert!(!f["unit"].as_str().unwrap_or("").is_empty(), "{name}: unit");
-            assert!(matches!(f["better"].as_str(), Some("higher" | "lower")), "{name}: better");
+            assert!(
+                matches!(f["better"].as_str(), Some("higher" | "lower")),
+                "{name}: better"
+            );
             let samples = f["samples"].as_array().expect("samples");
-            assert_eq!(samples.len() as u64, f["value"]["n"].as_u64().unwrap_or(0), "{name}");
+            assert_eq!(
+                samples.len() as u64,
+                f["value"]["n"].as_u64().unwrap_or(0),
+                "{name}"
+            );
             summary_ok(&f["value"], name);
             let b = &f["baseline"];
-            assert!(b["name"].is_string(), "{name}: every figure of these sections has a baseline");
+            assert!(
+                b["name"].is_string(),
+                "{name}: every figure of these sections has a baseline"
+            );
             summary_ok(&b["value"], name);
             summary_ok(&b["ratio"], name);
             assert!(f["value"]["median"].as_f64().unwrap() > 0.0, "{name}");
@@ -61,7 +76,13 @@ fn bench_transport_and_metrics_quick() {
     for mib in [1, 16] {
         for kind in ["throughput", "latency"] {
             let want = format!("shm 2 processes, {mib} MiB: {kind}");
-            assert!(t.as_array().unwrap().iter().any(|f| f["name"] == want.as_str()), "missing {want}");
+            assert!(
+                t.as_array()
+                    .unwrap()
+                    .iter()
+                    .any(|f| f["name"] == want.as_str()),
+                "missing {want}"
+            );
         }
     }
     // Metrics: both implementations' values, equal within the tolerance.
@@ -69,15 +90,29 @@ fn bench_transport_and_metrics_quick() {
     assert_eq!(m["tolerance"].as_f64(), Some(1e-9));
     let (ours, reference) = (&m["proood"], &m["reference"]);
     let close = |what: &str, a: &serde_json::Value, b: &serde_json::Value| {
-        let (a, b) = (a.as_f64().unwrap_or_else(|| panic!("{what}: {a}")), b.as_f64().unwrap_or_else(|| panic!("{what}: {b}")));
+        let (a, b) = (
+            a.as_f64().unwrap_or_else(|| panic!("{what}: {a}")),
+            b.as_f64().unwrap_or_else(|| panic!("{what}: {b}")),
+        );
         assert!((a - b).abs() <= 1e-9, "{what}: {a} vs {b}");
         assert!((0.0..=2.0).contains(&a), "{what}: {a}");
     };
     close("AuROC", &ours["auroc"], &reference["auroc"]);
     for r in ["0.8", "1.0", "1.2"] {
-        close(&format!("released {r}"), &ours["auprc_r_released"][r], &reference["auprc_r_released"][r]);
-        close(&format!("standard {r}"), &ours["auprc_r_standard"][r], &reference["auprc_r_standard"][r]);
+        close(
+            &format!("released {r}"),
+            &ours["auprc_r_released"][r],
+            &reference["auprc_r_released"][r],
+        );
+        close(
+            &format!("standard {r}"),
+            &ours["auprc_r_standard"][r],
+            &reference["auprc_r_standard"][r],
+        );
     }
     let md = std::fs::read_to_string(dir.path().join("bench.md")).expect("bench.md");
-    assert!(md.contains("## transport") && md.contains("## metrics") && md.contains("| figure |"), "{md}");
+    assert!(
+        md.contains("## transport") && md.contains("## metrics") && md.contains("| figure |"),
+        "{md}"
+    );
 }

@@ -30,23 +30,56 @@ fn reference() -> &'static Path {
     R.get_or_init(|| {
         let f = fixture();
         let out = scratch("faults-reference");
-        proood_ok(&["infer", "--data", f.data.to_str().unwrap(), "--model", f.model.to_str().unwrap(), "--sequences", SEQ, "--out", out.to_str().unwrap(), "--threads", "1"]);
+        proood_ok(&[
+            "infer",
+            "--data",
+            f.data.to_str().unwrap(),
+            "--model",
+            f.model.to_str().unwrap(),
+            "--sequences",
+            SEQ,
+            "--out",
+            out.to_str().unwrap(),
+            "--threads",
+            "1",
+        ]);
         out
     })
 }
 
 fn run_args(out: &Path) -> Vec<String> {
     let f = fixture();
-    ["run", "--data", f.data.to_str().unwrap(), "--model", f.model.to_str().unwrap(), "--sequences", SEQ, "--out", out.to_str().unwrap(), "--transport", "shm", "--threads", "1"]
-        .map(String::from)
-        .to_vec()
+    [
+        "run",
+        "--data",
+        f.data.to_str().unwrap(),
+        "--model",
+        f.model.to_str().unwrap(),
+        "--sequences",
+        SEQ,
+        "--out",
+        out.to_str().unwrap(),
+        "--transport",
+        "shm",
+        "--threads",
+        "1",
+    ]
+    .map(String::from)
+    .to_vec()
 }
 
 /// A small xorshift generator seeded from `PROOOD_FAULT_SEED` or the clock (printed).
 fn rng() -> impl FnMut(u64) -> u64 {
-    let seed = std::env::var("PROOOD_FAULT_SEED").ok().and_then(|s| s.parse().ok()).unwrap_or_else(|| {
-        std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_nanos() as u64).unwrap_or(1) | 1
-    });
+    let seed = std::env::var("PROOOD_FAULT_SEED")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or_else(|| {
+            std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map(|d| d.as_nanos() as u64)
+                .unwrap_or(1)
+                | 1
+        });
     eprintln!("faults: PROOOD_FAULT_SEED={seed}");
     let mut s = seed;
     move |n| {
@@ -68,14 +101,30 @@ fn start(out: &Path, delay: &str) -> Child {
 }
 
 fn predictions(out: &Path) -> usize {
-    std::fs::read_dir(out.join(format!("sequences/{SEQ}/predictions"))).map(|d| d.filter(|e| e.as_ref().is_ok_and(|e| !e.file_name().to_string_lossy().starts_with('.'))).count()).unwrap_or(0)
+    std::fs::read_dir(out.join(format!("sequences/{SEQ}/predictions")))
+        .map(|d| {
+            d.filter(|e| {
+                e.as_ref()
+                    .is_ok_and(|e| !e.file_name().to_string_lossy().starts_with('.'))
+            })
+            .count()
+        })
+        .unwrap_or(0)
 }
 
 /// Frames complete from the earlier run: their metric contribution, written last by the
 /// metrics stage after the score stage's files, exists (every frame of the fixture has GT).
 fn complete_frames(out: &Path) -> usize {
     std::fs::read_dir(out.join(format!("metrics/frames/{SEQ}")))
-        .map(|d| d.filter(|e| e.as_ref().is_ok_and(|e| e.file_name().to_string_lossy().ends_with(".state") && !e.file_name().to_string_lossy().starts_with('.'))).count())
+        .map(|d| {
+            d.filter(|e| {
+                e.as_ref().is_ok_and(|e| {
+                    e.file_name().to_string_lossy().ends_with(".state")
+                        && !e.file_name().to_string_lossy().starts_with('.')
+                })
+            })
+            .count()
+        })
         .unwrap_or(0)
 }
 
@@ -85,7 +134,10 @@ fn wait_for_frames(child: &mut Child, out: &Path, frames: usize) {
     while !(out.join(".proood/run.json").is_file() && predictions(out) >= frames) {
         assert!(Instant::now() < deadline, "the run did not get going");
         if let Some(s) = child.try_wait().unwrap() {
-            panic!("the run ended ({s}) before the fault; {} predictions", predictions(out));
+            panic!(
+                "the run ended ({s}) before the fault; {} predictions",
+                predictions(out)
+            );
         }
         std::thread::sleep(Duration::from_millis(10));
     }
@@ -93,26 +145,46 @@ fn wait_for_frames(child: &mut Child, out: &Path, frames: usize) {
 
 /// The run record: run id and stage pids.
 fn run_record(out: &Path) -> (String, BTreeMap<String, u32>) {
-    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join(".proood/run.json")).unwrap()).unwrap();
-    let pids = v["stages"].as_object().unwrap().iter().map(|(k, v)| (k.clone(), v.as_u64().unwrap() as u32)).collect();
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join(".proood/run.json")).unwrap())
+            .unwrap();
+    let pids = v["stages"]
+        .as_object()
+        .unwrap()
+        .iter()
+        .map(|(k, v)| (k.clone(), v.as_u64().unwrap() as u32))
+        .collect();
     (v["run_id"].as_str().unwrap().to_owned(), pids)
 }
 
 /// Stderr of a run that must have failed without a panic.
 fn failed(out: &Output) -> String {
     let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
-    assert!(!out.status.success(), "the run should have failed:\n{}\n{stderr}", String::from_utf8_lossy(&out.stdout));
-    assert!(!stderr.contains("panicked") && !stderr.contains("RUST_BACKTRACE"), "a panic instead of an error:\n{stderr}");
+    assert!(
+        !out.status.success(),
+        "the run should have failed:\n{}\n{stderr}",
+        String::from_utf8_lossy(&out.stdout)
+    );
+    assert!(
+        !stderr.contains("panicked") && !stderr.contains("RUST_BACKTRACE"),
+        "a panic instead of an error:\n{stderr}"
+    );
     stderr
 }
 
 /// After a stopped run: no stage process, no shared memory, every file whole.
 fn assert_clean(out: &Path, run_id: &str, pids: &BTreeMap<String, u32>, what: &str) {
     for (stage, pid) in pids {
-        assert!(!alive(*pid), "{what}: stage {stage} (pid {pid}) survived the run");
+        assert!(
+            !alive(*pid),
+            "{what}: stage {stage} (pid {pid}) survived the run"
+        );
     }
     let left = shm_files_of(run_id);
-    assert!(left.is_empty(), "{what}: shared memory left behind: {left:?}");
+    assert!(
+        left.is_empty(),
+        "{what}: shared memory left behind: {left:?}"
+    );
     assert_outputs_whole(out, [64, 64, 8], what);
 }
 
@@ -124,10 +196,23 @@ fn resume_completes(out: &Path, what: &str) {
     let o = proood_ok(&args.iter().map(String::as_str).collect::<Vec<_>>());
     let stdout = String::from_utf8_lossy(&o.stdout);
     if kept > 0 {
-        assert!(stdout.contains(&format!("{kept} frames were complete from an earlier run and kept")), "{what}: {stdout}");
+        assert!(
+            stdout.contains(&format!(
+                "{kept} frames were complete from an earlier run and kept"
+            )),
+            "{what}: {stdout}"
+        );
     }
-    assert_same_files(&frame_outputs(reference()), &frame_outputs(out), &format!("{what}: resumed run vs infer"));
-    assert_eq!(report_metrics(out), report_metrics(reference()), "{what}: resumed report metrics");
+    assert_same_files(
+        &frame_outputs(reference()),
+        &frame_outputs(out),
+        &format!("{what}: resumed run vs infer"),
+    );
+    assert_eq!(
+        report_metrics(out),
+        report_metrics(reference()),
+        "{what}: resumed report metrics"
+    );
     let run = report_run(out);
     assert_eq!(run["frames_written"], FRAMES, "{what}: {run}");
     assert_eq!(run["complete"], true, "{what}: {run}");
@@ -139,7 +224,9 @@ fn kill_9_of_each_stage_at_a_random_frame_then_resume() {
     let _turn = serial();
     let mut rand = rng();
     let dir = scratch("faults-kill");
-    for stage in ["decode", "depth", "lift", "refine", "backbone", "score", "metrics"] {
+    for stage in [
+        "decode", "depth", "lift", "refine", "backbone", "score", "metrics",
+    ] {
         let out = dir.join(stage);
         // Kill after 1..=5 written frames. The stage to be killed is the slowed one, so it
         // is surely still running (an unslowed stage upstream of a slow one could have
@@ -148,14 +235,30 @@ fn kill_9_of_each_stage_at_a_random_frame_then_resume() {
         let mut child = start(&out, &format!("{stage}=200"));
         wait_for_frames(&mut child, &out, after);
         let (run_id, pids) = run_record(&out);
-        assert!(Command::new("kill").args(["-9", &pids[stage].to_string()]).status().unwrap().success());
+        assert!(
+            Command::new("kill")
+                .args(["-9", &pids[stage].to_string()])
+                .status()
+                .unwrap()
+                .success()
+        );
         let started = Instant::now();
         let o = child.wait_with_output().unwrap();
-        assert!(started.elapsed() < Duration::from_secs(20), "{stage}: stopping took {:?}", started.elapsed());
+        assert!(
+            started.elapsed() < Duration::from_secs(20),
+            "{stage}: stopping took {:?}",
+            started.elapsed()
+        );
         let stderr = failed(&o);
         let what = format!("kill -9 {stage} after {after} frames");
-        assert!(stderr.contains(&format!("stage `{stage}`")) && stderr.contains("signal 9 (SIGKILL)"), "{what}:\n{stderr}");
-        assert!(stderr.contains("--resume"), "{what}: says how to resume:\n{stderr}");
+        assert!(
+            stderr.contains(&format!("stage `{stage}`")) && stderr.contains("signal 9 (SIGKILL)"),
+            "{what}:\n{stderr}"
+        );
+        assert!(
+            stderr.contains("--resume"),
+            "{what}: says how to resume:\n{stderr}"
+        );
         assert_clean(&out, &run_id, &pids, &what);
         assert!(predictions(&out) < FRAMES, "{what}: the run had finished");
         let partial = report_run(&out);
@@ -174,25 +277,53 @@ fn interrupt(sig: &str, number: i32, name: &str) {
     let mut child = start(&out, "score=200");
     wait_for_frames(&mut child, &out, after);
     let (run_id, pids) = run_record(&out);
-    assert!(Command::new("kill").args([sig, &child.id().to_string()]).status().unwrap().success());
+    assert!(
+        Command::new("kill")
+            .args([sig, &child.id().to_string()])
+            .status()
+            .unwrap()
+            .success()
+    );
     let o = child.wait_with_output().unwrap();
     let stderr = failed(&o);
     let what = format!("{name} after {after} frames");
-    assert!(stderr.contains(&format!("interrupted by signal {number} ({name})")), "{what}:\n{stderr}");
-    assert!(stderr.contains("frames in flight abandoned") && stderr.contains("--resume"), "{what}:\n{stderr}");
+    assert!(
+        stderr.contains(&format!("interrupted by signal {number} ({name})")),
+        "{what}:\n{stderr}"
+    );
+    assert!(
+        stderr.contains("frames in flight abandoned") && stderr.contains("--resume"),
+        "{what}:\n{stderr}"
+    );
     assert!(stderr.contains("partial report"), "{what}:\n{stderr}");
     assert_clean(&out, &run_id, &pids, &what);
     let written = predictions(&out);
-    assert!((after..FRAMES).contains(&written), "{what}: {written} frames");
+    assert!(
+        (after..FRAMES).contains(&written),
+        "{what}: {written} frames"
+    );
     let run = report_run(&out);
     assert_eq!(run["complete"], false, "{what}: {run}");
     // Complete frames (prediction, OOD map and metric contribution): at most the predictions.
     let complete = run["frames_written"].as_u64().unwrap() as usize;
-    assert!(complete <= written, "{what}: the partial report counts {complete} complete frames of {written} predictions");
-    assert!(run["stopped"].as_str().unwrap().contains(name), "{what}: {run}");
+    assert!(
+        complete <= written,
+        "{what}: the partial report counts {complete} complete frames of {written} predictions"
+    );
+    assert!(
+        run["stopped"].as_str().unwrap().contains(name),
+        "{what}: {run}"
+    );
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
-    assert!(md.starts_with("> **Partial report.**") && md.contains(&format!("after {complete} of {FRAMES} frames")), "{md}");
-    assert!(!out.join("metrics.state").exists(), "{what}: metrics.state is for complete runs only");
+    assert!(
+        md.starts_with("> **Partial report.**")
+            && md.contains(&format!("after {complete} of {FRAMES} frames")),
+        "{md}"
+    );
+    assert!(
+        !out.join("metrics.state").exists(),
+        "{what}: metrics.state is for complete runs only"
+    );
     resume_completes(&out, &what);
 }
 
@@ -212,16 +343,25 @@ fn in_namespace(script: &str) -> Output {
     let probe = Command::new("unshare").args(["-rm", "true"]).output();
     match probe {
         Ok(p) if p.status.success() => {}
-        Ok(p) => panic!("this test needs `unshare -rm` (user + mount namespaces): {}", String::from_utf8_lossy(&p.stderr)),
+        Ok(p) => panic!(
+            "this test needs `unshare -rm` (user + mount namespaces): {}",
+            String::from_utf8_lossy(&p.stderr)
+        ),
         Err(e) => panic!("this test needs util-linux `unshare` on PATH: {e}"),
     }
-    Command::new("unshare").args(["-rm", "sh", "-c", script]).output().unwrap()
+    Command::new("unshare")
+        .args(["-rm", "sh", "-c", script])
+        .output()
+        .unwrap()
 }
 
 /// The `proood run` command line, shell-quoted, for the namespace scripts.
 fn shell_run(out: &Path, delay: &str) -> String {
     let args: Vec<String> = run_args(out).iter().map(|a| format!("'{a}'")).collect();
-    format!("PROOOD_DEBUG_STAGE_DELAY_MS={delay} '{PROOOD}' {}", args.join(" "))
+    format!(
+        "PROOOD_DEBUG_STAGE_DELAY_MS={delay} '{PROOOD}' {}",
+        args.join(" ")
+    )
 }
 
 /// Runs `script` in a user + mount namespace; the `proood run` inside it (stdout, stderr and
@@ -229,13 +369,31 @@ fn shell_run(out: &Path, delay: &str) -> String {
 /// `out` with the OS error `os_error`, the stage and how to resume.
 fn run_failed_in_namespace(script: &str, dir: &Path, out: &Path, why: &str, os_error: &str) {
     let ns = in_namespace(script);
-    assert!(ns.status.success(), "namespace script failed ({}): {}", ns.status, String::from_utf8_lossy(&ns.stderr));
-    let rc: i32 = std::fs::read_to_string(dir.join("run.rc")).unwrap().trim().parse().unwrap();
+    assert!(
+        ns.status.success(),
+        "namespace script failed ({}): {}",
+        ns.status,
+        String::from_utf8_lossy(&ns.stderr)
+    );
+    let rc: i32 = std::fs::read_to_string(dir.join("run.rc"))
+        .unwrap()
+        .trim()
+        .parse()
+        .unwrap();
     let stderr = std::fs::read_to_string(dir.join("run.stderr")).unwrap();
     assert_ne!(rc, 0, "{why}:\n{stderr}");
-    assert!(!stderr.contains("panicked") && !stderr.contains("RUST_BACKTRACE"), "{stderr}");
-    assert!(stderr.contains(os_error) && stderr.contains(out.to_str().unwrap()), "names the file and the problem:\n{stderr}");
-    assert!(stderr.contains("stage `") && stderr.contains("--resume"), "{stderr}");
+    assert!(
+        !stderr.contains("panicked") && !stderr.contains("RUST_BACKTRACE"),
+        "{stderr}"
+    );
+    assert!(
+        stderr.contains(os_error) && stderr.contains(out.to_str().unwrap()),
+        "names the file and the problem:\n{stderr}"
+    );
+    assert!(
+        stderr.contains("stage `") && stderr.contains("--resume"),
+        "{stderr}"
+    );
 }
 
 #[test]
@@ -253,7 +411,13 @@ fn read_only_output_folder_mid_run_stops_cleanly_and_resume_completes() {
         o = o.display(),
         run = shell_run(&out, "score=200"),
     );
-    run_failed_in_namespace(&script, &dir, &out, "a read-only output folder must fail the run", "Read-only file system");
+    run_failed_in_namespace(
+        &script,
+        &dir,
+        &out,
+        "a read-only output folder must fail the run",
+        "Read-only file system",
+    );
     let (run_id, pids) = run_record(&out);
     assert_clean(&out, &run_id, &pids, "read-only output");
     resume_completes(&out, "read-only output");
@@ -277,7 +441,13 @@ fn full_output_disk_stops_cleanly_and_resume_completes() {
         o = o.display(),
         run = shell_run(&out, "score=50"),
     );
-    run_failed_in_namespace(&script, &dir, &out, "a full disk must fail the run", "No space left on device");
+    run_failed_in_namespace(
+        &script,
+        &dir,
+        &out,
+        "a full disk must fail the run",
+        "No space left on device",
+    );
     let written = predictions(&out);
     assert!((1..FRAMES).contains(&written), "{written} frames fit");
     let (run_id, pids) = run_record(&out);

@@ -18,7 +18,8 @@ impl Installed {
         for d in ["bin", "elsewhere", "cache"] {
             std::fs::create_dir(tmp.path().join(d)).expect("create folder");
         }
-        std::fs::copy(env!("CARGO_BIN_EXE_proood"), tmp.path().join("bin/proood")).expect("copy the binary");
+        std::fs::copy(env!("CARGO_BIN_EXE_proood"), tmp.path().join("bin/proood"))
+            .expect("copy the binary");
         Installed { tmp }
     }
 
@@ -47,33 +48,62 @@ impl Installed {
 }
 
 fn report(out: &Path) -> serde_json::Value {
-    let text = std::fs::read_to_string(out.join("report.json")).unwrap_or_else(|e| panic!("{}: {e}", out.join("report.json").display()));
+    let text = std::fs::read_to_string(out.join("report.json"))
+        .unwrap_or_else(|e| panic!("{}: {e}", out.join("report.json").display()));
     serde_json::from_str(&text).expect("report.json is JSON")
 }
 
 #[test]
-fn a_copied_binary_runs_the_shipped_model_from_any_folder_and_reads_paths_relative_to_its_pipeline_toml() {
+fn a_copied_binary_runs_the_shipped_model_from_any_folder_and_reads_paths_relative_to_its_pipeline_toml()
+ {
     let b = Installed::new();
     let data = b.path("data");
-    b.run(&["synth", "--out", data.to_str().unwrap(), "--sequences", "07", "--ood-sequences", "07", "--frames", "1"]);
+    b.run(&[
+        "synth",
+        "--out",
+        data.to_str().unwrap(),
+        "--sequences",
+        "07",
+        "--ood-sequences",
+        "07",
+        "--frames",
+        "1",
+    ]);
 
     // No pipeline.toml, no --model: the built-in defaults and the shipped checkpoint.
     let out = b.path("out-default");
-    b.run(&["run", "--data", data.to_str().unwrap(), "--sequences", "07", "--out", out.to_str().unwrap()]);
+    b.run(&[
+        "run",
+        "--data",
+        data.to_str().unwrap(),
+        "--sequences",
+        "07",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
     let r = report(&out);
     assert_eq!(r["run"]["model"], "tiny (shipped)");
     assert_eq!(r["run"]["frames_written"], 1);
     assert!(out.join("sequences/07/predictions/000000.label").is_file());
     assert!(out.join("sequences/07/ood/000000.npy").is_file());
-    let cached: Vec<_> = std::fs::read_dir(b.path("cache/models")).expect("the shipped model's cache folder").collect();
+    let cached: Vec<_> = std::fs::read_dir(b.path("cache/models"))
+        .expect("the shipped model's cache folder")
+        .collect();
     assert_eq!(cached.len(), 1, "one cached copy of the shipped checkpoint");
     let shipped_default = b.run(&["run", "--print-config"]);
-    assert!(String::from_utf8_lossy(&shipped_default.stdout).contains("[stages.depth]"), "the default pipeline.toml is built in");
+    assert!(
+        String::from_utf8_lossy(&shipped_default.stdout).contains("[stages.depth]"),
+        "the default pipeline.toml is built in"
+    );
 
     // A pipeline.toml in another folder, with every path relative to itself.
     let cfg = b.path("config");
     std::fs::create_dir_all(cfg.join("weights")).unwrap();
-    std::fs::copy(Path::new(env!("CARGO_MANIFEST_DIR")).join("models/tiny.safetensors"), cfg.join("weights/tiny.safetensors")).unwrap();
+    std::fs::copy(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("models/tiny.safetensors"),
+        cfg.join("weights/tiny.safetensors"),
+    )
+    .unwrap();
     std::fs::write(
         cfg.join("pipeline.toml"),
         "[run]\nout = \"../out-config\"\ntransport = \"sequential\"\n\n[dataset]\npath = \"../data\"\nsequences = [\"07\"]\n\n[model]\ncheckpoint = \"weights/tiny.safetensors\"\n",
@@ -83,11 +113,17 @@ fn a_copied_binary_runs_the_shipped_model_from_any_folder_and_reads_paths_relati
     let r = report(&b.path("out-config"));
     assert_eq!(r["run"]["frames_written"], 1);
     let model = r["run"]["model"].as_str().unwrap_or_default();
-    assert!(model.ends_with("config/weights/tiny.safetensors"), "the checkpoint named relative to pipeline.toml: {model}");
+    assert!(
+        model.ends_with("config/weights/tiny.safetensors"),
+        "the checkpoint named relative to pipeline.toml: {model}"
+    );
     // Same model, same frame: the same bytes as the default run.
     for f in ["predictions/000000.label", "ood/000000.npy"] {
         let a = std::fs::read(out.join("sequences/07").join(f)).unwrap();
         let c = std::fs::read(b.path("out-config/sequences/07").join(f)).unwrap();
-        assert!(a == c, "{f} differs between the shipped model and its copy named in pipeline.toml");
+        assert!(
+            a == c,
+            "{f} differs between the shipped model and its copy named in pipeline.toml"
+        );
     }
 }

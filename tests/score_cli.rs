@@ -41,7 +41,19 @@ fn score_floors_the_voxels_outside_the_seen_mask_and_refuses_a_bad_mask() {
     let s = |out: &str| p(out).to_str().unwrap().to_owned();
     let base = ["score", "--method", "msp", "--logits"];
     run_ok(&[&base[..], &[&s("logits.npy"), "--out", &s("all.npy")]].concat());
-    run_ok(&[&base[..], &[&s("logits.npy"), "--out", &s("floored.npy"), "--seen", &s("seen.npy")]].concat());
+    run_ok(
+        &[
+            &base[..],
+            &[
+                &s("logits.npy"),
+                "--out",
+                &s("floored.npy"),
+                "--seen",
+                &s("seen.npy"),
+            ],
+        ]
+        .concat(),
+    );
     let all = read_npy::<f32>(&p("all.npy"), Some(&[2, 2, 2])).unwrap();
     let floored = read_npy::<f32>(&p("floored.npy"), Some(&[2, 2, 2])).unwrap();
     for (a, b) in all.iter().zip(msp_by_hand(&logits())) {
@@ -58,11 +70,44 @@ fn score_floors_the_voxels_outside_the_seen_mask_and_refuses_a_bad_mask() {
 
     // A mask of another grid, or of floats, is refused naming the file and the problem.
     write_npy(&p("small.npy"), &[2, 2, 1], &[1u8, 1, 1, 1]).unwrap();
-    let e = run_err(&[&base[..], &[&s("logits.npy"), "--out", &s("x.npy"), "--seen", &s("small.npy")]].concat());
-    assert!(e.contains("small.npy") && e.contains("--seen") && e.contains("[2, 2, 1]") && e.contains("[2, 2, 2]"), "{e}");
+    let e = run_err(
+        &[
+            &base[..],
+            &[
+                &s("logits.npy"),
+                "--out",
+                &s("x.npy"),
+                "--seen",
+                &s("small.npy"),
+            ],
+        ]
+        .concat(),
+    );
+    assert!(
+        e.contains("small.npy")
+            && e.contains("--seen")
+            && e.contains("[2, 2, 1]")
+            && e.contains("[2, 2, 2]"),
+        "{e}"
+    );
     write_npy(&p("float.npy"), &[2, 2, 2], &[1f32; 8]).unwrap();
-    let e = run_err(&[&base[..], &[&s("logits.npy"), "--out", &s("x.npy"), "--seen", &s("float.npy")]].concat());
-    assert!(e.contains("float.npy") && e.contains("bool or uint8"), "{e}");
+    let e = run_err(
+        &[
+            &base[..],
+            &[
+                &s("logits.npy"),
+                "--out",
+                &s("x.npy"),
+                "--seen",
+                &s("float.npy"),
+            ],
+        ]
+        .concat(),
+    );
+    assert!(
+        e.contains("float.npy") && e.contains("bool or uint8"),
+        "{e}"
+    );
     assert!(!p("x.npy").exists(), "no output after a refused mask");
 }
 
@@ -86,8 +131,24 @@ fn score_occupies_the_depth_conflicts_of_the_hits_file_and_refuses_a_bad_one() {
     run_ok(&[&base[..], &[&s("logits.npy"), "--out", &s("plain.npy")]].concat());
     // 5 points, up to 0.4 m above the ground at 0.2 m voxels: z 1 and 2 are taken, z 3 holds
     // too few points.
-    let rule = ["--hits", &s("hits.npy"), "--depth-conflict", "5", "--depth-conflict-height", "0.4", "--voxel-size", "0.2"];
-    run_ok(&[&base[..], &[&s("logits.npy"), "--out", &s("rule.npy")], &rule[..]].concat());
+    let rule = [
+        "--hits",
+        &s("hits.npy"),
+        "--depth-conflict",
+        "5",
+        "--depth-conflict-height",
+        "0.4",
+        "--voxel-size",
+        "0.2",
+    ];
+    run_ok(
+        &[
+            &base[..],
+            &[&s("logits.npy"), "--out", &s("rule.npy")],
+            &rule[..],
+        ]
+        .concat(),
+    );
     let plain = read_npy::<f32>(&p("plain.npy"), Some(&[1, 1, 4])).unwrap();
     let ruled = read_npy::<f32>(&p("rule.npy"), Some(&[1, 1, 4])).unwrap();
     let msp = |logits: &[f64]| {
@@ -96,25 +157,94 @@ fn score_occupies_the_depth_conflicts_of_the_hits_file_and_refuses_a_bad_one() {
     };
     for z in 0..4 {
         let mut v: Vec<f64> = (0..k).map(|c| f64::from(l[c * 4 + z])).collect();
-        assert!((f64::from(plain[z]) - msp(&v)).abs() < 1e-6, "voxel {z} without the rule");
+        assert!(
+            (f64::from(plain[z]) - msp(&v)).abs() < 1e-6,
+            "voxel {z} without the rule"
+        );
         if z == 1 || z == 2 {
             v[0] = 2.0 - 1e-3; // the empty logit just below the best occupied one
         }
-        assert!((f64::from(ruled[z]) - msp(&v)).abs() < 1e-6, "voxel {z} with the rule: {} vs {}", ruled[z], msp(&v));
+        assert!(
+            (f64::from(ruled[z]) - msp(&v)).abs() < 1e-6,
+            "voxel {z} with the rule: {} vs {}",
+            ruled[z],
+            msp(&v)
+        );
     }
     assert_eq!((plain[0], plain[3]), (ruled[0], ruled[3]));
     assert!(plain[1] != ruled[1] && plain[2] != ruled[2]);
 
     // Hits of another grid or dtype, or one flag without the other, are refused by name.
     write_npy(&p("short.npy"), &[1, 1, 3], &[0u8, 6, 6]).unwrap();
-    let e = run_err(&[&base[..], &[&s("logits.npy"), "--out", &s("x.npy"), "--hits", &s("short.npy"), "--depth-conflict", "5"]].concat());
-    assert!(e.contains("short.npy") && e.contains("--hits") && e.contains("[1, 1, 3]"), "{e}");
+    let e = run_err(
+        &[
+            &base[..],
+            &[
+                &s("logits.npy"),
+                "--out",
+                &s("x.npy"),
+                "--hits",
+                &s("short.npy"),
+                "--depth-conflict",
+                "5",
+            ],
+        ]
+        .concat(),
+    );
+    assert!(
+        e.contains("short.npy") && e.contains("--hits") && e.contains("[1, 1, 3]"),
+        "{e}"
+    );
     write_npy(&p("float.npy"), &[1, 1, 4], &[6f32; 4]).unwrap();
-    let e = run_err(&[&base[..], &[&s("logits.npy"), "--out", &s("x.npy"), "--hits", &s("float.npy"), "--depth-conflict", "5"]].concat());
+    let e = run_err(
+        &[
+            &base[..],
+            &[
+                &s("logits.npy"),
+                "--out",
+                &s("x.npy"),
+                "--hits",
+                &s("float.npy"),
+                "--depth-conflict",
+                "5",
+            ],
+        ]
+        .concat(),
+    );
     assert!(e.contains("float.npy") && e.contains("uint8"), "{e}");
-    let e = run_err(&[&base[..], &[&s("logits.npy"), "--out", &s("x.npy"), "--depth-conflict", "5"]].concat());
-    assert!(e.contains("--depth-conflict") && e.contains("--hits"), "{e}");
-    let e = run_err(&[&base[..], &[&s("logits.npy"), "--out", &s("x.npy"), "--hits", &s("hits.npy")]].concat());
-    assert!(e.contains("--hits") && e.contains("--depth-conflict"), "{e}");
+    let e = run_err(
+        &[
+            &base[..],
+            &[
+                &s("logits.npy"),
+                "--out",
+                &s("x.npy"),
+                "--depth-conflict",
+                "5",
+            ],
+        ]
+        .concat(),
+    );
+    assert!(
+        e.contains("--depth-conflict") && e.contains("--hits"),
+        "{e}"
+    );
+    let e = run_err(
+        &[
+            &base[..],
+            &[
+                &s("logits.npy"),
+                "--out",
+                &s("x.npy"),
+                "--hits",
+                &s("hits.npy"),
+            ],
+        ]
+        .concat(),
+    );
+    assert!(
+        e.contains("--hits") && e.contains("--depth-conflict"),
+        "{e}"
+    );
     assert!(!p("x.npy").exists(), "no output after refused hits");
 }

@@ -35,7 +35,11 @@ pub fn run(args: AblateArgs) -> Result<()> {
         Some(list) => {
             let seeds = super::parse_list(list)
                 .iter()
-                .map(|v| v.parse::<u64>().with_context(|| format!("--seeds {list:?}: {v:?} is not a seed (a non-negative integer)")))
+                .map(|v| {
+                    v.parse::<u64>().with_context(|| {
+                        format!("--seeds {list:?}: {v:?} is not a seed (a non-negative integer)")
+                    })
+                })
                 .collect::<Result<Vec<u64>>>()?;
             if seeds.is_empty() {
                 anyhow::bail!("--seeds is empty; give at least one seed, e.g. --seeds 0,1,2");
@@ -47,23 +51,47 @@ pub fn run(args: AblateArgs) -> Result<()> {
             seeds
         }
     };
-    let opts = AblateOptions { train, test_sequences: super::parse_list(&args.test_sequences), out_dir: args.out_dir.clone(), seeds };
+    let opts = AblateOptions {
+        train,
+        test_sequences: super::parse_list(&args.test_sequences),
+        out_dir: args.out_dir.clone(),
+        seeds,
+    };
     let started = std::time::Instant::now();
     if let Some(ckpt) = &args.scores_only {
-        let a = score_checkpoint(&opts, ckpt, &ckpt.display().to_string()).with_context(|| format!("scoring {}", ckpt.display()))?;
+        let a = score_checkpoint(&opts, ckpt, &ckpt.display().to_string())
+            .with_context(|| format!("scoring {}", ckpt.display()))?;
         let md = render(&a);
         print!("{md}");
-        std::fs::create_dir_all(&args.out_dir).with_context(|| format!("creating {}", args.out_dir.display()))?;
+        std::fs::create_dir_all(&args.out_dir)
+            .with_context(|| format!("creating {}", args.out_dir.display()))?;
         proood_formats::atomic::write_bytes(&args.out_dir.join("scores.md"), md.as_bytes())?;
-        proood_formats::atomic::write_bytes(&args.out_dir.join("scores.json"), serde_json::to_string_pretty(&a)?.as_bytes())?;
-        println!("\nwrote {0}/scores.md and {0}/scores.json in {1:.0} s", args.out_dir.display(), started.elapsed().as_secs_f64());
+        proood_formats::atomic::write_bytes(
+            &args.out_dir.join("scores.json"),
+            serde_json::to_string_pretty(&a)?.as_bytes(),
+        )?;
+        println!(
+            "\nwrote {0}/scores.md and {0}/scores.json in {1:.0} s",
+            args.out_dir.display(),
+            started.elapsed().as_secs_f64()
+        );
         return Ok(());
     }
-    let a = ablate(&opts, &mut |m| eprintln!("ablate: {m} ({:.0} s)", started.elapsed().as_secs_f64())).context("ablation")?;
+    let a = ablate(&opts, &mut |m| {
+        eprintln!("ablate: {m} ({:.0} s)", started.elapsed().as_secs_f64())
+    })
+    .context("ablation")?;
     let md = render(&a);
     print!("{md}");
     proood_formats::atomic::write_bytes(&args.out_dir.join("ablation.md"), md.as_bytes())?;
-    proood_formats::atomic::write_bytes(&args.out_dir.join("ablation.json"), serde_json::to_string_pretty(&a)?.as_bytes())?;
-    println!("\nwrote {0}/ablation.md and {0}/ablation.json in {1:.0} s", args.out_dir.display(), started.elapsed().as_secs_f64());
+    proood_formats::atomic::write_bytes(
+        &args.out_dir.join("ablation.json"),
+        serde_json::to_string_pretty(&a)?.as_bytes(),
+    )?;
+    println!(
+        "\nwrote {0}/ablation.md and {0}/ablation.json in {1:.0} s",
+        args.out_dir.display(),
+        started.elapsed().as_secs_f64()
+    );
     Ok(())
 }

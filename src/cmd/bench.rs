@@ -49,7 +49,8 @@ pub struct BenchChildArgs {
 
 /// Runs `proood bench`.
 pub fn run(a: BenchArgs) -> Result<()> {
-    let exe = std::env::current_exe().context("locating the proood binary to start the benchmark processes")?;
+    let exe = std::env::current_exe()
+        .context("locating the proood binary to start the benchmark processes")?;
     let work = a.out.join("work");
     let ctx = proood_bench::Ctx {
         exe,
@@ -60,16 +61,26 @@ pub fn run(a: BenchArgs) -> Result<()> {
             Some(m) => m.clone(),
             None => proood_config::shipped::tiny_checkpoint(&|k| std::env::var(k).ok())?,
         },
-        passthrough: proood_bench::passthrough::PassthroughSpec { stages: a.stages, frame_mib: a.frame_mib, frames: a.frames },
+        passthrough: proood_bench::passthrough::PassthroughSpec {
+            stages: a.stages,
+            frame_mib: a.frame_mib,
+            frames: a.frames,
+        },
     };
-    let result = proood_bench::run(&ctx, &a.sections, &mut |s| eprintln!("proood bench: {s} ..."));
+    let result = proood_bench::run(&ctx, &a.sections, &mut |s| {
+        eprintln!("proood bench: {s} ...")
+    });
     if !a.keep_work {
         let _ = std::fs::remove_dir_all(&work);
     }
     let report = result?;
     report.write(&a.out)?;
     println!("{}", report.to_markdown());
-    eprintln!("proood bench: wrote {} and {}", a.out.join("bench.json").display(), a.out.join("bench.md").display());
+    eprintln!(
+        "proood bench: wrote {} and {}",
+        a.out.join("bench.json").display(),
+        a.out.join("bench.md").display()
+    );
     Ok(())
 }
 

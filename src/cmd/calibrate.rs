@@ -3,9 +3,9 @@
 //! `proood_labelling::calibrate`). Prints it and saves it as JSON.
 
 use anyhow::{Context, Result, bail};
+use proood_formats::sequence::SequenceReader;
 use proood_labelling::calibrate::{ScorePool, Target, calibrate};
 use proood_outputs::OutputLayout;
-use proood_formats::sequence::SequenceReader;
 use std::path::PathBuf;
 
 /// Arguments of `proood calibrate`.
@@ -18,7 +18,11 @@ pub struct CalibrateArgs {
     #[arg(long)]
     pub pred: PathBuf,
     /// Reach this voxel-level recall (the highest such threshold).
-    #[arg(long, conflicts_with = "target_precision", required_unless_present = "target_precision")]
+    #[arg(
+        long,
+        conflicts_with = "target_precision",
+        required_unless_present = "target_precision"
+    )]
     pub target_recall: Option<f64>,
     /// Reach this voxel-level precision (the lowest such threshold: the most recall).
     #[arg(long)]
@@ -45,7 +49,8 @@ pub fn run(args: CalibrateArgs) -> Result<()> {
     let out = OutputLayout::new(&args.pred);
     let mut pool = ScorePool::new();
     for seq in super::candidates::output_sequences(&args.pred, args.sequences.as_deref())? {
-        let reader = SequenceReader::open(&args.gt, &dataset, &seq).with_context(|| format!("--gt {}: sequence {seq}", args.gt.display()))?;
+        let reader = SequenceReader::open(&args.gt, &dataset, &seq)
+            .with_context(|| format!("--gt {}: sequence {seq}", args.gt.display()))?;
         for f in super::candidates::output_frames(&out, &seq)? {
             let Some(gt) = reader.gt(f)? else { continue };
             let (_, scores) = super::candidates::read_outputs(&out, &dataset, &seq, f)?;
@@ -53,16 +58,38 @@ pub fn run(args: CalibrateArgs) -> Result<()> {
         }
     }
     if pool.frames() == 0 {
-        bail!("{}: no frame of the output folder has ground truth under {}", args.pred.display(), args.gt.display());
+        bail!(
+            "{}: no frame of the output folder has ground truth under {}",
+            args.pred.display(),
+            args.gt.display()
+        );
     }
     let c = calibrate(&mut pool, target)?;
     println!(
         "threshold {} (candidate voxels: score > {}, i.e. score >= {}): voxel precision {:.4}, recall {:.4} ({} of {} OOD voxels, {} false positives) over {} frames; target {} {}",
-        c.threshold, c.threshold, c.operating_score, c.precision, c.recall, c.true_positives, c.positives, c.false_positives, c.frames, c.target, c.target_value
+        c.threshold,
+        c.threshold,
+        c.operating_score,
+        c.precision,
+        c.recall,
+        c.true_positives,
+        c.positives,
+        c.false_positives,
+        c.frames,
+        c.target,
+        c.target_value
     );
-    let path = args.out.clone().unwrap_or_else(|| args.pred.join("calibration.json"));
+    let path = args
+        .out
+        .clone()
+        .unwrap_or_else(|| args.pred.join("calibration.json"));
     let text = serde_json::to_string_pretty(&c)?;
     proood_formats::atomic::write_bytes(&path, text.as_bytes())?;
-    println!("wrote {} (use it as [outputs] candidates_threshold = {}, or proood candidates --threshold {})", path.display(), c.threshold, c.threshold);
+    println!(
+        "wrote {} (use it as [outputs] candidates_threshold = {}, or proood candidates --threshold {})",
+        path.display(),
+        c.threshold,
+        c.threshold
+    );
     Ok(())
 }

@@ -4,12 +4,12 @@
 //! output-folder readers shared by `proood calibrate` and `proood preview`.
 
 use anyhow::{Context, Result, bail};
-use proood_labelling::{CandidateInput, CandidateParams, ObjectCounts, evaluate_frame};
-use proood_outputs::OutputLayout;
 use proood_formats::dataset::Dataset;
 use proood_formats::layout::list_numbered;
 use proood_formats::npy::NpyFile;
 use proood_formats::sequence::SequenceReader;
+use proood_labelling::{CandidateInput, CandidateParams, ObjectCounts, evaluate_frame};
+use proood_outputs::OutputLayout;
 use std::path::{Path, PathBuf};
 
 /// Arguments of `proood candidates`.
@@ -43,7 +43,10 @@ pub fn params(threshold: f32, min_voxels: usize) -> Result<CandidateParams> {
     if min_voxels == 0 {
         bail!("--min-voxels 0: give at least 1");
     }
-    Ok(CandidateParams { threshold, min_voxels })
+    Ok(CandidateParams {
+        threshold,
+        min_voxels,
+    })
 }
 
 /// The sequences of an output folder that have OOD maps (`--sequences` filters).
@@ -64,7 +67,10 @@ pub fn output_sequences(pred: &Path, only: Option<&str>) -> Result<Vec<String>> 
         }
     };
     if list.is_empty() {
-        bail!("{}: no sequence with OOD maps (expected <seq>/ood/<frame>.npy)", root.display());
+        bail!(
+            "{}: no sequence with OOD maps (expected <seq>/ood/<frame>.npy)",
+            root.display()
+        );
     }
     Ok(list)
 }
@@ -78,18 +84,33 @@ pub fn output_frames(out: &OutputLayout, seq: &str) -> Result<Vec<u32>> {
         .filter(|&f| out.prediction_path(seq, f).is_file())
         .collect();
     if frames.is_empty() {
-        bail!("{}: no frame with both predictions/<frame>.label and ood/<frame>.npy", dir.display());
+        bail!(
+            "{}: no frame with both predictions/<frame>.label and ood/<frame>.npy",
+            dir.display()
+        );
     }
     Ok(frames)
 }
 
 /// A frame's prediction (training ids) and OOD scores, checked against the dataset grid.
-pub fn read_outputs(out: &OutputLayout, dataset: &Dataset, seq: &str, frame: u32) -> Result<(Vec<u8>, Vec<f32>)> {
+pub fn read_outputs(
+    out: &OutputLayout,
+    dataset: &Dataset,
+    seq: &str,
+    frame: u32,
+) -> Result<(Vec<u8>, Vec<f32>)> {
     let dims = dataset.grid.dims;
     let n = dataset.grid.len();
     let ood = out.ood_path(seq, frame);
     let npy = NpyFile::open(&ood)?;
-    npy.expect_shape(&dims).with_context(|| format!("{}: OOD map of the wrong grid (dataset {} has {})", ood.display(), dataset.name, dataset.grid.dims_string()))?;
+    npy.expect_shape(&dims).with_context(|| {
+        format!(
+            "{}: OOD map of the wrong grid (dataset {} has {})",
+            ood.display(),
+            dataset.name,
+            dataset.grid.dims_string()
+        )
+    })?;
     let scores = npy.to_f32()?;
     let label = out.prediction_path(seq, frame);
     let raw = proood_formats::voxels::read_label(&label, n)?;
@@ -97,7 +118,11 @@ pub fn read_outputs(out: &OutputLayout, dataset: &Dataset, seq: &str, frame: u32
     for (i, &r) in raw.iter().enumerate() {
         match dataset.try_raw_to_train(r) {
             Some(t) => pred.push(t),
-            None => bail!("{}: voxel {i} has raw id {r}, which dataset {} does not map", label.display(), dataset.name),
+            None => bail!(
+                "{}: voxel {i} has raw id {r}, which dataset {} does not map",
+                label.display(),
+                dataset.name
+            ),
         }
     }
     Ok((pred, scores))
@@ -105,7 +130,10 @@ pub fn read_outputs(out: &OutputLayout, dataset: &Dataset, seq: &str, frame: u32
 
 /// A sequence's camera: `P2 @ [Tr; 0 0 0 1]` and the image size of its first frame.
 pub fn camera(reader: &SequenceReader) -> Result<(proood_formats::calib::Mat34, (u32, u32))> {
-    let first = *reader.frames().first().with_context(|| format!("sequence {}: no image", reader.name()))?;
+    let first = *reader
+        .frames()
+        .first()
+        .with_context(|| format!("sequence {}: no image", reader.name()))?;
     let img = reader.image(first)?;
     Ok((reader.calib().cam2_from_velo(), (img.width, img.height)))
 }
@@ -118,25 +146,45 @@ pub fn run(args: CandidatesArgs) -> Result<()> {
     let mut objects = ObjectCounts::default();
     let (mut frames_total, mut cands_total) = (0usize, 0usize);
     for seq in output_sequences(&args.pred, args.sequences.as_deref())? {
-        let reader = SequenceReader::open(&args.data, &dataset, &seq).with_context(|| format!("--data {}: sequence {seq}", args.data.display()))?;
+        let reader = SequenceReader::open(&args.data, &dataset, &seq)
+            .with_context(|| format!("--data {}: sequence {seq}", args.data.display()))?;
         let (cam, size) = camera(&reader)?;
         let frames = output_frames(&out, &seq)?;
         let mut n = 0;
         for &f in &frames {
             let id = proood_outputs::frame_id(&seq, f);
             let (pred, scores) = read_outputs(&out, &dataset, &seq, f)?;
-            let input = CandidateInput { frame_id: &id, dataset: &dataset, scores: &scores, pred: &pred, camera: Some((&cam, size)) };
-            let det = proood_labelling::detect_and_write(&out.candidates_path(&seq, f), &seq, f, &input, &p)?;
+            let input = CandidateInput {
+                frame_id: &id,
+                dataset: &dataset,
+                scores: &scores,
+                pred: &pred,
+                camera: Some((&cam, size)),
+            };
+            let det = proood_labelling::detect_and_write(
+                &out.candidates_path(&seq, f),
+                &seq,
+                f,
+                &input,
+                &p,
+            )?;
             if let Some(gt) = reader.gt(f)? {
                 objects.merge(&evaluate_frame(&dataset, &id, &gt, &det)?);
             }
             n += det.candidates.len();
         }
-        println!("sequence {seq}: {} frames, {n} candidates -> {}/sequences/{seq}/candidates/", frames.len(), args.pred.display());
+        println!(
+            "sequence {seq}: {} frames, {n} candidates -> {}/sequences/{seq}/candidates/",
+            frames.len(),
+            args.pred.display()
+        );
         frames_total += frames.len();
         cands_total += n;
     }
-    println!("{frames_total} frames, {cands_total} candidates (score > {}, >= {} voxels)", p.threshold, p.min_voxels);
+    println!(
+        "{frames_total} frames, {cands_total} candidates (score > {}, >= {} voxels)",
+        p.threshold, p.min_voxels
+    );
     if objects.frames > 0 {
         let f = |v: Option<f64>| v.map_or_else(|| "-".to_owned(), |x| format!("{x:.3}"));
         println!(

@@ -2,17 +2,17 @@
 //! frame in bounded memory, or the exact merge of per-shard accumulator state files.
 
 use anyhow::{Context, Result, bail};
-use proood_outputs::OutputLayout;
 use proood_formats::dataset::Dataset;
 use proood_formats::layout::{KittiLayout, frame_name, list_numbered};
 use proood_formats::npy::NpyFile;
 use proood_formats::packed::{PackedDataset, is_packed};
 use proood_formats::sequence::{SequenceReader, read_gt};
-use std::collections::HashMap;
 use proood_formats::voxels::read_label;
 use proood_metrics::{
     FrameInput, RunAccumulator, RunConfig, RunMetrics, SpillConfig, SscAccumulator, render_markdown,
 };
+use proood_outputs::OutputLayout;
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
 /// Arguments of `proood eval`.
@@ -57,12 +57,18 @@ pub struct EvalArgs {
 
 /// Runs the evaluation.
 pub fn run(args: EvalArgs) -> Result<()> {
-    let spill = SpillConfig { memory_budget_bytes: args.memory_mib << 20, dir: args.spill_dir.clone(), ..SpillConfig::default() };
+    let spill = SpillConfig {
+        memory_budget_bytes: args.memory_mib << 20,
+        dir: args.spill_dir.clone(),
+        ..SpillConfig::default()
+    };
     let (metrics_json, markdown) = if !args.merge.is_empty() {
         let m = merge_states(&args.merge, &spill)?;
         (serde_json::to_value(&m)?, render_markdown(&m))
     } else {
-        let (Some(gt), Some(pred)) = (&args.gt, &args.pred) else { bail!("give --gt DIR --pred DIR, or --merge FILES") };
+        let (Some(gt), Some(pred)) = (&args.gt, &args.pred) else {
+            bail!("give --gt DIR --pred DIR, or --merge FILES")
+        };
         evaluate(gt, pred, &args, &spill)?
     };
     print!("{markdown}");
@@ -70,7 +76,10 @@ pub fn run(args: EvalArgs) -> Result<()> {
         proood_formats::atomic::write_bytes(p, markdown.as_bytes())?;
     }
     if let Some(p) = &args.json {
-        proood_formats::atomic::write_bytes(p, serde_json::to_string_pretty(&metrics_json)?.as_bytes())?;
+        proood_formats::atomic::write_bytes(
+            p,
+            serde_json::to_string_pretty(&metrics_json)?.as_bytes(),
+        )?;
         eprintln!("wrote {}", p.display());
     }
     Ok(())
@@ -82,7 +91,11 @@ pub fn resolve_dataset(name: Option<&str>, gt: &Path) -> Result<Dataset> {
         Some(n) => Dataset::by_name_or_path(n)?,
         None if gt.join("dataset.toml").is_file() => Dataset::from_file(&gt.join("dataset.toml"))?,
         // A packed dataset (`proood mcap pack`) carries the folder's dataset.toml.
-        None if proood_formats::packed::is_packed(gt) && proood_formats::packed::descriptor_text(gt)?.is_some() => Dataset::from_packed(gt)?,
+        None if proood_formats::packed::is_packed(gt)
+            && proood_formats::packed::descriptor_text(gt)?.is_some() =>
+        {
+            Dataset::from_packed(gt)?
+        }
         None => Dataset::builtin("semantic-kitti")?,
     })
 }
@@ -91,22 +104,37 @@ pub fn resolve_dataset(name: Option<&str>, gt: &Path) -> Result<Dataset> {
 pub fn run_config(dataset: &Dataset, radii_m: &str, ece: bool) -> Result<RunConfig> {
     let radii = super::parse_list(radii_m)
         .iter()
-        .map(|p| p.parse::<f64>().with_context(|| format!("--radii-m: {p:?} is not a number of metres")))
+        .map(|p| {
+            p.parse::<f64>()
+                .with_context(|| format!("--radii-m: {p:?} is not a number of metres"))
+        })
         .collect::<Result<Vec<_>>>()?;
-    RunConfig::for_dataset(dataset, &radii, ece).with_context(|| format!("--radii-m {radii_m} at voxels of {} m", dataset.grid.voxel_size))
+    RunConfig::for_dataset(dataset, &radii, ece).with_context(|| {
+        format!(
+            "--radii-m {radii_m} at voxels of {} m",
+            dataset.grid.voxel_size
+        )
+    })
 }
 
 fn merge_states(files: &[PathBuf], spill: &SpillConfig) -> Result<RunMetrics> {
     let mut acc: Option<RunAccumulator> = None;
     for f in files {
-        let part = RunAccumulator::load(f, spill.clone()).with_context(|| format!("loading accumulator state {}", f.display()))?;
+        let part = RunAccumulator::load(f, spill.clone())
+            .with_context(|| format!("loading accumulator state {}", f.display()))?;
         match &mut acc {
             None => acc = Some(part),
-            Some(a) => a.merge(part).with_context(|| format!("merging {}", f.display()))?,
+            Some(a) => a
+                .merge(part)
+                .with_context(|| format!("merging {}", f.display()))?,
         }
     }
     let acc = acc.context("--merge needs at least one file")?;
-    eprintln!("merged {} state files, {} frames", files.len(), acc.frames().count());
+    eprintln!(
+        "merged {} state files, {} frames",
+        files.len(),
+        acc.frames().count()
+    );
     Ok(acc.finish()?)
 }
 
@@ -127,9 +155,16 @@ impl GtRoot {
         let mut readers = HashMap::new();
         for seq in sequences {
             if !packed_sequences.contains(seq) {
-                bail!("{}: the packed dataset has no sequence {seq} (it has {})", root.display(), packed_sequences.join(", "));
+                bail!(
+                    "{}: the packed dataset has no sequence {seq} (it has {})",
+                    root.display(),
+                    packed_sequences.join(", ")
+                );
             }
-            readers.insert(seq.clone(), SequenceReader::open_packed(packed.clone(), dataset, seq)?);
+            readers.insert(
+                seq.clone(),
+                SequenceReader::open_packed(packed.clone(), dataset, seq)?,
+            );
         }
         Ok(GtRoot::Packed(root.to_path_buf(), readers))
     }
@@ -157,7 +192,12 @@ struct FrameRef {
     frame: u32,
 }
 
-fn evaluate(gt_root: &Path, pred_root: &Path, args: &EvalArgs, spill: &SpillConfig) -> Result<(serde_json::Value, String)> {
+fn evaluate(
+    gt_root: &Path,
+    pred_root: &Path,
+    args: &EvalArgs,
+    spill: &SpillConfig,
+) -> Result<(serde_json::Value, String)> {
     let dataset = resolve_dataset(args.dataset.as_deref(), gt_root)?;
     let outputs = OutputLayout::new(pred_root);
     let pred_seq_root = pred_root.join("sequences");
@@ -165,7 +205,9 @@ fn evaluate(gt_root: &Path, pred_root: &Path, args: &EvalArgs, spill: &SpillConf
         Some(s) => super::parse_list(s),
         None => {
             let mut v = Vec::new();
-            for e in std::fs::read_dir(&pred_seq_root).with_context(|| format!("reading predictions: {}", pred_seq_root.display()))? {
+            for e in std::fs::read_dir(&pred_seq_root)
+                .with_context(|| format!("reading predictions: {}", pred_seq_root.display()))?
+            {
                 let e = e?;
                 if e.path().join("predictions").is_dir() {
                     v.push(e.file_name().to_string_lossy().into_owned());
@@ -176,13 +218,17 @@ fn evaluate(gt_root: &Path, pred_root: &Path, args: &EvalArgs, spill: &SpillConf
         }
     };
     if sequences.is_empty() {
-        bail!("no predictions found: expected {}/<seq>/predictions/<frame>.label", pred_seq_root.display());
+        bail!(
+            "no predictions found: expected {}/<seq>/predictions/<frame>.label",
+            pred_seq_root.display()
+        );
     }
     let mut frames = Vec::new();
     let mut with_ood = 0usize;
     for seq in &sequences {
         let dir = pred_seq_root.join(seq).join("predictions");
-        let list = list_numbered(&dir, ".label").with_context(|| format!("listing predictions of sequence {seq}"))?;
+        let list = list_numbered(&dir, ".label")
+            .with_context(|| format!("listing predictions of sequence {seq}"))?;
         if list.is_empty() {
             bail!("{}: no <frame>.label predictions", dir.display());
         }
@@ -190,7 +236,10 @@ fn evaluate(gt_root: &Path, pred_root: &Path, args: &EvalArgs, spill: &SpillConf
             if outputs.ood_path(seq, f).is_file() {
                 with_ood += 1;
             }
-            frames.push(FrameRef { seq: seq.clone(), frame: f });
+            frames.push(FrameRef {
+                seq: seq.clone(),
+                frame: f,
+            });
         }
     }
     let ood = match with_ood {
@@ -206,8 +255,16 @@ fn evaluate(gt_root: &Path, pred_root: &Path, args: &EvalArgs, spill: &SpillConf
     let config = run_config(&dataset, &args.radii_m, false)?;
     let n = dataset.grid.len();
     let dims = dataset.grid.dims;
-    let mut run_acc = if ood { Some(RunAccumulator::new(config.clone(), spill.clone())?) } else { None };
-    let mut ssc_acc = if ood { None } else { Some(SscAccumulator::new(config.ssc.clone())?) };
+    let mut run_acc = if ood {
+        Some(RunAccumulator::new(config.clone(), spill.clone())?)
+    } else {
+        None
+    };
+    let mut ssc_acc = if ood {
+        None
+    } else {
+        Some(SscAccumulator::new(config.ssc.clone())?)
+    };
     let started = std::time::Instant::now();
     for (i, fr) in frames.iter().enumerate() {
         let id = format!("{}/{}", fr.seq, frame_name(fr.frame));
@@ -218,20 +275,39 @@ fn evaluate(gt_root: &Path, pred_root: &Path, args: &EvalArgs, spill: &SpillConf
         for (v, &r) in raw.iter().enumerate() {
             match dataset.try_raw_to_train(r) {
                 Some(t) if usize::from(t) < dataset.num_classes() => pred.push(t),
-                _ => bail!("{}: raw label {r} at voxel {v} is not a {} class", pred_path.display(), dataset.name),
+                _ => bail!(
+                    "{}: raw label {r} at voxel {v} is not a {} class",
+                    pred_path.display(),
+                    dataset.name
+                ),
             }
         }
         if let Some(acc) = &mut run_acc {
             let path = outputs.ood_path(&fr.seq, fr.frame);
             let f = NpyFile::open(&path)?;
             if f.shape() != dims.as_slice() && f.shape() != [n] {
-                bail!("{}: OOD map of shape {:?}, expected {:?} like the ground truth", path.display(), f.shape(), dims);
+                bail!(
+                    "{}: OOD map of shape {:?}, expected {:?} like the ground truth",
+                    path.display(),
+                    f.shape(),
+                    dims
+                );
             }
             let scores = f.to_f32()?;
-            acc.add_frame(&id, FrameInput { dims, gt: &gt, pred: &pred, scores: &scores, probs: None })
-                .with_context(|| format!("frame {id}"))?;
+            acc.add_frame(
+                &id,
+                FrameInput {
+                    dims,
+                    gt: &gt,
+                    pred: &pred,
+                    scores: &scores,
+                    probs: None,
+                },
+            )
+            .with_context(|| format!("frame {id}"))?;
         } else if let Some(acc) = &mut ssc_acc {
-            acc.add_frame(&id, dims, &gt, &pred).with_context(|| format!("frame {id}"))?;
+            acc.add_frame(&id, dims, &gt, &pred)
+                .with_context(|| format!("frame {id}"))?;
         }
         eprint!("\reval: {}/{} frames", i + 1, frames.len());
     }
@@ -249,15 +325,28 @@ fn evaluate(gt_root: &Path, pred_root: &Path, args: &EvalArgs, spill: &SpillConf
         let acc = ssc_acc.context("internal: no accumulator")?;
         let m = acc.metrics();
         let json = serde_json::json!({ "ssc": m, "frames": frames.len() });
-        let md = format!("Frames: {} (no OOD maps: SSC only)\n\n{}", frames.len(), ssc_markdown(&json));
+        let md = format!(
+            "Frames: {} (no OOD maps: SSC only)\n\n{}",
+            frames.len(),
+            ssc_markdown(&json)
+        );
         Ok((json, md))
     }
 }
 
 fn ssc_markdown(json: &serde_json::Value) -> String {
     let ssc = &json["ssc"];
-    let f = |v: &serde_json::Value| v.as_f64().map(|x| format!("{:.2}", 100.0 * x)).unwrap_or_else(|| "n/a".into());
+    let f = |v: &serde_json::Value| {
+        v.as_f64()
+            .map(|x| format!("{:.2}", 100.0 * x))
+            .unwrap_or_else(|| "n/a".into())
+    };
     let mut s = String::from("| IoU | mIoU | tail mIoU |\n|---:|---:|---:|\n");
-    s.push_str(&format!("| {} | {} | {} |\n", f(&ssc["iou"]), f(&ssc["miou"]), f(&ssc["tail_miou"])));
+    s.push_str(&format!(
+        "| {} | {} | {} |\n",
+        f(&ssc["iou"]),
+        f(&ssc["miou"]),
+        f(&ssc["tail_miou"])
+    ));
     s
 }

@@ -24,7 +24,13 @@ pub fn run(args: InferArgs) -> Result<()> {
         Some(n) => n,
         None => std::thread::available_parallelism().map_or(1, |n| n.get()),
     };
-    let run = super::run::RunArgs { pipeline: args.pipeline, transport: Some(Transport::Sequential), threads: Some(threads), profile: false, print_config: false };
+    let run = super::run::RunArgs {
+        pipeline: args.pipeline,
+        transport: Some(Transport::Sequential),
+        threads: Some(threads),
+        profile: false,
+        print_config: false,
+    };
     let r = super::run::run_pipeline(&run)?;
     super::run::print_summary(&r);
     if let Ok(text) = std::fs::read_to_string(r.config.run_dir.join("report.json"))

@@ -52,7 +52,13 @@ struct InfoArgs {
 
 fn parse_range(s: &str) -> Option<(Option<u32>, Option<u32>)> {
     let (a, b) = s.split_once("..")?;
-    let side = |t: &str| if t.trim().is_empty() { Some(None) } else { t.trim().parse().ok().map(Some) };
+    let side = |t: &str| {
+        if t.trim().is_empty() {
+            Some(None)
+        } else {
+            t.trim().parse().ok().map(Some)
+        }
+    };
     Some((side(a)?, side(b)?))
 }
 
@@ -61,14 +67,43 @@ pub fn run(args: McapArgs) -> Result<()> {
     match args.command {
         McapCommand::Pack(a) => {
             let dataset = super::eval::resolve_dataset(a.dataset.as_deref(), &a.data)?;
-            let Some(frames) = parse_range(&a.frames) else { bail!("--frames {:?}: write START..END with END excluded, e.g. 0..100", a.frames) };
-            if a.out.extension().is_none_or(|e| !e.eq_ignore_ascii_case("mcap")) {
-                bail!("--out {}: give a file name ending in .mcap (readers recognise packed datasets by it)", a.out.display());
+            let Some(frames) = parse_range(&a.frames) else {
+                bail!(
+                    "--frames {:?}: write START..END with END excluded, e.g. 0..100",
+                    a.frames
+                )
+            };
+            if a.out
+                .extension()
+                .is_none_or(|e| !e.eq_ignore_ascii_case("mcap"))
+            {
+                bail!(
+                    "--out {}: give a file name ending in .mcap (readers recognise packed datasets by it)",
+                    a.out.display()
+                );
             }
-            let opts = proood_mcap::PackOptions { data: a.data.clone(), dataset, sequences: super::parse_list(&a.sequence), frames, out: a.out.clone() };
-            let s = proood_mcap::pack(&opts).with_context(|| format!("packing {} into {}", a.data.display(), a.out.display()))?;
-            let seqs: Vec<String> = s.frames.iter().map(|(k, n)| format!("{k} ({n} frames)")).collect();
-            println!("wrote {} ({} messages, {:.1} MB): sequences {}", s.path.display(), s.messages, s.bytes as f64 / 1e6, seqs.join(", "));
+            let opts = proood_mcap::PackOptions {
+                data: a.data.clone(),
+                dataset,
+                sequences: super::parse_list(&a.sequence),
+                frames,
+                out: a.out.clone(),
+            };
+            let s = proood_mcap::pack(&opts).with_context(|| {
+                format!("packing {} into {}", a.data.display(), a.out.display())
+            })?;
+            let seqs: Vec<String> = s
+                .frames
+                .iter()
+                .map(|(k, n)| format!("{k} ({n} frames)"))
+                .collect();
+            println!(
+                "wrote {} ({} messages, {:.1} MB): sequences {}",
+                s.path.display(),
+                s.messages,
+                s.bytes as f64 / 1e6,
+                seqs.join(", ")
+            );
             Ok(())
         }
         McapCommand::Info(a) => {

@@ -93,5 +93,9 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
 
 /// Parses "00,01,07" into sequence names (whitespace trimmed, empties dropped).
 pub fn parse_list(s: &str) -> Vec<String> {
-    s.split(',').map(str::trim).filter(|p| !p.is_empty()).map(str::to_owned).collect()
+    s.split(',')
+        .map(str::trim)
+        .filter(|p| !p.is_empty())
+        .map(str::to_owned)
+        .collect()
 }

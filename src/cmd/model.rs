@@ -7,9 +7,9 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use anyhow::{Context, Result, bail};
+use proood_model::ModelConfig;
 use proood_model::checkpoint::{AnyCheckpoint, NetworkKind};
 use proood_model::released::{self, ReleasedConfig, Source};
-use proood_model::ModelConfig;
 use sha2::Digest;
 
 /// Arguments of `proood model`.
@@ -56,8 +56,17 @@ enum ModelCommand {
 /// Runs the subcommand.
 pub fn run(args: ModelArgs) -> Result<()> {
     match args.command {
-        ModelCommand::Info { config, image, toml } => info(&config, &image, toml),
-        ModelCommand::Import { source, config, out, python } => import(&source, config.as_deref(), out, python),
+        ModelCommand::Info {
+            config,
+            image,
+            toml,
+        } => info(&config, &image, toml),
+        ModelCommand::Import {
+            source,
+            config,
+            out,
+            python,
+        } => import(&source, config.as_deref(), out, python),
     }
 }
 
@@ -75,7 +84,10 @@ fn info(config: &str, image: &str, toml: bool) -> Result<()> {
     }
     let (w, h) = super::synth::parse_image(image)?;
     let s = c.summary([i64::from(h), i64::from(w)]);
-    println!("model `{}`: label grid {:?}, feature grid {:?}, {} channels, image {w}x{h}\n", c.name, c.label_grid, c.feature_grid, c.feat_channels);
+    println!(
+        "model `{}`: label grid {:?}, feature grid {:?}, {} channels, image {w}x{h}\n",
+        c.name, c.label_grid, c.feature_grid, c.feat_channels
+    );
     print!("{}", s.to_markdown());
     Ok(())
 }
@@ -88,11 +100,25 @@ fn info_checkpoint(path: &Path) -> Result<()> {
         NetworkKind::ReleasedSgn => "the released ProOOD-SGN",
     };
     println!("{}: {network}, config `{}`", path.display(), f.name);
-    println!("  classes {}, label grid {:?}, feature grid {:?}, {} channels", f.classes, f.label_grid, f.feature_grid, f.channels);
-    println!("  voxel {} m, grid origin {:?} m", f.voxel_size, f.grid_origin);
+    println!(
+        "  classes {}, label grid {:?}, feature grid {:?}, {} channels",
+        f.classes, f.label_grid, f.feature_grid, f.channels
+    );
+    println!(
+        "  voxel {} m, grid origin {:?} m",
+        f.voxel_size, f.grid_origin
+    );
     let mut groups: Vec<(String, usize, i64)> = Vec::new();
     let mut add = |name: &str, shape: &[i64]| {
-        let group = name.split('.').take(if name.starts_with("pts_bbox_head.") { 2 } else { 1 }).collect::<Vec<_>>().join(".");
+        let group = name
+            .split('.')
+            .take(if name.starts_with("pts_bbox_head.") {
+                2
+            } else {
+                1
+            })
+            .collect::<Vec<_>>()
+            .join(".");
         let values = shape.iter().product::<i64>();
         match groups.iter_mut().find(|g| g.0 == group) {
             Some(g) => {
@@ -110,7 +136,11 @@ fn info_checkpoint(path: &Path) -> Result<()> {
         }
         AnyCheckpoint::Released(c) => {
             let s = c.source();
-            println!("  imported from {} (SHA-256 {})", if s.file.is_empty() { "?" } else { &s.file }, if s.sha256.is_empty() { "?" } else { &s.sha256 });
+            println!(
+                "  imported from {} (SHA-256 {})",
+                if s.file.is_empty() { "?" } else { &s.file },
+                if s.sha256.is_empty() { "?" } else { &s.sha256 }
+            );
             if let Some(versions) = source_versions(&s.meta) {
                 println!("  trained with {versions}");
             }
@@ -124,7 +154,10 @@ fn info_checkpoint(path: &Path) -> Result<()> {
     for (g, n, v) in &groups {
         println!("| `{g}` | {n} | {v} |");
     }
-    println!("| all | {} | {total} |", groups.iter().map(|g| g.1).sum::<usize>());
+    println!(
+        "| all | {} | {total} |",
+        groups.iter().map(|g| g.1).sum::<usize>()
+    );
     Ok(())
 }
 
@@ -136,45 +169,83 @@ fn source_versions(meta: &str) -> Option<String> {
         .as_object()?
         .iter()
         .filter(|(k, _)| k.ends_with("_version"))
-        .filter_map(|(k, v)| v.as_str().map(|s| format!("{} {s}", k.trim_end_matches("_version"))))
+        .filter_map(|(k, v)| {
+            v.as_str()
+                .map(|s| format!("{} {s}", k.trim_end_matches("_version")))
+        })
         .collect();
     (!parts.is_empty()).then(|| parts.join(", "))
 }
 
-fn import(source: &Path, preset: Option<&str>, out: Option<PathBuf>, python: Option<PathBuf>) -> Result<()> {
+fn import(
+    source: &Path,
+    preset: Option<&str>,
+    out: Option<PathBuf>,
+    python: Option<PathBuf>,
+) -> Result<()> {
     if !source.is_file() {
-        bail!("{}: no such file (the released checkpoint, e.g. proood_sgn_semantickitti.pth)", source.display());
+        bail!(
+            "{}: no such file (the released checkpoint, e.g. proood_sgn_semantickitti.pth)",
+            source.display()
+        );
     }
     let out = out.unwrap_or_else(|| source.with_extension("safetensors"));
     if out == source {
-        bail!("--out {} is the source itself; name another file", out.display());
+        bail!(
+            "--out {} is the source itself; name another file",
+            out.display()
+        );
     }
     let sha256 = file_sha256(source)?;
     let work = tempfile::tempdir().context("cannot create a temporary folder")?;
     let script = work.path().join("read_pth.py");
     std::fs::write(&script, released::READ_PTH_PY).context("cannot write the reader script")?;
     let raw = work.path().join("raw.safetensors");
-    let python = python.or_else(|| std::env::var_os("PROOOD_PYTHON").map(PathBuf::from)).unwrap_or_else(|| "python3".into());
+    let python = python
+        .or_else(|| std::env::var_os("PROOOD_PYTHON").map(PathBuf::from))
+        .unwrap_or_else(|| "python3".into());
     eprintln!("reading {} with {} ...", source.display(), python.display());
     let output = Command::new(&python).arg(&script).arg(source).arg(&raw).output().with_context(|| {
         format!("cannot run {} (a Python with torch reads the .pth: pass --python, or set PROOOD_PYTHON; `source scripts/env.sh` sets it to the project's venv)", python.display())
     })?;
     if !output.status.success() {
         let stderr = String::from_utf8_lossy(&output.stderr);
-        bail!("{}", stderr.trim().lines().last().unwrap_or("the reader failed without a message"));
+        bail!(
+            "{}",
+            stderr
+                .trim()
+                .lines()
+                .last()
+                .unwrap_or("the reader failed without a message")
+        );
     }
     let config = match preset {
         Some(name) => ReleasedConfig::preset(name)?,
         None => {
-            let c = released::preset_of_raw(&raw).map_err(|e| anyhow::anyhow!("{}: {}", source.display(), strip_path(&e.to_string(), &raw)))?;
+            let c = released::preset_of_raw(&raw).map_err(|e| {
+                anyhow::anyhow!("{}: {}", source.display(), strip_path(&e.to_string(), &raw))
+            })?;
             eprintln!("{} classes: preset {}", c.num_classes, c.name);
             c
         }
     };
     let expected = released::inference_tensors(&config)?;
     let meta = String::new();
-    let file = source.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    let summary = released::import(&raw, &config, &expected, &Source { file, sha256: sha256.clone(), meta }, &out)?;
+    let file = source
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let summary = released::import(
+        &raw,
+        &config,
+        &expected,
+        &Source {
+            file,
+            sha256: sha256.clone(),
+            meta,
+        },
+        &out,
+    )?;
     println!(
         "{}: {} tensors ({:.1} M values) of {} from {} (SHA-256 {sha256}); {} stored-but-unused tensors and {} batch-norm counters checked and left out",
         out.display(),
@@ -194,15 +265,22 @@ fn strip_path(message: &str, raw: &Path) -> String {
 }
 
 fn file_sha256(path: &Path) -> Result<String> {
-    let mut f = std::fs::File::open(path).with_context(|| format!("{}: cannot read", path.display()))?;
+    let mut f =
+        std::fs::File::open(path).with_context(|| format!("{}: cannot read", path.display()))?;
     let mut hasher = sha2::Sha256::new();
     let mut buf = vec![0u8; 1 << 20];
     loop {
-        let n = f.read(&mut buf).with_context(|| format!("{}: cannot read", path.display()))?;
+        let n = f
+            .read(&mut buf)
+            .with_context(|| format!("{}: cannot read", path.display()))?;
         if n == 0 {
             break;
         }
         hasher.update(&buf[..n]);
     }
-    Ok(hasher.finalize().iter().map(|b| format!("{b:02x}")).collect())
+    Ok(hasher
+        .finalize()
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect())
 }

@@ -132,24 +132,38 @@ pub fn resolve(args: &RunArgs) -> Result<ResolvedPipeline> {
         Some(p) => proood_config::resolve::read(p)?,
         None => Default::default(),
     };
-    Ok(proood_config::resolve::resolve(&file, file_path.as_deref(), &args.overrides(), &|k| std::env::var(k).ok())?)
+    Ok(proood_config::resolve::resolve(
+        &file,
+        file_path.as_deref(),
+        &args.overrides(),
+        &|k| std::env::var(k).ok(),
+    )?)
 }
 
 /// Runs the pipeline of `args` with a progress bar; for `proood run`, `infer` and `demo`.
 pub fn run_pipeline(args: &RunArgs) -> Result<RunResult> {
     let cfg = resolve(args)?;
-    let exe = std::env::current_exe().context("locating the proood binary to start the stage processes")?;
+    let exe = std::env::current_exe()
+        .context("locating the proood binary to start the stage processes")?;
     if cfg.transport != Transport::Shm {
         // One process: libtorch's intra-op thread count is process-wide.
-        let threads = cfg.stages.iter().filter(|s| s.name != StageName::Decode).map(|s| s.threads).max().unwrap_or(1);
+        let threads = cfg
+            .stages
+            .iter()
+            .filter(|s| s.name != StageName::Decode)
+            .map(|s| s.threads)
+            .max()
+            .unwrap_or(1);
         tch::set_num_threads(threads as i32);
     }
     let interrupt = Interrupt::install();
     let bar = ProgressBar::new(cfg.frames_todo() as u64);
     bar.set_style(
-        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} frames, {per_sec}, ETA {eta} {msg}")
-            .map(|s| s.progress_chars("=> "))
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+        ProgressStyle::with_template(
+            "{elapsed_precise} [{bar:30}] {pos}/{len} frames, {per_sec}, ETA {eta} {msg}",
+        )
+        .map(|s| s.progress_chars("=> "))
+        .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
     let mut tick = |m: &Monitor| {
         bar.set_position(m.frames_done());
@@ -161,8 +175,15 @@ pub fn run_pipeline(args: &RunArgs) -> Result<RunResult> {
     let result = proood_pipeline::orchestrate::run(&cfg, &exe, &factory, &interrupt, &mut tick);
     bar.finish_and_clear();
     match result {
-        Ok(summary) => Ok(RunResult { config: cfg, summary }),
-        Err(e) => Err(anyhow::anyhow!("{e}\n{}{}", partial_report(&cfg, &e.to_string()), resume_hint(&cfg))),
+        Ok(summary) => Ok(RunResult {
+            config: cfg,
+            summary,
+        }),
+        Err(e) => Err(anyhow::anyhow!(
+            "{e}\n{}{}",
+            partial_report(&cfg, &e.to_string()),
+            resume_hint(&cfg)
+        )),
     }
 }
 
@@ -181,11 +202,20 @@ fn partial_report(cfg: &ResolvedPipeline, reason: &str) -> String {
 /// How to continue a stopped run.
 fn resume_hint(cfg: &ResolvedPipeline) -> String {
     let mut argv: Vec<String> = std::env::args().collect();
-    if matches!(argv.get(1).map(String::as_str), Some("run" | "infer")) && !argv.iter().any(|a| a == "--resume") {
+    if matches!(argv.get(1).map(String::as_str), Some("run" | "infer"))
+        && !argv.iter().any(|a| a == "--resume")
+    {
         argv.push("--resume".into());
-        format!("Frames written so far are complete and kept in {}; continue with:\n  {}", cfg.out.display(), argv.join(" "))
+        format!(
+            "Frames written so far are complete and kept in {}; continue with:\n  {}",
+            cfg.out.display(),
+            argv.join(" ")
+        )
     } else {
-        format!("Frames written so far are complete and kept in {}; continue with the same command and --resume.", cfg.out.display())
+        format!(
+            "Frames written so far are complete and kept in {}; continue with the same command and --resume.",
+            cfg.out.display()
+        )
     }
 }
 
@@ -213,7 +243,11 @@ pub fn print_summary(r: &RunResult) {
     };
     println!(
         "proood: {frames} frames of {} in {:.1} s ({:.2} fps), {how}",
-        cfg.sequences.iter().map(|s| s.name.as_str()).collect::<Vec<_>>().join(","),
+        cfg.sequences
+            .iter()
+            .map(|s| s.name.as_str())
+            .collect::<Vec<_>>()
+            .join(","),
         s.outcome.wall_s,
         frames as f64 / s.outcome.wall_s.max(1e-9)
     );
@@ -225,27 +259,56 @@ pub fn print_summary(r: &RunResult) {
         println!("  slowest stage: {stage} ({ms:.1} ms per frame)");
     }
     if !s.monitor.failed_frames.is_empty() {
-        println!("  {} frame(s) skipped (listed in the report):", s.monitor.failed_frames.len());
+        println!(
+            "  {} frame(s) skipped (listed in the report):",
+            s.monitor.failed_frames.len()
+        );
         for (seq, f, why) in s.monitor.failed_frames.iter().take(10) {
             println!("    {}: {why}", s.monitor.frame_id((*seq, *f)));
         }
     }
     let dir = &cfg.run_dir;
     print_headline(&dir.join("report.json"));
-    println!("  predictions and OOD maps: {}/sequences/<seq>/{{predictions,ood}}/", cfg.out.display());
-    println!("  report: {}, {}", dir.join("report.json").display(), dir.join("report.md").display());
-    println!("  metrics state (proood eval --merge): {}", dir.join("metrics.state").display());
+    println!(
+        "  predictions and OOD maps: {}/sequences/<seq>/{{predictions,ood}}/",
+        cfg.out.display()
+    );
+    println!(
+        "  report: {}, {}",
+        dir.join("report.json").display(),
+        dir.join("report.md").display()
+    );
+    println!(
+        "  metrics state (proood eval --merge): {}",
+        dir.join("metrics.state").display()
+    );
     println!("  profile: {}", dir.join("profile.json").display());
     if cfg.profile {
-        println!("  timeline: {}, trace: {}", dir.join("timeline.svg").display(), dir.join("trace.json").display());
+        println!(
+            "  timeline: {}, trace: {}",
+            dir.join("timeline.svg").display(),
+            dir.join("trace.json").display()
+        );
     }
 }
 
 fn print_headline(report: &Path) {
-    let Ok(text) = std::fs::read_to_string(report) else { return };
-    let Ok(v) = serde_json::from_str::<serde_json::Value>(&text) else { return };
-    let pct = |x: &serde_json::Value| x.as_f64().map_or("n/a".to_owned(), |v| format!("{:.2}", 100.0 * v));
+    let Ok(text) = std::fs::read_to_string(report) else {
+        return;
+    };
+    let Ok(v) = serde_json::from_str::<serde_json::Value>(&text) else {
+        return;
+    };
+    let pct = |x: &serde_json::Value| {
+        x.as_f64()
+            .map_or("n/a".to_owned(), |v| format!("{:.2}", 100.0 * v))
+    };
     if v.get("ssc").is_some() {
-        println!("  IoU {} mIoU {} | AuROC {}", pct(&v["ssc"]["iou"]), pct(&v["ssc"]["miou"]), pct(&v["ood"]["auroc"]));
+        println!(
+            "  IoU {} mIoU {} | AuROC {}",
+            pct(&v["ssc"]["iou"]),
+            pct(&v["ssc"]["miou"]),
+            pct(&v["ood"]["auroc"])
+        );
     }
 }

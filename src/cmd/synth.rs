@@ -42,7 +42,10 @@ impl SynthArgs {
         }
         let ood_sequences = super::parse_list(&self.ood_sequences);
         if let Some(s) = ood_sequences.iter().find(|s| !sequences.contains(s)) {
-            bail!("--ood-sequences names {s}, which is not in --sequences {}", self.sequences);
+            bail!(
+                "--ood-sequences names {s}, which is not in --sequences {}",
+                self.sequences
+            );
         }
         if self.frames == 0 {
             bail!("--frames must be at least 1");
@@ -66,19 +69,37 @@ impl SynthArgs {
 /// Parses "256,256,32"; each dimension even (for the 1:2 labels) and at least 8.
 pub fn parse_grid(s: &str) -> Result<[usize; 3]> {
     let parts: Vec<&str> = s.split(',').map(str::trim).collect();
-    let dims: Vec<usize> = parts.iter().map(|p| p.parse::<usize>()).collect::<Result<_, _>>().with_context(|| format!("--grid {s:?}: expected three integers X,Y,Z such as 256,256,32"))?;
-    let [x, y, z] = dims[..] else { bail!("--grid {s:?}: expected three integers X,Y,Z such as 256,256,32") };
+    let dims: Vec<usize> = parts
+        .iter()
+        .map(|p| p.parse::<usize>())
+        .collect::<Result<_, _>>()
+        .with_context(|| {
+            format!("--grid {s:?}: expected three integers X,Y,Z such as 256,256,32")
+        })?;
+    let [x, y, z] = dims[..] else {
+        bail!("--grid {s:?}: expected three integers X,Y,Z such as 256,256,32")
+    };
     if [x, y, z].iter().any(|&d| d < 4 || d % 2 != 0) {
-        bail!("--grid {s:?}: every dimension must be even and at least 4 (the 1:2 labels halve it)");
+        bail!(
+            "--grid {s:?}: every dimension must be even and at least 4 (the 1:2 labels halve it)"
+        );
     }
     Ok([x, y, z])
 }
 
 /// Parses "1226x370".
 pub fn parse_image(s: &str) -> Result<(u32, u32)> {
-    let (w, h) = s.split_once(['x', 'X']).with_context(|| format!("--image {s:?}: expected WIDTHxHEIGHT such as 1226x370"))?;
-    let w: u32 = w.trim().parse().with_context(|| format!("--image {s:?}: bad width"))?;
-    let h: u32 = h.trim().parse().with_context(|| format!("--image {s:?}: bad height"))?;
+    let (w, h) = s
+        .split_once(['x', 'X'])
+        .with_context(|| format!("--image {s:?}: expected WIDTHxHEIGHT such as 1226x370"))?;
+    let w: u32 = w
+        .trim()
+        .parse()
+        .with_context(|| format!("--image {s:?}: bad width"))?;
+    let h: u32 = h
+        .trim()
+        .parse()
+        .with_context(|| format!("--image {s:?}: bad height"))?;
     if w < 16 || h < 16 || w > 8192 || h > 8192 {
         bail!("--image {s:?}: width and height must be in 16..=8192");
     }
@@ -95,10 +116,15 @@ pub fn run(args: SynthArgs) -> Result<()> {
             eprintln!();
         }
     };
-    let summary = proood_synth::generate(&cfg, &progress).with_context(|| format!("writing the synthetic dataset to {}", cfg.out.display()))?;
+    let summary = proood_synth::generate(&cfg, &progress)
+        .with_context(|| format!("writing the synthetic dataset to {}", cfg.out.display()))?;
     write_descriptor(&cfg)?;
     println!("{summary}");
-    println!("wrote {} in {:.1} s", cfg.out.display(), started.elapsed().as_secs_f64());
+    println!(
+        "wrote {} in {:.1} s",
+        cfg.out.display(),
+        started.elapsed().as_secs_f64()
+    );
     Ok(())
 }
 
@@ -110,7 +136,13 @@ fn write_descriptor(cfg: &SynthConfig) -> Result<()> {
         "# Written by `proood synth`: the descriptor of this dataset (the built-in `synthetic`\n\
          # one with the grid it was generated at).\n\
          extends = \"synthetic\"\nname = \"synthetic\"\n\n[grid]\ndims = [{}, {}, {}]\nvoxel_size = {}\norigin = [{:.1}, {:.1}, {:.1}]\n",
-        grid.dims[0], grid.dims[1], grid.dims[2], grid.voxel_size, grid.origin[0], grid.origin[1], grid.origin[2]
+        grid.dims[0],
+        grid.dims[1],
+        grid.dims[2],
+        grid.voxel_size,
+        grid.origin[0],
+        grid.origin[1],
+        grid.origin[2]
     );
     proood_formats::atomic::write_bytes(&cfg.out.join("dataset.toml"), text.as_bytes())?;
     Ok(())

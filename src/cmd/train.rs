@@ -2,8 +2,8 @@
 
 use anyhow::{Context, Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
-use proood_train::train::{TrainOptions, train};
 use proood_model::ModelConfig;
+use proood_train::train::{TrainOptions, train};
 use std::path::PathBuf;
 
 /// Arguments of `proood train`.
@@ -79,13 +79,19 @@ pub struct TrainArgs {
 }
 
 /// The model config of a preset or file adapted to a dataset's grid and classes.
-pub fn model_config(preset: &str, dataset: &proood_formats::dataset::Dataset) -> Result<ModelConfig> {
+pub fn model_config(
+    preset: &str,
+    dataset: &proood_formats::dataset::Dataset,
+) -> Result<ModelConfig> {
     let base = ModelConfig::preset_or_file(preset)?;
     let label = dataset.grid.dims.map(|d| d as i64);
     // The presets keep their label:feature ratio (2 for tiny and sgn) at any grid.
     let ratio = [0, 1, 2].map(|a| (base.label_grid[a] / base.feature_grid[a]).max(1));
     if (0..3).any(|a| label[a] % ratio[a] != 0) {
-        bail!("grid {} is not divisible by the {preset} model's feature stride {ratio:?}", dataset.grid.dims_string());
+        bail!(
+            "grid {} is not divisible by the {preset} model's feature stride {ratio:?}",
+            dataset.grid.dims_string()
+        );
     }
     let feature = [0, 1, 2].map(|a| label[a] / ratio[a]);
     let mut c = base.with_grids(label, feature);
@@ -103,15 +109,30 @@ pub fn options(args: &TrainArgs) -> Result<TrainOptions> {
     let mut config = model_config(&args.config, &dataset)?;
     let steps = args.steps.max(1);
     // Scale the prototype schedule to short runs, keeping the preset's proportions.
-    let (ema, warm) = (config.prototypes.ema_start_step, config.prototypes.warmup_steps);
-    let scale = |v: i64| if (steps as i64) < 2 * warm { v * steps as i64 / (2 * warm) } else { v };
+    let (ema, warm) = (
+        config.prototypes.ema_start_step,
+        config.prototypes.warmup_steps,
+    );
+    let scale = |v: i64| {
+        if (steps as i64) < 2 * warm {
+            v * steps as i64 / (2 * warm)
+        } else {
+            v
+        }
+    };
     config.prototypes.ema_start_step = scale(ema);
     config.prototypes.warmup_steps = scale(warm);
     for kv in &args.set {
-        let Some((key, value)) = kv.split_once('=') else { bail!("--set {kv:?}: write KEY=VALUE, e.g. --set prototypes.min_quality=0.1") };
-        config.set(key.trim(), value.trim()).with_context(|| format!("--set {kv}"))?;
+        let Some((key, value)) = kv.split_once('=') else {
+            bail!("--set {kv:?}: write KEY=VALUE, e.g. --set prototypes.min_quality=0.1")
+        };
+        config
+            .set(key.trim(), value.trim())
+            .with_context(|| format!("--set {kv}"))?;
     }
-    config.validate().context("the training options give an invalid model configuration")?;
+    config
+        .validate()
+        .context("the training options give an invalid model configuration")?;
     let sequences = super::parse_list(&args.sequences);
     if sequences.is_empty() {
         bail!("--sequences is empty");
@@ -135,8 +156,12 @@ pub fn options(args: &TrainArgs) -> Result<TrainOptions> {
         checkpoint_every: args.checkpoint_every,
         out: args.out.clone(),
         resume: args.resume.clone(),
-        augment: proood_train::augment::Augment::parse(&args.augment)
-            .with_context(|| format!("--augment {:?}: use none, erase, photometric or erase,photometric", args.augment))?,
+        augment: proood_train::augment::Augment::parse(&args.augment).with_context(|| {
+            format!(
+                "--augment {:?}: use none, erase, photometric or erase,photometric",
+                args.augment
+            )
+        })?,
     })
 }
 
@@ -196,12 +221,18 @@ pub fn run(args: TrainArgs) -> Result<()> {
         "trained {} steps in {:.0} s; final loss {}; wrote {} and {}",
         record.step,
         started.elapsed().as_secs_f64(),
-        last.map(|l| format!("{:.4}", l.total)).unwrap_or_else(|| "n/a".into()),
+        last.map(|l| format!("{:.4}", l.total))
+            .unwrap_or_else(|| "n/a".into()),
         args.out.display(),
         proood_train::train::record_path(&args.out).display()
     );
     if let Some(v) = record.validations.last() {
-        println!("validation after step {}: IoU {:.2} mIoU {:.2}", v.step, 100.0 * v.iou, 100.0 * v.miou);
+        println!(
+            "validation after step {}: IoU {:.2} mIoU {:.2}",
+            v.step,
+            100.0 * v.iou,
+            100.0 * v.miou
+        );
     }
     Ok(())
 }

@@ -27,9 +27,16 @@ pub fn run_ok(args: &[&str]) -> Output {
 /// Runs `proood ARGS` expecting failure; returns stderr.
 pub fn run_err(args: &[&str]) -> String {
     let out = proood().args(args).output().expect("spawn proood");
-    assert!(!out.status.success(), "proood {args:?} should have failed:\n{}", String::from_utf8_lossy(&out.stdout));
+    assert!(
+        !out.status.success(),
+        "proood {args:?} should have failed:\n{}",
+        String::from_utf8_lossy(&out.stdout)
+    );
     let err = String::from_utf8_lossy(&out.stderr).into_owned();
-    assert!(!err.contains("panicked") && !err.contains("RUST_BACKTRACE"), "a panic instead of an error:\n{err}");
+    assert!(
+        !err.contains("panicked") && !err.contains("RUST_BACKTRACE"),
+        "a panic instead of an error:\n{err}"
+    );
     err
 }
 
@@ -41,14 +48,24 @@ pub fn python() -> Command {
 
 /// A script under scripts/reference.
 pub fn reference_script(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/reference").join(name)
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("scripts/reference")
+        .join(name)
 }
 
 /// Runs a reference script and parses its JSON output; a missing interpreter or package
 /// fails the test with the reason.
 pub fn run_reference(script: &str, args: &[&Path]) -> serde_json::Value {
-    let out = python().arg(reference_script(script)).args(args).output().expect("spawn the reference python (set PROOOD_PYTHON)");
-    assert!(out.status.success(), "{script} failed:\n{}", String::from_utf8_lossy(&out.stderr));
+    let out = python()
+        .arg(reference_script(script))
+        .args(args)
+        .output()
+        .expect("spawn the reference python (set PROOOD_PYTHON)");
+    assert!(
+        out.status.success(),
+        "{script} failed:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     serde_json::from_slice(&out.stdout).expect("reference JSON")
 }
 

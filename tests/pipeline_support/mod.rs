@@ -29,7 +29,9 @@ pub fn serial() -> MutexGuard<'static, ()> {
 
 /// A scratch folder for one test, emptied first.
 pub fn scratch(test: &str) -> PathBuf {
-    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("pipeline-e2e").join(test);
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR"))
+        .join("pipeline-e2e")
+        .join(test);
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).expect("create scratch dir");
     dir
@@ -43,7 +45,10 @@ pub struct Fixture {
 
 /// Runs `proood ARGS`, returning its output.
 pub fn proood(args: &[&str]) -> Output {
-    Command::new(PROOOD).args(args).output().unwrap_or_else(|e| panic!("running {PROOOD}: {e}"))
+    Command::new(PROOOD)
+        .args(args)
+        .output()
+        .unwrap_or_else(|e| panic!("running {PROOOD}: {e}"))
 }
 
 /// Runs `proood ARGS` and panics with its output unless it succeeds.
@@ -67,8 +72,19 @@ pub fn fixture() -> &'static Fixture {
         let dir = scratch("fixture");
         let data = dir.join("data");
         proood_ok(&[
-            "synth", "--out", data.to_str().unwrap(), "--sequences", "00,07", "--ood-sequences", "07", "--frames", "3",
-            "--grid", "64,64,8", "--image", "160x48",
+            "synth",
+            "--out",
+            data.to_str().unwrap(),
+            "--sequences",
+            "00,07",
+            "--ood-sequences",
+            "07",
+            "--frames",
+            "3",
+            "--grid",
+            "64,64,8",
+            "--image",
+            "160x48",
         ]);
         repeat_sequence(&data, "07", "09", 12);
         repeat_sequence(&data, "07", "10", 40);
@@ -90,7 +106,9 @@ pub fn make_checkpoint_with(data: &Path, out: &Path, configure: impl FnOnce(&mut
     let dataset = Dataset::from_file(&data.join("dataset.toml")).unwrap();
     let label = dataset.grid.dims.map(|d| d as i64);
     let feature = label.map(|d| d / 2);
-    let mut c = ModelConfig::tiny().with_grids(label, feature).with_modules(ModuleSwitches::ALL);
+    let mut c = ModelConfig::tiny()
+        .with_grids(label, feature)
+        .with_modules(ModuleSwitches::ALL);
     c.num_classes = dataset.num_classes() as i64;
     c.tail_classes = dataset.tail_ids().into_iter().map(i64::from).collect();
     c.voxel_size = f64::from(dataset.grid.voxel_size);
@@ -104,16 +122,27 @@ pub fn make_checkpoint_with(data: &Path, out: &Path, configure: impl FnOnce(&mut
     tch::manual_seed(7);
     tch::set_num_threads(2);
     let mut m = ProoodModel::new(&c, Device::Cpu).unwrap();
-    let mut opt = tch::nn::AdamW::default().build(m.var_store(), 5e-3).unwrap();
-    let readers: Vec<_> = ["00", "07"].iter().map(|s| proood_formats::sequence::SequenceReader::open(data, &dataset, s).unwrap()).collect();
+    let mut opt = tch::nn::AdamW::default()
+        .build(m.var_store(), 5e-3)
+        .unwrap();
+    let readers: Vec<_> = ["00", "07"]
+        .iter()
+        .map(|s| proood_formats::sequence::SequenceReader::open(data, &dataset, s).unwrap())
+        .collect();
     for step in 0..12 {
         let reader = &readers[step % 2];
-        let frame = proood_train::frames::load_frame(reader, reader.frames()[step / 2 % 3], true).unwrap();
+        let frame =
+            proood_train::frames::load_frame(reader, reader.frames()[step / 2 % 3], true).unwrap();
         let gt = frame.gt.clone().expect("every synthetic frame has GT");
         let labels = Tensor::from_slice(&gt).view(label);
         // OOD ids (>= K) are not training classes: ignore them.
-        let labels = labels.where_scalarother(&labels.lt(c.num_classes), 255).to_kind(Kind::Uint8);
-        let batch = proood_model::TrainBatch { inputs: proood_train::frames::frame_inputs(&frame, Device::Cpu).unwrap(), labels };
+        let labels = labels
+            .where_scalarother(&labels.lt(c.num_classes), 255)
+            .to_kind(Kind::Uint8);
+        let batch = proood_model::TrainBatch {
+            inputs: proood_train::frames::frame_inputs(&frame, Device::Cpu).unwrap(),
+            labels,
+        };
         let (_, losses) = m.forward_train(&batch).unwrap();
         opt.backward_step(&losses.total);
     }
@@ -123,7 +152,9 @@ pub fn make_checkpoint_with(data: &Path, out: &Path, configure: impl FnOnce(&mut
 /// Every file under `root` (relative path -> bytes), skipping hidden files and folders.
 pub fn tree(root: &Path) -> BTreeMap<String, Vec<u8>> {
     fn walk(root: &Path, dir: &Path, out: &mut BTreeMap<String, Vec<u8>>) {
-        let Ok(entries) = std::fs::read_dir(dir) else { return };
+        let Ok(entries) = std::fs::read_dir(dir) else {
+            return;
+        };
         for e in entries.flatten() {
             let name = e.file_name().to_string_lossy().into_owned();
             if name.starts_with('.') {
@@ -133,7 +164,10 @@ pub fn tree(root: &Path) -> BTreeMap<String, Vec<u8>> {
             if p.is_dir() {
                 walk(root, &p, out);
             } else {
-                out.insert(p.strip_prefix(root).unwrap().display().to_string(), std::fs::read(&p).unwrap());
+                out.insert(
+                    p.strip_prefix(root).unwrap().display().to_string(),
+                    std::fs::read(&p).unwrap(),
+                );
             }
         }
     }
@@ -153,13 +187,19 @@ pub fn assert_same_files(a: &BTreeMap<String, Vec<u8>>, b: &BTreeMap<String, Vec
     let kb: Vec<&String> = b.keys().collect();
     assert_eq!(ka, kb, "{what}: different file lists");
     for (k, v) in a {
-        assert!(v == &b[k], "{what}: {k} differs ({} vs {} bytes)", v.len(), b[k].len());
+        assert!(
+            v == &b[k],
+            "{what}: {k} differs ({} vs {} bytes)",
+            v.len(),
+            b[k].len()
+        );
     }
 }
 
 /// report.json without its `run` section (timings and mode differ by design).
 pub fn report_metrics(dir: &Path) -> serde_json::Value {
-    let text = std::fs::read_to_string(dir.join("report.json")).unwrap_or_else(|e| panic!("{}/report.json: {e}", dir.display()));
+    let text = std::fs::read_to_string(dir.join("report.json"))
+        .unwrap_or_else(|e| panic!("{}/report.json: {e}", dir.display()));
     let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
     v.as_object_mut().unwrap().remove("run");
     v
@@ -187,16 +227,31 @@ pub fn repeat_sequence(data: &Path, from: &str, to: &str, n: u32) {
     }
     for i in 0..n {
         let (a, b) = (format!("{:06}", i % src_frames), format!("{i:06}"));
-        copy(seq(from).join("image_2").join(format!("{a}.png")), seq(to).join("image_2").join(format!("{b}.png")));
-        copy(data.join("depth/sequences").join(from).join(format!("{a}.npy")), data.join("depth/sequences").join(to).join(format!("{b}.npy")));
-        copy(data.join("labels").join(from).join(format!("{a}_1_1.npy")), data.join("labels").join(to).join(format!("{b}_1_1.npy")));
+        copy(
+            seq(from).join("image_2").join(format!("{a}.png")),
+            seq(to).join("image_2").join(format!("{b}.png")),
+        );
+        copy(
+            data.join("depth/sequences")
+                .join(from)
+                .join(format!("{a}.npy")),
+            data.join("depth/sequences")
+                .join(to)
+                .join(format!("{b}.npy")),
+        );
+        copy(
+            data.join("labels").join(from).join(format!("{a}_1_1.npy")),
+            data.join("labels").join(to).join(format!("{b}_1_1.npy")),
+        );
     }
 }
 
 /// Whether process `pid` still exists (a zombie counts as gone).
 pub fn alive(pid: u32) -> bool {
     match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
-        Ok(stat) => !stat.rsplit_once(')').is_some_and(|(_, rest)| rest.trim_start().starts_with('Z')),
+        Ok(stat) => !stat
+            .rsplit_once(')')
+            .is_some_and(|(_, rest)| rest.trim_start().starts_with('Z')),
         Err(_) => false,
     }
 }
@@ -216,7 +271,9 @@ pub fn shm_files_of(run_id: &str) -> Vec<PathBuf> {
 /// every JSON parses. `what` names the case in the failure messages.
 pub fn assert_outputs_whole(root: &Path, grid: [usize; 3], what: &str) {
     fn walk(dir: &Path, files: &mut Vec<PathBuf>) {
-        let Ok(entries) = std::fs::read_dir(dir) else { return };
+        let Ok(entries) = std::fs::read_dir(dir) else {
+            return;
+        };
         for e in entries.flatten() {
             let p = e.path();
             if p.is_dir() {
@@ -231,16 +288,27 @@ pub fn assert_outputs_whole(root: &Path, grid: [usize; 3], what: &str) {
     walk(root, &mut files);
     for p in files {
         let name = p.file_name().unwrap().to_string_lossy().into_owned();
-        assert!(!name.contains(".tmp"), "{what}: temporary file left behind: {}", p.display());
+        assert!(
+            !name.contains(".tmp"),
+            "{what}: temporary file left behind: {}",
+            p.display()
+        );
         match p.extension().and_then(std::ffi::OsStr::to_str) {
-            Some("label") => assert_eq!(std::fs::metadata(&p).unwrap().len() as usize, voxels * 2, "{what}: {} is partial", p.display()),
+            Some("label") => assert_eq!(
+                std::fs::metadata(&p).unwrap().len() as usize,
+                voxels * 2,
+                "{what}: {} is partial",
+                p.display()
+            ),
             Some("npy") => {
-                let f = proood_formats::npy::NpyFile::open(&p).unwrap_or_else(|e| panic!("{what}: {} is not a whole .npy: {e}", p.display()));
+                let f = proood_formats::npy::NpyFile::open(&p)
+                    .unwrap_or_else(|e| panic!("{what}: {} is not a whole .npy: {e}", p.display()));
                 assert_eq!(f.shape(), grid.as_slice(), "{what}: {}", p.display());
             }
             Some("json") => {
                 let text = std::fs::read_to_string(&p).unwrap();
-                serde_json::from_str::<serde_json::Value>(&text).unwrap_or_else(|e| panic!("{what}: {} is not whole JSON: {e}", p.display()));
+                serde_json::from_str::<serde_json::Value>(&text)
+                    .unwrap_or_else(|e| panic!("{what}: {} is not whole JSON: {e}", p.display()));
             }
             _ => {}
         }

@@ -14,7 +14,11 @@ fn main() {
         quick: true,
         full: false,
         model: root.join("models/tiny.safetensors"),
-        passthrough: proood_bench::passthrough::PassthroughSpec { stages: 3, frame_mib: 16, frames: 200 },
+        passthrough: proood_bench::passthrough::PassthroughSpec {
+            stages: 3,
+            frame_mib: 16,
+            frames: 200,
+        },
     };
     let sections = vec!["metrics".to_owned(), "model".to_owned()];
     match proood_bench::run(&ctx, &sections, &mut |s| eprintln!("cargo bench: {s}")) {
@@ -26,8 +30,14 @@ fn main() {
     }
     for (mib, copies) in [(1usize, 64usize), (16, 16), (128, 4)] {
         let (gbs, s) = proood_bench::transport::memcpy(mib << 20, copies);
-        println!("memcpy {mib} MiB: {gbs:.1} GB/s, {:.3} ms per copy", s * 1e3);
+        println!(
+            "memcpy {mib} MiB: {gbs:.1} GB/s, {:.3} ms per copy",
+            s * 1e3
+        );
     }
-    println!("sequential pass-through touches, 3 stages, 16 MiB: {:.1} frames/s", proood_bench::passthrough::sequential_fps(3, 16 << 20, 16));
+    println!(
+        "sequential pass-through touches, 3 stages, 16 MiB: {:.1} frames/s",
+        proood_bench::passthrough::sequential_fps(3, 16 << 20, 16)
+    );
     let _ = std::fs::remove_dir_all(work);
 }

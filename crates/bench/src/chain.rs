@@ -51,21 +51,53 @@ impl Drop for Kid {
 /// Runs one chain; `tag` makes the iceoryx2 run id unique.
 pub fn run_chain(exe: &Path, work: &Path, spec: &ChainSpec, tag: &str) -> Result<ChainRun> {
     if spec.stages < 2 {
-        return Err(BenchError::Option { option: "--stages".into(), problem: format!("{} < 2 (a source and a sink at least)", spec.stages) });
+        return Err(BenchError::Option {
+            option: "--stages".into(),
+            problem: format!("{} < 2 (a source and a sink at least)", spec.stages),
+        });
     }
     let run = format!("bench-{}-{tag}", std::process::id());
     let report = work.join(format!("sink-{tag}.json"));
-    let common = |v: &mut Vec<String>| v.extend(["--run".into(), run.clone(), "--depth".into(), spec.depth.to_string()]);
+    let common = |v: &mut Vec<String>| {
+        v.extend([
+            "--run".into(),
+            run.clone(),
+            "--depth".into(),
+            spec.depth.to_string(),
+        ])
+    };
     let mut roles: Vec<Vec<String>> = Vec::new();
-    let mut v = vec!["source".into(), "--out".into(), "e0".into(), "--frames".into(), spec.frames.to_string(), "--bytes".into(), spec.bytes.to_string()];
+    let mut v = vec![
+        "source".into(),
+        "--out".into(),
+        "e0".into(),
+        "--frames".into(),
+        spec.frames.to_string(),
+        "--bytes".into(),
+        spec.bytes.to_string(),
+    ];
     common(&mut v);
     roles.push(v);
     for i in 1..spec.stages - 1 {
-        let mut v = vec!["forward".into(), "--in".into(), format!("e{}", i - 1), "--out".into(), format!("e{i}"), "--bytes".into(), spec.bytes.to_string()];
+        let mut v = vec![
+            "forward".into(),
+            "--in".into(),
+            format!("e{}", i - 1),
+            "--out".into(),
+            format!("e{i}"),
+            "--bytes".into(),
+            spec.bytes.to_string(),
+        ];
         common(&mut v);
         roles.push(v);
     }
-    let mut v = vec!["sink".into(), "--in".into(), format!("e{}", spec.stages - 2), "--report".into(), report.display().to_string()];
+    let mut v = vec![
+        "sink".into(),
+        "--in".into(),
+        format!("e{}", spec.stages - 2),
+        "--report".into(),
+        report.display().to_string(),
+    ];
     common(&mut v);
     roles.push(v);
 
@@ -79,19 +111,28 @@ pub fn run_chain(exe: &Path, work: &Path, spec: &ChainSpec, tag: &str) -> Result
             .stdout(Stdio::null())
             .stderr(Stdio::piped())
             .spawn()
-            .map_err(|e| BenchError::Child { what: format!("{} bench-child {}", exe.display(), r[0]), detail: e.to_string() })?;
+            .map_err(|e| BenchError::Child {
+                what: format!("{} bench-child {}", exe.display(), r[0]),
+                detail: e.to_string(),
+            })?;
         kids.push(Kid(child, r[0].clone()));
     }
     let mut failure = None;
     for k in kids.iter_mut() {
-        let status = k.0.wait().map_err(|e| BenchError::Child { what: format!("bench-child {}", k.1), detail: e.to_string() })?;
+        let status = k.0.wait().map_err(|e| BenchError::Child {
+            what: format!("bench-child {}", k.1),
+            detail: e.to_string(),
+        })?;
         if !status.success() && failure.is_none() {
             let mut err = String::new();
             if let Some(mut s) = k.0.stderr.take() {
                 use std::io::Read as _;
                 let _ = s.read_to_string(&mut err);
             }
-            failure = Some(BenchError::Child { what: format!("bench-child {}", k.1), detail: format!("{status}: {}", err.trim()) });
+            failure = Some(BenchError::Child {
+                what: format!("bench-child {}", k.1),
+                detail: format!("{status}: {}", err.trim()),
+            });
         }
     }
     let wall_s = t0.elapsed().as_secs_f64();
@@ -101,16 +142,26 @@ pub fn run_chain(exe: &Path, work: &Path, spec: &ChainSpec, tag: &str) -> Result
         return Err(f);
     }
     let text = std::fs::read_to_string(&report).map_err(io(&report))?;
-    let sink: SinkReport = serde_json::from_str(&text)
-        .map_err(|e| BenchError::Json { path: report.clone(), field: "(sink report)".into(), problem: e.to_string() })?;
+    let sink: SinkReport = serde_json::from_str(&text).map_err(|e| BenchError::Json {
+        path: report.clone(),
+        field: "(sink report)".into(),
+        problem: e.to_string(),
+    })?;
     let _ = std::fs::remove_file(&report);
     if sink.frames != spec.frames || sink.bad != 0 {
         return Err(measurement(
             format!("chain of {} stages, {} bytes", spec.stages, spec.bytes),
-            format!("sink got {} of {} frames, {} with wrong bytes", sink.frames, spec.frames, sink.bad),
+            format!(
+                "sink got {} of {} frames, {} with wrong bytes",
+                sink.frames, spec.frames, sink.bad
+            ),
         ));
     }
-    Ok(ChainRun { spawn_ns, sink, wall_s })
+    Ok(ChainRun {
+        spawn_ns,
+        sink,
+        wall_s,
+    })
 }
 
 impl ChainRun {
@@ -127,12 +178,21 @@ impl ChainRun {
 
     /// Seconds from the first spawn to the first frame done at the sink.
     pub fn first_frame_s(&self) -> Option<f64> {
-        self.sink.done_ns.first().map(|&d| d.saturating_sub(self.spawn_ns) as f64 / 1e9)
+        self.sink
+            .done_ns
+            .first()
+            .map(|&d| d.saturating_sub(self.spawn_ns) as f64 / 1e9)
     }
 
     /// Per-frame latency (source began writing -> sink finished reading), seconds, frames
     /// after the first `skip`.
     pub fn latencies_s(&self, skip: usize) -> Vec<f64> {
-        self.sink.done_ns.iter().zip(&self.sink.stamp_ns).skip(skip).map(|(d, s)| d.saturating_sub(*s) as f64 / 1e9).collect()
+        self.sink
+            .done_ns
+            .iter()
+            .zip(&self.sink.stamp_ns)
+            .skip(skip)
+            .map(|(d, s)| d.saturating_sub(*s) as f64 / 1e9)
+            .collect()
     }
 }

@@ -15,7 +15,9 @@
 use std::collections::HashMap;
 use std::time::Duration;
 
-use proood_runtime::message::{DType, FrameMeta, MessageLayout, MessageView, MessageWriter, TensorSpec};
+use proood_runtime::message::{
+    DType, FrameMeta, MessageLayout, MessageView, MessageWriter, TensorSpec,
+};
 use proood_runtime::testkit::now_ns;
 use proood_runtime::transport::shm::{RunPaths, ShmPublisher, ShmSubscriber};
 use proood_runtime::{EdgeConfig, OutputPlan, Plan, Stage, StageError, run_stage};
@@ -41,12 +43,17 @@ pub struct SinkReport {
 
 /// The message layout of a `bytes`-byte frame.
 pub fn layout(bytes: u64) -> std::result::Result<MessageLayout, StageError> {
-    Ok(MessageLayout::new(&[TensorSpec::new("payload", DType::U8, &[bytes]), TensorSpec::new("stamp", DType::I64, &[1])])?)
+    Ok(MessageLayout::new(&[
+        TensorSpec::new("payload", DType::U8, &[bytes]),
+        TensorSpec::new("stamp", DType::I64, &[1]),
+    ])?)
 }
 
 /// Runs one role; `args` are the words after `bench-child`.
 pub fn child_main(args: &[String]) -> Result<()> {
-    let (role, rest) = args.split_first().ok_or_else(|| opt("<role>", "missing: source, forward or sink"))?;
+    let (role, rest) = args
+        .split_first()
+        .ok_or_else(|| opt("<role>", "missing: source, forward or sink"))?;
     let a = parse(rest)?;
     let run = RunPaths::new(get(&a, "run")?)?;
     let depth: usize = num(&a, "depth", Some(2))? as usize;
@@ -61,7 +68,11 @@ pub fn child_main(args: &[String]) -> Result<()> {
             let max = layout(bytes).map_err(stage_err)?.total_len();
             let out = ShmPublisher::create(&run, get(&a, "out")?, &edge(max))?;
             ready();
-            let mut s = Fill { frames: num(&a, "frames", None)?, bytes, next: 0 };
+            let mut s = Fill {
+                frames: num(&a, "frames", None)?,
+                bytes,
+                next: 0,
+            };
             run_stage(&mut s, None, Some(Box::new(out))).map_err(|e| child("source", e))?;
         }
         "forward" => {
@@ -70,18 +81,26 @@ pub fn child_main(args: &[String]) -> Result<()> {
             let max = layout(bytes).map_err(stage_err)?.total_len();
             let out = ShmPublisher::create(&run, get(&a, "out")?, &edge(max))?;
             ready();
-            run_stage(&mut CopyForward, Some(Box::new(inp)), Some(Box::new(out))).map_err(|e| child("forward", e))?;
+            run_stage(&mut CopyForward, Some(Box::new(inp)), Some(Box::new(out)))
+                .map_err(|e| child("forward", e))?;
         }
         "sink" => {
             let report = get(&a, "report")?.to_owned();
             let inp = ShmSubscriber::create(&run, get(&a, "in")?, &edge(4096))?;
             ready();
-            let mut s = Read { report: SinkReport::default() };
+            let mut s = Read {
+                report: SinkReport::default(),
+            };
             run_stage(&mut s, Some(Box::new(inp)), None).map_err(|e| child("sink", e))?;
             let json = serde_json::to_string(&s.report).map_err(|e| child("sink", e))?;
             std::fs::write(&report, json).map_err(io(&report))?;
         }
-        other => return Err(opt("<role>", &format!("{other:?} is not source, forward or sink"))),
+        other => {
+            return Err(opt(
+                "<role>",
+                &format!("{other:?} is not source, forward or sink"),
+            ));
+        }
     }
     Ok(())
 }
@@ -93,7 +112,10 @@ fn ready() {
 }
 
 fn child(role: &str, e: impl std::fmt::Display) -> BenchError {
-    BenchError::Child { what: format!("bench-child {role}"), detail: e.to_string() }
+    BenchError::Child {
+        what: format!("bench-child {role}"),
+        detail: e.to_string(),
+    }
 }
 
 fn stage_err(e: StageError) -> BenchError {
@@ -101,14 +123,19 @@ fn stage_err(e: StageError) -> BenchError {
 }
 
 fn opt(option: &str, problem: &str) -> BenchError {
-    BenchError::Option { option: option.to_owned(), problem: problem.to_owned() }
+    BenchError::Option {
+        option: option.to_owned(),
+        problem: problem.to_owned(),
+    }
 }
 
 fn parse(rest: &[String]) -> Result<HashMap<String, String>> {
     let mut map = HashMap::new();
     let mut it = rest.iter();
     while let Some(k) = it.next() {
-        let key = k.strip_prefix("--").ok_or_else(|| opt(k, "expected --option value"))?;
+        let key = k
+            .strip_prefix("--")
+            .ok_or_else(|| opt(k, "expected --option value"))?;
         let v = it.next().ok_or_else(|| opt(k, "needs a value"))?;
         map.insert(key.to_owned(), v.clone());
     }
@@ -116,12 +143,16 @@ fn parse(rest: &[String]) -> Result<HashMap<String, String>> {
 }
 
 fn get<'a>(a: &'a HashMap<String, String>, k: &str) -> Result<&'a str> {
-    a.get(k).map(String::as_str).ok_or_else(|| opt(&format!("--{k}"), "missing"))
+    a.get(k)
+        .map(String::as_str)
+        .ok_or_else(|| opt(&format!("--{k}"), "missing"))
 }
 
 fn num(a: &HashMap<String, String>, k: &str, default: Option<u64>) -> Result<u64> {
     match a.get(k) {
-        Some(v) => v.parse().map_err(|_| opt(&format!("--{k}"), &format!("{v:?} is not a whole number"))),
+        Some(v) => v
+            .parse()
+            .map_err(|_| opt(&format!("--{k}"), &format!("{v:?} is not a whole number"))),
         None => default.ok_or_else(|| opt(&format!("--{k}"), "missing")),
     }
 }
@@ -142,9 +173,16 @@ impl Stage for Fill {
             return Ok(Plan::EndOfStream);
         }
         self.next += 1;
-        Ok(Plan::Send(OutputPlan { meta: FrameMeta::frame(0, self.next - 1), layout: layout(self.bytes)? }))
+        Ok(Plan::Send(OutputPlan {
+            meta: FrameMeta::frame(0, self.next - 1),
+            layout: layout(self.bytes)?,
+        }))
     }
-    fn write(&mut self, _: Option<&MessageView<'_>>, out: &mut MessageWriter<'_>) -> std::result::Result<(), StageError> {
+    fn write(
+        &mut self,
+        _: Option<&MessageView<'_>>,
+        out: &mut MessageWriter<'_>,
+    ) -> std::result::Result<(), StageError> {
         let stamp = now_ns();
         out.tensor_as_mut::<i64>(1)?[0] = stamp as i64;
         out.tensor_mut(0)?.fill((self.next - 1) as u8);
@@ -162,12 +200,21 @@ impl Stage for CopyForward {
     fn plan(&mut self, input: Option<&MessageView<'_>>) -> std::result::Result<Plan, StageError> {
         let v = input.ok_or_else(|| StageError::Fatal("forward needs an input".into()))?;
         let bytes = v.require("payload")?.numel();
-        Ok(Plan::Send(OutputPlan { meta: FrameMeta::frame(v.sequence(), v.frame()), layout: layout(bytes)? }))
+        Ok(Plan::Send(OutputPlan {
+            meta: FrameMeta::frame(v.sequence(), v.frame()),
+            layout: layout(bytes)?,
+        }))
     }
-    fn write(&mut self, input: Option<&MessageView<'_>>, out: &mut MessageWriter<'_>) -> std::result::Result<(), StageError> {
+    fn write(
+        &mut self,
+        input: Option<&MessageView<'_>>,
+        out: &mut MessageWriter<'_>,
+    ) -> std::result::Result<(), StageError> {
         let v = input.ok_or_else(|| StageError::Fatal("forward needs an input".into()))?;
-        out.tensor_mut(0)?.copy_from_slice(v.require("payload")?.bytes());
-        out.tensor_mut(1)?.copy_from_slice(v.require("stamp")?.bytes());
+        out.tensor_mut(0)?
+            .copy_from_slice(v.require("payload")?.bytes());
+        out.tensor_mut(1)?
+            .copy_from_slice(v.require("stamp")?.bytes());
         Ok(())
     }
 }
@@ -193,7 +240,11 @@ impl Stage for Read {
         self.report.stamp_ns.push(stamp);
         Ok(Plan::Done)
     }
-    fn write(&mut self, _: Option<&MessageView<'_>>, _: &mut MessageWriter<'_>) -> std::result::Result<(), StageError> {
+    fn write(
+        &mut self,
+        _: Option<&MessageView<'_>>,
+        _: &mut MessageWriter<'_>,
+    ) -> std::result::Result<(), StageError> {
         Err(StageError::Fatal("the sink sends nothing".into()))
     }
 }
@@ -204,8 +255,13 @@ pub fn bytes_equal(bytes: &[u8], b: u8) -> bool {
     let words = bytes.chunks_exact(8);
     let tail = words.remainder();
     let n = words.len() as u64;
-    let sum = words.fold(0u64, |acc, w| acc.wrapping_add(u64::from_le_bytes([w[0], w[1], w[2], w[3], w[4], w[5], w[6], w[7]])));
-    sum == n.wrapping_mul(u64::from(b).wrapping_mul(0x0101_0101_0101_0101)) && tail.iter().all(|&t| t == b)
+    let sum = words.fold(0u64, |acc, w| {
+        acc.wrapping_add(u64::from_le_bytes([
+            w[0], w[1], w[2], w[3], w[4], w[5], w[6], w[7],
+        ]))
+    });
+    sum == n.wrapping_mul(u64::from(b).wrapping_mul(0x0101_0101_0101_0101))
+        && tail.iter().all(|&t| t == b)
 }
 
 #[cfg(test)]

@@ -60,9 +60,17 @@ pub fn metrics_frame(dims: [usize; 3], classes: u8, seed: u64) -> MetricsFrame {
         };
     }
     // Planted objects: four of id 20, one of id 21 (boxes clipped to the grid).
-    let boxes = [(20u8, [8usize, 8, 4]), (20, [8, 8, 4]), (20, [6, 10, 3]), (20, [4, 4, 2]), (21, [4, 4, 2])];
+    let boxes = [
+        (20u8, [8usize, 8, 4]),
+        (20, [8, 8, 4]),
+        (20, [6, 10, 3]),
+        (20, [4, 4, 2]),
+        (21, [4, 4, 2]),
+    ];
     for (id, size) in boxes {
-        let o: Vec<usize> = (0..3).map(|a| rng.below(dims[a].saturating_sub(size[a]).max(1) as u64) as usize).collect();
+        let o: Vec<usize> = (0..3)
+            .map(|a| rng.below(dims[a].saturating_sub(size[a]).max(1) as u64) as usize)
+            .collect();
         for x in o[0]..(o[0] + size[0]).min(dims[0]) {
             for y in o[1]..(o[1] + size[1]).min(dims[1]) {
                 for z in o[2]..(o[2] + size[2]).min(dims[2]) {
@@ -75,16 +83,29 @@ pub fn metrics_frame(dims: [usize; 3], classes: u8, seed: u64) -> MetricsFrame {
     let mut scores = vec![0f32; n];
     for i in 0..n {
         let g = gt[i];
-        pred[i] = if g < classes && rng.below(10) < 7 { g } else { rng.below(u64::from(classes)) as u8 };
+        pred[i] = if g < classes && rng.below(10) < 7 {
+            g
+        } else {
+            rng.below(u64::from(classes)) as u8
+        };
         let u = rng.unit();
-        let s = if g == 20 || g == 21 { 0.4 + 0.6 * u } else { 0.7 * u };
+        let s = if g == 20 || g == 21 {
+            0.4 + 0.6 * u
+        } else {
+            0.7 * u
+        };
         scores[i] = if g == 0 && rng.below(10) < 3 {
             if rng.below(2) == 0 { -0.0 } else { 0.0 }
         } else {
             ((s * 4096.0).floor() / 4096.0) as f32
         };
     }
-    MetricsFrame { dims, gt, pred, scores }
+    MetricsFrame {
+        dims,
+        gt,
+        pred,
+        scores,
+    }
 }
 
 /// Class probabilities [classes, N] (class-major) with the predicted class at 0.6 and the

@@ -88,5 +88,8 @@ pub fn io(path: impl Into<PathBuf>) -> impl FnOnce(std::io::Error) -> BenchError
 
 /// A measurement error.
 pub fn measurement(what: impl Into<String>, problem: impl Into<String>) -> BenchError {
-    BenchError::Measurement { what: what.into(), problem: problem.into() }
+    BenchError::Measurement {
+        what: what.into(),
+        problem: problem.into(),
+    }
 }

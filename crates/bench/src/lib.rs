@@ -39,7 +39,15 @@ pub use report::{BenchReport, Machine, SCHEMA, Section};
 pub use stats::{Better, Figure, Summary};
 
 /// The sections of `proood bench all`, in order.
-pub const ALL: [&str; 7] = ["transport", "passthrough", "metrics", "model", "pipeline", "transports", "memory"];
+pub const ALL: [&str; 7] = [
+    "transport",
+    "passthrough",
+    "metrics",
+    "model",
+    "pipeline",
+    "transports",
+    "memory",
+];
 
 /// What every section needs.
 #[derive(Clone, Debug)]
@@ -99,8 +107,14 @@ pub fn run(ctx: &Ctx, sections: &[String], progress: &mut dyn FnMut(&str)) -> Re
                 if pipeline_runs.is_none() {
                     pipeline_runs = Some(pipeline::measure(ctx)?);
                 }
-                let runs = pipeline_runs.as_ref().ok_or_else(|| error::measurement("pipeline", "no runs"))?;
-                if name == "pipeline" { pipeline::pipeline_section(runs) } else { pipeline::transports_section(runs) }
+                let runs = pipeline_runs
+                    .as_ref()
+                    .ok_or_else(|| error::measurement("pipeline", "no runs"))?;
+                if name == "pipeline" {
+                    pipeline::pipeline_section(runs)
+                } else {
+                    pipeline::transports_section(runs)
+                }
             }
             "memory" => pipeline::memory(ctx)?,
             _ => continue,

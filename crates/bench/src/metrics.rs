@@ -7,15 +7,18 @@
 
 use std::time::Instant;
 
-use proood_metrics::{FrameInput, LabelConfig, OodAccumulator, OodConfig, RunAccumulator, RunConfig, SpillConfig, SscConfig};
+use proood_metrics::{
+    FrameInput, LabelConfig, OodAccumulator, OodConfig, RunAccumulator, RunConfig, SpillConfig,
+    SscConfig,
+};
 use serde_json::json;
 
+use crate::Ctx;
 use crate::data::{metrics_frame, probs_for};
 use crate::error::{BenchError, Result};
 use crate::naive::{NaiveMetrics, NaiveOod};
 use crate::report::Section;
 use crate::stats::{Better, Figure};
-use crate::Ctx;
 
 /// Agreement required between the two implementations.
 pub const TOLERANCE: f64 = 1e-9;
@@ -28,28 +31,48 @@ pub fn run(ctx: &Ctx) -> Result<Section> {
     let reps = if ctx.quick { 1 } else { 3 };
     let mut sec = Section::new(
         "metrics",
-        &format!("metrics accumulation on {frames} full-size {}x{}x{} frames, and the whole-run AuROC + 3 AuPRC_r vs a straightforward global-sort implementation", DIMS[0], DIMS[1], DIMS[2]),
+        &format!(
+            "metrics accumulation on {frames} full-size {}x{}x{} frames, and the whole-run AuROC + 3 AuPRC_r vs a straightforward global-sort implementation",
+            DIMS[0], DIMS[1], DIMS[2]
+        ),
     );
-    let data: Vec<_> = (0..frames).map(|f| metrics_frame(DIMS, CLASSES, 1000 + f as u64)).collect();
+    let data: Vec<_> = (0..frames)
+        .map(|f| metrics_frame(DIMS, CLASSES, 1000 + f as u64))
+        .collect();
     let probs = probs_for(&data[0].pred, CLASSES as usize);
     let ood_config = OodConfig::default();
     let run_config = RunConfig {
         ssc: SscConfig {
-            class_names: (0..CLASSES).map(|c| if c == 0 { "empty".to_owned() } else { format!("class{c}") }).collect(),
+            class_names: (0..CLASSES)
+                .map(|c| {
+                    if c == 0 {
+                        "empty".to_owned()
+                    } else {
+                        format!("class{c}")
+                    }
+                })
+                .collect(),
             tail_classes: vec![2, 3, 4],
             labels: LabelConfig::default(),
         },
         ood: ood_config.clone(),
         ece: true,
     };
-    let (mut run_fps, mut ood_fps, mut ours_s, mut naive_s, mut naive_fps) = (vec![], vec![], vec![], vec![], vec![]);
+    let (mut run_fps, mut ood_fps, mut ours_s, mut naive_s, mut naive_fps) =
+        (vec![], vec![], vec![], vec![], vec![]);
     let mut last = None;
     for _ in 0..reps {
         // The metrics stage's work: SSC + OOD + ECE per frame.
         let mut acc = RunAccumulator::new(run_config.clone(), SpillConfig::default())?;
         let t0 = Instant::now();
         for (i, d) in data.iter().enumerate() {
-            let input = FrameInput { dims: DIMS, gt: &d.gt, pred: &d.pred, scores: &d.scores, probs: Some(&probs) };
+            let input = FrameInput {
+                dims: DIMS,
+                gt: &d.gt,
+                pred: &d.pred,
+                scores: &d.scores,
+                probs: Some(&probs),
+            };
             acc.add_frame(&format!("00/{i:06}"), input)?;
         }
         run_fps.push(frames as f64 / t0.elapsed().as_secs_f64());
@@ -68,7 +91,11 @@ pub fn run(ctx: &Ctx) -> Result<Section> {
 
         // The straightforward implementation.
         let t0 = Instant::now();
-        let mut naive = NaiveOod::new(&ood_config.radii, ood_config.labels.ood_id, ood_config.labels.ood_range)?;
+        let mut naive = NaiveOod::new(
+            &ood_config.radii,
+            ood_config.labels.ood_id,
+            ood_config.labels.ood_range,
+        )?;
         for d in &data {
             naive.add_frame(DIMS, &d.gt, &d.scores)?;
         }
@@ -83,15 +110,39 @@ pub fn run(ctx: &Ctx) -> Result<Section> {
     }
     sec.push(
         "run",
-        Figure::new("RunAccumulator.add_frame (SSC + OOD 3 radii + ECE), frames/s", "frames/s", Better::Higher, run_fps, Some(("straightforward OOD evaluation, whole run", naive_fps.clone()))),
+        Figure::new(
+            "RunAccumulator.add_frame (SSC + OOD 3 radii + ECE), frames/s",
+            "frames/s",
+            Better::Higher,
+            run_fps,
+            Some((
+                "straightforward OOD evaluation, whole run",
+                naive_fps.clone(),
+            )),
+        ),
     );
     sec.push(
         "ood",
-        Figure::new("OodAccumulator.add_frame alone, frames/s", "frames/s", Better::Higher, ood_fps, Some(("straightforward OOD evaluation, whole run", naive_fps))),
+        Figure::new(
+            "OodAccumulator.add_frame alone, frames/s",
+            "frames/s",
+            Better::Higher,
+            ood_fps,
+            Some(("straightforward OOD evaluation, whole run", naive_fps)),
+        ),
     );
     sec.push(
         "whole",
-        Figure::new("whole-run AuROC + 3 AuPRC_r (add every frame + finish)", "s", Better::Lower, ours_s, Some(("straightforward: keep all, one global sort, running count", naive_s))),
+        Figure::new(
+            "whole-run AuROC + 3 AuPRC_r (add every frame + finish)",
+            "s",
+            Better::Lower,
+            ours_s,
+            Some((
+                "straightforward: keep all, one global sort, running count",
+                naive_s,
+            )),
+        ),
     );
     if let Some((ours, reference)) = last {
         let names = ood_config.radius_names();
@@ -114,7 +165,11 @@ pub fn run(ctx: &Ctx) -> Result<Section> {
 }
 
 /// Every metric of `ours` against the reference, within [`TOLERANCE`].
-pub fn check(ours: &proood_metrics::OodMetrics, reference: &NaiveMetrics, names: &[String]) -> Result<()> {
+pub fn check(
+    ours: &proood_metrics::OodMetrics,
+    reference: &NaiveMetrics,
+    names: &[String],
+) -> Result<()> {
     let cmp = |what: String, a: Option<f64>, b: Option<f64>| -> Result<()> {
         match (a, b) {
             (Some(x), Some(y)) if (x - y).abs() <= TOLERANCE => Ok(()),
@@ -131,8 +186,16 @@ pub fn check(ours: &proood_metrics::OodMetrics, reference: &NaiveMetrics, names:
     cmp("AuROC".into(), ours.auroc, reference.auroc)?;
     for (i, n) in names.iter().enumerate() {
         let get = |v: &proood_metrics::NamedValues<Option<f64>>| v.get(n).copied().flatten();
-        cmp(format!("AuPRC_r {n} m released"), get(&ours.auprc_r_released), reference.released.get(i).copied().flatten())?;
-        cmp(format!("AuPRC_r {n} m standard"), get(&ours.auprc_r_standard), reference.standard.get(i).copied().flatten())?;
+        cmp(
+            format!("AuPRC_r {n} m released"),
+            get(&ours.auprc_r_released),
+            reference.released.get(i).copied().flatten(),
+        )?;
+        cmp(
+            format!("AuPRC_r {n} m standard"),
+            get(&ours.auprc_r_standard),
+            reference.standard.get(i).copied().flatten(),
+        )?;
     }
     Ok(())
 }

@@ -11,10 +11,10 @@ use proood_model::fixtures::synthetic_frame;
 use proood_model::{ModelConfig, ProoodModel, ScoreMethod, ScoreOptions};
 use tch::{Device, Kind, Tensor};
 
+use crate::Ctx;
 use crate::error::{Result, measurement};
 use crate::report::Section;
 use crate::stats::{Better, Figure};
-use crate::Ctx;
 
 const IMAGE_HW: [i64; 2] = [370, 1226];
 const PARTS: [&str; 4] = ["lift", "refine", "backbone", "score"];
@@ -35,21 +35,43 @@ pub fn run(ctx: &Ctx) -> Result<Section> {
     }
     let mut models: Vec<(String, ProoodModel)> = Vec::new();
     if !ctx.model.is_file() {
-        return Err(measurement("model", format!("checkpoint {} not found: run from the repository root or pass --model", ctx.model.display())));
+        return Err(measurement(
+            "model",
+            format!(
+                "checkpoint {} not found: run from the repository root or pass --model",
+                ctx.model.display()
+            ),
+        ));
     }
     models.push(("tiny".into(), ProoodModel::load(&ctx.model, Device::Cpu)?));
     if ctx.full {
         tch::manual_seed(0);
-        models.push(("sgn".into(), ProoodModel::new(&ModelConfig::sgn(), Device::Cpu)?));
+        models.push((
+            "sgn".into(),
+            ProoodModel::new(&ModelConfig::sgn(), Device::Cpu)?,
+        ));
     } else {
-        sec.notes.push("`sgn` left out (about 40 s a frame here): run with --full".into());
+        sec.notes
+            .push("`sgn` left out (about 40 s a frame here): run with --full".into());
     }
     let frame = synthetic_frame(IMAGE_HW[0], IMAGE_HW[1], 1, Device::Cpu);
     for (name, model) in &models {
         let summary = model.config().summary(IMAGE_HW);
         let groups = summary.by_group();
-        let gflop = |gs: &[&str]| groups.iter().filter(|g| gs.contains(&g.0)).map(|g| g.2).sum::<f64>() / 1e9;
-        let flops = [gflop(&["lift"]), gflop(&["refine"]), gflop(&["backbone", "heads"]), 0.0];
+        let gflop = |gs: &[&str]| {
+            groups
+                .iter()
+                .filter(|g| gs.contains(&g.0))
+                .map(|g| g.2)
+                .sum::<f64>()
+                / 1e9
+        };
+        let flops = [
+            gflop(&["lift"]),
+            gflop(&["refine"]),
+            gflop(&["backbone", "heads"]),
+            0.0,
+        ];
         for (ti, &t) in threads.iter().enumerate() {
             tch::set_num_threads(t);
             time_frame(model, &frame)?; // warm-up
@@ -64,7 +86,13 @@ pub fn run(ctx: &Ctx) -> Result<Section> {
             for (i, part) in PARTS.iter().enumerate() {
                 sec.push(
                     part,
-                    Figure::new(&format!("{name} {part}, {t} thread(s): time"), "ms/frame", Better::Lower, ms[i].clone(), Some(("whole frame", ms[4].clone()))),
+                    Figure::new(
+                        &format!("{name} {part}, {t} thread(s): time"),
+                        "ms/frame",
+                        Better::Lower,
+                        ms[i].clone(),
+                        Some(("whole frame", ms[4].clone())),
+                    ),
                 );
                 if flops[i] > 0.0 {
                     let g: Vec<f64> = ms[i].iter().map(|m| flops[i] / (m / 1e3)).collect();
@@ -109,14 +137,27 @@ fn time_frame(model: &ProoodModel, frame: &proood_model::FrameInputs) -> Result<
         let t1 = Instant::now();
         let refine = model.refine().forward(&lift, &model.prototypes().view())?;
         let t2 = Instant::now();
-        let back = model.backbone().forward(&refine, lift.label_hits.as_ref())?;
+        let back = model
+            .backbone()
+            .forward(&refine, lift.label_hits.as_ref())?;
         let _ = back.logits.sum(Kind::Float).double_value(&[]);
         let t3 = Instant::now();
         let protos = model.prototypes().for_scoring();
-        let s = proood_model::score::score(ScoreMethod::Echo, &back.logits, Some(&back.features), Some(&protos), &ScoreOptions::default())?;
+        let s = proood_model::score::score(
+            ScoreMethod::Echo,
+            &back.logits,
+            Some(&back.features),
+            Some(&protos),
+            &ScoreOptions::default(),
+        )?;
         let _ = s.sum(Kind::Float).double_value(&[]);
         let t4 = Instant::now();
-        Ok([(t1 - t0).as_secs_f64(), (t2 - t1).as_secs_f64(), (t3 - t2).as_secs_f64(), (t4 - t3).as_secs_f64()])
+        Ok([
+            (t1 - t0).as_secs_f64(),
+            (t2 - t1).as_secs_f64(),
+            (t3 - t2).as_secs_f64(),
+            (t4 - t3).as_secs_f64(),
+        ])
     })
 }
 

@@ -48,7 +48,10 @@ impl NaiveOod {
     /// Radii in voxels (at most 7), the OOD id and the inclusive OOD range.
     pub fn new(radii: &[u32], ood_id: u8, ood_range: [u8; 2]) -> Result<NaiveOod> {
         if radii.len() > MAX_RADII {
-            return Err(measurement("naive evaluation", format!("{} radii, at most {MAX_RADII}", radii.len())));
+            return Err(measurement(
+                "naive evaluation",
+                format!("{} radii, at most {MAX_RADII}", radii.len()),
+            ));
         }
         Ok(NaiveOod {
             radii: radii.to_vec(),
@@ -64,14 +67,28 @@ impl NaiveOod {
     pub fn add_frame(&mut self, dims: [usize; 3], gt: &[u8], scores: &[f32]) -> Result<()> {
         let n = dims[0] * dims[1] * dims[2];
         if gt.len() != n || scores.len() != n {
-            return Err(measurement("naive evaluation", format!("grid {dims:?} is {n} voxels, gt {} and scores {}", gt.len(), scores.len())));
+            return Err(measurement(
+                "naive evaluation",
+                format!(
+                    "grid {dims:?} is {n} voxels, gt {} and scores {}",
+                    gt.len(),
+                    scores.len()
+                ),
+            ));
         }
         if let Some(i) = scores.iter().position(|s| s.is_nan()) {
-            return Err(measurement("naive evaluation", format!("score of voxel {i} is NaN")));
+            return Err(measurement(
+                "naive evaluation",
+                format!("score of voxel {i} is NaN"),
+            ));
         }
         let seed: Vec<bool> = gt.iter().map(|&g| g == self.ood_id).collect();
         self.seeds += seed.iter().filter(|&&s| s).count() as u64;
-        let covers: Vec<Vec<bool>> = self.radii.iter().map(|&r| dilate(&seed, dims, r as usize)).collect();
+        let covers: Vec<Vec<bool>> = self
+            .radii
+            .iter()
+            .map(|&r| dilate(&seed, dims, r as usize))
+            .collect();
         let is_ood = |g: u8| g >= self.ood_range[0] && g <= self.ood_range[1];
         for i in 0..n {
             let g = gt[i];
@@ -130,7 +147,10 @@ impl NaiveOod {
             }
             i = j;
             if touched[0] && self.positives[0] > 0 && self.negatives[0] > 0 {
-                let p = (fp[0] as f64 / self.negatives[0] as f64, tp[0] as f64 / self.positives[0] as f64);
+                let p = (
+                    fp[0] as f64 / self.negatives[0] as f64,
+                    tp[0] as f64 / self.positives[0] as f64,
+                );
                 roc += (p.0 - prev_roc.0) * (p.1 + prev_roc.1) / 2.0;
                 prev_roc = p;
             }
@@ -153,8 +173,12 @@ impl NaiveOod {
         }
         NaiveMetrics {
             auroc: (self.positives[0] > 0 && self.negatives[0] > 0).then_some(roc),
-            released: (1..sets).map(|s| (self.seeds > 0).then_some(released[s])).collect(),
-            standard: (1..sets).map(|s| (self.positives[s] > 0).then_some(standard[s])).collect(),
+            released: (1..sets)
+                .map(|s| (self.seeds > 0).then_some(released[s]))
+                .collect(),
+            standard: (1..sets)
+                .map(|s| (self.positives[s] > 0).then_some(standard[s]))
+                .collect(),
         }
     }
 }
@@ -196,7 +220,8 @@ mod tests {
     #[test]
     fn auroc_and_dilation_by_hand() {
         let mut e = NaiveOod::new(&[], 20, [20, 254]).unwrap();
-        e.add_frame([1, 1, 4], &[20, 20, 1, 0], &[0.9, 0.8, 0.8, 0.1]).unwrap();
+        e.add_frame([1, 1, 4], &[20, 20, 1, 0], &[0.9, 0.8, 0.8, 0.1])
+            .unwrap();
         assert_eq!(e.finish().auroc, Some(0.875));
         let mut m = vec![false; 125];
         m[62] = true; // centre of 5 x 5 x 5
@@ -212,7 +237,8 @@ mod tests {
     #[test]
     fn auprc_by_hand() {
         let mut e = NaiveOod::new(&[1], 20, [20, 254]).unwrap();
-        e.add_frame([1, 1, 5], &[20, 1, 0, 0, 0], &[0.9, 0.5, 0.1, 0.1, 0.1]).unwrap();
+        e.add_frame([1, 1, 5], &[20, 1, 0, 0, 0], &[0.9, 0.5, 0.1, 0.1, 0.1])
+            .unwrap();
         let m = e.finish();
         assert_eq!(m.released, vec![Some(0.0)]);
         assert_eq!(m.standard, vec![Some(1.0)]);

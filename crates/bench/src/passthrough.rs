@@ -11,11 +11,11 @@
 
 use std::time::Instant;
 
+use crate::Ctx;
 use crate::chain::{ChainSpec, run_chain};
 use crate::error::{BenchError, Result};
 use crate::report::Section;
 use crate::stats::{Better, Figure};
-use crate::Ctx;
 
 /// Settings of the pass-through pipeline.
 #[derive(Clone, Debug)]
@@ -31,7 +31,10 @@ pub struct PassthroughSpec {
 /// Runs the section.
 pub fn run(ctx: &Ctx, spec: &PassthroughSpec) -> Result<Section> {
     if spec.frames < 8 {
-        return Err(BenchError::Option { option: "--frames".into(), problem: format!("{} < 8 (steady state needs a few frames)", spec.frames) });
+        return Err(BenchError::Option {
+            option: "--frames".into(),
+            problem: format!("{} < 8 (steady state needs a few frames)", spec.frames),
+        });
     }
     let mut sec = Section::new(
         "passthrough",
@@ -45,9 +48,20 @@ pub fn run(ctx: &Ctx, spec: &PassthroughSpec) -> Result<Section> {
     );
     let reps = if ctx.quick { 1 } else { 3 };
     let bytes = spec.frame_mib << 20;
-    let (mut fps, mut gbs, mut first, mut seq_fps, mut seq_gbs, mut lat) = (vec![], vec![], vec![], vec![], vec![], vec![]);
+    let (mut fps, mut gbs, mut first, mut seq_fps, mut seq_gbs, mut lat) =
+        (vec![], vec![], vec![], vec![], vec![], vec![]);
     for rep in 0..reps {
-        let r = run_chain(&ctx.exe, &ctx.work, &ChainSpec { stages: spec.stages, bytes, frames: spec.frames, depth: 2 }, &format!("p{rep}"))?;
+        let r = run_chain(
+            &ctx.exe,
+            &ctx.work,
+            &ChainSpec {
+                stages: spec.stages,
+                bytes,
+                frames: spec.frames,
+                depth: 2,
+            },
+            &format!("p{rep}"),
+        )?;
         let skip = 2 * spec.stages;
         if let Some(f) = r.steady_fps(skip) {
             fps.push(f);
@@ -63,11 +77,50 @@ pub fn run(ctx: &Ctx, spec: &PassthroughSpec) -> Result<Section> {
         seq_fps.push(s);
         seq_gbs.push(s * bytes as f64 / 1e9);
     }
-    sec.push("fps", Figure::new("frames/s (steady state)", "frames/s", Better::Higher, fps, Some(("same touches, one thread", seq_fps))));
-    sec.push("gbs", Figure::new("frame bytes delivered", "GB/s", Better::Higher, gbs, Some(("same touches, one thread", seq_gbs))));
-    sec.push("first", Figure::new("start of first process -> first frame at the sink", "ms", Better::Lower, first, None));
-    sec.push("latency", Figure::new("per-frame latency, source write -> sink read (median)", "ms", Better::Lower, lat, None));
-    sec.notes.push(format!("{reps} repetitions; steady state leaves out the first {} frames", 2 * spec.stages));
+    sec.push(
+        "fps",
+        Figure::new(
+            "frames/s (steady state)",
+            "frames/s",
+            Better::Higher,
+            fps,
+            Some(("same touches, one thread", seq_fps)),
+        ),
+    );
+    sec.push(
+        "gbs",
+        Figure::new(
+            "frame bytes delivered",
+            "GB/s",
+            Better::Higher,
+            gbs,
+            Some(("same touches, one thread", seq_gbs)),
+        ),
+    );
+    sec.push(
+        "first",
+        Figure::new(
+            "start of first process -> first frame at the sink",
+            "ms",
+            Better::Lower,
+            first,
+            None,
+        ),
+    );
+    sec.push(
+        "latency",
+        Figure::new(
+            "per-frame latency, source write -> sink read (median)",
+            "ms",
+            Better::Lower,
+            lat,
+            None,
+        ),
+    );
+    sec.notes.push(format!(
+        "{reps} repetitions; steady state leaves out the first {} frames",
+        2 * spec.stages
+    ));
     Ok(sec)
 }
 

@@ -28,10 +28,10 @@ use proood_formats::dataset::Dataset;
 use proood_model::{ModelConfig, ProoodModel};
 use serde_json::Value;
 
+use crate::Ctx;
 use crate::error::{BenchError, Result, io, measurement};
 use crate::report::Section;
 use crate::stats::{Better, Figure};
-use crate::Ctx;
 
 /// What one `proood run` reported.
 #[derive(Clone, Debug)]
@@ -99,28 +99,54 @@ fn proood(ctx: &Ctx, args: &[&str]) -> Result<()> {
     let out = Command::new(&ctx.exe)
         .args(args)
         .output()
-        .map_err(|e| BenchError::Child { what: format!("{} {}", ctx.exe.display(), args.join(" ")), detail: e.to_string() })?;
+        .map_err(|e| BenchError::Child {
+            what: format!("{} {}", ctx.exe.display(), args.join(" ")),
+            detail: e.to_string(),
+        })?;
     if !out.status.success() {
         let err = String::from_utf8_lossy(&out.stderr);
-        let tail: String = err.lines().rev().take(8).collect::<Vec<_>>().into_iter().rev().collect::<Vec<_>>().join("\n");
-        return Err(BenchError::Child { what: format!("proood {}", args.join(" ")), detail: format!("{}: {tail}", out.status) });
+        let tail: String = err
+            .lines()
+            .rev()
+            .take(8)
+            .collect::<Vec<_>>()
+            .into_iter()
+            .rev()
+            .collect::<Vec<_>>()
+            .join("\n");
+        return Err(BenchError::Child {
+            what: format!("proood {}", args.join(" ")),
+            detail: format!("{}: {tail}", out.status),
+        });
     }
     Ok(())
 }
 
 fn read_json(path: &Path) -> Result<Value> {
     let text = std::fs::read_to_string(path).map_err(io(path))?;
-    serde_json::from_str(&text).map_err(|e| BenchError::Json { path: path.to_owned(), field: "(file)".into(), problem: e.to_string() })
+    serde_json::from_str(&text).map_err(|e| BenchError::Json {
+        path: path.to_owned(),
+        field: "(file)".into(),
+        problem: e.to_string(),
+    })
 }
 
 fn field<'a>(v: &'a Value, path: &Path, pointer: &str) -> Result<&'a Value> {
-    v.pointer(pointer).ok_or_else(|| BenchError::Json { path: path.to_owned(), field: pointer.into(), problem: "missing".into() })
+    v.pointer(pointer).ok_or_else(|| BenchError::Json {
+        path: path.to_owned(),
+        field: pointer.into(),
+        problem: "missing".into(),
+    })
 }
 
 fn f64_at(v: &Value, path: &Path, pointer: &str) -> Result<f64> {
     field(v, path, pointer)?
         .as_f64()
-        .ok_or_else(|| BenchError::Json { path: path.to_owned(), field: pointer.into(), problem: "not a number".into() })
+        .ok_or_else(|| BenchError::Json {
+            path: path.to_owned(),
+            field: pointer.into(),
+            problem: "not a number".into(),
+        })
 }
 
 /// Reads `OUT/profile.json` of a finished run.
@@ -129,7 +155,11 @@ pub fn read_profile(out: &Path) -> Result<RunFacts> {
     let v = read_json(&path)?;
     let stages = field(&v, &path, "/stages")?
         .as_array()
-        .ok_or_else(|| BenchError::Json { path: path.clone(), field: "stages".into(), problem: "not an array".into() })?
+        .ok_or_else(|| BenchError::Json {
+            path: path.clone(),
+            field: "stages".into(),
+            problem: "not an array".into(),
+        })?
         .iter()
         .map(|s| StageFacts {
             name: s["stage"].as_str().unwrap_or("?").to_owned(),
@@ -139,7 +169,12 @@ pub fn read_profile(out: &Path) -> Result<RunFacts> {
             cpu_s: s["cpu_s"].as_f64(),
         })
         .collect();
-    let mut facts = RunFacts { fps: f64_at(&v, &path, "/run/fps")?, frames: f64_at(&v, &path, "/run/frames")? as u64, stages, steady_fps: None };
+    let mut facts = RunFacts {
+        fps: f64_at(&v, &path, "/run/fps")?,
+        frames: f64_at(&v, &path, "/run/frames")? as u64,
+        stages,
+        steady_fps: None,
+    };
     let trace = out.join("trace.json");
     if let (Some((slowest, _)), true) = (facts.slowest(), trace.is_file()) {
         facts.steady_fps = steady_fps(&read_json(&trace)?, &slowest);
@@ -174,11 +209,39 @@ fn empty_pipeline(ctx: &Ctx) -> Result<PathBuf> {
     Ok(p)
 }
 
-fn run_pipeline(ctx: &Ctx, data: &Path, model: &Path, out: &Path, transport: &str, frames: Option<&str>) -> Result<RunFacts> {
+fn run_pipeline(
+    ctx: &Ctx,
+    data: &Path,
+    model: &Path,
+    out: &Path,
+    transport: &str,
+    frames: Option<&str>,
+) -> Result<RunFacts> {
     let _ = std::fs::remove_dir_all(out);
     let file = empty_pipeline(ctx)?;
-    let (file, data, model, out) = (file.display().to_string(), data.display().to_string(), model.display().to_string(), out.display().to_string());
-    let mut args = vec!["run", &file, "--data", &data, "--sequences", "07", "--model", &model, "--out", &out, "--transport", transport, "--threads", "1", "--profile"];
+    let (file, data, model, out) = (
+        file.display().to_string(),
+        data.display().to_string(),
+        model.display().to_string(),
+        out.display().to_string(),
+    );
+    let mut args = vec![
+        "run",
+        &file,
+        "--data",
+        &data,
+        "--sequences",
+        "07",
+        "--model",
+        &model,
+        "--out",
+        &out,
+        "--transport",
+        transport,
+        "--threads",
+        "1",
+        "--profile",
+    ];
     if let Some(f) = frames {
         args.extend(["--frames", f]);
     }
@@ -194,23 +257,77 @@ pub fn measure(ctx: &Ctx) -> Result<Runs> {
     let frames = if ctx.quick { 2 } else { 40 };
     let reps = if ctx.quick { 1 } else { 3 };
     if !ctx.model.is_file() {
-        return Err(measurement("pipeline", format!("checkpoint {} not found: run from the repository root or pass --model", ctx.model.display())));
+        return Err(measurement(
+            "pipeline",
+            format!(
+                "checkpoint {} not found: run from the repository root or pass --model",
+                ctx.model.display()
+            ),
+        ));
     }
     let data = ctx.work.join("pipeline-data");
     let _ = std::fs::remove_dir_all(&data);
     let d = data.display().to_string();
-    proood(ctx, &["synth", "--out", &d, "--sequences", "07", "--ood-sequences", "07", "--frames", &frames.to_string()])?;
-    let mut runs = Runs { frames, infer_fps: Vec::new(), shm: Vec::new(), inproc: Vec::new() };
+    proood(
+        ctx,
+        &[
+            "synth",
+            "--out",
+            &d,
+            "--sequences",
+            "07",
+            "--ood-sequences",
+            "07",
+            "--frames",
+            &frames.to_string(),
+        ],
+    )?;
+    let mut runs = Runs {
+        frames,
+        infer_fps: Vec::new(),
+        shm: Vec::new(),
+        inproc: Vec::new(),
+    };
     for rep in 0..reps {
         // Interleaved, so a change of the machine's load affects all three alike.
         let out = ctx.work.join(format!("infer-{rep}"));
         let _ = std::fs::remove_dir_all(&out);
         let (m, o) = (ctx.model.display().to_string(), out.display().to_string());
-        proood(ctx, &["infer", "--data", &d, "--sequences", "07", "--model", &m, "--out", &o, "--threads", "1"])?;
+        proood(
+            ctx,
+            &[
+                "infer",
+                "--data",
+                &d,
+                "--sequences",
+                "07",
+                "--model",
+                &m,
+                "--out",
+                &o,
+                "--threads",
+                "1",
+            ],
+        )?;
         let report = out.join("report.json");
-        runs.infer_fps.push(f64_at(&read_json(&report)?, &report, "/run/fps")?);
-        runs.shm.push(run_pipeline(ctx, &data, &ctx.model, &ctx.work.join(format!("run-shm-{rep}")), "shm", None)?);
-        runs.inproc.push(run_pipeline(ctx, &data, &ctx.model, &ctx.work.join(format!("run-inproc-{rep}")), "inproc", None)?);
+        runs.infer_fps
+            .push(f64_at(&read_json(&report)?, &report, "/run/fps")?);
+        runs.shm.push(run_pipeline(
+            ctx,
+            &data,
+            &ctx.model,
+            &ctx.work.join(format!("run-shm-{rep}")),
+            "shm",
+            None,
+        )?);
+        runs.inproc.push(run_pipeline(
+            ctx,
+            &data,
+            &ctx.model,
+            &ctx.work.join(format!("run-inproc-{rep}")),
+            "inproc",
+            None,
+        )?);
     }
     Ok(runs)
 }
@@ -219,20 +336,40 @@ pub fn measure(ctx: &Ctx) -> Result<Runs> {
 pub fn pipeline_section(runs: &Runs) -> Section {
     let mut sec = Section::new(
         "pipeline",
-        &format!("`proood run` (shm, tiny, 1 thread per stage) on {} full-size synthetic frames vs its slowest stage alone and vs `proood infer --threads 1`", runs.frames),
+        &format!(
+            "`proood run` (shm, tiny, 1 thread per stage) on {} full-size synthetic frames vs its slowest stage alone and vs `proood infer --threads 1`",
+            runs.frames
+        ),
     );
     let fps: Vec<f64> = runs.shm.iter().map(|r| r.fps).collect();
-    let slowest: Vec<f64> = runs.shm.iter().filter_map(|r| r.slowest().map(|s| s.1)).collect();
+    let slowest: Vec<f64> = runs
+        .shm
+        .iter()
+        .filter_map(|r| r.slowest().map(|s| s.1))
+        .collect();
     sec.push(
         "slowest",
-        Figure::new("proood run fps", "frames/s", Better::Higher, fps.clone(), Some(("slowest stage alone (frames / its busy time, same run)", slowest)))
-            .map(|f| f.with_goal(">= 0.95 x the slowest stage", Some(0.95), None)),
+        Figure::new(
+            "proood run fps",
+            "frames/s",
+            Better::Higher,
+            fps.clone(),
+            Some((
+                "slowest stage alone (frames / its busy time, same run)",
+                slowest,
+            )),
+        )
+        .map(|f| f.with_goal(">= 0.95 x the slowest stage", Some(0.95), None)),
     );
     // The rate once full, from the trace: what the pipelining reaches without the filling and
     // draining that the whole run's fps includes.
     let steady: Vec<f64> = runs.shm.iter().filter_map(|r| r.steady_fps).collect();
     if steady.len() == runs.shm.len() && !steady.is_empty() {
-        let slowest: Vec<f64> = runs.shm.iter().filter_map(|r| r.slowest().map(|s| s.1)).collect();
+        let slowest: Vec<f64> = runs
+            .shm
+            .iter()
+            .filter_map(|r| r.slowest().map(|s| s.1))
+            .collect();
         sec.push(
             "steady",
             Figure::new(
@@ -240,14 +377,26 @@ pub fn pipeline_section(runs: &Runs) -> Section {
                 "frames/s",
                 Better::Higher,
                 steady,
-                Some(("slowest stage alone (frames / its busy time, same run)", slowest)),
+                Some((
+                    "slowest stage alone (frames / its busy time, same run)",
+                    slowest,
+                )),
             ),
         );
     }
     sec.push(
         "sequential",
-        Figure::new("proood run fps", "frames/s", Better::Higher, fps, Some(("proood infer --threads 1 (sequential)", runs.infer_fps.clone())))
-            .map(|f| f.with_goal("well above sequential (> 1)", Some(1.0), None)),
+        Figure::new(
+            "proood run fps",
+            "frames/s",
+            Better::Higher,
+            fps,
+            Some((
+                "proood infer --threads 1 (sequential)",
+                runs.infer_fps.clone(),
+            )),
+        )
+        .map(|f| f.with_goal("well above sequential (> 1)", Some(1.0), None)),
     );
     // With fewer cores than stages the slowest stage alone is not reachable: the run can be
     // no faster than the cores doing nothing but stage work, whichever limit is lower.
@@ -258,11 +407,19 @@ pub fn pipeline_section(runs: &Runs) -> Section {
         .filter_map(|r| Some(r.core_bound_fps(cores)?.min(r.slowest()?.1)))
         .collect();
     if bound.len() == runs.shm.len() {
-        let name = format!("the lower limit of the slowest stage alone and all {cores} cores busy with stage work ({cores} / CPU s of all stages per frame), same run");
+        let name = format!(
+            "the lower limit of the slowest stage alone and all {cores} cores busy with stage work ({cores} / CPU s of all stages per frame), same run"
+        );
         sec.push(
             "cores",
-            Figure::new("proood run fps", "frames/s", Better::Higher, runs.shm.iter().map(|r| r.fps).collect(), Some((name.as_str(), bound)))
-                .map(|f| f.with_goal(">= 0.95 x the limit", Some(0.95), None)),
+            Figure::new(
+                "proood run fps",
+                "frames/s",
+                Better::Higher,
+                runs.shm.iter().map(|r| r.fps).collect(),
+                Some((name.as_str(), bound)),
+            )
+            .map(|f| f.with_goal(">= 0.95 x the limit", Some(0.95), None)),
         );
     }
     for r in &runs.shm {
@@ -278,7 +435,10 @@ pub fn pipeline_section(runs: &Runs) -> Section {
             })
             .collect();
         let slow = r.slowest().map(|s| s.0).unwrap_or_default();
-        sec.notes.push(format!("busy time per frame: {} (slowest: {slow})", busy.join(", ")));
+        sec.notes.push(format!(
+            "busy time per frame: {} (slowest: {slow})",
+            busy.join(", ")
+        ));
     }
     sec.notes.push("the slowest stage's busy time is measured inside the pipeline run, so it includes the slowdown from sharing the cores with the other six stages".into());
     sec
@@ -286,13 +446,25 @@ pub fn pipeline_section(runs: &Runs) -> Section {
 
 /// The `transports` section from the runs.
 pub fn transports_section(runs: &Runs) -> Section {
-    let mut sec = Section::new("transports", &format!("`proood run --transport shm` vs `--transport inproc`, {} full-size frames", runs.frames));
+    let mut sec = Section::new(
+        "transports",
+        &format!(
+            "`proood run --transport shm` vs `--transport inproc`, {} full-size frames",
+            runs.frames
+        ),
+    );
     let shm: Vec<f64> = runs.shm.iter().map(|r| r.fps).collect();
     let inproc: Vec<f64> = runs.inproc.iter().map(|r| r.fps).collect();
     sec.push(
         "fps",
-        Figure::new("proood run --transport shm fps", "frames/s", Better::Higher, shm, Some(("--transport inproc", inproc)))
-            .map(|f| f.with_goal("shm within 2 % of inproc (>= 0.98)", Some(0.98), None)),
+        Figure::new(
+            "proood run --transport shm fps",
+            "frames/s",
+            Better::Higher,
+            shm,
+            Some(("--transport inproc", inproc)),
+        )
+        .map(|f| f.with_goal("shm within 2 % of inproc (>= 0.98)", Some(0.98), None)),
     );
     sec
 }
@@ -300,7 +472,8 @@ pub fn transports_section(runs: &Runs) -> Section {
 /// A `tiny` checkpoint (untrained) at the grid of `data`'s dataset descriptor.
 fn small_checkpoint(data: &Path, out: &Path) -> Result<()> {
     let desc = data.join("dataset.toml");
-    let dataset = Dataset::from_file(&desc).map_err(|e| measurement("memory", format!("{}: {e}", desc.display())))?;
+    let dataset = Dataset::from_file(&desc)
+        .map_err(|e| measurement("memory", format!("{}: {e}", desc.display())))?;
     let label = dataset.grid.dims.map(|d| d as i64);
     let mut c = ModelConfig::tiny().with_grids(label, label.map(|d| d / 2));
     c.num_classes = dataset.num_classes() as i64;
@@ -315,17 +488,62 @@ fn small_checkpoint(data: &Path, out: &Path) -> Result<()> {
 /// The `memory` section: peak RSS of every stage, 10 N vs N frames.
 pub fn memory(ctx: &Ctx) -> Result<Section> {
     let n: usize = if ctx.quick { 10 } else { 100 };
-    let mut sec = Section::new("memory", &format!("peak RSS (VmHWM) of every stage process of `proood run` (shm) for {} vs {n} frames of a 64x64x8 grid, 160x48 images", 10 * n));
+    let mut sec = Section::new(
+        "memory",
+        &format!(
+            "peak RSS (VmHWM) of every stage process of `proood run` (shm) for {} vs {n} frames of a 64x64x8 grid, 160x48 images",
+            10 * n
+        ),
+    );
     let data = ctx.work.join("memory-data");
     let _ = std::fs::remove_dir_all(&data);
     let d = data.display().to_string();
-    proood(ctx, &["synth", "--out", &d, "--sequences", "07", "--ood-sequences", "07", "--frames", &(10 * n).to_string(), "--grid", "64,64,8", "--image", "160x48"])?;
+    proood(
+        ctx,
+        &[
+            "synth",
+            "--out",
+            &d,
+            "--sequences",
+            "07",
+            "--ood-sequences",
+            "07",
+            "--frames",
+            &(10 * n).to_string(),
+            "--grid",
+            "64,64,8",
+            "--image",
+            "160x48",
+        ],
+    )?;
     let model = ctx.work.join("tiny-64x64x8.safetensors");
     small_checkpoint(&data, &model)?;
-    let few = run_pipeline(ctx, &data, &model, &ctx.work.join("memory-few"), "shm", Some(format!("0..{n}").as_str()))?;
-    let many = run_pipeline(ctx, &data, &model, &ctx.work.join("memory-many"), "shm", None)?;
+    let few = run_pipeline(
+        ctx,
+        &data,
+        &model,
+        &ctx.work.join("memory-few"),
+        "shm",
+        Some(format!("0..{n}").as_str()),
+    )?;
+    let many = run_pipeline(
+        ctx,
+        &data,
+        &model,
+        &ctx.work.join("memory-many"),
+        "shm",
+        None,
+    )?;
     if few.frames != n as u64 || many.frames != 10 * n as u64 {
-        return Err(measurement("memory", format!("runs did {} and {} frames, expected {n} and {}", few.frames, many.frames, 10 * n)));
+        return Err(measurement(
+            "memory",
+            format!(
+                "runs did {} and {} frames, expected {n} and {}",
+                few.frames,
+                many.frames,
+                10 * n
+            ),
+        ));
     }
     for (s, b) in many.stages.iter().zip(&few.stages) {
         let mib = |x: u64| x as f64 / (1u64 << 20) as f64;
@@ -338,10 +556,15 @@ pub fn memory(ctx: &Ctx) -> Result<Section> {
                 vec![mib(s.peak_rss_bytes)],
                 Some((format!("{n} frames").as_str(), vec![mib(b.peak_rss_bytes)])),
             )
-                .map(|f| f.with_goal("flat (<= 1.05)", None, Some(1.05))),
+            .map(|f| f.with_goal("flat (<= 1.05)", None, Some(1.05))),
         );
     }
-    sec.notes.push(format!("fps {:.1} ({n} frames) and {:.1} ({} frames); one run each", few.fps, many.fps, 10 * n));
+    sec.notes.push(format!(
+        "fps {:.1} ({n} frames) and {:.1} ({} frames); one run each",
+        few.fps,
+        many.fps,
+        10 * n
+    ));
     Ok(sec)
 }
 
@@ -350,7 +573,13 @@ mod tests {
     use super::*;
 
     fn stage(name: &str, busy_s: f64, cpu_s: Option<f64>) -> StageFacts {
-        StageFacts { name: name.into(), busy_s, frames: 4, peak_rss_bytes: 0, cpu_s }
+        StageFacts {
+            name: name.into(),
+            busy_s,
+            frames: 4,
+            peak_rss_bytes: 0,
+            cpu_s,
+        }
     }
 
     #[test]
@@ -358,12 +587,24 @@ mod tests {
         // Hand-worked: 4 frames; busy 1 s and 2 s -> the slowest ("b") alone runs at
         // 4 / 2 = 2 fps. CPU 1.5 s + 2.5 s = 4 s for 4 frames = 1 s a frame, so two cores
         // busy with nothing else give 2 fps and one core 1 fps.
-        let r = RunFacts { fps: 1.0, frames: 4, stages: vec![stage("a", 1.0, Some(1.5)), stage("b", 2.0, Some(2.5))], steady_fps: None };
+        let r = RunFacts {
+            fps: 1.0,
+            frames: 4,
+            stages: vec![stage("a", 1.0, Some(1.5)), stage("b", 2.0, Some(2.5))],
+            steady_fps: None,
+        };
         assert_eq!(r.slowest(), Some(("b".to_owned(), 2.0)));
         assert_eq!(r.core_bound_fps(2), Some(2.0));
         assert_eq!(r.core_bound_fps(1), Some(1.0));
-        let without = RunFacts { stages: vec![stage("a", 1.0, Some(1.5)), stage("b", 2.0, None)], ..r };
-        assert_eq!(without.core_bound_fps(2), None, "an inproc run has no per-stage CPU time");
+        let without = RunFacts {
+            stages: vec![stage("a", 1.0, Some(1.5)), stage("b", 2.0, None)],
+            ..r
+        };
+        assert_eq!(
+            without.core_bound_fps(2),
+            None,
+            "an inproc run has no per-stage CPU time"
+        );
     }
 
     #[test]
@@ -378,7 +619,11 @@ mod tests {
             ev(7, 4.0e6, 1.0e6), ev(7, 1.0e6, 2.0e6), ev(3, 0.0, 0.1e6), ev(7, 8.5e6, 0.5e6), ev(7, 6.0e6, 1.0e6), ev(3, 0.2e6, 0.1e6),
         ]});
         assert_eq!(steady_fps(&trace, "score"), Some(0.5));
-        assert_eq!(steady_fps(&trace, "metrics"), None, "a stage the trace does not name");
+        assert_eq!(
+            steady_fps(&trace, "metrics"),
+            None,
+            "a stage the trace does not name"
+        );
         let one = serde_json::json!({"traceEvents": [{"ph": "M", "name": "thread_name", "pid": 7, "args": {"name": "score"}}, ev(7, 1.0e6, 2.0e6)]});
         assert_eq!(steady_fps(&one, "score"), None, "one frame has no rate");
     }

@@ -32,7 +32,11 @@ impl Machine {
         let cpuinfo = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
         let cpu = cpuinfo
             .lines()
-            .find_map(|l| l.strip_prefix("model name").and_then(|r| r.split_once(':')).map(|(_, v)| v.trim().to_owned()))
+            .find_map(|l| {
+                l.strip_prefix("model name")
+                    .and_then(|r| r.split_once(':'))
+                    .map(|(_, v)| v.trim().to_owned())
+            })
             .unwrap_or_default();
         let meminfo = std::fs::read_to_string("/proc/meminfo").unwrap_or_default();
         let kib = meminfo
@@ -42,9 +46,12 @@ impl Machine {
             .unwrap_or(0.0);
         Machine {
             cpu,
-            cpus: std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1),
+            cpus: std::thread::available_parallelism()
+                .map(|n| n.get())
+                .unwrap_or(1),
             memory_gib: kib / (1u64 << 20) as f64,
-            dev_shm_free_gib: crate::sys::free_bytes("/dev/shm").map_or(0.0, |b| b as f64 / (1u64 << 30) as f64),
+            dev_shm_free_gib: crate::sys::free_bytes("/dev/shm")
+                .map_or(0.0, |b| b as f64 / (1u64 << 30) as f64),
         }
     }
 }
@@ -119,7 +126,11 @@ impl BenchReport {
         let mut s = format!(
             "# proood bench{}\n\nMachine: {} ({} CPUs, {:.1} GiB RAM, {:.1} GiB free /dev/shm). Load average before {}, after {}.\n\
              Each value is min / median / max over repetitions; ratio = value / baseline (baseline measured in the same run).\n",
-            if self.quick { " (--quick: machinery check, not figures)" } else { "" },
+            if self.quick {
+                " (--quick: machinery check, not figures)"
+            } else {
+                ""
+            },
             self.machine.cpu,
             self.machine.cpus,
             self.machine.memory_gib,
@@ -134,20 +145,33 @@ impl BenchReport {
                 sec.name, sec.title, sec.elapsed_s, sec.load[0], sec.load[1]
             );
             for f in &sec.figures {
-                let v = |x: &crate::stats::Summary| format!("{} / {} / {}", num(x.min), num(x.median), num(x.max));
+                let v = |x: &crate::stats::Summary| {
+                    format!("{} / {} / {}", num(x.min), num(x.median), num(x.max))
+                };
                 let arrow = match f.better {
                     Better::Higher => "higher is better",
                     Better::Lower => "lower is better",
                 };
                 let (bn, bv, r) = match &f.baseline {
-                    Some(b) => (b.name.clone(), format!("{} {}", num(b.value.median), f.unit), v(&b.ratio)),
+                    Some(b) => (
+                        b.name.clone(),
+                        format!("{} {}", num(b.value.median), f.unit),
+                        v(&b.ratio),
+                    ),
                     None => ("-".into(), "-".into(), "-".into()),
                 };
                 let goal = match &f.goal {
                     Some(g) => format!("{} ({})", g.text, if g.met { "met" } else { "NOT met" }),
                     None => "-".into(),
                 };
-                let _ = writeln!(s, "| {} | {} {} ({arrow}, n={}) | {bn} | {bv} | {r} | {goal} |", f.name, v(&f.value), f.unit, f.value.n);
+                let _ = writeln!(
+                    s,
+                    "| {} | {} {} ({arrow}, n={}) | {bn} | {bv} | {r} | {goal} |",
+                    f.name,
+                    v(&f.value),
+                    f.unit,
+                    f.value.n
+                );
             }
             for n in &sec.notes {
                 let _ = writeln!(s, "\n- {n}");
@@ -159,11 +183,12 @@ impl BenchReport {
     /// Writes `bench.json` and `bench.md` into `dir` (created when missing).
     pub fn write(&self, dir: &Path) -> Result<()> {
         std::fs::create_dir_all(dir).map_err(io(dir))?;
-        let json = serde_json::to_string_pretty(self).map_err(|e| crate::error::BenchError::Json {
-            path: dir.join("bench.json"),
-            field: "(whole report)".into(),
-            problem: e.to_string(),
-        })?;
+        let json =
+            serde_json::to_string_pretty(self).map_err(|e| crate::error::BenchError::Json {
+                path: dir.join("bench.json"),
+                field: "(whole report)".into(),
+                problem: e.to_string(),
+            })?;
         let j = dir.join("bench.json");
         std::fs::write(&j, json).map_err(io(&j))?;
         let m = dir.join("bench.md");

@@ -25,8 +25,17 @@ impl Summary {
         let mut v = values.to_vec();
         v.sort_by(f64::total_cmp);
         let n = v.len();
-        let median = if n % 2 == 1 { v[n / 2] } else { (v[n / 2 - 1] + v[n / 2]) / 2.0 };
-        Some(Summary { min: v[0], median, max: v[n - 1], n })
+        let median = if n % 2 == 1 {
+            v[n / 2]
+        } else {
+            (v[n / 2 - 1] + v[n / 2]) / 2.0
+        };
+        Some(Summary {
+            min: v[0],
+            median,
+            max: v[n - 1],
+            n,
+        })
     }
 }
 
@@ -88,7 +97,13 @@ pub struct Figure {
 impl Figure {
     /// A figure of `samples` against `baseline` samples (same unit). `None` when either set
     /// is empty or not finite.
-    pub fn new(name: &str, unit: &str, better: Better, samples: Vec<f64>, baseline: Option<(&str, Vec<f64>)>) -> Option<Figure> {
+    pub fn new(
+        name: &str,
+        unit: &str,
+        better: Better,
+        samples: Vec<f64>,
+        baseline: Option<(&str, Vec<f64>)>,
+    ) -> Option<Figure> {
         let value = Summary::of(&samples)?;
         let baseline = match baseline {
             None => None,
@@ -100,17 +115,41 @@ impl Figure {
                     vec![value.median / bv.median]
                 };
                 let ratio = Summary::of(&ratios)?;
-                Some(Baseline { name: bname.to_owned(), samples: b, value: bv, ratio })
+                Some(Baseline {
+                    name: bname.to_owned(),
+                    samples: b,
+                    value: bv,
+                    ratio,
+                })
             }
         };
-        Some(Figure { name: name.to_owned(), unit: unit.to_owned(), better, samples, value, baseline, goal: None })
+        Some(Figure {
+            name: name.to_owned(),
+            unit: unit.to_owned(),
+            better,
+            samples,
+            value,
+            baseline,
+            goal: None,
+        })
     }
 
     /// Sets a goal on the median ratio.
-    pub fn with_goal(mut self, text: &str, min_ratio: Option<f64>, max_ratio: Option<f64>) -> Figure {
+    pub fn with_goal(
+        mut self,
+        text: &str,
+        min_ratio: Option<f64>,
+        max_ratio: Option<f64>,
+    ) -> Figure {
         let r = self.baseline.as_ref().map(|b| b.ratio.median);
-        let met = r.is_some_and(|r| min_ratio.is_none_or(|m| r >= m) && max_ratio.is_none_or(|m| r <= m));
-        self.goal = Some(Goal { text: text.to_owned(), min_ratio, max_ratio, met });
+        let met =
+            r.is_some_and(|r| min_ratio.is_none_or(|m| r >= m) && max_ratio.is_none_or(|m| r <= m));
+        self.goal = Some(Goal {
+            text: text.to_owned(),
+            min_ratio,
+            max_ratio,
+            met,
+        });
         self
     }
 }
@@ -132,13 +171,33 @@ mod tests {
     #[test]
     fn paired_ratios_and_goal() {
         // Pairs (2, 1), (3, 2), (8, 4): ratios 2, 1.5, 2 -> min 1.5, median 2, max 2.
-        let f = Figure::new("x", "GB/s", Better::Higher, vec![2.0, 3.0, 8.0], Some(("b", vec![1.0, 2.0, 4.0]))).unwrap();
+        let f = Figure::new(
+            "x",
+            "GB/s",
+            Better::Higher,
+            vec![2.0, 3.0, 8.0],
+            Some(("b", vec![1.0, 2.0, 4.0])),
+        )
+        .unwrap();
         let r = f.baseline.as_ref().unwrap().ratio;
         assert_eq!((r.min, r.median, r.max), (1.5, 2.0, 2.0));
-        assert!(f.clone().with_goal(">= 1.9", Some(1.9), None).goal.unwrap().met);
+        assert!(
+            f.clone()
+                .with_goal(">= 1.9", Some(1.9), None)
+                .goal
+                .unwrap()
+                .met
+        );
         assert!(!f.with_goal("<= 1.9", None, Some(1.9)).goal.unwrap().met);
         // Unequal counts: ratio of the medians, 3 / 2.
-        let f = Figure::new("x", "s", Better::Lower, vec![2.0, 3.0, 8.0], Some(("b", vec![2.0]))).unwrap();
+        let f = Figure::new(
+            "x",
+            "s",
+            Better::Lower,
+            vec![2.0, 3.0, 8.0],
+            Some(("b", vec![2.0])),
+        )
+        .unwrap();
         assert_eq!(f.baseline.unwrap().ratio.median, 1.5);
     }
 }

@@ -10,11 +10,11 @@
 
 use std::time::Instant;
 
+use crate::Ctx;
 use crate::chain::{ChainSpec, run_chain};
 use crate::error::Result;
 use crate::report::Section;
 use crate::stats::{Better, Figure};
-use crate::Ctx;
 
 /// Runs the section.
 pub fn run(ctx: &Ctx) -> Result<Section> {
@@ -29,13 +29,34 @@ pub fn run(ctx: &Ctx) -> Result<Section> {
         let bytes = mib << 20;
         let frames = (total / bytes).clamp(8, 2000);
         let lat_frames = if ctx.quick { 4 } else { 10 };
-        let (mut shm_gbs, mut shm_lat, mut cp_gbs, mut cp_lat) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        let (mut shm_gbs, mut shm_lat, mut cp_gbs, mut cp_lat) =
+            (Vec::new(), Vec::new(), Vec::new(), Vec::new());
         for rep in 0..reps {
-            let t = run_chain(&ctx.exe, &ctx.work, &ChainSpec { stages: 2, bytes, frames, depth: 2 }, &format!("t{mib}-{rep}"))?;
+            let t = run_chain(
+                &ctx.exe,
+                &ctx.work,
+                &ChainSpec {
+                    stages: 2,
+                    bytes,
+                    frames,
+                    depth: 2,
+                },
+                &format!("t{mib}-{rep}"),
+            )?;
             if let Some(fps) = t.steady_fps(3) {
                 shm_gbs.push(fps * bytes as f64 / 1e9);
             }
-            let l = run_chain(&ctx.exe, &ctx.work, &ChainSpec { stages: 2, bytes, frames: lat_frames, depth: 1 }, &format!("l{mib}-{rep}"))?;
+            let l = run_chain(
+                &ctx.exe,
+                &ctx.work,
+                &ChainSpec {
+                    stages: 2,
+                    bytes,
+                    frames: lat_frames,
+                    depth: 1,
+                },
+                &format!("l{mib}-{rep}"),
+            )?;
             if let Some(s) = crate::stats::Summary::of(&l.latencies_s(1)) {
                 shm_lat.push(s.median * 1e3);
             }
@@ -43,9 +64,21 @@ pub fn run(ctx: &Ctx) -> Result<Section> {
             cp_gbs.push(gbs);
             cp_lat.push(lat * 1e3);
         }
-        let f = Figure::new(&format!("shm 2 processes, {mib} MiB: throughput"), "GB/s", Better::Higher, shm_gbs, Some(("in-process memcpy", cp_gbs)));
+        let f = Figure::new(
+            &format!("shm 2 processes, {mib} MiB: throughput"),
+            "GB/s",
+            Better::Higher,
+            shm_gbs,
+            Some(("in-process memcpy", cp_gbs)),
+        );
         sec.push("throughput", f);
-        let f = Figure::new(&format!("shm 2 processes, {mib} MiB: latency"), "ms", Better::Lower, shm_lat, Some(("one in-process memcpy", cp_lat)));
+        let f = Figure::new(
+            &format!("shm 2 processes, {mib} MiB: latency"),
+            "ms",
+            Better::Lower,
+            shm_lat,
+            Some(("one in-process memcpy", cp_lat)),
+        );
         sec.push("latency", f);
         sec.notes.push(format!("{mib} MiB: {frames} frames per throughput run, {lat_frames} per latency run, {reps} repetitions"));
     }

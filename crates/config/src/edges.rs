@@ -158,8 +158,25 @@ pub struct EdgeDef {
     pub tensors: &'static [TensorDef],
 }
 
-const fn made(name: &'static str, dtype: DType, dims: &'static [Dim], strided: bool, when: When, what: &'static str) -> TensorDef {
-    TensorDef { name, dtype, dims, strided, when, presence: Presence::EveryFrame, origin: Origin::Made, family: Family::Any, what }
+const fn made(
+    name: &'static str,
+    dtype: DType,
+    dims: &'static [Dim],
+    strided: bool,
+    when: When,
+    what: &'static str,
+) -> TensorDef {
+    TensorDef {
+        name,
+        dtype,
+        dims,
+        strided,
+        when,
+        presence: Presence::EveryFrame,
+        origin: Origin::Made,
+        family: Family::Any,
+        what,
+    }
 }
 
 const fn only(family: Family, def: TensorDef) -> TensorDef {
@@ -167,7 +184,11 @@ const fn only(family: Family, def: TensorDef) -> TensorDef {
 }
 
 const fn carried(def: TensorDef, when: When) -> TensorDef {
-    TensorDef { origin: Origin::Carried, when, ..def }
+    TensorDef {
+        origin: Origin::Carried,
+        when,
+        ..def
+    }
 }
 
 use Dim::{Channels, Classes, Feature, FeatureVoxels, Fixed, Height, Label, LabelVoxels, Width};
@@ -186,33 +207,115 @@ const GT_DEF: TensorDef = TensorDef {
     family: Family::Any,
     what: "ground truth in training ids (frames that have it)",
 };
-const IMAGE_DEF: TensorDef = made(IMAGE, DType::U8, &[Fixed(3), Height, Width], false, When::Always, "camera image, RGB, channels first");
-const PROJECTION_DEF: TensorDef = made(IMAGE_FROM_VELO, DType::F64, &[Fixed(3), Fixed(4)], false, When::Always, "P2 @ [Tr; 0 0 0 1]");
-const CALIB_DEF: TensorDef = made(CALIB, DType::F64, &[Fixed(3), Fixed(3), Fixed(4)], false, When::Always, "P0, P2, Tr");
-const GUIDANCE_DEF: TensorDef = only(Family::Released, made(GUIDANCE, DType::F32, &[Fixed(8), Feature(0), Feature(1), Feature(2)], true, When::Always, "guidance feature"));
-const HITS_DEF: TensorDef = made(LABEL_HITS, DType::U8, LABEL_GRID, true, When::Hits, "depth points per label voxel (saturated at 255)");
-const SEEN_DEF: TensorDef = made(SEEN, DType::Bool, LABEL_GRID, true, When::Seen, "the frame's seen space");
+const IMAGE_DEF: TensorDef = made(
+    IMAGE,
+    DType::U8,
+    &[Fixed(3), Height, Width],
+    false,
+    When::Always,
+    "camera image, RGB, channels first",
+);
+const PROJECTION_DEF: TensorDef = made(
+    IMAGE_FROM_VELO,
+    DType::F64,
+    &[Fixed(3), Fixed(4)],
+    false,
+    When::Always,
+    "P2 @ [Tr; 0 0 0 1]",
+);
+const CALIB_DEF: TensorDef = made(
+    CALIB,
+    DType::F64,
+    &[Fixed(3), Fixed(3), Fixed(4)],
+    false,
+    When::Always,
+    "P0, P2, Tr",
+);
+const GUIDANCE_DEF: TensorDef = only(
+    Family::Released,
+    made(
+        GUIDANCE,
+        DType::F32,
+        &[Fixed(8), Feature(0), Feature(1), Feature(2)],
+        true,
+        When::Always,
+        "guidance feature",
+    ),
+);
+const HITS_DEF: TensorDef = made(
+    LABEL_HITS,
+    DType::U8,
+    LABEL_GRID,
+    true,
+    When::Hits,
+    "depth points per label voxel (saturated at 255)",
+);
+const SEEN_DEF: TensorDef = made(
+    SEEN,
+    DType::Bool,
+    LABEL_GRID,
+    true,
+    When::Seen,
+    "the frame's seen space",
+);
 const GT_CARRIED: TensorDef = carried(GT_DEF, When::Always);
 
 /// Every edge of the pipeline, in stream order.
 pub const EDGES: [EdgeDef; 6] = [
-    EdgeDef { from: StageName::Decode, tensors: &[IMAGE_DEF, PROJECTION_DEF, CALIB_DEF, GT_DEF] },
+    EdgeDef {
+        from: StageName::Decode,
+        tensors: &[IMAGE_DEF, PROJECTION_DEF, CALIB_DEF, GT_DEF],
+    },
     EdgeDef {
         from: StageName::Depth,
         tensors: &[
             carried(IMAGE_DEF, When::Always),
             carried(PROJECTION_DEF, When::Always),
             carried(CALIB_DEF, When::Always),
-            made(DEPTH, DType::F32, &[Height, Width], false, When::Always, "depth map, metres"),
+            made(
+                DEPTH,
+                DType::F32,
+                &[Height, Width],
+                false,
+                When::Always,
+                "depth map, metres",
+            ),
             GT_CARRIED,
         ],
     },
     EdgeDef {
         from: StageName::Lift,
         tensors: &[
-            made(COARSE, DType::F32, &[Channels, Feature(0), Feature(1), Feature(2)], true, When::Always, "F_coarse (the released network: after the bottleneck)"),
-            only(Family::Proood, made(VISIBLE, DType::Bool, FEATURE_GRID, true, When::Always, "visible set V")),
-            only(Family::Released, made(OCCUPANCY, DType::F32, FEATURE_GRID, true, When::Always, "depth-branch occupancy logit")),
+            made(
+                COARSE,
+                DType::F32,
+                &[Channels, Feature(0), Feature(1), Feature(2)],
+                true,
+                When::Always,
+                "F_coarse (the released network: after the bottleneck)",
+            ),
+            only(
+                Family::Proood,
+                made(
+                    VISIBLE,
+                    DType::Bool,
+                    FEATURE_GRID,
+                    true,
+                    When::Always,
+                    "visible set V",
+                ),
+            ),
+            only(
+                Family::Released,
+                made(
+                    OCCUPANCY,
+                    DType::F32,
+                    FEATURE_GRID,
+                    true,
+                    When::Always,
+                    "depth-branch occupancy logit",
+                ),
+            ),
             GUIDANCE_DEF,
             HITS_DEF,
             SEEN_DEF,
@@ -222,8 +325,22 @@ pub const EDGES: [EdgeDef; 6] = [
     EdgeDef {
         from: StageName::Refine,
         tensors: &[
-            made(FEATURES, DType::F32, &[Channels, Feature(0), Feature(1), Feature(2)], true, When::Always, "F' (PGSI, PGTM)"),
-            made(TAIL_INDICES, DType::I64, &[FeatureVoxels], true, When::Always, "I_tail, flat feature-grid indices"),
+            made(
+                FEATURES,
+                DType::F32,
+                &[Channels, Feature(0), Feature(1), Feature(2)],
+                true,
+                When::Always,
+                "F' (PGSI, PGTM)",
+            ),
+            made(
+                TAIL_INDICES,
+                DType::I64,
+                &[FeatureVoxels],
+                true,
+                When::Always,
+                "I_tail, flat feature-grid indices",
+            ),
             carried(GUIDANCE_DEF, When::Always),
             carried(HITS_DEF, When::Hits),
             carried(SEEN_DEF, When::Seen),
@@ -233,9 +350,36 @@ pub const EDGES: [EdgeDef; 6] = [
     EdgeDef {
         from: StageName::Backbone,
         tensors: &[
-            made(LOGITS, DType::F32, &[Classes, Label(0), Label(1), Label(2)], true, When::Always, "SSC logits"),
-            only(Family::Proood, made(FEATURES, DType::F32, &[Channels, Label(0), Label(1), Label(2)], true, When::EchoFeatures, "F_refined at the label grid")),
-            only(Family::Released, made(HEAD_FEATURES, DType::F32, &[Fixed(64), Feature(0), Feature(1), Feature(2)], true, When::EchoFeatures, "SDB output (upsampled by the score stage)")),
+            made(
+                LOGITS,
+                DType::F32,
+                &[Classes, Label(0), Label(1), Label(2)],
+                true,
+                When::Always,
+                "SSC logits",
+            ),
+            only(
+                Family::Proood,
+                made(
+                    FEATURES,
+                    DType::F32,
+                    &[Channels, Label(0), Label(1), Label(2)],
+                    true,
+                    When::EchoFeatures,
+                    "F_refined at the label grid",
+                ),
+            ),
+            only(
+                Family::Released,
+                made(
+                    HEAD_FEATURES,
+                    DType::F32,
+                    &[Fixed(64), Feature(0), Feature(1), Feature(2)],
+                    true,
+                    When::EchoFeatures,
+                    "SDB output (upsampled by the score stage)",
+                ),
+            ),
             carried(HITS_DEF, When::HitsToScore),
             carried(SEEN_DEF, When::Seen),
             GT_CARRIED,
@@ -244,12 +388,40 @@ pub const EDGES: [EdgeDef; 6] = [
     EdgeDef {
         from: StageName::Score,
         tensors: &[
-            made(PRED, DType::U8, &[LabelVoxels], false, When::Always, "predicted training ids"),
-            made(SCORES, DType::F32, &[LabelVoxels], false, When::Always, "the primary OOD score"),
-            made(SCORED_PRED, DType::U8, &[LabelVoxels], false, When::ScoredPred, "the classes the scores saw"),
+            made(
+                PRED,
+                DType::U8,
+                &[LabelVoxels],
+                false,
+                When::Always,
+                "predicted training ids",
+            ),
+            made(
+                SCORES,
+                DType::F32,
+                &[LabelVoxels],
+                false,
+                When::Always,
+                "the primary OOD score",
+            ),
+            made(
+                SCORED_PRED,
+                DType::U8,
+                &[LabelVoxels],
+                false,
+                When::ScoredPred,
+                "the classes the scores saw",
+            ),
             TensorDef {
                 presence: Presence::FramesWithGt,
-                ..made(PROBS, DType::F32, &[Classes, Label(0), Label(1), Label(2)], false, When::Always, "softmax probabilities (for ECE)")
+                ..made(
+                    PROBS,
+                    DType::F32,
+                    &[Classes, Label(0), Label(1), Label(2)],
+                    false,
+                    When::Always,
+                    "softmax probabilities (for ECE)",
+                )
             },
             GT_CARRIED,
         ],
@@ -364,7 +536,12 @@ impl EdgePlan {
     pub fn contract(&self) -> proood_runtime::Contract {
         proood_runtime::Contract {
             edge: self.name.clone(),
-            carried: self.tensors.iter().filter(|t| t.carried).map(|t| t.name.clone()).collect(),
+            carried: self
+                .tensors
+                .iter()
+                .filter(|t| t.carried)
+                .map(|t| t.name.clone())
+                .collect(),
             allowed: self.tensors.iter().map(|t| t.name.clone()).collect(),
         }
     }
@@ -375,7 +552,13 @@ pub fn tensors_of(from: StageName, shapes: &Shapes) -> Vec<(&'static TensorDef, 
     EDGES
         .iter()
         .find(|e| e.from == from)
-        .map(|e| e.tensors.iter().filter(|t| shapes.has(t)).map(|t| (t, t.dims.iter().map(|&d| shapes.size(d)).collect())).collect())
+        .map(|e| {
+            e.tensors
+                .iter()
+                .filter(|t| shapes.has(t))
+                .map(|t| (t, t.dims.iter().map(|&d| shapes.size(d)).collect()))
+                .collect()
+        })
         .unwrap_or_default()
 }
 
@@ -388,7 +571,11 @@ pub fn max_message_len(from: StageName, shapes: &Shapes) -> Option<usize> {
     for (t, shape) in tensors_of(from, shapes) {
         specs.push(TensorSpec::new(t.name, t.dtype, &shape));
         if t.strided {
-            specs.push(TensorSpec::new(&proood_runtime::tensors::strides_name(t.name), DType::I64, &[shape.len() as u64]));
+            specs.push(TensorSpec::new(
+                &proood_runtime::tensors::strides_name(t.name),
+                DType::I64,
+                &[shape.len() as u64],
+            ));
         }
     }
     MessageLayout::new(&specs).ok().map(|l| l.total_len())
@@ -450,26 +637,43 @@ fn dim_text(d: Dim) -> String {
 /// The edge table of `stages/README.md` for a run of `shapes` (sizes in MB of its largest
 /// message tensor by tensor): generated here, checked against the file by a test.
 pub fn markdown_table(shapes: &Shapes) -> String {
-    let mut s = String::from("| edge | tensor | dtype | shape | size (tiny) | who | network | when |\n|---|---|---|---|---|---|---|---|\n");
+    let mut s = String::from(
+        "| edge | tensor | dtype | shape | size (tiny) | who | network | when |\n|---|---|---|---|---|---|---|---|\n",
+    );
     for e in &EDGES {
-        let Some(to) = e.from.downstream() else { continue };
+        let Some(to) = e.from.downstream() else {
+            continue;
+        };
         for t in e.tensors {
             let shape: Vec<String> = t.dims.iter().map(|&d| dim_text(d)).collect();
-            let bytes: u64 = t.dims.iter().map(|&d| shapes.size(d)).product::<u64>() * t.dtype.size() as u64;
+            let bytes: u64 =
+                t.dims.iter().map(|&d| shapes.size(d)).product::<u64>() * t.dtype.size() as u64;
             let who = match t.origin {
                 Origin::Made => format!("made by {}", e.from),
                 Origin::Carried => "carried".to_owned(),
             };
-            let mut when = when_text(t.when).trim().trim_start_matches('(').trim_end_matches(')').to_owned();
+            let mut when = when_text(t.when)
+                .trim()
+                .trim_start_matches('(')
+                .trim_end_matches(')')
+                .to_owned();
             if t.presence == Presence::FramesWithGt {
-                when = if when.is_empty() { "frames with ground truth".into() } else { format!("{when}, frames with ground truth") };
+                when = if when.is_empty() {
+                    "frames with ground truth".into()
+                } else {
+                    format!("{when}, frames with ground truth")
+                };
             }
             let network = match t.family {
                 Family::Any => "all",
                 Family::Proood => "proood",
                 Family::Released => "released",
             };
-            let size = if t.family == Family::Released { "-".to_owned() } else { format!("{:.1} MB", bytes as f64 / 1e6) };
+            let size = if t.family == Family::Released {
+                "-".to_owned()
+            } else {
+                format!("{:.1} MB", bytes as f64 / 1e6)
+            };
             s.push_str(&format!(
                 "| {}-{} | `{}` | {} | [{}] | {size} | {} | {network} | {} |\n",
                 e.from,
@@ -478,7 +682,11 @@ pub fn markdown_table(shapes: &Shapes) -> String {
                 t.dtype,
                 shape.join(", "),
                 who,
-                if when.is_empty() { "always".into() } else { when }
+                if when.is_empty() {
+                    "always".into()
+                } else {
+                    when
+                }
             ));
         }
     }
@@ -508,7 +716,13 @@ mod tests {
     use super::*;
 
     fn base() -> Shapes {
-        Shapes { head_hits: false, depth_conflict: false, seen: false, mcap: false, ..tiny_full_size() }
+        Shapes {
+            head_hits: false,
+            depth_conflict: false,
+            seen: false,
+            mcap: false,
+            ..tiny_full_size()
+        }
     }
 
     #[test]
@@ -520,7 +734,10 @@ mod tests {
         let f = 128 * 128 * 16usize;
         let check = |stage, tensor_bytes: usize| {
             let len = max_message_len(stage, &s).unwrap();
-            assert!(len >= tensor_bytes && len < tensor_bytes + 4096, "{stage}: {len} vs {tensor_bytes}");
+            assert!(
+                len >= tensor_bytes && len < tensor_bytes + 4096,
+                "{stage}: {len} vs {tensor_bytes}"
+            );
         };
         let image = 3 * 370 * 1226;
         check(StageName::Decode, image + 96 + 288 + n);
@@ -533,29 +750,65 @@ mod tests {
         // The label-grid hits: one byte per label voxel more from lift and refine (a head that
         // takes them), and on to the score stage only with the depth-conflict rule, which also
         // adds the scored classes to the score stage's edge in a run recording an MCAP.
-        let more = |a: &Shapes, stage| max_message_len(stage, a).unwrap() - max_message_len(stage, &s).unwrap();
-        let hits = Shapes { head_hits: true, ..base() };
+        let more = |a: &Shapes, stage| {
+            max_message_len(stage, a).unwrap() - max_message_len(stage, &s).unwrap()
+        };
+        let hits = Shapes {
+            head_hits: true,
+            ..base()
+        };
         for stage in [StageName::Lift, StageName::Refine] {
-            assert!((n + 24..n + 24 + 256).contains(&more(&hits, stage)), "{stage}");
+            assert!(
+                (n + 24..n + 24 + 256).contains(&more(&hits, stage)),
+                "{stage}"
+            );
         }
-        for stage in [StageName::Decode, StageName::Depth, StageName::Backbone, StageName::Score] {
+        for stage in [
+            StageName::Decode,
+            StageName::Depth,
+            StageName::Backbone,
+            StageName::Score,
+        ] {
             assert_eq!(more(&hits, stage), 0, "{stage}");
         }
-        let rule = Shapes { depth_conflict: true, ..base() };
+        let rule = Shapes {
+            depth_conflict: true,
+            ..base()
+        };
         for stage in [StageName::Lift, StageName::Refine, StageName::Backbone] {
-            assert!((n + 24..n + 24 + 256).contains(&more(&rule, stage)), "{stage}");
+            assert!(
+                (n + 24..n + 24 + 256).contains(&more(&rule, stage)),
+                "{stage}"
+            );
         }
-        assert_eq!(more(&rule, StageName::Score), 0, "no scored classes without a recording");
-        let recorded = Shapes { depth_conflict: true, mcap: true, ..base() };
+        assert_eq!(
+            more(&rule, StageName::Score),
+            0,
+            "no scored classes without a recording"
+        );
+        let recorded = Shapes {
+            depth_conflict: true,
+            mcap: true,
+            ..base()
+        };
         assert!((n..n + 256).contains(&more(&recorded, StageName::Score)));
         // The seen space: one bool per label voxel more from lift, refine and backbone.
-        let seen = Shapes { seen: true, ..base() };
+        let seen = Shapes {
+            seen: true,
+            ..base()
+        };
         for stage in [StageName::Lift, StageName::Refine, StageName::Backbone] {
-            assert!((n + 24..n + 24 + 256).contains(&more(&seen, stage)), "{stage}");
+            assert!(
+                (n + 24..n + 24 + 256).contains(&more(&seen, stage)),
+                "{stage}"
+            );
         }
         assert_eq!(more(&seen, StageName::Score), 0);
         // No score needs the features: the backbone sends the logits alone.
-        let plain = Shapes { echo_features: false, ..base() };
+        let plain = Shapes {
+            echo_features: false,
+            ..base()
+        };
         assert!(max_message_len(StageName::Backbone, &plain).unwrap() < 20 * n * 4 + n + 4096);
     }
 
@@ -565,32 +818,82 @@ mod tests {
             assert!(e.tensors.iter().any(|t| t.name == GT), "{}", e.from);
             for t in e.tensors.iter().filter(|t| t.origin == Origin::Carried) {
                 let before = &EDGES[i - 1];
-                assert!(before.tensors.iter().any(|u| u.name == t.name && u.dtype == t.dtype), "{} carries {} that {} does not send", e.from, t.name, before.from);
+                assert!(
+                    before
+                        .tensors
+                        .iter()
+                        .any(|u| u.name == t.name && u.dtype == t.dtype),
+                    "{} carries {} that {} does not send",
+                    e.from,
+                    t.name,
+                    before.from
+                );
             }
         }
         let plans = plan_edges(&tiny_full_size(), &|_| 2);
         assert_eq!(plans.len(), 6);
         let score = plans.iter().find(|e| e.from == StageName::Score).unwrap();
         assert_eq!(score.contract().carried, vec![GT]);
-        let backbone = plans.iter().find(|e| e.from == StageName::Backbone).unwrap().contract();
+        let backbone = plans
+            .iter()
+            .find(|e| e.from == StageName::Backbone)
+            .unwrap()
+            .contract();
         assert_eq!(backbone.carried, vec![LABEL_HITS, SEEN, GT]);
-        assert_eq!(backbone.allowed, vec![LOGITS, FEATURES, LABEL_HITS, SEEN, GT]);
+        assert_eq!(
+            backbone.allowed,
+            vec![LOGITS, FEATURES, LABEL_HITS, SEEN, GT]
+        );
         // The released network sends its own tensors between the model stages.
-        let released = Shapes { network: proood_model::NetworkKind::ReleasedSgn, channels: 128, head_hits: false, ..tiny_full_size() };
+        let released = Shapes {
+            network: proood_model::NetworkKind::ReleasedSgn,
+            channels: 128,
+            head_hits: false,
+            ..tiny_full_size()
+        };
         let plans = plan_edges(&released, &|_| 2);
-        let names = |from: StageName| plans.iter().find(|e| e.from == from).unwrap().contract().allowed;
-        assert_eq!(names(StageName::Lift), vec![COARSE, OCCUPANCY, GUIDANCE, LABEL_HITS, SEEN, GT]);
-        assert_eq!(names(StageName::Refine), vec![FEATURES, TAIL_INDICES, GUIDANCE, LABEL_HITS, SEEN, GT]);
-        assert_eq!(names(StageName::Backbone), vec![LOGITS, HEAD_FEATURES, LABEL_HITS, SEEN, GT]);
-        let refine = plans.iter().find(|e| e.from == StageName::Refine).unwrap().contract();
+        let names = |from: StageName| {
+            plans
+                .iter()
+                .find(|e| e.from == from)
+                .unwrap()
+                .contract()
+                .allowed
+        };
+        assert_eq!(
+            names(StageName::Lift),
+            vec![COARSE, OCCUPANCY, GUIDANCE, LABEL_HITS, SEEN, GT]
+        );
+        assert_eq!(
+            names(StageName::Refine),
+            vec![FEATURES, TAIL_INDICES, GUIDANCE, LABEL_HITS, SEEN, GT]
+        );
+        assert_eq!(
+            names(StageName::Backbone),
+            vec![LOGITS, HEAD_FEATURES, LABEL_HITS, SEEN, GT]
+        );
+        let refine = plans
+            .iter()
+            .find(|e| e.from == StageName::Refine)
+            .unwrap()
+            .contract();
         assert_eq!(refine.carried, vec![GUIDANCE, LABEL_HITS, SEEN, GT]);
     }
 
     #[test]
     fn the_docs_hold_the_generated_table() {
         let table = markdown_table(&tiny_full_size());
-        for (name, text) in [("stages/README.md", include_str!("../../../stages/README.md")), ("ARCHITECTURE.md", include_str!("../../../ARCHITECTURE.md"))] {
-            assert!(text.contains(&table), "{name} must hold the edge table generated by proood_config::edges::markdown_table(&tiny_full_size()):\n{table}");
+        for (name, text) in [
+            (
+                "stages/README.md",
+                include_str!("../../../stages/README.md"),
+            ),
+            ("ARCHITECTURE.md", include_str!("../../../ARCHITECTURE.md")),
+        ] {
+            assert!(
+                text.contains(&table),
+                "{name} must hold the edge table generated by proood_config::edges::markdown_table(&tiny_full_size()):\n{table}"
+            );
         }
     }
 }

@@ -67,7 +67,13 @@ pub enum ConfigError {
 
 impl ConfigError {
     /// A [`ConfigError::Key`].
-    pub fn key(origin: &str, key: &str, value: impl std::fmt::Display, problem: impl Into<String>, fix: impl Into<String>) -> Self {
+    pub fn key(
+        origin: &str,
+        key: &str,
+        value: impl std::fmt::Display,
+        problem: impl Into<String>,
+        fix: impl Into<String>,
+    ) -> Self {
         ConfigError::Key {
             origin: origin.to_owned(),
             key: key.to_owned(),

@@ -36,7 +36,6 @@ pub enum OnFrameError {
     Skip,
 }
 
-
 /// The whole file.
 #[derive(Debug, Clone, Default, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]

@@ -49,7 +49,10 @@ fn released_norm() -> String {
 }
 
 fn keep_unseen() -> (String, f64) {
-    (proood_model::Unseen::Keep.name().to_owned(), proood_model::seen::DEFAULT_MARGIN)
+    (
+        proood_model::Unseen::Keep.name().to_owned(),
+        proood_model::seen::DEFAULT_MARGIN,
+    )
 }
 
 fn no_depth_conflict() -> (u8, f64) {
@@ -58,12 +61,20 @@ fn no_depth_conflict() -> (u8, f64) {
 
 /// The depth-conflict rule as it bears on the outputs: the height matters only when it is on.
 fn conflict_rule(d: &(u8, f64)) -> String {
-    if d.0 > 0 { format!("depth conflict {} points (up to {} m)", d.0, d.1) } else { "no depth conflict".to_owned() }
+    if d.0 > 0 {
+        format!("depth conflict {} points (up to {} m)", d.0, d.1)
+    } else {
+        "no depth conflict".to_owned()
+    }
 }
 
 /// The unseen rule as it bears on the outputs: the margin matters only when flooring.
 fn unseen_rule(u: &(String, f64)) -> String {
-    if u.0 == proood_model::Unseen::Floor.name() { format!("unseen floor (margin {} m)", u.1) } else { format!("unseen {}", u.0) }
+    if u.0 == proood_model::Unseen::Floor.name() {
+        format!("unseen floor (margin {} m)", u.1)
+    } else {
+        format!("unseen {}", u.0)
+    }
 }
 
 impl Fingerprint {
@@ -81,13 +92,21 @@ impl Fingerprint {
             checkpoint_mtime_ns: mtime,
             dataset_root: cfg.dataset_root.clone(),
             descriptor: cfg.descriptor.clone(),
-            methods: cfg.score.methods.iter().map(|m| m.name().to_owned()).collect(),
+            methods: cfg
+                .score
+                .methods
+                .iter()
+                .map(|m| m.name().to_owned())
+                .collect(),
             logit_cue: cfg.score.logit_cue.name().to_owned(),
             cue_norm: cfg.score.cue_norm.name().to_owned(),
             unseen: (cfg.score.unseen.name().to_owned(), cfg.score.unseen_margin),
             depth_conflict: (cfg.score.depth_conflict, cfg.score.depth_conflict_height),
             radii_m: cfg.radii_m.clone(),
-            candidates: Some((cfg.outputs.candidates_threshold, cfg.outputs.candidates_min_voxels)),
+            candidates: Some((
+                cfg.outputs.candidates_threshold,
+                cfg.outputs.candidates_min_voxels,
+            )),
         }
     }
 
@@ -98,7 +117,8 @@ impl Fingerprint {
 
     /// Writes it.
     pub fn save(&self, path: &Path) -> Result<(), ConfigError> {
-        let text = serde_json::to_string_pretty(self).map_err(|e| ConfigError::Internal(format!("fingerprint: {e}")))?;
+        let text = serde_json::to_string_pretty(self)
+            .map_err(|e| ConfigError::Internal(format!("fingerprint: {e}")))?;
         proood_formats::atomic::write_bytes(path, text.as_bytes())?;
         Ok(())
     }
@@ -106,8 +126,12 @@ impl Fingerprint {
     /// Errors naming the first difference to the fingerprint saved at `path` (none saved:
     /// nothing to compare, Ok).
     pub fn check_against(&self, path: &Path) -> Result<(), ConfigError> {
-        let Ok(text) = std::fs::read_to_string(path) else { return Ok(()) };
-        let Ok(old) = serde_json::from_str::<Fingerprint>(&text) else { return Ok(()) };
+        let Ok(text) = std::fs::read_to_string(path) else {
+            return Ok(());
+        };
+        let Ok(old) = serde_json::from_str::<Fingerprint>(&text) else {
+            return Ok(());
+        };
         let diff = |what: &str, was: String, now: String| {
             ConfigError::key(
                 "command line: ",
@@ -117,22 +141,59 @@ impl Fingerprint {
                 "resume with the same settings, or write to a new --out (or drop --resume to recompute every frame)",
             )
         };
-        if old.checkpoint != self.checkpoint || old.checkpoint_bytes != self.checkpoint_bytes || old.checkpoint_mtime_ns != self.checkpoint_mtime_ns {
-            return Err(diff("checkpoint", old.checkpoint.display().to_string(), format!("{} (or it changed since)", self.checkpoint.display())));
+        if old.checkpoint != self.checkpoint
+            || old.checkpoint_bytes != self.checkpoint_bytes
+            || old.checkpoint_mtime_ns != self.checkpoint_mtime_ns
+        {
+            return Err(diff(
+                "checkpoint",
+                old.checkpoint.display().to_string(),
+                format!("{} (or it changed since)", self.checkpoint.display()),
+            ));
         }
         if old.dataset_root != self.dataset_root || old.descriptor != self.descriptor {
-            return Err(diff("dataset", format!("{} ({})", old.dataset_root.display(), old.descriptor), format!("{} ({})", self.dataset_root.display(), self.descriptor)));
+            return Err(diff(
+                "dataset",
+                format!("{} ({})", old.dataset_root.display(), old.descriptor),
+                format!("{} ({})", self.dataset_root.display(), self.descriptor),
+            ));
         }
-        if old.methods != self.methods || old.logit_cue != self.logit_cue || old.cue_norm != self.cue_norm || unseen_rule(&old.unseen) != unseen_rule(&self.unseen) || conflict_rule(&old.depth_conflict) != conflict_rule(&self.depth_conflict) {
-            let show = |f: &Fingerprint| format!("{:?} / logit cue {} / cue norm {} / {} / {}", f.methods, f.logit_cue, f.cue_norm, unseen_rule(&f.unseen), conflict_rule(&f.depth_conflict));
+        if old.methods != self.methods
+            || old.logit_cue != self.logit_cue
+            || old.cue_norm != self.cue_norm
+            || unseen_rule(&old.unseen) != unseen_rule(&self.unseen)
+            || conflict_rule(&old.depth_conflict) != conflict_rule(&self.depth_conflict)
+        {
+            let show = |f: &Fingerprint| {
+                format!(
+                    "{:?} / logit cue {} / cue norm {} / {} / {}",
+                    f.methods,
+                    f.logit_cue,
+                    f.cue_norm,
+                    unseen_rule(&f.unseen),
+                    conflict_rule(&f.depth_conflict)
+                )
+            };
             return Err(diff("score methods", show(&old), show(self)));
         }
         if old.radii_m != self.radii_m {
-            return Err(diff("metrics.radii_m", format!("{:?}", old.radii_m), format!("{:?}", self.radii_m)));
+            return Err(diff(
+                "metrics.radii_m",
+                format!("{:?}", old.radii_m),
+                format!("{:?}", self.radii_m),
+            ));
         }
         if old.candidates != self.candidates {
-            let show = |c: Option<(f32, usize)>| c.map_or("no candidates".to_owned(), |(t, n)| format!("threshold {t}, min_voxels {n}"));
-            return Err(diff("outputs.candidates_threshold / candidates_min_voxels", show(old.candidates), show(self.candidates)));
+            let show = |c: Option<(f32, usize)>| {
+                c.map_or("no candidates".to_owned(), |(t, n)| {
+                    format!("threshold {t}, min_voxels {n}")
+                })
+            };
+            return Err(diff(
+                "outputs.candidates_threshold / candidates_min_voxels",
+                show(old.candidates),
+                show(self.candidates),
+            ));
         }
         Ok(())
     }
@@ -165,12 +226,25 @@ mod tests {
         let path = dir.path().join("fingerprint.json");
         fingerprint(Some((0.7, 8))).save(&path).unwrap();
         assert!(fingerprint(Some((0.7, 8))).check_against(&path).is_ok());
-        let e = fingerprint(Some((0.5, 8))).check_against(&path).unwrap_err().to_string();
-        assert!(e.contains("candidates_threshold") && e.contains("threshold 0.7") && e.contains("threshold 0.5"), "{e}");
+        let e = fingerprint(Some((0.5, 8)))
+            .check_against(&path)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("candidates_threshold")
+                && e.contains("threshold 0.7")
+                && e.contains("threshold 0.5"),
+            "{e}"
+        );
         // A fingerprint of a run made before candidates existed has none: also refused.
-        let old = serde_json::to_string(&fingerprint(None)).unwrap().replace(",\"candidates\":null", "");
+        let old = serde_json::to_string(&fingerprint(None))
+            .unwrap()
+            .replace(",\"candidates\":null", "");
         std::fs::write(&path, old).unwrap();
-        let e = fingerprint(Some((0.7, 8))).check_against(&path).unwrap_err().to_string();
+        let e = fingerprint(Some((0.7, 8)))
+            .check_against(&path)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("no candidates"), "{e}");
     }
 
@@ -179,12 +253,22 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("fingerprint.json");
         let released = fingerprint(Some((0.7, 8)));
-        let scene = Fingerprint { cue_norm: "scene".into(), ..released.clone() };
+        let scene = Fingerprint {
+            cue_norm: "scene".into(),
+            ..released.clone()
+        };
         released.save(&path).unwrap();
         let e = scene.check_against(&path).unwrap_err().to_string();
-        assert!(e.contains("cue norm released") && e.contains("cue norm scene") && e.contains("--resume"), "{e}");
+        assert!(
+            e.contains("cue norm released")
+                && e.contains("cue norm scene")
+                && e.contains("--resume"),
+            "{e}"
+        );
         // A run made before the setting existed used the released normalisation.
-        let old = serde_json::to_string(&released).unwrap().replace(",\"cue_norm\":\"released\"", "");
+        let old = serde_json::to_string(&released)
+            .unwrap()
+            .replace(",\"cue_norm\":\"released\"", "");
         assert!(!old.contains("cue_norm"), "{old}");
         std::fs::write(&path, old).unwrap();
         assert!(released.check_against(&path).is_ok());
@@ -196,17 +280,41 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("fingerprint.json");
         let keep = fingerprint(Some((0.7, 8)));
-        let floor = Fingerprint { unseen: ("floor".into(), 1.2), ..keep.clone() };
+        let floor = Fingerprint {
+            unseen: ("floor".into(), 1.2),
+            ..keep.clone()
+        };
         floor.save(&path).unwrap();
         let e = keep.check_against(&path).unwrap_err().to_string();
-        assert!(e.contains("unseen floor (margin 1.2 m)") && e.contains("unseen keep"), "{e}");
-        let wider = Fingerprint { unseen: ("floor".into(), 2.0), ..keep.clone() };
-        assert!(wider.check_against(&path).unwrap_err().to_string().contains("margin 2 m"));
+        assert!(
+            e.contains("unseen floor (margin 1.2 m)") && e.contains("unseen keep"),
+            "{e}"
+        );
+        let wider = Fingerprint {
+            unseen: ("floor".into(), 2.0),
+            ..keep.clone()
+        };
+        assert!(
+            wider
+                .check_against(&path)
+                .unwrap_err()
+                .to_string()
+                .contains("margin 2 m")
+        );
         // Keeping every score: the margin plays no part.
         keep.save(&path).unwrap();
-        assert!(Fingerprint { unseen: ("keep".into(), 3.0), ..keep.clone() }.check_against(&path).is_ok());
+        assert!(
+            Fingerprint {
+                unseen: ("keep".into(), 3.0),
+                ..keep.clone()
+            }
+            .check_against(&path)
+            .is_ok()
+        );
         // A run made before the setting existed kept every score.
-        let old = serde_json::to_string(&keep).unwrap().replace(",\"unseen\":[\"keep\",1.2]", "");
+        let old = serde_json::to_string(&keep)
+            .unwrap()
+            .replace(",\"unseen\":[\"keep\",1.2]", "");
         assert!(!old.contains("unseen"), "{old}");
         std::fs::write(&path, old).unwrap();
         assert!(keep.check_against(&path).is_ok());
@@ -218,17 +326,41 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("fingerprint.json");
         let off = fingerprint(Some((0.7, 8)));
-        let on = Fingerprint { depth_conflict: (5, 0.8), ..off.clone() };
+        let on = Fingerprint {
+            depth_conflict: (5, 0.8),
+            ..off.clone()
+        };
         on.save(&path).unwrap();
         let e = off.check_against(&path).unwrap_err().to_string();
-        assert!(e.contains("depth conflict 5 points (up to 0.8 m)") && e.contains("no depth conflict"), "{e}");
-        let higher = Fingerprint { depth_conflict: (5, 1.2), ..off.clone() };
-        assert!(higher.check_against(&path).unwrap_err().to_string().contains("up to 1.2 m"));
+        assert!(
+            e.contains("depth conflict 5 points (up to 0.8 m)") && e.contains("no depth conflict"),
+            "{e}"
+        );
+        let higher = Fingerprint {
+            depth_conflict: (5, 1.2),
+            ..off.clone()
+        };
+        assert!(
+            higher
+                .check_against(&path)
+                .unwrap_err()
+                .to_string()
+                .contains("up to 1.2 m")
+        );
         // Off: the height plays no part.
         off.save(&path).unwrap();
-        assert!(Fingerprint { depth_conflict: (0, 3.0), ..off.clone() }.check_against(&path).is_ok());
+        assert!(
+            Fingerprint {
+                depth_conflict: (0, 3.0),
+                ..off.clone()
+            }
+            .check_against(&path)
+            .is_ok()
+        );
         // A run made before the rule existed had it off.
-        let old = serde_json::to_string(&off).unwrap().replace(",\"depth_conflict\":[0,0.8]", "");
+        let old = serde_json::to_string(&off)
+            .unwrap()
+            .replace(",\"depth_conflict\":[0,0.8]", "");
         assert!(!old.contains("depth_conflict"), "{old}");
         std::fs::write(&path, old).unwrap();
         assert!(off.check_against(&path).is_ok());

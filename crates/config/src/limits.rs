@@ -35,7 +35,11 @@ fn mb(bytes: u64) -> String {
 
 /// Checks the queue depths and edge sizes of `cfg` (any transport), and for `shm` the
 /// shared memory of the run against the limit and the free space of `/dev/shm`.
-pub fn check(cfg: &ResolvedPipeline, shm: bool, env: &dyn Fn(&str) -> Option<String>) -> Result<(), ConfigError> {
+pub fn check(
+    cfg: &ResolvedPipeline,
+    shm: bool,
+    env: &dyn Fn(&str) -> Option<String>,
+) -> Result<(), ConfigError> {
     for s in &cfg.stages {
         if s.queue_depth > MAX_QUEUE_DEPTH {
             return Err(ConfigError::key(
@@ -53,7 +57,10 @@ pub fn check(cfg: &ResolvedPipeline, shm: bool, env: &dyn Fn(&str) -> Option<Str
                 "",
                 &format!("edge {}", e.name),
                 mb(e.max_message_len as u64),
-                format!("one frame's message would exceed the limit of {} per frame", mb(MAX_MESSAGE_BYTES)),
+                format!(
+                    "one frame's message would exceed the limit of {} per frame",
+                    mb(MAX_MESSAGE_BYTES)
+                ),
                 "check the image size of the dataset and the checkpoint's grids and channels (a frame this large is a wrong configuration), or use --transport inproc",
             ));
         }
@@ -61,14 +68,28 @@ pub fn check(cfg: &ResolvedPipeline, shm: bool, env: &dyn Fn(&str) -> Option<Str
     if !shm {
         return Ok(());
     }
-    let need: u64 = cfg.edges.iter().map(|e| edge_shm_bytes(e.depth, e.max_message_len)).sum();
-    let per_edge = || cfg.edges.iter().map(|e| format!("{} {} x {}", e.name, e.depth, mb(e.max_message_len as u64))).collect::<Vec<_>>().join(", ");
+    let need: u64 = cfg
+        .edges
+        .iter()
+        .map(|e| edge_shm_bytes(e.depth, e.max_message_len))
+        .sum();
+    let per_edge = || {
+        cfg.edges
+            .iter()
+            .map(|e| format!("{} {} x {}", e.name, e.depth, mb(e.max_message_len as u64)))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
     if need > MAX_RUN_SHM_BYTES {
         return Err(ConfigError::key(
             "",
             "stages.*.queue_depth",
             per_edge(),
-            format!("the queues need {} of shared memory, more than the limit of {} per run", mb(need), mb(MAX_RUN_SHM_BYTES)),
+            format!(
+                "the queues need {} of shared memory, more than the limit of {} per run",
+                mb(need),
+                mb(MAX_RUN_SHM_BYTES)
+            ),
             "lower the queue depths, or use --transport inproc",
         ));
     }
@@ -82,7 +103,11 @@ pub fn check(cfg: &ResolvedPipeline, shm: bool, env: &dyn Fn(&str) -> Option<Str
             "",
             "stages.*.queue_depth",
             per_edge(),
-            format!("the queues need {} of shared memory but {DEV_SHM} has {} free", mb(need), mb(free)),
+            format!(
+                "the queues need {} of shared memory but {DEV_SHM} has {} free",
+                mb(need),
+                mb(free)
+            ),
             "lower the queue depths, or enlarge /dev/shm (e.g. docker --shm-size, or mount -o remount,size=... /dev/shm), or use --transport inproc",
         ));
     }
@@ -108,7 +133,10 @@ mod tests {
     fn edge_bytes_are_depth_chunks_plus_overhead() {
         // 2 x (8 MiB + 64) + the fixed part: the "measured 16.78 MB" of the runtime's docs.
         let b = edge_shm_bytes(2, 8 << 20);
-        assert_eq!(b, 2 * ((8 << 20) + 64) + proood_runtime::transport::shm::EDGE_OVERHEAD_BYTES);
+        assert_eq!(
+            b,
+            2 * ((8 << 20) + 64) + proood_runtime::transport::shm::EDGE_OVERHEAD_BYTES
+        );
         // Rounded up to 64-byte blocks.
         assert_eq!(edge_shm_bytes(1, 65) - edge_shm_bytes(1, 64), 64);
     }

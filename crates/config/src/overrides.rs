@@ -52,9 +52,17 @@ pub struct Overrides {
 /// Parses `"i/n"` (0-based i < n).
 pub fn parse_shard(key: &str, value: &str) -> Result<Shard, ConfigError> {
     let bad = |problem: &str| {
-        ConfigError::key("command line: ", key, value, problem, "give the shard as INDEX/COUNT with 0 <= INDEX < COUNT, e.g. --shard 0/4")
+        ConfigError::key(
+            "command line: ",
+            key,
+            value,
+            problem,
+            "give the shard as INDEX/COUNT with 0 <= INDEX < COUNT, e.g. --shard 0/4",
+        )
     };
-    let (i, n) = value.split_once('/').ok_or_else(|| bad("not of the form INDEX/COUNT"))?;
+    let (i, n) = value
+        .split_once('/')
+        .ok_or_else(|| bad("not of the form INDEX/COUNT"))?;
     let index: u32 = i.trim().parse().map_err(|_| bad("INDEX is not a number"))?;
     let count: u32 = n.trim().parse().map_err(|_| bad("COUNT is not a number"))?;
     if count == 0 || index >= count {
@@ -67,25 +75,57 @@ pub fn parse_shard(key: &str, value: &str) -> Result<Shard, ConfigError> {
 /// `JOB_COMPLETION_INDEX` with `JOB_COMPLETION_COUNT` (set the count from the Indexed Job's
 /// `completions` in the pod spec), or `SLURM_ARRAY_TASK_ID` with `SLURM_ARRAY_TASK_COUNT`
 /// (and `SLURM_ARRAY_TASK_MIN` as the first id, default 0).
-pub fn shard_from(cli: Option<&str>, env: &dyn Fn(&str) -> Option<String>) -> Result<Option<Shard>, ConfigError> {
+pub fn shard_from(
+    cli: Option<&str>,
+    env: &dyn Fn(&str) -> Option<String>,
+) -> Result<Option<Shard>, ConfigError> {
     if let Some(v) = cli {
         return parse_shard("--shard", v).map(Some);
     }
-    let pairs = [("JOB_COMPLETION_INDEX", "JOB_COMPLETION_COUNT", None), ("SLURM_ARRAY_TASK_ID", "SLURM_ARRAY_TASK_COUNT", Some("SLURM_ARRAY_TASK_MIN"))];
+    let pairs = [
+        ("JOB_COMPLETION_INDEX", "JOB_COMPLETION_COUNT", None),
+        (
+            "SLURM_ARRAY_TASK_ID",
+            "SLURM_ARRAY_TASK_COUNT",
+            Some("SLURM_ARRAY_TASK_MIN"),
+        ),
+    ];
     for (index_var, count_var, min_var) in pairs {
-        let Some(index) = env(index_var) else { continue };
+        let Some(index) = env(index_var) else {
+            continue;
+        };
         let count = env(count_var).ok_or_else(|| {
-            ConfigError::key("environment: ", index_var, &index, format!("{count_var} is not set, so the number of shards is unknown"), format!("set {count_var} to the number of shards, or pass --shard INDEX/COUNT"))
+            ConfigError::key(
+                "environment: ",
+                index_var,
+                &index,
+                format!("{count_var} is not set, so the number of shards is unknown"),
+                format!("set {count_var} to the number of shards, or pass --shard INDEX/COUNT"),
+            )
         })?;
         let num = |var: &str, v: &str| -> Result<u32, ConfigError> {
-            v.trim().parse().map_err(|_| ConfigError::key("environment: ", var, v, "not a number", "unset it or give a non-negative integer"))
+            v.trim().parse().map_err(|_| {
+                ConfigError::key(
+                    "environment: ",
+                    var,
+                    v,
+                    "not a number",
+                    "unset it or give a non-negative integer",
+                )
+            })
         };
         let min = match min_var.and_then(env) {
             Some(m) => num(min_var.unwrap_or_default(), &m)?,
             None => 0,
         };
         let i = num(index_var, &index)?.checked_sub(min).ok_or_else(|| {
-            ConfigError::key("environment: ", index_var, &index, "below SLURM_ARRAY_TASK_MIN", "check the array's index range")
+            ConfigError::key(
+                "environment: ",
+                index_var,
+                &index,
+                "below SLURM_ARRAY_TASK_MIN",
+                "check the array's index range",
+            )
         })?;
         return parse_shard(index_var, &format!("{i}/{}", num(count_var, &count)?)).map(Some);
     }
@@ -99,7 +139,10 @@ mod tests {
     #[test]
     fn shards_from_flag_and_environment() {
         let none = |_: &str| None;
-        assert_eq!(shard_from(Some("1/4"), &none).unwrap(), Some(Shard { index: 1, count: 4 }));
+        assert_eq!(
+            shard_from(Some("1/4"), &none).unwrap(),
+            Some(Shard { index: 1, count: 4 })
+        );
         assert!(shard_from(Some("4/4"), &none).is_err());
         assert!(shard_from(Some("x"), &none).is_err());
         assert_eq!(shard_from(None, &none).unwrap(), None);
@@ -108,14 +151,20 @@ mod tests {
             "JOB_COMPLETION_COUNT" => Some("3".to_owned()),
             _ => None,
         };
-        assert_eq!(shard_from(None, &k8s).unwrap(), Some(Shard { index: 2, count: 3 }));
+        assert_eq!(
+            shard_from(None, &k8s).unwrap(),
+            Some(Shard { index: 2, count: 3 })
+        );
         let slurm = |k: &str| match k {
             "SLURM_ARRAY_TASK_ID" => Some("5".to_owned()),
             "SLURM_ARRAY_TASK_COUNT" => Some("4".to_owned()),
             "SLURM_ARRAY_TASK_MIN" => Some("3".to_owned()),
             _ => None,
         };
-        assert_eq!(shard_from(None, &slurm).unwrap(), Some(Shard { index: 2, count: 4 }));
+        assert_eq!(
+            shard_from(None, &slurm).unwrap(),
+            Some(Shard { index: 2, count: 4 })
+        );
         let no_count = |k: &str| (k == "JOB_COMPLETION_INDEX").then(|| "0".to_owned());
         let e = shard_from(None, &no_count).unwrap_err().to_string();
         assert!(e.contains("JOB_COMPLETION_COUNT"), "{e}");

@@ -10,8 +10,8 @@ use serde::{Deserialize, Serialize};
 use proood_model::ScoreOptions;
 
 use crate::edges::EdgePlan;
-pub use crate::file::{OnFrameError, Transport};
 use crate::error::ConfigError;
+pub use crate::file::{OnFrameError, Transport};
 
 /// The seven stages, in stream order.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
@@ -93,10 +93,17 @@ impl std::fmt::Display for StageName {
 impl std::str::FromStr for StageName {
     type Err = ConfigError;
     fn from_str(s: &str) -> Result<StageName, ConfigError> {
-        StageName::ALL.into_iter().find(|n| n.as_str() == s).ok_or_else(|| ConfigError::UnknownStage {
-            name: s.to_owned(),
-            valid: StageName::ALL.iter().map(|n| n.as_str()).collect::<Vec<_>>().join(", "),
-        })
+        StageName::ALL
+            .into_iter()
+            .find(|n| n.as_str() == s)
+            .ok_or_else(|| ConfigError::UnknownStage {
+                name: s.to_owned(),
+                valid: StageName::ALL
+                    .iter()
+                    .map(|n| n.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", "),
+            })
     }
 }
 
@@ -236,7 +243,9 @@ impl McapOutput {
         match (self, shard) {
             (McapOutput::File(p), _) => p.clone(),
             (McapOutput::PerSequence(d), None) => d.join(format!("{seq}.mcap")),
-            (McapOutput::PerSequence(d), Some(Shard { index, count })) => d.join(format!("{seq}.shard-{index}-of-{count}.mcap")),
+            (McapOutput::PerSequence(d), Some(Shard { index, count })) => {
+                d.join(format!("{seq}.shard-{index}-of-{count}.mcap"))
+            }
         }
     }
 }
@@ -265,28 +274,41 @@ impl Default for OutputSettings {
 impl OutputSettings {
     /// The candidates' parameters.
     pub fn candidate_params(&self) -> proood_labelling::CandidateParams {
-        proood_labelling::CandidateParams { threshold: self.candidates_threshold, min_voxels: self.candidates_min_voxels }
+        proood_labelling::CandidateParams {
+            threshold: self.candidates_threshold,
+            min_voxels: self.candidates_min_voxels,
+        }
     }
 }
 
 impl ResolvedPipeline {
     /// Reads a file written by [`ResolvedPipeline::save`].
     pub fn load(path: &Path) -> Result<ResolvedPipeline, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Io { path: path.to_owned(), source: e })?;
-        serde_json::from_str(&text).map_err(|e| ConfigError::ResolvedFile { path: path.to_owned(), detail: e.to_string() })
+        let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Io {
+            path: path.to_owned(),
+            source: e,
+        })?;
+        serde_json::from_str(&text).map_err(|e| ConfigError::ResolvedFile {
+            path: path.to_owned(),
+            detail: e.to_string(),
+        })
     }
 
     /// Writes it as JSON, atomically.
     pub fn save(&self, path: &Path) -> Result<(), ConfigError> {
-        let text = serde_json::to_string_pretty(self)
-            .map_err(|e| ConfigError::ResolvedFile { path: path.to_owned(), detail: e.to_string() })?;
+        let text = serde_json::to_string_pretty(self).map_err(|e| ConfigError::ResolvedFile {
+            path: path.to_owned(),
+            detail: e.to_string(),
+        })?;
         proood_formats::atomic::write_bytes(path, text.as_bytes())?;
         Ok(())
     }
 
     /// The dataset descriptor.
     pub fn dataset(&self) -> Result<proood_formats::dataset::Dataset, ConfigError> {
-        Ok(proood_formats::dataset::Dataset::by_name_or_path(&self.descriptor)?)
+        Ok(proood_formats::dataset::Dataset::by_name_or_path(
+            &self.descriptor,
+        )?)
     }
 
     /// Settings of one stage.
@@ -307,7 +329,8 @@ impl ResolvedPipeline {
 
     /// The edge out of a stage, which must exist (every stage but metrics has one).
     pub fn edge_out(&self, name: StageName) -> Result<&EdgePlan, ConfigError> {
-        self.output_edge(name).ok_or_else(|| ConfigError::Internal(format!("stage {name} has no output edge")))
+        self.output_edge(name)
+            .ok_or_else(|| ConfigError::Internal(format!("stage {name} has no output edge")))
     }
 
     /// The primary score method (written to `ood/`, evaluated).
@@ -337,12 +360,18 @@ impl ResolvedPipeline {
 
     /// The extra score methods' names (their maps go to `ood-<method>/`).
     pub fn extra_methods(&self) -> Vec<&'static str> {
-        self.score.methods.iter().skip(1).map(|m| m.name()).collect()
+        self.score
+            .methods
+            .iter()
+            .skip(1)
+            .map(|m| m.name())
+            .collect()
     }
 
     /// Whether every file of a frame exists (see [`proood_outputs::OutputLayout::is_complete`]).
     pub fn frame_complete(&self, seq: &str, frame: u32, has_gt: bool) -> bool {
-        self.output_layout().is_complete(seq, frame, &self.extra_methods(), has_gt)
+        self.output_layout()
+            .is_complete(seq, frame, &self.extra_methods(), has_gt)
     }
 
     /// The libtorch device of a stage (validated when resolved).

@@ -13,7 +13,11 @@ pub struct ScoreFlags {
     /// OOD score(s), comma-separated; the first is written to ood/ and evaluated, the others
     /// to ood-<method>/ [possible values: echo, echo-global, echo-local-proto,
     /// echo-local-logit, msp, maxlogit, entropy, energy, ass].
-    #[arg(long = "method", value_delimiter = ',', value_name = "METHOD[,METHOD...]")]
+    #[arg(
+        long = "method",
+        value_delimiter = ',',
+        value_name = "METHOD[,METHOD...]"
+    )]
     pub methods: Option<Vec<ScoreMethod>>,
     /// EchoOOD's local logit cue: voxel (as released) or class-mean (the paper's equation).
     #[arg(long, value_enum)]
@@ -80,7 +84,8 @@ impl ScoreFlags {
         if let Some(v) = self.depth_conflict_height {
             o.depth_conflict_height = v;
         }
-        o.validate(voxel_size).map_err(|e| option_error("command line: ", Self::flag_of(e.field), e))?;
+        o.validate(voxel_size)
+            .map_err(|e| option_error("command line: ", Self::flag_of(e.field), e))?;
         Ok(o)
     }
 

@@ -30,7 +30,9 @@ pub fn cache_dir(env: &dyn Fn(&str) -> Option<String>) -> Option<PathBuf> {
     if let Some(d) = env("XDG_CACHE_HOME").filter(|d| !d.is_empty()) {
         return Some(Path::new(&d).join("proood"));
     }
-    env("HOME").filter(|d| !d.is_empty()).map(|h| Path::new(&h).join(".cache").join("proood"))
+    env("HOME")
+        .filter(|d| !d.is_empty())
+        .map(|h| Path::new(&h).join(".cache").join("proood"))
 }
 
 /// The shipped checkpoint as a file: `<cache>/models/tiny-<sha256 prefix>.safetensors`,
@@ -39,13 +41,24 @@ pub fn tiny_checkpoint(env: &dyn Fn(&str) -> Option<String>) -> Result<PathBuf, 
     let dir = cache_dir(env).ok_or_else(|| {
         ConfigError::key("defaults: ", "model.checkpoint", TINY_DISPLAY, "no cache folder to write the shipped checkpoint to (neither PROOOD_CACHE, XDG_CACHE_HOME nor HOME is set)", "set PROOOD_CACHE to a writable folder, or give --model FILE")
     })?;
-    let digest: String = sha2::Sha256::digest(TINY_CHECKPOINT).iter().map(|b| format!("{b:02x}")).collect();
-    let path = dir.join("models").join(format!("tiny-{}.safetensors", &digest[..16]));
-    if std::fs::metadata(&path).map(|m| m.len() == TINY_CHECKPOINT.len() as u64).unwrap_or(false) {
+    let digest: String = sha2::Sha256::digest(TINY_CHECKPOINT)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect();
+    let path = dir
+        .join("models")
+        .join(format!("tiny-{}.safetensors", &digest[..16]));
+    if std::fs::metadata(&path)
+        .map(|m| m.len() == TINY_CHECKPOINT.len() as u64)
+        .unwrap_or(false)
+    {
         return Ok(path);
     }
     let parent = path.parent().unwrap_or(&dir).to_owned();
-    std::fs::create_dir_all(&parent).map_err(|e| ConfigError::Io { path: parent.clone(), source: e })?;
+    std::fs::create_dir_all(&parent).map_err(|e| ConfigError::Io {
+        path: parent.clone(),
+        source: e,
+    })?;
     proood_formats::atomic::write_bytes(&path, TINY_CHECKPOINT)?;
     Ok(path)
 }

@@ -36,32 +36,63 @@ impl Calib {
                 continue;
             }
             let Some((key, values)) = line.split_once(':') else {
-                return Err(FormatError::parse(path, format!("line {}: expected `NAME: v1 v2 ...`, found {line:?}", lineno + 1)));
+                return Err(FormatError::parse(
+                    path,
+                    format!(
+                        "line {}: expected `NAME: v1 v2 ...`, found {line:?}",
+                        lineno + 1
+                    ),
+                ));
             };
-            let Some(slot) = ROWS.iter().position(|r| *r == key.trim()) else { continue };
+            let Some(slot) = ROWS.iter().position(|r| *r == key.trim()) else {
+                continue;
+            };
             let nums: Vec<&str> = values.split_whitespace().collect();
             if nums.len() != 12 {
                 return Err(FormatError::parse(
                     path,
-                    format!("line {}: row {} needs 12 numbers (a 3x4 matrix), found {}", lineno + 1, key.trim(), nums.len()),
+                    format!(
+                        "line {}: row {} needs 12 numbers (a 3x4 matrix), found {}",
+                        lineno + 1,
+                        key.trim(),
+                        nums.len()
+                    ),
                 ));
             }
             let mut m = [0f64; 12];
             for (i, s) in nums.iter().enumerate() {
                 let v: f64 = s.parse().map_err(|_| {
-                    FormatError::parse(path, format!("line {}: row {}: {s:?} is not a number", lineno + 1, key.trim()))
+                    FormatError::parse(
+                        path,
+                        format!(
+                            "line {}: row {}: {s:?} is not a number",
+                            lineno + 1,
+                            key.trim()
+                        ),
+                    )
                 })?;
                 if !v.is_finite() {
-                    return Err(FormatError::parse(path, format!("line {}: row {}: {s} is not finite", lineno + 1, key.trim())));
+                    return Err(FormatError::parse(
+                        path,
+                        format!("line {}: row {}: {s} is not finite", lineno + 1, key.trim()),
+                    ));
                 }
                 m[i] = v;
             }
             rows[slot] = Some(m);
         }
         let mut get = |i: usize| {
-            rows[i].take().ok_or_else(|| FormatError::parse(path, format!("missing row `{}:` (needed: P0, P1, P2, P3, Tr)", ROWS[i])))
+            rows[i].take().ok_or_else(|| {
+                FormatError::parse(
+                    path,
+                    format!("missing row `{}:` (needed: P0, P1, P2, P3, Tr)", ROWS[i]),
+                )
+            })
         };
-        Ok(Calib { p: [get(0)?, get(1)?, get(2)?, get(3)?], tr: get(4)? })
+        Ok(Calib {
+            p: [get(0)?, get(1)?, get(2)?, get(3)?],
+            tr: get(4)?,
+        })
     }
 
     /// The text of the file, one row per matrix, as KITTI writes it.
@@ -91,16 +122,58 @@ impl Calib {
 
     /// The odometry calibration of KITTI sequence 00 (image 1241 x 376).
     pub fn kitti_odometry_00() -> Calib {
-        let p0 = [718.856, 0.0, 607.1928, 0.0, 0.0, 718.856, 185.2157, 0.0, 0.0, 0.0, 1.0, 0.0];
-        let p1 = [718.856, 0.0, 607.1928, -386.1448, 0.0, 718.856, 185.2157, 0.0, 0.0, 0.0, 1.0, 0.0];
-        let p2 = [718.856, 0.0, 607.1928, 45.38225, 0.0, 718.856, 185.2157, -0.1130887, 0.0, 0.0, 1.0, 0.003779761];
-        let p3 = [718.856, 0.0, 607.1928, -337.2877, 0.0, 718.856, 185.2157, 2.369057, 0.0, 0.0, 1.0, 0.004915215];
-        let tr = [
-            4.276802385584e-04, -9.999672484946e-01, -8.084491683471e-03, -1.198459927713e-02,
-            -7.210626507497e-03, 8.081198471645e-03, -9.999413164504e-01, -5.403984729748e-02,
-            9.999738645903e-01, 4.859485810390e-04, -7.206933692422e-03, -2.921968648686e-01,
+        let p0 = [
+            718.856, 0.0, 607.1928, 0.0, 0.0, 718.856, 185.2157, 0.0, 0.0, 0.0, 1.0, 0.0,
         ];
-        Calib { p: [p0, p1, p2, p3], tr }
+        let p1 = [
+            718.856, 0.0, 607.1928, -386.1448, 0.0, 718.856, 185.2157, 0.0, 0.0, 0.0, 1.0, 0.0,
+        ];
+        let p2 = [
+            718.856,
+            0.0,
+            607.1928,
+            45.38225,
+            0.0,
+            718.856,
+            185.2157,
+            -0.1130887,
+            0.0,
+            0.0,
+            1.0,
+            0.003779761,
+        ];
+        let p3 = [
+            718.856,
+            0.0,
+            607.1928,
+            -337.2877,
+            0.0,
+            718.856,
+            185.2157,
+            2.369057,
+            0.0,
+            0.0,
+            1.0,
+            0.004915215,
+        ];
+        let tr = [
+            4.276802385584e-04,
+            -9.999672484946e-01,
+            -8.084491683471e-03,
+            -1.198459927713e-02,
+            -7.210626507497e-03,
+            8.081198471645e-03,
+            -9.999413164504e-01,
+            -5.403984729748e-02,
+            9.999738645903e-01,
+            4.859485810390e-04,
+            -7.206933692422e-03,
+            -2.921968648686e-01,
+        ];
+        Calib {
+            p: [p0, p1, p2, p3],
+            tr,
+        }
     }
 
     /// The same calibration for images resized from `from` to `to` (width, height): the
@@ -158,8 +231,17 @@ mod tests {
         }
         // A real file's row as KITTI writes it, with extra rows ignored.
         let real = "P0: 7.188560000000e+02 0.000000000000e+00 6.071928000000e+02 0.000000000000e+00 0.000000000000e+00 7.188560000000e+02 1.852157000000e+02 0.000000000000e+00 0.000000000000e+00 0.000000000000e+00 1.000000000000e+00 0.000000000000e+00\n";
-        let full = format!("{real}{}", text.lines().skip(1).map(|l| format!("{l}\n")).collect::<String>()) + "Tr_imu_velo: 1 2 3\n";
-        assert_eq!(Calib::parse(&full, Path::new("calib.txt")).unwrap().p[0][0], 718.856);
+        let full = format!(
+            "{real}{}",
+            text.lines()
+                .skip(1)
+                .map(|l| format!("{l}\n"))
+                .collect::<String>()
+        ) + "Tr_imu_velo: 1 2 3\n";
+        assert_eq!(
+            Calib::parse(&full, Path::new("calib.txt")).unwrap().p[0][0],
+            718.856
+        );
     }
 
     #[test]
@@ -167,7 +249,10 @@ mod tests {
         let c = Calib::kitti_odometry_00();
         let (u, v, d) = project(&c.cam2_from_velo(), [20.0, 0.0, 0.0]);
         assert!(d > 19.0 && d < 21.0, "depth {d}");
-        assert!((u - 607.0).abs() < 40.0 && (v - 185.0).abs() < 40.0, "({u}, {v})");
+        assert!(
+            (u - 607.0).abs() < 40.0 && (v - 185.0).abs() < 40.0,
+            "({u}, {v})"
+        );
         // A point to the left (+y) lands left of the centre.
         let (u2, _, _) = project(&c.cam2_from_velo(), [20.0, 5.0, 0.0]);
         assert!(u2 < u - 100.0);
@@ -178,12 +263,32 @@ mod tests {
         let p = Path::new("seq/calib.txt");
         let short = "P0: 1 2 3 4 5 6 7 8 9 10 11\n";
         let e = Calib::parse(short, p).unwrap_err().to_string();
-        assert!(e.contains("seq/calib.txt") && e.contains("line 1") && e.contains("12 numbers") && e.contains("found 11"), "{e}");
+        assert!(
+            e.contains("seq/calib.txt")
+                && e.contains("line 1")
+                && e.contains("12 numbers")
+                && e.contains("found 11"),
+            "{e}"
+        );
         let text = Calib::kitti_odometry_00().to_text();
-        let no_tr: String = text.lines().filter(|l| !l.starts_with("Tr")).map(|l| format!("{l}\n")).collect();
-        assert!(Calib::parse(&no_tr, p).unwrap_err().to_string().contains("missing row `Tr:`"));
+        let no_tr: String = text
+            .lines()
+            .filter(|l| !l.starts_with("Tr"))
+            .map(|l| format!("{l}\n"))
+            .collect();
+        assert!(
+            Calib::parse(&no_tr, p)
+                .unwrap_err()
+                .to_string()
+                .contains("missing row `Tr:`")
+        );
         let nan = text.replacen("P2: ", "P2: nan ", 1);
         assert!(Calib::parse(&nan, p).is_err());
-        assert!(Calib::parse("garbage line\n", p).unwrap_err().to_string().contains("line 1"));
+        assert!(
+            Calib::parse("garbage line\n", p)
+                .unwrap_err()
+                .to_string()
+                .contains("line 1")
+        );
     }
 }

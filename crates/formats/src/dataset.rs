@@ -21,12 +21,27 @@ use std::path::{Path, PathBuf};
 
 /// The descriptors shipped with the tool (also present as files under `datasets/`).
 pub const BUILTIN: &[(&str, &str)] = &[
-    ("semantic-kitti", include_str!("../../../datasets/semantic-kitti.toml")),
-    ("kitti-360", include_str!("../../../datasets/kitti-360.toml")),
-    ("vaa-kitti", include_str!("../../../datasets/vaa-kitti.toml")),
-    ("vaa-kitti-360", include_str!("../../../datasets/vaa-kitti-360.toml")),
+    (
+        "semantic-kitti",
+        include_str!("../../../datasets/semantic-kitti.toml"),
+    ),
+    (
+        "kitti-360",
+        include_str!("../../../datasets/kitti-360.toml"),
+    ),
+    (
+        "vaa-kitti",
+        include_str!("../../../datasets/vaa-kitti.toml"),
+    ),
+    (
+        "vaa-kitti-360",
+        include_str!("../../../datasets/vaa-kitti-360.toml"),
+    ),
     ("vaa-stu", include_str!("../../../datasets/vaa-stu.toml")),
-    ("synthetic", include_str!("../../../datasets/synthetic.toml")),
+    (
+        "synthetic",
+        include_str!("../../../datasets/synthetic.toml"),
+    ),
 ];
 
 /// One training class.
@@ -79,7 +94,11 @@ fn default_ood_color() -> [u8; 3] {
 impl OodSpec {
     /// True when the dataset declares `id` as an OOD id of its ground truth.
     pub fn declares(&self, id: u8) -> bool {
-        if self.label_ids.is_empty() { id == self.id } else { self.label_ids.contains(&id) }
+        if self.label_ids.is_empty() {
+            id == self.id
+        } else {
+            self.label_ids.contains(&id)
+        }
     }
 }
 
@@ -200,7 +219,10 @@ impl Dataset {
         let mut origin = path.as_os_str().to_owned();
         origin.push("#dataset.toml");
         let origin = PathBuf::from(origin);
-        Self::from_value(resolve(parse(&text, &origin)?, path.parent(), &origin, 0)?, &origin)
+        Self::from_value(
+            resolve(parse(&text, &origin)?, path.parent(), &origin, 0)?,
+            &origin,
+        )
     }
 
     /// A built-in name, a path to a descriptor file, or a packed `.mcap` dataset (its attached
@@ -218,14 +240,17 @@ impl Dataset {
     }
 
     fn from_value(value: toml::Value, origin: &Path) -> Result<Dataset> {
-        let raw: RawDescriptor = value
-            .try_into()
-            .map_err(|e: toml::de::Error| FormatError::parse(origin, format!("invalid dataset descriptor: {e}")))?;
+        let raw: RawDescriptor = value.try_into().map_err(|e: toml::de::Error| {
+            FormatError::parse(origin, format!("invalid dataset descriptor: {e}"))
+        })?;
         let bad = |m: String| FormatError::parse(origin, m);
         let _ = &raw.extends;
         for (i, c) in raw.classes.iter().enumerate() {
             if usize::from(c.id) != i {
-                return Err(bad(format!("classes must be listed in id order: entry {i} has id {}", c.id)));
+                return Err(bad(format!(
+                    "classes must be listed in id order: entry {i} has id {}",
+                    c.id
+                )));
             }
         }
         let k = raw.classes.len();
@@ -243,7 +268,10 @@ impl Dataset {
                 )));
             }
             if !(lo..=hi).contains(&o.id) {
-                return Err(bad(format!("[ood] id = {} lies outside positive_range = [{lo}, {hi}]", o.id)));
+                return Err(bad(format!(
+                    "[ood] id = {} lies outside positive_range = [{lo}, {hi}]",
+                    o.id
+                )));
             }
             if o.label_ids.is_empty() {
                 o.label_ids.push(o.id);
@@ -256,22 +284,30 @@ impl Dataset {
                 )));
             }
             if !o.label_ids.contains(&o.id) {
-                return Err(bad(format!("[ood] label_ids = {:?} must include the OOD id {} (the seeds of AuPRC_r)", o.label_ids, o.id)));
+                return Err(bad(format!(
+                    "[ood] label_ids = {:?} must include the OOD id {} (the seeds of AuPRC_r)",
+                    o.label_ids, o.id
+                )));
             }
         }
         let mut to_train = BTreeMap::new();
         for &[r, t] in raw.labels.learning_map.iter() {
-            let raw_id = u16::try_from(r).map_err(|_| bad(format!("learning_map: raw id {r} exceeds 65535")))?;
+            let raw_id = u16::try_from(r)
+                .map_err(|_| bad(format!("learning_map: raw id {r} exceeds 65535")))?;
             if t as usize >= k {
-                return Err(bad(format!("learning_map: {r} -> {t}, but there are only {k} classes")));
+                return Err(bad(format!(
+                    "learning_map: {r} -> {t}, but there are only {k} classes"
+                )));
             }
             // Raw classes merged into "empty" other than raw 0 itself are ignored voxels.
             let train = if t == 0 && r != 0 { ignore } else { t as u8 };
             to_train.insert(raw_id, train);
         }
         for &[r, t] in raw.labels.extra_learning_map.iter() {
-            let raw_id = u16::try_from(r).map_err(|_| bad(format!("extra_learning_map: raw id {r} exceeds 65535")))?;
-            let declared = u8::try_from(t).is_ok_and(|t| ood.as_ref().is_some_and(|o| o.declares(t)));
+            let raw_id = u16::try_from(r)
+                .map_err(|_| bad(format!("extra_learning_map: raw id {r} exceeds 65535")))?;
+            let declared =
+                u8::try_from(t).is_ok_and(|t| ood.as_ref().is_some_and(|o| o.declares(t)));
             if t as usize >= k && !declared {
                 let ids = match &ood {
                     Some(o) => format!("[ood] label_ids = {:?}", o.label_ids),
@@ -286,11 +322,17 @@ impl Dataset {
         }
         let mut to_raw = vec![u16::MAX; k];
         for &[t, r] in raw.labels.learning_map_inv.iter() {
-            let slot = to_raw.get_mut(t as usize).ok_or_else(|| bad(format!("learning_map_inv: class {t} does not exist")))?;
-            *slot = u16::try_from(r).map_err(|_| bad(format!("learning_map_inv: raw id {r} exceeds 65535")))?;
+            let slot = to_raw
+                .get_mut(t as usize)
+                .ok_or_else(|| bad(format!("learning_map_inv: class {t} does not exist")))?;
+            *slot = u16::try_from(r)
+                .map_err(|_| bad(format!("learning_map_inv: raw id {r} exceeds 65535")))?;
         }
         if let Some(t) = to_raw.iter().position(|&r| r == u16::MAX) {
-            return Err(bad(format!("learning_map_inv has no raw id for class {t} ({})", raw.classes[t].name)));
+            return Err(bad(format!(
+                "learning_map_inv has no raw id for class {t} ({})",
+                raw.classes[t].name
+            )));
         }
         let mut colors_bgr = BTreeMap::new();
         for &[r, b, g, rr] in raw.labels.color_map_bgr.iter() {
@@ -324,17 +366,29 @@ impl Dataset {
 
     /// Ids of the tail classes.
     pub fn tail_ids(&self) -> Vec<u8> {
-        self.classes.iter().filter(|c| c.tail).map(|c| c.id).collect()
+        self.classes
+            .iter()
+            .filter(|c| c.tail)
+            .map(|c| c.id)
+            .collect()
     }
 
     /// Ids of the instance classes (OccOoD's ASS).
     pub fn instance_ids(&self) -> Vec<u8> {
-        self.classes.iter().filter(|c| c.instance).map(|c| c.id).collect()
+        self.classes
+            .iter()
+            .filter(|c| c.instance)
+            .map(|c| c.id)
+            .collect()
     }
 
     /// Ids of the ground classes (the depth-conflict rule).
     pub fn ground_ids(&self) -> Vec<u8> {
-        self.classes.iter().filter(|c| c.ground).map(|c| c.id).collect()
+        self.classes
+            .iter()
+            .filter(|c| c.ground)
+            .map(|c| c.id)
+            .collect()
     }
 
     /// The training id of a class name.
@@ -362,7 +416,12 @@ impl Dataset {
     /// become the ignore id. A raw id outside the learning map is an error naming `source`,
     /// the voxel (index and x, y, z), the id and the map's raw ids; the result is checked
     /// with [`Dataset::check_gt`] like any other ground truth.
-    pub fn labels_from_raw(&self, raw: &[u16], invalid: Option<&[bool]>, source: &Path) -> Result<Vec<u8>> {
+    pub fn labels_from_raw(
+        &self,
+        raw: &[u16],
+        invalid: Option<&[bool]>,
+        source: &Path,
+    ) -> Result<Vec<u8>> {
         let lut = self.lut();
         let mut out = Vec::with_capacity(raw.len());
         for (i, &r) in raw.iter().enumerate() {
@@ -380,7 +439,11 @@ impl Dataset {
                     ),
                 ));
             }
-            out.push(if invalid.is_some_and(|inv| inv[i]) { self.ignore_id } else { t as u8 });
+            out.push(if invalid.is_some_and(|inv| inv[i]) {
+                self.ignore_id
+            } else {
+                t as u8
+            });
         }
         self.check_gt(&out, source)?;
         Ok(out)
@@ -389,7 +452,9 @@ impl Dataset {
     /// True when `id` may appear in this dataset's ground truth: a class, the ignore id, or
     /// an OOD id the descriptor declares (`[ood] label_ids`).
     pub fn is_gt_id(&self, id: u8) -> bool {
-        usize::from(id) < self.num_classes() || id == self.ignore_id || self.ood.as_ref().is_some_and(|o| o.declares(id))
+        usize::from(id) < self.num_classes()
+            || id == self.ignore_id
+            || self.ood.as_ref().is_some_and(|o| o.declares(id))
     }
 
     /// The ground-truth ids of this dataset in words, e.g. "classes 0..=19, the ignore id
@@ -402,9 +467,19 @@ impl Dataset {
             None => Vec::new(),
         };
         match ids.as_slice() {
-            [] => format!("{classes} and the ignore id {} ({} declares no OOD ids)", self.ignore_id, self.name),
-            [one] => format!("{classes}, the ignore id {} and the OOD id {one}", self.ignore_id),
-            many => format!("{classes}, the ignore id {} and the OOD ids {}", self.ignore_id, ranges_text(many.iter().map(|&l| u16::from(l)))),
+            [] => format!(
+                "{classes} and the ignore id {} ({} declares no OOD ids)",
+                self.ignore_id, self.name
+            ),
+            [one] => format!(
+                "{classes}, the ignore id {} and the OOD id {one}",
+                self.ignore_id
+            ),
+            many => format!(
+                "{classes}, the ignore id {} and the OOD ids {}",
+                self.ignore_id,
+                ranges_text(many.iter().map(|&l| u16::from(l)))
+            ),
         }
     }
 
@@ -438,7 +513,12 @@ impl Dataset {
         if ny == 0 || nz == 0 {
             return format!("voxel {index}");
         }
-        format!("voxel {index} (x={}, y={}, z={})", index / (ny * nz), index / nz % ny, index % nz)
+        format!(
+            "voxel {index} (x={}, y={}, z={})",
+            index / (ny * nz),
+            index / nz % ny,
+            index % nz
+        )
     }
 
     /// Raw ids for predicted training ids (for writing `.label` predictions).
@@ -450,21 +530,30 @@ impl Dataset {
     /// colour for OOD ids; black otherwise).
     pub fn class_rgb(&self, train: u8) -> [u8; 3] {
         if let Some(o) = &self.ood {
-            if train >= o.positive_range[0] && train <= o.positive_range[1] && train != self.ignore_id {
+            if train >= o.positive_range[0]
+                && train <= o.positive_range[1]
+                && train != self.ignore_id
+            {
                 return o.color;
             }
         }
         if usize::from(train) >= self.num_classes() {
             return [0, 0, 0];
         }
-        let bgr = self.colors_bgr.get(&self.train_to_raw(train)).copied().unwrap_or([0, 0, 0]);
+        let bgr = self
+            .colors_bgr
+            .get(&self.train_to_raw(train))
+            .copied()
+            .unwrap_or([0, 0, 0]);
         [bgr[2], bgr[1], bgr[0]]
     }
 
     /// True when `id` counts as OOD at evaluation (`[ood] positive_range`, 20..=254 in the
     /// VAA sets). Which ids a label file may hold is [`Dataset::is_gt_id`].
     pub fn is_ood_id(&self, id: u8) -> bool {
-        self.ood.as_ref().is_some_and(|o| id >= o.positive_range[0] && id <= o.positive_range[1] && id != self.ignore_id)
+        self.ood.as_ref().is_some_and(|o| {
+            id >= o.positive_range[0] && id <= o.positive_range[1] && id != self.ignore_id
+        })
     }
 
     fn lut(&self) -> Vec<u16> {
@@ -511,22 +600,53 @@ fn parse(text: &str, origin: &Path) -> Result<toml::Value> {
 }
 
 /// Resolves `extends` chains by deep-merging tables (child wins).
-fn resolve(value: toml::Value, dir: Option<&Path>, origin: &Path, depth: usize) -> Result<toml::Value> {
+fn resolve(
+    value: toml::Value,
+    dir: Option<&Path>,
+    origin: &Path,
+    depth: usize,
+) -> Result<toml::Value> {
     if depth > 8 {
-        return Err(FormatError::parse(origin, "`extends` chain is longer than 8 (a cycle?)"));
+        return Err(FormatError::parse(
+            origin,
+            "`extends` chain is longer than 8 (a cycle?)",
+        ));
     }
-    let Some(parent) = value.get("extends").and_then(|v| v.as_str()).map(str::to_owned) else {
+    let Some(parent) = value
+        .get("extends")
+        .and_then(|v| v.as_str())
+        .map(str::to_owned)
+    else {
         return Ok(value);
     };
     let (parent_value, parent_dir) = if let Some(text) = builtin_text(&parent) {
         (parse(text, Path::new(&parent))?, None)
     } else {
-        let p = dir.map(|d| d.join(&parent)).unwrap_or_else(|| PathBuf::from(&parent));
-        let p = if p.extension().is_none() { p.with_extension("toml") } else { p };
-        let text = read_text(&p).map_err(|_| FormatError::parse(origin, format!("`extends = \"{parent}\"`: no built-in dataset of that name and no file {}", p.display())))?;
+        let p = dir
+            .map(|d| d.join(&parent))
+            .unwrap_or_else(|| PathBuf::from(&parent));
+        let p = if p.extension().is_none() {
+            p.with_extension("toml")
+        } else {
+            p
+        };
+        let text = read_text(&p).map_err(|_| {
+            FormatError::parse(
+                origin,
+                format!(
+                    "`extends = \"{parent}\"`: no built-in dataset of that name and no file {}",
+                    p.display()
+                ),
+            )
+        })?;
         (parse(&text, &p)?, p.parent().map(Path::to_owned))
     };
-    let mut base = resolve(parent_value, parent_dir.as_deref().or(dir), origin, depth + 1)?;
+    let mut base = resolve(
+        parent_value,
+        parent_dir.as_deref().or(dir),
+        origin,
+        depth + 1,
+    )?;
     merge(&mut base, value);
     if let Some(t) = base.as_table_mut() {
         t.remove("extends");
@@ -568,7 +688,11 @@ mod tests {
         let d = Dataset::builtin("semantic-kitti").unwrap();
         assert_eq!(d.num_classes(), 20);
         assert_eq!(d.tail_ids(), vec![2, 3, 4, 5, 6, 7, 8, 12, 16, 18, 19]);
-        assert_eq!(d.instance_ids(), (1..=8).collect::<Vec<u8>>(), "OccOoD's SemanticKITTI instance classes");
+        assert_eq!(
+            d.instance_ids(),
+            (1..=8).collect::<Vec<u8>>(),
+            "OccOoD's SemanticKITTI instance classes"
+        );
         assert_eq!(d.ground_ids(), vec![9, 10, 11, 12, 17]);
         assert_eq!(d.raw_to_train(10), 1);
         assert_eq!(d.raw_to_train(252), 1, "moving car is car");
@@ -583,9 +707,19 @@ mod tests {
         assert_eq!(d.class_rgb(1), [100, 150, 245], "car: BGR 245,150,100");
         assert!(d.ood.is_none());
         assert_eq!(Dataset::builtin("kitti-360").unwrap().tail_ids().len(), 7);
-        assert_eq!(Dataset::builtin("kitti-360").unwrap().instance_ids(), (1..=6).collect::<Vec<u8>>(), "OccOoD's KITTI-360 instance classes");
-        assert_eq!(Dataset::builtin("kitti-360").unwrap().ground_ids(), vec![7, 8, 9, 10, 14]);
-        assert_eq!(Dataset::builtin("vaa-kitti-360").unwrap().instance_ids(), (1..=6).collect::<Vec<u8>>());
+        assert_eq!(
+            Dataset::builtin("kitti-360").unwrap().instance_ids(),
+            (1..=6).collect::<Vec<u8>>(),
+            "OccOoD's KITTI-360 instance classes"
+        );
+        assert_eq!(
+            Dataset::builtin("kitti-360").unwrap().ground_ids(),
+            vec![7, 8, 9, 10, 14]
+        );
+        assert_eq!(
+            Dataset::builtin("vaa-kitti-360").unwrap().instance_ids(),
+            (1..=6).collect::<Vec<u8>>()
+        );
         assert_eq!(Dataset::builtin("kitti-360").unwrap().num_classes(), 19);
     }
 
@@ -596,10 +730,23 @@ mod tests {
         assert!(d.is_ood_id(20) && !d.is_ood_id(19) && !d.is_ood_id(255));
         let raw = [0u16, 10, 2, 1, 40];
         let inv = [false, false, false, false, true];
-        assert_eq!(d.labels_from_raw(&raw, Some(&inv), Path::new("x.label")).unwrap(), vec![0, 1, 20, 255, 255]);
-        let e = d.labels_from_raw(&[0, 777], None, Path::new("seq/000000.label")).unwrap_err().to_string();
-        assert!(e.contains("777") && e.contains("voxel 1") && e.contains("000000.label"), "{e}");
-        assert_eq!(Dataset::builtin("vaa-kitti").unwrap().layout.image_dir, "image");
+        assert_eq!(
+            d.labels_from_raw(&raw, Some(&inv), Path::new("x.label"))
+                .unwrap(),
+            vec![0, 1, 20, 255, 255]
+        );
+        let e = d
+            .labels_from_raw(&[0, 777], None, Path::new("seq/000000.label"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("777") && e.contains("voxel 1") && e.contains("000000.label"),
+            "{e}"
+        );
+        assert_eq!(
+            Dataset::builtin("vaa-kitti").unwrap().layout.image_dir,
+            "image"
+        );
     }
 
     #[test]
@@ -610,7 +757,11 @@ mod tests {
         assert!([21, 77, 254].iter().all(|&id| !d.is_gt_id(id)));
         assert!(d.is_ood_id(77), "77 still counts as OOD at evaluation");
         for name in ["vaa-kitti", "vaa-kitti-360", "vaa-stu"] {
-            assert_eq!(Dataset::builtin(name).unwrap().ood.unwrap().label_ids, vec![20], "{name}");
+            assert_eq!(
+                Dataset::builtin(name).unwrap().ood.unwrap().label_ids,
+                vec![20],
+                "{name}"
+            );
         }
         let kitti = Dataset::builtin("semantic-kitti").unwrap();
         assert!(!kitti.is_gt_id(20) && kitti.is_gt_id(19) && kitti.is_gt_id(255));
@@ -618,8 +769,13 @@ mod tests {
         assert!(k360.is_gt_id(18) && !k360.is_gt_id(19));
         let mut small = d.clone();
         small.grid.dims = [2, 2, 2];
-        small.check_gt(&[0, 1, 19, 20, 255, 0, 0, 0], Path::new("l.npy")).unwrap();
-        let e = small.check_gt(&[0, 0, 0, 0, 0, 0, 0, 77], Path::new("l.npy")).unwrap_err().to_string();
+        small
+            .check_gt(&[0, 1, 19, 20, 255, 0, 0, 0], Path::new("l.npy"))
+            .unwrap();
+        let e = small
+            .check_gt(&[0, 0, 0, 0, 0, 0, 0, 77], Path::new("l.npy"))
+            .unwrap_err()
+            .to_string();
         assert!(
             e.contains("l.npy: label 77 at voxel 7 (x=1, y=1, z=1) is not a ground-truth id of dataset synthetic, whose ids are classes 0..=19, the ignore id 255 and the OOD id 20"),
             "{e}"
@@ -628,36 +784,81 @@ mod tests {
 
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("mine.toml");
-        let write = |ood: &str| std::fs::write(&p, format!("extends = \"vaa-kitti\"\nname = \"mine\"\n{ood}")).unwrap();
+        let write = |ood: &str| {
+            std::fs::write(
+                &p,
+                format!("extends = \"vaa-kitti\"\nname = \"mine\"\n{ood}"),
+            )
+            .unwrap()
+        };
         write("[ood]\nlabel_ids = [21, 20]\n");
         let mine = Dataset::from_file(&p).unwrap();
         assert_eq!(mine.ood.as_ref().unwrap().label_ids, vec![20, 21]);
         assert!(mine.is_gt_id(21) && !mine.is_gt_id(22));
-        assert!(mine.gt_ids_text().ends_with("the OOD ids 20, 21"), "{}", mine.gt_ids_text());
+        assert!(
+            mine.gt_ids_text().ends_with("the OOD ids 20, 21"),
+            "{}",
+            mine.gt_ids_text()
+        );
         for (ood, says) in [
-            ("[ood]\nlabel_ids = [19, 20]\n", "[ood] label_ids: 19 lies outside positive_range = [20, 254]"),
-            ("[ood]\nlabel_ids = [21]\n", "[ood] label_ids = [21] must include the OOD id 20"),
+            (
+                "[ood]\nlabel_ids = [19, 20]\n",
+                "[ood] label_ids: 19 lies outside positive_range = [20, 254]",
+            ),
+            (
+                "[ood]\nlabel_ids = [21]\n",
+                "[ood] label_ids = [21] must include the OOD id 20",
+            ),
             ("[ood]\nlabel_id = [20]\n", "label_id"),
-            ("[ood]\npositive_range = [19, 254]\n", "[ood] positive_range = [19, 254] must lie above the classes (0..=19)"),
-            ("[labels]\nextra_learning_map = [[2, 77]]\n", "extra_learning_map: 2 -> 77 is neither a class (0..=19) nor an OOD id of the dataset ([ood] label_ids = [20])"),
+            (
+                "[ood]\npositive_range = [19, 254]\n",
+                "[ood] positive_range = [19, 254] must lie above the classes (0..=19)",
+            ),
+            (
+                "[labels]\nextra_learning_map = [[2, 77]]\n",
+                "extra_learning_map: 2 -> 77 is neither a class (0..=19) nor an OOD id of the dataset ([ood] label_ids = [20])",
+            ),
         ] {
             write(ood);
             let e = Dataset::from_file(&p).unwrap_err().to_string();
             assert!(e.contains("mine.toml") && e.contains(says), "{ood}: {e}");
         }
-        assert_eq!(ranges_text([0u16, 1, 2, 10, 11, 13, 30, 31, 32, 99]), "0-2, 10, 11, 13, 30-32, 99");
+        assert_eq!(
+            ranges_text([0u16, 1, 2, 10, 11, 13, 30, 31, 32, 99]),
+            "0-2, 10, 11, 13, 30-32, 99"
+        );
     }
 
     #[test]
     fn descriptor_errors_name_the_key() {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("mine.toml");
-        std::fs::write(&p, "extends = \"semantic-kitti\"\nname = \"mine\"\n[layout]\nimage_dri = \"x\"\n").unwrap();
+        std::fs::write(
+            &p,
+            "extends = \"semantic-kitti\"\nname = \"mine\"\n[layout]\nimage_dri = \"x\"\n",
+        )
+        .unwrap();
         let e = Dataset::from_file(&p).unwrap_err().to_string();
         assert!(e.contains("mine.toml") && e.contains("image_dri"), "{e}");
-        std::fs::write(&p, "extends = \"semantic-kitti\"\nname = \"mine\"\n[layout]\nimage_dir = \"img\"\n").unwrap();
+        std::fs::write(
+            &p,
+            "extends = \"semantic-kitti\"\nname = \"mine\"\n[layout]\nimage_dir = \"img\"\n",
+        )
+        .unwrap();
         let d = Dataset::from_file(&p).unwrap();
-        assert_eq!((d.name.as_str(), d.layout.image_dir.as_str(), d.num_classes()), ("mine", "img", 20));
-        assert!(Dataset::builtin("nope").unwrap_err().to_string().contains("semantic-kitti"));
+        assert_eq!(
+            (
+                d.name.as_str(),
+                d.layout.image_dir.as_str(),
+                d.num_classes()
+            ),
+            ("mine", "img", 20)
+        );
+        assert!(
+            Dataset::builtin("nope")
+                .unwrap_err()
+                .to_string()
+                .contains("semantic-kitti")
+        );
     }
 }

@@ -31,16 +31,28 @@ pub fn depth_from_npy(f: &NpyFile, expected: Option<(u32, u32)>) -> Result<Depth
     let (h, w) = match shape.as_slice() {
         [h, w] => (*h, *w),
         [1, h, w] => (*h, *w),
-        _ => return Err(FormatError::parse(path, format!("a depth map must be [H, W], found shape {shape:?}"))),
+        _ => {
+            return Err(FormatError::parse(
+                path,
+                format!("a depth map must be [H, W], found shape {shape:?}"),
+            ));
+        }
     };
     if let Some((ew, eh)) = expected {
         if (w, h) != (ew as usize, eh as usize) {
-            return Err(FormatError::parse(path, format!("depth map is {w}x{h} but the image is {ew}x{eh}")));
+            return Err(FormatError::parse(
+                path,
+                format!("depth map is {w}x{h} but the image is {ew}x{eh}"),
+            ));
         }
     }
     let data = f.to_f32()?;
     validate(&data, w, path)?;
-    Ok(DepthMap { width: w as u32, height: h as u32, data })
+    Ok(DepthMap {
+        width: w as u32,
+        height: h as u32,
+        data,
+    })
 }
 
 /// Rejects NaN, infinite and negative depths.
@@ -49,7 +61,10 @@ pub fn validate(data: &[f32], width: usize, path: &Path) -> Result<()> {
         let (v, u) = (i / width.max(1), i % width.max(1));
         return Err(FormatError::parse(
             path,
-            format!("depth {} at pixel (u={u}, v={v}) is not a finite non-negative distance in metres", data[i]),
+            format!(
+                "depth {} at pixel (u={u}, v={v}) is not a finite non-negative distance in metres",
+                data[i]
+            ),
         ));
     }
     Ok(())
@@ -67,7 +82,12 @@ mod tests {
         write_npy(&p, &[2, 3], &[1.0f32, 2.0, 0.0, 4.0, 5.0, 80.0]).unwrap();
         let d = read_depth(&p, Some((3, 2))).unwrap();
         assert_eq!((d.width, d.height, d.data[5]), (3, 2, 80.0));
-        assert!(read_depth(&p, Some((4, 2))).unwrap_err().to_string().contains("3x2 but the image is 4x2"));
+        assert!(
+            read_depth(&p, Some((4, 2)))
+                .unwrap_err()
+                .to_string()
+                .contains("3x2 but the image is 4x2")
+        );
         for bad in [f32::NAN, f32::INFINITY, -1.0] {
             write_npy(&p, &[2, 3], &[1.0f32, 2.0, 0.0, 4.0, bad, 80.0]).unwrap();
             let e = read_depth(&p, None).unwrap_err().to_string();

@@ -42,11 +42,17 @@ pub enum FormatError {
 impl FormatError {
     /// An I/O error on `path`.
     pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
-        FormatError::Io { path: path.into(), source }
+        FormatError::Io {
+            path: path.into(),
+            source,
+        }
     }
 
     /// A parse error on `path`.
     pub fn parse(path: impl Into<PathBuf>, message: impl Into<String>) -> Self {
-        FormatError::Parse { path: path.into(), message: message.into() }
+        FormatError::Parse {
+            path: path.into(),
+            message: message.into(),
+        }
     }
 }

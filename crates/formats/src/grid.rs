@@ -17,13 +17,21 @@ pub struct GridSpec {
 impl GridSpec {
     /// The SemanticKITTI grid: 256 x 256 x 32 voxels of 0.2 m from (0, -25.6, -2.0).
     pub fn semantic_kitti() -> Self {
-        GridSpec { dims: [256, 256, 32], voxel_size: 0.2, origin: [0.0, -25.6, -2.0] }
+        GridSpec {
+            dims: [256, 256, 32],
+            voxel_size: 0.2,
+            origin: [0.0, -25.6, -2.0],
+        }
     }
 
     /// A grid of `dims` voxels covering the same extent as SemanticKITTI's.
     pub fn kitti_extent(dims: [usize; 3]) -> Self {
         let base = Self::semantic_kitti();
-        GridSpec { dims, voxel_size: base.voxel_size * 256.0 / dims[0] as f32, origin: base.origin }
+        GridSpec {
+            dims,
+            voxel_size: base.voxel_size * 256.0 / dims[0] as f32,
+            origin: base.origin,
+        }
     }
 
     /// Number of voxels.
@@ -109,7 +117,8 @@ pub fn downsample_1_2(labels: &[u8], dims: [usize; 3]) -> Vec<u8> {
                 for dx in 0..2 {
                     for dy in 0..2 {
                         for dz in 0..2 {
-                            counts[labels[idx(2 * ox + dx, 2 * oy + dy, 2 * oz + dz)] as usize] += 1;
+                            counts[labels[idx(2 * ox + dx, 2 * oy + dy, 2 * oz + dz)] as usize] +=
+                                1;
                         }
                     }
                 }
@@ -138,7 +147,11 @@ mod tests {
 
     #[test]
     fn index_and_coords_round_trip() {
-        let g = GridSpec { dims: [5, 7, 3], voxel_size: 0.2, origin: [0.0, 0.0, 0.0] };
+        let g = GridSpec {
+            dims: [5, 7, 3],
+            voxel_size: 0.2,
+            origin: [0.0, 0.0, 0.0],
+        };
         for i in 0..g.len() {
             let [x, y, z] = g.coords(i);
             assert_eq!(g.index(x, y, z), i);
@@ -152,7 +165,9 @@ mod tests {
     fn centres_follow_the_kitti_origin() {
         let g = GridSpec::semantic_kitti();
         let c = g.centre(0, 0, 0);
-        assert!((c[0] - 0.1).abs() < 1e-6 && (c[1] + 25.5).abs() < 1e-5 && (c[2] + 1.9).abs() < 1e-6);
+        assert!(
+            (c[0] - 0.1).abs() < 1e-6 && (c[1] + 25.5).abs() < 1e-5 && (c[2] + 1.9).abs() < 1e-6
+        );
         assert_eq!(g.voxel_of([51.1, 25.5, 4.3]), Some([255, 255, 31]));
         assert_eq!(g.voxel_of([-0.01, 0.0, 0.0]), None);
         assert_eq!(g.voxel_of([51.2, 0.0, 0.0]), None);

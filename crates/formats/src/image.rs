@@ -19,7 +19,11 @@ pub struct RgbImage {
 impl RgbImage {
     /// A black image.
     pub fn new(width: u32, height: u32) -> Self {
-        RgbImage { width, height, data: vec![0; width as usize * height as usize * 3] }
+        RgbImage {
+            width,
+            height,
+            data: vec![0; width as usize * height as usize * 3],
+        }
     }
 
     /// The pixel at (column, row).
@@ -44,7 +48,8 @@ pub fn read_png(path: &Path) -> Result<RgbImage> {
 
 /// Decodes PNG bytes as RGB8; `path` names the source in errors.
 pub fn decode_png(bytes: &[u8], path: &Path) -> Result<RgbImage> {
-    let bad = |e: png::DecodingError| FormatError::parse(path, format!("not a valid PNG image: {e}"));
+    let bad =
+        |e: png::DecodingError| FormatError::parse(path, format!("not a valid PNG image: {e}"));
     let mut decoder = png::Decoder::new(std::io::Cursor::new(bytes));
     decoder.set_transformations(png::Transformations::EXPAND | png::Transformations::STRIP_16);
     let mut reader = decoder.read_info().map_err(bad)?;
@@ -55,11 +60,14 @@ pub fn decode_png(bytes: &[u8], path: &Path) -> Result<RgbImage> {
     };
     // Refuse absurd sizes before allocating (a corrupt header must not exhaust memory).
     if width == 0 || height == 0 || u64::from(width) * u64::from(height) > 1 << 28 {
-        return Err(FormatError::parse(path, format!("PNG size {width}x{height} is out of range")));
+        return Err(FormatError::parse(
+            path,
+            format!("PNG size {width}x{height} is out of range"),
+        ));
     }
-    let size = reader
-        .output_buffer_size()
-        .ok_or_else(|| FormatError::parse(path, format!("PNG size {width}x{height} is out of range")))?;
+    let size = reader.output_buffer_size().ok_or_else(|| {
+        FormatError::parse(path, format!("PNG size {width}x{height} is out of range"))
+    })?;
     // A damaged header can claim far more pixels than the file's bytes can inflate to; refuse
     // it before allocating the buffer (a 100-byte file once cost an 800 MB allocation).
     if size as u64 > max_decoded_bytes(bytes.len()) {
@@ -77,17 +85,30 @@ pub fn decode_png(bytes: &[u8], path: &Path) -> Result<RgbImage> {
     let n = width as usize * height as usize;
     let data = match out.color_type {
         png::ColorType::Rgb => buf,
-        png::ColorType::Rgba => buf.chunks_exact(4).flat_map(|p| [p[0], p[1], p[2]]).collect(),
+        png::ColorType::Rgba => buf
+            .chunks_exact(4)
+            .flat_map(|p| [p[0], p[1], p[2]])
+            .collect(),
         png::ColorType::Grayscale => buf.iter().flat_map(|&g| [g, g, g]).collect(),
-        png::ColorType::GrayscaleAlpha => buf.chunks_exact(2).flat_map(|p| [p[0], p[0], p[0]]).collect(),
+        png::ColorType::GrayscaleAlpha => buf
+            .chunks_exact(2)
+            .flat_map(|p| [p[0], p[0], p[0]])
+            .collect(),
         png::ColorType::Indexed => {
             return Err(FormatError::parse(path, "indexed PNG was not expanded"));
         }
     };
     if data.len() != n * 3 {
-        return Err(FormatError::parse(path, format!("PNG decoded to {} bytes, expected {}", data.len(), n * 3)));
+        return Err(FormatError::parse(
+            path,
+            format!("PNG decoded to {} bytes, expected {}", data.len(), n * 3),
+        ));
     }
-    Ok(RgbImage { width, height, data })
+    Ok(RgbImage {
+        width,
+        height,
+        data,
+    })
 }
 
 /// Palette checks the png crate (0.18) leaves to its palette expansion, which panics on them:
@@ -97,16 +118,28 @@ fn check_palette(info: &png::Info<'_>, path: &Path) -> Result<()> {
     if info.color_type != png::ColorType::Indexed {
         return Ok(());
     }
-    let Some(palette) = info.palette.as_deref() else { return Ok(()) };
+    let Some(palette) = info.palette.as_deref() else {
+        return Ok(());
+    };
     if palette.len() % 3 != 0 {
-        return Err(FormatError::parse(path, format!("PNG palette (PLTE) has {} bytes, not a whole number of 3-byte RGB entries", palette.len())));
+        return Err(FormatError::parse(
+            path,
+            format!(
+                "PNG palette (PLTE) has {} bytes, not a whole number of 3-byte RGB entries",
+                palette.len()
+            ),
+        ));
     }
     if let Some(trns) = info.trns.as_deref()
         && trns.len() > palette.len() / 3
     {
         return Err(FormatError::parse(
             path,
-            format!("PNG transparency (tRNS) has {} entries but the palette (PLTE) only {}", trns.len(), palette.len() / 3),
+            format!(
+                "PNG transparency (tRNS) has {} entries but the palette (PLTE) only {}",
+                trns.len(),
+                palette.len() / 3
+            ),
         ));
     }
     Ok(())
@@ -121,13 +154,16 @@ const MAX_TRANSFORM_EXPANSION: u64 = 32;
 
 /// An upper bound on the decoded bytes of any PNG file of `file_len` bytes.
 fn max_decoded_bytes(file_len: usize) -> u64 {
-    (file_len as u64).saturating_mul(MAX_INFLATE_RATIO * MAX_TRANSFORM_EXPANSION).saturating_add(1 << 16)
+    (file_len as u64)
+        .saturating_mul(MAX_INFLATE_RATIO * MAX_TRANSFORM_EXPANSION)
+        .saturating_add(1 << 16)
 }
 
 /// Encodes an image as PNG bytes (fast compression: these are camera frames, not archives).
 pub fn encode_png(img: &RgbImage) -> Result<Vec<u8>> {
     let mut out = Vec::new();
-    encode_into(img, &mut out).map_err(|e| FormatError::Invalid(format!("PNG encoding failed: {e}")))?;
+    encode_into(img, &mut out)
+        .map_err(|e| FormatError::Invalid(format!("PNG encoding failed: {e}")))?;
     Ok(out)
 }
 
@@ -146,7 +182,8 @@ fn encode_into(img: &RgbImage, out: &mut dyn std::io::Write) -> std::io::Result<
     enc.set_depth(png::BitDepth::Eight);
     enc.set_compression(png::Compression::Fast);
     let mut w = enc.write_header().map_err(std::io::Error::other)?;
-    w.write_image_data(&img.data).map_err(std::io::Error::other)?;
+    w.write_image_data(&img.data)
+        .map_err(std::io::Error::other)?;
     w.finish().map_err(std::io::Error::other)?;
     Ok(())
 }
@@ -171,15 +208,24 @@ mod tests {
         let back = read_png(&p).unwrap();
         assert_eq!(back, img);
         let bytes = std::fs::read(&p).unwrap();
-        let e = decode_png(&bytes[..bytes.len() / 2], &p).unwrap_err().to_string();
-        assert!(e.contains("000000.png") && e.contains("not a valid PNG"), "{e}");
+        let e = decode_png(&bytes[..bytes.len() / 2], &p)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("000000.png") && e.contains("not a valid PNG"),
+            "{e}"
+        );
         assert!(decode_png(b"not a png", &p).is_err());
     }
 
     /// A valid PNG whose IHDR claims `width` x `height` (CRC recomputed), its pixels those
     /// of a 2x2 image.
     fn lying_header(width: u32, height: u32) -> Vec<u8> {
-        let img = RgbImage { width: 2, height: 2, data: vec![7; 12] };
+        let img = RgbImage {
+            width: 2,
+            height: 2,
+            data: vec![7; 12],
+        };
         let mut bytes = encode_png(&img).unwrap();
         // Signature (8), IHDR length (4), "IHDR" (4), width, height, ...; CRC after 13 bytes.
         bytes[16..20].copy_from_slice(&width.to_be_bytes());
@@ -193,19 +239,39 @@ mod tests {
     fn a_header_claiming_more_pixels_than_the_file_holds_is_refused_before_allocating() {
         let bytes = lying_header(16_000, 16_000);
         assert!(bytes.len() < 200, "{} bytes", bytes.len());
-        let err = decode_png(&bytes, Path::new("image_2/000003.png")).unwrap_err().to_string();
-        assert!(err.contains("image_2/000003.png") && err.contains("16000x16000") && err.contains("truncated or corrupt"), "{err}");
+        let err = decode_png(&bytes, Path::new("image_2/000003.png"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("image_2/000003.png")
+                && err.contains("16000x16000")
+                && err.contains("truncated or corrupt"),
+            "{err}"
+        );
         // The untouched file decodes, and the bound leaves room for any real compression.
-        assert_eq!(decode_png(&lying_header(2, 2), Path::new("a.png")).unwrap().data, vec![7; 12]);
+        assert_eq!(
+            decode_png(&lying_header(2, 2), Path::new("a.png"))
+                .unwrap()
+                .data,
+            vec![7; 12]
+        );
         assert!(max_decoded_bytes(1_000_000) > 1241 * 376 * 4 * 1000);
     }
 
     #[test]
     fn a_highly_compressible_image_stays_within_the_bound() {
         // A uniform full-size camera frame compresses far beyond the ratio of real images.
-        let img = RgbImage { width: 1241, height: 376, data: vec![0; 1241 * 376 * 3] };
+        let img = RgbImage {
+            width: 1241,
+            height: 376,
+            data: vec![0; 1241 * 376 * 3],
+        };
         let bytes = encode_png(&img).unwrap();
-        assert!((1241 * 376 * 3) as u64 <= max_decoded_bytes(bytes.len()), "{} bytes", bytes.len());
+        assert!(
+            (1241 * 376 * 3) as u64 <= max_decoded_bytes(bytes.len()),
+            "{} bytes",
+            bytes.len()
+        );
         assert_eq!(decode_png(&bytes, Path::new("a.png")).unwrap(), img);
     }
 
@@ -248,18 +314,37 @@ mod tests {
     #[test]
     fn palettes_the_png_crate_would_panic_on_are_errors() {
         // The well-formed file decodes: index 0 is the first palette entry.
-        let ok = decode_png(&indexed_png(&[10, 20, 30, 40, 50, 60], Some(&[255, 0])), Path::new("ok.png")).unwrap();
+        let ok = decode_png(
+            &indexed_png(&[10, 20, 30, 40, 50, 60], Some(&[255, 0])),
+            Path::new("ok.png"),
+        )
+        .unwrap();
         assert_eq!((ok.width, ok.height), (4, 2));
         assert_eq!(&ok.data[..3], &[10, 20, 30]);
         // PLTE of 518 bytes (the fuzz input's), and of 5.
         for len in [518usize, 5] {
             let plte: Vec<u8> = (0..len).map(|i| i as u8).collect();
-            let err = decode_png(&indexed_png(&plte, None), Path::new("image_2/000001.png")).unwrap_err().to_string();
-            assert!(err.contains("image_2/000001.png") && err.contains(&format!("{len} bytes")) && err.contains("3-byte RGB entries"), "{err}");
+            let err = decode_png(&indexed_png(&plte, None), Path::new("image_2/000001.png"))
+                .unwrap_err()
+                .to_string();
+            assert!(
+                err.contains("image_2/000001.png")
+                    && err.contains(&format!("{len} bytes"))
+                    && err.contains("3-byte RGB entries"),
+                "{err}"
+            );
         }
         // tRNS with 3 entries for a 2-entry palette.
-        let err = decode_png(&indexed_png(&[1, 2, 3, 4, 5, 6], Some(&[0, 0, 0])), Path::new("b.png")).unwrap_err().to_string();
-        assert!(err.contains("tRNS) has 3 entries") && err.contains("only 2"), "{err}");
+        let err = decode_png(
+            &indexed_png(&[1, 2, 3, 4, 5, 6], Some(&[0, 0, 0])),
+            Path::new("b.png"),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            err.contains("tRNS) has 3 entries") && err.contains("only 2"),
+            "{err}"
+        );
     }
 
     #[test]

@@ -20,7 +20,10 @@ pub fn frame_name(frame: u32) -> String {
 impl KittiLayout {
     /// The layout of `dataset` rooted at `root`.
     pub fn new(root: &Path, dataset: &Dataset) -> Self {
-        KittiLayout { root: root.to_owned(), layout: dataset.layout.clone() }
+        KittiLayout {
+            root: root.to_owned(),
+            layout: dataset.layout.clone(),
+        }
     }
 
     /// The dataset root.
@@ -35,7 +38,8 @@ impl KittiLayout {
 
     /// `sequences/<seq>/image_2/<frame>.png`.
     pub fn image_path(&self, seq: &str, frame: u32) -> PathBuf {
-        self.image_dir(seq).join(format!("{}.png", frame_name(frame)))
+        self.image_dir(seq)
+            .join(format!("{}.png", frame_name(frame)))
     }
 
     /// `sequences/<seq>/image_2`.
@@ -45,12 +49,15 @@ impl KittiLayout {
 
     /// `sequences/<seq>/voxels/<frame>.<ext>` (ext: bin, label, invalid, occluded).
     pub fn voxels_path(&self, seq: &str, frame: u32, ext: &str) -> PathBuf {
-        self.sequence_dir(seq).join(&self.layout.voxels_dir).join(format!("{}.{ext}", frame_name(frame)))
+        self.sequence_dir(seq)
+            .join(&self.layout.voxels_dir)
+            .join(format!("{}.{ext}", frame_name(frame)))
     }
 
     /// `labels/<seq>/<frame>_<scale>.npy` (scale: "1_1" or "1_2").
     pub fn label_npy_path(&self, seq: &str, frame: u32, scale: &str) -> PathBuf {
-        self.labels_dir(seq).join(format!("{}_{scale}.npy", frame_name(frame)))
+        self.labels_dir(seq)
+            .join(format!("{}_{scale}.npy", frame_name(frame)))
     }
 
     /// `labels/<seq>`.
@@ -60,7 +67,10 @@ impl KittiLayout {
 
     /// `depth/sequences/<seq>/<frame>.npy`.
     pub fn depth_path(&self, seq: &str, frame: u32) -> PathBuf {
-        self.root.join(&self.layout.depth_dir).join(seq).join(format!("{}.npy", frame_name(frame)))
+        self.root
+            .join(&self.layout.depth_dir)
+            .join(seq)
+            .join(format!("{}.npy", frame_name(frame)))
     }
 
     /// `sequences/<seq>/calib.txt`.
@@ -99,7 +109,10 @@ impl KittiLayout {
         if labels.is_dir() {
             list_numbered(&labels, "_1_1.npy")
         } else {
-            list_numbered(&self.sequence_dir(seq).join(&self.layout.voxels_dir), ".label")
+            list_numbered(
+                &self.sequence_dir(seq).join(&self.layout.voxels_dir),
+                ".label",
+            )
         }
     }
 }
@@ -117,7 +130,10 @@ pub fn list_numbered(dir: &Path, suffix: &str) -> Result<Vec<u32>> {
     for entry in std::fs::read_dir(dir).map_err(|e| FormatError::io(dir, e))? {
         let entry = entry.map_err(|e| FormatError::io(dir, e))?;
         let Some(name) = entry.file_name().to_str().map(str::to_owned) else {
-            return Err(FormatError::parse(entry.path(), "file name is not valid UTF-8; rename or remove it"));
+            return Err(FormatError::parse(
+                entry.path(),
+                "file name is not valid UTF-8; rename or remove it",
+            ));
         };
         if let Some(stem) = name.strip_suffix(suffix) {
             if !stem.is_empty() && stem.bytes().all(|b| b.is_ascii_digit()) {
@@ -140,18 +156,39 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let d = Dataset::builtin("semantic-kitti").unwrap();
         let l = KittiLayout::new(dir.path(), &d);
-        assert!(l.image_path("08", 5).ends_with("sequences/08/image_2/000005.png"));
-        assert!(l.voxels_path("08", 5, "invalid").ends_with("sequences/08/voxels/000005.invalid"));
-        assert!(l.label_npy_path("08", 5, "1_2").ends_with("labels/08/000005_1_2.npy"));
-        assert!(l.depth_path("08", 5).ends_with("depth/sequences/08/000005.npy"));
+        assert!(
+            l.image_path("08", 5)
+                .ends_with("sequences/08/image_2/000005.png")
+        );
+        assert!(
+            l.voxels_path("08", 5, "invalid")
+                .ends_with("sequences/08/voxels/000005.invalid")
+        );
+        assert!(
+            l.label_npy_path("08", 5, "1_2")
+                .ends_with("labels/08/000005_1_2.npy")
+        );
+        assert!(
+            l.depth_path("08", 5)
+                .ends_with("depth/sequences/08/000005.npy")
+        );
         let img = l.image_dir("08");
         std::fs::create_dir_all(&img).unwrap();
-        for f in ["000010.png", "000002.png", "000100.png", "notes.txt", ".000003.png.tmp-1"] {
+        for f in [
+            "000010.png",
+            "000002.png",
+            "000100.png",
+            "notes.txt",
+            ".000003.png.tmp-1",
+        ] {
             std::fs::write(img.join(f), b"").unwrap();
         }
         assert_eq!(l.list_image_frames("08").unwrap(), vec![2, 10, 100]);
         assert_eq!(l.list_sequences().unwrap(), vec!["08".to_string()]);
         let vaa = KittiLayout::new(dir.path(), &Dataset::builtin("vaa-kitti").unwrap());
-        assert!(vaa.image_path("07_VAA", 0).ends_with("sequences/07_VAA/image/000000.png"));
+        assert!(
+            vaa.image_path("07_VAA", 0)
+                .ends_with("sequences/07_VAA/image/000000.png")
+        );
     }
 }

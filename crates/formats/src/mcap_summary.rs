@@ -113,7 +113,8 @@ const FOOTER_CONTENT: u64 = 8 + 8 + 4;
 const MESSAGE_INDEX_ENTRY: u64 = 16;
 /// What a damaged file's message ends with: the fix for a packed dataset and for a run's
 /// recording.
-const FIX: &str = "re-create it with `proood mcap pack` (a packed dataset) or record the run again (a recording)";
+const FIX: &str =
+    "re-create it with `proood mcap pack` (a packed dataset) or record the run again (a recording)";
 
 /// The Footer record.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -358,22 +359,39 @@ struct Record<'a> {
 /// the record: the caller knows what it expected there.
 fn record_at<'a>(file: &'a [u8], at: u64, end: u64, within: &str) -> Result<Record<'a>, String> {
     let end = usize::try_from(end).map_or(file.len(), |e| e.min(file.len()));
-    let start = usize::try_from(at).ok().filter(|&s| s <= end).ok_or_else(|| format!("it starts past the end of the {within} (offset {end})"))?;
+    let start = usize::try_from(at)
+        .ok()
+        .filter(|&s| s <= end)
+        .ok_or_else(|| format!("it starts past the end of the {within} (offset {end})"))?;
     let mut c = Cursor::new(&file[start..end]);
-    let opcode = c.u8("opcode").map_err(|_| format!("no record there, the {within} ends at offset {at}"))?;
-    let len = c.u64("length").map_err(|_| format!("the {within} ends inside its length field"))?;
+    let opcode = c
+        .u8("opcode")
+        .map_err(|_| format!("no record there, the {within} ends at offset {at}"))?;
+    let len = c
+        .u64("length")
+        .map_err(|_| format!("the {within} ends inside its length field"))?;
     if len > c.left() as u64 {
-        return Err(format!("it declares {len} bytes, only {} remain in the {within}", c.left()));
+        return Err(format!(
+            "it declares {len} bytes, only {} remain in the {within}",
+            c.left()
+        ));
     }
     let body = c.take(len, "record")?;
-    Ok(Record { opcode, body, next: at + RECORD_PREFIX + len })
+    Ok(Record {
+        opcode,
+        body,
+        next: at + RECORD_PREFIX + len,
+    })
 }
 
 /// The footer of `file`, with both magics checked.
 fn footer_of(file: &[u8]) -> Result<Footer, String> {
     let min = 2 * MAGIC.len() as u64 + RECORD_PREFIX + FOOTER_CONTENT;
     if (file.len() as u64) < min {
-        return Err(format!("{} bytes, fewer than the {min} of an empty MCAP file", file.len()));
+        return Err(format!(
+            "{} bytes, fewer than the {min} of an empty MCAP file",
+            file.len()
+        ));
     }
     if &file[..MAGIC.len()] != MAGIC {
         return Err("it does not start with the MCAP magic bytes".to_owned());
@@ -390,18 +408,32 @@ fn footer_of(file: &[u8]) -> Result<Footer, String> {
             "no Footer record at offset {at} (opcode {opcode:#04x}, length {len}; a footer has opcode 0x02 and length {FOOTER_CONTENT})"
         ));
     }
-    Ok(Footer { summary_start: c.u64("summary start")?, summary_offset_start: c.u64("summary offset start")?, summary_crc: c.u32("summary CRC")? })
+    Ok(Footer {
+        summary_start: c.u64("summary start")?,
+        summary_offset_start: c.u64("summary offset start")?,
+        summary_crc: c.u32("summary CRC")?,
+    })
 }
 
 /// The footer of an MCAP file (both magic byte sequences checked).
 pub fn footer(path: &Path, file: &[u8]) -> Result<Footer> {
-    footer_of(file).map_err(|e| FormatError::parse(path, format!("not a readable MCAP file ({e}); is it truncated? {FIX}")))
+    footer_of(file).map_err(|e| {
+        FormatError::parse(
+            path,
+            format!("not a readable MCAP file ({e}); is it truncated? {FIX}"),
+        )
+    })
 }
 
 /// The Header record of an MCAP file: the first record after the leading magic, read within
 /// its declared length (and that within the file).
 pub fn header(path: &Path, file: &[u8]) -> Result<Header> {
-    header_of(file).map_err(|e| FormatError::parse(path, format!("not a readable MCAP file ({e}); is it truncated? {FIX}")))
+    header_of(file).map_err(|e| {
+        FormatError::parse(
+            path,
+            format!("not a readable MCAP file ({e}); is it truncated? {FIX}"),
+        )
+    })
 }
 
 fn header_of(file: &[u8]) -> Result<Header, String> {
@@ -409,12 +441,21 @@ fn header_of(file: &[u8]) -> Result<Header, String> {
         return Err("it does not start with the MCAP magic bytes".to_owned());
     }
     let at = MAGIC.len() as u64;
-    let r = record_at(file, at, file.len() as u64, "file").map_err(|e| format!("Header record at offset {at}: {e}"))?;
+    let r = record_at(file, at, file.len() as u64, "file")
+        .map_err(|e| format!("Header record at offset {at}: {e}"))?;
     if r.opcode != op::HEADER {
-        return Err(format!("the first record (offset {at}) is a {} record, not a Header (opcode 0x01)", kind(r.opcode)));
+        return Err(format!(
+            "the first record (offset {at}) is a {} record, not a Header (opcode 0x01)",
+            kind(r.opcode)
+        ));
     }
     let mut c = Cursor::new(r.body);
-    let read = |c: &mut Cursor| -> Result<Header, String> { Ok(Header { profile: string(c, "profile")?, library: string(c, "library")? }) };
+    let read = |c: &mut Cursor| -> Result<Header, String> {
+        Ok(Header {
+            profile: string(c, "profile")?,
+            library: string(c, "library")?,
+        })
+    };
     read(&mut c).map_err(|e| format!("Header record at offset {at}: {e}"))
 }
 
@@ -423,7 +464,12 @@ fn header_of(file: &[u8]) -> Result<Header, String> {
 /// channels may repeat only identically, a channel's schema must exist; the summary CRC
 /// is checked (after parsing) when it is not 0.
 pub fn read_summary(path: &Path, file: &[u8]) -> Result<Option<Summary>> {
-    summary_of(file).map_err(|e| FormatError::parse(path, format!("not a readable MCAP file ({e}); is it truncated? {FIX}")))
+    summary_of(file).map_err(|e| {
+        FormatError::parse(
+            path,
+            format!("not a readable MCAP file ({e}); is it truncated? {FIX}"),
+        )
+    })
 }
 
 fn summary_of(file: &[u8]) -> Result<Option<Summary>, String> {
@@ -434,39 +480,59 @@ fn summary_of(file: &[u8]) -> Result<Option<Summary>, String> {
     let footer_at = (file.len() - MAGIC.len()) as u64 - RECORD_PREFIX - FOOTER_CONTENT;
     let (start, offsets) = (footer.summary_start, footer.summary_offset_start);
     if start < MAGIC.len() as u64 || start > footer_at {
-        return Err(format!("the footer's summary start {start} is outside the file's records (offsets {} to {footer_at})", MAGIC.len()));
+        return Err(format!(
+            "the footer's summary start {start} is outside the file's records (offsets {} to {footer_at})",
+            MAGIC.len()
+        ));
     }
     if offsets != 0 && (offsets < start || offsets > footer_at) {
-        return Err(format!("the footer's summary offset start {offsets} is outside {start} (summary start) to {footer_at} (footer)"));
+        return Err(format!(
+            "the footer's summary offset start {offsets} is outside {start} (summary start) to {footer_at} (footer)"
+        ));
     }
     let summary_end = if offsets != 0 { offsets } else { footer_at };
-    let mut s = Summary { footer, ..Summary::default() };
+    let mut s = Summary {
+        footer,
+        ..Summary::default()
+    };
     let mut at = start;
     while at < summary_end {
-        let r = record_at(file, at, summary_end, "summary section").map_err(|e| format!("{} record at offset {at}: {e}", kind(file[at as usize])))?;
-        summary_record(&mut s, r.opcode, r.body).map_err(|e| format!("{} record at offset {at}: {e}", kind(r.opcode)))?;
+        let r = record_at(file, at, summary_end, "summary section")
+            .map_err(|e| format!("{} record at offset {at}: {e}", kind(file[at as usize])))?;
+        summary_record(&mut s, r.opcode, r.body)
+            .map_err(|e| format!("{} record at offset {at}: {e}", kind(r.opcode)))?;
         at = r.next;
     }
     if offsets != 0 {
         let mut at = offsets;
         while at < footer_at {
-            let r = record_at(file, at, footer_at, "summary offset section").map_err(|e| format!("{} record at offset {at}: {e}", kind(file[at as usize])))?;
+            let r = record_at(file, at, footer_at, "summary offset section")
+                .map_err(|e| format!("{} record at offset {at}: {e}", kind(file[at as usize])))?;
             if r.opcode == op::SUMMARY_OFFSET {
-                s.summary_offsets.push(summary_offset(r.body).map_err(|e| format!("Summary Offset record at offset {at}: {e}"))?);
+                s.summary_offsets.push(
+                    summary_offset(r.body)
+                        .map_err(|e| format!("Summary Offset record at offset {at}: {e}"))?,
+                );
             }
             at = r.next;
         }
     }
     for ch in s.channels.values() {
         if ch.schema_id != 0 && !s.schemas.contains_key(&ch.schema_id) {
-            return Err(format!("channel {} ({}) refers to schema {}, which the summary does not have", ch.id, ch.topic, ch.schema_id));
+            return Err(format!(
+                "channel {} ({}) refers to schema {}, which the summary does not have",
+                ch.id, ch.topic, ch.schema_id
+            ));
         }
     }
     if footer.summary_crc != 0 {
         let crc_end = file.len() - MAGIC.len() - 4;
         let found = crc32fast::hash(&file[start as usize..crc_end]);
         if found != footer.summary_crc {
-            return Err(format!("the summary section's CRC is {found:#010x}, the footer says {:#010x}", footer.summary_crc));
+            return Err(format!(
+                "the summary section's CRC is {found:#010x}, the footer says {:#010x}",
+                footer.summary_crc
+            ));
         }
     }
     Ok(Some(s))
@@ -475,7 +541,11 @@ fn summary_of(file: &[u8]) -> Result<Option<Summary>, String> {
 /// A Summary Offset record's content.
 fn summary_offset(body: &[u8]) -> Result<SummaryOffset, String> {
     let mut c = Cursor::new(body);
-    Ok(SummaryOffset { group_opcode: c.u8("group opcode")?, group_start: c.u64("group start")?, group_length: c.u64("group length")? })
+    Ok(SummaryOffset {
+        group_opcode: c.u8("group opcode")?,
+        group_start: c.u64("group start")?,
+        group_length: c.u64("group length")?,
+    })
 }
 
 /// Adds one summary-section record to `s`; other opcodes are skipped.
@@ -491,9 +561,19 @@ fn summary_record(s: &mut Summary, opcode: u8, body: &[u8]) -> Result<(), String
             let encoding = string(&mut c, "encoding")?;
             let len = c.u32("data length")?;
             let data = c.take(u64::from(len), "data")?.to_vec();
-            let schema = Schema { id, name, encoding, data };
+            let schema = Schema {
+                id,
+                name,
+                encoding,
+                data,
+            };
             match s.schemas.get(&id) {
-                Some(old) if *old != schema => return Err(format!("schema {id} is defined twice, differently ({:?} and {:?})", old.name, schema.name)),
+                Some(old) if *old != schema => {
+                    return Err(format!(
+                        "schema {id} is defined twice, differently ({:?} and {:?})",
+                        old.name, schema.name
+                    ));
+                }
                 Some(_) => {}
                 None => {
                     s.schemas.insert(id, schema);
@@ -506,9 +586,20 @@ fn summary_record(s: &mut Summary, opcode: u8, body: &[u8]) -> Result<(), String
             let topic = string(&mut c, "topic")?;
             let message_encoding = string(&mut c, "message encoding")?;
             let metadata = string_map(&mut c, "metadata")?;
-            let channel = Channel { id, schema_id, topic, message_encoding, metadata };
+            let channel = Channel {
+                id,
+                schema_id,
+                topic,
+                message_encoding,
+                metadata,
+            };
             match s.channels.get(&id) {
-                Some(old) if *old != channel => return Err(format!("channel {id} is defined twice, differently ({:?} and {:?})", old.topic, channel.topic)),
+                Some(old) if *old != channel => {
+                    return Err(format!(
+                        "channel {id} is defined twice, differently ({:?} and {:?})",
+                        old.topic, channel.topic
+                    ));
+                }
                 Some(_) => {}
                 None => {
                     s.channels.insert(id, channel);
@@ -535,9 +626,11 @@ fn summary_record(s: &mut Summary, opcode: u8, body: &[u8]) -> Result<(), String
             name: string(&mut c, "name")?,
             media_type: string(&mut c, "media type")?,
         }),
-        op::METADATA_INDEX => {
-            s.metadata_indexes.push(MetadataIndex { offset: c.u64("offset")?, length: c.u64("length")?, name: string(&mut c, "name")? })
-        }
+        op::METADATA_INDEX => s.metadata_indexes.push(MetadataIndex {
+            offset: c.u64("offset")?,
+            length: c.u64("length")?,
+            name: string(&mut c, "name")?,
+        }),
         op::STATISTICS => {
             s.statistics = Some(Statistics {
                 message_count: c.u64("message count")?,
@@ -564,10 +657,17 @@ fn indexed_record(file: &[u8], offset: u64, length: u64, expected: u8) -> Result
     })?;
     let r = record_at(file, offset, end, "bytes its index gives it")?;
     if r.opcode != expected {
-        return Err(format!("expected a {} record (opcode {expected:#04x}) at offset {offset}, found opcode {:#04x}", kind(expected), r.opcode));
+        return Err(format!(
+            "expected a {} record (opcode {expected:#04x}) at offset {offset}, found opcode {:#04x}",
+            kind(expected),
+            r.opcode
+        ));
     }
     if r.next != end {
-        return Err(format!("the record at offset {offset} is {} bytes long, its index says {length}", r.next - offset));
+        return Err(format!(
+            "the record at offset {offset} is {} bytes long, its index says {length}",
+            r.next - offset
+        ));
     }
     Ok(r.body)
 }
@@ -575,19 +675,42 @@ fn indexed_record(file: &[u8], offset: u64, length: u64, expected: u8) -> Result
 /// The Metadata record `index` points to; its name must be the index's.
 pub fn metadata(path: &Path, file: &[u8], index: &MetadataIndex) -> Result<Metadata> {
     let read = || -> Result<Metadata, String> {
-        let mut c = Cursor::new(indexed_record(file, index.offset, index.length, op::METADATA)?);
+        let mut c = Cursor::new(indexed_record(
+            file,
+            index.offset,
+            index.length,
+            op::METADATA,
+        )?);
         let name = string(&mut c, "name")?;
         if name != index.name {
-            return Err(format!("the record is named {name:?}, its index says {:?}", index.name));
+            return Err(format!(
+                "the record is named {name:?}, its index says {:?}",
+                index.name
+            ));
         }
-        Ok(Metadata { name, metadata: string_map(&mut c, "metadata")? })
+        Ok(Metadata {
+            name,
+            metadata: string_map(&mut c, "metadata")?,
+        })
     };
-    read().map_err(|e| FormatError::parse(path, format!("Metadata record {} at offset {}: {e}; the file is damaged, {FIX}", index.name, index.offset)))
+    read().map_err(|e| {
+        FormatError::parse(
+            path,
+            format!(
+                "Metadata record {} at offset {}: {e}; the file is damaged, {FIX}",
+                index.name, index.offset
+            ),
+        )
+    })
 }
 
 /// The Attachment record `index` points to, its CRC checked when it is not 0; its name and
 /// data size must be the index's.
-pub fn attachment<'a>(path: &Path, file: &'a [u8], index: &AttachmentIndex) -> Result<Attachment<'a>> {
+pub fn attachment<'a>(
+    path: &Path,
+    file: &'a [u8],
+    index: &AttachmentIndex,
+) -> Result<Attachment<'a>> {
     let read = || -> Result<Attachment<'a>, String> {
         let body = indexed_record(file, index.offset, index.length, op::ATTACHMENT)?;
         let mut c = Cursor::new(body);
@@ -602,18 +725,40 @@ pub fn attachment<'a>(path: &Path, file: &'a [u8], index: &AttachmentIndex) -> R
         if crc != 0 {
             let found = crc32fast::hash(&body[..covered]);
             if found != crc {
-                return Err(format!("CRC mismatch: the record says {crc:#010x}, its bytes give {found:#010x}"));
+                return Err(format!(
+                    "CRC mismatch: the record says {crc:#010x}, its bytes give {found:#010x}"
+                ));
             }
         }
         if name != index.name {
-            return Err(format!("the record is named {name:?}, its index says {:?}", index.name));
+            return Err(format!(
+                "the record is named {name:?}, its index says {:?}",
+                index.name
+            ));
         }
         if len != index.data_size {
-            return Err(format!("the record holds {len} bytes, its index says {}", index.data_size));
+            return Err(format!(
+                "the record holds {len} bytes, its index says {}",
+                index.data_size
+            ));
         }
-        Ok(Attachment { log_time, create_time, name, media_type, data })
+        Ok(Attachment {
+            log_time,
+            create_time,
+            name,
+            media_type,
+            data,
+        })
     };
-    read().map_err(|e| FormatError::parse(path, format!("Attachment record {} at offset {}: {e}; the file is damaged, {FIX}", index.name, index.offset)))
+    read().map_err(|e| {
+        FormatError::parse(
+            path,
+            format!(
+                "Attachment record {} at offset {}: {e}; the file is damaged, {FIX}",
+                index.name, index.offset
+            ),
+        )
+    })
 }
 
 impl Summary {
@@ -622,31 +767,59 @@ impl Summary {
     /// does not have is an error. A chunk index without message index offsets (a chunk of
     /// only schema and channel records) gives none. (The mcap crate's
     /// `Summary::read_message_indexes` refuses such a chunk as a bad index.)
-    pub fn message_indexes(&self, path: &Path, file: &[u8], chunk: usize) -> Result<Vec<(&Channel, Vec<MessageIndexEntry>)>> {
-        let bad = |m: String| FormatError::parse(path, format!("message index of chunk {chunk}: {m}; the file is damaged, {FIX}"));
-        let index = self.chunk_indexes.get(chunk).ok_or_else(|| bad(format!("the summary has only {} chunk indexes", self.chunk_indexes.len())))?;
+    pub fn message_indexes(
+        &self,
+        path: &Path,
+        file: &[u8],
+        chunk: usize,
+    ) -> Result<Vec<(&Channel, Vec<MessageIndexEntry>)>> {
+        let bad = |m: String| {
+            FormatError::parse(
+                path,
+                format!("message index of chunk {chunk}: {m}; the file is damaged, {FIX}"),
+            )
+        };
+        let index = self.chunk_indexes.get(chunk).ok_or_else(|| {
+            bad(format!(
+                "the summary has only {} chunk indexes",
+                self.chunk_indexes.len()
+            ))
+        })?;
         let mut out = Vec::with_capacity(index.message_index_offsets.len());
         for (&channel_id, &offset) in &index.message_index_offsets {
             let read = || -> Result<(&Channel, Vec<MessageIndexEntry>), String> {
                 let r = record_at(file, offset, file.len() as u64, "file")?;
                 if r.opcode != op::MESSAGE_INDEX {
-                    return Err(format!("expected a Message Index record (opcode 0x07), found opcode {:#04x}", r.opcode));
+                    return Err(format!(
+                        "expected a Message Index record (opcode 0x07), found opcode {:#04x}",
+                        r.opcode
+                    ));
                 }
                 let mut c = Cursor::new(r.body);
                 let id = c.u16("channel id")?;
                 if id != channel_id {
-                    return Err(format!("the record is for channel {id}, the chunk index says {channel_id}"));
+                    return Err(format!(
+                        "the record is for channel {id}, the chunk index says {channel_id}"
+                    ));
                 }
-                let channel = self.channels.get(&id).ok_or_else(|| format!("channel {id} is not in the summary"))?;
+                let channel = self
+                    .channels
+                    .get(&id)
+                    .ok_or_else(|| format!("channel {id} is not in the summary"))?;
                 let mut records = sized(&mut c, "records")?;
                 // Bounded by the bytes really there: the array's length was checked above.
                 let mut entries = Vec::with_capacity(records.left() / MESSAGE_INDEX_ENTRY as usize);
                 while records.left() > 0 {
-                    entries.push(MessageIndexEntry { log_time: records.u64("entry log time")?, offset: records.u64("entry offset")? });
+                    entries.push(MessageIndexEntry {
+                        log_time: records.u64("entry log time")?,
+                        offset: records.u64("entry offset")?,
+                    });
                 }
                 Ok((channel, entries))
             };
-            out.push(read().map_err(|e| bad(format!("Message Index record at offset {offset}: {e}")))?);
+            out.push(
+                read().map_err(|e| bad(format!("Message Index record at offset {offset}: {e}")))?,
+            );
         }
         Ok(out)
     }

@@ -113,11 +113,26 @@ fn le<T: NpyElement>(bytes: &[u8]) -> T {
 pub fn header_bytes(dtype: DType, shape: &[usize]) -> Vec<u8> {
     let shape_str = match shape.len() {
         1 => format!("({},)", shape[0]),
-        _ => format!("({})", shape.iter().map(|d| d.to_string()).collect::<Vec<_>>().join(", ")),
+        _ => format!(
+            "({})",
+            shape
+                .iter()
+                .map(|d| d.to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
     };
-    let mut dict = format!("{{'descr': '{}', 'fortran_order': False, 'shape': {}, }}", dtype.descr(), shape_str);
+    let mut dict = format!(
+        "{{'descr': '{}', 'fortran_order': False, 'shape': {}, }}",
+        dtype.descr(),
+        shape_str
+    );
     // Version 1.0 if the header fits a u16 length, padded so the data starts 64-aligned.
-    let (version, len_bytes) = if dict.len() + 11 < 65_000 { (1u8, 2usize) } else { (2u8, 4usize) };
+    let (version, len_bytes) = if dict.len() + 11 < 65_000 {
+        (1u8, 2usize)
+    } else {
+        (2u8, 4usize)
+    };
     let unpadded = 6 + 2 + len_bytes + dict.len() + 1;
     let pad = (64 - unpadded % 64) % 64;
     dict.push_str(&" ".repeat(pad));
@@ -148,7 +163,9 @@ pub fn encode_npy<T: NpyElement>(shape: &[usize], data: &[T]) -> Result<Vec<u8>>
 fn check_len(shape: &[usize], len: usize) -> Result<()> {
     let n: usize = shape.iter().product();
     if n != len {
-        return Err(FormatError::Invalid(format!("npy: shape {shape:?} holds {n} elements but {len} were given")));
+        return Err(FormatError::Invalid(format!(
+            "npy: shape {shape:?} holds {n} elements but {len} were given"
+        )));
     }
     Ok(())
 }
@@ -198,7 +215,11 @@ impl std::ops::Deref for Storage {
 
 impl std::fmt::Debug for NpyFile {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("NpyFile").field("path", &self.path).field("dtype", &self.dtype).field("shape", &self.shape).finish()
+        f.debug_struct("NpyFile")
+            .field("path", &self.path)
+            .field("dtype", &self.dtype)
+            .field("shape", &self.shape)
+            .finish()
     }
 }
 
@@ -219,7 +240,8 @@ impl NpyFile {
     }
 
     fn from_storage(map: Storage, path: &Path) -> Result<Self> {
-        let (dtype, shape, data_offset) = parse_header(&map).map_err(|m| FormatError::parse(path, m))?;
+        let (dtype, shape, data_offset) =
+            parse_header(&map).map_err(|m| FormatError::parse(path, m))?;
         let n: usize = shape.iter().product();
         let expected = (data_offset + n * dtype.size()) as u64;
         if map.len() as u64 != expected {
@@ -230,7 +252,13 @@ impl NpyFile {
                 found: map.len() as u64,
             });
         }
-        Ok(NpyFile { path: path.to_owned(), dtype, shape, map, data_offset })
+        Ok(NpyFile {
+            path: path.to_owned(),
+            dtype,
+            shape,
+            map,
+            data_offset,
+        })
     }
 
     /// The file's path.
@@ -279,11 +307,19 @@ impl NpyFile {
         if self.dtype != T::DTYPE {
             return Err(FormatError::parse(
                 &self.path,
-                format!("expected dtype {}, found {}", T::DTYPE.descr(), self.dtype.descr()),
+                format!(
+                    "expected dtype {}, found {}",
+                    T::DTYPE.descr(),
+                    self.dtype.descr()
+                ),
             ));
         }
         let size = self.dtype.size();
-        Ok(self.data_bytes().chunks_exact(size).map(T::from_le).collect())
+        Ok(self
+            .data_bytes()
+            .chunks_exact(size)
+            .map(T::from_le)
+            .collect())
     }
 
     /// The elements converted to f32 (from any numeric dtype).
@@ -304,7 +340,10 @@ impl NpyFile {
     /// values in 0..=255 (the released preprocessing stores `_1_1` labels as float32).
     pub fn to_labels_u8(&self) -> Result<Vec<u8>> {
         self.try_labels_u8().map_err(|(i, v)| {
-            FormatError::parse(&self.path, format!("label {v} at element {i} is not an integer id in 0..=255"))
+            FormatError::parse(
+                &self.path,
+                format!("label {v} at element {i} is not an integer id in 0..=255"),
+            )
         })
     }
 
@@ -332,7 +371,10 @@ impl NpyFile {
             DType::I64 => b.chunks_exact(8).map(|c| le::<i64>(c) as f64).collect(),
             DType::I32 => b.chunks_exact(4).map(|c| f64::from(le::<i32>(c))).collect(),
             DType::U16 => b.chunks_exact(2).map(|c| f64::from(le::<u16>(c))).collect(),
-            DType::F16 => b.chunks_exact(2).map(|c| f64::from(le::<f16>(c).to_f32())).collect(),
+            DType::F16 => b
+                .chunks_exact(2)
+                .map(|c| f64::from(le::<f16>(c).to_f32()))
+                .collect(),
             DType::F32 => b.chunks_exact(4).map(|c| f64::from(le::<f32>(c))).collect(),
             DType::U8 | DType::Bool => b.iter().map(|&v| f64::from(v)).collect(),
         }
@@ -360,32 +402,51 @@ fn parse_header(bytes: &[u8]) -> std::result::Result<(DType, Vec<usize>, usize),
             if bytes.len() < 12 {
                 return Err("truncated .npy header".into());
             }
-            (u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]) as usize, 12)
+            (
+                u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]) as usize,
+                12,
+            )
         }
         v => return Err(format!("unsupported .npy format version {v}.{}", bytes[7])),
     };
-    let end = start.checked_add(len).filter(|&e| e <= bytes.len()).ok_or("truncated .npy header")?;
-    let dict = std::str::from_utf8(&bytes[start..end]).map_err(|_| "the .npy header is not text")?;
+    let end = start
+        .checked_add(len)
+        .filter(|&e| e <= bytes.len())
+        .ok_or("truncated .npy header")?;
+    let dict =
+        std::str::from_utf8(&bytes[start..end]).map_err(|_| "the .npy header is not text")?;
     let descr = dict_value(dict, "descr").ok_or("the .npy header has no 'descr'")?;
     let descr = descr.trim().trim_matches(|c| c == '\'' || c == '"');
     let dtype = DType::from_descr(descr).ok_or_else(|| {
         format!("unsupported dtype '{descr}' (supported: bool, uint8, uint16 and int32/int64/float16/float32/float64, little endian)")
     })?;
-    let fortran = dict_value(dict, "fortran_order").ok_or("the .npy header has no 'fortran_order'")?;
+    let fortran =
+        dict_value(dict, "fortran_order").ok_or("the .npy header has no 'fortran_order'")?;
     match fortran.trim() {
         "False" => {}
-        "True" => return Err("Fortran-ordered arrays are not supported: save with np.ascontiguousarray".into()),
+        "True" => {
+            return Err(
+                "Fortran-ordered arrays are not supported: save with np.ascontiguousarray".into(),
+            );
+        }
         other => return Err(format!("bad fortran_order value '{other}'")),
     }
     let shape_str = dict_value(dict, "shape").ok_or("the .npy header has no 'shape'")?;
-    let inner = shape_str.trim().strip_prefix('(').and_then(|s| s.strip_suffix(')')).ok_or("bad shape in the .npy header")?;
+    let inner = shape_str
+        .trim()
+        .strip_prefix('(')
+        .and_then(|s| s.strip_suffix(')'))
+        .ok_or("bad shape in the .npy header")?;
     let mut shape = Vec::new();
     for part in inner.split(',') {
         let p = part.trim();
         if p.is_empty() {
             continue;
         }
-        shape.push(p.parse::<usize>().map_err(|_| format!("bad dimension '{p}' in the .npy shape"))?);
+        shape.push(
+            p.parse::<usize>()
+                .map_err(|_| format!("bad dimension '{p}' in the .npy shape"))?,
+        );
     }
     // Elements, then bytes, then header + bytes: each must fit (fuzzing found a shape whose
     // element count fits a usize but whose byte count does not).
@@ -399,7 +460,9 @@ fn parse_header(bytes: &[u8]) -> std::result::Result<(DType, Vec<usize>, usize),
 
 /// The text of `'key': value` in a Python dict literal, up to the next top-level comma.
 fn dict_value<'a>(dict: &'a str, key: &str) -> Option<&'a str> {
-    let pos = dict.find(&format!("'{key}'")).or_else(|| dict.find(&format!("\"{key}\"")))?;
+    let pos = dict
+        .find(&format!("'{key}'"))
+        .or_else(|| dict.find(&format!("\"{key}\"")))?;
     let rest = &dict[pos + key.len() + 2..];
     let rest = rest.trim_start().strip_prefix(':')?.trim_start();
     let mut depth = 0i32;
@@ -423,13 +486,18 @@ mod tests {
     /// overflowed (a panic with overflow checks) instead of being an error.
     #[test]
     fn a_byte_count_beyond_usize_is_an_error() {
-        let bytes = include_bytes!("../../../fuzz/corpus/npy/regression-byte-count-overflow.npy").to_vec();
-        let e = NpyFile::from_bytes(bytes, Path::new("overflow.npy")).unwrap_err().to_string();
+        let bytes =
+            include_bytes!("../../../fuzz/corpus/npy/regression-byte-count-overflow.npy").to_vec();
+        let e = NpyFile::from_bytes(bytes, Path::new("overflow.npy"))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("overflow.npy") && e.contains("overflows"), "{e}");
         // The smallest such case, written by hand: u16 (2 bytes) x 2^63 elements.
         let mut h = header_bytes(DType::U16, &[1usize << 63]);
         h.extend_from_slice(&[0; 4]);
-        let e = NpyFile::from_bytes(h, Path::new("small.npy")).unwrap_err().to_string();
+        let e = NpyFile::from_bytes(h, Path::new("small.npy"))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("overflows"), "{e}");
     }
 
@@ -441,7 +509,11 @@ mod tests {
         assert!(text.starts_with("{'descr': '<f4', 'fortran_order': False, 'shape': (2, 3), }"));
         assert!(text.ends_with('\n'));
         let h1 = header_bytes(DType::U8, &[5]);
-        assert!(std::str::from_utf8(&h1[10..]).unwrap().contains("'shape': (5,)"));
+        assert!(
+            std::str::from_utf8(&h1[10..])
+                .unwrap()
+                .contains("'shape': (5,)")
+        );
     }
 
     #[test]
@@ -449,17 +521,38 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("a.npy");
         write_npy(&p, &[2, 2], &[1.5f32, -2.0, 0.0, 7.25]).unwrap();
-        assert_eq!(read_npy::<f32>(&p, Some(&[2, 2])).unwrap(), vec![1.5, -2.0, 0.0, 7.25]);
-        write_npy(&p, &[3], &[f16::from_f32(0.5), f16::from_f32(-1.0), f16::from_f32(3.0)]).unwrap();
-        assert_eq!(NpyFile::open(&p).unwrap().to_f32().unwrap(), vec![0.5, -1.0, 3.0]);
+        assert_eq!(
+            read_npy::<f32>(&p, Some(&[2, 2])).unwrap(),
+            vec![1.5, -2.0, 0.0, 7.25]
+        );
+        write_npy(
+            &p,
+            &[3],
+            &[f16::from_f32(0.5), f16::from_f32(-1.0), f16::from_f32(3.0)],
+        )
+        .unwrap();
+        assert_eq!(
+            NpyFile::open(&p).unwrap().to_f32().unwrap(),
+            vec![0.5, -1.0, 3.0]
+        );
         write_npy(&p, &[1, 3], &[1u16, 255, 65535]).unwrap();
         assert_eq!(read_npy::<u16>(&p, None).unwrap(), vec![1, 255, 65535]);
         write_npy(&p, &[2], &[0u8, 255]).unwrap();
-        assert_eq!(NpyFile::open(&p).unwrap().to_labels_u8().unwrap(), vec![0, 255]);
+        assert_eq!(
+            NpyFile::open(&p).unwrap().to_labels_u8().unwrap(),
+            vec![0, 255]
+        );
         write_npy(&p, &[3], &[0.0f32, 20.0, 255.0]).unwrap();
-        assert_eq!(NpyFile::open(&p).unwrap().to_labels_u8().unwrap(), vec![0, 20, 255]);
+        assert_eq!(
+            NpyFile::open(&p).unwrap().to_labels_u8().unwrap(),
+            vec![0, 20, 255]
+        );
         write_npy(&p, &[2], &[3.5f32, 1.0]).unwrap();
-        let e = NpyFile::open(&p).unwrap().to_labels_u8().unwrap_err().to_string();
+        let e = NpyFile::open(&p)
+            .unwrap()
+            .to_labels_u8()
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("3.5") && e.contains("element 0"), "{e}");
     }
 
@@ -473,16 +566,38 @@ mod tests {
         bytes.truncate(bytes.len() - 3);
         std::fs::write(&p, &bytes).unwrap();
         let e = NpyFile::open(&p).unwrap_err().to_string();
-        assert!(e.contains("bad.npy") && e.contains("expected 144 bytes") && e.contains("found 141"), "{e}");
+        assert!(
+            e.contains("bad.npy") && e.contains("expected 144 bytes") && e.contains("found 141"),
+            "{e}"
+        );
         let mut big = header_bytes(DType::F32, &[1]);
-        let s = String::from_utf8(big[10..].to_vec()).unwrap().replace("<f4", ">f4");
+        let s = String::from_utf8(big[10..].to_vec())
+            .unwrap()
+            .replace("<f4", ">f4");
         big.truncate(10);
         big.extend_from_slice(s.as_bytes());
         big.extend_from_slice(&[0; 4]);
         std::fs::write(&p, &big).unwrap();
-        assert!(NpyFile::open(&p).unwrap_err().to_string().contains("unsupported dtype '>f4'"));
+        assert!(
+            NpyFile::open(&p)
+                .unwrap_err()
+                .to_string()
+                .contains("unsupported dtype '>f4'")
+        );
         write_npy(&p, &[2], &[1.0f32, 2.0]).unwrap();
-        assert!(NpyFile::open(&p).unwrap().expect_shape(&[3]).unwrap_err().to_string().contains("expected shape [3], found [2]"));
-        assert!(read_npy::<u8>(&p, None).unwrap_err().to_string().contains("expected dtype |u1, found <f4"));
+        assert!(
+            NpyFile::open(&p)
+                .unwrap()
+                .expect_shape(&[3])
+                .unwrap_err()
+                .to_string()
+                .contains("expected shape [3], found [2]")
+        );
+        assert!(
+            read_npy::<u8>(&p, None)
+                .unwrap_err()
+                .to_string()
+                .contains("expected dtype |u1, found <f4")
+        );
     }
 }

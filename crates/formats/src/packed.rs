@@ -72,8 +72,16 @@ pub enum Kind {
 
 impl Kind {
     /// Every kind.
-    pub const ALL: [Kind; 8] =
-        [Kind::Image, Kind::Calib, Kind::Poses, Kind::Times, Kind::Depth, Kind::LabelsNpy, Kind::VoxelLabel, Kind::VoxelInvalid];
+    pub const ALL: [Kind; 8] = [
+        Kind::Image,
+        Kind::Calib,
+        Kind::Poses,
+        Kind::Times,
+        Kind::Depth,
+        Kind::LabelsNpy,
+        Kind::VoxelLabel,
+        Kind::VoxelInvalid,
+    ];
 
     /// The `kind` channel metadata value.
     pub fn as_str(self) -> &'static str {
@@ -121,7 +129,10 @@ impl Kind {
 
 /// True when `path` is a file (not a folder) whose name ends in `.mcap`: a packed dataset.
 pub fn is_packed(path: &Path) -> bool {
-    path.is_file() && path.extension().is_some_and(|e| e.eq_ignore_ascii_case("mcap"))
+    path.is_file()
+        && path
+            .extension()
+            .is_some_and(|e| e.eq_ignore_ascii_case("mcap"))
 }
 
 /// Where one message lives: its chunk and its entry in the chunk's message index.
@@ -154,7 +165,10 @@ pub struct PackedDataset {
 
 impl std::fmt::Debug for PackedDataset {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("PackedDataset").field("path", &self.path).field("sequences", &self.sequences.keys().collect::<Vec<_>>()).finish()
+        f.debug_struct("PackedDataset")
+            .field("path", &self.path)
+            .field("sequences", &self.sequences.keys().collect::<Vec<_>>())
+            .finish()
     }
 }
 
@@ -169,27 +183,53 @@ impl PackedDataset {
         let map = unsafe { Mmap::map(&file) }.map_err(|e| FormatError::io(path, e))?;
         // Read with every length checked (crate::mcap_summary): the mcap crate reserves what a
         // damaged string or map length declares before reading it.
-        let summary = mcap_summary::read_summary(path, &map)?
-            .ok_or_else(|| bad("MCAP file has no summary section (no index); re-create it with `proood mcap pack`".into()))?;
+        let summary = mcap_summary::read_summary(path, &map)?.ok_or_else(|| {
+            bad(
+                "MCAP file has no summary section (no index); re-create it with `proood mcap pack`"
+                    .into(),
+            )
+        })?;
         let mut sequences: BTreeMap<String, SequenceIndex> = BTreeMap::new();
         // Frame tables from the metadata records.
         for index in &summary.metadata_indexes {
-            let Some(seq) = index.name.strip_prefix(SEQUENCE_METADATA) else { continue };
+            let Some(seq) = index.name.strip_prefix(SEQUENCE_METADATA) else {
+                continue;
+            };
             let meta = mcap_summary::metadata(path, &map, index)?;
             let list = |key: &str| -> Result<Vec<u64>> {
-                let text = meta.metadata.get(key).ok_or_else(|| bad(format!("metadata {} has no key {key:?}", index.name)))?;
+                let text = meta
+                    .metadata
+                    .get(key)
+                    .ok_or_else(|| bad(format!("metadata {} has no key {key:?}", index.name)))?;
                 text.split_whitespace()
-                    .map(|t| t.parse::<u64>().map_err(|_| bad(format!("metadata {} key {key}: {t:?} is not a number", index.name))))
+                    .map(|t| {
+                        t.parse::<u64>().map_err(|_| {
+                            bad(format!(
+                                "metadata {} key {key}: {t:?} is not a number",
+                                index.name
+                            ))
+                        })
+                    })
                     .collect()
             };
             let frames = list("frames")?;
             let times = list("log_times_ns")?;
             if frames.len() != times.len() {
-                return Err(bad(format!("metadata {}: {} frames but {} log times", index.name, frames.len(), times.len())));
+                return Err(bad(format!(
+                    "metadata {}: {} frames but {} log times",
+                    index.name,
+                    frames.len(),
+                    times.len()
+                )));
             }
             let s = sequences.entry(seq.to_owned()).or_default();
             for (&f, &t) in frames.iter().zip(&times) {
-                let f = u32::try_from(f).map_err(|_| bad(format!("metadata {}: frame {f} is out of range", index.name)))?;
+                let f = u32::try_from(f).map_err(|_| {
+                    bad(format!(
+                        "metadata {}: frame {f} is out of range",
+                        index.name
+                    ))
+                })?;
                 s.frames.push(f);
                 s.time_of.insert(f, t);
             }
@@ -203,17 +243,27 @@ impl PackedDataset {
         // Message locations from the chunk indexes (message indexes are read, chunks are not).
         for ci in 0..summary.chunk_indexes.len() {
             for (channel, entries) in summary.message_indexes(path, &map, ci)? {
-                let (Some(seq), Some(kind)) = (channel.metadata.get("sequence"), channel.metadata.get("kind").and_then(|k| Kind::parse(k))) else {
+                let (Some(seq), Some(kind)) = (
+                    channel.metadata.get("sequence"),
+                    channel.metadata.get("kind").and_then(|k| Kind::parse(k)),
+                ) else {
                     continue;
                 };
-                let Some(s) = sequences.get_mut(seq) else { continue };
+                let Some(s) = sequences.get_mut(seq) else {
+                    continue;
+                };
                 let slot = s.by_kind.entry(kind).or_default();
                 for entry in entries {
                     slot.insert(entry.log_time, Location { chunk: ci, entry });
                 }
             }
         }
-        Ok(Arc::new(PackedDataset { path: path.to_owned(), map, summary, sequences }))
+        Ok(Arc::new(PackedDataset {
+            path: path.to_owned(),
+            map,
+            summary,
+            sequences,
+        }))
     }
 
     /// The file.
@@ -247,7 +297,8 @@ impl PackedDataset {
 
     /// True when the file holds this entry (`frame` is ignored for per-sequence kinds).
     pub fn has(&self, seq: &str, kind: Kind, frame: u32) -> bool {
-        self.locate(seq, kind, (!kind.per_sequence()).then_some(frame)).is_some()
+        self.locate(seq, kind, (!kind.per_sequence()).then_some(frame))
+            .is_some()
     }
 
     /// A name for the entry in messages: `FILE.mcap#/kitti/<seq>/<kind>/<frame>`.
@@ -263,7 +314,9 @@ impl PackedDataset {
 
     /// The bytes of an entry (decompressing only its chunk), or `None` when absent.
     pub fn read(&self, seq: &str, kind: Kind, frame: u32) -> Result<Option<Vec<u8>>> {
-        let Some(loc) = self.locate(seq, kind, (!kind.per_sequence()).then_some(frame)) else { return Ok(None) };
+        let Some(loc) = self.locate(seq, kind, (!kind.per_sequence()).then_some(frame)) else {
+            return Ok(None);
+        };
         let chunk: &ChunkIndex = &self.summary.chunk_indexes[loc.chunk];
         // Read with every length checked (crate::mcap_chunk): the mcap crate would trust a
         // damaged length inside the chunk and abort on the allocation.
@@ -275,13 +328,26 @@ impl PackedDataset {
     /// The bytes of an entry that must exist; the error names the entry and the fix.
     pub fn require(&self, seq: &str, kind: Kind, frame: u32) -> Result<Vec<u8>> {
         self.read(seq, kind, frame)?.ok_or_else(|| {
-            FormatError::parse(self.origin(seq, kind, frame), format!("not in this packed dataset (no {} message); re-pack the sequence with it", kind.schema()))
+            FormatError::parse(
+                self.origin(seq, kind, frame),
+                format!(
+                    "not in this packed dataset (no {} message); re-pack the sequence with it",
+                    kind.schema()
+                ),
+            )
         })
     }
 
     /// The bytes of the attachment `name`, if the file has one.
     pub fn attachment(&self, name: &str) -> Result<Option<Vec<u8>>> {
-        let Some(index) = self.summary.attachment_indexes.iter().find(|a| a.name == name) else { return Ok(None) };
+        let Some(index) = self
+            .summary
+            .attachment_indexes
+            .iter()
+            .find(|a| a.name == name)
+        else {
+            return Ok(None);
+        };
         let a = mcap_summary::attachment(&self.path, &self.map, index)?;
         Ok(Some(a.data.to_vec()))
     }
@@ -292,9 +358,12 @@ pub fn descriptor_text(path: &Path) -> Result<Option<String>> {
     let packed = PackedDataset::open(path)?;
     match packed.attachment(DESCRIPTOR_ATTACHMENT)? {
         None => Ok(None),
-        Some(bytes) => String::from_utf8(bytes)
-            .map(Some)
-            .map_err(|_| FormatError::parse(path, format!("attachment {DESCRIPTOR_ATTACHMENT} is not UTF-8 text"))),
+        Some(bytes) => String::from_utf8(bytes).map(Some).map_err(|_| {
+            FormatError::parse(
+                path,
+                format!("attachment {DESCRIPTOR_ATTACHMENT} is not UTF-8 text"),
+            )
+        }),
     }
 }
 
@@ -307,7 +376,8 @@ mod fuzz_regressions {
     /// the process aborted. Fixed by reading chunks through `crate::mcap_chunk`.
     #[test]
     fn a_chunk_declaring_a_huge_uncompressed_size_is_an_error() {
-        let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fuzz/corpus/mcap/regression-huge-chunk-size.mcap");
+        let p = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../../fuzz/corpus/mcap/regression-huge-chunk-size.mcap");
         let d = PackedDataset::open(&p).unwrap();
         let mut errors = 0;
         for seq in d.sequences() {
@@ -316,7 +386,11 @@ mod fuzz_regressions {
                     if let Err(e) = d.read(&seq, kind, f) {
                         errors += 1;
                         let e = e.to_string();
-                        assert!(e.contains("regression-huge-chunk-size.mcap#/kitti/") && e.contains("the file is damaged"), "{e}");
+                        assert!(
+                            e.contains("regression-huge-chunk-size.mcap#/kitti/")
+                                && e.contains("the file is damaged"),
+                            "{e}"
+                        );
                     }
                 }
             }
@@ -330,7 +404,8 @@ mod fuzz_regressions {
     /// reading the summary through `crate::mcap_summary`, every length checked first.
     #[test]
     fn a_damaged_channel_metadata_length_is_an_error_not_a_reservation() {
-        let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fuzz/corpus/mcap/regression-oom-channel-metadata.mcap");
+        let p = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../../fuzz/corpus/mcap/regression-oom-channel-metadata.mcap");
         let e = PackedDataset::open(&p).unwrap_err().to_string();
         assert!(e.contains("regression-oom-channel-metadata.mcap: not a readable MCAP file (Channel record at offset 9823: metadata"), "{e}");
         assert!(e.contains("re-create it with `proood mcap pack`"), "{e}");
@@ -341,21 +416,36 @@ mod fuzz_regressions {
     /// read from the file's records by hand (a Python `struct` walk of the summary).
     #[test]
     fn the_valid_seed_reads_back() {
-        let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fuzz/corpus/mcap/two-frames-16x16x4.mcap");
+        let p = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../../fuzz/corpus/mcap/two-frames-16x16x4.mcap");
         let d = PackedDataset::open(&p).unwrap();
         assert_eq!(d.sequences(), vec!["07".to_owned()]);
         assert_eq!(d.frames("07"), Some(&[0u32, 1][..]));
-        assert_eq!((d.log_time("07", 0), d.log_time("07", 1)), (Some(0), Some(100_000_000)));
+        assert_eq!(
+            (d.log_time("07", 0), d.log_time("07", 1)),
+            (Some(0), Some(100_000_000))
+        );
         for f in [0, 1] {
             for kind in [Kind::Image, Kind::Depth, Kind::Calib] {
                 let bytes = d.require("07", kind, f).unwrap();
                 assert!(!bytes.is_empty(), "{kind:?} {f}");
             }
-            assert!(d.require("07", Kind::Image, f).unwrap().starts_with(b"\x89PNG\r\n\x1a\n"));
-            assert!(d.require("07", Kind::Depth, f).unwrap().starts_with(b"\x93NUMPY"));
+            assert!(
+                d.require("07", Kind::Image, f)
+                    .unwrap()
+                    .starts_with(b"\x89PNG\r\n\x1a\n")
+            );
+            assert!(
+                d.require("07", Kind::Depth, f)
+                    .unwrap()
+                    .starts_with(b"\x93NUMPY")
+            );
         }
         assert!(!d.has("07", Kind::Image, 2));
         let text = descriptor_text(&p).unwrap().unwrap();
-        assert!(text.starts_with("# Written by `proood synth`") && text.contains("dims = [16, 16, 4]"), "{text}");
+        assert!(
+            text.starts_with("# Written by `proood synth`") && text.contains("dims = [16, 16, 4]"),
+            "{text}"
+        );
     }
 }

@@ -57,18 +57,33 @@ impl SequenceReader {
         let layout = KittiLayout::new(root, dataset);
         let dir = layout.sequence_dir(seq);
         if !dir.is_dir() {
-            return Err(FormatError::parse(&dir, format!("sequence {seq} not found (no such directory)")));
+            return Err(FormatError::parse(
+                &dir,
+                format!("sequence {seq} not found (no such directory)"),
+            ));
         }
         let calib = Calib::read(&layout.calib_path(seq))?;
         let image_dir = layout.image_dir(seq);
         if !image_dir.is_dir() {
-            return Err(FormatError::parse(&image_dir, format!("sequence {seq} has no camera images (this folder does not exist)")));
+            return Err(FormatError::parse(
+                &image_dir,
+                format!("sequence {seq} has no camera images (this folder does not exist)"),
+            ));
         }
         let frames = layout.list_image_frames(seq)?;
         if frames.is_empty() {
-            return Err(FormatError::parse(&image_dir, format!("sequence {seq} is empty: no NNNNNN.png images here")));
+            return Err(FormatError::parse(
+                &image_dir,
+                format!("sequence {seq} is empty: no NNNNNN.png images here"),
+            ));
         }
-        Ok(SequenceReader { source: Source::Dir(layout), dataset: dataset.clone(), seq: seq.to_owned(), calib, frames })
+        Ok(SequenceReader {
+            source: Source::Dir(layout),
+            dataset: dataset.clone(),
+            seq: seq.to_owned(),
+            calib,
+            frames,
+        })
     }
 
     /// Opens `seq` of an already opened packed dataset (shares its map and index).
@@ -76,18 +91,35 @@ impl SequenceReader {
         let Some(all) = packed.frames(seq) else {
             return Err(FormatError::parse(
                 packed.path(),
-                format!("sequence {seq} not found; this file packs {}", packed.sequences().join(", ")),
+                format!(
+                    "sequence {seq} not found; this file packs {}",
+                    packed.sequences().join(", ")
+                ),
             ));
         };
-        let frames: Vec<u32> = all.iter().copied().filter(|&f| packed.has(seq, Kind::Image, f)).collect();
+        let frames: Vec<u32> = all
+            .iter()
+            .copied()
+            .filter(|&f| packed.has(seq, Kind::Image, f))
+            .collect();
         if frames.is_empty() {
-            return Err(FormatError::parse(packed.origin(seq, Kind::Image, 0), format!("sequence {seq} is empty: no camera image messages")));
+            return Err(FormatError::parse(
+                packed.origin(seq, Kind::Image, 0),
+                format!("sequence {seq} is empty: no camera image messages"),
+            ));
         }
         let text = packed.require(seq, Kind::Calib, 0)?;
         let origin = packed.origin(seq, Kind::Calib, 0);
-        let text = String::from_utf8(text).map_err(|_| FormatError::parse(&origin, "calib.txt is not UTF-8 text"))?;
+        let text = String::from_utf8(text)
+            .map_err(|_| FormatError::parse(&origin, "calib.txt is not UTF-8 text"))?;
         let calib = Calib::parse(&text, &origin)?;
-        Ok(SequenceReader { source: Source::Packed(packed), dataset: dataset.clone(), seq: seq.to_owned(), calib, frames })
+        Ok(SequenceReader {
+            source: Source::Packed(packed),
+            dataset: dataset.clone(),
+            seq: seq.to_owned(),
+            calib,
+            frames,
+        })
     }
 
     /// The sequence name.
@@ -163,11 +195,19 @@ impl SequenceReader {
                 None => return Ok(None),
             },
         };
-        let text = String::from_utf8(text).map_err(|_| FormatError::parse(&origin, "times.txt is not UTF-8 text"))?;
+        let text = String::from_utf8(text)
+            .map_err(|_| FormatError::parse(&origin, "times.txt is not UTF-8 text"))?;
         text.lines()
             .enumerate()
             .filter(|(_, l)| !l.trim().is_empty())
-            .map(|(i, l)| l.trim().parse::<f64>().map_err(|_| FormatError::parse(&origin, format!("line {}: {l:?} is not a time in seconds", i + 1))))
+            .map(|(i, l)| {
+                l.trim().parse::<f64>().map_err(|_| {
+                    FormatError::parse(
+                        &origin,
+                        format!("line {}: {l:?} is not a time in seconds", i + 1),
+                    )
+                })
+            })
             .collect::<Result<Vec<_>>>()
             .map(Some)
     }
@@ -193,7 +233,10 @@ impl SequenceReader {
         match &self.source {
             Source::Dir(_) => read_depth(&self.depth_path(frame), Some(image_size)),
             Source::Packed(p) => {
-                let npy = NpyFile::from_bytes(p.require(&self.seq, Kind::Depth, frame)?, &self.depth_path(frame))?;
+                let npy = NpyFile::from_bytes(
+                    p.require(&self.seq, Kind::Depth, frame)?,
+                    &self.depth_path(frame),
+                )?;
                 depth_from_npy(&npy, Some(image_size))
             }
         }
@@ -235,14 +278,22 @@ impl SequenceReader {
                     let f = NpyFile::from_bytes(bytes, &p.origin(seq, Kind::LabelsNpy, frame))?;
                     return gt_from_npy(&f, &self.dataset).map(Some);
                 }
-                let Some(bytes) = p.read(seq, Kind::VoxelLabel, frame)? else { return Ok(None) };
+                let Some(bytes) = p.read(seq, Kind::VoxelLabel, frame)? else {
+                    return Ok(None);
+                };
                 let origin = p.origin(seq, Kind::VoxelLabel, frame);
                 let raw = parse_label(&bytes, n, &origin)?;
                 let invalid = match p.read(seq, Kind::VoxelInvalid, frame)? {
-                    Some(b) => Some(parse_bits(&b, n, &p.origin(seq, Kind::VoxelInvalid, frame))?),
+                    Some(b) => Some(parse_bits(
+                        &b,
+                        n,
+                        &p.origin(seq, Kind::VoxelInvalid, frame),
+                    )?),
                     None => None,
                 };
-                self.dataset.labels_from_raw(&raw, invalid.as_deref(), &origin).map(Some)
+                self.dataset
+                    .labels_from_raw(&raw, invalid.as_deref(), &origin)
+                    .map(Some)
             }
         }
     }
@@ -250,7 +301,12 @@ impl SequenceReader {
 
 /// Ground truth of one frame in training ids: `_1_1.npy` when present, else `.label` with
 /// `.invalid` (invalid voxels -> ignore). Validates the grid size and the label ids.
-pub fn read_gt(layout: &KittiLayout, dataset: &Dataset, seq: &str, frame: u32) -> Result<Option<Vec<u8>>> {
+pub fn read_gt(
+    layout: &KittiLayout,
+    dataset: &Dataset,
+    seq: &str,
+    frame: u32,
+) -> Result<Option<Vec<u8>>> {
     let n = dataset.grid.len();
     let npy = layout.label_npy_path(seq, frame, "1_1");
     if npy.is_file() {
@@ -262,8 +318,14 @@ pub fn read_gt(layout: &KittiLayout, dataset: &Dataset, seq: &str, frame: u32) -
     }
     let raw = read_label(&label, n)?;
     let invalid_path = layout.voxels_path(seq, frame, "invalid");
-    let invalid = if invalid_path.is_file() { Some(read_bits(&invalid_path, n)?) } else { None };
-    dataset.labels_from_raw(&raw, invalid.as_deref(), &label).map(Some)
+    let invalid = if invalid_path.is_file() {
+        Some(read_bits(&invalid_path, n)?)
+    } else {
+        None
+    };
+    dataset
+        .labels_from_raw(&raw, invalid.as_deref(), &label)
+        .map(Some)
 }
 
 /// A `_1_1.npy` label grid (uint8, or any numeric dtype holding integral ids, as the
@@ -274,10 +336,23 @@ fn gt_from_npy(f: &NpyFile, dataset: &Dataset) -> Result<Vec<u8>> {
     let n = dataset.grid.len();
     let g = dataset.grid.dims;
     if f.shape() != g.as_slice() && f.shape() != [n] {
-        return Err(FormatError::parse(f.path(), format!("expected a {} label grid, found shape {:?}", dataset.grid.dims_string(), f.shape())));
+        return Err(FormatError::parse(
+            f.path(),
+            format!(
+                "expected a {} label grid, found shape {:?}",
+                dataset.grid.dims_string(),
+                f.shape()
+            ),
+        ));
     }
     let labels = f.try_labels_u8().map_err(|(i, v)| {
-        FormatError::parse(f.path(), format!("label {v} at {} is not an integer id in 0..=255", dataset.voxel_text(i)))
+        FormatError::parse(
+            f.path(),
+            format!(
+                "label {v} at {} is not an integer id in 0..=255",
+                dataset.voxel_text(i)
+            ),
+        )
     })?;
     dataset.check_gt(&labels, f.path())?;
     Ok(labels)
@@ -296,11 +371,16 @@ mod tests {
         d.grid.dims = [4, 2, 2];
         let l = KittiLayout::new(dir.path(), &d);
         std::fs::create_dir_all(l.sequence_dir("07")).unwrap();
-        Calib::kitti_odometry_00().write(&l.calib_path("07")).unwrap();
+        Calib::kitti_odometry_00()
+            .write(&l.calib_path("07"))
+            .unwrap();
         std::fs::create_dir_all(l.image_dir("07")).unwrap();
-        let e = SequenceReader::open(dir.path(), &d, "07").unwrap_err().to_string();
+        let e = SequenceReader::open(dir.path(), &d, "07")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("sequence 07 is empty"), "{e}");
-        crate::image::write_png(&l.image_path("07", 0), &crate::image::RgbImage::new(4, 4)).unwrap();
+        crate::image::write_png(&l.image_path("07", 0), &crate::image::RgbImage::new(4, 4))
+            .unwrap();
         let r = SequenceReader::open(dir.path(), &d, "07").unwrap();
         assert_eq!(r.frames(), &[0]);
         assert_eq!(r.gt(0).unwrap(), None);
@@ -322,26 +402,52 @@ mod tests {
         let mut kitti = Dataset::builtin("semantic-kitti").unwrap();
         kitti.grid.dims = [4, 2, 2];
         let kitti_layout = KittiLayout::new(dir.path(), &kitti);
-        let e = read_gt(&kitti_layout, &kitti, "07", 0).unwrap_err().to_string();
-        assert!(e.contains("000000_1_1.npy") && e.contains("label 20 at voxel 5 (x=1, y=0, z=1)"), "{e}");
-        assert!(e.contains("classes 0..=19 and the ignore id 255 (semantic-kitti declares no OOD ids)"), "{e}");
+        let e = read_gt(&kitti_layout, &kitti, "07", 0)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("000000_1_1.npy") && e.contains("label 20 at voxel 5 (x=1, y=0, z=1)"),
+            "{e}"
+        );
+        assert!(
+            e.contains("classes 0..=19 and the ignore id 255 (semantic-kitti declares no OOD ids)"),
+            "{e}"
+        );
         // 42 lies in the AuROC range 20..=254 but is no id of either dataset.
         let bad: Vec<u8> = (0..16).map(|i| if i == 7 { 42 } else { 0 }).collect();
         write_npy(&l.label_npy_path("07", 0, "1_1"), &[4, 2, 2], &bad).unwrap();
         let e = r.gt(0).unwrap_err().to_string();
         assert!(e.contains("000000_1_1.npy: label 42 at voxel 7 (x=1, y=1, z=1) is not a ground-truth id of dataset synthetic"), "{e}");
-        assert!(e.contains("classes 0..=19, the ignore id 255 and the OOD id 20"), "{e}");
-        let e = read_gt(&kitti_layout, &kitti, "07", 0).unwrap_err().to_string();
+        assert!(
+            e.contains("classes 0..=19, the ignore id 255 and the OOD id 20"),
+            "{e}"
+        );
+        let e = read_gt(&kitti_layout, &kitti, "07", 0)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("label 42 at voxel 7"), "{e}");
         // float32: integral values only, within u8.
-        for (v, says) in [(20.5f32, "label 20.5 at voxel 3 (x=0, y=1, z=1)"), (256.0, "label 256 at voxel 3"), (-1.0, "label -1 at voxel 3"), (f32::NAN, "label NaN at voxel 3")] {
+        for (v, says) in [
+            (20.5f32, "label 20.5 at voxel 3 (x=0, y=1, z=1)"),
+            (256.0, "label 256 at voxel 3"),
+            (-1.0, "label -1 at voxel 3"),
+            (f32::NAN, "label NaN at voxel 3"),
+        ] {
             let f: Vec<f32> = (0..16).map(|i| if i == 3 { v } else { 0.0 }).collect();
             write_npy(&l.label_npy_path("07", 0, "1_1"), &[4, 2, 2], &f).unwrap();
             let e = r.gt(0).unwrap_err().to_string();
-            assert!(e.contains(says) && e.contains("is not an integer id in 0..=255"), "{v}: {e}");
+            assert!(
+                e.contains(says) && e.contains("is not an integer id in 0..=255"),
+                "{v}: {e}"
+            );
         }
         write_npy(&l.label_npy_path("07", 0, "1_1"), &[2, 2, 2], &[0u8; 8]).unwrap();
-        assert!(r.gt(0).unwrap_err().to_string().contains("expected a 4x2x2 label grid"));
+        assert!(
+            r.gt(0)
+                .unwrap_err()
+                .to_string()
+                .contains("expected a 4x2x2 label grid")
+        );
         // .label: a raw id outside the map names the voxel and the map's ids.
         std::fs::remove_file(l.label_npy_path("07", 0, "1_1")).unwrap();
         let mut raw = raw;

@@ -21,7 +21,9 @@ pub fn pack_bits(bits: &[bool]) -> Vec<u8> {
 
 /// Unpacks `n` voxels from MSB-first packed bytes (which must hold at least `n` bits).
 pub fn unpack_bits(bytes: &[u8], n: usize) -> Vec<bool> {
-    (0..n).map(|i| bytes[i / 8] & (0x80 >> (i % 8)) != 0).collect()
+    (0..n)
+        .map(|i| bytes[i / 8] & (0x80 >> (i % 8)) != 0)
+        .collect()
 }
 
 /// Reads a bit-packed voxel file (`.bin`, `.invalid`, `.occluded`) of `n` voxels.
@@ -64,7 +66,10 @@ pub fn parse_label(bytes: &[u8], n: usize, path: &Path) -> Result<Vec<u16>> {
             found: bytes.len() as u64,
         });
     }
-    Ok(bytes.chunks_exact(2).map(|c| u16::from_le_bytes([c[0], c[1]])).collect())
+    Ok(bytes
+        .chunks_exact(2)
+        .map(|c| u16::from_le_bytes([c[0], c[1]]))
+        .collect())
 }
 
 /// Writes a `.label` file of raw uint16 ids atomically.
@@ -97,13 +102,25 @@ mod tests {
         assert_eq!(std::fs::metadata(&p).unwrap().len(), 10);
         assert_eq!(read_bits(&p, 77).unwrap(), bits);
         let err = read_bits(&p, 256 * 256 * 32).unwrap_err().to_string();
-        assert!(err.contains("000000.invalid") && err.contains("262144") && err.contains("found 10"), "{err}");
+        assert!(
+            err.contains("000000.invalid") && err.contains("262144") && err.contains("found 10"),
+            "{err}"
+        );
 
         let labels: Vec<u16> = (0..77u16).map(|i| i * 800).collect();
         let q = dir.path().join("000000.label");
         write_label(&q, &labels).unwrap();
-        assert_eq!(std::fs::read(&q).unwrap()[2..4], [0x20, 0x03], "little endian");
+        assert_eq!(
+            std::fs::read(&q).unwrap()[2..4],
+            [0x20, 0x03],
+            "little endian"
+        );
         assert_eq!(read_label(&q, 77).unwrap(), labels);
-        assert!(read_label(&q, 78).unwrap_err().to_string().contains("expected 156 bytes"));
+        assert!(
+            read_label(&q, 78)
+                .unwrap_err()
+                .to_string()
+                .contains("expected 156 bytes")
+        );
     }
 }

@@ -62,14 +62,23 @@ impl ScorePool {
     }
 
     /// Adds one frame: training-id ground truth and scores over the dataset grid.
-    pub fn add_frame(&mut self, dataset: &Dataset, frame_id: &str, gt: &[u8], scores: &[f32]) -> Result<()> {
+    pub fn add_frame(
+        &mut self,
+        dataset: &Dataset,
+        frame_id: &str,
+        gt: &[u8],
+        scores: &[f32],
+    ) -> Result<()> {
         let dims = dataset.grid.dims;
         check_len(&format!("ground truth of {frame_id}"), dims, gt.len())?;
         check_len(&format!("scores of {frame_id}"), dims, scores.len())?;
         let mut tagged: Vec<u64> = Vec::with_capacity(gt.len());
         for (i, (&g, &s)) in gt.iter().zip(scores).enumerate() {
             if s.is_nan() {
-                return Err(LabellingError::NaN { what: format!("scores of {frame_id}"), voxel: i });
+                return Err(LabellingError::NaN {
+                    what: format!("scores of {frame_id}"),
+                    voxel: i,
+                });
             }
             if g == dataset.ignore_id {
                 continue;
@@ -82,7 +91,11 @@ impl ScorePool {
             let k = (tagged[i] >> 1) as u32;
             let (mut pos, mut neg) = (0u64, 0u64);
             while i < tagged.len() && (tagged[i] >> 1) as u32 == k {
-                if tagged[i] & 1 == 1 { pos += 1 } else { neg += 1 }
+                if tagged[i] & 1 == 1 {
+                    pos += 1
+                } else {
+                    neg += 1
+                }
                 i += 1;
             }
             self.entries.push((k, pos, neg));
@@ -159,7 +172,9 @@ pub fn calibrate(pool: &mut ScorePool, target: Target) -> Result<Calibration> {
         Target::Precision(p) => ("precision", p),
     };
     if !(value > 0.0 && value <= 1.0) {
-        return Err(LabellingError::Invalid(format!("target {name} must be in (0, 1], found {value}")));
+        return Err(LabellingError::Invalid(format!(
+            "target {name} must be in (0, 1], found {value}"
+        )));
     }
     pool.compact();
     let positives: u64 = pool.entries.iter().map(|e| e.1).sum();
@@ -197,7 +212,12 @@ pub fn calibrate(pool: &mut ScorePool, target: Target) -> Result<Calibration> {
             _ => {}
         }
     }
-    best.ok_or_else(|| LabellingError::Invalid(format!("no threshold reaches {name} {value} on the {} labelled frames", pool.frames)))
+    best.ok_or_else(|| {
+        LabellingError::Invalid(format!(
+            "no threshold reaches {name} {value} on the {} labelled frames",
+            pool.frames
+        ))
+    })
 }
 
 #[cfg(test)]
@@ -216,7 +236,10 @@ mod tests {
         pool.add_frame(&d, "f", &gt, &scores).unwrap();
         // Recall 0.5 needs 2 of 3 positives: the 0.8 group (tp 2, fp 1).
         let c = calibrate(&mut pool, Target::Recall(0.5)).unwrap();
-        assert_eq!((c.operating_score, c.true_positives, c.false_positives), (0.8, 2, 1));
+        assert_eq!(
+            (c.operating_score, c.true_positives, c.false_positives),
+            (0.8, 2, 1)
+        );
         assert!(c.threshold < 0.8 && c.threshold.next_up() == 0.8);
         // Precision 0.75: points 1.0 (0.9), 0.667 (0.8), 0.75 (0.5): the deepest is 0.5.
         let c = calibrate(&mut pool, Target::Precision(0.75)).unwrap();
@@ -225,7 +248,12 @@ mod tests {
         assert!(calibrate(&mut pool, Target::Recall(0.0)).is_err());
         let mut none = ScorePool::new();
         none.add_frame(&d, "f", &[0; 8], &[0.0; 8]).unwrap();
-        assert!(calibrate(&mut none, Target::Recall(0.5)).unwrap_err().to_string().contains("no ground-truth OOD voxel"));
+        assert!(
+            calibrate(&mut none, Target::Recall(0.5))
+                .unwrap_err()
+                .to_string()
+                .contains("no ground-truth OOD voxel")
+        );
         // -0.0 and 0.0 are one score; merging pools sums the groups.
         let mut other = ScorePool::new();
         other.add_frame(&d, "g", &[0; 8], &[0.0; 8]).unwrap();

@@ -36,7 +36,10 @@ pub struct CandidateParams {
 
 impl Default for CandidateParams {
     fn default() -> Self {
-        CandidateParams { threshold: DEFAULT_THRESHOLD, min_voxels: DEFAULT_MIN_VOXELS }
+        CandidateParams {
+            threshold: DEFAULT_THRESHOLD,
+            min_voxels: DEFAULT_MIN_VOXELS,
+        }
     }
 }
 
@@ -78,7 +81,10 @@ impl MetricBox {
     /// (index + 1) (max).
     pub fn of(grid: &GridSpec, b: &VoxelBox) -> MetricBox {
         let s = f64::from(grid.voxel_size);
-        let mut out = MetricBox { min: [0.0; 3], max: [0.0; 3] };
+        let mut out = MetricBox {
+            min: [0.0; 3],
+            max: [0.0; 3],
+        };
         for a in 0..3 {
             let o = f64::from(grid.origin[a]);
             out.min[a] = o + s * b.min[a] as f64;
@@ -137,15 +143,29 @@ pub struct Detection {
 pub fn find_candidates(input: &CandidateInput<'_>, params: &CandidateParams) -> Result<Detection> {
     let grid = &input.dataset.grid;
     let dims = grid.dims;
-    check_len(&format!("scores of {}", input.frame_id), dims, input.scores.len())?;
-    check_len(&format!("predictions of {}", input.frame_id), dims, input.pred.len())?;
+    check_len(
+        &format!("scores of {}", input.frame_id),
+        dims,
+        input.scores.len(),
+    )?;
+    check_len(
+        &format!("predictions of {}", input.frame_id),
+        dims,
+        input.pred.len(),
+    )?;
     if !params.threshold.is_finite() {
-        return Err(LabellingError::Invalid(format!("candidate threshold must be finite, found {}", params.threshold)));
+        return Err(LabellingError::Invalid(format!(
+            "candidate threshold must be finite, found {}",
+            params.threshold
+        )));
     }
     let mut mask = Vec::with_capacity(input.scores.len());
     for (i, &s) in input.scores.iter().enumerate() {
         if s.is_nan() {
-            return Err(LabellingError::NaN { what: format!("scores of {}", input.frame_id), voxel: i });
+            return Err(LabellingError::NaN {
+                what: format!("scores of {}", input.frame_id),
+                voxel: i,
+            });
         }
         mask.push(s > params.threshold);
     }
@@ -157,7 +177,10 @@ pub fn find_candidates(input: &CandidateInput<'_>, params: &CandidateParams) -> 
             continue;
         }
         class_counts.fill(0);
-        let mut b = VoxelBox { min: [usize::MAX; 3], max: [0; 3] };
+        let mut b = VoxelBox {
+            min: [usize::MAX; 3],
+            max: [0; 3],
+        };
         let (mut max_score, mut sum) = (f32::NEG_INFINITY, 0f64);
         for &v in vox {
             let v = v as usize;
@@ -179,11 +202,19 @@ pub fn find_candidates(input: &CandidateInput<'_>, params: &CandidateParams) -> 
             .max_by_key(|&(_, &n)| n)
             .map(|(c, &n)| (c as u8, n))
             .unwrap_or((0, 0));
-        let class_name = input.dataset.classes.get(usize::from(class_id)).map_or_else(|| format!("id {class_id}"), |c| c.name.clone());
+        let class_name = input
+            .dataset
+            .classes
+            .get(usize::from(class_id))
+            .map_or_else(|| format!("id {class_id}"), |c| c.name.clone());
         let box_m = MetricBox::of(grid, &b);
         let centre_m = box_m.centre();
-        let distance_m = (centre_m[0] * centre_m[0] + centre_m[1] * centre_m[1] + centre_m[2] * centre_m[2]).sqrt();
-        let image_box = input.camera.and_then(|(m, size)| crate::project::image_box(m, box_m.min, box_m.max, size));
+        let distance_m =
+            (centre_m[0] * centre_m[0] + centre_m[1] * centre_m[1] + centre_m[2] * centre_m[2])
+                .sqrt();
+        let image_box = input
+            .camera
+            .and_then(|(m, size)| crate::project::image_box(m, box_m.min, box_m.max, size));
         let cand = Candidate {
             id: id as u32,
             voxels: vox.len() as u64,
@@ -200,9 +231,16 @@ pub fn find_candidates(input: &CandidateInput<'_>, params: &CandidateParams) -> 
         };
         found.push((cand, vox.to_vec()));
     }
-    found.sort_by(|a, b| b.0.max_score.total_cmp(&a.0.max_score).then(a.0.id.cmp(&b.0.id)));
+    found.sort_by(|a, b| {
+        b.0.max_score
+            .total_cmp(&a.0.max_score)
+            .then(a.0.id.cmp(&b.0.id))
+    });
     let (candidates, members) = found.into_iter().unzip();
-    Ok(Detection { candidates, members })
+    Ok(Detection {
+        candidates,
+        members,
+    })
 }
 
 /// The file `OUT/sequences/<seq>/candidates/<frame>.json`.
@@ -226,7 +264,13 @@ pub struct CandidatesFile {
 
 impl CandidatesFile {
     /// The file of a detection.
-    pub fn new(sequence: &str, frame: u32, params: &CandidateParams, input: &CandidateInput<'_>, detection: &Detection) -> Self {
+    pub fn new(
+        sequence: &str,
+        frame: u32,
+        params: &CandidateParams,
+        input: &CandidateInput<'_>,
+        detection: &Detection,
+    ) -> Self {
         CandidatesFile {
             sequence: sequence.to_owned(),
             frame: proood_formats::layout::frame_name(frame),
@@ -243,15 +287,27 @@ impl CandidatesFile {
 /// `sequences/<seq>/candidates/<frame>.json`); returns the detection for evaluation and
 /// pictures. `proood infer`, the pipeline's score stage and `proood candidates` all use it,
 /// so their files are byte-identical for the same inputs.
-pub fn detect_and_write(path: &Path, sequence: &str, frame: u32, input: &CandidateInput<'_>, params: &CandidateParams) -> Result<Detection> {
+pub fn detect_and_write(
+    path: &Path,
+    sequence: &str,
+    frame: u32,
+    input: &CandidateInput<'_>,
+    params: &CandidateParams,
+) -> Result<Detection> {
     let detection = find_candidates(input, params)?;
-    write_candidates(path, &CandidatesFile::new(sequence, frame, params, input, &detection))?;
+    write_candidates(
+        path,
+        &CandidatesFile::new(sequence, frame, params, input, &detection),
+    )?;
     Ok(detection)
 }
 
 /// Writes a candidates file as pretty JSON, atomically.
 pub fn write_candidates(path: &Path, file: &CandidatesFile) -> Result<()> {
-    let mut text = serde_json::to_string_pretty(file).map_err(|e| LabellingError::Json { path: path.to_owned(), message: e.to_string() })?;
+    let mut text = serde_json::to_string_pretty(file).map_err(|e| LabellingError::Json {
+        path: path.to_owned(),
+        message: e.to_string(),
+    })?;
     text.push('\n');
     proood_formats::atomic::write_bytes(path, text.as_bytes())?;
     Ok(())
@@ -260,7 +316,10 @@ pub fn write_candidates(path: &Path, file: &CandidatesFile) -> Result<()> {
 /// Reads a candidates file.
 pub fn read_candidates(path: &Path) -> Result<CandidatesFile> {
     let text = proood_formats::atomic::read_text(path)?;
-    serde_json::from_str(&text).map_err(|e| LabellingError::Json { path: path.to_owned(), message: format!("not a candidates file: {e}") })
+    serde_json::from_str(&text).map_err(|e| LabellingError::Json {
+        path: path.to_owned(),
+        message: format!("not a candidates file: {e}"),
+    })
 }
 
 #[cfg(test)]
@@ -281,7 +340,11 @@ mod tests {
         let mut pred = vec![0u8; g.len()];
         // Object A: (1,1,0), (2,2,1) (corner neighbours) and (2,1,0): scores 0.8, 0.9, 0.8;
         // classes car, car, person.
-        for (p, s, c) in [([1, 1, 0], 0.8, 1), ([2, 2, 1], 0.9, 1), ([2, 1, 0], 0.8, 6)] {
+        for (p, s, c) in [
+            ([1, 1, 0], 0.8, 1),
+            ([2, 2, 1], 0.9, 1),
+            ([2, 1, 0], 0.8, 6),
+        ] {
             scores[g.index(p[0], p[1], p[2])] = s;
             pred[g.index(p[0], p[1], p[2])] = c;
         }
@@ -293,13 +356,32 @@ mod tests {
         // A lone voxel: dropped by min_voxels = 2; a voxel exactly at the threshold: not in.
         scores[g.index(5, 0, 0)] = 0.99;
         scores[g.index(1, 1, 1)] = 0.5;
-        let input = CandidateInput { frame_id: "t", dataset: &d, scores: &scores, pred: &pred, camera: None };
-        let det = find_candidates(&input, &CandidateParams { threshold: 0.5, min_voxels: 2 }).unwrap();
+        let input = CandidateInput {
+            frame_id: "t",
+            dataset: &d,
+            scores: &scores,
+            pred: &pred,
+            camera: None,
+        };
+        let det = find_candidates(
+            &input,
+            &CandidateParams {
+                threshold: 0.5,
+                min_voxels: 2,
+            },
+        )
+        .unwrap();
         assert_eq!(det.candidates.len(), 2);
         let (b, a) = (&det.candidates[0], &det.candidates[1]);
         assert_eq!((a.id, a.voxels, a.max_score), (0, 3, 0.9));
         assert!((a.mean_score - (0.8f32 as f64 * 2.0 + 0.9f32 as f64) / 3.0).abs() < 1e-12);
-        assert_eq!(a.box_voxels, VoxelBox { min: [1, 1, 0], max: [2, 2, 1] });
+        assert_eq!(
+            a.box_voxels,
+            VoxelBox {
+                min: [1, 1, 0],
+                max: [2, 2, 1]
+            }
+        );
         let s = f64::from(g.voxel_size);
         let want_min = [0.0 + s, -25.6f32 as f64 + s, -2.0];
         let want_max = [3.0 * s, -25.6f32 as f64 + 3.0 * s, -2.0 + 2.0 * s];
@@ -309,10 +391,16 @@ mod tests {
         }
         let c = a.centre_m;
         assert!((a.distance_m - (c[0] * c[0] + c[1] * c[1] + c[2] * c[2]).sqrt()).abs() < 1e-12);
-        assert_eq!((a.class_id, a.class_name.as_str(), a.class_voxels), (1, "car", 2));
+        assert_eq!(
+            (a.class_id, a.class_name.as_str(), a.class_voxels),
+            (1, "car", 2)
+        );
         // B: the tie car/person goes to car (id 1 < 6); the lone voxel (id 1) is dropped.
         assert_eq!((b.id, b.voxels, b.class_id), (2, 2, 1));
-        assert_eq!(det.members[0], vec![g.index(7, 7, 2) as u32, g.index(7, 7, 3) as u32]);
+        assert_eq!(
+            det.members[0],
+            vec![g.index(7, 7, 2) as u32, g.index(7, 7, 3) as u32]
+        );
     }
 
     #[test]
@@ -323,17 +411,58 @@ mod tests {
         scores[63] = 1.0;
         scores[30] = 2.0;
         let pred = vec![0u8; 64];
-        let input = CandidateInput { frame_id: "07/000005", dataset: &d, scores: &scores, pred: &pred, camera: None };
-        let det = find_candidates(&input, &CandidateParams { threshold: 0.0, min_voxels: 1 }).unwrap();
-        assert_eq!(det.candidates.iter().map(|c| c.id).collect::<Vec<_>>(), vec![1, 0, 2]);
-        let empty = find_candidates(&input, &CandidateParams { threshold: 5.0, min_voxels: 1 }).unwrap();
+        let input = CandidateInput {
+            frame_id: "07/000005",
+            dataset: &d,
+            scores: &scores,
+            pred: &pred,
+            camera: None,
+        };
+        let det = find_candidates(
+            &input,
+            &CandidateParams {
+                threshold: 0.0,
+                min_voxels: 1,
+            },
+        )
+        .unwrap();
+        assert_eq!(
+            det.candidates.iter().map(|c| c.id).collect::<Vec<_>>(),
+            vec![1, 0, 2]
+        );
+        let empty = find_candidates(
+            &input,
+            &CandidateParams {
+                threshold: 5.0,
+                min_voxels: 1,
+            },
+        )
+        .unwrap();
         assert!(empty.candidates.is_empty());
-        let short = CandidateInput { scores: &scores[..10], ..input };
-        let e = find_candidates(&short, &CandidateParams::default()).unwrap_err().to_string();
-        assert!(e.contains("scores of 07/000005") && e.contains("expected 64") && e.contains("found 10"), "{e}");
+        let short = CandidateInput {
+            scores: &scores[..10],
+            ..input
+        };
+        let e = find_candidates(&short, &CandidateParams::default())
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("scores of 07/000005")
+                && e.contains("expected 64")
+                && e.contains("found 10"),
+            "{e}"
+        );
         let mut nan = scores.clone();
         nan[7] = f32::NAN;
-        let e = find_candidates(&CandidateInput { scores: &nan, ..input }, &CandidateParams::default()).unwrap_err().to_string();
+        let e = find_candidates(
+            &CandidateInput {
+                scores: &nan,
+                ..input
+            },
+            &CandidateParams::default(),
+        )
+        .unwrap_err()
+        .to_string();
         assert!(e.contains("voxel 7"), "{e}");
     }
 
@@ -342,7 +471,13 @@ mod tests {
         let d = dataset([4, 4, 4]);
         let scores = vec![1.0f32; 64];
         let pred = vec![9u8; 64];
-        let input = CandidateInput { frame_id: "t", dataset: &d, scores: &scores, pred: &pred, camera: None };
+        let input = CandidateInput {
+            frame_id: "t",
+            dataset: &d,
+            scores: &scores,
+            pred: &pred,
+            camera: None,
+        };
         let p = CandidateParams::default();
         let det = find_candidates(&input, &p).unwrap();
         let f = CandidatesFile::new("07", 5, &p, &input, &det);

@@ -34,7 +34,13 @@ pub fn score_rgb(t: f32) -> [u8; 3] {
 
 /// `(s - lo) / (hi - lo)`, 1 when the range is empty and s >= hi.
 pub fn normalise(s: f32, lo: f32, hi: f32) -> f32 {
-    if hi > lo { (s - lo) / (hi - lo) } else if s >= hi { 1.0 } else { 0.0 }
+    if hi > lo {
+        (s - lo) / (hi - lo)
+    } else if s >= hi {
+        1.0
+    } else {
+        0.0
+    }
 }
 
 #[cfg(test)]

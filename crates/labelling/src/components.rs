@@ -70,7 +70,10 @@ impl Components {
 /// mask of another length gives no component (callers check lengths first, naming the file).
 pub fn components(dims: [usize; 3], mask: &[bool], connectivity: Connectivity) -> Components {
     let n = dims[0] * dims[1] * dims[2];
-    let mut out = Components { voxels: Vec::new(), starts: vec![0] };
+    let mut out = Components {
+        voxels: Vec::new(),
+        starts: vec![0],
+    };
     if mask.len() != n || n == 0 || n > u32::MAX as usize {
         return out;
     }
@@ -148,12 +151,18 @@ mod tests {
         assert_eq!(full.len(), 1);
         assert_eq!(full.get(0), (0..60).collect::<Vec<u32>>().as_slice());
         // An L along the x = 2 and z = 4 borders, plus a lone voxel in the far corner.
-        let m = grid(dims, &[[2, 0, 4], [2, 1, 4], [2, 2, 4], [1, 2, 4], [0, 0, 0]]);
+        let m = grid(
+            dims,
+            &[[2, 0, 4], [2, 1, 4], [2, 2, 4], [1, 2, 4], [0, 0, 0]],
+        );
         let c = components(dims, &m, Connectivity::TwentySix);
         assert_eq!(c.len(), 2);
         assert_eq!(c.get(0), &[0]);
         let idx = |x: usize, y: usize, z: usize| ((x * 4 + y) * 5 + z) as u32;
-        assert_eq!(c.get(1), &[idx(1, 2, 4), idx(2, 0, 4), idx(2, 1, 4), idx(2, 2, 4)]);
+        assert_eq!(
+            c.get(1),
+            &[idx(1, 2, 4), idx(2, 0, 4), idx(2, 1, 4), idx(2, 2, 4)]
+        );
         assert_eq!(c.total_voxels(), 5);
     }
 }

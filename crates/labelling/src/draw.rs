@@ -15,7 +15,8 @@ pub fn put(img: &mut RgbImage, u: i64, v: i64, rgb: [u8; 3]) {
 pub fn blend(img: &mut RgbImage, u: i64, v: i64, rgb: [u8; 3], alpha: f32) {
     if u >= 0 && v >= 0 && u < i64::from(img.width) && v < i64::from(img.height) {
         let old = img.get(u as u32, v as u32);
-        let mix = [0, 1, 2].map(|c| (f32::from(old[c]) * (1.0 - alpha) + f32::from(rgb[c]) * alpha).round() as u8);
+        let mix = [0, 1, 2]
+            .map(|c| (f32::from(old[c]) * (1.0 - alpha) + f32::from(rgb[c]) * alpha).round() as u8);
         img.put(u as u32, v as u32, mix);
     }
 }
@@ -102,7 +103,14 @@ pub fn text(img: &mut RgbImage, u: i64, v: i64, text: &str, scale: i64, rgb: [u8
             for (r, bits) in rows.iter().enumerate() {
                 for col in 0..3 {
                     if bits & (4 >> col) != 0 {
-                        fill(img, x + col * scale, v + r as i64 * scale, x + (col + 1) * scale, v + (r as i64 + 1) * scale, rgb);
+                        fill(
+                            img,
+                            x + col * scale,
+                            v + r as i64 * scale,
+                            x + (col + 1) * scale,
+                            v + (r as i64 + 1) * scale,
+                            rgb,
+                        );
                     }
                 }
             }

@@ -10,7 +10,9 @@ pub enum LabellingError {
     #[error(transparent)]
     Format(#[from] proood_formats::FormatError),
     /// An input slice does not fit the grid.
-    #[error("{what}: expected {expected} values (grid {grid}), found {found}; is the grid size right?")]
+    #[error(
+        "{what}: expected {expected} values (grid {grid}), found {found}; is the grid size right?"
+    )]
     Size {
         /// Which input, e.g. "scores of 07/000005".
         what: String,

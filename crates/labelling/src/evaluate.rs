@@ -52,12 +52,18 @@ impl ObjectCounts {
 
     /// Candidates overlapping a GT object / candidates; `None` without candidates.
     pub fn precision(&self) -> Option<f64> {
-        (self.candidates > 0).then(|| (self.candidates - self.false_positives) as f64 / self.candidates as f64)
+        (self.candidates > 0)
+            .then(|| (self.candidates - self.false_positives) as f64 / self.candidates as f64)
     }
 }
 
 /// The counts of one frame: its `detection` against its ground truth `gt` (training ids).
-pub fn evaluate_frame(dataset: &Dataset, frame_id: &str, gt: &[u8], detection: &Detection) -> Result<ObjectCounts> {
+pub fn evaluate_frame(
+    dataset: &Dataset,
+    frame_id: &str,
+    gt: &[u8],
+    detection: &Detection,
+) -> Result<ObjectCounts> {
     let dims = dataset.grid.dims;
     check_len(&format!("ground truth of {frame_id}"), dims, gt.len())?;
     let mask: Vec<bool> = gt.iter().map(|&g| dataset.is_ood_id(g)).collect();
@@ -120,18 +126,45 @@ mod tests {
         // A false positive far away, two voxels.
         scores[g.index(7, 7, 0)] = 1.0;
         scores[g.index(7, 7, 1)] = 1.0;
-        let input = CandidateInput { frame_id: "t", dataset: &d, scores: &scores, pred: &pred, camera: None };
-        let det = find_candidates(&input, &CandidateParams { threshold: 0.5, min_voxels: 1 }).unwrap();
+        let input = CandidateInput {
+            frame_id: "t",
+            dataset: &d,
+            scores: &scores,
+            pred: &pred,
+            camera: None,
+        };
+        let det = find_candidates(
+            &input,
+            &CandidateParams {
+                threshold: 0.5,
+                min_voxels: 1,
+            },
+        )
+        .unwrap();
         let c = evaluate_frame(&d, "t", &gt, &det).unwrap();
-        assert_eq!(c, ObjectCounts { frames: 1, gt_objects: 2, gt_recalled: 1, candidates: 2, false_positives: 1 });
+        assert_eq!(
+            c,
+            ObjectCounts {
+                frames: 1,
+                gt_objects: 2,
+                gt_recalled: 1,
+                candidates: 2,
+                false_positives: 1
+            }
+        );
         let mut sum = ObjectCounts::default();
         sum.merge(&c);
-        sum.merge(&ObjectCounts { frames: 1, ..ObjectCounts::default() });
+        sum.merge(&ObjectCounts {
+            frames: 1,
+            ..ObjectCounts::default()
+        });
         assert_eq!(sum.recall(), Some(0.5));
         assert_eq!(sum.fp_per_frame(), Some(0.5));
         assert_eq!(sum.precision(), Some(0.5));
         assert_eq!(ObjectCounts::default().recall(), None);
-        let e = evaluate_frame(&d, "07/000010", &gt[..5], &det).unwrap_err().to_string();
+        let e = evaluate_frame(&d, "07/000010", &gt[..5], &det)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("ground truth of 07/000010"), "{e}");
     }
 }

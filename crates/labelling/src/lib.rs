@@ -29,8 +29,9 @@ pub mod report;
 pub mod sheet;
 
 pub use candidates::{
-    Candidate, CandidateInput, CandidateParams, CandidatesFile, Detection, ImageBox, MetricBox, VoxelBox,
-    DEFAULT_MIN_VOXELS, DEFAULT_THRESHOLD, detect_and_write, find_candidates, read_candidates, write_candidates,
+    Candidate, CandidateInput, CandidateParams, CandidatesFile, DEFAULT_MIN_VOXELS,
+    DEFAULT_THRESHOLD, Detection, ImageBox, MetricBox, VoxelBox, detect_and_write, find_candidates,
+    read_candidates, write_candidates,
 };
 pub use components::{Components, Connectivity, components};
 pub use error::{LabellingError, Result};

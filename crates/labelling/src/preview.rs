@@ -44,7 +44,12 @@ pub const OVERLAY_TOP_SHARE: f64 = 0.01;
 /// [`claims`]); `threshold` alone when there are none.
 pub fn overlay_cut(scores: &[f32], pred: &[u8], threshold: f32, share: f64) -> f32 {
     let floor = range(scores).0;
-    let mut occupied: Vec<f32> = scores.iter().zip(pred).filter(|(s, p)| **p != 0 && claims(**s, floor)).map(|(s, _)| *s).collect();
+    let mut occupied: Vec<f32> = scores
+        .iter()
+        .zip(pred)
+        .filter(|(s, p)| **p != 0 && claims(**s, floor))
+        .map(|(s, _)| *s)
+        .collect();
     if occupied.is_empty() {
         return threshold;
     }
@@ -123,12 +128,31 @@ impl PreviewLayout {
         let bar = (bev_score.0 + pane.0 + GAP, top);
         let after_bar = bar.0 + 2 * BAR + GAP;
         let bev_gt = has_gt.then_some((after_bar, top));
-        let row_w = if has_gt { after_bar + pane.0 } else { after_bar };
-        PreviewLayout { size: (image.0.max(row_w), top + pane.1), scale, pane, camera: (0, 0), bev_pred, bev_score, bar, bev_gt }
+        let row_w = if has_gt {
+            after_bar + pane.0
+        } else {
+            after_bar
+        };
+        PreviewLayout {
+            size: (image.0.max(row_w), top + pane.1),
+            scale,
+            pane,
+            camera: (0, 0),
+            bev_pred,
+            bev_score,
+            bar,
+            bev_gt,
+        }
     }
 
     /// The top-left pixel, within a BEV pane at `origin`, of voxel column (x, y).
-    pub fn bev_pixel(&self, dims: [usize; 3], origin: (u32, u32), x: usize, y: usize) -> (u32, u32) {
+    pub fn bev_pixel(
+        &self,
+        dims: [usize; 3],
+        origin: (u32, u32),
+        x: usize,
+        y: usize,
+    ) -> (u32, u32) {
         let col = (dims[1] - 1 - y) as u32 * self.scale;
         let row = (dims[0] - 1 - x) as u32 * self.scale;
         (origin.0 + col, origin.1 + row)
@@ -155,7 +179,12 @@ pub fn colour_range(scores: &[f32], pred: &[u8], dims: [usize; 3]) -> (f32, f32)
         .chunks(z)
         .zip(pred.chunks(z))
         .filter(|(_, p)| p.iter().any(|&c| c != 0))
-        .map(|(s, _)| s.iter().copied().filter(|v| v.is_finite()).fold(f32::NEG_INFINITY, f32::max))
+        .map(|(s, _)| {
+            s.iter()
+                .copied()
+                .filter(|v| v.is_finite())
+                .fold(f32::NEG_INFINITY, f32::max)
+        })
         .filter(|&m| claims(m, floor))
         .collect();
     if maxima.is_empty() {
@@ -185,10 +214,22 @@ fn range(scores: &[f32]) -> (f32, f32) {
 pub fn render(input: &PreviewInput<'_>) -> Result<RgbImage> {
     let d = input.dataset;
     let dims = d.grid.dims;
-    check_len(&format!("scores of {}", input.frame_id), dims, input.scores.len())?;
-    check_len(&format!("predictions of {}", input.frame_id), dims, input.pred.len())?;
+    check_len(
+        &format!("scores of {}", input.frame_id),
+        dims,
+        input.scores.len(),
+    )?;
+    check_len(
+        &format!("predictions of {}", input.frame_id),
+        dims,
+        input.pred.len(),
+    )?;
     if let Some(gt) = input.gt {
-        check_len(&format!("ground truth of {}", input.frame_id), dims, gt.len())?;
+        check_len(
+            &format!("ground truth of {}", input.frame_id),
+            dims,
+            gt.len(),
+        )?;
     }
     let img = input.image;
     let l = PreviewLayout::new(dims, (img.width, img.height), input.gt.is_some());
@@ -200,36 +241,82 @@ pub fn render(input: &PreviewInput<'_>) -> Result<RgbImage> {
     let (lo, hi) = colour_range(input.scores, input.pred, dims);
     let column = |values: &[u8], skip: &dyn Fn(u8) -> bool, x: usize, y: usize| -> Option<u8> {
         let base = (x * dims[1] + y) * dims[2];
-        (0..dims[2]).rev().map(|z| values[base + z]).find(|&v| !skip(v))
+        (0..dims[2])
+            .rev()
+            .map(|z| values[base + z])
+            .find(|&v| !skip(v))
     };
     let s = i64::from(l.scale);
     // Columns holding a GT OOD voxel, filled in the same pass as the GT pane.
-    let mut ood_columns = vec![false; if input.gt.is_some() { dims[0] * dims[1] } else { 0 }];
+    let mut ood_columns = vec![
+        false;
+        if input.gt.is_some() {
+            dims[0] * dims[1]
+        } else {
+            0
+        }
+    ];
     for x in 0..dims[0] {
         for y in 0..dims[1] {
             let base = (x * dims[1] + y) * dims[2];
             let (u, v) = l.bev_pixel(dims, l.bev_pred, x, y);
             let c = column(input.pred, &|p| p == 0, x, y).map_or(BACKGROUND, |p| d.class_rgb(p));
-            fill(&mut out, i64::from(u), i64::from(v), i64::from(u) + s, i64::from(v) + s, c);
-            let m = input.scores[base..base + dims[2]].iter().copied().fold(f32::NEG_INFINITY, f32::max);
+            fill(
+                &mut out,
+                i64::from(u),
+                i64::from(v),
+                i64::from(u) + s,
+                i64::from(v) + s,
+                c,
+            );
+            let m = input.scores[base..base + dims[2]]
+                .iter()
+                .copied()
+                .fold(f32::NEG_INFINITY, f32::max);
             let (u, v) = l.bev_pixel(dims, l.bev_score, x, y);
-            fill(&mut out, i64::from(u), i64::from(v), i64::from(u) + s, i64::from(v) + s, score_rgb(normalise(m, lo, hi)));
+            fill(
+                &mut out,
+                i64::from(u),
+                i64::from(v),
+                i64::from(u) + s,
+                i64::from(v) + s,
+                score_rgb(normalise(m, lo, hi)),
+            );
             if let (Some(gt), Some(origin)) = (input.gt, l.bev_gt) {
-                let c = column(gt, &|g| g == 0 || g == d.ignore_id, x, y).map_or(BACKGROUND, |g| d.class_rgb(g));
+                let c = column(gt, &|g| g == 0 || g == d.ignore_id, x, y)
+                    .map_or(BACKGROUND, |g| d.class_rgb(g));
                 let (u, v) = l.bev_pixel(dims, origin, x, y);
-                fill(&mut out, i64::from(u), i64::from(v), i64::from(u) + s, i64::from(v) + s, c);
-                ood_columns[x * dims[1] + y] = gt[base..base + dims[2]].iter().any(|&g| d.is_ood_id(g));
+                fill(
+                    &mut out,
+                    i64::from(u),
+                    i64::from(v),
+                    i64::from(u) + s,
+                    i64::from(v) + s,
+                    c,
+                );
+                ood_columns[x * dims[1] + y] =
+                    gt[base..base + dims[2]].iter().any(|&g| d.is_ood_id(g));
             }
         }
     }
     colour_bar(&mut out, &l, lo, hi);
     outline_ood_footprint(&mut out, &l, dims, &ood_columns);
-    for origin in [Some(l.bev_pred), Some(l.bev_score), l.bev_gt].into_iter().flatten() {
+    for origin in [Some(l.bev_pred), Some(l.bev_score), l.bev_gt]
+        .into_iter()
+        .flatten()
+    {
         for c in input.candidates {
             let b = &c.box_voxels;
             let (u0, v0) = l.bev_pixel(dims, origin, b.max[0], b.max[1]);
             let (u1, v1) = l.bev_pixel(dims, origin, b.min[0], b.min[1]);
-            rect(&mut out, i64::from(u0), i64::from(v0), i64::from(u1) + s - 1, i64::from(v1) + s - 1, BOX);
+            rect(
+                &mut out,
+                i64::from(u0),
+                i64::from(v0),
+                i64::from(u1) + s - 1,
+                i64::from(v1) + s - 1,
+                BOX,
+            );
         }
     }
     Ok(out)
@@ -239,7 +326,12 @@ pub fn render(input: &PreviewInput<'_>) -> Result<RgbImage> {
 /// (`ood_columns`, x-major; empty without ground truth) in the score pane: each side of an
 /// OOD column that borders a non-OOD column of the grid gets a one-pixel strip in the outline
 /// colour on the neighbour's side.
-fn outline_ood_footprint(out: &mut RgbImage, l: &PreviewLayout, dims: [usize; 3], ood_columns: &[bool]) {
+fn outline_ood_footprint(
+    out: &mut RgbImage,
+    l: &PreviewLayout,
+    dims: [usize; 3],
+    ood_columns: &[bool],
+) {
     if ood_columns.is_empty() {
         return;
     }
@@ -280,7 +372,11 @@ struct Footprint {
 impl Footprint {
     /// The flat (row-major) indices of the pixels it covers in an image `width` wide.
     fn pixels(&self, width: usize) -> impl Iterator<Item = usize> + '_ {
-        self.rows.clone().flat_map(move |pv| self.cols.clone().map(move |pu| pv as usize * width + pu as usize))
+        self.rows.clone().flat_map(move |pv| {
+            self.cols
+                .clone()
+                .map(move |pu| pv as usize * width + pu as usize)
+        })
     }
 }
 
@@ -290,14 +386,26 @@ fn footprint(input: &PreviewInput<'_>, i: usize, focal: f64) -> Option<Footprint
     let grid = &input.dataset.grid;
     let [x, y, z] = grid.coords(i);
     let c = grid.centre(x, y, z);
-    let (u, v, depth) = project(input.image_from_velo, [f64::from(c[0]), f64::from(c[1]), f64::from(c[2])]);
+    let (u, v, depth) = project(
+        input.image_from_velo,
+        [f64::from(c[0]), f64::from(c[1]), f64::from(c[2])],
+    );
     if depth < crate::project::NEAR_M || !u.is_finite() || !v.is_finite() {
         return None;
     }
-    let r = (0.5 * focal * f64::from(grid.voxel_size) / depth).round().max(1.0) as i64;
+    let r = (0.5 * focal * f64::from(grid.voxel_size) / depth)
+        .round()
+        .max(1.0) as i64;
     let (u, v) = (u.floor() as i64, v.floor() as i64);
-    let (rows, cols) = ((v - r).max(0)..(v + r).min(h), (u - r).max(0)..(u + r).min(w));
-    (!rows.is_empty() && !cols.is_empty()).then_some(Footprint { rows, cols, depth: depth as f32 })
+    let (rows, cols) = (
+        (v - r).max(0)..(v + r).min(h),
+        (u - r).max(0)..(u + r).min(w),
+    );
+    (!rows.is_empty() && !cols.is_empty()).then_some(Footprint {
+        rows,
+        cols,
+        depth: depth as f32,
+    })
 }
 
 /// The camera image with the projected high-score voxels and the 2D boxes. The overlay is
@@ -323,12 +431,19 @@ fn camera_pane(out: &mut RgbImage, input: &PreviewInput<'_>, lo: f32, hi: f32) {
     }
     let tolerance = input.dataset.grid.voxel_size;
     let mut best = vec![f32::NEG_INFINITY; w * h];
-    let cut = overlay_cut(input.scores, input.pred, input.overlay_threshold, OVERLAY_TOP_SHARE);
+    let cut = overlay_cut(
+        input.scores,
+        input.pred,
+        input.overlay_threshold,
+        OVERLAY_TOP_SHARE,
+    );
     for (i, &s) in input.scores.iter().enumerate() {
         if !(s > cut) {
             continue;
         }
-        let Some(f) = footprint(input, i, focal) else { continue };
+        let Some(f) = footprint(input, i, focal) else {
+            continue;
+        };
         for k in f.pixels(w) {
             if f.depth <= nearest[k] + tolerance {
                 best[k] = best[k].max(s);
@@ -337,13 +452,22 @@ fn camera_pane(out: &mut RgbImage, input: &PreviewInput<'_>, lo: f32, hi: f32) {
     }
     for (k, &s) in best.iter().enumerate() {
         if s > f32::NEG_INFINITY {
-            blend(out, (k % w) as i64, (k / w) as i64, score_rgb(normalise(s, lo, hi)), 0.7);
+            blend(
+                out,
+                (k % w) as i64,
+                (k / w) as i64,
+                score_rgb(normalise(s, lo, hi)),
+                0.7,
+            );
         }
     }
     for c in input.candidates {
         if let Some(b) = c.image_box {
             let (u0, v0) = (b.u_min.floor() as i64, b.v_min.floor() as i64);
-            let (u1, v1) = ((b.u_max.ceil() as i64 - 1).max(u0), (b.v_max.ceil() as i64 - 1).max(v0));
+            let (u1, v1) = (
+                (b.u_max.ceil() as i64 - 1).max(u0),
+                (b.v_max.ceil() as i64 - 1).max(v0),
+            );
             rect(out, u0, v0, u1, v1, BOX);
         }
     }

@@ -31,9 +31,18 @@ fn depth(m: &Mat34, p: [f64; 3]) -> f64 {
 
 /// The 2D box of the 3D box `min..max` (velodyne metres) in an image of `size` (width,
 /// height) pixels.
-pub fn image_box(image_from_velo: &Mat34, min: [f64; 3], max: [f64; 3], size: (u32, u32)) -> Option<ImageBox> {
+pub fn image_box(
+    image_from_velo: &Mat34,
+    min: [f64; 3],
+    max: [f64; 3],
+    size: (u32, u32),
+) -> Option<ImageBox> {
     let corner = |i: usize| -> [f64; 3] {
-        [if i & 4 != 0 { max[0] } else { min[0] }, if i & 2 != 0 { max[1] } else { min[1] }, if i & 1 != 0 { max[2] } else { min[2] }]
+        [
+            if i & 4 != 0 { max[0] } else { min[0] },
+            if i & 2 != 0 { max[1] } else { min[1] },
+            if i & 1 != 0 { max[2] } else { min[2] },
+        ]
     };
     let mut points: Vec<[f64; 3]> = Vec::with_capacity(20);
     for i in 0..8 {
@@ -54,7 +63,11 @@ pub fn image_box(image_from_velo: &Mat34, min: [f64; 3], max: [f64; 3], size: (u
                 let (da, db) = (depth(image_from_velo, a), depth(image_from_velo, b));
                 if (da < NEAR_M) != (db < NEAR_M) {
                     let t = (NEAR_M - da) / (db - da);
-                    points.push([a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1]), a[2] + t * (b[2] - a[2])]);
+                    points.push([
+                        a[0] + t * (b[0] - a[0]),
+                        a[1] + t * (b[1] - a[1]),
+                        a[2] + t * (b[2] - a[2]),
+                    ]);
                 }
             }
         }
@@ -62,7 +75,12 @@ pub fn image_box(image_from_velo: &Mat34, min: [f64; 3], max: [f64; 3], size: (u
     if points.is_empty() {
         return None;
     }
-    let (mut u0, mut v0, mut u1, mut v1) = (f64::INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::NEG_INFINITY);
+    let (mut u0, mut v0, mut u1, mut v1) = (
+        f64::INFINITY,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::NEG_INFINITY,
+    );
     for p in points {
         let (u, v, _) = proood_formats::calib::project(image_from_velo, p);
         u0 = u0.min(u);
@@ -71,7 +89,12 @@ pub fn image_box(image_from_velo: &Mat34, min: [f64; 3], max: [f64; 3], size: (u
         v1 = v1.max(v);
     }
     let (w, h) = (f64::from(size.0), f64::from(size.1));
-    let b = ImageBox { u_min: u0.max(0.0), v_min: v0.max(0.0), u_max: u1.min(w), v_max: v1.min(h) };
+    let b = ImageBox {
+        u_min: u0.max(0.0),
+        v_min: v0.max(0.0),
+        u_max: u1.min(w),
+        v_max: v1.min(h),
+    };
     if !(b.u_min < b.u_max && b.v_min < b.v_max) {
         return None;
     }
@@ -84,7 +107,9 @@ mod tests {
 
     /// A camera looking along velodyne +x: u = 100 - 100 y / x + 50, v = 100 - 100 z / x + 50.
     fn camera() -> Mat34 {
-        [50.0, -100.0, 0.0, 0.0, 50.0, 0.0, -100.0, 0.0, 1.0, 0.0, 0.0, 0.0]
+        [
+            50.0, -100.0, 0.0, 0.0, 50.0, 0.0, -100.0, 0.0, 1.0, 0.0, 0.0, 0.0,
+        ]
     }
 
     #[test]
@@ -101,7 +126,15 @@ mod tests {
     #[test]
     fn box_behind_or_outside_is_none_and_a_straddling_box_is_cut_at_the_near_plane() {
         assert!(image_box(&camera(), [-4.0, -1.0, 0.0], [-2.0, 1.0, 1.0], (1000, 1000)).is_none());
-        assert!(image_box(&camera(), [2.0, -100.0, 0.0], [4.0, -90.0, 1.0], (1000, 1000)).is_none());
+        assert!(
+            image_box(
+                &camera(),
+                [2.0, -100.0, 0.0],
+                [4.0, -90.0, 1.0],
+                (1000, 1000)
+            )
+            .is_none()
+        );
         // x in [-1, 1]: the visible part starts at x = 0.1, where y = 0.1 gives u = -50.
         let b = image_box(&camera(), [-1.0, 0.1, 0.0], [1.0, 0.2, 0.1], (1000, 1000)).unwrap();
         assert_eq!(b.u_min, 0.0);

@@ -25,7 +25,11 @@ pub struct CandidateReport {
 
 impl CandidateReport {
     /// The section of a run.
-    pub fn new(params: &CandidateParams, objects: Option<ObjectCounts>, previews: Vec<String>) -> Self {
+    pub fn new(
+        params: &CandidateParams,
+        objects: Option<ObjectCounts>,
+        previews: Vec<String>,
+    ) -> Self {
         CandidateReport {
             threshold: params.threshold,
             min_voxels: params.min_voxels,

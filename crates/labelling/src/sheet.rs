@@ -19,7 +19,10 @@ pub const SHEET_NAME: &str = "contact-sheet.png";
 pub fn write_contact_sheet(dir: &Path) -> Result<PathBuf> {
     let frames = proood_formats::layout::list_numbered(dir, ".png")?;
     if frames.is_empty() {
-        return Err(LabellingError::Invalid(format!("{}: no <frame>.png previews to put on a contact sheet", dir.display())));
+        return Err(LabellingError::Invalid(format!(
+            "{}: no <frame>.png previews to put on a contact sheet",
+            dir.display()
+        )));
     }
     let mut thumbs = Vec::with_capacity(frames.len());
     for f in &frames {

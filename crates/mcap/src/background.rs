@@ -13,8 +13,15 @@ use crate::record::{FrameRecord, Recorder, RecordingInfo};
 use crate::{McapError, Result};
 
 enum Job {
-    Open { key: String, path: PathBuf, info: Box<RecordingInfo> },
-    Frame { key: String, record: Box<FrameRecord> },
+    Open {
+        key: String,
+        path: PathBuf,
+        info: Box<RecordingInfo>,
+    },
+    Frame {
+        key: String,
+        record: Box<FrameRecord>,
+    },
 }
 
 /// Recordings (one per key, e.g. per sequence) written by one background thread.
@@ -32,7 +39,10 @@ impl BackgroundRecorder {
     /// As [`BackgroundRecorder::start`], with `prepare(key, frame)` run on the writer thread
     /// before each frame is written (e.g. to find the frame's OOD candidates and metrics off
     /// the caller's thread).
-    pub fn start_with(queue: usize, mut prepare: impl FnMut(&str, &mut FrameRecord) -> Result<()> + Send + 'static) -> Result<BackgroundRecorder> {
+    pub fn start_with(
+        queue: usize,
+        mut prepare: impl FnMut(&str, &mut FrameRecord) -> Result<()> + Send + 'static,
+    ) -> Result<BackgroundRecorder> {
         let (tx, rx) = bounded::<Job>(queue.max(1));
         let handle = std::thread::Builder::new()
             .name("mcap-writer".into())
@@ -46,7 +56,9 @@ impl BackgroundRecorder {
                             }
                         }
                         Job::Frame { key, mut record } => {
-                            let r = open.get_mut(&key).ok_or_else(|| McapError::Invalid(format!("no recording opened for {key}")))?;
+                            let r = open.get_mut(&key).ok_or_else(|| {
+                                McapError::Invalid(format!("no recording opened for {key}"))
+                            })?;
                             prepare(&key, &mut record)?;
                             r.write_frame(&record)?;
                         }
@@ -55,11 +67,18 @@ impl BackgroundRecorder {
                 open.into_values().map(Recorder::finish).collect()
             })
             .map_err(|e| McapError::Invalid(format!("cannot start the MCAP writer thread: {e}")))?;
-        Ok(BackgroundRecorder { tx: Some(tx), handle: Some(handle) })
+        Ok(BackgroundRecorder {
+            tx: Some(tx),
+            handle: Some(handle),
+        })
     }
 
     fn send(&mut self, job: Job) -> Result<()> {
-        let sent = self.tx.as_ref().map(|tx| tx.send(job).is_ok()).unwrap_or(false);
+        let sent = self
+            .tx
+            .as_ref()
+            .map(|tx| tx.send(job).is_ok())
+            .unwrap_or(false);
         if sent {
             return Ok(());
         }
@@ -68,18 +87,27 @@ impl BackgroundRecorder {
         match self.handle.take().map(JoinHandle::join) {
             Some(Ok(Err(e))) => Err(e),
             Some(Err(_)) => Err(McapError::Invalid("the MCAP writer thread panicked".into())),
-            _ => Err(McapError::Invalid("the MCAP writer thread has stopped".into())),
+            _ => Err(McapError::Invalid(
+                "the MCAP writer thread has stopped".into(),
+            )),
         }
     }
 
     /// Opens the recording `key` at `path` (finishing an earlier one under the same key).
     pub fn open(&mut self, key: &str, path: PathBuf, info: RecordingInfo) -> Result<()> {
-        self.send(Job::Open { key: key.to_owned(), path, info: Box::new(info) })
+        self.send(Job::Open {
+            key: key.to_owned(),
+            path,
+            info: Box::new(info),
+        })
     }
 
     /// Queues one frame of recording `key`.
     pub fn frame(&mut self, key: &str, record: FrameRecord) -> Result<()> {
-        self.send(Job::Frame { key: key.to_owned(), record: Box::new(record) })
+        self.send(Job::Frame {
+            key: key.to_owned(),
+            record: Box::new(record),
+        })
     }
 
     /// Waits for the queued frames, finishes every recording and returns their paths.
@@ -88,7 +116,9 @@ impl BackgroundRecorder {
         match self.handle.take().map(JoinHandle::join) {
             Some(Ok(r)) => r,
             Some(Err(_)) => Err(McapError::Invalid("the MCAP writer thread panicked".into())),
-            None => Err(McapError::Invalid("the MCAP writer thread has stopped".into())),
+            None => Err(McapError::Invalid(
+                "the MCAP writer thread has stopped".into(),
+            )),
         }
     }
 }

@@ -35,11 +35,17 @@ pub enum McapError {
 impl McapError {
     /// An I/O error on `path`.
     pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
-        McapError::Io { path: path.into(), source }
+        McapError::Io {
+            path: path.into(),
+            source,
+        }
     }
 
     /// A closure turning the MCAP library's errors on `path` while doing `what` into this type.
-    pub fn mcap(path: &std::path::Path, what: impl Into<String>) -> impl FnOnce(mcap::McapError) -> McapError {
+    pub fn mcap(
+        path: &std::path::Path,
+        what: impl Into<String>,
+    ) -> impl FnOnce(mcap::McapError) -> McapError {
         let (path, what) = (path.to_owned(), what.into());
         move |source| McapError::Mcap { path, what, source }
     }

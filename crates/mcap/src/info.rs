@@ -63,8 +63,12 @@ pub fn info(path: &Path) -> Result<McapInfo> {
     let file = std::fs::File::open(path).map_err(|e| McapError::io(path, e))?;
     // SAFETY: read-only map of a file this process does not write.
     let map = unsafe { Mmap::map(&file) }.map_err(|e| McapError::io(path, e))?;
-    let summary = mcap_summary::read_summary(path, &map)?
-        .ok_or_else(|| McapError::Invalid(format!("{}: the MCAP file has no summary section; `mcap recover` can rebuild one", path.display())))?;
+    let summary = mcap_summary::read_summary(path, &map)?.ok_or_else(|| {
+        McapError::Invalid(format!(
+            "{}: the MCAP file has no summary section; `mcap recover` can rebuild one",
+            path.display()
+        ))
+    })?;
     let Header { profile, library } = mcap_summary::header(path, &map)?;
     let stats = summary.statistics.clone().unwrap_or_default();
     let mut channels: Vec<ChannelInfo> = summary
@@ -78,15 +82,27 @@ pub fn info(path: &Path) -> Result<McapInfo> {
                 schema: schema.map(|s| s.name.clone()).unwrap_or_default(),
                 schema_encoding: schema.map(|s| s.encoding.clone()).unwrap_or_default(),
                 message_encoding: c.message_encoding.clone(),
-                messages: stats.channel_message_counts.get(&c.id).copied().unwrap_or(0),
+                messages: stats
+                    .channel_message_counts
+                    .get(&c.id)
+                    .copied()
+                    .unwrap_or(0),
             }
         })
         .collect();
     channels.sort_by_key(|c| c.id);
-    let mut compression: Vec<String> = summary.chunk_indexes.iter().map(|c| c.compression.clone()).collect();
+    let mut compression: Vec<String> = summary
+        .chunk_indexes
+        .iter()
+        .map(|c| c.compression.clone())
+        .collect();
     compression.sort();
     compression.dedup();
-    let attachments = summary.attachment_indexes.iter().map(|a| (a.name.clone(), a.media_type.clone(), a.data_size)).collect();
+    let attachments = summary
+        .attachment_indexes
+        .iter()
+        .map(|a| (a.name.clone(), a.media_type.clone(), a.data_size))
+        .collect();
     let mut metadata = BTreeMap::new();
     for index in &summary.metadata_indexes {
         let m = mcap_summary::metadata(path, &map, index)?;
@@ -110,16 +126,55 @@ pub fn info(path: &Path) -> Result<McapInfo> {
 impl fmt::Display for McapInfo {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         let (a, b) = self.time_range_ns;
-        writeln!(f, "file:        {} ({} bytes)", self.path.display(), self.bytes)?;
-        writeln!(f, "profile:     {:?}, library {:?}", self.profile, self.library)?;
+        writeln!(
+            f,
+            "file:        {} ({} bytes)",
+            self.path.display(),
+            self.bytes
+        )?;
+        writeln!(
+            f,
+            "profile:     {:?}, library {:?}",
+            self.profile, self.library
+        )?;
         writeln!(f, "messages:    {}", self.messages)?;
-        writeln!(f, "time range:  {:.3} s .. {:.3} s ({:.3} s)", a as f64 / 1e9, b as f64 / 1e9, b.saturating_sub(a) as f64 / 1e9)?;
-        let comp = if self.compression.is_empty() { "-".to_owned() } else { self.compression.iter().map(|c| if c.is_empty() { "none" } else { c }).collect::<Vec<_>>().join(", ") };
+        writeln!(
+            f,
+            "time range:  {:.3} s .. {:.3} s ({:.3} s)",
+            a as f64 / 1e9,
+            b as f64 / 1e9,
+            b.saturating_sub(a) as f64 / 1e9
+        )?;
+        let comp = if self.compression.is_empty() {
+            "-".to_owned()
+        } else {
+            self.compression
+                .iter()
+                .map(|c| if c.is_empty() { "none" } else { c })
+                .collect::<Vec<_>>()
+                .join(", ")
+        };
         writeln!(f, "chunks:      {} ({comp})", self.chunks)?;
         writeln!(f, "channels:    {}", self.channels.len())?;
         for c in &self.channels {
-            let schema = if c.schema.is_empty() { "(no schema)".to_owned() } else { format!("{} [{}]", c.schema, if c.schema_encoding.is_empty() { "-" } else { &c.schema_encoding }) };
-            writeln!(f, "  {:>3} {:<28} {:>7} msgs  {schema}  encoding {}", c.id, c.topic, c.messages, c.message_encoding)?;
+            let schema = if c.schema.is_empty() {
+                "(no schema)".to_owned()
+            } else {
+                format!(
+                    "{} [{}]",
+                    c.schema,
+                    if c.schema_encoding.is_empty() {
+                        "-"
+                    } else {
+                        &c.schema_encoding
+                    }
+                )
+            };
+            writeln!(
+                f,
+                "  {:>3} {:<28} {:>7} msgs  {schema}  encoding {}",
+                c.id, c.topic, c.messages, c.message_encoding
+            )?;
         }
         writeln!(f, "attachments: {}", self.attachments.len())?;
         for (name, media, size) in &self.attachments {
@@ -129,7 +184,15 @@ impl fmt::Display for McapInfo {
         for (name, kv) in &self.metadata {
             writeln!(f, "  {name}")?;
             for (k, v) in kv {
-                let v = if v.len() > 72 { format!("{}... ({} chars)", &v[..v.char_indices().nth(72).map_or(v.len(), |(i, _)| i)], v.len()) } else { v.clone() };
+                let v = if v.len() > 72 {
+                    format!(
+                        "{}... ({} chars)",
+                        &v[..v.char_indices().nth(72).map_or(v.len(), |(i, _)| i)],
+                        v.len()
+                    )
+                } else {
+                    v.clone()
+                };
                 writeln!(f, "    {k} = {v}")?;
             }
         }

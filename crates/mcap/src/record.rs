@@ -25,12 +25,17 @@ use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 
 use foxglove::Encode;
-use foxglove::messages::{CameraCalibration, CompressedImage, FrameTransform, PointCloud, SceneUpdate};
+use foxglove::messages::{
+    CameraCalibration, CompressedImage, FrameTransform, PointCloud, SceneUpdate,
+};
 use proood_formats::calib::Calib;
 use proood_formats::grid::GridSpec;
 
 pub use crate::scene::CandidateBox;
-use crate::scene::{camera_calibration, candidates_update, compressed_image, occupancy_cloud, ood_cloud, velodyne_to_camera};
+use crate::scene::{
+    camera_calibration, candidates_update, compressed_image, occupancy_cloud, ood_cloud,
+    velodyne_to_camera,
+};
 use crate::{McapError, Result};
 
 /// Topic names, schema names and message encodings of a recording.
@@ -131,12 +136,14 @@ pub struct Recorder {
 }
 
 fn schema_of<T: Encode>() -> Result<foxglove::Schema> {
-    T::get_schema().ok_or_else(|| McapError::Invalid("a Foxglove message type has no schema".into()))
+    T::get_schema()
+        .ok_or_else(|| McapError::Invalid("a Foxglove message type has no schema".into()))
 }
 
 fn encode<T: Encode>(m: &T) -> Result<Vec<u8>> {
     let mut buf = Vec::with_capacity(m.encoded_len().unwrap_or(256));
-    m.encode(&mut buf).map_err(|e| McapError::Invalid(format!("protobuf encoding failed: {e}")))?;
+    m.encode(&mut buf)
+        .map_err(|e| McapError::Invalid(format!("protobuf encoding failed: {e}")))?;
     Ok(buf)
 }
 
@@ -171,19 +178,46 @@ impl Recorder {
         meta.insert("sequence".to_owned(), info.sequence.clone());
         for (i, (topic, _, encoding)) in channels::ALL.iter().enumerate() {
             let schema_id = match schemas.get(i) {
-                Some(s) => w.add_schema(&s.name, &s.encoding, &s.data).map_err(m("adding a schema"))?,
-                None => w.add_schema(channels::METRICS_SCHEMA, "jsonschema", METRICS_JSON_SCHEMA.as_bytes()).map_err(m("adding a schema"))?,
+                Some(s) => w
+                    .add_schema(&s.name, &s.encoding, &s.data)
+                    .map_err(m("adding a schema"))?,
+                None => w
+                    .add_schema(
+                        channels::METRICS_SCHEMA,
+                        "jsonschema",
+                        METRICS_JSON_SCHEMA.as_bytes(),
+                    )
+                    .map_err(m("adding a schema"))?,
             };
-            ids[i] = w.add_channel(schema_id, topic, encoding, &meta).map_err(m("adding a channel"))?;
+            ids[i] = w
+                .add_channel(schema_id, topic, encoding, &meta)
+                .map_err(m("adding a channel"))?;
         }
         for (name, media_type, data) in &info.attachments {
-            w.attach(&mcap::Attachment { log_time: 0, create_time: 0, name: name.clone(), media_type: media_type.clone(), data: data.as_slice().into() })
-                .map_err(m("writing an attachment"))?;
+            w.attach(&mcap::Attachment {
+                log_time: 0,
+                create_time: 0,
+                name: name.clone(),
+                media_type: media_type.clone(),
+                data: data.as_slice().into(),
+            })
+            .map_err(m("writing an attachment"))?;
         }
         if !info.metadata.is_empty() {
-            w.write_metadata(&mcap::records::Metadata { name: "proood.run".into(), metadata: info.metadata.clone() }).map_err(m("writing metadata"))?;
+            w.write_metadata(&mcap::records::Metadata {
+                name: "proood.run".into(),
+                metadata: info.metadata.clone(),
+            })
+            .map_err(m("writing metadata"))?;
         }
-        Ok(Recorder { path: path.to_owned(), tmp, writer: Some(w), ids, info, frames: 0 })
+        Ok(Recorder {
+            path: path.to_owned(),
+            tmp,
+            writer: Some(w),
+            ids,
+            info,
+            frames: 0,
+        })
     }
 
     /// The final path.
@@ -197,15 +231,30 @@ impl Recorder {
     }
 
     fn put(&mut self, channel: usize, frame: u32, ns: u64, data: &[u8]) -> Result<()> {
-        let w = self.writer.as_mut().ok_or_else(|| McapError::Invalid("recording already finished".into()))?;
-        let header = mcap::records::MessageHeader { channel_id: self.ids[channel], sequence: frame, log_time: ns, publish_time: ns };
-        w.write_to_known_channel(&header, data).map_err(McapError::mcap(&self.path, format!("writing frame {frame:06} on {}", channels::ALL[channel].0)))
+        let w = self
+            .writer
+            .as_mut()
+            .ok_or_else(|| McapError::Invalid("recording already finished".into()))?;
+        let header = mcap::records::MessageHeader {
+            channel_id: self.ids[channel],
+            sequence: frame,
+            log_time: ns,
+            publish_time: ns,
+        };
+        w.write_to_known_channel(&header, data)
+            .map_err(McapError::mcap(
+                &self.path,
+                format!("writing frame {frame:06} on {}", channels::ALL[channel].0),
+            ))
     }
 
     /// Writes one frame on every channel.
     pub fn write_frame(&mut self, f: &FrameRecord) -> Result<()> {
         let n = self.info.grid.len();
-        if f.pred.len() != n || f.scores.len() != n || f.scored_pred.as_ref().is_some_and(|s| s.len() != n) {
+        if f.pred.len() != n
+            || f.scores.len() != n
+            || f.scored_pred.as_ref().is_some_and(|s| s.len() != n)
+        {
             return Err(McapError::Invalid(format!(
                 "{}: frame {:06} has {} predictions ({} scored) and {} scores, the grid {} has {n} voxels",
                 self.path.display(),
@@ -218,13 +267,31 @@ impl Recorder {
         }
         let ns = self.info.log_time_ns(f.frame);
         let image = encode(&compressed_image(f.png.clone(), ns))?;
-        let calib = encode(&camera_calibration(&self.info.calib, self.info.image_size, ns))?;
+        let calib = encode(&camera_calibration(
+            &self.info.calib,
+            self.info.image_size,
+            ns,
+        ))?;
         let tf = encode(&velodyne_to_camera(&self.info.calib, ns))?;
-        let occupancy = encode(&occupancy_cloud(&self.info.grid, &f.pred, &self.info.colors, ns))?;
-        let ood = encode(&ood_cloud(&self.info.grid, f.scored_pred.as_deref().unwrap_or(&f.pred), &f.scores, ns))?;
+        let occupancy = encode(&occupancy_cloud(
+            &self.info.grid,
+            &f.pred,
+            &self.info.colors,
+            ns,
+        ))?;
+        let ood = encode(&ood_cloud(
+            &self.info.grid,
+            f.scored_pred.as_deref().unwrap_or(&f.pred),
+            &f.scores,
+            ns,
+        ))?;
         let boxes = encode(&candidates_update(&f.candidates, ns))?;
-        let metrics = serde_json::to_vec(&f.metrics).map_err(|e| McapError::Invalid(format!("metrics of frame {:06}: {e}", f.frame)))?;
-        for (i, data) in [image, calib, tf, occupancy, ood, boxes, metrics].iter().enumerate() {
+        let metrics = serde_json::to_vec(&f.metrics)
+            .map_err(|e| McapError::Invalid(format!("metrics of frame {:06}: {e}", f.frame)))?;
+        for (i, data) in [image, calib, tf, occupancy, ood, boxes, metrics]
+            .iter()
+            .enumerate()
+        {
             self.put(i, f.frame, ns, data)?;
         }
         self.frames += 1;
@@ -239,9 +306,12 @@ impl Recorder {
     /// Writes the summary and index, and renames the file into place.
     pub fn finish(mut self) -> Result<PathBuf> {
         if let Some(mut w) = self.writer.take() {
-            w.finish().map_err(McapError::mcap(&self.path, "writing the summary"))?;
+            w.finish()
+                .map_err(McapError::mcap(&self.path, "writing the summary"))?;
             let buf = w.into_inner();
-            let file = buf.into_inner().map_err(|e| McapError::io(&self.tmp, e.into_error()))?;
+            let file = buf
+                .into_inner()
+                .map_err(|e| McapError::io(&self.tmp, e.into_error()))?;
             file.sync_all().map_err(|e| McapError::io(&self.tmp, e))?;
         }
         std::fs::rename(&self.tmp, &self.path).map_err(|e| McapError::io(&self.path, e))?;
@@ -287,7 +357,15 @@ pub fn frame_metrics(
         .enumerate()
         .skip(1)
         .filter(|(_, n)| **n > 0)
-        .map(|(c, n)| (class_names.get(c).cloned().unwrap_or_else(|| format!("class {c}")), serde_json::json!(n)))
+        .map(|(c, n)| {
+            (
+                class_names
+                    .get(c)
+                    .cloned()
+                    .unwrap_or_else(|| format!("class {c}")),
+                serde_json::json!(n),
+            )
+        })
         .collect();
     let gt_json = gt.map(|(gt, is_ood)| {
         let (mut tp, mut fp, mut fnn, mut ood) = (0u64, 0u64, 0u64, 0u64);

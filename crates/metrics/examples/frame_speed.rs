@@ -17,7 +17,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let budget_mib: usize = args.get(2).map(|s| s.parse()).transpose()?.unwrap_or(256);
     let dataset = proood_formats::dataset::Dataset::builtin("synthetic")?;
     let config = RunConfig::for_dataset(&dataset, &[0.8, 1.0, 1.2], false)?;
-    let spill = SpillConfig { memory_budget_bytes: budget_mib << 20, ..SpillConfig::default() };
+    let spill = SpillConfig {
+        memory_budget_bytes: budget_mib << 20,
+        ..SpillConfig::default()
+    };
     let mut acc = RunAccumulator::new(config, spill)?;
     let n: usize = DIMS.iter().product();
     let mut state = 0x1234_5678_9abc_def0u64;
@@ -41,10 +44,18 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             };
             let empty = (r >> 20) % 10 < 7;
             pred[i] = if empty { 0 } else { 1 + (r >> 28) as u8 % 19 };
-            scores[i] = if empty { 0.05 } else { ((r >> 32) as u32 as f32) / u32::MAX as f32 };
+            scores[i] = if empty {
+                0.05
+            } else {
+                ((r >> 32) as u32 as f32) / u32::MAX as f32
+            };
         }
         for _ in 0..3 {
-            let (x0, y0, z0) = ((next() % 240) as usize, (next() % 240) as usize, (next() % 24) as usize);
+            let (x0, y0, z0) = (
+                (next() % 240) as usize,
+                (next() % 240) as usize,
+                (next() % 24) as usize,
+            );
             for x in x0..x0 + 10 {
                 for y in y0..y0 + 8 {
                     for z in z0..z0 + 6 {
@@ -54,7 +65,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             }
         }
         let t = Instant::now();
-        let input = FrameInput { dims: DIMS, gt: &gt, pred: &pred, scores: &scores, probs: None };
+        let input = FrameInput {
+            dims: DIMS,
+            gt: &gt,
+            pred: &pred,
+            scores: &scores,
+            probs: None,
+        };
         acc.add_frame(&format!("{f:06}"), input)?;
         let dt = t.elapsed().as_secs_f64();
         add_total += dt;
@@ -70,7 +87,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let t = Instant::now();
     let m = acc.finish()?;
     println!("finish: {:.1} ms", t.elapsed().as_secs_f64() * 1e3);
-    println!("mean add_frame: {:.1} ms over {frames} frames", add_total / frames as f64 * 1e3);
+    println!(
+        "mean add_frame: {:.1} ms over {frames} frames",
+        add_total / frames as f64 * 1e3
+    );
     println!("{}", proood_metrics::render_markdown(&m));
     Ok(())
 }

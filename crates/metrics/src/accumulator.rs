@@ -10,13 +10,13 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use crate::ece::{EceAccumulator, EceConfig};
-use crate::labels::LabelConfig;
-use proood_formats::dataset::Dataset;
 use crate::error::{MetricsError, Result};
+use crate::labels::LabelConfig;
 use crate::ood::{OodAccumulator, OodConfig, SpillConfig};
 use crate::report::RunMetrics;
 use crate::ssc::{SscAccumulator, SscConfig};
 use crate::state_file::{RunState, StateHeader, open_state, write_state};
+use proood_formats::dataset::Dataset;
 
 /// Everything that defines the metrics of a run.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -37,7 +37,10 @@ impl RunConfig {
     /// count are made distinct, one voxel apart).
     pub fn for_dataset(dataset: &Dataset, radii_m: &[f64], ece: bool) -> Result<Self> {
         let labels = match &dataset.ood {
-            Some(o) => LabelConfig { ood_id: o.id, ood_range: o.positive_range },
+            Some(o) => LabelConfig {
+                ood_id: o.id,
+                ood_range: o.positive_range,
+            },
             None => LabelConfig::default(),
         };
         let vs = f64::from(dataset.grid.voxel_size);
@@ -45,7 +48,13 @@ impl RunConfig {
         for &m in radii_m {
             let r = (m / vs).round();
             if !(r >= 1.0 && r <= f64::from(crate::ood::MAX_RADIUS)) {
-                return Err(MetricsError::config("radii", format!("{m} m is not 1..={} voxels of {vs} m", crate::ood::MAX_RADIUS)));
+                return Err(MetricsError::config(
+                    "radii",
+                    format!(
+                        "{m} m is not 1..={} voxels of {vs} m",
+                        crate::ood::MAX_RADIUS
+                    ),
+                ));
             }
             // At coarse grids several radii can round to the same voxel count: keep them
             // distinct (each one voxel more than the previous); the metric names then say
@@ -54,8 +63,16 @@ impl RunConfig {
             radii.push(r);
         }
         let config = RunConfig {
-            ssc: SscConfig { class_names: dataset.class_names(), tail_classes: dataset.tail_ids(), labels: labels.clone() },
-            ood: OodConfig { labels, radii, voxel_size: vs },
+            ssc: SscConfig {
+                class_names: dataset.class_names(),
+                tail_classes: dataset.tail_ids(),
+                labels: labels.clone(),
+            },
+            ood: OodConfig {
+                labels,
+                radii,
+                voxel_size: vs,
+            },
             ece,
         };
         config.validate()?;
@@ -69,7 +86,10 @@ impl RunConfig {
         if self.ssc.labels != self.ood.labels {
             return Err(MetricsError::config(
                 "ood.labels",
-                format!("{:?} differs from ssc.labels {:?}", self.ood.labels, self.ssc.labels),
+                format!(
+                    "{:?} differs from ssc.labels {:?}",
+                    self.ood.labels, self.ssc.labels
+                ),
             ));
         }
         Ok(())
@@ -107,8 +127,18 @@ impl RunAccumulator {
         config.validate()?;
         let ssc = SscAccumulator::new(config.ssc.clone())?;
         let ood = OodAccumulator::new(config.ood.clone(), spill)?;
-        let ece = if config.ece { Some(EceAccumulator::new(EceConfig::from_ssc(&config.ssc))?) } else { None };
-        Ok(RunAccumulator { config, ssc, ood, ece, frames: BTreeSet::new() })
+        let ece = if config.ece {
+            Some(EceAccumulator::new(EceConfig::from_ssc(&config.ssc))?)
+        } else {
+            None
+        };
+        Ok(RunAccumulator {
+            config,
+            ssc,
+            ood,
+            ece,
+            frames: BTreeSet::new(),
+        })
     }
 
     /// The configuration.
@@ -140,16 +170,29 @@ impl RunAccumulator {
     /// run (e.g. "08/000005").
     pub fn add_frame(&mut self, frame_id: &str, input: FrameInput<'_>) -> Result<()> {
         if self.frames.contains(frame_id) {
-            return Err(MetricsError::DuplicateFrame { frame: frame_id.to_string(), context: String::new() });
+            return Err(MetricsError::DuplicateFrame {
+                frame: frame_id.to_string(),
+                context: String::new(),
+            });
         }
-        let FrameInput { dims, gt, pred, scores, probs } = input;
-        let ssc = self.ssc.stage(&self.ssc.count_frame(frame_id, dims, gt, pred)?, 1)?;
+        let FrameInput {
+            dims,
+            gt,
+            pred,
+            scores,
+            probs,
+        } = input;
+        let ssc = self
+            .ssc
+            .stage(&self.ssc.count_frame(frame_id, dims, gt, pred)?, 1)?;
         let ece = match (&self.ece, probs) {
             (Some(e), Some(p)) => Some(e.stage(&e.count_frame(frame_id, dims, p, gt)?, 1)?),
             (Some(_), None) => {
                 return Err(MetricsError::Input {
                     frame: frame_id.to_string(),
-                    detail: "class probabilities are required because ECE is enabled in the run config".into(),
+                    detail:
+                        "class probabilities are required because ECE is enabled in the run config"
+                            .into(),
                 });
             }
             (None, Some(_)) => {
@@ -186,7 +229,10 @@ impl RunAccumulator {
         if let Some(first) = common.first() {
             return Err(MetricsError::DuplicateFrame {
                 frame: first.to_string(),
-                context: format!(" (in both accumulators of a merge; {} frame(s) in common)", common.len()),
+                context: format!(
+                    " (in both accumulators of a merge; {} frame(s) in common)",
+                    common.len()
+                ),
             });
         }
         let ssc = self.ssc.stage_merge(&other.ssc)?;
@@ -194,7 +240,11 @@ impl RunAccumulator {
             (Some(a), Some(b)) => Some(a.stage_merge(b)?),
             _ => None,
         };
-        let RunAccumulator { ood: other_ood, frames: other_frames, .. } = other;
+        let RunAccumulator {
+            ood: other_ood,
+            frames: other_frames,
+            ..
+        } = other;
         let ood = self.ood.stage_merge(other_ood)?;
         self.ssc.apply(ssc);
         if let (Some(e), Some(state)) = (&mut self.ece, ece) {
@@ -231,12 +281,18 @@ impl RunAccumulator {
     /// file of format version 1 (before the released ECE protocol) loads with that
     /// protocol's figures unknown.
     pub fn load(path: &Path, spill: SpillConfig) -> Result<Self> {
-        let bad = |detail: String| MetricsError::Format { path: path.to_path_buf(), detail };
+        let bad = |detail: String| MetricsError::Format {
+            path: path.to_path_buf(),
+            detail,
+        };
         let opened = open_state(path)?;
         let version = opened.version;
         let header = opened.header;
         let Some(run) = header.run.filter(|_| header.kind == "run") else {
-            return Err(bad(format!("kind {:?} holds no run accumulator (load it as an OOD accumulator)", header.kind)));
+            return Err(bad(format!(
+                "kind {:?} holds no run accumulator (load it as an OOD accumulator)",
+                header.kind
+            )));
         };
         let ssc = SscAccumulator::from_state(run.ssc)?;
         let ece = match run.ece {
@@ -246,7 +302,9 @@ impl RunAccumulator {
                 Some(EceAccumulator::from_state(state)?)
             }
             Some(state) if state.released.is_none() => {
-                return Err(bad(format!("format version {version} ECE state has no `released` bins; the file is damaged")));
+                return Err(bad(format!(
+                    "format version {version} ECE state has no `released` bins; the file is damaged"
+                )));
             }
             Some(state) => Some(EceAccumulator::from_state(state)?),
             None => None,
@@ -254,10 +312,17 @@ impl RunAccumulator {
         if let Some(e) = &ece
             && e.state().config != EceConfig::from_ssc(ssc.config())
         {
-            return Err(bad("the ECE configuration does not match the SSC configuration".into()));
+            return Err(bad(
+                "the ECE configuration does not match the SSC configuration".into(),
+            ));
         }
-        let ood = OodAccumulator::from_parts(header.ood, opened.file, opened.body_offset, path, spill)?;
-        let config = RunConfig { ssc: ssc.config().clone(), ood: ood.config().clone(), ece: ece.is_some() };
+        let ood =
+            OodAccumulator::from_parts(header.ood, opened.file, opened.body_offset, path, spill)?;
+        let config = RunConfig {
+            ssc: ssc.config().clone(),
+            ood: ood.config().clone(),
+            ece: ece.is_some(),
+        };
         config.validate()?;
         let n = run.frames.len() as u64;
         let frames: BTreeSet<String> = run.frames.into_iter().collect();
@@ -272,6 +337,12 @@ impl RunAccumulator {
                 ood.totals().frames
             )));
         }
-        Ok(RunAccumulator { config, ssc, ood, ece, frames })
+        Ok(RunAccumulator {
+            config,
+            ssc,
+            ood,
+            ece,
+            frames,
+        })
     }
 }

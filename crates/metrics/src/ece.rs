@@ -84,8 +84,15 @@ impl EceConfig {
                 format!("{k}; need 2..={}", self.labels.ood_range[0]),
             ));
         }
-        if let Some(&t) = self.tail_classes.iter().find(|&&t| t == 0 || t as usize >= k) {
-            return Err(MetricsError::config("tail_classes", format!("id {t} is not in 1..={}", k - 1)));
+        if let Some(&t) = self
+            .tail_classes
+            .iter()
+            .find(|&&t| t == 0 || t as usize >= k)
+        {
+            return Err(MetricsError::config(
+                "tail_classes",
+                format!("id {t} is not in 1..={}", k - 1),
+            ));
         }
         Ok(())
     }
@@ -108,7 +115,12 @@ pub struct EceBins {
 
 impl Default for EceBins {
     fn default() -> Self {
-        EceBins { total: 0, count: [0; ECE_BINS], correct: [0; ECE_BINS], conf_sum: [0; ECE_BINS] }
+        EceBins {
+            total: 0,
+            count: [0; ECE_BINS],
+            correct: [0; ECE_BINS],
+            conf_sum: [0; ECE_BINS],
+        }
     }
 }
 
@@ -141,8 +153,12 @@ impl EceBins {
         out.total = out.total.checked_add(other.total).ok_or_else(of)?;
         for b in 0..ECE_BINS {
             out.count[b] = out.count[b].checked_add(other.count[b]).ok_or_else(of)?;
-            out.correct[b] = out.correct[b].checked_add(other.correct[b]).ok_or_else(of)?;
-            out.conf_sum[b] = out.conf_sum[b].checked_add(other.conf_sum[b]).ok_or_else(of)?;
+            out.correct[b] = out.correct[b]
+                .checked_add(other.correct[b])
+                .ok_or_else(of)?;
+            out.conf_sum[b] = out.conf_sum[b]
+                .checked_add(other.conf_sum[b])
+                .ok_or_else(of)?;
         }
         Ok(out)
     }
@@ -162,7 +178,11 @@ impl EceBins {
 
 /// Lower edge of bin `i` (upper edge of bin `i - 1`), as `numpy.linspace(0, 1, 16)[i]`.
 fn edge(i: usize) -> f64 {
-    if i >= ECE_BINS { 1.0 } else { i as f64 * (1.0 / ECE_BINS as f64) }
+    if i >= ECE_BINS {
+        1.0
+    } else {
+        i as f64 * (1.0 / ECE_BINS as f64)
+    }
 }
 
 /// The bin b with edge(b) < conf <= edge(b + 1), if any.
@@ -220,7 +240,11 @@ impl EceVariants {
     }
 
     fn metrics(&self) -> EceMetrics {
-        EceMetrics { sem: self.sem.ece(), tail: self.tail.ece(), geo: self.geo.ece() }
+        EceMetrics {
+            sem: self.sem.ece(),
+            tail: self.tail.ece(),
+            geo: self.geo.ece(),
+        }
     }
 }
 
@@ -300,14 +324,26 @@ impl EceAccumulator {
 
     /// Adds one frame. `probs` holds K x N class probabilities laid out class-major ([K, X, Y,
     /// Z] flattened); `gt` holds N training ids. On error nothing is added.
-    pub fn add_frame(&mut self, frame: &str, dims: [usize; 3], probs: &[f32], gt: &[u8]) -> Result<()> {
+    pub fn add_frame(
+        &mut self,
+        frame: &str,
+        dims: [usize; 3],
+        probs: &[f32],
+        gt: &[u8],
+    ) -> Result<()> {
         let bins = self.count_frame(frame, dims, probs, gt)?;
         let staged = self.stage(&bins, 1)?;
         self.apply(staged);
         Ok(())
     }
 
-    pub(crate) fn count_frame(&self, frame: &str, dims: [usize; 3], probs: &[f32], gt: &[u8]) -> Result<EceFrame> {
+    pub(crate) fn count_frame(
+        &self,
+        frame: &str,
+        dims: [usize; 3],
+        probs: &[f32],
+        gt: &[u8],
+    ) -> Result<EceFrame> {
         let n = check_len(frame, "gt", dims, gt.len())?;
         let k = self.state.config.num_classes;
         if probs.len() != k * n {
@@ -395,7 +431,12 @@ impl EceAccumulator {
                 }
                 Err((index, Some(class), _)) => {
                     let value = probs[class * n + index];
-                    return Err(MetricsError::BadProbability { frame: frame.to_string(), class, index, value });
+                    return Err(MetricsError::BadProbability {
+                        frame: frame.to_string(),
+                        class,
+                        index,
+                        value,
+                    });
                 }
                 Err((index, None, value)) => {
                     return Err(MetricsError::InvalidLabel {
@@ -408,7 +449,10 @@ impl EceAccumulator {
                 }
             }
         }
-        Ok(EceFrame { ours, released: Some(released) })
+        Ok(EceFrame {
+            ours,
+            released: Some(released),
+        })
     }
 
     /// The state after adding `bins` worth `frames` frames (checked, nothing changed yet).
@@ -425,7 +469,10 @@ impl EceAccumulator {
             tail: s.tail.checked_merge(&bins.ours.tail)?,
             geo: s.geo.checked_merge(&bins.ours.geo)?,
             released,
-            frames: s.frames.checked_add(frames).ok_or(MetricsError::Overflow { what: "ECE frames" })?,
+            frames: s
+                .frames
+                .checked_add(frames)
+                .ok_or(MetricsError::Overflow { what: "ECE frames" })?,
         })
     }
 
@@ -445,7 +492,11 @@ impl EceAccumulator {
         }
         let o = &other.state;
         let bins = EceFrame {
-            ours: EceVariants { sem: o.sem.clone(), tail: o.tail.clone(), geo: o.geo.clone() },
+            ours: EceVariants {
+                sem: o.sem.clone(),
+                tail: o.tail.clone(),
+                geo: o.geo.clone(),
+            },
             released: o.released.clone(),
         };
         self.stage(&bins, o.frames)
@@ -460,7 +511,11 @@ impl EceAccumulator {
 
     /// The ECE figures of everything added so far, our protocol (GT OOD voxels left out).
     pub fn metrics(&self) -> EceMetrics {
-        EceMetrics { sem: self.state.sem.ece(), tail: self.state.tail.ece(), geo: self.state.geo.ece() }
+        EceMetrics {
+            sem: self.state.sem.ece(),
+            tail: self.state.tail.ece(),
+            geo: self.state.geo.ece(),
+        }
     }
 
     /// The ECE figures of the released helper's protocol (every voxel but 255), or `None`
@@ -482,11 +537,16 @@ mod fixed_sums {
     pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<[u128; ECE_BINS], D::Error> {
         let strings = Vec::<String>::deserialize(d)?;
         if strings.len() != ECE_BINS {
-            return Err(serde::de::Error::custom(format!("expected {ECE_BINS} sums, found {}", strings.len())));
+            return Err(serde::de::Error::custom(format!(
+                "expected {ECE_BINS} sums, found {}",
+                strings.len()
+            )));
         }
         let mut out = [0u128; ECE_BINS];
         for (o, s) in out.iter_mut().zip(&strings) {
-            *o = s.parse().map_err(|e| serde::de::Error::custom(format!("bad fixed-point sum {s:?}: {e}")))?;
+            *o = s
+                .parse()
+                .map_err(|e| serde::de::Error::custom(format!("bad fixed-point sum {s:?}: {e}")))?;
         }
         Ok(out)
     }
@@ -497,7 +557,11 @@ mod tests {
     use super::*;
 
     fn config() -> EceConfig {
-        EceConfig { num_classes: 2, tail_classes: vec![1], labels: LabelConfig::default() }
+        EceConfig {
+            num_classes: 2,
+            tail_classes: vec![1],
+            labels: LabelConfig::default(),
+        }
     }
 
     #[test]
@@ -525,7 +589,8 @@ mod tests {
     fn hand_worked_two_voxels() {
         let mut acc = EceAccumulator::new(config()).unwrap();
         let probs = [0.25f32, 0.55, 0.5, 0.5, 0.75, 0.45, 0.5, 0.5];
-        acc.add_frame("f", [1, 1, 4], &probs, &[1, 1, 20, 255]).unwrap();
+        acc.add_frame("f", [1, 1, 4], &probs, &[1, 1, 20, 255])
+            .unwrap();
         let m = acc.metrics();
         for v in [m.sem, m.tail, m.geo] {
             assert!((v.unwrap() - 0.40).abs() < 1e-7, "{v:?}");
@@ -562,13 +627,39 @@ mod tests {
     #[test]
     fn hand_worked_released_protocol() {
         let mut acc = EceAccumulator::new(config()).unwrap();
-        let probs = [17.0f32 / 32.0, 15.0 / 32.0, 1.0, 0.25, 0.5, 15.0 / 32.0, 17.0 / 32.0, 0.0, 0.75, 0.5];
-        acc.add_frame("f", [1, 1, 5], &probs, &[0, 1, 0, 20, 255]).unwrap();
+        let probs = [
+            17.0f32 / 32.0,
+            15.0 / 32.0,
+            1.0,
+            0.25,
+            0.5,
+            15.0 / 32.0,
+            17.0 / 32.0,
+            0.0,
+            0.75,
+            0.5,
+        ];
+        acc.add_frame("f", [1, 1, 5], &probs, &[0, 1, 0, 20, 255])
+            .unwrap();
         let (ours, released) = (acc.metrics(), acc.metrics_released().unwrap());
         let close = |a: Option<f64>, b: f64| (a.unwrap() - b).abs() < 1e-12;
-        assert!(close(ours.sem, 0.3125) && close(ours.tail, 0.46875) && close(ours.geo, 0.3125), "{ours:?}");
-        assert!(close(released.sem, 0.421875) && close(released.tail, 0.609375) && close(released.geo, 0.0625), "{released:?}");
-        assert_eq!((acc.state().sem.total, acc.state().released.as_ref().unwrap().sem.total), (3, 4));
+        assert!(
+            close(ours.sem, 0.3125) && close(ours.tail, 0.46875) && close(ours.geo, 0.3125),
+            "{ours:?}"
+        );
+        assert!(
+            close(released.sem, 0.421875)
+                && close(released.tail, 0.609375)
+                && close(released.geo, 0.0625),
+            "{released:?}"
+        );
+        assert_eq!(
+            (
+                acc.state().sem.total,
+                acc.state().released.as_ref().unwrap().sem.total
+            ),
+            (3, 4)
+        );
     }
 
     #[test]
@@ -591,9 +682,14 @@ mod tests {
     #[test]
     fn nan_is_an_error_naming_frame_class_voxel() {
         let mut acc = EceAccumulator::new(config()).unwrap();
-        let e = acc.add_frame("000010", [1, 1, 2], &[0.5, 0.5, 0.5, f32::NAN], &[0, 1]).unwrap_err();
+        let e = acc
+            .add_frame("000010", [1, 1, 2], &[0.5, 0.5, 0.5, f32::NAN], &[0, 1])
+            .unwrap_err();
         let msg = e.to_string();
-        assert!(msg.contains("000010") && msg.contains("class 1") && msg.contains("voxel 1"), "{msg}");
+        assert!(
+            msg.contains("000010") && msg.contains("class 1") && msg.contains("voxel 1"),
+            "{msg}"
+        );
         assert_eq!(acc.state().frames, 0);
     }
 

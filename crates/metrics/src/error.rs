@@ -36,7 +36,9 @@ pub enum MetricsError {
     },
 
     /// A label value is outside what the configuration allows.
-    #[error("frame {frame}: `{what}` value {value} at voxel {index} is not allowed (allowed: {allowed})")]
+    #[error(
+        "frame {frame}: `{what}` value {value} at voxel {index} is not allowed (allowed: {allowed})"
+    )]
     InvalidLabel {
         /// Frame id given by the caller.
         frame: String,
@@ -63,7 +65,9 @@ pub enum MetricsError {
     },
 
     /// A class probability is NaN or outside [0, 1].
-    #[error("frame {frame}: probability of class {class} at voxel {index} is {value}, not a probability in [0, 1]")]
+    #[error(
+        "frame {frame}: probability of class {class} at voxel {index} is {value}, not a probability in [0, 1]"
+    )]
     BadProbability {
         /// Frame id given by the caller.
         frame: String,
@@ -145,11 +149,22 @@ pub enum MetricsError {
 }
 
 impl MetricsError {
-    pub(crate) fn io(path: impl Into<PathBuf>, action: &'static str, source: std::io::Error) -> Self {
-        MetricsError::Io { path: path.into(), action, source }
+    pub(crate) fn io(
+        path: impl Into<PathBuf>,
+        action: &'static str,
+        source: std::io::Error,
+    ) -> Self {
+        MetricsError::Io {
+            path: path.into(),
+            action,
+            source,
+        }
     }
 
     pub(crate) fn config(field: &'static str, reason: impl Into<String>) -> Self {
-        MetricsError::Config { field, reason: reason.into() }
+        MetricsError::Config {
+            field,
+            reason: reason.into(),
+        }
     }
 }

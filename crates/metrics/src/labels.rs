@@ -28,7 +28,10 @@ pub struct LabelConfig {
 
 impl Default for LabelConfig {
     fn default() -> Self {
-        LabelConfig { ood_id: DEFAULT_OOD_ID, ood_range: DEFAULT_OOD_RANGE }
+        LabelConfig {
+            ood_id: DEFAULT_OOD_ID,
+            ood_range: DEFAULT_OOD_RANGE,
+        }
     }
 }
 
@@ -103,7 +106,12 @@ impl LabelConfig {
 }
 
 /// Checks that a frame's grid dims match a slice length and fit the per-frame limits.
-pub(crate) fn check_len(frame: &str, what: &'static str, dims: [usize; 3], found: usize) -> Result<usize> {
+pub(crate) fn check_len(
+    frame: &str,
+    what: &'static str,
+    dims: [usize; 3],
+    found: usize,
+) -> Result<usize> {
     let expected = dims
         .iter()
         .try_fold(1usize, |acc, &d| acc.checked_mul(d))
@@ -123,7 +131,10 @@ pub(crate) fn check_len(frame: &str, what: &'static str, dims: [usize; 3], found
     if expected > u32::MAX as usize {
         return Err(MetricsError::Input {
             frame: frame.to_string(),
-            detail: format!("{expected} voxels exceed the per-frame limit of {}", u32::MAX),
+            detail: format!(
+                "{expected} voxels exceed the per-frame limit of {}",
+                u32::MAX
+            ),
         });
     }
     Ok(expected)
@@ -143,15 +154,39 @@ mod tests {
         assert_eq!(l.kind(21), GtKind::OodOther);
         assert_eq!(l.kind(254), GtKind::OodOther);
         assert_eq!(l.kind(255), GtKind::Ignore);
-        let narrow = LabelConfig { ood_id: 20, ood_range: [20, 30] };
+        let narrow = LabelConfig {
+            ood_id: 20,
+            ood_range: [20, 30],
+        };
         assert_eq!(narrow.kind(31), GtKind::Invalid);
     }
 
     #[test]
     fn bad_ranges_are_rejected() {
-        assert!(LabelConfig { ood_id: 20, ood_range: [20, 255] }.validate().is_err());
-        assert!(LabelConfig { ood_id: 19, ood_range: [20, 254] }.validate().is_err());
-        assert!(LabelConfig { ood_id: 0, ood_range: [0, 254] }.validate().is_err());
+        assert!(
+            LabelConfig {
+                ood_id: 20,
+                ood_range: [20, 255]
+            }
+            .validate()
+            .is_err()
+        );
+        assert!(
+            LabelConfig {
+                ood_id: 19,
+                ood_range: [20, 254]
+            }
+            .validate()
+            .is_err()
+        );
+        assert!(
+            LabelConfig {
+                ood_id: 0,
+                ood_range: [0, 254]
+            }
+            .validate()
+            .is_err()
+        );
         assert!(LabelConfig::default().validate().is_ok());
     }
 }

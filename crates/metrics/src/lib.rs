@@ -79,10 +79,8 @@ pub use error::{MetricsError, Result};
 pub use labels::{DEFAULT_OOD_ID, DEFAULT_OOD_RANGE, IGNORE_ID, LabelConfig};
 pub use named::NamedValues;
 pub use ood::{
-    MAX_RADII, MAX_RADIUS, OodAccumulator, OodConfig, OodMetrics, OodState, OodStats, OodTotals, SpillConfig,
+    MAX_RADII, MAX_RADIUS, OodAccumulator, OodConfig, OodMetrics, OodState, OodStats, OodTotals,
+    SpillConfig,
 };
 pub use report::{RunMetrics, render_markdown};
-pub use ssc::{
-    CLASS_IOU_EPS, SscAccumulator,
-    SscConfig, SscMetrics, SscState,
-};
+pub use ssc::{CLASS_IOU_EPS, SscAccumulator, SscConfig, SscMetrics, SscState};

@@ -55,7 +55,10 @@ impl<'de, T: Deserialize<'de>> Visitor<'de> for OrderedVisitor<T> {
         f.write_str("an object of name -> value with unique names")
     }
 
-    fn visit_map<A: MapAccess<'de>>(self, mut access: A) -> std::result::Result<Self::Value, A::Error> {
+    fn visit_map<A: MapAccess<'de>>(
+        self,
+        mut access: A,
+    ) -> std::result::Result<Self::Value, A::Error> {
         let mut pairs: Vec<(String, T)> = Vec::new();
         while let Some((name, value)) = access.next_entry::<String, T>()? {
             if pairs.iter().any(|(n, _)| *n == name) {

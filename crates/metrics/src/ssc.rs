@@ -59,7 +59,10 @@ impl SscConfig {
         }
         for (i, name) in self.class_names.iter().enumerate() {
             if self.class_names[..i].contains(name) {
-                return Err(MetricsError::config("class_names", format!("name {name:?} appears twice")));
+                return Err(MetricsError::config(
+                    "class_names",
+                    format!("name {name:?} appears twice"),
+                ));
             }
         }
         for (i, &t) in self.tail_classes.iter().enumerate() {
@@ -70,7 +73,10 @@ impl SscConfig {
                 ));
             }
             if self.tail_classes[..i].contains(&t) {
-                return Err(MetricsError::config("tail_classes", format!("id {t} appears twice")));
+                return Err(MetricsError::config(
+                    "tail_classes",
+                    format!("id {t} appears twice"),
+                ));
             }
         }
         Ok(())
@@ -131,7 +137,13 @@ impl SscAccumulator {
     pub fn new(config: SscConfig) -> Result<Self> {
         config.validate()?;
         let k = config.num_classes();
-        Self::from_state(SscState { config, confusion: vec![0; k * k], ood_voxels: 0, ignored_voxels: 0, frames: 0 })
+        Self::from_state(SscState {
+            config,
+            confusion: vec![0; k * k],
+            ood_voxels: 0,
+            ignored_voxels: 0,
+            frames: 0,
+        })
     }
 
     /// Rebuilds an accumulator from saved state, checking its shape.
@@ -170,14 +182,26 @@ impl SscAccumulator {
 
     /// Adds one frame: `gt` and `pred` are training ids, C order over (x, y, z).
     /// On error nothing is added.
-    pub fn add_frame(&mut self, frame: &str, dims: [usize; 3], gt: &[u8], pred: &[u8]) -> Result<()> {
+    pub fn add_frame(
+        &mut self,
+        frame: &str,
+        dims: [usize; 3],
+        gt: &[u8],
+        pred: &[u8],
+    ) -> Result<()> {
         let counts = self.count_frame(frame, dims, gt, pred)?;
         let staged = self.stage(&counts, 1)?;
         self.apply(staged);
         Ok(())
     }
 
-    pub(crate) fn count_frame(&self, frame: &str, dims: [usize; 3], gt: &[u8], pred: &[u8]) -> Result<SscFrame> {
+    pub(crate) fn count_frame(
+        &self,
+        frame: &str,
+        dims: [usize; 3],
+        gt: &[u8],
+        pred: &[u8],
+    ) -> Result<SscFrame> {
         check_len(frame, "gt", dims, gt.len())?;
         check_len(frame, "pred", dims, pred.len())?;
         let k = self.state.config.num_classes();
@@ -187,7 +211,11 @@ impl SscAccumulator {
             .zip(pred.par_chunks(CHUNK))
             .enumerate()
             .map(|(c, (g, p))| {
-                let mut out = SscFrame { confusion: vec![0u64; k * k], ood: 0, ignored: 0 };
+                let mut out = SscFrame {
+                    confusion: vec![0u64; k * k],
+                    ood: 0,
+                    ignored: 0,
+                };
                 for (j, (&gv, &pv)) in g.iter().zip(p).enumerate() {
                     let row = rows[gv as usize];
                     if (pv as usize) >= k {
@@ -203,7 +231,11 @@ impl SscAccumulator {
                 Ok(out)
             })
             .collect();
-        let mut total = SscFrame { confusion: vec![0u64; k * k], ood: 0, ignored: 0 };
+        let mut total = SscFrame {
+            confusion: vec![0u64; k * k],
+            ood: 0,
+            ignored: 0,
+        };
         for chunk in chunks {
             match chunk {
                 Ok(c) => {
@@ -219,7 +251,13 @@ impl SscAccumulator {
                     } else {
                         self.state.config.labels.allowed_gt(Some(k))
                     };
-                    return Err(MetricsError::InvalidLabel { frame: frame.to_string(), what, index, value, allowed });
+                    return Err(MetricsError::InvalidLabel {
+                        frame: frame.to_string(),
+                        what,
+                        index,
+                        value,
+                        allowed,
+                    });
                 }
             }
         }
@@ -239,8 +277,14 @@ impl SscAccumulator {
         Ok(SscState {
             config: s.config.clone(),
             confusion,
-            ood_voxels: s.ood_voxels.checked_add(counts.ood).ok_or_else(of("SSC OOD voxels"))?,
-            ignored_voxels: s.ignored_voxels.checked_add(counts.ignored).ok_or_else(of("SSC ignored voxels"))?,
+            ood_voxels: s
+                .ood_voxels
+                .checked_add(counts.ood)
+                .ok_or_else(of("SSC OOD voxels"))?,
+            ignored_voxels: s
+                .ignored_voxels
+                .checked_add(counts.ignored)
+                .ok_or_else(of("SSC ignored voxels"))?,
             frames: s.frames.checked_add(frames).ok_or_else(of("SSC frames"))?,
         })
     }
@@ -260,7 +304,11 @@ impl SscAccumulator {
             });
         }
         let o = &other.state;
-        let counts = SscFrame { confusion: o.confusion.clone(), ood: o.ood_voxels, ignored: o.ignored_voxels };
+        let counts = SscFrame {
+            confusion: o.confusion.clone(),
+            ood: o.ood_voxels,
+            ignored: o.ignored_voxels,
+        };
         self.stage(&counts, o.frames)
     }
 
@@ -288,7 +336,11 @@ impl SscAccumulator {
             }
         }
         let denom = tp + fp + fneg;
-        let iou = if denom == 0 { 0.0 } else { tp as f64 / denom as f64 };
+        let iou = if denom == 0 {
+            0.0
+        } else {
+            tp as f64 / denom as f64
+        };
         let class_iou = |c: usize| -> f64 {
             let tp = m[c * k + c];
             let col: u64 = (0..k).map(|g| m[g * k + c]).sum();
@@ -306,9 +358,18 @@ impl SscAccumulator {
             Some(tail.iter().map(|&t| ious[t as usize - 1]).sum::<f64>() / tail.len() as f64)
         };
         let per_class = NamedValues(
-            self.state.config.class_names[1..].iter().cloned().zip(ious.iter().copied()).collect(),
+            self.state.config.class_names[1..]
+                .iter()
+                .cloned()
+                .zip(ious.iter().copied())
+                .collect(),
         );
-        SscMetrics { iou, miou, tail_miou, per_class }
+        SscMetrics {
+            iou,
+            miou,
+            tail_miou,
+            per_class,
+        }
     }
 }
 
@@ -333,7 +394,13 @@ mod tests {
     #[test]
     fn hand_worked_frame() {
         let mut acc = SscAccumulator::new(tiny_config()).unwrap();
-        acc.add_frame("f", [1, 1, 7], &[0, 1, 1, 2, 255, 20, 21], &[0, 1, 2, 2, 1, 1, 0]).unwrap();
+        acc.add_frame(
+            "f",
+            [1, 1, 7],
+            &[0, 1, 1, 2, 255, 20, 21],
+            &[0, 1, 2, 2, 1, 1, 0],
+        )
+        .unwrap();
         let m = acc.metrics();
         let half = 1.0 / (2.0 + 1e-5);
         assert_eq!(m.iou, 1.0);
@@ -360,12 +427,22 @@ mod tests {
     #[test]
     fn bad_values_are_errors_and_add_nothing() {
         let mut acc = SscAccumulator::new(tiny_config()).unwrap();
-        let e = acc.add_frame("000005", [1, 1, 3], &[0, 5, 1], &[0, 0, 0]).unwrap_err();
+        let e = acc
+            .add_frame("000005", [1, 1, 3], &[0, 5, 1], &[0, 0, 0])
+            .unwrap_err();
         let msg = e.to_string();
-        assert!(msg.contains("000005") && msg.contains("value 5") && msg.contains("voxel 1"), "{msg}");
-        let e = acc.add_frame("000005", [1, 1, 3], &[0, 1, 1], &[0, 3, 0]).unwrap_err();
+        assert!(
+            msg.contains("000005") && msg.contains("value 5") && msg.contains("voxel 1"),
+            "{msg}"
+        );
+        let e = acc
+            .add_frame("000005", [1, 1, 3], &[0, 1, 1], &[0, 3, 0])
+            .unwrap_err();
         assert!(e.to_string().contains("`pred` value 3"), "{e}");
-        assert!(acc.add_frame("f", [1, 1, 4], &[0, 1, 1], &[0, 1, 1]).is_err());
+        assert!(
+            acc.add_frame("f", [1, 1, 4], &[0, 1, 1], &[0, 1, 1])
+                .is_err()
+        );
         assert_eq!(acc.state().frames, 0);
         assert!(acc.state().confusion.iter().all(|&c| c == 0));
     }

@@ -63,7 +63,13 @@ pub(crate) struct RunState {
 
 impl StateHeader {
     pub fn new(kind: &str, ood: OodState, run: Option<RunState>) -> Self {
-        StateHeader { format: FORMAT_NAME.to_string(), kind: kind.to_string(), layout: LAYOUT_NOTE.to_string(), ood, run }
+        StateHeader {
+            format: FORMAT_NAME.to_string(),
+            kind: kind.to_string(),
+            layout: LAYOUT_NOTE.to_string(),
+            ood,
+            run,
+        }
     }
 }
 
@@ -93,13 +99,18 @@ pub(crate) fn write_state(
         let io = |e| MetricsError::io(tmp.path(), "writing the state file", e);
         w.write_all(MAGIC).map_err(io)?;
         w.write_all(&VERSION.to_le_bytes()).map_err(io)?;
-        w.write_all(&(json.len() as u64).to_le_bytes()).map_err(io)?;
+        w.write_all(&(json.len() as u64).to_le_bytes())
+            .map_err(io)?;
         w.write_all(&json).map_err(io)?;
         body(&mut w)?;
         w.flush().map_err(io)?;
     }
-    tmp.as_file().sync_all().map_err(|e| MetricsError::io(tmp.path(), "syncing the state file", e))?;
-    tmp.persist(path).map_err(|e| MetricsError::io(path, "renaming the finished state file into place", e.error))?;
+    tmp.as_file()
+        .sync_all()
+        .map_err(|e| MetricsError::io(tmp.path(), "syncing the state file", e))?;
+    tmp.persist(path).map_err(|e| {
+        MetricsError::io(path, "renaming the finished state file into place", e.error)
+    })?;
     Ok(())
 }
 
@@ -114,12 +125,21 @@ pub(crate) struct OpenedState {
 
 /// Opens and checks a state file (magic, version, header); the run is read later.
 pub(crate) fn open_state(path: &Path) -> Result<OpenedState> {
-    let bad = |detail: String| MetricsError::Format { path: path.to_path_buf(), detail };
-    let mut file = File::open(path).map_err(|e| MetricsError::io(path, "opening the state file", e))?;
+    let bad = |detail: String| MetricsError::Format {
+        path: path.to_path_buf(),
+        detail,
+    };
+    let mut file =
+        File::open(path).map_err(|e| MetricsError::io(path, "opening the state file", e))?;
     let mut fixed = [0u8; 20];
-    file.read_exact(&mut fixed).map_err(|e| bad(format!("cannot read the 20-byte preamble: {e}")))?;
+    file.read_exact(&mut fixed)
+        .map_err(|e| bad(format!("cannot read the 20-byte preamble: {e}")))?;
     if &fixed[..8] != MAGIC {
-        return Err(bad(format!("magic bytes {:?}, expected {:?}", &fixed[..8], MAGIC)));
+        return Err(bad(format!(
+            "magic bytes {:?}, expected {:?}",
+            &fixed[..8],
+            MAGIC
+        )));
     }
     let mut v = [0u8; 4];
     v.copy_from_slice(&fixed[8..12]);
@@ -133,14 +153,25 @@ pub(crate) fn open_state(path: &Path) -> Result<OpenedState> {
     l.copy_from_slice(&fixed[12..20]);
     let len = u64::from_le_bytes(l);
     if len > MAX_HEADER_BYTES {
-        return Err(bad(format!("header length {len} bytes exceeds {MAX_HEADER_BYTES}")));
+        return Err(bad(format!(
+            "header length {len} bytes exceeds {MAX_HEADER_BYTES}"
+        )));
     }
     let mut json = vec![0u8; len as usize];
-    file.read_exact(&mut json).map_err(|e| bad(format!("cannot read the {len}-byte header: {e}")))?;
-    let header: StateHeader =
-        serde_json::from_slice(&json).map_err(|e| bad(format!("header JSON does not parse: {e}")))?;
+    file.read_exact(&mut json)
+        .map_err(|e| bad(format!("cannot read the {len}-byte header: {e}")))?;
+    let header: StateHeader = serde_json::from_slice(&json)
+        .map_err(|e| bad(format!("header JSON does not parse: {e}")))?;
     if header.format != FORMAT_NAME {
-        return Err(bad(format!("format {:?}, expected {FORMAT_NAME:?}", header.format)));
+        return Err(bad(format!(
+            "format {:?}, expected {FORMAT_NAME:?}",
+            header.format
+        )));
     }
-    Ok(OpenedState { file, header, body_offset: 20 + len, version })
+    Ok(OpenedState {
+        file,
+        header,
+        body_offset: 20 + len,
+        version,
+    })
 }

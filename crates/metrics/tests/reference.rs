@@ -7,31 +7,63 @@ mod common;
 
 use common::*;
 use proood_metrics::{
-    FrameInput, MetricsError, OodAccumulator, OodConfig, RunAccumulator, RunConfig, SpillConfig, SscConfig,
-    render_markdown, state_file,
+    FrameInput, MetricsError, OodAccumulator, OodConfig, RunAccumulator, RunConfig, SpillConfig,
+    SscConfig, render_markdown, state_file,
 };
 
 const TOL: f64 = 1e-6;
 
 fn kitti(radii: Vec<u32>, ece: bool) -> RunConfig {
-    RunConfig { ssc: dataset_ssc("semantic-kitti"), ood: OodConfig { radii, ..OodConfig::default() }, ece }
+    RunConfig {
+        ssc: dataset_ssc("semantic-kitti"),
+        ood: OodConfig {
+            radii,
+            ..OodConfig::default()
+        },
+        ece,
+    }
 }
 
 fn tiny_spill(dir: &std::path::Path) -> SpillConfig {
-    SpillConfig { memory_budget_bytes: 1, dir: Some(dir.to_path_buf()), fan_in: 2, zstd_level: 1 }
+    SpillConfig {
+        memory_budget_bytes: 1,
+        dir: Some(dir.to_path_buf()),
+        fan_in: 2,
+        zstd_level: 1,
+    }
 }
 
 fn reference_cases() -> Vec<Case> {
     let mut cases = vec![
-        random_case("random_13x11x9", 1, [13, 11, 9], kitti(vec![1, 2, 3], true), 3, &FrameSpec::default()),
-        random_case("odd_7x5x3", 2, [7, 5, 3], kitti(vec![0, 1, 2], true), 4, &FrameSpec { blobs: 1, ..FrameSpec::default() }),
+        random_case(
+            "random_13x11x9",
+            1,
+            [13, 11, 9],
+            kitti(vec![1, 2, 3], true),
+            3,
+            &FrameSpec::default(),
+        ),
+        random_case(
+            "odd_7x5x3",
+            2,
+            [7, 5, 3],
+            kitti(vec![0, 1, 2], true),
+            4,
+            &FrameSpec {
+                blobs: 1,
+                ..FrameSpec::default()
+            },
+        ),
         random_case(
             "ties_few_levels",
             3,
             [10, 8, 6],
             kitti(vec![1, 2], true),
             4,
-            &FrameSpec { score_levels: 4, ..FrameSpec::default() },
+            &FrameSpec {
+                score_levels: 4,
+                ..FrameSpec::default()
+            },
         ),
         random_case(
             "border_seeds",
@@ -39,7 +71,11 @@ fn reference_cases() -> Vec<Case> {
             [9, 7, 5],
             kitti(vec![1, 2, 4], false),
             3,
-            &FrameSpec { blobs: 4, border_blobs: true, ..FrameSpec::default() },
+            &FrameSpec {
+                blobs: 4,
+                border_blobs: true,
+                ..FrameSpec::default()
+            },
         ),
         random_case(
             "ignore_heavy",
@@ -47,7 +83,11 @@ fn reference_cases() -> Vec<Case> {
             [12, 10, 6],
             kitti(vec![2, 3], false),
             3,
-            &FrameSpec { ignore_permille: 500, blobs: 3, ..FrameSpec::default() },
+            &FrameSpec {
+                ignore_permille: 500,
+                blobs: 3,
+                ..FrameSpec::default()
+            },
         ),
         random_case(
             "empty_classes",
@@ -55,16 +95,36 @@ fn reference_cases() -> Vec<Case> {
             [8, 6, 5],
             kitti(vec![1], true),
             2,
-            &FrameSpec { used_classes: 3, ..FrameSpec::default() },
+            &FrameSpec {
+                used_classes: 3,
+                ..FrameSpec::default()
+            },
         ),
-        random_case("default_radii", 7, [20, 18, 12], kitti(vec![4, 5, 6], true), 2, &FrameSpec::default()),
+        random_case(
+            "default_radii",
+            7,
+            [20, 18, 12],
+            kitti(vec![4, 5, 6], true),
+            2,
+            &FrameSpec::default(),
+        ),
         random_case(
             "kitti360",
             8,
             [11, 7, 5],
-            RunConfig { ssc: dataset_ssc("kitti-360"), ood: OodConfig { radii: vec![1, 2], ..OodConfig::default() }, ece: true },
+            RunConfig {
+                ssc: dataset_ssc("kitti-360"),
+                ood: OodConfig {
+                    radii: vec![1, 2],
+                    ..OodConfig::default()
+                },
+                ece: true,
+            },
             2,
-            &FrameSpec { used_classes: 18, ..FrameSpec::default() },
+            &FrameSpec {
+                used_classes: 18,
+                ..FrameSpec::default()
+            },
         ),
         random_case(
             "no_ood_at_all",
@@ -72,12 +132,23 @@ fn reference_cases() -> Vec<Case> {
             [8, 8, 4],
             kitti(vec![1, 2], true),
             2,
-            &FrameSpec { blobs: 0, other_ood_permille: 0, ..FrameSpec::default() },
+            &FrameSpec {
+                blobs: 0,
+                other_ood_permille: 0,
+                ..FrameSpec::default()
+            },
         ),
     ];
 
     // All scores equal (one tie group for every curve).
-    let mut all_equal = random_case("all_equal", 10, [9, 7, 5], kitti(vec![1, 3], false), 2, &FrameSpec::default());
+    let mut all_equal = random_case(
+        "all_equal",
+        10,
+        [9, 7, 5],
+        kitti(vec![1, 3], false),
+        2,
+        &FrameSpec::default(),
+    );
     for f in &mut all_equal.frames {
         f.scores.iter_mut().for_each(|s| *s = 0.25);
     }
@@ -85,13 +156,37 @@ fn reference_cases() -> Vec<Case> {
 
     // Frames without any OOD voxel pooled with one that has some.
     let mut rng = Rng(11);
-    let none = FrameSpec { blobs: 0, other_ood_permille: 0, ..FrameSpec::default() };
-    let mut frames: Vec<Frame> = (0..3).map(|_| random_frame(&mut rng, [11, 9, 7], 20, true, &none)).collect();
-    frames.push(random_frame(&mut rng, [11, 9, 7], 20, true, &FrameSpec::default()));
-    cases.push(Case { name: "no_ood_in_most_frames".into(), dims: [11, 9, 7], config: kitti(vec![1, 2], true), frames });
+    let none = FrameSpec {
+        blobs: 0,
+        other_ood_permille: 0,
+        ..FrameSpec::default()
+    };
+    let mut frames: Vec<Frame> = (0..3)
+        .map(|_| random_frame(&mut rng, [11, 9, 7], 20, true, &none))
+        .collect();
+    frames.push(random_frame(
+        &mut rng,
+        [11, 9, 7],
+        20,
+        true,
+        &FrameSpec::default(),
+    ));
+    cases.push(Case {
+        name: "no_ood_in_most_frames".into(),
+        dims: [11, 9, 7],
+        config: kitti(vec![1, 2], true),
+        frames,
+    });
 
     // -0.0 and 0.0 must be one score: scores drawn from {-0.0, 0.0, 0.5}.
-    let mut neg_zero = random_case("neg_zero", 12, [7, 6, 5], kitti(vec![1], false), 2, &FrameSpec::default());
+    let mut neg_zero = random_case(
+        "neg_zero",
+        12,
+        [7, 6, 5],
+        kitti(vec![1], false),
+        2,
+        &FrameSpec::default(),
+    );
     let mut rng = Rng(13);
     for f in &mut neg_zero.frames {
         for s in &mut f.scores {
@@ -140,13 +235,24 @@ fn reference_cases_match() {
         let r = &reference[name];
         assert!(r["ood"]["positives"].as_u64().unwrap() > 0, "{name}");
         for variant in ["sem", "tail", "geo"] {
-            let (a, b) = (r["ece"][variant].as_f64().unwrap(), r["ece_released"][variant].as_f64().unwrap());
-            assert!((a - b).abs() > 1e-4, "{name} {variant}: ours {a} vs released {b}");
+            let (a, b) = (
+                r["ece"][variant].as_f64().unwrap(),
+                r["ece_released"][variant].as_f64().unwrap(),
+            );
+            assert!(
+                (a - b).abs() > 1e-4,
+                "{name} {variant}: ours {a} vs released {b}"
+            );
         }
     }
     let none = &reference["no_ood_at_all"];
     for variant in ["sem", "tail"] {
-        assert_close(&format!("no_ood_at_all {variant}"), none["ece"][variant].as_f64().unwrap(), none["ece_released"][variant].as_f64().unwrap(), 1e-12);
+        assert_close(
+            &format!("no_ood_at_all {variant}"),
+            none["ece"][variant].as_f64().unwrap(),
+            none["ece_released"][variant].as_f64().unwrap(),
+            1e-12,
+        );
     }
 }
 
@@ -163,7 +269,10 @@ fn spilling_sharding_saving_and_merging_are_exact() {
         [13, 11, 9],
         kitti(vec![1, 2, 3], true),
         12,
-        &FrameSpec { score_levels: 50, ..FrameSpec::default() },
+        &FrameSpec {
+            score_levels: 50,
+            ..FrameSpec::default()
+        },
     );
     let all = 0..case.frames.len();
     let single = compute(&case, SpillConfig::default());
@@ -178,14 +287,27 @@ fn spilling_sharding_saving_and_merging_are_exact() {
     assert_eq!(spilled_acc.finish().unwrap(), single);
 
     // Two shards (one spilling), saved, loaded, merged.
-    let even = accumulate(&case, all.clone().filter(|i| i % 2 == 0), tiny_spill(dir.path()));
-    let odd = accumulate(&case, all.clone().filter(|i| i % 2 == 1), SpillConfig::default());
-    let (p_even, p_odd) = (dir.path().join("even.pmstate"), dir.path().join("odd.pmstate"));
+    let even = accumulate(
+        &case,
+        all.clone().filter(|i| i % 2 == 0),
+        tiny_spill(dir.path()),
+    );
+    let odd = accumulate(
+        &case,
+        all.clone().filter(|i| i % 2 == 1),
+        SpillConfig::default(),
+    );
+    let (p_even, p_odd) = (
+        dir.path().join("even.pmstate"),
+        dir.path().join("odd.pmstate"),
+    );
     even.save(&p_even).unwrap();
     odd.save(&p_odd).unwrap();
     drop((even, odd));
     let mut merged = RunAccumulator::load(&p_even, tiny_spill(dir.path())).unwrap();
-    merged.merge(RunAccumulator::load(&p_odd, SpillConfig::default()).unwrap()).unwrap();
+    merged
+        .merge(RunAccumulator::load(&p_odd, SpillConfig::default()).unwrap())
+        .unwrap();
     assert_eq!(merged.finish().unwrap(), single);
     let ids: Vec<String> = merged.frames().map(String::from).collect();
     assert_eq!(ids, all.clone().map(frame_id).collect::<Vec<_>>());
@@ -205,10 +327,18 @@ fn spilling_sharding_saving_and_merging_are_exact() {
 #[test]
 fn ood_accumulator_saves_and_merges_alone() {
     let dir = tempfile::tempdir().unwrap();
-    let case = random_case("ood_only", 31, [9, 8, 7], kitti(vec![1, 2], false), 4, &FrameSpec::default());
+    let case = random_case(
+        "ood_only",
+        31,
+        [9, 8, 7],
+        kitti(vec![1, 2], false),
+        4,
+        &FrameSpec::default(),
+    );
     let add = |acc: &mut OodAccumulator, i: usize| {
         let f = &case.frames[i];
-        acc.add_frame(&frame_id(i), case.dims, &f.gt, &f.scores).unwrap();
+        acc.add_frame(&frame_id(i), case.dims, &f.gt, &f.scores)
+            .unwrap();
     };
     let mut whole = OodAccumulator::new(case.config.ood.clone(), SpillConfig::default()).unwrap();
     (0..4).for_each(|i| add(&mut whole, i));
@@ -218,54 +348,120 @@ fn ood_accumulator_saves_and_merges_alone() {
     add(&mut b, 3);
     let path = dir.path().join("b.pmstate");
     b.save(&path).unwrap();
-    a.merge(OodAccumulator::load(&path, SpillConfig::default()).unwrap()).unwrap();
+    a.merge(OodAccumulator::load(&path, SpillConfig::default()).unwrap())
+        .unwrap();
     assert_eq!(a.finish().unwrap(), whole.finish().unwrap());
     assert_eq!(a.totals(), whole.totals());
     // An OOD-only state file is not a run state.
     let err = RunAccumulator::load(&path, SpillConfig::default()).unwrap_err();
     assert!(matches!(err, MetricsError::Format { .. }), "{err}");
     // Different protocols do not merge.
-    let other = OodAccumulator::new(OodConfig { radii: vec![1, 3], ..case.config.ood.clone() }, SpillConfig::default())
-        .unwrap();
+    let other = OodAccumulator::new(
+        OodConfig {
+            radii: vec![1, 3],
+            ..case.config.ood.clone()
+        },
+        SpillConfig::default(),
+    )
+    .unwrap();
     assert!(matches!(a.merge(other), Err(MetricsError::Mismatch { .. })));
 }
 
 #[test]
 fn frames_counted_twice_are_errors() {
-    let case = random_case("dups", 41, [5, 4, 3], kitti(vec![1], true), 3, &FrameSpec::default());
+    let case = random_case(
+        "dups",
+        41,
+        [5, 4, 3],
+        kitti(vec![1], true),
+        3,
+        &FrameSpec::default(),
+    );
     let mut a = accumulate(&case, [0, 1], SpillConfig::default());
     let b = accumulate(&case, [1, 2], SpillConfig::default());
     let err = a.merge(b).unwrap_err();
-    assert!(matches!(&err, MetricsError::DuplicateFrame { frame, .. } if frame == "000001"), "{err}");
+    assert!(
+        matches!(&err, MetricsError::DuplicateFrame { frame, .. } if frame == "000001"),
+        "{err}"
+    );
     assert_eq!(a.frames().count(), 2);
     assert_eq!(a.ood().totals().frames, 2);
     let f = &case.frames[0];
-    let input = FrameInput { dims: case.dims, gt: &f.gt, pred: &f.pred, scores: &f.scores, probs: f.probs.as_deref() };
-    assert!(matches!(a.add_frame("000000", input), Err(MetricsError::DuplicateFrame { .. })));
+    let input = FrameInput {
+        dims: case.dims,
+        gt: &f.gt,
+        pred: &f.pred,
+        scores: &f.scores,
+        probs: f.probs.as_deref(),
+    };
+    assert!(matches!(
+        a.add_frame("000000", input),
+        Err(MetricsError::DuplicateFrame { .. })
+    ));
 }
 
 #[test]
 fn bad_frames_are_errors_and_add_nothing() {
-    let case = random_case("bad", 51, [5, 4, 3], kitti(vec![1], true), 1, &FrameSpec::default());
+    let case = random_case(
+        "bad",
+        51,
+        [5, 4, 3],
+        kitti(vec![1], true),
+        1,
+        &FrameSpec::default(),
+    );
     let f = &case.frames[0];
     let mut acc = RunAccumulator::new(case.config.clone(), SpillConfig::default()).unwrap();
     let mut scores = f.scores.clone();
     scores[17] = f32::NAN;
-    let input = FrameInput { dims: case.dims, gt: &f.gt, pred: &f.pred, scores: &scores, probs: f.probs.as_deref() };
+    let input = FrameInput {
+        dims: case.dims,
+        gt: &f.gt,
+        pred: &f.pred,
+        scores: &scores,
+        probs: f.probs.as_deref(),
+    };
     let err = acc.add_frame("08/000123", input).unwrap_err();
     let msg = err.to_string();
-    assert!(matches!(err, MetricsError::NanScore { index: 17, .. }), "{msg}");
-    assert!(msg.contains("08/000123") && msg.contains("voxel 17"), "{msg}");
-    let no_probs = FrameInput { dims: case.dims, gt: &f.gt, pred: &f.pred, scores: &f.scores, probs: None };
-    assert!(matches!(acc.add_frame("x", no_probs), Err(MetricsError::Input { .. })));
-    let short = FrameInput { dims: [5, 4, 4], ..input };
-    assert!(matches!(acc.add_frame("y", short), Err(MetricsError::Length { .. })));
+    assert!(
+        matches!(err, MetricsError::NanScore { index: 17, .. }),
+        "{msg}"
+    );
+    assert!(
+        msg.contains("08/000123") && msg.contains("voxel 17"),
+        "{msg}"
+    );
+    let no_probs = FrameInput {
+        dims: case.dims,
+        gt: &f.gt,
+        pred: &f.pred,
+        scores: &f.scores,
+        probs: None,
+    };
+    assert!(matches!(
+        acc.add_frame("x", no_probs),
+        Err(MetricsError::Input { .. })
+    ));
+    let short = FrameInput {
+        dims: [5, 4, 4],
+        ..input
+    };
+    assert!(matches!(
+        acc.add_frame("y", short),
+        Err(MetricsError::Length { .. })
+    ));
     assert_eq!(acc.frames().count(), 0);
     assert_eq!(acc.ssc().state().frames, 0);
     assert_eq!(acc.ood().totals().frames, 0);
     assert_eq!(acc.ece().unwrap().state().frames, 0);
     // The accumulator still works.
-    let good = FrameInput { dims: case.dims, gt: &f.gt, pred: &f.pred, scores: &f.scores, probs: f.probs.as_deref() };
+    let good = FrameInput {
+        dims: case.dims,
+        gt: &f.gt,
+        pred: &f.pred,
+        scores: &f.scores,
+        probs: f.probs.as_deref(),
+    };
     acc.add_frame("08/000123", good).unwrap();
     assert_eq!(acc.finish().unwrap().frames, 1);
 }
@@ -273,14 +469,24 @@ fn bad_frames_are_errors_and_add_nothing() {
 #[test]
 fn state_file_is_self_describing_and_checked() {
     let dir = tempfile::tempdir().unwrap();
-    let case = random_case("file", 61, [9, 7, 5], kitti(vec![1, 2], true), 3, &FrameSpec::default());
+    let case = random_case(
+        "file",
+        61,
+        [9, 7, 5],
+        kitti(vec![1, 2], true),
+        3,
+        &FrameSpec::default(),
+    );
     let acc = accumulate(&case, 0..3, SpillConfig::default());
     let expected = acc.finish().unwrap();
     let path = dir.path().join("s.pmstate");
     acc.save(&path).unwrap();
     let bytes = std::fs::read(&path).unwrap();
     assert_eq!(&bytes[..8], state_file::MAGIC);
-    assert_eq!(u32::from_le_bytes(bytes[8..12].try_into().unwrap()), state_file::VERSION);
+    assert_eq!(
+        u32::from_le_bytes(bytes[8..12].try_into().unwrap()),
+        state_file::VERSION
+    );
     let len = u64::from_le_bytes(bytes[12..20].try_into().unwrap()) as usize;
     let header: serde_json::Value = serde_json::from_slice(&bytes[20..20 + len]).unwrap();
     assert_eq!(header["kind"], "run");
@@ -289,14 +495,20 @@ fn state_file_is_self_describing_and_checked() {
     // zstd magic right after the header.
     assert_eq!(&bytes[20 + len..24 + len], &[0x28, 0xB5, 0x2F, 0xFD]);
     // No temporary file is left next to it.
-    let names: Vec<_> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
+    let names: Vec<_> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
     assert_eq!(names.len(), 1, "{names:?}");
 
     let bad_magic = dir.path().join("bad_magic");
     let mut b = bytes.clone();
     b[0] = b'X';
     std::fs::write(&bad_magic, &b).unwrap();
-    assert!(matches!(RunAccumulator::load(&bad_magic, SpillConfig::default()), Err(MetricsError::Format { .. })));
+    assert!(matches!(
+        RunAccumulator::load(&bad_magic, SpillConfig::default()),
+        Err(MetricsError::Format { .. })
+    ));
 
     // A damaged score run loads (the header is fine) but cannot be finished.
     let damaged = dir.path().join("damaged");
@@ -315,7 +527,10 @@ fn state_file_is_self_describing_and_checked() {
     let reloaded = RunAccumulator::load(&path, SpillConfig::default()).unwrap();
     assert_eq!(reloaded.finish().unwrap(), expected);
     let md = render_markdown(&expected);
-    assert!(md.contains("| ECE sem | ECE tail | ECE geo |") && md.contains("| released |"), "{md}");
+    assert!(
+        md.contains("| ECE sem | ECE tail | ECE geo |") && md.contains("| released |"),
+        "{md}"
+    );
     assert!(expected.ece.is_some() && expected.ece_released.is_some());
 
     // Format version 1 (before the released ECE protocol): the same file without the
@@ -323,7 +538,11 @@ fn state_file_is_self_describing_and_checked() {
     // it stays unknown through a merge with a version-2 shard.
     let v1 = dir.path().join("v1.pmstate");
     let mut old_header = header.clone();
-    old_header["run"]["ece"].as_object_mut().unwrap().remove("released").expect("v2 writes the released bins");
+    old_header["run"]["ece"]
+        .as_object_mut()
+        .unwrap()
+        .remove("released")
+        .expect("v2 writes the released bins");
     let old_json = serde_json::to_vec(&old_header).unwrap();
     let mut b = Vec::new();
     b.extend_from_slice(state_file::MAGIC);
@@ -332,31 +551,64 @@ fn state_file_is_self_describing_and_checked() {
     b.extend_from_slice(&old_json);
     b.extend_from_slice(&bytes[20 + len..]);
     std::fs::write(&v1, &b).unwrap();
-    let old = RunAccumulator::load(&v1, SpillConfig::default()).unwrap().finish().unwrap();
+    let old = RunAccumulator::load(&v1, SpillConfig::default())
+        .unwrap()
+        .finish()
+        .unwrap();
     assert_eq!(old.ece_released, None);
-    assert_eq!(old, proood_metrics::RunMetrics { ece_released: None, ..expected.clone() });
+    assert_eq!(
+        old,
+        proood_metrics::RunMetrics {
+            ece_released: None,
+            ..expected.clone()
+        }
+    );
     assert!(render_markdown(&old).contains("predates"));
-    let more = random_case("more", 63, [9, 7, 5], kitti(vec![1, 2], true), 4, &FrameSpec::default());
+    let more = random_case(
+        "more",
+        63,
+        [9, 7, 5],
+        kitti(vec![1, 2], true),
+        4,
+        &FrameSpec::default(),
+    );
     let mut newer = accumulate(&more, [3], SpillConfig::default());
-    newer.merge(RunAccumulator::load(&v1, SpillConfig::default()).unwrap()).unwrap();
+    newer
+        .merge(RunAccumulator::load(&v1, SpillConfig::default()).unwrap())
+        .unwrap();
     let merged = newer.finish().unwrap();
-    assert!(merged.ece.is_some() && merged.ece_released.is_none() && merged.frames == 4, "{merged:?}");
+    assert!(
+        merged.ece.is_some() && merged.ece_released.is_none() && merged.frames == 4,
+        "{merged:?}"
+    );
     // A v2 file whose ECE state lacks the bins is damaged; a version from the future is refused.
     let v2_without = dir.path().join("v2-without.pmstate");
     b[8..12].copy_from_slice(&2u32.to_le_bytes());
     std::fs::write(&v2_without, &b).unwrap();
-    let e = RunAccumulator::load(&v2_without, SpillConfig::default()).unwrap_err().to_string();
-    assert!(e.contains("v2-without.pmstate") && e.contains("no `released` bins"), "{e}");
+    let e = RunAccumulator::load(&v2_without, SpillConfig::default())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("v2-without.pmstate") && e.contains("no `released` bins"),
+        "{e}"
+    );
     let future = dir.path().join("v3.pmstate");
     let mut b = bytes.clone();
     b[8..12].copy_from_slice(&3u32.to_le_bytes());
     std::fs::write(&future, &b).unwrap();
-    let e = RunAccumulator::load(&future, SpillConfig::default()).unwrap_err().to_string();
-    assert!(e.contains("format version 3, this build reads versions 1..=2"), "{e}");
+    let e = RunAccumulator::load(&future, SpillConfig::default())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("format version 3, this build reads versions 1..=2"),
+        "{e}"
+    );
 }
 
 /// The SSC configuration of a built-in dataset descriptor.
 fn dataset_ssc(name: &str) -> SscConfig {
     let d = proood_formats::dataset::Dataset::builtin(name).expect("built-in dataset");
-    RunConfig::for_dataset(&d, &[0.8], false).expect("dataset config").ssc
+    RunConfig::for_dataset(&d, &[0.8], false)
+        .expect("dataset config")
+        .ssc
 }

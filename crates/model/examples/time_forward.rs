@@ -64,7 +64,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     let t1 = Instant::now();
                     let refine = model.refine().forward(&lift, &model.prototypes().view())?;
                     let t2 = Instant::now();
-                    let back = model.backbone().forward(&refine, lift.label_hits.as_ref())?;
+                    let back = model
+                        .backbone()
+                        .forward(&refine, lift.label_hits.as_ref())?;
                     let _ = back.logits.sum(tch::Kind::Float).double_value(&[]);
                     let t3 = Instant::now();
                     Ok((

@@ -10,7 +10,9 @@
 
 use std::time::Instant;
 
-use proood_model::released::{LiftOut, ReleasedBackbone, ReleasedConfig, ReleasedRefine, upsample_features};
+use proood_model::released::{
+    LiftOut, ReleasedBackbone, ReleasedConfig, ReleasedRefine, upsample_features,
+};
 use tch::nn::VarStore;
 use tch::{Device, Kind, Tensor};
 
@@ -41,14 +43,20 @@ impl std::fmt::Display for Timing {
 }
 
 fn best_of<T>(repeats: usize, mut f: impl FnMut() -> T) -> (Timing, T) {
-    let mut best = Timing { wall: f64::MAX, cpu: 0.0 };
+    let mut best = Timing {
+        wall: f64::MAX,
+        cpu: 0.0,
+    };
     let mut last = None;
     for _ in 0..repeats {
         let (t0, c0) = (Instant::now(), cpu_seconds());
         let r = f();
         let wall = t0.elapsed().as_secs_f64();
         if wall < best.wall {
-            best = Timing { wall, cpu: cpu_seconds() - c0 };
+            best = Timing {
+                wall,
+                cpu: cpu_seconds() - c0,
+            };
         }
         last = Some(r);
     }
@@ -57,9 +65,16 @@ fn best_of<T>(repeats: usize, mut f: impl FnMut() -> T) -> (Timing, T) {
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().skip(1).collect();
-    let value = |flag: &str| args.iter().position(|a| a == flag).and_then(|i| args.get(i + 1)).cloned();
+    let value = |flag: &str| {
+        args.iter()
+            .position(|a| a == flag)
+            .and_then(|i| args.get(i + 1))
+            .cloned()
+    };
     let repeats: usize = value("--repeats").and_then(|v| v.parse().ok()).unwrap_or(3);
-    let threads: Vec<i32> = value("--threads").map(|v| v.split(',').filter_map(|t| t.parse().ok()).collect()).unwrap_or_else(|| vec![2]);
+    let threads: Vec<i32> = value("--threads")
+        .map(|v| v.split(',').filter_map(|t| t.parse().ok()).collect())
+        .unwrap_or_else(|| vec![2]);
     let ckpt = args.iter().find(|a| a.ends_with(".safetensors")).cloned();
 
     let cfg = ReleasedConfig::preset("proood-sgn")?;
@@ -73,7 +88,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
         None => println!("weights: initial values (gates off)"),
     }
-    println!("PGSI active: {}, tail mining active: {}", refine.pgsi_active(), refine.tail_mining_active());
+    println!(
+        "PGSI active: {}, tail mining active: {}",
+        refine.pgsi_active(),
+        refine.tail_mining_active()
+    );
 
     tch::manual_seed(0);
     let [x, y, z] = cfg.feature_grid();
@@ -85,25 +104,52 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     };
     let seeds = refine.seeds(&lift.occupancy)?;
     let sgb_out = Tensor::randn([seeds.count(), 128], opts);
-    println!("seeds: {} of {} half-grid voxels; tail picks k = {}", seeds.count(), x * y * z, refine.tail_count(seeds.count()));
+    println!(
+        "seeds: {} of {} half-grid voxels; tail picks k = {}",
+        seeds.count(),
+        x * y * z,
+        refine.tail_count(seeds.count())
+    );
 
     for &t in &threads {
         tch::set_num_threads(t);
         println!("\n## {t} thread(s), best of {repeats}");
-        let (s, refined) = best_of(repeats, || refine.forward_with_sgb_output(&lift, &sgb_out).expect("refine"));
+        let (s, refined) = best_of(repeats, || {
+            refine
+                .forward_with_sgb_output(&lift, &sgb_out)
+                .expect("refine")
+        });
         println!("refine without SGB (seeds, prior MLP, PGSI gate, tail mining): {s}");
         if t == threads[0] {
-            let head: Vec<i64> = Vec::try_from(&refined.tail_indices.narrow(0, 0, refined.tail_indices.size()[0].min(5)))?;
+            let head: Vec<i64> = Vec::try_from(&refined.tail_indices.narrow(
+                0,
+                0,
+                refined.tail_indices.size()[0].min(5),
+            ))?;
             println!("  first tail picks ({:?}): {head:?}", cfg.tail_tie_break);
         }
-        let (s, sdb) = best_of(repeats, || backbone.sdb_features(&refined.features, &lift.guidance).expect("sdb"));
+        let (s, sdb) = best_of(repeats, || {
+            backbone
+                .sdb_features(&refined.features, &lift.guidance)
+                .expect("sdb")
+        });
         println!("SDB (conv_in, 3 x MPAC, ASPP) [64, {x}, {y}, {z}]: {s}");
         let (s, full) = best_of(repeats, || upsample_features(&sdb, cfg.label_grid));
-        println!("upsample x2 trilinear (align_corners) -> {:?}: {s}", full.size());
+        println!(
+            "upsample x2 trilinear (align_corners) -> {:?}: {s}",
+            full.size()
+        );
         let (s, _) = best_of(repeats, || backbone.header(&full));
         println!("SSC header (LayerNorm + Linear 64 -> 20 per voxel): {s}");
-        let (s, out) = best_of(repeats, || backbone.forward(&refined.features, &lift.guidance).expect("backbone"));
-        println!("ReleasedBackbone::forward (SDB + upsample + header) -> logits {:?}: {s}", out.logits.size());
+        let (s, out) = best_of(repeats, || {
+            backbone
+                .forward(&refined.features, &lift.guidance)
+                .expect("backbone")
+        });
+        println!(
+            "ReleasedBackbone::forward (SDB + upsample + header) -> logits {:?}: {s}",
+            out.logits.size()
+        );
     }
     Ok(())
 }

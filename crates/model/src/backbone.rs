@@ -220,7 +220,10 @@ impl Backbone {
                 if !matches!(h.kind(), Kind::Uint8 | Kind::Bool) {
                     return Err(crate::error::input_error(
                         "label_hits",
-                        format!("{:?} given; pass points per voxel as uint8 (LiftOutput::label_hits) or a bool mask", h.kind()),
+                        format!(
+                            "{:?} given; pass points per voxel as uint8 (LiftOutput::label_hits) or a bool mask",
+                            h.kind()
+                        ),
                     ));
                 }
                 Ok(Some(h.to_device(self.device)))
@@ -290,7 +293,12 @@ impl Backbone {
     }
 
     /// Forward pass from the refine part's output and the lift's label-grid hits.
-    pub fn forward_refined(&self, refine: &RefineOutput, hits: Option<&Tensor>, train: bool) -> Result<BackboneOutput> {
+    pub fn forward_refined(
+        &self,
+        refine: &RefineOutput,
+        hits: Option<&Tensor>,
+        train: bool,
+    ) -> Result<BackboneOutput> {
         self.forward_t(&refine.features, &refine.tail_indices, hits, train)
     }
 

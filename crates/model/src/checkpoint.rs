@@ -150,20 +150,45 @@ pub fn save_checkpoint(path: &Path, vs: &nn::VarStore, config: &ModelConfig) -> 
 /// A tensor's bytes on the CPU, as stored.
 pub(crate) fn stored_of(path: &Path, name: &str, t: &Tensor) -> Result<Stored> {
     let t = t.detach().to_device(Device::Cpu).contiguous();
-    dtype_of(t.kind()).ok_or_else(|| ck_err(path, format!("tensor `{name}`: dtype {:?} cannot be stored", t.kind())))?;
+    dtype_of(t.kind()).ok_or_else(|| {
+        ck_err(
+            path,
+            format!("tensor `{name}`: dtype {:?} cannot be stored", t.kind()),
+        )
+    })?;
     let numel = t.numel();
     let mut data = vec![0u8; numel * t.kind().elt_size_in_bytes()];
     t.f_copy_data_u8(&mut data, numel)?;
-    Ok(Stored { kind: t.kind(), shape: t.size(), data })
+    Ok(Stored {
+        kind: t.kind(),
+        shape: t.size(),
+        data,
+    })
 }
 
 /// Writes tensors and metadata as one safetensors file, atomically (a temporary sibling,
 /// fsync, rename).
-pub(crate) fn write_file(path: &Path, tensors: &[(String, Stored)], meta: HashMap<String, String>) -> Result<()> {
+pub(crate) fn write_file(
+    path: &Path,
+    tensors: &[(String, Stored)],
+    meta: HashMap<String, String>,
+) -> Result<()> {
     let mut views = Vec::with_capacity(tensors.len());
     for (name, st) in tensors {
-        let dtype = dtype_of(st.kind).ok_or_else(|| ck_err(path, format!("tensor `{name}`: dtype {:?} cannot be stored", st.kind)))?;
-        views.push((name.as_str(), OwnedView { dtype, shape: st.shape.iter().map(|&d| d as usize).collect(), data: st.data.clone() }));
+        let dtype = dtype_of(st.kind).ok_or_else(|| {
+            ck_err(
+                path,
+                format!("tensor `{name}`: dtype {:?} cannot be stored", st.kind),
+            )
+        })?;
+        views.push((
+            name.as_str(),
+            OwnedView {
+                dtype,
+                shape: st.shape.iter().map(|&d| d as usize).collect(),
+                data: st.data.clone(),
+            },
+        ));
     }
     let bytes = safetensors::serialize(views.iter().map(|(n, v)| (*n, v)), Some(meta))
         .map_err(|e| ck_err(path, format!("cannot serialise: {e}")))?;
@@ -196,16 +221,32 @@ pub(crate) fn write_file(path: &Path, tensors: &[(String, Stored)], meta: HashMa
 }
 
 /// A safetensors file read into memory: its metadata and its tensors by name.
-pub(crate) fn read_file(path: &Path) -> Result<(HashMap<String, String>, BTreeMap<String, Stored>)> {
+pub(crate) fn read_file(
+    path: &Path,
+) -> Result<(HashMap<String, String>, BTreeMap<String, Stored>)> {
     let bytes = std::fs::read(path).map_err(|e| ck_err(path, format!("cannot read: {e}")))?;
-    let (_, meta) = SafeTensors::read_metadata(&bytes).map_err(|e| ck_err(path, format!("not a safetensors file: {e}")))?;
+    let (_, meta) = SafeTensors::read_metadata(&bytes)
+        .map_err(|e| ck_err(path, format!("not a safetensors file: {e}")))?;
     let kv = meta.metadata().clone().unwrap_or_default();
-    let st = SafeTensors::deserialize(&bytes).map_err(|e| ck_err(path, format!("corrupt tensors: {e}")))?;
+    let st = SafeTensors::deserialize(&bytes)
+        .map_err(|e| ck_err(path, format!("corrupt tensors: {e}")))?;
     let mut tensors = BTreeMap::new();
     for (name, view) in st.iter() {
-        let kind = kind_of(view.dtype()).ok_or_else(|| ck_err(path, format!("tensor `{name}`: unsupported dtype {:?}", view.dtype())))?;
+        let kind = kind_of(view.dtype()).ok_or_else(|| {
+            ck_err(
+                path,
+                format!("tensor `{name}`: unsupported dtype {:?}", view.dtype()),
+            )
+        })?;
         let shape = view.shape().iter().map(|&d| d as i64).collect();
-        tensors.insert(name.to_string(), Stored { kind, shape, data: view.data().to_vec() });
+        tensors.insert(
+            name.to_string(),
+            Stored {
+                kind,
+                shape,
+                data: view.data().to_vec(),
+            },
+        );
     }
     Ok((kv, tensors))
 }
@@ -227,7 +268,11 @@ pub(crate) struct Stored {
 impl Stored {
     /// As a tensor on the CPU.
     pub(crate) fn to_tensor(&self) -> Result<Tensor> {
-        Ok(Tensor::f_from_data_size(&self.data, &self.shape, self.kind)?)
+        Ok(Tensor::f_from_data_size(
+            &self.data,
+            &self.shape,
+            self.kind,
+        )?)
     }
 }
 
@@ -256,21 +301,44 @@ impl Checkpoint {
     }
 
     /// A checkpoint of a file already read ([`read_file`]).
-    pub(crate) fn from_parts(path: &Path, kv: HashMap<String, String>, tensors: BTreeMap<String, Stored>) -> Result<Checkpoint> {
+    pub(crate) fn from_parts(
+        path: &Path,
+        kv: HashMap<String, String>,
+        tensors: BTreeMap<String, Stored>,
+    ) -> Result<Checkpoint> {
         match kv.get(KEY_FORMAT) {
             Some(f) if f == FORMAT => {}
-            Some(f) => return Err(ck_err(path, format!("format `{f}`, this build reads `{FORMAT}`"))),
-            None => return Err(ck_err(path, format!("no `{KEY_FORMAT}` metadata: not a proood model checkpoint"))),
+            Some(f) => {
+                return Err(ck_err(
+                    path,
+                    format!("format `{f}`, this build reads `{FORMAT}`"),
+                ));
+            }
+            None => {
+                return Err(ck_err(
+                    path,
+                    format!("no `{KEY_FORMAT}` metadata: not a proood model checkpoint"),
+                ));
+            }
         }
         if let Some(n) = kv.get(KEY_NETWORK) {
             return Err(ck_err(
                 path,
-                format!("holds the `{n}` network, not one of the project's own (tiny, sgn-dense): it runs in `proood run` / `infer`, but cannot be trained or ablated"),
+                format!(
+                    "holds the `{n}` network, not one of the project's own (tiny, sgn-dense): it runs in `proood run` / `infer`, but cannot be trained or ablated"
+                ),
             ));
         }
-        let json = kv.get(KEY_CONFIG).ok_or_else(|| ck_err(path, format!("no `{KEY_CONFIG}` metadata")))?;
-        let config = ModelConfig::from_json(json).map_err(|e| ck_err(path, format!("stored config: {e}")))?;
-        Ok(Checkpoint { path: path.to_path_buf(), config, tensors })
+        let json = kv
+            .get(KEY_CONFIG)
+            .ok_or_else(|| ck_err(path, format!("no `{KEY_CONFIG}` metadata")))?;
+        let config = ModelConfig::from_json(json)
+            .map_err(|e| ck_err(path, format!("stored config: {e}")))?;
+        Ok(Checkpoint {
+            path: path.to_path_buf(),
+            config,
+            tensors,
+        })
     }
 
     /// The stored config.
@@ -503,9 +571,13 @@ impl AnyCheckpoint {
         let path = path.as_ref();
         let (kv, tensors) = read_file(path)?;
         if crate::released::checkpoint::is_released(&kv) {
-            Ok(AnyCheckpoint::Released(crate::released::ReleasedCheckpoint::from_parts(path, kv, tensors)?))
+            Ok(AnyCheckpoint::Released(
+                crate::released::ReleasedCheckpoint::from_parts(path, kv, tensors)?,
+            ))
         } else {
-            Ok(AnyCheckpoint::Proood(Checkpoint::from_parts(path, kv, tensors)?))
+            Ok(AnyCheckpoint::Proood(Checkpoint::from_parts(
+                path, kv, tensors,
+            )?))
         }
     }
 

@@ -22,11 +22,26 @@ impl DepthRules {
     /// points with x >= 0 and height <= 80 m (the released network's presets; the project's
     /// models give their own filter).
     pub fn new(dims: [i64; 3], voxel: f64, origin: [f64; 3], device: Device) -> DepthRules {
-        DepthRules::with_filter(SeenGrid { dims, voxel, origin }, PointFilter { min_x: 0.0, max_height: 80.0 }, device)
+        DepthRules::with_filter(
+            SeenGrid {
+                dims,
+                voxel,
+                origin,
+            },
+            PointFilter {
+                min_x: 0.0,
+                max_height: 80.0,
+            },
+            device,
+        )
     }
 
     pub(crate) fn with_filter(grid: SeenGrid, filter: PointFilter, device: Device) -> DepthRules {
-        DepthRules { grid, filter, device }
+        DepthRules {
+            grid,
+            filter,
+            device,
+        }
     }
 
     /// The depth map [H, W] (metres, float) on the rules' device as float32.
@@ -36,8 +51,13 @@ impl DepthRules {
             return Err(shape_error("depth", "[H, W]", s));
         }
         match depth.kind() {
-            Kind::Float | Kind::Double | Kind::Half | Kind::BFloat16 => Ok(depth.to_device(self.device).to_kind(Kind::Float)),
-            k => Err(input_error("depth", format!("dtype {k:?} unsupported; pass float32 metres"))),
+            Kind::Float | Kind::Double | Kind::Half | Kind::BFloat16 => {
+                Ok(depth.to_device(self.device).to_kind(Kind::Float))
+            }
+            k => Err(input_error(
+                "depth",
+                format!("dtype {k:?} unsupported; pass float32 metres"),
+            )),
         }
     }
 
@@ -46,9 +66,15 @@ impl DepthRules {
     pub fn hits(&self, depth: &Tensor, proj: &ImageFromVelo) -> Result<Tensor> {
         proj.validate()?;
         let depth = self.depth(depth)?;
-        let g = GridGeometry { dims: self.grid.dims, voxel: [self.grid.voxel; 3], origin: self.grid.origin };
+        let g = GridGeometry {
+            dims: self.grid.dims,
+            voxel: [self.grid.voxel; 3],
+            origin: self.grid.origin,
+        };
         Ok(match proj.velo_from_pixel_depth() {
-            Some((inv, p4)) => proposal::hit_counts(&proposal::pseudo_lidar(&depth, inv, p4, self.filter), g),
+            Some((inv, p4)) => {
+                proposal::hit_counts(&proposal::pseudo_lidar(&depth, inv, p4, self.filter), g)
+            }
             None => Tensor::zeros(g.dims, (Kind::Uint8, self.device)),
         })
     }

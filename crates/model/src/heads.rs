@@ -98,7 +98,11 @@ impl SscHead {
         };
         if let (Some(w), Some(hits)) = (&self.hit_weight, hits) {
             let [x, y, z] = self.label_grid;
-            let hit = if hits.kind() == tch::Kind::Bool { hits.shallow_clone() } else { hits.gt(0) };
+            let hit = if hits.kind() == tch::Kind::Bool {
+                hits.shallow_clone()
+            } else {
+                hits.gt(0)
+            };
             let h = hit.to_kind(logits.kind()).view([1, 1, x, y, z]);
             // One fused multiply-add: no [1, K, X, Y, Z] product beside the result (168 MB at
             // 256 x 256 x 32 with 20 classes). h is 0 or 1, so this equals logits + w h exactly.

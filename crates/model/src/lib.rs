@@ -42,9 +42,12 @@ pub mod sparse;
 pub mod summary;
 
 pub use backbone::Backbone;
-pub use checkpoint::{AnyCheckpoint, Checkpoint, LoadedPart, NetworkFacts, NetworkKind, Part, RefineWithPrototypes, save_checkpoint};
-pub use depth_rules::DepthRules;
+pub use checkpoint::{
+    AnyCheckpoint, Checkpoint, LoadedPart, NetworkFacts, NetworkKind, Part, RefineWithPrototypes,
+    save_checkpoint,
+};
 pub use config::{HeadPlacement, ImageFeatures, ModelConfig, ModuleSwitches};
+pub use depth_rules::DepthRules;
 pub use error::{ModelError, Result};
 pub use geometry::ImageFromVelo;
 pub use interfaces::{BackboneOutput, FrameInputs, LiftOutput, ModelOutputs, RefineOutput};

@@ -273,7 +273,11 @@ pub fn total_loss(
     let l = &cfg.loss;
     let logits = &outputs.backbone.logits;
     let scal = |weight: f64, f: fn(&Tensor, &Tensor) -> Option<Tensor>| {
-        if weight > 0.0 { f(logits, labels).unwrap_or_else(|| zero(dev)) } else { zero(dev) }
+        if weight > 0.0 {
+            f(logits, labels).unwrap_or_else(|| zero(dev))
+        } else {
+            zero(dev)
+        }
     };
     let sem_scal = scal(l.sem_scal_weight, sem_scal_loss);
     let geo_scal = scal(l.geo_scal_weight, geo_scal_loss);

@@ -115,7 +115,11 @@ mod tests {
         // class 1: inter 0.8, pred 1.0, truth 2; TN = 0.8 / 1
         let c1 = -(0.8f64 / 1.0).ln() - (0.8f64 / 2.0).ln() - (0.8f64 / 1.0).ln();
         let want = (c0 + c1) / 2.0;
-        assert!((l.double_value(&[]) - want).abs() < 1e-5, "{} vs {want}", l.double_value(&[]));
+        assert!(
+            (l.double_value(&[]) - want).abs() < 1e-5,
+            "{} vs {want}",
+            l.double_value(&[])
+        );
     }
 
     #[test]
@@ -125,7 +129,11 @@ mod tests {
         let (inter, pred, truth): (f64, f64, f64) = (0.9 + 0.8, 0.3 + 0.9 + 0.8 + 0.5, 2.0);
         let true_neg = 0.7 + 0.5; // empty probabilities of the two empty voxels
         let want: f64 = -(inter / pred).ln() - (inter / truth).ln() - (true_neg / 2.0f64).ln();
-        assert!((l.double_value(&[]) - want).abs() < 1e-5, "{} vs {want}", l.double_value(&[]));
+        assert!(
+            (l.double_value(&[]) - want).abs() < 1e-5,
+            "{} vs {want}",
+            l.double_value(&[])
+        );
     }
 
     #[test]

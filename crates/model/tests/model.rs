@@ -7,8 +7,8 @@ mod common;
 use common::{add_named, max_abs_diff, rng_lock, small_tiny};
 use proood_model::fixtures::{synthetic_frame, synthetic_labels};
 use proood_model::{
-    Checkpoint, FrameInputs, ImageFromVelo, ModelConfig, ModelError, ModuleSwitches,
-    Part, ProoodModel, TrainBatch, save_checkpoint,
+    Checkpoint, FrameInputs, ImageFromVelo, ModelConfig, ModelError, ModuleSwitches, Part,
+    ProoodModel, TrainBatch, save_checkpoint,
 };
 use tch::nn::{self, OptimizerConfig};
 use tch::{Device, Kind, Tensor};
@@ -233,18 +233,35 @@ fn visible_image_features_reach_only_the_voxels_hit_by_depth() {
         tch::manual_seed(0);
         let vs = nn::VarStore::new(Device::Cpu);
         let lift = proood_model::Lift::new(&(vs.root() / "lift"), &cfg).unwrap();
-        let (ca, cb) = (lift.forward(&a).unwrap().coarse, lift.forward(&b).unwrap().coarse);
-        let moved = (&ca - &cb).abs().sum_dim_intlist(0, false, Kind::Float).gt(1e-6);
+        let (ca, cb) = (
+            lift.forward(&a).unwrap().coarse,
+            lift.forward(&b).unwrap().coarse,
+        );
+        let moved = (&ca - &cb)
+            .abs()
+            .sum_dim_intlist(0, false, Kind::Float)
+            .gt(1e-6);
         // The hit voxel sees the image either way.
-        assert_eq!(moved.get(4).get(8).get(1).int64_value(&[]), 1, "{features:?}");
+        assert_eq!(
+            moved.get(4).get(8).get(1).int64_value(&[]),
+            1,
+            "{features:?}"
+        );
         // Voxel (5, 8, 1), centre (2.2, 0.2, -0.2), lies behind the hit on nearly the same
         // ray: it projects to (23.8, 24.2), inside the image, and is not in V.
         let (_, inside) = lift.voxel_pixels(&simple_camera(), [H, W]);
         assert_eq!(inside.get(5 * 32 + 8 * 2 + 1).int64_value(&[]), 1);
         let behind = moved.get(5).get(8).get(1).int64_value(&[]) == 1;
-        assert_eq!(behind, other_voxels_move, "{features:?}: the voxel behind the hit");
+        assert_eq!(
+            behind, other_voxels_move,
+            "{features:?}: the voxel behind the hit"
+        );
         let others = moved.to_kind(Kind::Int64).sum(Kind::Int64).int64_value(&[]) - 1;
-        assert_eq!(others > 0, other_voxels_move, "{features:?}: {others} voxels outside V follow the image");
+        assert_eq!(
+            others > 0,
+            other_voxels_move,
+            "{features:?}: {others} voxels outside V follow the image"
+        );
     }
 }
 
@@ -281,14 +298,27 @@ fn the_head_adds_its_depth_hit_weight_exactly_at_the_label_voxels_hit() {
         .remove("backbone.ssc_head.depth_hit.weight")
         .expect("the head's hit weight is a checkpoint variable");
     assert_eq!(w.size(), [k]);
-    assert_eq!(w.abs().sum(Kind::Float).double_value(&[]), 0.0, "initialised to zero");
+    assert_eq!(
+        w.abs().sum(Kind::Float).double_value(&[]),
+        0.0,
+        "initialised to zero"
+    );
     tch::no_grad(|| {
-        let _ = w.shallow_clone().copy_(&(Tensor::arange(k, (Kind::Float, Device::Cpu)) + 1.0));
+        let _ = w
+            .shallow_clone()
+            .copy_(&(Tensor::arange(k, (Kind::Float, Device::Cpu)) + 1.0));
     });
     let out = m.forward(&inputs).unwrap();
-    let hits = out.lift.label_hits.as_ref().expect("label-grid hits with head_depth_hits");
+    let hits = out
+        .lift
+        .label_hits
+        .as_ref()
+        .expect("label-grid hits with head_depth_hits");
     assert_eq!(hits.size(), cfg.label_grid);
-    assert_eq!(hits.to_kind(Kind::Int64).sum(Kind::Int64).int64_value(&[]), 1);
+    assert_eq!(
+        hits.to_kind(Kind::Int64).sum(Kind::Int64).int64_value(&[]),
+        1
+    );
     assert_eq!(hits.get(8).get(16).get(3).int64_value(&[]), 1);
     assert_eq!(out.lift.visible.get(4).get(8).get(1).int64_value(&[]), 1);
     // The same pass with no hit: the logits differ by w_hit at the hit voxel, nowhere else,
@@ -302,18 +332,33 @@ fn the_head_adds_its_depth_hit_weight_exactly_at_the_label_voxels_hit() {
     assert_eq!(diff.abs().max().double_value(&[]), 0.0);
     assert!(same(&out.backbone.features, &bare.features));
     // A head that takes hits refuses to run without them, by name.
-    let err = m.backbone().forward(&out.refine, None).unwrap_err().to_string();
-    assert!(err.contains("label_hits") && err.contains("head_depth_hits"), "{err}");
     let err = m
         .backbone()
-        .forward(&out.refine, hits_only(&Tensor::zeros([2, 2, 2], (Kind::Bool, Device::Cpu))))
+        .forward(&out.refine, None)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("label_hits") && err.contains("head_depth_hits"),
+        "{err}"
+    );
+    let err = m
+        .backbone()
+        .forward(
+            &out.refine,
+            hits_only(&Tensor::zeros([2, 2, 2], (Kind::Bool, Device::Cpu))),
+        )
         .unwrap_err()
         .to_string();
     assert!(err.contains("label_hits"), "{err}");
     // Without the switch there are no label-grid hits and no hit weight.
     let plain = ProoodModel::new(&camera_grid_tiny(), Device::Cpu).unwrap();
     assert!(plain.forward(&inputs).unwrap().lift.label_hits.is_none());
-    assert!(!plain.var_store().variables().contains_key("backbone.ssc_head.depth_hit.weight"));
+    assert!(
+        !plain
+            .var_store()
+            .variables()
+            .contains_key("backbone.ssc_head.depth_hit.weight")
+    );
 }
 
 #[test]
@@ -324,7 +369,12 @@ fn configs_written_before_the_depth_hit_switch_read_it_as_off() {
     assert_eq!(ModelConfig::from_json(&json).unwrap(), cfg);
     let old = json.replace(",\"head_depth_hits\":true", "");
     assert_ne!(old, json);
-    assert!(!ModelConfig::from_json(&old).unwrap().backbone.head_depth_hits);
+    assert!(
+        !ModelConfig::from_json(&old)
+            .unwrap()
+            .backbone
+            .head_depth_hits
+    );
 }
 
 #[test]

@@ -20,7 +20,10 @@ use std::process::Command;
 use std::sync::OnceLock;
 
 use common::{python, reference_dir};
-use proood_model::released::{LiftOut, ReleasedBackbone, ReleasedConfig, ReleasedRefine, TailTieBreak, scoring_prototypes, upsample_features};
+use proood_model::released::{
+    LiftOut, ReleasedBackbone, ReleasedConfig, ReleasedRefine, TailTieBreak, scoring_prototypes,
+    upsample_features,
+};
 use proood_model::score::{ScoreOptions, echo_ood, echo_ood_components};
 use tch::nn::VarStore;
 use tch::{Device, Kind, Tensor};
@@ -43,8 +46,17 @@ struct Fixture {
 
 fn run_script(script: &str, args: &[&str]) {
     let path = reference_dir().join("released_sgn").join(script);
-    let out = Command::new(python()).arg(&path).args(args).output().unwrap_or_else(|e| panic!("cannot run {} ({e}); source scripts/env.sh", python()));
-    assert!(out.status.success(), "{} {args:?} failed:\n{}", path.display(), String::from_utf8_lossy(&out.stderr));
+    let out = Command::new(python())
+        .arg(&path)
+        .args(args)
+        .output()
+        .unwrap_or_else(|e| panic!("cannot run {} ({e}); source scripts/env.sh", python()));
+    assert!(
+        out.status.success(),
+        "{} {args:?} failed:\n{}",
+        path.display(),
+        String::from_utf8_lossy(&out.stderr)
+    );
 }
 
 /// .pth (mmcv) -> .safetensors with the state dict's names, dtypes and shapes unchanged.
@@ -69,8 +81,19 @@ os.replace(sys.argv[2] + ".part", sys.argv[2])
 "#;
 
 fn to_safetensors(pth: &Path, out: &Path) {
-    let o = Command::new(python()).arg("-c").arg(PTH_TO_SAFETENSORS).arg(pth).arg(out).output().expect("python");
-    assert!(o.status.success(), "converting {}: {}", pth.display(), String::from_utf8_lossy(&o.stderr));
+    let o = Command::new(python())
+        .arg("-c")
+        .arg(PTH_TO_SAFETENSORS)
+        .arg(pth)
+        .arg(out)
+        .output()
+        .expect("python");
+    assert!(
+        o.status.success(),
+        "converting {}: {}",
+        pth.display(),
+        String::from_utf8_lossy(&o.stderr)
+    );
 }
 
 /// The fixture's folder: `$PROOOD_RELEASED_FIXTURE`, else a folder under the test target's
@@ -83,7 +106,11 @@ fn fixture_dir() -> PathBuf {
     }
     use std::hash::{Hash, Hasher};
     let scripts = reference_dir().join("released_sgn");
-    let mut names: Vec<PathBuf> = std::fs::read_dir(&scripts).unwrap().map(|e| e.unwrap().path()).filter(|p| p.extension().is_some_and(|e| e == "py")).collect();
+    let mut names: Vec<PathBuf> = std::fs::read_dir(&scripts)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "py"))
+        .collect();
     names.sort();
     let mut h = std::collections::hash_map::DefaultHasher::new();
     for n in &names {
@@ -112,8 +139,19 @@ fn fixture() -> &'static Fixture {
         let image = s(&frame.join("image_2/000000.png"));
         let depth = s(&frame.join("depth/000000.npy"));
         let calib = s(&frame.join("calib.txt"));
-        let checkpoints = [("released", vec![]), ("active", vec!["--active-input-prototypes"])];
-        let dumps = [("ref-stable", "released", vec![]), ("ref-torch", "released", vec!["--tail-tie-break", "torch", "--skip-large"]), ("ref-active", "active", vec!["--skip-large"])];
+        let checkpoints = [
+            ("released", vec![]),
+            ("active", vec!["--active-input-prototypes"]),
+        ];
+        let dumps = [
+            ("ref-stable", "released", vec![]),
+            (
+                "ref-torch",
+                "released",
+                vec!["--tail-tie-break", "torch", "--skip-large"],
+            ),
+            ("ref-active", "active", vec!["--skip-large"]),
+        ];
         let pth = |name: &str| dir.join(format!("{name}.pth"));
         let st = |name: &str| dir.join(format!("{name}.safetensors"));
         if !dir.join("fixture.done").exists() {
@@ -127,7 +165,10 @@ fn fixture() -> &'static Fixture {
                     let part = dir.join(format!("{name}.part.pth"));
                     let mut args = vec![s(&part), "--calib-variant".into(), "small".into()];
                     args.extend(extra.iter().map(|a| a.to_string()));
-                    run_script("make_checkpoint.py", &args.iter().map(String::as_str).collect::<Vec<_>>());
+                    run_script(
+                        "make_checkpoint.py",
+                        &args.iter().map(String::as_str).collect::<Vec<_>>(),
+                    );
                     std::fs::rename(&part, pth(name)).unwrap();
                 }
             };
@@ -141,9 +182,28 @@ fn fixture() -> &'static Fixture {
                 let out = dir.join(out);
                 if !out.join("manifest.json").exists() {
                     make_pth(ckpt);
-                    let mut args: Vec<String> = ["--checkpoint", &s(&pth(ckpt)), "--image", &image, "--depth", &depth, "--calib", &calib, "--variant", "small", "--out", &s(&out)].iter().map(|a| a.to_string()).collect();
+                    let mut args: Vec<String> = [
+                        "--checkpoint",
+                        &s(&pth(ckpt)),
+                        "--image",
+                        &image,
+                        "--depth",
+                        &depth,
+                        "--calib",
+                        &calib,
+                        "--variant",
+                        "small",
+                        "--out",
+                        &s(&out),
+                    ]
+                    .iter()
+                    .map(|a| a.to_string())
+                    .collect();
                     args.extend(extra.iter().map(|a| a.to_string()));
-                    run_script("run_reference.py", &args.iter().map(String::as_str).collect::<Vec<_>>());
+                    run_script(
+                        "run_reference.py",
+                        &args.iter().map(String::as_str).collect::<Vec<_>>(),
+                    );
                 }
             }
             // The .pth files only feed the reference runs.
@@ -152,7 +212,13 @@ fn fixture() -> &'static Fixture {
             }
             std::fs::write(dir.join("fixture.done"), "").unwrap();
         }
-        Fixture { released: st("released"), active: st("active"), stable: dir.join("ref-stable"), torch: dir.join("ref-torch"), active_dump: dir.join("ref-active") }
+        Fixture {
+            released: st("released"),
+            active: st("active"),
+            stable: dir.join("ref-stable"),
+            torch: dir.join("ref-torch"),
+            active_dump: dir.join("ref-active"),
+        }
     })
 }
 
@@ -162,7 +228,10 @@ fn npy(dir: &Path, name: &str) -> Tensor {
 }
 
 fn config(tie: TailTieBreak) -> ReleasedConfig {
-    ReleasedConfig { tail_tie_break: tie, ..ReleasedConfig::preset("proood-sgn-small").unwrap() }
+    ReleasedConfig {
+        tail_tie_break: tie,
+        ..ReleasedConfig::preset("proood-sgn-small").unwrap()
+    }
 }
 
 fn refine_part(ckpt: &Path, cfg: &ReleasedConfig) -> (VarStore, ReleasedRefine) {
@@ -180,7 +249,11 @@ fn backbone_part(ckpt: &Path, cfg: &ReleasedConfig) -> (VarStore, ReleasedBackbo
 }
 
 fn lift_out(dump: &Path) -> LiftOut {
-    LiftOut { features: npy(dump, "x3d_bottleneck"), occupancy: npy(dump, "occ_logit"), guidance: npy(dump, "occ_guidance") }
+    LiftOut {
+        features: npy(dump, "x3d_bottleneck"),
+        occupancy: npy(dump, "occ_logit"),
+        guidance: npy(dump, "occ_guidance"),
+    }
 }
 
 fn abs_max(t: &Tensor) -> f64 {
@@ -189,7 +262,10 @@ fn abs_max(t: &Tensor) -> f64 {
 
 fn max_diff(a: &Tensor, b: &Tensor) -> f64 {
     assert_eq!(a.size(), b.size(), "shape");
-    (a.to_kind(Kind::Double) - b.to_kind(Kind::Double)).abs().max().double_value(&[])
+    (a.to_kind(Kind::Double) - b.to_kind(Kind::Double))
+        .abs()
+        .max()
+        .double_value(&[])
 }
 
 /// max |ours - ref| / max |ref|, printed and checked against `REL_TOL`.
@@ -204,7 +280,9 @@ fn check_rel(name: &str, ours: &Tensor, reference: &Tensor) -> f64 {
 /// max |ours - ref| / (max ref - min ref), printed and checked against `REL_TOL`.
 fn check_range(name: &str, ours: &Tensor, reference: &Tensor) -> f64 {
     let r64 = reference.to_kind(Kind::Double);
-    let range = (r64.max() - r64.min()).double_value(&[]).max(f64::MIN_POSITIVE);
+    let range = (r64.max() - r64.min())
+        .double_value(&[])
+        .max(f64::MIN_POSITIVE);
     let r = max_diff(ours, reference) / range;
     eprintln!("{name}: max |diff| / range = {r:.2e} (range {range:.3})");
     assert!(r <= REL_TOL, "{name}: {r:.2e} of the range");
@@ -221,8 +299,14 @@ fn refine_matches_the_reference_from_its_sgb_output() {
     let fx = fixture();
     let cfg = config(TailTieBreak::Stable);
     let (_vs, refine) = refine_part(&fx.released, &cfg);
-    assert!(!refine.pgsi_active(), "released checkpoints: the input prototypes are at step 0");
-    assert!(refine.tail_mining_active(), "released checkpoints: the output module is ready");
+    assert!(
+        !refine.pgsi_active(),
+        "released checkpoints: the input prototypes are at step 0"
+    );
+    assert!(
+        refine.tail_mining_active(),
+        "released checkpoints: the output module is ready"
+    );
     let d = &fx.stable;
     let lift = lift_out(d);
 
@@ -231,18 +315,35 @@ fn refine_matches_the_reference_from_its_sgb_output() {
     let sgb_out = npy(d, "sgb_out");
     assert_eq!(sgb_out.size(), [seeds.count(), 128]);
 
-    // Without SGB the full forward says what is missing.
-    let e = refine.forward(&lift).unwrap_err().to_string();
-    assert!(e.contains("sgb") && e.contains("not built yet"), "{e}");
+    // The whole forward, SGB included.
+    let full = refine.forward(&lift).unwrap();
+    check_rel(
+        "vox_after_tail (forward)",
+        &full.features,
+        &npy(d, "vox_after_tail"),
+    );
+    assert_eq!(
+        ids(&full.tail_indices),
+        ids(&npy(d, "tail_indices")),
+        "tail picks (forward)"
+    );
 
     let filled = refine.fill(&lift.features, &seeds, &sgb_out).unwrap();
     check_range("vox_after_sgb", &filled, &npy(d, "vox_after_sgb"));
-    check_rel("aux_occ_logit", &refine.aux_logits(&filled), &npy(d, "aux_occ_logit"));
+    check_rel(
+        "aux_occ_logit",
+        &refine.aux_logits(&filled),
+        &npy(d, "aux_occ_logit"),
+    );
 
     let out = refine.forward_with_sgb_output(&lift, &sgb_out).unwrap();
     let tail = ids(&out.tail_indices);
     assert_eq!(tail, ids(&npy(d, "tail_indices")), "tail picks (stable)");
-    assert_eq!(tail, (0..10).collect::<Vec<i64>>(), "stable tie-break: the k lowest flat indices");
+    assert_eq!(
+        tail,
+        (0..10).collect::<Vec<i64>>(),
+        "stable tie-break: the k lowest flat indices"
+    );
     check_range("vox_after_tail", &out.features, &npy(d, "vox_after_tail"));
     assert!(out.features.is_contiguous());
 
@@ -258,7 +359,10 @@ fn refine_matches_the_reference_from_its_sgb_output() {
         rest[t as usize] = false;
     }
     let rest = Tensor::from_slice(&rest);
-    assert_eq!(abs_max(&delta.index_select(0, &rest.nonzero().squeeze_dim(1))), 0.0);
+    assert_eq!(
+        abs_max(&delta.index_select(0, &rest.nonzero().squeeze_dim(1))),
+        0.0
+    );
 }
 
 #[test]
@@ -268,11 +372,25 @@ fn torch_cpu_tie_break_takes_the_reference_torch_picks() {
     let cfg = config(TailTieBreak::TorchCpu);
     let (_vs, refine) = refine_part(&fx.released, &cfg);
     let d = &fx.torch;
-    let out = refine.forward_with_sgb_output(&lift_out(d), &npy(d, "sgb_out")).unwrap();
+    let out = refine
+        .forward_with_sgb_output(&lift_out(d), &npy(d, "sgb_out"))
+        .unwrap();
     let tail = ids(&out.tail_indices);
-    assert_eq!(tail, ids(&npy(d, "tail_indices")), "tail picks (torch CPU sort)");
-    assert_ne!(tail, (0..tail.len() as i64).collect::<Vec<_>>(), "the CPU sort's picks are not the lowest indices");
-    check_range("vox_after_tail (torch)", &out.features, &npy(d, "vox_after_tail"));
+    assert_eq!(
+        tail,
+        ids(&npy(d, "tail_indices")),
+        "tail picks (torch CPU sort)"
+    );
+    assert_ne!(
+        tail,
+        (0..tail.len() as i64).collect::<Vec<_>>(),
+        "the CPU sort's picks are not the lowest indices"
+    );
+    check_range(
+        "vox_after_tail (torch)",
+        &out.features,
+        &npy(d, "vox_after_tail"),
+    );
 }
 
 #[test]
@@ -281,7 +399,10 @@ fn active_input_prototypes_run_pgsi_and_tail_mining_as_the_reference() {
     let fx = fixture();
     let d = &fx.active_dump;
     let manifest = std::fs::read_to_string(d.join("manifest.json")).unwrap();
-    assert!(manifest.contains("\"pgsi_applied\": true"), "the active checkpoint's PGSI acts in the reference");
+    assert!(
+        manifest.contains("\"pgsi_applied\": true"),
+        "the active checkpoint's PGSI acts in the reference"
+    );
     for tie in [TailTieBreak::Stable, TailTieBreak::TorchCpu] {
         let cfg = config(tie);
         let (_vs, refine) = refine_part(&fx.active, &cfg);
@@ -291,18 +412,43 @@ fn active_input_prototypes_run_pgsi_and_tail_mining_as_the_reference() {
         let seeds = refine.seeds(&lift.occupancy).unwrap();
         let filled = refine.fill(&lift.features, &seeds, &sgb_out).unwrap();
         check_range("vox_after_sgb (active)", &filled, &npy(d, "vox_after_sgb"));
-        check_rel("aux_occ_logit (active)", &refine.aux_logits(&filled), &npy(d, "aux_occ_logit"));
+        check_rel(
+            "aux_occ_logit (active)",
+            &refine.aux_logits(&filled),
+            &npy(d, "aux_occ_logit"),
+        );
         let out = refine.forward_with_sgb_output(&lift, &sgb_out).unwrap();
         if tie == TailTieBreak::Stable {
-            assert_eq!(ids(&out.tail_indices), ids(&npy(d, "tail_indices")), "tail picks (active)");
-            check_range("vox_after_tail (active: PGSI + tail mining)", &out.features, &npy(d, "vox_after_tail"));
+            assert_eq!(
+                ids(&out.tail_indices),
+                ids(&npy(d, "tail_indices")),
+                "tail picks (active)"
+            );
+            check_range(
+                "vox_after_tail (active: PGSI + tail mining)",
+                &out.features,
+                &npy(d, "vox_after_tail"),
+            );
         }
         // PGSI changed the non-seed voxels whose auxiliary argmax is not empty, only those.
-        let aux_occ = refine.aux_logits(&filled).argmax(0, false).ne(0).reshape([-1]);
-        let moved = (&out.features - &filled).reshape([128, -1]).abs().amax([0i64].as_slice(), false).gt(0.0);
+        let aux_occ = refine
+            .aux_logits(&filled)
+            .argmax(0, false)
+            .ne(0)
+            .reshape([-1]);
+        let moved = (&out.features - &filled)
+            .reshape([128, -1])
+            .abs()
+            .amax([0i64].as_slice(), false)
+            .gt(0.0);
         let pgsi_mask = seeds.mask.reshape([-1]).logical_not().logical_and(&aux_occ);
-        let tail_mask = Tensor::zeros_like(&moved).index_fill(0, &out.tail_indices, 1).to_kind(Kind::Bool);
-        assert!(moved.equal(&pgsi_mask.logical_or(&tail_mask)), "voxels PGSI or tail mining moved");
+        let tail_mask = Tensor::zeros_like(&moved)
+            .index_fill(0, &out.tail_indices, 1)
+            .to_kind(Kind::Bool);
+        assert!(
+            moved.equal(&pgsi_mask.logical_or(&tail_mask)),
+            "voxels PGSI or tail mining moved"
+        );
         assert!(pgsi_mask.sum(Kind::Int64).int64_value(&[]) > 0);
     }
 }
@@ -314,7 +460,9 @@ fn backbone_and_header_match_the_reference() {
     let cfg = config(TailTieBreak::Stable);
     let (_vs, backbone) = backbone_part(&fx.released, &cfg);
     let d = &fx.stable;
-    let out = backbone.forward(&npy(d, "vox_after_tail"), &npy(d, "occ_guidance")).unwrap();
+    let out = backbone
+        .forward(&npy(d, "vox_after_tail"), &npy(d, "occ_guidance"))
+        .unwrap();
     check_rel("sdb_out", &out.features, &npy(d, "sdb_out"));
     let full = upsample_features(&out.features, cfg.label_grid);
     check_rel("feats_full", &full, &npy(d, "feats_full"));
@@ -322,7 +470,11 @@ fn backbone_and_header_match_the_reference() {
     check_rel("ssc_logits", &out.logits, &ref_logits);
     assert!(out.logits.is_contiguous() && out.features.is_contiguous());
     // The header alone on the reference's features.
-    check_rel("ssc_logits (header on the reference features)", &backbone.header(&npy(d, "feats_full")), &ref_logits);
+    check_rel(
+        "ssc_logits (header on the reference features)",
+        &backbone.header(&npy(d, "feats_full")),
+        &ref_logits,
+    );
 
     // Argmax: equal except where the reference's top two logits are within 1e-4.
     let ours = out.logits.argmax(0, false);
@@ -333,8 +485,19 @@ fn backbone_and_header_match_the_reference() {
     let differ = ours.ne_tensor(&theirs);
     let n_differ = differ.sum(Kind::Int64).int64_value(&[]);
     let near = gap.lt(ARGMAX_NEAR_TIE);
-    eprintln!("argmax: {n_differ} of {} voxels differ; {} reference near-ties (< {ARGMAX_NEAR_TIE})", ours.numel(), near.sum(Kind::Int64).int64_value(&[]));
-    assert!(differ.logical_and(&near.logical_not()).sum(Kind::Int64).int64_value(&[]) == 0, "argmax differs off the near-ties");
+    eprintln!(
+        "argmax: {n_differ} of {} voxels differ; {} reference near-ties (< {ARGMAX_NEAR_TIE})",
+        ours.numel(),
+        near.sum(Kind::Int64).int64_value(&[])
+    );
+    assert!(
+        differ
+            .logical_and(&near.logical_not())
+            .sum(Kind::Int64)
+            .int64_value(&[])
+            == 0,
+        "argmax differs off the near-ties"
+    );
 }
 
 /// The project's EchoOOD (as released by default) on the reference's logits, the upsampled
@@ -348,7 +511,11 @@ fn echo_matches(ckpt: &Path, d: &Path, label: &str) {
     let feats = upsample_features(&npy(d, "sdb_out"), cfg.label_grid);
     let opts = ScoreOptions::default();
     let c = echo_ood_components(&logits, &feats, &protos, &opts).unwrap();
-    assert!(echo_ood(&logits, &feats, &protos, &opts).unwrap().equal(&c.fused));
+    assert!(
+        echo_ood(&logits, &feats, &protos, &opts)
+            .unwrap()
+            .equal(&c.fused)
+    );
 
     let pred_lg = npy(d, "pred").to_kind(Kind::Int64);
     let pred_sm = npy(d, "pred_softmax").to_kind(Kind::Int64);
@@ -363,14 +530,30 @@ fn echo_matches(ckpt: &Path, d: &Path, label: &str) {
     let lse = l.logsumexp([0i64].as_slice(), false);
     let l2 = l.topk(2, 0, true, true).0.get(1);
     let ours_conf = ((&l1 - &lse).exp() - (l2 - &lse).exp()).gt(0.1);
-    let conf_differ = released_conf.ne_tensor(&ours_conf).sum(Kind::Int64).int64_value(&[]);
-    eprintln!("{label}: argmax(softmax) != argmax(logits) at {n_disagree} of {} voxels; confidence rules differ at {conf_differ}", agree.numel());
-    for (name, ours) in [("echo_ood", &c.fused), ("echo_global", &c.global), ("echo_local_proto", &c.local_proto), ("echo_local_logit", &c.local_logit)] {
+    let conf_differ = released_conf
+        .ne_tensor(&ours_conf)
+        .sum(Kind::Int64)
+        .int64_value(&[]);
+    eprintln!(
+        "{label}: argmax(softmax) != argmax(logits) at {n_disagree} of {} voxels; confidence rules differ at {conf_differ}",
+        agree.numel()
+    );
+    for (name, ours) in [
+        ("echo_ood", &c.fused),
+        ("echo_global", &c.global),
+        ("echo_local_proto", &c.local_proto),
+        ("echo_local_logit", &c.local_logit),
+    ] {
         let theirs = npy(d, name);
         let all = max_diff(ours, &theirs);
         let on_agree = max_diff(&ours.masked_select(&agree), &theirs.masked_select(&agree));
-        eprintln!("{label} {name}: max |diff| {all:.2e} over the grid, {on_agree:.2e} where the class maps agree");
-        assert!(on_agree <= REL_TOL, "{label} {name}: {on_agree:.2e} where the class maps agree");
+        eprintln!(
+            "{label} {name}: max |diff| {all:.2e} over the grid, {on_agree:.2e} where the class maps agree"
+        );
+        assert!(
+            on_agree <= REL_TOL,
+            "{label} {name}: {on_agree:.2e} where the class maps agree"
+        );
     }
 }
 
@@ -388,17 +571,30 @@ fn scoring_prototypes_are_every_output_row_and_gates_follow_the_buffers() {
     let fx = fixture();
     let cfg = config(TailTieBreak::Stable);
     let (vs, refine) = refine_part(&fx.released, &cfg);
-    let st: std::collections::HashMap<String, Tensor> = Tensor::read_safetensors(&fx.released).unwrap().into_iter().collect();
+    let st: std::collections::HashMap<String, Tensor> = Tensor::read_safetensors(&fx.released)
+        .unwrap()
+        .into_iter()
+        .collect();
     let p = scoring_prototypes(refine.output_prototypes());
     assert!(p.equal(&st["pts_bbox_head.output_prototype_module.prototypes"]));
     assert_eq!(p.size(), [19, 64]);
     // Both copies of the shared module load; the unused keys are not built.
     let names: Vec<String> = vs.variables().into_keys().collect();
-    for key in ["pts_bbox_head.input_prototype_module.prototypes", "pts_bbox_head.tail_voxel_selector.prototype_module.prototypes", "pts_bbox_head.tail_voxel_selector.min_tail_voxels"] {
+    for key in [
+        "pts_bbox_head.input_prototype_module.prototypes",
+        "pts_bbox_head.tail_voxel_selector.prototype_module.prototypes",
+        "pts_bbox_head.tail_voxel_selector.min_tail_voxels",
+    ] {
         assert!(names.iter().any(|n| n == key), "{key}");
     }
-    assert!(!names.iter().any(|n| n.contains("tail_mlp") || n.contains("prototype_proj") || n.contains("occ_header") || n.contains("sem_header") || n.contains(".sgb.")));
-    assert!(names.iter().all(|n| st.contains_key(n)), "every variable is a released key");
+    assert!(!names.iter().any(|n| n.contains("tail_mlp")
+        || n.contains("prototype_proj")
+        || n.contains("occ_header")
+        || n.contains("sem_header")));
+    assert!(
+        names.iter().all(|n| st.contains_key(n)),
+        "every variable is a released key"
+    );
     // k = trunc(float32(S) * 0.02), at least min_tail_voxels (10).
     assert_eq!(refine.tail_count(111), 10);
     assert_eq!(refine.tail_count(1000), 20);
@@ -409,8 +605,13 @@ fn scoring_prototypes_are_every_output_row_and_gates_follow_the_buffers() {
     assert!(out.in_use());
     tch::no_grad(|| {
         let vars = vs.variables();
-        let key = |s: &str| vars[&format!("pts_bbox_head.output_prototype_module.{s}")].shallow_clone();
-        let (mut step, mut init, mut quality) = (key("prototype_step"), key("prototype_initialized"), key("prototype_quality"));
+        let key =
+            |s: &str| vars[&format!("pts_bbox_head.output_prototype_module.{s}")].shallow_clone();
+        let (mut step, mut init, mut quality) = (
+            key("prototype_step"),
+            key("prototype_initialized"),
+            key("prototype_quality"),
+        );
         let (s0, i0, q0) = (step.copy(), init.copy(), quality.copy());
         let _ = step.fill_(749);
         assert!(!out.in_use(), "step 749");
@@ -442,25 +643,40 @@ fn scoring_prototypes_are_every_output_row_and_gates_follow_the_buffers() {
 #[test]
 fn full_size_tie_breaks_pick_the_documented_voxels() {
     tch::set_num_threads(1);
-    for (tie, first) in [(TailTieBreak::Stable, [0i64, 1, 2]), (TailTieBreak::TorchCpu, [174768, 174753, 174754])] {
-        let cfg = ReleasedConfig { tail_tie_break: tie, ..ReleasedConfig::preset("proood-sgn").unwrap() };
+    for (tie, first) in [
+        (TailTieBreak::Stable, [0i64, 1, 2]),
+        (TailTieBreak::TorchCpu, [174768, 174753, 174754]),
+    ] {
+        let cfg = ReleasedConfig {
+            tail_tie_break: tie,
+            ..ReleasedConfig::preset("proood-sgn").unwrap()
+        };
         let vs = VarStore::new(Device::Cpu);
         let refine = ReleasedRefine::new(&vs.root(), &cfg).unwrap();
         // The output module ready (as in the released checkpoints), min_tail_voxels = 10.
         tch::no_grad(|| {
             let v = vs.variables();
-            let o = |s: &str| v[&format!("pts_bbox_head.output_prototype_module.{s}")].shallow_clone();
+            let o =
+                |s: &str| v[&format!("pts_bbox_head.output_prototype_module.{s}")].shallow_clone();
             let _ = o("prototype_step").fill_(1000);
             let _ = o("prototype_initialized").fill_(1);
             let _ = o("prototype_quality").fill_(1.0);
-            let _ = v["pts_bbox_head.tail_voxel_selector.min_tail_voxels"].shallow_clone().fill_(10);
+            let _ = v["pts_bbox_head.tail_voxel_selector.min_tail_voxels"]
+                .shallow_clone()
+                .fill_(10);
         });
         assert!(refine.tail_mining_active() && !refine.pgsi_active());
         tch::manual_seed(1);
         let o = (Kind::Float, Device::Cpu);
-        let lift = LiftOut { features: Tensor::randn([128, 128, 128, 16], o), occupancy: Tensor::randn([128, 128, 16], o) - 2.33, guidance: Tensor::zeros([8, 128, 128, 16], o) };
+        let lift = LiftOut {
+            features: Tensor::randn([128, 128, 128, 16], o),
+            occupancy: Tensor::randn([128, 128, 16], o) - 2.33,
+            guidance: Tensor::zeros([8, 128, 128, 16], o),
+        };
         let s = refine.seeds(&lift.occupancy).unwrap().count();
-        let out = refine.forward_with_sgb_output(&lift, &Tensor::zeros([s, 128], o)).unwrap();
+        let out = refine
+            .forward_with_sgb_output(&lift, &Tensor::zeros([s, 128], o))
+            .unwrap();
         let picks = ids(&out.tail_indices);
         assert_eq!(picks.len() as i64, refine.tail_count(s).max(10));
         assert_eq!(picks[..3], first, "{tie:?}");
@@ -476,26 +692,59 @@ fn shapes_are_checked_by_name() {
     let z = |s: &[i64]| Tensor::zeros(s, (Kind::Float, Device::Cpu));
     let e = refine.seeds(&z(&[32, 32, 8])).unwrap_err().to_string();
     assert!(e.contains("occupancy"), "{e}");
-    let lift = LiftOut { features: z(&[64, 32, 32, 16]), occupancy: z(&[32, 32, 16]), guidance: z(&[8, 32, 32, 16]) };
-    assert!(refine.forward_with_sgb_output(&lift, &z(&[0, 128])).unwrap_err().to_string().contains("features"));
+    let lift = LiftOut {
+        features: z(&[64, 32, 32, 16]),
+        occupancy: z(&[32, 32, 16]),
+        guidance: z(&[8, 32, 32, 16]),
+    };
+    assert!(
+        refine
+            .forward_with_sgb_output(&lift, &z(&[0, 128]))
+            .unwrap_err()
+            .to_string()
+            .contains("features")
+    );
     // Fewer than 2 seeds: every voxel is a seed; then SGB's output must have a row per voxel.
-    let lift = LiftOut { features: z(&[128, 32, 32, 16]), ..lift };
+    let lift = LiftOut {
+        features: z(&[128, 32, 32, 16]),
+        ..lift
+    };
     let seeds = refine.seeds(&lift.occupancy).unwrap();
     assert_eq!(seeds.count(), 32 * 32 * 16);
     assert_eq!(ids(&seeds.xyz.get(17)), [0, 1, 1]);
-    let e = refine.forward_with_sgb_output(&lift, &z(&[5, 128])).unwrap_err().to_string();
+    let e = refine
+        .forward_with_sgb_output(&lift, &z(&[5, 128]))
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("sgb_out") && e.contains("16384"), "{e}");
-    let e = backbone.forward(&z(&[128, 32, 32, 16]), &z(&[4, 32, 32, 16])).unwrap_err().to_string();
+    let e = backbone
+        .forward(&z(&[128, 32, 32, 16]), &z(&[4, 32, 32, 16]))
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("guidance"), "{e}");
 }
 
 /// Runs the reference's `echo_ood` (network.py) on logits / features / prototypes and returns
 /// its fused map and cues by name.
-fn reference_echo(dir: &Path, logits: &Tensor, feats: &Tensor, protos: &Tensor) -> std::collections::HashMap<String, Tensor> {
+fn reference_echo(
+    dir: &Path,
+    logits: &Tensor,
+    feats: &Tensor,
+    protos: &Tensor,
+) -> std::collections::HashMap<String, Tensor> {
     std::fs::create_dir_all(dir).unwrap();
-    logits.contiguous().write_npy(dir.join("in_logits.npy")).unwrap();
-    feats.contiguous().write_npy(dir.join("in_feats.npy")).unwrap();
-    protos.contiguous().write_npy(dir.join("in_protos.npy")).unwrap();
+    logits
+        .contiguous()
+        .write_npy(dir.join("in_logits.npy"))
+        .unwrap();
+    feats
+        .contiguous()
+        .write_npy(dir.join("in_feats.npy"))
+        .unwrap();
+    protos
+        .contiguous()
+        .write_npy(dir.join("in_protos.npy"))
+        .unwrap();
     let code = r#"
 import os, sys
 import numpy as np, torch
@@ -508,12 +757,29 @@ out = net.echo_ood(lg, ld("in_feats.npy"), ld("in_protos.npy"), lg.shape[0])
 for k, v in out.items():
     np.save(os.path.join(d, "out_" + k + ".npy"), v.numpy())
 "#;
-    let o = Command::new(python()).arg("-c").arg(code).arg(reference_dir().join("released_sgn")).arg(dir).output().expect("python");
-    assert!(o.status.success(), "reference echo_ood: {}", String::from_utf8_lossy(&o.stderr));
-    ["echo_ood", "echo_global", "echo_local_proto", "echo_local_logit", "pred_softmax", "pred"]
-        .iter()
-        .map(|n| (n.to_string(), npy(dir, &format!("out_{n}"))))
-        .collect()
+    let o = Command::new(python())
+        .arg("-c")
+        .arg(code)
+        .arg(reference_dir().join("released_sgn"))
+        .arg(dir)
+        .output()
+        .expect("python");
+    assert!(
+        o.status.success(),
+        "reference echo_ood: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    [
+        "echo_ood",
+        "echo_global",
+        "echo_local_proto",
+        "echo_local_logit",
+        "pred_softmax",
+        "pred",
+    ]
+    .iter()
+    .map(|n| (n.to_string(), npy(dir, &format!("out_{n}"))))
+    .collect()
 }
 
 /// Where the project's EchoOOD (default options: `LogitCue::Voxel`, `CueNorm::Released`)
@@ -536,7 +802,10 @@ fn echo_ood_known_gaps_to_the_released_step() {
     let cfg = config(TailTieBreak::Stable);
     let logits = npy(d, "ssc_logits");
     let feats = upsample_features(&npy(d, "sdb_out"), cfg.label_grid);
-    let st: std::collections::HashMap<String, Tensor> = Tensor::read_safetensors(&fx.released).unwrap().into_iter().collect();
+    let st: std::collections::HashMap<String, Tensor> = Tensor::read_safetensors(&fx.released)
+        .unwrap()
+        .into_iter()
+        .collect();
     let protos = st["pts_bbox_head.output_prototype_module.prototypes"].shallow_clone();
     let opts = ScoreOptions::default();
     let tmp = tempfile::tempdir().unwrap();
@@ -547,16 +816,37 @@ fn echo_ood_known_gaps_to_the_released_step() {
     let zero = Tensor::zeros([19, 64], (Kind::Float, Device::Cpu));
     let r = reference_echo(&tmp.path().join("zero"), &logits, &feats, &zero);
     let c = echo_ood_components(&logits, &feats, &zero, &opts).unwrap();
-    assert!(constant(&r["echo_global"], 1.0) && constant(&r["echo_ood"], 1.0), "released: flat global cue kept at 1");
-    assert!(constant(&c.global, 0.0), "project: flat global cue set to 0");
-    assert!(close(&c.local_proto, &r["echo_local_proto"]) && close(&c.local_logit, &r["echo_local_logit"]));
-    eprintln!("zero prototypes: released map 1.0 everywhere; ours in [{:.3}, {:.3}]", c.fused.min().double_value(&[]), c.fused.max().double_value(&[]));
+    assert!(
+        constant(&r["echo_global"], 1.0) && constant(&r["echo_ood"], 1.0),
+        "released: flat global cue kept at 1"
+    );
+    assert!(
+        constant(&c.global, 0.0),
+        "project: flat global cue set to 0"
+    );
+    assert!(
+        close(&c.local_proto, &r["echo_local_proto"])
+            && close(&c.local_logit, &r["echo_local_logit"])
+    );
+    eprintln!(
+        "zero prototypes: released map 1.0 everywhere; ours in [{:.3}, {:.3}]",
+        c.fused.min().double_value(&[]),
+        c.fused.max().double_value(&[])
+    );
 
     // 1b. Every voxel predicted empty.
-    let empty = &logits + Tensor::zeros([20, 1, 1, 1], (Kind::Float, Device::Cpu)).index_fill(0, &Tensor::from_slice(&[0i64]), 100.0);
+    let empty = &logits
+        + Tensor::zeros([20, 1, 1, 1], (Kind::Float, Device::Cpu)).index_fill(
+            0,
+            &Tensor::from_slice(&[0i64]),
+            100.0,
+        );
     let r = reference_echo(&tmp.path().join("empty"), &empty, &feats, &protos);
     let c = echo_ood_components(&empty, &feats, &protos, &opts).unwrap();
-    assert!(constant(&r["echo_ood"], 1.0) && constant(&c.fused, 0.0), "all empty: released 1, ours 0");
+    assert!(
+        constant(&r["echo_ood"], 1.0) && constant(&c.fused, 0.0),
+        "all empty: released 1, ours 0"
+    );
 
     // 2. Softmax ties at three voxels: classes 3 and 7 at 1e-3 and one ulp above, the rest -5.
     let tie = logits.copy();
@@ -566,26 +856,68 @@ fn echo_ood_known_gaps_to_the_released_step() {
         for v in tie_voxels {
             let _ = flat.narrow(1, v, 1).fill_(-5.0);
             let _ = flat.get(3).get(v).fill_(1e-3);
-            let _ = flat.get(7).get(v).fill_(f32::from_bits(1e-3f32.to_bits() + 1) as f64);
+            let _ = flat
+                .get(7)
+                .get(v)
+                .fill_(f32::from_bits(1e-3f32.to_bits() + 1) as f64);
         }
     }
     let r = reference_echo(&tmp.path().join("tie"), &tie, &feats, &protos);
     let c = echo_ood_components(&tie, &feats, &protos, &opts).unwrap();
-    let at = |t: &Tensor| ids(&t.reshape([-1]).index_select(0, &Tensor::from_slice(&tie_voxels)));
-    assert_eq!(at(&r["pred_softmax"]), [3, 3, 3], "released prototype cues: argmax(softmax) ties to class 3");
+    let at = |t: &Tensor| {
+        ids(&t
+            .reshape([-1])
+            .index_select(0, &Tensor::from_slice(&tie_voxels)))
+    };
+    assert_eq!(
+        at(&r["pred_softmax"]),
+        [3, 3, 3],
+        "released prototype cues: argmax(softmax) ties to class 3"
+    );
     assert_eq!(at(&r["pred"]), [7, 7, 7]);
-    assert_eq!(at(&proood_model::score::predicted_classes(&tie)), [7, 7, 7], "project: argmax(logits) for every cue");
-    assert!(close(&c.local_logit, &r["echo_local_logit"]), "the logit cue uses argmax(logits) in both");
-    let tie_mask = Tensor::zeros([64 * 64 * 32], (Kind::Bool, Device::Cpu)).index_fill(0, &Tensor::from_slice(&tie_voxels), 1).view([64, 64, 32]);
+    assert_eq!(
+        at(&proood_model::score::predicted_classes(&tie)),
+        [7, 7, 7],
+        "project: argmax(logits) for every cue"
+    );
+    assert!(
+        close(&c.local_logit, &r["echo_local_logit"]),
+        "the logit cue uses argmax(logits) in both"
+    );
+    let tie_mask = Tensor::zeros([64 * 64 * 32], (Kind::Bool, Device::Cpu))
+        .index_fill(0, &Tensor::from_slice(&tie_voxels), 1)
+        .view([64, 64, 32]);
     let off = tie_mask.logical_not();
-    assert!(close(&c.global.masked_select(&off), &r["echo_global"].masked_select(&off)), "global cue differs at the tie voxels only");
+    assert!(
+        close(
+            &c.global.masked_select(&off),
+            &r["echo_global"].masked_select(&off)
+        ),
+        "global cue differs at the tie voxels only"
+    );
     let pred = r["pred"].to_kind(Kind::Int64);
-    let classes_3_7 = pred.eq(3).logical_or(&pred.eq(7)).logical_or(&r["pred_softmax"].to_kind(Kind::Int64).eq(3));
+    let classes_3_7 = pred
+        .eq(3)
+        .logical_or(&pred.eq(7))
+        .logical_or(&r["pred_softmax"].to_kind(Kind::Int64).eq(3));
     let elsewhere = classes_3_7.logical_not();
-    assert!(close(&c.local_proto.masked_select(&elsewhere), &r["echo_local_proto"].masked_select(&elsewhere)), "local prototype cue differs in classes 3 and 7 only");
+    assert!(
+        close(
+            &c.local_proto.masked_select(&elsewhere),
+            &r["echo_local_proto"].masked_select(&elsewhere)
+        ),
+        "local prototype cue differs in classes 3 and 7 only"
+    );
     let fused_diff = (&c.fused - &r["echo_ood"]).abs().gt(REL_TOL);
-    let floor_moved = fused_diff.logical_and(&pred.eq(0)).sum(Kind::Int64).int64_value(&[]);
-    let occupied_moved = fused_diff.logical_and(&pred.ne(0)).logical_and(&elsewhere).sum(Kind::Int64).int64_value(&[]);
+    let floor_moved = fused_diff
+        .logical_and(&pred.eq(0))
+        .sum(Kind::Int64)
+        .int64_value(&[]);
+    let occupied_moved = fused_diff
+        .logical_and(&pred.ne(0))
+        .logical_and(&elsewhere)
+        .sum(Kind::Int64)
+        .int64_value(&[]);
     eprintln!(
         "softmax ties at 3 voxels: fused differs at {floor_moved} empty voxels (floor {:.4} ours, {:.4} released) and {occupied_moved} occupied voxels outside classes 3 and 7",
         c.fused.min().double_value(&[]),

@@ -271,8 +271,14 @@ fn hand_worked_scene_normalisation() {
     // Local prototype: one range over the occupied voxels, [1, 0] -> [1, 0]; released gives
     // 0 to both, each being its class's only voxel.
     assert_eq!(flat(&c.local_proto), vec![1.0, 0.0, 0.0]);
-    assert_eq!(flat(&c.part(score::EchoPart::LocalProto)), vec![1.0, 0.0, 0.0]);
-    assert_eq!(flat(&hand_worked(&ScoreOptions::default()).local_proto), vec![0.0, 0.0, 0.0]);
+    assert_eq!(
+        flat(&c.part(score::EchoPart::LocalProto)),
+        vec![1.0, 0.0, 0.0]
+    );
+    assert_eq!(
+        flat(&hand_worked(&ScoreOptions::default()).local_proto),
+        vec![0.0, 0.0, 0.0]
+    );
     // Both occupied voxels reach 1 through one cue each; the empty voxel takes the grid minimum,
     // 0 (its own value).
     assert_eq!(flat(&c.fused), vec![1.0, 1.0, 0.0]);

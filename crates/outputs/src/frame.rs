@@ -43,15 +43,37 @@ pub fn frame_id(seq: &str, frame: u32) -> String {
 }
 
 /// Writes every file of a scored frame (see the module docs); returns its candidates.
-pub fn write_frame(out: &OutputLayout, dataset: &Dataset, r: &FrameResults<'_>, params: &CandidateParams, preview: Option<PreviewInputs<'_>>) -> Result<Detection> {
+pub fn write_frame(
+    out: &OutputLayout,
+    dataset: &Dataset,
+    r: &FrameResults<'_>,
+    params: &CandidateParams,
+    preview: Option<PreviewInputs<'_>>,
+) -> Result<Detection> {
     let id = frame_id(r.seq, r.frame);
-    let input = CandidateInput { frame_id: &id, dataset, scores: r.scores, pred: r.pred, camera: Some(r.camera) };
-    let detection = proood_labelling::detect_and_write(&out.candidates_path(r.seq, r.frame), r.seq, r.frame, &input, params)?;
+    let input = CandidateInput {
+        frame_id: &id,
+        dataset,
+        scores: r.scores,
+        pred: r.pred,
+        camera: Some(r.camera),
+    };
+    let detection = proood_labelling::detect_and_write(
+        &out.candidates_path(r.seq, r.frame),
+        r.seq,
+        r.frame,
+        &input,
+        params,
+    )?;
     if let Some(p) = preview {
         write_preview(out, dataset, r, &p, &detection, params)?;
     }
     for (method, map) in r.extra {
-        proood_formats::npy::write_npy(&out.extra_ood_path(r.seq, r.frame, method), &dataset.grid.dims, map)?;
+        proood_formats::npy::write_npy(
+            &out.extra_ood_path(r.seq, r.frame, method),
+            &dataset.grid.dims,
+            map,
+        )?;
     }
     out.write_prediction_and_map(dataset, r.seq, r.frame, r.pred, r.scores)?;
     Ok(detection)
@@ -60,7 +82,14 @@ pub fn write_frame(out: &OutputLayout, dataset: &Dataset, r: &FrameResults<'_>, 
 /// Draws and writes `previews/<seq>/<frame>.png`: the camera image with the voxels above the
 /// candidates' threshold and the frame's brightest 1 % of predicted-occupied voxels overlaid,
 /// the bird's-eye views, the candidates boxed.
-pub fn write_preview(out: &OutputLayout, dataset: &Dataset, r: &FrameResults<'_>, p: &PreviewInputs<'_>, detection: &Detection, params: &CandidateParams) -> Result<()> {
+pub fn write_preview(
+    out: &OutputLayout,
+    dataset: &Dataset,
+    r: &FrameResults<'_>,
+    p: &PreviewInputs<'_>,
+    detection: &Detection,
+    params: &CandidateParams,
+) -> Result<()> {
     let id = frame_id(r.seq, r.frame);
     let input = proood_labelling::preview::PreviewInput {
         frame_id: &id,
@@ -86,7 +115,10 @@ pub fn write_contact_sheets(out: &OutputLayout, sequences: &[String]) -> Result<
         let dir = out.preview_dir(seq);
         if dir.is_dir() {
             proood_labelling::sheet::write_contact_sheet(&dir)?;
-            made.push(format!("previews/{seq}/{}", proood_labelling::sheet::SHEET_NAME));
+            made.push(format!(
+                "previews/{seq}/{}",
+                proood_labelling::sheet::SHEET_NAME
+            ));
         }
     }
     Ok(made)

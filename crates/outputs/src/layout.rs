@@ -23,7 +23,9 @@ pub struct OutputLayout {
 impl OutputLayout {
     /// Outputs under `root`.
     pub fn new(root: &Path) -> Self {
-        OutputLayout { root: root.to_owned() }
+        OutputLayout {
+            root: root.to_owned(),
+        }
     }
 
     /// The output root.
@@ -33,17 +35,29 @@ impl OutputLayout {
 
     /// `sequences/<seq>/predictions/<frame>.label`.
     pub fn prediction_path(&self, seq: &str, frame: u32) -> PathBuf {
-        self.root.join("sequences").join(seq).join("predictions").join(format!("{}.label", frame_name(frame)))
+        self.root
+            .join("sequences")
+            .join(seq)
+            .join("predictions")
+            .join(format!("{}.label", frame_name(frame)))
     }
 
     /// `sequences/<seq>/ood/<frame>.npy`.
     pub fn ood_path(&self, seq: &str, frame: u32) -> PathBuf {
-        self.root.join("sequences").join(seq).join("ood").join(format!("{}.npy", frame_name(frame)))
+        self.root
+            .join("sequences")
+            .join(seq)
+            .join("ood")
+            .join(format!("{}.npy", frame_name(frame)))
     }
 
     /// `sequences/<seq>/candidates/<frame>.json`.
     pub fn candidates_path(&self, seq: &str, frame: u32) -> PathBuf {
-        self.root.join("sequences").join(seq).join("candidates").join(format!("{}.json", frame_name(frame)))
+        self.root
+            .join("sequences")
+            .join(seq)
+            .join("candidates")
+            .join(format!("{}.json", frame_name(frame)))
     }
 
     /// `previews/<seq>/`.
@@ -53,7 +67,8 @@ impl OutputLayout {
 
     /// `previews/<seq>/<frame>.png`.
     pub fn preview_path(&self, seq: &str, frame: u32) -> PathBuf {
-        self.preview_dir(seq).join(format!("{}.png", frame_name(frame)))
+        self.preview_dir(seq)
+            .join(format!("{}.png", frame_name(frame)))
     }
 
     /// `report.json`.
@@ -68,18 +83,27 @@ impl OutputLayout {
 
     /// `sequences/<seq>/ood-<method>/<frame>.npy`: the map of an extra score method.
     pub fn extra_ood_path(&self, seq: &str, frame: u32, method: &str) -> PathBuf {
-        self.root.join("sequences").join(seq).join(format!("ood-{method}")).join(format!("{}.npy", frame_name(frame)))
+        self.root
+            .join("sequences")
+            .join(seq)
+            .join(format!("ood-{method}"))
+            .join(format!("{}.npy", frame_name(frame)))
     }
 
     /// `metrics/frames/<seq>/<frame>.state`: one frame's metric contribution (kept so a resumed
     /// run's metrics equal an uninterrupted run's).
     pub fn frame_state_path(&self, seq: &str, frame: u32) -> PathBuf {
-        self.root.join("metrics").join("frames").join(seq).join(format!("{}.state", frame_name(frame)))
+        self.root
+            .join("metrics")
+            .join("frames")
+            .join(seq)
+            .join(format!("{}.state", frame_name(frame)))
     }
 
     /// `metrics/frames/<seq>/<frame>.objects.json`: the frame's object-level candidate counts.
     pub fn frame_objects_path(&self, seq: &str, frame: u32) -> PathBuf {
-        self.frame_state_path(seq, frame).with_extension("objects.json")
+        self.frame_state_path(seq, frame)
+            .with_extension("objects.json")
     }
 
     /// `metrics.state`: the run's metric accumulator (for `proood eval --merge`).
@@ -92,15 +116,27 @@ impl OutputLayout {
     pub fn is_complete(&self, seq: &str, frame: u32, extra_methods: &[&str], has_gt: bool) -> bool {
         self.prediction_path(seq, frame).is_file()
             && self.ood_path(seq, frame).is_file()
-            && extra_methods.iter().all(|m| self.extra_ood_path(seq, frame, m).is_file())
+            && extra_methods
+                .iter()
+                .all(|m| self.extra_ood_path(seq, frame, m).is_file())
             && (!has_gt || self.frame_state_path(seq, frame).is_file())
     }
 
     /// Writes a frame's prediction (training ids -> raw ids through the inverse map) and OOD
     /// map; the OOD map is written last, so a frame with an OOD map has its prediction.
-    pub fn write_prediction_and_map(&self, dataset: &Dataset, seq: &str, frame: u32, pred: &[u8], ood: &[f32]) -> Result<()> {
+    pub fn write_prediction_and_map(
+        &self,
+        dataset: &Dataset,
+        seq: &str,
+        frame: u32,
+        pred: &[u8],
+        ood: &[f32],
+    ) -> Result<()> {
         let dims = dataset.grid.dims;
-        proood_formats::voxels::write_label(&self.prediction_path(seq, frame), &dataset.raw_from_train(pred))?;
+        proood_formats::voxels::write_label(
+            &self.prediction_path(seq, frame),
+            &dataset.raw_from_train(pred),
+        )?;
         proood_formats::npy::write_npy(&self.ood_path(seq, frame), &dims, ood)?;
         Ok(())
     }

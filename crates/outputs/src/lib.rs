@@ -13,7 +13,9 @@ pub mod frame;
 pub mod layout;
 pub mod report;
 
-pub use frame::{FrameResults, PreviewInputs, frame_id, write_contact_sheets, write_frame, write_preview};
+pub use frame::{
+    FrameResults, PreviewInputs, frame_id, write_contact_sheets, write_frame, write_preview,
+};
 pub use layout::OutputLayout;
 pub use report::{RunInfo, write_report};
 

@@ -46,7 +46,12 @@ fn json_err(e: serde_json::Error) -> OutputError {
 }
 
 /// Writes `report.json` and `report.md` under `out`'s root.
-pub fn write_report(out: &OutputLayout, metrics: Option<&RunMetrics>, candidates: Option<&CandidateReport>, info: &RunInfo) -> Result<()> {
+pub fn write_report(
+    out: &OutputLayout,
+    metrics: Option<&RunMetrics>,
+    candidates: Option<&CandidateReport>,
+    info: &RunInfo,
+) -> Result<()> {
     let mut json = match metrics {
         Some(m) => serde_json::to_value(m).map_err(json_err)?,
         None => serde_json::json!({ "frames": 0 }),
@@ -57,12 +62,19 @@ pub fn write_report(out: &OutputLayout, metrics: Option<&RunMetrics>, candidates
     json["run"] = serde_json::to_value(info).map_err(json_err)?;
     let text = serde_json::to_string_pretty(&json).map_err(json_err)?;
     proood_formats::atomic::write_bytes(&out.report_json(), text.as_bytes())?;
-    proood_formats::atomic::write_bytes(&out.report_md(), render(metrics, candidates, info).as_bytes())?;
+    proood_formats::atomic::write_bytes(
+        &out.report_md(),
+        render(metrics, candidates, info).as_bytes(),
+    )?;
     Ok(())
 }
 
 /// `report.md`.
-fn render(metrics: Option<&RunMetrics>, candidates: Option<&CandidateReport>, info: &RunInfo) -> String {
+fn render(
+    metrics: Option<&RunMetrics>,
+    candidates: Option<&CandidateReport>,
+    info: &RunInfo,
+) -> String {
     let mut md = String::new();
     if let Some(reason) = &info.stopped {
         let first = reason.lines().next().unwrap_or(reason);
@@ -90,7 +102,10 @@ fn render(metrics: Option<&RunMetrics>, candidates: Option<&CandidateReport>, in
         md.push_str(&c.render_markdown());
     }
     if !info.frames_without_gt.is_empty() {
-        md.push_str(&format!("\n{} frames had no ground truth and are not in the metrics.\n", info.frames_without_gt.len()));
+        md.push_str(&format!(
+            "\n{} frames had no ground truth and are not in the metrics.\n",
+            info.frames_without_gt.len()
+        ));
     }
     if !info.frames_skipped.is_empty() {
         md.push_str("\n## Skipped frames\n\n");

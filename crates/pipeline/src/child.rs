@@ -49,7 +49,10 @@ pub fn emit(event: &Event) {
 /// The edge settings of a run's edge.
 pub fn edge_config(cfg: &ResolvedPipeline, edge: &EdgePlan) -> EdgeConfig {
     let mut c = EdgeConfig::new(edge.depth, edge.max_message_len);
-    c.wait = WaitPolicy { timeout: Some(Duration::from_secs(cfg.watchdog_s)), ..WaitPolicy::default() };
+    c.wait = WaitPolicy {
+        timeout: Some(Duration::from_secs(cfg.watchdog_s)),
+        ..WaitPolicy::default()
+    };
     c
 }
 
@@ -68,7 +71,10 @@ pub fn is_neighbour_failure(e: &RunError) -> bool {
     match e {
         RunError::Transport { source, .. } => matches!(
             **source,
-            TransportError::PeerDied { .. } | TransportError::Closed { .. } | TransportError::Timeout { .. } | TransportError::Cancelled { .. }
+            TransportError::PeerDied { .. }
+                | TransportError::Closed { .. }
+                | TransportError::Timeout { .. }
+                | TransportError::Cancelled { .. }
         ),
         RunError::UnexpectedEnd { .. } => true,
         _ => false,
@@ -78,15 +84,35 @@ pub fn is_neighbour_failure(e: &RunError) -> bool {
 /// A stage-loop error in words, with frames named "seq/NNNNNN".
 pub fn describe(cfg: &ResolvedPipeline, e: &RunError) -> String {
     let id = |f: Option<(u64, u64)>| match f {
-        Some((s, n)) => format!("{}/{n:06}", cfg.sequences.get(s as usize).map_or("?", |p| p.name.as_str())),
+        Some((s, n)) => format!(
+            "{}/{n:06}",
+            cfg.sequences
+                .get(s as usize)
+                .map_or("?", |p| p.name.as_str())
+        ),
         None => "(none)".to_owned(),
     };
     match e {
-        RunError::Stage { frame: Some(f), source, .. } => format!("failed on frame {}: {source}", id(Some(*f))),
-        RunError::Stage { frame: None, source, .. } => format!("failed: {source}"),
-        RunError::Transport { last_frame, source, .. } => format!("{source} (after frame {})", id(*last_frame)),
-        RunError::UnexpectedEnd { edge, last_frame, .. } => {
-            format!("the input edge '{edge}' closed without end-of-stream after frame {}: the upstream stage stopped early", id(*last_frame))
+        RunError::Stage {
+            frame: Some(f),
+            source,
+            ..
+        } => format!("failed on frame {}: {source}", id(Some(*f))),
+        RunError::Stage {
+            frame: None,
+            source,
+            ..
+        } => format!("failed: {source}"),
+        RunError::Transport {
+            last_frame, source, ..
+        } => format!("{source} (after frame {})", id(*last_frame)),
+        RunError::UnexpectedEnd {
+            edge, last_frame, ..
+        } => {
+            format!(
+                "the input edge '{edge}' closed without end-of-stream after frame {}: the upstream stage stopped early",
+                id(*last_frame)
+            )
         }
         other => other.to_string(),
     }
@@ -94,7 +120,12 @@ pub fn describe(cfg: &ResolvedPipeline, e: &RunError) -> String {
 
 /// Runs `stage` as stage `name` of run `run_id` and returns the exit code (see the module
 /// docs). Every outcome is also reported as an [`Event`] on stdout.
-pub fn run(cfg: &ResolvedPipeline, name: StageName, run_id: &str, stage: Box<dyn Stage + '_>) -> i32 {
+pub fn run(
+    cfg: &ResolvedPipeline,
+    name: StageName,
+    run_id: &str,
+    stage: Box<dyn Stage + '_>,
+) -> i32 {
     let fail = |message: String, code: i32| {
         eprintln!("proood stage {name}: {message}");
         emit(&Event::Error { message });
@@ -123,19 +154,39 @@ pub fn run(cfg: &ResolvedPipeline, name: StageName, run_id: &str, stage: Box<dyn
     let mut line = String::new();
     match std::io::stdin().lock().read_line(&mut line) {
         Ok(n) if n > 0 && line.starts_with("go") => {
-            let ns = line.split_whitespace().nth(1).and_then(|v| v.parse().ok()).unwrap_or_else(crate::observe::now_ns);
+            let ns = line
+                .split_whitespace()
+                .nth(1)
+                .and_then(|v| v.parse().ok())
+                .unwrap_or_else(crate::observe::now_ns);
             set_run_started(ns);
         }
-        _ => return fail("the orchestrator went away before starting the run".into(), EXIT_NO_START),
+        _ => {
+            return fail(
+                "the orchestrator went away before starting the run".into(),
+                EXIT_NO_START,
+            );
+        }
     }
     let mut observed = Observed::new(name, stage, Box::new(|e| emit(&e)));
     match run_stage_with(&mut observed, input, output, &frame_policy(cfg)) {
         Ok(profile) => {
-            emit(&Event::Done { report: StageReport { stage: name, pid, peak_rss_bytes: peak_rss_bytes(), profile } });
+            emit(&Event::Done {
+                report: StageReport {
+                    stage: name,
+                    pid,
+                    peak_rss_bytes: peak_rss_bytes(),
+                    profile,
+                },
+            });
             EXIT_OK
         }
         Err(e) => {
-            let code = if is_neighbour_failure(&e) { EXIT_NEIGHBOUR_FAILED } else { EXIT_STAGE_FAILED };
+            let code = if is_neighbour_failure(&e) {
+                EXIT_NEIGHBOUR_FAILED
+            } else {
+                EXIT_STAGE_FAILED
+            };
             fail(describe(cfg, &e), code)
         }
     }

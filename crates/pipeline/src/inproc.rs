@@ -18,9 +18,9 @@ use crate::child::{describe, edge_config, frame_policy, is_neighbour_failure};
 use crate::error::PipelineError;
 use crate::monitor::Monitor;
 use crate::observe::{Event, Observed, StageReport, now_ns, peak_rss_bytes, set_run_started};
-use proood_config::{ResolvedPipeline, StageName};
 use crate::signals::Interrupt;
 use crate::supervise::RunOutcome;
+use proood_config::{ResolvedPipeline, StageName};
 
 /// Builds the stage value of a name (the same function the stage processes use).
 pub type Factory<'f> = dyn Fn(StageName) -> Result<Box<dyn Stage>, String> + Sync + 'f;
@@ -43,8 +43,10 @@ pub fn run_threads(
     tick: &mut dyn FnMut(&Monitor),
 ) -> Result<RunOutcome, PipelineError> {
     let cancel = CancelFlag::new();
-    let mut publishers: Vec<Option<inproc::InprocPublisher>> = (0..StageName::ALL.len()).map(|_| None).collect();
-    let mut subscribers: Vec<Option<inproc::InprocSubscriber>> = (0..StageName::ALL.len()).map(|_| None).collect();
+    let mut publishers: Vec<Option<inproc::InprocPublisher>> =
+        (0..StageName::ALL.len()).map(|_| None).collect();
+    let mut subscribers: Vec<Option<inproc::InprocSubscriber>> =
+        (0..StageName::ALL.len()).map(|_| None).collect();
     for e in &cfg.edges {
         let mut c = edge_config(cfg, e);
         c.wait.cancel = cancel.clone();
@@ -65,43 +67,66 @@ pub fn run_threads(
             let output = publishers[i].take();
             let events = events.clone();
             let policy = policy.clone();
-            let handle = std::thread::Builder::new().name(format!("stage-{name}")).spawn_scoped(scope, move || {
-                let send = |e: Event| {
-                    let _ = events.send((i, e));
-                };
-                let stage = match factory(name) {
-                    Ok(s) => s,
-                    Err(m) => {
-                        send(Event::Error { message: m.clone() });
-                        return Ended::Failed(m);
+            let handle = std::thread::Builder::new()
+                .name(format!("stage-{name}"))
+                .spawn_scoped(scope, move || {
+                    let send = |e: Event| {
+                        let _ = events.send((i, e));
+                    };
+                    let stage = match factory(name) {
+                        Ok(s) => s,
+                        Err(m) => {
+                            send(Event::Error { message: m.clone() });
+                            return Ended::Failed(m);
+                        }
+                    };
+                    send(Event::Ready { pid });
+                    let Ok(ns) = go_rx.recv() else {
+                        return Ended::Neighbour("not started".into());
+                    };
+                    set_run_started(ns);
+                    let sink = events.clone();
+                    let mut observed = Observed::new(
+                        name,
+                        stage,
+                        Box::new(move |e| {
+                            let _ = sink.send((i, e));
+                        }),
+                    );
+                    let input = input.map(|s| Box::new(s) as Box<dyn Subscriber>);
+                    let output = output.map(|p| Box::new(p) as Box<dyn Publisher>);
+                    match run_stage_with(&mut observed, input, output, &policy) {
+                        Ok(profile) => {
+                            send(Event::Done {
+                                report: StageReport {
+                                    stage: name,
+                                    pid,
+                                    peak_rss_bytes: peak_rss_bytes(),
+                                    profile,
+                                },
+                            });
+                            Ended::Ok
+                        }
+                        Err(e) => {
+                            let message = describe(cfg, &e);
+                            send(Event::Error {
+                                message: message.clone(),
+                            });
+                            if is_neighbour_failure(&e) {
+                                Ended::Neighbour(message)
+                            } else {
+                                Ended::Failed(message)
+                            }
+                        }
                     }
-                };
-                send(Event::Ready { pid });
-                let Ok(ns) = go_rx.recv() else { return Ended::Neighbour("not started".into()) };
-                set_run_started(ns);
-                let sink = events.clone();
-                let mut observed = Observed::new(name, stage, Box::new(move |e| {
-                    let _ = sink.send((i, e));
-                }));
-                let input = input.map(|s| Box::new(s) as Box<dyn Subscriber>);
-                let output = output.map(|p| Box::new(p) as Box<dyn Publisher>);
-                match run_stage_with(&mut observed, input, output, &policy) {
-                    Ok(profile) => {
-                        send(Event::Done { report: StageReport { stage: name, pid, peak_rss_bytes: peak_rss_bytes(), profile } });
-                        Ended::Ok
-                    }
-                    Err(e) => {
-                        let message = describe(cfg, &e);
-                        send(Event::Error { message: message.clone() });
-                        if is_neighbour_failure(&e) { Ended::Neighbour(message) } else { Ended::Failed(message) }
-                    }
-                }
-            });
+                });
             match handle {
                 Ok(h) => handles.push((name, h)),
                 Err(e) => {
                     cancel.cancel();
-                    return Err(PipelineError::Run(format!("could not start the thread of stage {name}: {e}")));
+                    return Err(PipelineError::Run(format!(
+                        "could not start the thread of stage {name}: {e}"
+                    )));
                 }
             }
         }
@@ -114,7 +139,10 @@ pub fn run_threads(
             if let Ok((i, e)) = incoming.recv_timeout(Duration::from_millis(50)) {
                 monitor.on_event(StageName::ALL[i], &e);
             }
-            if handles.iter().any(|(_, h)| h.is_finished()) || interrupt.received().is_some() || Instant::now() > ready_by {
+            if handles.iter().any(|(_, h)| h.is_finished())
+                || interrupt.received().is_some()
+                || Instant::now() > ready_by
+            {
                 failure = Some("set-up failed".into());
                 break;
             }
@@ -142,7 +170,10 @@ pub fn run_threads(
             }
             tick(monitor);
             if let Some(sig) = interrupt.received() {
-                failure.get_or_insert(format!("interrupted by signal {sig} ({})", crate::supervise::signal_name(sig)));
+                failure.get_or_insert(format!(
+                    "interrupted by signal {sig} ({})",
+                    crate::supervise::signal_name(sig)
+                ));
                 cancel.cancel();
             }
         }
@@ -153,30 +184,48 @@ pub fn run_threads(
         let mut own: Option<String> = None;
         let mut neighbour: Option<String> = None;
         for (name, h) in handles {
-            let last = monitor.stages[name.index()].last_frame.map(|f| monitor.frame_id(f));
-            let last = last.map_or("it had not finished any frame".to_owned(), |f| format!("its last finished frame was {f}"));
+            let last = monitor.stages[name.index()]
+                .last_frame
+                .map(|f| monitor.frame_id(f));
+            let last = last.map_or("it had not finished any frame".to_owned(), |f| {
+                format!("its last finished frame was {f}")
+            });
             match h.join() {
                 Ok(Ended::Ok) => {}
                 Ok(Ended::Failed(m)) => {
                     own.get_or_insert(format!("stage `{name}` (thread) failed; {last}; the other stages were stopped\n  {name} said: {m}"));
                 }
                 Ok(Ended::Neighbour(m)) => {
-                    neighbour.get_or_insert(format!("stage `{name}` (thread) stopped; {last}: {m}"));
+                    neighbour
+                        .get_or_insert(format!("stage `{name}` (thread) stopped; {last}: {m}"));
                 }
                 Err(p) => {
-                    let what = p.downcast_ref::<String>().cloned().or_else(|| p.downcast_ref::<&str>().map(|s| s.to_string())).unwrap_or_default();
+                    let what = p
+                        .downcast_ref::<String>()
+                        .cloned()
+                        .or_else(|| p.downcast_ref::<&str>().map(|s| s.to_string()))
+                        .unwrap_or_default();
                     own.get_or_insert(format!("stage `{name}` (thread) panicked; {last}: {what}"));
                 }
             }
         }
-        let interrupted = failure.as_ref().filter(|m| m.starts_with("interrupted")).cloned();
+        let interrupted = failure
+            .as_ref()
+            .filter(|m| m.starts_with("interrupted"))
+            .cloned();
         if let Some(m) = interrupted.or(own).or(failure).or(neighbour) {
             return Err(PipelineError::Run(m));
         }
         let mut reports = Vec::new();
         for (name, s) in StageName::ALL.iter().zip(&monitor.stages) {
-            reports.push(s.report.clone().ok_or_else(|| PipelineError::Run(format!("stage {name} ended without its report")))?);
+            reports.push(s.report.clone().ok_or_else(|| {
+                PipelineError::Run(format!("stage {name} ended without its report"))
+            })?);
         }
-        Ok(RunOutcome { reports, wall_s, started_ns })
+        Ok(RunOutcome {
+            reports,
+            wall_s,
+            started_ns,
+        })
     })
 }

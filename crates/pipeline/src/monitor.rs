@@ -85,18 +85,41 @@ impl Monitor {
                 s.pid = Some(*pid);
                 s.ready = true;
             }
-            Event::Frame { sequence, frame, start_ns, end_ns } => {
+            Event::Frame {
+                sequence,
+                frame,
+                start_ns,
+                end_ns,
+            } => {
                 s.frames += 1;
                 s.last_frame = Some((*sequence, *frame));
                 s.busy_ns += end_ns.saturating_sub(*start_ns);
                 if self.record_spans {
-                    self.spans.push(Span { stage, sequence: *sequence, frame: *frame, start_ns: *start_ns, end_ns: *end_ns });
+                    self.spans.push(Span {
+                        stage,
+                        sequence: *sequence,
+                        frame: *frame,
+                        start_ns: *start_ns,
+                        end_ns: *end_ns,
+                    });
                 }
             }
-            Event::Failed { sequence, frame, reason } => {
+            Event::Failed {
+                sequence,
+                frame,
+                reason,
+            } => {
                 s.failed += 1;
-                if !self.failed_frames.iter().any(|(a, b, _)| (a, b) == (sequence, frame)) {
-                    self.failed_frames.push((*sequence, *frame, format!("stage '{stage}': {reason}")));
+                if !self
+                    .failed_frames
+                    .iter()
+                    .any(|(a, b, _)| (a, b) == (sequence, frame))
+                {
+                    self.failed_frames.push((
+                        *sequence,
+                        *frame,
+                        format!("stage '{stage}': {reason}"),
+                    ));
                 }
             }
             Event::Done { report } => s.report = Some(report.clone()),
@@ -122,7 +145,11 @@ impl Monitor {
 
     /// "07/000012" for a frame.
     pub fn frame_id(&self, (sequence, frame): (u64, u64)) -> String {
-        let seq = self.sequences.get(sequence as usize).cloned().unwrap_or_else(|| format!("#{sequence}"));
+        let seq = self
+            .sequences
+            .get(sequence as usize)
+            .cloned()
+            .unwrap_or_else(|| format!("#{sequence}"));
         format!("{seq}/{frame:06}")
     }
 }
@@ -134,10 +161,41 @@ mod tests {
     #[test]
     fn counts_last_frames_and_the_slowest_stage() {
         let mut m = Monitor::new(3, vec!["07".into()], true);
-        m.on_event(StageName::Lift, &Event::Frame { sequence: 0, frame: 4, start_ns: 0, end_ns: 30_000_000 });
-        m.on_event(StageName::Lift, &Event::Frame { sequence: 0, frame: 5, start_ns: 0, end_ns: 10_000_000 });
-        m.on_event(StageName::Score, &Event::Frame { sequence: 0, frame: 4, start_ns: 0, end_ns: 5_000_000 });
-        m.on_event(StageName::Depth, &Event::Failed { sequence: 0, frame: 6, reason: "no depth".into() });
+        m.on_event(
+            StageName::Lift,
+            &Event::Frame {
+                sequence: 0,
+                frame: 4,
+                start_ns: 0,
+                end_ns: 30_000_000,
+            },
+        );
+        m.on_event(
+            StageName::Lift,
+            &Event::Frame {
+                sequence: 0,
+                frame: 5,
+                start_ns: 0,
+                end_ns: 10_000_000,
+            },
+        );
+        m.on_event(
+            StageName::Score,
+            &Event::Frame {
+                sequence: 0,
+                frame: 4,
+                start_ns: 0,
+                end_ns: 5_000_000,
+            },
+        );
+        m.on_event(
+            StageName::Depth,
+            &Event::Failed {
+                sequence: 0,
+                frame: 6,
+                reason: "no depth".into(),
+            },
+        );
         assert_eq!(m.stages[StageName::Lift.index()].last_frame, Some((0, 5)));
         let (slow, ms) = m.slowest().unwrap();
         assert_eq!(slow, StageName::Lift);

@@ -13,7 +13,6 @@ use proood_runtime::message::{MessageView, MessageWriter};
 use proood_runtime::{Plan, Stage, StageError, StageProfile};
 use serde::{Deserialize, Serialize};
 
-
 /// Prefix of every protocol line on a stage process's stdout.
 pub const LINE_PREFIX: &str = "@proood ";
 
@@ -74,7 +73,10 @@ pub enum Event {
 impl Event {
     /// The protocol line of the event.
     pub fn to_line(&self) -> String {
-        format!("{LINE_PREFIX}{}", serde_json::to_string(self).unwrap_or_else(|_| "{}".into()))
+        format!(
+            "{LINE_PREFIX}{}",
+            serde_json::to_string(self).unwrap_or_else(|_| "{}".into())
+        )
     }
 
     /// Parses a protocol line; `None` for any other output.
@@ -85,7 +87,9 @@ impl Event {
 
 /// Peak resident memory of this process (VmHWM of /proc/self/status), bytes; 0 if unknown.
 pub fn peak_rss_bytes() -> u64 {
-    let Ok(status) = std::fs::read_to_string("/proc/self/status") else { return 0 };
+    let Ok(status) = std::fs::read_to_string("/proc/self/status") else {
+        return 0;
+    };
     status
         .lines()
         .find_map(|l| l.strip_prefix("VmHWM:"))
@@ -99,7 +103,9 @@ fn debug_delay(stage: StageName) -> Option<Duration> {
     let v = std::env::var("PROOOD_DEBUG_STAGE_DELAY_MS").ok()?;
     v.split(',').find_map(|kv| {
         let (k, ms) = kv.split_once('=')?;
-        (k.trim() == stage.as_str()).then(|| ms.trim().parse().ok().map(Duration::from_millis)).flatten()
+        (k.trim() == stage.as_str())
+            .then(|| ms.trim().parse().ok().map(Duration::from_millis))
+            .flatten()
     })
 }
 
@@ -114,18 +120,40 @@ pub struct Observed<'s> {
 
 impl<'s> Observed<'s> {
     /// Wraps `inner` (stage `name`); `emit` receives the events.
-    pub fn new(name: StageName, inner: Box<dyn Stage + 's>, emit: Box<dyn FnMut(Event) + 's>) -> Observed<'s> {
-        Observed { inner, emit, started_ns: 0, current: None, delay: debug_delay(name) }
+    pub fn new(
+        name: StageName,
+        inner: Box<dyn Stage + 's>,
+        emit: Box<dyn FnMut(Event) + 's>,
+    ) -> Observed<'s> {
+        Observed {
+            inner,
+            emit,
+            started_ns: 0,
+            current: None,
+            delay: debug_delay(name),
+        }
     }
 
     fn failed(&mut self, e: &StageError) {
-        let (sequence, frame) = self.current.or_else(|| self.inner.failed_frame()).unwrap_or((0, 0));
-        (self.emit)(Event::Failed { sequence, frame, reason: e.to_string() });
+        let (sequence, frame) = self
+            .current
+            .or_else(|| self.inner.failed_frame())
+            .unwrap_or((0, 0));
+        (self.emit)(Event::Failed {
+            sequence,
+            frame,
+            reason: e.to_string(),
+        });
     }
 
     fn finished(&mut self) {
         if let Some((sequence, frame)) = self.current {
-            (self.emit)(Event::Frame { sequence, frame, start_ns: self.started_ns, end_ns: now_ns() });
+            (self.emit)(Event::Frame {
+                sequence,
+                frame,
+                start_ns: self.started_ns,
+                end_ns: now_ns(),
+            });
         }
     }
 }
@@ -156,7 +184,11 @@ impl Stage for Observed<'_> {
         planned
     }
 
-    fn write(&mut self, input: Option<&MessageView<'_>>, out: &mut MessageWriter<'_>) -> Result<(), StageError> {
+    fn write(
+        &mut self,
+        input: Option<&MessageView<'_>>,
+        out: &mut MessageWriter<'_>,
+    ) -> Result<(), StageError> {
         let written = self.inner.write(input, out);
         match &written {
             Ok(()) => self.finished(),
@@ -184,7 +216,11 @@ mod tests {
 
     #[test]
     fn events_round_trip_as_lines_and_other_output_is_ignored() {
-        let e = Event::Failed { sequence: 1, frame: 7, reason: "bad \"png\"\nline".into() };
+        let e = Event::Failed {
+            sequence: 1,
+            frame: 7,
+            reason: "bad \"png\"\nline".into(),
+        };
         let line = e.to_line();
         assert!(line.starts_with(LINE_PREFIX) && !line.contains('\n'));
         assert_eq!(Event::from_line(&line), Some(e));

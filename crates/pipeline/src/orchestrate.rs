@@ -7,10 +7,10 @@ use std::path::{Path, PathBuf};
 use crate::error::PipelineError;
 use crate::inproc::{Factory, run_threads};
 use crate::monitor::Monitor;
-use proood_config::{ResolvedPipeline, Transport};
-use proood_config::fingerprint::Fingerprint;
 use crate::signals::Interrupt;
 use crate::supervise::{RunOutcome, cleanup, run_processes};
+use proood_config::fingerprint::Fingerprint;
+use proood_config::{ResolvedPipeline, Transport};
 
 /// What a finished run gives back.
 #[derive(Debug)]
@@ -25,7 +25,11 @@ pub struct RunSummary {
 
 /// A fresh run id: `proood-<pid>-<ns>`.
 pub fn new_run_id() -> String {
-    format!("proood-{}-{}", std::process::id(), crate::observe::now_ns() % 1_000_000_000)
+    format!(
+        "proood-{}-{}",
+        std::process::id(),
+        crate::observe::now_ns() % 1_000_000_000
+    )
 }
 
 /// Runs a resolved pipeline. `exe` is the `proood` binary (for `shm`); `factory` builds a
@@ -38,7 +42,10 @@ pub fn run(
     tick: &mut dyn FnMut(&Monitor),
 ) -> Result<RunSummary, PipelineError> {
     let control = cfg.control_dir();
-    std::fs::create_dir_all(&control).map_err(|e| PipelineError::Io { path: control.clone(), source: e })?;
+    std::fs::create_dir_all(&control).map_err(|e| PipelineError::Io {
+        path: control.clone(),
+        source: e,
+    })?;
     remove_stale_run(cfg);
     remove_temp_files(&cfg.out);
     let run_id = new_run_id();
@@ -48,24 +55,44 @@ pub fn run(
     let names = cfg.sequences.iter().map(|s| s.name.clone()).collect();
     let mut monitor = Monitor::new(cfg.frames_todo() as u64, names, cfg.profile);
     let outcome = match cfg.transport {
-        Transport::Shm => run_processes(cfg, &config_file, exe, &run_id, &mut monitor, interrupt, tick),
+        Transport::Shm => run_processes(
+            cfg,
+            &config_file,
+            exe,
+            &run_id,
+            &mut monitor,
+            interrupt,
+            tick,
+        ),
         Transport::Inproc => run_threads(cfg, factory, &mut monitor, interrupt, tick),
-        Transport::Sequential => crate::sequential::run_in_line(cfg, factory, &mut monitor, interrupt, tick),
+        Transport::Sequential => {
+            crate::sequential::run_in_line(cfg, factory, &mut monitor, interrupt, tick)
+        }
     };
     // Every stage process is reaped by now: what a killed or failed writer left half-written
     // (a hidden temporary sibling) goes, so every file of the output folder is complete.
     remove_temp_files(&cfg.out);
     let outcome = outcome?;
     crate::profile::write_all(cfg, &run_id, &outcome, &monitor)?;
-    Ok(RunSummary { run_id, outcome, monitor })
+    Ok(RunSummary {
+        run_id,
+        outcome,
+        monitor,
+    })
 }
 
 /// A run of the same output folder whose orchestrator was killed (`kill -9`) may have left
 /// shared memory behind: remove it.
 fn remove_stale_run(cfg: &ResolvedPipeline) {
-    let Ok(text) = std::fs::read_to_string(cfg.control_dir().join("run.json")) else { return };
-    let Ok(v) = serde_json::from_str::<serde_json::Value>(&text) else { return };
-    let (Some(id), Some(pid)) = (v["run_id"].as_str(), v["orchestrator_pid"].as_u64()) else { return };
+    let Ok(text) = std::fs::read_to_string(cfg.control_dir().join("run.json")) else {
+        return;
+    };
+    let Ok(v) = serde_json::from_str::<serde_json::Value>(&text) else {
+        return;
+    };
+    let (Some(id), Some(pid)) = (v["run_id"].as_str(), v["orchestrator_pid"].as_u64()) else {
+        return;
+    };
     if !Path::new(&format!("/proc/{pid}")).exists() {
         let _ = cleanup(id);
     }
@@ -75,7 +102,9 @@ fn remove_stale_run(cfg: &ResolvedPipeline) {
 /// metrics state files) that a killed process left while writing, under `dir` (the run's
 /// output root: frame files, per-frame metric states, reports).
 pub fn remove_temp_files(dir: &Path) {
-    let Ok(entries) = std::fs::read_dir(dir) else { return };
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
     for e in entries.flatten() {
         let path = e.path();
         if path.is_dir() {
@@ -111,7 +140,12 @@ mod tests {
         std::fs::create_dir_all(&sub).unwrap();
         let files = [
             (sub.join(format!(".000001.label.tmp-{dead}")), false),
-            (dir.path().join(format!("metrics/frames/07/.proood-metrics-Ab3xYz.tmp-{dead}")), false),
+            (
+                dir.path().join(format!(
+                    "metrics/frames/07/.proood-metrics-Ab3xYz.tmp-{dead}"
+                )),
+                false,
+            ),
             (dir.path().join(format!(".report.json.tmp-{dead}")), false),
             (sub.join(format!(".000002.label.tmp-{live}")), true),
             (sub.join("000000.label"), true),

@@ -11,11 +11,16 @@ use serde_json::json;
 
 use crate::error::PipelineError;
 use crate::monitor::Monitor;
-use proood_config::{ResolvedPipeline, StageName, Transport};
 use crate::supervise::RunOutcome;
+use proood_config::{ResolvedPipeline, StageName, Transport};
 
 /// `profile.json` of a finished run.
-pub fn profile_json(cfg: &ResolvedPipeline, run_id: &str, outcome: &RunOutcome, monitor: &Monitor) -> serde_json::Value {
+pub fn profile_json(
+    cfg: &ResolvedPipeline,
+    run_id: &str,
+    outcome: &RunOutcome,
+    monitor: &Monitor,
+) -> serde_json::Value {
     let frames = monitor.stages[StageName::Metrics.index()].frames;
     let stages: Vec<serde_json::Value> = outcome
         .reports
@@ -50,8 +55,13 @@ pub fn profile_json(cfg: &ResolvedPipeline, run_id: &str, outcome: &RunOutcome, 
             })
         })
         .collect();
-    let edges: Vec<serde_json::Value> =
-        cfg.edges.iter().map(|e| json!({ "edge": e.name, "depth": e.depth, "max_message_bytes": e.max_message_len })).collect();
+    let edges: Vec<serde_json::Value> = cfg
+        .edges
+        .iter()
+        .map(
+            |e| json!({ "edge": e.name, "depth": e.depth, "max_message_bytes": e.max_message_len }),
+        )
+        .collect();
     json!({
         "run": {
             "run_id": run_id,
@@ -103,7 +113,13 @@ pub fn chrome_trace(outcome: &RunOutcome, monitor: &Monitor) -> serde_json::Valu
 pub fn timeline_svg(outcome: &RunOutcome, monitor: &Monitor) -> String {
     let (left, width, row, top) = (90.0, 900.0, 26.0, 30.0);
     let t0 = outcome.started_ns as f64;
-    let t1 = monitor.spans.iter().map(|s| s.end_ns).max().map_or(t0 + 1.0, |e| e as f64).max(t0 + 1.0);
+    let t1 = monitor
+        .spans
+        .iter()
+        .map(|s| s.end_ns)
+        .max()
+        .map_or(t0 + 1.0, |e| e as f64)
+        .max(t0 + 1.0);
     let x = |t: u64| left + (t as f64 - t0).max(0.0) / (t1 - t0) * width;
     let height = top + row * StageName::ALL.len() as f64 + 30.0;
     let mut svg = format!(
@@ -115,9 +131,17 @@ pub fn timeline_svg(outcome: &RunOutcome, monitor: &Monitor) -> String {
     for s in StageName::ALL {
         let y = top + row * s.index() as f64;
         let _ = writeln!(svg, "<text x=\"8\" y=\"{}\">{s}</text>", y + 17.0);
-        let _ = writeln!(svg, "<line x1=\"{left}\" y1=\"{}\" x2=\"{}\" y2=\"{}\" stroke=\"#ddd\"/>", y + row, left + width, y + row);
+        let _ = writeln!(
+            svg,
+            "<line x1=\"{left}\" y1=\"{}\" x2=\"{}\" y2=\"{}\" stroke=\"#ddd\"/>",
+            y + row,
+            left + width,
+            y + row
+        );
     }
-    let palette = ["#4e79a7", "#f28e2b", "#59a14f", "#e15759", "#76b7b2", "#edc948", "#b07aa1", "#ff9da7"];
+    let palette = [
+        "#4e79a7", "#f28e2b", "#59a14f", "#e15759", "#76b7b2", "#edc948", "#b07aa1", "#ff9da7",
+    ];
     for span in &monitor.spans {
         let y = top + row * span.stage.index() as f64 + 3.0;
         let (a, b) = (x(span.start_ns), x(span.end_ns));
@@ -135,7 +159,12 @@ pub fn timeline_svg(outcome: &RunOutcome, monitor: &Monitor) -> String {
     let axis_y = top + row * StageName::ALL.len() as f64 + 16.0;
     for i in 0..=5 {
         let t = (t1 - t0) * i as f64 / 5.0;
-        let _ = writeln!(svg, "<text x=\"{:.1}\" y=\"{axis_y}\">{:.2} s</text>", left + width * i as f64 / 5.0 - 10.0, t / 1e9);
+        let _ = writeln!(
+            svg,
+            "<text x=\"{:.1}\" y=\"{axis_y}\">{:.2} s</text>",
+            left + width * i as f64 / 5.0 - 10.0,
+            t / 1e9
+        );
     }
     svg.push_str("</svg>\n");
     svg
@@ -143,16 +172,31 @@ pub fn timeline_svg(outcome: &RunOutcome, monitor: &Monitor) -> String {
 
 /// Writes `profile.json`, and with `cfg.profile` also `trace.json` and `timeline.svg`, into
 /// the run directory.
-pub fn write_all(cfg: &ResolvedPipeline, run_id: &str, outcome: &RunOutcome, monitor: &Monitor) -> Result<(), PipelineError> {
+pub fn write_all(
+    cfg: &ResolvedPipeline,
+    run_id: &str,
+    outcome: &RunOutcome,
+    monitor: &Monitor,
+) -> Result<(), PipelineError> {
     let write_json = |path: &Path, v: &serde_json::Value| -> Result<(), PipelineError> {
-        let text = serde_json::to_string_pretty(v).map_err(|e| PipelineError::Run(format!("{}: {e}", path.display())))?;
+        let text = serde_json::to_string_pretty(v)
+            .map_err(|e| PipelineError::Run(format!("{}: {e}", path.display())))?;
         proood_formats::atomic::write_bytes(path, text.as_bytes())?;
         Ok(())
     };
-    write_json(&cfg.run_dir.join("profile.json"), &profile_json(cfg, run_id, outcome, monitor))?;
+    write_json(
+        &cfg.run_dir.join("profile.json"),
+        &profile_json(cfg, run_id, outcome, monitor),
+    )?;
     if cfg.profile {
-        write_json(&cfg.run_dir.join("trace.json"), &chrome_trace(outcome, monitor))?;
-        proood_formats::atomic::write_bytes(&cfg.run_dir.join("timeline.svg"), timeline_svg(outcome, monitor).as_bytes())?;
+        write_json(
+            &cfg.run_dir.join("trace.json"),
+            &chrome_trace(outcome, monitor),
+        )?;
+        proood_formats::atomic::write_bytes(
+            &cfg.run_dir.join("timeline.svg"),
+            timeline_svg(outcome, monitor).as_bytes(),
+        )?;
     }
     Ok(())
 }

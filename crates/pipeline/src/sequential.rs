@@ -44,38 +44,70 @@ pub fn run_in_line(
 ) -> Result<RunOutcome, PipelineError> {
     let pid = std::process::id();
     let events: Rc<RefCell<Vec<(usize, Event)>>> = Rc::new(RefCell::new(Vec::new()));
-    let mut publishers: Vec<Option<InprocPublisher>> = (0..StageName::ALL.len()).map(|_| None).collect();
-    let mut subscribers: Vec<Option<InprocSubscriber>> = (0..StageName::ALL.len()).map(|_| None).collect();
+    let mut publishers: Vec<Option<InprocPublisher>> =
+        (0..StageName::ALL.len()).map(|_| None).collect();
+    let mut subscribers: Vec<Option<InprocSubscriber>> =
+        (0..StageName::ALL.len()).map(|_| None).collect();
     for e in &cfg.edges {
-        let (p, s) = inproc::channel(&e.name, &edge_config(cfg, e)).map_err(|e| PipelineError::Run(e.to_string()))?;
+        let (p, s) = inproc::channel(&e.name, &edge_config(cfg, e))
+            .map_err(|e| PipelineError::Run(e.to_string()))?;
         publishers[e.from.index()] = Some(p);
         subscribers[e.to.index()] = Some(s);
     }
     let policy = frame_policy(cfg);
     let mut line = Vec::new();
     for (i, name) in StageName::ALL.into_iter().enumerate() {
-        let stage: Box<dyn Stage> = factory(name).map_err(|m| PipelineError::Run(format!("stage `{name}` could not be set up: {m}")))?;
+        let stage: Box<dyn Stage> = factory(name)
+            .map_err(|m| PipelineError::Run(format!("stage `{name}` could not be set up: {m}")))?;
         let sink = Rc::clone(&events);
-        let observed = Observed::new(name, stage, Box::new(move |e| sink.borrow_mut().push((i, e))));
+        let observed = Observed::new(
+            name,
+            stage,
+            Box::new(move |e| sink.borrow_mut().push((i, e))),
+        );
         monitor.on_event(name, &Event::Ready { pid });
-        line.push(InLine { name, stage: observed, runner: Some(StageRunner::new(name.as_str(), &policy)), input: subscribers[i].take(), output: publishers[i].take(), ended: false });
+        line.push(InLine {
+            name,
+            stage: observed,
+            runner: Some(StageRunner::new(name.as_str(), &policy)),
+            input: subscribers[i].take(),
+            output: publishers[i].take(),
+            ended: false,
+        });
     }
     let started_ns = now_ns();
     set_run_started(started_ns);
     let started = Instant::now();
     monitor.started = Some(started);
     let fail = |monitor: &Monitor, name: StageName, m: String| {
-        let last = monitor.stages[name.index()].last_frame.map(|f| monitor.frame_id(f));
-        let last = last.map_or("it had not finished any frame".to_owned(), |f| format!("its last finished frame was {f}"));
-        PipelineError::Run(format!("stage `{name}` failed; {last}; the other stages were stopped\n  {name} said: {m}"))
+        let last = monitor.stages[name.index()]
+            .last_frame
+            .map(|f| monitor.frame_id(f));
+        let last = last.map_or("it had not finished any frame".to_owned(), |f| {
+            format!("its last finished frame was {f}")
+        });
+        PipelineError::Run(format!(
+            "stage `{name}` failed; {last}; the other stages were stopped\n  {name} said: {m}"
+        ))
     };
     for l in &mut line {
-        let runner = l.runner.as_mut().ok_or_else(|| PipelineError::Run("internal: no runner".into()))?;
-        runner.connect(l.input.as_mut().map(|s| s as &mut dyn Subscriber), l.output.as_mut().map(|p| p as &mut dyn Publisher)).map_err(|e| PipelineError::Run(describe(cfg, &e)))?;
+        let runner = l
+            .runner
+            .as_mut()
+            .ok_or_else(|| PipelineError::Run("internal: no runner".into()))?;
+        runner
+            .connect(
+                l.input.as_mut().map(|s| s as &mut dyn Subscriber),
+                l.output.as_mut().map(|p| p as &mut dyn Publisher),
+            )
+            .map_err(|e| PipelineError::Run(describe(cfg, &e)))?;
     }
     while !line.iter().all(|l| l.ended) {
         if let Some(sig) = interrupt.received() {
-            return Err(PipelineError::Run(format!("interrupted by signal {sig} ({})", crate::supervise::signal_name(sig))));
+            return Err(PipelineError::Run(format!(
+                "interrupted by signal {sig} ({})",
+                crate::supervise::signal_name(sig)
+            )));
         }
         // One message through every stage: each stage but the sink sends exactly one message
         // (a frame, a failed frame or the end of the stream) for each one it takes.
@@ -83,12 +115,23 @@ pub fn run_in_line(
             if l.ended {
                 continue;
             }
-            let runner = l.runner.as_mut().ok_or_else(|| PipelineError::Run("internal: no runner".into()))?;
+            let runner = l
+                .runner
+                .as_mut()
+                .ok_or_else(|| PipelineError::Run("internal: no runner".into()))?;
             let received = match l.input.as_mut() {
-                Some(inp) => Some(runner.receive(inp).map_err(|e| fail(monitor, l.name, describe(cfg, &e)))?),
+                Some(inp) => Some(
+                    runner
+                        .receive(inp)
+                        .map_err(|e| fail(monitor, l.name, describe(cfg, &e)))?,
+                ),
                 None => None,
             };
-            let flow = runner.step(&mut l.stage, received, l.output.as_mut().map(|p| p as &mut dyn Publisher));
+            let flow = runner.step(
+                &mut l.stage,
+                received,
+                l.output.as_mut().map(|p| p as &mut dyn Publisher),
+            );
             for (i, e) in events.borrow_mut().drain(..) {
                 monitor.on_event(StageName::ALL[i], &e);
             }
@@ -101,14 +144,33 @@ pub fn run_in_line(
     let wall_s = started.elapsed().as_secs_f64();
     let mut reports = Vec::new();
     for l in &mut line {
-        let mut runner = l.runner.take().ok_or_else(|| PipelineError::Run("internal: no runner".into()))?;
+        let mut runner = l
+            .runner
+            .take()
+            .ok_or_else(|| PipelineError::Run("internal: no runner".into()))?;
         if let Some(out) = l.output.as_mut() {
-            runner.finish_output(out).map_err(|e| PipelineError::Run(describe(cfg, &e)))?;
+            runner
+                .finish_output(out)
+                .map_err(|e| PipelineError::Run(describe(cfg, &e)))?;
         }
-        let report = StageReport { stage: l.name, pid, peak_rss_bytes: peak_rss_bytes(), profile: runner.into_profile() };
-        monitor.on_event(l.name, &Event::Done { report: report.clone() });
+        let report = StageReport {
+            stage: l.name,
+            pid,
+            peak_rss_bytes: peak_rss_bytes(),
+            profile: runner.into_profile(),
+        };
+        monitor.on_event(
+            l.name,
+            &Event::Done {
+                report: report.clone(),
+            },
+        );
         reports.push(report);
     }
     tick(monitor);
-    Ok(RunOutcome { reports, wall_s, started_ns })
+    Ok(RunOutcome {
+        reports,
+        wall_s,
+        started_ns,
+    })
 }

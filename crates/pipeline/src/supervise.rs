@@ -28,8 +28,8 @@ use crate::child::{EXIT_NEIGHBOUR_FAILED, EXIT_NO_START, EXIT_STAGE_FAILED};
 use crate::error::PipelineError;
 use crate::monitor::Monitor;
 use crate::observe::{Event, StageReport, now_ns};
-use proood_config::{ResolvedPipeline, StageName};
 use crate::signals::Interrupt;
+use proood_config::{ResolvedPipeline, StageName};
 
 /// Lines of a stage's stderr kept for error messages.
 const TAIL_LINES: usize = 12;
@@ -90,7 +90,10 @@ impl Proc {
     }
 
     fn tail(&self) -> Vec<String> {
-        self.tail.lock().map(|t| t.iter().cloned().collect()).unwrap_or_default()
+        self.tail
+            .lock()
+            .map(|t| t.iter().cloned().collect())
+            .unwrap_or_default()
     }
 }
 
@@ -120,7 +123,14 @@ pub fn describe_status(s: &ExitStatus) -> String {
     }
 }
 
-fn spawn(cfg_file: &Path, exe: &Path, run_id: &str, name: StageName, tx: &Sender<Msg>, index: usize) -> Result<Proc, PipelineError> {
+fn spawn(
+    cfg_file: &Path,
+    exe: &Path,
+    run_id: &str,
+    name: StageName,
+    tx: &Sender<Msg>,
+    index: usize,
+) -> Result<Proc, PipelineError> {
     let mut cmd = Command::new(exe);
     cmd.arg("stage")
         .arg(name.as_str())
@@ -139,7 +149,12 @@ fn spawn(cfg_file: &Path, exe: &Path, run_id: &str, name: StageName, tx: &Sender
             Ok(())
         });
     }
-    let mut child = cmd.spawn().map_err(|e| PipelineError::Run(format!("could not start stage {name} ({}): {e}", exe.display())))?;
+    let mut child = cmd.spawn().map_err(|e| {
+        PipelineError::Run(format!(
+            "could not start stage {name} ({}): {e}",
+            exe.display()
+        ))
+    })?;
     let tail = Arc::new(Mutex::new(VecDeque::new()));
     if let Some(out) = child.stdout.take() {
         let tx = tx.clone();
@@ -165,7 +180,15 @@ fn spawn(cfg_file: &Path, exe: &Path, run_id: &str, name: StageName, tx: &Sender
         });
     }
     let stdin = child.stdin.take();
-    Ok(Proc { name, child, stdin, tail, status: None, exited_at: None, stopped_by_us: false })
+    Ok(Proc {
+        name,
+        child,
+        stdin,
+        tail,
+        status: None,
+        exited_at: None,
+        stopped_by_us: false,
+    })
 }
 
 fn push_tail(tail: &Mutex<VecDeque<String>>, line: String) {
@@ -201,7 +224,8 @@ pub fn run_processes(
         }
     }
     drop(tx);
-    let outcome = result.and_then(|()| supervise(cfg, &mut procs, &rx, run_id, monitor, interrupt, tick));
+    let outcome =
+        result.and_then(|()| supervise(cfg, &mut procs, &rx, run_id, monitor, interrupt, tick));
     // Whatever happened: no stage may outlive the run.
     stop_all(&mut procs, &rx, monitor);
     let cleaned = cleanup(run_id);
@@ -215,7 +239,11 @@ pub fn run_processes(
 fn drain(rx: &Receiver<Msg>, procs: &[Proc], monitor: &mut Monitor, wait: Duration) {
     let mut first = true;
     loop {
-        let msg = if first { rx.recv_timeout(wait).ok() } else { rx.try_recv().ok() };
+        let msg = if first {
+            rx.recv_timeout(wait).ok()
+        } else {
+            rx.try_recv().ok()
+        };
         first = false;
         match msg {
             Some(Msg::Event(i, e)) => monitor.on_event(procs[i].name, &e),
@@ -240,8 +268,17 @@ fn supervise(
         drain(rx, procs, monitor, POLL);
         check(procs, monitor, interrupt, rx)?;
         if Instant::now() > ready_by {
-            let waiting: Vec<&str> = procs.iter().zip(&monitor.stages).filter(|(_, s)| !s.ready).map(|(p, _)| p.name.as_str()).collect();
-            return Err(PipelineError::Run(format!("stage(s) {} did not get ready within run.watchdog_s = {} s", waiting.join(", "), cfg.watchdog_s)));
+            let waiting: Vec<&str> = procs
+                .iter()
+                .zip(&monitor.stages)
+                .filter(|(_, s)| !s.ready)
+                .map(|(p, _)| p.name.as_str())
+                .collect();
+            return Err(PipelineError::Run(format!(
+                "stage(s) {} did not get ready within run.watchdog_s = {} s",
+                waiting.join(", "),
+                cfg.watchdog_s
+            )));
         }
     }
     write_run_record(cfg, run_id, procs);
@@ -277,21 +314,37 @@ fn supervise(
     for (p, s) in procs.iter().zip(&monitor.stages) {
         match &s.report {
             Some(r) => reports.push(r.clone()),
-            None => return Err(PipelineError::Run(format!("stage {} exited without its report", p.name))),
+            None => {
+                return Err(PipelineError::Run(format!(
+                    "stage {} exited without its report",
+                    p.name
+                )));
+            }
         }
     }
-    Ok(RunOutcome { reports, wall_s, started_ns })
+    Ok(RunOutcome {
+        reports,
+        wall_s,
+        started_ns,
+    })
 }
 
 /// Polls every stage; on the first failure (or an interrupt) stops the run with the error.
-fn check(procs: &mut [Proc], monitor: &mut Monitor, interrupt: &Interrupt, rx: &Receiver<Msg>) -> Result<(), PipelineError> {
+fn check(
+    procs: &mut [Proc],
+    monitor: &mut Monitor,
+    interrupt: &Interrupt,
+    rx: &Receiver<Msg>,
+) -> Result<(), PipelineError> {
     if let Some(sig) = interrupt.received() {
         return Err(PipelineError::Run(format!(
             "interrupted by signal {sig} ({}); the stages were stopped, the frames in flight abandoned (none of their files is left half-written) and the run's shared memory removed",
             signal_name(sig)
         )));
     }
-    let failed = procs.iter_mut().any(|p| p.poll().is_some_and(|s| !s.success()));
+    let failed = procs
+        .iter_mut()
+        .any(|p| p.poll().is_some_and(|s| !s.success()));
     if !failed {
         return Ok(());
     }
@@ -316,9 +369,15 @@ fn blame(procs: &[Proc], monitor: &Monitor) -> String {
     };
     let culprit = procs
         .iter()
-        .filter_map(|p| p.status.filter(|s| !s.success() && !p.stopped_by_us).map(|s| (p, s)))
+        .filter_map(|p| {
+            p.status
+                .filter(|s| !s.success() && !p.stopped_by_us)
+                .map(|s| (p, s))
+        })
         .min_by_key(|(p, s)| (rank(s), p.exited_at));
-    let Some((p, status)) = culprit else { return "a stage failed".to_owned() };
+    let Some((p, status)) = culprit else {
+        return "a stage failed".to_owned();
+    };
     let state = &monitor.stages[p.name.index()];
     let last = match state.last_frame {
         Some(f) => format!("its last finished frame was {}", monitor.frame_id(f)),
@@ -335,7 +394,11 @@ fn blame(procs: &[Proc], monitor: &Monitor) -> String {
     } else {
         let tail = p.tail();
         if !tail.is_empty() {
-            msg.push_str(&format!("\n  last output of {}:\n    {}", p.name, tail.join("\n    ")));
+            msg.push_str(&format!(
+                "\n  last output of {}:\n    {}",
+                p.name,
+                tail.join("\n    ")
+            ));
         }
     }
     msg
@@ -367,8 +430,11 @@ fn stop_all(procs: &mut [Proc], rx: &Receiver<Msg>, monitor: &mut Monitor) {
 
 /// Removes the run's iceoryx2 resources and checks that nothing is left in /dev/shm.
 pub fn cleanup(run_id: &str) -> Result<(), PipelineError> {
-    let report = cleanup_run(run_id).map_err(|e| PipelineError::Run(format!("removing the run's shared memory: {e}")))?;
-    let left = RunPaths::new(run_id).map(|p| p.shm_files()).unwrap_or_default();
+    let report = cleanup_run(run_id)
+        .map_err(|e| PipelineError::Run(format!("removing the run's shared memory: {e}")))?;
+    let left = RunPaths::new(run_id)
+        .map(|p| p.shm_files())
+        .unwrap_or_default();
     if !left.is_empty() || report.alive_nodes > 0 {
         return Err(PipelineError::Run(format!(
             "the run's shared memory could not be removed completely ({} live node(s), left: {:?}); remove them by hand",
@@ -380,8 +446,13 @@ pub fn cleanup(run_id: &str) -> Result<(), PipelineError> {
 
 /// `run_dir/.proood/run.json`: run id and process ids, for operators and fault tests.
 fn write_run_record(cfg: &ResolvedPipeline, run_id: &str, procs: &[Proc]) {
-    let stages: serde_json::Map<String, serde_json::Value> =
-        procs.iter().map(|p| (p.name.as_str().to_owned(), serde_json::json!(p.child.id()))).collect();
+    let stages: serde_json::Map<String, serde_json::Value> = procs
+        .iter()
+        .map(|p| (p.name.as_str().to_owned(), serde_json::json!(p.child.id())))
+        .collect();
     let record = serde_json::json!({ "run_id": run_id, "orchestrator_pid": std::process::id(), "stages": stages });
-    let _ = proood_formats::atomic::write_bytes(&cfg.control_dir().join("run.json"), record.to_string().as_bytes());
+    let _ = proood_formats::atomic::write_bytes(
+        &cfg.control_dir().join("run.json"),
+        record.to_string().as_bytes(),
+    );
 }

@@ -36,5 +36,6 @@ pub use process::{Contract, Process, ProcessStage, Sink, SinkStage, Source, Sour
 pub use stage::{OutputPlan, Plan, Stage, StageError, StageProfile, run_stage};
 pub use tensors::{InPlace, Outgoing, wrap};
 pub use transport::{
-    CancelFlag, EdgeConfig, LoanedMessage, Publisher, ReceivedMessage, Subscriber, TransportError, WaitPolicy,
+    CancelFlag, EdgeConfig, LoanedMessage, Publisher, ReceivedMessage, Subscriber, TransportError,
+    WaitPolicy,
 };

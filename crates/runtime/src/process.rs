@@ -73,7 +73,11 @@ impl Contract {
     fn check(&self, stage: &str, out: &Outgoing<'_>) -> Result<(), StageError> {
         for name in out.made() {
             let base = name.strip_suffix(".strides").unwrap_or(name);
-            if !self.allowed.iter().any(|a| a == base || strides_name(a) == name) {
+            if !self
+                .allowed
+                .iter()
+                .any(|a| a == base || strides_name(a) == name)
+            {
                 return Err(StageError::Fatal(format!(
                     "stage '{stage}' sends `{name}`, which the contract of edge {} does not declare (it declares {}); add it to the edge contract",
                     self.edge,
@@ -95,7 +99,11 @@ pub struct ProcessStage<P> {
 impl<P: Process> ProcessStage<P> {
     /// `inner` under its output edge's contract.
     pub fn new(inner: P, contract: Contract) -> ProcessStage<P> {
-        ProcessStage { inner, contract, pending: None }
+        ProcessStage {
+            inner,
+            contract,
+            pending: None,
+        }
     }
 }
 
@@ -105,7 +113,9 @@ impl<P: Process> Stage for ProcessStage<P> {
     }
 
     fn plan(&mut self, input: Option<&MessageView<'_>>) -> Result<Plan, StageError> {
-        let input = input.ok_or_else(|| StageError::Fatal(format!("stage '{}' needs an input edge", self.inner.name())))?;
+        let input = input.ok_or_else(|| {
+            StageError::Fatal(format!("stage '{}' needs an input edge", self.inner.name()))
+        })?;
         let mut out = self.inner.process(input)?;
         for name in &self.contract.carried {
             out = out.pass(input, name);
@@ -113,11 +123,21 @@ impl<P: Process> Stage for ProcessStage<P> {
         self.contract.check(self.inner.name(), &out)?;
         let layout = out.layout()?;
         self.pending = Some(out);
-        Ok(Plan::Send(OutputPlan { meta: FrameMeta::frame(input.sequence(), input.frame()), layout }))
+        Ok(Plan::Send(OutputPlan {
+            meta: FrameMeta::frame(input.sequence(), input.frame()),
+            layout,
+        }))
     }
 
-    fn write(&mut self, input: Option<&MessageView<'_>>, out: &mut MessageWriter<'_>) -> Result<(), StageError> {
-        let pending = self.pending.take().ok_or_else(|| StageError::Fatal("write without a planned frame".into()))?;
+    fn write(
+        &mut self,
+        input: Option<&MessageView<'_>>,
+        out: &mut MessageWriter<'_>,
+    ) -> Result<(), StageError> {
+        let pending = self
+            .pending
+            .take()
+            .ok_or_else(|| StageError::Fatal("write without a planned frame".into()))?;
         pending.write(input, out)
     }
 
@@ -137,7 +157,11 @@ pub struct SourceStage<S> {
 impl<S: Source> SourceStage<S> {
     /// `inner` under its output edge's contract.
     pub fn new(inner: S, contract: Contract) -> SourceStage<S> {
-        SourceStage { inner, contract, pending: None }
+        SourceStage {
+            inner,
+            contract,
+            pending: None,
+        }
     }
 }
 
@@ -147,15 +171,24 @@ impl<S: Source> Stage for SourceStage<S> {
     }
 
     fn plan(&mut self, _input: Option<&MessageView<'_>>) -> Result<Plan, StageError> {
-        let Some((meta, out)) = self.inner.next()? else { return Ok(Plan::EndOfStream) };
+        let Some((meta, out)) = self.inner.next()? else {
+            return Ok(Plan::EndOfStream);
+        };
         self.contract.check(self.inner.name(), &out)?;
         let layout = out.layout()?;
         self.pending = Some(out);
         Ok(Plan::Send(OutputPlan { meta, layout }))
     }
 
-    fn write(&mut self, input: Option<&MessageView<'_>>, out: &mut MessageWriter<'_>) -> Result<(), StageError> {
-        let pending = self.pending.take().ok_or_else(|| StageError::Fatal("write without a planned frame".into()))?;
+    fn write(
+        &mut self,
+        input: Option<&MessageView<'_>>,
+        out: &mut MessageWriter<'_>,
+    ) -> Result<(), StageError> {
+        let pending = self
+            .pending
+            .take()
+            .ok_or_else(|| StageError::Fatal("write without a planned frame".into()))?;
         pending.write(input, out)
     }
 
@@ -187,13 +220,22 @@ impl<S: Sink> Stage for SinkStage<S> {
     }
 
     fn plan(&mut self, input: Option<&MessageView<'_>>) -> Result<Plan, StageError> {
-        let input = input.ok_or_else(|| StageError::Fatal(format!("stage '{}' needs an input edge", self.inner.name())))?;
+        let input = input.ok_or_else(|| {
+            StageError::Fatal(format!("stage '{}' needs an input edge", self.inner.name()))
+        })?;
         self.inner.consume(input)?;
         Ok(Plan::Done)
     }
 
-    fn write(&mut self, _input: Option<&MessageView<'_>>, _out: &mut MessageWriter<'_>) -> Result<(), StageError> {
-        Err(StageError::Fatal(format!("stage '{}' sends nothing", self.inner.name())))
+    fn write(
+        &mut self,
+        _input: Option<&MessageView<'_>>,
+        _out: &mut MessageWriter<'_>,
+    ) -> Result<(), StageError> {
+        Err(StageError::Fatal(format!(
+            "stage '{}' sends nothing",
+            self.inner.name()
+        )))
     }
 
     fn upstream_failed(&mut self, sequence: u64, frame: u64, reason: &str) {

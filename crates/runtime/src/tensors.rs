@@ -40,7 +40,11 @@ pub fn kind_of(dtype: DType) -> Result<Kind, StageError> {
         DType::F16 => Kind::Half,
         DType::F32 => Kind::Float,
         DType::F64 => Kind::Double,
-        DType::U16 => return Err(StageError::Frame("a u16 tensor cannot be wrapped as a libtorch tensor".into())),
+        DType::U16 => {
+            return Err(StageError::Frame(
+                "a u16 tensor cannot be wrapped as a libtorch tensor".into(),
+            ));
+        }
     })
 }
 
@@ -54,7 +58,11 @@ pub fn dtype_of(kind: Kind) -> Result<DType, StageError> {
         Kind::Half => DType::F16,
         Kind::Float => DType::F32,
         Kind::Double => DType::F64,
-        k => return Err(StageError::Fatal(format!("libtorch kind {k:?} has no message dtype"))),
+        k => {
+            return Err(StageError::Fatal(format!(
+                "libtorch kind {k:?} has no message dtype"
+            )));
+        }
     })
 }
 
@@ -80,7 +88,12 @@ pub fn is_dense(size: &[i64], stride: &[i64]) -> bool {
     if size.contains(&0) {
         return true;
     }
-    let mut dims: Vec<(i64, i64)> = size.iter().zip(stride).filter(|(s, _)| **s != 1).map(|(&a, &b)| (a, b)).collect();
+    let mut dims: Vec<(i64, i64)> = size
+        .iter()
+        .zip(stride)
+        .filter(|(s, _)| **s != 1)
+        .map(|(&a, &b)| (a, b))
+        .collect();
     dims.sort_by_key(|&(_, st)| st);
     let mut expected = 1i64;
     for (sz, st) in dims {
@@ -138,7 +151,13 @@ pub fn wrap<'a>(view: &MessageView<'a>, name: &str) -> Result<InPlace<'a>, Stage
     let stride = match view.tensor(&strides_name(name)) {
         Some(s) => s
             .as_slice::<i64>()
-            .ok_or_else(|| StageError::Frame(format!("frame {}: `{}.strides` is not i64", view.frame(), name)))?
+            .ok_or_else(|| {
+                StageError::Frame(format!(
+                    "frame {}: `{}.strides` is not i64",
+                    view.frame(),
+                    name
+                ))
+            })?
             .to_vec(),
         None => contiguous_strides(&size),
     };
@@ -153,17 +172,31 @@ pub fn wrap<'a>(view: &MessageView<'a>, name: &str) -> Result<InPlace<'a>, Stage
     // 64-byte aligned; the strides are dense (checked above), so every address the tensor
     // can form lies inside `bytes`. The tensor does not own the memory (no deleter) and is
     // tied to the message's lifetime by `InPlace<'a>`. Consumers only read it.
-    let tensor = unsafe { Tensor::f_from_blob(bytes.as_ptr(), &size, &stride, kind, Device::Cpu) }.map_err(torch)?;
-    Ok(InPlace { tensor, _bytes: PhantomData })
+    let tensor = unsafe { Tensor::f_from_blob(bytes.as_ptr(), &size, &stride, kind, Device::Cpu) }
+        .map_err(torch)?;
+    Ok(InPlace {
+        tensor,
+        _bytes: PhantomData,
+    })
 }
 
 /// Fills a tensor's slot of the loaned message (every byte), for tensors a stage writes itself.
 type Fill<'f> = Box<dyn FnOnce(&mut [u8]) -> Result<(), StageError> + 'f>;
 
 enum Item<'f> {
-    Torch { spec: TensorSpec, tensor: Tensor, stride: Vec<i64>, with_strides: bool },
-    Pass { spec: TensorSpec },
-    Fill { spec: TensorSpec, fill: Fill<'f> },
+    Torch {
+        spec: TensorSpec,
+        tensor: Tensor,
+        stride: Vec<i64>,
+        with_strides: bool,
+    },
+    Pass {
+        spec: TensorSpec,
+    },
+    Fill {
+        spec: TensorSpec,
+        fill: Fill<'f>,
+    },
 }
 
 impl Item<'_> {
@@ -193,10 +226,19 @@ impl<'f> Outgoing<'f> {
         let kind = tensor.kind();
         let dtype = dtype_of(kind)?;
         let own = tensor.stride();
-        let stride = if is_dense(&size, &own) { own } else { dense_like(&size, &own) };
+        let stride = if is_dense(&size, &own) {
+            own
+        } else {
+            dense_like(&size, &own)
+        };
         let with_strides = stride != contiguous_strides(&size);
         let shape: Vec<u64> = size.iter().map(|&d| d.max(0) as u64).collect();
-        self.items.push(Item::Torch { spec: TensorSpec::new(name, dtype, &shape), tensor, stride, with_strides });
+        self.items.push(Item::Torch {
+            spec: TensorSpec::new(name, dtype, &shape),
+            tensor,
+            stride,
+            with_strides,
+        });
         Ok(self)
     }
 
@@ -208,7 +250,9 @@ impl<'f> Outgoing<'f> {
                 continue;
             }
             if let Some(t) = input.tensor(&n) {
-                self.items.push(Item::Pass { spec: TensorSpec::new(&n, t.dtype(), t.shape()) });
+                self.items.push(Item::Pass {
+                    spec: TensorSpec::new(&n, t.dtype(), t.shape()),
+                });
             }
         }
         self
@@ -216,22 +260,48 @@ impl<'f> Outgoing<'f> {
 
     /// A tensor of `dtype` and `shape` that `fill` writes straight into the loaned message
     /// (every byte of the slot it is given), when the message is written.
-    pub fn fill(mut self, name: &str, dtype: DType, shape: &[u64], fill: impl FnOnce(&mut [u8]) -> Result<(), StageError> + 'f) -> Outgoing<'f> {
-        self.items.push(Item::Fill { spec: TensorSpec::new(name, dtype, shape), fill: Box::new(fill) });
+    pub fn fill(
+        mut self,
+        name: &str,
+        dtype: DType,
+        shape: &[u64],
+        fill: impl FnOnce(&mut [u8]) -> Result<(), StageError> + 'f,
+    ) -> Outgoing<'f> {
+        self.items.push(Item::Fill {
+            spec: TensorSpec::new(name, dtype, shape),
+            fill: Box::new(fill),
+        });
         self
     }
 
     /// A tensor of `dtype` copied from `values` (host memory) into the loan.
-    pub fn values<T: crate::message::Element>(self, name: &str, dtype: DType, shape: &[u64], values: Vec<T>) -> Outgoing<'f> {
+    pub fn values<T: crate::message::Element>(
+        self,
+        name: &str,
+        dtype: DType,
+        shape: &[u64],
+        values: Vec<T>,
+    ) -> Outgoing<'f> {
         let name_owned = name.to_owned();
         self.fill(name, dtype, shape, move |dst| {
             if !T::matches(dtype) {
-                return Err(StageError::Fatal(format!("internal: `{name_owned}` is {dtype}, its values are {}", T::NAME)));
+                return Err(StageError::Fatal(format!(
+                    "internal: `{name_owned}` is {dtype}, its values are {}",
+                    T::NAME
+                )));
             }
-            let dst = crate::message::cast_mut::<T>(dst)
-                .ok_or_else(|| StageError::Fatal(format!("internal: the slot of `{name_owned}` is not {}-aligned", T::NAME)))?;
+            let dst = crate::message::cast_mut::<T>(dst).ok_or_else(|| {
+                StageError::Fatal(format!(
+                    "internal: the slot of `{name_owned}` is not {}-aligned",
+                    T::NAME
+                ))
+            })?;
             if dst.len() != values.len() {
-                return Err(StageError::Fatal(format!("internal: `{name_owned}` has {} values, its slot {}", values.len(), dst.len())));
+                return Err(StageError::Fatal(format!(
+                    "internal: `{name_owned}` has {} values, its slot {}",
+                    values.len(),
+                    dst.len()
+                )));
             }
             dst.copy_from_slice(&values);
             Ok(())
@@ -245,7 +315,11 @@ impl<'f> Outgoing<'f> {
 
     /// The names of the tensors the stage itself made (not passed through), in order.
     pub fn made(&self) -> Vec<&str> {
-        self.items.iter().filter(|i| !matches!(i, Item::Pass { .. })).map(Item::name).collect()
+        self.items
+            .iter()
+            .filter(|i| !matches!(i, Item::Pass { .. }))
+            .map(Item::name)
+            .collect()
     }
 
     /// The message layout to loan.
@@ -253,10 +327,16 @@ impl<'f> Outgoing<'f> {
         let mut specs = Vec::new();
         for item in &self.items {
             match item {
-                Item::Torch { spec, with_strides, .. } => {
+                Item::Torch {
+                    spec, with_strides, ..
+                } => {
                     specs.push(spec.clone());
                     if *with_strides {
-                        specs.push(TensorSpec::new(&strides_name(&spec.name), DType::I64, &[spec.shape.len() as u64]));
+                        specs.push(TensorSpec::new(
+                            &strides_name(&spec.name),
+                            DType::I64,
+                            &[spec.shape.len() as u64],
+                        ));
                     }
                 }
                 Item::Pass { spec } | Item::Fill { spec, .. } => specs.push(spec.clone()),
@@ -267,10 +347,19 @@ impl<'f> Outgoing<'f> {
 
     /// Writes every tensor into the loaned message. Consumes `self`, so no result (which may
     /// view the input message) is kept past the frame.
-    pub fn write(self, input: Option<&MessageView<'_>>, out: &mut MessageWriter<'_>) -> Result<(), StageError> {
+    pub fn write(
+        self,
+        input: Option<&MessageView<'_>>,
+        out: &mut MessageWriter<'_>,
+    ) -> Result<(), StageError> {
         for item in self.items {
             match item {
-                Item::Torch { spec, tensor, stride, with_strides } => {
+                Item::Torch {
+                    spec,
+                    tensor,
+                    stride,
+                    with_strides,
+                } => {
                     let kind = tensor.kind();
                     let size = tensor.size();
                     let dst = out.tensor_by_name_mut(&spec.name)?;
@@ -278,18 +367,32 @@ impl<'f> Outgoing<'f> {
                     // bytes, 64-byte aligned, exclusively borrowed for this block; `stride` is
                     // dense, so every address lies inside it. The wrapper is dropped before
                     // the borrow ends.
-                    let mut target = unsafe { Tensor::f_from_blob(dst.as_mut_ptr(), &size, &stride, kind, Device::Cpu) }.map_err(torch)?;
+                    let mut target = unsafe {
+                        Tensor::f_from_blob(dst.as_mut_ptr(), &size, &stride, kind, Device::Cpu)
+                    }
+                    .map_err(torch)?;
                     target.f_copy_(&tensor).map_err(torch)?;
                     drop(target);
                     if with_strides {
-                        let i = out.layout().index_of(&strides_name(&spec.name)).ok_or_else(|| {
-                            StageError::Fatal(format!("internal: no slot for `{}.strides`", spec.name))
-                        })?;
+                        let i = out
+                            .layout()
+                            .index_of(&strides_name(&spec.name))
+                            .ok_or_else(|| {
+                                StageError::Fatal(format!(
+                                    "internal: no slot for `{}.strides`",
+                                    spec.name
+                                ))
+                            })?;
                         out.tensor_as_mut::<i64>(i)?.copy_from_slice(&stride);
                     }
                 }
                 Item::Pass { spec } => {
-                    let input = input.ok_or_else(|| StageError::Fatal(format!("internal: `{}` passed through without an input", spec.name)))?;
+                    let input = input.ok_or_else(|| {
+                        StageError::Fatal(format!(
+                            "internal: `{}` passed through without an input",
+                            spec.name
+                        ))
+                    })?;
                     let src = input.require(&spec.name)?.bytes();
                     out.tensor_by_name_mut(&spec.name)?.copy_from_slice(src);
                 }
@@ -321,10 +424,19 @@ mod tests {
     fn a_channels_last_tensor_round_trips_with_its_strides_and_values() {
         let base = Tensor::arange(2 * 3 * 4, (Kind::Float, Device::Cpu)).view([1, 2, 3, 4]);
         // channels-last storage, as the backbone produces it.
-        let cl = base.permute([0, 2, 3, 1]).contiguous().permute([0, 3, 1, 2]).squeeze_dim(0);
+        let cl = base
+            .permute([0, 2, 3, 1])
+            .contiguous()
+            .permute([0, 3, 1, 2])
+            .squeeze_dim(0);
         assert!(!cl.is_contiguous());
         let gt = Tensor::from_slice(&[7u8, 8, 9]);
-        let out = Outgoing::new().tensor("f", cl.shallow_clone()).unwrap().tensor("g", gt).unwrap().values::<u8>("x", DType::U8, &[2], vec![1, 2]);
+        let out = Outgoing::new()
+            .tensor("f", cl.shallow_clone())
+            .unwrap()
+            .tensor("g", gt)
+            .unwrap()
+            .values::<u8>("x", DType::U8, &[2], vec![1, 2]);
         let layout = out.layout().unwrap();
         assert_eq!(layout.len(), 4, "f, f.strides, g, x");
         let mut buf = AlignedBuf::zeroed(layout.total_len()).unwrap();
@@ -335,7 +447,10 @@ mod tests {
         assert_eq!(f.stride(), cl.stride());
         assert_eq!(f.size(), vec![2, 3, 4]);
         assert!(f.equal(&cl));
-        assert_eq!(Vec::<u8>::try_from(&*wrap(&view, "g").unwrap()).unwrap(), vec![7, 8, 9]);
+        assert_eq!(
+            Vec::<u8>::try_from(&*wrap(&view, "g").unwrap()).unwrap(),
+            vec![7, 8, 9]
+        );
         // A passed-through tensor keeps its strides companion.
         let next = Outgoing::new().pass(&view, "f").pass(&view, "absent");
         let l2 = next.layout().unwrap();

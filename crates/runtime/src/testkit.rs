@@ -45,7 +45,9 @@ pub fn fill_pattern(frame: u64, out: &mut [u8]) {
 /// Whether `bytes` hold exactly the pattern of `frame`.
 pub fn check_pattern(frame: u64, bytes: &[u8]) -> bool {
     let block = pattern_block(frame);
-    bytes.chunks(PATTERN_BLOCK).all(|chunk| chunk == &block[..chunk.len()])
+    bytes
+        .chunks(PATTERN_BLOCK)
+        .all(|chunk| chunk == &block[..chunk.len()])
 }
 
 /// 64-bit FNV-1a, folded over several messages (byte-identity checks of small streams).
@@ -62,7 +64,10 @@ pub const FNV_OFFSET: u64 = 0xcbf2_9ce4_8422_2325;
 
 /// Nanoseconds since the Unix epoch (comparable between processes of one host).
 pub fn now_ns() -> u64 {
-    SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_nanos() as u64).unwrap_or(0)
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map(|d| d.as_nanos() as u64)
+        .unwrap_or(0)
 }
 
 /// A source of `frames` frames with a `payload_len`-byte payload each.
@@ -83,12 +88,23 @@ pub struct SyntheticSource {
 impl SyntheticSource {
     /// A source of `frames` frames of `payload_len` bytes, sequence 0.
     pub fn new(frames: u64, payload_len: u64) -> SyntheticSource {
-        SyntheticSource { frames, payload_len, sequence: 0, fail_frames: Vec::new(), plan_times_ns: None, next: 0 }
+        SyntheticSource {
+            frames,
+            payload_len,
+            sequence: 0,
+            fail_frames: Vec::new(),
+            plan_times_ns: None,
+            next: 0,
+        }
     }
 
     /// The message layout of one frame.
     pub fn layout(payload_len: u64) -> Result<MessageLayout, StageError> {
-        Ok(MessageLayout::new(&[TensorSpec::new("payload", DType::U8, &[payload_len])])?)
+        Ok(MessageLayout::new(&[TensorSpec::new(
+            "payload",
+            DType::U8,
+            &[payload_len],
+        )])?)
     }
 }
 
@@ -107,7 +123,9 @@ impl Stage for SyntheticSource {
         let frame = self.next;
         self.next += 1;
         if self.fail_frames.contains(&frame) {
-            return Err(StageError::Frame(format!("synthetic failure of frame {frame}")));
+            return Err(StageError::Frame(format!(
+                "synthetic failure of frame {frame}"
+            )));
         }
         Ok(Plan::Send(OutputPlan {
             meta: FrameMeta::frame(self.sequence, frame),
@@ -115,7 +133,11 @@ impl Stage for SyntheticSource {
         }))
     }
 
-    fn write(&mut self, _input: Option<&MessageView<'_>>, out: &mut MessageWriter<'_>) -> Result<(), StageError> {
+    fn write(
+        &mut self,
+        _input: Option<&MessageView<'_>>,
+        out: &mut MessageWriter<'_>,
+    ) -> Result<(), StageError> {
         let frame = self.next - 1;
         fill_pattern(frame, out.tensor_by_name_mut("payload")?);
         Ok(())
@@ -133,15 +155,21 @@ impl Stage for Forward {
 
     fn plan(&mut self, input: Option<&MessageView<'_>>) -> Result<Plan, StageError> {
         let input = input.ok_or_else(|| StageError::Fatal("forward needs an input edge".into()))?;
-        let specs: Vec<TensorSpec> =
-            input.tensors().map(|t| TensorSpec::new(t.name(), t.dtype(), t.shape())).collect();
+        let specs: Vec<TensorSpec> = input
+            .tensors()
+            .map(|t| TensorSpec::new(t.name(), t.dtype(), t.shape()))
+            .collect();
         Ok(Plan::Send(OutputPlan {
             meta: FrameMeta::frame(input.sequence(), input.frame()),
             layout: MessageLayout::new(&specs)?,
         }))
     }
 
-    fn write(&mut self, input: Option<&MessageView<'_>>, out: &mut MessageWriter<'_>) -> Result<(), StageError> {
+    fn write(
+        &mut self,
+        input: Option<&MessageView<'_>>,
+        out: &mut MessageWriter<'_>,
+    ) -> Result<(), StageError> {
         let input = input.ok_or_else(|| StageError::Fatal("forward needs an input edge".into()))?;
         for (dst, src) in out.tensors_mut().into_iter().zip(input.tensors()) {
             dst.copy_from_slice(src.bytes());
@@ -222,7 +250,8 @@ impl Stage for VerifySink {
     }
 
     fn plan(&mut self, input: Option<&MessageView<'_>>) -> Result<Plan, StageError> {
-        let input = input.ok_or_else(|| StageError::Fatal("verify-sink needs an input edge".into()))?;
+        let input =
+            input.ok_or_else(|| StageError::Fatal("verify-sink needs an input edge".into()))?;
         if let Some(after) = self.stall_after
             && self.report.frames_seen >= after
         {
@@ -242,7 +271,9 @@ impl Stage for VerifySink {
         self.next = frame + 1;
         match input.tensor("payload") {
             Some(t) if check_pattern(frame, t.bytes()) => self.report.frames_ok += 1,
-            Some(_) => self.problem(format!("frame {frame}: payload bytes differ from the pattern")),
+            Some(_) => self.problem(format!(
+                "frame {frame}: payload bytes differ from the pattern"
+            )),
             None => self.problem(format!("frame {frame}: no payload tensor")),
         }
         if let Some(d) = self.report.digest {
@@ -257,7 +288,11 @@ impl Stage for VerifySink {
         Ok(Plan::Done)
     }
 
-    fn write(&mut self, _input: Option<&MessageView<'_>>, _out: &mut MessageWriter<'_>) -> Result<(), StageError> {
+    fn write(
+        &mut self,
+        _input: Option<&MessageView<'_>>,
+        _out: &mut MessageWriter<'_>,
+    ) -> Result<(), StageError> {
         Err(StageError::Fatal("verify-sink sends nothing".into()))
     }
 }

@@ -31,10 +31,10 @@ fn three_threads(mut source: SyntheticSource, mut sink: VerifySink, depth: usize
     let (a_tx, a_rx) = edge("a", depth);
     let (b_tx, b_rx) = edge("b", depth);
     std::thread::scope(|s| {
-        let src = s.spawn(move || {
-            run_stage(&mut source, None, Some(Box::new(a_tx))).unwrap()
+        let src = s.spawn(move || run_stage(&mut source, None, Some(Box::new(a_tx))).unwrap());
+        let fwd = s.spawn(move || {
+            run_stage(&mut Forward, Some(Box::new(a_rx)), Some(Box::new(b_tx))).unwrap()
         });
-        let fwd = s.spawn(move || run_stage(&mut Forward, Some(Box::new(a_rx)), Some(Box::new(b_tx))).unwrap());
         let snk = s.spawn(move || {
             let p = run_stage(&mut sink, Some(Box::new(b_rx)), None).unwrap();
             (p, sink.report)
@@ -42,7 +42,12 @@ fn three_threads(mut source: SyntheticSource, mut sink: VerifySink, depth: usize
         let source = src.join().unwrap();
         let forward = fwd.join().unwrap();
         let (sink, verify) = snk.join().unwrap();
-        Outcome { source, forward, sink, verify }
+        Outcome {
+            source,
+            forward,
+            sink,
+            verify,
+        }
     })
 }
 
@@ -57,9 +62,22 @@ fn small_frames_arrive_once_in_order_with_the_same_bytes_as_over_shm() {
     assert_eq!(o.verify.error_count, 0, "{:?}", o.verify.errors);
     assert_eq!((o.verify.frames_ok, o.verify.frames_seen), (4998, 4998));
     assert_eq!(o.verify.digest, Some(expected_digest(5000, 256, &failed)));
-    assert_eq!((o.source.frames, o.source.frames_failed, o.source.messages_out), (4998, 2, 5001));
-    assert_eq!((o.forward.frames, o.forward.frames_failed_upstream), (4998, 2));
-    assert_eq!((o.sink.messages_in, o.sink.frames_failed_upstream), (5001, 2));
+    assert_eq!(
+        (
+            o.source.frames,
+            o.source.frames_failed,
+            o.source.messages_out
+        ),
+        (4998, 2, 5001)
+    );
+    assert_eq!(
+        (o.forward.frames, o.forward.frames_failed_upstream),
+        (4998, 2)
+    );
+    assert_eq!(
+        (o.sink.messages_in, o.sink.frames_failed_upstream),
+        (5001, 2)
+    );
     assert_eq!(o.sink.bytes_in, o.source.bytes_out);
 }
 
@@ -95,9 +113,14 @@ fn slow_consumer_blocks_the_producer_at_depth() {
     assert_eq!(verify.frames_ok, frames as u64);
     let released = &verify.release_times_ns;
     for k in depth..frames {
-        assert!(released[k - depth] < planned[k + 1], "frame {k}: producer ran ahead");
+        assert!(
+            released[k - depth] < planned[k + 1],
+            "frame {k}: producer ran ahead"
+        );
     }
-    let tight = (depth..frames).filter(|&k| planned[k + 1] < released[k - depth + 1]).count();
+    let tight = (depth..frames)
+        .filter(|&k| planned[k + 1] < released[k - depth + 1])
+        .count();
     assert!(tight > frames / 2, "held back by less than depth: {tight}");
     assert!(prod.wait_output_s > 0.25, "{prod:?}");
 }
@@ -107,7 +130,9 @@ fn slow_consumer_blocks_the_producer_at_depth() {
 fn send_without_end(n: u64, mut p: InprocPublisher) {
     let mut source = SyntheticSource::new(n, 64);
     for _ in 0..n {
-        let Ok(proood_runtime::Plan::Send(plan)) = source.plan(None) else { panic!("plan") };
+        let Ok(proood_runtime::Plan::Send(plan)) = source.plan(None) else {
+            panic!("plan")
+        };
         let mut m = p.loan(plan.layout.total_len()).unwrap();
         let mut w = plan.layout.write(&plan.meta, &mut m[..]).unwrap();
         source.write(None, &mut w).unwrap();
@@ -124,8 +149,15 @@ fn upstream_ending_without_end_of_stream_is_an_error_naming_the_last_frame() {
     t.join().unwrap();
     assert_eq!(sink.report.frames_ok, 3);
     match err {
-        RunError::UnexpectedEnd { stage, edge, last_frame } => {
-            assert_eq!((stage.as_str(), edge.as_str(), last_frame), ("verify-sink", "a", Some((0, 2))));
+        RunError::UnexpectedEnd {
+            stage,
+            edge,
+            last_frame,
+        } => {
+            assert_eq!(
+                (stage.as_str(), edge.as_str(), last_frame),
+                ("verify-sink", "a", Some((0, 2)))
+            );
         }
         other => panic!("unexpected {other}"),
     }
@@ -141,7 +173,12 @@ fn a_stage_with_an_output_must_send_one_message_per_frame() {
         // The consumer stops after the error, so the source may fail too; ignore it.
         let _ = run_stage(&mut src, None, Some(Box::new(a_tx)));
     });
-    let err = run_stage(&mut VerifySink::new(), Some(Box::new(a_rx)), Some(Box::new(b_tx))).unwrap_err();
+    let err = run_stage(
+        &mut VerifySink::new(),
+        Some(Box::new(a_rx)),
+        Some(Box::new(b_tx)),
+    )
+    .unwrap_err();
     assert!(matches!(err, RunError::Protocol { .. }), "{err}");
     t.join().unwrap();
 }

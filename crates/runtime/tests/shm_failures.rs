@@ -26,7 +26,9 @@ fn edge_config(depth: usize) -> EdgeConfig {
 fn send_frame(p: &mut ShmPublisher, frame: u64) -> Result<(), TransportError> {
     let layout = SyntheticSource::layout(1000).unwrap();
     let mut m = p.loan(layout.total_len())?;
-    let mut w = layout.write(&FrameMeta::frame(0, frame), &mut m[..]).unwrap();
+    let mut w = layout
+        .write(&FrameMeta::frame(0, frame), &mut m[..])
+        .unwrap();
     fill_pattern(frame, w.tensor_mut(0).unwrap());
     p.send(m)
 }
@@ -39,7 +41,18 @@ fn killed_consumer_makes_the_producer_fail_and_cleanup_removes_everything() {
     let mut consumer = Peer::spawn(
         "consumer",
         "consume",
-        &["--run", &run, "--in", "a", "--depth", "3", "--stall-after", "5", "--timeout-s", "60"],
+        &[
+            "--run",
+            &run,
+            "--in",
+            "a",
+            "--depth",
+            "3",
+            "--stall-after",
+            "5",
+            "--timeout-s",
+            "60",
+        ],
         &scratch,
     );
     consumer.wait_for("READY");
@@ -58,12 +71,21 @@ fn killed_consumer_makes_the_producer_fail_and_cleanup_removes_everything() {
     let err = send_frame(&mut p, 8).unwrap_err();
     let noticed = killed.elapsed();
     assert!(
-        matches!(&err, TransportError::PeerDied { peer: "subscriber", .. }),
+        matches!(
+            &err,
+            TransportError::PeerDied {
+                peer: "subscriber",
+                ..
+            }
+        ),
         "expected PeerDied, got {err} after {noticed:?}"
     );
     eprintln!("consumer kill -9 noticed by the blocked producer after {noticed:?}: {err}");
     // The failure is sticky.
-    assert!(matches!(send_frame(&mut p, 8), Err(TransportError::PeerDied { .. })));
+    assert!(matches!(
+        send_frame(&mut p, 8),
+        Err(TransportError::PeerDied { .. })
+    ));
     assert!(matches!(p.finish(), Err(TransportError::PeerDied { .. })));
     drop(p);
     assert_cleaned(&run);
@@ -79,7 +101,20 @@ fn killed_producer_makes_the_consumer_fail_after_the_buffered_frames() {
     let producer = Peer::spawn(
         "producer",
         "produce",
-        &["--run", &run, "--out", "a", "--depth", "3", "--frames", "1000000", "--len", "1000", "--timeout-s", "60"],
+        &[
+            "--run",
+            &run,
+            "--out",
+            "a",
+            "--depth",
+            "3",
+            "--frames",
+            "1000000",
+            "--len",
+            "1000",
+            "--timeout-s",
+            "60",
+        ],
         &scratch,
     );
     let mut producer = producer;
@@ -107,8 +142,20 @@ fn killed_producer_makes_the_consumer_fail_after_the_buffered_frames() {
             Err(e) => break e,
         }
     };
-    assert!(matches!(&err, TransportError::PeerDied { peer: "publisher", .. }), "got {err}");
-    assert!(matches!(s.recv(), Err(TransportError::PeerDied { .. })), "the failure is sticky");
+    assert!(
+        matches!(
+            &err,
+            TransportError::PeerDied {
+                peer: "publisher",
+                ..
+            }
+        ),
+        "got {err}"
+    );
+    assert!(
+        matches!(s.recv(), Err(TransportError::PeerDied { .. })),
+        "the failure is sticky"
+    );
     eprintln!(
         "producer kill -9 noticed by the consumer after {:?} ({buffered} buffered frames delivered first): {err}",
         killed.elapsed()
@@ -122,12 +169,21 @@ fn cleanup_after_killing_every_process_of_a_run() {
     let run = run_id("kill-all");
     let scratch = Scratch::new("kill-all");
     let common = ["--run", run.as_str(), "--depth", "2", "--timeout-s", "60"];
-    let mut c = Peer::spawn("consumer", "consume", &[&["--in", "a", "--hold-ms", "50"], &common[..]].concat(), &scratch);
+    let mut c = Peer::spawn(
+        "consumer",
+        "consume",
+        &[&["--in", "a", "--hold-ms", "50"], &common[..]].concat(),
+        &scratch,
+    );
     c.wait_for("READY");
     let mut p = Peer::spawn(
         "producer",
         "produce",
-        &[&["--out", "a", "--frames", "1000000", "--len", "65536"], &common[..]].concat(),
+        &[
+            &["--out", "a", "--frames", "1000000", "--len", "65536"],
+            &common[..],
+        ]
+        .concat(),
         &scratch,
     );
     p.wait_for("READY");
@@ -175,14 +231,19 @@ fn watchdog_and_cancel_end_a_wait_for_a_publisher_that_never_comes() {
 #[test]
 fn messages_sent_before_a_clean_publisher_drop_are_still_delivered() {
     for growable in [false, true] {
-        let run = run_id(if growable { "clean-drop-grow" } else { "clean-drop" });
+        let run = run_id(if growable {
+            "clean-drop-grow"
+        } else {
+            "clean-drop"
+        });
         let paths = RunPaths::new(&run).unwrap();
         let mut s = ShmSubscriber::create(&paths, "a", &edge_config(4)).unwrap();
         let p_paths = paths.clone();
         // Sends three frames and drops the publisher without finish() and without
         // end-of-stream, before the subscriber received anything.
         let t = std::thread::spawn(move || {
-            let mut p = ShmPublisher::create_with(&p_paths, "a", &edge_config(4), growable).unwrap();
+            let mut p =
+                ShmPublisher::create_with(&p_paths, "a", &edge_config(4), growable).unwrap();
             for frame in 0..3 {
                 send_frame(&mut p, frame).unwrap();
             }
@@ -203,7 +264,10 @@ fn messages_sent_before_a_clean_publisher_drop_are_still_delivered() {
             assert!(got <= 3, "{got}");
             eprintln!("growable segment: {got} of 3 frames delivered after the publisher left");
         } else {
-            assert_eq!(got, 3, "fixed pool: every frame sent before the drop arrives");
+            assert_eq!(
+                got, 3,
+                "fixed pool: every frame sent before the drop arrives"
+            );
         }
         drop(s);
         assert_cleaned(&run);
@@ -218,8 +282,14 @@ fn a_message_larger_than_the_fixed_pool_is_a_clear_error() {
     let mut s = ShmSubscriber::create(&paths, "a", &cfg).unwrap();
     let mut p = ShmPublisher::create(&paths, "a", &cfg).unwrap();
     s.connect().unwrap(); // acknowledges the publisher, which then connects in its loan
-    let err = p.loan(4097).err().expect("a loan above max_message_len must fail");
-    assert!(matches!(&err, TransportError::OutOfMemory { len: 4097, .. }), "{err}");
+    let err = p
+        .loan(4097)
+        .err()
+        .expect("a loan above max_message_len must fail");
+    assert!(
+        matches!(&err, TransportError::OutOfMemory { len: 4097, .. }),
+        "{err}"
+    );
     assert!(err.to_string().contains("max_message_len"), "{err}");
     // The edge still works for messages that fit, and the fixed pool hands out aligned
     // memory of exactly the requested length.

@@ -33,9 +33,28 @@ fn three_processes(p: &Pipeline<'_>, order: Order) {
     let scratch = Scratch::new(p.test);
     let depth = p.depth.to_string();
     let (frames, len) = (p.frames.to_string(), p.len.to_string());
-    let fail = p.fail.iter().map(|f| f.to_string()).collect::<Vec<_>>().join(",");
-    let common = ["--run", run.as_str(), "--depth", depth.as_str(), "--timeout-s", "60"];
-    let mut prod_args = vec!["--out", "a", "--frames", frames.as_str(), "--len", len.as_str()];
+    let fail = p
+        .fail
+        .iter()
+        .map(|f| f.to_string())
+        .collect::<Vec<_>>()
+        .join(",");
+    let common = [
+        "--run",
+        run.as_str(),
+        "--depth",
+        depth.as_str(),
+        "--timeout-s",
+        "60",
+    ];
+    let mut prod_args = vec![
+        "--out",
+        "a",
+        "--frames",
+        frames.as_str(),
+        "--len",
+        len.as_str(),
+    ];
     let mut cons_args = vec!["--in", "b"];
     if !fail.is_empty() {
         prod_args.extend(["--fail", fail.as_str()]);
@@ -53,13 +72,21 @@ fn three_processes(p: &Pipeline<'_>, order: Order) {
     let (producer, forwarder, consumer) = match order {
         Order::ConsumerFirst => {
             let c = spawn("consumer", "consume", &cons_args);
-            let f = spawn("forwarder", "forward", &["--in", "a", "--out", "b", "--len", len.as_str()]);
+            let f = spawn(
+                "forwarder",
+                "forward",
+                &["--in", "a", "--out", "b", "--len", len.as_str()],
+            );
             let p = spawn("producer", "produce", &prod_args);
             (p, f, c)
         }
         Order::ProducerFirst => {
             let p = spawn("producer", "produce", &prod_args);
-            let f = spawn("forwarder", "forward", &["--in", "a", "--out", "b", "--len", len.as_str()]);
+            let f = spawn(
+                "forwarder",
+                "forward",
+                &["--in", "a", "--out", "b", "--len", len.as_str()],
+            );
             let c = spawn("consumer", "consume", &cons_args);
             (p, f, c)
         }
@@ -71,7 +98,11 @@ fn three_processes(p: &Pipeline<'_>, order: Order) {
     assert_eq!(verify.error_count, 0, "{:?}", verify.errors);
     assert_eq!(verify.frames_seen, good);
     assert_eq!(verify.frames_ok, good);
-    let (pp, fp, cp) = (prod.profile.unwrap(), fwd.profile.unwrap(), cons.profile.unwrap());
+    let (pp, fp, cp) = (
+        prod.profile.unwrap(),
+        fwd.profile.unwrap(),
+        cons.profile.unwrap(),
+    );
     assert_eq!(pp.frames, good);
     assert_eq!(pp.frames_failed, p.fail.len() as u64);
     assert_eq!(fp.frames, good);
@@ -87,32 +118,63 @@ fn three_processes(p: &Pipeline<'_>, order: Order) {
     // The credit scheme kept iceoryx2's queue from ever being full.
     assert_eq!(prod.backpressure_handler_calls, 0);
     if p.digest {
-        assert_eq!(verify.digest, Some(expected_digest(p.frames, p.len, p.fail)));
+        assert_eq!(
+            verify.digest,
+            Some(expected_digest(p.frames, p.len, p.fail))
+        );
     }
     assert_cleaned(&run);
 }
 
 #[test]
 fn small_frames_consumer_first() {
-    let p = Pipeline { test: "small-cf", frames: 5000, len: 256, depth: 4, fail: &[], digest: true };
+    let p = Pipeline {
+        test: "small-cf",
+        frames: 5000,
+        len: 256,
+        depth: 4,
+        fail: &[],
+        digest: true,
+    };
     three_processes(&p, Order::ConsumerFirst);
 }
 
 #[test]
 fn small_frames_producer_first_with_failed_frames() {
-    let p = Pipeline { test: "small-pf", frames: 5000, len: 256, depth: 4, fail: &[10, 4321], digest: true };
+    let p = Pipeline {
+        test: "small-pf",
+        frames: 5000,
+        len: 256,
+        depth: 4,
+        fail: &[10, 4321],
+        digest: true,
+    };
     three_processes(&p, Order::ProducerFirst);
 }
 
 #[test]
 fn large_frames_consumer_first() {
-    let p = Pipeline { test: "large-cf", frames: 200, len: 8 << 20, depth: 2, fail: &[], digest: false };
+    let p = Pipeline {
+        test: "large-cf",
+        frames: 200,
+        len: 8 << 20,
+        depth: 2,
+        fail: &[],
+        digest: false,
+    };
     three_processes(&p, Order::ConsumerFirst);
 }
 
 #[test]
 fn large_frames_producer_first() {
-    let p = Pipeline { test: "large-pf", frames: 200, len: 8 << 20, depth: 2, fail: &[], digest: false };
+    let p = Pipeline {
+        test: "large-pf",
+        frames: 200,
+        len: 8 << 20,
+        depth: 2,
+        fail: &[],
+        digest: false,
+    };
     three_processes(&p, Order::ProducerFirst);
 }
 
@@ -122,10 +184,32 @@ fn slow_consumer_blocks_the_producer_at_depth() {
     let scratch = Scratch::new("slow");
     let (frames, depth) = (40u64, 3usize);
     let d = depth.to_string();
-    let common = ["--run", run.as_str(), "--depth", d.as_str(), "--timeout-s", "60", "--record-times"];
-    let mut c = Peer::spawn("consumer", "consume", &[&["--in", "a", "--hold-ms", "15"], &common[..]].concat(), &scratch);
+    let common = [
+        "--run",
+        run.as_str(),
+        "--depth",
+        d.as_str(),
+        "--timeout-s",
+        "60",
+        "--record-times",
+    ];
+    let mut c = Peer::spawn(
+        "consumer",
+        "consume",
+        &[&["--in", "a", "--hold-ms", "15"], &common[..]].concat(),
+        &scratch,
+    );
     c.wait_for("READY");
-    let p = Peer::spawn("producer", "produce", &[&["--out", "a", "--frames", "40", "--len", "1000"], &common[..]].concat(), &scratch);
+    let p = Peer::spawn(
+        "producer",
+        "produce",
+        &[
+            &["--out", "a", "--frames", "40", "--len", "1000"],
+            &common[..],
+        ]
+        .concat(),
+        &scratch,
+    );
     let (prod, cons) = (ok(p), ok(c));
     let verify = cons.verify.unwrap();
     assert_eq!((verify.frames_ok, verify.error_count), (frames, 0));
@@ -136,13 +220,24 @@ fn slow_consumer_blocks_the_producer_at_depth() {
     // Loan k succeeds only after frame k - depth was released, and plan k+1 comes after it:
     // the producer was never more than `depth` frames ahead of the consumer.
     for k in depth..frames as usize {
-        assert!(released[k - depth] < planned[k + 1], "frame {k}: producer ran ahead of the consumer");
+        assert!(
+            released[k - depth] < planned[k + 1],
+            "frame {k}: producer ran ahead of the consumer"
+        );
     }
     // And it did run exactly `depth` ahead (so the bound is what held it back).
-    let tight = (depth..frames as usize).filter(|&k| planned[k + 1] < released[k - depth + 1]).count();
-    assert!(tight > (frames as usize) / 2, "producer was held back by less than depth: {tight}");
+    let tight = (depth..frames as usize)
+        .filter(|&k| planned[k + 1] < released[k - depth + 1])
+        .count();
+    assert!(
+        tight > (frames as usize) / 2,
+        "producer was held back by less than depth: {tight}"
+    );
     let pp = prod.profile.unwrap();
-    assert!(pp.wait_output_s > 0.25, "producer should have waited for credits: {pp:?}");
+    assert!(
+        pp.wait_output_s > 0.25,
+        "producer should have waited for credits: {pp:?}"
+    );
     assert_eq!(prod.backpressure_handler_calls, 0);
     assert_cleaned(&run);
 }
@@ -151,7 +246,12 @@ fn slow_consumer_blocks_the_producer_at_depth() {
 fn shared_memory_files_are_private_to_the_user() {
     let run = run_id("perm");
     let scratch = Scratch::new("perm");
-    let mut s = Peer::spawn("subscriber", "idle-subscriber", &["--run", &run, "--in", "e", "--timeout-s", "60"], &scratch);
+    let mut s = Peer::spawn(
+        "subscriber",
+        "idle-subscriber",
+        &["--run", &run, "--in", "e", "--timeout-s", "60"],
+        &scratch,
+    );
     s.wait_for("READY");
     let paths = RunPaths::new(&run).unwrap();
     let mut cfg = EdgeConfig::new(2, 4096);
@@ -161,12 +261,19 @@ fn shared_memory_files_are_private_to_the_user() {
     s.wait_for("CONNECTED");
 
     let shm = paths.shm_files();
-    assert!(shm.len() >= 5, "expected data segment, connection, dynamic configs: {shm:?}");
+    assert!(
+        shm.len() >= 5,
+        "expected data segment, connection, dynamic configs: {shm:?}"
+    );
     for f in &shm {
         let mode = std::fs::metadata(f).unwrap().mode() & 0o777;
         assert_eq!(mode & 0o077, 0, "{} has mode {mode:o}", f.display());
     }
-    let root_mode = std::fs::metadata(&paths.root_dir).unwrap().permissions().mode() & 0o777;
+    let root_mode = std::fs::metadata(&paths.root_dir)
+        .unwrap()
+        .permissions()
+        .mode()
+        & 0o777;
     assert_eq!(root_mode, 0o700, "run root {}", paths.root_dir.display());
     let files = files_under(&paths.root_dir);
     assert!(!files.is_empty());
@@ -183,7 +290,12 @@ fn shared_memory_files_are_private_to_the_user() {
 fn a_waiting_subscriber_sleeps() {
     let run = run_id("idle");
     let scratch = Scratch::new("idle");
-    let mut s = Peer::spawn("subscriber", "idle-subscriber", &["--run", &run, "--in", "e", "--timeout-s", "60"], &scratch);
+    let mut s = Peer::spawn(
+        "subscriber",
+        "idle-subscriber",
+        &["--run", &run, "--in", "e", "--timeout-s", "60"],
+        &scratch,
+    );
     s.wait_for("READY");
     let paths = RunPaths::new(&run).unwrap();
     let mut cfg = EdgeConfig::new(2, 4096);
@@ -193,7 +305,12 @@ fn a_waiting_subscriber_sleeps() {
     s.wait_for("CONNECTED");
     let cpu = |pid: u32| -> f64 {
         let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap();
-        let f: Vec<&str> = stat.rsplit_once(')').unwrap().1.split_whitespace().collect();
+        let f: Vec<&str> = stat
+            .rsplit_once(')')
+            .unwrap()
+            .1
+            .split_whitespace()
+            .collect();
         // utime + stime in clock ticks (100 per second on Linux).
         (f[11].parse::<f64>().unwrap() + f[12].parse::<f64>().unwrap()) / 100.0
     };

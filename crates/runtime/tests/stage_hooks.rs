@@ -2,7 +2,9 @@
 //! (`Stage::failed_frame`), and a sink sees every FRAME_FAILED message
 //! (`Stage::upstream_failed`), so skipped frames reach the report with their right ids.
 
-use proood_runtime::message::{DType, FrameMeta, MessageLayout, MessageView, MessageWriter, TensorSpec};
+use proood_runtime::message::{
+    DType, FrameMeta, MessageLayout, MessageView, MessageWriter, TensorSpec,
+};
 use proood_runtime::transport::inproc;
 use proood_runtime::{EdgeConfig, OutputPlan, Plan, Stage, StageError, run_stage};
 
@@ -26,9 +28,16 @@ impl Stage for Source {
         if f == 2 {
             return Err(StageError::Frame("unreadable".into()));
         }
-        Ok(Plan::Send(OutputPlan { meta: FrameMeta::frame(3, f), layout: MessageLayout::new(&[TensorSpec::new("x", DType::U8, &[1])])? }))
+        Ok(Plan::Send(OutputPlan {
+            meta: FrameMeta::frame(3, f),
+            layout: MessageLayout::new(&[TensorSpec::new("x", DType::U8, &[1])])?,
+        }))
     }
-    fn write(&mut self, _: Option<&MessageView<'_>>, out: &mut MessageWriter<'_>) -> Result<(), StageError> {
+    fn write(
+        &mut self,
+        _: Option<&MessageView<'_>>,
+        out: &mut MessageWriter<'_>,
+    ) -> Result<(), StageError> {
         out.tensor_mut(0)?[0] = 1;
         Ok(())
     }
@@ -51,7 +60,11 @@ impl Stage for Sink {
         self.seen.extend(input.map(|v| v.frame()));
         Ok(Plan::Done)
     }
-    fn write(&mut self, _: Option<&MessageView<'_>>, _: &mut MessageWriter<'_>) -> Result<(), StageError> {
+    fn write(
+        &mut self,
+        _: Option<&MessageView<'_>>,
+        _: &mut MessageWriter<'_>,
+    ) -> Result<(), StageError> {
         Err(StageError::Fatal("sink".into()))
     }
     fn upstream_failed(&mut self, sequence: u64, frame: u64, reason: &str) {
@@ -72,8 +85,15 @@ fn a_failed_source_frame_reaches_the_sink_with_its_own_id() {
     assert_eq!(sink.seen, vec![0, 1, 3]);
     assert_eq!(sink.failed.len(), 1);
     let (seq, frame, reason) = &sink.failed[0];
-    assert_eq!((*seq, *frame), (3, 2), "the failed frame's own id, not the previous frame's");
-    assert!(reason.contains("stage 'source'") && reason.contains("unreadable"), "{reason}");
+    assert_eq!(
+        (*seq, *frame),
+        (3, 2),
+        "the failed frame's own id, not the previous frame's"
+    );
+    assert!(
+        reason.contains("stage 'source'") && reason.contains("unreadable"),
+        "{reason}"
+    );
     assert_eq!((sent.frames, sent.frames_failed), (3, 1));
     assert_eq!(profile.frames_failed_upstream, 1);
 }

@@ -7,7 +7,10 @@ use std::path::PathBuf;
 
 fn main() {
     let args: Vec<String> = std::env::args().skip(1).collect();
-    let mut cfg = SynthConfig { out: PathBuf::from(args.first().map_or("synthetic", String::as_str)), ..SynthConfig::default() };
+    let mut cfg = SynthConfig {
+        out: PathBuf::from(args.first().map_or("synthetic", String::as_str)),
+        ..SynthConfig::default()
+    };
     if let Some(f) = args.get(1).and_then(|s| s.parse().ok()) {
         cfg.frames = f;
     }
@@ -25,13 +28,22 @@ fn main() {
     }
     if let Some(seqs) = args.get(5) {
         cfg.sequences = seqs.split(',').map(str::to_owned).collect();
-        cfg.ood_sequences = cfg.sequences.iter().filter(|s| *s == "07").cloned().collect();
+        cfg.ood_sequences = cfg
+            .sequences
+            .iter()
+            .filter(|s| *s == "07")
+            .cloned()
+            .collect();
     }
     let t = std::time::Instant::now();
     match generate(&cfg, &|_, _, _| {}) {
         Ok(s) => {
             println!("{s}");
-            println!("{} in {:.2} s", cfg.out.display(), t.elapsed().as_secs_f64());
+            println!(
+                "{} in {:.2} s",
+                cfg.out.display(),
+                t.elapsed().as_secs_f64()
+            );
         }
         Err(e) => {
             eprintln!("error: {e}");

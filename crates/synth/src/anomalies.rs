@@ -34,7 +34,13 @@ pub enum AnomalyKind {
 }
 
 /// The kinds, for drawing.
-pub const KINDS: [AnomalyKind; 5] = [AnomalyKind::Animal, AnomalyKind::Debris, AnomalyKind::Cloth, AnomalyKind::Crates, AnomalyKind::Tangle];
+pub const KINDS: [AnomalyKind; 5] = [
+    AnomalyKind::Animal,
+    AnomalyKind::Debris,
+    AnomalyKind::Cloth,
+    AnomalyKind::Crates,
+    AnomalyKind::Tangle,
+];
 
 fn v(x: f32, y: f32, z: f32) -> V3 {
     V3::new(x, y, z)
@@ -51,15 +57,29 @@ fn tilted_axes(yaw: f32, tilt_x: f32, tilt_y: f32) -> [V3; 3] {
         let x = V3::new(cb * x.x + sb * x.z, x.y, -sb * x.x + cb * x.z);
         V3::new(cy * x.x - sy * x.y, sy * x.x + cy * x.y, x.z)
     };
-    [col(v(1.0, 0.0, 0.0)), col(v(0.0, 1.0, 0.0)), col(v(0.0, 0.0, 1.0))]
+    [
+        col(v(1.0, 0.0, 0.0)),
+        col(v(0.0, 1.0, 0.0)),
+        col(v(0.0, 0.0, 1.0)),
+    ]
 }
 
 /// The parts of an anomaly of `kind` and overall size `s` (metres across), all painted `c`,
 /// lifted so that nothing reaches below the ground it stands on.
 pub fn build(rng: &mut Rng, kind: AnomalyKind, s: f32, c: Cell) -> Vec<Part> {
     let parts = build_raw(rng, kind, s, c);
-    let lowest = parts.iter().map(|p| p.shape.bounds().0.z).fold(f32::INFINITY, f32::min);
-    if lowest < 0.0 { parts.into_iter().map(|p| Part::new(p.shape.lifted(-lowest), p.cell)).collect() } else { parts }
+    let lowest = parts
+        .iter()
+        .map(|p| p.shape.bounds().0.z)
+        .fold(f32::INFINITY, f32::min);
+    if lowest < 0.0 {
+        parts
+            .into_iter()
+            .map(|p| Part::new(p.shape.lifted(-lowest), p.cell))
+            .collect()
+    } else {
+        parts
+    }
 }
 
 fn build_raw(rng: &mut Rng, kind: AnomalyKind, s: f32, c: Cell) -> Vec<Part> {
@@ -69,14 +89,47 @@ fn build_raw(rng: &mut Rng, kind: AnomalyKind, s: f32, c: Cell) -> Vec<Part> {
             let hl = 0.3 * s;
             let body = v(0.0, 0.0, hl + 0.13 * s);
             let mut parts = vec![
-                Part::new(Shape::Ellipsoid { c: v(0.43 * s, 0.0, hl + 0.34 * s), r: v(t(0.09 * s), t(0.06 * s), t(0.06 * s)) }, c),
-                Part::new(Shape::Capsule { a: v(0.25 * s, 0.0, hl + 0.15 * s), b: v(0.38 * s, 0.0, hl + 0.32 * s), r: t(0.05 * s) }, c),
-                Part::new(Shape::Ellipsoid { c: body, r: v(t(0.3 * s), t(0.12 * s), t(0.13 * s)) }, c),
-                Part::new(Shape::Capsule { a: v(-0.28 * s, 0.0, hl + 0.18 * s), b: v(-0.45 * s, 0.0, hl + 0.02 * s), r: t(0.025 * s) }, c),
+                Part::new(
+                    Shape::Ellipsoid {
+                        c: v(0.43 * s, 0.0, hl + 0.34 * s),
+                        r: v(t(0.09 * s), t(0.06 * s), t(0.06 * s)),
+                    },
+                    c,
+                ),
+                Part::new(
+                    Shape::Capsule {
+                        a: v(0.25 * s, 0.0, hl + 0.15 * s),
+                        b: v(0.38 * s, 0.0, hl + 0.32 * s),
+                        r: t(0.05 * s),
+                    },
+                    c,
+                ),
+                Part::new(
+                    Shape::Ellipsoid {
+                        c: body,
+                        r: v(t(0.3 * s), t(0.12 * s), t(0.13 * s)),
+                    },
+                    c,
+                ),
+                Part::new(
+                    Shape::Capsule {
+                        a: v(-0.28 * s, 0.0, hl + 0.18 * s),
+                        b: v(-0.45 * s, 0.0, hl + 0.02 * s),
+                        r: t(0.025 * s),
+                    },
+                    c,
+                ),
             ];
             for &(lx, ly) in &[(0.2, 0.08), (0.2, -0.08), (-0.2, 0.08), (-0.2, -0.08)] {
                 let swing = rng.range(-0.06, 0.06) * s;
-                parts.push(Part::new(Shape::Capsule { a: v(lx * s, ly * s, hl + 0.05 * s), b: v(lx * s + swing, ly * s * 1.1, 0.02), r: t(0.035 * s) }, c));
+                parts.push(Part::new(
+                    Shape::Capsule {
+                        a: v(lx * s, ly * s, hl + 0.05 * s),
+                        b: v(lx * s + swing, ly * s * 1.1, 0.02),
+                        r: t(0.035 * s),
+                    },
+                    c,
+                ));
             }
             parts
         }
@@ -84,15 +137,33 @@ fn build_raw(rng: &mut Rng, kind: AnomalyKind, s: f32, c: Cell) -> Vec<Part> {
             let n = 3 + rng.below(5);
             (0..n)
                 .map(|_| {
-                    let ctr = v(rng.range(-0.3, 0.3) * s, rng.range(-0.3, 0.3) * s, rng.range(0.05, 0.25) * s);
+                    let ctr = v(
+                        rng.range(-0.3, 0.3) * s,
+                        rng.range(-0.3, 0.3) * s,
+                        rng.range(0.05, 0.25) * s,
+                    );
                     if rng.chance(0.5) {
-                        let h = v(t(rng.range(0.08, 0.25) * s), t(rng.range(0.08, 0.25) * s), t(rng.range(0.05, 0.2) * s));
-                        let axes = tilted_axes(rng.range(0.0, 2.0 * PI), rng.range(-0.6, 0.6), rng.range(-0.6, 0.6));
+                        let h = v(
+                            t(rng.range(0.08, 0.25) * s),
+                            t(rng.range(0.08, 0.25) * s),
+                            t(rng.range(0.05, 0.2) * s),
+                        );
+                        let axes = tilted_axes(
+                            rng.range(0.0, 2.0 * PI),
+                            rng.range(-0.6, 0.6),
+                            rng.range(-0.6, 0.6),
+                        );
                         Part::new(Shape::OBox { c: ctr, h, axes }, c)
                     } else {
                         let r = rng.range(0.1, 0.25) * s;
                         Part::new(
-                            Shape::Blob { c: ctr, r: v(t(r), t(r * rng.range(0.6, 1.2)), t(r * 0.7)), amp: 0.35, freq: 3.0 / s.max(0.4), salt: rng.next_u64() },
+                            Shape::Blob {
+                                c: ctr,
+                                r: v(t(r), t(r * rng.range(0.6, 1.2)), t(r * 0.7)),
+                                amp: 0.35,
+                                freq: 3.0 / s.max(0.4),
+                                salt: rng.next_u64(),
+                            },
                             c,
                         )
                     }
@@ -100,7 +171,14 @@ fn build_raw(rng: &mut Rng, kind: AnomalyKind, s: f32, c: Cell) -> Vec<Part> {
                 .collect()
         }
         AnomalyKind::Cloth => vec![Part::new(
-            Shape::Sheet { c: v(0.0, 0.0, 0.0), a: s / 2.0, b: s / 2.0 * rng.range(0.45, 0.9), thick: rng.range(0.16, 0.32), amp: 0.25, salt: rng.next_u64() },
+            Shape::Sheet {
+                c: v(0.0, 0.0, 0.0),
+                a: s / 2.0,
+                b: s / 2.0 * rng.range(0.45, 0.9),
+                thick: rng.range(0.16, 0.32),
+                amp: 0.25,
+                salt: rng.next_u64(),
+            },
             c,
         )],
         AnomalyKind::Crates => {
@@ -114,14 +192,29 @@ fn build_raw(rng: &mut Rng, kind: AnomalyKind, s: f32, c: Cell) -> Vec<Part> {
                 } else {
                     v(rng.range(-0.3, 0.3) * s, rng.range(-0.3, 0.3) * s, e / 2.0)
                 };
-                let axes = tilted_axes(rng.range(0.0, 2.0 * PI), rng.range(-0.25, 0.25), rng.range(-0.25, 0.25));
-                parts.push(Part::new(Shape::OBox { c: ctr, h: V3::splat(t(e / 2.0)), axes }, c));
+                let axes = tilted_axes(
+                    rng.range(0.0, 2.0 * PI),
+                    rng.range(-0.25, 0.25),
+                    rng.range(-0.25, 0.25),
+                );
+                parts.push(Part::new(
+                    Shape::OBox {
+                        c: ctr,
+                        h: V3::splat(t(e / 2.0)),
+                        axes,
+                    },
+                    c,
+                ));
             }
             parts
         }
         AnomalyKind::Tangle => {
             let n = 5 + rng.below(5);
-            let mut a = v(rng.range(-0.4, 0.4) * s, rng.range(-0.4, 0.4) * s, rng.range(0.05, 0.3) * s);
+            let mut a = v(
+                rng.range(-0.4, 0.4) * s,
+                rng.range(-0.4, 0.4) * s,
+                rng.range(0.05, 0.3) * s,
+            );
             let mut parts = Vec::new();
             for _ in 0..n {
                 let b = v(
@@ -129,7 +222,14 @@ fn build_raw(rng: &mut Rng, kind: AnomalyKind, s: f32, c: Cell) -> Vec<Part> {
                     (a.y + rng.range(-0.45, 0.45) * s).clamp(-0.5 * s, 0.5 * s),
                     (a.z + rng.range(-0.25, 0.25) * s).clamp(0.05, 0.5 * s),
                 );
-                parts.push(Part::new(Shape::Capsule { a, b, r: t(0.05 * s) }, c));
+                parts.push(Part::new(
+                    Shape::Capsule {
+                        a,
+                        b,
+                        r: t(0.05 * s),
+                    },
+                    c,
+                ));
                 a = b;
             }
             parts
@@ -144,10 +244,13 @@ pub fn plant(p: &mut Populator<'_>, seq_key: u64, x0: f32, x1: f32) -> usize {
     along_street(&mut rng, (x0, x1), 4.0, (5.0, 11.0), 10, |rng, x| {
         let kind = KINDS[rng.weighted(&[0.3, 0.25, 0.15, 0.15, 0.15])];
         let s = rng.range(0.4, 2.0);
-        let style = rng.below(usize::from(PALETTES)) as u8 | (rng.below(usize::from(PATTERNS)) as u8) << 4;
+        let style =
+            rng.below(usize::from(PALETTES)) as u8 | (rng.below(usize::from(PATTERNS)) as u8) << 4;
         let parts = build(rng, kind, s, cell(Material::Anomaly, style));
         let height = top_of(&parts);
-        let Some(seg) = p.layout().segment_at(x).cloned() else { return Attempt::GiveUp };
+        let Some(seg) = p.layout().segment_at(x).cloned() else {
+            return Attempt::GiveUp;
+        };
         let side = rng.below(2);
         let sd = seg.sides[side];
         let (y, margin) = match rng.weighted(&[0.3, 0.25, 0.15, 0.3]) {
@@ -156,7 +259,10 @@ pub fn plant(p: &mut Populator<'_>, seq_key: u64, x0: f32, x1: f32) -> usize {
             1 => (rng.range(2.4, ROAD_LEFT - 0.6), 0.3),
             2 if sd.parking != Parking::None => (lateral(side, sd.parking_w / 2.0), 0.3),
             _ => {
-                let e = rng.range(sd.sidewalk_start() + 0.3, (sd.verge_start() - 0.3).max(sd.sidewalk_start() + 0.4));
+                let e = rng.range(
+                    sd.sidewalk_start() + 0.3,
+                    (sd.verge_start() - 0.3).max(sd.sidewalk_start() + 0.4),
+                );
                 (lateral(side, e), 0.2)
             }
         };
@@ -165,7 +271,18 @@ pub fn plant(p: &mut Populator<'_>, seq_key: u64, x0: f32, x1: f32) -> usize {
         }
         let jitter = rng.range(-1.5, 1.5);
         // Anomalies may reach into the ego corridor (the ego lane's are low enough to pass over).
-        if p.place_on_road(Kind::Anomaly, parts, x + jitter, y, rng.range(0.0, 2.0 * PI), margin) { Attempt::Placed } else { Attempt::Retry }
+        if p.place_on_road(
+            Kind::Anomaly,
+            parts,
+            x + jitter,
+            y,
+            rng.range(0.0, 2.0 * PI),
+            margin,
+        ) {
+            Attempt::Placed
+        } else {
+            Attempt::Retry
+        }
     })
 }
 
@@ -180,11 +297,22 @@ mod tests {
         let c = cell(Material::Anomaly, 0);
         for kind in KINDS {
             for &s in &[0.4f32, 1.0, 2.0] {
-                let o = Object::new(Kind::Anomaly, V3::splat(0.0), 0.0, build(&mut rng, kind, s, c));
+                let o = Object::new(
+                    Kind::Anomaly,
+                    V3::splat(0.0),
+                    0.0,
+                    build(&mut rng, kind, s, c),
+                );
                 let (lo, hi) = o.local_bounds();
                 let across = (hi.x - lo.x).max(hi.y - lo.y);
-                assert!(across >= 0.25 && across <= 2.0 * s + 0.6, "{kind:?} {s}: {across}");
-                assert!(hi.z <= 2.2 && lo.z >= -1e-4, "{kind:?} {s}: z {lo:?} {hi:?}");
+                assert!(
+                    across >= 0.25 && across <= 2.0 * s + 0.6,
+                    "{kind:?} {s}: {across}"
+                );
+                assert!(
+                    hi.z <= 2.2 && lo.z >= -1e-4,
+                    "{kind:?} {s}: z {lo:?} {hi:?}"
+                );
             }
         }
     }

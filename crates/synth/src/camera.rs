@@ -26,11 +26,22 @@ pub struct Camera {
 
 impl Camera {
     /// The camera of P2 (3x4 row-major) and Tr (3x4 row-major, velodyne to camera 0).
-    pub fn new(p2: &[f64; 12], tr: &[f64; 12], width: u32, height: u32) -> Result<Camera, SynthError> {
+    pub fn new(
+        p2: &[f64; 12],
+        tr: &[f64; 12],
+        width: u32,
+        height: u32,
+    ) -> Result<Camera, SynthError> {
         if width == 0 || height == 0 {
-            return Err(SynthError::Calibration(format!("image size {width}x{height} has no pixels")));
+            return Err(SynthError::Calibration(format!(
+                "image size {width}x{height} has no pixels"
+            )));
         }
-        let m: M3 = [[p2[0], p2[1], p2[2]], [p2[4], p2[5], p2[6]], [p2[8], p2[9], p2[10]]];
+        let m: M3 = [
+            [p2[0], p2[1], p2[2]],
+            [p2[4], p2[5], p2[6]],
+            [p2[8], p2[9], p2[10]],
+        ];
         if m[2][0].abs() > 1e-6 || m[2][1].abs() > 1e-6 || (m[2][2] - 1.0).abs() > 1e-6 {
             return Err(SynthError::Calibration(format!(
                 "P2's third row must be (0 0 1 tz) for a rectified camera, found ({} {} {})",
@@ -38,18 +49,39 @@ impl Camera {
             )));
         }
         if !(m[0][0] > 0.0 && m[1][1] > 0.0) {
-            return Err(SynthError::Calibration(format!("P2 focal lengths must be positive, found fx={} fy={}", m[0][0], m[1][1])));
+            return Err(SynthError::Calibration(format!(
+                "P2 focal lengths must be positive, found fx={} fy={}",
+                m[0][0], m[1][1]
+            )));
         }
-        let k_inv = inv3(&m).ok_or_else(|| SynthError::Calibration("P2's 3x3 block is singular".into()))?;
+        let k_inv =
+            inv3(&m).ok_or_else(|| SynthError::Calibration("P2's 3x3 block is singular".into()))?;
         let t2 = mat_vec(&k_inv, [p2[3], p2[7], p2[11]]);
-        let r: M3 = [[tr[0], tr[1], tr[2]], [tr[4], tr[5], tr[6]], [tr[8], tr[9], tr[10]]];
+        let r: M3 = [
+            [tr[0], tr[1], tr[2]],
+            [tr[4], tr[5], tr[6]],
+            [tr[8], tr[9], tr[10]],
+        ];
         if (det3(&r) - 1.0).abs() > 1e-3 {
-            return Err(SynthError::Calibration(format!("Tr's rotation must be a rotation (det 1), found det {}", det3(&r))));
+            return Err(SynthError::Calibration(format!(
+                "Tr's rotation must be a rotation (det 1), found det {}",
+                det3(&r)
+            )));
         }
-        let r_inv = inv3(&r).ok_or_else(|| SynthError::Calibration("Tr's rotation is singular".into()))?;
+        let r_inv =
+            inv3(&r).ok_or_else(|| SynthError::Calibration("Tr's rotation is singular".into()))?;
         let t = [tr[3] + t2[0], tr[7] + t2[1], tr[11] + t2[2]];
         let c = mat_vec(&r_inv, t);
-        Ok(Camera { width, height, k: m, k_inv, r, r_inv, t, centre_velo: [-c[0], -c[1], -c[2]] })
+        Ok(Camera {
+            width,
+            height,
+            k: m,
+            k_inv,
+            r,
+            r_inv,
+            t,
+            centre_velo: [-c[0], -c[1], -c[2]],
+        })
     }
 
     /// Horizontal focal length in pixels.
@@ -98,7 +130,11 @@ impl Camera {
     /// The velodyne point at depth z on the ray of pixel (u, v) (back-projection).
     pub fn back_project(&self, u: f64, v: f64, z: f64) -> [f64; 3] {
         let d = self.ray_velo(u, v);
-        [self.centre_velo[0] + z * d[0], self.centre_velo[1] + z * d[1], self.centre_velo[2] + z * d[2]]
+        [
+            self.centre_velo[0] + z * d[0],
+            self.centre_velo[1] + z * d[1],
+            self.centre_velo[2] + z * d[2],
+        ]
     }
 }
 
@@ -115,7 +151,10 @@ mod tests {
         for p in [[12.0, 3.0, -1.0], [40.0, -8.0, 1.5], [5.0, 0.2, -1.6]] {
             let (u, v, z) = project(&m, p);
             let (u2, v2, z2) = cam.project(p).unwrap();
-            assert!((u - u2).abs() < 1e-6 && (v - v2).abs() < 1e-6 && (z - z2).abs() < 1e-9, "{u} {v} {z} vs {u2} {v2} {z2}");
+            assert!(
+                (u - u2).abs() < 1e-6 && (v - v2).abs() < 1e-6 && (z - z2).abs() < 1e-9,
+                "{u} {v} {z} vs {u2} {v2} {z2}"
+            );
             let back = cam.back_project(u, v, z);
             for a in 0..3 {
                 assert!((back[a] - p[a]).abs() < 1e-6, "{back:?} vs {p:?}");
@@ -123,7 +162,10 @@ mod tests {
         }
         // The optical centre projects nowhere and sits ~0.27 m ahead of the velodyne.
         let o = cam.centre_velo();
-        assert!((o[0] - 0.27).abs() < 0.03 && o[1].abs() < 0.1 && (o[2] + 0.08).abs() < 0.05, "{o:?}");
+        assert!(
+            (o[0] - 0.27).abs() < 0.03 && o[1].abs() < 0.1 && (o[2] + 0.08).abs() < 0.05,
+            "{o:?}"
+        );
         assert!(cam.project(o).is_none());
     }
 
@@ -132,10 +174,20 @@ mod tests {
         let c = Calib::kitti_odometry_00();
         let mut p2 = c.p[2];
         p2[10] = 0.0;
-        assert!(Camera::new(&p2, &c.tr, 10, 10).unwrap_err().to_string().contains("third row"));
+        assert!(
+            Camera::new(&p2, &c.tr, 10, 10)
+                .unwrap_err()
+                .to_string()
+                .contains("third row")
+        );
         let mut tr = c.tr;
         tr[0] = 5.0;
-        assert!(Camera::new(&c.p[2], &tr, 10, 10).unwrap_err().to_string().contains("det"));
+        assert!(
+            Camera::new(&c.p[2], &tr, 10, 10)
+                .unwrap_err()
+                .to_string()
+                .contains("det")
+        );
         assert!(Camera::new(&c.p[2], &c.tr, 0, 10).is_err());
     }
 }

@@ -52,19 +52,33 @@ pub fn build(rng: &mut Rng, kind: ClutterKind) -> (Kind, Vec<Part>) {
     match kind {
         ClutterKind::Bollards => {
             let n = 1 + rng.below(3);
-            let (r, h, gap) = (rng.range(0.08, 0.13), rng.range(0.6, 0.95), rng.range(0.9, 1.5));
+            let (r, h, gap) = (
+                rng.range(0.08, 0.13),
+                rng.range(0.6, 0.95),
+                rng.range(0.9, 1.5),
+            );
             let c = cell(Material::Pole, rng.below(3) as u8);
             let parts = (0..n)
                 .map(|i| {
                     let y = (i as f32 - (n - 1) as f32 / 2.0) * gap;
-                    Part::new(Shape::CylZ { base: V3::new(0.0, y, -0.2), r, height: h + 0.2 }, c)
+                    Part::new(
+                        Shape::CylZ {
+                            base: V3::new(0.0, y, -0.2),
+                            r,
+                            height: h + 0.2,
+                        },
+                        c,
+                    )
                 })
                 .collect();
             (Kind::Pole, parts)
         }
         ClutterKind::Barrier => {
             let style = [0u8, 1, 3][rng.below(3)];
-            (Kind::Fence, objects::fence(rng.range(1.2, 2.6), rng.range(0.6, 0.9), style))
+            (
+                Kind::Fence,
+                objects::fence(rng.range(1.2, 2.6), rng.range(0.6, 0.9), style),
+            )
         }
         ClutterKind::Planter => (Kind::Plant, objects::bush(rng)),
         ClutterKind::PortableSign => {
@@ -72,12 +86,24 @@ pub fn build(rng: &mut Rng, kind: ClutterKind) -> (Kind, Vec<Part>) {
             (Kind::Pole, objects::sign_post(rng, h))
         }
         ClutterKind::Crossing => {
-            let m = if rng.chance(0.7) { Material::MovingPerson } else { Material::Person };
-            let gait = if rng.chance(0.8) { Gait::Walking } else { Gait::Standing };
+            let m = if rng.chance(0.7) {
+                Material::MovingPerson
+            } else {
+                Material::Person
+            };
+            let gait = if rng.chance(0.8) {
+                Gait::Walking
+            } else {
+                Gait::Standing
+            };
             (Kind::Person, objects::person(rng, m, gait))
         }
         ClutterKind::TwoWheeler => {
-            let parts = if rng.chance(0.6) { objects::bicycle(rng, Material::Bicycle) } else { objects::motorcycle(rng, Material::Motorcycle) };
+            let parts = if rng.chance(0.6) {
+                objects::bicycle(rng, Material::Bicycle)
+            } else {
+                objects::motorcycle(rng, Material::Motorcycle)
+            };
             (Kind::TwoWheeler, parts)
         }
     }
@@ -92,7 +118,9 @@ pub fn scatter_on_road(p: &mut Populator<'_>, seq_key: u64, x0: f32, x1: f32) ->
         let what = KINDS[rng.weighted(&weights)].0;
         let (kind, parts) = build(rng, what);
         let low = top_of(&parts) <= EGO_LANE_MAX_HEIGHT;
-        let Some(seg) = p.layout().segment_at(x).cloned() else { return Attempt::GiveUp };
+        let Some(seg) = p.layout().segment_at(x).cloned() else {
+            return Attempt::GiveUp;
+        };
         let side = rng.below(2);
         let sd = seg.sides[side];
         let y = match rng.weighted(&[0.4, 0.35, 0.25]) {
@@ -109,7 +137,11 @@ pub fn scatter_on_road(p: &mut Populator<'_>, seq_key: u64, x0: f32, x1: f32) ->
         };
         let (x, margin) = (x + rng.range(-1.5, 1.5), 0.3);
         // Taller clutter must keep its whole footprint out of the ego corridor.
-        let ok = if low { p.place_on_road(kind, parts, x, y, yaw, margin) } else { p.place(kind, parts, x, y, yaw, margin) };
+        let ok = if low {
+            p.place_on_road(kind, parts, x, y, yaw, margin)
+        } else {
+            p.place(kind, parts, x, y, yaw, margin)
+        };
         if ok { Attempt::Placed } else { Attempt::Retry }
     })
 }
@@ -132,26 +164,43 @@ mod tests {
             let before = p.objects.len();
             let n = scatter_on_road(&mut p, seed, -40.0, 300.0);
             assert_eq!(p.objects.len(), before + n);
-            assert!(n >= 15, "seed {seed}: only {n} pieces of clutter over 340 m");
+            assert!(
+                n >= 15,
+                "seed {seed}: only {n} pieces of clutter over 340 m"
+            );
             use Material::*;
             for o in &p.objects[before..] {
                 let r = footprint(o);
                 let ground = layout.ground(o.pos.x, o.pos.y).0;
-                assert!(matches!(ground, Road | LaneMarking | Parking), "{:?} stands on {ground:?}, not the road", o.kind);
+                assert!(
+                    matches!(ground, Road | LaneMarking | Parking),
+                    "{:?} stands on {ground:?}, not the road",
+                    o.kind
+                );
                 let top = top_of(&o.parts);
                 if r.y0 < EGO_CORRIDOR && r.y1 > -EGO_CORRIDOR {
                     in_ego_lane += 1;
-                    assert!(top <= EGO_LANE_MAX_HEIGHT, "{:?} {top} m tall in the ego lane", o.kind);
+                    assert!(
+                        top <= EGO_LANE_MAX_HEIGHT,
+                        "{:?} {top} m tall in the ego lane",
+                        o.kind
+                    );
                 }
                 for q in &o.parts {
                     classes.insert(code_of(q.cell));
                 }
             }
         }
-        assert!(in_ego_lane >= 5, "only {in_ego_lane} pieces in the ego lane");
+        assert!(
+            in_ego_lane >= 5,
+            "only {in_ego_lane} pieces in the ego lane"
+        );
         use Material::*;
         for m in [Pole, Fence, Vegetation, TrafficSign, Bicycle] {
-            assert!(classes.contains(&(m as u8)), "{m:?} never placed as clutter");
+            assert!(
+                classes.contains(&(m as u8)),
+                "{m:?} never placed as clutter"
+            );
         }
         assert!(classes.contains(&(Person as u8)) || classes.contains(&(MovingPerson as u8)));
     }

@@ -35,12 +35,23 @@ pub enum SynthError {
 
 impl SynthError {
     /// A configuration error.
-    pub(crate) fn config(field: &'static str, value: impl ToString, reason: impl Into<String>) -> Self {
-        SynthError::Config { field, value: value.to_string(), reason: reason.into() }
+    pub(crate) fn config(
+        field: &'static str,
+        value: impl ToString,
+        reason: impl Into<String>,
+    ) -> Self {
+        SynthError::Config {
+            field,
+            value: value.to_string(),
+            reason: reason.into(),
+        }
     }
 
     /// A write error for `what`.
     pub(crate) fn write(what: impl Into<String>, source: FormatError) -> Self {
-        SynthError::Write { what: what.into(), source }
+        SynthError::Write {
+            what: what.into(),
+            source,
+        }
     }
 }

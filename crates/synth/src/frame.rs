@@ -83,7 +83,17 @@ pub fn compute(ctx: &FrameContext<'_>, t: usize, with_gt: bool) -> FrameData {
             .collect();
         let (invalid, occluded) = masks(&ctx.label, &grid.codes, &observers);
         let scan = lidar_scan(&grid);
-        FrameGt { codes: grid.codes, invalid, occluded, scan }
+        FrameGt {
+            codes: grid.codes,
+            invalid,
+            occluded,
+            scan,
+        }
     });
-    FrameData { pose, render, depth, gt }
+    FrameData {
+        pose,
+        render,
+        depth,
+        gt,
+    }
 }

@@ -115,36 +115,80 @@ impl SynthConfig {
     /// Checks every field; the error names the field, the value and the fix.
     pub fn validate(&self) -> Result<(), SynthError> {
         if self.sequences.is_empty() {
-            return Err(SynthError::config("sequences", "[]", "give at least one sequence name, e.g. \"00\""));
+            return Err(SynthError::config(
+                "sequences",
+                "[]",
+                "give at least one sequence name, e.g. \"00\"",
+            ));
         }
         let mut seen = BTreeSet::new();
         for s in &self.sequences {
-            let ok = !s.is_empty() && s != "." && s != ".." && s.chars().all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-');
+            let ok = !s.is_empty()
+                && s != "."
+                && s != ".."
+                && s.chars()
+                    .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-');
             if !ok {
-                return Err(SynthError::config("sequences", s, "a sequence name may only hold letters, digits, '_' and '-'"));
+                return Err(SynthError::config(
+                    "sequences",
+                    s,
+                    "a sequence name may only hold letters, digits, '_' and '-'",
+                ));
             }
             if !seen.insert(s) {
-                return Err(SynthError::config("sequences", s, "this sequence is listed twice"));
+                return Err(SynthError::config(
+                    "sequences",
+                    s,
+                    "this sequence is listed twice",
+                ));
             }
         }
-        if let Some(s) = self.ood_sequences.iter().find(|s| !self.sequences.contains(s)) {
-            return Err(SynthError::config("ood_sequences", s, format!("not one of the sequences {:?}", self.sequences)));
+        if let Some(s) = self
+            .ood_sequences
+            .iter()
+            .find(|s| !self.sequences.contains(s))
+        {
+            return Err(SynthError::config(
+                "ood_sequences",
+                s,
+                format!("not one of the sequences {:?}", self.sequences),
+            ));
         }
         if self.frames == 0 || self.frames > 100_000 {
-            return Err(SynthError::config("frames", self.frames, "must be in 1..=100000"));
+            return Err(SynthError::config(
+                "frames",
+                self.frames,
+                "must be in 1..=100000",
+            ));
         }
         if self.gt_every == 0 {
-            return Err(SynthError::config("gt_every", 0, "must be at least 1 (1 = ground truth for every frame)"));
+            return Err(SynthError::config(
+                "gt_every",
+                0,
+                "must be at least 1 (1 = ground truth for every frame)",
+            ));
         }
         if self.grid.iter().any(|&d| d < 2 || d % 2 != 0 || d > 2048) {
-            return Err(SynthError::config("grid", format!("{:?}", self.grid), "every dimension must be even and in 2..=2048 (the 1:2 labels halve it)"));
+            return Err(SynthError::config(
+                "grid",
+                format!("{:?}", self.grid),
+                "every dimension must be even and in 2..=2048 (the 1:2 labels halve it)",
+            ));
         }
         if self.grid.iter().product::<usize>() > 1 << 25 {
-            return Err(SynthError::config("grid", format!("{:?}", self.grid), "at most 2^25 voxels (16 x SemanticKITTI's)"));
+            return Err(SynthError::config(
+                "grid",
+                format!("{:?}", self.grid),
+                "at most 2^25 voxels (16 x SemanticKITTI's)",
+            ));
         }
         let (w, h) = self.image;
         if !(1..=8192).contains(&w) || !(1..=8192).contains(&h) {
-            return Err(SynthError::config("image", format!("{w}x{h}"), "width and height must be in 1..=8192"));
+            return Err(SynthError::config(
+                "image",
+                format!("{w}x{h}"),
+                "width and height must be in 1..=8192",
+            ));
         }
         Ok(())
     }
@@ -154,14 +198,22 @@ impl SynthConfig {
 /// odometry sequence 00, scaled from [`REFERENCE_IMAGE`] when the size differs.
 pub fn calibration(image: (u32, u32)) -> Calib {
     let base = Calib::kitti_odometry_00();
-    if image == REFERENCE_IMAGE { base } else { base.scaled_to(REFERENCE_IMAGE, image) }
+    if image == REFERENCE_IMAGE {
+        base
+    } else {
+        base.scaled_to(REFERENCE_IMAGE, image)
+    }
 }
 
 /// The label grid of `dims` voxels: the descriptor's origin and extent (voxel size
 /// `0.2 m * 256 / dims[0]`).
 pub fn label_grid(dataset: &Dataset, dims: [usize; 3]) -> raycast::Geom {
     let g = dataset.grid;
-    raycast::Geom { dims, origin: g.origin, voxel: g.voxel_size * g.dims[0] as f32 / dims[0].max(1) as f32 }
+    raycast::Geom {
+        dims,
+        origin: g.origin,
+        voxel: g.voxel_size * g.dims[0] as f32 / dims[0].max(1) as f32,
+    }
 }
 
 /// The in-memory simulation of sequence `seq` of `cfg` (what [`generate`] writes for it).
@@ -171,7 +223,14 @@ pub fn simulate(cfg: &SynthConfig, seq: &str) -> Result<sequence::SequenceSim, S
     let calib = calibration(cfg.image);
     let cam = camera::Camera::new(&calib.p[2], &calib.tr, cfg.image.0, cfg.image.1)?;
     let ood = cfg.ood_sequences.iter().any(|s| s == seq);
-    Ok(sequence::SequenceSim::new(cfg.seed, seq, cfg.frames, ood, cam, label_grid(&dataset, cfg.grid)))
+    Ok(sequence::SequenceSim::new(
+        cfg.seed,
+        seq,
+        cfg.frames,
+        ood,
+        cam,
+        label_grid(&dataset, cfg.grid),
+    ))
 }
 
 /// Generates the dataset of `cfg` under `cfg.out`, calling `progress` after every frame.
@@ -204,5 +263,8 @@ pub fn generate(cfg: &SynthConfig, progress: &Progress<'_>) -> Result<SynthSumma
         let ood = cfg.ood_sequences.contains(seq);
         sequences.push(sequence::generate_sequence(&shared, seq, ood, progress)?);
     }
-    Ok(SynthSummary { classes: dataset.classes.clone(), sequences })
+    Ok(SynthSummary {
+        classes: dataset.classes.clone(),
+        sequences,
+    })
 }

@@ -104,7 +104,10 @@ impl Material {
     /// The material of a code (unknown codes are empty).
     #[inline]
     pub fn from_code(code: u8) -> Material {
-        MATERIALS.get(usize::from(code)).copied().unwrap_or(Material::Empty)
+        MATERIALS
+            .get(usize::from(code))
+            .copied()
+            .unwrap_or(Material::Empty)
     }
 
     /// The SemanticKITTI raw id written to `.label` files.

@@ -36,7 +36,11 @@ impl V3 {
     /// Cross product.
     #[inline]
     pub fn cross(self, o: V3) -> V3 {
-        V3::new(self.y * o.z - self.z * o.y, self.z * o.x - self.x * o.z, self.x * o.y - self.y * o.x)
+        V3::new(
+            self.y * o.z - self.z * o.y,
+            self.z * o.x - self.x * o.z,
+            self.x * o.y - self.y * o.x,
+        )
     }
 
     /// Euclidean length.
@@ -137,12 +141,18 @@ pub type M3 = [[f64; 3]; 3];
 /// `m @ v`.
 #[inline]
 pub fn mat_vec(m: &M3, v: [f64; 3]) -> [f64; 3] {
-    [m[0][0] * v[0] + m[0][1] * v[1] + m[0][2] * v[2], m[1][0] * v[0] + m[1][1] * v[1] + m[1][2] * v[2], m[2][0] * v[0] + m[2][1] * v[1] + m[2][2] * v[2]]
+    [
+        m[0][0] * v[0] + m[0][1] * v[1] + m[0][2] * v[2],
+        m[1][0] * v[0] + m[1][1] * v[1] + m[1][2] * v[2],
+        m[2][0] * v[0] + m[2][1] * v[1] + m[2][2] * v[2],
+    ]
 }
 
 /// The determinant.
 pub fn det3(m: &M3) -> f64 {
-    m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1]) - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0]) + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
+    m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
+        - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+        + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
 }
 
 /// The inverse, or `None` for a (near-)singular matrix.
@@ -151,7 +161,8 @@ pub fn inv3(m: &M3) -> Option<M3> {
     if !d.is_finite() || d.abs() < 1e-12 {
         return None;
     }
-    let c = |r0: usize, c0: usize, r1: usize, c1: usize| m[r0][c0] * m[r1][c1] - m[r0][c1] * m[r1][c0];
+    let c =
+        |r0: usize, c0: usize, r1: usize, c1: usize| m[r0][c0] * m[r1][c1] - m[r0][c1] * m[r1][c0];
     Some([
         [c(1, 1, 2, 2) / d, -c(0, 1, 2, 2) / d, c(0, 1, 1, 2) / d],
         [-c(1, 0, 2, 2) / d, c(0, 0, 2, 2) / d, -c(0, 0, 1, 2) / d],
@@ -175,7 +186,12 @@ pub fn mat4_mul(a: &M4, b: &M4) -> M4 {
 
 /// A 3x4 row-major matrix as a 4x4 with the row (0 0 0 1) appended.
 pub fn mat4_from_34(m: &[f64; 12]) -> M4 {
-    [[m[0], m[1], m[2], m[3]], [m[4], m[5], m[6], m[7]], [m[8], m[9], m[10], m[11]], [0.0, 0.0, 0.0, 1.0]]
+    [
+        [m[0], m[1], m[2], m[3]],
+        [m[4], m[5], m[6], m[7]],
+        [m[8], m[9], m[10], m[11]],
+        [0.0, 0.0, 0.0, 1.0],
+    ]
 }
 
 /// The top three rows of a 4x4 as a 3x4 row-major matrix.
@@ -191,10 +207,19 @@ pub fn mat34_from_4(m: &M4) -> [f64; 12] {
 
 /// The inverse of an affine 4x4 (general 3x3 block), or `None` if singular.
 pub fn inv_affine(m: &M4) -> Option<M4> {
-    let r = [[m[0][0], m[0][1], m[0][2]], [m[1][0], m[1][1], m[1][2]], [m[2][0], m[2][1], m[2][2]]];
+    let r = [
+        [m[0][0], m[0][1], m[0][2]],
+        [m[1][0], m[1][1], m[1][2]],
+        [m[2][0], m[2][1], m[2][2]],
+    ];
     let ri = inv3(&r)?;
     let t = mat_vec(&ri, [m[0][3], m[1][3], m[2][3]]);
-    Some([[ri[0][0], ri[0][1], ri[0][2], -t[0]], [ri[1][0], ri[1][1], ri[1][2], -t[1]], [ri[2][0], ri[2][1], ri[2][2], -t[2]], [0.0, 0.0, 0.0, 1.0]])
+    Some([
+        [ri[0][0], ri[0][1], ri[0][2], -t[0]],
+        [ri[1][0], ri[1][1], ri[1][2], -t[1]],
+        [ri[2][0], ri[2][1], ri[2][2], -t[2]],
+        [0.0, 0.0, 0.0, 1.0],
+    ])
 }
 
 /// The vehicle's planar pose in the street (world) frame: `world_from_velo(p) = R(yaw) p +
@@ -211,13 +236,21 @@ pub struct Pose2 {
 
 impl Pose2 {
     /// The identity pose.
-    pub const IDENTITY: Pose2 = Pose2 { x: 0.0, y: 0.0, yaw: 0.0 };
+    pub const IDENTITY: Pose2 = Pose2 {
+        x: 0.0,
+        y: 0.0,
+        yaw: 0.0,
+    };
 
     /// A velodyne-frame point in the world frame.
     #[inline]
     pub fn apply(&self, p: [f64; 3]) -> [f64; 3] {
         let (s, c) = self.yaw.sin_cos();
-        [c * p[0] - s * p[1] + self.x, s * p[0] + c * p[1] + self.y, p[2]]
+        [
+            c * p[0] - s * p[1] + self.x,
+            s * p[0] + c * p[1] + self.y,
+            p[2],
+        ]
     }
 
     /// A velodyne-frame direction in the world frame.
@@ -239,13 +272,22 @@ impl Pose2 {
     /// other.apply(p)`.
     pub fn relative(&self, other: &Pose2) -> Pose2 {
         let t = self.inverse_apply([other.x, other.y, 0.0]);
-        Pose2 { x: t[0], y: t[1], yaw: other.yaw - self.yaw }
+        Pose2 {
+            x: t[0],
+            y: t[1],
+            yaw: other.yaw - self.yaw,
+        }
     }
 
     /// As a 4x4 world-from-velodyne matrix.
     pub fn matrix(&self) -> M4 {
         let (s, c) = self.yaw.sin_cos();
-        [[c, -s, 0.0, self.x], [s, c, 0.0, self.y], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]]
+        [
+            [c, -s, 0.0, self.x],
+            [s, c, 0.0, self.y],
+            [0.0, 0.0, 1.0, 0.0],
+            [0.0, 0.0, 0.0, 1.0],
+        ]
     }
 }
 
@@ -256,8 +298,16 @@ mod tests {
 
     #[test]
     fn pose_round_trips_and_relative_composes() {
-        let a = Pose2 { x: 3.0, y: -1.0, yaw: 0.3 };
-        let b = Pose2 { x: 7.5, y: 0.4, yaw: -0.1 };
+        let a = Pose2 {
+            x: 3.0,
+            y: -1.0,
+            yaw: 0.3,
+        };
+        let b = Pose2 {
+            x: 7.5,
+            y: 0.4,
+            yaw: -0.1,
+        };
         let p = [1.0, 2.0, -0.5];
         let w = a.apply(p);
         let back = a.inverse_apply(w);
@@ -283,7 +333,12 @@ mod tests {
             }
         }
         assert!(inv3(&[[1.0, 2.0, 3.0], [2.0, 4.0, 6.0], [0.0, 0.0, 1.0]]).is_none());
-        let p = Pose2 { x: 1.0, y: 2.0, yaw: 0.7 }.matrix();
+        let p = Pose2 {
+            x: 1.0,
+            y: 2.0,
+            yaw: 0.7,
+        }
+        .matrix();
         let pi = inv_affine(&p).unwrap();
         let id = mat4_mul(&p, &pi);
         for r in 0..4 {

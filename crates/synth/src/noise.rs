@@ -8,8 +8,12 @@ use crate::rng::{mix64, unit};
 #[inline]
 pub fn lattice(x: i32, y: i32, z: i32, salt: u64) -> f32 {
     let h = (x as u32 as u64).wrapping_mul(0x8CB9_2BA7_2F3D_8DD7)
-        ^ (y as u32 as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15).rotate_left(21)
-        ^ (z as u32 as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F).rotate_left(42)
+        ^ (y as u32 as u64)
+            .wrapping_mul(0x9E37_79B9_7F4A_7C15)
+            .rotate_left(21)
+        ^ (z as u32 as u64)
+            .wrapping_mul(0xC2B2_AE3D_27D4_EB4F)
+            .rotate_left(42)
         ^ salt;
     unit(mix64(h))
 }
@@ -35,7 +39,11 @@ fn lerp(a: f32, b: f32, t: f32) -> f32 {
 pub fn value3(p: [f32; 3], salt: u64) -> f32 {
     let (x, y, z) = (ifloor(p[0]), ifloor(p[1]), ifloor(p[2]));
     let f = [x as f32, y as f32, z as f32];
-    let t = [smooth(p[0] - f[0]), smooth(p[1] - f[1]), smooth(p[2] - f[2])];
+    let t = [
+        smooth(p[0] - f[0]),
+        smooth(p[1] - f[1]),
+        smooth(p[2] - f[2]),
+    ];
     let c = |dx: i32, dy: i32, dz: i32| lattice(x + dx, y + dy, z + dz, salt);
     let x00 = lerp(c(0, 0, 0), c(1, 0, 0), t[0]);
     let x10 = lerp(c(0, 1, 0), c(1, 1, 0), t[0]);
@@ -50,7 +58,11 @@ pub fn value2(px: f32, py: f32, salt: u64) -> f32 {
     let (fx, fy) = (x as f32, y as f32);
     let (tx, ty) = (smooth(px - fx), smooth(py - fy));
     let a = lerp(lattice(x, y, 0, salt), lattice(x + 1, y, 0, salt), tx);
-    let b = lerp(lattice(x, y + 1, 0, salt), lattice(x + 1, y + 1, 0, salt), tx);
+    let b = lerp(
+        lattice(x, y + 1, 0, salt),
+        lattice(x + 1, y + 1, 0, salt),
+        tx,
+    );
     lerp(a, b, ty)
 }
 
@@ -58,7 +70,11 @@ pub fn value2(px: f32, py: f32, salt: u64) -> f32 {
 pub fn fbm3(p: [f32; 3], octaves: u32, salt: u64) -> f32 {
     let (mut sum, mut amp, mut norm, mut freq) = (0.0, 1.0, 0.0, 1.0);
     for o in 0..octaves {
-        sum += amp * value3([p[0] * freq, p[1] * freq, p[2] * freq], salt.wrapping_add(u64::from(o).wrapping_mul(0x632B_E59B_D9B4_E019)));
+        sum += amp
+            * value3(
+                [p[0] * freq, p[1] * freq, p[2] * freq],
+                salt.wrapping_add(u64::from(o).wrapping_mul(0x632B_E59B_D9B4_E019)),
+            );
         norm += amp;
         amp *= 0.5;
         freq *= 2.03;
@@ -70,7 +86,12 @@ pub fn fbm3(p: [f32; 3], octaves: u32, salt: u64) -> f32 {
 pub fn fbm2(px: f32, py: f32, octaves: u32, salt: u64) -> f32 {
     let (mut sum, mut amp, mut norm, mut freq) = (0.0, 1.0, 0.0, 1.0);
     for o in 0..octaves {
-        sum += amp * value2(px * freq, py * freq, salt.wrapping_add(u64::from(o).wrapping_mul(0x632B_E59B_D9B4_E019)));
+        sum += amp
+            * value2(
+                px * freq,
+                py * freq,
+                salt.wrapping_add(u64::from(o).wrapping_mul(0x632B_E59B_D9B4_E019)),
+            );
         norm += amp;
         amp *= 0.5;
         freq *= 2.03;

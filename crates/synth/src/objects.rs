@@ -21,11 +21,25 @@ fn v(x: f32, y: f32, z: f32) -> V3 {
 }
 
 fn wheel(x: f32, y: f32, r: f32, half: f32, c: Cell) -> Part {
-    Part::new(Shape::CylY { c: v(x, y, r), r, half_len: half.max(MIN_HALF * 0.75) }, c)
+    Part::new(
+        Shape::CylY {
+            c: v(x, y, r),
+            r,
+            half_len: half.max(MIN_HALF * 0.75),
+        },
+        c,
+    )
 }
 
 fn tube(a: V3, b: V3, r: f32, c: Cell) -> Part {
-    Part::new(Shape::Capsule { a, b, r: r.max(MIN_HALF) }, c)
+    Part::new(
+        Shape::Capsule {
+            a,
+            b,
+            r: r.max(MIN_HALF),
+        },
+        c,
+    )
 }
 
 /// A car: lower body, glass cabin with a roof, four wheels. Length 3.8-4.8 m.
@@ -45,8 +59,16 @@ pub fn car(rng: &mut Rng, m: Material) -> Vec<Part> {
         wheel(wx, -(w / 2.0 - 0.15), 0.32, 0.15, tyre),
         wheel(-wx, w / 2.0 - 0.15, 0.32, 0.15, tyre),
         wheel(-wx, -(w / 2.0 - 0.15), 0.32, 0.15, tyre),
-        bx(v(cab_c, 0.0, h - 0.1), v(cab_h - 0.1, w / 2.0 - 0.15, 0.1), body),
-        bx(v(cab_c, 0.0, (0.95 + h) / 2.0), v(cab_h, w / 2.0 - 0.1, (h - 0.95) / 2.0), glass),
+        bx(
+            v(cab_c, 0.0, h - 0.1),
+            v(cab_h - 0.1, w / 2.0 - 0.15, 0.1),
+            body,
+        ),
+        bx(
+            v(cab_c, 0.0, (0.95 + h) / 2.0),
+            v(cab_h, w / 2.0 - 0.1, (h - 0.95) / 2.0),
+            glass,
+        ),
         bx(v(0.0, 0.0, 0.6), v(l / 2.0, w / 2.0, 0.35), body),
     ]
 }
@@ -60,7 +82,11 @@ pub fn truck(rng: &mut Rng, m: Material) -> Vec<Part> {
     let hc = rng.range(2.7, 3.1);
     let hb = rng.range(3.0, 3.6);
     let paint = rng.below(PAINTS) as u8;
-    let cargo_paint = if rng.chance(0.6) { 0 } else { rng.below(PAINTS) as u8 };
+    let cargo_paint = if rng.chance(0.6) {
+        0
+    } else {
+        rng.below(PAINTS) as u8
+    };
     let body = cell(m, part::BODY | paint);
     let glass = cell(m, part::GLASS | paint);
     let cargo = cell(m, part::CARGO | cargo_paint);
@@ -72,10 +98,22 @@ pub fn truck(rng: &mut Rng, m: Material) -> Vec<Part> {
         parts.push(wheel(x, w / 2.0 - 0.2, 0.5, 0.2, tyre));
         parts.push(wheel(x, -(w / 2.0 - 0.2), 0.5, 0.2, tyre));
     }
-    parts.push(bx(v(front - 0.15, 0.0, (1.6 + hc - 0.2) / 2.0), v(0.15, w / 2.0 - 0.1, (hc - 0.2 - 1.6) / 2.0), glass));
-    parts.push(bx(v(front - lc / 2.0, 0.0, (0.5 + hc) / 2.0), v(lc / 2.0, w / 2.0, (hc - 0.5) / 2.0), body));
+    parts.push(bx(
+        v(front - 0.15, 0.0, (1.6 + hc - 0.2) / 2.0),
+        v(0.15, w / 2.0 - 0.1, (hc - 0.2 - 1.6) / 2.0),
+        glass,
+    ));
+    parts.push(bx(
+        v(front - lc / 2.0, 0.0, (0.5 + hc) / 2.0),
+        v(lc / 2.0, w / 2.0, (hc - 0.5) / 2.0),
+        body,
+    ));
     let box_front = front - lc - 0.3;
-    parts.push(bx(v((box_front - front) / 2.0, 0.0, (0.95 + hb) / 2.0), v((box_front + front) / 2.0, w / 2.0 + 0.05, (hb - 0.95) / 2.0), cargo));
+    parts.push(bx(
+        v((box_front - front) / 2.0, 0.0, (0.95 + hb) / 2.0),
+        v((box_front + front) / 2.0, w / 2.0 + 0.05, (hb - 0.95) / 2.0),
+        cargo,
+    ));
     parts.push(bx(v(0.0, 0.0, 0.7), v(l / 2.0, w / 2.0 - 0.2, 0.25), dark));
     parts
 }
@@ -94,9 +132,21 @@ pub fn bus(rng: &mut Rng, m: Material) -> Vec<Part> {
         parts.push(wheel(x, w / 2.0 - 0.2, 0.5, 0.2, tyre));
         parts.push(wheel(x, -(w / 2.0 - 0.2), 0.5, 0.2, tyre));
     }
-    parts.push(bx(v(0.0, 0.0, 1.95), v(l / 2.0 - 0.25, w / 2.0 + 0.02, 0.55), glass));
-    parts.push(bx(v(l / 2.0 - 0.1, 0.0, 1.75), v(0.1, w / 2.0 - 0.1, 0.75), glass));
-    parts.push(bx(v(0.0, 0.0, (0.35 + h) / 2.0), v(l / 2.0, w / 2.0, (h - 0.35) / 2.0), body));
+    parts.push(bx(
+        v(0.0, 0.0, 1.95),
+        v(l / 2.0 - 0.25, w / 2.0 + 0.02, 0.55),
+        glass,
+    ));
+    parts.push(bx(
+        v(l / 2.0 - 0.1, 0.0, 1.75),
+        v(0.1, w / 2.0 - 0.1, 0.75),
+        glass,
+    ));
+    parts.push(bx(
+        v(0.0, 0.0, (0.35 + h) / 2.0),
+        v(l / 2.0, w / 2.0, (h - 0.35) / 2.0),
+        body,
+    ));
     parts
 }
 
@@ -114,7 +164,11 @@ pub fn trailer(rng: &mut Rng, m: Material) -> Vec<Part> {
         wheel(0.0, w / 2.0 - 0.15, 0.35, 0.15, tyre),
         wheel(0.0, -(w / 2.0 - 0.15), 0.35, 0.15, tyre),
         bx(v(0.3, 0.0, 1.5), v(0.6, w / 2.0 + 0.02, 0.3), glass),
-        bx(v(0.0, 0.0, (0.45 + h) / 2.0), v(l / 2.0, w / 2.0, (h - 0.45) / 2.0), body),
+        bx(
+            v(0.0, 0.0, (0.45 + h) / 2.0),
+            v(l / 2.0, w / 2.0, (h - 0.45) / 2.0),
+            body,
+        ),
         tube(v(l / 2.0, 0.0, 0.45), v(l / 2.0 + 1.0, 0.0, 0.4), 0.1, dark),
     ]
 }
@@ -155,8 +209,20 @@ fn motorcycle_parts(m: Material, paint: u8) -> Vec<Part> {
     vec![
         wheel(-0.7, 0.0, 0.31, 0.1, tyre),
         wheel(0.7, 0.0, 0.31, 0.1, tyre),
-        Part::new(Shape::Ellipsoid { c: v(0.2, 0.0, 0.9), r: v(0.32, 0.2, 0.17) }, body),
-        Part::new(Shape::Ellipsoid { c: v(-0.05, 0.0, 0.62), r: v(0.62, 0.22, 0.24) }, frame),
+        Part::new(
+            Shape::Ellipsoid {
+                c: v(0.2, 0.0, 0.9),
+                r: v(0.32, 0.2, 0.17),
+            },
+            body,
+        ),
+        Part::new(
+            Shape::Ellipsoid {
+                c: v(-0.05, 0.0, 0.62),
+                r: v(0.62, 0.22, 0.24),
+            },
+            frame,
+        ),
         bx(v(-0.3, 0.0, 0.88), v(0.32, 0.15, 0.08), frame),
         tube(v(0.7, 0.0, 0.31), v(0.5, 0.0, 1.02), 0.05, frame),
         tube(v(0.48, -0.36, 1.07), v(0.48, 0.36, 1.07), 0.03, frame),
@@ -179,15 +245,47 @@ pub fn person(rng: &mut Rng, m: Material, gait: Gait) -> Vec<Part> {
     let legs = cell(m, part::LEGS | rng.below(16) as u8);
     let skin = cell(m, part::SKIN | rng.below(16) as u8);
     let hair = cell(m, part::HAIR | rng.below(16) as u8);
-    let stride = if gait == Gait::Walking { 0.28 * s } else { 0.03 };
+    let stride = if gait == Gait::Walking {
+        0.28 * s
+    } else {
+        0.03
+    };
     let hip = 0.92 * s;
     let sh = 1.42 * s;
     vec![
-        Part::new(Shape::Ellipsoid { c: v(0.0, 0.0, 1.71 * s), r: v(0.12, 0.11, 0.07) }, hair),
-        Part::new(Shape::Ellipsoid { c: v(0.0, 0.0, 1.62 * s), r: v(0.12, 0.11, 0.13 * s) }, skin),
-        Part::new(Shape::Ellipsoid { c: v(0.0, 0.0, 1.18 * s), r: v(0.15, 0.22, 0.3 * s) }, shirt),
-        tube(v(0.0, 0.24, sh), v(-stride * 0.6, 0.28, 0.85 * s), 0.05, shirt),
-        tube(v(0.0, -0.24, sh), v(stride * 0.6, -0.28, 0.85 * s), 0.05, shirt),
+        Part::new(
+            Shape::Ellipsoid {
+                c: v(0.0, 0.0, 1.71 * s),
+                r: v(0.12, 0.11, 0.07),
+            },
+            hair,
+        ),
+        Part::new(
+            Shape::Ellipsoid {
+                c: v(0.0, 0.0, 1.62 * s),
+                r: v(0.12, 0.11, 0.13 * s),
+            },
+            skin,
+        ),
+        Part::new(
+            Shape::Ellipsoid {
+                c: v(0.0, 0.0, 1.18 * s),
+                r: v(0.15, 0.22, 0.3 * s),
+            },
+            shirt,
+        ),
+        tube(
+            v(0.0, 0.24, sh),
+            v(-stride * 0.6, 0.28, 0.85 * s),
+            0.05,
+            shirt,
+        ),
+        tube(
+            v(0.0, -0.24, sh),
+            v(stride * 0.6, -0.28, 0.85 * s),
+            0.05,
+            shirt,
+        ),
         tube(v(0.0, 0.1, hip), v(stride, 0.1, 0.06), 0.07, legs),
         tube(v(0.0, -0.1, hip), v(-stride, -0.1, 0.06), 0.07, legs),
     ]
@@ -201,23 +299,79 @@ pub fn rider(rng: &mut Rng, m: Material, motor: bool) -> Vec<Part> {
     let skin = cell(m, part::SKIN | rng.below(16) as u8);
     let hair = cell(m, part::HAIR | rng.below(16) as u8);
     let seat_z = if motor { 0.92 } else { 0.95 };
-    let (seat_x, bar_x, bar_z) = if motor { (-0.3, 0.48, 1.07) } else { (-0.18, 0.4, 1.02) };
+    let (seat_x, bar_x, bar_z) = if motor {
+        (-0.3, 0.48, 1.07)
+    } else {
+        (-0.18, 0.4, 1.02)
+    };
     let lean = if motor { 0.15 } else { 0.22 };
     let torso_c = v(seat_x + lean, 0.0, seat_z + 0.33);
     let head_c = v(seat_x + 2.0 * lean + 0.05, 0.0, seat_z + 0.78);
     let mut parts = vec![
-        Part::new(Shape::Ellipsoid { c: head_c + v(0.0, 0.0, 0.06), r: v(0.14, 0.13, 0.12) }, hair),
-        Part::new(Shape::Ellipsoid { c: head_c, r: v(0.12, 0.11, 0.13) }, skin),
-        Part::new(Shape::Ellipsoid { c: torso_c, r: v(0.16, 0.21, 0.28) }, shirt),
-        tube(torso_c + v(0.05, 0.22, 0.18), v(bar_x, 0.26, bar_z), 0.05, shirt),
-        tube(torso_c + v(0.05, -0.22, 0.18), v(bar_x, -0.26, bar_z), 0.05, shirt),
-        tube(v(seat_x, 0.12, seat_z), v(seat_x + 0.35, 0.16, seat_z - 0.2), 0.07, legs),
-        tube(v(seat_x + 0.35, 0.16, seat_z - 0.2), v(seat_x + 0.2, 0.16, 0.3), 0.07, legs),
-        tube(v(seat_x, -0.12, seat_z), v(seat_x + 0.35, -0.16, seat_z - 0.2), 0.07, legs),
-        tube(v(seat_x + 0.35, -0.16, seat_z - 0.2), v(seat_x + 0.2, -0.16, 0.3), 0.07, legs),
+        Part::new(
+            Shape::Ellipsoid {
+                c: head_c + v(0.0, 0.0, 0.06),
+                r: v(0.14, 0.13, 0.12),
+            },
+            hair,
+        ),
+        Part::new(
+            Shape::Ellipsoid {
+                c: head_c,
+                r: v(0.12, 0.11, 0.13),
+            },
+            skin,
+        ),
+        Part::new(
+            Shape::Ellipsoid {
+                c: torso_c,
+                r: v(0.16, 0.21, 0.28),
+            },
+            shirt,
+        ),
+        tube(
+            torso_c + v(0.05, 0.22, 0.18),
+            v(bar_x, 0.26, bar_z),
+            0.05,
+            shirt,
+        ),
+        tube(
+            torso_c + v(0.05, -0.22, 0.18),
+            v(bar_x, -0.26, bar_z),
+            0.05,
+            shirt,
+        ),
+        tube(
+            v(seat_x, 0.12, seat_z),
+            v(seat_x + 0.35, 0.16, seat_z - 0.2),
+            0.07,
+            legs,
+        ),
+        tube(
+            v(seat_x + 0.35, 0.16, seat_z - 0.2),
+            v(seat_x + 0.2, 0.16, 0.3),
+            0.07,
+            legs,
+        ),
+        tube(
+            v(seat_x, -0.12, seat_z),
+            v(seat_x + 0.35, -0.16, seat_z - 0.2),
+            0.07,
+            legs,
+        ),
+        tube(
+            v(seat_x + 0.35, -0.16, seat_z - 0.2),
+            v(seat_x + 0.2, -0.16, 0.3),
+            0.07,
+            legs,
+        ),
     ];
     let paint = rng.below(PAINTS) as u8;
-    parts.extend(if motor { motorcycle_parts(m, paint) } else { bicycle_parts(m, paint) });
+    parts.extend(if motor {
+        motorcycle_parts(m, paint)
+    } else {
+        bicycle_parts(m, paint)
+    });
     parts
 }
 
@@ -234,16 +388,39 @@ pub fn tree(rng: &mut Rng, max_reach: f32) -> Vec<Part> {
     let hue = rng.below(8) as u8;
     let leaves = cell(Material::Vegetation, hue);
     let bark = cell(Material::Trunk, rng.below(4) as u8);
-    let mut parts = vec![Part::new(Shape::CylZ { base: v(0.0, 0.0, -0.2), r: trunk_r, height: base + rz * 0.6 }, bark)];
+    let mut parts = vec![Part::new(
+        Shape::CylZ {
+            base: v(0.0, 0.0, -0.2),
+            r: trunk_r,
+            height: base + rz * 0.6,
+        },
+        bark,
+    )];
     parts.push(Part::new(
-        Shape::Blob { c: v(0.0, 0.0, base + rz), r: v(rc, rc * rng.range(0.85, 1.15), rz), amp: 0.3, freq: 1.1, salt: rng.next_u64() },
+        Shape::Blob {
+            c: v(0.0, 0.0, base + rz),
+            r: v(rc, rc * rng.range(0.85, 1.15), rz),
+            amp: 0.3,
+            freq: 1.1,
+            salt: rng.next_u64(),
+        },
         leaves,
     ));
     for _ in 0..rng.below(3) {
-        let off = v(rng.range(-0.6, 0.6) * rc, rng.range(-0.6, 0.6) * rc, rng.range(0.2, 0.9) * rz);
+        let off = v(
+            rng.range(-0.6, 0.6) * rc,
+            rng.range(-0.6, 0.6) * rc,
+            rng.range(0.2, 0.9) * rz,
+        );
         let r = rc * rng.range(0.45, 0.75);
         parts.push(Part::new(
-            Shape::Blob { c: v(0.0, 0.0, base + rz) + off, r: v(r, r, r * rng.range(0.7, 1.0)), amp: 0.3, freq: 1.4, salt: rng.next_u64() },
+            Shape::Blob {
+                c: v(0.0, 0.0, base + rz) + off,
+                r: v(r, r, r * rng.range(0.7, 1.0)),
+                amp: 0.3,
+                freq: 1.4,
+                salt: rng.next_u64(),
+            },
             leaves,
         ));
     }
@@ -255,7 +432,13 @@ pub fn bush(rng: &mut Rng) -> Vec<Part> {
     let r = rng.range(0.5, 1.4);
     let rz = rng.range(0.4, 1.0);
     vec![Part::new(
-        Shape::Blob { c: v(0.0, 0.0, rz * 0.7), r: v(r, r * rng.range(0.7, 1.2), rz), amp: 0.3, freq: 1.6, salt: rng.next_u64() },
+        Shape::Blob {
+            c: v(0.0, 0.0, rz * 0.7),
+            r: v(r, r * rng.range(0.7, 1.2), rz),
+            amp: 0.3,
+            freq: 1.6,
+            salt: rng.next_u64(),
+        },
         cell(Material::Vegetation, rng.below(8) as u8),
     )]
 }
@@ -263,7 +446,12 @@ pub fn bush(rng: &mut Rng) -> Vec<Part> {
 /// A hedge along local x: `len` long, `width` wide, `height` tall with a noisy surface.
 pub fn hedge(rng: &mut Rng, len: f32, width: f32, height: f32) -> Vec<Part> {
     vec![Part::new(
-        Shape::Hedge { c: v(0.0, 0.0, height / 2.0 - 0.1), h: v(len / 2.0, width / 2.0, height / 2.0 + 0.1), amp: 0.15, salt: rng.next_u64() },
+        Shape::Hedge {
+            c: v(0.0, 0.0, height / 2.0 - 0.1),
+            h: v(len / 2.0, width / 2.0, height / 2.0 + 0.1),
+            amp: 0.15,
+            salt: rng.next_u64(),
+        },
         cell(Material::Vegetation, rng.below(8) as u8),
     )]
 }
@@ -276,9 +464,20 @@ pub fn fence(len: f32, height: f32, style: u8) -> Vec<Part> {
     let n = (len / 2.4).floor().max(1.0) as i32;
     for i in 0..=n {
         let x = -len / 2.0 + len * i as f32 / n as f32;
-        parts.push(Part::new(Shape::CylZ { base: v(x, 0.0, -0.2), r: MIN_HALF, height: height + 0.3 }, c));
+        parts.push(Part::new(
+            Shape::CylZ {
+                base: v(x, 0.0, -0.2),
+                r: MIN_HALF,
+                height: height + 0.3,
+            },
+            c,
+        ));
     }
-    parts.push(bx(v(0.0, 0.0, (height - 0.2) / 2.0), v(len / 2.0, half_w, (height + 0.2) / 2.0), c));
+    parts.push(bx(
+        v(0.0, 0.0, (height - 0.2) / 2.0),
+        v(len / 2.0, half_w, (height + 0.2) / 2.0),
+        c,
+    ));
     parts
 }
 
@@ -291,10 +490,18 @@ pub fn building(rng: &mut Rng, l: f32, d: f32, h: f32, style: u8) -> Vec<Part> {
         // A pitched roof approximated by three receding slabs.
         for k in 0..3 {
             let kf = k as f32;
-            parts.push(bx(v(0.0, 0.0, h + 0.45 * kf + 0.225), v(l / 2.0 - 0.1, d / 2.0 - 0.3 - kf * d * 0.14, 0.225), cell(Material::Building, style | 0x80)));
+            parts.push(bx(
+                v(0.0, 0.0, h + 0.45 * kf + 0.225),
+                v(l / 2.0 - 0.1, d / 2.0 - 0.3 - kf * d * 0.14, 0.225),
+                cell(Material::Building, style | 0x80),
+            ));
         }
     }
-    parts.push(bx(v(0.0, 0.0, (h - 0.6) / 2.0), v(l / 2.0, d / 2.0, (h + 0.6) / 2.0), c));
+    parts.push(bx(
+        v(0.0, 0.0, (h - 0.6) / 2.0),
+        v(l / 2.0, d / 2.0, (h + 0.6) / 2.0),
+        c,
+    ));
     parts
 }
 
@@ -305,7 +512,14 @@ pub fn street_lamp(h: f32, arm: f32, style: u8) -> Vec<Part> {
     vec![
         bx(v(0.0, arm, h + 0.05), v(0.3, 0.18, MIN_HALF), c),
         tube(v(0.0, 0.0, h - 0.3), v(0.0, arm, h + 0.05), 0.05, c),
-        Part::new(Shape::CylZ { base: v(0.0, 0.0, -0.2), r: 0.17, height: h + 0.2 }, c),
+        Part::new(
+            Shape::CylZ {
+                base: v(0.0, 0.0, -0.2),
+                r: 0.17,
+                height: h + 0.2,
+            },
+            c,
+        ),
     ]
 }
 
@@ -319,12 +533,30 @@ pub fn sign_post(rng: &mut Rng, h: f32) -> Vec<Part> {
         let z = h - 0.75 * k as f32;
         let c = cell(Material::TrafficSign, rng.below(5) as u8);
         match rng.below(3) {
-            0 => parts.push(Part::new(Shape::CylX { c: v(0.12, 0.0, z), r: rng.range(0.3, 0.4), half_len: 0.1 }, c)),
+            0 => parts.push(Part::new(
+                Shape::CylX {
+                    c: v(0.12, 0.0, z),
+                    r: rng.range(0.3, 0.4),
+                    half_len: 0.1,
+                },
+                c,
+            )),
             1 => parts.push(bx(v(0.12, 0.0, z), v(0.1, 0.32, 0.32), c)),
-            _ => parts.push(bx(v(0.12, 0.0, z + 0.1), v(0.1, rng.range(0.6, 0.9), 0.35), c)),
+            _ => parts.push(bx(
+                v(0.12, 0.0, z + 0.1),
+                v(0.1, rng.range(0.6, 0.9), 0.35),
+                c,
+            )),
         }
     }
-    parts.push(Part::new(Shape::CylZ { base: v(0.0, 0.0, -0.2), r: MIN_HALF * 0.8, height: h + 0.3 }, pole));
+    parts.push(Part::new(
+        Shape::CylZ {
+            base: v(0.0, 0.0, -0.2),
+            r: MIN_HALF * 0.8,
+            height: h + 0.3,
+        },
+        pole,
+    ));
     parts
 }
 
@@ -341,7 +573,11 @@ mod tests {
         for ix in -40..40 {
             for iy in -40..40 {
                 for iz in -5..80 {
-                    let p = V3::new(ix as f32 * 0.2 + 0.1, iy as f32 * 0.2 + 0.1, iz as f32 * 0.2 + 0.1);
+                    let p = V3::new(
+                        ix as f32 * 0.2 + 0.1,
+                        iy as f32 * 0.2 + 0.1,
+                        iz as f32 * 0.2 + 0.1,
+                    );
                     if o.sample(p).is_some_and(|c| code_of(c) == m as u8) {
                         n += 1;
                     }
@@ -359,14 +595,22 @@ mod tests {
         assert!((600..2200).contains(&car), "car {car}");
         let bike = voxel_count(bicycle(&mut r, Material::Bicycle), Material::Bicycle);
         assert!((15..200).contains(&bike), "bicycle {bike}");
-        let p = voxel_count(person(&mut r, Material::Person, Gait::Walking), Material::Person);
+        let p = voxel_count(
+            person(&mut r, Material::Person, Gait::Walking),
+            Material::Person,
+        );
         assert!((25..260).contains(&p), "person {p}");
         // A thin lamp post survives voxelisation along its whole height.
         let lamp = street_lamp(6.0, 1.5, 0);
         let o = Object::new(Kind::Pole, V3::new(0.03, 0.11, 0.0), 0.0, lamp);
         for iz in 0..29 {
             let z = iz as f32 * 0.2 + 0.1;
-            let hit = (-2..=2).any(|ix| (-2..=2).any(|iy| o.sample(V3::new(ix as f32 * 0.2 + 0.1, iy as f32 * 0.2 + 0.1, z)).is_some()));
+            let hit = (-2..=2).any(|ix| {
+                (-2..=2).any(|iy| {
+                    o.sample(V3::new(ix as f32 * 0.2 + 0.1, iy as f32 * 0.2 + 0.1, z))
+                        .is_some()
+                })
+            });
             assert!(hit, "lamp post has a hole at z {z}");
         }
     }

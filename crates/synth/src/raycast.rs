@@ -65,7 +65,13 @@ pub struct Step {
 /// until it returns true; returns that step, or `None` if the ray leaves the grid (or
 /// reaches t_max) first.
 #[inline]
-pub fn walk<F: FnMut(&Step) -> bool>(g: &Geom, o: [f32; 3], d: [f32; 3], t_max: f32, visit: F) -> Option<Step> {
+pub fn walk<F: FnMut(&Step) -> bool>(
+    g: &Geom,
+    o: [f32; 3],
+    d: [f32; 3],
+    t_max: f32,
+    visit: F,
+) -> Option<Step> {
     walk_cells(g.dims, g.origin, [g.voxel; 3], o, d, t_max, visit)
 }
 
@@ -85,7 +91,11 @@ pub fn walk_cells<F: FnMut(&Step) -> bool>(
     }
     // Grid units: cell k spans [k, k + 1) along each axis; q is the direction in them and
     // inv its reciprocal (one division per axis for the whole walk).
-    let p = [(o[0] - origin[0]) / size[0], (o[1] - origin[1]) / size[1], (o[2] - origin[2]) / size[2]];
+    let p = [
+        (o[0] - origin[0]) / size[0],
+        (o[1] - origin[1]) / size[1],
+        (o[2] - origin[2]) / size[2],
+    ];
     let q = [d[0] / size[0], d[1] / size[1], d[2] / size[2]];
     let n = [dims[0] as f32, dims[1] as f32, dims[2] as f32];
     let mut inv = [0f32; 3];
@@ -136,7 +146,11 @@ pub fn walk_cells<F: FnMut(&Step) -> bool>(
             t_delta[a] = -inv[a];
         }
     }
-    let g = Geom { dims, origin, voxel: 1.0 };
+    let g = Geom {
+        dims,
+        origin,
+        voxel: 1.0,
+    };
     let (dy, dz) = (g.dims[1], g.dims[2]);
     let mut t = t_enter;
     let mut axis = enter_axis;
@@ -150,7 +164,13 @@ pub fn walk_cells<F: FnMut(&Step) -> bool>(
         };
         let tn = t_next[a];
         let cell = [c[0] as usize, c[1] as usize, c[2] as usize];
-        let s = Step { cell, index: (cell[0] * dy + cell[1]) * dz + cell[2], t0: t, t1: tn.min(t_exit), axis };
+        let s = Step {
+            cell,
+            index: (cell[0] * dy + cell[1]) * dz + cell[2],
+            t0: t,
+            t1: tn.min(t_exit),
+            axis,
+        };
         if visit(&s) {
             return Some(s);
         }
@@ -192,49 +212,94 @@ impl Blocks {
     /// The blocks of a grid whose cell `i` is occupied when `occ(i)`.
     pub fn build(g: &Geom, occ: impl Fn(usize) -> bool + Sync) -> Blocks {
         use rayon::prelude::*;
-        let dims = [g.dims[0].div_ceil(BLOCK[0]), g.dims[1].div_ceil(BLOCK[1]), g.dims[2].div_ceil(BLOCK[2])];
+        let dims = [
+            g.dims[0].div_ceil(BLOCK[0]),
+            g.dims[1].div_ceil(BLOCK[1]),
+            g.dims[2].div_ceil(BLOCK[2]),
+        ];
         let mut occupied = vec![false; dims[0] * dims[1] * dims[2]];
-        occupied.par_chunks_mut(dims[1] * dims[2]).enumerate().for_each(|(bx, out)| {
-            for x in bx * BLOCK[0]..((bx + 1) * BLOCK[0]).min(g.dims[0]) {
-                for y in 0..g.dims[1] {
-                    let by = y / BLOCK[1];
-                    for z in 0..g.dims[2] {
-                        if occ(g.index([x, y, z])) {
-                            out[by * dims[2] + z / BLOCK[2]] = true;
+        occupied
+            .par_chunks_mut(dims[1] * dims[2])
+            .enumerate()
+            .for_each(|(bx, out)| {
+                for x in bx * BLOCK[0]..((bx + 1) * BLOCK[0]).min(g.dims[0]) {
+                    for y in 0..g.dims[1] {
+                        let by = y / BLOCK[1];
+                        for z in 0..g.dims[2] {
+                            if occ(g.index([x, y, z])) {
+                                out[by * dims[2] + z / BLOCK[2]] = true;
+                            }
                         }
                     }
                 }
-            }
-        });
-        let super_dims = [dims[0].div_ceil(SUPER[0]), dims[1].div_ceil(SUPER[1]), dims[2].div_ceil(SUPER[2])];
+            });
+        let super_dims = [
+            dims[0].div_ceil(SUPER[0]),
+            dims[1].div_ceil(SUPER[1]),
+            dims[2].div_ceil(SUPER[2]),
+        ];
         let mut super_occupied = vec![false; super_dims[0] * super_dims[1] * super_dims[2]];
         for bx in 0..dims[0] {
             for by in 0..dims[1] {
                 for bz in 0..dims[2] {
                     if occupied[(bx * dims[1] + by) * dims[2] + bz] {
-                        super_occupied[((bx / SUPER[0]) * super_dims[1] + by / SUPER[1]) * super_dims[2] + bz / SUPER[2]] = true;
+                        super_occupied[((bx / SUPER[0]) * super_dims[1] + by / SUPER[1])
+                            * super_dims[2]
+                            + bz / SUPER[2]] = true;
                     }
                 }
             }
         }
-        Blocks { dims, occupied, super_dims, super_occupied }
+        Blocks {
+            dims,
+            occupied,
+            super_dims,
+            super_occupied,
+        }
     }
 }
 
 /// The first cell along `o + t d` (t in [0, t_max]) for which `occ(index)` holds, skipping
 /// empty blocks; the same answer as [`walk`] with `occ` as the visitor, faster.
 #[inline]
-pub fn first_hit(g: &Geom, blocks: &Blocks, o: [f32; 3], d: [f32; 3], t_max: f32, occ: impl Fn(usize) -> bool) -> Option<Step> {
-    let size = [g.voxel * BLOCK[0] as f32, g.voxel * BLOCK[1] as f32, g.voxel * BLOCK[2] as f32];
-    let super_size = [size[0] * SUPER[0] as f32, size[1] * SUPER[1] as f32, size[2] * SUPER[2] as f32];
+pub fn first_hit(
+    g: &Geom,
+    blocks: &Blocks,
+    o: [f32; 3],
+    d: [f32; 3],
+    t_max: f32,
+    occ: impl Fn(usize) -> bool,
+) -> Option<Step> {
+    let size = [
+        g.voxel * BLOCK[0] as f32,
+        g.voxel * BLOCK[1] as f32,
+        g.voxel * BLOCK[2] as f32,
+    ];
+    let super_size = [
+        size[0] * SUPER[0] as f32,
+        size[1] * SUPER[1] as f32,
+        size[2] * SUPER[2] as f32,
+    ];
     let mut found = None;
     walk_cells(blocks.super_dims, g.origin, super_size, o, d, t_max, |sb| {
         if !blocks.super_occupied[sb.index] {
             return false;
         }
-        let b0 = [sb.cell[0] * SUPER[0], sb.cell[1] * SUPER[1], sb.cell[2] * SUPER[2]];
-        let bsub = [SUPER[0].min(blocks.dims[0] - b0[0]), SUPER[1].min(blocks.dims[1] - b0[1]), SUPER[2].min(blocks.dims[2] - b0[2])];
-        let borigin = [g.origin[0] + b0[0] as f32 * size[0], g.origin[1] + b0[1] as f32 * size[1], g.origin[2] + b0[2] as f32 * size[2]];
+        let b0 = [
+            sb.cell[0] * SUPER[0],
+            sb.cell[1] * SUPER[1],
+            sb.cell[2] * SUPER[2],
+        ];
+        let bsub = [
+            SUPER[0].min(blocks.dims[0] - b0[0]),
+            SUPER[1].min(blocks.dims[1] - b0[1]),
+            SUPER[2].min(blocks.dims[2] - b0[2]),
+        ];
+        let borigin = [
+            g.origin[0] + b0[0] as f32 * size[0],
+            g.origin[1] + b0[1] as f32 * size[1],
+            g.origin[2] + b0[2] as f32 * size[2],
+        ];
         walk_cells(bsub, borigin, size, o, d, t_max, |lb| {
             let bc = [b0[0] + lb.cell[0], b0[1] + lb.cell[1], b0[2] + lb.cell[2]];
             let bi = (bc[0] * blocks.dims[1] + bc[1]) * blocks.dims[2] + bc[2];
@@ -264,13 +329,29 @@ fn block_hit(
         return false;
     }
     let c0 = [bc[0] * BLOCK[0], bc[1] * BLOCK[1], bc[2] * BLOCK[2]];
-    let sub = [BLOCK[0].min(g.dims[0] - c0[0]), BLOCK[1].min(g.dims[1] - c0[1]), BLOCK[2].min(g.dims[2] - c0[2])];
-    let origin = [g.origin[0] + c0[0] as f32 * g.voxel, g.origin[1] + c0[1] as f32 * g.voxel, g.origin[2] + c0[2] as f32 * g.voxel];
-    let hit = walk_cells(sub, origin, [g.voxel; 3], o, d, t_max, |s| occ(g.index([c0[0] + s.cell[0], c0[1] + s.cell[1], c0[2] + s.cell[2]])));
+    let sub = [
+        BLOCK[0].min(g.dims[0] - c0[0]),
+        BLOCK[1].min(g.dims[1] - c0[1]),
+        BLOCK[2].min(g.dims[2] - c0[2]),
+    ];
+    let origin = [
+        g.origin[0] + c0[0] as f32 * g.voxel,
+        g.origin[1] + c0[1] as f32 * g.voxel,
+        g.origin[2] + c0[2] as f32 * g.voxel,
+    ];
+    let hit = walk_cells(sub, origin, [g.voxel; 3], o, d, t_max, |s| {
+        occ(g.index([c0[0] + s.cell[0], c0[1] + s.cell[1], c0[2] + s.cell[2]]))
+    });
     match hit {
         Some(s) => {
             let cell = [c0[0] + s.cell[0], c0[1] + s.cell[1], c0[2] + s.cell[2]];
-            *found = Some(Step { cell, index: g.index(cell), t0: s.t0, t1: s.t1, axis: s.axis });
+            *found = Some(Step {
+                cell,
+                index: g.index(cell),
+                t0: s.t0,
+                t1: s.t1,
+                axis: s.axis,
+            });
             true
         }
         None => false,
@@ -292,10 +373,17 @@ mod tests {
 
     #[test]
     fn hand_worked_traversals() {
-        let g = Geom { dims: [4, 3, 2], origin: [0.0, 0.0, 0.0], voxel: 1.0 };
+        let g = Geom {
+            dims: [4, 3, 2],
+            origin: [0.0, 0.0, 0.0],
+            voxel: 1.0,
+        };
         // Along +x through the middle of row (y=1, z=0), from outside.
         let c = cells(&g, [-1.0, 1.5, 0.5], [1.0, 0.0, 0.0], 100.0);
-        assert_eq!(c.iter().map(|x| x.0).collect::<Vec<_>>(), vec![[0, 1, 0], [1, 1, 0], [2, 1, 0], [3, 1, 0]]);
+        assert_eq!(
+            c.iter().map(|x| x.0).collect::<Vec<_>>(),
+            vec![[0, 1, 0], [1, 1, 0], [2, 1, 0], [3, 1, 0]]
+        );
         assert_eq!((c[0].1, c[0].2), (1.0, 0));
         assert_eq!(c[2].1, 3.0);
         // A diagonal in the xy plane from inside: (0.5,0.25) slope 1/2.
@@ -317,14 +405,23 @@ mod tests {
         assert!(cells(&g, [-1.0, 5.0, 0.5], [1.0, 0.0, 0.0], 100.0).is_empty());
         assert!(cells(&g, [5.0, 1.0, 0.5], [1.0, 0.0, 0.0], 100.0).is_empty());
         // Stopping returns the step of the hit, with the entry face.
-        let hit = walk(&g, [0.5, -2.0, 1.5], [0.0, 1.0, 0.0], 100.0, |s| s.cell[1] == 2).unwrap();
+        let hit = walk(&g, [0.5, -2.0, 1.5], [0.0, 1.0, 0.0], 100.0, |s| {
+            s.cell[1] == 2
+        })
+        .unwrap();
         assert_eq!((hit.cell, hit.t0, hit.axis), ([0, 2, 1], 4.0, 1));
     }
 
     #[test]
     fn block_skipping_finds_the_same_first_hit() {
-        let g = Geom { dims: [37, 29, 11], origin: [-2.0, -3.0, -1.0], voxel: 0.2 };
-        let occ: Vec<bool> = (0..g.len()).map(|i| crate::rng::unit(crate::rng::mix64(i as u64 * 7 + 1)) < 0.01).collect();
+        let g = Geom {
+            dims: [37, 29, 11],
+            origin: [-2.0, -3.0, -1.0],
+            voxel: 0.2,
+        };
+        let occ: Vec<bool> = (0..g.len())
+            .map(|i| crate::rng::unit(crate::rng::mix64(i as u64 * 7 + 1)) < 0.01)
+            .collect();
         let blocks = Blocks::build(&g, |i| occ[i]);
         let mut seed = 99u64;
         let mut rnd = || {
@@ -349,7 +446,11 @@ mod tests {
     #[test]
     fn traversal_matches_dense_sampling() {
         // Every cell a finely sampled ray passes through is visited, in order.
-        let g = Geom { dims: [20, 17, 9], origin: [-1.0, 2.0, 0.5], voxel: 0.3 };
+        let g = Geom {
+            dims: [20, 17, 9],
+            origin: [-1.0, 2.0, 0.5],
+            voxel: 0.3,
+        };
         let mut seed = 12345u64;
         let mut rnd = || {
             seed = crate::rng::mix64(seed.wrapping_add(0x9E37_79B9_7F4A_7C15));
@@ -373,7 +474,12 @@ mod tests {
             for c in &sampled {
                 assert!(v.contains(c), "sampled cell {c:?} not visited");
             }
-            assert!(v.len() <= sampled.len() + 3, "{} visited vs {} sampled", v.len(), sampled.len());
+            assert!(
+                v.len() <= sampled.len() + 3,
+                "{} visited vs {} sampled",
+                v.len(),
+                sampled.len()
+            );
         }
     }
 }

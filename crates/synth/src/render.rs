@@ -41,7 +41,14 @@ pub struct Render {
 }
 
 /// Renders the view of `cam` at vehicle pose `pose`.
-pub fn render(window: &WorldWindow, layout: &StreetLayout, env: &Environment, cam: &Camera, pose: &Pose2, frame_key: u64) -> Render {
+pub fn render(
+    window: &WorldWindow,
+    layout: &StreetLayout,
+    env: &Environment,
+    cam: &Camera,
+    pose: &Pose2,
+    frame_key: u64,
+) -> Render {
     let (w, h) = (cam.width as usize, cam.height as usize);
     let mut rgb = vec![0u8; w * h * 3];
     let mut depth = vec![0f32; w * h];
@@ -53,40 +60,62 @@ pub fn render(window: &WorldWindow, layout: &StreetLayout, env: &Environment, ca
     let cy = (h as f32 - 1.0) / 2.0;
     let rmax2 = cx * cx + cy * cy;
     let (yaw_sin, yaw_cos) = pose.yaw.sin_cos();
-    rgb.par_chunks_mut(w * 3).zip(depth.par_chunks_mut(w)).zip(hit.par_chunks_mut(w)).enumerate().for_each(|(v, ((row, drow), hrow))| {
-        for u in 0..w {
-            let dv = cam.ray_velo(u as f64, v as f64);
-            let d = [(yaw_cos * dv[0] - yaw_sin * dv[1]) as f32, (yaw_sin * dv[0] + yaw_cos * dv[1]) as f32, dv[2] as f32];
-            let cells = &window.cells;
-            let found = first_hit(&geom, &window.blocks, [0.0; 3], d, MAX_RANGE, |i| cells[i] != EMPTY);
-            let (colour, z, code) = match found {
-                Some(s) => {
-                    let c: Cell = cells[s.index];
-                    let n = face_normal(s.axis, d);
-                    let p_rel = V3::from_array(d) * s.t0;
-                    let p_world = V3::new((oc[0] + f64::from(p_rel.x)) as f32, (oc[1] + f64::from(p_rel.y)) as f32, (oc[2] + f64::from(p_rel.z)) as f32);
-                    let lit = shade(window, &geom, env, c, p_rel, p_world, n);
-                    let dist = s.t0 * V3::from_array(d).len();
-                    (env.haze(lit, dist), s.t0, code_of(c))
+    rgb.par_chunks_mut(w * 3)
+        .zip(depth.par_chunks_mut(w))
+        .zip(hit.par_chunks_mut(w))
+        .enumerate()
+        .for_each(|(v, ((row, drow), hrow))| {
+            for u in 0..w {
+                let dv = cam.ray_velo(u as f64, v as f64);
+                let d = [
+                    (yaw_cos * dv[0] - yaw_sin * dv[1]) as f32,
+                    (yaw_sin * dv[0] + yaw_cos * dv[1]) as f32,
+                    dv[2] as f32,
+                ];
+                let cells = &window.cells;
+                let found = first_hit(&geom, &window.blocks, [0.0; 3], d, MAX_RANGE, |i| {
+                    cells[i] != EMPTY
+                });
+                let (colour, z, code) = match found {
+                    Some(s) => {
+                        let c: Cell = cells[s.index];
+                        let n = face_normal(s.axis, d);
+                        let p_rel = V3::from_array(d) * s.t0;
+                        let p_world = V3::new(
+                            (oc[0] + f64::from(p_rel.x)) as f32,
+                            (oc[1] + f64::from(p_rel.y)) as f32,
+                            (oc[2] + f64::from(p_rel.z)) as f32,
+                        );
+                        let lit = shade(window, &geom, env, c, p_rel, p_world, n);
+                        let dist = s.t0 * V3::from_array(d).len();
+                        (env.haze(lit, dist), s.t0, code_of(c))
+                    }
+                    None => {
+                        let o = V3::new(oc[0] as f32, oc[1] as f32, oc[2] as f32);
+                        let (c, z) =
+                            env.background(layout, o, V3::from_array(d), exit_distance(&geom, d));
+                        (c, z.unwrap_or(0.0), 0)
+                    }
+                };
+                drow[u] = z;
+                hrow[u] = code;
+                let (du, dv) = (u as f32 - cx, v as f32 - cy);
+                let vignette = 1.0 - 0.22 * (du * du + dv * dv) / rmax2;
+                let pix = key(&[frame_key, (v * w + u) as u64]);
+                for ch in 0..3 {
+                    let x = colour[ch] * env.exposure * vignette
+                        + SENSOR_NOISE * gauss(pix.wrapping_add(ch as u64 * 0x9E37_79B9));
+                    row[u * 3 + ch] = (x.clamp(0.0, 1.0) * 255.0 + 0.5) as u8;
                 }
-                None => {
-                    let o = V3::new(oc[0] as f32, oc[1] as f32, oc[2] as f32);
-                    let (c, z) = env.background(layout, o, V3::from_array(d), exit_distance(&geom, d));
-                    (c, z.unwrap_or(0.0), 0)
-                }
-            };
-            drow[u] = z;
-            hrow[u] = code;
-            let (du, dv) = (u as f32 - cx, v as f32 - cy);
-            let vignette = 1.0 - 0.22 * (du * du + dv * dv) / rmax2;
-            let pix = key(&[frame_key, (v * w + u) as u64]);
-            for ch in 0..3 {
-                let x = colour[ch] * env.exposure * vignette + SENSOR_NOISE * gauss(pix.wrapping_add(ch as u64 * 0x9E37_79B9));
-                row[u * 3 + ch] = (x.clamp(0.0, 1.0) * 255.0 + 0.5) as u8;
             }
-        }
-    });
-    Render { width: w, height: h, rgb, depth, hit }
+        });
+    Render {
+        width: w,
+        height: h,
+        rgb,
+        depth,
+        hit,
+    }
 }
 
 /// The ray parameter where a ray from the origin leaves the box of `g`.
@@ -106,9 +135,17 @@ fn exit_distance(g: &Geom, d: [f32; 3]) -> f32 {
 /// Depth-only rendering: the camera-z depth of the first surface for every `stride`-th
 /// pixel (rows and columns), 0 where nothing is hit within the window. Returns (depth,
 /// columns, rows).
-pub fn render_depth(window: &WorldWindow, cam: &Camera, pose: &Pose2, stride: usize) -> (Vec<f32>, usize, usize) {
+pub fn render_depth(
+    window: &WorldWindow,
+    cam: &Camera,
+    pose: &Pose2,
+    stride: usize,
+) -> (Vec<f32>, usize, usize) {
     let s = stride.max(1);
-    let (w, h) = ((cam.width as usize).div_ceil(s), (cam.height as usize).div_ceil(s));
+    let (w, h) = (
+        (cam.width as usize).div_ceil(s),
+        (cam.height as usize).div_ceil(s),
+    );
     let oc = pose.apply(cam.centre_velo());
     let geom = window.geom(oc);
     let mut depth = vec![0f32; w * h];
@@ -116,8 +153,14 @@ pub fn render_depth(window: &WorldWindow, cam: &Camera, pose: &Pose2, stride: us
     depth.par_chunks_mut(w).enumerate().for_each(|(v, drow)| {
         for (u, out) in drow.iter_mut().enumerate() {
             let dv = cam.ray_velo((u * s) as f64, (v * s) as f64);
-            let d = [(s_cos * dv[0] - s_sin * dv[1]) as f32, (s_sin * dv[0] + s_cos * dv[1]) as f32, dv[2] as f32];
-            if let Some(st) = first_hit(&geom, &window.blocks, [0.0; 3], d, MAX_RANGE, |i| window.cells[i] != EMPTY) {
+            let d = [
+                (s_cos * dv[0] - s_sin * dv[1]) as f32,
+                (s_sin * dv[0] + s_cos * dv[1]) as f32,
+                dv[2] as f32,
+            ];
+            if let Some(st) = first_hit(&geom, &window.blocks, [0.0; 3], d, MAX_RANGE, |i| {
+                window.cells[i] != EMPTY
+            }) {
                 *out = st.t0;
             }
         }
@@ -138,14 +181,30 @@ pub fn face_normal(axis: u8, d: [f32; 3]) -> V3 {
 
 /// Lambertian shading of a surface point: sky light weighted by how much sky the face
 /// sees, plus sunlight when the sun is above the face and not blocked.
-fn shade(window: &WorldWindow, geom: &Geom, env: &Environment, c: Cell, p_rel: V3, p_world: V3, n: V3) -> [f32; 3] {
+fn shade(
+    window: &WorldWindow,
+    geom: &Geom,
+    env: &Environment,
+    c: Cell,
+    p_rel: V3,
+    p_world: V3,
+    n: V3,
+) -> [f32; 3] {
     let a = albedo(c, p_world, n);
     let ndl = n.dot(env.sun);
     let mut sun = 0.0;
     if ndl > 0.0 {
         let start = p_rel + n * 0.01;
         let s = env.sun;
-        let blocked = first_hit(geom, &window.blocks, start.to_array(), s.to_array(), SHADOW_RANGE, |i| window.cells[i] != EMPTY).is_some();
+        let blocked = first_hit(
+            geom,
+            &window.blocks,
+            start.to_array(),
+            s.to_array(),
+            SHADOW_RANGE,
+            |i| window.cells[i] != EMPTY,
+        )
+        .is_some();
         if !blocked {
             sun = ndl;
         }

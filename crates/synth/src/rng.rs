@@ -56,7 +56,9 @@ pub struct Rng {
 impl Rng {
     /// The stream of `key` (see [`key`]).
     pub fn new(key: u64) -> Rng {
-        Rng { state: mix64(key ^ 0x2545_F491_4F6C_DD1D) }
+        Rng {
+            state: mix64(key ^ 0x2545_F491_4F6C_DD1D),
+        }
     }
 
     /// The stream of `key(parts)`.
@@ -167,7 +169,12 @@ mod tests {
         let n = f64::from(n);
         assert!((s / n - 0.5).abs() < 0.01, "uniform mean {}", s / n);
         assert!((s2 / n - s * s / n / n - 1.0 / 12.0).abs() < 0.005);
-        assert!((g / n).abs() < 0.03 && (g2 / n - 1.0).abs() < 0.05, "normal {} {}", g / n, g2 / n);
+        assert!(
+            (g / n).abs() < 0.03 && (g2 / n - 1.0).abs() < 0.05,
+            "normal {} {}",
+            g / n,
+            g2 / n
+        );
         for _ in 0..1000 {
             assert!(r.below(7) < 7);
         }

@@ -36,7 +36,12 @@ impl World {
         layout.guarantee_ground_classes(x_first);
         let mut p = populate(&layout, seq_key, x0, x1, x_first);
         if ood {
-            anomalies::plant(&mut p, seq_key, x_first + 6.0, x_last + grid_reach.max(8.0) - 2.0);
+            anomalies::plant(
+                &mut p,
+                seq_key,
+                x_first + 6.0,
+                x_last + grid_reach.max(8.0) - 2.0,
+            );
         }
         // After the anomalies, so that adding clutter leaves where they stand unchanged.
         clutter::scatter_on_road(&mut p, seq_key, x0, x1);

@@ -53,15 +53,40 @@ pub struct SequenceSim {
 
 impl SequenceSim {
     /// The sequence `seq` of `seed` with `frames` frames; `ood` plants anomalies.
-    pub fn new(seed: u64, seq: &str, frames: usize, ood: bool, cam: Camera, label: Geom) -> SequenceSim {
+    pub fn new(
+        seed: u64,
+        seq: &str,
+        frames: usize,
+        ood: bool,
+        cam: Camera,
+        label: Geom,
+    ) -> SequenceSim {
         let seq_key = sequence_key(seed, seq);
         let trajectory = Trajectory::new(key(&[seq_key, 0x7AA]));
         let last = frames.max(1) as i64 - 1;
-        let world = World::generate(seq_key, trajectory.pose(0).x as f32, trajectory.pose(last).x as f32, label_reach(&label), ood);
+        let world = World::generate(
+            seq_key,
+            trajectory.pose(0).x as f32,
+            trajectory.pose(last).x as f32,
+            label_reach(&label),
+            ood,
+        );
         let env = Environment::new(seq_key);
         let half_y = label.dims[1] as f32 * label.voxel / 2.0;
-        let stride = ray_stride(&cam, label.voxel, (label_reach(&label).powi(2) + half_y * half_y).sqrt());
-        SequenceSim { seq_key, trajectory, world, env, cam, label, stride }
+        let stride = ray_stride(
+            &cam,
+            label.voxel,
+            (label_reach(&label).powi(2) + half_y * half_y).sqrt(),
+        );
+        SequenceSim {
+            seq_key,
+            trajectory,
+            world,
+            env,
+            cam,
+            label,
+            stride,
+        }
     }
 
     /// The voxelised world that frames `first..=last` need.
@@ -69,7 +94,8 @@ impl SequenceSim {
         let first_past = OBSERVER_OFFSETS.iter().copied().min().unwrap_or(0);
         // The earliest observer camera must see its surroundings too.
         let x0 = self.trajectory.pose(first as i64 + first_past).x as f32 - 4.0;
-        let x1 = self.trajectory.pose(last as i64).x as f32 + RENDER_AHEAD.max(label_reach(&self.label) + 10.0);
+        let x1 = self.trajectory.pose(last as i64).x as f32
+            + RENDER_AHEAD.max(label_reach(&self.label) + 10.0);
         WorldWindow::build(&self.world, x0, x1)
     }
 
@@ -127,10 +153,20 @@ struct FrameStats {
 }
 
 /// Generates and writes sequence `seq`.
-pub fn generate_sequence(sh: &Shared<'_>, seq: &str, ood: bool, progress: &Progress<'_>) -> Result<SequenceSummary, SynthError> {
+pub fn generate_sequence(
+    sh: &Shared<'_>,
+    seq: &str,
+    ood: bool,
+    progress: &Progress<'_>,
+) -> Result<SequenceSummary, SynthError> {
     let n = sh.frames;
     let sim = SequenceSim::new(sh.seed, seq, n, ood, sh.cam.clone(), sh.label);
-    write_sequence_files(&sh.layout, seq, &sh.calib, &sim.trajectory.kitti_poses(n, &sh.calib.tr))?;
+    write_sequence_files(
+        &sh.layout,
+        seq,
+        &sh.calib,
+        &sim.trajectory.kitti_poses(n, &sh.calib.tr),
+    )?;
     remove_stale(&sh.layout, seq, n, sh.gt_every)?;
     let dims = sh.label.dims;
     let mut class_voxels = vec![0u64; 256];
@@ -144,15 +180,29 @@ pub fn generate_sequence(sh: &Shared<'_>, seq: &str, ood: bool, progress: &Progr
             .par_iter()
             .map(|&t| {
                 let f = sim.frame(&window, t, t % sh.gt_every == 0);
-                let l: Option<Labels> = f.gt.as_ref().map(|gt| labels(&gt.codes, &gt.invalid, &sh.raw_of, &sh.train_of, sh.dataset.ignore_id));
+                let l: Option<Labels> = f.gt.as_ref().map(|gt| {
+                    labels(
+                        &gt.codes,
+                        &gt.invalid,
+                        &sh.raw_of,
+                        &sh.train_of,
+                        sh.dataset.ignore_id,
+                    )
+                });
                 write_frame(&sh.layout, seq, t, &f, l.as_ref(), dims)?;
                 let stats = l.map(|l| {
                     let mut counts = vec![0u64; 256];
                     for &v in &l.train {
                         counts[usize::from(v)] += 1;
                     }
-                    let invalid = f.gt.as_ref().map_or(0, |g| g.invalid.iter().filter(|b| **b).count() as u64);
-                    FrameStats { counts, invalid, pose: f.pose }
+                    let invalid =
+                        f.gt.as_ref()
+                            .map_or(0, |g| g.invalid.iter().filter(|b| **b).count() as u64);
+                    FrameStats {
+                        counts,
+                        invalid,
+                        pose: f.pose,
+                    }
                 });
                 progress(seq, done.fetch_add(1, Ordering::SeqCst) + 1, n);
                 Ok(stats)
@@ -170,21 +220,40 @@ pub fn generate_sequence(sh: &Shared<'_>, seq: &str, ood: bool, progress: &Progr
     }
     let ignore = usize::from(sh.dataset.ignore_id);
     let k = sh.dataset.num_classes();
-    let ood_voxels: u64 = (k..256).filter(|&i| i != ignore).map(|i| class_voxels[i]).sum();
+    let ood_voxels: u64 = (k..256)
+        .filter(|&i| i != ignore)
+        .map(|i| class_voxels[i])
+        .sum();
     let g = &sh.label;
     let anomalies = sim
         .world
         .anomalies()
         .filter(|a| {
             let (lo, hi) = a.world_bounds();
-            let c = [f64::from((lo.x + hi.x) / 2.0), f64::from((lo.y + hi.y) / 2.0), 0.0];
+            let c = [
+                f64::from((lo.x + hi.x) / 2.0),
+                f64::from((lo.y + hi.y) / 2.0),
+                0.0,
+            ];
             gt_poses.iter().any(|p| {
                 let q = p.inverse_apply(c);
                 let (x, y) = (q[0] as f32, q[1] as f32);
-                x >= g.origin[0] && x < label_reach(g) && y >= g.origin[1] && y < g.origin[1] + g.dims[1] as f32 * g.voxel
+                x >= g.origin[0]
+                    && x < label_reach(g)
+                    && y >= g.origin[1]
+                    && y < g.origin[1] + g.dims[1] as f32 * g.voxel
             })
         })
         .count();
     class_voxels.truncate(k);
-    Ok(SequenceSummary { name: seq.to_owned(), ood, frames: n, gt_frames: gt_poses.len(), class_voxels, ood_voxels, invalid_voxels, anomalies })
+    Ok(SequenceSummary {
+        name: seq.to_owned(),
+        ood,
+        frames: n,
+        gt_frames: gt_poses.len(),
+        class_voxels,
+        ood_voxels,
+        invalid_voxels,
+        anomalies,
+    })
 }

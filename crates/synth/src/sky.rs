@@ -58,19 +58,26 @@ impl Environment {
     #[inline]
     pub fn haze(&self, c: Rgb, dist: f32) -> Rgb {
         let f = 1.0 - (-dist / self.fog_dist).exp();
-        [c[0] + (self.horizon[0] - c[0]) * f, c[1] + (self.horizon[1] - c[1]) * f, c[2] + (self.horizon[2] - c[2]) * f]
+        [
+            c[0] + (self.horizon[0] - c[0]) * f,
+            c[1] + (self.horizon[1] - c[1]) * f,
+            c[2] + (self.horizon[2] - c[2]) * f,
+        ]
     }
 
     /// The sky seen along unit direction `d`.
     pub fn sky(&self, d: V3) -> Rgb {
         let el = d.z.clamp(-1.0, 1.0).asin().max(0.0);
         let t = (el / 0.9).clamp(0.0, 1.0).powf(0.6);
-        let mut c: Rgb = std::array::from_fn(|i| self.horizon[i] + (self.zenith[i] - self.horizon[i]) * t);
-        let glow = d.dot(self.sun).max(0.0).powi(48) * 0.6 + d.dot(self.sun).max(0.0).powi(6) * 0.12;
+        let mut c: Rgb =
+            std::array::from_fn(|i| self.horizon[i] + (self.zenith[i] - self.horizon[i]) * t);
+        let glow =
+            d.dot(self.sun).max(0.0).powi(48) * 0.6 + d.dot(self.sun).max(0.0).powi(6) * 0.12;
         if d.z > 0.02 {
             let (px, py) = (d.x / d.z * 0.35, d.y / d.z * 0.35);
             let n = fbm2(px, py, 4, self.salt);
-            let cover = ((n - (0.75 - 0.35 * self.clouds)) / 0.15).clamp(0.0, 1.0) * (d.z * 6.0).min(1.0);
+            let cover =
+                ((n - (0.75 - 0.35 * self.clouds)) / 0.15).clamp(0.0, 1.0) * (d.z * 6.0).min(1.0);
             let grey = 0.9 - 0.25 * value2(px * 3.0, py * 3.0, self.salt ^ 1) * self.clouds;
             for ci in c.iter_mut() {
                 *ci += (grey - *ci) * cover;
@@ -87,7 +94,13 @@ impl Environment {
     /// A ray that left the world window: (colour, depth z if it hit the distant ground).
     /// `o` and `d` are world-frame (d not necessarily unit, camera-z parametrised);
     /// `t_exit` is where it left the window.
-    pub fn background(&self, layout: &StreetLayout, o: V3, d: V3, t_exit: f32) -> (Rgb, Option<f32>) {
+    pub fn background(
+        &self,
+        layout: &StreetLayout,
+        o: V3,
+        d: V3,
+        t_exit: f32,
+    ) -> (Rgb, Option<f32>) {
         let len = d.len();
         let u = d * (1.0 / len);
         if d.z < 0.0 {

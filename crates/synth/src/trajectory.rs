@@ -46,14 +46,20 @@ impl Trajectory {
         let x = self.along(t as f64);
         let y = self.lat_amp * ((self.lat_k * x + self.lat_phase).sin() - self.lat_phase.sin());
         let slope = self.lat_amp * self.lat_k * (self.lat_k * x + self.lat_phase).cos();
-        Pose2 { x, y, yaw: slope.atan() }
+        Pose2 {
+            x,
+            y,
+            yaw: slope.atan(),
+        }
     }
 
     /// `poses.txt` rows for frames 0..n: camera-0 pose of frame i in the camera-0 frame of
     /// frame 0, `Tr W0^-1 Wi Tr^-1` with W the world-from-velodyne poses.
     pub fn kitti_poses(&self, n: usize, tr: &[f64; 12]) -> Vec<[f64; 12]> {
         let tr4 = mat4_from_34(tr);
-        let Some(tr_inv) = inv_affine(&tr4) else { return vec![[1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0]; n] };
+        let Some(tr_inv) = inv_affine(&tr4) else {
+            return vec![[1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0]; n];
+        };
         let w0 = self.pose(0).matrix();
         let w0_inv = inv_affine(&w0).unwrap_or(w0);
         (0..n)
@@ -98,7 +104,11 @@ mod tests {
         // camera y follows Tr's slight pitch (its row 1, column 0 times the forward motion).
         let last = poses[9];
         let forward = t.pose(9).x - t.pose(0).x;
-        assert!((last[11] - forward).abs() < 0.1, "z {} vs {forward}", last[11]);
+        assert!(
+            (last[11] - forward).abs() < 0.1,
+            "z {} vs {forward}",
+            last[11]
+        );
         assert!(last[3].abs() < 0.8, "{last:?}");
         assert!((last[7] - tr[4] * forward).abs() < 0.01, "{last:?}");
     }

@@ -59,11 +59,21 @@ pub enum Seen {
 impl Observer {
     /// The observer whose velodyne pose in the frame's velodyne coordinates is `rel`, with
     /// a depth map (`cols` x `rows`, every `stride`-th pixel; 0 = nothing hit).
-    pub fn new(cam: &Camera, rel: &Pose2, depth: Vec<f32>, cols: usize, rows: usize, stride: usize) -> Observer {
+    pub fn new(
+        cam: &Camera,
+        rel: &Pose2,
+        depth: Vec<f32>,
+        cols: usize,
+        rows: usize,
+        stride: usize,
+    ) -> Observer {
         let f = |p: [f64; 3]| cam.image_from_velo(rel.inverse_apply(p));
         let o = f([0.0; 3]);
         let mut m = [[0f32; 4]; 3];
-        for (a, e) in [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]].iter().enumerate() {
+        for (a, e) in [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+            .iter()
+            .enumerate()
+        {
             let c = f(*e);
             for r in 0..3 {
                 m[r][a] = (c[r] - o[r]) as f32;
@@ -72,7 +82,15 @@ impl Observer {
         for r in 0..3 {
             m[r][3] = o[r] as f32;
         }
-        Observer { m, depth, cols, rows, stride: stride.max(1), max_u: cam.width as f32 - 0.5, max_v: cam.height as f32 - 0.5 }
+        Observer {
+            m,
+            depth,
+            cols,
+            rows,
+            stride: stride.max(1),
+            max_u: cam.width as f32 - 0.5,
+            max_v: cam.height as f32 - 0.5,
+        }
     }
 
     /// Whether the point `p` (frame velodyne coordinates) is seen, with `tol` metres of
@@ -99,7 +117,11 @@ impl Observer {
         if d <= 0.0 {
             return Seen::Visible;
         }
-        if z <= d + tol { Seen::Visible } else { Seen::Behind }
+        if z <= d + tol {
+            Seen::Visible
+        } else {
+            Seen::Behind
+        }
     }
 }
 
@@ -140,7 +162,12 @@ pub fn masks(g: &Geom, codes: &[u8], observers: &[Observer]) -> (Vec<bool>, Vec<
                     Seen::Behind => BEHIND,
                     Seen::Outside => 0,
                 };
-                if f & ANY == 0 && observers.iter().skip(1).any(|o| o.sees(p, tol) == Seen::Visible) {
+                if f & ANY == 0
+                    && observers
+                        .iter()
+                        .skip(1)
+                        .any(|o| o.sees(p, tol) == Seen::Visible)
+                {
                     f |= ANY;
                 }
                 out[y * g.dims[2] + z] = f;
@@ -214,7 +241,11 @@ pub fn masks(g: &Geom, codes: &[u8], observers: &[Observer]) -> (Vec<bool>, Vec<
             .collect();
     }
     let invalid = observed.iter().map(|f| f & ANY == 0).collect();
-    let occluded = flags.iter().zip(&observed).map(|(f, o)| f & BEHIND != 0 && o & OWN == 0).collect();
+    let occluded = flags
+        .iter()
+        .zip(&observed)
+        .map(|(f, o)| f & BEHIND != 0 && o & OWN == 0)
+        .collect();
     (invalid, occluded)
 }
 
@@ -230,7 +261,15 @@ pub fn lidar_scan(grid: &FrameGrid) -> Vec<bool> {
                 .filter_map(|a| {
                     let az = (a as f32 * 360.0 / azimuths as f32).to_radians();
                     let d = [el.cos() * az.cos(), el.cos() * az.sin(), el.sin()];
-                    first_hit(&grid.geom, &grid.blocks, [0.0, 0.0, 0.0], d, LIDAR_RANGE, |i| grid.occupied(i)).map(|s| s.index)
+                    first_hit(
+                        &grid.geom,
+                        &grid.blocks,
+                        [0.0, 0.0, 0.0],
+                        d,
+                        LIDAR_RANGE,
+                        |i| grid.occupied(i),
+                    )
+                    .map(|s| s.index)
                 })
                 .collect()
         })
@@ -251,7 +290,11 @@ mod tests {
     fn a_wall_hides_what_is_behind_it() {
         // 40 x 20 x 10 voxels of 0.2 m; a wall at x = 4.0-4.2 m across the whole grid. The
         // observers' depth maps are those of that wall: depth = 4.0 - camera x.
-        let geom = Geom { dims: [40, 20, 10], origin: [0.0, -2.0, -1.0], voxel: 0.2 };
+        let geom = Geom {
+            dims: [40, 20, 10],
+            origin: [0.0, -2.0, -1.0],
+            voxel: 0.2,
+        };
         let mut codes = vec![0u8; geom.len()];
         for y in 0..20 {
             for z in 0..10 {
@@ -259,13 +302,21 @@ mod tests {
             }
         }
         let blocks = Blocks::build(&geom, |i| codes[i] != 0);
-        let grid = FrameGrid { geom, codes, blocks };
+        let grid = FrameGrid {
+            geom,
+            codes,
+            blocks,
+        };
         let c = proood_formats::calib::Calib::kitti_odometry_00().scaled_to((1226, 370), (200, 60));
         let cam = Camera::new(&c.p[2], &c.tr, 200, 60).unwrap();
         let observers: Vec<Observer> = [0i64, -4, 2]
             .iter()
             .map(|&k| {
-                let rel = Pose2 { x: k as f64 * 0.1, y: 0.0, yaw: 0.0 };
+                let rel = Pose2 {
+                    x: k as f64 * 0.1,
+                    y: 0.0,
+                    yaw: 0.0,
+                };
                 let cx = rel.apply(cam.centre_velo())[0] as f32;
                 Observer::new(&cam, &rel, vec![4.0 - cx; 200 * 60], 200, 60, 1)
             })
@@ -278,7 +329,10 @@ mod tests {
         assert!(!invalid[i(20, 10, 5)] && !occluded[i(20, 10, 5)] && lidar[i(20, 10, 5)]);
         // Behind the wall: never observed, occluded, never scanned.
         for x in 21..40 {
-            assert!(invalid[i(x, 10, 5)] && occluded[i(x, 10, 5)] && !lidar[i(x, 10, 5)], "x {x}");
+            assert!(
+                invalid[i(x, 10, 5)] && occluded[i(x, 10, 5)] && !lidar[i(x, 10, 5)],
+                "x {x}"
+            );
         }
         // Beside the camera, outside its view: unobserved but not occluded.
         assert!(invalid[i(1, 0, 5)] && !occluded[i(1, 0, 5)]);
@@ -291,9 +345,21 @@ mod tests {
                 }
             }
         }
-        let leafy = Observer::new(&cam, &Pose2::IDENTITY, vec![4.0 - 0.27; 200 * 60], 200, 60, 1);
+        let leafy = Observer::new(
+            &cam,
+            &Pose2::IDENTITY,
+            vec![4.0 - 0.27; 200 * 60],
+            200,
+            60,
+            1,
+        );
         let (inv2, _) = masks(&geom, &leaves, &[leafy]);
         let col: Vec<bool> = (18..28).map(|x| inv2[i(x, 10, 5)]).collect();
-        assert_eq!(col, [false, false, false, false, false, true, true, true, true, true]);
+        assert_eq!(
+            col,
+            [
+                false, false, false, false, false, true, true, true, true, true
+            ]
+        );
     }
 }

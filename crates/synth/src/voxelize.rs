@@ -45,7 +45,11 @@ impl WorldWindow {
     pub fn build(world: &World, x0: f32, x1: f32) -> WorldWindow {
         let ix0 = (x0 / VOXEL).floor() as i64;
         let ix1 = ((x1 / VOXEL).ceil() as i64).max(ix0 + 1);
-        let dims = [(ix1 - ix0) as usize, (2.0 * WINDOW_HALF_Y / VOXEL).round() as usize, WINDOW_Z];
+        let dims = [
+            (ix1 - ix0) as usize,
+            (2.0 * WINDOW_HALF_Y / VOXEL).round() as usize,
+            WINDOW_Z,
+        ];
         let mut cells = vec![EMPTY; dims[0] * dims[1] * dims[2]];
         let slab = dims[1] * dims[2];
         let objects: Vec<(V3, V3, usize)> = world
@@ -59,61 +63,75 @@ impl WorldWindow {
             .filter(|(lo, hi, _)| hi.x >= ix0 as f32 * VOXEL && lo.x <= ix1 as f32 * VOXEL)
             .collect();
         let y0 = -WINDOW_HALF_Y;
-        cells.par_chunks_mut(slab * SLAB).enumerate().for_each(|(ci, chunk)| {
-            let sx0 = ci * SLAB;
-            let nx = chunk.len() / slab;
-            // Ground columns.
-            for lx in 0..nx {
-                let x = ((ix0 + (sx0 + lx) as i64) as f32 + 0.5) * VOXEL;
-                for iy in 0..dims[1] {
-                    let y = y0 + (iy as f32 + 0.5) * VOXEL;
-                    let (m, top) = world.layout.ground(x, y);
-                    let c = cell(m, 0);
-                    let base = (lx * dims[1] + iy) * dims[2];
-                    for iz in 0..dims[2] {
-                        if WORLD_LATTICE_Z + (iz as f32 + 0.5) * VOXEL >= top {
-                            break;
+        cells
+            .par_chunks_mut(slab * SLAB)
+            .enumerate()
+            .for_each(|(ci, chunk)| {
+                let sx0 = ci * SLAB;
+                let nx = chunk.len() / slab;
+                // Ground columns.
+                for lx in 0..nx {
+                    let x = ((ix0 + (sx0 + lx) as i64) as f32 + 0.5) * VOXEL;
+                    for iy in 0..dims[1] {
+                        let y = y0 + (iy as f32 + 0.5) * VOXEL;
+                        let (m, top) = world.layout.ground(x, y);
+                        let c = cell(m, 0);
+                        let base = (lx * dims[1] + iy) * dims[2];
+                        for iz in 0..dims[2] {
+                            if WORLD_LATTICE_Z + (iz as f32 + 0.5) * VOXEL >= top {
+                                break;
+                            }
+                            chunk[base + iz] = c;
                         }
-                        chunk[base + iz] = c;
                     }
                 }
-            }
-            // Objects overlapping this chunk, in placement order.
-            let cx0 = (ix0 + sx0 as i64) as f32 * VOXEL;
-            let cx1 = cx0 + nx as f32 * VOXEL;
-            for &(lo, hi, i) in &objects {
-                if hi.x < cx0 || lo.x > cx1 {
-                    continue;
-                }
-                let o = &world.objects[i];
-                let gx = |x: f32| (x / VOXEL - 0.5).floor() as i64;
-                let lx0 = (gx(lo.x) - ix0 - sx0 as i64).max(0) as usize;
-                let lx1 = ((gx(hi.x) + 1 - ix0 - sx0 as i64).min(nx as i64 - 1)).max(-1);
-                if lx1 < lx0 as i64 {
-                    continue;
-                }
-                let iy0 = (((lo.y - y0) / VOXEL - 0.5).floor().max(0.0)) as usize;
-                let iy1 = (((hi.y - y0) / VOXEL + 0.5).ceil() as i64).clamp(0, dims[1] as i64) as usize;
-                let iz0 = (((lo.z - WORLD_LATTICE_Z) / VOXEL - 0.5).floor().max(0.0)) as usize;
-                let iz1 = (((hi.z - WORLD_LATTICE_Z) / VOXEL + 0.5).ceil() as i64).clamp(0, dims[2] as i64) as usize;
-                for lx in lx0..=(lx1 as usize) {
-                    let x = ((ix0 + (sx0 + lx) as i64) as f32 + 0.5) * VOXEL;
-                    for iy in iy0..iy1 {
-                        let y = y0 + (iy as f32 + 0.5) * VOXEL;
-                        let base = (lx * dims[1] + iy) * dims[2];
-                        for iz in iz0..iz1 {
-                            let z = WORLD_LATTICE_Z + (iz as f32 + 0.5) * VOXEL;
-                            if let Some(c) = o.sample(V3::new(x, y, z)) {
-                                chunk[base + iz] = c;
+                // Objects overlapping this chunk, in placement order.
+                let cx0 = (ix0 + sx0 as i64) as f32 * VOXEL;
+                let cx1 = cx0 + nx as f32 * VOXEL;
+                for &(lo, hi, i) in &objects {
+                    if hi.x < cx0 || lo.x > cx1 {
+                        continue;
+                    }
+                    let o = &world.objects[i];
+                    let gx = |x: f32| (x / VOXEL - 0.5).floor() as i64;
+                    let lx0 = (gx(lo.x) - ix0 - sx0 as i64).max(0) as usize;
+                    let lx1 = ((gx(hi.x) + 1 - ix0 - sx0 as i64).min(nx as i64 - 1)).max(-1);
+                    if lx1 < lx0 as i64 {
+                        continue;
+                    }
+                    let iy0 = (((lo.y - y0) / VOXEL - 0.5).floor().max(0.0)) as usize;
+                    let iy1 = (((hi.y - y0) / VOXEL + 0.5).ceil() as i64).clamp(0, dims[1] as i64)
+                        as usize;
+                    let iz0 = (((lo.z - WORLD_LATTICE_Z) / VOXEL - 0.5).floor().max(0.0)) as usize;
+                    let iz1 = (((hi.z - WORLD_LATTICE_Z) / VOXEL + 0.5).ceil() as i64)
+                        .clamp(0, dims[2] as i64) as usize;
+                    for lx in lx0..=(lx1 as usize) {
+                        let x = ((ix0 + (sx0 + lx) as i64) as f32 + 0.5) * VOXEL;
+                        for iy in iy0..iy1 {
+                            let y = y0 + (iy as f32 + 0.5) * VOXEL;
+                            let base = (lx * dims[1] + iy) * dims[2];
+                            for iz in iz0..iz1 {
+                                let z = WORLD_LATTICE_Z + (iz as f32 + 0.5) * VOXEL;
+                                if let Some(c) = o.sample(V3::new(x, y, z)) {
+                                    chunk[base + iz] = c;
+                                }
                             }
                         }
                     }
                 }
-            }
-        });
-        let g = Geom { dims, origin: [0.0; 3], voxel: VOXEL };
+            });
+        let g = Geom {
+            dims,
+            origin: [0.0; 3],
+            voxel: VOXEL,
+        };
         let blocks = Blocks::build(&g, |i| cells[i] != EMPTY);
-        WorldWindow { ix0, dims, cells, blocks }
+        WorldWindow {
+            ix0,
+            dims,
+            cells,
+            blocks,
+        }
     }
 
     /// The window as a ray-casting grid in world coordinates relative to `offset`
@@ -132,7 +150,10 @@ impl WorldWindow {
 
     /// World x range covered.
     pub fn x_range(&self) -> (f32, f32) {
-        (self.ix0 as f32 * VOXEL, (self.ix0 + self.dims[0] as i64) as f32 * VOXEL)
+        (
+            self.ix0 as f32 * VOXEL,
+            (self.ix0 + self.dims[0] as i64) as f32 * VOXEL,
+        )
     }
 
     /// The cell containing world point (x, y, z); empty outside the window.
@@ -145,7 +166,13 @@ impl WorldWindow {
         let gx = fl(x / f64::from(VOXEL)) - self.ix0;
         let gy = fl((y + f64::from(WINDOW_HALF_Y)) / f64::from(VOXEL));
         let gz = fl((z - f64::from(WORLD_LATTICE_Z)) / f64::from(VOXEL));
-        if gx < 0 || gy < 0 || gz < 0 || gx >= self.dims[0] as i64 || gy >= self.dims[1] as i64 || gz >= self.dims[2] as i64 {
+        if gx < 0
+            || gy < 0
+            || gz < 0
+            || gx >= self.dims[0] as i64
+            || gy >= self.dims[1] as i64
+            || gz >= self.dims[2] as i64
+        {
             return EMPTY;
         }
         self.cells[(gx as usize * self.dims[1] + gy as usize) * self.dims[2] + gz as usize]
@@ -170,42 +197,51 @@ impl FrameGrid {
     /// empty only when all of them are.
     pub fn sample(window: &WorldWindow, pose: &Pose2, label: &Geom) -> FrameGrid {
         let geom = *label;
-        let n = ((label.voxel / VOXEL) * SAMPLES_PER_WORLD_VOXEL as f32 - 1e-3).ceil().max(1.0) as usize;
+        let n = ((label.voxel / VOXEL) * SAMPLES_PER_WORLD_VOXEL as f32 - 1e-3)
+            .ceil()
+            .max(1.0) as usize;
         let step = geom.voxel / n as f32;
         let offsets: Vec<f32> = (0..n).map(|a| (a as f32 + 0.5) * step).collect();
         let slab = geom.dims[1] * geom.dims[2];
         let mut codes = vec![0u8; geom.len()];
         let (s, c) = pose.yaw.sin_cos();
-        codes.par_chunks_mut(slab.max(1)).enumerate().for_each(|(ix, out)| {
-            let mut counts = [0u32; MATERIALS.len()];
-            for iy in 0..geom.dims[1] {
-                for iz in 0..geom.dims[2] {
-                    counts.fill(0);
-                    for &ox in &offsets {
-                        let x = f64::from(geom.origin[0] + ix as f32 * geom.voxel + ox);
-                        for &oy in &offsets {
-                            let y = f64::from(geom.origin[1] + iy as f32 * geom.voxel + oy);
-                            let (wx, wy) = (c * x - s * y + pose.x, s * x + c * y + pose.y);
-                            for &oz in &offsets {
-                                let z = f64::from(geom.origin[2] + iz as f32 * geom.voxel + oz);
-                                counts[usize::from(code_of(window.at(wx, wy, z)))] += 1;
+        codes
+            .par_chunks_mut(slab.max(1))
+            .enumerate()
+            .for_each(|(ix, out)| {
+                let mut counts = [0u32; MATERIALS.len()];
+                for iy in 0..geom.dims[1] {
+                    for iz in 0..geom.dims[2] {
+                        counts.fill(0);
+                        for &ox in &offsets {
+                            let x = f64::from(geom.origin[0] + ix as f32 * geom.voxel + ox);
+                            for &oy in &offsets {
+                                let y = f64::from(geom.origin[1] + iy as f32 * geom.voxel + oy);
+                                let (wx, wy) = (c * x - s * y + pose.x, s * x + c * y + pose.y);
+                                for &oz in &offsets {
+                                    let z = f64::from(geom.origin[2] + iz as f32 * geom.voxel + oz);
+                                    counts[usize::from(code_of(window.at(wx, wy, z)))] += 1;
+                                }
                             }
                         }
-                    }
-                    let mut best = 0u8;
-                    let mut most = 0;
-                    for (m, &k) in counts.iter().enumerate().skip(1) {
-                        if k > most {
-                            most = k;
-                            best = m as u8;
+                        let mut best = 0u8;
+                        let mut most = 0;
+                        for (m, &k) in counts.iter().enumerate().skip(1) {
+                            if k > most {
+                                most = k;
+                                best = m as u8;
+                            }
                         }
+                        out[iy * geom.dims[2] + iz] = best;
                     }
-                    out[iy * geom.dims[2] + iz] = best;
                 }
-            }
-        });
+            });
         let blocks = Blocks::build(&geom, |i| codes[i] != 0);
-        FrameGrid { geom, codes, blocks }
+        FrameGrid {
+            geom,
+            codes,
+            blocks,
+        }
     }
 
     /// True when voxel `index` is occupied.
@@ -243,8 +279,16 @@ mod tests {
     fn coarse_frame_grids_keep_the_majority_of_occupied_samples() {
         let world = World::generate(6, 0.0, 10.0, 51.2, false);
         let w = WorldWindow::build(&world, -12.0, 70.0);
-        let fine = Geom { dims: [256, 256, 32], origin: [0.0, -25.6, -2.0], voxel: 0.2 };
-        let coarse = Geom { dims: [64, 64, 8], origin: [0.0, -25.6, -2.0], voxel: 0.8 };
+        let fine = Geom {
+            dims: [256, 256, 32],
+            origin: [0.0, -25.6, -2.0],
+            voxel: 0.2,
+        };
+        let coarse = Geom {
+            dims: [64, 64, 8],
+            origin: [0.0, -25.6, -2.0],
+            voxel: 0.8,
+        };
         let pose = Pose2::IDENTITY;
         let f = FrameGrid::sample(&w, &pose, &fine);
         let c = FrameGrid::sample(&w, &pose, &coarse);
@@ -273,11 +317,28 @@ mod tests {
         let mut cells = vec![EMPTY; dims[0] * dims[1] * dims[2]];
         let car = cell(Material::Car, 0);
         cells[(5 * dims[1] + 200) * dims[2] + 10] = car;
-        let g = Geom { dims, origin: [0.0; 3], voxel: VOXEL };
+        let g = Geom {
+            dims,
+            origin: [0.0; 3],
+            voxel: VOXEL,
+        };
         let blocks = Blocks::build(&g, |i| cells[i] != EMPTY);
-        let window = WorldWindow { ix0: 0, dims, cells, blocks };
-        let label = Geom { dims: [10, 10, 10], origin: [0.0, -1.0, -1.0], voxel: 0.2 };
-        let pose = Pose2 { x: 0.05, y: 0.05, yaw: 0.0 };
+        let window = WorldWindow {
+            ix0: 0,
+            dims,
+            cells,
+            blocks,
+        };
+        let label = Geom {
+            dims: [10, 10, 10],
+            origin: [0.0, -1.0, -1.0],
+            voxel: 0.2,
+        };
+        let pose = Pose2 {
+            x: 0.05,
+            y: 0.05,
+            yaw: 0.0,
+        };
         let grid = FrameGrid::sample(&window, &pose, &label);
         for (i, &code) in grid.codes.iter().enumerate() {
             let (ix, iy, iz) = (i / 100, (i / 10) % 10, i % 10);

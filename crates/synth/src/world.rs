@@ -112,20 +112,28 @@ impl Side {
     }
 
     fn random(rng: &mut Rng, cross: bool) -> Side {
-        let parking = [Parking::None, Parking::Lane, Parking::Bay][rng.weighted(&[0.4, 0.45, 0.12])];
+        let parking =
+            [Parking::None, Parking::Lane, Parking::Bay][rng.weighted(&[0.4, 0.45, 0.12])];
         let parking_w = match parking {
             Parking::None => 0.0,
             Parking::Lane => 2.2,
             Parking::Bay => 2.5,
         };
-        let verge = [Verge::None, Verge::Grass, Verge::Paved, Verge::Hedge][rng.weighted(&[0.25, 0.5, 0.03, 0.18])];
+        let verge = [Verge::None, Verge::Grass, Verge::Paved, Verge::Hedge]
+            [rng.weighted(&[0.25, 0.5, 0.03, 0.18])];
         let verge_w = match verge {
             Verge::None => 0.0,
             Verge::Grass => rng.range(1.2, 4.0),
             Verge::Paved => rng.range(1.0, 2.2),
             Verge::Hedge => rng.range(1.0, 1.6),
         };
-        let frontage = [Frontage::Buildings, Frontage::Park, Frontage::Yard, Frontage::Lot, Frontage::Plaza][rng.weighted(&[0.62, 0.12, 0.21, 0.03, 0.015])];
+        let frontage = [
+            Frontage::Buildings,
+            Frontage::Park,
+            Frontage::Yard,
+            Frontage::Lot,
+            Frontage::Plaza,
+        ][rng.weighted(&[0.62, 0.12, 0.21, 0.03, 0.015])];
         let setback = match frontage {
             Frontage::Buildings => {
                 if rng.chance(0.3) {
@@ -136,7 +144,16 @@ impl Side {
             }
             _ => 0.0,
         };
-        Side { parking, parking_w, sidewalk_w: rng.range(2.2, 4.5), verge, verge_w, frontage, setback, cross }
+        Side {
+            parking,
+            parking_w,
+            sidewalk_w: rng.range(2.2, 4.5),
+            verge,
+            verge_w,
+            frontage,
+            setback,
+            cross,
+        }
     }
 }
 
@@ -169,13 +186,21 @@ impl Segment {
 /// (negative on the road).
 #[inline]
 pub fn outward(side: usize, y: f32) -> f32 {
-    if side == 0 { ROAD_RIGHT - y } else { y - ROAD_LEFT }
+    if side == 0 {
+        ROAD_RIGHT - y
+    } else {
+        y - ROAD_LEFT
+    }
 }
 
 /// Lateral position of distance `e` outwards from the road edge of `side`.
 #[inline]
 pub fn lateral(side: usize, e: f32) -> f32 {
-    if side == 0 { ROAD_RIGHT - e } else { ROAD_LEFT + e }
+    if side == 0 {
+        ROAD_RIGHT - e
+    } else {
+        ROAD_LEFT + e
+    }
 }
 
 /// The street of one sequence.
@@ -194,15 +219,31 @@ impl StreetLayout {
         let mut i = 0u64;
         while x < x_end {
             let mut rng = Rng::derive(&[seq_key, 0x5E6, i]);
-            let prev_cross = segments.last().is_some_and(|s: &Segment| s.sides.iter().any(|d| d.cross));
+            let prev_cross = segments
+                .last()
+                .is_some_and(|s: &Segment| s.sides.iter().any(|d| d.cross));
             let cross = !prev_cross && i > 0 && rng.chance(0.12);
-            let len = if cross { rng.range(14.0, 18.0) } else { rng.range(25.0, 70.0) };
-            let cross_sides = if cross { [[true, false], [false, true], [true, true]][rng.below(3)] } else { [false, false] };
-            let sides = [Side::random(&mut rng, cross_sides[0]), Side::random(&mut rng, cross_sides[1])];
+            let len = if cross {
+                rng.range(14.0, 18.0)
+            } else {
+                rng.range(25.0, 70.0)
+            };
+            let cross_sides = if cross {
+                [[true, false], [false, true], [true, true]][rng.below(3)]
+            } else {
+                [false, false]
+            };
+            let sides = [
+                Side::random(&mut rng, cross_sides[0]),
+                Side::random(&mut rng, cross_sides[1]),
+            ];
             let centre_line = rng.chance(0.6);
             let mut driveways: [Vec<(f32, f32)>; 2] = [Vec::new(), Vec::new()];
             for (side, d) in sides.iter().enumerate() {
-                if d.cross || !matches!(d.frontage, Frontage::Buildings | Frontage::Yard) || d.verge == Verge::Hedge {
+                if d.cross
+                    || !matches!(d.frontage, Frontage::Buildings | Frontage::Yard)
+                    || d.verge == Verge::Hedge
+                {
                     continue;
                 }
                 let mut dx = x + rng.range(3.0, 15.0);
@@ -213,11 +254,20 @@ impl StreetLayout {
                     dx += rng.range(12.0, 30.0);
                 }
             }
-            segments.push(Segment { x0: x, x1: x + len, sides, centre_line, driveways });
+            segments.push(Segment {
+                x0: x,
+                x1: x + len,
+                sides,
+                centre_line,
+                driveways,
+            });
             x += len;
             i += 1;
         }
-        StreetLayout { segments, salt: key(&[seq_key, 0x6E0]) }
+        StreetLayout {
+            segments,
+            salt: key(&[seq_key, 0x6E0]),
+        }
     }
 
     /// Makes sure the street just ahead of `x_view` (where the first frame's grid starts)
@@ -237,22 +287,33 @@ impl StreetLayout {
             seg.sides[0].parking_w = 2.5;
         }
         let x = seg.x0.max(lo) + 2.0;
-        let has = seg.driveways.iter().flatten().any(|&(a, b)| b > lo && a < hi);
+        let has = seg
+            .driveways
+            .iter()
+            .flatten()
+            .any(|&(a, b)| b > lo && a < hi);
         if !has && x + 3.0 < seg.x1 {
             seg.driveways[1].push((x, x + 2.4));
-            seg.sides[1].verge = if seg.sides[1].verge == Verge::Hedge { Verge::Grass } else { seg.sides[1].verge };
+            seg.sides[1].verge = if seg.sides[1].verge == Verge::Hedge {
+                Verge::Grass
+            } else {
+                seg.sides[1].verge
+            };
         }
     }
 
     /// The segment containing world x (the first or last one outside the covered range).
     pub fn segment_at(&self, x: f32) -> Option<&Segment> {
         let i = self.segments.partition_point(|s| s.x1 <= x);
-        self.segments.get(i.min(self.segments.len().saturating_sub(1)))
+        self.segments
+            .get(i.min(self.segments.len().saturating_sub(1)))
     }
 
     /// Ground material and surface height at (x, y).
     pub fn ground(&self, x: f32, y: f32) -> (Material, f32) {
-        let Some(seg) = self.segment_at(x) else { return (Material::Terrain, RAISED_Z) };
+        let Some(seg) = self.segment_at(x) else {
+            return (Material::Terrain, RAISED_Z);
+        };
         if (ROAD_RIGHT..=ROAD_LEFT).contains(&y) {
             if seg.centre_line && (y - LANE_LINE).abs() < 0.1 && (x.rem_euclid(9.0)) < 3.0 {
                 return (Material::LaneMarking, ROAD_Z);
@@ -266,12 +327,21 @@ impl StreetLayout {
         }
         let e = outward(side, y);
         if e < s.sidewalk_start() {
-            return (if s.parking == Parking::Bay { Material::Parking } else { Material::Road }, ROAD_Z);
+            return (
+                if s.parking == Parking::Bay {
+                    Material::Parking
+                } else {
+                    Material::Road
+                },
+                ROAD_Z,
+            );
         }
         if e < s.verge_start() {
             return (Material::Sidewalk, RAISED_Z);
         }
-        if e < s.frontage_start() + s.setback.max(4.0) && seg.driveways[side].iter().any(|&(a, b)| x >= a && x < b) {
+        if e < s.frontage_start() + s.setback.max(4.0)
+            && seg.driveways[side].iter().any(|&(a, b)| x >= a && x < b)
+        {
             return (Material::OtherGround, RAISED_Z);
         }
         if e < s.frontage_start() {
@@ -311,7 +381,10 @@ mod tests {
         for w in l.segments.windows(2) {
             assert_eq!(w[0].x1, w[1].x0);
         }
-        assert!(l.segments.iter().any(|s| s.sides.iter().any(|d| d.cross)), "some side streets");
+        assert!(
+            l.segments.iter().any(|s| s.sides.iter().any(|d| d.cross)),
+            "some side streets"
+        );
         for s in &l.segments {
             let x = (s.x0 + s.x1) / 2.0;
             assert_eq!(l.ground(x, 0.0), (Material::Road, ROAD_Z));
@@ -328,7 +401,11 @@ mod tests {
             }
         }
         // Lane markings: dashed, on the centre line only.
-        let marked = l.segments.iter().find(|s| s.centre_line && s.x0 > 0.0).unwrap();
+        let marked = l
+            .segments
+            .iter()
+            .find(|s| s.centre_line && s.x0 > 0.0)
+            .unwrap();
         let x0 = (marked.x0 / 9.0).ceil() * 9.0 + 1.0;
         if x0 < marked.x1 {
             assert_eq!(l.ground(x0, LANE_LINE).0, Material::LaneMarking);

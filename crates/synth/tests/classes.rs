@@ -25,13 +25,28 @@ fn every_class_appears_with_tail_classes_rare() {
     let s = &summary.sequences[0];
     for c in d.classes.iter().skip(1) {
         let share = s.share(usize::from(c.id));
-        assert!(s.class_voxels[usize::from(c.id)] > 0, "class {} ({}) never appears:\n{summary}", c.id, c.name);
+        assert!(
+            s.class_voxels[usize::from(c.id)] > 0,
+            "class {} ({}) never appears:\n{summary}",
+            c.id,
+            c.name
+        );
         if c.tail {
-            assert!(share < 5.0, "tail class {} has {share:.2} %:\n{summary}", c.name);
+            assert!(
+                share < 5.0,
+                "tail class {} has {share:.2} %:\n{summary}",
+                c.name
+            );
         }
     }
     // The big classes of the real data are big here too.
-    let big: f64 = ["road", "sidewalk", "building", "vegetation", "terrain"].iter().map(|n| s.share(usize::from(d.class_id(n).unwrap()))).sum();
-    assert!(big > 50.0, "road + sidewalk + building + vegetation + terrain = {big:.1} %:\n{summary}");
+    let big: f64 = ["road", "sidewalk", "building", "vegetation", "terrain"]
+        .iter()
+        .map(|n| s.share(usize::from(d.class_id(n).unwrap())))
+        .sum();
+    assert!(
+        big > 50.0,
+        "road + sidewalk + building + vegetation + terrain = {big:.1} %:\n{summary}"
+    );
     assert_eq!(s.ood_voxels, 0);
 }

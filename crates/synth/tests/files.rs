@@ -24,19 +24,29 @@ fn the_dataset_is_complete_consistent_and_readable_by_numpy() {
     let n: usize = GRID.iter().product();
     let ood_id = d.ood.as_ref().map(|o| o.id).unwrap();
     assert_eq!(ood_id, 20);
-    assert_eq!(d.raw_to_train(2), 20, "the synthetic descriptor maps raw 2 to OOD");
+    assert_eq!(
+        d.raw_to_train(2),
+        20,
+        "the synthetic descriptor maps raw 2 to OOD"
+    );
 
     for (si, seq) in ["00", "07"].iter().enumerate() {
         // calib.txt: KITTI sequence 00 scaled to 320x96; poses.txt: one pose per frame.
         let calib = Calib::read(&l.calib_path(seq)).unwrap();
         let expected = Calib::kitti_odometry_00().scaled_to((1226, 370), IMAGE);
         for i in 0..12 {
-            assert!((calib.p[2][i] - expected.p[2][i]).abs() < 1e-6 && (calib.tr[i] - expected.tr[i]).abs() < 1e-12);
+            assert!(
+                (calib.p[2][i] - expected.p[2][i]).abs() < 1e-6
+                    && (calib.tr[i] - expected.tr[i]).abs() < 1e-12
+            );
         }
         let poses = read_poses(&l.poses_path(seq)).unwrap();
         assert_eq!(poses.len(), FRAMES);
         let forward = poses[FRAMES - 1][11];
-        assert!(forward > 0.7 * (FRAMES - 1) as f64 && forward < 1.3 * (FRAMES - 1) as f64, "about 1 m a frame along camera z: {forward}");
+        assert!(
+            forward > 0.7 * (FRAMES - 1) as f64 && forward < 1.3 * (FRAMES - 1) as f64,
+            "about 1 m a frame along camera z: {forward}"
+        );
 
         let mut ood_voxels = 0u64;
         let mut counts = [0u64; 20];
@@ -46,17 +56,37 @@ fn the_dataset_is_complete_consistent_and_readable_by_numpy() {
             let depth = NpyFile::open(&l.depth_path(seq, t)).unwrap();
             assert_eq!(depth.shape(), &[96, 320]);
             let depth = depth.to_f32().unwrap();
-            assert!(depth.iter().all(|z| z.is_finite() && *z >= 0.0 && *z <= 80.0));
+            assert!(
+                depth
+                    .iter()
+                    .all(|z| z.is_finite() && *z >= 0.0 && *z <= 80.0)
+            );
             let zeros = depth.iter().filter(|z| **z == 0.0).count();
-            assert!(zeros > 0 && zeros < depth.len() / 2, "sky and holes are 0: {zeros} of {}", depth.len());
+            assert!(
+                zeros > 0 && zeros < depth.len() / 2,
+                "sky and holes are 0: {zeros} of {}",
+                depth.len()
+            );
 
             let gt = read_gt(dir.path(), seq, t, GRID);
-            assert_eq!(std::fs::metadata(l.voxels_path(seq, t, "invalid")).unwrap().len(), (n / 8) as u64);
+            assert_eq!(
+                std::fs::metadata(l.voxels_path(seq, t, "invalid"))
+                    .unwrap()
+                    .len(),
+                (n / 8) as u64
+            );
             for (i, &raw) in gt.raw.iter().enumerate() {
                 let train = d.raw_to_train(raw);
-                assert!(train != d.ignore_id, "raw id {raw} at voxel {i} has no training id");
+                assert!(
+                    train != d.ignore_id,
+                    "raw id {raw} at voxel {i} has no training id"
+                );
                 let expected = if gt.invalid[i] { 255 } else { train };
-                assert_eq!(gt.l11[i], expected, "{seq}/{t}: voxel {i}: raw {raw}, invalid {}", gt.invalid[i]);
+                assert_eq!(
+                    gt.l11[i], expected,
+                    "{seq}/{t}: voxel {i}: raw {raw}, invalid {}",
+                    gt.invalid[i]
+                );
                 if raw == 2 {
                     assert!(gt.l11[i] == 20 || gt.l11[i] == 255);
                 }
@@ -71,26 +101,55 @@ fn the_dataset_is_complete_consistent_and_readable_by_numpy() {
                     assert_ne!(raw, 0, "{seq}/{t}: .bin voxel {i} is empty");
                 }
             }
-            assert_eq!(gt.l12, downsample_1_2(&gt.l11, GRID), "{seq}/{t}: _1_2 is the 1:2 downsampling of _1_1");
-            assert!(gt.bin.iter().any(|b| *b) && gt.occluded.iter().any(|b| *b) && gt.invalid.iter().any(|b| *b));
+            assert_eq!(
+                gt.l12,
+                downsample_1_2(&gt.l11, GRID),
+                "{seq}/{t}: _1_2 is the 1:2 downsampling of _1_1"
+            );
+            assert!(
+                gt.bin.iter().any(|b| *b)
+                    && gt.occluded.iter().any(|b| *b)
+                    && gt.invalid.iter().any(|b| *b)
+            );
             assert!(gt.invalid.iter().any(|b| !*b));
         }
         let s = &summary.sequences[si];
-        assert_eq!((s.name.as_str(), s.frames, s.gt_frames), (*seq, FRAMES, FRAMES));
+        assert_eq!(
+            (s.name.as_str(), s.frames, s.gt_frames),
+            (*seq, FRAMES, FRAMES)
+        );
         assert_eq!(s.ood_voxels, ood_voxels, "summary OOD count of {seq}");
-        assert_eq!(&s.class_voxels[1..], &counts[1..], "summary class counts of {seq}");
+        assert_eq!(
+            &s.class_voxels[1..],
+            &counts[1..],
+            "summary class counts of {seq}"
+        );
         if *seq == "00" {
-            assert_eq!((ood_voxels, s.anomalies, s.ood), (0, 0, false), "no anomaly in the training sequence");
+            assert_eq!(
+                (ood_voxels, s.anomalies, s.ood),
+                (0, 0, false),
+                "no anomaly in the training sequence"
+            );
         } else {
-            assert!(ood_voxels > 0 && s.anomalies > 0 && s.ood, "anomalies in the OOD sequence: {ood_voxels} voxels, {}", s.anomalies);
+            assert!(
+                ood_voxels > 0 && s.anomalies > 0 && s.ood,
+                "anomalies in the OOD sequence: {ood_voxels} voxels, {}",
+                s.anomalies
+            );
         }
     }
     let text = summary.to_string();
-    assert!(text.contains("07*") && text.contains("vegetation") && text.contains("OOD voxels"), "{text}");
+    assert!(
+        text.contains("07*") && text.contains("vegetation") && text.contains("OOD voxels"),
+        "{text}"
+    );
 
     // The same files through numpy, with the learning map and the 1:2 rule of
     // REFERENCE.md written out independently.
-    let out = run_python(NUMPY_CHECK, &[dir.path().to_str().unwrap(), "64,64,8", &FRAMES.to_string()]);
+    let out = run_python(
+        NUMPY_CHECK,
+        &[dir.path().to_str().unwrap(), "64,64,8", &FRAMES.to_string()],
+    );
     assert!(out.contains("numpy checks passed"), "{out}");
 }
 

@@ -24,7 +24,9 @@ fn near_occupied(g: &Geom, occupied: &dyn Fn(usize) -> bool, c: [usize; 3]) -> b
         for dy in -1i64..=1 {
             for dz in -1i64..=1 {
                 let q = [c[0] as i64 + dx, c[1] as i64 + dy, c[2] as i64 + dz];
-                if (0..3).all(|a| q[a] >= 0 && q[a] < g.dims[a] as i64) && occupied(g.index([q[0] as usize, q[1] as usize, q[2] as usize])) {
+                if (0..3).all(|a| q[a] >= 0 && q[a] < g.dims[a] as i64)
+                    && occupied(g.index([q[0] as usize, q[1] as usize, q[2] as usize]))
+                {
                     return true;
                 }
             }
@@ -49,10 +51,17 @@ fn depth_occlusion_and_validity_follow_the_rays() {
     // The in-memory frame is what was written.
     assert!(gt.invalid == files.invalid && gt.occluded == files.occluded && gt.scan == files.bin);
     let occupied = |i: usize| gt.codes[i] != Material::Empty as u8;
-    assert!(files.raw.iter().enumerate().all(|(i, &r)| (r != 0) == occupied(i)));
+    assert!(
+        files
+            .raw
+            .iter()
+            .enumerate()
+            .all(|(i, &r)| (r != 0) == occupied(i))
+    );
 
     let (w, h) = (IMAGE.0 as usize, IMAGE.1 as usize);
-    let (mut inside, mut on_surface, mut surface_valid, mut front_valid, mut surface_occluded) = (0, 0, 0, 0, 0);
+    let (mut inside, mut on_surface, mut surface_valid, mut front_valid, mut surface_occluded) =
+        (0, 0, 0, 0, 0);
     let (mut at_surface, mut in_labelled) = (0, 0);
     for v in 0..h {
         for u in 0..w {
@@ -87,14 +96,33 @@ fn depth_occlusion_and_validity_follow_the_rays() {
     // A label voxel sees a world cell that reaches a sixth of a voxel into it (three
     // sub-samples per axis); surfaces in the outer sixth of a voxel are missed. With one
     // sample at the centre this was about a half for the camera-facing faces.
-    assert!(labelled > 0.8, "exact surface points in a voxel labelled occupied: {labelled}");
-    assert!(frac(on_surface) > 0.995, "exact depth lands on an occupied voxel or its neighbour: {}", frac(on_surface));
-    assert!(frac(surface_valid) > 0.97, "the surfaces the camera sees are valid: {}", frac(surface_valid));
-    assert!(frac(front_valid) > 0.97, "free space in front of them is valid and empty: {}", frac(front_valid));
+    assert!(
+        labelled > 0.8,
+        "exact surface points in a voxel labelled occupied: {labelled}"
+    );
+    assert!(
+        frac(on_surface) > 0.995,
+        "exact depth lands on an occupied voxel or its neighbour: {}",
+        frac(on_surface)
+    );
+    assert!(
+        frac(surface_valid) > 0.97,
+        "the surfaces the camera sees are valid: {}",
+        frac(surface_valid)
+    );
+    assert!(
+        frac(front_valid) > 0.97,
+        "free space in front of them is valid and empty: {}",
+        frac(front_valid)
+    );
     // 2.8 % with the surface-holding labels: a voxel a surface reaches only a sixth into has
     // its centre behind that surface, and its face neighbours towards the camera can be
     // labelled too, so nothing marks it observed (one centre sample: under 2 %).
-    assert!(frac(surface_occluded) < 0.035, "seen surfaces are not occluded: {}", frac(surface_occluded));
+    assert!(
+        frac(surface_occluded) < 0.035,
+        "seen surfaces are not occluded: {}",
+        frac(surface_occluded)
+    );
 
     // The noisy depth file: near pixels back-project onto occupied voxels or neighbours.
     let (_, l) = layout(dir.path());
@@ -112,22 +140,41 @@ fn depth_occlusion_and_validity_follow_the_rays() {
             }
         }
     }
-    assert!(near > 1000 && near_ok as f64 > 0.9 * near as f64, "noisy near depth: {near_ok} of {near}");
+    assert!(
+        near > 1000 && near_ok as f64 > 0.9 * near as f64,
+        "noisy near depth: {near_ok} of {near}"
+    );
 
     // Occluded voxels: the ray from the camera to the voxel's centre crosses an occupied
     // voxel first.
     let o = cam.centre_velo();
     let o = [o[0] as f32, o[1] as f32, o[2] as f32];
     let (mut tested, mut behind) = (0, 0);
-    for (i, _) in gt.occluded.iter().enumerate().filter(|(_, b)| **b).step_by(97) {
-        let c = [i / (GRID[1] * GRID[2]), (i / GRID[2]) % GRID[1], i % GRID[2]];
+    for (i, _) in gt
+        .occluded
+        .iter()
+        .enumerate()
+        .filter(|(_, b)| **b)
+        .step_by(97)
+    {
+        let c = [
+            i / (GRID[1] * GRID[2]),
+            (i / GRID[2]) % GRID[1],
+            i % GRID[2],
+        ];
         let centre = [0, 1, 2].map(|a| g.origin[a] + (c[a] as f32 + 0.5) * g.voxel);
         let d = [centre[0] - o[0], centre[1] - o[1], centre[2] - o[2]];
-        let blocked = walk(&g, o, d, 1.0, |s| s.index != i && occupied(s.index) && s.t1 < 0.999).is_some();
+        let blocked = walk(&g, o, d, 1.0, |s| {
+            s.index != i && occupied(s.index) && s.t1 < 0.999
+        })
+        .is_some();
         tested += 1;
         behind += usize::from(blocked);
     }
-    assert!(tested > 200 && behind as f64 > 0.97 * tested as f64, "occluded voxels behind occupied ones: {behind} of {tested}");
+    assert!(
+        tested > 200 && behind as f64 > 0.97 * tested as f64,
+        "occluded voxels behind occupied ones: {behind} of {tested}"
+    );
 
     // Anomalies are labelled in the ground truth and seen in the image.
     let anomaly = Material::Anomaly as u8;

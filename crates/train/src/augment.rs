@@ -37,13 +37,17 @@ impl From<Augment> for String {
 impl TryFrom<String> for Augment {
     type Error = String;
     fn try_from(s: String) -> Result<Augment, String> {
-        Augment::parse(&s).ok_or_else(|| format!("augment {s:?}: expected none or a list of erase, photometric"))
+        Augment::parse(&s)
+            .ok_or_else(|| format!("augment {s:?}: expected none or a list of erase, photometric"))
     }
 }
 
 impl Augment {
     /// No augmentation.
-    pub const NONE: Augment = Augment { erase: false, photometric: false };
+    pub const NONE: Augment = Augment {
+        erase: false,
+        photometric: false,
+    };
 
     /// Parses a `--augment` value: `none`, or a comma-separated list of `erase`, `photometric`.
     pub fn parse(s: &str) -> Option<Augment> {
@@ -61,8 +65,16 @@ impl Augment {
 
     /// The `--augment` value of this set.
     pub fn name(self) -> String {
-        let names: Vec<&str> = [(self.erase, "erase"), (self.photometric, "photometric")].into_iter().filter(|p| p.0).map(|p| p.1).collect();
-        if names.is_empty() { "none".to_owned() } else { names.join(",") }
+        let names: Vec<&str> = [(self.erase, "erase"), (self.photometric, "photometric")]
+            .into_iter()
+            .filter(|p| p.0)
+            .map(|p| p.1)
+            .collect();
+        if names.is_empty() {
+            "none".to_owned()
+        } else {
+            names.join(",")
+        }
     }
 
     /// The image of training step `step` (0-based) under these augmentations (borrowed as it
@@ -111,14 +123,25 @@ fn patches(width: u32, height: u32, seed: u64, step: usize) -> Vec<Patch> {
     let n = 1 + rng.below(MAX_PATCHES);
     (0..n)
         .map(|_| {
-            let w = ((rng.range(PATCH_WIDTH.0, PATCH_WIDTH.1) * width as f32) as u32).clamp(1, width);
-            let h = ((rng.range(PATCH_HEIGHT.0, PATCH_HEIGHT.1) * height as f32) as u32).clamp(1, height);
+            let w =
+                ((rng.range(PATCH_WIDTH.0, PATCH_WIDTH.1) * width as f32) as u32).clamp(1, width);
+            let h = ((rng.range(PATCH_HEIGHT.0, PATCH_HEIGHT.1) * height as f32) as u32)
+                .clamp(1, height);
             let x0 = rng.below((width - w + 1) as usize) as u32;
             // The lower two thirds: where the road and what stands on it are.
             let top = height / 3;
-            let y0 = top.min(height - h) + rng.below((height - h).saturating_sub(top) as usize + 1) as u32;
-            let solid = rng.chance(0.5).then(|| [0, 1, 2].map(|_| rng.below(256) as u8));
-            Patch { x0, y0, x1: x0 + w, y1: (y0 + h).min(height), solid }
+            let y0 = top.min(height - h)
+                + rng.below((height - h).saturating_sub(top) as usize + 1) as u32;
+            let solid = rng
+                .chance(0.5)
+                .then(|| [0, 1, 2].map(|_| rng.below(256) as u8));
+            Patch {
+                x0,
+                y0,
+                x1: x0 + w,
+                y1: (y0 + h).min(height),
+                solid,
+            }
         })
         .collect()
 }
@@ -126,7 +149,10 @@ fn patches(width: u32, height: u32, seed: u64, step: usize) -> Vec<Patch> {
 /// Random erasing of `out` for `step`, in place.
 fn erase(out: &mut RgbImage, seed: u64, step: usize) {
     let w = out.width as usize;
-    for (i, p) in patches(out.width, out.height, seed, step).into_iter().enumerate() {
+    for (i, p) in patches(out.width, out.height, seed, step)
+        .into_iter()
+        .enumerate()
+    {
         let mut noise = Rng::derive(&[seed, step as u64, i as u64, 0x9015E]);
         for y in p.y0 as usize..p.y1 as usize {
             let row = &mut out.data[(y * w + p.x0 as usize) * 3..(y * w + p.x1 as usize) * 3];
@@ -155,8 +181,19 @@ struct Photometric {
 
 fn photometric_draw(seed: u64, step: usize) -> Photometric {
     let mut rng = Rng::derive(&[seed, step as u64, 0xF070]);
-    let mut pick = |lo: f32, hi: f32, neutral: f32| if rng.chance(0.5) { rng.range(lo, hi) } else { neutral };
-    Photometric { brightness: pick(-32.0, 32.0, 0.0), contrast: pick(0.5, 1.5, 1.0), saturation: pick(0.5, 1.5, 1.0), hue: pick(-18.0, 18.0, 0.0) }
+    let mut pick = |lo: f32, hi: f32, neutral: f32| {
+        if rng.chance(0.5) {
+            rng.range(lo, hi)
+        } else {
+            neutral
+        }
+    };
+    Photometric {
+        brightness: pick(-32.0, 32.0, 0.0),
+        contrast: pick(0.5, 1.5, 1.0),
+        saturation: pick(0.5, 1.5, 1.0),
+        hue: pick(-18.0, 18.0, 0.0),
+    }
 }
 
 /// RGB (0-255) -> HSV (hue in degrees [0, 360), saturation and value in [0, 1]).
@@ -202,7 +239,8 @@ fn photometric(out: &mut RgbImage, seed: u64, step: usize) {
 fn distort(out: &mut RgbImage, p: Photometric) {
     let colour = p.saturation != 1.0 || p.hue != 0.0;
     for px in out.data.chunks_exact_mut(3) {
-        let mut c = [0, 1, 2].map(|i| ((f32::from(px[i]) + p.brightness) * p.contrast).clamp(0.0, 255.0));
+        let mut c =
+            [0, 1, 2].map(|i| ((f32::from(px[i]) + p.brightness) * p.contrast).clamp(0.0, 255.0));
         if colour {
             let [h, s, v] = to_hsv(c);
             c = to_rgb([h + p.hue, (s * p.saturation).min(1.0), v]);
@@ -217,23 +255,42 @@ fn distort(out: &mut RgbImage, p: Photometric) {
 mod tests {
     use super::*;
 
-    const ERASE: Augment = Augment { erase: true, photometric: false };
-    const PHOTOMETRIC: Augment = Augment { erase: false, photometric: true };
+    const ERASE: Augment = Augment {
+        erase: true,
+        photometric: false,
+    };
+    const PHOTOMETRIC: Augment = Augment {
+        erase: false,
+        photometric: true,
+    };
 
     fn grey(width: u32, height: u32) -> RgbImage {
-        RgbImage { width, height, data: vec![128; (width * height * 3) as usize] }
+        RgbImage {
+            width,
+            height,
+            data: vec![128; (width * height * 3) as usize],
+        }
     }
 
     fn gradient(width: u32, height: u32) -> RgbImage {
-        let data = (0..width * height * 3).map(|i| ((i * 37) % 251) as u8).collect();
-        RgbImage { width, height, data }
+        let data = (0..width * height * 3)
+            .map(|i| ((i * 37) % 251) as u8)
+            .collect();
+        RgbImage {
+            width,
+            height,
+            data,
+        }
     }
 
     #[test]
     fn none_leaves_the_image_as_it_is() {
         let img = gradient(64, 32);
         assert_eq!(*Augment::NONE.apply(&img, 3, 7), img);
-        assert!(matches!(Augment::NONE.apply(&img, 3, 7), Cow::Borrowed(_)), "no copy without augmentation");
+        assert!(
+            matches!(Augment::NONE.apply(&img, 3, 7), Cow::Borrowed(_)),
+            "no copy without augmentation"
+        );
     }
 
     #[test]
@@ -244,8 +301,13 @@ mod tests {
         let changed = (0..40).filter(|&s| *ERASE.apply(&img, 1, s) != img).count();
         // About 70 % of the steps get patches (a patch may repaint grey by chance, rarely).
         assert!((18..=38).contains(&changed), "{changed} of 40 steps erased");
-        let other_seed = (0..40).filter(|&s| ERASE.apply(&img, 2, s) != ERASE.apply(&img, 1, s)).count();
-        assert!(other_seed > 10, "another seed draws other patches ({other_seed} of 40 differ)");
+        let other_seed = (0..40)
+            .filter(|&s| ERASE.apply(&img, 2, s) != ERASE.apply(&img, 1, s))
+            .count();
+        assert!(
+            other_seed > 10,
+            "another seed draws other patches ({other_seed} of 40 differ)"
+        );
     }
 
     #[test]
@@ -258,15 +320,24 @@ mod tests {
             assert_eq!(out.data.len(), img.data.len());
             assert!(ps.len() <= MAX_PATCHES);
             for p in &ps {
-                assert!(p.x0 < p.x1 && p.x1 <= w && p.y0 < p.y1 && p.y1 <= h, "{p:?}");
+                assert!(
+                    p.x0 < p.x1 && p.x1 <= w && p.y0 < p.y1 && p.y1 <= h,
+                    "{p:?}"
+                );
                 assert!(p.y0 >= h / 3, "{p:?} starts above the lower two thirds");
             }
             for y in 0..h {
                 for x in 0..w {
-                    let inside = ps.iter().any(|p| (p.x0..p.x1).contains(&x) && (p.y0..p.y1).contains(&y));
+                    let inside = ps
+                        .iter()
+                        .any(|p| (p.x0..p.x1).contains(&x) && (p.y0..p.y1).contains(&y));
                     let i = ((y * w + x) * 3) as usize;
                     if !inside {
-                        assert_eq!(&out.data[i..i + 3], &[128, 128, 128], "step {step}: pixel ({x},{y}) outside every patch changed");
+                        assert_eq!(
+                            &out.data[i..i + 3],
+                            &[128, 128, 128],
+                            "step {step}: pixel ({x},{y}) outside every patch changed"
+                        );
                     }
                 }
             }
@@ -286,10 +357,23 @@ mod tests {
 
     #[test]
     fn hsv_round_trips_every_primary_and_grey() {
-        for rgb in [[255.0, 0.0, 0.0], [0.0, 255.0, 0.0], [0.0, 0.0, 255.0], [255.0, 255.0, 0.0], [0.0, 255.0, 255.0], [255.0, 0.0, 255.0], [90.0, 90.0, 90.0], [12.0, 200.0, 77.0]] {
+        for rgb in [
+            [255.0, 0.0, 0.0],
+            [0.0, 255.0, 0.0],
+            [0.0, 0.0, 255.0],
+            [255.0, 255.0, 0.0],
+            [0.0, 255.0, 255.0],
+            [255.0, 0.0, 255.0],
+            [90.0, 90.0, 90.0],
+            [12.0, 200.0, 77.0],
+        ] {
             let back = to_rgb(to_hsv(rgb));
             for i in 0..3 {
-                assert!((back[i] - rgb[i]).abs() < 1e-3, "{rgb:?} -> {:?} -> {back:?}", to_hsv(rgb));
+                assert!(
+                    (back[i] - rgb[i]).abs() < 1e-3,
+                    "{rgb:?} -> {:?} -> {back:?}",
+                    to_hsv(rgb)
+                );
             }
         }
         assert_eq!(to_hsv([255.0, 0.0, 0.0]), [0.0, 1.0, 1.0]);
@@ -298,14 +382,39 @@ mod tests {
 
     #[test]
     fn a_hue_shift_turns_red_towards_yellow_and_keeps_grey() {
-        let p = Photometric { brightness: 0.0, contrast: 1.0, saturation: 1.0, hue: 18.0 };
-        let mut img = RgbImage { width: 2, height: 1, data: vec![255, 0, 0, 100, 100, 100] };
+        let p = Photometric {
+            brightness: 0.0,
+            contrast: 1.0,
+            saturation: 1.0,
+            hue: 18.0,
+        };
+        let mut img = RgbImage {
+            width: 2,
+            height: 1,
+            data: vec![255, 0, 0, 100, 100, 100],
+        };
         distort(&mut img, p);
         // Hue 18 degrees: green = 255 x 18 / 60 = 76.5.
-        assert!(matches!(img.data[..3], [255, 76 | 77, 0]), "{:?}", &img.data[..3]);
+        assert!(
+            matches!(img.data[..3], [255, 76 | 77, 0]),
+            "{:?}",
+            &img.data[..3]
+        );
         assert_eq!(&img.data[3..], &[100, 100, 100]);
-        let mut img = RgbImage { width: 1, height: 1, data: vec![100, 150, 200] };
-        distort(&mut img, Photometric { brightness: 20.0, contrast: 0.5, saturation: 1.0, hue: 0.0 });
+        let mut img = RgbImage {
+            width: 1,
+            height: 1,
+            data: vec![100, 150, 200],
+        };
+        distort(
+            &mut img,
+            Photometric {
+                brightness: 20.0,
+                contrast: 0.5,
+                saturation: 1.0,
+                hue: 0.0,
+            },
+        );
         assert_eq!(img.data, vec![60, 85, 110]);
     }
 
@@ -313,21 +422,43 @@ mod tests {
     fn photometric_distortion_is_seeded_and_changes_some_steps() {
         let img = gradient(50, 20);
         assert_eq!(PHOTOMETRIC.apply(&img, 5, 3), PHOTOMETRIC.apply(&img, 5, 3));
-        let changed = (0..32).filter(|&s| *PHOTOMETRIC.apply(&img, 5, s) != img).count();
+        let changed = (0..32)
+            .filter(|&s| *PHOTOMETRIC.apply(&img, 5, s) != img)
+            .count();
         // All four factors are neutral with probability 1/16.
-        assert!((22..=32).contains(&changed), "{changed} of 32 steps distorted");
-        let neutral = (0..200).map(|s| photometric_draw(5, s)).filter(|p| p.brightness == 0.0 && p.contrast == 1.0 && p.saturation == 1.0 && p.hue == 0.0).count();
-        assert!((3..=30).contains(&neutral), "{neutral} of 200 draws neutral, about 12 expected");
+        assert!(
+            (22..=32).contains(&changed),
+            "{changed} of 32 steps distorted"
+        );
+        let neutral = (0..200)
+            .map(|s| photometric_draw(5, s))
+            .filter(|p| {
+                p.brightness == 0.0 && p.contrast == 1.0 && p.saturation == 1.0 && p.hue == 0.0
+            })
+            .count();
+        assert!(
+            (3..=30).contains(&neutral),
+            "{neutral} of 200 draws neutral, about 12 expected"
+        );
         for s in 0..200 {
             let p = photometric_draw(5, s);
-            assert!((-32.0..=32.0).contains(&p.brightness) && (0.5..=1.5).contains(&p.contrast), "{p:?}");
-            assert!((0.5..=1.5).contains(&p.saturation) && (-18.0..=18.0).contains(&p.hue), "{p:?}");
+            assert!(
+                (-32.0..=32.0).contains(&p.brightness) && (0.5..=1.5).contains(&p.contrast),
+                "{p:?}"
+            );
+            assert!(
+                (0.5..=1.5).contains(&p.saturation) && (-18.0..=18.0).contains(&p.hue),
+                "{p:?}"
+            );
         }
     }
 
     #[test]
     fn both_compose_and_parse_and_name_agree() {
-        let both = Augment { erase: true, photometric: true };
+        let both = Augment {
+            erase: true,
+            photometric: true,
+        };
         let img = gradient(120, 60);
         assert_ne!(both.apply(&img, 1, 2), ERASE.apply(&img, 1, 2));
         assert_eq!(Augment::parse("none"), Some(Augment::NONE));
@@ -340,6 +471,9 @@ mod tests {
             let json = serde_json::to_string(&a).unwrap();
             assert_eq!(serde_json::from_str::<Augment>(&json).unwrap(), a, "{json}");
         }
-        assert_eq!(serde_json::to_string(&both).unwrap(), "\"erase,photometric\"");
+        assert_eq!(
+            serde_json::to_string(&both).unwrap(),
+            "\"erase,photometric\""
+        );
     }
 }

@@ -42,7 +42,10 @@ impl TrainError {
     pub fn in_frame(self, frame: &str) -> TrainError {
         match self {
             e @ TrainError::Frame { .. } => e,
-            e => TrainError::Frame { frame: frame.to_owned(), source: Box::new(e) },
+            e => TrainError::Frame {
+                frame: frame.to_owned(),
+                source: Box::new(e),
+            },
         }
     }
 }

@@ -22,10 +22,16 @@ mod tests {
         let lr = |s| learning_rate(1.0, s, 110, 10, 0.0);
         assert!((lr(0) - 0.1).abs() < 1e-12);
         assert!((lr(9) - 1.0).abs() < 1e-12);
-        assert!((lr(10) - 1.0).abs() < 1e-12, "cosine starts at the base rate");
+        assert!(
+            (lr(10) - 1.0).abs() < 1e-12,
+            "cosine starts at the base rate"
+        );
         assert!((lr(60) - 0.5).abs() < 1e-12, "half way: half the rate");
         assert!(lr(110).abs() < 1e-12);
-        assert!((learning_rate(2.0, 50, 50, 0, 0.1) - 0.2).abs() < 1e-12, "decays to min_ratio");
+        assert!(
+            (learning_rate(2.0, 50, 50, 0, 0.1) - 0.2).abs() < 1e-12,
+            "decays to min_ratio"
+        );
         let mut prev = f64::INFINITY;
         for s in 10..110 {
             assert!(lr(s) <= prev);

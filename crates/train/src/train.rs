@@ -7,9 +7,11 @@
 //! order drawn from the seed.
 
 use crate::augment::Augment;
-use crate::frames::{Frame, frame_inputs, frame_inputs_with_image, labels_tensor, load_frame, to_f32_vec};
+use crate::frames::{
+    Frame, frame_inputs, frame_inputs_with_image, labels_tensor, load_frame, to_f32_vec,
+};
 use crate::schedule::learning_rate;
-use crate::{TrainError, Result};
+use crate::{Result, TrainError};
 use proood_formats::dataset::Dataset;
 use proood_formats::sequence::SequenceReader;
 use proood_metrics::{RunConfig, SscAccumulator};
@@ -149,13 +151,26 @@ fn shuffled(n: usize, seed: u64, epoch: u64) -> Vec<usize> {
 }
 
 /// Loads every frame of `sequences` that has ground truth (in parallel).
-pub fn load_labelled_frames(data: &Path, dataset: &Dataset, sequences: &[String], limit: Option<usize>) -> Result<Vec<Frame>> {
+pub fn load_labelled_frames(
+    data: &Path,
+    dataset: &Dataset,
+    sequences: &[String],
+    limit: Option<usize>,
+) -> Result<Vec<Frame>> {
     let mut jobs = Vec::new();
     for s in sequences {
         let r = SequenceReader::open(data, dataset, s)?;
-        let frames: Vec<u32> = r.frames().iter().copied().filter(|&f| r.gt_source(f).is_some()).collect();
+        let frames: Vec<u32> = r
+            .frames()
+            .iter()
+            .copied()
+            .filter(|&f| r.gt_source(f).is_some())
+            .collect();
         if frames.is_empty() {
-            return Err(TrainError::Config(format!("sequence {s} under {} has no frame with ground truth", data.display())));
+            return Err(TrainError::Config(format!(
+                "sequence {s} under {} has no frame with ground truth",
+                data.display()
+            )));
         }
         let picked: Vec<u32> = match limit {
             Some(k) if k < frames.len() => (0..k).map(|i| frames[i * frames.len() / k]).collect(),
@@ -165,7 +180,9 @@ pub fn load_labelled_frames(data: &Path, dataset: &Dataset, sequences: &[String]
             jobs.push((r.clone(), f));
         }
     }
-    jobs.par_iter().map(|(r, f)| load_frame(r, *f, true)).collect()
+    jobs.par_iter()
+        .map(|(r, f)| load_frame(r, *f, true))
+        .collect()
 }
 
 /// SSC class weights 1 / ln(count) from the label counts of the training frames (ignore and
@@ -196,7 +213,13 @@ pub fn validate(model: &ProoodModel, frames: &[Frame], dataset: &Dataset) -> Res
     for f in frames {
         let Some(gt) = &f.gt else { continue };
         let out = model.forward(&frame_inputs(f, model.device())?)?;
-        let pred = tch::no_grad(|| proood_model::score::predicted_classes(&out.backbone.logits).to_kind(Kind::Uint8).to_device(Device::Cpu).contiguous().view([-1]));
+        let pred = tch::no_grad(|| {
+            proood_model::score::predicted_classes(&out.backbone.logits)
+                .to_kind(Kind::Uint8)
+                .to_device(Device::Cpu)
+                .contiguous()
+                .view([-1])
+        });
         let pred = Vec::<u8>::try_from(&pred)?;
         acc.add_frame(&f.id(), dataset.grid.dims, gt, &pred)?;
     }
@@ -205,19 +228,28 @@ pub fn validate(model: &ProoodModel, frames: &[Frame], dataset: &Dataset) -> Res
 }
 
 /// Trains; `on_step` sees every step's log (for the progress bar), `on_val` every validation.
-pub fn train(opts: &TrainOptions, on_step: &mut dyn FnMut(&StepLog, usize), on_val: &mut dyn FnMut(&ValLog)) -> Result<TrainRecord> {
+pub fn train(
+    opts: &TrainOptions,
+    on_step: &mut dyn FnMut(&StepLog, usize),
+    on_val: &mut dyn FnMut(&ValLog),
+) -> Result<TrainRecord> {
     // The checkpoint's folder is made before the first step, not found missing at the first
     // checkpoint.
     if let Some(dir) = opts.out.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).map_err(|e| TrainError::Io { path: dir.to_path_buf(), source: e })?;
+        std::fs::create_dir_all(dir).map_err(|e| TrainError::Io {
+            path: dir.to_path_buf(),
+            source: e,
+        })?;
     }
     tch::set_num_threads(opts.threads);
     tch::manual_seed(opts.seed as i64);
     let (mut model, mut record) = match &opts.resume {
         Some(ckpt) => {
             let model = ProoodModel::load(ckpt, opts.device)?;
-            let text = std::fs::read_to_string(record_path(ckpt))
-                .map_err(|e| TrainError::Io { path: record_path(ckpt), source: e })?;
+            let text = std::fs::read_to_string(record_path(ckpt)).map_err(|e| TrainError::Io {
+                path: record_path(ckpt),
+                source: e,
+            })?;
             let record: TrainRecord = serde_json::from_str(&text)
                 .map_err(|e| TrainError::Config(format!("{}: {e}", record_path(ckpt).display())))?;
             if record.augment != opts.augment {
@@ -232,14 +264,32 @@ pub fn train(opts: &TrainOptions, on_step: &mut dyn FnMut(&StepLog, usize), on_v
         }
         None => (
             ProoodModel::new(&opts.config, opts.device)?,
-            TrainRecord { step: 0, steps: opts.steps, seed: opts.seed, sequences: opts.sequences.clone(), seconds: 0.0, losses: Vec::new(), validations: Vec::new(), augment: opts.augment },
+            TrainRecord {
+                step: 0,
+                steps: opts.steps,
+                seed: opts.seed,
+                sequences: opts.sequences.clone(),
+                seconds: 0.0,
+                losses: Vec::new(),
+                validations: Vec::new(),
+                augment: opts.augment,
+            },
         ),
     };
     let frames = load_labelled_frames(&opts.data, &opts.dataset, &opts.sequences, None)?;
-    let val = load_labelled_frames(&opts.data, &opts.dataset, &opts.val_sequences, Some(opts.val_frames))?;
+    let val = load_labelled_frames(
+        &opts.data,
+        &opts.dataset,
+        &opts.val_sequences,
+        Some(opts.val_frames),
+    )?;
     model.set_class_weights(class_weights(&frames, opts.dataset.num_classes())?)?;
     let dims = opts.dataset.grid.dims;
-    let mut opt = tch::nn::AdamW { wd: opts.weight_decay, ..Default::default() }.build(model.var_store(), opts.lr)?;
+    let mut opt = tch::nn::AdamW {
+        wd: opts.weight_decay,
+        ..Default::default()
+    }
+    .build(model.var_store(), opts.lr)?;
     let started = Instant::now();
     let n = frames.len();
     let log_every = (opts.steps / 200).max(1);
@@ -249,17 +299,40 @@ pub fn train(opts: &TrainOptions, on_step: &mut dyn FnMut(&StepLog, usize), on_v
         let frame = &frames[shuffled(n, opts.seed, epoch)[step % n]];
         let lr = learning_rate(opts.lr, step, opts.steps, opts.warmup_steps, 0.01);
         opt.set_lr(lr);
-        let gt = frame.gt.as_deref().ok_or_else(|| TrainError::Config(format!("frame {} has no ground truth", frame.id())))?;
+        let gt = frame.gt.as_deref().ok_or_else(|| {
+            TrainError::Config(format!("frame {} has no ground truth", frame.id()))
+        })?;
         let image = opts.augment.apply(&frame.image, opts.seed, step);
-        let batch = TrainBatch { inputs: frame_inputs_with_image(frame, &image, opts.device)?, labels: labels_tensor(gt, dims, opts.device) };
-        let (outputs, losses) = model.forward_train(&batch).map_err(|e| TrainError::from(e).in_frame(&frame.id()))?;
+        let batch = TrainBatch {
+            inputs: frame_inputs_with_image(frame, &image, opts.device)?,
+            labels: labels_tensor(gt, dims, opts.device),
+        };
+        let (outputs, losses) = model
+            .forward_train(&batch)
+            .map_err(|e| TrainError::from(e).in_frame(&frame.id()))?;
         let v: LossValues = losses.values();
         if !v.total.is_finite() {
-            return Err(TrainError::Config(format!("step {}: the loss is {} on frame {}; lower --lr", step + 1, v.total, frame.id())));
+            return Err(TrainError::Config(format!(
+                "step {}: the loss is {} on frame {}; lower --lr",
+                step + 1,
+                v.total,
+                frame.id()
+            )));
         }
         opt.backward_step_clip_norm(&losses.total, opts.clip_norm);
         record.step += 1;
-        let log = StepLog { step: record.step, lr, ssc: v.ssc, aux: v.aux, tail: v.tail, proto: v.proto, sem_scal: v.sem_scal, geo_scal: v.geo_scal, total: v.total, prototypes_used: outputs.refine.prototypes_used };
+        let log = StepLog {
+            step: record.step,
+            lr,
+            ssc: v.ssc,
+            aux: v.aux,
+            tail: v.tail,
+            proto: v.proto,
+            sem_scal: v.sem_scal,
+            geo_scal: v.geo_scal,
+            total: v.total,
+            prototypes_used: outputs.refine.prototypes_used,
+        };
         on_step(&log, opts.steps);
         if record.step % log_every == 0 || record.step == opts.steps {
             record.losses.push(log);
@@ -267,7 +340,11 @@ pub fn train(opts: &TrainOptions, on_step: &mut dyn FnMut(&StepLog, usize), on_v
         let last = record.step == opts.steps;
         if !val.is_empty() && (last || (opts.val_every > 0 && record.step % opts.val_every == 0)) {
             let (iou, miou) = validate(&model, &val, &opts.dataset)?;
-            let v = ValLog { step: record.step, iou, miou };
+            let v = ValLog {
+                step: record.step,
+                iou,
+                miou,
+            };
             on_val(&v);
             record.validations.push(v);
         }
@@ -285,7 +362,8 @@ pub fn train(opts: &TrainOptions, on_step: &mut dyn FnMut(&StepLog, usize), on_v
 
 fn save(model: &ProoodModel, record: &TrainRecord, out: &Path) -> Result<()> {
     model.save(out)?;
-    let text = serde_json::to_string_pretty(record).map_err(|e| TrainError::Config(e.to_string()))?;
+    let text =
+        serde_json::to_string_pretty(record).map_err(|e| TrainError::Config(e.to_string()))?;
     proood_formats::atomic::write_bytes(&record_path(out), text.as_bytes())?;
     Ok(())
 }

@@ -52,15 +52,30 @@ impl BackboneStage {
         let device = cfg.device(StageName::Backbone).map_err(fatal)?;
         let out = cfg.edge_out(StageName::Backbone).map_err(fatal)?;
         let (network, send_features) = match AnyCheckpoint::read(&cfg.checkpoint).map_err(fatal)? {
-            AnyCheckpoint::Proood(c) => (Network::Proood(c.load_backbone(device).map_err(fatal)?), out.has(FEATURES)),
-            AnyCheckpoint::Released(c) => (Network::Released(c.build(device, prefixes::BACKBONE, ReleasedBackbone::new).map_err(fatal)?), out.has(HEAD_FEATURES)),
+            AnyCheckpoint::Proood(c) => (
+                Network::Proood(c.load_backbone(device).map_err(fatal)?),
+                out.has(FEATURES),
+            ),
+            AnyCheckpoint::Released(c) => (
+                Network::Released(
+                    c.build(device, prefixes::BACKBONE, ReleasedBackbone::new)
+                        .map_err(fatal)?,
+                ),
+                out.has(HEAD_FEATURES),
+            ),
         };
-        Ok(BackboneStage { network, send_features })
+        Ok(BackboneStage {
+            network,
+            send_features,
+        })
     }
 
     /// The stage under its output edge's contract.
     pub fn stage(cfg: &ResolvedPipeline) -> Result<ProcessStage<BackboneStage>, StageError> {
-        Ok(ProcessStage::new(BackboneStage::new(cfg)?, cfg.edge_out(StageName::Backbone).map_err(fatal)?.contract()))
+        Ok(ProcessStage::new(
+            BackboneStage::new(cfg)?,
+            cfg.edge_out(StageName::Backbone).map_err(fatal)?.contract(),
+        ))
     }
 }
 
@@ -74,9 +89,15 @@ impl Process for BackboneStage {
         let (logits, sent, name) = match &self.network {
             Network::Proood(backbone) => {
                 let tail = wrap(input, TAIL_INDICES)?;
-                let hits = if backbone.takes_depth_hits() { Some(wrap(input, LABEL_HITS)?) } else { None };
+                let hits = if backbone.takes_depth_hits() {
+                    Some(wrap(input, LABEL_HITS)?)
+                } else {
+                    None
+                };
                 // As ProoodModel::forward: inference mode, running batch-norm statistics.
-                let y = tch::no_grad(|| backbone.forward_t(&features, &tail, hits.as_deref(), false)).map_err(failed)?;
+                let y =
+                    tch::no_grad(|| backbone.forward_t(&features, &tail, hits.as_deref(), false))
+                        .map_err(failed)?;
                 (y.logits, y.features, FEATURES)
             }
             Network::Released(backbone) => {

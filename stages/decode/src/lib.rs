@@ -64,7 +64,9 @@ impl Decode {
         let dataset = cfg.dataset().map_err(fatal)?;
         let mut readers = Vec::new();
         for s in &cfg.sequences {
-            readers.push(Arc::new(SequenceReader::open(&cfg.dataset_root, &dataset, &s.name).map_err(fatal)?));
+            readers.push(Arc::new(
+                SequenceReader::open(&cfg.dataset_root, &dataset, &s.name).map_err(fatal)?,
+            ));
         }
         let settings = cfg.stage(StageName::Decode);
         let pool = rayon::ThreadPoolBuilder::new()
@@ -72,7 +74,12 @@ impl Decode {
             .thread_name(|i| format!("decode-{i}"))
             .build()
             .map_err(fatal)?;
-        let todo = cfg.sequences.iter().enumerate().flat_map(|(i, s)| s.todo.iter().map(move |&f| (i, f))).collect();
+        let todo = cfg
+            .sequences
+            .iter()
+            .enumerate()
+            .flat_map(|(i, s)| s.todo.iter().map(move |&f| (i, f)))
+            .collect();
         Ok(Decode {
             readers,
             image_sizes: cfg.sequences.iter().map(|s| s.image_size).collect(),
@@ -87,19 +94,28 @@ impl Decode {
 
     /// The stage under its output edge's contract.
     pub fn stage(cfg: &ResolvedPipeline) -> Result<SourceStage<Decode>, StageError> {
-        Ok(SourceStage::new(Decode::new(cfg)?, cfg.edge_out(StageName::Decode).map_err(fatal)?.contract()))
+        Ok(SourceStage::new(
+            Decode::new(cfg)?,
+            cfg.edge_out(StageName::Decode).map_err(fatal)?.contract(),
+        ))
     }
 
     /// Keeps `prefetch` frames decoding ahead.
     fn refill(&mut self) {
         while self.prefetched.len() < self.prefetch.max(1) {
-            let Some((sequence, frame)) = self.todo.pop_front() else { return };
+            let Some((sequence, frame)) = self.todo.pop_front() else {
+                return;
+            };
             let (tx, rx) = bounded(1);
             let reader = Arc::clone(&self.readers[sequence]);
             self.pool.spawn(move || {
                 let _ = tx.send(read_frame(&reader, frame));
             });
-            self.prefetched.push_back(Prefetch { sequence, frame, result: rx });
+            self.prefetched.push_back(Prefetch {
+                sequence,
+                frame,
+                result: rx,
+            });
         }
     }
 }
@@ -107,7 +123,13 @@ impl Decode {
 /// P2 @ [Tr; 0 0 0 1] of a sequence's calibration, row-major (the model's own product, so the
 /// lift stage sees exactly what a single-process run computes).
 fn image_from_velo(calib: &Calib) -> [f64; 12] {
-    let rows = |m: &proood_formats::calib::Mat34| [[m[0], m[1], m[2], m[3]], [m[4], m[5], m[6], m[7]], [m[8], m[9], m[10], m[11]]];
+    let rows = |m: &proood_formats::calib::Mat34| {
+        [
+            [m[0], m[1], m[2], m[3]],
+            [m[4], m[5], m[6], m[7]],
+            [m[8], m[9], m[10], m[11]],
+        ]
+    };
     let m = proood_model::ImageFromVelo::from_p_tr(rows(&calib.p[2]), rows(&calib.tr)).0;
     let mut out = [0.0; 12];
     for (i, v) in m.iter().flatten().enumerate() {
@@ -125,7 +147,12 @@ fn read_frame(reader: &SequenceReader, frame: u32) -> Result<Decoded, String> {
     for (i, m) in [&c.p[0], &c.p[2], &c.tr].into_iter().enumerate() {
         calib[12 * i..12 * (i + 1)].copy_from_slice(&m[..]);
     }
-    Ok(Decoded { image, gt, image_from_velo: image_from_velo(c), calib })
+    Ok(Decoded {
+        image,
+        gt,
+        image_from_velo: image_from_velo(c),
+        calib,
+    })
 }
 
 impl Source for Decode {
@@ -135,33 +162,58 @@ impl Source for Decode {
 
     fn next(&mut self) -> Result<Option<(FrameMeta, Outgoing<'static>)>, StageError> {
         self.refill();
-        let Some(next) = self.prefetched.pop_front() else { return Ok(None) };
+        let Some(next) = self.prefetched.pop_front() else {
+            return Ok(None);
+        };
         let (sequence, frame_no) = (next.sequence as u64, u64::from(next.frame));
         self.position = Some((sequence, frame_no));
-        let d = next.result.recv().map_err(|_| fatal("a decoding thread died"))?.map_err(failed)?;
+        let d = next
+            .result
+            .recv()
+            .map_err(|_| fatal("a decoding thread died"))?
+            .map_err(failed)?;
         let (w, h) = (d.image.width, d.image.height);
         if (w, h) != self.image_sizes[next.sequence] {
             let (ew, eh) = self.image_sizes[next.sequence];
-            return Err(failed(format!("{}: image is {w}x{h}, but this sequence's images are {ew}x{eh} (its first frame)", self.readers[next.sequence].image_origin(next.frame).display())));
+            return Err(failed(format!(
+                "{}: image is {w}x{h}, but this sequence's images are {ew}x{eh} (its first frame)",
+                self.readers[next.sequence]
+                    .image_origin(next.frame)
+                    .display()
+            )));
         }
         let image = d.image;
         let mut out = Outgoing::new()
-            .fill(IMAGE, DType::U8, &[3, u64::from(h), u64::from(w)], move |chw| {
-                // H x W x 3 (PNG order) -> 3 x H x W, written in place.
-                let plane = image.width as usize * image.height as usize;
-                for (p, rgb) in image.data.chunks_exact(3).enumerate() {
-                    chw[p] = rgb[0];
-                    chw[plane + p] = rgb[1];
-                    chw[2 * plane + p] = rgb[2];
-                }
-                Ok(())
-            })
-            .values(IMAGE_FROM_VELO, DType::F64, &[3, 4], d.image_from_velo.to_vec())
+            .fill(
+                IMAGE,
+                DType::U8,
+                &[3, u64::from(h), u64::from(w)],
+                move |chw| {
+                    // H x W x 3 (PNG order) -> 3 x H x W, written in place.
+                    let plane = image.width as usize * image.height as usize;
+                    for (p, rgb) in image.data.chunks_exact(3).enumerate() {
+                        chw[p] = rgb[0];
+                        chw[plane + p] = rgb[1];
+                        chw[2 * plane + p] = rgb[2];
+                    }
+                    Ok(())
+                },
+            )
+            .values(
+                IMAGE_FROM_VELO,
+                DType::F64,
+                &[3, 4],
+                d.image_from_velo.to_vec(),
+            )
             .values(CALIB, DType::F64, &[3, 3, 4], d.calib.to_vec());
         if let Some(gt) = d.gt {
             let [x, y, z] = self.grid;
             if gt.len() != x * y * z {
-                return Err(failed(format!("ground truth has {} voxels, the grid {x}x{y}x{z} has {}", gt.len(), x * y * z)));
+                return Err(failed(format!(
+                    "ground truth has {} voxels, the grid {x}x{y}x{z} has {}",
+                    gt.len(),
+                    x * y * z
+                )));
             }
             out = out.values(GT, DType::U8, &[x as u64, y as u64, z as u64], gt);
         }

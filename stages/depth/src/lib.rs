@@ -47,7 +47,8 @@ impl Depth {
         let model = match &cfg.stage(StageName::Depth).model {
             Some(path) => {
                 let dev = cfg.device(StageName::Depth).map_err(fatal)?;
-                let m = tch::CModule::load_on_device(path, dev).map_err(|e| fatal(format!("{}: {e}", path.display())))?;
+                let m = tch::CModule::load_on_device(path, dev)
+                    .map_err(|e| fatal(format!("{}: {e}", path.display())))?;
                 Some((m, dev, path.clone()))
             }
             None => None,
@@ -57,23 +58,38 @@ impl Depth {
 
     /// The stage under its output edge's contract.
     pub fn stage(cfg: &ResolvedPipeline) -> Result<ProcessStage<Depth>, StageError> {
-        Ok(ProcessStage::new(Depth::new(cfg)?, cfg.edge_out(StageName::Depth).map_err(fatal)?.contract()))
+        Ok(ProcessStage::new(
+            Depth::new(cfg)?,
+            cfg.edge_out(StageName::Depth).map_err(fatal)?.contract(),
+        ))
     }
 
     /// The depth map of the frame in `input`, row-major [h, w].
     fn depth_of(&self, input: &MessageView<'_>, w: u32, h: u32) -> Result<Vec<f32>, StageError> {
         let Some((model, dev, path)) = &self.model else {
-            let reader = self.readers.get(input.sequence() as usize).ok_or_else(|| failed("unknown sequence index"))?;
+            let reader = self
+                .readers
+                .get(input.sequence() as usize)
+                .ok_or_else(|| failed("unknown sequence index"))?;
             let frame_no = u32::try_from(input.frame()).map_err(failed)?;
             return Ok(reader.depth(frame_no, (w, h)).map_err(failed)?.data);
         };
         let image = wrap(input, IMAGE)?;
         let x = image.to_device(*dev).to_kind(Kind::Float).unsqueeze(0) / 255.0;
-        let y: Tensor = tch::no_grad(|| model.forward_ts(&[x])).map_err(|e| failed(format!("depth model {}: {e}", path.display())))?;
+        let y: Tensor = tch::no_grad(|| model.forward_ts(&[x]))
+            .map_err(|e| failed(format!("depth model {}: {e}", path.display())))?;
         if y.numel() != (w as usize) * (h as usize) {
-            return Err(failed(format!("depth model {} returned shape {:?}, expected {h}x{w} values", path.display(), y.size())));
+            return Err(failed(format!(
+                "depth model {} returned shape {:?}, expected {h}x{w} values",
+                path.display(),
+                y.size()
+            )));
         }
-        let flat = y.to_device(Device::Cpu).to_kind(Kind::Float).contiguous().view([-1]);
+        let flat = y
+            .to_device(Device::Cpu)
+            .to_kind(Kind::Float)
+            .contiguous()
+            .view([-1]);
         let data = Vec::<f32>::try_from(&flat).map_err(failed)?;
         proood_formats::depth::validate(&data, w as usize, path).map_err(failed)?;
         Ok(data)
@@ -87,7 +103,11 @@ impl Process for Depth {
 
     fn process(&mut self, input: &MessageView<'_>) -> Result<Outgoing<'static>, StageError> {
         let shape = input.require(IMAGE)?.shape().to_vec();
-        let [_, h, w] = shape[..] else { return Err(failed(format!("image of shape {shape:?}, expected [3, H, W]"))) };
+        let [_, h, w] = shape[..] else {
+            return Err(failed(format!(
+                "image of shape {shape:?}, expected [3, H, W]"
+            )));
+        };
         let depth = self.depth_of(input, w as u32, h as u32)?;
         Ok(Outgoing::new().values(DEPTH, DType::F32, &[h, w], depth))
     }

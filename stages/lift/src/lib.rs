@@ -14,7 +14,9 @@
 //! u8 [X, Y, Z] (points per voxel; a head that takes them, or `[score] depth_conflict` > 0),
 //! `seen` bool [X, Y, Z] (the frame's seen space, with `[score] unseen = "floor"`), `gt`?
 
-use proood_config::edges::{CALIB, COARSE, DEPTH, GUIDANCE, IMAGE, IMAGE_FROM_VELO, LABEL_HITS, OCCUPANCY, SEEN, VISIBLE};
+use proood_config::edges::{
+    CALIB, COARSE, DEPTH, GUIDANCE, IMAGE, IMAGE_FROM_VELO, LABEL_HITS, OCCUPANCY, SEEN, VISIBLE,
+};
 use proood_config::{ResolvedPipeline, StageName};
 use proood_model::released::checkpoint::prefixes;
 use proood_model::released::{Calibration, LiftInputs, LoadedReleased, ReleasedLift};
@@ -25,7 +27,10 @@ use proood_runtime::{Outgoing, Process, ProcessStage, StageError, wrap};
 /// The lift part of either network.
 enum Network {
     Proood(LoadedPart<Lift>),
-    Released { lift: LoadedReleased<ReleasedLift>, rules: DepthRules },
+    Released {
+        lift: LoadedReleased<ReleasedLift>,
+        rules: DepthRules,
+    },
 }
 
 /// The lift stage.
@@ -54,30 +59,49 @@ impl LiftStage {
             AnyCheckpoint::Released(c) => {
                 let r = c.config();
                 let rules = DepthRules::new(r.label_grid, r.voxel_size, r.grid_origin(), device);
-                Network::Released { lift: c.build(device, prefixes::LIFT, ReleasedLift::new).map_err(fatal)?, rules }
+                Network::Released {
+                    lift: c
+                        .build(device, prefixes::LIFT, ReleasedLift::new)
+                        .map_err(fatal)?,
+                    rules,
+                }
             }
         };
         let out = cfg.edge_out(StageName::Lift).map_err(fatal)?;
         let seen_margin = out.has(SEEN).then_some(cfg.score.unseen_margin);
-        Ok(LiftStage { network, send_hits: out.has(LABEL_HITS), seen_margin })
+        Ok(LiftStage {
+            network,
+            send_hits: out.has(LABEL_HITS),
+            seen_margin,
+        })
     }
 
     /// The stage under its output edge's contract.
     pub fn stage(cfg: &ResolvedPipeline) -> Result<ProcessStage<LiftStage>, StageError> {
-        Ok(ProcessStage::new(LiftStage::new(cfg)?, cfg.edge_out(StageName::Lift).map_err(fatal)?.contract()))
+        Ok(ProcessStage::new(
+            LiftStage::new(cfg)?,
+            cfg.edge_out(StageName::Lift).map_err(fatal)?.contract(),
+        ))
     }
 }
 
 /// A 3 x 4 matrix from 12 row-major values.
 fn rows(p: &[f64]) -> [[f64; 4]; 3] {
-    [[p[0], p[1], p[2], p[3]], [p[4], p[5], p[6], p[7]], [p[8], p[9], p[10], p[11]]]
+    [
+        [p[0], p[1], p[2], p[3]],
+        [p[4], p[5], p[6], p[7]],
+        [p[8], p[9], p[10], p[11]],
+    ]
 }
 
 /// `image_from_velo` of the message.
 fn projection(input: &MessageView<'_>) -> Result<ImageFromVelo, StageError> {
     let p: &[f64] = input.require_as(IMAGE_FROM_VELO)?;
     if p.len() != 12 {
-        return Err(failed(format!("image_from_velo has {} values, expected 3 x 4", p.len())));
+        return Err(failed(format!(
+            "image_from_velo has {} values, expected 3 x 4",
+            p.len()
+        )));
     }
     Ok(ImageFromVelo(rows(p)))
 }
@@ -86,9 +110,16 @@ fn projection(input: &MessageView<'_>) -> Result<ImageFromVelo, StageError> {
 fn calibration(input: &MessageView<'_>) -> Result<Calibration, StageError> {
     let c: &[f64] = input.require_as(CALIB)?;
     if c.len() != 36 {
-        return Err(failed(format!("calib has {} values, expected 3 x 3 x 4 (P0, P2, Tr)", c.len())));
+        return Err(failed(format!(
+            "calib has {} values, expected 3 x 3 x 4 (P0, P2, Tr)",
+            c.len()
+        )));
     }
-    Ok(Calibration { p0: rows(&c[..12]), p2: rows(&c[12..24]), tr: rows(&c[24..]) })
+    Ok(Calibration {
+        p0: rows(&c[..12]),
+        p2: rows(&c[12..24]),
+        tr: rows(&c[24..]),
+    })
 }
 
 impl Process for LiftStage {
@@ -102,9 +133,15 @@ impl Process for LiftStage {
         let proj = projection(input)?;
         match &self.network {
             Network::Proood(lift) => {
-                let inputs = FrameInputs { image: image.handle(), depth: depth.handle(), image_from_velo: proj };
+                let inputs = FrameInputs {
+                    image: image.handle(),
+                    depth: depth.handle(),
+                    image_from_velo: proj,
+                };
                 let lifted = lift.forward(&inputs).map_err(failed)?;
-                let mut out = Outgoing::new().tensor(COARSE, lifted.coarse)?.tensor(VISIBLE, lifted.visible)?;
+                let mut out = Outgoing::new()
+                    .tensor(COARSE, lifted.coarse)?
+                    .tensor(VISIBLE, lifted.visible)?;
                 if self.send_hits {
                     let hits = match lifted.label_hits {
                         Some(h) => h,
@@ -119,9 +156,17 @@ impl Process for LiftStage {
             }
             Network::Released { lift, rules } => {
                 let (image, depth) = (image.handle(), depth.handle());
-                let inputs = LiftInputs { image: &image, depth: Some(&depth), points: None, calib: calibration(input)? };
+                let inputs = LiftInputs {
+                    image: &image,
+                    depth: Some(&depth),
+                    points: None,
+                    calib: calibration(input)?,
+                };
                 let lifted = lift.forward(&inputs).map_err(failed)?;
-                let mut out = Outgoing::new().tensor(COARSE, lifted.features)?.tensor(OCCUPANCY, lifted.occupancy)?.tensor(GUIDANCE, lifted.guidance)?;
+                let mut out = Outgoing::new()
+                    .tensor(COARSE, lifted.features)?
+                    .tensor(OCCUPANCY, lifted.occupancy)?
+                    .tensor(GUIDANCE, lifted.guidance)?;
                 if self.send_hits {
                     out = out.tensor(LABEL_HITS, rules.hits(&depth, &proj).map_err(failed)?)?;
                 }

@@ -74,7 +74,19 @@ impl MetricsStage {
             .collect::<Result<_, _>>()?;
         let config = RunConfig::for_dataset(&dataset, &cfg.radii_m, true).map_err(fatal)?;
         let run = RunAccumulator::new(config.clone(), SpillConfig::default()).map_err(fatal)?;
-        Ok(MetricsStage { cfg: cfg.clone(), readers, config, run, skipped: Vec::new(), frames_this_run: 0, first_input: None, recording: record::RunRecording::new(cfg)?, stopped: None, objects: Default::default(), frames_written: 0 })
+        Ok(MetricsStage {
+            cfg: cfg.clone(),
+            readers,
+            config,
+            run,
+            skipped: Vec::new(),
+            frames_this_run: 0,
+            first_input: None,
+            recording: record::RunRecording::new(cfg)?,
+            stopped: None,
+            objects: Default::default(),
+            frames_written: 0,
+        })
     }
 
     /// The stage (a sink: no output edge).
@@ -83,58 +95,129 @@ impl MetricsStage {
     }
 
     fn sequence_name(&self, index: u64) -> Result<&str, StageError> {
-        self.cfg.sequence_name(index).ok_or_else(|| failed(format!("sequence index {index} is not in the run ({} sequences)", self.cfg.sequences.len())))
+        self.cfg.sequence_name(index).ok_or_else(|| {
+            failed(format!(
+                "sequence index {index} is not in the run ({} sequences)",
+                self.cfg.sequences.len()
+            ))
+        })
     }
 
     /// The frame's OOD candidates, found once for both the object-level evaluation and the
     /// recording (`None` when neither needs them: no ground truth and no recording).
-    fn candidates(&self, input: &MessageView<'_>) -> Result<Option<proood_labelling::Detection>, StageError> {
+    fn candidates(
+        &self,
+        input: &MessageView<'_>,
+    ) -> Result<Option<proood_labelling::Detection>, StageError> {
         if self.recording.is_none() && input.tensor(GT).is_none() {
             return Ok(None);
         }
         let seq = self.sequence_name(input.sequence())?;
         let frame_no = u32::try_from(input.frame()).map_err(failed)?;
         let id = frame_id(seq, frame_no);
-        let (pred, scores) = (input.require_as::<u8>(PRED)?, input.require_as::<f32>(SCORES)?);
-        let dataset = self.readers.first().map(|r| r.dataset()).ok_or_else(|| fatal("no sequence"))?;
-        let input = proood_labelling::CandidateInput { frame_id: &id, dataset, scores, pred, camera: None };
-        proood_labelling::find_candidates(&input, &self.cfg.outputs.candidate_params()).map(Some).map_err(failed)
+        let (pred, scores) = (
+            input.require_as::<u8>(PRED)?,
+            input.require_as::<f32>(SCORES)?,
+        );
+        let dataset = self
+            .readers
+            .first()
+            .map(|r| r.dataset())
+            .ok_or_else(|| fatal("no sequence"))?;
+        let input = proood_labelling::CandidateInput {
+            frame_id: &id,
+            dataset,
+            scores,
+            pred,
+            camera: None,
+        };
+        proood_labelling::find_candidates(&input, &self.cfg.outputs.candidate_params())
+            .map(Some)
+            .map_err(failed)
     }
 
     /// Queues the frame for the MCAP recording, if the run records one.
-    fn record(&mut self, input: &MessageView<'_>, detection: Option<&proood_labelling::Detection>) -> Result<(), StageError> {
-        let Some(rec) = self.recording.as_mut() else { return Ok(()) };
+    fn record(
+        &mut self,
+        input: &MessageView<'_>,
+        detection: Option<&proood_labelling::Detection>,
+    ) -> Result<(), StageError> {
+        let Some(rec) = self.recording.as_mut() else {
+            return Ok(());
+        };
         let detection = detection.ok_or_else(|| fatal("a recorded frame without candidates"))?;
         let index = input.sequence() as usize;
-        let reader = self.readers.get(index).ok_or_else(|| failed("unknown sequence index"))?;
+        let reader = self
+            .readers
+            .get(index)
+            .ok_or_else(|| failed("unknown sequence index"))?;
         let frame_no = u32::try_from(input.frame()).map_err(failed)?;
-        let (pred, scores) = (input.require_as::<u8>(PRED)?, input.require_as::<f32>(SCORES)?);
+        let (pred, scores) = (
+            input.require_as::<u8>(PRED)?,
+            input.require_as::<f32>(SCORES)?,
+        );
         let gt = input.tensor(GT).and_then(|t| t.as_slice::<u8>());
         let scored_pred = input.tensor(SCORED_PRED).and_then(|t| t.as_slice::<u8>());
-        rec.frame(&self.cfg, reader.dataset(), reader, index, frame_no, (pred, scored_pred), scores, gt, detection)
+        rec.frame(
+            &self.cfg,
+            reader.dataset(),
+            reader,
+            index,
+            frame_no,
+            (pred, scored_pred),
+            scores,
+            gt,
+            detection,
+        )
     }
 
     /// Accumulates one frame: on its own, saved, then merged into the run.
-    fn add(&mut self, input: &MessageView<'_>, detection: Option<&proood_labelling::Detection>) -> Result<(), StageError> {
+    fn add(
+        &mut self,
+        input: &MessageView<'_>,
+        detection: Option<&proood_labelling::Detection>,
+    ) -> Result<(), StageError> {
         let seq = self.sequence_name(input.sequence())?.to_owned();
         let frame_no = u32::try_from(input.frame()).map_err(failed)?;
         let id = frame_id(&seq, frame_no);
-        let Some(gt) = input.tensor(GT) else { return Ok(()) };
+        let Some(gt) = input.tensor(GT) else {
+            return Ok(());
+        };
         let gt = gt.as_slice::<u8>().ok_or_else(|| failed("gt is not u8"))?;
-        let (pred, scores) = (input.require_as::<u8>(PRED)?, input.require_as::<f32>(SCORES)?);
-        let frame_input = FrameInput { dims: self.cfg.grid, gt, pred, scores, probs: Some(input.require_as::<f32>(PROBS)?) };
-        let mut one = RunAccumulator::new(self.config.clone(), SpillConfig::default()).map_err(fatal)?;
+        let (pred, scores) = (
+            input.require_as::<u8>(PRED)?,
+            input.require_as::<f32>(SCORES)?,
+        );
+        let frame_input = FrameInput {
+            dims: self.cfg.grid,
+            gt,
+            pred,
+            scores,
+            probs: Some(input.require_as::<f32>(PROBS)?),
+        };
+        let mut one =
+            RunAccumulator::new(self.config.clone(), SpillConfig::default()).map_err(fatal)?;
         one.add_frame(&id, frame_input).map_err(failed)?;
-        let dataset = self.readers.first().map(|r| r.dataset()).ok_or_else(|| fatal("no sequence"))?;
-        let detection = detection.ok_or_else(|| fatal("a frame with ground truth without candidates"))?;
-        let counts = proood_labelling::evaluate_frame(dataset, &id, gt, detection).map_err(failed)?;
+        let dataset = self
+            .readers
+            .first()
+            .map(|r| r.dataset())
+            .ok_or_else(|| fatal("no sequence"))?;
+        let detection =
+            detection.ok_or_else(|| fatal("a frame with ground truth without candidates"))?;
+        let counts =
+            proood_labelling::evaluate_frame(dataset, &id, gt, detection).map_err(failed)?;
         let layout = self.cfg.output_layout();
         let path = layout.frame_state_path(&seq, frame_no);
         if let Some(dir) = path.parent() {
             std::fs::create_dir_all(dir).map_err(|e| failed(format!("{}: {e}", dir.display())))?;
         }
         let text = serde_json::to_string(&counts).map_err(failed)?;
-        proood_formats::atomic::write_bytes(&layout.frame_objects_path(&seq, frame_no), text.as_bytes()).map_err(failed)?;
+        proood_formats::atomic::write_bytes(
+            &layout.frame_objects_path(&seq, frame_no),
+            text.as_bytes(),
+        )
+        .map_err(failed)?;
         one.save(&path).map_err(failed)?;
         self.objects.merge(&counts);
         self.run.merge(one).map_err(fatal)
@@ -153,7 +236,11 @@ impl Sink for MetricsStage {
             self.record(input, d.as_ref())?;
         }
         if let Err(e) = detection.and_then(|d| self.add(input, d.as_ref())) {
-            let id = self.cfg.sequence_name(input.sequence()).map(|s| format!("{s}/{:06}", input.frame())).unwrap_or_default();
+            let id = self
+                .cfg
+                .sequence_name(input.sequence())
+                .map(|s| format!("{s}/{:06}", input.frame()))
+                .unwrap_or_default();
             self.skipped.push((id, format!("stage 'metrics': {e}")));
             return Err(e);
         }
@@ -163,7 +250,8 @@ impl Sink for MetricsStage {
 
     fn upstream_failed(&mut self, sequence: u64, frame_no: u64, reason: &str) {
         let seq = self.cfg.sequence_name(sequence).unwrap_or("?");
-        self.skipped.push((format!("{seq}/{frame_no:06}"), reason.to_owned()));
+        self.skipped
+            .push((format!("{seq}/{frame_no:06}"), reason.to_owned()));
     }
 
     /// Merges the frames completed by an earlier run, then writes the report and the state.
@@ -185,18 +273,32 @@ impl Sink for MetricsStage {
                     without_gt.push(frame_id(&plan.name, f));
                 } else if !todo.contains(&f) {
                     let layout = self.cfg.output_layout();
-                    let earlier = RunAccumulator::load(&layout.frame_state_path(&plan.name, f), SpillConfig::default()).map_err(fatal)?;
+                    let earlier = RunAccumulator::load(
+                        &layout.frame_state_path(&plan.name, f),
+                        SpillConfig::default(),
+                    )
+                    .map_err(fatal)?;
                     self.run.merge(earlier).map_err(fatal)?;
                     let objects = layout.frame_objects_path(&plan.name, f);
                     let text = proood_formats::atomic::read_text(&objects).map_err(fatal)?;
-                    let counts: proood_labelling::ObjectCounts =
-                        serde_json::from_str(&text).map_err(|e| fatal(format!("{}: {e}; delete the frame's files to recompute it", objects.display())))?;
+                    let counts: proood_labelling::ObjectCounts = serde_json::from_str(&text)
+                        .map_err(|e| {
+                            fatal(format!(
+                                "{}: {e}; delete the frame's files to recompute it",
+                                objects.display()
+                            ))
+                        })?;
                     self.objects.merge(&counts);
                 }
             }
         }
-        let metrics = if self.run.frames().next().is_some() { Some(self.run.finish().map_err(fatal)?) } else { None };
-        std::fs::create_dir_all(&self.cfg.run_dir).map_err(|e| fatal(format!("{}: {e}", self.cfg.run_dir.display())))?;
+        let metrics = if self.run.frames().next().is_some() {
+            Some(self.run.finish().map_err(fatal)?)
+        } else {
+            None
+        };
+        std::fs::create_dir_all(&self.cfg.run_dir)
+            .map_err(|e| fatal(format!("{}: {e}", self.cfg.run_dir.display())))?;
         let run_layout = self.cfg.run_layout();
         if self.stopped.is_none() {
             self.run.save(&run_layout.metrics_state()).map_err(fatal)?;
@@ -206,7 +308,12 @@ impl Sink for MetricsStage {
             None => self.first_input.map_or(0.0, |t| t.elapsed().as_secs_f64()),
         };
         let info = RunInfo {
-            mode: if self.cfg.transport == Transport::Sequential { "infer" } else { "pipeline" }.into(),
+            mode: if self.cfg.transport == Transport::Sequential {
+                "infer"
+            } else {
+                "pipeline"
+            }
+            .into(),
             dataset: self.cfg.dataset_name.clone(),
             sequences: self.cfg.sequences.iter().map(|s| s.name.clone()).collect(),
             model: self.cfg.checkpoint_display.clone(),
@@ -223,13 +330,18 @@ impl Sink for MetricsStage {
         let mut sheets = Vec::new();
         if self.cfg.outputs.previews {
             let names: Vec<String> = self.cfg.sequences.iter().map(|s| s.name.clone()).collect();
-            sheets = proood_outputs::write_contact_sheets(&self.cfg.output_layout(), &names).map_err(fatal)?;
+            sheets = proood_outputs::write_contact_sheets(&self.cfg.output_layout(), &names)
+                .map_err(fatal)?;
             if self.cfg.run_dir != self.cfg.out {
                 sheets = sheets.into_iter().map(|p| format!("../{p}")).collect();
             }
         }
         let objects = (self.objects.frames > 0).then_some(self.objects);
-        let candidates = proood_labelling::CandidateReport::new(&self.cfg.outputs.candidate_params(), objects, sheets);
+        let candidates = proood_labelling::CandidateReport::new(
+            &self.cfg.outputs.candidate_params(),
+            objects,
+            sheets,
+        );
         write_report(&run_layout, metrics.as_ref(), Some(&candidates), &info).map_err(fatal)?;
         self.frames_written = frames_written;
         Ok(())

@@ -15,11 +15,13 @@
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::PathBuf;
 
+use proood_config::{McapOutput, ResolvedPipeline};
 use proood_formats::dataset::Dataset;
 use proood_formats::sequence::SequenceReader;
 use proood_labelling::Detection;
-use proood_mcap::{BackgroundRecorder, CandidateBox, FrameRecord, McapError, RecordingInfo, frame_metrics};
-use proood_config::{McapOutput, ResolvedPipeline};
+use proood_mcap::{
+    BackgroundRecorder, CandidateBox, FrameRecord, McapError, RecordingInfo, frame_metrics,
+};
 use proood_runtime::StageError;
 
 fn fatal(e: impl std::fmt::Display) -> StageError {
@@ -51,7 +53,10 @@ fn candidate_boxes(detection: &Detection) -> Vec<CandidateBox> {
             id: c.id,
             min: c.box_m.min,
             max: c.box_m.max,
-            label: format!("#{} {} max {:.2}, {} voxels", c.id, c.class_name, c.max_score, c.voxels),
+            label: format!(
+                "#{} {} max {:.2}, {} voxels",
+                c.id, c.class_name, c.max_score, c.voxels
+            ),
             score: f64::from(c.max_score),
         })
         .collect()
@@ -61,23 +66,42 @@ fn candidate_boxes(detection: &Detection) -> Vec<CandidateBox> {
 fn prepare(dataset: &Dataset, seq: &str, f: &mut FrameRecord) -> proood_mcap::Result<()> {
     let is_ood = |l: u8| dataset.is_ood_id(l);
     let gt = f.gt.take();
-    f.metrics = frame_metrics(seq, f.frame, &dataset.class_names(), &f.pred, &f.scores, f.candidates.len(), gt.as_deref().map(|g| (g, &is_ood as &dyn Fn(u8) -> bool)));
+    f.metrics = frame_metrics(
+        seq,
+        f.frame,
+        &dataset.class_names(),
+        &f.pred,
+        &f.scores,
+        f.candidates.len(),
+        gt.as_deref().map(|g| (g, &is_ood as &dyn Fn(u8) -> bool)),
+    );
     Ok(())
 }
 
 impl RunRecording {
     /// The recording settings of `cfg`, or `None` when the run records nothing.
     pub fn new(cfg: &ResolvedPipeline) -> Result<Option<RunRecording>, StageError> {
-        let Some(output) = cfg.mcap.clone() else { return Ok(None) };
+        let Some(output) = cfg.mcap.clone() else {
+            return Ok(None);
+        };
         let params = cfg.outputs.candidate_params();
         let mut metadata = BTreeMap::new();
         metadata.insert("tool".to_owned(), "proood".to_owned());
-        metadata.insert("tool_version".to_owned(), env!("CARGO_PKG_VERSION").to_owned());
+        metadata.insert(
+            "tool_version".to_owned(),
+            env!("CARGO_PKG_VERSION").to_owned(),
+        );
         metadata.insert("model".to_owned(), cfg.checkpoint_display.clone());
-        metadata.insert("model_sha256".to_owned(), proood_mcap::hash::sha256_file(&cfg.checkpoint).map_err(mcap_err)?);
+        metadata.insert(
+            "model_sha256".to_owned(),
+            proood_mcap::hash::sha256_file(&cfg.checkpoint).map_err(mcap_err)?,
+        );
         metadata.insert("model_config".to_owned(), cfg.model.name.clone());
         metadata.insert("dataset".to_owned(), cfg.dataset_name.clone());
-        metadata.insert("dataset_path".to_owned(), cfg.dataset_root.display().to_string());
+        metadata.insert(
+            "dataset_path".to_owned(),
+            cfg.dataset_root.display().to_string(),
+        );
         for (k, v) in cfg.score.describe() {
             metadata.insert(k.to_owned(), v);
         }
@@ -87,19 +111,40 @@ impl RunRecording {
             "occupied voxels (predicted class != 0) with their score"
         };
         metadata.insert("ood_points".to_owned(), ood_points.to_owned());
-        metadata.insert("candidate_threshold".to_owned(), params.threshold.to_string());
-        metadata.insert("candidate_min_voxels".to_owned(), params.min_voxels.to_string());
+        metadata.insert(
+            "candidate_threshold".to_owned(),
+            params.threshold.to_string(),
+        );
+        metadata.insert(
+            "candidate_min_voxels".to_owned(),
+            params.min_voxels.to_string(),
+        );
         if let Some(s) = cfg.shard {
             metadata.insert("shard".to_owned(), format!("{}/{}", s.index, s.count));
         }
         let mut attachments = Vec::new();
         if let Some(src) = &cfg.source {
             let bytes = std::fs::read(src).map_err(|e| fatal(format!("{}: {e}", src.display())))?;
-            attachments.push(("pipeline.toml".to_owned(), "application/toml".to_owned(), bytes));
+            attachments.push((
+                "pipeline.toml".to_owned(),
+                "application/toml".to_owned(),
+                bytes,
+            ));
         }
-        let resolved = serde_json::to_vec_pretty(cfg).map_err(|e| fatal(format!("resolved pipeline: {e}")))?;
-        attachments.push(("pipeline.resolved.json".to_owned(), "application/json".to_owned(), resolved));
-        Ok(Some(RunRecording { output, writer: None, opened: BTreeSet::new(), metadata, attachments }))
+        let resolved =
+            serde_json::to_vec_pretty(cfg).map_err(|e| fatal(format!("resolved pipeline: {e}")))?;
+        attachments.push((
+            "pipeline.resolved.json".to_owned(),
+            "application/json".to_owned(),
+            resolved,
+        ));
+        Ok(Some(RunRecording {
+            output,
+            writer: None,
+            opened: BTreeSet::new(),
+            metadata,
+            attachments,
+        }))
     }
 
     /// Queues one frame of sequence `index` (opening its recording at its first frame).
@@ -119,11 +164,20 @@ impl RunRecording {
         let seq = reader.name().to_owned();
         if self.writer.is_none() {
             let ds = dataset.clone();
-            self.writer = Some(BackgroundRecorder::start_with(QUEUE, move |key, f| prepare(&ds, key, f)).map_err(mcap_err)?);
+            self.writer = Some(
+                BackgroundRecorder::start_with(QUEUE, move |key, f| prepare(&ds, key, f))
+                    .map_err(mcap_err)?,
+            );
         }
-        let writer = self.writer.as_mut().ok_or_else(|| fatal("MCAP recorder not started"))?;
+        let writer = self
+            .writer
+            .as_mut()
+            .ok_or_else(|| fatal("MCAP recorder not started"))?;
         if self.opened.insert(index) {
-            let plan = cfg.sequences.get(index).ok_or_else(|| fatal(format!("no sequence {index} in the run")))?;
+            let plan = cfg
+                .sequences
+                .get(index)
+                .ok_or_else(|| fatal(format!("no sequence {index} in the run")))?;
             let calib = reader.calib();
             let mut metadata = self.metadata.clone();
             metadata.insert("sequence".to_owned(), seq.clone());
@@ -132,12 +186,16 @@ impl RunRecording {
                 calib: calib.clone(),
                 image_size: plan.image_size,
                 grid: dataset.grid,
-                colors: (0..dataset.num_classes()).map(|c| dataset.class_rgb(c as u8)).collect(),
+                colors: (0..dataset.num_classes())
+                    .map(|c| dataset.class_rgb(c as u8))
+                    .collect(),
                 times_s: reader.times().map_err(fatal)?,
                 attachments: self.attachments.clone(),
                 metadata,
             };
-            writer.open(&seq, self.output.path(&seq, cfg.shard), info).map_err(mcap_err)?;
+            writer
+                .open(&seq, self.output.path(&seq, cfg.shard), info)
+                .map_err(mcap_err)?;
         }
         let png = reader.image_png(frame).map_err(fatal)?;
         let record = FrameRecord {

@@ -47,14 +47,20 @@ impl RefineStage {
         let device = cfg.device(StageName::Refine).map_err(fatal)?;
         let network = match AnyCheckpoint::read(&cfg.checkpoint).map_err(fatal)? {
             AnyCheckpoint::Proood(c) => Network::Proood(c.load_refine(device).map_err(fatal)?),
-            AnyCheckpoint::Released(c) => Network::Released(c.build(device, prefixes::REFINE, ReleasedRefine::new).map_err(fatal)?),
+            AnyCheckpoint::Released(c) => Network::Released(
+                c.build(device, prefixes::REFINE, ReleasedRefine::new)
+                    .map_err(fatal)?,
+            ),
         };
         Ok(RefineStage { network })
     }
 
     /// The stage under its output edge's contract.
     pub fn stage(cfg: &ResolvedPipeline) -> Result<ProcessStage<RefineStage>, StageError> {
-        Ok(ProcessStage::new(RefineStage::new(cfg)?, cfg.edge_out(StageName::Refine).map_err(fatal)?.contract()))
+        Ok(ProcessStage::new(
+            RefineStage::new(cfg)?,
+            cfg.edge_out(StageName::Refine).map_err(fatal)?.contract(),
+        ))
     }
 }
 
@@ -66,18 +72,28 @@ impl Process for RefineStage {
     fn process(&mut self, input: &MessageView<'_>) -> Result<Outgoing<'static>, StageError> {
         let (features, tail_indices) = match &self.network {
             Network::Proood(refine) => {
-                let lifted = LiftOutput { coarse: wrap(input, COARSE)?.handle(), visible: wrap(input, VISIBLE)?.handle(), label_hits: None };
+                let lifted = LiftOutput {
+                    coarse: wrap(input, COARSE)?.handle(),
+                    visible: wrap(input, VISIBLE)?.handle(),
+                    label_hits: None,
+                };
                 let refined = refine.forward(&lifted).map_err(failed)?;
                 (refined.features, refined.tail_indices)
             }
             Network::Released(refine) => {
-                let lifted = LiftOut { features: wrap(input, COARSE)?.handle(), occupancy: wrap(input, OCCUPANCY)?.handle(), guidance: wrap(input, GUIDANCE)?.handle() };
+                let lifted = LiftOut {
+                    features: wrap(input, COARSE)?.handle(),
+                    occupancy: wrap(input, OCCUPANCY)?.handle(),
+                    guidance: wrap(input, GUIDANCE)?.handle(),
+                };
                 let refined = refine.forward(&lifted).map_err(failed)?;
                 (refined.features, refined.tail_indices)
             }
         };
         // F' may be a view of the input (modules off, prototypes not mature): the runtime copies
         // it into the output while the input message is still held.
-        Outgoing::new().tensor(FEATURES, features)?.tensor(TAIL_INDICES, tail_indices)
+        Outgoing::new()
+            .tensor(FEATURES, features)?
+            .tensor(TAIL_INDICES, tail_indices)
     }
 }

@@ -19,14 +19,16 @@
 //! scores saw: `depth_conflict` > 0 in a run recording an MCAP), `probs` f32 [K, X, Y, Z]
 //! (frames with `gt`), `gt`?
 
-use proood_config::edges::{FEATURES, GT, HEAD_FEATURES, LABEL_HITS, LOGITS, PRED, PROBS, SCORED_PRED, SCORES, SEEN};
+use proood_config::edges::{
+    FEATURES, GT, HEAD_FEATURES, LABEL_HITS, LOGITS, PRED, PROBS, SCORED_PRED, SCORES, SEEN,
+};
 use proood_config::{ResolvedPipeline, StageName};
 use proood_formats::calib::Mat34;
 use proood_formats::dataset::Dataset;
 use proood_formats::sequence::SequenceReader;
-use proood_model::score::{ScoreInputs, score_frame};
 use proood_model::released::checkpoint::prefixes;
 use proood_model::released::{ReleasedPrototypeModule, scoring_prototypes, upsample_features};
+use proood_model::score::{ScoreInputs, score_frame};
 use proood_model::{AnyCheckpoint, ScoreOptions};
 use proood_outputs::{FrameResults, OutputLayout, PreviewInputs, write_frame};
 use proood_runtime::message::{DType, MessageView};
@@ -63,7 +65,13 @@ fn cpu_vec<T>(t: &Tensor, kind: Kind) -> Result<Vec<T>, StageError>
 where
     for<'t> Vec<T>: TryFrom<&'t Tensor, Error = tch::TchError>,
 {
-    Vec::<T>::try_from(&t.to_device(Device::Cpu).to_kind(kind).contiguous().view([-1])).map_err(failed)
+    Vec::<T>::try_from(
+        &t.to_device(Device::Cpu)
+            .to_kind(kind)
+            .contiguous()
+            .view([-1]),
+    )
+    .map_err(failed)
 }
 
 impl ScoreStage {
@@ -73,14 +81,19 @@ impl ScoreStage {
         let prototypes = match AnyCheckpoint::read(&cfg.checkpoint).map_err(fatal)? {
             AnyCheckpoint::Proood(c) => c.load_prototypes(device).map_err(fatal)?.for_scoring(),
             AnyCheckpoint::Released(c) => {
-                let output = c.build(device, prefixes::SCORING, |p, r| Ok(ReleasedPrototypeModule::output(p, r))).map_err(fatal)?;
+                let output = c
+                    .build(device, prefixes::SCORING, |p, r| {
+                        Ok(ReleasedPrototypeModule::output(p, r))
+                    })
+                    .map_err(fatal)?;
                 scoring_prototypes(&output)
             }
         };
         let dataset = cfg.dataset().map_err(fatal)?;
         let mut sequences = Vec::new();
         for plan in &cfg.sequences {
-            let reader = SequenceReader::open(&cfg.dataset_root, &dataset, &plan.name).map_err(fatal)?;
+            let reader =
+                SequenceReader::open(&cfg.dataset_root, &dataset, &plan.name).map_err(fatal)?;
             let camera = reader.calib().cam2_from_velo();
             sequences.push((plan.name.clone(), reader, camera, plan.image_size));
         }
@@ -91,7 +104,10 @@ impl ScoreStage {
             label_grid: cfg.model.label_grid,
             prototypes,
             device,
-            send_scored_pred: cfg.edge_out(StageName::Score).map_err(fatal)?.has(SCORED_PRED),
+            send_scored_pred: cfg
+                .edge_out(StageName::Score)
+                .map_err(fatal)?
+                .has(SCORED_PRED),
             out: cfg.output_layout(),
             params: cfg.outputs.candidate_params(),
             previews: cfg.outputs.previews,
@@ -101,7 +117,10 @@ impl ScoreStage {
 
     /// The stage under its output edge's contract.
     pub fn stage(cfg: &ResolvedPipeline) -> Result<ProcessStage<ScoreStage>, StageError> {
-        Ok(ProcessStage::new(ScoreStage::new(cfg)?, cfg.edge_out(StageName::Score).map_err(fatal)?.contract()))
+        Ok(ProcessStage::new(
+            ScoreStage::new(cfg)?,
+            cfg.edge_out(StageName::Score).map_err(fatal)?.contract(),
+        ))
     }
 }
 
@@ -111,18 +130,32 @@ impl Process for ScoreStage {
     }
 
     fn process(&mut self, input: &MessageView<'_>) -> Result<Outgoing<'static>, StageError> {
-        let (seq, reader, camera, image_size) = self.sequences.get(input.sequence() as usize).ok_or_else(|| failed("sequence index out of range"))?;
+        let (seq, reader, camera, image_size) = self
+            .sequences
+            .get(input.sequence() as usize)
+            .ok_or_else(|| failed("sequence index out of range"))?;
         let frame_no = u32::try_from(input.frame()).map_err(failed)?;
         let logits = wrap(input, LOGITS)?.to_device(self.device);
         let features = if input.tensor(FEATURES).is_some() {
             Some(wrap(input, FEATURES)?.to_device(self.device))
         } else if input.tensor(HEAD_FEATURES).is_some() {
-            Some(upsample_features(&wrap(input, HEAD_FEATURES)?.to_device(self.device), self.label_grid))
+            Some(upsample_features(
+                &wrap(input, HEAD_FEATURES)?.to_device(self.device),
+                self.label_grid,
+            ))
         } else {
             None
         };
-        let hits = if self.options.needs_hits() { Some(wrap(input, LABEL_HITS)?.to_device(self.device)) } else { None };
-        let seen = if self.options.needs_seen() { Some(wrap(input, SEEN)?.to_device(self.device)) } else { None };
+        let hits = if self.options.needs_hits() {
+            Some(wrap(input, LABEL_HITS)?.to_device(self.device))
+        } else {
+            None
+        };
+        let seen = if self.options.needs_seen() {
+            Some(wrap(input, SEEN)?.to_device(self.device))
+        } else {
+            None
+        };
         let inputs = ScoreInputs {
             logits: &logits,
             features: features.as_ref(),
@@ -147,15 +180,35 @@ impl Process for ScoreStage {
             Some(t) => Some(t.as_slice::<u8>().ok_or_else(|| failed("gt is not u8"))?),
             None => None,
         };
-        let image = if self.previews { Some(reader.image(frame_no).map_err(failed)?) } else { None };
-        let extra: Vec<(&str, &[f32])> = maps.iter().skip(1).map(|(n, m)| (*n, m.as_slice())).collect();
-        let results = FrameResults { seq, frame: frame_no, pred: &pred, scores: &maps[0].1, extra: &extra, camera: (camera, *image_size) };
+        let image = if self.previews {
+            Some(reader.image(frame_no).map_err(failed)?)
+        } else {
+            None
+        };
+        let extra: Vec<(&str, &[f32])> = maps
+            .iter()
+            .skip(1)
+            .map(|(n, m)| (*n, m.as_slice()))
+            .collect();
+        let results = FrameResults {
+            seq,
+            frame: frame_no,
+            pred: &pred,
+            scores: &maps[0].1,
+            extra: &extra,
+            camera: (camera, *image_size),
+        };
         let preview = image.as_ref().map(|image| PreviewInputs { image, gt });
         write_frame(&self.out, &self.dataset, &results, &self.params, preview).map_err(failed)?;
 
         let n = pred.len() as u64;
         let scores = maps.swap_remove(0).1;
-        let mut out = Outgoing::new().values(PRED, DType::U8, &[n], pred).values(SCORES, DType::F32, &[n], scores);
+        let mut out = Outgoing::new().values(PRED, DType::U8, &[n], pred).values(
+            SCORES,
+            DType::F32,
+            &[n],
+            scores,
+        );
         if let Some(c) = scored_pred {
             out = out.values(SCORED_PRED, DType::U8, &[n], c);
         }
@@ -167,13 +220,20 @@ impl Process for ScoreStage {
                 // SAFETY: `dst` is the probs slot: numel(logits) f32 values, 64-byte aligned,
                 // exclusively borrowed here; the wrapper is C-contiguous over exactly that slot
                 // and is dropped before the borrow ends.
-                let mut target = unsafe { Tensor::f_from_blob(dst.as_mut_ptr(), &size, &[], Kind::Float, Device::Cpu) }.map_err(failed)?;
+                let mut target = unsafe {
+                    Tensor::f_from_blob(dst.as_mut_ptr(), &size, &[], Kind::Float, Device::Cpu)
+                }
+                .map_err(failed)?;
                 tch::no_grad(|| -> Result<(), StageError> {
                     if logits.device() == Device::Cpu {
-                        let _in_place = logits.f_softmax_int_out(&target, 0, Kind::Float).map_err(failed)?;
+                        let _in_place = logits
+                            .f_softmax_int_out(&target, 0, Kind::Float)
+                            .map_err(failed)?;
                     } else {
                         // On a GPU: the softmax where it is computed, then one copy.
-                        target.f_copy_(&logits.f_softmax(0, Kind::Float).map_err(failed)?).map_err(failed)?;
+                        target
+                            .f_copy_(&logits.f_softmax(0, Kind::Float).map_err(failed)?)
+                            .map_err(failed)?;
                     }
                     Ok(())
                 })

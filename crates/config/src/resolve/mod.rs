@@ -31,7 +31,12 @@ pub(crate) struct Src {
 }
 
 impl Src {
-    pub(crate) fn err(&self, value: impl std::fmt::Display, problem: impl Into<String>, fix: impl Into<String>) -> ConfigError {
+    pub(crate) fn err(
+        &self,
+        value: impl std::fmt::Display,
+        problem: impl Into<String>,
+        fix: impl Into<String>,
+    ) -> ConfigError {
         ConfigError::key(&self.origin, &self.key, value, problem, fix)
     }
 }
@@ -48,15 +53,28 @@ pub(crate) struct Ctx<'a> {
 
 impl Ctx<'_> {
     pub(crate) fn from_cli(&self, flag: &str) -> Src {
-        Src { origin: "command line: ".into(), key: flag.into() }
+        Src {
+            origin: "command line: ".into(),
+            key: flag.into(),
+        }
     }
 
     pub(crate) fn from_file(&self, key: &str) -> Src {
-        Src { origin: self.file_origin.clone(), key: key.into() }
+        Src {
+            origin: self.file_origin.clone(),
+            key: key.into(),
+        }
     }
 
     /// A value from the command line, else the file, else `default`, with where it came from.
-    pub(crate) fn pick<T: Clone>(&self, cli: &Option<T>, flag: &str, file: &Option<T>, key: &str, default: T) -> (T, Src) {
+    pub(crate) fn pick<T: Clone>(
+        &self,
+        cli: &Option<T>,
+        flag: &str,
+        file: &Option<T>,
+        key: &str,
+        default: T,
+    ) -> (T, Src) {
         match (cli, file) {
             (Some(v), _) => (v.clone(), self.from_cli(flag)),
             (None, Some(v)) => (v.clone(), self.from_file(key)),
@@ -66,11 +84,21 @@ impl Ctx<'_> {
 
     /// A path from the command line (relative to the working directory), else the file
     /// (relative to the file), else `default` (relative to the file's folder).
-    pub(crate) fn pick_path(&self, cli: &Option<PathBuf>, flag: &str, file: &Option<PathBuf>, key: &str, default: &str) -> (PathBuf, Src) {
+    pub(crate) fn pick_path(
+        &self,
+        cli: &Option<PathBuf>,
+        flag: &str,
+        file: &Option<PathBuf>,
+        key: &str,
+        default: &str,
+    ) -> (PathBuf, Src) {
         match (cli, file) {
             (Some(v), _) => (absolute(&self.cwd, v), self.from_cli(flag)),
             (None, Some(v)) => (absolute(&self.base, v), self.from_file(key)),
-            (None, None) => (absolute(&self.base, Path::new(default)), self.from_file(key)),
+            (None, None) => (
+                absolute(&self.base, Path::new(default)),
+                self.from_file(key),
+            ),
         }
     }
 }
@@ -98,21 +126,47 @@ pub fn parse(text: &str, path: &Path) -> Result<PipelineFile, ConfigError> {
 
 /// Reads and parses a `pipeline.toml`.
 pub fn read(path: &Path) -> Result<PipelineFile, ConfigError> {
-    let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Io { path: path.to_owned(), source: e })?;
+    let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Io {
+        path: path.to_owned(),
+        source: e,
+    })?;
     parse(&text, path)
 }
 
 /// Resolves `file` (read from `file_path`, or all defaults when `None`) with `cli` on top.
 /// `env` gives environment variables (the shard of a cluster job, the cache folder of the
 /// shipped checkpoint).
-pub fn resolve(file: &PipelineFile, file_path: Option<&Path>, cli: &Overrides, env: &dyn Fn(&str) -> Option<String>) -> Result<ResolvedPipeline, ConfigError> {
-    let cwd = std::env::current_dir().map_err(|e| ConfigError::Io { path: ".".into(), source: e })?;
-    let base = file_path.and_then(Path::parent).map(|p| if p.as_os_str().is_empty() { cwd.clone() } else { absolute(&cwd, p) }).unwrap_or_else(|| cwd.clone());
+pub fn resolve(
+    file: &PipelineFile,
+    file_path: Option<&Path>,
+    cli: &Overrides,
+    env: &dyn Fn(&str) -> Option<String>,
+) -> Result<ResolvedPipeline, ConfigError> {
+    let cwd = std::env::current_dir().map_err(|e| ConfigError::Io {
+        path: ".".into(),
+        source: e,
+    })?;
+    let base = file_path
+        .and_then(Path::parent)
+        .map(|p| {
+            if p.as_os_str().is_empty() {
+                cwd.clone()
+            } else {
+                absolute(&cwd, p)
+            }
+        })
+        .unwrap_or_else(|| cwd.clone());
     let file_origin = match file_path {
         Some(p) => format!("{}: ", p.display()),
         None => "defaults: ".to_owned(),
     };
-    let ctx = Ctx { file, cli, cwd, base, file_origin };
+    let ctx = Ctx {
+        file,
+        cli,
+        cwd,
+        base,
+        file_origin,
+    };
 
     let run = run::resolve(&ctx, env)?;
     let depth_model = stages::depth_model(&ctx)?;
@@ -124,7 +178,9 @@ pub fn resolve(file: &PipelineFile, file_path: Option<&Path>, cli: &Overrides, e
     let mcap = outputs::mcap(&ctx, data.plans.len(), run.shard, &run.out)?;
 
     // Edges, sized for the largest frame.
-    let image = data.plans.iter().fold((0, 0), |(w, h), p| (w.max(p.image_size.0), h.max(p.image_size.1)));
+    let image = data.plans.iter().fold((0, 0), |(w, h), p| {
+        (w.max(p.image_size.0), h.max(p.image_size.1))
+    });
     let shapes = Shapes {
         image,
         label_grid: model.facts.label_grid,
@@ -172,7 +228,15 @@ pub fn resolve(file: &PipelineFile, file_path: Option<&Path>, cli: &Overrides, e
             .sequences
             .iter()
             .zip(&data.readers)
-            .map(|(plan, reader)| plan.selected.iter().copied().filter(|&f| !resolved.frame_complete(&plan.name, f, reader.gt_source(f).is_some())).collect())
+            .map(|(plan, reader)| {
+                plan.selected
+                    .iter()
+                    .copied()
+                    .filter(|&f| {
+                        !resolved.frame_complete(&plan.name, f, reader.gt_source(f).is_some())
+                    })
+                    .collect()
+            })
             .collect();
         for (plan, todo) in resolved.sequences.iter_mut().zip(todo) {
             plan.todo = todo;
@@ -183,8 +247,15 @@ pub fn resolve(file: &PipelineFile, file_path: Option<&Path>, cli: &Overrides, e
 
 /// `base/p` unless `p` is absolute; `.` components removed.
 pub(crate) fn absolute(base: &Path, p: &Path) -> PathBuf {
-    let joined = if p.is_absolute() { p.to_owned() } else { base.join(p) };
-    joined.components().filter(|c| !matches!(c, std::path::Component::CurDir)).collect()
+    let joined = if p.is_absolute() {
+        p.to_owned()
+    } else {
+        base.join(p)
+    };
+    joined
+        .components()
+        .filter(|c| !matches!(c, std::path::Component::CurDir))
+        .collect()
 }
 
 #[cfg(test)]
@@ -193,37 +264,98 @@ mod tests {
 
     #[test]
     fn unknown_keys_and_bad_values_are_named_with_their_line() {
-        let e = parse("[stages.lift]\nqueue_dept = 2\n", Path::new("p.toml")).unwrap_err().to_string();
-        assert!(e.contains("queue_dept") && e.contains("line 2") && e.contains("queue_depth"), "{e}");
-        let e = parse("[run]\ntransport = 3\n", Path::new("p.toml")).unwrap_err().to_string();
+        let e = parse("[stages.lift]\nqueue_dept = 2\n", Path::new("p.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("queue_dept") && e.contains("line 2") && e.contains("queue_depth"),
+            "{e}"
+        );
+        let e = parse("[run]\ntransport = 3\n", Path::new("p.toml"))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("transport"), "{e}");
-        let e = parse("[run]\ntransport = \"tcp\"\n", Path::new("p.toml")).unwrap_err().to_string();
-        assert!(e.contains("tcp") && e.contains("shm") && e.contains("inproc"), "{e}");
-        let e = parse("[score]\nlogit_cue = \"clas-mean\"\n", Path::new("p.toml")).unwrap_err().to_string();
-        assert!(e.contains("clas-mean") && e.contains("class-mean") && e.contains("line 2"), "{e}");
-        let e = parse("[score]\nmethods = [\"echo\", \"softmax\"]\n", Path::new("p.toml")).unwrap_err().to_string();
+        let e = parse("[run]\ntransport = \"tcp\"\n", Path::new("p.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("tcp") && e.contains("shm") && e.contains("inproc"),
+            "{e}"
+        );
+        let e = parse("[score]\nlogit_cue = \"clas-mean\"\n", Path::new("p.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("clas-mean") && e.contains("class-mean") && e.contains("line 2"),
+            "{e}"
+        );
+        let e = parse(
+            "[score]\nmethods = [\"echo\", \"softmax\"]\n",
+            Path::new("p.toml"),
+        )
+        .unwrap_err()
+        .to_string();
         assert!(e.contains("softmax") && e.contains("maxlogit"), "{e}");
-        let e = parse("[score]\ndepth_conflict = 300\n", Path::new("p.toml")).unwrap_err().to_string();
-        assert!(e.contains("`score.depth_conflict`") && e.contains("300"), "{e}");
-        let e = parse("[run]\non_frame_error = \"ignore\"\n", Path::new("p.toml")).unwrap_err().to_string();
-        assert!(e.contains("`run.on_frame_error`") && e.contains("ignore") && e.contains("skip") && e.contains("Fix:"), "{e}");
-        assert_eq!(parse("", Path::new("p.toml")).unwrap(), PipelineFile::default());
+        let e = parse("[score]\ndepth_conflict = 300\n", Path::new("p.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("`score.depth_conflict`") && e.contains("300"),
+            "{e}"
+        );
+        let e = parse("[run]\non_frame_error = \"ignore\"\n", Path::new("p.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("`run.on_frame_error`")
+                && e.contains("ignore")
+                && e.contains("skip")
+                && e.contains("Fix:"),
+            "{e}"
+        );
+        assert_eq!(
+            parse("", Path::new("p.toml")).unwrap(),
+            PipelineFile::default()
+        );
     }
 
     #[test]
     fn missing_dataset_is_one_error_naming_the_key() {
-        let file = parse("[dataset]\npath = \"/nonexistent/proood-data\"\n", Path::new("/tmp/p.toml")).unwrap();
-        let e = resolve(&file, Some(Path::new("/tmp/p.toml")), &Overrides::default(), &|_| None).unwrap_err().to_string();
-        assert!(e.contains("`dataset.path`") && e.contains("no such directory") && e.contains("Fix:"), "{e}");
-        let cli = Overrides { data: Some("/nonexistent/other".into()), ..Overrides::default() };
-        let e = resolve(&file, None, &cli, &|_| None).unwrap_err().to_string();
+        let file = parse(
+            "[dataset]\npath = \"/nonexistent/proood-data\"\n",
+            Path::new("/tmp/p.toml"),
+        )
+        .unwrap();
+        let e = resolve(
+            &file,
+            Some(Path::new("/tmp/p.toml")),
+            &Overrides::default(),
+            &|_| None,
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.contains("`dataset.path`") && e.contains("no such directory") && e.contains("Fix:"),
+            "{e}"
+        );
+        let cli = Overrides {
+            data: Some("/nonexistent/other".into()),
+            ..Overrides::default()
+        };
+        let e = resolve(&file, None, &cli, &|_| None)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("command line: `--data`"), "{e}");
     }
 
     #[test]
     fn the_shipped_pipeline_toml_parses_and_spells_out_the_defaults() {
         use proood_model::{CueNorm, LogitCue, ScoreMethod, ScoreOptions, Unseen};
-        let f = parse(crate::shipped::DEFAULT_PIPELINE_TOML, Path::new("pipeline.toml")).unwrap();
+        let f = parse(
+            crate::shipped::DEFAULT_PIPELINE_TOML,
+            Path::new("pipeline.toml"),
+        )
+        .unwrap();
         assert_eq!(f.run.transport, Some(Transport::Shm));
         assert_eq!(f.run.on_frame_error, Some(crate::OnFrameError::Fail));
         assert_eq!(f.run.watchdog_s, Some(600));
@@ -231,19 +363,44 @@ mod tests {
         let d = ScoreOptions::default();
         assert_eq!(f.score.methods, Some(vec![ScoreMethod::Echo]));
         assert_eq!(d.methods, vec![ScoreMethod::Echo]);
-        assert_eq!((f.score.logit_cue, f.score.cue_norm), (Some(LogitCue::Voxel), Some(CueNorm::Released)));
-        assert_eq!((f.score.unseen, f.score.unseen_margin), (Some(Unseen::Keep), Some(d.unseen_margin)));
+        assert_eq!(
+            (f.score.logit_cue, f.score.cue_norm),
+            (Some(LogitCue::Voxel), Some(CueNorm::Released))
+        );
+        assert_eq!(
+            (f.score.unseen, f.score.unseen_margin),
+            (Some(Unseen::Keep), Some(d.unseen_margin))
+        );
         assert_eq!(f.score.depth_conflict, Some(d.depth_conflict));
         assert_eq!(f.score.depth_conflict_height, Some(d.depth_conflict_height));
         assert_eq!(f.metrics.radii_m, Some(vec![0.8, 1.0, 1.2]));
-        assert_eq!(f.outputs.candidates_threshold, Some(proood_labelling::DEFAULT_THRESHOLD));
-        assert_eq!(f.outputs.candidates_min_voxels, Some(proood_labelling::DEFAULT_MIN_VOXELS));
+        assert_eq!(
+            f.outputs.candidates_threshold,
+            Some(proood_labelling::DEFAULT_THRESHOLD)
+        );
+        assert_eq!(
+            f.outputs.candidates_min_voxels,
+            Some(proood_labelling::DEFAULT_MIN_VOXELS)
+        );
         assert_eq!(f.outputs.previews, Some(false));
-        let e = parse("[outputs]\ncandidate_threshold = 0.5\n", Path::new("p.toml")).unwrap_err().to_string();
+        let e = parse(
+            "[outputs]\ncandidate_threshold = 0.5\n",
+            Path::new("p.toml"),
+        )
+        .unwrap_err()
+        .to_string();
         assert!(e.contains("candidate_threshold"), "{e}");
         assert_eq!(f.stages.decode.prefetch, Some(4));
-        for s in [&f.stages.lift, &f.stages.refine, &f.stages.backbone, &f.stages.score] {
-            assert_eq!((s.threads, s.queue_depth, s.device.as_deref()), (Some(1), Some(2), Some("cpu")));
+        for s in [
+            &f.stages.lift,
+            &f.stages.refine,
+            &f.stages.backbone,
+            &f.stages.score,
+        ] {
+            assert_eq!(
+                (s.threads, s.queue_depth, s.device.as_deref()),
+                (Some(1), Some(2), Some("cpu"))
+            );
         }
     }
 }

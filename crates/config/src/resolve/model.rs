@@ -17,35 +17,72 @@ pub(crate) struct ModelPart {
     pub facts: ModelFacts,
 }
 
-pub(crate) fn resolve(ctx: &Ctx<'_>, dataset: &Dataset, env: &dyn Fn(&str) -> Option<String>) -> Result<ModelPart, ConfigError> {
+pub(crate) fn resolve(
+    ctx: &Ctx<'_>,
+    dataset: &Dataset,
+    env: &dyn Fn(&str) -> Option<String>,
+) -> Result<ModelPart, ConfigError> {
     let (checkpoint, src, display) = match (&ctx.cli.model, &ctx.file.model.checkpoint) {
-        (Some(p), _) => (absolute(&ctx.cwd, p), ctx.from_cli("--model"), absolute(&ctx.cwd, p).display().to_string()),
-        (None, Some(p)) => (absolute(&ctx.base, p), ctx.from_file("model.checkpoint"), absolute(&ctx.base, p).display().to_string()),
-        (None, None) => (crate::shipped::tiny_checkpoint(env)?, ctx.from_file("model.checkpoint"), crate::shipped::TINY_DISPLAY.to_owned()),
+        (Some(p), _) => (
+            absolute(&ctx.cwd, p),
+            ctx.from_cli("--model"),
+            absolute(&ctx.cwd, p).display().to_string(),
+        ),
+        (None, Some(p)) => (
+            absolute(&ctx.base, p),
+            ctx.from_file("model.checkpoint"),
+            absolute(&ctx.base, p).display().to_string(),
+        ),
+        (None, None) => (
+            crate::shipped::tiny_checkpoint(env)?,
+            ctx.from_file("model.checkpoint"),
+            crate::shipped::TINY_DISPLAY.to_owned(),
+        ),
     };
     if !checkpoint.is_file() {
         return Err(src.err(checkpoint.display(), "no such checkpoint", "train one with `proood train --out FILE`, or leave the key out for the shipped tiny model"));
     }
-    let ckpt = AnyCheckpoint::read(&checkpoint).map_err(|e| src.err(checkpoint.display(), e.to_string(), "give a checkpoint written by `proood train` or `proood model import`"))?;
+    let ckpt = AnyCheckpoint::read(&checkpoint).map_err(|e| {
+        src.err(
+            checkpoint.display(),
+            e.to_string(),
+            "give a checkpoint written by `proood train` or `proood model import`",
+        )
+    })?;
     let m = ckpt.facts();
     let grid: Vec<i64> = dataset.grid.dims.iter().map(|&d| d as i64).collect();
     if m.label_grid.as_slice() != grid.as_slice() {
         return Err(src.err(
             checkpoint.display(),
-            format!("the model predicts a {:?} grid but dataset {} has {}", m.label_grid, dataset.name, dataset.grid.dims_string()),
+            format!(
+                "the model predicts a {:?} grid but dataset {} has {}",
+                m.label_grid,
+                dataset.name,
+                dataset.grid.dims_string()
+            ),
             "use a model trained at this grid, or the dataset it was trained for",
         ));
     }
     if m.classes as usize != dataset.num_classes() {
         return Err(src.err(
             checkpoint.display(),
-            format!("the model has {} classes but dataset {} has {}", m.classes, dataset.name, dataset.num_classes()),
+            format!(
+                "the model has {} classes but dataset {} has {}",
+                m.classes,
+                dataset.name,
+                dataset.num_classes()
+            ),
             "use a model trained on this dataset's classes",
         ));
     }
     let origin = dataset.grid.origin.map(f64::from);
     let voxel = f64::from(dataset.grid.voxel_size);
-    if (m.voxel_size - voxel).abs() > 1e-4 || m.grid_origin.iter().zip(origin).any(|(a, b)| (a - b).abs() > 1e-4) {
+    if (m.voxel_size - voxel).abs() > 1e-4
+        || m.grid_origin
+            .iter()
+            .zip(origin)
+            .any(|(a, b)| (a - b).abs() > 1e-4)
+    {
         return Err(src.err(
             checkpoint.display(),
             format!("the model's grid is {} m voxels from {:?}, dataset {}'s {voxel} m voxels from {origin:?}", m.voxel_size, m.grid_origin, dataset.name),
@@ -62,5 +99,9 @@ pub(crate) fn resolve(ctx: &Ctx<'_>, dataset: &Dataset, env: &dyn Fn(&str) -> Op
         label_hits: m.head_hits,
         voxel_size: m.voxel_size,
     };
-    Ok(ModelPart { checkpoint, display, facts })
+    Ok(ModelPart {
+        checkpoint,
+        display,
+        facts,
+    })
 }

@@ -9,7 +9,9 @@ use crate::resolved::{StageName, StageSettings};
 
 /// `stages.depth.model`, checked to exist.
 pub(crate) fn depth_model(ctx: &Ctx<'_>) -> Result<Option<PathBuf>, ConfigError> {
-    let Some(p) = &ctx.file.stages.depth.model else { return Ok(None) };
+    let Some(p) = &ctx.file.stages.depth.model else {
+        return Ok(None);
+    };
     let p = absolute(&ctx.base, p);
     if !p.is_file() {
         return Err(ctx.from_file("stages.depth.model").err(p.display(), "no such file", "give a TorchScript file (torch.jit.save), or remove the key to read precomputed depth maps"));
@@ -17,12 +19,23 @@ pub(crate) fn depth_model(ctx: &Ctx<'_>) -> Result<Option<PathBuf>, ConfigError>
     Ok(Some(p))
 }
 
-pub(crate) fn resolve(ctx: &Ctx<'_>, depth_model: Option<PathBuf>) -> Result<Vec<StageSettings>, ConfigError> {
+pub(crate) fn resolve(
+    ctx: &Ctx<'_>,
+    depth_model: Option<PathBuf>,
+) -> Result<Vec<StageSettings>, ConfigError> {
     let (s, cli) = (&ctx.file.stages, ctx.cli);
     let positive = |key: &str, v: Option<usize>, default: usize| -> Result<usize, ConfigError> {
         match v {
-            Some(0) => Err(ctx.from_file(key).err(0, "must be at least 1", "give a positive number")),
-            Some(n) if n > 256 => Err(ctx.from_file(key).err(n, "is more than 256", "give a smaller number")),
+            Some(0) => {
+                Err(ctx
+                    .from_file(key)
+                    .err(0, "must be at least 1", "give a positive number"))
+            }
+            Some(n) if n > 256 => {
+                Err(ctx
+                    .from_file(key)
+                    .err(n, "is more than 256", "give a smaller number"))
+            }
             Some(n) => Ok(n),
             None => Ok(default),
         }
@@ -37,7 +50,11 @@ pub(crate) fn resolve(ctx: &Ctx<'_>, depth_model: Option<PathBuf>) -> Result<Vec
     };
     let threads = |key: &str, v: Option<usize>| -> Result<usize, ConfigError> {
         match cli.threads {
-            Some(0) => Err(ctx.from_cli("--threads").err(0, "must be at least 1", "give a positive number")),
+            Some(0) => Err(ctx.from_cli("--threads").err(
+                0,
+                "must be at least 1",
+                "give a positive number",
+            )),
             Some(n) => Ok(n),
             None => positive(key, v, 1),
         }
@@ -60,7 +77,12 @@ pub(crate) fn resolve(ctx: &Ctx<'_>, depth_model: Option<PathBuf>) -> Result<Vec
             model: depth_model,
         },
     ];
-    for (name, sec) in [(StageName::Lift, &s.lift), (StageName::Refine, &s.refine), (StageName::Backbone, &s.backbone), (StageName::Score, &s.score)] {
+    for (name, sec) in [
+        (StageName::Lift, &s.lift),
+        (StageName::Refine, &s.refine),
+        (StageName::Backbone, &s.backbone),
+        (StageName::Score, &s.score),
+    ] {
         out.push(StageSettings {
             name,
             threads: threads(&format!("stages.{name}.threads"), sec.threads)?,

@@ -48,11 +48,20 @@ fn key_of(tag: u64) -> u32 {
 
 /// Sorts `tagged` (using `tmp`, same length, as scratch; both are left scrambled) and
 /// returns the frame's run of tie groups.
-pub(crate) fn sort_and_encode(tagged: &mut [u64], tmp: &mut [u64], range_ids: &mut Vec<u8>, layout: &Layout) -> Encoded {
+pub(crate) fn sort_and_encode(
+    tagged: &mut [u64],
+    tmp: &mut [u64],
+    range_ids: &mut Vec<u8>,
+    layout: &Layout,
+) -> Encoded {
     let n = tagged.len();
     let threads = rayon::current_num_threads();
     if n < PARALLEL_MIN || threads == 1 {
-        let sorted: &[u64] = if sort_tagged(tagged, tmp) { tmp } else { tagged };
+        let sorted: &[u64] = if sort_tagged(tagged, tmp) {
+            tmp
+        } else {
+            tagged
+        };
         return assemble(vec![encode_sorted(sorted, layout)], layout.stride);
     }
 
@@ -60,7 +69,9 @@ pub(crate) fn sort_and_encode(tagged: &mut [u64], tmp: &mut [u64], range_ids: &m
     // covers [bounds[r - 1], bounds[r]).
     let targets = (threads * RANGES_PER_THREAD).clamp(MIN_RANGES, MAX_RANGES);
     let n_samples = (targets * SAMPLES_PER_RANGE).min(n);
-    let mut sample: Vec<u32> = (0..n_samples).map(|j| key_of(tagged[j * n / n_samples])).collect();
+    let mut sample: Vec<u32> = (0..n_samples)
+        .map(|j| key_of(tagged[j * n / n_samples]))
+        .collect();
     sample.sort_unstable();
     let mut bounds: Vec<u64> = Vec::with_capacity(2 * targets);
     for j in 1..targets {
@@ -109,7 +120,9 @@ pub(crate) fn sort_and_encode(tagged: &mut [u64], tmp: &mut [u64], range_ids: &m
         })
         .collect();
     let n_chunks = counts.len();
-    let mut segments: Vec<Vec<&mut [u64]>> = (0..n_chunks).map(|_| Vec::with_capacity(n_ranges)).collect();
+    let mut segments: Vec<Vec<&mut [u64]>> = (0..n_chunks)
+        .map(|_| Vec::with_capacity(n_ranges))
+        .collect();
     let mut range_lens = vec![0usize; n_ranges];
     let mut rest: &mut [u64] = tmp;
     for (r, len_r) in range_lens.iter_mut().enumerate() {
@@ -121,16 +134,20 @@ pub(crate) fn sort_and_encode(tagged: &mut [u64], tmp: &mut [u64], range_ids: &m
             *len_r += len;
         }
     }
-    tagged.par_chunks(chunk).zip(range_ids.par_chunks(chunk)).zip(segments.into_par_iter()).for_each(|((src, ids), mut segs)| {
-        let mut cursor = vec![0usize; n_ranges];
-        for (&t, &r) in src.iter().zip(ids) {
-            let r = r as usize;
-            if single_idx[r] == NOT_SINGLE {
-                segs[r][cursor[r]] = t;
-                cursor[r] += 1;
+    tagged
+        .par_chunks(chunk)
+        .zip(range_ids.par_chunks(chunk))
+        .zip(segments.into_par_iter())
+        .for_each(|((src, ids), mut segs)| {
+            let mut cursor = vec![0usize; n_ranges];
+            for (&t, &r) in src.iter().zip(ids) {
+                let r = r as usize;
+                if single_idx[r] == NOT_SINGLE {
+                    segs[r][cursor[r]] = t;
+                    cursor[r] += 1;
+                }
             }
-        }
-    });
+        });
 
     // Sort and encode each range (the tags now sit in `tmp`, `tagged` is the scratch);
     // a single-key range becomes one entry from its category counts.
@@ -165,7 +182,13 @@ fn encode_group(key: u32, per_cat: &[u64], layout: &Layout) -> Part {
             counts[ix as usize] += k;
         }
     }
-    let mut part = Part { bytes: Vec::new(), entries: 0, totals: vec![0; stride], first_key: key, last_key: key };
+    let mut part = Part {
+        bytes: Vec::new(),
+        entries: 0,
+        totals: vec![0; stride],
+        first_key: key,
+        last_key: key,
+    };
     if per_cat.iter().any(|&k| k > 0) {
         EntryEncoder::new(stride).push(&mut part.bytes, key, &counts);
         part.entries = 1;
@@ -232,7 +255,10 @@ fn encode_sorted(sorted: &[u64], layout: &Layout) -> Part {
 /// Concatenates ranges in key order, turning each first raw key into a delta.
 fn assemble(parts: Vec<Part>, stride: usize) -> Encoded {
     let total_bytes: usize = parts.iter().map(|p| p.bytes.len()).sum();
-    let mut run = MemRun { bytes: Vec::with_capacity(total_bytes), entries: 0 };
+    let mut run = MemRun {
+        bytes: Vec::with_capacity(total_bytes),
+        entries: 0,
+    };
     let mut totals = vec![0u64; stride];
     let mut prev: Option<u32> = None;
     for p in parts.into_iter().filter(|p| p.entries > 0) {
@@ -240,7 +266,11 @@ fn assemble(parts: Vec<Part>, stride: usize) -> Encoded {
             None => run.bytes.extend_from_slice(&p.bytes),
             Some(prev_key) => {
                 // The part starts with the varint of its raw first key.
-                let raw_len = p.bytes.iter().position(|&b| b & 0x80 == 0).map_or(0, |i| i + 1);
+                let raw_len = p
+                    .bytes
+                    .iter()
+                    .position(|&b| b & 0x80 == 0)
+                    .map_or(0, |i| i + 1);
                 put_varint(&mut run.bytes, (p.first_key - prev_key) as u64);
                 run.bytes.extend_from_slice(&p.bytes[raw_len..]);
             }
@@ -266,20 +296,32 @@ mod tests {
         let n = 300_000;
         let tags: Vec<u64> = (0..n)
             .map(|_| {
-                s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                s = s
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
                 // 60 % share one key (the "empty voxels at the minimum" group), rest spread.
-                let key = if (s >> 60) < 10 { 0x4000_0000u64 } else { (s >> 33) & 0xFFFF_FFFF };
+                let key = if (s >> 60) < 10 {
+                    0x4000_0000u64
+                } else {
+                    (s >> 33) & 0xFFFF_FFFF
+                };
                 let cat = layout.tag(0, ((s >> 20) % 4) as u8);
                 (key << 8) | cat as u64
             })
             .collect();
         let sequential = {
-            let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(1)
+                .build()
+                .unwrap();
             let (mut a, mut b) = (tags.clone(), vec![0; n]);
             pool.install(|| sort_and_encode(&mut a, &mut b, &mut Vec::new(), &layout))
         };
         for threads in [2, 5, 40] {
-            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
             let (mut a, mut b) = (tags.clone(), vec![0; n]);
             let par = pool.install(|| sort_and_encode(&mut a, &mut b, &mut Vec::new(), &layout));
             assert_eq!(par.run.bytes, sequential.run.bytes, "{threads} threads");

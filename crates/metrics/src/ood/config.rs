@@ -31,7 +31,11 @@ pub struct OodConfig {
 
 impl Default for OodConfig {
     fn default() -> Self {
-        OodConfig { labels: LabelConfig::default(), radii: vec![4, 5, 6], voxel_size: 0.2 }
+        OodConfig {
+            labels: LabelConfig::default(),
+            radii: vec![4, 5, 6],
+            voxel_size: 0.2,
+        }
     }
 }
 
@@ -41,23 +45,38 @@ impl OodConfig {
     pub fn validate(&self) -> Result<()> {
         self.labels.validate()?;
         if self.radii.len() > MAX_RADII {
-            return Err(MetricsError::config("radii", format!("{} radii given, at most {MAX_RADII}", self.radii.len())));
+            return Err(MetricsError::config(
+                "radii",
+                format!("{} radii given, at most {MAX_RADII}", self.radii.len()),
+            ));
         }
         if let Some(&r) = self.radii.iter().find(|&&r| r > MAX_RADIUS) {
-            return Err(MetricsError::config("radii", format!("radius {r} voxels exceeds {MAX_RADIUS}")));
+            return Err(MetricsError::config(
+                "radii",
+                format!("radius {r} voxels exceeds {MAX_RADIUS}"),
+            ));
         }
         if self.radii.windows(2).any(|w| w[0] >= w[1]) {
-            return Err(MetricsError::config("radii", format!("{:?} must be strictly increasing", self.radii)));
+            return Err(MetricsError::config(
+                "radii",
+                format!("{:?} must be strictly increasing", self.radii),
+            ));
         }
         if !(self.voxel_size.is_finite() && self.voxel_size > 0.0) {
-            return Err(MetricsError::config("voxel_size", format!("{} must be a positive number", self.voxel_size)));
+            return Err(MetricsError::config(
+                "voxel_size",
+                format!("{} must be a positive number", self.voxel_size),
+            ));
         }
         let names = self.radius_names();
         for (i, n) in names.iter().enumerate() {
             if names[..i].contains(n) {
                 return Err(MetricsError::config(
                     "radii",
-                    format!("two radii are both named {n:?} m at voxel size {}", self.voxel_size),
+                    format!(
+                        "two radii are both named {n:?} m at voxel size {}",
+                        self.voxel_size
+                    ),
                 ));
             }
         }
@@ -67,7 +86,10 @@ impl OodConfig {
     /// The metric names of the radii: `r * voxel_size` in metres with one decimal
     /// ("0.8", "1.0", "1.2" for 4, 5, 6 voxels of 0.2 m).
     pub fn radius_names(&self) -> Vec<String> {
-        self.radii.iter().map(|&r| format!("{:.1}", r as f64 * self.voxel_size)).collect()
+        self.radii
+            .iter()
+            .map(|&r| format!("{:.1}", r as f64 * self.voxel_size))
+            .collect()
     }
 }
 
@@ -89,7 +111,12 @@ pub struct SpillConfig {
 
 impl Default for SpillConfig {
     fn default() -> Self {
-        SpillConfig { memory_budget_bytes: 256 << 20, dir: None, fan_in: 16, zstd_level: 1 }
+        SpillConfig {
+            memory_budget_bytes: 256 << 20,
+            dir: None,
+            fan_in: 16,
+            zstd_level: 1,
+        }
     }
 }
 
@@ -97,10 +124,16 @@ impl SpillConfig {
     /// Checks `fan_in >= 2` and the zstd level.
     pub fn validate(&self) -> Result<()> {
         if self.fan_in < 2 {
-            return Err(MetricsError::config("fan_in", format!("{} must be at least 2", self.fan_in)));
+            return Err(MetricsError::config(
+                "fan_in",
+                format!("{} must be at least 2", self.fan_in),
+            ));
         }
         if !(1..=22).contains(&self.zstd_level) {
-            return Err(MetricsError::config("zstd_level", format!("{} must be in 1..=22", self.zstd_level)));
+            return Err(MetricsError::config(
+                "zstd_level",
+                format!("{} must be in 1..=22", self.zstd_level),
+            ));
         }
         Ok(())
     }
@@ -196,10 +229,19 @@ impl Layout {
                     _ => r,
                 };
                 let cat = base * (r + 1) + kept_cover;
-                tags[id * (r + 1) + cover] = if incs[cat].1 == 0 { TAG_SKIP } else { cat as u8 };
+                tags[id * (r + 1) + cover] = if incs[cat].1 == 0 {
+                    TAG_SKIP
+                } else {
+                    cat as u8
+                };
             }
         }
-        Layout { n_radii: r, stride: 2 * (1 + r), tags, incs }
+        Layout {
+            n_radii: r,
+            stride: 2 * (1 + r),
+            tags,
+            incs,
+        }
     }
 
     /// Category of a voxel with ground truth `gt` and cover index `cover` (<= R), or
@@ -230,15 +272,25 @@ mod tests {
     #[test]
     fn names_are_metres_with_one_decimal() {
         assert_eq!(OodConfig::default().radius_names(), ["0.8", "1.0", "1.2"]);
-        let bad = OodConfig { radii: vec![4, 4], ..OodConfig::default() };
+        let bad = OodConfig {
+            radii: vec![4, 4],
+            ..OodConfig::default()
+        };
         assert!(bad.validate().is_err());
-        let clash = OodConfig { radii: vec![1, 2], voxel_size: 0.01, ..OodConfig::default() };
+        let clash = OodConfig {
+            radii: vec![1, 2],
+            voxel_size: 0.01,
+            ..OodConfig::default()
+        };
         assert!(clash.validate().is_err());
     }
 
     #[test]
     fn categories_label_sets_as_the_reference_says() {
-        let l = Layout::new(&OodConfig { radii: vec![1, 3], ..OodConfig::default() });
+        let l = Layout::new(&OodConfig {
+            radii: vec![1, 3],
+            ..OodConfig::default()
+        });
         let inc = |gt: u8, cover: u8| l.incs(l.tag(gt, cover)).to_vec();
         // Seed: positive everywhere.
         assert_eq!(inc(20, 0), [0, 2, 4]);
@@ -257,7 +309,10 @@ mod tests {
         assert_eq!(l.tag(5, 0), l.tag(5, 2));
         assert_eq!(l.tag(40, 0), l.tag(21, 1));
         let narrow = Layout::new(&OodConfig {
-            labels: LabelConfig { ood_id: 20, ood_range: [20, 30] },
+            labels: LabelConfig {
+                ood_id: 20,
+                ood_range: [20, 30],
+            },
             ..OodConfig::default()
         });
         assert_eq!(narrow.tag(40, 0), TAG_INVALID);

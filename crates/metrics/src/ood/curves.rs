@@ -105,7 +105,8 @@ impl Curves {
             if pos != 0 {
                 st.standard.add(pos as f64 * precision);
                 if let Some(prev) = st.prev_precision {
-                    st.released.add(pos as f64 / released_denominator * (precision + prev) / 2.0);
+                    st.released
+                        .add(pos as f64 / released_denominator * (precision + prev) / 2.0);
                 }
             }
             st.prev_precision = Some(precision);
@@ -116,7 +117,11 @@ impl Curves {
         let (p, n) = (self.totals[0], self.totals[1]);
         let auroc = (p > 0 && n > 0).then(|| self.roc_area as f64 / (2.0 * p as f64 * n as f64));
         let seeds = self.seeds;
-        let released = self.pr.iter().map(|st| (seeds > 0).then(|| st.released.value())).collect();
+        let released = self
+            .pr
+            .iter()
+            .map(|st| (seeds > 0).then(|| st.released.value()))
+            .collect();
         let standard = self
             .pr
             .iter()
@@ -126,7 +131,12 @@ impl Curves {
                 (positives > 0).then(|| st.standard.value() / positives as f64)
             })
             .collect();
-        Areas { auroc, released, standard, stream_totals: self.stream_totals }
+        Areas {
+            auroc,
+            released,
+            standard,
+            stream_totals: self.stream_totals,
+        }
     }
 }
 

@@ -37,8 +37,16 @@ impl Bbox {
     fn union(a: Option<Bbox>, b: Option<Bbox>) -> Option<Bbox> {
         match (a, b) {
             (Some(a), Some(b)) => Some(Bbox {
-                lo: [a.lo[0].min(b.lo[0]), a.lo[1].min(b.lo[1]), a.lo[2].min(b.lo[2])],
-                hi: [a.hi[0].max(b.hi[0]), a.hi[1].max(b.hi[1]), a.hi[2].max(b.hi[2])],
+                lo: [
+                    a.lo[0].min(b.lo[0]),
+                    a.lo[1].min(b.lo[1]),
+                    a.lo[2].min(b.lo[2]),
+                ],
+                hi: [
+                    a.hi[0].max(b.hi[0]),
+                    a.hi[1].max(b.hi[1]),
+                    a.hi[2].max(b.hi[2]),
+                ],
             }),
             (a, None) => a,
             (None, b) => b,
@@ -71,11 +79,15 @@ pub(crate) fn min_cover(
         .enumerate()
         .map(|(x, s)| {
             s.iter().position(|&v| v == seed_id)?;
-            let mut b = Bbox { lo: [x, usize::MAX, usize::MAX], hi: [x, 0, 0] };
+            let mut b = Bbox {
+                lo: [x, usize::MAX, usize::MAX],
+                hi: [x, 0, 0],
+            };
             for (y, row) in s.chunks(nz).enumerate() {
-                if let (Some(z0), Some(z1)) =
-                    (row.iter().position(|&v| v == seed_id), row.iter().rposition(|&v| v == seed_id))
-                {
+                if let (Some(z0), Some(z1)) = (
+                    row.iter().position(|&v| v == seed_id),
+                    row.iter().rposition(|&v| v == seed_id),
+                ) {
                     b.lo[1] = b.lo[1].min(y);
                     b.hi[1] = b.hi[1].max(y);
                     b.lo[2] = b.lo[2].min(z0);
@@ -89,8 +101,16 @@ pub(crate) fn min_cover(
 
     // Grow by the largest radius, clipped to the grid: nothing outside can be covered.
     let r = r_max as usize;
-    let lo = [seeds.lo[0].saturating_sub(r), seeds.lo[1].saturating_sub(r), seeds.lo[2].saturating_sub(r)];
-    let hi = [(seeds.hi[0] + r).min(nx - 1), (seeds.hi[1] + r).min(ny - 1), (seeds.hi[2] + r).min(nz - 1)];
+    let lo = [
+        seeds.lo[0].saturating_sub(r),
+        seeds.lo[1].saturating_sub(r),
+        seeds.lo[2].saturating_sub(r),
+    ];
+    let hi = [
+        (seeds.hi[0] + r).min(nx - 1),
+        (seeds.hi[1] + r).min(ny - 1),
+        (seeds.hi[2] + r).min(nz - 1),
+    ];
     let b = [hi[0] - lo[0] + 1, hi[1] - lo[1] + 1, hi[2] - lo[2] + 1];
     let box_slab = b[1] * b[2];
     let box_len = b[0] * box_slab;
@@ -101,25 +121,30 @@ pub(crate) fn min_cover(
     }
 
     // z pass, shared by all radii: distance along z to the nearest seed of the same line.
-    dz.par_chunks_mut(box_slab).enumerate().for_each(|(bx, out_slab)| {
-        let x = lo[0] + bx;
-        for (by, out_line) in out_slab.chunks_mut(b[2]).enumerate() {
-            let start = (x * ny + lo[1] + by) * nz + lo[2];
-            sweep_line_eq(&gt[start..start + b[2]], out_line, seed_id);
-        }
-    });
+    dz.par_chunks_mut(box_slab)
+        .enumerate()
+        .for_each(|(bx, out_slab)| {
+            let x = lo[0] + bx;
+            for (by, out_line) in out_slab.chunks_mut(b[2]).enumerate() {
+                let start = (x * ny + lo[1] + by) * nz + lo[2];
+                sweep_line_eq(&gt[start..start + b[2]], out_line, seed_id);
+            }
+        });
 
     for (i, &r) in radii.iter().enumerate() {
         let thr = r as u8;
         // y pass per x slab: rows are z vectors.
-        dy.par_chunks_mut(box_slab).zip(dz.par_chunks(box_slab)).for_each(|(out_slab, in_slab)| {
-            let inp: Vec<&[u8]> = in_slab.chunks(b[2]).collect();
-            let mut out: Vec<&mut [u8]> = out_slab.chunks_mut(b[2]).collect();
-            sweep_rows(&inp, &mut out, thr);
-        });
+        dy.par_chunks_mut(box_slab)
+            .zip(dz.par_chunks(box_slab))
+            .for_each(|(out_slab, in_slab)| {
+                let inp: Vec<&[u8]> = in_slab.chunks(b[2]).collect();
+                let mut out: Vec<&mut [u8]> = out_slab.chunks_mut(b[2]).collect();
+                sweep_rows(&inp, &mut out, thr);
+            });
         // x pass: rows are whole (y, z) slabs, split by columns over tasks.
         let n_tasks = box_slab.div_ceil(X_PASS_COLUMNS);
-        let mut tasks: Vec<Vec<&mut [u8]>> = (0..n_tasks).map(|_| Vec::with_capacity(b[0])).collect();
+        let mut tasks: Vec<Vec<&mut [u8]>> =
+            (0..n_tasks).map(|_| Vec::with_capacity(b[0])).collect();
         for row in dx.chunks_mut(box_slab) {
             let mut rest = row;
             for t in tasks.iter_mut() {
@@ -133,23 +158,28 @@ pub(crate) fn min_cover(
         tasks.into_par_iter().enumerate().for_each(|(j, mut out)| {
             let c0 = j * X_PASS_COLUMNS;
             let c1 = (c0 + X_PASS_COLUMNS).min(box_slab);
-            let inp: Vec<&[u8]> = (0..b[0]).map(|bx| &dy_ref[bx * box_slab + c0..bx * box_slab + c1]).collect();
+            let inp: Vec<&[u8]> = (0..b[0])
+                .map(|bx| &dy_ref[bx * box_slab + c0..bx * box_slab + c1])
+                .collect();
             sweep_rows(&inp, &mut out, thr);
         });
         // Record radius i where nothing smaller covered the voxel.
         let idx = i as u8;
         let dx_ref: &[u8] = dx;
-        cover[lo[0] * slab..(hi[0] + 1) * slab].par_chunks_mut(slab).enumerate().for_each(|(bx, cover_slab)| {
-            let d_slab = &dx_ref[bx * box_slab..(bx + 1) * box_slab];
-            for (by, d_line) in d_slab.chunks(b[2]).enumerate() {
-                let start = (lo[1] + by) * nz + lo[2];
-                for (c, &d) in cover_slab[start..start + b[2]].iter_mut().zip(d_line) {
-                    if d <= thr && *c == n_radii {
-                        *c = idx;
+        cover[lo[0] * slab..(hi[0] + 1) * slab]
+            .par_chunks_mut(slab)
+            .enumerate()
+            .for_each(|(bx, cover_slab)| {
+                let d_slab = &dx_ref[bx * box_slab..(bx + 1) * box_slab];
+                for (by, d_line) in d_slab.chunks(b[2]).enumerate() {
+                    let start = (lo[1] + by) * nz + lo[2];
+                    for (c, &d) in cover_slab[start..start + b[2]].iter_mut().zip(d_line) {
+                        if d <= thr && *c == n_radii {
+                            *c = idx;
+                        }
                     }
                 }
-            }
-        });
+            });
     }
 }
 
@@ -198,17 +228,30 @@ mod tests {
         let [nx, ny, nz] = dims;
         let seeds: Vec<[i64; 3]> = (0..gt.len())
             .filter(|&i| gt[i] == seed)
-            .map(|i| [(i / (ny * nz)) as i64, ((i / nz) % ny) as i64, (i % nz) as i64])
+            .map(|i| {
+                [
+                    (i / (ny * nz)) as i64,
+                    ((i / nz) % ny) as i64,
+                    (i % nz) as i64,
+                ]
+            })
             .collect();
         (0..nx * ny * nz)
             .map(|i| {
-                let p = [(i / (ny * nz)) as i64, ((i / nz) % ny) as i64, (i % nz) as i64];
+                let p = [
+                    (i / (ny * nz)) as i64,
+                    ((i / nz) % ny) as i64,
+                    (i % nz) as i64,
+                ];
                 let d = seeds
                     .iter()
                     .map(|s| (0..3).map(|a| (s[a] - p[a]).abs()).max().unwrap_or(0))
                     .min();
                 match d {
-                    Some(d) => radii.iter().position(|&r| d <= r as i64).unwrap_or(radii.len()) as u8,
+                    Some(d) => radii
+                        .iter()
+                        .position(|&r| d <= r as i64)
+                        .unwrap_or(radii.len()) as u8,
                     None => radii.len() as u8,
                 }
             })
@@ -216,7 +259,9 @@ mod tests {
     }
 
     fn lcg(state: &mut u64) -> u64 {
-        *state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        *state = state
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
         *state >> 33
     }
 
@@ -232,10 +277,29 @@ mod tests {
         ] {
             for _ in 0..5 {
                 let n = dims.iter().product();
-                let gt: Vec<u8> = (0..n).map(|_| if lcg(&mut s).is_multiple_of(density) { 20 } else { 0 }).collect();
+                let gt: Vec<u8> = (0..n)
+                    .map(|_| {
+                        if lcg(&mut s).is_multiple_of(density) {
+                            20
+                        } else {
+                            0
+                        }
+                    })
+                    .collect();
                 let mut cover = Vec::new();
-                min_cover(&gt, 20, dims, &radii, &mut cover, &mut DilateScratch::default());
-                assert_eq!(cover, naive(&gt, 20, dims, &radii), "dims {dims:?} radii {radii:?}");
+                min_cover(
+                    &gt,
+                    20,
+                    dims,
+                    &radii,
+                    &mut cover,
+                    &mut DilateScratch::default(),
+                );
+                assert_eq!(
+                    cover,
+                    naive(&gt, 20, dims, &radii),
+                    "dims {dims:?} radii {radii:?}"
+                );
             }
         }
     }
@@ -248,10 +312,24 @@ mod tests {
         gt[0] = 20;
         gt[n - 1] = 20;
         let mut cover = Vec::new();
-        min_cover(&gt, 20, dims, &[1, 2], &mut cover, &mut DilateScratch::default());
+        min_cover(
+            &gt,
+            20,
+            dims,
+            &[1, 2],
+            &mut cover,
+            &mut DilateScratch::default(),
+        );
         assert_eq!(cover, naive(&gt, 20, dims, &[1, 2]));
         let none = vec![0u8; n];
-        min_cover(&none, 20, dims, &[1, 2], &mut cover, &mut DilateScratch::default());
+        min_cover(
+            &none,
+            20,
+            dims,
+            &[1, 2],
+            &mut cover,
+            &mut DilateScratch::default(),
+        );
         assert!(cover.iter().all(|&c| c == 2));
     }
 }

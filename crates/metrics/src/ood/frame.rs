@@ -62,7 +62,13 @@ pub(crate) fn build_frame(
 ) -> Result<OodFrame> {
     let n = check_len(frame, "gt", dims, gt.len())?;
     check_len(frame, "scores", dims, scores.len())?;
-    let FrameScratch { cover, dilate, tagged, tmp, range_ids } = scratch;
+    let FrameScratch {
+        cover,
+        dilate,
+        tagged,
+        tmp,
+        range_ids,
+    } = scratch;
     min_cover(gt, labels.ood_id, dims, radii, cover, dilate);
 
     tagged.resize(n, 0);
@@ -103,7 +109,12 @@ pub(crate) fn build_frame(
                 used += written;
                 seeds += s;
             }
-            Err(ChunkError::Nan(index)) => return Err(MetricsError::NanScore { frame: frame.to_string(), index }),
+            Err(ChunkError::Nan(index)) => {
+                return Err(MetricsError::NanScore {
+                    frame: frame.to_string(),
+                    index,
+                });
+            }
             Err(ChunkError::Label(index, value)) => {
                 return Err(MetricsError::InvalidLabel {
                     frame: frame.to_string(),
@@ -117,6 +128,12 @@ pub(crate) fn build_frame(
     }
 
     tmp.resize(n, 0);
-    let Encoded { run, totals } = sort_and_encode(&mut tagged[..used], &mut tmp[..used], range_ids, layout);
-    Ok(OodFrame { run, counts: totals, seeds, voxels: n as u64 })
+    let Encoded { run, totals } =
+        sort_and_encode(&mut tagged[..used], &mut tmp[..used], range_ids, layout);
+    Ok(OodFrame {
+        run,
+        counts: totals,
+        seeds,
+        voxels: n as u64,
+    })
 }

@@ -13,7 +13,11 @@ pub(crate) fn desc_key(score: f32) -> u32 {
     let bits = s.to_bits();
     // Standard total-order trick: flip all bits of negatives, set the sign bit of positives;
     // that key ascends with the score. Its complement descends.
-    let ascending = if bits & 0x8000_0000 != 0 { !bits } else { bits | 0x8000_0000 };
+    let ascending = if bits & 0x8000_0000 != 0 {
+        !bits
+    } else {
+        bits | 0x8000_0000
+    };
     !ascending
 }
 
@@ -21,7 +25,11 @@ pub(crate) fn desc_key(score: f32) -> u32 {
 #[cfg(test)]
 pub(crate) fn score_of(key: u32) -> f32 {
     let ascending = !key;
-    let bits = if ascending & 0x8000_0000 != 0 { ascending & 0x7FFF_FFFF } else { !ascending };
+    let bits = if ascending & 0x8000_0000 != 0 {
+        ascending & 0x7FFF_FFFF
+    } else {
+        !ascending
+    };
     f32::from_bits(bits)
 }
 
@@ -32,8 +40,18 @@ mod tests {
     #[test]
     fn keys_descend_with_scores() {
         let scores = [
-            f32::INFINITY, f32::MAX, 1.0, 0.5, f32::MIN_POSITIVE, 1e-45, 0.0, -1e-45, -0.5,
-            -1.0, f32::MIN, f32::NEG_INFINITY,
+            f32::INFINITY,
+            f32::MAX,
+            1.0,
+            0.5,
+            f32::MIN_POSITIVE,
+            1e-45,
+            0.0,
+            -1e-45,
+            -0.5,
+            -1.0,
+            f32::MIN,
+            f32::NEG_INFINITY,
         ];
         for w in scores.windows(2) {
             assert!(desc_key(w[0]) < desc_key(w[1]), "{} vs {}", w[0], w[1]);

@@ -40,7 +40,9 @@ pub(crate) fn merge_runs(
             }
             heap.pop();
             for (s, &c) in sum.iter_mut().zip(&readers[j].counts) {
-                *s = s.checked_add(c).ok_or(MetricsError::Overflow { what: "score entry counts" })?;
+                *s = s.checked_add(c).ok_or(MetricsError::Overflow {
+                    what: "score entry counts",
+                })?;
             }
             group.push(j);
         }
@@ -76,13 +78,23 @@ mod tests {
         let a = run(&[(1, [1, 0]), (5, [0, 2]), (9, [1, 1])]);
         let b = run(&[(5, [3, 0]), (6, [0, 1])]);
         let c = run(&[(0, [0, 1]), (9, [2, 0])]);
-        let mut readers: Vec<RunReader> = [&a, &b, &c].iter().map(|r| RunReader::mem(r, 2)).collect();
+        let mut readers: Vec<RunReader> =
+            [&a, &b, &c].iter().map(|r| RunReader::mem(r, 2)).collect();
         let mut out = Vec::new();
         merge_runs(&mut readers, 2, |k, c| {
             out.push((k, [c[0], c[1]]));
             Ok(())
         })
         .unwrap();
-        assert_eq!(out, [(0, [0, 1]), (1, [1, 0]), (5, [3, 2]), (6, [0, 1]), (9, [3, 1])]);
+        assert_eq!(
+            out,
+            [
+                (0, [0, 1]),
+                (1, [1, 0]),
+                (5, [3, 2]),
+                (6, [0, 1]),
+                (9, [3, 1])
+            ]
+        );
     }
 }

@@ -61,7 +61,12 @@ pub struct OodTotals {
 
 impl OodTotals {
     fn zero(stride: usize) -> Self {
-        OodTotals { frames: 0, voxels: 0, seeds: 0, counts: vec![0; stride] }
+        OodTotals {
+            frames: 0,
+            voxels: 0,
+            seeds: 0,
+            counts: vec![0; stride],
+        }
     }
 
     fn checked_add(&self, other: &OodTotals) -> Result<OodTotals> {
@@ -196,14 +201,31 @@ impl OodAccumulator {
     /// (x, y, z) of a grid `dims`. A NaN score or an invalid label is an error naming the frame
     /// and voxel, and adds nothing. An I/O error while spilling leaves the frame counted and
     /// the accumulator consistent.
-    pub fn add_frame(&mut self, frame: &str, dims: [usize; 3], gt: &[u8], scores: &[f32]) -> Result<()> {
+    pub fn add_frame(
+        &mut self,
+        frame: &str,
+        dims: [usize; 3],
+        gt: &[u8],
+        scores: &[f32],
+    ) -> Result<()> {
         let staged = self.stage_frame(frame, dims, gt, scores)?;
         self.apply(staged);
         self.maintain()
     }
 
-    pub(crate) fn stage_frame(&mut self, frame: &str, dims: [usize; 3], gt: &[u8], scores: &[f32]) -> Result<OodStaged> {
-        let OodFrame { run, counts, seeds, voxels } = build_frame(
+    pub(crate) fn stage_frame(
+        &mut self,
+        frame: &str,
+        dims: [usize; 3],
+        gt: &[u8],
+        scores: &[f32],
+    ) -> Result<OodStaged> {
+        let OodFrame {
+            run,
+            counts,
+            seeds,
+            voxels,
+        } = build_frame(
             frame,
             &self.layout,
             &self.config.labels,
@@ -213,8 +235,17 @@ impl OodAccumulator {
             scores,
             &mut self.scratch,
         )?;
-        let totals = self.totals.checked_add(&OodTotals { frames: 1, voxels, seeds, counts })?;
-        Ok(OodStaged { totals, pending: vec![run], disk: Vec::new() })
+        let totals = self.totals.checked_add(&OodTotals {
+            frames: 1,
+            voxels,
+            seeds,
+            counts,
+        })?;
+        Ok(OodStaged {
+            totals,
+            pending: vec![run],
+            disk: Vec::new(),
+        })
     }
 
     pub(crate) fn stage_merge(&self, other: OodAccumulator) -> Result<OodStaged> {
@@ -226,7 +257,11 @@ impl OodAccumulator {
             });
         }
         let totals = self.totals.checked_add(&other.totals)?;
-        Ok(OodStaged { totals, pending: other.pending, disk: other.disk })
+        Ok(OodStaged {
+            totals,
+            pending: other.pending,
+            disk: other.disk,
+        })
     }
 
     pub(crate) fn apply(&mut self, staged: OodStaged) {
@@ -276,8 +311,9 @@ impl OodAccumulator {
                 .find(|g| g.len() >= self.spill.fan_in)
                 .map(|g| g[0]);
             let Some(level) = full else { return Ok(()) };
-            let (inputs, rest): (Vec<DiskRun>, Vec<DiskRun>) =
-                std::mem::take(&mut self.disk).into_iter().partition(|d| d.level == level);
+            let (inputs, rest): (Vec<DiskRun>, Vec<DiskRun>) = std::mem::take(&mut self.disk)
+                .into_iter()
+                .partition(|d| d.level == level);
             let refs: Vec<&DiskRun> = inputs.iter().collect();
             match spill_file(&self.spill, self.layout.stride, &[], &refs, level + 1) {
                 Ok(run) => {
@@ -296,7 +332,11 @@ impl OodAccumulator {
 
     fn readers(&self) -> Result<Vec<RunReader<'_>>> {
         let stride = self.layout.stride;
-        let mut readers: Vec<RunReader> = self.pending.iter().map(|m| RunReader::mem(m, stride)).collect();
+        let mut readers: Vec<RunReader> = self
+            .pending
+            .iter()
+            .map(|m| RunReader::mem(m, stride))
+            .collect();
         for d in &self.disk {
             readers.push(RunReader::disk(d, stride)?);
         }
@@ -332,7 +372,12 @@ impl OodAccumulator {
             positives: c[0],
             seeds: self.totals.seeds,
             dilated_positives: NamedValues(
-                names.iter().cloned().enumerate().map(|(i, n)| (n, c[2 + 2 * i])).collect(),
+                names
+                    .iter()
+                    .cloned()
+                    .enumerate()
+                    .map(|(i, n)| (n, c[2 + 2 * i]))
+                    .collect(),
             ),
         })
     }
@@ -366,10 +411,22 @@ impl OodAccumulator {
     /// and is read when merged or finished.
     pub fn load(path: &Path, spill: SpillConfig) -> Result<Self> {
         let opened = open_state(path)?;
-        Self::from_parts(opened.header.ood, opened.file, opened.body_offset, path, spill)
+        Self::from_parts(
+            opened.header.ood,
+            opened.file,
+            opened.body_offset,
+            path,
+            spill,
+        )
     }
 
-    pub(crate) fn from_parts(state: OodState, file: File, offset: u64, path: &Path, spill: SpillConfig) -> Result<Self> {
+    pub(crate) fn from_parts(
+        state: OodState,
+        file: File,
+        offset: u64,
+        path: &Path,
+        spill: SpillConfig,
+    ) -> Result<Self> {
         let mut acc = OodAccumulator::new(state.config, spill)?;
         if state.totals.counts.len() != acc.layout.stride {
             return Err(MetricsError::Format {
@@ -407,7 +464,12 @@ impl WriteError {
     }
 }
 
-fn write_merged<W: Write>(readers: &mut [RunReader<'_>], stride: usize, w: W, level: i32) -> std::result::Result<W, WriteError> {
+fn write_merged<W: Write>(
+    readers: &mut [RunReader<'_>],
+    stride: usize,
+    w: W,
+    level: i32,
+) -> std::result::Result<W, WriteError> {
     let mut writer = RunWriter::new(w, level, stride).map_err(WriteError::Write)?;
     // The sink must return a MetricsError; the I/O error itself is kept aside and reported
     // as such (the placeholder error only stops the merge).
@@ -416,7 +478,10 @@ fn write_merged<W: Write>(readers: &mut [RunReader<'_>], stride: usize, w: W, le
         writer.push(k, c).map_err(|e| {
             let msg = e.to_string();
             write_err = Some(e);
-            MetricsError::Corrupt { source_name: "the output run".into(), detail: msg }
+            MetricsError::Corrupt {
+                source_name: "the output run".into(),
+                detail: msg,
+            }
         })
     });
     if let Some(e) = write_err {
@@ -427,9 +492,16 @@ fn write_merged<W: Write>(readers: &mut [RunReader<'_>], stride: usize, w: W, le
 }
 
 /// Merges the given runs into a new unnamed temporary file.
-fn spill_file(spill: &SpillConfig, stride: usize, mems: &[&MemRun], disks: &[&DiskRun], level: u32) -> Result<DiskRun> {
+fn spill_file(
+    spill: &SpillConfig,
+    stride: usize,
+    mems: &[&MemRun],
+    disks: &[&DiskRun],
+    level: u32,
+) -> Result<DiskRun> {
     let dir = spill.dir();
-    let file = tempfile::tempfile_in(&dir).map_err(|e| MetricsError::io(&dir, "creating a spill file", e))?;
+    let file = tempfile::tempfile_in(&dir)
+        .map_err(|e| MetricsError::io(&dir, "creating a spill file", e))?;
     let mut readers: Vec<RunReader> = mems.iter().map(|m| RunReader::mem(m, stride)).collect();
     for d in disks {
         readers.push(RunReader::disk(d, stride)?);
@@ -437,8 +509,15 @@ fn spill_file(spill: &SpillConfig, stride: usize, mems: &[&MemRun], disks: &[&Di
     let w = BufWriter::with_capacity(1 << 20, file);
     let w = write_merged(&mut readers, stride, w, spill.zstd_level)
         .map_err(|e| e.into_error(&dir, "writing a spill file"))?;
-    let file = w.into_inner().map_err(|e| MetricsError::io(&dir, "flushing a spill file", e.into_error()))?;
-    Ok(DiskRun { file, offset: 0, level, origin: format!("a spill file in {}", dir.display()) })
+    let file = w
+        .into_inner()
+        .map_err(|e| MetricsError::io(&dir, "flushing a spill file", e.into_error()))?;
+    Ok(DiskRun {
+        file,
+        offset: 0,
+        level,
+        origin: format!("a spill file in {}", dir.display()),
+    })
 }
 
 #[cfg(test)]
@@ -447,8 +526,15 @@ mod tests {
     use crate::labels::LabelConfig;
 
     fn acc(radii: Vec<u32>) -> OodAccumulator {
-        OodAccumulator::new(OodConfig { radii, voxel_size: 0.2, labels: LabelConfig::default() }, SpillConfig::default())
-            .unwrap()
+        OodAccumulator::new(
+            OodConfig {
+                radii,
+                voxel_size: 0.2,
+                labels: LabelConfig::default(),
+            },
+            SpillConfig::default(),
+        )
+        .unwrap()
     }
 
     fn close(a: Option<f64>, b: f64) -> bool {
@@ -470,11 +556,23 @@ mod tests {
     #[test]
     fn hand_worked_dilation_and_protocols() {
         let mut a = acc(vec![1]);
-        a.add_frame("f", [1, 1, 5], &[0, 20, 0, 0, 255], &[0.5, 0.9, 0.1, 0.5, 0.7]).unwrap();
+        a.add_frame(
+            "f",
+            [1, 1, 5],
+            &[0, 20, 0, 0, 255],
+            &[0.5, 0.9, 0.1, 0.5, 0.7],
+        )
+        .unwrap();
         let m = a.finish().unwrap();
         assert!(close(m.auroc, 1.0), "{m:?}");
-        assert!(close(*m.auprc_r_standard.get("0.2").unwrap(), 29.0 / 36.0), "{m:?}");
-        assert!(close(*m.auprc_r_released.get("0.2").unwrap(), 37.0 / 48.0), "{m:?}");
+        assert!(
+            close(*m.auprc_r_standard.get("0.2").unwrap(), 29.0 / 36.0),
+            "{m:?}"
+        );
+        assert!(
+            close(*m.auprc_r_released.get("0.2").unwrap(), 37.0 / 48.0),
+            "{m:?}"
+        );
         assert_eq!((m.voxels, m.positives, m.seeds), (4, 1, 1));
         assert_eq!(m.dilated_positives.get("0.2"), Some(&3));
     }
@@ -494,11 +592,23 @@ mod tests {
     #[test]
     fn hand_worked_ignore_inside_dilation_and_other_ood_ids() {
         let mut a = acc(vec![1]);
-        a.add_frame("f", [1, 1, 6], &[255, 20, 21, 0, 0, 255], &[0.3, 0.8, 0.9, 0.3, 0.85, 0.95]).unwrap();
+        a.add_frame(
+            "f",
+            [1, 1, 6],
+            &[255, 20, 21, 0, 0, 255],
+            &[0.3, 0.8, 0.9, 0.3, 0.85, 0.95],
+        )
+        .unwrap();
         let m = a.finish().unwrap();
         assert!(close(m.auroc, 0.75), "{m:?}");
-        assert!(close(*m.auprc_r_standard.get("0.2").unwrap(), 11.0 / 30.0), "{m:?}");
-        assert!(close(*m.auprc_r_released.get("0.2").unwrap(), 4.0 / 15.0), "{m:?}");
+        assert!(
+            close(*m.auprc_r_standard.get("0.2").unwrap(), 11.0 / 30.0),
+            "{m:?}"
+        );
+        assert!(
+            close(*m.auprc_r_released.get("0.2").unwrap(), 4.0 / 15.0),
+            "{m:?}"
+        );
         assert_eq!(m.dilated_positives.get("0.2"), Some(&2));
     }
 
@@ -518,38 +628,91 @@ mod tests {
     #[test]
     fn nan_and_invalid_labels_are_errors_that_add_nothing() {
         let mut a = acc(vec![1]);
-        let e = a.add_frame("09_VAA/000042", [1, 1, 3], &[0, 20, 0], &[0.1, f32::NAN, 0.2]).unwrap_err();
+        let e = a
+            .add_frame(
+                "09_VAA/000042",
+                [1, 1, 3],
+                &[0, 20, 0],
+                &[0.1, f32::NAN, 0.2],
+            )
+            .unwrap_err();
         let msg = e.to_string();
-        assert!(msg.contains("09_VAA/000042") && msg.contains("voxel 1") && msg.contains("NaN"), "{msg}");
+        assert!(
+            msg.contains("09_VAA/000042") && msg.contains("voxel 1") && msg.contains("NaN"),
+            "{msg}"
+        );
         assert_eq!(a.totals().frames, 0);
         let mut narrow = OodAccumulator::new(
-            OodConfig { labels: LabelConfig { ood_id: 20, ood_range: [20, 30] }, ..OodConfig::default() },
+            OodConfig {
+                labels: LabelConfig {
+                    ood_id: 20,
+                    ood_range: [20, 30],
+                },
+                ..OodConfig::default()
+            },
             SpillConfig::default(),
         )
         .unwrap();
-        let e = narrow.add_frame("f", [1, 1, 2], &[0, 40], &[0.1, 0.2]).unwrap_err();
-        assert!(matches!(e, MetricsError::InvalidLabel { value: 40, index: 1, .. }), "{e}");
+        let e = narrow
+            .add_frame("f", [1, 1, 2], &[0, 40], &[0.1, 0.2])
+            .unwrap_err();
+        assert!(
+            matches!(
+                e,
+                MetricsError::InvalidLabel {
+                    value: 40,
+                    index: 1,
+                    ..
+                }
+            ),
+            "{e}"
+        );
         assert_eq!(narrow.finish().unwrap().voxels, 0);
     }
 
     #[test]
     fn tiny_budget_spills_and_compacts_with_identical_results() {
         let dir = tempfile::tempdir().unwrap();
-        let spill = SpillConfig { memory_budget_bytes: 1, dir: Some(dir.path().into()), fan_in: 3, zstd_level: 1 };
-        let mut small = OodAccumulator::new(OodConfig { radii: vec![1, 2], ..OodConfig::default() }, spill).unwrap();
-        let mut big = OodAccumulator::new(OodConfig { radii: vec![1, 2], ..OodConfig::default() }, SpillConfig::default())
-            .unwrap();
+        let spill = SpillConfig {
+            memory_budget_bytes: 1,
+            dir: Some(dir.path().into()),
+            fan_in: 3,
+            zstd_level: 1,
+        };
+        let mut small = OodAccumulator::new(
+            OodConfig {
+                radii: vec![1, 2],
+                ..OodConfig::default()
+            },
+            spill,
+        )
+        .unwrap();
+        let mut big = OodAccumulator::new(
+            OodConfig {
+                radii: vec![1, 2],
+                ..OodConfig::default()
+            },
+            SpillConfig::default(),
+        )
+        .unwrap();
         let mut s = 5u64;
         for f in 0..10 {
             let gt: Vec<u8> = (0..60)
                 .map(|_| {
-                    s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                    s = s
+                        .wrapping_mul(6364136223846793005)
+                        .wrapping_add(1442695040888963407);
                     [0u8, 0, 3, 20, 255, 0][(s >> 61) as usize % 6]
                 })
                 .collect();
-            let scores: Vec<f32> = (0..60).map(|i| ((i * 7 + f * 3) % 11) as f32 / 11.0).collect();
-            small.add_frame(&f.to_string(), [5, 4, 3], &gt, &scores).unwrap();
-            big.add_frame(&f.to_string(), [5, 4, 3], &gt, &scores).unwrap();
+            let scores: Vec<f32> = (0..60)
+                .map(|i| ((i * 7 + f * 3) % 11) as f32 / 11.0)
+                .collect();
+            small
+                .add_frame(&f.to_string(), [5, 4, 3], &gt, &scores)
+                .unwrap();
+            big.add_frame(&f.to_string(), [5, 4, 3], &gt, &scores)
+                .unwrap();
         }
         let st = small.stats();
         assert_eq!(st.spills, 10);

@@ -67,7 +67,11 @@ mod tests {
                 let mut expected: Vec<u64> = data.iter().map(|v| v >> 8).collect();
                 expected.sort_unstable();
                 let mut tmp = vec![0u64; n];
-                let sorted = if sort_tagged(&mut data, &mut tmp) { tmp } else { data };
+                let sorted = if sort_tagged(&mut data, &mut tmp) {
+                    tmp
+                } else {
+                    data
+                };
                 let keys: Vec<u64> = sorted.iter().map(|v| v >> 8).collect();
                 assert_eq!(keys, expected);
             }

@@ -38,7 +38,9 @@ pub(crate) fn put_varint(out: &mut Vec<u8>, mut v: u64) {
 fn get_varint(buf: &[u8], pos: &mut usize) -> std::result::Result<u64, &'static str> {
     let mut v = 0u64;
     for shift in (0..64).step_by(7) {
-        let b = *buf.get(*pos).ok_or("entry runs past the end of its block")?;
+        let b = *buf
+            .get(*pos)
+            .ok_or("entry runs past the end of its block")?;
         *pos += 1;
         v |= ((b & 0x7F) as u64) << shift;
         if b & 0x80 == 0 {
@@ -58,7 +60,10 @@ fn read_varint(r: &mut impl Read) -> io::Result<u64> {
             return Ok(v);
         }
     }
-    Err(io::Error::new(io::ErrorKind::InvalidData, "varint longer than 10 bytes"))
+    Err(io::Error::new(
+        io::ErrorKind::InvalidData,
+        "varint longer than 10 bytes",
+    ))
 }
 
 /// Encodes entries of one run.
@@ -110,7 +115,12 @@ struct EntryDecoder {
 impl EntryDecoder {
     /// Decodes the entry at `*pos` into `counts` (all `stride` of them) and returns its key.
     #[inline]
-    fn next(&mut self, buf: &[u8], pos: &mut usize, counts: &mut [u64]) -> std::result::Result<u32, &'static str> {
+    fn next(
+        &mut self,
+        buf: &[u8],
+        pos: &mut usize,
+        counts: &mut [u64],
+    ) -> std::result::Result<u32, &'static str> {
         let delta = get_varint(buf, pos)?;
         let key = match self.prev {
             None => delta,
@@ -124,7 +134,9 @@ impl EntryDecoder {
         let key = u32::try_from(key).map_err(|_| "key exceeds 32 bits")?;
         self.prev = Some(key);
         let n_masks = counts.len().div_ceil(8);
-        let masks = buf.get(*pos..*pos + n_masks).ok_or("entry runs past the end of its block")?;
+        let masks = buf
+            .get(*pos..*pos + n_masks)
+            .ok_or("entry runs past the end of its block")?;
         *pos += n_masks;
         if masks.iter().all(|&m| m == 0) {
             return Err("entry without any count");
@@ -132,7 +144,11 @@ impl EntryDecoder {
         for (g, group) in counts.chunks_mut(8).enumerate() {
             let mask = masks[g];
             for (j, c) in group.iter_mut().enumerate() {
-                *c = if mask & (1 << j) != 0 { get_varint(buf, pos)? } else { 0 };
+                *c = if mask & (1 << j) != 0 {
+                    get_varint(buf, pos)?
+                } else {
+                    0
+                };
             }
         }
         Ok(key)
@@ -226,7 +242,10 @@ impl Read for PosReader<'_> {
         #[cfg(not(any(unix, windows)))]
         let n: usize = {
             let _ = buf;
-            return Err(io::Error::new(io::ErrorKind::Unsupported, "positional file reads"));
+            return Err(io::Error::new(
+                io::ErrorKind::Unsupported,
+                "positional file reads",
+            ));
         };
         self.pos += n as u64;
         Ok(n)
@@ -235,7 +254,10 @@ impl Read for PosReader<'_> {
 
 enum Source<'a> {
     Mem(&'a [u8]),
-    Disk { z: zstd::stream::read::Decoder<'static, BufReader<PosReader<'a>>>, block: Vec<u8> },
+    Disk {
+        z: zstd::stream::read::Decoder<'static, BufReader<PosReader<'a>>>,
+        block: Vec<u8>,
+    },
 }
 
 /// Streams the entries of one run; after [`RunReader::advance`] `key`/`counts` hold the
@@ -266,12 +288,21 @@ impl<'a> RunReader<'a> {
     }
 
     pub fn disk(run: &'a DiskRun, stride: usize) -> Result<Self> {
-        let reader = PosReader { file: &run.file, pos: run.offset };
+        let reader = PosReader {
+            file: &run.file,
+            pos: run.offset,
+        };
         let z = zstd::stream::read::Decoder::new(reader)
-            .map_err(|e| MetricsError::Corrupt { source_name: run.origin.clone(), detail: format!("zstd: {e}") })?
+            .map_err(|e| MetricsError::Corrupt {
+                source_name: run.origin.clone(),
+                detail: format!("zstd: {e}"),
+            })?
             .single_frame();
         Ok(RunReader {
-            source: Source::Disk { z, block: Vec::new() },
+            source: Source::Disk {
+                z,
+                block: Vec::new(),
+            },
             dec: EntryDecoder { prev: None },
             pos: 0,
             left: 0,
@@ -283,7 +314,10 @@ impl<'a> RunReader<'a> {
     }
 
     fn corrupt(&self, detail: impl Into<String>) -> MetricsError {
-        MetricsError::Corrupt { source_name: self.origin.to_string(), detail: detail.into() }
+        MetricsError::Corrupt {
+            source_name: self.origin.to_string(),
+            detail: detail.into(),
+        }
     }
 
     /// Moves to the next entry (or sets `done`).
@@ -302,7 +336,10 @@ impl<'a> RunReader<'a> {
                 self.key = key;
                 self.left -= 1;
                 if self.left == 0 && self.pos != len {
-                    return Err(self.corrupt(format!("{} bytes left over after the last entry", len - self.pos)));
+                    return Err(self.corrupt(format!(
+                        "{} bytes left over after the last entry",
+                        len - self.pos
+                    )));
                 }
                 return Ok(());
             }
@@ -319,7 +356,9 @@ impl<'a> RunReader<'a> {
             };
             let (n, len) = match (n, len) {
                 (Ok(n), Ok(len)) => (n, len),
-                (Err(e), _) | (_, Err(e)) => return Err(self.corrupt(format!("reading a block header: {e}"))),
+                (Err(e), _) | (_, Err(e)) => {
+                    return Err(self.corrupt(format!("reading a block header: {e}")));
+                }
             };
             if n == 0 {
                 if len != 0 {
@@ -356,9 +395,13 @@ mod tests {
         let mut key = 3u32;
         (0..20_000)
             .map(|_| {
-                s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                s = s
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
                 key += 1 + (s >> 58) as u32;
-                let mut counts: Vec<u64> = (0..stride).map(|j| ((s >> ((j * 3) % 60)) & 3) * (j as u64 + 1)).collect();
+                let mut counts: Vec<u64> = (0..stride)
+                    .map(|j| ((s >> ((j * 3) % 60)) & 3) * (j as u64 + 1))
+                    .collect();
                 if counts.iter().all(|&c| c == 0) {
                     counts[0] = u32::MAX as u64 * 7;
                 }
@@ -391,7 +434,12 @@ mod tests {
                 w.push(*k, c).unwrap();
             }
             let file = w.finish().unwrap();
-            let disk = DiskRun { file, offset: 0, level: 0, origin: "test".into() };
+            let disk = DiskRun {
+                file,
+                offset: 0,
+                level: 0,
+                origin: "test".into(),
+            };
             let mut r = RunReader::disk(&disk, stride).unwrap();
             for (k, c) in &entries {
                 r.advance().unwrap();
@@ -412,7 +460,12 @@ mod tests {
         let bytes = w.finish().unwrap();
         let mut f = tempfile::tempfile().unwrap();
         f.write_all(&bytes[..bytes.len() / 2]).unwrap();
-        let disk = DiskRun { file: f, offset: 0, level: 0, origin: "half a file".into() };
+        let disk = DiskRun {
+            file: f,
+            offset: 0,
+            level: 0,
+            origin: "half a file".into(),
+        };
         let mut r = RunReader::disk(&disk, 8).unwrap();
         let err = loop {
             match r.advance() {

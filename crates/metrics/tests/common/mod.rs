@@ -79,7 +79,13 @@ impl Default for FrameSpec {
     }
 }
 
-pub fn random_frame(rng: &mut Rng, dims: [usize; 3], k: usize, ece: bool, spec: &FrameSpec) -> Frame {
+pub fn random_frame(
+    rng: &mut Rng,
+    dims: [usize; 3],
+    k: usize,
+    ece: bool,
+    spec: &FrameSpec,
+) -> Frame {
     let [nx, ny, nz] = dims;
     let n = nx * ny * nz;
     let used = spec.used_classes.min(k as u8 - 1).max(1);
@@ -98,7 +104,11 @@ pub fn random_frame(rng: &mut Rng, dims: [usize; 3], k: usize, ece: bool, spec: 
         })
         .collect();
     for _ in 0..spec.blobs {
-        let size = [1 + rng.below(3) as usize, 1 + rng.below(3) as usize, 1 + rng.below(2) as usize];
+        let size = [
+            1 + rng.below(3) as usize,
+            1 + rng.below(3) as usize,
+            1 + rng.below(2) as usize,
+        ];
         let start: Vec<usize> = (0..3)
             .map(|a| {
                 let max = dims[a].saturating_sub(size[a]);
@@ -144,8 +154,9 @@ pub fn random_frame(rng: &mut Rng, dims: [usize; 3], k: usize, ece: bool, spec: 
     let probs = ece.then(|| {
         let mut p = vec![0f32; k * n];
         for i in 0..n {
-            let logits: Vec<f32> =
-                (0..k).map(|c| rng.unit() * 4.0 + if c as u8 == pred[i] { 2.0 } else { 0.0 }).collect();
+            let logits: Vec<f32> = (0..k)
+                .map(|c| rng.unit() * 4.0 + if c as u8 == pred[i] { 2.0 } else { 0.0 })
+                .collect();
             let max = logits.iter().cloned().fold(f32::MIN, f32::max);
             let exps: Vec<f32> = logits.iter().map(|l| (l - max).exp()).collect();
             let sum: f32 = exps.iter().sum();
@@ -155,14 +166,33 @@ pub fn random_frame(rng: &mut Rng, dims: [usize; 3], k: usize, ece: bool, spec: 
         }
         p
     });
-    Frame { gt, pred, scores, probs }
+    Frame {
+        gt,
+        pred,
+        scores,
+        probs,
+    }
 }
 
-pub fn random_case(name: &str, seed: u64, dims: [usize; 3], config: RunConfig, frames: usize, spec: &FrameSpec) -> Case {
+pub fn random_case(
+    name: &str,
+    seed: u64,
+    dims: [usize; 3],
+    config: RunConfig,
+    frames: usize,
+    spec: &FrameSpec,
+) -> Case {
     let mut rng = Rng(seed);
     let k = config.ssc.num_classes();
-    let frames = (0..frames).map(|_| random_frame(&mut rng, dims, k, config.ece, spec)).collect();
-    Case { name: name.to_string(), dims, config, frames }
+    let frames = (0..frames)
+        .map(|_| random_frame(&mut rng, dims, k, config.ece, spec))
+        .collect();
+    Case {
+        name: name.to_string(),
+        dims,
+        config,
+        frames,
+    }
 }
 
 pub fn frame_id(i: usize) -> String {
@@ -186,7 +216,10 @@ pub fn write_cases(dir: &Path, cases: &[Case]) {
             let stem = format!("{}_{i}", case.name);
             write_raw(&dir.join(format!("{stem}_gt.bin")), &f.gt);
             write_raw(&dir.join(format!("{stem}_pred.bin")), &f.pred);
-            write_raw(&dir.join(format!("{stem}_scores.bin")), &f32_bytes(&f.scores));
+            write_raw(
+                &dir.join(format!("{stem}_scores.bin")),
+                &f32_bytes(&f.scores),
+            );
             let probs = f.probs.as_ref().map(|p| {
                 write_raw(&dir.join(format!("{stem}_probs.bin")), &f32_bytes(p));
                 format!("{stem}_probs.bin")
@@ -237,11 +270,16 @@ pub fn run_reference(dir: &Path) -> Value {
         out.status,
         String::from_utf8_lossy(&out.stderr)
     );
-    serde_json::from_slice(&out.stdout).unwrap_or_else(|e| panic!("reference output is not JSON: {e}"))
+    serde_json::from_slice(&out.stdout)
+        .unwrap_or_else(|e| panic!("reference output is not JSON: {e}"))
 }
 
 /// Adds the frames `indices` (ids = their indices) to a fresh accumulator.
-pub fn accumulate(case: &Case, indices: impl IntoIterator<Item = usize>, spill: SpillConfig) -> RunAccumulator {
+pub fn accumulate(
+    case: &Case,
+    indices: impl IntoIterator<Item = usize>,
+    spill: SpillConfig,
+) -> RunAccumulator {
     let mut acc = RunAccumulator::new(case.config.clone(), spill).expect("config");
     for i in indices {
         let f = &case.frames[i];
@@ -252,13 +290,16 @@ pub fn accumulate(case: &Case, indices: impl IntoIterator<Item = usize>, spill: 
             scores: &f.scores,
             probs: f.probs.as_deref(),
         };
-        acc.add_frame(&frame_id(i), input).unwrap_or_else(|e| panic!("{}: frame {i}: {e}", case.name));
+        acc.add_frame(&frame_id(i), input)
+            .unwrap_or_else(|e| panic!("{}: frame {i}: {e}", case.name));
     }
     acc
 }
 
 pub fn compute(case: &Case, spill: SpillConfig) -> RunMetrics {
-    accumulate(case, 0..case.frames.len(), spill).finish().unwrap_or_else(|e| panic!("{}: {e}", case.name))
+    accumulate(case, 0..case.frames.len(), spill)
+        .finish()
+        .unwrap_or_else(|e| panic!("{}: {e}", case.name))
 }
 
 /// Compares our metrics with the reference JSON: numbers to `tol`, nulls and integers
@@ -281,7 +322,11 @@ fn compare(path: &str, a: &Value, b: &Value, tol: f64) {
         }
         (Value::Number(x), Value::Number(y)) => {
             let (x, y) = (x.as_f64().unwrap(), y.as_f64().unwrap());
-            assert!((x - y).abs() <= tol, "{path}: ours {x}, reference {y} (|diff| {:e} > {tol:e})", (x - y).abs());
+            assert!(
+                (x - y).abs() <= tol,
+                "{path}: ours {x}, reference {y} (|diff| {:e} > {tol:e})",
+                (x - y).abs()
+            );
         }
         _ => assert_eq!(a, b, "{path}: ours {a}, reference {b}"),
     }

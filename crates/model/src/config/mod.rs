@@ -565,7 +565,10 @@ mod tests {
         assert!(json.contains("\"image_features\":\"visible\""), "{json}");
         let old = json.replace(",\"image_features\":\"visible\"", "");
         assert_ne!(old, json);
-        assert_eq!(ModelConfig::from_json(&old).unwrap().lift.image_features, ImageFeatures::All);
+        assert_eq!(
+            ModelConfig::from_json(&old).unwrap().lift.image_features,
+            ImageFeatures::All
+        );
         let typo = json.replace("\"visible\"", "\"visble\"");
         assert!(ModelConfig::from_json(&typo).is_err());
     }

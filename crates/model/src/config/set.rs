@@ -17,8 +17,11 @@ impl ModelConfig {
         if !(name.ends_with(".toml") || Path::new(name).is_file()) {
             return ModelConfig::preset(name);
         }
-        let text = std::fs::read_to_string(name).map_err(|e| config_error("--config", format!("{name}: {e}")))?;
-        let cfg: ModelConfig = toml::from_str(&text).map_err(|e| config_error("--config", format!("{name}: {}", e.to_string().trim_end())))?;
+        let text = std::fs::read_to_string(name)
+            .map_err(|e| config_error("--config", format!("{name}: {e}")))?;
+        let cfg: ModelConfig = toml::from_str(&text).map_err(|e| {
+            config_error("--config", format!("{name}: {}", e.to_string().trim_end()))
+        })?;
         cfg.validate()?;
         Ok(cfg)
     }
@@ -30,15 +33,20 @@ impl ModelConfig {
 
     /// Sets the field at `key` (a dotted path, `[i]` for list items) to `value`.
     pub fn set(&mut self, key: &str, value: &str) -> Result<()> {
-        let mut root = serde_json::to_value(&*self).map_err(|e| config_error(key, e.to_string()))?;
+        let mut root =
+            serde_json::to_value(&*self).map_err(|e| config_error(key, e.to_string()))?;
         let slot = field(&mut root, key)?;
         let parsed = parse_value(value);
         *slot = match (&*slot, parsed) {
             // An integer given for a float field stays a float.
-            (Value::Number(n), Value::Number(v)) if n.is_f64() && !v.is_f64() => v.as_f64().and_then(serde_json::Number::from_f64).map_or(Value::Null, Value::Number),
+            (Value::Number(n), Value::Number(v)) if n.is_f64() && !v.is_f64() => v
+                .as_f64()
+                .and_then(serde_json::Number::from_f64)
+                .map_or(Value::Null, Value::Number),
             (_, v) => v,
         };
-        let cfg: ModelConfig = serde_json::from_value(root).map_err(|e| config_error(key, format!("{value:?} does not fit: {e}")))?;
+        let cfg: ModelConfig = serde_json::from_value(root)
+            .map_err(|e| config_error(key, format!("{value:?} does not fit: {e}")))?;
         cfg.validate()?;
         *self = cfg;
         Ok(())
@@ -52,19 +60,47 @@ fn field<'v>(root: &'v mut Value, key: &str) -> Result<&'v mut Value> {
     for part in key.split('.') {
         let (name, index) = match part.split_once('[') {
             Some((n, rest)) => {
-                let i = rest.strip_suffix(']').and_then(|i| i.parse::<usize>().ok()).ok_or_else(|| config_error(key, format!("`{part}`: write a list item as name[N]")))?;
+                let i = rest
+                    .strip_suffix(']')
+                    .and_then(|i| i.parse::<usize>().ok())
+                    .ok_or_else(|| {
+                        config_error(key, format!("`{part}`: write a list item as name[N]"))
+                    })?;
                 (n, Some(i))
             }
             None => (part, None),
         };
-        let Value::Object(map) = at else { return Err(config_error(key, format!("`{path}` has no fields")))? };
+        let Value::Object(map) = at else {
+            return Err(config_error(key, format!("`{path}` has no fields")))?;
+        };
         let names: Vec<String> = map.keys().cloned().collect();
-        at = map.get_mut(name).ok_or_else(|| config_error(key, format!("no field `{name}`{}; the fields there are {}", if path.is_empty() { String::new() } else { format!(" in `{path}`") }, names.join(", "))))?;
-        path = if path.is_empty() { name.to_owned() } else { format!("{path}.{name}") };
+        at = map.get_mut(name).ok_or_else(|| {
+            config_error(
+                key,
+                format!(
+                    "no field `{name}`{}; the fields there are {}",
+                    if path.is_empty() {
+                        String::new()
+                    } else {
+                        format!(" in `{path}`")
+                    },
+                    names.join(", ")
+                ),
+            )
+        })?;
+        path = if path.is_empty() {
+            name.to_owned()
+        } else {
+            format!("{path}.{name}")
+        };
         if let Some(i) = index {
-            let Value::Array(items) = at else { return Err(config_error(key, format!("`{path}` is not a list"))) };
+            let Value::Array(items) = at else {
+                return Err(config_error(key, format!("`{path}` is not a list")));
+            };
             let n = items.len();
-            at = items.get_mut(i).ok_or_else(|| config_error(key, format!("`{path}` has {n} items")))?;
+            at = items
+                .get_mut(i)
+                .ok_or_else(|| config_error(key, format!("`{path}` has {n} items")))?;
             path = format!("{path}[{i}]");
         }
     }
@@ -74,7 +110,10 @@ fn field<'v>(root: &'v mut Value, key: &str) -> Result<&'v mut Value> {
 /// A TOML literal as JSON, or the text as a string.
 fn parse_value(value: &str) -> Value {
     let doc = format!("v = {value}");
-    match toml::from_str::<toml::Table>(&doc).ok().and_then(|t| t.get("v").cloned()) {
+    match toml::from_str::<toml::Table>(&doc)
+        .ok()
+        .and_then(|t| t.get("v").cloned())
+    {
         Some(v) => serde_json::to_value(v).unwrap_or(Value::String(value.to_owned())),
         None => Value::String(value.to_owned()),
     }
@@ -100,13 +139,31 @@ mod tests {
         assert_eq!(c.backbone.levels[1].channels, 48);
         c.set("modules.pgtm", "false").unwrap();
         assert!(!c.modules.pgtm);
-        let e = c.set("prototypes.min_qualty", "0.1").unwrap_err().to_string();
-        assert!(e.contains("no field `min_qualty` in `prototypes`") && e.contains("min_quality"), "{e}");
-        let e = c.set("backbone.levels[5].channels", "8").unwrap_err().to_string();
+        let e = c
+            .set("prototypes.min_qualty", "0.1")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("no field `min_qualty` in `prototypes`") && e.contains("min_quality"),
+            "{e}"
+        );
+        let e = c
+            .set("backbone.levels[5].channels", "8")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("has 2 items"), "{e}");
-        let e = c.set("lift.image_features", "some").unwrap_err().to_string();
-        assert!(e.contains("lift.image_features") && e.contains("some"), "{e}");
-        let e = c.set("backbone.levels[0].channels", "8").unwrap_err().to_string();
+        let e = c
+            .set("lift.image_features", "some")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("lift.image_features") && e.contains("some"),
+            "{e}"
+        );
+        let e = c
+            .set("backbone.levels[0].channels", "8")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("feat_channels"), "{e}");
     }
 
@@ -115,9 +172,20 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("m.toml");
         std::fs::write(&p, ModelConfig::tiny().to_toml()).unwrap();
-        assert_eq!(ModelConfig::preset_or_file(p.to_str().unwrap()).unwrap(), ModelConfig::tiny());
-        std::fs::write(&p, ModelConfig::tiny().to_toml().replace("feat_channels", "feat_chanels")).unwrap();
-        let e = ModelConfig::preset_or_file(p.to_str().unwrap()).unwrap_err().to_string();
+        assert_eq!(
+            ModelConfig::preset_or_file(p.to_str().unwrap()).unwrap(),
+            ModelConfig::tiny()
+        );
+        std::fs::write(
+            &p,
+            ModelConfig::tiny()
+                .to_toml()
+                .replace("feat_channels", "feat_chanels"),
+        )
+        .unwrap();
+        let e = ModelConfig::preset_or_file(p.to_str().unwrap())
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("feat_chanels"), "{e}");
         assert!(ModelConfig::preset_or_file("huge").is_err());
     }

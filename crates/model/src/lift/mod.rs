@@ -12,10 +12,10 @@ use tch::nn;
 use tch::{Device, Kind, Tensor};
 
 use crate::config::ModelConfig;
+use crate::depth_rules::DepthRules;
 use crate::error::{Result, input_error, shape_error};
 use crate::geometry::voxel_centres;
 use crate::interfaces::{FrameInputs, LiftOutput};
-use crate::depth_rules::DepthRules;
 use crate::seen::SeenGrid;
 
 use encoder::ImageEncoder;
@@ -74,8 +74,15 @@ impl Lift {
                 origin: cfg.grid_origin,
             }),
             rules: DepthRules::with_filter(
-                SeenGrid { dims: cfg.label_grid, voxel: cfg.voxel_size, origin: cfg.grid_origin },
-                PointFilter { min_x: cfg.lift.min_x, max_height: cfg.lift.max_height },
+                SeenGrid {
+                    dims: cfg.label_grid,
+                    voxel: cfg.voxel_size,
+                    origin: cfg.grid_origin,
+                },
+                PointFilter {
+                    min_x: cfg.lift.min_x,
+                    max_height: cfg.lift.max_height,
+                },
                 device,
             ),
             filter: PointFilter {
@@ -90,7 +97,11 @@ impl Lift {
     fn prepare(&self, inputs: &FrameInputs) -> Result<(Tensor, Tensor)> {
         let depth = self.prepare_depth(inputs)?;
         let image = inputs.image.to_device(self.device).to_kind(Kind::Float);
-        let image = if inputs.image.kind() == Kind::Uint8 { image / 255.0 } else { image };
+        let image = if inputs.image.kind() == Kind::Uint8 {
+            image / 255.0
+        } else {
+            image
+        };
         Ok((image, depth))
     }
 
@@ -174,7 +185,9 @@ impl Lift {
             }
             None => DepthHits {
                 visible: Tensor::zeros(self.geometry.dims, (Kind::Bool, self.device)),
-                label_hits: self.label_geometry.map(|g| Tensor::zeros(g.dims, (Kind::Uint8, self.device))),
+                label_hits: self
+                    .label_geometry
+                    .map(|g| Tensor::zeros(g.dims, (Kind::Uint8, self.device))),
             },
         }
     }

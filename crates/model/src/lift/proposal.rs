@@ -32,7 +32,12 @@ pub(crate) struct PointFilter {
 }
 
 /// Back-projects every pixel with a positive finite depth; returns velodyne points [M, 3].
-pub(crate) fn pseudo_lidar(depth: &Tensor, inv_m: [[f64; 3]; 3], p4: [f64; 3], filter: PointFilter) -> Tensor {
+pub(crate) fn pseudo_lidar(
+    depth: &Tensor,
+    inv_m: [[f64; 3]; 3],
+    p4: [f64; 3],
+    filter: PointFilter,
+) -> Tensor {
     let dev = depth.device();
     let size = depth.size();
     let (h, w) = (size[0], size[1]);

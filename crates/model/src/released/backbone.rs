@@ -38,7 +38,12 @@ impl ReleasedBackbone {
         let h = root / "pts_bbox_head";
         let mh = &h / "ssc_header" / "mlp_head";
         Ok(ReleasedBackbone {
-            sdb: Sdb::new(&(&h / "sdb"), EMBED + GUIDANCE_CHANNELS, HEAD_CHANNELS, SDB_DEPTH),
+            sdb: Sdb::new(
+                &(&h / "sdb"),
+                EMBED + GUIDANCE_CHANNELS,
+                HEAD_CHANNELS,
+                SDB_DEPTH,
+            ),
             norm: LayerNorm::new(&(&mh / "0"), HEAD_CHANNELS),
             fc: Linear::new(&(&mh / "1"), HEAD_CHANNELS, cfg.num_classes),
             grid: cfg.feature_grid(),
@@ -60,16 +65,33 @@ impl ReleasedBackbone {
     pub fn sdb_features(&self, refined: &Tensor, guidance: &Tensor) -> Result<Tensor> {
         let [x, y, z] = self.grid;
         if refined.size() != [EMBED, x, y, z] {
-            return Err(shape_error("refined", format!("[{EMBED}, {x}, {y}, {z}] (the refined half grid)"), refined.size()));
+            return Err(shape_error(
+                "refined",
+                format!("[{EMBED}, {x}, {y}, {z}] (the refined half grid)"),
+                refined.size(),
+            ));
         }
         if guidance.size() != [GUIDANCE_CHANNELS, x, y, z] {
-            return Err(shape_error("guidance", format!("[{GUIDANCE_CHANNELS}, {x}, {y}, {z}] (the depth branch's guidance)"), guidance.size()));
+            return Err(shape_error(
+                "guidance",
+                format!("[{GUIDANCE_CHANNELS}, {x}, {y}, {z}] (the depth branch's guidance)"),
+                guidance.size(),
+            ));
         }
         Ok(tch::no_grad(|| {
             let f = |t: &Tensor| t.to_device(self.device).to_kind(Kind::Float);
-            let both = Tensor::cat(&[f(refined).reshape([EMBED, -1]), f(guidance).reshape([GUIDANCE_CHANNELS, -1])], 0);
+            let both = Tensor::cat(
+                &[
+                    f(refined).reshape([EMBED, -1]),
+                    f(guidance).reshape([GUIDANCE_CHANNELS, -1]),
+                ],
+                0,
+            );
             let input = channels_last_batch(&both.view([EMBED + GUIDANCE_CHANNELS, x, y, z]));
-            rows_to_grid(&grid_rows(&self.sdb.forward(&input).squeeze_dim(0)), self.grid)
+            rows_to_grid(
+                &grid_rows(&self.sdb.forward(&input).squeeze_dim(0)),
+                self.grid,
+            )
         }))
     }
 
@@ -81,7 +103,11 @@ impl ReleasedBackbone {
             let s = features.size();
             let rows = grid_rows(&features.to_device(self.device).to_kind(Kind::Float));
             let normed = self.norm.forward(&rows);
-            self.fc.bias.unsqueeze(1).addmm(&self.fc.weight, &normed.tr()).view([self.classes, s[1], s[2], s[3]])
+            self.fc
+                .bias
+                .unsqueeze(1)
+                .addmm(&self.fc.weight, &normed.tr())
+                .view([self.classes, s[1], s[2], s[3]])
         })
     }
 

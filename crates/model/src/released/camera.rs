@@ -30,9 +30,24 @@ pub const KITTI360_CAM_TO_VELO: [[f64; 4]; 3] = [
 /// that inverse as numpy 2.x prints it, so the projection is bit-equal to the released one
 /// (a rigid inverse agrees to about 1e-16; see the unit test).
 pub const KITTI360_VELO_TO_CAM: [[f64; 4]; 3] = [
-    [0.04307104361409124, -0.9990043710100727, -0.011625485582612508, 0.26234696454785045],
-    [-0.0882928649736657, 0.0077846140388720024, -0.9960641393796895, -0.1076341373285042],
-    [0.9951629289402036, 0.04392796941355016, -0.08786966658919294, -0.8292052503750127],
+    [
+        0.04307104361409124,
+        -0.9990043710100727,
+        -0.011625485582612508,
+        0.26234696454785045,
+    ],
+    [
+        -0.0882928649736657,
+        0.0077846140388720024,
+        -0.9960641393796895,
+        -0.1076341373285042,
+    ],
+    [
+        0.9951629289402036,
+        0.04392796941355016,
+        -0.08786966658919294,
+        -0.8292052503750127,
+    ],
 ];
 
 /// The matrices the lift part computes with, resolved from a [`Calibration`] and the
@@ -78,7 +93,10 @@ pub fn rigid_inverse(m: &[[f64; 4]; 3]) -> [[f64; 4]; 3] {
         for j in 0..3 {
             out[i][j] = m[j][i];
         }
-        out[i][3] = dot(&[-m[0][i], -m[1][i], -m[2][i]], &[m[0][3], m[1][3], m[2][3]]);
+        out[i][3] = dot(
+            &[-m[0][i], -m[1][i], -m[2][i]],
+            &[m[0][3], m[1][3], m[2][3]],
+        );
     }
     out
 }
@@ -110,14 +128,22 @@ mod tests {
         for i in 0..3 {
             for j in 0..4 {
                 let d = (rigid[i][j] - KITTI360_VELO_TO_CAM[i][j]).abs();
-                assert!(d < 1e-8, "[{i}][{j}]: rigid {} vs stored {}", rigid[i][j], KITTI360_VELO_TO_CAM[i][j]);
+                assert!(
+                    d < 1e-8,
+                    "[{i}][{j}]: rigid {} vs stored {}",
+                    rigid[i][j],
+                    KITTI360_VELO_TO_CAM[i][j]
+                );
             }
         }
         // Composition is the identity.
         for (i, row) in KITTI360_VELO_TO_CAM.iter().enumerate() {
             for j in 0..4 {
                 let translation = if j == 3 { row[3] } else { 0.0 };
-                let s: f64 = translation + (0..3).map(|k| row[k] * KITTI360_CAM_TO_VELO[k][j]).sum::<f64>();
+                let s: f64 = translation
+                    + (0..3)
+                        .map(|k| row[k] * KITTI360_CAM_TO_VELO[k][j])
+                        .sum::<f64>();
                 let want = if i == j { 1.0 } else { 0.0 };
                 assert!((s - want).abs() < 1e-12, "[{i}][{j}] = {s}");
             }
@@ -126,11 +152,26 @@ mod tests {
 
     #[test]
     fn file_source_inverts_tr() {
-        let tr = [[0.0, -1.0, 0.0, 0.1], [0.0, 0.0, -1.0, -0.2], [1.0, 0.0, 0.0, -0.3]];
-        let calib = Calibration { p0: KITTI360_P, p2: KITTI360_P, tr };
+        let tr = [
+            [0.0, -1.0, 0.0, 0.1],
+            [0.0, 0.0, -1.0, -0.2],
+            [1.0, 0.0, 0.0, -0.3],
+        ];
+        let calib = Calibration {
+            p0: KITTI360_P,
+            p2: KITTI360_P,
+            tr,
+        };
         let cam = ReleasedCamera::resolve(&calib, CalibrationSource::File);
         assert_eq!(cam.velo_to_cam, tr);
-        assert_eq!(cam.cam_to_velo, [[0.0, 0.0, 1.0, 0.3], [-1.0, 0.0, 0.0, 0.1], [0.0, -1.0, 0.0, -0.2]]);
+        assert_eq!(
+            cam.cam_to_velo,
+            [
+                [0.0, 0.0, 1.0, 0.3],
+                [-1.0, 0.0, 0.0, 0.1],
+                [0.0, -1.0, 0.0, -0.2]
+            ]
+        );
         let k = ReleasedCamera::resolve(&calib, CalibrationSource::Kitti360Released);
         assert_eq!((k.p2, k.cam_to_velo), (KITTI360_P, KITTI360_CAM_TO_VELO));
     }

@@ -16,7 +16,9 @@ use std::path::{Path, PathBuf};
 use tch::{Device, Tensor, nn};
 
 use super::config::ReleasedConfig;
-use crate::checkpoint::{FORMAT, KEY_CONFIG, KEY_FORMAT, KEY_NETWORK, NETWORK_RELEASED_SGN, Stored, ck_err, read_file};
+use crate::checkpoint::{
+    FORMAT, KEY_CONFIG, KEY_FORMAT, KEY_NETWORK, NETWORK_RELEASED_SGN, Stored, ck_err, read_file,
+};
 use crate::error::{ModelError, Result};
 
 /// Metadata key: the released checkpoint's file name.
@@ -29,7 +31,12 @@ pub const KEY_SOURCE_META: &str = "proood.source.meta";
 /// The key prefixes of each part.
 pub mod prefixes {
     /// The lift part: image branch, view transform's bottleneck, depth branch.
-    pub const LIFT: &[&str] = &["img_backbone.", "img_neck.", "pts_bbox_head.bottleneck.", "pts_bbox_head.pts_header."];
+    pub const LIFT: &[&str] = &[
+        "img_backbone.",
+        "img_neck.",
+        "pts_bbox_head.bottleneck.",
+        "pts_bbox_head.pts_header.",
+    ];
     /// The refine part: SGB, the prior MLP, the auxiliary head, the prototype modules (tail
     /// mining's gate reads the output module's state).
     pub const REFINE: &[&str] = &[
@@ -67,7 +74,11 @@ pub struct ReleasedCheckpoint {
 
 impl std::fmt::Debug for ReleasedCheckpoint {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("ReleasedCheckpoint").field("path", &self.path).field("config", &self.config.name).field("tensors", &self.tensors.len()).finish()
+        f.debug_struct("ReleasedCheckpoint")
+            .field("path", &self.path)
+            .field("config", &self.config.name)
+            .field("tensors", &self.tensors.len())
+            .finish()
     }
 }
 
@@ -89,7 +100,8 @@ impl<P> std::ops::Deref for LoadedReleased<P> {
 
 /// Whether the metadata of a safetensors file says it holds the released network.
 pub fn is_released(meta: &HashMap<String, String>) -> bool {
-    meta.get(KEY_NETWORK).is_some_and(|n| n == NETWORK_RELEASED_SGN)
+    meta.get(KEY_NETWORK)
+        .is_some_and(|n| n == NETWORK_RELEASED_SGN)
 }
 
 impl ReleasedCheckpoint {
@@ -101,18 +113,44 @@ impl ReleasedCheckpoint {
     }
 
     /// A checkpoint of a file already read.
-    pub(crate) fn from_parts(path: &Path, kv: HashMap<String, String>, tensors: BTreeMap<String, Stored>) -> Result<ReleasedCheckpoint> {
+    pub(crate) fn from_parts(
+        path: &Path,
+        kv: HashMap<String, String>,
+        tensors: BTreeMap<String, Stored>,
+    ) -> Result<ReleasedCheckpoint> {
         if kv.get(KEY_FORMAT).map(String::as_str) != Some(FORMAT) {
-            return Err(ck_err(path, format!("no `{KEY_FORMAT}` = `{FORMAT}` metadata: not a proood model checkpoint (a released .pth is imported with `proood model import`)")));
+            return Err(ck_err(
+                path,
+                format!(
+                    "no `{KEY_FORMAT}` = `{FORMAT}` metadata: not a proood model checkpoint (a released .pth is imported with `proood model import`)"
+                ),
+            ));
         }
         if !is_released(&kv) {
-            return Err(ck_err(path, format!("`{KEY_NETWORK}` is not `{NETWORK_RELEASED_SGN}`: not an imported released checkpoint")));
+            return Err(ck_err(
+                path,
+                format!(
+                    "`{KEY_NETWORK}` is not `{NETWORK_RELEASED_SGN}`: not an imported released checkpoint"
+                ),
+            ));
         }
-        let json = kv.get(KEY_CONFIG).ok_or_else(|| ck_err(path, format!("no `{KEY_CONFIG}` metadata")))?;
-        let config = ReleasedConfig::from_json(json).map_err(|e| ck_err(path, format!("stored config: {e}")))?;
+        let json = kv
+            .get(KEY_CONFIG)
+            .ok_or_else(|| ck_err(path, format!("no `{KEY_CONFIG}` metadata")))?;
+        let config = ReleasedConfig::from_json(json)
+            .map_err(|e| ck_err(path, format!("stored config: {e}")))?;
         let get = |k: &str| kv.get(k).cloned().unwrap_or_default();
-        let source = Source { file: get(KEY_SOURCE_FILE), sha256: get(KEY_SOURCE_SHA256), meta: get(KEY_SOURCE_META) };
-        Ok(ReleasedCheckpoint { path: path.to_path_buf(), config, source, tensors })
+        let source = Source {
+            file: get(KEY_SOURCE_FILE),
+            sha256: get(KEY_SOURCE_SHA256),
+            meta: get(KEY_SOURCE_META),
+        };
+        Ok(ReleasedCheckpoint {
+            path: path.to_path_buf(),
+            config,
+            source,
+            tensors,
+        })
     }
 
     /// The stored configuration.
@@ -132,22 +170,36 @@ impl ReleasedCheckpoint {
 
     /// Names, kinds and shapes of the stored tensors.
     pub fn tensors(&self) -> impl Iterator<Item = (&str, tch::Kind, &[i64])> {
-        self.tensors.iter().map(|(n, s)| (n.as_str(), s.kind, s.shape.as_slice()))
+        self.tensors
+            .iter()
+            .map(|(n, s)| (n.as_str(), s.kind, s.shape.as_slice()))
     }
 
     /// One stored tensor on `device`.
     pub fn tensor(&self, name: &str, device: Device) -> Result<Tensor> {
-        let st = self.tensors.get(name).ok_or_else(|| ck_err(&self.path, format!("no tensor `{name}`")))?;
+        let st = self
+            .tensors
+            .get(name)
+            .ok_or_else(|| ck_err(&self.path, format!("no tensor `{name}`")))?;
         Ok(st.to_tensor()?.to_device(device))
     }
 
     /// Builds a part on a fresh var store with the stored config and loads its variables
     /// strictly (see the module docs); `prefixes` are the part's key prefixes.
-    pub fn build<P>(&self, device: Device, prefixes: &[&str], build: impl FnOnce(&nn::Path, &ReleasedConfig) -> Result<P>) -> Result<LoadedReleased<P>> {
+    pub fn build<P>(
+        &self,
+        device: Device,
+        prefixes: &[&str],
+        build: impl FnOnce(&nn::Path, &ReleasedConfig) -> Result<P>,
+    ) -> Result<LoadedReleased<P>> {
         let vs = nn::VarStore::new(device);
         let part = build(&vs.root(), &self.config)?;
         let vars: BTreeMap<String, Tensor> = vs.variables().into_iter().collect();
-        let missing: Vec<String> = vars.keys().filter(|n| !self.tensors.contains_key(*n)).cloned().collect();
+        let missing: Vec<String> = vars
+            .keys()
+            .filter(|n| !self.tensors.contains_key(*n))
+            .cloned()
+            .collect();
         let unexpected: Vec<String> = self
             .tensors
             .keys()
@@ -155,12 +207,25 @@ impl ReleasedCheckpoint {
             .cloned()
             .collect();
         if !missing.is_empty() || !unexpected.is_empty() {
-            return Err(ModelError::CheckpointTensors { path: self.path.clone(), parts: prefixes.iter().map(|p| p.trim_end_matches('.').to_owned()).collect(), missing, unexpected });
+            return Err(ModelError::CheckpointTensors {
+                path: self.path.clone(),
+                parts: prefixes
+                    .iter()
+                    .map(|p| p.trim_end_matches('.').to_owned())
+                    .collect(),
+                missing,
+                unexpected,
+            });
         }
         for (name, var) in &vars {
             let st = &self.tensors[name];
             if st.kind != var.kind() || st.shape != var.size() {
-                return Err(ModelError::CheckpointTensor { path: self.path.clone(), name: name.clone(), expected: format!("{:?} {:?}", var.kind(), var.size()), found: format!("{:?} {:?}", st.kind, st.shape) });
+                return Err(ModelError::CheckpointTensor {
+                    path: self.path.clone(),
+                    name: name.clone(),
+                    expected: format!("{:?} {:?}", var.kind(), var.size()),
+                    found: format!("{:?} {:?}", st.kind, st.shape),
+                });
             }
         }
         tch::no_grad(|| -> Result<()> {

@@ -84,7 +84,12 @@ const KITTI360_TAIL: [i64; 7] = [2, 3, 4, 6, 15, 16, 18];
 
 impl ReleasedConfig {
     /// The preset names.
-    pub const PRESETS: [&'static str; 4] = ["proood-sgn", "proood-sgn-kitti360", "proood-sgn-small", "proood-sgn-kitti360-small"];
+    pub const PRESETS: [&'static str; 4] = [
+        "proood-sgn",
+        "proood-sgn-kitti360",
+        "proood-sgn-small",
+        "proood-sgn-kitti360-small",
+    ];
 
     /// A preset by name (see [`ReleasedConfig::PRESETS`]).
     pub fn preset(name: &str) -> Result<ReleasedConfig> {
@@ -114,7 +119,11 @@ impl ReleasedConfig {
             "proood-sgn-kitti360" => kitti360(name, [376, 1408], [256, 256, 32], full_range),
             "proood-sgn-small" => semkitti(name, [96, 320], [64, 64, 32], small_range),
             "proood-sgn-kitti360-small" => kitti360(name, [96, 320], [64, 64, 32], small_range),
-            other => return Err(ModelError::UnknownPreset { name: other.to_owned() }),
+            other => {
+                return Err(ModelError::UnknownPreset {
+                    name: other.to_owned(),
+                });
+            }
         };
         c.validate()?;
         Ok(c)
@@ -127,40 +136,77 @@ impl ReleasedConfig {
 
     /// The grids' origin (the point range's low corner), metres.
     pub fn grid_origin(&self) -> [f64; 3] {
-        [self.point_range[0], self.point_range[1], self.point_range[2]]
+        [
+            self.point_range[0],
+            self.point_range[1],
+            self.point_range[2],
+        ]
     }
 
     /// Checks the fields against each other.
     pub fn validate(&self) -> Result<()> {
         let k = self.num_classes;
         if k < 3 {
-            return Err(config_error("num_classes", format!("need at least 3, got {k}")));
+            return Err(config_error(
+                "num_classes",
+                format!("need at least 3, got {k}"),
+            ));
         }
         if let Some(t) = self.tail_classes.iter().find(|&&t| t < 1 || t >= k) {
-            return Err(config_error("tail_classes", format!("class {t} is outside 1..{}", k - 1)));
+            return Err(config_error(
+                "tail_classes",
+                format!("class {t} is outside 1..{}", k - 1),
+            ));
         }
         if !(self.tail_topk_ratio > 0.0 && self.tail_topk_ratio <= 1.0) {
-            return Err(config_error("tail_topk_ratio", format!("must be in (0, 1], got {}", self.tail_topk_ratio)));
+            return Err(config_error(
+                "tail_topk_ratio",
+                format!("must be in (0, 1], got {}", self.tail_topk_ratio),
+            ));
         }
         let [x, y, z] = self.label_grid;
         if z != 32 {
-            return Err(config_error("label_grid", format!("Z must be 32 (the depth branch takes the 32 point-grid levels as channels), got {z}")));
+            return Err(config_error(
+                "label_grid",
+                format!(
+                    "Z must be 32 (the depth branch takes the 32 point-grid levels as channels), got {z}"
+                ),
+            ));
         }
         if x < 16 || y < 16 || x % 16 != 0 || y % 16 != 0 {
-            return Err(config_error("label_grid", format!("X and Y must be positive multiples of 16 (the BEV U-Net's 1:8 level), got {x} x {y}")));
+            return Err(config_error(
+                "label_grid",
+                format!(
+                    "X and Y must be positive multiples of 16 (the BEV U-Net's 1:8 level), got {x} x {y}"
+                ),
+            ));
         }
         let [h, w] = self.image_crop;
         if h < IMAGE_STRIDE || w < IMAGE_STRIDE {
-            return Err(config_error("image_crop", format!("must be at least {IMAGE_STRIDE} x {IMAGE_STRIDE}, got {h} x {w}")));
+            return Err(config_error(
+                "image_crop",
+                format!("must be at least {IMAGE_STRIDE} x {IMAGE_STRIDE}, got {h} x {w}"),
+            ));
         }
         if !(self.voxel_size.is_finite() && self.voxel_size > 0.0) {
-            return Err(config_error("voxel_size", format!("must be > 0, got {}", self.voxel_size)));
+            return Err(config_error(
+                "voxel_size",
+                format!("must be > 0, got {}", self.voxel_size),
+            ));
         }
         let r = self.point_range;
         for (a, n) in [(0, x), (1, y), (2, z)] {
             let extent = r[a + 3] - r[a];
             if (extent - self.voxel_size * n as f64).abs() > 1e-6 {
-                return Err(config_error("point_range", format!("axis {a}: {} .. {} m is not {n} voxels of {} m", r[a], r[a + 3], self.voxel_size)));
+                return Err(config_error(
+                    "point_range",
+                    format!(
+                        "axis {a}: {} .. {} m is not {n} voxels of {} m",
+                        r[a],
+                        r[a + 3],
+                        self.voxel_size
+                    ),
+                ));
             }
         }
         Ok(())
@@ -173,7 +219,12 @@ impl ReleasedConfig {
 
     /// Parses and validates a config from JSON.
     pub fn from_json(text: &str) -> Result<ReleasedConfig> {
-        let c: ReleasedConfig = serde_json::from_str(text).map_err(|e| config_error("<json>", format!("cannot parse the released network's config: {e}")))?;
+        let c: ReleasedConfig = serde_json::from_str(text).map_err(|e| {
+            config_error(
+                "<json>",
+                format!("cannot parse the released network's config: {e}"),
+            )
+        })?;
         c.validate()?;
         Ok(c)
     }
@@ -191,9 +242,20 @@ mod tests {
             assert_eq!(c.feature_grid()[2], 16);
         }
         let k360 = ReleasedConfig::preset("proood-sgn-kitti360").unwrap();
-        assert_eq!((k360.num_classes, k360.image_crop, k360.tail_topk_ratio), (19, [376, 1408], 0.0078));
+        assert_eq!(
+            (k360.num_classes, k360.image_crop, k360.tail_topk_ratio),
+            (19, [376, 1408], 0.0078)
+        );
         assert!(ReleasedConfig::preset("sgn").is_err());
-        let bad = ReleasedConfig { label_grid: [64, 64, 16], ..ReleasedConfig::preset("proood-sgn-small").unwrap() };
-        assert!(bad.validate().unwrap_err().to_string().contains("Z must be 32"));
+        let bad = ReleasedConfig {
+            label_grid: [64, 64, 16],
+            ..ReleasedConfig::preset("proood-sgn-small").unwrap()
+        };
+        assert!(
+            bad.validate()
+                .unwrap_err()
+                .to_string()
+                .contains("Z must be 32")
+        );
     }
 }

@@ -12,7 +12,10 @@ pub(crate) const NORM_EPS: f64 = 1e-5;
 /// Bias initialisation of PyTorch's Linear / Conv layers: U(-1/sqrt(fan_in), 1/sqrt(fan_in)).
 fn bias_init(fan_in: i64) -> Init {
     let bound = 1.0 / (fan_in.max(1) as f64).sqrt();
-    Init::Uniform { lo: -bound, up: bound }
+    Init::Uniform {
+        lo: -bound,
+        up: bound,
+    }
 }
 
 /// Conv3d, stride 1, padding `(k / 2) * dilation` on each axis (the output keeps the grid).
@@ -26,21 +29,51 @@ pub(crate) struct Conv3d {
 
 impl Conv3d {
     /// Weight `[cout, cin, k0, k1, k2]` on `p.weight`, bias `[cout]` on `p.bias` if `bias`.
-    pub(crate) fn new(p: &nn::Path, cin: i64, cout: i64, kernel: [i64; 3], dilation: i64, bias: bool) -> Conv3d {
-        let weight = p.var("weight", &[cout, cin, kernel[0], kernel[1], kernel[2]], nn::init::DEFAULT_KAIMING_UNIFORM);
+    pub(crate) fn new(
+        p: &nn::Path,
+        cin: i64,
+        cout: i64,
+        kernel: [i64; 3],
+        dilation: i64,
+        bias: bool,
+    ) -> Conv3d {
+        let weight = p.var(
+            "weight",
+            &[cout, cin, kernel[0], kernel[1], kernel[2]],
+            nn::init::DEFAULT_KAIMING_UNIFORM,
+        );
         let fan_in = cin * kernel.iter().product::<i64>();
         let bias = bias.then(|| p.var("bias", &[cout], bias_init(fan_in)));
-        Conv3d { weight, bias, padding: kernel.map(|k| (k / 2) * dilation), dilation: [dilation; 3] }
+        Conv3d {
+            weight,
+            bias,
+            padding: kernel.map(|k| (k / 2) * dilation),
+            dilation: [dilation; 3],
+        }
     }
 
     /// A cubic kernel of edge `k`.
-    pub(crate) fn cube(p: &nn::Path, cin: i64, cout: i64, k: i64, dilation: i64, bias: bool) -> Conv3d {
+    pub(crate) fn cube(
+        p: &nn::Path,
+        cin: i64,
+        cout: i64,
+        k: i64,
+        dilation: i64,
+        bias: bool,
+    ) -> Conv3d {
         Conv3d::new(p, cin, cout, [k, k, k], dilation, bias)
     }
 
     /// x [1, cin, X, Y, Z] -> [1, cout, X, Y, Z].
     pub(crate) fn forward(&self, x: &Tensor) -> Tensor {
-        x.conv3d(&self.weight, self.bias.as_ref(), [1, 1, 1], self.padding, self.dilation, 1)
+        x.conv3d(
+            &self.weight,
+            self.bias.as_ref(),
+            [1, 1, 1],
+            self.padding,
+            self.dilation,
+            1,
+        )
     }
 }
 
@@ -75,12 +108,22 @@ pub(crate) struct LayerNorm {
 
 impl LayerNorm {
     pub(crate) fn new(p: &nn::Path, c: i64) -> LayerNorm {
-        LayerNorm { weight: p.var("weight", &[c], Init::Const(1.0)), bias: p.var("bias", &[c], Init::Const(0.0)), c }
+        LayerNorm {
+            weight: p.var("weight", &[c], Init::Const(1.0)),
+            bias: p.var("bias", &[c], Init::Const(0.0)),
+            c,
+        }
     }
 
     /// Rows x [N, c] -> [N, c].
     pub(crate) fn forward(&self, x: &Tensor) -> Tensor {
-        x.layer_norm([self.c], Some(&self.weight), Some(&self.bias), NORM_EPS, false)
+        x.layer_norm(
+            [self.c],
+            Some(&self.weight),
+            Some(&self.bias),
+            NORM_EPS,
+            false,
+        )
     }
 }
 
@@ -94,12 +137,22 @@ pub(crate) struct GroupNorm {
 
 impl GroupNorm {
     pub(crate) fn new(p: &nn::Path, groups: i64, c: i64) -> GroupNorm {
-        GroupNorm { weight: p.var("weight", &[c], Init::Const(1.0)), bias: p.var("bias", &[c], Init::Const(0.0)), groups }
+        GroupNorm {
+            weight: p.var("weight", &[c], Init::Const(1.0)),
+            bias: p.var("bias", &[c], Init::Const(0.0)),
+            groups,
+        }
     }
 
     /// x [1, c, ...] -> the same shape.
     pub(crate) fn forward(&self, x: &Tensor) -> Tensor {
-        x.group_norm(self.groups, Some(&self.weight), Some(&self.bias), NORM_EPS, false)
+        x.group_norm(
+            self.groups,
+            Some(&self.weight),
+            Some(&self.bias),
+            NORM_EPS,
+            false,
+        )
     }
 }
 
@@ -111,7 +164,9 @@ pub(crate) fn buffer(p: &nn::Path, name: &str, shape: &[i64], kind: Kind) -> Ten
 /// Rows of x [N, C] divided by their L2 norms, clamped at 1e-12 (`F.normalize(x, dim=1)`):
 /// a zero row stays zero.
 pub(crate) fn normalize_rows(x: &Tensor) -> Tensor {
-    x / x.norm_scalaropt_dim(2.0, [1i64].as_slice(), true).clamp_min(1e-12)
+    x / x
+        .norm_scalaropt_dim(2.0, [1i64].as_slice(), true)
+        .clamp_min(1e-12)
 }
 
 /// Per-voxel rows [N, C] of a grid [C, X, Y, Z]: a view for channels-last storage, else one
@@ -136,5 +191,7 @@ pub(crate) fn rows_to_grid(rows: &Tensor, grid: [i64; 3]) -> Tensor {
 /// A grid [C, X, Y, Z] as a batch of one [1, C, X, Y, Z] in channels-last storage.
 pub(crate) fn channels_last_batch(x: &Tensor) -> Tensor {
     let s = x.size();
-    grid_rows(x).view([1, s[1], s[2], s[3], s[0]]).permute([0, 4, 1, 2, 3])
+    grid_rows(x)
+        .view([1, s[1], s[2], s[3], s[0]])
+        .permute([0, 4, 1, 2, 3])
 }

@@ -8,8 +8,8 @@
 //! `conv_out_scale_1_2`, `seg_head_1_2.*`. `deconv_1_8__1_1` and `deconv_1_4__1_1` are stored
 //! in the checkpoints but no released forward uses them: not built.
 
-use tch::nn::{self, ModuleT};
 use tch::Tensor;
+use tch::nn::{self, ModuleT};
 
 use super::config::GUIDANCE_CHANNELS;
 
@@ -19,15 +19,45 @@ const ENCODER: [i64; 4] = [32, 48, 64, 80];
 const DILATIONS: [i64; 3] = [1, 2, 3];
 
 fn conv2(p: nn::Path, cin: i64, cout: i64) -> nn::Conv2D {
-    nn::conv2d(p, cin, cout, 3, nn::ConvConfig { padding: 1, ..Default::default() })
+    nn::conv2d(
+        p,
+        cin,
+        cout,
+        3,
+        nn::ConvConfig {
+            padding: 1,
+            ..Default::default()
+        },
+    )
 }
 
 fn deconv2(p: nn::Path, c: i64, k: i64, stride: i64, padding: i64) -> nn::ConvTranspose2D {
-    nn::conv_transpose2d(p, c, c, k, nn::ConvTransposeConfig { stride, padding, ..Default::default() })
+    nn::conv_transpose2d(
+        p,
+        c,
+        c,
+        k,
+        nn::ConvTransposeConfig {
+            stride,
+            padding,
+            ..Default::default()
+        },
+    )
 }
 
 fn conv3(p: nn::Path, cin: i64, cout: i64, dilation: i64, bias: bool) -> nn::Conv3D {
-    nn::conv3d(p, cin, cout, 3, nn::ConvConfig { padding: dilation, dilation, bias, ..Default::default() })
+    nn::conv3d(
+        p,
+        cin,
+        cout,
+        3,
+        nn::ConvConfig {
+            padding: dilation,
+            dilation,
+            bias,
+            ..Default::default()
+        },
+    )
 }
 
 /// One encoder block: [max-pool 2], conv 3x3, ReLU, conv 3x3, ReLU (released indices 0, 2
@@ -42,11 +72,19 @@ struct EncoderBlock {
 impl EncoderBlock {
     fn new(p: &nn::Path, cin: i64, cout: i64, pool: bool) -> EncoderBlock {
         let (ia, ib) = if pool { ("1", "3") } else { ("0", "2") };
-        EncoderBlock { pool, a: conv2(p / ia, cin, cout), b: conv2(p / ib, cout, cout) }
+        EncoderBlock {
+            pool,
+            a: conv2(p / ia, cin, cout),
+            b: conv2(p / ib, cout, cout),
+        }
     }
 
     fn forward(&self, x: &Tensor) -> Tensor {
-        let x = if self.pool { x.max_pool2d([2, 2], [2, 2], [0, 0], [1, 1], false) } else { x.shallow_clone() };
+        let x = if self.pool {
+            x.max_pool2d([2, 2], [2, 2], [0, 0], [1, 1], false)
+        } else {
+            x.shallow_clone()
+        };
         x.apply(&self.a).relu().apply(&self.b).relu()
     }
 }
@@ -77,7 +115,12 @@ impl OccupancyHead {
         let mut encoders = Vec::new();
         let mut cin = z_levels;
         for (i, c) in ENCODER.into_iter().enumerate() {
-            encoders.push(EncoderBlock::new(&(p / format!("Encoder_block{}", i + 1)), cin, c, i > 0));
+            encoders.push(EncoderBlock::new(
+                &(p / format!("Encoder_block{}", i + 1)),
+                cin,
+                c,
+                i > 0,
+            ));
             cin = c;
         }
         let (o8, o4, o2) = (4, 8, z_levels / 2);
@@ -87,8 +130,14 @@ impl OccupancyHead {
             .map(|i| {
                 let d = DILATIONS[i];
                 [
-                    (conv3(&sh / "conv1" / i, g, g, d, false), nn::batch_norm3d(&sh / "bn1" / i, g, Default::default())),
-                    (conv3(&sh / "conv2" / i, g, g, d, false), nn::batch_norm3d(&sh / "bn2" / i, g, Default::default())),
+                    (
+                        conv3(&sh / "conv1" / i, g, g, d, false),
+                        nn::batch_norm3d(&sh / "bn1" / i, g, Default::default()),
+                    ),
+                    (
+                        conv3(&sh / "conv2" / i, g, g, d, false),
+                        nn::batch_norm3d(&sh / "bn2" / i, g, Default::default()),
+                    ),
                 ]
             })
             .collect();
@@ -119,10 +168,21 @@ impl OccupancyHead {
         let e3 = self.encoders[2].forward(&e2);
         let e4 = self.encoders[3].forward(&e3);
         let o8 = e4.apply(&self.out_1_8);
-        let u4 = Tensor::cat(&[o8.apply(&self.deconv1_8), e3], 1).apply(&self.conv1_4).relu();
+        let u4 = Tensor::cat(&[o8.apply(&self.deconv1_8), e3], 1)
+            .apply(&self.conv1_4)
+            .relu();
         let o4 = u4.apply(&self.out_1_4);
         // concatenation order as released: [up(o4), e2, up(o8)]
-        let u2 = Tensor::cat(&[o4.apply(&self.deconv1_4), e2, o8.apply(&self.deconv_1_8_to_1_2)], 1).apply(&self.conv1_2).relu();
+        let u2 = Tensor::cat(
+            &[
+                o4.apply(&self.deconv1_4),
+                e2,
+                o8.apply(&self.deconv_1_8_to_1_2),
+            ],
+            1,
+        )
+        .apply(&self.conv1_2)
+        .relu();
         u2.apply(&self.out_1_2).squeeze_dim(0)
     }
 
@@ -144,7 +204,10 @@ impl OccupancyHead {
             Some(a) => (a + &x).relu(),
             None => x,
         };
-        let guidance = self.guidance_bn.forward_t(&x.apply(&self.guidance_conv), false).relu();
+        let guidance = self
+            .guidance_bn
+            .forward_t(&x.apply(&self.guidance_conv), false)
+            .relu();
         let logit = x.apply(&self.classes);
         let back = |t: Tensor| t.squeeze_dim(0).permute([0, 2, 3, 1]).contiguous();
         (back(logit).squeeze_dim(0), back(guidance))

@@ -45,17 +45,45 @@ pub(crate) fn check_image(image: &Tensor, crop: [i64; 2]) -> Result<()> {
         return Err(shape_error("image", "[3, H, W] (uint8 RGB)", size));
     }
     if image.kind() != Kind::Uint8 {
-        return Err(input_error("image", format!("must be uint8 RGB, found {:?}", image.kind())));
+        return Err(input_error(
+            "image",
+            format!("must be uint8 RGB, found {:?}", image.kind()),
+        ));
     }
     let [h, w] = crop;
     if size[1] < h || size[2] < w {
-        return Err(input_error("image", format!("{} x {} is smaller than the released crop {h} x {w}", size[1], size[2])));
+        return Err(input_error(
+            "image",
+            format!(
+                "{} x {} is smaller than the released crop {h} x {w}",
+                size[1], size[2]
+            ),
+        ));
     }
     Ok(())
 }
 
-fn conv(p: nn::Path, cin: i64, cout: i64, k: i64, stride: i64, padding: i64, bias: bool) -> nn::Conv2D {
-    nn::conv2d(p, cin, cout, k, nn::ConvConfig { stride, padding, bias, ..Default::default() })
+fn conv(
+    p: nn::Path,
+    cin: i64,
+    cout: i64,
+    k: i64,
+    stride: i64,
+    padding: i64,
+    bias: bool,
+) -> nn::Conv2D {
+    nn::conv2d(
+        p,
+        cin,
+        cout,
+        k,
+        nn::ConvConfig {
+            stride,
+            padding,
+            bias,
+            ..Default::default()
+        },
+    )
 }
 
 /// A conv without bias and its eval-mode batch norm.
@@ -67,7 +95,10 @@ struct ConvBn {
 
 impl ConvBn {
     fn new(conv_p: nn::Path, bn_p: nn::Path, cin: i64, cout: i64, k: i64, stride: i64) -> ConvBn {
-        ConvBn { conv: conv(conv_p, cin, cout, k, stride, k / 2, false), bn: nn::batch_norm2d(bn_p, cout, Default::default()) }
+        ConvBn {
+            conv: conv(conv_p, cin, cout, k, stride, k / 2, false),
+            bn: nn::batch_norm2d(bn_p, cout, Default::default()),
+        }
     }
 
     fn forward(&self, x: &Tensor) -> Tensor {
@@ -130,7 +161,13 @@ impl ImageBranch {
             let layer = &bb / format!("layer{}", s + 1);
             for b in 0..n {
                 let first = b == 0;
-                blocks.push(Bottleneck::new(&(&layer / b), cin, width, if first { stride } else { 1 }, first));
+                blocks.push(Bottleneck::new(
+                    &(&layer / b),
+                    cin,
+                    width,
+                    if first { stride } else { 1 },
+                    first,
+                ));
                 cin = 4 * width;
             }
         }
@@ -138,15 +175,37 @@ impl ImageBranch {
         ImageBranch {
             stem,
             blocks,
-            lateral: conv(&neck / "lateral_convs" / "0" / "conv", cin, IMAGE_FEATURE_CHANNELS, 1, 1, 0, true),
-            fpn: conv(&neck / "fpn_convs" / "0" / "conv", IMAGE_FEATURE_CHANNELS, IMAGE_FEATURE_CHANNELS, 3, 1, 1, true),
+            lateral: conv(
+                &neck / "lateral_convs" / "0" / "conv",
+                cin,
+                IMAGE_FEATURE_CHANNELS,
+                1,
+                1,
+                0,
+                true,
+            ),
+            fpn: conv(
+                &neck / "fpn_convs" / "0" / "conv",
+                IMAGE_FEATURE_CHANNELS,
+                IMAGE_FEATURE_CHANNELS,
+                3,
+                1,
+                1,
+                true,
+            ),
         }
     }
 
     /// The normalised image [3, H, W] -> (layer3 [1024, h, w], FPN output [128, h, w]),
     /// h = ceil-ish H / 16 as the strided convolutions round (24 x 77 at 370 x 1220).
     pub(crate) fn forward(&self, image: &Tensor) -> (Tensor, Tensor) {
-        let x = self.stem.forward(&image.unsqueeze(0)).relu().max_pool2d([3, 3], [2, 2], [1, 1], [1, 1], false);
+        let x = self.stem.forward(&image.unsqueeze(0)).relu().max_pool2d(
+            [3, 3],
+            [2, 2],
+            [1, 1],
+            [1, 1],
+            false,
+        );
         let c4 = self.blocks.iter().fold(x, |x, b| b.forward(&x));
         // FPN with one input level and num_outs = 1: no top-down path, no norm, no activation.
         let feat = c4.apply(&self.lateral).apply(&self.fpn);

@@ -14,9 +14,8 @@
 //! Variables sit on the released keys (`img_backbone.*`, `img_neck.*`,
 //! `pts_bbox_head.bottleneck`, `pts_bbox_head.pts_header.*`), so `VarStore::load` of an
 //! imported checkpoint fills them (it ignores the file's other tensors). The sparse point
-//! stage (`pts_bbox_head.pts_header.voxelize.soft_model.*`) needs the submanifold sparse
-//! convolution and is not built yet: [`ReleasedLift::point_stage`] states its contract and
-//! [`ReleasedLift::trace`] accepts its output from elsewhere (a reference dump).
+//! stage (`pts_bbox_head.pts_header.voxelize.soft_model.*`) is [`PointStage`];
+//! [`ReleasedLift::trace`] can take its output from elsewhere instead (a reference dump).
 
 use tch::nn::{self, Module};
 use tch::{Device, Kind, Tensor};
@@ -26,7 +25,10 @@ use super::config::{EMBED, ReleasedConfig};
 use super::depth_branch::OccupancyHead;
 use super::image::{ImageBranch, check_image, normalise_image};
 use super::parts::{LiftInputs, LiftOut};
-use super::points::{PointMlp, Voxelised, check_depth, check_points, point_features, pseudo_lidar, voxelise};
+use super::point_stage::PointStage;
+use super::points::{
+    PointMlp, Voxelised, check_depth, check_points, point_features, pseudo_lidar, voxelise,
+};
 use super::view::{ViewIndex, lift_features, view_index};
 use crate::error::{Result, input_error, shape_error};
 
@@ -67,13 +69,14 @@ pub struct ReleasedLift {
     image: ImageBranch,
     bottleneck: nn::Conv3D,
     point_mlp: PointMlp,
+    point_stage: PointStage,
     occupancy: OccupancyHead,
     device: Device,
 }
 
 impl ReleasedLift {
     /// Builds the part's variables on `root` (the VarStore root: paths are the released
-    /// keys). The sparse point stage's variables are not built yet.
+    /// keys).
     pub fn new(root: &nn::Path, cfg: &ReleasedConfig) -> Result<ReleasedLift> {
         cfg.validate()?;
         let head = root / "pts_bbox_head";
@@ -81,8 +84,18 @@ impl ReleasedLift {
         Ok(ReleasedLift {
             cfg: cfg.clone(),
             image: ImageBranch::new(root),
-            bottleneck: nn::conv3d(&head / "bottleneck", EMBED, EMBED, 3, nn::ConvConfig { padding: 1, ..Default::default() }),
+            bottleneck: nn::conv3d(
+                &head / "bottleneck",
+                EMBED,
+                EMBED,
+                3,
+                nn::ConvConfig {
+                    padding: 1,
+                    ..Default::default()
+                },
+            ),
             point_mlp: PointMlp::new(&(&header / "voxelize" / "PPmodel")),
+            point_stage: PointStage::new(&(&header / "voxelize" / "soft_model"), cfg)?,
             occupancy: OccupancyHead::new(&header, cfg.label_grid[2]),
             device: root.device(),
         })
@@ -112,7 +125,11 @@ impl ReleasedLift {
             let voxel_features = self.voxel_features(&voxels);
             let soft = self.point_stage(&voxels.voxels, &voxel_features)?;
             let (_, occupancy, guidance) = self.occupancy_from_soft(&soft)?;
-            Ok(LiftOut { features, occupancy, guidance })
+            Ok(LiftOut {
+                features,
+                occupancy,
+                guidance,
+            })
         })
     }
 
@@ -120,13 +137,21 @@ impl ReleasedLift {
     /// float32 at the point grid), replaces the sparse point stage's output (to test the
     /// rest of the branch against a reference, or to run it before the sparse stage exists);
     /// without it the sparse stage runs.
-    pub fn trace(&self, inputs: &LiftInputs<'_>, soft_occupancy: Option<&Tensor>) -> Result<LiftTrace> {
+    pub fn trace(
+        &self,
+        inputs: &LiftInputs<'_>,
+        soft_occupancy: Option<&Tensor>,
+    ) -> Result<LiftTrace> {
         self.check_inputs(inputs, soft_occupancy)?;
         tch::no_grad(|| {
             let camera = ReleasedCamera::resolve(&inputs.calib, self.cfg.calibration);
             let image = normalise_image(inputs.image, self.cfg.image_crop)?;
             let (layer3, image_features) = self.image.forward(&image.to_device(self.device));
-            let view = view_index(&self.cfg, &camera, [image_features.size()[1], image_features.size()[2]])?;
+            let view = view_index(
+                &self.cfg,
+                &camera,
+                [image_features.size()[1], image_features.size()[2]],
+            )?;
             let lifted = lift_features(&image_features, &view, self.cfg.feature_grid())?;
             let features = self.bottleneck_forward(&lifted);
             let points = self.input_points(inputs, &camera)?;
@@ -148,27 +173,21 @@ impl ReleasedLift {
                 voxel_features,
                 soft_occupancy: soft,
                 bev,
-                out: LiftOut { features, occupancy, guidance },
+                out: LiftOut {
+                    features,
+                    occupancy,
+                    guidance,
+                },
             })
         })
     }
 
-    /// The sparse point stage `pts_bbox_head.pts_header.voxelize.soft_model` (two sparse
-    /// blocks and an SGFE on the point grid, sigmoid), scattered to the dense grid.
-    ///
-    /// Contract: `voxel_coords` int64 [V, 3] (x, y, z) on the CPU, sorted lexicographically,
-    /// unique, inside the point grid [X, Y, Z] = `label_grid`; `voxel_feats` float32 [V, 16]
-    /// on the part's device, row i the features of voxel i. Returns the dense soft
-    /// occupancy, float32 [X, Y, Z] contiguous on the part's device: sigmoid of the stage's
-    /// single output channel at each voxel, 0 at every grid cell without points. Sparse
-    /// kernels run over (x, y, z) here (the coordinates' column order), and 1x1x1 sparse
-    /// convs multiply by `W.reshape(C_in, C_out)` (docs/released-sgn.md quirk 5).
-    ///
-    /// Not built yet: needs `proood_model::sparse` (submanifold convolution); returns an
-    /// input error until then.
+    /// The sparse point stage (two sparse blocks and an SGFE on the point grid, sigmoid),
+    /// scattered to the dense grid: `voxel_coords` int64 [V, 3] (x, y, z), sorted and unique,
+    /// `voxel_feats` float32 [V, 16] on the part's device -> soft occupancy [X, Y, Z]
+    /// ([`PointStage::forward`]).
     pub fn point_stage(&self, voxel_coords: &Tensor, voxel_feats: &Tensor) -> Result<Tensor> {
-        let _ = (voxel_coords, voxel_feats);
-        Err(input_error("sparse point stage", "not built yet"))
+        self.point_stage.forward(voxel_coords, voxel_feats)
     }
 
     /// Every input check, before any work.
@@ -177,13 +196,27 @@ impl ReleasedLift {
         match (inputs.depth, inputs.points) {
             (Some(depth), None) => check_depth(depth)?,
             (None, Some(points)) => check_points(points)?,
-            (Some(_), Some(_)) => return Err(input_error("depth / points", "give either a depth map or pseudo-LiDAR points, not both")),
-            (None, None) => return Err(input_error("depth / points", "the depth branch needs a depth map or pseudo-LiDAR points")),
+            (Some(_), Some(_)) => {
+                return Err(input_error(
+                    "depth / points",
+                    "give either a depth map or pseudo-LiDAR points, not both",
+                ));
+            }
+            (None, None) => {
+                return Err(input_error(
+                    "depth / points",
+                    "the depth branch needs a depth map or pseudo-LiDAR points",
+                ));
+            }
         }
         if let Some(soft) = soft_occupancy {
             let grid = self.cfg.label_grid;
             if soft.size() != grid {
-                return Err(shape_error("soft occupancy", format!("{grid:?} (the point grid)"), soft.size()));
+                return Err(shape_error(
+                    "soft occupancy",
+                    format!("{grid:?} (the point grid)"),
+                    soft.size(),
+                ));
             }
         }
         Ok(())
@@ -199,16 +232,28 @@ impl ReleasedLift {
             (Some(depth), None) => pseudo_lidar(depth, camera),
             (None, Some(points)) => {
                 check_points(points)?;
-                Ok(points.to_device(Device::Cpu).narrow(1, 0, 3).to_kind(Kind::Float).contiguous())
+                Ok(points
+                    .to_device(Device::Cpu)
+                    .narrow(1, 0, 3)
+                    .to_kind(Kind::Float)
+                    .contiguous())
             }
-            _ => Err(input_error("depth / points", "give exactly one of a depth map and pseudo-LiDAR points")),
+            _ => Err(input_error(
+                "depth / points",
+                "give exactly one of a depth map and pseudo-LiDAR points",
+            )),
         }
     }
 
     /// Per-voxel mean of the point MLP, [V, 16] on the part's device.
     fn voxel_features(&self, voxels: &Voxelised) -> Tensor {
         let features = point_features(&self.cfg, voxels);
-        self.point_mlp.forward(&features, &voxels.inverse, voxels.voxels.size()[0], self.device)
+        self.point_mlp.forward(
+            &features,
+            &voxels.inverse,
+            voxels.voxels.size()[0],
+            self.device,
+        )
     }
 
     /// BEV U-Net and seg head on the dense soft occupancy [X, Y, Z]: (bev [16, x, y],
@@ -216,7 +261,11 @@ impl ReleasedLift {
     fn occupancy_from_soft(&self, soft: &Tensor) -> Result<(Tensor, Tensor, Tensor)> {
         let grid = self.cfg.label_grid;
         if soft.size() != grid {
-            return Err(shape_error("soft occupancy", format!("{grid:?} (the point grid)"), soft.size()));
+            return Err(shape_error(
+                "soft occupancy",
+                format!("{grid:?} (the point grid)"),
+                soft.size(),
+            ));
         }
         let bev = self.occupancy.bev(soft);
         let (occupancy, guidance) = self.occupancy.seg_head(&bev);
@@ -230,8 +279,11 @@ impl ReleasedLift {
 pub fn variable_names(cfg: &ReleasedConfig) -> Result<Vec<(String, Vec<i64>)>> {
     let vs = nn::VarStore::new(Device::Cpu);
     ReleasedLift::new(&vs.root(), cfg)?;
-    let mut names: Vec<(String, Vec<i64>)> = vs.variables().into_iter().map(|(k, t)| (k, t.size())).collect();
+    let mut names: Vec<(String, Vec<i64>)> = vs
+        .variables()
+        .into_iter()
+        .map(|(k, t)| (k, t.size()))
+        .collect();
     names.sort();
     Ok(names)
 }
-

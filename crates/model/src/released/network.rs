@@ -22,7 +22,15 @@ pub fn inference_tensors(cfg: &ReleasedConfig) -> Result<Vec<ExpectedTensor>> {
         ReleasedBackbone::new(&root, cfg)?;
         Ok(())
     })?;
-    let mut tensors: Vec<ExpectedTensor> = vs.variables().into_iter().map(|(name, t)| ExpectedTensor { name, kind: t.kind(), shape: t.size() }).collect();
+    let mut tensors: Vec<ExpectedTensor> = vs
+        .variables()
+        .into_iter()
+        .map(|(name, t)| ExpectedTensor {
+            name,
+            kind: t.kind(),
+            shape: t.size(),
+        })
+        .collect();
     tensors.sort_by(|a, b| a.name.cmp(&b.name));
     Ok(tensors)
 }

@@ -35,11 +35,19 @@ pub fn pseudo_lidar(depth: &Tensor, camera: &ReleasedCamera) -> Result<Tensor> {
     check_depth(depth)?;
     let size = depth.size();
     let (rows, cols) = (size[0], size[1]);
-    let d = Vec::<f64>::try_from(depth.to_device(Device::Cpu).to_kind(Kind::Double).reshape([-1]))?;
+    let d = Vec::<f64>::try_from(
+        depth
+            .to_device(Device::Cpu)
+            .to_kind(Kind::Double)
+            .reshape([-1]),
+    )?;
     let p0 = camera.p0;
     let (fu, fv, cu, cv) = (p0[0][0], p0[1][1], p0[0][2], p0[1][2]);
     if !(fu.is_finite() && fv.is_finite() && fu != 0.0 && fv != 0.0) {
-        return Err(input_error("calibration P0", format!("focal lengths must be finite and non-zero, found fu {fu}, fv {fv}")));
+        return Err(input_error(
+            "calibration P0",
+            format!("focal lengths must be finite and non-zero, found fu {fu}, fv {fv}"),
+        ));
     }
     let (bx, by) = (p0[0][3] / -fu, p0[1][3] / -fv);
     let m = camera.cam_to_velo;
@@ -66,7 +74,10 @@ pub(crate) fn check_depth(depth: &Tensor) -> Result<()> {
         return Err(shape_error("depth", "[H, W] (metres)", size));
     }
     if !matches!(depth.kind(), Kind::Float | Kind::Double) {
-        return Err(input_error("depth", format!("must be float32 metres, found {:?}", depth.kind())));
+        return Err(input_error(
+            "depth",
+            format!("must be float32 metres, found {:?}", depth.kind()),
+        ));
     }
     Ok(())
 }
@@ -78,7 +89,10 @@ pub(crate) fn check_points(points: &Tensor) -> Result<()> {
         return Err(shape_error("points", "[N, 3] (velodyne x, y, z)", size));
     }
     if !matches!(points.kind(), Kind::Float | Kind::Double) {
-        return Err(input_error("points", format!("must be float32, found {:?}", points.kind())));
+        return Err(input_error(
+            "points",
+            format!("must be float32, found {:?}", points.kind()),
+        ));
     }
     Ok(())
 }
@@ -111,42 +125,74 @@ pub struct Voxelised {
 pub fn voxelise(cfg: &ReleasedConfig, points: &Tensor) -> Result<Voxelised> {
     check_points(points)?;
     let size = points.size();
-    let pts = points.to_device(Device::Cpu).narrow(1, 0, 3).to_kind(Kind::Float).contiguous();
+    let pts = points
+        .to_device(Device::Cpu)
+        .narrow(1, 0, 3)
+        .to_kind(Kind::Float)
+        .contiguous();
     let r = cfg.point_range;
     let mut keep = Tensor::ones([size[0]], (Kind::Bool, Device::Cpu));
     for a in 0..3 {
         let col = pts.select(1, a as i64);
-        keep = keep.logical_and(&col.gt(r[a] + RANGE_MARGIN)).logical_and(&col.lt(r[a + 3] - RANGE_MARGIN));
+        keep = keep
+            .logical_and(&col.gt(r[a] + RANGE_MARGIN))
+            .logical_and(&col.lt(r[a + 3] - RANGE_MARGIN));
     }
     let mut pts = pts.index_select(0, &keep.nonzero().squeeze_dim(1));
     let substituted = pts.size()[0] < MIN_POINTS;
     if substituted {
-        let s: Vec<f32> = (0..MIN_POINTS).flat_map(|k| [(k as f32 + 0.5) / MIN_POINTS as f32; 3]).collect();
+        let s: Vec<f32> = (0..MIN_POINTS)
+            .flat_map(|k| [(k as f32 + 0.5) / MIN_POINTS as f32; 3])
+            .collect();
         pts = Tensor::from_slice(&s).view([MIN_POINTS, 3]);
     }
     let cols: Vec<Tensor> = (0..3)
-        .map(|a| ((pts.select(1, a as i64) - r[a]) * cfg.label_grid[a] as f64 / (r[a + 3] - r[a])).to_kind(Kind::Int64))
+        .map(|a| {
+            ((pts.select(1, a as i64) - r[a]) * cfg.label_grid[a] as f64 / (r[a + 3] - r[a]))
+                .to_kind(Kind::Int64)
+        })
         .collect();
     let point_voxel = Tensor::stack(&cols, 1);
     let [gx, gy, gz] = cfg.label_grid;
     // a float32 value just below the bound can still round up to n: clamp to the grid (the
     // 1e-4 margin keeps this from happening at the released sizes)
     let point_voxel = Tensor::stack(
-        &[point_voxel.select(1, 0).clamp(0, gx - 1), point_voxel.select(1, 1).clamp(0, gy - 1), point_voxel.select(1, 2).clamp(0, gz - 1)],
+        &[
+            point_voxel.select(1, 0).clamp(0, gx - 1),
+            point_voxel.select(1, 1).clamp(0, gy - 1),
+            point_voxel.select(1, 2).clamp(0, gz - 1),
+        ],
         1,
     );
     // lexicographic (x, y, z) order = ascending flat index in the grid
-    let key = (point_voxel.select(1, 0) * gy + point_voxel.select(1, 1)) * gz + point_voxel.select(1, 2);
+    let key =
+        (point_voxel.select(1, 0) * gy + point_voxel.select(1, 1)) * gz + point_voxel.select(1, 2);
     let (uniq, inverse, _) = key.internal_unique2(true, true, false);
-    let voxels = Tensor::stack(&[uniq.divide_scalar_mode(gy * gz, "floor"), uniq.divide_scalar_mode(gz, "floor").remainder(gy), uniq.remainder(gz)], 1);
-    Ok(Voxelised { points: pts, point_voxel, voxels, inverse: inverse.reshape([-1]), substituted })
+    let voxels = Tensor::stack(
+        &[
+            uniq.divide_scalar_mode(gy * gz, "floor"),
+            uniq.divide_scalar_mode(gz, "floor").remainder(gy),
+            uniq.remainder(gz),
+        ],
+        1,
+    );
+    Ok(Voxelised {
+        points: pts,
+        point_voxel,
+        voxels,
+        inverse: inverse.reshape([-1]),
+        substituted,
+    })
 }
 
 /// Mean of `x` [M, C] per segment `inverse` [M] into [n, C] (empty segments 0), the released
 /// `index_add` then divide by the count.
 pub(crate) fn segment_mean(x: &Tensor, inverse: &Tensor, n: i64) -> Tensor {
     let sum = Tensor::zeros([n, x.size()[1]], (x.kind(), x.device())).index_add(0, inverse, x);
-    let count = inverse.bincount(None::<Tensor>, n).to_kind(x.kind()).clamp_min(1.0);
+    let count = inverse
+        .bincount(None::<Tensor>, n)
+        .to_kind(x.kind())
+        .clamp_min(1.0);
     sum / count.unsqueeze(1)
 }
 
@@ -164,7 +210,14 @@ pub fn point_features(cfg: &ReleasedConfig, v: &Voxelised) -> Tensor {
     let n = Tensor::from_slice(&cfg.label_grid.map(|g| g as f32));
     let cell = (&hi - &lo) / n;
     let corner = v.point_voxel.to_kind(Kind::Float) * cell + lo;
-    Tensor::cat(&[v.points.shallow_clone(), &v.points - mean, &v.points - corner], 1)
+    Tensor::cat(
+        &[
+            v.points.shallow_clone(),
+            &v.points - mean,
+            &v.points - corner,
+        ],
+        1,
+    )
 }
 
 /// `pts_bbox_head.pts_header.voxelize.PPmodel`: Linear 9 -> 16, LayerNorm, ReLU,
@@ -187,8 +240,19 @@ impl PointMlp {
     }
 
     /// Point features [M, 9] -> voxel features [V, 16] on `device`.
-    pub(crate) fn forward(&self, features: &Tensor, inverse: &Tensor, n_voxels: i64, device: Device) -> Tensor {
-        let h = features.to_device(device).apply(&self.fc0).apply(&self.norm).relu().apply(&self.fc3);
+    pub(crate) fn forward(
+        &self,
+        features: &Tensor,
+        inverse: &Tensor,
+        n_voxels: i64,
+        device: Device,
+    ) -> Tensor {
+        let h = features
+            .to_device(device)
+            .apply(&self.fc0)
+            .apply(&self.norm)
+            .relu()
+            .apply(&self.fc3);
         segment_mean(&h, &inverse.to_device(device), n_voxels)
     }
 }
@@ -220,8 +284,14 @@ mod tests {
         let v = voxelise(&cfg, &many).unwrap();
         assert!(!v.substituted);
         assert_eq!(v.points.size(), [15, 3]);
-        assert_eq!(Vec::<i64>::try_from(v.voxels.reshape([-1])).unwrap(), vec![0, 0, 0, 5, 32, 10]);
-        assert_eq!(Vec::<i64>::try_from(v.inverse.narrow(0, 0, 3)).unwrap(), vec![1, 0, 1]);
+        assert_eq!(
+            Vec::<i64>::try_from(v.voxels.reshape([-1])).unwrap(),
+            vec![0, 0, 0, 5, 32, 10]
+        );
+        assert_eq!(
+            Vec::<i64>::try_from(v.inverse.narrow(0, 0, 3)).unwrap(),
+            vec![1, 0, 1]
+        );
         let f = point_features(&cfg, &v);
         assert_eq!(f.size(), [15, 9]);
         // corner offset of (1.0, 0.0, 0.0) in voxel (5, 32, 10): (0, 0, 0) up to float32
@@ -232,14 +302,30 @@ mod tests {
 
     #[test]
     fn pseudo_lidar_keeps_zero_depth_at_the_camera_centre() {
-        let p0 = [[100.0, 0.0, 2.0, 0.0], [0.0, 100.0, 1.0, 0.0], [0.0, 0.0, 1.0, 0.0]];
+        let p0 = [
+            [100.0, 0.0, 2.0, 0.0],
+            [0.0, 100.0, 1.0, 0.0],
+            [0.0, 0.0, 1.0, 0.0],
+        ];
         // camera x right, y down, z forward -> velodyne x forward, y left, z up
-        let cam_to_velo = [[0.0, 0.0, 1.0, 0.5], [-1.0, 0.0, 0.0, 0.0], [0.0, -1.0, 0.0, 1.5]];
-        let camera = ReleasedCamera { p2: p0, velo_to_cam: p0, p0, cam_to_velo };
+        let cam_to_velo = [
+            [0.0, 0.0, 1.0, 0.5],
+            [-1.0, 0.0, 0.0, 0.0],
+            [0.0, -1.0, 0.0, 1.5],
+        ];
+        let camera = ReleasedCamera {
+            p2: p0,
+            velo_to_cam: p0,
+            p0,
+            cam_to_velo,
+        };
         // (v, u) = (0, 2) lands 101.5 m high and (1, 2) behind the car: both dropped
         let depth = Tensor::from_slice(&[0.0f32, 10.0, 10000.0, 10.0, 90.0, -1.0]).view([2, 3]);
         let pts = pseudo_lidar(&depth, &camera).unwrap();
-        let want = Tensor::from_slice(&[0.5f32, 0.0, 1.5, 10.5, 0.1, 1.6, 10.5, 0.2, 1.5, 90.5, 0.9, 1.5]).view([4, 3]);
+        let want = Tensor::from_slice(&[
+            0.5f32, 0.0, 1.5, 10.5, 0.1, 1.6, 10.5, 0.2, 1.5, 90.5, 0.9, 1.5,
+        ])
+        .view([4, 3]);
         assert_eq!(pts.size(), [4, 3]);
         let err = (&pts - want).abs().max().double_value(&[]);
         assert!(err < 1e-6, "{pts}");

@@ -51,7 +51,11 @@ impl ReleasedPrototypeModule {
 
     /// `pts_bbox_head.output_prototype_module` under the checkpoint root: [K-1, 64].
     pub fn output(root: &nn::Path, cfg: &ReleasedConfig) -> ReleasedPrototypeModule {
-        ReleasedPrototypeModule::new(&(root / "pts_bbox_head" / "output_prototype_module"), cfg.num_classes - 1, HEAD_CHANNELS)
+        ReleasedPrototypeModule::new(
+            &(root / "pts_bbox_head" / "output_prototype_module"),
+            cfg.num_classes - 1,
+            HEAD_CHANNELS,
+        )
     }
 
     /// A 128-d input prototype module (`input_prototype_module` or
@@ -91,8 +95,15 @@ impl ReleasedPrototypeModule {
         if init.any().int64_value(&[]) == 0 {
             return false;
         }
-        let share = init.to_kind(Kind::Float).mean(Kind::Float).double_value(&[]);
-        let quality = self.quality.masked_select(&init).mean(Kind::Float).double_value(&[]);
+        let share = init
+            .to_kind(Kind::Float)
+            .mean(Kind::Float)
+            .double_value(&[]);
+        let quality = self
+            .quality
+            .masked_select(&init)
+            .mean(Kind::Float)
+            .double_value(&[]);
         share >= MIN_INITIALISED_SHARE && quality >= MIN_MEAN_QUALITY
     }
 }

@@ -6,9 +6,9 @@
 //! `pts_bbox_head.mlp_prior.{0,1,3}`, `pts_bbox_head.aux_occ_head.{0,1,3}`,
 //! `pts_bbox_head.input_prototype_module.*`, `pts_bbox_head.tail_voxel_selector.
 //! {prototype_module.*, proto_adapter.{0,2}, min_tail_voxels}` and
-//! `pts_bbox_head.output_prototype_module.*` (its readiness gates tail mining). SGB
-//! (`pts_bbox_head.sgb.*`) runs on the submanifold sparse convolutions and is not part of
-//! this file yet ([`ReleasedRefine::forward_with_sgb_output`] takes its output).
+//! `pts_bbox_head.output_prototype_module.*` (its readiness gates tail mining), and SGB
+//! (`pts_bbox_head.sgb.*`, [`Sgb`]: submanifold sparse convolutions over the seeds;
+//! [`ReleasedRefine::forward_with_sgb_output`] takes its output from elsewhere instead).
 //! Not built, as they never act at inference: `tail_voxel_selector.tail_mlp.*`, every
 //! `prototype_proj.*`, `occ_header.*`, `sem_header.*`.
 //!
@@ -18,10 +18,13 @@ use tch::nn;
 use tch::{Device, Kind, Tensor};
 
 use super::config::{EMBED, ReleasedConfig, TailTieBreak};
-use super::dense::{Conv3d, GroupNorm, LayerNorm, Linear, buffer, grid_rows, normalize_rows, rows_to_grid};
+use super::dense::{
+    Conv3d, GroupNorm, LayerNorm, Linear, buffer, grid_rows, normalize_rows, rows_to_grid,
+};
 use super::parts::{LiftOut, RefineOut};
 use super::prototypes::ReleasedPrototypeModule;
-use crate::error::{Result, input_error, shape_error};
+use super::sgb::Sgb;
+use crate::error::{Result, shape_error};
 
 /// Hidden width of the prior MLP (128 -> 64 -> 128).
 const PRIOR_HIDDEN: i64 = 64;
@@ -65,6 +68,7 @@ struct AuxHead {
 /// The released refine part (see the module docs).
 #[derive(Debug)]
 pub struct ReleasedRefine {
+    sgb: Sgb,
     prior0: Linear,
     prior1: LayerNorm,
     prior3: Linear,
@@ -103,6 +107,7 @@ impl ReleasedRefine {
         let pa = &tv / "proto_adapter";
         let dev = root.device();
         Ok(ReleasedRefine {
+            sgb: Sgb::new(&(&h / "sgb"), cfg)?,
             prior0: Linear::new(&(&mp / "0"), EMBED, PRIOR_HIDDEN),
             prior1: LayerNorm::new(&(&mp / "1"), PRIOR_HIDDEN),
             prior3: Linear::new(&(&mp / "3"), PRIOR_HIDDEN, EMBED),
@@ -111,13 +116,19 @@ impl ReleasedRefine {
                 norm1: GroupNorm::new(&(&ap / "1"), AUX_GROUPS, AUX_CHANNELS),
                 conv3: Conv3d::cube(&(&ap / "3"), AUX_CHANNELS, k, 1, 1, true),
             },
-            _input_prototypes: ReleasedPrototypeModule::input(&(&h / "input_prototype_module"), cfg),
+            _input_prototypes: ReleasedPrototypeModule::input(
+                &(&h / "input_prototype_module"),
+                cfg,
+            ),
             shared_prototypes: ReleasedPrototypeModule::input(&(&tv / "prototype_module"), cfg),
             output_prototypes: ReleasedPrototypeModule::output(root, cfg),
             adapter0: Linear::new(&(&pa / "0"), EMBED, ADAPTER_HIDDEN),
             adapter2: Linear::new(&(&pa / "2"), ADAPTER_HIDDEN, EMBED),
             min_tail_voxels: buffer(&tv, "min_tail_voxels", &[], Kind::Int64),
-            tail_rows: Tensor::from_slice(&cfg.tail_classes.iter().map(|c| c - 1).collect::<Vec<i64>>()).to_device(dev),
+            tail_rows: Tensor::from_slice(
+                &cfg.tail_classes.iter().map(|c| c - 1).collect::<Vec<i64>>(),
+            )
+            .to_device(dev),
             tail_ratio: cfg.tail_topk_ratio,
             tie_break: cfg.tail_tie_break,
             grid: cfg.feature_grid(),
@@ -154,7 +165,11 @@ impl ReleasedRefine {
         tch::no_grad(|| {
             let features = self.check_features(&lift.features)?;
             let seeds = self.seeds(&lift.occupancy)?;
-            let seed_feats = features.reshape([EMBED, -1]).index_select(1, &seeds.indices).tr().contiguous();
+            let seed_feats = features
+                .reshape([EMBED, -1])
+                .index_select(1, &seeds.indices)
+                .tr()
+                .contiguous();
             let seed_out = self.sgb(&seed_feats, &seeds.xyz)?;
             let filled = self.fill(&features, &seeds, &seed_out)?;
             self.prototype_steps(&filled, &seeds)
@@ -172,19 +187,21 @@ impl ReleasedRefine {
         })
     }
 
-    /// SGB (`pts_bbox_head.sgb.*`) over the seeds: seed features [S, 128] (the lifted
-    /// features at the seeds, ascending flat order) and their (x, y, z) coordinates int64
-    /// [S, 3] -> [S, 128], rows in the same order. Needs the submanifold sparse convolutions
-    /// (kernel axes (z, y, x): SGB flips the coordinates), which are not in this crate yet.
+    /// SGB over the seeds: seed features [S, 128] (the lifted features at the seeds,
+    /// ascending flat order) and their (x, y, z) coordinates int64 [S, 3] -> [S, 128], rows
+    /// in the same order ([`Sgb::forward`]).
     fn sgb(&self, seed_feats: &Tensor, seed_xyz: &Tensor) -> Result<Tensor> {
-        let _ = (seed_feats, seed_xyz);
-        Err(input_error("sgb", "not built yet"))
+        self.sgb.forward(seed_feats, seed_xyz)
     }
 
     fn check_features(&self, features: &Tensor) -> Result<Tensor> {
         let [x, y, z] = self.grid;
         if features.size() != [EMBED, x, y, z] {
-            return Err(shape_error("features", format!("[{EMBED}, {x}, {y}, {z}] (the lifted half grid)"), features.size()));
+            return Err(shape_error(
+                "features",
+                format!("[{EMBED}, {x}, {y}, {z}] (the lifted half grid)"),
+                features.size(),
+            ));
         }
         Ok(features.to_device(self.device).to_kind(Kind::Float))
     }
@@ -194,7 +211,11 @@ impl ReleasedRefine {
     pub fn seeds(&self, occupancy: &Tensor) -> Result<Seeds> {
         let [x, y, z] = self.grid;
         if occupancy.size() != [x, y, z] {
-            return Err(shape_error("occupancy", format!("[{x}, {y}, {z}] (the half grid)"), occupancy.size()));
+            return Err(shape_error(
+                "occupancy",
+                format!("[{x}, {y}, {z}] (the half grid)"),
+                occupancy.size(),
+            ));
         }
         let mut mask = occupancy.to_device(self.device).gt(0.0);
         if mask.sum(Kind::Int64).int64_value(&[]) < 2 {
@@ -203,7 +224,11 @@ impl ReleasedRefine {
         let flat = mask.reshape([-1]);
         let indices = flat.nonzero().squeeze_dim(1);
         let xyz = Tensor::stack(
-            &[indices.floor_divide_scalar(y * z), indices.floor_divide_scalar(z).remainder(y), indices.remainder(z)],
+            &[
+                indices.floor_divide_scalar(y * z),
+                indices.floor_divide_scalar(z).remainder(y),
+                indices.remainder(z),
+            ],
             1,
         );
         Ok(Seeds { mask, indices, xyz })
@@ -216,15 +241,28 @@ impl ReleasedRefine {
         let features = self.check_features(features)?;
         let s = seeds.count();
         if sgb_out.size() != [s, EMBED] {
-            return Err(shape_error("sgb_out", format!("[{s}, {EMBED}] (one row per seed)"), sgb_out.size()));
+            return Err(shape_error(
+                "sgb_out",
+                format!("[{s}, {EMBED}] (one row per seed)"),
+                sgb_out.size(),
+            ));
         }
         let [x, y, z] = self.grid;
         // The prior MLP runs on every voxel's row (the seeds are ~1 % of the grid) and SGB's
         // rows then replace the seeds': the same values as the prior on the non-seeds alone,
         // without gathering them.
         let rows = grid_rows(&features);
-        let mut rows = self.prior3.forward(&self.prior1.forward(&self.prior0.forward(&rows)).leaky_relu());
-        let _ = rows.index_copy_(0, &seeds.indices, &sgb_out.to_device(self.device).to_kind(Kind::Float));
+        let mut rows = self.prior3.forward(
+            &self
+                .prior1
+                .forward(&self.prior0.forward(&rows))
+                .leaky_relu(),
+        );
+        let _ = rows.index_copy_(
+            0,
+            &seeds.indices,
+            &sgb_out.to_device(self.device).to_kind(Kind::Float),
+        );
         Ok(rows.view([x, y, z, EMBED]).permute([3, 0, 1, 2]))
     }
 
@@ -255,7 +293,10 @@ impl ReleasedRefine {
             } else {
                 Tensor::zeros([0], (Kind::Int64, self.device))
             };
-            Ok(RefineOut { features: rows_to_grid(&rows, self.grid), tail_indices })
+            Ok(RefineOut {
+                features: rows_to_grid(&rows, self.grid),
+                tail_indices,
+            })
         })
     }
 
@@ -269,14 +310,19 @@ impl ReleasedRefine {
         let sim = normalize_rows(rows).matmul(&normalize_rows(&p).tr()); // [N, K']
         let weights = (sim / PGSI_TEMPERATURE).softmax(1, Kind::Float);
         let add = weights.matmul(&p) * m.alpha().to_kind(Kind::Float);
-        let mask = seed_mask.reshape([-1]).logical_not().logical_and(&aux.argmax(0, false).reshape([-1]).ne(0));
+        let mask = seed_mask
+            .reshape([-1])
+            .logical_not()
+            .logical_and(&aux.argmax(0, false).reshape([-1]).ne(0));
         rows + add.where_self(&mask.unsqueeze(1), &add.zeros_like())
     }
 
     /// The number of voxels tail mining takes for S seeds, as released: trunc(float32(S) *
     /// ratio) in float32, at least the checkpoint's `min_tail_voxels`.
     pub fn tail_count(&self, seeds: i64) -> i64 {
-        let k = (Tensor::from(seeds).to_kind(Kind::Float) * self.tail_ratio).to_kind(Kind::Int64).int64_value(&[]);
+        let k = (Tensor::from(seeds).to_kind(Kind::Float) * self.tail_ratio)
+            .to_kind(Kind::Int64)
+            .int64_value(&[]);
         k.max(self.min_tail_voxels.int64_value(&[]))
     }
 
@@ -291,18 +337,31 @@ impl ReleasedRefine {
     fn tail_mining(&self, rows: &Tensor, k: i64) -> (Tensor, Tensor) {
         let n = rows.size()[0];
         let k = k.min(n);
-        let p = self.shared_prototypes.prototypes().index_select(0, &self.tail_rows).to_kind(Kind::Float);
+        let p = self
+            .shared_prototypes
+            .prototypes()
+            .index_select(0, &self.tail_rows)
+            .to_kind(Kind::Float);
         let pn = normalize_rows(&p);
-        let best = normalize_rows(rows).matmul(&pn.tr()).amax([1i64].as_slice(), false); // [N]
+        let best = normalize_rows(rows)
+            .matmul(&pn.tr())
+            .amax([1i64].as_slice(), false); // [N]
         let order = match self.tie_break {
             TailTieBreak::Stable => best.sort_stable(true, 0, true).1,
             // libtorch's default (unstable) sort on the CPU, as the released code calls it there.
-            TailTieBreak::TorchCpu => best.to_device(Device::Cpu).sort(0, true).1.to_device(self.device),
+            TailTieBreak::TorchCpu => best
+                .to_device(Device::Cpu)
+                .sort(0, true)
+                .1
+                .to_device(self.device),
         };
         let chosen = order.narrow(0, 0, k);
         let sel = rows.index_select(0, &chosen);
-        let w = (normalize_rows(&sel).matmul(&pn.tr()) * TAIL_SOFTMAX_SCALE).softmax(1, Kind::Float);
-        let residual = self.adapter2.forward(&self.adapter0.forward(&w.matmul(&p)).relu());
+        let w =
+            (normalize_rows(&sel).matmul(&pn.tr()) * TAIL_SOFTMAX_SCALE).softmax(1, Kind::Float);
+        let residual = self
+            .adapter2
+            .forward(&self.adapter0.forward(&w.matmul(&p)).relu());
         (rows.index_add(0, &chosen, &residual), chosen)
     }
 

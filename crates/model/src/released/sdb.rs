@@ -38,7 +38,11 @@ struct Mpac {
 impl Mpac {
     fn new(p: &nn::Path, c: i64) -> Mpac {
         let pass = |name: &str, kernel: fn(i64) -> [i64; 3], gate_group: i64| AxisPass {
-            convs: MPAC_KERNELS.iter().enumerate().map(|(i, &k)| Conv3d::new(&(p / name / i), c, c, kernel(k), 1, true)).collect(),
+            convs: MPAC_KERNELS
+                .iter()
+                .enumerate()
+                .map(|(i, &k)| Conv3d::new(&(p / name / i), c, c, kernel(k), 1, true))
+                .collect(),
             gate_group,
         };
         Mpac {
@@ -55,7 +59,9 @@ impl Mpac {
         let gates = self.conv_mx.forward(x);
         let mut y = x.shallow_clone();
         for pass in &self.passes {
-            let g = gates.narrow(1, 3 * pass.gate_group, 3).softmax(1, tch::Kind::Float);
+            let g = gates
+                .narrow(1, 3 * pass.gate_group, 3)
+                .softmax(1, tch::Kind::Float);
             let mut acc: Option<Tensor> = None;
             for (i, conv) in pass.convs.iter().enumerate() {
                 let t = conv.forward(&y).relu() * g.narrow(1, i as i64, 1);
@@ -84,8 +90,18 @@ impl Aspp {
         let h = c / 2;
         Aspp {
             reduce: Conv3d::cube(&(p / "reduce"), c, h, 1, 1, true),
-            branches: ASPP_DILATIONS.iter().map(|&d| Conv3d::cube(&(p / format!("aspp_{d}")), h, h, 3, d, true)).collect(),
-            fusion: Conv3d::cube(&(p / "fusion"), h * ASPP_DILATIONS.len() as i64, c, 1, 1, true),
+            branches: ASPP_DILATIONS
+                .iter()
+                .map(|&d| Conv3d::cube(&(p / format!("aspp_{d}")), h, h, 3, d, true))
+                .collect(),
+            fusion: Conv3d::cube(
+                &(p / "fusion"),
+                h * ASPP_DILATIONS.len() as i64,
+                c,
+                1,
+                1,
+                true,
+            ),
         }
     }
 
@@ -109,7 +125,9 @@ impl Sdb {
     pub(crate) fn new(p: &nn::Path, cin: i64, c: i64, depth: usize) -> Sdb {
         Sdb {
             conv_in: Conv3d::cube(&(p / "conv_in"), cin, c, 3, 1, true),
-            diffusion: (0..depth).map(|i| Mpac::new(&(p / "diffusion" / i), c)).collect(),
+            diffusion: (0..depth)
+                .map(|i| Mpac::new(&(p / "diffusion" / i), c))
+                .collect(),
             aspp: Aspp::new(&(p / "aspp"), c),
         }
     }

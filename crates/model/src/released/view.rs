@@ -33,19 +33,29 @@ pub struct ViewIndex {
 }
 
 /// The view index of `cfg`'s half grid for `camera`, against a feature map of `feat_hw`.
-pub fn view_index(cfg: &ReleasedConfig, camera: &ReleasedCamera, feat_hw: [i64; 2]) -> Result<ViewIndex> {
+pub fn view_index(
+    cfg: &ReleasedConfig,
+    camera: &ReleasedCamera,
+    feat_hw: [i64; 2],
+) -> Result<ViewIndex> {
     let [xh, yh, zh] = cfg.feature_grid();
     let [crop_h, crop_w] = cfg.image_crop;
     let [h, w] = feat_hw;
     if (crop_h - 1) / IMAGE_STRIDE >= h || (crop_w - 1) / IMAGE_STRIDE >= w {
-        return Err(input_error("image features", format!("map {h} x {w} does not cover the crop {crop_h} x {crop_w} at stride {IMAGE_STRIDE}")));
+        return Err(input_error(
+            "image features",
+            format!(
+                "map {h} x {w} does not cover the crop {crop_h} x {crop_w} at stride {IMAGE_STRIDE}"
+            ),
+        ));
     }
     // float32 voxel centres, as released (0.4 m = two label voxels)
     let size = (2.0 * cfg.voxel_size) as f32;
     let origin = cfg.grid_origin().map(|o| o as f32);
     let tr = camera.velo_to_cam;
     // K rounded to float32, then used in float64
-    let k: [[f64; 3]; 3] = std::array::from_fn(|i| std::array::from_fn(|j| camera.p2[i][j] as f32 as f64));
+    let k: [[f64; 3]; 3] =
+        std::array::from_fn(|i| std::array::from_fn(|j| camera.p2[i][j] as f32 as f64));
     let n = (xh * yh * zh) as usize;
     let mut pixel = Vec::with_capacity(2 * n);
     let mut in_view = Vec::with_capacity(n);
@@ -64,7 +74,11 @@ pub fn view_index(cfg: &ReleasedConfig, camera: &ReleasedCamera, feat_hw: [i64; 
                 pixel.push(u);
                 pixel.push(v);
                 in_view.push(seen);
-                gather.push(if seen { (v / IMAGE_STRIDE) * w + u / IMAGE_STRIDE } else { h * w });
+                gather.push(if seen {
+                    (v / IMAGE_STRIDE) * w + u / IMAGE_STRIDE
+                } else {
+                    h * w
+                });
             }
         }
     }
@@ -91,9 +105,21 @@ pub fn lift_features(features: &Tensor, view: &ViewIndex, grid: [i64; 3]) -> Res
     let (c, hw) = (size[0], size[1] * size[2]);
     let n = grid.iter().product::<i64>();
     if view.gather.size() != [n] {
-        return Err(shape_error("view gather index", format!("[{n}]"), view.gather.size()));
+        return Err(shape_error(
+            "view gather index",
+            format!("[{n}]"),
+            view.gather.size(),
+        ));
     }
-    let flat = Tensor::cat(&[features.reshape([c, hw]), Tensor::zeros([c, 1], (features.kind(), features.device()))], 1);
+    let flat = Tensor::cat(
+        &[
+            features.reshape([c, hw]),
+            Tensor::zeros([c, 1], (features.kind(), features.device())),
+        ],
+        1,
+    );
     let index = view.gather.to_device(features.device());
-    Ok(flat.index_select(1, &index).view([c, grid[0], grid[1], grid[2]]))
+    Ok(flat
+        .index_select(1, &index)
+        .view([c, grid[0], grid[1], grid[2]]))
 }

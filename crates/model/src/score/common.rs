@@ -81,7 +81,6 @@ pub(crate) fn empty_to_grid_min(s: &Tensor, empty: &Tensor) -> Tensor {
     m.expand_as(s).where_self(empty, s)
 }
 
-
 /// Top-2 softmax gap p1 - p2 per voxel from class-major logits, without materialising the
 /// softmax: (exp(l1 - lse) - exp(l2 - lse)), l2 the maximum with the arg-max entry masked
 /// (a tie at the top gives 0).

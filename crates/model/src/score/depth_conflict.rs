@@ -60,10 +60,17 @@ pub fn conflicting_voxels(pred: &Tensor, hits: &Tensor, rule: &DepthConflict) ->
         return Err(shape_error("predicted classes", "[X, Y, Z]", s));
     }
     if hits.size() != s {
-        return Err(shape_error("label_hits", format!("{s:?} (the logits' grid)"), hits.size()));
+        return Err(shape_error(
+            "label_hits",
+            format!("{s:?} (the logits' grid)"),
+            hits.size(),
+        ));
     }
     if hits.kind() != Kind::Uint8 {
-        return Err(input_error("label_hits", format!("uint8 points per voxel expected, got {:?}", hits.kind())));
+        return Err(input_error(
+            "label_hits",
+            format!("uint8 points per voxel expected, got {:?}", hits.kind()),
+        ));
     }
     let device = pred.device();
     let hits = hits.to_device(device);
@@ -76,7 +83,9 @@ pub fn conflicting_voxels(pred: &Tensor, hits: &Tensor, rule: &DepthConflict) ->
     }
     let z = Tensor::arange(s[2], (Kind::Int64, device)).view([1, 1, s[2]]);
     // The highest ground voxel of each column, -1 where the column has none.
-    let top = z.where_self(&ground, &Tensor::from(-1i64).to_device(device)).amax([2], true);
+    let top = z
+        .where_self(&ground, &Tensor::from(-1i64).to_device(device))
+        .amax([2], true);
     let above = &z - &top;
     Ok(pred
         .eq(0)
@@ -91,13 +100,22 @@ pub fn conflicting_voxels(pred: &Tensor, hits: &Tensor, rule: &DepthConflict) ->
 /// voxels unchanged. `pred` are the logits' predicted classes ([`super::predicted_classes`]),
 /// which the caller holds anyway. Returns the logits for the scores and the number of voxels
 /// changed.
-pub fn occupy_depth_conflicts(logits: &Tensor, pred: &Tensor, hits: &Tensor, rule: &DepthConflict) -> Result<(Tensor, i64)> {
+pub fn occupy_depth_conflicts(
+    logits: &Tensor,
+    pred: &Tensor,
+    hits: &Tensor,
+    rule: &DepthConflict,
+) -> Result<(Tensor, i64)> {
     let s = logits.size();
     if s.len() != 4 || s[0] < 2 {
         return Err(shape_error("logits", "[K, X, Y, Z] with K >= 2", s));
     }
     if pred.size() != s[1..] {
-        return Err(shape_error("predicted classes", format!("{:?} (the logits' grid)", &s[1..]), pred.size()));
+        return Err(shape_error(
+            "predicted classes",
+            format!("{:?} (the logits' grid)", &s[1..]),
+            pred.size(),
+        ));
     }
     let mask = conflicting_voxels(pred, hits, rule)?;
     let n = mask.sum(Kind::Int64).int64_value(&[]);
@@ -107,7 +125,10 @@ pub fn occupy_depth_conflicts(logits: &Tensor, pred: &Tensor, hits: &Tensor, rul
     let k = logits.size()[0];
     let best_occupied = logits.narrow(0, 1, k - 1).amax([0], false);
     let empty = (best_occupied - EMPTY_GAP).where_self(&mask, &logits.get(0));
-    Ok((Tensor::cat(&[empty.unsqueeze(0), logits.narrow(0, 1, k - 1)], 0), n))
+    Ok((
+        Tensor::cat(&[empty.unsqueeze(0), logits.narrow(0, 1, k - 1)], 0),
+        n,
+    ))
 }
 
 #[cfg(test)]
@@ -134,7 +155,11 @@ mod tests {
     }
 
     fn rule(points: u8, max_voxels: i64) -> DepthConflict {
-        DepthConflict { min_points: points, max_voxels, ground_classes: SEMANTIC_KITTI_GROUND.to_vec() }
+        DepthConflict {
+            min_points: points,
+            max_voxels,
+            ground_classes: SEMANTIC_KITTI_GROUND.to_vec(),
+        }
     }
 
     fn flags(t: &Tensor) -> Vec<bool> {
@@ -150,7 +175,12 @@ mod tests {
         let m = conflicting_voxels(&predicted_classes(&logits), &hits, &rule(5, 2)).unwrap();
         // z 2 (1 above, 9 points): taken; z 3 (2 above, 4 points): too few; z 4 (3 above): too
         // high; road voxels are not empty; column 1 has no ground.
-        assert_eq!(flags(&m), [false, false, true, false, false, false, false, false, false, false, false, false]);
+        assert_eq!(
+            flags(&m),
+            [
+                false, false, true, false, false, false, false, false, false, false, false, false
+            ]
+        );
         let m = conflicting_voxels(&predicted_classes(&logits), &hits, &rule(4, 3)).unwrap();
         assert_eq!(flags(&m)[..6], [false, false, true, true, true, false]);
     }
@@ -160,22 +190,38 @@ mod tests {
         // Road at z 0, a car at z 1, empty z 2: the highest ground voxel is z 0, so z 2 is 2 above.
         let logits = logits_of(&[[ROAD, CAR, 0, 0, 0, 0], [0; 6]]);
         let hits = Tensor::full([1, 2, 6], 20, (Kind::Uint8, Device::Cpu));
-        assert_eq!(flags(&conflicting_voxels(&predicted_classes(&logits), &hits, &rule(1, 1)).unwrap())[..6], [false; 6]);
-        assert_eq!(flags(&conflicting_voxels(&predicted_classes(&logits), &hits, &rule(1, 2)).unwrap())[..6], [false, false, true, false, false, false]);
+        assert_eq!(
+            flags(&conflicting_voxels(&predicted_classes(&logits), &hits, &rule(1, 1)).unwrap())
+                [..6],
+            [false; 6]
+        );
+        assert_eq!(
+            flags(&conflicting_voxels(&predicted_classes(&logits), &hits, &rule(1, 2)).unwrap())
+                [..6],
+            [false, false, true, false, false, false]
+        );
     }
 
     #[test]
     fn taken_voxels_get_their_best_occupied_class_and_nothing_else_changes() {
         let logits = logits_of(&[[ROAD, 0, 0, 0, 0, 0], [ROAD, 0, 0, 0, 0, 0]]);
         let hits = Tensor::from_slice(&[0u8, 7, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0]).view([1, 2, 6]);
-        let (l, n) = occupy_depth_conflicts(&logits, &predicted_classes(&logits), &hits, &rule(5, 4)).unwrap();
+        let (l, n) =
+            occupy_depth_conflicts(&logits, &predicted_classes(&logits), &hits, &rule(5, 4))
+                .unwrap();
         assert_eq!(n, 1);
         let pred = Vec::<i64>::try_from(&l.argmax(0, false).view([-1])).unwrap();
         assert_eq!(pred[..6], [ROAD, CAR, 0, 0, 0, 0]);
         assert_eq!(pred[6..], [ROAD, 0, 0, 0, 0, 0]);
         let diff = (&l - &logits).abs().view([20, -1]);
         let changed = Vec::<f32>::try_from(&diff.sum_dim_intlist(0, false, Kind::Float)).unwrap();
-        assert!(changed.iter().enumerate().all(|(i, &d)| (i == 1) == (d > 0.0)), "{changed:?}");
+        assert!(
+            changed
+                .iter()
+                .enumerate()
+                .all(|(i, &d)| (i == 1) == (d > 0.0)),
+            "{changed:?}"
+        );
         // Only the empty logit moved, to just below the car's 2.0.
         assert!((l.double_value(&[0, 0, 0, 1]) - (2.0 - EMPTY_GAP)).abs() < 1e-6);
     }
@@ -185,7 +231,8 @@ mod tests {
         let logits = logits_of(&[[ROAD, 0, 0, 0, 0, 0], [0; 6]]);
         let hits = Tensor::full([1, 2, 6], 255, (Kind::Uint8, Device::Cpu));
         for r in [rule(0, 4), rule(5, 0)] {
-            let (l, n) = occupy_depth_conflicts(&logits, &predicted_classes(&logits), &hits, &r).unwrap();
+            let (l, n) =
+                occupy_depth_conflicts(&logits, &predicted_classes(&logits), &hits, &r).unwrap();
             assert_eq!(n, 0);
             assert!(l.equal(&logits));
         }
@@ -194,13 +241,29 @@ mod tests {
     #[test]
     fn hits_or_predictions_of_another_grid_or_kind_are_refused_by_name() {
         let logits = logits_of(&[[ROAD, 0, 0, 0, 0, 0], [0; 6]]);
-        let e = conflicting_voxels(&predicted_classes(&logits), &Tensor::zeros([1, 2, 5], (Kind::Uint8, Device::Cpu)), &rule(5, 4)).unwrap_err();
+        let e = conflicting_voxels(
+            &predicted_classes(&logits),
+            &Tensor::zeros([1, 2, 5], (Kind::Uint8, Device::Cpu)),
+            &rule(5, 4),
+        )
+        .unwrap_err();
         assert!(e.to_string().contains("label_hits"), "{e}");
-        let e = conflicting_voxels(&predicted_classes(&logits), &Tensor::zeros([1, 2, 6], (Kind::Float, Device::Cpu)), &rule(5, 4)).unwrap_err();
+        let e = conflicting_voxels(
+            &predicted_classes(&logits),
+            &Tensor::zeros([1, 2, 6], (Kind::Float, Device::Cpu)),
+            &rule(5, 4),
+        )
+        .unwrap_err();
         assert!(e.to_string().contains("uint8"), "{e}");
         // Predicted classes of another grid than the logits' are refused too.
         let hits = Tensor::zeros([1, 2, 6], (Kind::Uint8, Device::Cpu));
-        let e = occupy_depth_conflicts(&logits, &Tensor::zeros([1, 2, 5], (Kind::Int64, Device::Cpu)), &hits, &rule(5, 4)).unwrap_err();
+        let e = occupy_depth_conflicts(
+            &logits,
+            &Tensor::zeros([1, 2, 5], (Kind::Int64, Device::Cpu)),
+            &hits,
+            &rule(5, 4),
+        )
+        .unwrap_err();
         assert!(e.to_string().contains("predicted classes"), "{e}");
     }
 }

@@ -123,19 +123,20 @@ pub(crate) fn local_logit_raw(
 fn per_class_minmax(lp_raw: &Tensor, pred: &Tensor, occupied: &Tensor, k: i64) -> Tensor {
     let dev = lp_raw.device();
     let inf = f64::INFINITY;
-    let mn =
-        Tensor::full([k], inf, (Kind::Float, dev)).index_reduce(0, pred, lp_raw, "amin", true);
+    let mn = Tensor::full([k], inf, (Kind::Float, dev)).index_reduce(0, pred, lp_raw, "amin", true);
     let mx =
         Tensor::full([k], -inf, (Kind::Float, dev)).index_reduce(0, pred, lp_raw, "amax", true);
-    let cnt =
-        Tensor::zeros([k], (Kind::Float, dev)).index_add(0, pred, &Tensor::ones_like(lp_raw));
+    let cnt = Tensor::zeros([k], (Kind::Float, dev)).index_add(0, pred, &Tensor::ones_like(lp_raw));
     let (mn_i, mx_i, cnt_i) = (
         mn.index_select(0, pred),
         mx.index_select(0, pred),
         cnt.index_select(0, pred),
     );
     let range = &mx_i - &mn_i;
-    let ok = cnt_i.gt(1.0).logical_and(&range.gt(0.0)).logical_and(occupied);
+    let ok = cnt_i
+        .gt(1.0)
+        .logical_and(&range.gt(0.0))
+        .logical_and(occupied);
     ((lp_raw - &mn_i) / range.clamp_min(f64::MIN_POSITIVE)).where_self(&ok, &lp_raw.zeros_like())
 }
 

@@ -7,7 +7,9 @@
 use tch::Tensor;
 
 use super::echo_ood::{EchoPart, echo_ood_components};
-use super::{ScoreMethod, ScoreOptions, floor_unseen, occupy_depth_conflicts, predicted_classes, score};
+use super::{
+    ScoreMethod, ScoreOptions, floor_unseen, occupy_depth_conflicts, predicted_classes, score,
+};
 use crate::error::{Result, input_error};
 
 /// What [`score_frame`] scores: every tensor unbatched, on one device.
@@ -59,7 +61,12 @@ pub fn score_frame(inputs: &ScoreInputs<'_>, opts: &ScoreOptions) -> Result<Scor
         let classes = predicted_classes(inputs.logits);
         let rule = opts.depth_conflict_rule(inputs.voxel_size);
         let scored_logits = if rule.is_on() {
-            let hits = inputs.hits.ok_or_else(|| input_error("label_hits", "the depth-conflict rule needs the depth points per label voxel"))?;
+            let hits = inputs.hits.ok_or_else(|| {
+                input_error(
+                    "label_hits",
+                    "the depth-conflict rule needs the depth points per label voxel",
+                )
+            })?;
             Some(occupy_depth_conflicts(inputs.logits, &classes, hits, &rule)?.0)
         } else {
             None
@@ -68,11 +75,20 @@ pub fn score_frame(inputs: &ScoreInputs<'_>, opts: &ScoreOptions) -> Result<Scor
         let seen = match (opts.needs_seen(), inputs.seen) {
             (false, _) => None,
             (true, Some(s)) => Some(s),
-            (true, None) => return Err(input_error("seen", "the unseen-space floor needs the frame's seen space")),
+            (true, None) => {
+                return Err(input_error(
+                    "seen",
+                    "the unseen-space floor needs the frame's seen space",
+                ));
+            }
         };
         let components = if opts.needs_features() {
-            let f = inputs.features.ok_or_else(|| input_error("features", "EchoOOD needs the refined features"))?;
-            let p = inputs.prototypes.ok_or_else(|| input_error("prototypes", "EchoOOD needs the global prototypes"))?;
+            let f = inputs
+                .features
+                .ok_or_else(|| input_error("features", "EchoOOD needs the refined features"))?;
+            let p = inputs
+                .prototypes
+                .ok_or_else(|| input_error("prototypes", "EchoOOD needs the global prototypes"))?;
             Some(echo_ood_components(logits, f, p, opts)?)
         } else {
             None
@@ -98,6 +114,10 @@ pub fn score_frame(inputs: &ScoreInputs<'_>, opts: &ScoreOptions) -> Result<Scor
         if scores.is_empty() {
             return Err(input_error("methods", "no score to compute"));
         }
-        Ok(ScoredFrame { classes, scores, scored_logits })
+        Ok(ScoredFrame {
+            classes,
+            scores,
+            scored_logits,
+        })
     })
 }

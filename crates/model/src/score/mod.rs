@@ -20,11 +20,15 @@ use tch::Tensor;
 use crate::error::{Result, shape_error};
 
 pub use baselines::{ass, energy, entropy, max_logit, msp};
-pub use depth_conflict::{DepthConflict, SEMANTIC_KITTI_GROUND, conflicting_voxels, occupy_depth_conflicts};
+pub use depth_conflict::{
+    DepthConflict, SEMANTIC_KITTI_GROUND, conflicting_voxels, occupy_depth_conflicts,
+};
 pub use echo_ood::{EchoComponents, EchoPart, echo_ood, echo_ood_components};
 pub use frame::{ScoreInputs, ScoredFrame, score_frame};
 pub use names::{CueNorm, LogitCue, ScoreMethod, UnknownScoreMethod, Unseen};
-pub use options::{DEFAULT_DEPTH_CONFLICT_HEIGHT, DEMO_DEPTH_CONFLICT, ScoreOptionError, ScoreOptions};
+pub use options::{
+    DEFAULT_DEPTH_CONFLICT_HEIGHT, DEMO_DEPTH_CONFLICT, ScoreOptionError, ScoreOptions,
+};
 
 /// Sets the voxels of `scores` [X, Y, Z] outside `seen` (bool, same shape) to the grid's
 /// minimum score, taken before the assignment ([`Unseen::Floor`]).
@@ -42,7 +46,10 @@ pub fn floor_unseen(scores: &Tensor, seen: &Tensor) -> Result<Tensor> {
             format!("bool mask expected, got {:?}", seen.kind()),
         ));
     }
-    Ok(common::empty_to_grid_min(scores, &seen.to_device(scores.device()).logical_not()))
+    Ok(common::empty_to_grid_min(
+        scores,
+        &seen.to_device(scores.device()).logical_not(),
+    ))
 }
 
 /// Computes `method`; `features` and `prototypes` are required for `echo` only.
@@ -118,10 +125,16 @@ mod unseen_rule {
         let s = Tensor::from_slice(&[0.5f32, -1.0, 2.0, 0.25]).view([2, 2, 1]);
         let seen = Tensor::from_slice(&[true, true, false, false]).view([2, 2, 1]);
         let f = floor_unseen(&s, &seen).unwrap();
-        assert_eq!(Vec::<f32>::try_from(&f.view([-1])).unwrap(), [0.5, -1.0, -1.0, -1.0]);
+        assert_eq!(
+            Vec::<f32>::try_from(&f.view([-1])).unwrap(),
+            [0.5, -1.0, -1.0, -1.0]
+        );
         // Nothing seen: the whole grid at the minimum; everything seen: unchanged.
         let none = Tensor::zeros([2, 2, 1], (Kind::Bool, Device::Cpu));
-        assert_eq!(Vec::<f32>::try_from(&floor_unseen(&s, &none).unwrap().view([-1])).unwrap(), [-1.0; 4]);
+        assert_eq!(
+            Vec::<f32>::try_from(&floor_unseen(&s, &none).unwrap().view([-1])).unwrap(),
+            [-1.0; 4]
+        );
         assert!(floor_unseen(&s, &none.logical_not()).unwrap().equal(&s));
     }
 
@@ -146,7 +159,9 @@ mod prediction {
         let l = Tensor::randn([5, 4, 3, 2], (Kind::Float, Device::Cpu));
         assert!(predicted_classes(&l).equal(&l.argmax(0, false)));
         // Exact ties: classes 1 and 3 share the top in every voxel; all five tie in voxel 0.
-        let t = Tensor::from_slice(&[0f32, 2.0, 1.0, 2.0, 0.0]).view([5, 1]).repeat([1, 6]);
+        let t = Tensor::from_slice(&[0f32, 2.0, 1.0, 2.0, 0.0])
+            .view([5, 1])
+            .repeat([1, 6]);
         let _ = t.get(0).get(0).fill_(2.0);
         let _ = t.get(2).get(0).fill_(2.0);
         let _ = t.get(4).get(0).fill_(2.0);

@@ -6,7 +6,19 @@ use serde::{Deserialize, Serialize};
 
 /// A score by name. The first of [`ScoreOptions::methods`] is the run's primary score
 /// (written to `ood/` and evaluated).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Hash,
+    PartialOrd,
+    Ord,
+    Serialize,
+    Deserialize,
+    clap::ValueEnum,
+)]
 pub enum ScoreMethod {
     /// EchoOOD (Eqs. 15-19): the max fusion of its three cues.
     #[serde(rename = "echo")]
@@ -79,7 +91,13 @@ impl ScoreMethod {
     /// Whether the method is EchoOOD or one of its cues (it needs the features and the
     /// prototypes).
     pub fn needs_features(self) -> bool {
-        matches!(self, ScoreMethod::Echo | ScoreMethod::EchoGlobal | ScoreMethod::EchoLocalProto | ScoreMethod::EchoLocalLogit)
+        matches!(
+            self,
+            ScoreMethod::Echo
+                | ScoreMethod::EchoGlobal
+                | ScoreMethod::EchoLocalProto
+                | ScoreMethod::EchoLocalLogit
+        )
     }
 }
 
@@ -99,7 +117,12 @@ pub struct UnknownScoreMethod {
 impl std::fmt::Display for UnknownScoreMethod {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         let valid: Vec<&str> = ScoreMethod::ALL.iter().map(|m| m.name()).collect();
-        write!(f, "unknown score method `{}`; valid names: {}", self.name, valid.join(", "))
+        write!(
+            f,
+            "unknown score method `{}`; valid names: {}",
+            self.name,
+            valid.join(", ")
+        )
     }
 }
 
@@ -109,12 +132,19 @@ impl std::str::FromStr for ScoreMethod {
     type Err = UnknownScoreMethod;
     fn from_str(s: &str) -> Result<ScoreMethod, UnknownScoreMethod> {
         let key = s.trim().to_ascii_lowercase();
-        ScoreMethod::ALL.into_iter().find(|m| m.name() == key).ok_or_else(|| UnknownScoreMethod { name: s.to_string() })
+        ScoreMethod::ALL
+            .into_iter()
+            .find(|m| m.name() == key)
+            .ok_or_else(|| UnknownScoreMethod {
+                name: s.to_string(),
+            })
     }
 }
 
 /// Which form of EchoOOD's local logit cue (Eq. 15).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize, clap::ValueEnum,
+)]
 #[serde(rename_all = "kebab-case")]
 pub enum LogitCue {
     /// As released: 1 - cos(l_i, mean(l_i) * 1) per voxel (= 1 - |mu| / sqrt(mu^2 + sigma^2)).
@@ -137,7 +167,9 @@ impl LogitCue {
 }
 
 /// How EchoOOD normalises its three cues before the max fusion (Eq. 19).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize, clap::ValueEnum,
+)]
 #[serde(rename_all = "kebab-case")]
 pub enum CueNorm {
     /// As released: the global prototype cue min-max over the whole grid, predicted-empty
@@ -165,7 +197,9 @@ impl CueNorm {
 
 /// What a score map says about voxels the camera did not see in this frame (a product rule,
 /// not the paper's method; [`crate::seen`] defines the seen space).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize, clap::ValueEnum,
+)]
 #[serde(rename_all = "kebab-case")]
 pub enum Unseen {
     /// Every voxel keeps its score (EchoOOD and the baselines as published).
@@ -185,4 +219,3 @@ impl Unseen {
         }
     }
 }
-

@@ -83,7 +83,12 @@ impl ScoreOptions {
     /// The demo's options: EchoOOD with the paper's logit cue, the unseen space floored and the
     /// depth conflicts of [`DEMO_DEPTH_CONFLICT`] points scored as occupied.
     pub fn demo() -> ScoreOptions {
-        ScoreOptions { logit_cue: LogitCue::ClassMean, unseen: Unseen::Floor, depth_conflict: DEMO_DEPTH_CONFLICT, ..ScoreOptions::default() }
+        ScoreOptions {
+            logit_cue: LogitCue::ClassMean,
+            unseen: Unseen::Floor,
+            depth_conflict: DEMO_DEPTH_CONFLICT,
+            ..ScoreOptions::default()
+        }
     }
 
     /// The primary score.
@@ -117,13 +122,29 @@ impl ScoreOptions {
 
     /// Checks the options on a grid of `voxel_size` metres.
     pub fn validate(&self, voxel_size: f64) -> std::result::Result<(), ScoreOptionError> {
-        let names = || self.methods.iter().map(|m| m.name()).collect::<Vec<_>>().join(", ");
+        let names = || {
+            self.methods
+                .iter()
+                .map(|m| m.name())
+                .collect::<Vec<_>>()
+                .join(", ")
+        };
         if self.methods.is_empty() {
-            return Err(ScoreOptionError { field: "methods", value: "[]".into(), problem: "no score".into(), fix: "give at least one, e.g. [\"echo\"]".into() });
+            return Err(ScoreOptionError {
+                field: "methods",
+                value: "[]".into(),
+                problem: "no score".into(),
+                fix: "give at least one, e.g. [\"echo\"]".into(),
+            });
         }
         let mut seen = std::collections::BTreeSet::new();
         if let Some(d) = self.methods.iter().find(|m| !seen.insert(**m)) {
-            return Err(ScoreOptionError { field: "methods", value: format!("[{}]", names()), problem: format!("{d} is listed twice"), fix: "list every score once".into() });
+            return Err(ScoreOptionError {
+                field: "methods",
+                value: format!("[{}]", names()),
+                problem: format!("{d} is listed twice"),
+                fix: "list every score once".into(),
+            });
         }
         if !(self.unseen_margin.is_finite() && self.unseen_margin >= 0.0) {
             return Err(ScoreOptionError {
@@ -142,7 +163,12 @@ impl ScoreOptions {
             });
         }
         if !(self.tau_conf.is_finite() && (0.0..1.0).contains(&self.tau_conf)) {
-            return Err(ScoreOptionError { field: "tau_conf", value: self.tau_conf.to_string(), problem: "outside [0, 1)".into(), fix: "give a softmax gap, e.g. 0.1".into() });
+            return Err(ScoreOptionError {
+                field: "tau_conf",
+                value: self.tau_conf.to_string(),
+                problem: "outside [0, 1)".into(),
+                fix: "give a softmax gap, e.g. 0.1".into(),
+            });
         }
         Ok(())
     }
@@ -150,13 +176,23 @@ impl ScoreOptions {
     /// What the run records of these options (MCAP metadata, reports): name -> value.
     pub fn describe(&self) -> Vec<(&'static str, String)> {
         vec![
-            ("score_methods", self.methods.iter().map(|m| m.name()).collect::<Vec<_>>().join(",")),
+            (
+                "score_methods",
+                self.methods
+                    .iter()
+                    .map(|m| m.name())
+                    .collect::<Vec<_>>()
+                    .join(","),
+            ),
             ("logit_cue", self.logit_cue.name().to_owned()),
             ("cue_norm", self.cue_norm.name().to_owned()),
             ("unseen", self.unseen.name().to_owned()),
             ("unseen_margin_m", self.unseen_margin.to_string()),
             ("depth_conflict", self.depth_conflict.to_string()),
-            ("depth_conflict_height_m", self.depth_conflict_height.to_string()),
+            (
+                "depth_conflict_height_m",
+                self.depth_conflict_height.to_string(),
+            ),
         ]
     }
 }
@@ -175,7 +211,10 @@ mod tests {
             assert_eq!(ScoreMethod::from_str(m.name(), false).unwrap(), m);
             assert_eq!(m.name().parse::<ScoreMethod>().unwrap(), m);
         }
-        for (c, n) in [(LogitCue::Voxel, "voxel"), (LogitCue::ClassMean, "class-mean")] {
+        for (c, n) in [
+            (LogitCue::Voxel, "voxel"),
+            (LogitCue::ClassMean, "class-mean"),
+        ] {
             assert_eq!(serde_json::to_string(&c).unwrap(), format!("\"{n}\""));
             assert_eq!(LogitCue::from_str(n, false).unwrap(), c);
             assert_eq!(c.name(), n);
@@ -189,7 +228,10 @@ mod tests {
             assert_eq!(c.name(), n);
         }
         for bad in ["", "Voxel", "class_mean", "paper"] {
-            assert!(serde_json::from_str::<LogitCue>(&format!("\"{bad}\"")).is_err(), "{bad:?}");
+            assert!(
+                serde_json::from_str::<LogitCue>(&format!("\"{bad}\"")).is_err(),
+                "{bad:?}"
+            );
         }
         assert!("echoo".parse::<ScoreMethod>().is_err());
     }
@@ -199,13 +241,33 @@ mod tests {
         let ok = ScoreOptions::default();
         ok.validate(0.2).unwrap();
         ScoreOptions::demo().validate(0.2).unwrap();
-        let e = ScoreOptions { methods: vec![], ..ok.clone() }.validate(0.2).unwrap_err();
+        let e = ScoreOptions {
+            methods: vec![],
+            ..ok.clone()
+        }
+        .validate(0.2)
+        .unwrap_err();
         assert_eq!(e.field, "methods");
-        let e = ScoreOptions { methods: vec![ScoreMethod::Msp, ScoreMethod::Msp], ..ok.clone() }.validate(0.2).unwrap_err();
+        let e = ScoreOptions {
+            methods: vec![ScoreMethod::Msp, ScoreMethod::Msp],
+            ..ok.clone()
+        }
+        .validate(0.2)
+        .unwrap_err();
         assert!(e.to_string().contains("msp is listed twice"), "{e}");
-        let e = ScoreOptions { unseen_margin: -1.0, ..ok.clone() }.validate(0.2).unwrap_err();
+        let e = ScoreOptions {
+            unseen_margin: -1.0,
+            ..ok.clone()
+        }
+        .validate(0.2)
+        .unwrap_err();
         assert_eq!(e.field, "unseen_margin");
-        let e = ScoreOptions { depth_conflict_height: 0.1, ..ok.clone() }.validate(0.2).unwrap_err();
+        let e = ScoreOptions {
+            depth_conflict_height: 0.1,
+            ..ok.clone()
+        }
+        .validate(0.2)
+        .unwrap_err();
         assert!(e.to_string().contains("one voxel (0.2 m)"), "{e}");
     }
 }

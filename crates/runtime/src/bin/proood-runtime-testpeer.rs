@@ -44,25 +44,41 @@ impl Args {
         let mut map = HashMap::new();
         let mut it = rest.iter();
         while let Some(k) = it.next() {
-            let key = k.strip_prefix("--").ok_or_else(|| format!("expected --option, got {k:?}"))?;
+            let key = k
+                .strip_prefix("--")
+                .ok_or_else(|| format!("expected --option, got {k:?}"))?;
             let flag = matches!(key, "record-times" | "digest" | "grow");
-            let value = if flag { "1".to_owned() } else { it.next().ok_or_else(|| format!("--{key} needs a value"))?.clone() };
+            let value = if flag {
+                "1".to_owned()
+            } else {
+                it.next()
+                    .ok_or_else(|| format!("--{key} needs a value"))?
+                    .clone()
+            };
             map.insert(key.to_owned(), value);
         }
         Ok(Args(map))
     }
     fn str(&self, k: &str) -> Result<&str, String> {
-        self.0.get(k).map(String::as_str).ok_or_else(|| format!("missing --{k}"))
+        self.0
+            .get(k)
+            .map(String::as_str)
+            .ok_or_else(|| format!("missing --{k}"))
     }
     fn num(&self, k: &str, default: Option<u64>) -> Result<u64, String> {
         match self.0.get(k) {
-            Some(v) => v.parse().map_err(|_| format!("--{k}: {v:?} is not a number")),
+            Some(v) => v
+                .parse()
+                .map_err(|_| format!("--{k}: {v:?} is not a number")),
             None => default.ok_or_else(|| format!("missing --{k}")),
         }
     }
     fn list(&self, k: &str) -> Result<Vec<u64>, String> {
         match self.0.get(k) {
-            Some(v) => v.split(',').map(|x| x.parse().map_err(|_| format!("--{k}: bad list {v:?}"))).collect(),
+            Some(v) => v
+                .split(',')
+                .map(|x| x.parse().map_err(|_| format!("--{k}: bad list {v:?}")))
+                .collect(),
             None => Ok(Vec::new()),
         }
     }
@@ -80,7 +96,9 @@ impl Args {
 fn main() {
     let argv: Vec<String> = std::env::args().collect();
     let Some(role) = argv.get(1).cloned() else {
-        eprintln!("usage: proood-runtime-testpeer <role> [--option value]... (see the source header)");
+        eprintln!(
+            "usage: proood-runtime-testpeer <role> [--option value]... (see the source header)"
+        );
         std::process::exit(2);
     };
     let args = match Args::parse(&argv[2..]) {
@@ -90,7 +108,10 @@ fn main() {
             std::process::exit(2);
         }
     };
-    let mut report = Report { role: role.clone(), ..Report::default() };
+    let mut report = Report {
+        role: role.clone(),
+        ..Report::default()
+    };
     let result = match role.as_str() {
         "produce" => produce(&args, &mut report),
         "forward" => forward(&args, &mut report),
@@ -119,13 +140,19 @@ fn ready(word: &str) {
 
 fn publisher(args: &Args, max_len: u64) -> Result<ShmPublisher, String> {
     let run = RunPaths::new(args.str("run")?).map_err(|e| e.to_string())?;
-    ShmPublisher::create_with(&run, args.str("out")?, &args.edge_config(max_len)?, args.flag("grow"))
-        .map_err(|e| e.to_string())
+    ShmPublisher::create_with(
+        &run,
+        args.str("out")?,
+        &args.edge_config(max_len)?,
+        args.flag("grow"),
+    )
+    .map_err(|e| e.to_string())
 }
 
 fn subscriber(args: &Args) -> Result<ShmSubscriber, String> {
     let run = RunPaths::new(args.str("run")?).map_err(|e| e.to_string())?;
-    ShmSubscriber::create(&run, args.str("in")?, &args.edge_config(4096)?).map_err(|e| e.to_string())
+    ShmSubscriber::create(&run, args.str("in")?, &args.edge_config(4096)?)
+        .map_err(|e| e.to_string())
 }
 
 fn produce(args: &Args, report: &mut Report) -> Result<(), String> {
@@ -135,11 +162,16 @@ fn produce(args: &Args, report: &mut Report) -> Result<(), String> {
     if args.flag("record-times") {
         source.plan_times_ns = Some(Vec::new());
     }
-    let max = SyntheticSource::layout(len).map_err(|e| e.to_string())?.total_len() as u64;
+    let max = SyntheticSource::layout(len)
+        .map_err(|e| e.to_string())?
+        .total_len() as u64;
     let out = publisher(args, max)?;
     ready("READY");
     let calls = std::rc::Rc::new(std::cell::Cell::new(0));
-    let counted = CountingPublisher { inner: out, calls: calls.clone() };
+    let counted = CountingPublisher {
+        inner: out,
+        calls: calls.clone(),
+    };
     let result = run_stage(&mut source, None, Some(Box::new(counted)));
     report.plan_times_ns = source.plan_times_ns.take().unwrap_or_default();
     report.backpressure_handler_calls = calls.get();
@@ -150,18 +182,27 @@ fn produce(args: &Args, report: &mut Report) -> Result<(), String> {
 fn forward(args: &Args, report: &mut Report) -> Result<(), String> {
     let inp = subscriber(args)?;
     // The output edge is sized for the synthetic frames it forwards.
-    let max = SyntheticSource::layout(args.num("len", None)?).map_err(|e| e.to_string())?.total_len() as u64;
+    let max = SyntheticSource::layout(args.num("len", None)?)
+        .map_err(|e| e.to_string())?
+        .total_len() as u64;
     let out = publisher(args, max)?;
     ready("READY");
     let mut stage = Forward;
-    report.profile = Some(run_stage(&mut stage, Some(Box::new(inp)), Some(Box::new(out))).map_err(|e| e.to_string())?);
+    report.profile = Some(
+        run_stage(&mut stage, Some(Box::new(inp)), Some(Box::new(out)))
+            .map_err(|e| e.to_string())?,
+    );
     Ok(())
 }
 
 fn consume(args: &Args, report: &mut Report) -> Result<(), String> {
     let inp = subscriber(args)?;
     ready("READY");
-    let mut sink = if args.flag("digest") { VerifySink::new().with_digest() } else { VerifySink::new() };
+    let mut sink = if args.flag("digest") {
+        VerifySink::new().with_digest()
+    } else {
+        VerifySink::new()
+    };
     sink.hold = Duration::from_millis(args.num("hold-ms", Some(0))?);
     sink.record_times = args.flag("record-times");
     sink.stall_after = args.0.get("stall-after").and_then(|v| v.parse().ok());
@@ -197,10 +238,16 @@ impl Publisher for CountingPublisher {
     fn connect(&mut self) -> Result<(), proood_runtime::TransportError> {
         self.inner.connect()
     }
-    fn loan(&mut self, len: usize) -> Result<proood_runtime::LoanedMessage, proood_runtime::TransportError> {
+    fn loan(
+        &mut self,
+        len: usize,
+    ) -> Result<proood_runtime::LoanedMessage, proood_runtime::TransportError> {
         self.inner.loan(len)
     }
-    fn send(&mut self, m: proood_runtime::LoanedMessage) -> Result<(), proood_runtime::TransportError> {
+    fn send(
+        &mut self,
+        m: proood_runtime::LoanedMessage,
+    ) -> Result<(), proood_runtime::TransportError> {
         self.inner.send(m)
     }
     fn in_flight(&self) -> usize {
@@ -215,6 +262,9 @@ impl Publisher for CountingPublisher {
 
 fn cleanup(args: &Args) -> Result<(), String> {
     let report = cleanup_run(args.str("run")?).map_err(|e| e.to_string())?;
-    println!("{}", serde_json::to_string_pretty(&report).unwrap_or_default());
+    println!(
+        "{}",
+        serde_json::to_string_pretty(&report).unwrap_or_default()
+    );
     Ok(())
 }

@@ -117,7 +117,9 @@ element!(f64, "f64", DType::F64);
 /// Views `bytes` as `[T]`; `None` if the length or alignment does not fit.
 pub(crate) fn cast_slice<T: Element>(bytes: &[u8]) -> Option<&[T]> {
     let size = core::mem::size_of::<T>();
-    if !bytes.len().is_multiple_of(size) || !(bytes.as_ptr() as usize).is_multiple_of(core::mem::align_of::<T>()) {
+    if !bytes.len().is_multiple_of(size)
+        || !(bytes.as_ptr() as usize).is_multiple_of(core::mem::align_of::<T>())
+    {
         return None;
     }
     // SAFETY: length and alignment checked above; `Element` is only implemented for types
@@ -128,7 +130,9 @@ pub(crate) fn cast_slice<T: Element>(bytes: &[u8]) -> Option<&[T]> {
 /// Mutable counterpart of [`cast_slice`].
 pub(crate) fn cast_slice_mut<T: Element>(bytes: &mut [u8]) -> Option<&mut [T]> {
     let size = core::mem::size_of::<T>();
-    if !bytes.len().is_multiple_of(size) || !(bytes.as_ptr() as usize).is_multiple_of(core::mem::align_of::<T>()) {
+    if !bytes.len().is_multiple_of(size)
+        || !(bytes.as_ptr() as usize).is_multiple_of(core::mem::align_of::<T>())
+    {
         return None;
     }
     // SAFETY: as in `cast_slice`; the exclusive borrow of `bytes` is moved into the result.

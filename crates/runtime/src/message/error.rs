@@ -7,7 +7,9 @@ use super::DType;
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum LayoutError {
     /// More tensors than the header has slots for.
-    #[error("message layout: {count} tensors given, at most {max} fit in one message; split the output into fewer, larger tensors")]
+    #[error(
+        "message layout: {count} tensors given, at most {max} fit in one message; split the output into fewer, larger tensors"
+    )]
     TooManyTensors {
         /// Tensors given.
         count: usize,
@@ -23,7 +25,9 @@ pub enum LayoutError {
         problem: &'static str,
     },
     /// Two tensors share a name.
-    #[error("message layout: tensor name {name:?} is used twice; names within a message must be unique")]
+    #[error(
+        "message layout: tensor name {name:?} is used twice; names within a message must be unique"
+    )]
     DuplicateName {
         /// The repeated name.
         name: String,
@@ -39,7 +43,9 @@ pub enum LayoutError {
         max: usize,
     },
     /// The byte size of the message does not fit in 64 bits / the address space.
-    #[error("message layout: tensor {name:?} with shape {shape:?} ({dtype}) makes the message larger than addressable memory")]
+    #[error(
+        "message layout: tensor {name:?} with shape {shape:?} ({dtype}) makes the message larger than addressable memory"
+    )]
     TooLarge {
         /// Tensor name.
         name: String,
@@ -50,7 +56,9 @@ pub enum LayoutError {
     },
     /// The buffer handed to [`MessageLayout::write`](super::MessageLayout::write) has the
     /// wrong length.
-    #[error("message layout: the buffer has {found} bytes, the layout needs exactly {expected}; loan the buffer with MessageLayout::total_len()")]
+    #[error(
+        "message layout: the buffer has {found} bytes, the layout needs exactly {expected}; loan the buffer with MessageLayout::total_len()"
+    )]
     BufferLen {
         /// `total_len()` of the layout.
         expected: usize,
@@ -58,7 +66,9 @@ pub enum LayoutError {
         found: usize,
     },
     /// The buffer does not start on a 64-byte boundary.
-    #[error("message layout: the buffer starts at address {addr:#x}, which is not 64-byte aligned; use a transport loan or an AlignedBuf")]
+    #[error(
+        "message layout: the buffer starts at address {addr:#x}, which is not 64-byte aligned; use a transport loan or an AlignedBuf"
+    )]
     Misaligned {
         /// Start address.
         addr: usize,
@@ -96,13 +106,17 @@ pub enum ParseError {
         need: usize,
     },
     /// The buffer start is not 64-byte aligned.
-    #[error("message: buffer starts at {addr:#x}, not 64-byte aligned; messages must be parsed in place from a transport sample or an AlignedBuf")]
+    #[error(
+        "message: buffer starts at {addr:#x}, not 64-byte aligned; messages must be parsed in place from a transport sample or an AlignedBuf"
+    )]
     MisalignedBuffer {
         /// Start address.
         addr: usize,
     },
     /// Wrong magic bytes.
-    #[error("message: magic bytes are {found:?}, expected {expected:?} (not a proood frame message)")]
+    #[error(
+        "message: magic bytes are {found:?}, expected {expected:?} (not a proood frame message)"
+    )]
     BadMagic {
         /// Found.
         found: [u8; 8],
@@ -110,7 +124,9 @@ pub enum ParseError {
         expected: [u8; 8],
     },
     /// Unknown format version.
-    #[error("message: format version {found}, this build reads version {expected}; run every stage from the same build")]
+    #[error(
+        "message: format version {found}, this build reads version {expected}; run every stage from the same build"
+    )]
     UnsupportedVersion {
         /// Found.
         found: u32,
@@ -166,7 +182,9 @@ pub enum ParseError {
         max: usize,
     },
     /// A control message (end of stream / failed frame) carries tensors.
-    #[error("message: flags {flags:#x} mark a control message, which must carry no tensors, but n_tensors is {count}")]
+    #[error(
+        "message: flags {flags:#x} mark a control message, which must carry no tensors, but n_tensors is {count}"
+    )]
     TensorsInControlMessage {
         /// Flags.
         flags: u32,
@@ -226,7 +244,9 @@ pub enum ParseError {
         dtype: DType,
     },
     /// Byte length disagrees with shape and dtype.
-    #[error("message: tensor {name:?}: shape {shape:?} of {dtype} needs {expected} bytes, descriptor says {found}")]
+    #[error(
+        "message: tensor {name:?}: shape {shape:?} of {dtype} needs {expected} bytes, descriptor says {found}"
+    )]
     LenMismatch {
         /// Name.
         name: String,
@@ -248,7 +268,9 @@ pub enum ParseError {
         offset: u64,
     },
     /// Tensor bytes lie inside the header or past the end of the message.
-    #[error("message: tensor {name:?}: bytes {offset}..{offset}+{len} are outside the tensor area {header_len}..{total_len}")]
+    #[error(
+        "message: tensor {name:?}: bytes {offset}..{offset}+{len} are outside the tensor area {header_len}..{total_len}"
+    )]
     OutOfBounds {
         /// Name.
         name: String,
@@ -295,7 +317,9 @@ pub enum ParseError {
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum MissingTensor {
     /// No such name.
-    #[error("frame {sequence}/{frame}: no tensor {name:?} in the message (it has {available:?}); does the upstream stage produce it?")]
+    #[error(
+        "frame {sequence}/{frame}: no tensor {name:?} in the message (it has {available:?}); does the upstream stage produce it?"
+    )]
     Absent {
         /// Name asked for.
         name: String,

@@ -6,7 +6,9 @@
 //! field by field (see [`super::view`]).
 
 #[cfg(target_endian = "big")]
-compile_error!("the proood message format is defined as little-endian; big-endian hosts are not supported");
+compile_error!(
+    "the proood message format is defined as little-endian; big-endian hosts are not supported"
+);
 
 /// One tensor slot of the header. Unused slots (index >= `n_tensors`) are all zero.
 #[repr(C)]
@@ -116,7 +118,9 @@ impl MessageHeader {
 }
 
 /// Flag bits of a message.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Clone, Copy, Debug, Default, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize,
+)]
 pub struct Flags(pub u32);
 
 impl Flags {

@@ -7,11 +7,11 @@
 //! padding between tensors, so two producers that write the same tensor bytes produce
 //! byte-identical messages on either transport.
 
-use super::dtype::{cast_slice_mut, Element};
+use super::dtype::{Element, cast_slice_mut};
 use super::header::{Flags, MessageHeader, TensorDescriptor};
 use super::{
-    align_up, DType, LayoutError, ALIGN, FORMAT_VERSION, HEADER_LEN, MAGIC, MAX_DIMS,
-    MAX_NAME_LEN, MAX_REASON_LEN, MAX_TENSORS,
+    ALIGN, DType, FORMAT_VERSION, HEADER_LEN, LayoutError, MAGIC, MAX_DIMS, MAX_NAME_LEN,
+    MAX_REASON_LEN, MAX_TENSORS, align_up,
 };
 
 /// Name, dtype and shape of one output tensor.
@@ -28,7 +28,11 @@ pub struct TensorSpec {
 impl TensorSpec {
     /// A spec from borrowed parts.
     pub fn new(name: &str, dtype: DType, shape: &[u64]) -> TensorSpec {
-        TensorSpec { name: name.to_owned(), dtype, shape: shape.to_vec() }
+        TensorSpec {
+            name: name.to_owned(),
+            dtype,
+            shape: shape.to_vec(),
+        }
     }
 }
 
@@ -49,17 +53,32 @@ pub struct FrameMeta {
 impl FrameMeta {
     /// An ordinary data frame.
     pub fn frame(sequence: u64, frame: u64) -> FrameMeta {
-        FrameMeta { sequence, frame, flags: Flags::NONE, reason: None }
+        FrameMeta {
+            sequence,
+            frame,
+            flags: Flags::NONE,
+            reason: None,
+        }
     }
 
     /// The end-of-stream marker.
     pub fn end_of_stream(sequence: u64, frame: u64) -> FrameMeta {
-        FrameMeta { sequence, frame, flags: Flags::END_OF_STREAM, reason: None }
+        FrameMeta {
+            sequence,
+            frame,
+            flags: Flags::END_OF_STREAM,
+            reason: None,
+        }
     }
 
     /// A failed frame with its reason.
     pub fn failed(sequence: u64, frame: u64, reason: &str) -> FrameMeta {
-        FrameMeta { sequence, frame, flags: Flags::FRAME_FAILED, reason: Some(reason.to_owned()) }
+        FrameMeta {
+            sequence,
+            frame,
+            flags: Flags::FRAME_FAILED,
+            reason: Some(reason.to_owned()),
+        }
     }
 }
 
@@ -83,14 +102,19 @@ impl MessageLayout {
     /// at the following multiple of 64. Validates names, dims and sizes.
     pub fn new(specs: &[TensorSpec]) -> Result<MessageLayout, LayoutError> {
         if specs.len() > MAX_TENSORS {
-            return Err(LayoutError::TooManyTensors { count: specs.len(), max: MAX_TENSORS });
+            return Err(LayoutError::TooManyTensors {
+                count: specs.len(),
+                max: MAX_TENSORS,
+            });
         }
         let mut tensors = Vec::with_capacity(specs.len());
         let mut cursor = HEADER_LEN as u64;
         for (i, spec) in specs.iter().enumerate() {
             check_name(&spec.name)?;
             if specs[..i].iter().any(|s| s.name == spec.name) {
-                return Err(LayoutError::DuplicateName { name: spec.name.clone() });
+                return Err(LayoutError::DuplicateName {
+                    name: spec.name.clone(),
+                });
             }
             if spec.shape.len() > MAX_DIMS {
                 return Err(LayoutError::TooManyDims {
@@ -115,15 +139,25 @@ impl MessageLayout {
             if end > isize::MAX as u64 {
                 return Err(too_large());
             }
-            tensors.push(Placed { spec: spec.clone(), offset: offset as usize, len: len as usize });
+            tensors.push(Placed {
+                spec: spec.clone(),
+                offset: offset as usize,
+                len: len as usize,
+            });
             cursor = end;
         }
-        Ok(MessageLayout { tensors, total_len: cursor as usize })
+        Ok(MessageLayout {
+            tensors,
+            total_len: cursor as usize,
+        })
     }
 
     /// A message without tensors (end of stream, failed frame).
     pub fn control() -> MessageLayout {
-        MessageLayout { tensors: Vec::new(), total_len: HEADER_LEN }
+        MessageLayout {
+            tensors: Vec::new(),
+            total_len: HEADER_LEN,
+        }
     }
 
     /// Length of the whole message: the number of bytes to loan.
@@ -198,7 +232,10 @@ impl MessageLayout {
         buf: &'b mut [u8],
     ) -> Result<MessageWriter<'b>, LayoutError> {
         if buf.len() != self.total_len {
-            return Err(LayoutError::BufferLen { expected: self.total_len, found: buf.len() });
+            return Err(LayoutError::BufferLen {
+                expected: self.total_len,
+                found: buf.len(),
+            });
         }
         let addr = buf.as_ptr() as usize;
         if !addr.is_multiple_of(ALIGN) {
@@ -227,7 +264,10 @@ fn check_name(name: &str) -> Result<(), LayoutError> {
         None
     };
     match problem {
-        Some(problem) => Err(LayoutError::BadName { name: name.to_owned(), problem }),
+        Some(problem) => Err(LayoutError::BadName {
+            name: name.to_owned(),
+            problem,
+        }),
         None => Ok(()),
     }
 }
@@ -261,28 +301,37 @@ impl<'b> MessageWriter<'b> {
 
     /// Bytes of tensor `index`.
     pub fn tensor_mut(&mut self, index: usize) -> Result<&mut [u8], LayoutError> {
-        let (offset, len) = self.layout.placement(index).ok_or_else(|| LayoutError::NoSuchTensor {
-            what: format!("#{index}"),
-            available: self.layout.names(),
-        })?;
+        let (offset, len) =
+            self.layout
+                .placement(index)
+                .ok_or_else(|| LayoutError::NoSuchTensor {
+                    what: format!("#{index}"),
+                    available: self.layout.names(),
+                })?;
         Ok(&mut self.buf[offset..offset + len])
     }
 
     /// Bytes of the tensor named `name`.
     pub fn tensor_by_name_mut(&mut self, name: &str) -> Result<&mut [u8], LayoutError> {
-        let index = self.layout.index_of(name).ok_or_else(|| LayoutError::NoSuchTensor {
-            what: format!("{name:?}"),
-            available: self.layout.names(),
-        })?;
+        let index = self
+            .layout
+            .index_of(name)
+            .ok_or_else(|| LayoutError::NoSuchTensor {
+                what: format!("{name:?}"),
+                available: self.layout.names(),
+            })?;
         self.tensor_mut(index)
     }
 
     /// Tensor `index` as a typed slice (`f32` for F32, `u16` for U16/F16, `u8` for U8/Bool...).
     pub fn tensor_as_mut<T: Element>(&mut self, index: usize) -> Result<&mut [T], LayoutError> {
-        let spec = self.layout.spec(index).ok_or_else(|| LayoutError::NoSuchTensor {
-            what: format!("#{index}"),
-            available: self.layout.names(),
-        })?;
+        let spec = self
+            .layout
+            .spec(index)
+            .ok_or_else(|| LayoutError::NoSuchTensor {
+                what: format!("#{index}"),
+                available: self.layout.names(),
+            })?;
         if !T::matches(spec.dtype) {
             return Err(LayoutError::WrongElement {
                 name: spec.name.clone(),
@@ -293,7 +342,11 @@ impl<'b> MessageWriter<'b> {
         let (name, dtype) = (spec.name.clone(), spec.dtype);
         let bytes = self.tensor_mut(index)?;
         // Offsets are multiples of 64 and the buffer is 64-aligned, so this cannot fail.
-        cast_slice_mut::<T>(bytes).ok_or(LayoutError::WrongElement { name, dtype, requested: T::NAME })
+        cast_slice_mut::<T>(bytes).ok_or(LayoutError::WrongElement {
+            name,
+            dtype,
+            requested: T::NAME,
+        })
     }
 
     /// The bytes of every tensor at once, as disjoint slices in layout order (to fill them
@@ -339,21 +392,41 @@ mod tests {
     #[test]
     fn invalid_specs_are_rejected_with_the_name() {
         let bad = |specs: &[TensorSpec]| MessageLayout::new(specs).unwrap_err();
-        assert!(matches!(bad(&[TensorSpec::new("", DType::U8, &[1])]), LayoutError::BadName { .. }));
-        let long = "x".repeat(32);
-        assert!(matches!(bad(&[TensorSpec::new(&long, DType::U8, &[1])]), LayoutError::BadName { .. }));
-        assert!(matches!(bad(&[TensorSpec::new("a\0", DType::U8, &[1])]), LayoutError::BadName { .. }));
         assert!(matches!(
-            bad(&[TensorSpec::new("a", DType::U8, &[1]), TensorSpec::new("a", DType::U8, &[1])]),
+            bad(&[TensorSpec::new("", DType::U8, &[1])]),
+            LayoutError::BadName { .. }
+        ));
+        let long = "x".repeat(32);
+        assert!(matches!(
+            bad(&[TensorSpec::new(&long, DType::U8, &[1])]),
+            LayoutError::BadName { .. }
+        ));
+        assert!(matches!(
+            bad(&[TensorSpec::new("a\0", DType::U8, &[1])]),
+            LayoutError::BadName { .. }
+        ));
+        assert!(matches!(
+            bad(&[
+                TensorSpec::new("a", DType::U8, &[1]),
+                TensorSpec::new("a", DType::U8, &[1])
+            ]),
             LayoutError::DuplicateName { .. }
         ));
-        assert!(matches!(bad(&[TensorSpec::new("a", DType::U8, &[1; 7])]), LayoutError::TooManyDims { .. }));
+        assert!(matches!(
+            bad(&[TensorSpec::new("a", DType::U8, &[1; 7])]),
+            LayoutError::TooManyDims { .. }
+        ));
         assert!(matches!(
             bad(&[TensorSpec::new("a", DType::F64, &[u64::MAX / 4, 8])]),
             LayoutError::TooLarge { .. }
         ));
-        let many: Vec<_> = (0..17).map(|i| TensorSpec::new(&format!("t{i}"), DType::U8, &[1])).collect();
-        assert!(matches!(bad(&many), LayoutError::TooManyTensors { count: 17, .. }));
+        let many: Vec<_> = (0..17)
+            .map(|i| TensorSpec::new(&format!("t{i}"), DType::U8, &[1]))
+            .collect();
+        assert!(matches!(
+            bad(&many),
+            LayoutError::TooManyTensors { count: 17, .. }
+        ));
         // 31 bytes of multi-byte characters is fine.
         assert!(MessageLayout::new(&[TensorSpec::new(&"é".repeat(15), DType::U8, &[1])]).is_ok());
     }
@@ -368,7 +441,10 @@ mod tests {
         let mut buf = AlignedBuf::zeroed(l.total_len() + 1).unwrap();
         assert!(matches!(
             l.write(&FrameMeta::frame(0, 0), &mut buf[..]),
-            Err(LayoutError::BufferLen { expected: 1986, found: 1987 })
+            Err(LayoutError::BufferLen {
+                expected: 1986,
+                found: 1987
+            })
         ));
         assert!(matches!(
             l.write(&FrameMeta::frame(0, 0), &mut buf[1..]),
@@ -407,7 +483,8 @@ mod tests {
         let reason = "ü".repeat(150); // 300 bytes
         let h = MessageLayout::control().header(&FrameMeta::failed(0, 0, &reason));
         assert_eq!(h.reason_len, 200);
-        let h = MessageLayout::control().header(&FrameMeta::failed(0, 0, &("a".to_owned() + &reason)));
+        let h =
+            MessageLayout::control().header(&FrameMeta::failed(0, 0, &("a".to_owned() + &reason)));
         assert_eq!(h.reason_len, 199);
         assert!(core::str::from_utf8(&h.reason[..199]).is_ok());
     }

@@ -9,11 +9,11 @@
 //! shape x dtype size == len (no overflow), offset multiple of 64, bytes inside
 //! `HEADER_LEN..total_len`, no two tensors overlapping, bool bytes 0/1; unused slots zero.
 
-use super::dtype::{cast_slice, Element};
+use super::dtype::{Element, cast_slice};
 use super::header::{Flags, MessageHeader, TensorDescriptor};
 use super::{
-    DType, MissingTensor, ParseError, ALIGN, FORMAT_VERSION, HEADER_LEN, MAGIC, MAX_DIMS,
-    MAX_REASON_LEN, MAX_TENSORS,
+    ALIGN, DType, FORMAT_VERSION, HEADER_LEN, MAGIC, MAX_DIMS, MAX_REASON_LEN, MAX_TENSORS,
+    MissingTensor, ParseError,
 };
 
 /// One tensor of a validated message, borrowing the message bytes.
@@ -56,7 +56,11 @@ impl<'a> TensorView<'a> {
     /// The elements as `&[T]`, if `T` matches the dtype (`u16` for U16/F16, `u8` for
     /// U8/Bool).
     pub fn as_slice<T: Element>(&self) -> Option<&'a [T]> {
-        if T::matches(self.dtype) { cast_slice::<T>(self.bytes) } else { None }
+        if T::matches(self.dtype) {
+            cast_slice::<T>(self.bytes)
+        } else {
+            None
+        }
     }
 }
 
@@ -76,44 +80,73 @@ impl<'a> MessageView<'a> {
     /// Validates `bytes` as one complete message (see the module docs for the checks).
     /// `bytes` must start on a 64-byte boundary and be exactly the message.
     pub fn parse(bytes: &'a [u8]) -> Result<MessageView<'a>, ParseError> {
-        let h = MessageHeader::read_from(bytes)
-            .ok_or(ParseError::Truncated { len: bytes.len(), need: HEADER_LEN })?;
+        let h = MessageHeader::read_from(bytes).ok_or(ParseError::Truncated {
+            len: bytes.len(),
+            need: HEADER_LEN,
+        })?;
         let addr = bytes.as_ptr() as usize;
         if !addr.is_multiple_of(ALIGN) {
             return Err(ParseError::MisalignedBuffer { addr });
         }
         if h.magic != MAGIC {
-            return Err(ParseError::BadMagic { found: h.magic, expected: MAGIC });
+            return Err(ParseError::BadMagic {
+                found: h.magic,
+                expected: MAGIC,
+            });
         }
         if h.version != FORMAT_VERSION {
-            return Err(ParseError::UnsupportedVersion { found: h.version, expected: FORMAT_VERSION });
+            return Err(ParseError::UnsupportedVersion {
+                found: h.version,
+                expected: FORMAT_VERSION,
+            });
         }
         if h.header_len as usize != HEADER_LEN {
-            return Err(ParseError::HeaderLen { found: h.header_len, expected: HEADER_LEN as u32 });
+            return Err(ParseError::HeaderLen {
+                found: h.header_len,
+                expected: HEADER_LEN as u32,
+            });
         }
         if h.total_len != bytes.len() as u64 {
-            return Err(ParseError::TotalLen { declared: h.total_len, actual: bytes.len() });
+            return Err(ParseError::TotalLen {
+                declared: h.total_len,
+                actual: bytes.len(),
+            });
         }
         let flags = Flags(h.flags);
         let unknown = h.flags & !Flags::KNOWN.0;
         if unknown != 0 {
-            return Err(ParseError::UnknownFlags { flags: h.flags, unknown });
+            return Err(ParseError::UnknownFlags {
+                flags: h.flags,
+                unknown,
+            });
         }
         if h.reserved != 0 {
-            return Err(ParseError::Reserved { field: "reserved", value: h.reserved as u64 });
+            return Err(ParseError::Reserved {
+                field: "reserved",
+                value: h.reserved as u64,
+            });
         }
         let reason = parse_reason(&h, bytes, flags)?;
         if h.n_tensors as usize > MAX_TENSORS {
-            return Err(ParseError::TooManyTensors { count: h.n_tensors, max: MAX_TENSORS });
+            return Err(ParseError::TooManyTensors {
+                count: h.n_tensors,
+                max: MAX_TENSORS,
+            });
         }
         let count = h.n_tensors as usize;
         let control = flags.contains(Flags::END_OF_STREAM) || flags.contains(Flags::FRAME_FAILED);
         if control && count != 0 {
-            return Err(ParseError::TensorsInControlMessage { flags: h.flags, count: h.n_tensors });
+            return Err(ParseError::TensorsInControlMessage {
+                flags: h.flags,
+                count: h.n_tensors,
+            });
         }
         for (slot, d) in h.tensors.iter().enumerate().skip(count) {
             if *d != TensorDescriptor::EMPTY {
-                return Err(ParseError::NonZeroUnused { slot, field: "unused descriptor slot" });
+                return Err(ParseError::NonZeroUnused {
+                    slot,
+                    field: "unused descriptor slot",
+                });
             }
         }
 
@@ -126,7 +159,11 @@ impl<'a> MessageView<'a> {
             let name = parse_name(bytes, slot)?;
             for (first, other) in tensors[..slot].iter().enumerate() {
                 if other.is_some_and(|t| t.name == name) {
-                    return Err(ParseError::DuplicateName { first, second: slot, name: name.to_owned() });
+                    return Err(ParseError::DuplicateName {
+                        first,
+                        second: slot,
+                        name: name.to_owned(),
+                    });
                 }
             }
             let dtype = DType::from_code(d.dtype).ok_or_else(|| ParseError::UnknownDType {
@@ -136,13 +173,24 @@ impl<'a> MessageView<'a> {
             })?;
             let ndim = d.ndim as usize;
             if ndim > MAX_DIMS {
-                return Err(ParseError::TooManyDims { slot, name: name.to_owned(), ndim: d.ndim, max: MAX_DIMS });
+                return Err(ParseError::TooManyDims {
+                    slot,
+                    name: name.to_owned(),
+                    ndim: d.ndim,
+                    max: MAX_DIMS,
+                });
             }
             if d.reserved != [0; 6] {
-                return Err(ParseError::NonZeroUnused { slot, field: "descriptor reserved bytes" });
+                return Err(ParseError::NonZeroUnused {
+                    slot,
+                    field: "descriptor reserved bytes",
+                });
             }
             if d.shape[ndim..].iter().any(|&x| x != 0) {
-                return Err(ParseError::NonZeroUnused { slot, field: "shape entries past ndim" });
+                return Err(ParseError::NonZeroUnused {
+                    slot,
+                    field: "shape entries past ndim",
+                });
             }
             let shape = &d.shape[..ndim];
             let expected = shape
@@ -164,7 +212,10 @@ impl<'a> MessageView<'a> {
                 });
             }
             if d.offset % ALIGN as u64 != 0 {
-                return Err(ParseError::MisalignedOffset { name: name.to_owned(), offset: d.offset });
+                return Err(ParseError::MisalignedOffset {
+                    name: name.to_owned(),
+                    offset: d.offset,
+                });
             }
             let out_of_bounds = || ParseError::OutOfBounds {
                 name: name.to_owned(),
@@ -178,11 +229,17 @@ impl<'a> MessageView<'a> {
                 return Err(out_of_bounds());
             }
             // In bounds of `bytes` (total_len == bytes.len()), so the conversions are exact.
-            let data = bytes.get(d.offset as usize..end as usize).ok_or_else(out_of_bounds)?;
+            let data = bytes
+                .get(d.offset as usize..end as usize)
+                .ok_or_else(out_of_bounds)?;
             if dtype == DType::Bool
                 && let Some(index) = data.iter().position(|&b| b > 1)
             {
-                return Err(ParseError::InvalidBool { name: name.to_owned(), index, value: data[index] });
+                return Err(ParseError::InvalidBool {
+                    name: name.to_owned(),
+                    index,
+                    value: data[index],
+                });
             }
             if d.len > 0 {
                 spans[n_spans] = (d.offset, end, slot);
@@ -190,19 +247,37 @@ impl<'a> MessageView<'a> {
             }
             let mut shape_arr = [0u64; MAX_DIMS];
             shape_arr[..ndim].copy_from_slice(shape);
-            tensors[slot] = Some(TensorView { name, dtype, ndim, shape: shape_arr, bytes: data });
+            tensors[slot] = Some(TensorView {
+                name,
+                dtype,
+                ndim,
+                shape: shape_arr,
+                bytes: data,
+            });
         }
 
         let spans = &mut spans[..n_spans];
         spans.sort_unstable();
         for pair in spans.windows(2) {
             if pair[1].0 < pair[0].1 {
-                let name_of = |slot: usize| tensors[slot].map(|t| t.name.to_owned()).unwrap_or_default();
-                return Err(ParseError::Overlap { first: name_of(pair[0].2), second: name_of(pair[1].2) });
+                let name_of =
+                    |slot: usize| tensors[slot].map(|t| t.name.to_owned()).unwrap_or_default();
+                return Err(ParseError::Overlap {
+                    first: name_of(pair[0].2),
+                    second: name_of(pair[1].2),
+                });
             }
         }
 
-        Ok(MessageView { bytes, sequence: h.sequence, frame: h.frame, flags, reason, count, tensors })
+        Ok(MessageView {
+            bytes,
+            sequence: h.sequence,
+            frame: h.frame,
+            flags,
+            reason,
+            count,
+            tensors,
+        })
     }
 
     /// The whole message.
@@ -283,9 +358,16 @@ impl<'a> MessageView<'a> {
     }
 }
 
-fn parse_reason<'a>(h: &MessageHeader, bytes: &'a [u8], flags: Flags) -> Result<Option<&'a str>, ParseError> {
+fn parse_reason<'a>(
+    h: &MessageHeader,
+    bytes: &'a [u8],
+    flags: Flags,
+) -> Result<Option<&'a str>, ParseError> {
     let reason_len = h.reason_len;
-    let bad = |problem| ParseError::BadReason { reason_len, problem };
+    let bad = |problem| ParseError::BadReason {
+        reason_len,
+        problem,
+    };
     if reason_len as usize > MAX_REASON_LEN {
         return Err(bad("longer than 200 bytes"));
     }
@@ -300,7 +382,9 @@ fn parse_reason<'a>(h: &MessageHeader, bytes: &'a [u8], flags: Flags) -> Result<
         return Ok(None);
     }
     let start = core::mem::offset_of!(MessageHeader, reason);
-    let raw = bytes.get(start..start + n).ok_or(bad("outside the header"))?;
+    let raw = bytes
+        .get(start..start + n)
+        .ok_or(bad("outside the header"))?;
     let s = core::str::from_utf8(raw).map_err(|_| bad("not UTF-8"))?;
     Ok(Some(s))
 }
@@ -310,16 +394,31 @@ fn parse_name(bytes: &[u8], slot: usize) -> Result<&str, ParseError> {
     let start = core::mem::offset_of!(MessageHeader, tensors)
         + slot * core::mem::size_of::<TensorDescriptor>()
         + core::mem::offset_of!(TensorDescriptor, name);
-    let field = bytes.get(start..start + 32).ok_or(ParseError::BadName { slot, problem: "outside the header" })?;
+    let field = bytes.get(start..start + 32).ok_or(ParseError::BadName {
+        slot,
+        problem: "outside the header",
+    })?;
     let n = field.iter().position(|&b| b == 0).unwrap_or(field.len());
     if n == 0 {
-        return Err(ParseError::BadName { slot, problem: "is empty" });
+        return Err(ParseError::BadName {
+            slot,
+            problem: "is empty",
+        });
     }
     if n == field.len() {
-        return Err(ParseError::BadName { slot, problem: "is not NUL terminated within 32 bytes (longer than 31 bytes)" });
+        return Err(ParseError::BadName {
+            slot,
+            problem: "is not NUL terminated within 32 bytes (longer than 31 bytes)",
+        });
     }
     if field[n..].iter().any(|&b| b != 0) {
-        return Err(ParseError::BadName { slot, problem: "has non-zero bytes after its NUL terminator" });
+        return Err(ParseError::BadName {
+            slot,
+            problem: "has non-zero bytes after its NUL terminator",
+        });
     }
-    core::str::from_utf8(&field[..n]).map_err(|_| ParseError::BadName { slot, problem: "is not UTF-8" })
+    core::str::from_utf8(&field[..n]).map_err(|_| ParseError::BadName {
+        slot,
+        problem: "is not UTF-8",
+    })
 }

@@ -11,7 +11,12 @@ pub fn process_cpu_time() -> Option<Duration> {
     if unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut u) } != 0 {
         return None;
     }
-    let tv = |t: libc::timeval| Duration::new(t.tv_sec.max(0) as u64, (t.tv_usec.clamp(0, 999_999) as u32) * 1000);
+    let tv = |t: libc::timeval| {
+        Duration::new(
+            t.tv_sec.max(0) as u64,
+            (t.tv_usec.clamp(0, 999_999) as u32) * 1000,
+        )
+    };
     Some(tv(u.ru_utime) + tv(u.ru_stime))
 }
 
@@ -30,7 +35,15 @@ mod tests {
             x = std::hint::black_box(x.wrapping_mul(6364136223846793005).wrapping_add(1));
         }
         let t2 = process_cpu_time().unwrap();
-        assert!(t1 - t0 < Duration::from_millis(100), "sleeping used {:?}", t1 - t0);
-        assert!(t2 - t1 >= Duration::from_millis(100), "spinning 300 ms used only {:?}", t2 - t1);
+        assert!(
+            t1 - t0 < Duration::from_millis(100),
+            "sleeping used {:?}",
+            t1 - t0
+        );
+        assert!(
+            t2 - t1 >= Duration::from_millis(100),
+            "spinning 300 ms used only {:?}",
+            t2 - t1
+        );
     }
 }

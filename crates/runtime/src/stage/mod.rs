@@ -17,9 +17,13 @@ mod profile;
 mod run;
 
 pub use profile::{LatencyHistogram, LatencySummary, StageProfile};
-pub use run::{Flow, FrameErrorPolicy, RunError, RunOptions, StageRunner, run_stage, run_stage_with};
+pub use run::{
+    Flow, FrameErrorPolicy, RunError, RunOptions, StageRunner, run_stage, run_stage_with,
+};
 
-use crate::message::{FrameMeta, LayoutError, MessageLayout, MessageView, MessageWriter, MissingTensor};
+use crate::message::{
+    FrameMeta, LayoutError, MessageLayout, MessageView, MessageWriter, MissingTensor,
+};
 
 /// What a stage sends for one frame.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -77,7 +81,11 @@ pub trait Stage {
 
     /// Writes every tensor of the planned message (same `input` as the `plan` call before).
     /// The header is already written; every byte of every tensor must be written.
-    fn write(&mut self, input: Option<&MessageView<'_>>, out: &mut MessageWriter<'_>) -> Result<(), StageError>;
+    fn write(
+        &mut self,
+        input: Option<&MessageView<'_>>,
+        out: &mut MessageWriter<'_>,
+    ) -> Result<(), StageError>;
 
     /// Called once at the end of the stream, before end-of-stream is forwarded.
     fn finish(&mut self) -> Result<(), StageError> {

@@ -22,7 +22,13 @@ pub struct LatencyHistogram {
 
 impl Default for LatencyHistogram {
     fn default() -> Self {
-        LatencyHistogram { counts: vec![0; BUCKETS], count: 0, sum_ns: 0, min_ns: u64::MAX, max_ns: 0 }
+        LatencyHistogram {
+            counts: vec![0; BUCKETS],
+            count: 0,
+            sum_ns: 0,
+            min_ns: u64::MAX,
+            max_ns: 0,
+        }
     }
 }
 
@@ -70,7 +76,9 @@ impl LatencyHistogram {
         if self.count == 0 {
             return None;
         }
-        let rank = ((p / 100.0) * self.count as f64).ceil().clamp(1.0, self.count as f64) as u64;
+        let rank = ((p / 100.0) * self.count as f64)
+            .ceil()
+            .clamp(1.0, self.count as f64) as u64;
         let mut seen = 0;
         for (i, &c) in self.counts.iter().enumerate() {
             seen += c;
@@ -89,8 +97,16 @@ impl LatencyHistogram {
         let p = |q| self.percentile_ns(q).map(ms).unwrap_or(0.0);
         LatencySummary {
             count: self.count,
-            mean_ms: if self.count == 0 { 0.0 } else { self.sum_ns as f64 / self.count as f64 / 1e6 },
-            min_ms: if self.count == 0 { 0.0 } else { ms(self.min_ns) },
+            mean_ms: if self.count == 0 {
+                0.0
+            } else {
+                self.sum_ns as f64 / self.count as f64 / 1e6
+            },
+            min_ms: if self.count == 0 {
+                0.0
+            } else {
+                ms(self.min_ns)
+            },
             p50_ms: p(50.0),
             p95_ms: p(95.0),
             p99_ms: p(99.0),

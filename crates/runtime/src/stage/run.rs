@@ -65,7 +65,9 @@ pub enum RunError {
         source: StageError,
     },
     /// The input edge ended without an end-of-stream message (upstream stopped early).
-    #[error("stage '{stage}': the input edge '{edge}' closed without END_OF_STREAM after frame {last_frame:?}; the upstream stage stopped early")]
+    #[error(
+        "stage '{stage}': the input edge '{edge}' closed without END_OF_STREAM after frame {last_frame:?}; the upstream stage stopped early"
+    )]
     UnexpectedEnd {
         /// Stage.
         stage: String,
@@ -151,7 +153,10 @@ impl StageRunner {
     pub fn new(name: &str, options: &RunOptions) -> StageRunner {
         StageRunner {
             name: name.to_owned(),
-            profile: StageProfile { stage: name.to_owned(), ..StageProfile::default() },
+            profile: StageProfile {
+                stage: name.to_owned(),
+                ..StageProfile::default()
+            },
             latency: LatencyHistogram::default(),
             busy: Duration::ZERO,
             wait_input: Duration::ZERO,
@@ -164,7 +169,11 @@ impl StageRunner {
     }
 
     /// Completes both edges' handshakes.
-    pub fn connect(&mut self, input: Option<&mut (dyn Subscriber + '_)>, output: Option<&mut (dyn Publisher + '_)>) -> Result<(), RunError> {
+    pub fn connect(
+        &mut self,
+        input: Option<&mut (dyn Subscriber + '_)>,
+        output: Option<&mut (dyn Publisher + '_)>,
+    ) -> Result<(), RunError> {
         if let Some(out) = output {
             out.connect().map_err(|e| self.transport(e))?;
         }
@@ -175,11 +184,18 @@ impl StageRunner {
     }
 
     /// Receives the next input message (the time counts as waiting for input).
-    pub fn receive(&mut self, input: &mut (dyn Subscriber + '_)) -> Result<ReceivedMessage, RunError> {
+    pub fn receive(
+        &mut self,
+        input: &mut (dyn Subscriber + '_),
+    ) -> Result<ReceivedMessage, RunError> {
         let t = Instant::now();
         let m = input.recv().map_err(|e| self.transport(e))?;
         self.wait_input += t.elapsed();
-        m.ok_or_else(|| RunError::UnexpectedEnd { stage: self.name.clone(), edge: input.edge().to_owned(), last_frame: self.last })
+        m.ok_or_else(|| RunError::UnexpectedEnd {
+            stage: self.name.clone(),
+            edge: input.edge().to_owned(),
+            last_frame: self.last,
+        })
     }
 
     /// Waits until the consumer has released every message sent.
@@ -193,7 +209,10 @@ impl StageRunner {
     /// The stage's profile.
     pub fn into_profile(mut self) -> StageProfile {
         self.profile.wall_s = self.started.elapsed().as_secs_f64();
-        self.profile.process_cpu_s = self.cpu_started.zip(super::cpu::process_cpu_time()).map(|(a, b)| b.saturating_sub(a).as_secs_f64());
+        self.profile.process_cpu_s = self
+            .cpu_started
+            .zip(super::cpu::process_cpu_time())
+            .map(|(a, b)| b.saturating_sub(a).as_secs_f64());
         self.profile.busy_s = self.busy.as_secs_f64();
         self.profile.wait_input_s = self.wait_input.as_secs_f64();
         self.profile.wait_output_s = self.wait_output.as_secs_f64();
@@ -202,22 +221,38 @@ impl StageRunner {
     }
 
     fn transport(&self, source: TransportError) -> RunError {
-        RunError::Transport { stage: self.name.clone(), last_frame: self.last, source: Box::new(source) }
+        RunError::Transport {
+            stage: self.name.clone(),
+            last_frame: self.last,
+            source: Box::new(source),
+        }
     }
 
     fn protocol(&self, problem: String) -> RunError {
-        RunError::Protocol { stage: self.name.clone(), problem }
+        RunError::Protocol {
+            stage: self.name.clone(),
+            problem,
+        }
     }
 
     /// Handles one input message (`None` for a source: asks it for its next frame): validate
     /// -> end-of-stream: `finish`, forward it ([`Flow::Ended`]); failed frame: forward the
     /// failure; otherwise `plan` -> loan (time counted as waiting for output space) -> write
     /// header -> `write` -> send, then release the input.
-    pub fn step(&mut self, stage: &mut dyn Stage, received: Option<ReceivedMessage>, mut output: Option<&mut (dyn Publisher + '_)>) -> Result<Flow, RunError> {
+    pub fn step(
+        &mut self,
+        stage: &mut dyn Stage,
+        received: Option<ReceivedMessage>,
+        mut output: Option<&mut (dyn Publisher + '_)>,
+    ) -> Result<Flow, RunError> {
         let is_source = received.is_none();
         let frame_start = Instant::now();
         let view = match &received {
-            Some(m) => Some(MessageView::parse(m).map_err(|source| RunError::BadInput { stage: self.name.clone(), last_frame: self.last, source })?),
+            Some(m) => Some(MessageView::parse(m).map_err(|source| RunError::BadInput {
+                stage: self.name.clone(),
+                last_frame: self.last,
+                source,
+            })?),
             None => None,
         };
         if let Some(v) = &view {
@@ -232,7 +267,8 @@ impl StageRunner {
             if v.is_failed() {
                 self.profile.frames_failed_upstream += 1;
                 stage.upstream_failed(v.sequence(), v.frame(), v.failure_reason().unwrap_or(""));
-                let meta = FrameMeta::failed(v.sequence(), v.frame(), v.failure_reason().unwrap_or(""));
+                let meta =
+                    FrameMeta::failed(v.sequence(), v.frame(), v.failure_reason().unwrap_or(""));
                 if let Some(out) = output {
                     self.send_control(out, &meta)?;
                 }
@@ -265,7 +301,11 @@ impl StageRunner {
                 return Ok(Flow::Ended);
             }
             Err(e) => {
-                let frame = if is_source { stage.failed_frame().or(self.last) } else { self.last };
+                let frame = if is_source {
+                    stage.failed_frame().or(self.last)
+                } else {
+                    self.last
+                };
                 self.frame_failed(output, e, frame)?;
                 return Ok(Flow::Continue);
             }
@@ -330,9 +370,14 @@ impl StageRunner {
         error: StageError,
         frame: Option<(u64, u64)>,
     ) -> Result<(), RunError> {
-        let fatal = matches!(error, StageError::Fatal(_)) || self.options.on_frame_error == FrameErrorPolicy::Abort;
+        let fatal = matches!(error, StageError::Fatal(_))
+            || self.options.on_frame_error == FrameErrorPolicy::Abort;
         if fatal {
-            return Err(RunError::Stage { stage: self.name.clone(), frame, source: error });
+            return Err(RunError::Stage {
+                stage: self.name.clone(),
+                frame,
+                source: error,
+            });
         }
         self.profile.frames_failed += 1;
         let (s, f) = frame.unwrap_or((0, 0));
@@ -343,10 +388,16 @@ impl StageRunner {
         Ok(())
     }
 
-    fn send_control(&mut self, out: &mut (dyn Publisher + '_), meta: &FrameMeta) -> Result<(), RunError> {
+    fn send_control(
+        &mut self,
+        out: &mut (dyn Publisher + '_),
+        meta: &FrameMeta,
+    ) -> Result<(), RunError> {
         let layout = MessageLayout::control();
         let t = Instant::now();
-        let mut loan = out.loan(layout.total_len()).map_err(|e| self.transport(e))?;
+        let mut loan = out
+            .loan(layout.total_len())
+            .map_err(|e| self.transport(e))?;
         self.wait_output += t.elapsed();
         layout
             .write(meta, &mut loan[..])
@@ -366,7 +417,11 @@ impl StageRunner {
         let t = Instant::now();
         let finished = stage.finish();
         self.busy += t.elapsed();
-        finished.map_err(|source| RunError::Stage { stage: self.name.clone(), frame: None, source })?;
+        finished.map_err(|source| RunError::Stage {
+            stage: self.name.clone(),
+            frame: None,
+            source,
+        })?;
         if let Some(out) = output {
             self.send_control(out, &eos)?;
         }

@@ -7,7 +7,9 @@ use std::time::Duration;
 pub enum TransportError {
     /// The process at the other end of the edge died (found dead by iceoryx2's node
     /// monitoring, or its channel end was dropped without finishing).
-    #[error("edge '{edge}': the {peer} at the other end died ({detail}); check that stage's exit status and log")]
+    #[error(
+        "edge '{edge}': the {peer} at the other end died ({detail}); check that stage's exit status and log"
+    )]
     PeerDied {
         /// Edge.
         edge: String,
@@ -17,7 +19,9 @@ pub enum TransportError {
         detail: String,
     },
     /// The consumer went away cleanly while the producer still had messages to send.
-    #[error("edge '{edge}': the subscriber closed the edge; {undelivered} message(s) were not consumed")]
+    #[error(
+        "edge '{edge}': the subscriber closed the edge; {undelivered} message(s) were not consumed"
+    )]
     Closed {
         /// Edge.
         edge: String,
@@ -25,7 +29,9 @@ pub enum TransportError {
         undelivered: usize,
     },
     /// The watchdog expired: the peer is alive but did nothing for too long.
-    #[error("edge '{edge}': waited {waited:?} for {waiting_for} (watchdog); is the peer stage hung or not started? Raise WaitPolicy::timeout for slow stages")]
+    #[error(
+        "edge '{edge}': waited {waited:?} for {waiting_for} (watchdog); is the peer stage hung or not started? Raise WaitPolicy::timeout for slow stages"
+    )]
     Timeout {
         /// Edge.
         edge: String,
@@ -59,7 +65,9 @@ pub enum TransportError {
         problem: &'static str,
     },
     /// A message loaned from one transport was sent on another.
-    #[error("edge '{edge}': the message was loaned from another edge or transport; send it on the publisher that loaned it")]
+    #[error(
+        "edge '{edge}': the message was loaned from another edge or transport; send it on the publisher that loaned it"
+    )]
     ForeignLoan {
         /// Edge.
         edge: String,

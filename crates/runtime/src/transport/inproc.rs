@@ -16,13 +16,16 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 
 use crossbeam::channel::{self, Receiver, RecvTimeoutError, Sender, TryRecvError};
 
-use super::message::{next_publisher_id, LoanInner, RecvInner};
-use super::policy::{WaitPolicy, WakeCheck, Waiter};
+use super::message::{LoanInner, RecvInner, next_publisher_id};
+use super::policy::{WaitPolicy, Waiter, WakeCheck};
 use super::{EdgeConfig, LoanedMessage, Publisher, ReceivedMessage, Subscriber, TransportError};
 use crate::AlignedBuf;
 
 /// Creates both ends of an in-process edge.
-pub fn channel(edge: &str, config: &EdgeConfig) -> Result<(InprocPublisher, InprocSubscriber), TransportError> {
+pub fn channel(
+    edge: &str,
+    config: &EdgeConfig,
+) -> Result<(InprocPublisher, InprocSubscriber), TransportError> {
     config.validate(edge)?;
     let (data_tx, data_rx) = channel::bounded(config.depth);
     let (back_tx, back_rx) = channel::unbounded();
@@ -95,12 +98,19 @@ impl InprocPublisher {
         if self.in_flight == 0 {
             Ok(())
         } else {
-            Err(TransportError::Closed { edge: self.edge.clone(), undelivered: self.in_flight })
+            Err(TransportError::Closed {
+                edge: self.edge.clone(),
+                undelivered: self.in_flight,
+            })
         }
     }
 
     /// Blocks until a buffer comes back or the wait ends.
-    fn wait_for_return(&mut self, waiter: &Waiter, waiting_for: &'static str) -> Result<(), TransportError> {
+    fn wait_for_return(
+        &mut self,
+        waiter: &Waiter,
+        waiting_for: &'static str,
+    ) -> Result<(), TransportError> {
         if let WakeCheck::Stop(e) = waiter.check(&self.edge, waiting_for) {
             return Err(e);
         }
@@ -114,7 +124,10 @@ impl InprocPublisher {
                 // Every receiver-side handle is gone: nothing can ever come back.
                 let undelivered = self.in_flight;
                 self.in_flight = 0;
-                Err(TransportError::Closed { edge: self.edge.clone(), undelivered })
+                Err(TransportError::Closed {
+                    edge: self.edge.clone(),
+                    undelivered,
+                })
             }
         }
     }
@@ -151,15 +164,23 @@ impl Publisher for InprocPublisher {
                 })?
             }
         };
-        Ok(LoanedMessage::new(LoanInner::Inproc(buf), self.id, &self.loans))
+        Ok(LoanedMessage::new(
+            LoanInner::Inproc(buf),
+            self.id,
+            &self.loans,
+        ))
     }
 
     fn send(&mut self, mut message: LoanedMessage) -> Result<(), TransportError> {
         if message.owner != self.id {
-            return Err(TransportError::ForeignLoan { edge: self.edge.clone() });
+            return Err(TransportError::ForeignLoan {
+                edge: self.edge.clone(),
+            });
         }
         let Some(LoanInner::Inproc(buf)) = message.inner.take() else {
-            return Err(TransportError::ForeignLoan { edge: self.edge.clone() });
+            return Err(TransportError::ForeignLoan {
+                edge: self.edge.clone(),
+            });
         };
         // The loan reserved a credit, so the bounded channel has room: this never blocks.
         self.in_flight += 1;
@@ -209,7 +230,10 @@ impl Subscriber for InprocSubscriber {
             match self.data.recv_timeout(waiter.slice()) {
                 Ok(buf) => {
                     return Ok(Some(ReceivedMessage {
-                        inner: Some(RecvInner::Inproc { buf, back: self.back.clone() }),
+                        inner: Some(RecvInner::Inproc {
+                            buf,
+                            back: self.back.clone(),
+                        }),
                     }));
                 }
                 Err(RecvTimeoutError::Timeout) => {}
@@ -275,7 +299,10 @@ mod tests {
         let (mut p1, _s1) = channel("a", &cfg(1)).unwrap();
         let (mut p2, s2) = channel("b", &cfg(1)).unwrap();
         let m = p1.loan(10).unwrap();
-        assert!(matches!(p2.send(m), Err(TransportError::ForeignLoan { .. })));
+        assert!(matches!(
+            p2.send(m),
+            Err(TransportError::ForeignLoan { .. })
+        ));
         // The dropped foreign loan returned its credit to p1.
         let m = p1.loan(10).unwrap();
         p1.send(m).unwrap();

@@ -34,7 +34,11 @@ pub(crate) enum LoanInner {
 impl LoanedMessage {
     pub(crate) fn new(inner: LoanInner, owner: u64, loans: &Arc<AtomicUsize>) -> LoanedMessage {
         loans.fetch_add(1, Ordering::SeqCst);
-        LoanedMessage { inner: Some(inner), owner, loans: Arc::clone(loans) }
+        LoanedMessage {
+            inner: Some(inner),
+            owner,
+            loans: Arc::clone(loans),
+        }
     }
 }
 

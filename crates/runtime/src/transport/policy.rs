@@ -78,7 +78,11 @@ pub struct EdgeConfig {
 impl EdgeConfig {
     /// An edge of `depth` messages of at most `max_message_len` bytes, default waits.
     pub fn new(depth: usize, max_message_len: usize) -> EdgeConfig {
-        EdgeConfig { depth, max_message_len, wait: WaitPolicy::default() }
+        EdgeConfig {
+            depth,
+            max_message_len,
+            wait: WaitPolicy::default(),
+        }
     }
 
     pub(crate) fn validate(&self, edge: &str) -> Result<(), TransportError> {
@@ -114,14 +118,19 @@ pub(crate) enum WakeCheck {
 
 impl Waiter {
     pub(crate) fn new(policy: &WaitPolicy) -> Waiter {
-        Waiter { policy: policy.clone(), started: Instant::now() }
+        Waiter {
+            policy: policy.clone(),
+            started: Instant::now(),
+        }
     }
 
     /// How long to sleep at most before the next check.
     pub(crate) fn slice(&self) -> Duration {
         let interval = self.policy.check_interval;
         match self.policy.timeout {
-            Some(t) => interval.min(t.saturating_sub(self.started.elapsed())).max(Duration::from_millis(1)),
+            Some(t) => interval
+                .min(t.saturating_sub(self.started.elapsed()))
+                .max(Duration::from_millis(1)),
             None => interval,
         }
     }
@@ -129,12 +138,18 @@ impl Waiter {
     /// Cancel flag and watchdog check, run on every wake.
     pub(crate) fn check(&self, edge: &str, waiting_for: &'static str) -> WakeCheck {
         if self.policy.cancel.is_cancelled() {
-            return WakeCheck::Stop(TransportError::Cancelled { edge: edge.to_owned() });
+            return WakeCheck::Stop(TransportError::Cancelled {
+                edge: edge.to_owned(),
+            });
         }
         if let Some(t) = self.policy.timeout {
             let waited = self.started.elapsed();
             if waited >= t {
-                return WakeCheck::Stop(TransportError::Timeout { edge: edge.to_owned(), waiting_for, waited });
+                return WakeCheck::Stop(TransportError::Timeout {
+                    edge: edge.to_owned(),
+                    waiting_for,
+                    waited,
+                });
             }
         }
         WakeCheck::Continue

@@ -11,11 +11,13 @@ use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::mpsc::{Receiver, channel};
 use std::time::{Duration, Instant};
 
+use proood_runtime::AlignedBuf;
 use proood_runtime::message::{FrameMeta, MessageLayout};
 use proood_runtime::stage::StageProfile;
-use proood_runtime::testkit::{FNV_OFFSET, SyntheticSource, VerifyReport, fill_pattern, fnv1a64_update};
+use proood_runtime::testkit::{
+    FNV_OFFSET, SyntheticSource, VerifyReport, fill_pattern, fnv1a64_update,
+};
 use proood_runtime::transport::shm::{RunPaths, cleanup_run};
-use proood_runtime::AlignedBuf;
 
 /// The helper binary, built by cargo for this package's integration tests.
 pub const PEER: &str = env!("CARGO_BIN_EXE_proood-runtime-testpeer");
@@ -79,13 +81,21 @@ impl Peer {
         let stdout = child.stdout.take().expect("piped stdout");
         let (tx, rx) = channel();
         std::thread::spawn(move || {
-            for line in std::io::BufReader::new(stdout).lines().map_while(Result::ok) {
+            for line in std::io::BufReader::new(stdout)
+                .lines()
+                .map_while(Result::ok)
+            {
                 if tx.send(line).is_err() {
                     break;
                 }
             }
         });
-        Peer { name: name.to_owned(), child, lines: rx, report }
+        Peer {
+            name: name.to_owned(),
+            child,
+            lines: rx,
+            report,
+        }
     }
 
     /// Blocks until the peer prints `word` (watchdog: panics after [`WATCHDOG`]).
@@ -96,7 +106,11 @@ impl Peer {
             match self.lines.recv_timeout(left) {
                 Ok(line) if line.trim() == word => return,
                 Ok(_) => {}
-                Err(_) => panic!("{} did not print {word} (exited: {:?})", self.name, self.child.try_wait()),
+                Err(_) => panic!(
+                    "{} did not print {word} (exited: {:?})",
+                    self.name,
+                    self.child.try_wait()
+                ),
             }
         }
     }
@@ -140,7 +154,11 @@ pub fn wait_child(child: &mut Child, name: &str) -> ExitStatus {
 pub fn ok(peer: Peer) -> Report {
     let name = peer.name.clone();
     let (status, report) = peer.finish();
-    assert!(status.success(), "{name} failed: {status:?}, error: {:?}", report.error);
+    assert!(
+        status.success(),
+        "{name} failed: {status:?}, error: {:?}",
+        report.error
+    );
     report
 }
 
@@ -152,7 +170,9 @@ pub fn expected_digest(frames: u64, payload_len: u64, failed: &[u64]) -> u64 {
     let mut buf = AlignedBuf::zeroed(layout.total_len()).expect("alloc");
     let mut h = FNV_OFFSET;
     for f in (0..frames).filter(|f| !failed.contains(f)) {
-        let mut w = layout.write(&FrameMeta::frame(0, f), &mut buf[..]).expect("write");
+        let mut w = layout
+            .write(&FrameMeta::frame(0, f), &mut buf[..])
+            .expect("write");
         fill_pattern(f, w.tensor_mut(0).expect("payload"));
         h = fnv1a64_update(h, &buf);
     }
@@ -165,8 +185,16 @@ pub fn assert_cleaned(run: &str) {
     let report = cleanup_run(run).expect("cleanup_run");
     let paths = RunPaths::new(run).expect("paths");
     assert_eq!(report.alive_nodes, 0, "{report:?}");
-    assert!(paths.shm_files().is_empty(), "left in /dev/shm: {:?}", paths.shm_files());
-    assert!(!paths.root_dir.exists(), "left: {}", paths.root_dir.display());
+    assert!(
+        paths.shm_files().is_empty(),
+        "left in /dev/shm: {:?}",
+        paths.shm_files()
+    );
+    assert!(
+        !paths.root_dir.exists(),
+        "left: {}",
+        paths.root_dir.display()
+    );
     assert!(report.root_removed);
 }
 

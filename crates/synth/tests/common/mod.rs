@@ -13,8 +13,23 @@ use std::path::{Path, PathBuf};
 
 /// A small configuration: grid `grid`, image `image`, `frames` frames of "00" (training)
 /// and "07" (OOD).
-pub fn small(out: &Path, grid: [usize; 3], image: (u32, u32), frames: usize, seed: u64) -> SynthConfig {
-    SynthConfig { out: out.to_owned(), sequences: vec!["00".into(), "07".into()], ood_sequences: vec!["07".into()], frames, seed, grid, image, gt_every: 1 }
+pub fn small(
+    out: &Path,
+    grid: [usize; 3],
+    image: (u32, u32),
+    frames: usize,
+    seed: u64,
+) -> SynthConfig {
+    SynthConfig {
+        out: out.to_owned(),
+        sequences: vec!["00".into(), "07".into()],
+        ood_sequences: vec!["07".into()],
+        frames,
+        seed,
+        grid,
+        image,
+        gt_every: 1,
+    }
 }
 
 /// Generates `cfg`, failing the test with the error's message.
@@ -60,13 +75,19 @@ pub fn read_gt(root: &Path, seq: &str, t: u32, grid: [usize; 3]) -> Gt {
 /// Every file under `dir`, relative path -> bytes, sorted.
 pub fn all_files(dir: &Path) -> Vec<(PathBuf, Vec<u8>)> {
     fn walk(base: &Path, dir: &Path, out: &mut Vec<(PathBuf, Vec<u8>)>) {
-        let mut entries: Vec<_> = std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().path()).collect();
+        let mut entries: Vec<_> = std::fs::read_dir(dir)
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .collect();
         entries.sort();
         for p in entries {
             if p.is_dir() {
                 walk(base, &p, out);
             } else {
-                out.push((p.strip_prefix(base).unwrap().to_owned(), std::fs::read(&p).unwrap()));
+                out.push((
+                    p.strip_prefix(base).unwrap().to_owned(),
+                    std::fs::read(&p).unwrap(),
+                ));
             }
         }
     }
@@ -89,7 +110,14 @@ pub fn run_python(script: &str, args: &[&str]) -> String {
         .args(args)
         .output()
         .unwrap_or_else(|e| panic!("cannot run the Python interpreter {py:?} ({e}); set PROOOD_PYTHON (source scripts/env.sh) to a Python with numpy"));
-    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
-    assert!(out.status.success(), "python check failed (interpreter {py:?}; numpy needed, see scripts/env.sh):\n{text}");
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        out.status.success(),
+        "python check failed (interpreter {py:?}; numpy needed, see scripts/env.sh):\n{text}"
+    );
     text
 }

@@ -15,9 +15,13 @@ use crate::frames::{frame_inputs, load_frame, to_f32_vec};
 use crate::train::{TrainOptions, TrainRecord, record_path, train};
 use crate::{Result, TrainError};
 use proood_formats::sequence::SequenceReader;
-use proood_metrics::{OodAccumulator, OodMetrics, RunConfig, SpillConfig, SscAccumulator, SscMetrics};
+use proood_metrics::{
+    OodAccumulator, OodMetrics, RunConfig, SpillConfig, SscAccumulator, SscMetrics,
+};
 use proood_model::score::{DEMO_DEPTH_CONFLICT, ScoreInputs, predicted_classes, score_frame};
-use proood_model::{CueNorm, LogitCue, ModuleSwitches, ProoodModel, ScoreMethod, ScoreOptions, Unseen};
+use proood_model::{
+    CueNorm, LogitCue, ModuleSwitches, ProoodModel, ScoreMethod, ScoreOptions, Unseen,
+};
 use serde::Serialize;
 use std::path::PathBuf;
 use tch::{Device, Kind};
@@ -28,10 +32,38 @@ pub use tables::render;
 
 /// The component rows: (name, switches).
 pub const COMPONENT_ROWS: [(&str, ModuleSwitches); 4] = [
-    ("baseline", ModuleSwitches { pgsi: false, pgtm: false, pbcl: false }),
-    ("+PBCL", ModuleSwitches { pgsi: false, pgtm: false, pbcl: true }),
-    ("+PBCL +PGSI", ModuleSwitches { pgsi: true, pgtm: false, pbcl: true }),
-    ("+PBCL +PGSI +PGTM (ProOOD)", ModuleSwitches { pgsi: true, pgtm: true, pbcl: true }),
+    (
+        "baseline",
+        ModuleSwitches {
+            pgsi: false,
+            pgtm: false,
+            pbcl: false,
+        },
+    ),
+    (
+        "+PBCL",
+        ModuleSwitches {
+            pgsi: false,
+            pgtm: false,
+            pbcl: true,
+        },
+    ),
+    (
+        "+PBCL +PGSI",
+        ModuleSwitches {
+            pgsi: true,
+            pgtm: false,
+            pbcl: true,
+        },
+    ),
+    (
+        "+PBCL +PGSI +PGTM (ProOOD)",
+        ModuleSwitches {
+            pgsi: true,
+            pgtm: true,
+            pbcl: true,
+        },
+    ),
 ];
 
 /// One score row: its key in `ablation.json`, its label in the tables, the score method and
@@ -70,11 +102,32 @@ impl ScoreRow {
 }
 
 const fn row(key: &'static str, label: &'static str, method: ScoreMethod) -> ScoreRow {
-    ScoreRow { key, label, method, logit_cue: LogitCue::Voxel, cue_norm: CueNorm::Released, unseen: Unseen::Keep, depth_conflict: 0 }
+    ScoreRow {
+        key,
+        label,
+        method,
+        logit_cue: LogitCue::Voxel,
+        cue_norm: CueNorm::Released,
+        unseen: Unseen::Keep,
+        depth_conflict: 0,
+    }
 }
 
-const fn echo_row(key: &'static str, label: &'static str, logit_cue: LogitCue, cue_norm: CueNorm) -> ScoreRow {
-    ScoreRow { key, label, method: ScoreMethod::Echo, logit_cue, cue_norm, unseen: Unseen::Keep, depth_conflict: 0 }
+const fn echo_row(
+    key: &'static str,
+    label: &'static str,
+    logit_cue: LogitCue,
+    cue_norm: CueNorm,
+) -> ScoreRow {
+    ScoreRow {
+        key,
+        label,
+        method: ScoreMethod::Echo,
+        logit_cue,
+        cue_norm,
+        unseen: Unseen::Keep,
+        depth_conflict: 0,
+    }
 }
 
 /// The score rows, in the paper's order, then EchoOOD with the paper's logit cue, then
@@ -89,16 +142,51 @@ pub const SCORE_ROWS: [ScoreRow; 12] = [
     row("entropy", "Entropy", ScoreMethod::Entropy),
     row("ass", "ASS (OccOoD)", ScoreMethod::Ass),
     echo_row("echo", "EchoOOD", LogitCue::Voxel, CueNorm::Released),
-    echo_row("echo-class-mean", "EchoOOD, paper's logit cue (class-mean)", LogitCue::ClassMean, CueNorm::Released),
-    echo_row("echo-paper", "EchoOOD, paper's form (class-mean cue, scene normalisation)", LogitCue::ClassMean, CueNorm::Scene),
-    row("echo-global", "EchoOOD's global prototype cue alone", ScoreMethod::EchoGlobal),
-    row("echo-local-proto", "EchoOOD's local prototype cue alone", ScoreMethod::EchoLocalProto),
-    row("echo-local-logit", "EchoOOD's local logit cue alone", ScoreMethod::EchoLocalLogit),
-    ScoreRow { unseen: Unseen::Floor, ..echo_row("echo-class-mean-floor", "EchoOOD, class-mean cue, unseen voxels floored", LogitCue::ClassMean, CueNorm::Released) },
+    echo_row(
+        "echo-class-mean",
+        "EchoOOD, paper's logit cue (class-mean)",
+        LogitCue::ClassMean,
+        CueNorm::Released,
+    ),
+    echo_row(
+        "echo-paper",
+        "EchoOOD, paper's form (class-mean cue, scene normalisation)",
+        LogitCue::ClassMean,
+        CueNorm::Scene,
+    ),
+    row(
+        "echo-global",
+        "EchoOOD's global prototype cue alone",
+        ScoreMethod::EchoGlobal,
+    ),
+    row(
+        "echo-local-proto",
+        "EchoOOD's local prototype cue alone",
+        ScoreMethod::EchoLocalProto,
+    ),
+    row(
+        "echo-local-logit",
+        "EchoOOD's local logit cue alone",
+        ScoreMethod::EchoLocalLogit,
+    ),
+    ScoreRow {
+        unseen: Unseen::Floor,
+        ..echo_row(
+            "echo-class-mean-floor",
+            "EchoOOD, class-mean cue, unseen voxels floored",
+            LogitCue::ClassMean,
+            CueNorm::Released,
+        )
+    },
     ScoreRow {
         unseen: Unseen::Floor,
         depth_conflict: DEMO_DEPTH_CONFLICT,
-        ..echo_row("echo-class-mean-floor-conflict", "EchoOOD, class-mean cue, unseen floored, depth conflicts occupied (the demo's)", LogitCue::ClassMean, CueNorm::Released)
+        ..echo_row(
+            "echo-class-mean-floor-conflict",
+            "EchoOOD, class-mean cue, unseen floored, depth conflicts occupied (the demo's)",
+            LogitCue::ClassMean,
+            CueNorm::Released,
+        )
     },
 ];
 
@@ -106,7 +194,10 @@ pub const SCORE_ROWS: [ScoreRow; 12] = [
 const ECHO: ScoreRow = SCORE_ROWS[4];
 
 fn label_of(key: &str) -> &str {
-    SCORE_ROWS.iter().find(|r| r.key == key).map_or(key, |r| r.label)
+    SCORE_ROWS
+        .iter()
+        .find(|r| r.key == key)
+        .map_or(key, |r| r.label)
 }
 
 /// What to ablate.
@@ -152,7 +243,17 @@ pub struct Ablation {
 }
 
 fn slug(name: &str) -> String {
-    name.chars().map(|c| if c.is_ascii_alphanumeric() { c.to_ascii_lowercase() } else { '-' }).collect::<String>().trim_matches('-').replace("--", "-")
+    name.chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() {
+                c.to_ascii_lowercase()
+            } else {
+                '-'
+            }
+        })
+        .collect::<String>()
+        .trim_matches('-')
+        .replace("--", "-")
 }
 
 /// A checkpoint's SSC metrics, its OOD metrics per score row (by key) and the frames evaluated.
@@ -165,7 +266,13 @@ fn groups(rows: &[ScoreRow]) -> Vec<(ScoreOptions, Vec<usize>)> {
     let mut groups: Vec<(ScoreOptions, Vec<usize>)> = Vec::new();
     for (i, r) in rows.iter().enumerate() {
         let o = r.options();
-        match groups.iter_mut().find(|(g, _)| ScoreOptions { methods: o.methods.clone(), ..g.clone() } == o && !g.methods.contains(&r.method)) {
+        match groups.iter_mut().find(|(g, _)| {
+            ScoreOptions {
+                methods: o.methods.clone(),
+                ..g.clone()
+            } == o
+                && !g.methods.contains(&r.method)
+        }) {
             Some((g, members)) => {
                 g.methods.push(r.method);
                 members.push(i);
@@ -177,12 +284,19 @@ fn groups(rows: &[ScoreRow]) -> Vec<(ScoreOptions, Vec<usize>)> {
 }
 
 /// Evaluates a checkpoint with every score row of `methods` on the test sequences.
-pub fn evaluate(opts: &AblateOptions, ckpt: &std::path::Path, methods: &[ScoreRow]) -> Result<Scored> {
+pub fn evaluate(
+    opts: &AblateOptions,
+    ckpt: &std::path::Path,
+    methods: &[ScoreRow],
+) -> Result<Scored> {
     let d = &opts.train.dataset;
     let model = ProoodModel::load(ckpt, opts.train.device)?;
     let config = RunConfig::for_dataset(d, &[0.8, 1.0, 1.2], false)?;
     let mut ssc = SscAccumulator::new(config.ssc.clone())?;
-    let mut ood: Vec<OodAccumulator> = methods.iter().map(|_| OodAccumulator::new(config.ood.clone(), SpillConfig::default())).collect::<std::result::Result<_, _>>()?;
+    let mut ood: Vec<OodAccumulator> = methods
+        .iter()
+        .map(|_| OodAccumulator::new(config.ood.clone(), SpillConfig::default()))
+        .collect::<std::result::Result<_, _>>()?;
     let groups = groups(methods);
     let protos = model.prototypes().for_scoring();
     let voxel_size = model.config().voxel_size;
@@ -196,18 +310,31 @@ pub fn evaluate(opts: &AblateOptions, ckpt: &std::path::Path, methods: &[ScoreRo
             let inputs = frame_inputs(&frame, model.device())?;
             let out = model.forward(&inputs)?;
             let seen = if groups.iter().any(|(o, _)| o.needs_seen()) {
-                Some(model.lift().seen_space(&inputs, proood_model::seen::DEFAULT_MARGIN)?)
+                Some(
+                    model
+                        .lift()
+                        .seen_space(&inputs, proood_model::seen::DEFAULT_MARGIN)?,
+                )
             } else {
                 None
             };
-            let hits = match (&out.lift.label_hits, groups.iter().any(|(o, _)| o.needs_hits())) {
+            let hits = match (
+                &out.lift.label_hits,
+                groups.iter().any(|(o, _)| o.needs_hits()),
+            ) {
                 (_, false) => None,
                 (Some(h), true) => Some(h.shallow_clone()),
                 (None, true) => Some(model.lift().label_hit_counts(&inputs)?),
             };
             let logits = &out.backbone.logits;
             let classes = tch::no_grad(|| predicted_classes(logits));
-            let pred = Vec::<u8>::try_from(&classes.to_kind(Kind::Uint8).to_device(Device::Cpu).contiguous().view([-1]))?;
+            let pred = Vec::<u8>::try_from(
+                &classes
+                    .to_kind(Kind::Uint8)
+                    .to_device(Device::Cpu)
+                    .contiguous()
+                    .view([-1]),
+            )?;
             ssc.add_frame(&id, d.grid.dims, gt, &pred)?;
             for (options, members) in &groups {
                 let inputs = ScoreInputs {
@@ -226,22 +353,41 @@ pub fn evaluate(opts: &AblateOptions, ckpt: &std::path::Path, methods: &[ScoreRo
             frames += 1;
         }
     }
-    let ood = methods.iter().zip(ood.iter()).map(|(m, a)| Ok((m.key.to_owned(), a.finish()?))).collect::<Result<Vec<_>>>()?;
+    let ood = methods
+        .iter()
+        .zip(ood.iter())
+        .map(|(m, a)| Ok((m.key.to_owned(), a.finish()?)))
+        .collect::<Result<Vec<_>>>()?;
     Ok((ssc.metrics(), ood, frames))
 }
 
 /// Trains (or reuses) and evaluates every component row, for every seed.
 pub fn ablate(opts: &AblateOptions, log: &mut dyn FnMut(&str)) -> Result<Ablation> {
-    let seeds = if opts.seeds.is_empty() { vec![opts.train.seed] } else { opts.seeds.clone() };
+    let seeds = if opts.seeds.is_empty() {
+        vec![opts.train.seed]
+    } else {
+        opts.seeds.clone()
+    };
     let mut rows = Vec::new();
     let mut test_frames = 0;
     let total = COMPONENT_ROWS.len() * seeds.len();
     for (si, &seed) in seeds.iter().enumerate() {
-        let dir = if seeds.len() == 1 { opts.out_dir.clone() } else { opts.out_dir.join(format!("seed-{seed}")) };
-        std::fs::create_dir_all(&dir).map_err(|e| TrainError::Io { path: dir.clone(), source: e })?;
+        let dir = if seeds.len() == 1 {
+            opts.out_dir.clone()
+        } else {
+            opts.out_dir.join(format!("seed-{seed}"))
+        };
+        std::fs::create_dir_all(&dir).map_err(|e| TrainError::Io {
+            path: dir.clone(),
+            source: e,
+        })?;
         for (i, (name, switches)) in COMPONENT_ROWS.iter().enumerate() {
             let n = si * COMPONENT_ROWS.len() + i + 1;
-            let tag = if seeds.len() == 1 { format!("[{n}/{total}] {name}") } else { format!("[{n}/{total}] seed {seed}, {name}") };
+            let tag = if seeds.len() == 1 {
+                format!("[{n}/{total}] {name}")
+            } else {
+                format!("[{n}/{total}] seed {seed}, {name}")
+            };
             let ckpt = dir.join(format!("{}.safetensors", slug(name)));
             // A checkpoint of this seed is reused when complete and continued when not; one of
             // another seed is trained over.
@@ -255,7 +401,11 @@ pub fn ablate(opts: &AblateOptions, log: &mut dyn FnMut(&str)) -> Result<Ablatio
                     r
                 }
                 _ => {
-                    log(&format!("{tag}: training {} steps -> {}", opts.train.steps, ckpt.display()));
+                    log(&format!(
+                        "{tag}: training {} steps -> {}",
+                        opts.train.steps,
+                        ckpt.display()
+                    ));
                     let mut t = opts.train.clone();
                     t.seed = seed;
                     t.config.modules = *switches;
@@ -265,22 +415,58 @@ pub fn ablate(opts: &AblateOptions, log: &mut dyn FnMut(&str)) -> Result<Ablatio
                 }
             };
             let full = i + 1 == COMPONENT_ROWS.len();
-            let methods: Vec<ScoreRow> = if full { SCORE_ROWS.to_vec() } else { vec![ECHO] };
-            log(&format!("{tag}: evaluating on {}", opts.test_sequences.join(",")));
+            let methods: Vec<ScoreRow> = if full {
+                SCORE_ROWS.to_vec()
+            } else {
+                vec![ECHO]
+            };
+            log(&format!(
+                "{tag}: evaluating on {}",
+                opts.test_sequences.join(",")
+            ));
             let (ssc, ood, frames) = evaluate(opts, &ckpt, &methods)?;
             test_frames = frames;
-            rows.push(Evaluation { name: (*name).to_owned(), seed: Some(seed), checkpoint: ckpt.display().to_string(), train_seconds: record.seconds, ssc, ood });
+            rows.push(Evaluation {
+                name: (*name).to_owned(),
+                seed: Some(seed),
+                checkpoint: ckpt.display().to_string(),
+                train_seconds: record.seconds,
+                ssc,
+                ood,
+            });
         }
     }
-    Ok(Ablation { rows, steps: opts.train.steps, test_frames })
+    Ok(Ablation {
+        rows,
+        steps: opts.train.steps,
+        test_frames,
+    })
 }
 
 /// Evaluates one existing checkpoint with every score row (no training): the score table of
 /// a given model, e.g. the shipped one at full resolution.
-pub fn score_checkpoint(opts: &AblateOptions, ckpt: &std::path::Path, name: &str) -> Result<Ablation> {
+pub fn score_checkpoint(
+    opts: &AblateOptions,
+    ckpt: &std::path::Path,
+    name: &str,
+) -> Result<Ablation> {
     let (ssc, ood, frames) = evaluate(opts, ckpt, &SCORE_ROWS)?;
-    let record = std::fs::read_to_string(record_path(ckpt)).ok().and_then(|t| serde_json::from_str::<TrainRecord>(&t).ok());
-    let (seconds, steps, seed) = record.map_or((f64::NAN, 0, None), |r| (r.seconds, r.step, Some(r.seed)));
-    let row = Evaluation { name: name.to_owned(), seed, checkpoint: ckpt.display().to_string(), train_seconds: seconds, ssc, ood };
-    Ok(Ablation { rows: vec![row], steps, test_frames: frames })
+    let record = std::fs::read_to_string(record_path(ckpt))
+        .ok()
+        .and_then(|t| serde_json::from_str::<TrainRecord>(&t).ok());
+    let (seconds, steps, seed) =
+        record.map_or((f64::NAN, 0, None), |r| (r.seconds, r.step, Some(r.seed)));
+    let row = Evaluation {
+        name: name.to_owned(),
+        seed,
+        checkpoint: ckpt.display().to_string(),
+        train_seconds: seconds,
+        ssc,
+        ood,
+    };
+    Ok(Ablation {
+        rows: vec![row],
+        steps,
+        test_frames: frames,
+    })
 }

@@ -42,7 +42,10 @@ pub struct CleanupReport {
 /// module docs). Safe to call at any time, any number of times.
 pub fn cleanup_run(run_id: &str) -> Result<CleanupReport, TransportError> {
     let paths = RunPaths::new(run_id)?;
-    let mut report = CleanupReport { run_id: run_id.to_owned(), ..CleanupReport::default() };
+    let mut report = CleanupReport {
+        run_id: run_id.to_owned(),
+        ..CleanupReport::default()
+    };
     if paths.root_dir.exists() {
         let config = paths.config()?;
         let mut dead = Vec::new();
@@ -54,7 +57,11 @@ pub fn cleanup_run(run_id: &str) -> Result<CleanupReport, TransportError> {
             }
             CallbackProgression::Continue
         })
-        .map_err(|e| TransportError::Iceoryx { edge: run_id.to_owned(), op: "node list", detail: format!("{e:?}") })?;
+        .map_err(|e| TransportError::Iceoryx {
+            edge: run_id.to_owned(),
+            op: "node list",
+            detail: format!("{e:?}"),
+        })?;
         for view in dead {
             let id = iceoryx2::node::NodeView::id(&view).value();
             match view.blocking_remove_stale_resources(Duration::from_secs(5)) {

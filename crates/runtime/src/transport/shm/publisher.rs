@@ -27,13 +27,18 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher as IoxPublisher;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::port::{BackpressureAction, BackpressureInfo};
-use iceoryx2::prelude::{AllocationStrategy, BackpressureStrategy, CallbackProgression, EventId, PortFactory, ipc};
+use iceoryx2::prelude::{
+    AllocationStrategy, BackpressureStrategy, CallbackProgression, EventId, PortFactory, ipc,
+};
 
 use super::ShmLoan;
 use super::run::RunPaths;
-use super::services::{Block64, EV_CLOSED, EV_CREDIT, EV_DATA, EV_READY, EdgeServices, MessageLen, PAYLOAD_ALIGN, blocks_for, open_edge};
+use super::services::{
+    Block64, EV_CLOSED, EV_CREDIT, EV_DATA, EV_READY, EdgeServices, MessageLen, PAYLOAD_ALIGN,
+    blocks_for, open_edge,
+};
 use crate::transport::message::{LoanInner, next_publisher_id};
-use crate::transport::policy::{WakeCheck, Waiter};
+use crate::transport::policy::{Waiter, WakeCheck};
 use crate::transport::{EdgeConfig, LoanedMessage, Publisher, TransportError, WaitPolicy};
 
 /// Sending end of a shared-memory edge. Not `Send`: create it on the thread that uses it.
@@ -64,7 +69,11 @@ impl ShmPublisher {
     /// `depth` chunks of `max_message_len` bytes (a larger loan is an error naming the
     /// limit). Returns at once; the handshake happens in [`Publisher::connect`] (or the first
     /// loan).
-    pub fn create(run: &RunPaths, edge: &str, config: &EdgeConfig) -> Result<ShmPublisher, TransportError> {
+    pub fn create(
+        run: &RunPaths,
+        edge: &str,
+        config: &EdgeConfig,
+    ) -> Result<ShmPublisher, TransportError> {
         Self::create_with(run, edge, config, false)
     }
 
@@ -85,7 +94,11 @@ impl ShmPublisher {
     ) -> Result<ShmPublisher, TransportError> {
         config.validate(edge)?;
         let services = open_edge(run, edge, "pub", config.depth, &config.wait)?;
-        let err = |op: &'static str, detail: String| TransportError::Iceoryx { edge: edge.to_owned(), op, detail };
+        let err = |op: &'static str, detail: String| TransportError::Iceoryx {
+            edge: edge.to_owned(),
+            op,
+            detail,
+        };
         // The listener exists before anything can look for this publisher, so no credit or
         // ready event addressed to it is ever missed.
         let credit_listener = services
@@ -109,7 +122,11 @@ impl ShmPublisher {
             .pubsub
             .publisher_builder()
             .initial_max_slice_len(blocks_for(config.max_message_len.max(1)))
-            .allocation_strategy(if growable { AllocationStrategy::PowerOfTwo } else { AllocationStrategy::Static })
+            .allocation_strategy(if growable {
+                AllocationStrategy::PowerOfTwo
+            } else {
+                AllocationStrategy::Static
+            })
             .max_loaned_samples(depth)
             // Credits bound the chunks in use to `depth`: a released chunk is back in the
             // publisher's completion queue before its credit is notified, and every loan
@@ -161,7 +178,11 @@ impl ShmPublisher {
     }
 
     fn iox_err(&self, op: &'static str, detail: impl std::fmt::Debug) -> TransportError {
-        TransportError::Iceoryx { edge: self.edge.clone(), op, detail: format!("{detail:?}") }
+        TransportError::Iceoryx {
+            edge: self.edge.clone(),
+            op,
+            detail: format!("{detail:?}"),
+        }
     }
 
     /// Waits up to `slice` for events from the subscriber; returns how many arrived.
@@ -202,22 +223,43 @@ impl ShmPublisher {
             CallbackProgression::Continue
         });
         if !dead.is_empty() {
-            let mut detail = format!("its node {} was found dead by the iceoryx2 node monitor", dead[0].id().value());
+            let mut detail = format!(
+                "its node {} was found dead by the iceoryx2 node monitor",
+                dead[0].id().value()
+            );
             for view in dead {
                 if let Err(e) = view.blocking_remove_stale_resources(Duration::from_secs(2)) {
                     detail.push_str(&format!("; removing its stale resources failed: {e:?}"));
                 }
             }
-            detail.push_str(&format!("; {} message(s) were in flight", self.in_flight_now()));
-            let e = TransportError::PeerDied { edge: self.edge.clone(), peer: "subscriber", detail };
+            detail.push_str(&format!(
+                "; {} message(s) were in flight",
+                self.in_flight_now()
+            ));
+            let e = TransportError::PeerDied {
+                edge: self.edge.clone(),
+                peer: "subscriber",
+                detail,
+            };
             self.failed = Some(e.clone());
             return Err(e);
         }
-        if self.connected && (self.subscriber_closed || self.services.pubsub.dynamic_config().number_of_subscribers() == 0) {
+        if self.connected
+            && (self.subscriber_closed
+                || self
+                    .services
+                    .pubsub
+                    .dynamic_config()
+                    .number_of_subscribers()
+                    == 0)
+        {
             // Late credits may still be pending from a subscriber that left cleanly.
             self.wait_events(None)?;
             if self.in_flight_now() > 0 || self.loans.load(Ordering::SeqCst) > 0 {
-                let e = TransportError::Closed { edge: self.edge.clone(), undelivered: self.in_flight_now() };
+                let e = TransportError::Closed {
+                    edge: self.edge.clone(),
+                    undelivered: self.in_flight_now(),
+                };
                 self.failed = Some(e.clone());
                 return Err(e);
             }
@@ -225,12 +267,20 @@ impl ShmPublisher {
         Ok(())
     }
 
-    fn publisher(&self) -> Result<&IoxPublisher<ipc::Service, [Block64], MessageLen>, TransportError> {
-        self.publisher.as_ref().ok_or_else(|| self.iox_err("publisher", "already dropped"))
+    fn publisher(
+        &self,
+    ) -> Result<&IoxPublisher<ipc::Service, [Block64], MessageLen>, TransportError> {
+        self.publisher
+            .as_ref()
+            .ok_or_else(|| self.iox_err("publisher", "already dropped"))
     }
 
     /// Blocks until all in-flight messages are released or the wait ends.
-    fn wait_until(&mut self, waiting_for: &'static str, done: impl Fn(&Self) -> bool) -> Result<(), TransportError> {
+    fn wait_until(
+        &mut self,
+        waiting_for: &'static str,
+        done: impl Fn(&Self) -> bool,
+    ) -> Result<(), TransportError> {
         self.wait_events(None)?;
         let waiter = Waiter::new(&self.wait);
         while !done(self) {
@@ -261,12 +311,19 @@ impl Publisher for ShmPublisher {
             // The subscriber acknowledges once it is connected to this publisher (and has
             // mapped its data segment): only then is a sent message sure to arrive.
             if self.subscriber_ready
-                && self.services.pubsub.dynamic_config().number_of_subscribers() >= 1
+                && self
+                    .services
+                    .pubsub
+                    .dynamic_config()
+                    .number_of_subscribers()
+                    >= 1
                 && self.publisher()?.update_connections().is_ok()
             {
                 break;
             }
-            if let WakeCheck::Stop(e) = waiter.check(&self.edge, "the subscriber to connect (ready handshake)") {
+            if let WakeCheck::Stop(e) =
+                waiter.check(&self.edge, "the subscriber to connect (ready handshake)")
+            {
                 return Err(e);
             }
             if self.wait_events(Some(waiter.slice()))? == 0 {
@@ -286,7 +343,10 @@ impl Publisher for ShmPublisher {
             return Err(TransportError::OutOfMemory {
                 edge: self.edge.clone(),
                 len,
-                detail: format!("the edge is sized for messages of at most {} bytes (EdgeConfig::max_message_len)", self.max_len),
+                detail: format!(
+                    "the edge is sized for messages of at most {} bytes (EdgeConfig::max_message_len)",
+                    self.max_len
+                ),
             });
         }
         let depth = self.depth;
@@ -296,7 +356,11 @@ impl Publisher for ShmPublisher {
         let mut sample = self
             .publisher()?
             .loan_slice_uninit(blocks_for(len))
-            .map_err(|e| TransportError::OutOfMemory { edge: self.edge.clone(), len, detail: format!("{e:?}") })?;
+            .map_err(|e| TransportError::OutOfMemory {
+                edge: self.edge.clone(),
+                len,
+                detail: format!("{e:?}"),
+            })?;
         sample.user_header_mut().len = len as u64;
         // SAFETY: the chunk lies in a shared memory mapping, whose bytes are always
         // initialised (zero-filled by the kernel, later overwritten by earlier messages), so
@@ -304,22 +368,39 @@ impl Publisher for ShmPublisher {
         let sample = unsafe { sample.assume_init() };
         let addr = sample.payload().as_ptr() as usize;
         if !addr.is_multiple_of(PAYLOAD_ALIGN) {
-            return Err(TransportError::Misaligned { edge: self.edge.clone(), addr });
+            return Err(TransportError::Misaligned {
+                edge: self.edge.clone(),
+                addr,
+            });
         }
-        Ok(LoanedMessage::new(LoanInner::Shm(ShmLoan { sample, len: len as u64 }), self.id, &self.loans))
+        Ok(LoanedMessage::new(
+            LoanInner::Shm(ShmLoan {
+                sample,
+                len: len as u64,
+            }),
+            self.id,
+            &self.loans,
+        ))
     }
 
     fn send(&mut self, mut message: LoanedMessage) -> Result<(), TransportError> {
         if message.owner != self.id {
-            return Err(TransportError::ForeignLoan { edge: self.edge.clone() });
+            return Err(TransportError::ForeignLoan {
+                edge: self.edge.clone(),
+            });
         }
         let Some(LoanInner::Shm(loan)) = message.inner.take() else {
-            return Err(TransportError::ForeignLoan { edge: self.edge.clone() });
+            return Err(TransportError::ForeignLoan {
+                edge: self.edge.clone(),
+            });
         };
         let delivered = loan.sample.send().map_err(|e| self.iox_err("send", e))?;
         if delivered == 0 {
             self.check_peer()?;
-            return Err(TransportError::Closed { edge: self.edge.clone(), undelivered: self.in_flight_now() + 1 });
+            return Err(TransportError::Closed {
+                edge: self.edge.clone(),
+                undelivered: self.in_flight_now() + 1,
+            });
         }
         self.sent += 1;
         if let Some(n) = &self.data_notifier {
@@ -339,7 +420,9 @@ impl Publisher for ShmPublisher {
         if !self.connected {
             return Ok(());
         }
-        self.wait_until("the consumer to release the last messages", |s| s.in_flight_now() == 0)
+        self.wait_until("the consumer to release the last messages", |s| {
+            s.in_flight_now() == 0
+        })
     }
 }
 

@@ -53,7 +53,9 @@ impl RunPaths {
 
     /// Shared memory objects of the run that exist now.
     pub fn shm_files(&self) -> Vec<PathBuf> {
-        let Ok(dir) = std::fs::read_dir(DEV_SHM) else { return Vec::new() };
+        let Ok(dir) = std::fs::read_dir(DEV_SHM) else {
+            return Vec::new();
+        };
         let mut out: Vec<PathBuf> = dir
             .flatten()
             .filter(|e| e.file_name().to_string_lossy().starts_with(&self.prefix))
@@ -76,18 +78,20 @@ impl RunPaths {
     pub fn config(&self) -> Result<Config, TransportError> {
         self.ensure_root()?;
         let mut config = Config::default();
-        config.global.prefix = FileName::new(self.prefix.as_bytes()).map_err(|e| TransportError::Iceoryx {
-            edge: self.run_id.clone(),
-            op: "config prefix",
-            detail: format!("{e:?}"),
-        })?;
+        config.global.prefix =
+            FileName::new(self.prefix.as_bytes()).map_err(|e| TransportError::Iceoryx {
+                edge: self.run_id.clone(),
+                op: "config prefix",
+                detail: format!("{e:?}"),
+            })?;
         // iceoryx2 joins file names onto the root path: it must end with '/'.
         let root = format!("{}/", self.root_dir.display());
-        let root = iceoryx2::prelude::Path::new(root.as_bytes()).map_err(|e| TransportError::Iceoryx {
-            edge: self.run_id.clone(),
-            op: "config root path",
-            detail: format!("{e:?}"),
-        })?;
+        let root =
+            iceoryx2::prelude::Path::new(root.as_bytes()).map_err(|e| TransportError::Iceoryx {
+                edge: self.run_id.clone(),
+                op: "config root path",
+                detail: format!("{e:?}"),
+            })?;
         config.global.set_root_path(&root);
         Ok(config)
     }
@@ -124,7 +128,10 @@ impl RunPaths {
                 Err(e) => return Err(io("create directory", base, e)),
             }
         }
-        match std::fs::DirBuilder::new().mode(0o700).create(&self.root_dir) {
+        match std::fs::DirBuilder::new()
+            .mode(0o700)
+            .create(&self.root_dir)
+        {
             Ok(()) => {}
             Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {}
             Err(e) => return Err(io("create directory", &self.root_dir, e)),
@@ -136,7 +143,10 @@ impl RunPaths {
                 run: self.run_id.clone(),
                 op: "check owner of",
                 path: self.root_dir.display().to_string(),
-                detail: format!("owned by uid {}, not by this user ({uid}); choose another run id", meta.uid()),
+                detail: format!(
+                    "owned by uid {}, not by this user ({uid}); choose another run id",
+                    meta.uid()
+                ),
             });
         }
         if meta.mode() & 0o077 != 0 {
@@ -148,7 +158,9 @@ impl RunPaths {
 }
 
 fn collect_files(dir: &Path, out: &mut Vec<PathBuf>) {
-    let Ok(entries) = std::fs::read_dir(dir) else { return };
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
     for e in entries.flatten() {
         let path = e.path();
         match e.file_type() {
@@ -165,25 +177,34 @@ pub(crate) fn validate_name(what: &'static str, name: &str) -> Result<(), Transp
         Some("it is empty")
     } else if name.len() > 64 {
         Some("it is longer than 64 characters")
-    } else if !name.bytes().all(|b| b.is_ascii_alphanumeric() || matches!(b, b'_' | b'-' | b'.')) {
+    } else if !name
+        .bytes()
+        .all(|b| b.is_ascii_alphanumeric() || matches!(b, b'_' | b'-' | b'.'))
+    {
         Some("only ASCII letters, digits, '_', '-' and '.' are allowed")
     } else {
         None
     };
     match problem {
-        Some(problem) => Err(TransportError::InvalidName { what, name: name.to_owned(), problem }),
+        Some(problem) => Err(TransportError::InvalidName {
+            what,
+            name: name.to_owned(),
+            problem,
+        }),
         None => Ok(()),
     }
 }
 
 /// The effective user id (owner of `/proc/self`).
 fn current_uid(run_id: &str) -> Result<u32, TransportError> {
-    std::fs::metadata("/proc/self").map(|m| m.uid()).map_err(|e| TransportError::Io {
-        run: run_id.to_owned(),
-        op: "stat",
-        path: "/proc/self".into(),
-        detail: e.to_string(),
-    })
+    std::fs::metadata("/proc/self")
+        .map(|m| m.uid())
+        .map_err(|e| TransportError::Io {
+            run: run_id.to_owned(),
+            op: "stat",
+            path: "/proc/self".into(),
+            detail: e.to_string(),
+        })
 }
 
 /// 64-bit FNV-1a.

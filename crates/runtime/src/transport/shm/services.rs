@@ -101,7 +101,11 @@ pub(crate) fn open_edge(
 ) -> Result<EdgeServices, TransportError> {
     validate_name("edge name", edge)?;
     let config = run.config()?;
-    let err = |op: &'static str, detail: String| TransportError::Iceoryx { edge: edge.to_owned(), op, detail };
+    let err = |op: &'static str, detail: String| TransportError::Iceoryx {
+        edge: edge.to_owned(),
+        op,
+        detail,
+    };
     let node_name = NodeName::new(&format!("proood/{}/{edge}/{role}", run.run_id))
         .map_err(|e| err("node name", format!("{e:?}")))?;
     let node = iceoryx2::prelude::NodeBuilder::new()
@@ -115,7 +119,8 @@ pub(crate) fn open_edge(
 
     let base = format!("proood/{}/{edge}", run.run_id);
     let name = |suffix: &str| {
-        ServiceName::new(&format!("{base}{suffix}")).map_err(|e| err("service name", format!("{e:?}")))
+        ServiceName::new(&format!("{base}{suffix}"))
+            .map_err(|e| err("service name", format!("{e:?}")))
     };
     let pubsub_name = name("")?;
     let data_name = name("/data")?;
@@ -123,7 +128,11 @@ pub(crate) fn open_edge(
 
     // Creation races (both ends starting together) resolve within iceoryx2's creation
     // timeout; retry a bounded time, but fail at once on a settings mismatch.
-    let deadline = Instant::now() + wait.timeout.unwrap_or(Duration::from_secs(60)).min(Duration::from_secs(30));
+    let deadline = Instant::now()
+        + wait
+            .timeout
+            .unwrap_or(Duration::from_secs(60))
+            .min(Duration::from_secs(30));
     let pubsub = retry(edge, "publish-subscribe service", deadline, wait, || {
         node.service_builder(&pubsub_name)
             .publish_subscribe::<[Block64]>()
@@ -153,7 +162,12 @@ pub(crate) fn open_edge(
     };
     let data = event(&data_name, "data event service")?;
     let credit = event(&credit_name, "credit event service")?;
-    Ok(EdgeServices { pubsub, data, credit, node })
+    Ok(EdgeServices {
+        pubsub,
+        data,
+        credit,
+        node,
+    })
 }
 
 fn retry<T, E: std::fmt::Debug>(
@@ -168,9 +182,14 @@ fn retry<T, E: std::fmt::Debug>(
             Ok(v) => return Ok(v),
             Err(e) => {
                 let detail = format!("{e:?}");
-                let permanent = ["Incompatible", "DoesNotSupport", "InsufficientPermissions", "VersionMismatch"]
-                    .iter()
-                    .any(|p| detail.contains(p));
+                let permanent = [
+                    "Incompatible",
+                    "DoesNotSupport",
+                    "InsufficientPermissions",
+                    "VersionMismatch",
+                ]
+                .iter()
+                .any(|p| detail.contains(p));
                 if permanent {
                     return Err(TransportError::InvalidConfig {
                         edge: edge.to_owned(),
@@ -180,10 +199,16 @@ fn retry<T, E: std::fmt::Debug>(
                     });
                 }
                 if wait.cancel.is_cancelled() {
-                    return Err(TransportError::Cancelled { edge: edge.to_owned() });
+                    return Err(TransportError::Cancelled {
+                        edge: edge.to_owned(),
+                    });
                 }
                 if Instant::now() >= deadline {
-                    return Err(TransportError::Iceoryx { edge: edge.to_owned(), op: what, detail });
+                    return Err(TransportError::Iceoryx {
+                        edge: edge.to_owned(),
+                        op: what,
+                        detail,
+                    });
                 }
                 std::thread::sleep(Duration::from_millis(5));
             }

@@ -25,9 +25,11 @@ use iceoryx2::prelude::{CallbackProgression, EventId, PortFactory, ipc};
 use iceoryx2::sample::Sample;
 
 use super::run::RunPaths;
-use super::services::{Block64, EV_CLOSED, EV_CREDIT, EV_READY, EdgeServices, MessageLen, block_bytes, open_edge};
+use super::services::{
+    Block64, EV_CLOSED, EV_CREDIT, EV_READY, EdgeServices, MessageLen, block_bytes, open_edge,
+};
 use crate::transport::message::RecvInner;
-use crate::transport::policy::{WakeCheck, Waiter};
+use crate::transport::policy::{Waiter, WakeCheck};
 use crate::transport::{EdgeConfig, ReceivedMessage, Subscriber, TransportError, WaitPolicy};
 
 /// Receiving end of a shared-memory edge. Not `Send`: create it on the thread that uses it.
@@ -68,10 +70,18 @@ impl ShmReceived {
 
 impl ShmSubscriber {
     /// Creates the receiving end of `edge` in run `run` and announces it to the publisher.
-    pub fn create(run: &RunPaths, edge: &str, config: &EdgeConfig) -> Result<ShmSubscriber, TransportError> {
+    pub fn create(
+        run: &RunPaths,
+        edge: &str,
+        config: &EdgeConfig,
+    ) -> Result<ShmSubscriber, TransportError> {
         config.validate(edge)?;
         let services = open_edge(run, edge, "sub", config.depth, &config.wait)?;
-        let err = |op: &'static str, detail: String| TransportError::Iceoryx { edge: edge.to_owned(), op, detail };
+        let err = |op: &'static str, detail: String| TransportError::Iceoryx {
+            edge: edge.to_owned(),
+            op,
+            detail,
+        };
         let data_listener = services
             .data
             .listener_builder()
@@ -104,11 +114,19 @@ impl ShmSubscriber {
     }
 
     fn iox_err(&self, op: &'static str, detail: impl std::fmt::Debug) -> TransportError {
-        TransportError::Iceoryx { edge: self.edge.clone(), op, detail: format!("{detail:?}") }
+        TransportError::Iceoryx {
+            edge: self.edge.clone(),
+            op,
+            detail: format!("{detail:?}"),
+        }
     }
 
-    fn subscriber(&self) -> Result<&IoxSubscriber<ipc::Service, [Block64], MessageLen>, TransportError> {
-        self.subscriber.as_ref().ok_or_else(|| self.iox_err("subscriber", "already dropped"))
+    fn subscriber(
+        &self,
+    ) -> Result<&IoxSubscriber<ipc::Service, [Block64], MessageLen>, TransportError> {
+        self.subscriber
+            .as_ref()
+            .ok_or_else(|| self.iox_err("subscriber", "already dropped"))
     }
 
     /// Waits up to `slice` for events from the publisher; returns how many arrived.
@@ -138,13 +156,20 @@ impl ShmSubscriber {
         if dead.is_empty() {
             return Ok(());
         }
-        let mut detail = format!("its node {} was found dead by the iceoryx2 node monitor", dead[0].id().value());
+        let mut detail = format!(
+            "its node {} was found dead by the iceoryx2 node monitor",
+            dead[0].id().value()
+        );
         for view in dead {
             if let Err(e) = view.blocking_remove_stale_resources(Duration::from_secs(2)) {
                 detail.push_str(&format!("; removing its stale resources failed: {e:?}"));
             }
         }
-        let e = TransportError::PeerDied { edge: self.edge.clone(), peer: "publisher", detail };
+        let e = TransportError::PeerDied {
+            edge: self.edge.clone(),
+            peer: "publisher",
+            detail,
+        };
         self.failed = Some(e.clone());
         Err(e)
     }
@@ -176,7 +201,9 @@ impl Subscriber for ShmSubscriber {
                 // It came and went without sending anything: recv reports the end.
                 break;
             }
-            if let WakeCheck::Stop(e) = waiter.check(&self.edge, "a publisher to connect (ready handshake)") {
+            if let WakeCheck::Stop(e) =
+                waiter.check(&self.edge, "a publisher to connect (ready handshake)")
+            {
                 return Err(e);
             }
             self.wait_events(waiter.slice())?;
@@ -195,15 +222,27 @@ impl Subscriber for ShmSubscriber {
         self.connect()?;
         let waiter = Waiter::new(&self.wait);
         loop {
-            if let Some(sample) = self.subscriber()?.receive().map_err(|e| self.iox_err("receive", e))? {
+            if let Some(sample) = self
+                .subscriber()?
+                .receive()
+                .map_err(|e| self.iox_err("receive", e))?
+            {
                 let credit = Rc::clone(&self.credit_notifier);
-                return Ok(Some(ReceivedMessage { inner: Some(RecvInner::Shm(ShmReceived { sample, credit })) }));
+                return Ok(Some(ReceivedMessage {
+                    inner: Some(RecvInner::Shm(ShmReceived { sample, credit })),
+                }));
             }
             if self.publisher_closed || !self.publisher_present() {
                 // The publisher left cleanly; take what it sent before it went.
-                if let Some(sample) = self.subscriber()?.receive().map_err(|e| self.iox_err("receive", e))? {
+                if let Some(sample) = self
+                    .subscriber()?
+                    .receive()
+                    .map_err(|e| self.iox_err("receive", e))?
+                {
                     let credit = Rc::clone(&self.credit_notifier);
-                    return Ok(Some(ReceivedMessage { inner: Some(RecvInner::Shm(ShmReceived { sample, credit })) }));
+                    return Ok(Some(ReceivedMessage {
+                        inner: Some(RecvInner::Shm(ShmReceived { sample, credit })),
+                    }));
                 }
                 if !self.publisher_present() {
                     self.finished = true;
@@ -223,6 +262,8 @@ impl Subscriber for ShmSubscriber {
 impl Drop for ShmSubscriber {
     fn drop(&mut self) {
         self.subscriber = None;
-        let _ = self.credit_notifier.notify_with_custom_event_id(EventId::new(EV_CLOSED));
+        let _ = self
+            .credit_notifier
+            .notify_with_custom_event_id(EventId::new(EV_CLOSED));
     }
 }

@@ -1,0 +1,473 @@
+//! The released ProOOD-SGN through the product, at the small test size
+//! (`proood-sgn-small`: 64 x 64 x 32 label grid, 96 x 320 crop): a seeded mmcv-style
+//! checkpoint with the released keys and layouts (`scripts/reference/released_sgn/`) is
+//! imported with `proood model import`, then run by `proood infer` and the seven-process
+//! pipeline on one frame, and compared with the plain-PyTorch reference of the released
+//! forward on the same inputs. Also: what `proood model import` refuses.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::sync::OnceLock;
+
+use proood_formats::dataset::Dataset;
+use proood_formats::npy::read_npy;
+
+const PROOOD: &str = env!("CARGO_BIN_EXE_proood");
+
+/// Predictions must agree on this share of voxels (seeds whose occupancy logit is within
+/// float noise of 0 may flip, and with them the voxels near them).
+const MIN_PRED_AGREEMENT: f64 = 0.999;
+/// Largest difference of the OOD map.
+const OOD_TOL: f32 = 1e-3;
+
+fn python() -> Command {
+    Command::new(std::env::var("PROOOD_PYTHON").unwrap_or_else(|_| "python3".into()))
+}
+
+fn run_ok(mut cmd: Command, what: &str) -> Output {
+    let out = cmd.output().unwrap_or_else(|e| panic!("{what}: {e}"));
+    assert!(
+        out.status.success(),
+        "{what} failed ({}):\nstdout:\n{}\nstderr:\n{}",
+        out.status,
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
+fn reference(script: &str, args: &[&str]) {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("scripts/reference/released_sgn")
+        .join(script);
+    let mut cmd = python();
+    cmd.arg(&path).args(args);
+    run_ok(cmd, script);
+}
+
+fn proood(args: &[&str]) -> Output {
+    Command::new(PROOOD)
+        .args(args)
+        .output()
+        .expect("spawn proood")
+}
+
+fn proood_ok(args: &[&str]) -> Output {
+    let mut cmd = Command::new(PROOOD);
+    cmd.args(args);
+    run_ok(cmd, &format!("proood {}", args.join(" ")))
+}
+
+/// Runs `proood ARGS` expecting a clean failure; returns stderr.
+fn proood_err(args: &[&str]) -> String {
+    let out = proood(args);
+    let err = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert!(
+        !out.status.success(),
+        "proood {} should have failed:\n{}",
+        args.join(" "),
+        String::from_utf8_lossy(&out.stdout)
+    );
+    assert!(
+        !err.contains("panicked") && !err.contains("RUST_BACKTRACE"),
+        "a panic instead of an error:\n{err}"
+    );
+    err
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().expect("utf-8 path")
+}
+
+/// The fixture: the reference's checkpoint, frame and dumps, a dataset root holding the frame
+/// (sequence 00, frame 0, ground truth = the reference's prediction with a planted OOD block),
+/// and the imported checkpoint.
+struct Fixture {
+    dir: PathBuf,
+    pth: PathBuf,
+    dump: PathBuf,
+    data: PathBuf,
+    model: PathBuf,
+}
+
+/// The small grid's descriptor: the synthetic benchmark's classes and OOD id, the
+/// `proood-sgn-small` grid.
+const DATASET_TOML: &str = "extends = \"synthetic\"\nname = \"released-small\"\n\n[grid]\ndims = [64, 64, 32]\nvoxel_size = 0.2\norigin = [0.0, -6.4, -2.0]\n\n[layout]\nimage_size = [330, 100]\n";
+
+fn fixture() -> &'static Fixture {
+    static F: OnceLock<Fixture> = OnceLock::new();
+    F.get_or_init(|| {
+        let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("released-e2e");
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let pth = dir.join("proood_sgn_small.pth");
+        let frame = dir.join("frame");
+        let dump = dir.join("dump");
+        reference("make_checkpoint.py", &[s(&pth), "--calib-variant", "small"]);
+        reference("synthetic_frame.py", &[s(&frame), "--size", "small"]);
+        let png = frame.join("image_2/000000.png");
+        let depth = frame.join("depth/000000.npy");
+        let calib = frame.join("calib.txt");
+        reference(
+            "run_reference.py",
+            &[
+                "--checkpoint",
+                s(&pth),
+                "--image",
+                s(&png),
+                "--depth",
+                s(&depth),
+                "--calib",
+                s(&calib),
+                "--variant",
+                "small",
+                "--out",
+                s(&dump),
+                "--threads",
+                "1",
+            ],
+        );
+
+        let data = dir.join("data");
+        let seq = data.join("sequences/00");
+        std::fs::create_dir_all(seq.join("image_2")).unwrap();
+        std::fs::create_dir_all(data.join("depth/sequences/00")).unwrap();
+        std::fs::create_dir_all(data.join("labels/00")).unwrap();
+        std::fs::write(data.join("dataset.toml"), DATASET_TOML).unwrap();
+        std::fs::copy(&png, seq.join("image_2/000000.png")).unwrap();
+        std::fs::copy(&calib, seq.join("calib.txt")).unwrap();
+        std::fs::write(seq.join("poses.txt"), "1 0 0 0 0 1 0 0 0 0 1 0\n").unwrap();
+        std::fs::copy(&depth, data.join("depth/sequences/00/000000.npy")).unwrap();
+        // Ground truth: the reference's prediction, with an OOD block (id 20) in front of
+        // the camera, so that every metric has something to count.
+        let mut gt: Vec<u8> = read_npy(&dump.join("pred.npy"), Some(&[64, 64, 32])).unwrap();
+        for x in 20..26 {
+            for y in 29..35 {
+                for z in 8..14 {
+                    gt[(x * 64 + y) * 32 + z] = 20;
+                }
+            }
+        }
+        proood_formats::npy::write_npy(&data.join("labels/00/000000_1_1.npy"), &[64, 64, 32], &gt)
+            .unwrap();
+
+        let model = dir.join("proood_sgn_small.safetensors");
+        proood_ok(&[
+            "model",
+            "import",
+            "--from",
+            s(&pth),
+            "--config",
+            "proood-sgn-small",
+            "--out",
+            s(&model),
+        ]);
+        Fixture {
+            dir,
+            pth,
+            dump,
+            data,
+            model,
+        }
+    })
+}
+
+/// A fresh folder under the fixture's.
+fn scratch(f: &Fixture, name: &str) -> PathBuf {
+    let d = f.dir.join(name);
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// `proood infer` (or `run` with a transport) of sequence 00 with the imported model.
+fn run_args<'a>(
+    f: &'a Fixture,
+    command: &'a str,
+    out: &'a Path,
+    extra: &[&'a str],
+) -> Vec<&'a str> {
+    let mut args = vec![
+        command,
+        "--data",
+        s(&f.data),
+        "--sequences",
+        "00",
+        "--model",
+        s(&f.model),
+        "--out",
+        s(out),
+    ];
+    args.extend_from_slice(extra);
+    args
+}
+
+fn read_file(p: &Path) -> Vec<u8> {
+    std::fs::read(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))
+}
+
+#[test]
+fn imported_checkpoint_through_infer_equals_the_released_forward() {
+    let f = fixture();
+    let out = scratch(f, "infer");
+    proood_ok(&run_args(f, "infer", &out, &["--threads", "1"]));
+    let dataset = Dataset::from_file(&f.data.join("dataset.toml")).unwrap();
+
+    let raw = read_file(&out.join("sequences/00/predictions/000000.label"));
+    let pred: Vec<u8> = raw
+        .chunks_exact(2)
+        .map(|c| dataset.raw_to_train(u16::from_le_bytes([c[0], c[1]])))
+        .collect();
+    let want: Vec<u8> = read_npy(&f.dump.join("pred.npy"), Some(&[64, 64, 32])).unwrap();
+    let agree = pred.iter().zip(&want).filter(|(a, b)| a == b).count() as f64 / want.len() as f64;
+    assert!(
+        agree >= MIN_PRED_AGREEMENT,
+        "predictions agree on {:.4} % of voxels",
+        100.0 * agree
+    );
+
+    let ood: Vec<f32> = read_npy(
+        &out.join("sequences/00/ood/000000.npy"),
+        Some(&[64, 64, 32]),
+    )
+    .unwrap();
+    let want: Vec<f32> = read_npy(&f.dump.join("echo_ood.npy"), Some(&[64, 64, 32])).unwrap();
+    let worst = ood
+        .iter()
+        .zip(&want)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0f32, f32::max);
+    assert!(worst <= OOD_TOL, "EchoOOD differs by up to {worst}");
+    let spread = want.iter().cloned().fold(f32::MIN, f32::max)
+        - want.iter().cloned().fold(f32::MAX, f32::min);
+    assert!(
+        spread > 0.1,
+        "the reference's OOD map is flat ({spread}): the comparison would prove nothing"
+    );
+
+    let report: serde_json::Value =
+        serde_json::from_slice(&read_file(&out.join("report.json"))).unwrap();
+    assert_eq!(report["run"]["frames_written"], 1);
+    assert!(
+        report["ood"]["auroc"].as_f64().is_some(),
+        "AuROC over the planted block: {}",
+        report["ood"]
+    );
+}
+
+#[test]
+fn the_seven_processes_inproc_and_infer_give_the_same_bytes_with_candidates_previews_and_mcap() {
+    let f = fixture();
+    let infer = scratch(f, "same-infer");
+    let mcap = infer.join("run.mcap");
+    proood_ok(&run_args(
+        f,
+        "infer",
+        &infer,
+        &["--threads", "1", "--previews", "--mcap", s(&mcap)],
+    ));
+    for transport in ["shm", "inproc"] {
+        let out = scratch(f, &format!("same-{transport}"));
+        let mcap = out.join("run.mcap");
+        proood_ok(&run_args(
+            f,
+            "run",
+            &out,
+            &["--transport", transport, "--previews", "--mcap", s(&mcap)],
+        ));
+        for file in [
+            "predictions/000000.label",
+            "ood/000000.npy",
+            "candidates/000000.json",
+        ] {
+            let a = read_file(&infer.join("sequences/00").join(file));
+            let b = read_file(&out.join("sequences/00").join(file));
+            assert!(a == b, "{file}: {transport} differs from infer");
+        }
+        assert!(
+            out.join("previews/00")
+                .read_dir()
+                .map(|mut d| d.next().is_some())
+                .unwrap_or(false),
+            "{transport}: no preview"
+        );
+        assert!(mcap.is_file(), "{transport}: no MCAP");
+    }
+    // The scores and the metrics of the run, again from the written files.
+    let eval = proood_ok(&[
+        "eval",
+        "--gt",
+        s(&f.data),
+        "--sequences",
+        "00",
+        "--pred",
+        s(&infer),
+    ]);
+    assert!(
+        String::from_utf8_lossy(&eval.stdout).contains("mIoU"),
+        "{}",
+        String::from_utf8_lossy(&eval.stdout)
+    );
+}
+
+#[test]
+fn model_info_names_the_released_source_and_its_sha256() {
+    let f = fixture();
+    let info = proood_ok(&["model", "info", "--config", s(&f.model)]);
+    let text = String::from_utf8_lossy(&info.stdout);
+    let sha = python()
+        .args([
+            "-c",
+            "import hashlib,sys; print(hashlib.sha256(open(sys.argv[1],'rb').read()).hexdigest())",
+            s(&f.pth),
+        ])
+        .output()
+        .expect("python sha256");
+    let sha = String::from_utf8_lossy(&sha.stdout).trim().to_owned();
+    assert_eq!(sha.len(), 64);
+    assert!(
+        text.contains("released ProOOD-SGN") && text.contains("proood-sgn-small"),
+        "{text}"
+    );
+    assert!(
+        text.contains("proood_sgn_small.pth") && text.contains(&sha),
+        "{text}"
+    );
+    assert!(text.contains("`pts_bbox_head.sgb`"), "{text}");
+}
+
+/// Imports `pth` into `dir` expecting a refusal that names every `needle`; nothing may be
+/// written.
+fn refused(dir: &Path, pth: &Path, config: Option<&str>, needles: &[&str]) {
+    let out = dir.join(format!(
+        "{}.safetensors",
+        pth.file_stem().unwrap().to_string_lossy()
+    ));
+    let mut args = vec!["model", "import", "--from", s(pth), "--out", s(&out)];
+    if let Some(c) = config {
+        args.extend(["--config", c]);
+    }
+    let err = proood_err(&args);
+    for n in needles {
+        assert!(
+            err.contains(n),
+            "the refusal of {} does not name {n:?}:\n{err}",
+            pth.display()
+        );
+    }
+    assert!(
+        !out.exists(),
+        "{} was written although the import failed",
+        out.display()
+    );
+    let leftovers: Vec<_> = std::fs::read_dir(dir)
+        .unwrap()
+        .flatten()
+        .filter(|e| e.file_name().to_string_lossy().contains(".tmp"))
+        .collect();
+    assert!(leftovers.is_empty(), "temporary files left: {leftovers:?}");
+}
+
+fn corrupt(f: &Fixture, dir: &Path, mode: &str) -> PathBuf {
+    let dst = dir.join(format!("{mode}.pth"));
+    reference(
+        "make_checkpoint.py",
+        &["--corrupt", mode, s(&f.pth), s(&dst)],
+    );
+    dst
+}
+
+#[test]
+fn import_refuses_truncated_foreign_and_mismatched_checkpoints_and_writes_nothing() {
+    let f = fixture();
+    let dir = scratch(f, "refusals");
+    refused(
+        &dir,
+        &corrupt(f, &dir, "truncated-file"),
+        Some("proood-sgn-small"),
+        &["truncated-file.pth", "not a readable PyTorch checkpoint"],
+    );
+    refused(
+        &dir,
+        &corrupt(f, &dir, "no-state-dict"),
+        Some("proood-sgn-small"),
+        &["no 'state_dict'"],
+    );
+    refused(
+        &dir,
+        &corrupt(f, &dir, "drop-key"),
+        Some("proood-sgn-small"),
+        &["missing: pts_bbox_head.sdb.conv_in.weight"],
+    );
+    refused(
+        &dir,
+        &corrupt(f, &dir, "extra-key"),
+        Some("proood-sgn-small"),
+        &["unexpected: pts_bbox_head.unexpected.weight"],
+    );
+    refused(
+        &dir,
+        &corrupt(f, &dir, "wrong-shape"),
+        Some("proood-sgn-small"),
+        &["mis-shaped: pts_bbox_head.sdb.conv_in.weight"],
+    );
+    refused(
+        &dir,
+        &corrupt(f, &dir, "wrong-dtype"),
+        Some("proood-sgn-small"),
+        &["pts_bbox_head.sdb.conv_in.weight", "float64"],
+    );
+    refused(
+        &dir,
+        &corrupt(f, &dir, "wrong-classes"),
+        None,
+        &["21 classes"],
+    );
+    // The 20-class file under the 19-class config: the class count and the preset that fits.
+    refused(
+        &dir,
+        &f.pth,
+        Some("proood-sgn-kitti360-small"),
+        &["20 classes", "--config proood-sgn"],
+    );
+    // Random bytes.
+    let random = dir.join("random.pth");
+    std::fs::write(
+        &random,
+        (0..4096u32)
+            .map(|i| (i.wrapping_mul(2654435761) >> 13) as u8)
+            .collect::<Vec<u8>>(),
+    )
+    .unwrap();
+    refused(
+        &dir,
+        &random,
+        Some("proood-sgn-small"),
+        &["random.pth", "not a readable PyTorch checkpoint"],
+    );
+    // Another network's checkpoint (an mmdet3d detector's keys).
+    let foreign = dir.join("voxdet.pth");
+    let mut cmd = python();
+    cmd.args([
+        "-c",
+        "import sys, torch; torch.save({'meta': {'config': 'VoxDet'}, 'state_dict': {'backbone.conv1.weight': torch.zeros(64, 3, 7, 7), 'voxel_head.cls.weight': torch.zeros(10, 256), 'voxel_head.cls.bias': torch.zeros(10)}}, sys.argv[1])",
+        s(&foreign),
+    ]);
+    run_ok(cmd, "write a foreign checkpoint");
+    refused(
+        &dir,
+        &foreign,
+        None,
+        &["voxdet.pth", "not a released ProOOD-SGN checkpoint"],
+    );
+    refused(
+        &dir,
+        &foreign,
+        Some("proood-sgn-small"),
+        &[
+            "not a released ProOOD-SGN checkpoint: 0 of the",
+            "backbone.conv1.weight",
+            "unexpected: voxel_head.cls.weight",
+        ],
+    );
+}
