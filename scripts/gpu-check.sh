@@ -1,15 +1,18 @@
 #!/usr/bin/env bash
 # scripts/gpu-check.sh: one short GPU run (under 10 minutes) of the proood pipeline with
 # device = "cuda": builds proood against the machine's libtorch, writes a few synthetic
-# full-size frames, runs the `tiny` and `sgn` models through `proood run --device cuda` and
-# prints fps (profile.json) and the GPU memory used (peak of nvidia-smi samples) per model.
+# full-size frames, runs the `tiny`, `sgn-dense` and released `proood-sgn` networks through
+# `proood run --device cuda` and prints fps (profile.json) and the GPU memory used (peak of
+# nvidia-smi samples) per model.
 #
 #   scripts/gpu-check.sh [FRAMES]        (default 16 frames; output under out/gpu-check/)
 #
 # libtorch: a torch with CUDA already installed for `python3` (the GPU machines carry their
 # own; its version may differ from the 2.15 tch 0.27 is made for, so the version check is
-# bypassed), else the project's venv from scripts/env.sh. The `sgn` checkpoint is made by one
-# training step on the synthetic frames (random-init weights: fps and memory only).
+# bypassed), else the project's venv from scripts/env.sh. The `sgn-dense` checkpoint is made by
+# one training step on the synthetic frames, the `proood-sgn` one is the seeded stand-in of the
+# released checkpoint (scripts/reference/released_sgn/make_checkpoint.py) imported with
+# `proood model import`: fps and memory only, never accuracy.
 # Without an NVIDIA GPU it stops at once with exit code 2 and says why.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -43,8 +46,13 @@ rm -rf "$OUT"; mkdir -p "$OUT"
 
 timeout 120 "$BIN" synth --out "$OUT/data" --sequences 07 --ood-sequences 07 --frames "$FRAMES" >/dev/null \
     || fail "proood synth failed"
-timeout 120 "$BIN" train --data "$OUT/data" --sequences 07 --config sgn --out "$OUT/sgn.safetensors" --steps 1 --device cuda >"$OUT/sgn-train.log" 2>&1 \
-    || { tail -20 "$OUT/sgn-train.log" >&2; fail "making the sgn checkpoint (1 training step on cuda) failed"; }
+timeout 120 "$BIN" train --data "$OUT/data" --sequences 07 --config sgn-dense --out "$OUT/sgn-dense.safetensors" --steps 1 --device cuda >"$OUT/sgn-dense-train.log" 2>&1 \
+    || { tail -20 "$OUT/sgn-dense-train.log" >&2; fail "making the sgn-dense checkpoint (1 training step on cuda) failed"; }
+timeout 180 "$PROOOD_PYTHON" scripts/reference/released_sgn/make_checkpoint.py "$OUT/proood_sgn_seeded.pth" \
+    --calib-variant small --threads "$(nproc)" >"$OUT/proood-sgn-make.log" 2>&1 \
+    || { tail -20 "$OUT/proood-sgn-make.log" >&2; fail "making the seeded released checkpoint failed (needs numpy beside torch)"; }
+timeout 120 "$BIN" model import --from "$OUT/proood_sgn_seeded.pth" --out "$OUT/proood-sgn.safetensors" >"$OUT/proood-sgn-import.log" 2>&1 \
+    || { tail -20 "$OUT/proood-sgn-import.log" >&2; fail "proood model import of the seeded released checkpoint failed"; }
 
 run_model() { # NAME CHECKPOINT
     local name="$1" ckpt="$2" log="$OUT/$1-nvidia-smi.csv"
@@ -69,5 +77,6 @@ for s in p["stages"]:
 PY
 }
 run_model tiny models/tiny.safetensors
-run_model sgn "$OUT/sgn.safetensors"
+run_model sgn-dense "$OUT/sgn-dense.safetensors"
+run_model proood-sgn "$OUT/proood-sgn.safetensors"
 echo "gpu-check: done; record the lines above in BENCHMARKS.md with the GPU named ($GPU)"

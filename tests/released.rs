@@ -12,6 +12,11 @@ use std::sync::OnceLock;
 use proood_formats::dataset::Dataset;
 use proood_formats::npy::read_npy;
 
+#[path = "../crates/model/tests/common/reference.rs"]
+mod reference;
+#[path = "../crates/model/tests/common/released.rs"]
+mod released_fixture;
+
 const PROOOD: &str = env!("CARGO_BIN_EXE_proood");
 
 /// Predictions must agree on this share of voxels (seeds whose occupancy logit is within
@@ -21,7 +26,7 @@ const MIN_PRED_AGREEMENT: f64 = 0.999;
 const OOD_TOL: f32 = 1e-3;
 
 fn python() -> Command {
-    Command::new(std::env::var("PROOOD_PYTHON").unwrap_or_else(|_| "python3".into()))
+    Command::new(reference::python())
 }
 
 fn run_ok(mut cmd: Command, what: &str) -> Output {
@@ -34,15 +39,6 @@ fn run_ok(mut cmd: Command, what: &str) -> Output {
         String::from_utf8_lossy(&out.stderr)
     );
     out
-}
-
-fn reference(script: &str, args: &[&str]) {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("scripts/reference/released_sgn")
-        .join(script);
-    let mut cmd = python();
-    cmd.arg(&path).args(args);
-    run_ok(cmd, script);
 }
 
 fn proood(args: &[&str]) -> Output {
@@ -100,33 +96,9 @@ fn fixture() -> &'static Fixture {
         let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("released-e2e");
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir).unwrap();
-        let pth = dir.join("proood_sgn_small.pth");
-        let frame = dir.join("frame");
-        let dump = dir.join("dump");
-        reference("make_checkpoint.py", &[s(&pth), "--calib-variant", "small"]);
-        reference("synthetic_frame.py", &[s(&frame), "--size", "small"]);
-        let png = frame.join("image_2/000000.png");
-        let depth = frame.join("depth/000000.npy");
-        let calib = frame.join("calib.txt");
-        reference(
-            "run_reference.py",
-            &[
-                "--checkpoint",
-                s(&pth),
-                "--image",
-                s(&png),
-                "--depth",
-                s(&depth),
-                "--calib",
-                s(&calib),
-                "--variant",
-                "small",
-                "--out",
-                s(&dump),
-                "--threads",
-                "1",
-            ],
-        );
+        let small = released_fixture::small();
+        let (pth, dump) = (small.pth.clone(), small.dump.clone());
+        let (png, depth, calib) = (&small.png, &small.depth, &small.calib);
 
         let data = dir.join("data");
         let seq = data.join("sequences/00");
@@ -134,10 +106,10 @@ fn fixture() -> &'static Fixture {
         std::fs::create_dir_all(data.join("depth/sequences/00")).unwrap();
         std::fs::create_dir_all(data.join("labels/00")).unwrap();
         std::fs::write(data.join("dataset.toml"), DATASET_TOML).unwrap();
-        std::fs::copy(&png, seq.join("image_2/000000.png")).unwrap();
-        std::fs::copy(&calib, seq.join("calib.txt")).unwrap();
+        std::fs::copy(png, seq.join("image_2/000000.png")).unwrap();
+        std::fs::copy(calib, seq.join("calib.txt")).unwrap();
         std::fs::write(seq.join("poses.txt"), "1 0 0 0 0 1 0 0 0 0 1 0\n").unwrap();
-        std::fs::copy(&depth, data.join("depth/sequences/00/000000.npy")).unwrap();
+        std::fs::copy(depth, data.join("depth/sequences/00/000000.npy")).unwrap();
         // Ground truth: the reference's prediction, with an OOD block (id 20) in front of
         // the camera, so that every metric has something to count.
         let mut gt: Vec<u8> = read_npy(&dump.join("pred.npy"), Some(&[64, 64, 32])).unwrap();
@@ -330,7 +302,7 @@ fn model_info_names_the_released_source_and_its_sha256() {
         "{text}"
     );
     assert!(
-        text.contains("proood_sgn_small.pth") && text.contains(&sha),
+        text.contains(&*f.pth.file_name().unwrap().to_string_lossy()) && text.contains(&sha),
         "{text}"
     );
     assert!(text.contains("`pts_bbox_head.sgb`"), "{text}");
@@ -370,8 +342,8 @@ fn refused(dir: &Path, pth: &Path, config: Option<&str>, needles: &[&str]) {
 
 fn corrupt(f: &Fixture, dir: &Path, mode: &str) -> PathBuf {
     let dst = dir.join(format!("{mode}.pth"));
-    reference(
-        "make_checkpoint.py",
+    reference::run_reference(
+        "released_sgn/make_checkpoint.py",
         &["--corrupt", mode, s(&f.pth), s(&dst)],
     );
     dst
@@ -470,4 +442,69 @@ fn import_refuses_truncated_foreign_and_mismatched_checkpoints_and_writes_nothin
             "unexpected: voxel_head.cls.weight",
         ],
     );
+}
+
+/// Copies the fixture's data root, its image cut to `w` x `h` (dataset.toml's image size too).
+fn data_with_image(f: &Fixture, dir: &Path, w: usize, h: usize) -> PathBuf {
+    let data = dir.join("data");
+    for sub in ["sequences/00/image_2", "depth/sequences/00", "labels/00"] {
+        std::fs::create_dir_all(data.join(sub)).unwrap();
+    }
+    for file in [
+        "sequences/00/calib.txt",
+        "sequences/00/poses.txt",
+        "depth/sequences/00/000000.npy",
+        "labels/00/000000_1_1.npy",
+    ] {
+        std::fs::copy(f.data.join(file), data.join(file)).unwrap();
+    }
+    std::fs::write(
+        data.join("dataset.toml"),
+        DATASET_TOML.replace(
+            "image_size = [330, 100]",
+            &format!("image_size = [{w}, {h}]"),
+        ),
+    )
+    .unwrap();
+    let code = format!(
+        "import sys; sys.path.insert(0, {:?}); import synthetic_frame as sf; sf.write_png({:?}, sf.read_png({:?})[:{h}, :{w}])",
+        s(&reference::reference_dir().join("released_sgn")),
+        s(&data.join("sequences/00/image_2/000000.png")),
+        s(&f.data.join("sequences/00/image_2/000000.png")),
+    );
+    let mut cmd = python();
+    cmd.args(["-c", &code]);
+    run_ok(cmd, "cut the image");
+    data
+}
+
+#[test]
+fn images_smaller_than_the_released_crop_are_refused_before_any_process_starts() {
+    let f = fixture();
+    let dir = scratch(f, "small-image");
+    let data = data_with_image(f, &dir, 300, 100);
+    let out = dir.join("out");
+    for command in ["run", "infer"] {
+        let err = proood_err(&[
+            command,
+            "--data",
+            s(&data),
+            "--sequences",
+            "00",
+            "--model",
+            s(&f.model),
+            "--out",
+            s(&out),
+        ]);
+        for needle in ["320 x 96", "300 x 100", "sequence 00", "proood-sgn-small"] {
+            assert!(
+                err.contains(needle),
+                "{command}: the refusal does not name {needle:?}:\n{err}"
+            );
+        }
+        assert!(
+            !out.join("report.json").exists(),
+            "{command}: a report was written"
+        );
+    }
 }

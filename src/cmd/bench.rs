@@ -16,7 +16,7 @@ pub struct BenchArgs {
     /// Small sizes and one or two repetitions: checks the machinery, the figures are not for the record.
     #[arg(long)]
     pub quick: bool,
-    /// Also the slow cases (the sgn model, about 40 s a frame on 2 CPU cores).
+    /// Also the slow cases (the sgn-dense model, about 40 s a frame on 2 CPU cores).
     #[arg(long)]
     pub full: bool,
     /// Folder of bench.json and bench.md (and the scratch folder `work/`, removed at the end).

@@ -24,7 +24,7 @@ enum ModelCommand {
     /// Parameters and FLOPs per frame of each part of a model config; or, given a checkpoint
     /// file, its network, config, source and tensors per part.
     Info {
-        /// A preset (tiny, sgn), a model config file (.toml) or a checkpoint (.safetensors).
+        /// A preset (tiny, sgn-dense), a model config file (.toml) or a checkpoint (.safetensors).
         #[arg(long, default_value = "tiny")]
         config: String,
         /// Camera image WIDTHxHEIGHT the FLOPs are counted for.
@@ -185,7 +185,7 @@ fn import(
 ) -> Result<()> {
     if !source.is_file() {
         bail!(
-            "{}: no such file (the released checkpoint, e.g. proood_sgn_semantickitti.pth)",
+            "{}: no such file (the released checkpoint, e.g. proood_sgn_semkitti_occ.pth)",
             source.display()
         );
     }

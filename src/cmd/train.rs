@@ -24,7 +24,7 @@ pub struct TrainArgs {
     /// Validation frames per validation (evenly spaced over the validation sequences).
     #[arg(long, default_value_t = 4)]
     pub val_frames: usize,
-    /// The network: a preset (tiny, the CPU model; sgn, the paper's SGN dimensions with dense
+    /// The network: a preset (tiny, the CPU model; sgn-dense, the paper's SGN dimensions with dense
     /// 3D convolutions) or a model config file (.toml; `proood model info --config tiny --toml`
     /// prints one to start from). Its grid and classes follow the dataset.
     #[arg(long, default_value = "tiny")]
@@ -85,7 +85,7 @@ pub fn model_config(
 ) -> Result<ModelConfig> {
     let base = ModelConfig::preset_or_file(preset)?;
     let label = dataset.grid.dims.map(|d| d as i64);
-    // The presets keep their label:feature ratio (2 for tiny and sgn) at any grid.
+    // The presets keep their label:feature ratio (2 for tiny and sgn-dense) at any grid.
     let ratio = [0, 1, 2].map(|a| (base.label_grid[a] / base.feature_grid[a]).max(1));
     if (0..3).any(|a| label[a] % ratio[a] != 0) {
         bail!(

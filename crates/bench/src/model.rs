@@ -47,12 +47,12 @@ pub fn run(ctx: &Ctx) -> Result<Section> {
     if ctx.full {
         tch::manual_seed(0);
         models.push((
-            "sgn".into(),
-            ProoodModel::new(&ModelConfig::sgn(), Device::Cpu)?,
+            "sgn-dense".into(),
+            ProoodModel::new(&ModelConfig::sgn_dense(), Device::Cpu)?,
         ));
     } else {
         sec.notes
-            .push("`sgn` left out (about 40 s a frame here): run with --full".into());
+            .push("`sgn-dense` left out (about 40 s a frame here): run with --full".into());
     }
     let frame = synthetic_frame(IMAGE_HW[0], IMAGE_HW[1], 1, Device::Cpu);
     for (name, model) in &models {

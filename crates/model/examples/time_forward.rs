@@ -34,8 +34,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     };
     let presets: Vec<ModelConfig> = match which {
         "tiny" => vec![ModelConfig::tiny()],
-        "sgn" => vec![ModelConfig::sgn()],
-        _ => vec![ModelConfig::tiny(), ModelConfig::sgn()],
+        "sgn-dense" => vec![ModelConfig::sgn_dense()],
+        _ => vec![ModelConfig::tiny(), ModelConfig::sgn_dense()],
     };
     let threads: Vec<i32> = match args.iter().position(|a| a == "--threads") {
         Some(i) => args

@@ -554,6 +554,9 @@ pub struct NetworkFacts {
     pub voxel_size: f64,
     /// The grid's origin, metres.
     pub grid_origin: [f64; 3],
+    /// The top-left crop [H, W] of the camera image the network reads, where it reads a fixed
+    /// one (the released network); images must be at least this size.
+    pub image_crop: Option<[i64; 2]>,
 }
 
 /// A checkpoint of either network.
@@ -596,6 +599,7 @@ impl AnyCheckpoint {
                     head_hits: m.backbone.head_depth_hits,
                     voxel_size: m.voxel_size,
                     grid_origin: m.grid_origin,
+                    image_crop: None,
                 }
             }
             AnyCheckpoint::Released(c) => {
@@ -610,6 +614,7 @@ impl AnyCheckpoint {
                     head_hits: false,
                     voxel_size: r.voxel_size,
                     grid_origin: r.grid_origin(),
+                    image_crop: Some(r.image_crop),
                 }
             }
         }

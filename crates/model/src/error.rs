@@ -100,10 +100,12 @@ pub enum ModelError {
     },
 
     /// An unknown preset name.
-    #[error("unknown model preset `{name}`; valid presets: tiny, sgn")]
+    #[error("unknown model preset `{name}`; {valid}")]
     UnknownPreset {
         /// The name that was given.
         name: String,
+        /// The presets that exist where it was looked up, and the fix.
+        valid: String,
     },
 
     /// An error reported by libtorch.

@@ -50,7 +50,7 @@ fn trained(cfg: &ModelConfig, steps: usize) -> ProoodModel {
 #[test]
 fn forward_shapes_tiny_and_sgn() {
     let _rng = rng_lock();
-    let mut sgn = ModelConfig::sgn().with_grids([32, 32, 4], [16, 16, 2]);
+    let mut sgn = ModelConfig::sgn_dense().with_grids([32, 32, 4], [16, 16, 2]);
     sgn.voxel_size = 0.8;
     sgn.grid_origin = [0.0, -12.8, -2.0];
     for cfg in [small_tiny(), sgn] {
@@ -87,7 +87,7 @@ fn analytic_counts_match_the_var_store() {
     let _rng = rng_lock();
     let cfgs = [
         ModelConfig::tiny(),
-        ModelConfig::sgn(),
+        ModelConfig::sgn_dense(),
         ModelConfig::tiny().with_modules(ModuleSwitches::BASELINE),
         small_tiny().with_modules(ModuleSwitches {
             pgsi: false,
@@ -151,10 +151,10 @@ fn analytic_counts_match_the_var_store() {
         tiny.total_params()
     );
     // sgn: ResNet-50 encoder (23.5 M) dominates; the paper reports 28.44 M for ProOOD+SGN.
-    let p = ModelConfig::sgn().summary([370, 1226]).total_params();
+    let p = ModelConfig::sgn_dense().summary([370, 1226]).total_params();
     assert!(
         (20_000_000..40_000_000).contains(&p),
-        "sgn has {p} parameters"
+        "sgn-dense has {p} parameters"
     );
 }
 
@@ -451,7 +451,7 @@ fn training_steps_lower_the_loss_and_use_every_module() {
 #[test]
 fn sgn_training_step_runs() {
     let _rng = rng_lock();
-    let mut cfg = ModelConfig::sgn().with_grids([32, 32, 4], [16, 16, 2]);
+    let mut cfg = ModelConfig::sgn_dense().with_grids([32, 32, 4], [16, 16, 2]);
     cfg.voxel_size = 0.8;
     cfg.grid_origin = [0.0, -12.8, -2.0];
     tch::manual_seed(1);

@@ -2,22 +2,20 @@
 //! (`scripts/reference/released_sgn/`), stage by stage, on a seeded stand-in checkpoint and a
 //! synthetic frame at the small size (`proood-sgn-small` = the reference's `small-semkitti`).
 //!
-//! The fixture is made once per test binary (about 40 s): `make_checkpoint.py`,
+//! The fixture (`common::released`) is made once and cached: `make_checkpoint.py`,
 //! `synthetic_frame.py`, `run_reference.py --threads 1`, and `read_pth.py` to turn the `.pth`
-//! into the safetensors an import gives. The comparisons run with one libtorch thread, as the
+//! into the safetensors an import reads. The comparisons run with one libtorch thread, as the
 //! reference did (two threads give float differences of about 1e-7 relative).
-//!
-//! Until the sparse point stage exists, the rest of the depth branch is fed the reference's
-//! `pts_soft_occ` through [`ReleasedLift::trace`].
+//! [`ReleasedLift::trace`] also runs the rest of the depth branch from the reference's
+//! `pts_soft_occ`, so each step is checked on the reference's own input.
 
 mod common;
 
-use std::path::{Path, PathBuf};
-use std::process::Command;
-use std::sync::OnceLock;
+use std::path::Path;
 use std::time::Instant;
 
-use common::{python, reference_dir, run_reference};
+use common::released::{SmallFixture, npy, read_calib, run_python};
+use common::{reference_dir, run_reference};
 use proood_model::released::{
     Calibration, LiftInputs, ReleasedCamera, ReleasedConfig, ReleasedLift, lift, points, view,
 };
@@ -28,93 +26,8 @@ const REL_TOL: f64 = 1e-5;
 /// Seeds may differ where the logit is this close to 0.
 const SEED_NEAR_TIE: f64 = 1e-4;
 
-struct Fixture {
-    _dir: tempfile::TempDir,
-    checkpoint: PathBuf,
-    image: PathBuf,
-    depth: PathBuf,
-    calib: PathBuf,
-    dump: PathBuf,
-}
-
-fn fixture() -> &'static Fixture {
-    static FIXTURE: OnceLock<Fixture> = OnceLock::new();
-    FIXTURE.get_or_init(|| {
-        let dir = tempfile::tempdir().unwrap();
-        let d = dir.path();
-        let s = |p: &Path| p.to_str().unwrap().to_owned();
-        let pth = d.join("ckpt.pth");
-        let frame = d.join("frame");
-        let dump = d.join("dump");
-        let t0 = Instant::now();
-        run_reference("released_sgn/make_checkpoint.py", &[&s(&pth), "--calib-variant", "small"]);
-        run_reference("released_sgn/synthetic_frame.py", &[&s(&frame), "--size", "small"]);
-        let png = frame.join("image_2/000000.png");
-        let depth = frame.join("depth/000000.npy");
-        let calib = frame.join("calib.txt");
-        run_reference(
-            "released_sgn/run_reference.py",
-            &["--checkpoint", &s(&pth), "--image", &s(&png), "--depth", &s(&depth), "--calib", &s(&calib), "--variant", "small", "--out", &s(&dump), "--threads", "1"],
-        );
-        let checkpoint = d.join("ckpt.safetensors");
-        let read_pth = Path::new(env!("CARGO_MANIFEST_DIR")).join("src/released/read_pth.py");
-        run_python(&[&s(&read_pth), &s(&pth), &s(&checkpoint)]);
-        // the PNG as a uint8 [H, W, 3] .npy, decoded by the reference's own codec
-        let image = d.join("image.npy");
-        let code = format!(
-            "import sys, numpy as np; sys.path.insert(0, {:?}); import synthetic_frame as sf; np.save({:?}, sf.read_image({:?}))",
-            s(&reference_dir().join("released_sgn")),
-            s(&image),
-            s(&png)
-        );
-        run_python(&["-c", &code]);
-        eprintln!("released lift fixture made in {:.1} s", t0.elapsed().as_secs_f64());
-        Fixture { _dir: dir, checkpoint, image, depth, calib, dump }
-    })
-}
-
-fn run_python(args: &[&str]) {
-    let py = python();
-    let out = Command::new(&py)
-        .args(args)
-        .output()
-        .unwrap_or_else(|e| panic!("cannot run `{py}` ({e}); source scripts/env.sh"));
-    assert!(
-        out.status.success(),
-        "`{py} {}` failed:\n{}",
-        args.join(" "),
-        String::from_utf8_lossy(&out.stderr)
-    );
-}
-
-/// Reads P0, P2, Tr from a KITTI calib.txt.
-fn read_calib(path: &Path) -> Calibration {
-    let text = std::fs::read_to_string(path).unwrap();
-    let get = |key: &str| -> [[f64; 4]; 3] {
-        let line = text
-            .lines()
-            .find(|l| l.starts_with(&format!("{key}:")))
-            .unwrap_or_else(|| panic!("{key} missing"));
-        let v: Vec<f64> = line
-            .split_once(':')
-            .unwrap()
-            .1
-            .split_whitespace()
-            .map(|t| t.parse().unwrap())
-            .collect();
-        assert_eq!(v.len(), 12, "{key}");
-        std::array::from_fn(|r| std::array::from_fn(|c| v[4 * r + c]))
-    };
-    Calibration {
-        p0: get("P0"),
-        p2: get("P2"),
-        tr: get("Tr"),
-    }
-}
-
-fn npy(dir: &Path, name: &str) -> Tensor {
-    let p = dir.join(format!("{name}.npy"));
-    Tensor::read_npy(&p).unwrap_or_else(|e| panic!("cannot read {}: {e}", p.display()))
+fn fixture() -> &'static SmallFixture {
+    common::released::small()
 }
 
 /// max |a - b| / scale, scale = max |b| (or b's range when `range`), as float64.
@@ -161,7 +74,7 @@ fn lift_matches_the_reference_stage_by_stage() {
 
     // every variable is a released key with the released shape; unused keys are not built
     let names = lift::variable_names(&cfg).unwrap();
-    let file: std::collections::HashMap<String, Tensor> = Tensor::read_safetensors(&f.checkpoint)
+    let file: std::collections::HashMap<String, Tensor> = Tensor::read_safetensors(&f.raw)
         .unwrap()
         .into_iter()
         .collect();
@@ -181,7 +94,7 @@ fn lift_matches_the_reference_stage_by_stage() {
     );
     drop(file);
 
-    let (_vs, part) = load_lift(&cfg, &f.checkpoint);
+    let (_vs, part) = load_lift(&cfg, &f.raw);
     let image = Tensor::read_npy(&f.image)
         .unwrap()
         .permute([2, 0, 1])

@@ -171,7 +171,7 @@ pub fn resolve(
     let run = run::resolve(&ctx, env)?;
     let depth_model = stages::depth_model(&ctx)?;
     let data = dataset::resolve(&ctx, run.shard, depth_model.is_some())?;
-    let model = model::resolve(&ctx, &data.dataset, env)?;
+    let model = model::resolve(&ctx, &data.dataset, &data.plans, env)?;
     let (score, radii_m) = score::resolve(&ctx, &data.dataset)?;
     let outputs = outputs::resolve(&ctx)?;
     let stages = stages::resolve(&ctx, depth_model)?;

@@ -1,5 +1,5 @@
 //! `[model]`: the checkpoint (the shipped one built into the binary by default), read once
-//! to check its grid and classes against the dataset and to learn what its parts exchange.
+//! to check its grid, classes and image crop against the dataset and to learn what its parts exchange.
 
 use std::path::PathBuf;
 
@@ -8,7 +8,7 @@ use proood_model::AnyCheckpoint;
 
 use super::{Ctx, absolute};
 use crate::error::ConfigError;
-use crate::resolved::ModelFacts;
+use crate::resolved::{ModelFacts, SequencePlan};
 
 /// The resolved `[model]` section.
 pub(crate) struct ModelPart {
@@ -20,6 +20,7 @@ pub(crate) struct ModelPart {
 pub(crate) fn resolve(
     ctx: &Ctx<'_>,
     dataset: &Dataset,
+    plans: &[SequencePlan],
     env: &dyn Fn(&str) -> Option<String>,
 ) -> Result<ModelPart, ConfigError> {
     let (checkpoint, src, display) = match (&ctx.cli.model, &ctx.file.model.checkpoint) {
@@ -88,6 +89,21 @@ pub(crate) fn resolve(
             format!("the model's grid is {} m voxels from {:?}, dataset {}'s {voxel} m voxels from {origin:?}", m.voxel_size, m.grid_origin, dataset.name),
             "use a model made for this dataset's grid",
         ));
+    }
+    if let Some([crop_h, crop_w]) = m.image_crop {
+        for p in plans {
+            let (w, h) = (i64::from(p.image_size.0), i64::from(p.image_size.1));
+            if w < crop_w || h < crop_h {
+                return Err(src.err(
+                    checkpoint.display(),
+                    format!(
+                        "{} reads the top-left {crop_w} x {crop_h} of every image, but sequence {}'s images are {w} x {h}",
+                        m.name, p.name
+                    ),
+                    "run it on the camera images of the dataset it was trained for (full-size KITTI frames)",
+                ));
+            }
+        }
     }
     let facts = ModelFacts {
         network: m.kind,

@@ -205,12 +205,14 @@ impl ModelConfig {
         }
     }
 
-    /// The paper's SGN dimensions: ResNet-50 encoder (fused at 1/8), 128 channels at
-    /// 128x128x16, logits at 256x256x32 through SGN's header (trilinear x2 upsampling of the
-    /// features, then LayerNorm + Linear). Dense 3x3x3 convolutions replace SGN's sparse ones.
-    pub fn sgn() -> ModelConfig {
+    /// The project's network at the paper's SGN dimensions: ResNet-50 encoder (fused at 1/8),
+    /// 128 channels at 128x128x16, logits at 256x256x32 through SGN's header (trilinear x2
+    /// upsampling of the features, then LayerNorm + Linear). Dense 3x3x3 convolutions replace
+    /// SGN's sparse ones; it is not the authors' released network (`proood-sgn`, see
+    /// `crate::released`).
+    pub fn sgn_dense() -> ModelConfig {
         ModelConfig {
-            name: "sgn".into(),
+            name: "sgn-dense".into(),
             num_classes: 20,
             tail_classes: SEMANTIC_KITTI_TAIL.to_vec(),
             label_grid: [256, 256, 32],
@@ -277,15 +279,26 @@ impl ModelConfig {
         }
     }
 
-    /// A preset by name (`tiny` or `sgn`).
+    /// A preset by name (`tiny` or `sgn-dense`).
     pub fn preset(name: &str) -> Result<ModelConfig> {
-        match name {
-            "tiny" => Ok(Self::tiny()),
-            "sgn" => Ok(Self::sgn()),
-            other => Err(ModelError::UnknownPreset {
-                name: other.to_string(),
-            }),
-        }
+        let valid = match name {
+            "tiny" => return Ok(Self::tiny()),
+            "sgn-dense" => return Ok(Self::sgn_dense()),
+            "sgn" => {
+                "the project's dense network at SGN's dimensions is `sgn-dense`; the authors' \
+                      released network is `proood-sgn` (bring its .pth with `proood model import`)"
+            }
+            n if n.starts_with("proood-sgn") => {
+                "that is the authors' released network, not one of the project's presets: import \
+                 its checkpoint with `proood model import --from FILE.pth` and pass the \
+                 .safetensors file"
+            }
+            _ => "the project's presets are tiny and sgn-dense (or give a model config .toml)",
+        };
+        Err(ModelError::UnknownPreset {
+            name: name.to_string(),
+            valid: valid.to_string(),
+        })
     }
 
     /// The same config on other grids (label grid and feature grid), keeping voxel size and
@@ -534,9 +547,9 @@ mod tests {
     #[test]
     fn presets_validate() {
         ModelConfig::tiny().validate().unwrap();
-        ModelConfig::sgn().validate().unwrap();
+        ModelConfig::sgn_dense().validate().unwrap();
         assert_eq!(ModelConfig::tiny().encoder_stride(), 8);
-        assert_eq!(ModelConfig::sgn().encoder_stride(), 8);
+        assert_eq!(ModelConfig::sgn_dense().encoder_stride(), 8);
     }
 
     #[test]

@@ -122,6 +122,9 @@ impl ReleasedConfig {
             other => {
                 return Err(ModelError::UnknownPreset {
                     name: other.to_owned(),
+                    valid: "the released presets are proood-sgn, proood-sgn-kitti360, \
+                            proood-sgn-small and proood-sgn-kitti360-small"
+                        .to_owned(),
                 });
             }
         };

@@ -2,38 +2,17 @@
 //! tensor comparisons and small model configs.
 #![allow(dead_code)]
 
-use std::path::{Path, PathBuf};
-use std::process::Command;
+pub mod reference;
+pub mod released;
+
+#[allow(unused_imports)]
+pub use reference::{python, reference_dir, run_reference};
+
+use std::path::Path;
 use std::sync::{Mutex, MutexGuard};
 
 use proood_model::ModelConfig;
 use tch::{Kind, Tensor};
-
-/// `$PROOOD_PYTHON`, else `python3` on PATH.
-pub fn python() -> String {
-    std::env::var("PROOOD_PYTHON").unwrap_or_else(|_| "python3".to_string())
-}
-
-/// The reference scripts' folder (`scripts/reference` of the workspace).
-pub fn reference_dir() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scripts/reference")
-}
-
-/// Runs a reference script; a missing interpreter, package or failing script is a test failure.
-pub fn run_reference(script: &str, args: &[&str]) {
-    let py = python();
-    let path = reference_dir().join(script);
-    let out = Command::new(&py).arg(&path).args(args).output().unwrap_or_else(|e| {
-        panic!("cannot run the reference interpreter `{py}` ({e}); set PROOOD_PYTHON to a python3 with numpy (source scripts/env.sh)")
-    });
-    assert!(
-        out.status.success(),
-        "reference script {} failed with {}:\n{}\n(set PROOOD_PYTHON to a python3 with numpy: source scripts/env.sh)",
-        path.display(),
-        out.status,
-        String::from_utf8_lossy(&out.stderr)
-    );
-}
 
 /// Writes a tensor as float32 .npy.
 pub fn write_npy(t: &Tensor, path: &Path) {

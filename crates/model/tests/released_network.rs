@@ -1,0 +1,246 @@
+//! The golden test of the released network: a seeded checkpoint in the released (mmcv)
+//! format, read by the reader `proood model import` runs and imported by
+//! [`released::import`], its three parts built from the imported file by their key prefixes
+//! (as the lift, refine and backbone stages build them), one frame forward, then EchoOOD
+//! with the run's default score options (as the score stage scores) -- against the
+//! plain-PyTorch statement of the released forward (`scripts/reference/released_sgn/`) on the
+//! same frame: SSC logits within 1e-4 of their largest magnitude, the EchoOOD map within
+//! 1e-4, the predicted classes equal but for near-ties.
+//!
+//! The small variant (`proood-sgn-small`: every weight shape of the released checkpoint, a
+//! 64 x 64 x 32 label grid) runs in the suite; the full-size one (256 x 256 x 32, the
+//! released crop) is `#[ignore]`d: `cargo test --release -p proood-model --test
+//! released_network -- --ignored` (about 3 minutes on two cores, most of it the reference).
+
+mod common;
+
+use std::path::Path;
+
+use common::released::{self as fixture, npy, read_calib, run_python};
+use common::run_reference;
+use proood_model::released::checkpoint::prefixes;
+use proood_model::released::{
+    self, LiftInputs, ReleasedBackbone, ReleasedCheckpoint, ReleasedConfig, ReleasedLift,
+    ReleasedPrototypeModule, ReleasedRefine, Source, scoring_prototypes, upsample_features,
+};
+use proood_model::score::{ScoreInputs, score_frame};
+use proood_model::{ScoreMethod, ScoreOptions};
+use tch::{Device, Kind, Tensor};
+
+/// SSC logits: largest difference over the reference's largest magnitude.
+const LOGITS_REL_TOL: f64 = 1e-4;
+/// EchoOOD map (in [0, 1]): largest absolute difference.
+const ECHO_TOL: f64 = 1e-4;
+/// The predicted class may differ only where the reference's top two logits are this close.
+const ARGMAX_NEAR_TIE: f64 = 1e-4;
+
+/// What one forward gives.
+struct Forward {
+    logits: Tensor,
+    echo: Tensor,
+    classes: Tensor,
+}
+
+/// Imports `raw` (read_pth.py's output) with the preset `preset` into `dir`, then runs the
+/// frame through the parts built from the imported file and scores it.
+fn import_and_run(raw: &Path, preset: &str, dir: &Path, inputs: &LiftInputs<'_>) -> Forward {
+    let cfg = ReleasedConfig::preset(preset).unwrap();
+    let imported = dir.join("imported.safetensors");
+    let source = Source {
+        file: "ckpt.pth".into(),
+        sha256: "0".repeat(64),
+        meta: String::new(),
+    };
+    let inference = released::inference_tensors(&cfg).unwrap();
+    released::import(raw, &cfg, &inference, &source, &imported).unwrap();
+    let ck = ReleasedCheckpoint::read(&imported).unwrap();
+    assert_eq!(ck.config(), &cfg, "the imported file keeps its config");
+    let dev = Device::Cpu;
+    let lift = ck.build(dev, prefixes::LIFT, ReleasedLift::new).unwrap();
+    let refine = ck
+        .build(dev, prefixes::REFINE, ReleasedRefine::new)
+        .unwrap();
+    let backbone = ck
+        .build(dev, prefixes::BACKBONE, ReleasedBackbone::new)
+        .unwrap();
+    let output = ck
+        .build(dev, prefixes::SCORING, |p, c| {
+            Ok(ReleasedPrototypeModule::output(p, c))
+        })
+        .unwrap();
+    let lifted = lift.forward(inputs).unwrap();
+    let refined = refine.forward(&lifted).unwrap();
+    let out = backbone
+        .forward(&refined.features, &lifted.guidance)
+        .unwrap();
+    let features = upsample_features(&out.features, cfg.label_grid);
+    let prototypes = scoring_prototypes(&output);
+    let opts = ScoreOptions::default();
+    assert_eq!(opts.methods, vec![ScoreMethod::Echo]);
+    let scored = score_frame(
+        &ScoreInputs {
+            logits: &out.logits,
+            features: Some(&features),
+            prototypes: Some(&prototypes),
+            hits: None,
+            seen: None,
+            voxel_size: cfg.voxel_size,
+        },
+        &opts,
+    )
+    .unwrap();
+    let echo = scored.scores[0].1.shallow_clone();
+    Forward {
+        logits: out.logits,
+        echo,
+        classes: scored.classes,
+    }
+}
+
+/// Asserts the forward against the reference dump `dump`.
+fn check_against(ours: &Forward, dump: &Path, label: &str) {
+    let want = npy(dump, "ssc_logits").to_kind(Kind::Double);
+    let got = ours.logits.to_kind(Kind::Double);
+    assert_eq!(got.size(), want.size(), "{label}: logits shape");
+    let diff = (&got - &want).abs().max().double_value(&[]);
+    let scale = want.abs().max().double_value(&[]);
+    let rel = diff / scale;
+    println!(
+        "{label}: SSC logits max |diff| {diff:.3e} of max |ref| {scale:.3e} (relative {rel:.3e})"
+    );
+    assert!(
+        rel <= LOGITS_REL_TOL,
+        "{label}: SSC logits differ by {rel:.3e} relative (tolerance {LOGITS_REL_TOL:e})"
+    );
+
+    // Predicted classes: equal wherever the reference's top two logits are apart.
+    let top2 = want.topk(2, 0, true, true).0;
+    let gap = top2.get(0) - top2.get(1);
+    let reference_pred = want.argmax(0, false);
+    let differ = ours.classes.ne_tensor(&reference_pred);
+    let n_differ = differ.sum(Kind::Int64).int64_value(&[]);
+    let clear = differ
+        .logical_and(&gap.gt(ARGMAX_NEAR_TIE))
+        .sum(Kind::Int64)
+        .int64_value(&[]);
+    println!(
+        "{label}: {n_differ} of {} predicted classes differ, {clear} of them not near-ties",
+        reference_pred.numel()
+    );
+    assert_eq!(
+        clear, 0,
+        "{label}: {clear} voxels predict another class away from a near-tie"
+    );
+
+    let want_echo = npy(dump, "echo_ood").to_kind(Kind::Double);
+    let got_echo = ours.echo.to_kind(Kind::Double);
+    assert_eq!(got_echo.size(), want_echo.size(), "{label}: EchoOOD shape");
+    let echo_diff = (&got_echo - &want_echo).abs().max().double_value(&[]);
+    println!("{label}: EchoOOD max |diff| {echo_diff:.3e}");
+    assert!(
+        echo_diff <= ECHO_TOL,
+        "{label}: EchoOOD differs by {echo_diff:.3e} (tolerance {ECHO_TOL:e})"
+    );
+}
+
+fn frame_inputs<'a>(image: &'a Tensor, depth: &'a Tensor, calib: &Path) -> LiftInputs<'a> {
+    LiftInputs {
+        image,
+        depth: Some(depth),
+        points: None,
+        calib: read_calib(calib),
+    }
+}
+
+/// uint8 [H, W, 3] `.npy` -> [3, H, W].
+fn image_chw(path: &Path) -> Tensor {
+    Tensor::read_npy(path)
+        .unwrap()
+        .permute([2, 0, 1])
+        .contiguous()
+}
+
+#[test]
+fn imported_checkpoint_forward_equals_the_released_forward() {
+    tch::set_num_threads(1);
+    let fx = fixture::small();
+    let dir = tempfile::tempdir().unwrap();
+    let image = image_chw(&fx.image);
+    let depth = Tensor::read_npy(&fx.depth).unwrap();
+    let ours = import_and_run(
+        &fx.raw,
+        "proood-sgn-small",
+        dir.path(),
+        &frame_inputs(&image, &depth, &fx.calib),
+    );
+    check_against(&ours, &fx.dump, "small");
+}
+
+#[test]
+#[ignore = "full size: about 3 minutes on two cores (run with --ignored)"]
+fn full_size_imported_checkpoint_forward_equals_the_released_forward() {
+    let dir = fixture::cached_dir("released-full");
+    let s = |p: &Path| p.to_str().unwrap().to_owned();
+    let (pth, raw, frame, dump) = (
+        dir.join("ckpt.pth"),
+        dir.join("ckpt.raw.safetensors"),
+        dir.join("frame"),
+        dir.join("dump"),
+    );
+    if !dir.join("fixture.done").exists() {
+        let part = dir.join("ckpt.part.pth");
+        run_reference(
+            "released_sgn/make_checkpoint.py",
+            &[&s(&part), "--calib-variant", "small"],
+        );
+        std::fs::rename(&part, &pth).unwrap();
+        run_reference(
+            "released_sgn/synthetic_frame.py",
+            &[&s(&frame), "--size", "full"],
+        );
+        let (png, depth, calib) = (
+            frame.join("image_2/000000.png"),
+            frame.join("depth/000000.npy"),
+            frame.join("calib.txt"),
+        );
+        run_reference(
+            "released_sgn/run_reference.py",
+            &[
+                "--checkpoint",
+                &s(&pth),
+                "--image",
+                &s(&png),
+                "--depth",
+                &s(&depth),
+                "--calib",
+                &s(&calib),
+                "--variant",
+                "full",
+                "--out",
+                &s(&dump),
+                "--skip-large",
+            ],
+        );
+        let reader = dir.join("read_pth.py");
+        std::fs::write(&reader, released::READ_PTH_PY).unwrap();
+        run_python(&[&s(&reader), &s(&pth), &s(&raw)]);
+        let code = format!(
+            "import sys, numpy as np; sys.path.insert(0, {:?}); import synthetic_frame as sf; np.save({:?}, sf.read_image({:?}))",
+            s(&common::reference_dir().join("released_sgn")),
+            s(&dir.join("image.npy")),
+            s(&png)
+        );
+        run_python(&["-c", &code]);
+        std::fs::write(dir.join("fixture.done"), "").unwrap();
+    }
+    let work = tempfile::tempdir().unwrap();
+    let image = image_chw(&dir.join("image.npy"));
+    let depth = Tensor::read_npy(frame.join("depth/000000.npy")).unwrap();
+    let ours = import_and_run(
+        &raw,
+        "proood-sgn",
+        work.path(),
+        &frame_inputs(&image, &depth, &frame.join("calib.txt")),
+    );
+    check_against(&ours, &dump, "full");
+}
