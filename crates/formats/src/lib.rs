@@ -26,6 +26,7 @@ mod mcap_chunk;
 pub mod mcap_summary;
 pub mod npy;
 pub mod packed;
+pub mod points;
 pub mod poses;
 pub mod sequence;
 pub mod voxels;
