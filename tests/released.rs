@@ -22,8 +22,9 @@ const PROOOD: &str = env!("CARGO_BIN_EXE_proood");
 /// Predictions must agree on this share of voxels (seeds whose occupancy logit is within
 /// float noise of 0 may flip, and with them the voxels near them).
 const MIN_PRED_AGREEMENT: f64 = 0.999;
-/// Largest difference of the OOD map.
-const OOD_TOL: f32 = 1e-3;
+/// Largest difference of the OOD map (in [0, 1]; EchoOOD follows the released step in
+/// float32, about 2e-6 apart here).
+const OOD_TOL: f32 = 1e-4;
 
 fn python() -> Command {
     Command::new(reference::python())
@@ -209,6 +210,7 @@ fn imported_checkpoint_through_infer_equals_the_released_forward() {
         .zip(&want)
         .map(|(a, b)| (a - b).abs())
         .fold(0.0f32, f32::max);
+    eprintln!("EchoOOD: largest difference to the reference {worst:.2e}");
     assert!(worst <= OOD_TOL, "EchoOOD differs by up to {worst}");
     let spread = want.iter().cloned().fold(f32::MIN, f32::max)
         - want.iter().cloned().fold(f32::MAX, f32::min);

@@ -49,12 +49,24 @@ fn reset_peak() {
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().skip(1).collect();
-    let value = |flag: &str| args.iter().position(|a| a == flag).and_then(|i| args.get(i + 1)).cloned();
+    let value = |flag: &str| {
+        args.iter()
+            .position(|a| a == flag)
+            .and_then(|i| args.get(i + 1))
+            .cloned()
+    };
     let repeats: usize = value("--repeats").and_then(|v| v.parse().ok()).unwrap_or(3);
-    let threads: Vec<i32> = value("--threads").map(|v| v.split(',').filter_map(|t| t.parse().ok()).collect()).unwrap_or_else(|| vec![1, 2]);
-    let channels: i64 = value("--channels").and_then(|v| v.parse().ok()).unwrap_or(64);
+    let threads: Vec<i32> = value("--threads")
+        .map(|v| v.split(',').filter_map(|t| t.parse().ok()).collect())
+        .unwrap_or_else(|| vec![1, 2]);
+    let channels: i64 = value("--channels")
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(64);
     let opts = if args.iter().any(|a| a == "--demo") {
-        ScoreOptions { logit_cue: ScoreOptions::demo().logit_cue, ..ScoreOptions::default() }
+        ScoreOptions {
+            logit_cue: ScoreOptions::demo().logit_cue,
+            ..ScoreOptions::default()
+        }
     } else {
         ScoreOptions::default()
     };
@@ -62,12 +74,25 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
 
     tch::manual_seed(0);
     let o = (Kind::Float, Device::Cpu);
-    let empty_bias = Tensor::zeros([k, 1, 1, 1], o).index_fill(0, &Tensor::from_slice(&[0i64]), 2.6);
+    let empty_bias =
+        Tensor::zeros([k, 1, 1, 1], o).index_fill(0, &Tensor::from_slice(&[0i64]), 2.6);
     let logits = Tensor::randn([k, grid[0], grid[1], grid[2]], o) + empty_bias;
     let features = Tensor::randn([channels, grid[0], grid[1], grid[2]], o);
     let prototypes = Tensor::randn([k - 1, channels], o);
-    let empty_share = logits.argmax(0, false).eq(0).to_kind(Kind::Float).mean(Kind::Float).double_value(&[]);
-    let inputs = ScoreInputs { logits: &logits, features: Some(&features), prototypes: Some(&prototypes), hits: None, seen: None, voxel_size: 0.2 };
+    let empty_share = logits
+        .argmax(0, false)
+        .eq(0)
+        .to_kind(Kind::Float)
+        .mean(Kind::Float)
+        .double_value(&[]);
+    let inputs = ScoreInputs {
+        logits: &logits,
+        features: Some(&features),
+        prototypes: Some(&prototypes),
+        hits: None,
+        seen: None,
+        voxel_size: 0.2,
+    };
     println!(
         "score_frame, methods [echo], logit cue {}, cue norm {}: logits [{k}, {}, {}, {}], features [{channels}, ...], {:.1} % predicted empty",
         opts.logit_cue.name(),
@@ -95,7 +120,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 best = (wall, cpu);
             }
         }
-        println!("{t} thread(s), best of {repeats}: {:.3} s wall ({:.2} s CPU); peak memory over the inputs {:.0} MiB", best.0, best.1, peak);
+        println!(
+            "{t} thread(s), best of {repeats}: {:.3} s wall ({:.2} s CPU); peak memory over the inputs {:.0} MiB",
+            best.0, best.1, peak
+        );
     }
     Ok(())
 }

@@ -500,9 +500,40 @@ fn backbone_and_header_match_the_reference() {
     );
 }
 
+/// The released step's discrete decisions on class-major logits [K, N], stated here from
+/// docs/released-sgn.md section 5 (float32 softmax, its top two): pred_sm, the confident
+/// voxels (1 - (p1 - p2) < 0.9), and where the project's own rules (argmax of the logits,
+/// softmax gap exp(l1 - lse) - exp(l2 - lse) > 0.1) would decide otherwise.
+struct Decisions {
+    pred_sm: Tensor,
+    pred_lg: Tensor,
+    confident: Tensor,
+    project_confident: Tensor,
+}
+
+fn decisions(l: &Tensor) -> Decisions {
+    let top2 = l.softmax(0, Kind::Float).topk(2, 0, true, true).0;
+    let pred_sm = l.softmax(0, Kind::Float).argmax(0, false);
+    let confident = (top2.get(0) - top2.get(1)).neg().g_add_scalar(1.0).lt(0.9);
+    let (l1, pred_lg) = l.max_dim(0, false);
+    let lse = l.logsumexp([0i64].as_slice(), false);
+    let l2 = l.topk(2, 0, true, true).0.get(1);
+    let project_confident = ((&l1 - &lse).exp() - (l2 - &lse).exp()).gt(0.1);
+    Decisions {
+        pred_sm,
+        pred_lg,
+        confident,
+        project_confident,
+    }
+}
+
+fn count(t: &Tensor) -> i64 {
+    t.sum(Kind::Int64).int64_value(&[])
+}
+
 /// The project's EchoOOD (as released by default) on the reference's logits, the upsampled
 /// reference SDB output and the scoring prototypes, against the reference's released
-/// EchoOOD and its three cues.
+/// EchoOOD and its three cues, on every voxel.
 fn echo_matches(ckpt: &Path, d: &Path, label: &str) {
     let cfg = config(TailTieBreak::Stable);
     let (_vs, refine) = refine_part(ckpt, &cfg);
@@ -519,24 +550,16 @@ fn echo_matches(ckpt: &Path, d: &Path, label: &str) {
 
     let pred_lg = npy(d, "pred").to_kind(Kind::Int64);
     let pred_sm = npy(d, "pred_softmax").to_kind(Kind::Int64);
-    let agree = pred_lg.eq_tensor(&pred_sm);
-    let n_disagree = agree.logical_not().sum(Kind::Int64).int64_value(&[]);
-    // The confidence rule: released 1 - (p1 - p2) < 0.9 on the float32 softmax; the project's
-    // gap > tau_conf = 0.1 on exp(l1 - lse) - exp(l2 - lse).
-    let l = logits.reshape([20, -1]);
-    let top2 = l.softmax(0, Kind::Float).topk(2, 0, true, true).0;
-    let released_conf = (top2.get(0) - top2.get(1)).neg().g_add_scalar(1.0).lt(0.9);
-    let (l1, _) = l.max_dim(0, false);
-    let lse = l.logsumexp([0i64].as_slice(), false);
-    let l2 = l.topk(2, 0, true, true).0.get(1);
-    let ours_conf = ((&l1 - &lse).exp() - (l2 - &lse).exp()).gt(0.1);
-    let conf_differ = released_conf
-        .ne_tensor(&ours_conf)
-        .sum(Kind::Int64)
-        .int64_value(&[]);
+    let dec = decisions(&logits.reshape([20, -1]));
+    assert!(
+        dec.pred_sm.equal(&pred_sm.reshape([-1])) && dec.pred_lg.equal(&pred_lg.reshape([-1])),
+        "{label}: the class maps of the reference dump"
+    );
+    let n_disagree = count(&pred_lg.ne_tensor(&pred_sm));
+    let conf_differ = count(&dec.confident.ne_tensor(&dec.project_confident));
     eprintln!(
-        "{label}: argmax(softmax) != argmax(logits) at {n_disagree} of {} voxels; confidence rules differ at {conf_differ}",
-        agree.numel()
+        "{label}: argmax(softmax) != argmax(logits) at {n_disagree} of {} voxels; the confidence rules differ at {conf_differ}",
+        pred_lg.numel()
     );
     for (name, ours) in [
         ("echo_ood", &c.fused),
@@ -544,16 +567,9 @@ fn echo_matches(ckpt: &Path, d: &Path, label: &str) {
         ("echo_local_proto", &c.local_proto),
         ("echo_local_logit", &c.local_logit),
     ] {
-        let theirs = npy(d, name);
-        let all = max_diff(ours, &theirs);
-        let on_agree = max_diff(&ours.masked_select(&agree), &theirs.masked_select(&agree));
-        eprintln!(
-            "{label} {name}: max |diff| {all:.2e} over the grid, {on_agree:.2e} where the class maps agree"
-        );
-        assert!(
-            on_agree <= REL_TOL,
-            "{label} {name}: {on_agree:.2e} where the class maps agree"
-        );
+        let diff = max_diff(ours, &npy(d, name));
+        eprintln!("{label} {name}: max |diff| {diff:.2e}");
+        assert!(diff <= REL_TOL, "{label} {name}: {diff:.2e}");
     }
 }
 
@@ -782,20 +798,42 @@ for k, v in out.items():
     .collect()
 }
 
-/// Where the project's EchoOOD (default options: `LogitCue::Voxel`, `CueNorm::Released`)
-/// still departs from the released step, pinned on inputs that trigger it (the reference
-/// frames above do not). When EchoOOD adopts the released rule for these cases, turn each
-/// block into an equality.
+/// Every cue of `ours` equals the reference's (`r`) to `REL_TOL`, on every voxel.
+fn assert_echo_equal(
+    case: &str,
+    ours: &proood_model::score::EchoComponents,
+    r: &std::collections::HashMap<String, Tensor>,
+) {
+    for (name, t) in [
+        ("echo_ood", &ours.fused),
+        ("echo_global", &ours.global),
+        ("echo_local_proto", &ours.local_proto),
+        ("echo_local_logit", &ours.local_logit),
+    ] {
+        let diff = max_diff(t, &r[name]);
+        eprintln!("{case} {name}: max |diff| {diff:.2e}");
+        assert!(
+            diff <= REL_TOL,
+            "{case}: {name} differs from the released step by {diff:.2e}"
+        );
+    }
+}
+
+/// EchoOOD (default options: `LogitCue::Voxel`, `CueNorm::Released`) equals the released step
+/// on inputs where its rules bite (the reference frames above exercise none of them):
 ///
-/// 1. A flat cue: the released min-max leaves a cue with max == min unchanged, the project
-///    sets it to 0. With all-zero output prototypes the global cue is 1 everywhere, so the
-///    released map is 1 everywhere; an all-empty frame gives 1 (released) against 0.
-/// 2. Softmax ties: the released prototype cues take argmax(softmax), which ties (first index
-///    wins) where the top two logits are within float32 rounding of exp; the project takes
-///    argmax(logits) for every cue. Those voxels score against another class, and the fused
-///    grid minimum, which every empty voxel takes, can move.
+/// 1. Flat cues: the released min-max leaves a cue with max == min unchanged. All-zero
+///    output prototypes make the global cue 1 everywhere and so the fused map 1 everywhere; an
+///    all-empty frame gives 1 everywhere too.
+/// 2. Softmax ties: the prototype cues take argmax(softmax), which ties (first index wins)
+///    where the top two logits are within float32 rounding of exp, while the logit cue and
+///    the empty mask take argmax(logits).
+/// 3. The confidence rule 1 - (p1 - p2) < 0.9 on the float32 softmax, at logits where the
+///    project's own gap rule decides otherwise.
+/// 4. torch's cosine (each norm floored at 1e-8), on a class whose features are so small that
+///    the product of the norms falls below 1e-8.
 #[test]
-fn echo_ood_known_gaps_to_the_released_step() {
+fn echo_ood_equals_the_released_step_on_flat_cues_ties_confidence_and_small_norms() {
     tch::set_num_threads(1);
     let fx = fixture();
     let d = &fx.stable;
@@ -809,10 +847,9 @@ fn echo_ood_known_gaps_to_the_released_step() {
     let protos = st["pts_bbox_head.output_prototype_module.prototypes"].shallow_clone();
     let opts = ScoreOptions::default();
     let tmp = tempfile::tempdir().unwrap();
-    let close = |a: &Tensor, b: &Tensor| max_diff(a, b) <= REL_TOL;
     let constant = |t: &Tensor, v: f64| max_diff(t, &t.full_like(v)) == 0.0;
 
-    // 1a. All-zero output prototypes: the global cue is flat.
+    // 1a. All-zero output prototypes: the global cue is flat at 1, and so is the fused map.
     let zero = Tensor::zeros([19, 64], (Kind::Float, Device::Cpu));
     let r = reference_echo(&tmp.path().join("zero"), &logits, &feats, &zero);
     let c = echo_ood_components(&logits, &feats, &zero, &opts).unwrap();
@@ -820,21 +857,10 @@ fn echo_ood_known_gaps_to_the_released_step() {
         constant(&r["echo_global"], 1.0) && constant(&r["echo_ood"], 1.0),
         "released: flat global cue kept at 1"
     );
-    assert!(
-        constant(&c.global, 0.0),
-        "project: flat global cue set to 0"
-    );
-    assert!(
-        close(&c.local_proto, &r["echo_local_proto"])
-            && close(&c.local_logit, &r["echo_local_logit"])
-    );
-    eprintln!(
-        "zero prototypes: released map 1.0 everywhere; ours in [{:.3}, {:.3}]",
-        c.fused.min().double_value(&[]),
-        c.fused.max().double_value(&[])
-    );
+    assert!(constant(&c.global, 1.0) && constant(&c.fused, 1.0));
+    assert_echo_equal("zero prototypes", &c, &r);
 
-    // 1b. Every voxel predicted empty.
+    // 1b. Every voxel predicted empty: 1 everywhere (the flat global cue), the logit cue flat at 0.
     let empty = &logits
         + Tensor::zeros([20, 1, 1, 1], (Kind::Float, Device::Cpu)).index_fill(
             0,
@@ -844,24 +870,23 @@ fn echo_ood_known_gaps_to_the_released_step() {
     let r = reference_echo(&tmp.path().join("empty"), &empty, &feats, &protos);
     let c = echo_ood_components(&empty, &feats, &protos, &opts).unwrap();
     assert!(
-        constant(&r["echo_ood"], 1.0) && constant(&c.fused, 0.0),
-        "all empty: released 1, ours 0"
+        constant(&r["echo_ood"], 1.0) && constant(&c.fused, 1.0) && constant(&c.local_logit, 0.0),
+        "all empty: 1 everywhere"
     );
+    assert_echo_equal("all empty", &c, &r);
 
     // 2. Softmax ties at three voxels: classes 3 and 7 at 1e-3 and one ulp above, the rest -5.
     let tie = logits.copy();
     let tie_voxels = [5000i64, 6000, 7000];
-    {
-        let flat = tie.view([20, -1]);
+    let set_tie = |t: &Tensor, above: f64| {
+        let flat = t.view([20, -1]);
         for v in tie_voxels {
             let _ = flat.narrow(1, v, 1).fill_(-5.0);
             let _ = flat.get(3).get(v).fill_(1e-3);
-            let _ = flat
-                .get(7)
-                .get(v)
-                .fill_(f32::from_bits(1e-3f32.to_bits() + 1) as f64);
+            let _ = flat.get(7).get(v).fill_(above);
         }
-    }
+    };
+    set_tie(&tie, f32::from_bits(1e-3f32.to_bits() + 1) as f64);
     let r = reference_echo(&tmp.path().join("tie"), &tie, &feats, &protos);
     let c = echo_ood_components(&tie, &feats, &protos, &opts).unwrap();
     let at = |t: &Tensor| {
@@ -874,54 +899,136 @@ fn echo_ood_known_gaps_to_the_released_step() {
         [3, 3, 3],
         "released prototype cues: argmax(softmax) ties to class 3"
     );
-    assert_eq!(at(&r["pred"]), [7, 7, 7]);
     assert_eq!(
-        at(&proood_model::score::predicted_classes(&tie)),
+        at(&r["pred"]),
         [7, 7, 7],
-        "project: argmax(logits) for every cue"
+        "released logit cue and empty mask: argmax(logits)"
+    );
+    assert_echo_equal("softmax ties", &c, &r);
+    // Not vacuous: with class 7 clearly on top the prototype cues score those voxels otherwise.
+    let clear = logits.copy();
+    set_tie(&clear, 1.0);
+    let c7 = echo_ood_components(&clear, &feats, &protos, &opts).unwrap();
+    assert!(
+        at(&c.global.ne_tensor(&c7.global)).iter().all(|&d| d == 1),
+        "the tie voxels' global cue depends on their class map"
+    );
+
+    // 3 and 4 on a synthetic 16 x 16 x 8 frame, 64 channels.
+    let (grid, n) = ([16i64, 16, 8], 16 * 16 * 8);
+    tch::manual_seed(7);
+    let o = (Kind::Float, Device::Cpu);
+    let l = Tensor::randn([20, n], o);
+    let x = Tensor::randn([64, n], o);
+    let cls = |range: std::ops::Range<i64>, k: i64, margin: f64| {
+        let _ = l
+            .narrow(1, range.start, range.end - range.start)
+            .get(k)
+            .g_add_scalar_(margin);
+    };
+    cls(0..900, 0, 6.0); // empty
+    for (i, k) in (1..20).enumerate() {
+        cls(
+            900 + 50 * i as i64..950 + 50 * i as i64,
+            k,
+            if i % 2 == 0 || k == 12 { 6.0 } else { 1.0 },
+        );
+    }
+    // 3. Ten class-7 voxels whose top two (classes 3 and 7, the rest -30) sit at the released
+    //    threshold: the first logit gap, in float32 steps from 0.20066, where the released step
+    //    finds them unsure and the project's gap rule confident. Their features are far from
+    //    the class's others, so the local prototype of class 7 depends on the rule.
+    let start = 0.20066f32.to_bits();
+    let cand = Tensor::from_slice(
+        &(0..4000u32)
+            .map(|i| f32::from_bits(start + i))
+            .collect::<Vec<_>>(),
+    );
+    let probe = Tensor::full([20, 4000], -30.0, o);
+    let _ = probe.get(3).fill_(0.0);
+    probe.get(7).copy_(&cand);
+    let pd = decisions(&probe);
+    let pick = ids(&pd
+        .confident
+        .logical_not()
+        .logical_and(&pd.project_confident)
+        .nonzero()
+        .reshape([-1]));
+    assert!(
+        !pick.is_empty(),
+        "no logit gap at the threshold where the two confidence rules differ"
+    );
+    let gap = cand.double_value(&[pick[0]]);
+    let border: Vec<i64> = (1500..1510).collect();
+    for &v in &border {
+        let _ = l.narrow(1, v, 1).fill_(-30.0);
+        let _ = l.get(3).get(v).fill_(0.0);
+        let _ = l.get(7).get(v).fill_(gap);
+        let _ = x.narrow(1, v, 1).fill_(5.0);
+    }
+    // 4. The features of every class-12 voxel at 1e-5 of the others: its local prototype and
+    //    voxel norms are below 1e-4, their product below 1e-8.
+    let dec = decisions(&l);
+    let is12 = dec.pred_sm.eq(12);
+    let x = &x * Tensor::ones([n], o).masked_fill(&is12, 1e-5);
+    let b = Tensor::from_slice(&border);
+    assert!(
+        ids(&dec.pred_sm.index_select(0, &b))
+            .iter()
+            .all(|&k| k == 7)
+    );
+    assert_eq!(
+        count(&dec.confident.index_select(0, &b)),
+        0,
+        "released: the border voxels are unsure"
+    );
+    assert_eq!(
+        count(&dec.project_confident.index_select(0, &b)),
+        10,
+        "project's rule: confident"
+    );
+    let logits3 = l.view([20, grid[0], grid[1], grid[2]]);
+    let feats3 = x.view([64, grid[0], grid[1], grid[2]]);
+    let protos3 = Tensor::randn([19, 64], o);
+    let r = reference_echo(&tmp.path().join("synthetic"), &logits3, &feats3, &protos3);
+    let c = echo_ood_components(&logits3, &feats3, &protos3, &opts).unwrap();
+    assert_echo_equal("confidence threshold and small norms", &c, &r);
+    // Not vacuous: the project's normalisation (its own rules throughout) scores class 7 with
+    // the border voxels in its prototype, and class 12 with the product floor.
+    let scene = echo_ood_components(
+        &logits3,
+        &feats3,
+        &protos3,
+        &ScoreOptions {
+            cue_norm: proood_model::score::CueNorm::Scene,
+            ..opts.clone()
+        },
+    )
+    .unwrap();
+    let small = x
+        .square()
+        .sum_dim_intlist(0, false, Kind::Float)
+        .sqrt()
+        .masked_select(&is12);
+    assert!(
+        count(&is12) > 40 && small.max().double_value(&[]) < 1e-4,
+        "class 12's feature norms"
+    );
+    let raw_differs = |k: i64| {
+        let m = dec.pred_sm.eq(k).view([grid[0], grid[1], grid[2]]);
+        let (a, b) = (
+            c.local_proto.masked_select(&m),
+            scene.local_proto.masked_select(&m),
+        );
+        // Both are min-max ranges of one class's raw scores; compare their orders.
+        max_diff(&a.argsort(0, false), &b.argsort(0, false)) > 0.0
+    };
+    assert!(
+        raw_differs(12),
+        "class 12: the cosine floor changes the local prototype cue"
     );
     assert!(
-        close(&c.local_logit, &r["echo_local_logit"]),
-        "the logit cue uses argmax(logits) in both"
+        raw_differs(7),
+        "class 7: the confidence rule changes the local prototype cue"
     );
-    let tie_mask = Tensor::zeros([64 * 64 * 32], (Kind::Bool, Device::Cpu))
-        .index_fill(0, &Tensor::from_slice(&tie_voxels), 1)
-        .view([64, 64, 32]);
-    let off = tie_mask.logical_not();
-    assert!(
-        close(
-            &c.global.masked_select(&off),
-            &r["echo_global"].masked_select(&off)
-        ),
-        "global cue differs at the tie voxels only"
-    );
-    let pred = r["pred"].to_kind(Kind::Int64);
-    let classes_3_7 = pred
-        .eq(3)
-        .logical_or(&pred.eq(7))
-        .logical_or(&r["pred_softmax"].to_kind(Kind::Int64).eq(3));
-    let elsewhere = classes_3_7.logical_not();
-    assert!(
-        close(
-            &c.local_proto.masked_select(&elsewhere),
-            &r["echo_local_proto"].masked_select(&elsewhere)
-        ),
-        "local prototype cue differs in classes 3 and 7 only"
-    );
-    let fused_diff = (&c.fused - &r["echo_ood"]).abs().gt(REL_TOL);
-    let floor_moved = fused_diff
-        .logical_and(&pred.eq(0))
-        .sum(Kind::Int64)
-        .int64_value(&[]);
-    let occupied_moved = fused_diff
-        .logical_and(&pred.ne(0))
-        .logical_and(&elsewhere)
-        .sum(Kind::Int64)
-        .int64_value(&[]);
-    eprintln!(
-        "softmax ties at 3 voxels: fused differs at {floor_moved} empty voxels (floor {:.4} ours, {:.4} released) and {occupied_moved} occupied voxels outside classes 3 and 7",
-        c.fused.min().double_value(&[]),
-        r["echo_ood"].min().double_value(&[])
-    );
-    assert_eq!(occupied_moved, 0);
 }

@@ -1,6 +1,8 @@
 //! EchoOOD and the baselines against the independent numpy implementation
-//! `scripts/reference/score_ref.py` (float64), to 1e-5, on cases with ties, empty and
-//! single-voxel classes, zero prototypes, zero vectors and an all-empty grid.
+//! `scripts/reference/score_ref.py` (float64; the released EchoOOD's class map and confidence
+//! on a float32 softmax, as released), to 1e-5, on cases with ties (in the logits and, within
+//! float32 rounding, in the softmax), empty and single-voxel classes, zero prototypes, zero
+//! vectors, features of norms below 1e-4 and an all-empty grid.
 
 mod common;
 
@@ -121,13 +123,71 @@ fn cases() -> Vec<Case> {
         features: f4,
         prototypes: Tensor::randn([k - 1, c], (Kind::Float, Device::Cpu)),
     });
+
+    // 5. Softmax ties and small norms. At voxels 50..53 classes 4 and 11 sit at 1e-3 and one
+    //    float32 step above, the rest at -5: argmax(logits) = 11, while their softmax
+    //    probabilities round to one value and argmax(softmax) = 4 (the released prototype
+    //    cues' class map). Every voxel predicted 3 has its features at 1e-5: norms below 1e-4,
+    //    so the cosines of its class differ between torch's per-norm floor and a floor on the
+    //    product of the norms.
+    let logits5 = logits.copy();
+    {
+        let flat = logits5.view([k, -1]);
+        for v in 50..53 {
+            let _ = flat.narrow(1, v, 1).fill_(-5.0);
+            let _ = flat.get(4).get(v).fill_(1e-3);
+            let _ = flat
+                .get(11)
+                .get(v)
+                .fill_(f32::from_bits(1e-3f32.to_bits() + 1) as f64);
+        }
+    }
+    let pred3 = logits5.argmax(0, false).eq(3).unsqueeze(0);
+    let f5 = &features
+        * Tensor::ones_like(&pred3)
+            .to_kind(Kind::Float)
+            .masked_fill(&pred3, 1e-5);
+    out.push(Case {
+        name: "softmax_ties_and_small_norms",
+        logits: logits5,
+        features: f5,
+        prototypes: Tensor::randn([k - 1, c], (Kind::Float, Device::Cpu)),
+    });
     out
+}
+
+#[test]
+fn the_ties_and_small_norms_case_exercises_both_rules() {
+    let case = {
+        let _rng = common::rng_lock();
+        cases()
+            .into_iter()
+            .find(|c| c.name == "softmax_ties_and_small_norms")
+            .unwrap()
+    };
+    let l = case.logits.view([20, -1]);
+    let at = |t: &Tensor| Vec::<i64>::try_from(&t.narrow(0, 50, 3)).unwrap();
+    assert_eq!(at(&l.argmax(0, false)), [11, 11, 11]);
+    assert_eq!(at(&l.softmax(0, Kind::Float).argmax(0, false)), [4, 4, 4]);
+    let pred3 = l.argmax(0, false).eq(3);
+    let norms = case
+        .features
+        .view([7, -1])
+        .square()
+        .sum_dim_intlist(0, false, Kind::Float)
+        .sqrt()
+        .masked_select(&pred3);
+    assert!(norms.numel() > 5 && norms.max().double_value(&[]) < 1e-4);
 }
 
 #[test]
 fn scores_match_numpy_reference() {
     let opts = ScoreOptions::default();
-    for case in cases() {
+    let cases = {
+        let _rng = common::rng_lock();
+        cases()
+    };
+    for case in cases {
         let dir = tempfile::tempdir().unwrap();
         let d = dir.path();
         write_npy(&case.logits, &d.join("logits.npy"));

@@ -14,7 +14,7 @@
 
 use tch::{Kind, Tensor};
 
-use super::common::{empty_to_grid_min, minmax};
+use super::common::{CosClamp, empty_to_grid_min, minmax};
 use super::echo_ood::local_logit_raw;
 use super::{LogitCue, ScoreOptions, flat_logits, predicted_classes};
 use crate::error::Result;
@@ -67,7 +67,14 @@ pub fn ass(logits: &Tensor, opts: &ScoreOptions) -> Result<Tensor> {
     let k = l.size()[0];
     let pred = predicted_classes(&l);
     let empty = pred.eq(0);
-    let inst_cue = minmax(&local_logit_raw(&l, &pred, &empty, LogitCue::Voxel, None));
+    let inst_cue = minmax(&local_logit_raw(
+        &l,
+        &pred,
+        &empty,
+        LogitCue::Voxel,
+        None,
+        CosClamp::Product,
+    ));
     let region_cue = minmax(&entropy_flat(&l)) * 0.5;
     let mut is_inst = vec![false; k as usize];
     for &c in &opts.ass_instance_classes {

@@ -6,9 +6,34 @@
 
 use tch::{Kind, Tensor};
 
-/// Denominator floor of every cosine: cos(a, b) = a.b / max(|a| |b|, COS_EPS), so a zero
-/// vector on either side gives cosine 0.
+/// Denominator floor of every cosine (torch's `cosine_similarity` default); see [`CosClamp`].
 pub(crate) const COS_EPS: f64 = 1e-8;
+
+/// Where a cosine's denominator is floored at [`COS_EPS`]. Either way a zero vector on one side
+/// gives cosine 0; the two differ only where both norms are small.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum CosClamp {
+    /// The project's form: a.b / max(|a| |b|, eps).
+    Product,
+    /// torch's `cosine_similarity` (2.x, and so the released step): each norm floored on its
+    /// own, (a / max(|a|, eps)) . (b / max(|b|, eps)), here as a.b / (max(|a|, eps) max(|b|,
+    /// eps)). Where no norm is floored the denominator is the same product as in `Product`.
+    PerNorm,
+}
+
+impl CosClamp {
+    /// The floored denominator of a cosine from the norms `a`, `b` [N] and their product
+    /// `product` as the caller computes it (so that the unfloored voxels keep its rounding).
+    pub(crate) fn denominator(self, product: Tensor, a: &Tensor, b: &Tensor) -> Tensor {
+        match self {
+            CosClamp::Product => product.clamp_min(COS_EPS),
+            CosClamp::PerNorm => {
+                let floored = a.lt(COS_EPS).logical_or(&b.lt(COS_EPS));
+                (a.clamp_min(COS_EPS) * b.clamp_min(COS_EPS)).where_self(&floored, &product)
+            }
+        }
+    }
+}
 
 /// [K, X, Y, Z] -> contiguous float32 [K, N].
 pub(crate) fn class_major(x: &Tensor) -> Tensor {
@@ -30,8 +55,14 @@ pub(crate) fn column_norms(x: &Tensor) -> Tensor {
 }
 
 /// cos(x_i, table[idx_i]) for columns x [D, N] with norms `x_norms` [N], table [R, D],
-/// idx int64 [N] -> [N].
-pub(crate) fn cosine_to_rows(x: &Tensor, x_norms: &Tensor, table: &Tensor, idx: &Tensor) -> Tensor {
+/// idx int64 [N] -> [N], the denominator floored by `clamp`.
+pub(crate) fn cosine_to_rows(
+    x: &Tensor,
+    x_norms: &Tensor,
+    table: &Tensor,
+    idx: &Tensor,
+    clamp: CosClamp,
+) -> Tensor {
     let dots = table
         .matmul(x)
         .gather(0, &idx.unsqueeze(0), false)
@@ -41,11 +72,22 @@ pub(crate) fn cosine_to_rows(x: &Tensor, x_norms: &Tensor, table: &Tensor, idx: 
         .sum_dim_intlist(1, false, Kind::Float)
         .sqrt()
         .index_select(0, idx);
-    dots / (x_norms * tn).clamp_min(COS_EPS)
+    let den = clamp.denominator(x_norms * &tn, x_norms, &tn);
+    dots / den
 }
 
 /// (s - min) / (max - min) over all elements; all zeros when max == min.
 pub(crate) fn minmax(s: &Tensor) -> Tensor {
+    minmax_or(s, |s| s.zeros_like())
+}
+
+/// The released step's min-max: (s - min) / (max - min) over all elements when max > min;
+/// `s` unchanged otherwise (a flat cue keeps its value).
+pub(crate) fn minmax_keep_flat(s: &Tensor) -> Tensor {
+    minmax_or(s, Tensor::shallow_clone)
+}
+
+fn minmax_or(s: &Tensor, flat: impl FnOnce(&Tensor) -> Tensor) -> Tensor {
     if s.numel() == 0 {
         return s.shallow_clone();
     }
@@ -55,7 +97,7 @@ pub(crate) fn minmax(s: &Tensor) -> Tensor {
     if range > 0.0 {
         (s - lo) / range
     } else {
-        s.zeros_like()
+        flat(s)
     }
 }
 

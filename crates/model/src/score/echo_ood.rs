@@ -1,28 +1,42 @@
-//! EchoOOD (paper Sec. 3.5, Eqs. 15-19), as released (REFERENCE.md section 4):
+//! EchoOOD (paper Sec. 3.5, Eqs. 15-19). `CueNorm::Released` (the default) is the released
+//! step (docs/released-sgn.md section 5, REFERENCE.md section 4), its float32 decisions
+//! included:
 //!
-//! - global prototype score (Eq. 18): 1 - cos(x_i, p^g_{y_i}); predicted-empty voxels and zero
-//!   (uninitialised) prototypes count as cosine 0 (score 1); one min-max over the
-//!   whole grid, empty voxels included;
-//! - local prototype score (Eqs. 16-17): softmax top-2 gap m_i; voxels with m_i > tau_conf
-//!   build p^l_k = mean feature of confident voxels predicted k (zero if none); score
-//!   1 - cos(x_i, p^l_{y_i}), min-max per predicted class over that class's voxels (a class
-//!   with one voxel or max == min gets 0); empty voxels 0;
+//! - two class maps: y^s = argmax of the float32 softmax (first index on ties, which the
+//!   softmax's rounding makes where the top two logits are within about 3e-8) for the two
+//!   prototype cues, y = argmax of the logits for the logit cue and the empty mask;
+//! - global prototype score (Eq. 18): 1 - cos(x_i, p^g_{y^s_i}); y^s_i = 0 and zero
+//!   (uninitialised) prototypes count as cosine 0 (score 1); one min-max over the whole grid,
+//!   empty voxels included;
+//! - local prototype score (Eqs. 16-17): a voxel is confident when 1 - (p1 - p2) < 1 -
+//!   tau_conf (released: 0.9) on the float32 softmax's top two; p^l_k = mean feature of the
+//!   confident voxels with y^s = k, k >= 1 (zero if none); score 1 - cos(x_i, p^l_{y^s_i}),
+//!   min-max per y^s class over that class's voxels (a class with one voxel or max == min
+//!   gets 0); 0 where y^s = 0;
 //! - local logit score (Eq. 15): `LogitCue::Voxel` (released) 1 - cos(l_i, mean(l_i) 1) or
-//!   `LogitCue::ClassMean` (the paper's class-wise mean, see `LogitCue`); empty voxels 0; one
-//!   global min-max;
-//! - fusion (Eq. 19): elementwise max; then every empty voxel gets the grid minimum of the
-//!   fused score taken before that assignment. No final renormalisation.
+//!   `LogitCue::ClassMean` (the paper's class-wise mean over the confident sets above, taken at
+//!   y_i; see `LogitCue`); 0 where y = 0; one global min-max;
+//! - every min-max over the grid leaves a flat cue (max == min) as it is;
+//! - cosines as torch's `cosine_similarity` (eps 1e-8): each norm floored on its own;
+//! - fusion (Eq. 19): elementwise max; then every voxel with y = 0 gets the grid minimum of
+//!   the fused score taken before that assignment. No final renormalisation.
 //!
-//! `CueNorm::Scene` replaces the three normalisations above by the paper's text: each cue
-//! min-max over the frame's predicted-occupied voxels (empty voxels 0 in every cue).
+//! `CueNorm::Scene` is the project's reading of the paper's text: one class map (y) for every
+//! cue, confident where the softmax top-2 gap exp(l1 - lse) - exp(l2 - lse) > tau_conf, the
+//! cosines' floor on the product of the norms, and each cue min-max over the frame's
+//! predicted-occupied voxels (empty voxels 0 in every cue; a flat cue 0).
+//!
+//! Memory: besides the inputs, one [K, N] float tensor at a time (the released softmax, then
+//! the one-hot of the confident voxels in its buffer; the matrix products of the cosines) and
+//! the [C, N] squares of the feature norms.
 
 use tch::{Kind, Tensor};
 
 use super::common::{
-    channel_view, column_norms, cosine_to_rows, empty_to_grid_min, minmax, minmax_over,
-    softmax_top2_gap,
+    CosClamp, channel_view, column_norms, cosine_to_rows, empty_to_grid_min, minmax_keep_flat,
+    minmax_over, softmax_top2_gap,
 };
-use super::{CueNorm, LogitCue, ScoreOptions, flat_logits};
+use super::{CueNorm, LogitCue, ScoreOptions, flat_logits, predicted_classes};
 use crate::error::{Result, shape_error};
 
 /// The three cues and the fused score, each [X, Y, Z].
@@ -94,49 +108,103 @@ fn class_means(x: &Tensor, one_hot: &Tensor) -> Tensor {
     one_hot.matmul(&x.tr()) / counts.clamp_min(1.0).unsqueeze(1)
 }
 
-/// Local logit score before the global min-max (empty voxels 0); `l` class-major [K, N].
+/// The class maps of one frame's EchoOOD and the voxels that build its local prototypes.
+struct ClassMaps {
+    /// Class map of the two prototype cues (their prototypes, the local cue's per-class
+    /// ranges), int64 [N].
+    proto: Tensor,
+    /// Class-major one-hot [K, N] float of `proto` over the confident voxels of classes
+    /// 1..K-1 (Omega_k of Eq. 16; the ClassMean logit cue's sets too).
+    confident_hot: Tensor,
+}
+
+/// `CueNorm::Released`: the released step's class map and confident voxels, from the float32
+/// softmax as torch computes it: `proto` = argmax(softmax(l)) (first index on ties, which
+/// softmax rounding makes where the top logits are within about 3e-8), confident where
+/// 1 - (p1 - p2) < 1 - tau_conf (released: 0.9) on the top two probabilities, in float32.
+/// The softmax's buffer becomes the one-hot, so one [K, N] tensor is alive at a time.
+fn released_maps(l: &Tensor, tau_conf: f64) -> ClassMaps {
+    let mut buf = l.softmax(0, Kind::Float); // [K, N]
+    let (p1, proto) = buf.max_dim(0, false);
+    let idx = proto.unsqueeze(0);
+    let _ = buf.scatter_value_(0, &idx, f64::NEG_INFINITY);
+    let p2 = buf.amax(0, false); // the second of the top two (= p1 on a tie)
+    let doubt: Tensor = 1.0 - (&p1 - p2); // the released 1 - (p1 - p2), float32
+    let unsure = doubt.ge(1.0 - tau_conf);
+    let confident = unsure.logical_not().logical_and(&proto.gt(0));
+    let _ = buf.zero_();
+    let _ = buf.scatter_(0, &idx, &confident.to_kind(Kind::Float).unsqueeze(0));
+    ClassMaps {
+        proto,
+        confident_hot: buf,
+    }
+}
+
+/// `CueNorm::Scene`: the project's class map and confident voxels: `proto` = the arg-max of
+/// the logits `pred`, confident where the softmax top-2 gap exp(l1 - lse) - exp(l2 - lse) >
+/// tau_conf and the voxel is occupied.
+fn project_maps(l: &Tensor, pred: &Tensor, tau_conf: f64) -> ClassMaps {
+    let k = l.size()[0];
+    let l1 = l.gather(0, &pred.unsqueeze(0), false).squeeze_dim(0);
+    let gap = softmax_top2_gap(l, &l1, pred);
+    let confident = gap.gt(tau_conf).logical_and(&pred.ne(0));
+    ClassMaps {
+        proto: pred.shallow_clone(),
+        confident_hot: weighted_one_hot(pred, &confident.to_kind(Kind::Float), k),
+    }
+}
+
+/// Local logit score before the global min-max (empty voxels 0); `l` class-major [K, N],
+/// `pred` its class map, `class_means` [K, K] the mean logit vectors of `LogitCue::ClassMean`
+/// (the voxel form without them).
 pub(crate) fn local_logit_raw(
     l: &Tensor,
     pred: &Tensor,
     empty: &Tensor,
     cue: LogitCue,
-    conf_hot: Option<&Tensor>,
+    class_means: Option<&Tensor>,
+    clamp: CosClamp,
 ) -> Tensor {
     let k = l.size()[0];
-    let cos = match (cue, conf_hot) {
-        (LogitCue::ClassMean, Some(hot)) => {
-            cosine_to_rows(l, &column_norms(l), &class_means(l, hot), pred)
-        }
+    let cos = match (cue, class_means) {
+        (LogitCue::ClassMean, Some(mu)) => cosine_to_rows(l, &column_norms(l), mu, pred, clamp),
         _ => {
+            // cos(l, mu 1) = sum(l) mu / (|l| |mu| sqrt(K)).
             let mu = l.mean_dim(0, false, Kind::Float); // [N]
             let dot = l.sum_dim_intlist(0, false, Kind::Float) * &mu;
             let ln = l.square().sum_dim_intlist(0, false, Kind::Float).sqrt();
-            dot / (ln * mu.abs() * (k as f64).sqrt()).clamp_min(super::common::COS_EPS)
+            let mu_abs = mu.abs();
+            let sqrt_k = (k as f64).sqrt();
+            let den = clamp.denominator(&ln * &mu_abs * sqrt_k, &ln, &(mu_abs * sqrt_k));
+            dot / den
         }
     };
     let score: Tensor = 1.0 - cos;
     score.masked_fill(empty, 0.0)
 }
 
-/// The released local prototype normalisation: min-max separately per predicted class over
-/// that class's voxels; 0 for a class with one voxel or max == min, and for empty voxels.
-fn per_class_minmax(lp_raw: &Tensor, pred: &Tensor, occupied: &Tensor, k: i64) -> Tensor {
+/// The released local prototype normalisation: min-max separately per class of `groups`
+/// over that class's voxels; 0 for a class with one voxel or max == min, and outside
+/// `in_group`.
+fn per_class_minmax(lp_raw: &Tensor, groups: &Tensor, in_group: &Tensor, k: i64) -> Tensor {
     let dev = lp_raw.device();
     let inf = f64::INFINITY;
-    let mn = Tensor::full([k], inf, (Kind::Float, dev)).index_reduce(0, pred, lp_raw, "amin", true);
+    let mn =
+        Tensor::full([k], inf, (Kind::Float, dev)).index_reduce(0, groups, lp_raw, "amin", true);
     let mx =
-        Tensor::full([k], -inf, (Kind::Float, dev)).index_reduce(0, pred, lp_raw, "amax", true);
-    let cnt = Tensor::zeros([k], (Kind::Float, dev)).index_add(0, pred, &Tensor::ones_like(lp_raw));
+        Tensor::full([k], -inf, (Kind::Float, dev)).index_reduce(0, groups, lp_raw, "amax", true);
+    let cnt =
+        Tensor::zeros([k], (Kind::Float, dev)).index_add(0, groups, &Tensor::ones_like(lp_raw));
     let (mn_i, mx_i, cnt_i) = (
-        mn.index_select(0, pred),
-        mx.index_select(0, pred),
-        cnt.index_select(0, pred),
+        mn.index_select(0, groups),
+        mx.index_select(0, groups),
+        cnt.index_select(0, groups),
     );
     let range = &mx_i - &mn_i;
     let ok = cnt_i
         .gt(1.0)
         .logical_and(&range.gt(0.0))
-        .logical_and(occupied);
+        .logical_and(in_group);
     ((lp_raw - &mn_i) / range.clamp_min(f64::MIN_POSITIVE)).where_self(&ok, &lp_raw.zeros_like())
 }
 
@@ -146,6 +214,18 @@ pub fn echo_ood_components(
     features: &Tensor,
     prototypes: &Tensor,
     opts: &ScoreOptions,
+) -> Result<EchoComponents> {
+    echo_ood_components_with(logits, features, prototypes, opts, None)
+}
+
+/// [`echo_ood_components`] given the arg-max of the logits, int64 [X, Y, Z]
+/// (`super::predicted_classes` of float32 logits), when the caller has it already.
+pub(crate) fn echo_ood_components_with(
+    logits: &Tensor,
+    features: &Tensor,
+    prototypes: &Tensor,
+    opts: &ScoreOptions,
+    predicted: Option<&Tensor>,
 ) -> Result<EchoComponents> {
     let (l, grid) = flat_logits(logits)?;
     let k = l.size()[0];
@@ -172,36 +252,60 @@ pub fn echo_ood_components(
     let dev = l.device();
     let x = channel_view(&features.to_device(dev)); // [C, N]
     let p = prototypes.to_device(dev).to_kind(Kind::Float);
-    let (l1, pred) = l.max_dim(0, false);
+    // The logit cue's class map and the empty mask: the arg-max of the logits.
+    let pred = match predicted {
+        Some(c) if logits.kind() == Kind::Float && c.size() == grid => {
+            c.to_device(dev).reshape([-1])
+        }
+        _ => predicted_classes(&l),
+    };
     let empty = pred.eq(0);
     let xn = column_norms(&x);
+    let released = opts.cue_norm == CueNorm::Released;
+    let clamp = if released {
+        CosClamp::PerNorm
+    } else {
+        CosClamp::Product
+    };
+
+    // The prototype cues' class map and the local prototypes from confident voxels (Eq. 16),
+    // with the ClassMean logit cue's class means over the same sets.
+    let maps = if released {
+        released_maps(&l, opts.tau_conf)
+    } else {
+        project_maps(&l, &pred, opts.tau_conf)
+    };
+    let p_local = class_means(&x, &maps.confident_hot); // [K, C]
+    let mu_cls =
+        (opts.logit_cue == LogitCue::ClassMean).then(|| class_means(&l, &maps.confident_hot));
+    let ClassMaps {
+        proto: pred_p,
+        confident_hot,
+    } = maps;
+    drop(confident_hot);
 
     // Global prototype score (Eq. 18); row 0 = zero prototype for the empty class.
     let p_ext = Tensor::cat(&[Tensor::zeros([1, c], (Kind::Float, dev)), p], 0);
-    let global_raw = 1.0 - cosine_to_rows(&x, &xn, &p_ext, &pred);
-
-    // Local prototypes from confident voxels (Eq. 16).
-    let gap = softmax_top2_gap(&l, &l1, &pred);
-    let occupied = empty.logical_not();
-    let confident = gap.gt(opts.tau_conf).logical_and(&occupied);
-    let conf_hot = weighted_one_hot(&pred, &confident.to_kind(Kind::Float), k);
-    let p_local = class_means(&x, &conf_hot); // [K, C]
-    let lp_raw = 1.0 - cosine_to_rows(&x, &xn, &p_local, &pred); // Eq. 17
+    let global_raw = 1.0 - cosine_to_rows(&x, &xn, &p_ext, &pred_p, clamp);
+    let lp_raw = 1.0 - cosine_to_rows(&x, &xn, &p_local, &pred_p, clamp); // Eq. 17
 
     // Local logit score (Eq. 15), empty voxels 0.
-    let ll_raw = local_logit_raw(&l, &pred, &empty, opts.logit_cue, Some(&conf_hot));
+    let ll_raw = local_logit_raw(&l, &pred, &empty, opts.logit_cue, mu_cls.as_ref(), clamp);
 
     let (global, local_proto, local_logit) = match opts.cue_norm {
         CueNorm::Released => (
-            minmax(&global_raw),
-            per_class_minmax(&lp_raw, &pred, &occupied, k),
-            minmax(&ll_raw),
+            minmax_keep_flat(&global_raw),
+            per_class_minmax(&lp_raw, &pred_p, &pred_p.gt(0), k),
+            minmax_keep_flat(&ll_raw),
         ),
-        CueNorm::Scene => (
-            minmax_over(&global_raw, &occupied),
-            minmax_over(&lp_raw, &occupied),
-            minmax_over(&ll_raw, &occupied),
-        ),
+        CueNorm::Scene => {
+            let occupied = empty.logical_not();
+            (
+                minmax_over(&global_raw, &occupied),
+                minmax_over(&lp_raw, &occupied),
+                minmax_over(&ll_raw, &occupied),
+            )
+        }
     };
 
     // Fusion (Eq. 19).

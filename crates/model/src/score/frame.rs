@@ -6,7 +6,7 @@
 
 use tch::Tensor;
 
-use super::echo_ood::{EchoPart, echo_ood_components};
+use super::echo_ood::{EchoPart, echo_ood_components_with};
 use super::{
     ScoreMethod, ScoreOptions, floor_unseen, occupy_depth_conflicts, predicted_classes, score,
 };
@@ -89,7 +89,13 @@ pub fn score_frame(inputs: &ScoreInputs<'_>, opts: &ScoreOptions) -> Result<Scor
             let p = inputs
                 .prototypes
                 .ok_or_else(|| input_error("prototypes", "EchoOOD needs the global prototypes"))?;
-            Some(echo_ood_components(logits, f, p, opts)?)
+            // The network's classes are the arg-max EchoOOD needs unless the rule changed the logits.
+            let predicted = if scored_logits.is_none() {
+                Some(&classes)
+            } else {
+                None
+            };
+            Some(echo_ood_components_with(logits, f, p, opts, predicted)?)
         } else {
             None
         };

@@ -151,8 +151,9 @@ pub enum LogitCue {
     #[default]
     Voxel,
     /// The paper's Eq. 15 read literally: 1 - cos(l_i, mu_{y_i}) with mu_k the mean logit
-    /// vector over Omega_k = { j | y_j = k, gap_j > tau_conf } (the set Eq. 16 defines; a class
-    /// with empty Omega_k has mu = 0, cosine 0, score 1).
+    /// vector over Omega_k = { j | y_j = k, gap_j > tau_conf } (the set Eq. 16 defines, the
+    /// local prototypes' confident voxels of the cue normalisation; a class with empty Omega_k
+    /// has mu = 0, cosine 0, score 1).
     ClassMean,
 }
 
@@ -175,7 +176,9 @@ pub enum CueNorm {
     /// As released: the global prototype cue min-max over the whole grid, predicted-empty
     /// voxels included (their cosine counts as 0, score 1); the local prototype cue min-max
     /// separately per predicted class; the local logit cue min-max over the whole grid with
-    /// predicted-empty voxels at 0.
+    /// predicted-empty voxels at 0; a flat cue kept as it is. The prototype cues take their
+    /// classes and confident voxels from the float32 softmax (argmax; 1 - (p1 - p2) < 0.9),
+    /// the logit cue and the empty mask from argmax(logits); cosines as torch's.
     #[default]
     Released,
     /// The paper's text (Sec. 3.5, before Eq. 19): "each component score is min-max normalized

@@ -26,7 +26,8 @@ pub struct ScoreOptions {
     pub logit_cue: LogitCue,
     /// EchoOOD's normalisation of its cues.
     pub cue_norm: CueNorm,
-    /// tau_conf of Eq. 16 (softmax top-2 gap above which a voxel builds local prototypes).
+    /// tau_conf of Eq. 16 (softmax top-2 gap above which a voxel builds local prototypes;
+    /// `CueNorm::Released` tests it as released, 1 - (p1 - p2) < 1 - tau_conf in float32).
     pub tau_conf: f64,
     /// ASS: classes scored with the logit cue (SemanticKITTI instance classes 1..8); other
     /// non-empty classes use the entropy cue.
