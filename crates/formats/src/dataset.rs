@@ -110,6 +110,10 @@ pub struct LayoutSpec {
     pub sequences_dir: String,
     /// `image_2` (SemanticKITTI) or `image` (VAA sets), under `sequences/<seq>/`.
     pub image_dir: String,
+    /// The right camera of the stereo pair, `image_3`, under `sequences/<seq>/` (read only
+    /// when the depth stage matches the pair). Default `image_3`.
+    #[serde(default = "default_right_image_dir")]
+    pub right_image_dir: String,
     /// `voxels`, under `sequences/<seq>/`.
     pub voxels_dir: String,
     /// `labels` (preprocessed `<frame>_1_1.npy`), under the root.
@@ -118,6 +122,10 @@ pub struct LayoutSpec {
     pub depth_dir: String,
     /// The images' usual size (width, height).
     pub image_size: [u32; 2],
+}
+
+fn default_right_image_dir() -> String {
+    "image_3".to_owned()
 }
 
 /// The dataset's splits.

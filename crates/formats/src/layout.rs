@@ -47,6 +47,17 @@ impl KittiLayout {
         self.sequence_dir(seq).join(&self.layout.image_dir)
     }
 
+    /// `sequences/<seq>/image_3/<frame>.png`: the right camera of the stereo pair.
+    pub fn right_image_path(&self, seq: &str, frame: u32) -> PathBuf {
+        self.right_image_dir(seq)
+            .join(format!("{}.png", frame_name(frame)))
+    }
+
+    /// `sequences/<seq>/image_3`.
+    pub fn right_image_dir(&self, seq: &str) -> PathBuf {
+        self.sequence_dir(seq).join(&self.layout.right_image_dir)
+    }
+
     /// `sequences/<seq>/voxels/<frame>.<ext>` (ext: bin, label, invalid, occluded).
     pub fn voxels_path(&self, seq: &str, frame: u32, ext: &str) -> PathBuf {
         self.sequence_dir(seq)
@@ -159,6 +170,10 @@ mod tests {
         assert!(
             l.image_path("08", 5)
                 .ends_with("sequences/08/image_2/000005.png")
+        );
+        assert!(
+            l.right_image_path("08", 5)
+                .ends_with("sequences/08/image_3/000005.png")
         );
         assert!(
             l.voxels_path("08", 5, "invalid")

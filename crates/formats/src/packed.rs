@@ -11,6 +11,7 @@
 //! | kind | schema | file it holds |
 //! |---|---|---|
 //! | `image` | `proood.Png` | `sequences/<seq>/<image_dir>/<frame>.png` |
+//! | `image_3` | `proood.Png` | `sequences/<seq>/<right_image_dir>/<frame>.png` (the stereo pair's right camera; files packed before it existed have none) |
 //! | `calib` | `proood.CalibTxt` | `sequences/<seq>/calib.txt` (one message) |
 //! | `poses` | `proood.PosesTxt` | `sequences/<seq>/poses.txt` (one message, when present) |
 //! | `times` | `proood.TimesTxt` | `sequences/<seq>/times.txt` (one message, when present) |
@@ -54,6 +55,8 @@ pub const SEQUENCE_METADATA: &str = "proood.pack.";
 pub enum Kind {
     /// Camera image (PNG bytes).
     Image,
+    /// The right camera's image of the stereo pair (PNG bytes).
+    ImageRight,
     /// `calib.txt`.
     Calib,
     /// `poses.txt`.
@@ -72,8 +75,9 @@ pub enum Kind {
 
 impl Kind {
     /// Every kind.
-    pub const ALL: [Kind; 8] = [
+    pub const ALL: [Kind; 9] = [
         Kind::Image,
+        Kind::ImageRight,
         Kind::Calib,
         Kind::Poses,
         Kind::Times,
@@ -87,6 +91,7 @@ impl Kind {
     pub fn as_str(self) -> &'static str {
         match self {
             Kind::Image => "image",
+            Kind::ImageRight => "image_3",
             Kind::Calib => "calib",
             Kind::Poses => "poses",
             Kind::Times => "times",
@@ -100,7 +105,7 @@ impl Kind {
     /// The schema name of the channel.
     pub fn schema(self) -> &'static str {
         match self {
-            Kind::Image => "proood.Png",
+            Kind::Image | Kind::ImageRight => "proood.Png",
             Kind::Calib => "proood.CalibTxt",
             Kind::Poses => "proood.PosesTxt",
             Kind::Times => "proood.TimesTxt",
@@ -442,6 +447,8 @@ mod fuzz_regressions {
             );
         }
         assert!(!d.has("07", Kind::Image, 2));
+        // Packed before the right camera was: readable, with no right images.
+        assert!(!d.has("07", Kind::ImageRight, 0));
         let text = descriptor_text(&p).unwrap().unwrap();
         assert!(
             text.starts_with("# Written by `proood synth`") && text.contains("dims = [16, 16, 4]"),

@@ -1,5 +1,5 @@
-//! One sequence of a KITTI-layout dataset, frame by frame: the camera image, the
-//! precomputed depth map, the calibration and, where present, the ground truth in training
+//! One sequence of a KITTI-layout dataset, frame by frame: the camera image (and the
+//! stereo pair's right image, `image_3`), the precomputed depth map, the calibration and, where present, the ground truth in training
 //! ids. Used by training, single-process inference and the pipeline's stages.
 //!
 //! The dataset is either a folder in the KITTI layout or one `.mcap` file packed from such a
@@ -132,6 +132,14 @@ impl SequenceReader {
         &self.calib
     }
 
+    /// Where the calibration was read from: `calib.txt`'s path (or, packed, the entry's name).
+    pub fn calib_origin(&self) -> PathBuf {
+        match &self.source {
+            Source::Dir(l) => l.calib_path(&self.seq),
+            Source::Packed(p) => p.origin(&self.seq, Kind::Calib, 0),
+        }
+    }
+
     /// The folder layout (paths), or `None` for a packed `.mcap` dataset.
     pub fn layout(&self) -> Option<&KittiLayout> {
         match &self.source {
@@ -176,6 +184,47 @@ impl SequenceReader {
         match &self.source {
             Source::Dir(l) => l.image_path(&self.seq, frame),
             Source::Packed(p) => p.origin(&self.seq, Kind::Image, frame),
+        }
+    }
+
+    /// The right camera's image of a frame (the stereo pair's `image_3`).
+    pub fn image_right(&self, frame: u32) -> Result<RgbImage> {
+        decode_png(
+            &self.image_right_png(frame)?,
+            &self.image_right_origin(frame),
+        )
+    }
+
+    /// The right camera's image of a frame as its PNG file's bytes, unchanged.
+    pub fn image_right_png(&self, frame: u32) -> Result<Vec<u8>> {
+        match &self.source {
+            Source::Dir(l) => {
+                let p = l.right_image_path(&self.seq, frame);
+                if !p.is_file() {
+                    return Err(FormatError::parse(
+                        &p,
+                        "no right camera image (the stereo pair's image_3) for this frame",
+                    ));
+                }
+                crate::atomic::read_bytes(&p)
+            }
+            Source::Packed(p) => p.require(&self.seq, Kind::ImageRight, frame),
+        }
+    }
+
+    /// The right image's path (or, packed, the entry's name `FILE.mcap#topic/frame`).
+    pub fn image_right_origin(&self, frame: u32) -> PathBuf {
+        match &self.source {
+            Source::Dir(l) => l.right_image_path(&self.seq, frame),
+            Source::Packed(p) => p.origin(&self.seq, Kind::ImageRight, frame),
+        }
+    }
+
+    /// True when the frame has a right camera image.
+    pub fn has_image_right(&self, frame: u32) -> bool {
+        match &self.source {
+            Source::Dir(l) => l.right_image_path(&self.seq, frame).is_file(),
+            Source::Packed(p) => p.has(&self.seq, Kind::ImageRight, frame),
         }
     }
 

@@ -4,10 +4,11 @@
 //! chunks with chunk and message indexes, so a reader decompresses only the chunks of the
 //! frames it reads. The folder's `dataset.toml`, when present, is attached.
 //!
-//! Packed per frame: the camera image, the depth map, and ground truth (`_1_1.npy`, or
-//! `.label` with `.invalid`) where present; per sequence: `calib.txt`, `poses.txt` and
-//! `times.txt` where present. Not packed: the other cameras, `.bin` / `.occluded` voxel
-//! files and `_1_2.npy` (nothing in inference reads them).
+//! Packed per frame: the camera image, the stereo pair's right image (`image_3`), the depth
+//! map, and ground truth (`_1_1.npy`, or `.label` with `.invalid`) where present; per
+//! sequence: `calib.txt`, `poses.txt` and `times.txt` where present. Not packed: the
+//! grey-scale cameras 0 and 1, `.bin` / `.occluded` voxel files and `_1_2.npy` (nothing in
+//! inference reads them).
 //!
 //! Log times: `times.txt` (seconds) when it has a strictly increasing entry for every
 //! frame, else frame x 0.1 s.
@@ -218,6 +219,7 @@ fn write_pack(opts: &PackOptions, tmp: &Path) -> Result<(BTreeMap<String, usize>
                 &read_bytes(&layout.image_path(seq, f))?,
             )?;
             let files = [
+                (Kind::ImageRight, layout.right_image_path(seq, f)),
                 (Kind::Depth, layout.depth_path(seq, f)),
                 (Kind::LabelsNpy, layout.label_npy_path(seq, f, "1_1")),
                 (Kind::VoxelLabel, layout.voxels_path(seq, f, "label")),

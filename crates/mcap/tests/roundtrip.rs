@@ -22,8 +22,9 @@ use proood_mcap::{
     CandidateBox, FrameRecord, PackOptions, Recorder, RecordingInfo, channels, pack,
 };
 
-/// A 4x2x2 grid, 3 frames of 5x3 images; frame 0 GT as `_1_1.npy`, frame 1 as `.label` +
-/// `.invalid`, frame 2 without GT; depth for every frame; times.txt.
+/// A 4x2x2 grid, 3 frames of 5x3 images (frames 0 and 1 with a right image, `image_3`);
+/// frame 0 GT as `_1_1.npy`, frame 1 as `.label` + `.invalid`, frame 2 without GT; depth for
+/// every frame; times.txt.
 fn dataset() -> Dataset {
     let mut d = Dataset::builtin("synthetic").unwrap();
     d.grid.dims = [4, 2, 2];
@@ -52,6 +53,10 @@ fn make_folder(root: &Path, d: &Dataset) {
         let mut img = RgbImage::new(5, 3);
         img.put(f, 1, [200, 10 * f as u8, 7]);
         write_png(&l.image_path("07", f), &img).unwrap();
+        if f < 2 {
+            img.put(f + 1, 1, [9, 90, 200]);
+            write_png(&l.right_image_path("07", f), &img).unwrap();
+        }
         let depth: Vec<f32> = (0..15).map(|i| i as f32 * 0.5 + f as f32).collect();
         write_npy(&l.depth_path("07", f), &[3, 5], &depth).unwrap();
     }
@@ -79,8 +84,8 @@ fn packed_sequence_reads_like_the_folder() {
         out: file.clone(),
     })
     .unwrap();
-    // calib + poses + times + 3 x (image + depth) + npy GT + label + invalid
-    assert_eq!((s.messages, s.frames["07"]), (12, 3));
+    // calib + poses + times + 3 x (image + depth) + 2 right images + npy GT + label + invalid
+    assert_eq!((s.messages, s.frames["07"]), (14, 3));
     let a = SequenceReader::open(&root, &d, "07").unwrap();
     let b = SequenceReader::open(&file, &d, "07").unwrap();
     assert!(b.layout().is_none() && b.packed().is_some());
@@ -98,7 +103,23 @@ fn packed_sequence_reads_like_the_folder() {
         assert_eq!(a.gt_source(f), b.gt_source(f));
         assert_eq!(a.gt(f).unwrap(), b.gt(f).unwrap());
         assert!(b.has_depth(f));
+        assert_eq!(a.has_image_right(f), b.has_image_right(f));
+        if f < 2 {
+            assert_eq!(a.image_right(f).unwrap(), b.image_right(f).unwrap());
+            assert_ne!(b.image_right(f).unwrap(), b.image(f).unwrap());
+        }
     }
+    assert!(!b.has_image_right(2));
+    let e = b.image_right(2).unwrap_err().to_string();
+    assert!(
+        e.contains("seq07.mcap#/kitti/07/image_3/000002") && e.contains("re-pack"),
+        "{e}"
+    );
+    let e = a.image_right(2).unwrap_err().to_string();
+    assert!(
+        e.contains("image_3/000002.png") && e.contains("no right camera image"),
+        "{e}"
+    );
     assert!(
         b.gt(0).unwrap().is_some()
             && b.gt(1).unwrap().unwrap()[4] == 255
@@ -125,6 +146,12 @@ fn packed_sequence_reads_like_the_folder() {
         ),
         ("proood.Depth", "proood.file", 3)
     );
+    let right = info
+        .channels
+        .iter()
+        .find(|c| c.topic == "/kitti/07/image_3")
+        .unwrap();
+    assert_eq!((right.schema.as_str(), right.messages), ("proood.Png", 2));
     assert_eq!(
         info.attachments,
         vec![(
