@@ -64,6 +64,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
         grid: "256,256,32".into(),
         image: "1226x370".into(),
         gt_every: 1,
+        right_camera: true,
     };
     super::synth::run(synth)?;
     println!(

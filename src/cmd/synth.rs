@@ -31,6 +31,10 @@ pub struct SynthArgs {
     /// Write ground truth every N-th frame (SemanticKITTI has it every 5th).
     #[arg(long, default_value_t = 1)]
     pub gt_every: usize,
+    /// Also render the stereo pair's right camera (P3, 0.53 m right of camera 2) into
+    /// sequences/<seq>/image_3/, for `[stages.depth] source = "stereo"` and `proood depth`.
+    #[arg(long, default_value_t = true, action = clap::ArgAction::Set, value_name = "true|false")]
+    pub right_camera: bool,
 }
 
 impl SynthArgs {
@@ -62,6 +66,7 @@ impl SynthArgs {
             grid: parse_grid(&self.grid)?,
             image: parse_image(&self.image)?,
             gt_every: self.gt_every,
+            right_camera: self.right_camera,
         })
     }
 }

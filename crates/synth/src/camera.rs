@@ -1,5 +1,6 @@
-//! The camera-2 pinhole model built from a KITTI calibration: `P2 = K [I | t2]` (rectified)
-//! and `Tr` (velodyne to camera 0), so a velodyne point projects as `P2 @ [Tr; 0 0 0 1]`.
+//! The pinhole model of a rectified KITTI camera built from its projection and `Tr`
+//! (velodyne to camera 0): `P2 = K [I | t2]`, so a velodyne point projects as
+//! `P2 @ [Tr; 0 0 0 1]`; the same for camera 3 with P3 (the stereo pair's right camera).
 //! Rays are cast through pixel centres at integer coordinates (the OpenCV / KITTI
 //! convention: pixel (u, v) is centred at (u, v)), parametrised so that the ray parameter
 //! equals the camera-frame depth z.

@@ -1,6 +1,7 @@
 //! One frame, in memory: its label grid resampled from the world window at the frame's
-//! pose, the rendered camera image with exact and stereo-like depth, and (for frames with
-//! ground truth) the invalid / occluded / LiDAR masks.
+//! pose, the rendered camera image with exact and stereo-like depth, the right camera's
+//! image of the stereo pair when asked for, and (for frames with ground truth) the invalid
+//! / occluded / LiDAR masks.
 
 use crate::camera::Camera;
 use crate::depth::stereo_depth;
@@ -24,6 +25,8 @@ pub struct FrameContext<'a> {
     pub env: &'a Environment,
     /// Camera 2.
     pub cam: &'a Camera,
+    /// Camera 3 (the stereo pair's right camera), when its image is rendered.
+    pub right: Option<&'a Camera>,
     /// The ego path.
     pub trajectory: &'a Trajectory,
     /// The label grid in the velodyne frame.
@@ -56,6 +59,9 @@ pub struct FrameData {
     pub render: Render,
     /// The stereo-like depth map written to disk.
     pub depth: Vec<f32>,
+    /// Camera 3's image (RGB8, row-major, camera 2's size), when rendered: the same scene
+    /// and light, its own sensor noise.
+    pub right: Option<Vec<u8>>,
     /// Ground truth, for frames that have it.
     pub gt: Option<FrameGt>,
 }
@@ -66,6 +72,17 @@ pub fn compute(ctx: &FrameContext<'_>, t: usize, with_gt: bool) -> FrameData {
     let frame_key = key(&[ctx.seq_key, 0xF4A, t as u64]);
     let render = render(ctx.window, ctx.layout, ctx.env, ctx.cam, &pose, frame_key);
     let depth = stereo_depth(&render.depth, render.width, ctx.cam.fx(), frame_key);
+    let right = ctx.right.map(|cam| {
+        crate::render::render(
+            ctx.window,
+            ctx.layout,
+            ctx.env,
+            cam,
+            &pose,
+            key(&[ctx.seq_key, 0xF4A3, t as u64]),
+        )
+        .rgb
+    });
     let gt = with_gt.then(|| {
         let grid = FrameGrid::sample(ctx.window, &pose, &ctx.label);
         let (w, h) = (render.width, render.height);
@@ -94,6 +111,7 @@ pub fn compute(ctx: &FrameContext<'_>, t: usize, with_gt: bool) -> FrameData {
         pose,
         render,
         depth,
+        right,
         gt,
     }
 }

@@ -3,7 +3,8 @@
 //! terrain, buildings, fences, trees, poles, signs, parked and oncoming vehicles,
 //! two-wheelers, pedestrians and riders at roughly SemanticKITTI's class shares) are
 //! voxelised along an ego path, and every frame is written in the exact SemanticKITTI
-//! layout: camera-2 images ray cast through the KITTI calibration, stereo-like depth maps,
+//! layout: camera-2 images ray cast through the KITTI calibration (and camera 3's, the
+//! stereo pair's right image `image_3`, 0.53 m to its right: P3), stereo-like depth maps,
 //! voxel ground truth (`.label`, `.invalid`, `.occluded`, `.bin`) and the preprocessed
 //! `_1_1` / `_1_2` label grids. OOD sequences get planted anomalies (raw id 2, OOD id 20).
 //!
@@ -94,6 +95,10 @@ pub struct SynthConfig {
     pub image: (u32, u32),
     /// Ground truth for every n-th frame (1 = every frame).
     pub gt_every: usize,
+    /// Also render camera 3 (P3 of `calib.txt`, KITTI's stereo partner of camera 2) into
+    /// `sequences/<seq>/image_3/`, for depth from the stereo pair. Adds one image render a
+    /// frame; every other file is the same with or without it.
+    pub right_camera: bool,
 }
 
 impl Default for SynthConfig {
@@ -107,6 +112,7 @@ impl Default for SynthConfig {
             grid: [256, 256, 32],
             image: REFERENCE_IMAGE,
             gt_every: 1,
+            right_camera: true,
         }
     }
 }
@@ -223,14 +229,23 @@ pub fn simulate(cfg: &SynthConfig, seq: &str) -> Result<sequence::SequenceSim, S
     let calib = calibration(cfg.image);
     let cam = camera::Camera::new(&calib.p[2], &calib.tr, cfg.image.0, cfg.image.1)?;
     let ood = cfg.ood_sequences.iter().any(|s| s == seq);
-    Ok(sequence::SequenceSim::new(
+    let mut sim = sequence::SequenceSim::new(
         cfg.seed,
         seq,
         cfg.frames,
         ood,
         cam,
         label_grid(&dataset, cfg.grid),
-    ))
+    );
+    sim.right = right_camera(cfg, &calib)?;
+    Ok(sim)
+}
+
+/// Camera 3 of `calib` when `cfg` renders it.
+fn right_camera(cfg: &SynthConfig, calib: &Calib) -> Result<Option<camera::Camera>, SynthError> {
+    cfg.right_camera
+        .then(|| camera::Camera::new(&calib.p[3], &calib.tr, cfg.image.0, cfg.image.1))
+        .transpose()
 }
 
 /// Generates the dataset of `cfg` under `cfg.out`, calling `progress` after every frame.
@@ -239,6 +254,7 @@ pub fn generate(cfg: &SynthConfig, progress: &Progress<'_>) -> Result<SynthSumma
     let dataset = Dataset::builtin("synthetic").map_err(SynthError::Dataset)?;
     let calib = calibration(cfg.image);
     let cam = camera::Camera::new(&calib.p[2], &calib.tr, cfg.image.0, cfg.image.1)?;
+    let right = right_camera(cfg, &calib)?;
     let label = label_grid(&dataset, cfg.grid);
     let mut raw_of = [0u16; 256];
     let mut train_of = [dataset.ignore_id; 256];
@@ -251,6 +267,7 @@ pub fn generate(cfg: &SynthConfig, progress: &Progress<'_>) -> Result<SynthSumma
         dataset: &dataset,
         calib,
         cam,
+        right,
         label,
         raw_of,
         train_of,

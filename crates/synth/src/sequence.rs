@@ -45,6 +45,9 @@ pub struct SequenceSim {
     pub env: Environment,
     /// Camera 2.
     pub cam: Camera,
+    /// Camera 3, when the right image of the stereo pair is rendered (set after
+    /// [`SequenceSim::new`], which leaves it `None`).
+    pub right: Option<Camera>,
     /// The label grid (velodyne frame).
     pub label: Geom,
     /// Pixel stride of the nearby observers' depth maps.
@@ -84,6 +87,7 @@ impl SequenceSim {
             world,
             env,
             cam,
+            right: None,
             label,
             stride,
         }
@@ -107,6 +111,7 @@ impl SequenceSim {
             layout: &self.world.layout,
             env: &self.env,
             cam: &self.cam,
+            right: self.right.as_ref(),
             trajectory: &self.trajectory,
             label: self.label,
             stride: self.stride,
@@ -131,6 +136,8 @@ pub struct Shared<'a> {
     pub calib: Calib,
     /// Camera 2 of that calibration.
     pub cam: Camera,
+    /// Its camera 3, when the stereo pair's right image is rendered.
+    pub right: Option<Camera>,
     /// The label grid.
     pub label: Geom,
     /// Raw id of each material code.
@@ -160,14 +167,15 @@ pub fn generate_sequence(
     progress: &Progress<'_>,
 ) -> Result<SequenceSummary, SynthError> {
     let n = sh.frames;
-    let sim = SequenceSim::new(sh.seed, seq, n, ood, sh.cam.clone(), sh.label);
+    let mut sim = SequenceSim::new(sh.seed, seq, n, ood, sh.cam.clone(), sh.label);
+    sim.right = sh.right.clone();
     write_sequence_files(
         &sh.layout,
         seq,
         &sh.calib,
         &sim.trajectory.kitti_poses(n, &sh.calib.tr),
     )?;
-    remove_stale(&sh.layout, seq, n, sh.gt_every)?;
+    remove_stale(&sh.layout, seq, n, sh.gt_every, sh.right.is_some())?;
     let dims = sh.label.dims;
     let mut class_voxels = vec![0u64; 256];
     let mut invalid_voxels = 0u64;

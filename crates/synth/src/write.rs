@@ -1,6 +1,6 @@
 //! Writing a sequence in the SemanticKITTI layout with the formats crate's writers (which
 //! create parent directories and write atomically): `calib.txt`, `poses.txt`, the camera-2
-//! PNG, the depth `.npy` (float32 metres [H, W]), and for ground-truth frames the voxel
+//! PNG (and camera 3's, `image_3`, when rendered), the depth `.npy` (float32 metres [H, W]), and for ground-truth frames the voxel
 //! files (`.label` raw uint16, bit-packed `.invalid` / `.occluded` / `.bin`) and the
 //! preprocessed labels (`_1_1.npy` and `_1_2.npy`, both uint8 training ids with 255 for
 //! ignored voxels; readers accept float32 `_1_1` too, as the released preprocessing writes).
@@ -81,6 +81,15 @@ pub fn write_frame(
     };
     write_png(&layout.image_path(seq, frame), &img)
         .map_err(|e| SynthError::write(what("image"), e))?;
+    if let Some(rgb) = &f.right {
+        let right = RgbImage {
+            width: img.width,
+            height: img.height,
+            data: rgb.clone(),
+        };
+        write_png(&layout.right_image_path(seq, frame), &right)
+            .map_err(|e| SynthError::write(what("right image"), e))?;
+    }
     write_npy(
         &layout.depth_path(seq, frame),
         &[f.render.height, f.render.width],
@@ -107,31 +116,35 @@ pub fn write_frame(
 }
 
 /// Removes the frame files of `seq` that this run did not write (frames from `frames` on,
-/// ground truth of frames that are not multiples of `gt_every`), left by an earlier run
-/// into the same root, so the folders hold exactly this run's dataset. Only files named
-/// like the generator's own outputs in the sequence's own folders are touched.
+/// ground truth of frames that are not multiples of `gt_every`, every right image when
+/// `right` is false), left by an earlier run into the same root, so the folders hold exactly
+/// this run's dataset. Only files named like the generator's own outputs in the sequence's
+/// own folders are touched.
 pub fn remove_stale(
     layout: &KittiLayout,
     seq: &str,
     frames: usize,
     gt_every: usize,
+    right: bool,
 ) -> Result<(), SynthError> {
     let voxels = layout
         .voxels_path(seq, 0, "label")
         .parent()
         .map(|p| p.to_owned());
     let depth = layout.depth_path(seq, 0).parent().map(|p| p.to_owned());
-    let mut kinds: Vec<(Option<std::path::PathBuf>, &str, bool)> = vec![
-        (Some(layout.image_dir(seq)), ".png", false),
-        (depth, ".npy", false),
+    // (folder, file suffix, ground truth only, written by this run at all)
+    let mut kinds: Vec<(Option<std::path::PathBuf>, &str, bool, bool)> = vec![
+        (Some(layout.image_dir(seq)), ".png", false, true),
+        (Some(layout.right_image_dir(seq)), ".png", false, right),
+        (depth, ".npy", false, true),
     ];
     for ext in [".label", ".invalid", ".occluded", ".bin"] {
-        kinds.push((voxels.clone(), ext, true));
+        kinds.push((voxels.clone(), ext, true, true));
     }
     for suffix in ["_1_1.npy", "_1_2.npy"] {
-        kinds.push((Some(layout.labels_dir(seq)), suffix, true));
+        kinds.push((Some(layout.labels_dir(seq)), suffix, true, true));
     }
-    for (dir, suffix, gt) in kinds {
+    for (dir, suffix, gt, written) in kinds {
         let Some(dir) = dir.filter(|d| d.is_dir()) else {
             continue;
         };
@@ -139,7 +152,7 @@ pub fn remove_stale(
             .map_err(|e| SynthError::write(format!("sequence {seq}: listing old files"), e))?;
         for n in found {
             let n = n as usize;
-            if n >= frames || (gt && !n.is_multiple_of(gt_every)) {
+            if !written || n >= frames || (gt && !n.is_multiple_of(gt_every)) {
                 let path = dir.join(format!("{n:06}{suffix}"));
                 std::fs::remove_file(&path).map_err(|e| {
                     SynthError::write(

@@ -19,6 +19,7 @@ fn every_class_appears_with_tail_classes_rare() {
         grid: [64, 64, 8],
         image: (160, 48),
         gt_every: 1,
+        right_camera: false,
     };
     let summary = run(&cfg);
     let d = Dataset::builtin("synthetic").unwrap();

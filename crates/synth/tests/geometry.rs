@@ -182,3 +182,83 @@ fn depth_occlusion_and_validity_follow_the_rays() {
     assert!(f.render.hit.contains(&anomaly));
     assert!(window.cells.iter().any(|&c| code_of(c) == anomaly));
 }
+
+#[test]
+fn the_right_camera_sees_the_same_surfaces_shifted_by_their_disparity() {
+    // Camera 3 is P3: 0.53 m right of camera 2. A surface point of exact depth z at left
+    // pixel (u, v) appears at (u - f B / z, v) in the right image; there the colours agree
+    // up to the two sensors' noise, unlike at the same pixel (u, v).
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = small(dir.path(), [64, 64, 8], IMAGE, 1, 11);
+    cfg.sequences = vec!["07".into()];
+    generate(&cfg, &|_, _, _| {}).unwrap();
+    let (_, l) = layout(dir.path());
+    let calib = proood_formats::calib::Calib::read(&l.calib_path("07")).unwrap();
+    let left = proood_formats::image::read_png(&l.image_path("07", 0)).unwrap();
+    let right = proood_formats::image::read_png(&l.right_image_path("07", 0)).unwrap();
+    assert_eq!((right.width, right.height), IMAGE);
+    let sim = simulate(&cfg, "07").unwrap();
+    let f = sim.frame(&sim.window(0, 0), 0, false);
+    assert_eq!(
+        f.right.as_deref(),
+        Some(&right.data[..]),
+        "the in-memory right image is what was written"
+    );
+    assert_eq!(
+        f.render.rgb, left.data,
+        "the left image is unchanged by rendering the right one"
+    );
+    let fb = calib.p[2][0] * (calib.p[2][3] - calib.p[3][3]) / calib.p[2][0];
+    assert!(
+        (fb / calib.p[2][0] - 0.532).abs() < 0.002,
+        "baseline {}",
+        fb / calib.p[2][0]
+    );
+    let (w, h) = (IMAGE.0 as usize, IMAGE.1 as usize);
+    let grey = |img: &[u8], u: usize, v: usize| {
+        img[(v * w + u) * 3..(v * w + u) * 3 + 3]
+            .iter()
+            .map(|&c| f64::from(c))
+            .sum::<f64>()
+            / 3.0
+    };
+    let (mut n, mut shifted, mut unshifted) = (0usize, 0.0, 0.0);
+    for v in 0..h {
+        for u in 0..w {
+            let z = f64::from(f.render.depth[v * w + u]);
+            let d = fb / z;
+            if z <= 0.0 || d < 3.0 || (u as f64) < d + 1.0 {
+                continue;
+            }
+            let ur = (u as f64 - d).round() as usize;
+            n += 1;
+            shifted += (grey(&left.data, u, v) - grey(&right.data, ur, v)).abs();
+            unshifted += (grey(&left.data, u, v) - grey(&right.data, u, v)).abs();
+        }
+    }
+    let (shifted, unshifted) = (shifted / n as f64, unshifted / n as f64);
+    assert!(
+        n > 5000 && shifted < 0.5 * unshifted,
+        "{n} pixels: mean grey difference {shifted:.2} at the disparity, {unshifted:.2} without"
+    );
+    // Without the right camera nothing else changes and no image_3 is left behind.
+    let plain = dir.path().join("plain");
+    let mut cfg2 = cfg.clone();
+    cfg2.out = plain.clone();
+    cfg2.right_camera = false;
+    generate(&cfg2, &|_, _, _| {}).unwrap();
+    let (_, l2) = layout(&plain);
+    assert!(!l2.right_image_dir("07").exists());
+    assert_eq!(
+        std::fs::read(l2.image_path("07", 0)).unwrap(),
+        std::fs::read(l.image_path("07", 0)).unwrap()
+    );
+    assert_eq!(
+        std::fs::read(l2.depth_path("07", 0)).unwrap(),
+        std::fs::read(l.depth_path("07", 0)).unwrap()
+    );
+    // Regenerating into the first folder without it removes the old right images.
+    cfg2.out = dir.path().to_owned();
+    generate(&cfg2, &|_, _, _| {}).unwrap();
+    assert!(!l.right_image_path("07", 0).exists());
+}

@@ -29,6 +29,7 @@ pub fn small(
         grid,
         image,
         gt_every: 1,
+        right_camera: true,
     }
 }
 
