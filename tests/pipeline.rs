@@ -1079,6 +1079,8 @@ fn a_torchscript_depth_model_gives_the_same_outputs_as_the_same_precomputed_dept
             copy_dir(&f.data.join(sub), &data.join(sub));
         }
         std::fs::copy(f.data.join("dataset.toml"), data.join("dataset.toml")).unwrap();
+        // No right camera either, so that nothing but the model gives depth.
+        std::fs::remove_dir_all(data.join("sequences/07/image_3")).unwrap();
     }
     let script = format!(
         "import torch, numpy as np, os\n\

@@ -6,6 +6,7 @@ mod calibrate;
 mod candidates;
 mod datasets;
 mod demo;
+mod depth;
 mod eval;
 mod infer;
 mod mcap;
@@ -32,6 +33,8 @@ pub struct Cli {
 enum Command {
     /// Generate the synthetic VAA-KITTI-style benchmark (SemanticKITTI layout, planted anomalies).
     Synth(synth::SynthArgs),
+    /// Depth maps from the stereo pair (image_2 + image_3), written as depth/sequences/<seq>/<frame>.npy for later runs.
+    Depth(depth::DepthArgs),
     /// Compute SSC and OOD metrics of predictions against ground truth, or merge shard accumulators.
     Eval(eval::EvalArgs),
     /// Train a ProOOD model (AdamW, cosine schedule, prototype warm-up, checkpoints).
@@ -72,6 +75,7 @@ enum Command {
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Synth(a) => synth::run(a),
+        Command::Depth(a) => depth::run(a),
         Command::Eval(a) => eval::run(a),
         Command::Train(a) => train::run(a),
         Command::Ablate(a) => ablate::run(a),

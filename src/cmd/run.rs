@@ -143,8 +143,10 @@ pub fn resolve(args: &RunArgs) -> Result<ResolvedPipeline> {
 /// Runs the pipeline of `args` with a progress bar; for `proood run`, `infer` and `demo`.
 pub fn run_pipeline(args: &RunArgs) -> Result<RunResult> {
     let cfg = resolve(args)?;
-    let exe = std::env::current_exe()
-        .context("locating the proood binary to start the stage processes")?;
+    for notice in &cfg.notices {
+        eprintln!("{notice}");
+    }
+    let exe = std::env::current_exe().context("locating the proood binary to start the stage processes")?;
     if cfg.transport != Transport::Shm {
         // One process: libtorch's intra-op thread count is process-wide.
         let threads = cfg

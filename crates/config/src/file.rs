@@ -36,6 +36,31 @@ pub enum OnFrameError {
     Skip,
 }
 
+/// Where the depth stage's maps come from (`[stages.depth] source`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum DepthSource {
+    /// The precomputed maps `depth/sequences/<seq>/<frame>.npy` (float32 metres, 0 = none).
+    File,
+    /// Semi-global matching of the stereo pair `image_2` + `image_3` in the depth stage,
+    /// with the focal length and baseline of P2 / P3 in `calib.txt` (`proood depth` writes
+    /// the same maps as files).
+    Stereo,
+    /// A TorchScript depth model (`stages.depth.model`).
+    Model,
+}
+
+impl DepthSource {
+    /// The name as written in `pipeline.toml`.
+    pub fn name(self) -> &'static str {
+        match self {
+            DepthSource::File => "file",
+            DepthSource::Stereo => "stereo",
+            DepthSource::Model => "model",
+        }
+    }
+}
+
 /// The whole file.
 #[derive(Debug, Clone, Default, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
@@ -212,11 +237,21 @@ pub struct DecodeSection {
 pub struct DepthSection {
     /// Frames that may wait in this stage's input queue. Default 2.
     pub queue_depth: Option<usize>,
+    /// Where the depth maps come from: `"file"` (the precomputed
+    /// `depth/sequences/<seq>/<frame>.npy`), `"stereo"` (semi-global matching of `image_2` +
+    /// `image_3` with P2 / P3 of `calib.txt`, computed in this stage) or `"model"` (the
+    /// TorchScript `model`). Default: `"model"` when `model` is set; else, per sequence,
+    /// `"file"` when its precomputed maps exist, else `"stereo"` when it has `image_3/` (said
+    /// once on stderr), else an error.
+    pub source: Option<DepthSource>,
     /// A TorchScript depth model (`forward(image float [1, 3, H, W] in [0, 1]) -> depth
-    /// in metres with H x W elements`). Default: none, the precomputed maps
-    /// `depth/sequences/<seq>/<frame>.npy` are read.
+    /// in metres with H x W elements`); setting it means `source = "model"`. Default: none.
     pub model: Option<PathBuf>,
-    /// libtorch intra-op threads of the depth model. Default 1.
+    /// Stereo: the nearest depth the matcher searches, metres (disparities up to
+    /// f B / min_depth: 160 levels at KITTI's 1226 x 370). Default 2.5.
+    pub min_depth: Option<f64>,
+    /// Threads of the depth model (libtorch intra-op) or of the stereo matcher (rayon; its
+    /// maps are the same for any count). Default 1.
     pub threads: Option<usize>,
     /// `cpu`, `cuda` or `cuda:N` for the depth model. Default `cpu`.
     pub device: Option<String>,

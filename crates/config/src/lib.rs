@@ -29,8 +29,5 @@ pub mod shipped;
 
 pub use error::ConfigError;
 pub use overrides::Overrides;
-pub use resolved::{
-    McapOutput, OnFrameError, OutputSettings, ResolvedPipeline, SequencePlan, Shard, StageName,
-    StageSettings, Transport,
-};
+pub use resolved::{DepthSettings, DepthSource, McapOutput, OnFrameError, OutputSettings, ResolvedPipeline, SequencePlan, Shard, StageName, StageSettings, Transport};
 pub use score_flags::ScoreFlags;

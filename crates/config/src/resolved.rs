@@ -11,7 +11,7 @@ use proood_model::ScoreOptions;
 
 use crate::edges::EdgePlan;
 use crate::error::ConfigError;
-pub use crate::file::{OnFrameError, Transport};
+pub use crate::file::{DepthSource, OnFrameError, Transport};
 
 /// The seven stages, in stream order.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
@@ -137,7 +137,24 @@ pub struct StageSettings {
     pub prefetch: usize,
     /// depth: a TorchScript depth model instead of the precomputed maps.
     pub model: Option<PathBuf>,
+    /// depth: the configured source and the stereo matcher's settings (other stages:
+    /// `None`); each sequence's resolved source is its plan's [`SequencePlan::depth`].
+    pub depth: Option<DepthSettings>,
 }
+
+/// The depth stage's settings beyond threads and device.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DepthSettings {
+    /// `stages.depth.source` as configured (`Model` when `stages.depth.model` is set);
+    /// `None`: chosen per sequence from what it has.
+    pub source: Option<DepthSource>,
+    /// Stereo: the nearest depth searched, metres.
+    pub min_depth: f64,
+}
+
+/// `stages.depth.min_depth` when not given, metres; also `proood depth --min-depth`'s, so
+/// both write the same maps by default.
+pub const DEFAULT_MIN_DEPTH: f64 = 2.5;
 
 /// One sequence of the run.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -150,6 +167,8 @@ pub struct SequencePlan {
     pub selected: Vec<u32>,
     /// Frames to stream now: `selected` minus those complete from an earlier run (`--resume`).
     pub todo: Vec<u32>,
+    /// Where its depth maps come from.
+    pub depth: DepthSource,
 }
 
 /// The model facts the stages and the edge sizes depend on (read from the checkpoint).
@@ -225,6 +244,10 @@ pub struct ResolvedPipeline {
     pub outputs: OutputSettings,
     /// The run's MCAP recording (`[outputs] mcap = true` or `--mcap FILE`), if any.
     pub mcap: Option<McapOutput>,
+    /// What the run says once on stderr before it starts (a sequence's depth source chosen
+    /// because it has no precomputed maps).
+    #[serde(default)]
+    pub notices: Vec<String>,
 }
 
 /// Where the metrics stage records the run as MCAP (see `proood-mcap`).

@@ -85,9 +85,9 @@ pub struct Params {
     /// A pixel is invalid when another disparity (not a neighbour of the best) costs less
     /// than `100 / (100 - uniqueness)` times the best. 0 disables the check.
     pub uniqueness: u8,
-    /// Largest difference between the left disparity and the right image's disparity at the
-    /// matched pixel, pixels.
-    pub lr_max_diff: f32,
+    /// Largest difference between the left pixel's integer disparity and the right image's
+    /// at the matched pixel, pixels (0: they must agree).
+    pub lr_max_diff: u16,
     /// Regions of similar disparity (4-connected, steps up to `speckle_max_diff`) smaller
     /// than this many pixels are invalidated. 0 disables the filter.
     pub speckle_size: usize,
@@ -95,15 +95,33 @@ pub struct Params {
     pub speckle_max_diff: f32,
     /// Match the images' 3 x 3 means ([`GrayImage::mean3`]) rather than the images.
     pub prefilter: bool,
+    /// Radius of the median of valid disparities applied before the speckle filter
+    /// ([`select::median`]); 0 = none.
+    pub median_radius: usize,
 }
 
 impl Params {
-    /// The defaults for `disparities` levels: the 3 x 3 prefilter, P1 16, P2 200 halved at
-    /// a grey step of 24, uniqueness 5 %, left-right difference 1 px, speckles under 100 px
-    /// of steps up to 2 px (chosen on the synthetic set, docs/results.md). See
-    /// [`Params::for_image`] to scale the speckle size with the image.
+    /// The defaults for `disparities` levels: the 3 x 3 prefilter, P1 24, P2 250 halved at
+    /// a grey step of 24, uniqueness 15 %, left and right disparities equal, a 5 x 5
+    /// median, speckles under 100 px of steps up to 2 px. Chosen on the synthetic test
+    /// sequence for the shipped model's SSC (docs/results.md): its figures suffer from
+    /// wrong depths far more than from missing ones, so the checks are strict (about 37 %
+    /// of the pixels with ground truth keep a depth, against 75 % with a 1 px left-right
+    /// tolerance and 5 % uniqueness, which cost 15 IoU points). See [`Params::for_image`]
+    /// to scale the speckle size with the image.
     pub fn new(disparities: usize) -> Params {
-        Params { disparities, p1: 16, p2: 200, p2_edge: 24, uniqueness: 5, lr_max_diff: 1.0, speckle_size: 100, speckle_max_diff: 2.0, prefilter: true }
+        Params {
+            disparities,
+            p1: 24,
+            p2: 250,
+            p2_edge: 24,
+            uniqueness: 15,
+            lr_max_diff: 0,
+            speckle_size: 100,
+            speckle_max_diff: 2.0,
+            prefilter: true,
+            median_radius: 2,
+        }
     }
 
     /// [`Params::new`] with the speckle size scaled to the image: 100 pixels at KITTI's
@@ -127,9 +145,6 @@ impl Params {
         }
         if self.uniqueness > 50 {
             return bad("uniqueness", self.uniqueness.to_string(), "must be a percentage in 0..=50");
-        }
-        if !(self.lr_max_diff.is_finite() && self.lr_max_diff >= 0.0) {
-            return bad("lr_max_diff", self.lr_max_diff.to_string(), "must be a finite number of pixels >= 0");
         }
         if !(self.speckle_max_diff.is_finite() && self.speckle_max_diff >= 0.0) {
             return bad("speckle_max_diff", self.speckle_max_diff.to_string(), "must be a finite number of pixels >= 0");
@@ -201,6 +216,7 @@ impl Matcher {
         let pen = aggregate::Penalties::of(&self.params);
         aggregate::aggregate(&self.cost, left, d_n, pen, &mut self.sum);
         select::select(&self.sum, left, right, &self.params, &mut self.disparity);
+        select::median(&mut self.disparity, w, h, self.params.median_radius);
         select::remove_speckles(&mut self.disparity, w, h, self.params.speckle_size, self.params.speckle_max_diff);
         Ok(&self.disparity)
     }

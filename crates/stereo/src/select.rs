@@ -30,7 +30,7 @@ const PAD_X: usize = WX + 1;
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct Checks {
     pub uniqueness: i32,
-    pub lr_max_diff: f32,
+    pub lr_max_diff: i32,
 }
 
 /// `img` with its border replicated by [`PAD_X`] columns and [`WY`] rows on every side.
@@ -60,7 +60,7 @@ pub(crate) struct Window<'a> {
 pub fn select(sum: &[i16], left: &GrayImage, right: &GrayImage, params: &Params, out: &mut [f32]) {
     let (w, h) = (left.width, left.height);
     let d_n = params.disparities;
-    let checks = Checks { uniqueness: i32::from(params.uniqueness), lr_max_diff: params.lr_max_diff };
+    let checks = Checks { uniqueness: i32::from(params.uniqueness), lr_max_diff: i32::from(params.lr_max_diff) };
     debug_assert_eq!(out.len(), w * h);
     let (pl, pr) = (padded(left), padded(right));
     let pw = w + 2 * PAD_X;
@@ -120,7 +120,7 @@ pub(crate) fn select_row_impl(sum: &[i16], d_n: usize, checks: Checks, win: &Win
                 continue;
             }
         }
-        if (d as f32 - f32::from(arg[x - d])).abs() > checks.lr_max_diff {
+        if (d as i32 - i32::from(arg[x - d])).abs() > checks.lr_max_diff {
             continue;
         }
         *o = d as f32 + if d > 0 { subpixel(s, win, x, d) } else { 0.0 };
@@ -138,6 +138,35 @@ fn subpixel(s: &[i16], win: &Window<'_>, x: usize, d: usize) -> f32 {
     let (a, b, c) = (i32::from(s[d - 1]), i32::from(s[d]), i32::from(s[d + 1]));
     let denom = a + c - 2 * b;
     if denom > 0 { (a - c) as f32 / (2 * denom) as f32 } else { 0.0 }
+}
+
+/// Replaces every valid disparity by the median of the valid ones in its
+/// `(2 radius + 1)^2` window (the lower middle of an even count), from a copy of `disp`, rows
+/// in parallel. Invalid pixels stay invalid: the filter evens out the matcher's noise on
+/// surfaces and removes isolated outliers, it fills no hole. `radius` 0 does nothing.
+pub fn median(disp: &mut [f32], w: usize, h: usize, radius: usize) {
+    if radius == 0 || w == 0 || h == 0 {
+        return;
+    }
+    let src = disp.to_vec();
+    disp.par_chunks_mut(w).enumerate().for_each_init(
+        || Vec::with_capacity((2 * radius + 1) * (2 * radius + 1)),
+        |window: &mut Vec<f32>, (y, row)| {
+            let (y0, y1) = (y.saturating_sub(radius), (y + radius).min(h - 1));
+            for (x, o) in row.iter_mut().enumerate() {
+                if *o < 0.0 {
+                    continue;
+                }
+                let (x0, x1) = (x.saturating_sub(radius), (x + radius).min(w - 1));
+                window.clear();
+                for yy in y0..=y1 {
+                    window.extend(src[yy * w + x0..=yy * w + x1].iter().copied().filter(|v| *v >= 0.0));
+                }
+                window.sort_unstable_by(f32::total_cmp);
+                *o = window[(window.len() - 1) / 2];
+            }
+        },
+    );
 }
 
 /// Invalidates every 4-connected region of valid disparities (neighbours differing by at
@@ -191,6 +220,20 @@ mod tests {
     use super::*;
 
     #[test]
+    fn the_median_evens_out_valid_pixels_and_fills_no_hole() {
+        let (w, h) = (4, 3);
+        let mut d = vec![5.0f32; w * h];
+        d[5] = 9.0; // an outlier among 5s
+        d[6] = INVALID;
+        median(&mut d, w, h, 1);
+        assert_eq!(d[5], 5.0);
+        assert_eq!(d[6], INVALID, "a hole stays a hole");
+        let mut one = vec![3.0f32];
+        median(&mut one, 1, 1, 2);
+        assert_eq!(one, vec![3.0]);
+    }
+
+    #[test]
     fn speckles_go_and_large_regions_stay() {
         let (w, h) = (6, 4);
         let mut d = vec![5.0f32; w * h];
@@ -213,7 +256,7 @@ mod tests {
             50, 10, 12, 50,
         ];
         let mut out = vec![0.0f32; 3];
-        let checks = Checks { uniqueness: 5, lr_max_diff: 1.0 };
+        let checks = Checks { uniqueness: 5, lr_max_diff: 1 };
         // Flat images: the window SAD is 0 everywhere, no minimum to fit, so the parabola
         // through the aggregated costs gives the offset.
         let flat = GrayImage::new(3, 1, vec![9; 3]).unwrap();
@@ -225,8 +268,8 @@ mod tests {
         assert_eq!(out[0], 0.0);
         // Pixel 1: its best d = 1 matches right pixel 0, whose best is d = 0: within 1 px.
         assert!((out[1] - (1.0 - 20.0 / 124.0)).abs() < 1e-6, "{out:?}");
-        // A right disparity 1 px off fails a 0.5 px left-right check.
-        let checks = Checks { uniqueness: 5, lr_max_diff: 0.5 };
+        // A right disparity 1 px off fails an exact left-right check.
+        let checks = Checks { uniqueness: 5, lr_max_diff: 0 };
         select_row_impl(&sum, 4, checks, &win, &mut [0; 3], &mut [0; 3], &mut out);
         assert_eq!(out[1], INVALID, "{out:?}");
     }

@@ -1,7 +1,8 @@
 //! The hot loops compiled twice: for the baseline of the target (SSE2 on x86-64) and, on
 //! x86-64, for AVX2 (with POPCNT), chosen once per call by run-time feature detection. Both
 //! copies are the same Rust code over integers, so they give identical results; the AVX2
-//! one processes 16 disparities per instruction instead of 8.
+//! one processes 16 disparities per instruction instead of 8. (An AVX-512 copy, 32 a
+//! time, was slower on the Xeon VM: 0.50 s a frame against 0.40 s at 1226 x 370 x 160.)
 
 use crate::aggregate::{Penalties, Row, horizontal_row_impl, vertical_chunk_impl};
 use crate::census::census_row_impl;

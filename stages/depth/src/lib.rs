@@ -1,10 +1,13 @@
-//! Stage `depth`: adds the frame's depth map (metres, image-sized) to what decode sent.
-//!
-//! By default the precomputed map `depth/sequences/<seq>/<frame>.npy` is read (checked
-//! against the image size; NaN, infinite or negative depths fail the frame, naming the
-//! pixel). With `stages.depth.model` a TorchScript module computes it instead:
-//! `forward(image float [1, 3, H, W] in [0, 1])` must return H x W depths in metres (any
-//! shape with that many elements, e.g. [1, 1, H, W]).
+//! Stage `depth`: adds the frame's depth map (metres, image-sized) to what decode sent, from
+//! each sequence's source (its plan's `depth`, settled at resolve time):
+//! - `file`: the precomputed map `depth/sequences/<seq>/<frame>.npy` is read (checked
+//!   against the image size; NaN, infinite or negative depths fail the frame, naming the
+//!   pixel);
+//! - `stereo`: semi-global matching of the left image (from the message) and the right
+//!   image `image_3` (read here), [`stereo`];
+//! - `model`: a TorchScript module (`stages.depth.model`):
+//!   `forward(image float [1, 3, H, W] in [0, 1])` must return H x W depths in metres (any
+//!   shape with that many elements, e.g. [1, 1, H, W]).
 //!
 //! Copies: the depth map is read (or computed) into memory and copied once into the loan;
 //! `image`, `image_from_velo` and `gt` are carried on by the runtime (one copy each: every
@@ -12,19 +15,25 @@
 //!
 //! In: `image`, `image_from_velo`, `gt`?  Out: the same plus `depth` f32 [H, W].
 
+pub mod stereo;
+
 use std::path::PathBuf;
 
 use proood_config::edges::{DEPTH, IMAGE};
-use proood_config::{ResolvedPipeline, StageName};
+use proood_config::{DepthSource, ResolvedPipeline, StageName};
 use proood_formats::sequence::SequenceReader;
 use proood_runtime::message::{DType, MessageView};
 use proood_runtime::{Outgoing, Process, ProcessStage, StageError, wrap};
 use tch::{Device, Kind, Tensor};
 
+pub use stereo::{LeftImage, StereoDepth};
+
 /// The depth stage.
 pub struct Depth {
     readers: Vec<SequenceReader>,
+    sources: Vec<DepthSource>,
     model: Option<(tch::CModule, Device, PathBuf)>,
+    stereo: Option<StereoDepth>,
 }
 
 fn fatal(e: impl std::fmt::Display) -> StageError {
@@ -36,7 +45,8 @@ fn failed(e: impl std::fmt::Display) -> StageError {
 }
 
 impl Depth {
-    /// Opens the sequences (for the depth paths) or loads the depth model.
+    /// Opens the sequences, loads the depth model or starts the stereo matcher's threads, as
+    /// the sequences' sources need.
     pub fn new(cfg: &ResolvedPipeline) -> Result<Depth, StageError> {
         let dataset = cfg.dataset().map_err(fatal)?;
         let readers = cfg
@@ -44,16 +54,22 @@ impl Depth {
             .iter()
             .map(|s| SequenceReader::open(&cfg.dataset_root, &dataset, &s.name).map_err(fatal))
             .collect::<Result<_, _>>()?;
-        let model = match &cfg.stage(StageName::Depth).model {
-            Some(path) => {
+        let settings = cfg.stage(StageName::Depth);
+        let sources: Vec<DepthSource> = cfg.sequences.iter().map(|s| s.depth).collect();
+        let model = match &settings.model {
+            Some(path) if sources.contains(&DepthSource::Model) => {
                 let dev = cfg.device(StageName::Depth).map_err(fatal)?;
                 let m = tch::CModule::load_on_device(path, dev)
                     .map_err(|e| fatal(format!("{}: {e}", path.display())))?;
                 Some((m, dev, path.clone()))
             }
-            None => None,
+            _ => None,
         };
-        Ok(Depth { readers, model })
+        let stereo = match &settings.depth {
+            Some(d) if sources.contains(&DepthSource::Stereo) => Some(StereoDepth::new(settings.threads, d.min_depth).map_err(fatal)?),
+            _ => None,
+        };
+        Ok(Depth { readers, sources, model, stereo })
     }
 
     /// The stage under its output edge's contract.
@@ -65,15 +81,20 @@ impl Depth {
     }
 
     /// The depth map of the frame in `input`, row-major [h, w].
-    fn depth_of(&self, input: &MessageView<'_>, w: u32, h: u32) -> Result<Vec<f32>, StageError> {
-        let Some((model, dev, path)) = &self.model else {
-            let reader = self
-                .readers
-                .get(input.sequence() as usize)
-                .ok_or_else(|| failed("unknown sequence index"))?;
-            let frame_no = u32::try_from(input.frame()).map_err(failed)?;
-            return Ok(reader.depth(frame_no, (w, h)).map_err(failed)?.data);
-        };
+    fn depth_of(&mut self, input: &MessageView<'_>, w: u32, h: u32) -> Result<Vec<f32>, StageError> {
+        let seq = input.sequence() as usize;
+        let reader = self.readers.get(seq).ok_or_else(|| failed("unknown sequence index"))?;
+        let frame_no = u32::try_from(input.frame()).map_err(failed)?;
+        match self.sources.get(seq).copied().unwrap_or(DepthSource::File) {
+            DepthSource::File => return Ok(reader.depth(frame_no, (w, h)).map_err(failed)?.data),
+            DepthSource::Stereo => {
+                let stereo = self.stereo.as_mut().ok_or_else(|| fatal("the stereo matcher was not started"))?;
+                let left = input.require_as::<u8>(IMAGE)?;
+                return stereo.depth(reader, frame_no, LeftImage::Planar(left, w, h)).map_err(failed);
+            }
+            DepthSource::Model => {}
+        }
+        let Some((model, dev, path)) = &self.model else { return Err(fatal("the depth model was not loaded")) };
         let image = wrap(input, IMAGE)?;
         let x = image.to_device(*dev).to_kind(Kind::Float).unsqueeze(0) / 255.0;
         let y: Tensor = tch::no_grad(|| model.forward_ts(&[x]))

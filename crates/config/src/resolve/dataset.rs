@@ -1,6 +1,7 @@
 //! `[dataset]`: the dataset root (a folder or a packed `.mcap`), its descriptor, the
-//! sequences and the frames of the run (the range, then the shard's share), and a check that
-//! every sequence can be read and has depth maps when no depth model computes them.
+//! sequences and the frames of the run (the range, then the shard's share), and each
+//! sequence's source of depth: its precomputed maps, else its stereo pair (`image_3` and a
+//! P3 that makes a rectified pair with P2), checked on the first frame of the run.
 
 use std::path::{Path, PathBuf};
 
@@ -9,7 +10,8 @@ use proood_formats::sequence::SequenceReader;
 
 use super::{Ctx, Src, absolute};
 use crate::error::ConfigError;
-use crate::resolved::{SequencePlan, Shard};
+use crate::file::DepthSource;
+use crate::resolved::{DepthSettings, SequencePlan, Shard};
 
 /// The resolved `[dataset]` section.
 pub(crate) struct DatasetPart {
@@ -18,13 +20,10 @@ pub(crate) struct DatasetPart {
     pub dataset: Dataset,
     pub readers: Vec<SequenceReader>,
     pub plans: Vec<SequencePlan>,
+    pub notices: Vec<String>,
 }
 
-pub(crate) fn resolve(
-    ctx: &Ctx<'_>,
-    shard: Option<Shard>,
-    depth_model: bool,
-) -> Result<DatasetPart, ConfigError> {
+pub(crate) fn resolve(ctx: &Ctx<'_>, shard: Option<Shard>, depth: &DepthSettings) -> Result<DatasetPart, ConfigError> {
     let (file, cli) = (&ctx.file.dataset, ctx.cli);
     let (root, src) = ctx.pick_path(
         &cli.data,
@@ -124,6 +123,7 @@ pub(crate) fn resolve(
     }
 
     let mut plans = Vec::new();
+    let mut notices = Vec::new();
     for (i, r) in readers.iter().enumerate() {
         let selected: Vec<u32> = all
             .iter()
@@ -135,27 +135,97 @@ pub(crate) fn resolve(
         };
         let probe = selected.first().copied().unwrap_or(first);
         let image = r.image(probe)?;
-        if !depth_model && !selected.is_empty() && !r.has_depth(probe) {
-            return Err(seq_src.err(
-                r.name(),
-                format!("no precomputed depth map {}", r.depth_path(probe).display()),
-                "compute the depth maps (depth/sequences/<seq>/<frame>.npy, float32 metres), or set stages.depth.model to a TorchScript depth model",
-            ));
-        }
-        plans.push(SequencePlan {
-            name: r.name().to_owned(),
-            image_size: (image.width, image.height),
-            todo: selected.clone(),
-            selected,
-        });
+        let source = if selected.is_empty() {
+            depth.source.unwrap_or(DepthSource::File)
+        } else {
+            depth_source(ctx, &root, r, probe, (image.width, image.height), depth, &seq_src, &mut notices)?
+        };
+        plans.push(SequencePlan { name: r.name().to_owned(), image_size: (image.width, image.height), todo: selected.clone(), selected, depth: source });
     }
-    Ok(DatasetPart {
-        root,
-        descriptor,
-        dataset,
-        readers,
-        plans,
-    })
+    Ok(DatasetPart { root, descriptor, dataset, readers, plans, notices })
+}
+
+/// The source of sequence `r`'s depth maps, checked on frame `probe`: the configured one, or
+/// (none configured) its precomputed maps, else its stereo pair (with a notice), else an
+/// error saying how to get depth.
+#[allow(clippy::too_many_arguments)]
+fn depth_source(
+    ctx: &Ctx<'_>,
+    root: &Path,
+    r: &SequenceReader,
+    probe: u32,
+    size: (u32, u32),
+    depth: &DepthSettings,
+    seq_src: &Src,
+    notices: &mut Vec<String>,
+) -> Result<DepthSource, ConfigError> {
+    let key = ctx.from_file("stages.depth.source");
+    let map = r.depth_path(probe);
+    let (seq, root) = (r.name(), root.display());
+    let compute = format!("compute them once with `proood depth --data {root} --sequences {seq}` (from image_2 + image_3 and P2 / P3 of calib.txt)");
+    match depth.source {
+        Some(DepthSource::Model) => Ok(DepthSource::Model),
+        Some(DepthSource::File) => {
+            if !r.has_depth(probe) {
+                return Err(key.err(
+                    "\"file\"",
+                    format!("sequence {seq} has no precomputed depth map {}", map.display()),
+                    format!("{compute}, or set source = \"stereo\" to compute them in the run"),
+                ));
+            }
+            Ok(DepthSource::File)
+        }
+        Some(DepthSource::Stereo) => {
+            check_stereo(r, probe, size, depth.min_depth, &key)?;
+            Ok(DepthSource::Stereo)
+        }
+        None if r.has_depth(probe) => Ok(DepthSource::File),
+        None if r.has_image_right(probe) => {
+            check_stereo(r, probe, size, depth.min_depth, seq_src)?;
+            let dir = map.parent().unwrap_or(&map).display().to_string();
+            notices.push(format!("depth: no precomputed depth maps under {dir}; computing them from the stereo pair (image_2 + image_3)"));
+            Ok(DepthSource::Stereo)
+        }
+        None => Err(seq_src.err(
+            seq,
+            format!("no precomputed depth map {} and no right camera image {} to compute one from", map.display(), r.image_right_origin(probe).display()),
+            format!(
+                "add the stereo pair's right images (image_3, with P3 in calib.txt): the run then computes the maps, or {compute}; or give precomputed maps (depth/sequences/<seq>/<frame>.npy, float32 metres), or set stages.depth.model to a TorchScript depth model"
+            ),
+        )),
+    }
+}
+
+/// What stereo matching needs of sequence `r`: the right image of frame `probe`, of the left
+/// image's `size`, and P2 / P3 making a rectified pair whose disparity range for
+/// `min_depth` the matcher can search.
+fn check_stereo(r: &SequenceReader, probe: u32, size: (u32, u32), min_depth: f64, src: &Src) -> Result<(), ConfigError> {
+    let seq = r.name();
+    let origin = r.image_right_origin(probe);
+    let fix_images = "add the stereo pair's right camera images (KITTI odometry colour image_3, rectified like image_2), or choose another stages.depth.source";
+    if !r.has_image_right(probe) {
+        return Err(src.err("\"stereo\"", format!("sequence {seq} has no right camera image {}", origin.display()), fix_images));
+    }
+    let right = r.image_right(probe).map_err(|e| src.err("\"stereo\"", e.to_string(), fix_images))?;
+    if (right.width, right.height) != size {
+        return Err(src.err(
+            "\"stereo\"",
+            format!("{}: the right image is {}x{} but the left one is {}x{}", origin.display(), right.width, right.height, size.0, size.1),
+            "give the right images at the left images' size",
+        ));
+    }
+    let calib = r.calib_origin();
+    let rig = proood_stereo::StereoRig::from_projections(&r.calib().p[2], &r.calib().p[3])
+        .map_err(|e| src.err("\"stereo\"", format!("{}: {e}", calib.display()), "give the rectified P2 and P3 of the KITTI odometry calib.txt of this sequence"))?;
+    let levels = rig.disparities_for(min_depth);
+    if levels > proood_stereo::MAX_DISPARITIES {
+        return Err(src.err(
+            "\"stereo\"",
+            format!("{}: stages.depth.min_depth = {min_depth} m needs {levels} disparities with this rig (f {:.1} px, baseline {:.3} m), more than the matcher's {}", calib.display(), rig.focal, rig.baseline, proood_stereo::MAX_DISPARITIES),
+            "raise stages.depth.min_depth",
+        ));
+    }
+    Ok(())
 }
 
 /// The descriptor: `--dataset`, else `dataset.descriptor`, else the root's `dataset.toml`
@@ -192,8 +262,9 @@ fn descriptor(ctx: &Ctx<'_>, root: &Path) -> Result<(String, Dataset), ConfigErr
     Ok((name, dataset))
 }
 
-/// `"START..END"` with either side optional.
-pub(crate) fn parse_range(s: &str) -> Option<(Option<u32>, Option<u32>)> {
+/// `"START..END"` (END excluded) with either side optional; `None` when it is not a range
+/// (or END <= START).
+pub fn parse_range(s: &str) -> Option<(Option<u32>, Option<u32>)> {
     let (a, b) = s.trim().split_once("..")?;
     let side = |x: &str| -> Option<Option<u32>> {
         let x = x.trim();

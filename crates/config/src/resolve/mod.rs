@@ -2,7 +2,8 @@
 //! [`ResolvedPipeline`], checking everything that can be checked before a process starts:
 //! unknown keys and bad values (serde, when the file is parsed), that every file and folder
 //! exists, that the checkpoint's grid and classes fit the dataset, that every sequence has
-//! images (and depth maps unless a depth model is given), and that the edges' shared memory
+//! images and a source of depth (precomputed maps, the stereo pair with P3, or a depth
+//! model), and that the edges' shared memory
 //! fits `/dev/shm`. The first problem found is returned as one error naming the key and the
 //! fix. One module per section of the file: [`run`], [`dataset`], [`model`], [`score`],
 //! [`outputs`], [`stages`].
@@ -13,6 +14,8 @@ mod outputs;
 mod run;
 mod score;
 mod stages;
+
+pub use dataset::parse_range;
 
 use std::path::{Path, PathBuf};
 
@@ -170,11 +173,12 @@ pub fn resolve(
 
     let run = run::resolve(&ctx, env)?;
     let depth_model = stages::depth_model(&ctx)?;
-    let data = dataset::resolve(&ctx, run.shard, depth_model.is_some())?;
+    let depth = stages::depth_settings(&ctx, depth_model.as_ref())?;
+    let data = dataset::resolve(&ctx, run.shard, &depth)?;
     let model = model::resolve(&ctx, &data.dataset, &data.plans, env)?;
     let (score, radii_m) = score::resolve(&ctx, &data.dataset)?;
     let outputs = outputs::resolve(&ctx)?;
-    let stages = stages::resolve(&ctx, depth_model)?;
+    let stages = stages::resolve(&ctx, depth_model, depth)?;
     let mcap = outputs::mcap(&ctx, data.plans.len(), run.shard, &run.out)?;
 
     // Edges, sized for the largest frame.
@@ -220,6 +224,7 @@ pub fn resolve(
         edges,
         outputs,
         mcap,
+        notices: data.notices,
     };
     crate::limits::check(&resolved, resolved.transport == Transport::Shm, env)?;
     if cli.resume {

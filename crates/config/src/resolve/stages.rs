@@ -1,11 +1,12 @@
 //! `[stages.*]`: threads, device and queue depth of every stage, the decoder's prefetch and
-//! the depth stage's TorchScript model.
+//! the depth stage's source: its TorchScript model, or the stereo matcher's nearest depth.
 
 use std::path::PathBuf;
 
 use super::{Ctx, Src, absolute};
 use crate::error::ConfigError;
-use crate::resolved::{StageName, StageSettings};
+use crate::file::DepthSource;
+use crate::resolved::{DEFAULT_MIN_DEPTH, DepthSettings, StageName, StageSettings};
 
 /// `stages.depth.model`, checked to exist.
 pub(crate) fn depth_model(ctx: &Ctx<'_>) -> Result<Option<PathBuf>, ConfigError> {
@@ -14,15 +15,54 @@ pub(crate) fn depth_model(ctx: &Ctx<'_>) -> Result<Option<PathBuf>, ConfigError>
     };
     let p = absolute(&ctx.base, p);
     if !p.is_file() {
-        return Err(ctx.from_file("stages.depth.model").err(p.display(), "no such file", "give a TorchScript file (torch.jit.save), or remove the key to read precomputed depth maps"));
+        return Err(ctx.from_file("stages.depth.model").err(p.display(), "no such file", "give a TorchScript file (torch.jit.save), or remove the key to use the precomputed depth maps or the stereo pair"));
     }
     Ok(Some(p))
 }
 
-pub(crate) fn resolve(
-    ctx: &Ctx<'_>,
-    depth_model: Option<PathBuf>,
-) -> Result<Vec<StageSettings>, ConfigError> {
+/// `stages.depth.source` (with `model`, which means `"model"`) and `min_depth`, checked to
+/// agree with each other. Each sequence's source is settled against its files by
+/// [`super::dataset`].
+pub(crate) fn depth_settings(ctx: &Ctx<'_>, depth_model: Option<&PathBuf>) -> Result<DepthSettings, ConfigError> {
+    let d = &ctx.file.stages.depth;
+    let source = match (d.source, depth_model) {
+        (Some(DepthSource::Model), None) => {
+            return Err(ctx.from_file("stages.depth.source").err(
+                "\"model\"",
+                "needs the TorchScript file stages.depth.model",
+                "set stages.depth.model = \"PATH.pt\", or choose source = \"file\" or \"stereo\"",
+            ));
+        }
+        (Some(s @ (DepthSource::File | DepthSource::Stereo)), Some(m)) => {
+            return Err(ctx.from_file("stages.depth.source").err(
+                format!("\"{}\"", s.name()),
+                format!("contradicts stages.depth.model = {} (a depth model is source \"model\")", m.display()),
+                "remove stages.depth.model, or set source = \"model\" (or leave source out)",
+            ));
+        }
+        (None, Some(_)) => Some(DepthSource::Model),
+        (s, _) => s,
+    };
+    let min_depth = match d.min_depth {
+        None => DEFAULT_MIN_DEPTH,
+        Some(v) if !(v.is_finite() && (0.5..=100.0).contains(&v)) => {
+            return Err(ctx.from_file("stages.depth.min_depth").err(v, "is not a depth in 0.5..=100 metres", "give the nearest depth the stereo matcher should find, e.g. 2.5"));
+        }
+        Some(v) => {
+            if let Some(s @ (DepthSource::File | DepthSource::Model)) = source {
+                return Err(ctx.from_file("stages.depth.min_depth").err(
+                    v,
+                    format!("applies to source = \"stereo\" only, and the source is \"{}\"", s.name()),
+                    "remove stages.depth.min_depth, or set source = \"stereo\"",
+                ));
+            }
+            v
+        }
+    };
+    Ok(DepthSettings { source, min_depth })
+}
+
+pub(crate) fn resolve(ctx: &Ctx<'_>, depth_model: Option<PathBuf>, depth: DepthSettings) -> Result<Vec<StageSettings>, ConfigError> {
     let (s, cli) = (&ctx.file.stages, ctx.cli);
     let positive = |key: &str, v: Option<usize>, default: usize| -> Result<usize, ConfigError> {
         match v {
@@ -67,6 +107,7 @@ pub(crate) fn resolve(
             queue_depth: 0,
             prefetch: positive("stages.decode.prefetch", s.decode.prefetch, 4)?,
             model: None,
+            depth: None,
         },
         StageSettings {
             name: StageName::Depth,
@@ -75,6 +116,7 @@ pub(crate) fn resolve(
             queue_depth: positive("stages.depth.queue_depth", s.depth.queue_depth, 2)?,
             prefetch: 0,
             model: depth_model,
+            depth: Some(depth),
         },
     ];
     for (name, sec) in [
@@ -90,6 +132,7 @@ pub(crate) fn resolve(
             queue_depth: positive(&format!("stages.{name}.queue_depth"), sec.queue_depth, 2)?,
             prefetch: 0,
             model: None,
+            depth: None,
         });
     }
     out.push(StageSettings {
@@ -99,6 +142,7 @@ pub(crate) fn resolve(
         queue_depth: positive("stages.metrics.queue_depth", s.metrics.queue_depth, 2)?,
         prefetch: 0,
         model: None,
+        depth: None,
     });
     Ok(out)
 }
