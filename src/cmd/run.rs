@@ -146,7 +146,8 @@ pub fn run_pipeline(args: &RunArgs) -> Result<RunResult> {
     for notice in &cfg.notices {
         eprintln!("{notice}");
     }
-    let exe = std::env::current_exe().context("locating the proood binary to start the stage processes")?;
+    let exe = std::env::current_exe()
+        .context("locating the proood binary to start the stage processes")?;
     if cfg.transport != Transport::Shm {
         // One process: libtorch's intra-op thread count is process-wide.
         let threads = cfg

@@ -29,5 +29,8 @@ pub mod shipped;
 
 pub use error::ConfigError;
 pub use overrides::Overrides;
-pub use resolved::{DepthSettings, DepthSource, McapOutput, OnFrameError, OutputSettings, ResolvedPipeline, SequencePlan, Shard, StageName, StageSettings, Transport};
+pub use resolved::{
+    DepthSettings, DepthSource, McapOutput, OnFrameError, OutputSettings, ResolvedPipeline,
+    SequencePlan, Shard, StageName, StageSettings, Transport,
+};
 pub use score_flags::ScoreFlags;

@@ -39,7 +39,11 @@ pub struct Penalties {
 impl Penalties {
     /// The penalties of `params`.
     pub fn of(params: &Params) -> Penalties {
-        Penalties { p1: i16::from(params.p1), p2: i16::from(params.p2), edge: i16::from(params.p2_edge) }
+        Penalties {
+            p1: i16::from(params.p1),
+            p2: i16::from(params.p2),
+            edge: i16::from(params.p2_edge),
+        }
     }
 
     /// `P2` between two pixels of grey levels `a` and `b`: `p2 * g / (g + |a - b|)`, at
@@ -59,7 +63,15 @@ impl Penalties {
 /// (D values) and the previous pixel's `prev` (D + 2 values, sentinels outside) with its
 /// minimum `prev_min`; adds them to `sum` and returns their minimum.
 #[inline(always)]
-pub(crate) fn step(cost: &[u8], prev: &[i16], prev_min: i16, p1: i16, p2: i16, cur: &mut [i16], sum: &mut [i16]) -> i16 {
+pub(crate) fn step(
+    cost: &[u8],
+    prev: &[i16],
+    prev_min: i16,
+    p1: i16,
+    p2: i16,
+    cur: &mut [i16],
+    sum: &mut [i16],
+) -> i16 {
     let n = cost.len();
     let prev = &prev[..n + 2];
     let cur = &mut cur[1..n + 1];
@@ -80,13 +92,25 @@ pub(crate) fn step(cost: &[u8], prev: &[i16], prev_min: i16, p1: i16, p2: i16, c
 /// [`step`] for the three paths of a vertical pass at once (one pass over the pixel's costs
 /// and sum instead of three): `prev[k]`, `prev_min[k]`, `p2[k]` and `cur[k]` of path k.
 #[inline(always)]
-pub(crate) fn step3(cost: &[u8], prev: [&[i16]; 3], prev_min: [i16; 3], p1: i16, p2: [i16; 3], cur: [&mut [i16]; 3], sum: &mut [i16]) -> [i16; 3] {
+pub(crate) fn step3(
+    cost: &[u8],
+    prev: [&[i16]; 3],
+    prev_min: [i16; 3],
+    p1: i16,
+    p2: [i16; 3],
+    cur: [&mut [i16]; 3],
+    sum: &mut [i16],
+) -> [i16; 3] {
     let n = cost.len();
     let (p0, q1, q2) = (&prev[0][..n + 2], &prev[1][..n + 2], &prev[2][..n + 2]);
     let [c0, c1, c2] = cur;
     let (c0, c1, c2) = (&mut c0[1..n + 1], &mut c1[1..n + 1], &mut c2[1..n + 1]);
     let sum = &mut sum[..n];
-    let jump = [prev_min[0] + p2[0], prev_min[1] + p2[1], prev_min[2] + p2[2]];
+    let jump = [
+        prev_min[0] + p2[0],
+        prev_min[1] + p2[1],
+        prev_min[2] + p2[2],
+    ];
     let mut m = [BIG; 3];
     for d in 0..n {
         let c = i16::from(cost[d]);
@@ -133,15 +157,26 @@ pub fn aggregate(cost: &[u8], gray: &GrayImage, d_n: usize, pen: Penalties, sum:
 fn horizontal(cost: &[u8], gray: &GrayImage, d_n: usize, pen: Penalties, sum: &mut [i16]) {
     let w = gray.width;
     let dp = d_n + 2;
-    sum.par_chunks_mut(w * d_n).zip(cost.par_chunks(w * d_n)).zip(gray.data.par_chunks(w)).for_each_init(
-        || (path_buffers(1, dp), path_buffers(1, dp)),
-        |(a, b), ((s, c), g)| crate::simd::horizontal_row(c, g, d_n, pen, a, b, s),
-    );
+    sum.par_chunks_mut(w * d_n)
+        .zip(cost.par_chunks(w * d_n))
+        .zip(gray.data.par_chunks(w))
+        .for_each_init(
+            || (path_buffers(1, dp), path_buffers(1, dp)),
+            |(a, b), ((s, c), g)| crate::simd::horizontal_row(c, g, d_n, pen, a, b, s),
+        );
 }
 
 /// One row's left-right and right-left paths (`a`, `b`: two buffers of D + 2).
 #[inline(always)]
-pub(crate) fn horizontal_row_impl(cost: &[u8], gray: &[u8], d_n: usize, pen: Penalties, a: &mut [i16], b: &mut [i16], sum: &mut [i16]) {
+pub(crate) fn horizontal_row_impl(
+    cost: &[u8],
+    gray: &[u8],
+    d_n: usize,
+    pen: Penalties,
+    a: &mut [i16],
+    b: &mut [i16],
+    sum: &mut [i16],
+) {
     let w = gray.len();
     sum.fill(0);
     for forward in [true, false] {
@@ -162,7 +197,14 @@ pub(crate) fn horizontal_row_impl(cost: &[u8], gray: &[u8], d_n: usize, pen: Pen
 }
 
 /// The three downward (or upward) paths; adds to `sum`.
-fn vertical(cost: &[u8], gray: &GrayImage, d_n: usize, pen: Penalties, sum: &mut [i16], down: bool) {
+fn vertical(
+    cost: &[u8],
+    gray: &GrayImage,
+    d_n: usize,
+    pen: Penalties,
+    sum: &mut [i16],
+    down: bool,
+) {
     let (w, h) = (gray.width, gray.height);
     let dp = d_n + 2;
     // Per pixel, the three paths' buffers (from x - 1, x, x + 1 of the previous row).
@@ -181,13 +223,23 @@ fn vertical(cost: &[u8], gray: &GrayImage, d_n: usize, pen: Penalties, sum: &mut
         let srow = &mut sum[y * w * d_n..(y + 1) * w * d_n];
         let g = &gray.data[y * w..(y + 1) * w];
         let gp = yp.map(|yp| &gray.data[yp * w..(yp + 1) * w]);
-        let ctx = Row { g, gp, prev: &prev, prev_min: &prev_min, zero: &zero, d_n, pen };
+        let ctx = Row {
+            g,
+            gp,
+            prev: &prev,
+            prev_min: &prev_min,
+            zero: &zero,
+            d_n,
+            pen,
+        };
         srow.par_chunks_mut(CHUNK * d_n)
             .zip(crow.par_chunks(CHUNK * d_n))
             .zip(cur.par_chunks_mut(CHUNK * 3 * dp))
             .zip(cur_min.par_chunks_mut(CHUNK * 3))
             .enumerate()
-            .for_each(|(j, (((s, c), cb), cm))| crate::simd::vertical_chunk(&ctx, j * CHUNK, c, cb, cm, s));
+            .for_each(|(j, (((s, c), cb), cm))| {
+                crate::simd::vertical_chunk(&ctx, j * CHUNK, c, cb, cm, s)
+            });
         std::mem::swap(&mut prev, &mut cur);
         std::mem::swap(&mut prev_min, &mut cur_min);
     }
@@ -206,7 +258,14 @@ pub(crate) struct Row<'a> {
 
 /// One chunk of pixels from column `x0` of a row: the three paths of each pixel.
 #[inline(always)]
-pub(crate) fn vertical_chunk_impl(r: &Row<'_>, x0: usize, cost: &[u8], cur: &mut [i16], cur_min: &mut [i16], sum: &mut [i16]) {
+pub(crate) fn vertical_chunk_impl(
+    r: &Row<'_>,
+    x0: usize,
+    cost: &[u8],
+    cur: &mut [i16],
+    cur_min: &mut [i16],
+    sum: &mut [i16],
+) {
     let (d_n, w) = (r.d_n, r.g.len());
     let dp = d_n + 2;
     for j in 0..cost.len() / d_n {
@@ -247,15 +306,31 @@ mod tests {
         assert_eq!((cur[0], cur[4]), (BIG, BIG), "sentinels untouched");
         assert_eq!(sum, vec![108, 101, 112]);
         assert_eq!(m, 1);
-        let p = Penalties { p1: 10, p2: 120, edge: 24 };
+        let p = Penalties {
+            p1: 10,
+            p2: 120,
+            edge: 24,
+        };
         assert_eq!(p.p2_at(50, 50), 120);
         assert_eq!(p.p2_at(50, 74), 60);
         assert_eq!(p.p2_at(0, 255), 11, "never below p1 + 1");
         // The three-path step is three steps.
-        let prevs = [[BIG, 4, 0, 30, BIG], [BIG, 1, 2, 3, BIG], [BIG, 0, 0, 0, BIG]];
+        let prevs = [
+            [BIG, 4, 0, 30, BIG],
+            [BIG, 1, 2, 3, BIG],
+            [BIG, 0, 0, 0, BIG],
+        ];
         let (mut cur, mut sum3) = ([vec![BIG; 5], vec![BIG; 5], vec![BIG; 5]], vec![7i16; 3]);
         let [a, b, c] = &mut cur;
-        let mins = step3(&cost, [&prevs[0], &prevs[1], &prevs[2]], [0, 1, 0], 3, [20, 9, 30], [a, b, c], &mut sum3);
+        let mins = step3(
+            &cost,
+            [&prevs[0], &prevs[1], &prevs[2]],
+            [0, 1, 0],
+            3,
+            [20, 9, 30],
+            [a, b, c],
+            &mut sum3,
+        );
         let mut expect_sum = vec![7i16; 3];
         for (k, (pm, p2)) in [(0, 20), (1, 9), (0, 30)].into_iter().enumerate() {
             let mut one = vec![BIG; 5];

@@ -12,9 +12,12 @@ pub const OUTSIDE: u8 = BITS as u8;
 /// The cost volume of the census images `left`, `right` (`width` columns) for `d_n`
 /// disparities into `out` (`left.len() * d_n` bytes).
 pub fn cost_volume(left: &[u64], right: &[u64], width: usize, d_n: usize, out: &mut [u8]) {
-    out.par_chunks_mut(width * d_n).zip(left.par_chunks(width)).zip(right.par_chunks(width)).for_each(|((o, l), r)| {
-        crate::simd::cost_row(l, r, d_n, o);
-    });
+    out.par_chunks_mut(width * d_n)
+        .zip(left.par_chunks(width))
+        .zip(right.par_chunks(width))
+        .for_each(|((o, l), r)| {
+            crate::simd::cost_row(l, r, d_n, o);
+        });
 }
 
 /// One row of the cost volume.

@@ -25,28 +25,64 @@ fn luma(r: u8, g: u8, b: u8) -> u8 {
 impl GrayImage {
     /// A grey image of `data` (`width * height` bytes).
     pub fn new(width: usize, height: usize, data: Vec<u8>) -> Result<GrayImage, StereoError> {
-        let g = GrayImage { width, height, data };
+        let g = GrayImage {
+            width,
+            height,
+            data,
+        };
         g.check()?;
         Ok(g)
     }
 
     /// From interleaved RGB bytes (`r g b r g b ...`, row-major).
-    pub fn from_rgb_interleaved(rgb: &[u8], width: usize, height: usize) -> Result<GrayImage, StereoError> {
+    pub fn from_rgb_interleaved(
+        rgb: &[u8],
+        width: usize,
+        height: usize,
+    ) -> Result<GrayImage, StereoError> {
         if rgb.len() != width * height * 3 {
-            return Err(StereoError::Images(format!("{} RGB bytes for a {width}x{height} image (expected {})", rgb.len(), width * height * 3)));
+            return Err(StereoError::Images(format!(
+                "{} RGB bytes for a {width}x{height} image (expected {})",
+                rgb.len(),
+                width * height * 3
+            )));
         }
-        Ok(GrayImage { width, height, data: rgb.chunks_exact(3).map(|p| luma(p[0], p[1], p[2])).collect() })
+        Ok(GrayImage {
+            width,
+            height,
+            data: rgb
+                .chunks_exact(3)
+                .map(|p| luma(p[0], p[1], p[2]))
+                .collect(),
+        })
     }
 
     /// From planar RGB bytes (the red plane, then green, then blue, each row-major).
-    pub fn from_rgb_planar(rgb: &[u8], width: usize, height: usize) -> Result<GrayImage, StereoError> {
+    pub fn from_rgb_planar(
+        rgb: &[u8],
+        width: usize,
+        height: usize,
+    ) -> Result<GrayImage, StereoError> {
         let n = width * height;
         if rgb.len() != n * 3 {
-            return Err(StereoError::Images(format!("{} planar RGB bytes for a {width}x{height} image (expected {})", rgb.len(), n * 3)));
+            return Err(StereoError::Images(format!(
+                "{} planar RGB bytes for a {width}x{height} image (expected {})",
+                rgb.len(),
+                n * 3
+            )));
         }
         let (r, rest) = rgb.split_at(n);
         let (g, b) = rest.split_at(n);
-        Ok(GrayImage { width, height, data: r.iter().zip(g).zip(b).map(|((&r, &g), &b)| luma(r, g, b)).collect() })
+        Ok(GrayImage {
+            width,
+            height,
+            data: r
+                .iter()
+                .zip(g)
+                .zip(b)
+                .map(|((&r, &g), &b)| luma(r, g, b))
+                .collect(),
+        })
     }
 
     /// The 3 x 3 box mean (borders replicated), rounded to the nearest grey level: two
@@ -59,29 +95,48 @@ impl GrayImage {
         let (w, h) = (self.width, self.height);
         let mut data = vec![0u8; w * h];
         if w == 0 || h == 0 {
-            return GrayImage { width: w, height: h, data };
+            return GrayImage {
+                width: w,
+                height: h,
+                data,
+            };
         }
         // Horizontal sums of three, then three of those down the columns.
         let mut rows = vec![0u16; w * h];
-        rows.par_chunks_mut(w).zip(self.data.par_chunks(w)).for_each(|(o, r)| {
-            for (x, o) in o.iter_mut().enumerate() {
-                let (a, b) = (r[x.saturating_sub(1)], r[(x + 1).min(w - 1)]);
-                *o = u16::from(a) + u16::from(r[x]) + u16::from(b);
-            }
-        });
+        rows.par_chunks_mut(w)
+            .zip(self.data.par_chunks(w))
+            .for_each(|(o, r)| {
+                for (x, o) in o.iter_mut().enumerate() {
+                    let (a, b) = (r[x.saturating_sub(1)], r[(x + 1).min(w - 1)]);
+                    *o = u16::from(a) + u16::from(r[x]) + u16::from(b);
+                }
+            });
         data.par_chunks_mut(w).enumerate().for_each(|(y, o)| {
-            let (up, mid, down) = (&rows[y.saturating_sub(1) * w..][..w], &rows[y * w..][..w], &rows[(y + 1).min(h - 1) * w..][..w]);
+            let (up, mid, down) = (
+                &rows[y.saturating_sub(1) * w..][..w],
+                &rows[y * w..][..w],
+                &rows[(y + 1).min(h - 1) * w..][..w],
+            );
             for (x, o) in o.iter_mut().enumerate() {
                 *o = ((u32::from(up[x]) + u32::from(mid[x]) + u32::from(down[x]) + 4) / 9) as u8;
             }
         });
-        GrayImage { width: w, height: h, data }
+        GrayImage {
+            width: w,
+            height: h,
+            data,
+        }
     }
 
     /// Checks that the data fits the size.
     pub(crate) fn check(&self) -> Result<(), StereoError> {
         if self.data.len() != self.width * self.height {
-            return Err(StereoError::Images(format!("{} grey bytes for a {}x{} image", self.data.len(), self.width, self.height)));
+            return Err(StereoError::Images(format!(
+                "{} grey bytes for a {}x{} image",
+                self.data.len(),
+                self.width,
+                self.height
+            )));
         }
         Ok(())
     }
@@ -118,7 +173,13 @@ mod tests {
         assert_eq!(m.data[0], 12);
         // Pixel (1, 1): rows 0, 1, 1: (0 + 9 + 18 + 2 * (27 + 36 + 45)) / 9 = 27.
         assert_eq!(m.data[4], 27);
-        assert_eq!(GrayImage::new(1, 1, vec![200]).unwrap().mean3().data, vec![200]);
-        assert_eq!(GrayImage::new(0, 3, vec![]).unwrap().mean3().data, Vec::<u8>::new());
+        assert_eq!(
+            GrayImage::new(1, 1, vec![200]).unwrap().mean3().data,
+            vec![200]
+        );
+        assert_eq!(
+            GrayImage::new(0, 3, vec![]).unwrap().mean3().data,
+            Vec::<u8>::new()
+        );
     }
 }

@@ -21,10 +21,18 @@ impl StereoRig {
     pub fn from_projections(p2: &[f64; 12], p3: &[f64; 12]) -> Result<StereoRig, StereoError> {
         let f = p2[0];
         if !(f.is_finite() && f > 0.0) {
-            return Err(StereoError::Rig(format!("P2's focal length P2[0][0] = {f} must be positive")));
+            return Err(StereoError::Rig(format!(
+                "P2's focal length P2[0][0] = {f} must be positive"
+            )));
         }
         let tol = 1e-3 * f;
-        for (i, what) in [(0, "focal length [0][0]"), (1, "skew [0][1]"), (2, "principal point [0][2]"), (5, "focal length [1][1]"), (6, "principal point [1][2]")] {
+        for (i, what) in [
+            (0, "focal length [0][0]"),
+            (1, "skew [0][1]"),
+            (2, "principal point [0][2]"),
+            (5, "focal length [1][1]"),
+            (6, "principal point [1][2]"),
+        ] {
             if (p3[i] - p2[i]).abs() > tol {
                 return Err(StereoError::Rig(format!(
                     "P2 and P3 are not a rectified pair: their {what} differ ({} vs {}); rectify the images and give their projections",
@@ -46,7 +54,10 @@ impl StereoRig {
     /// refused as "nearer than the range"), rounded up to a multiple of 16 (at least 16).
     /// More than [`crate::MAX_DISPARITIES`] is refused by the matcher.
     pub fn disparities_for(&self, min_depth: f64) -> usize {
-        let d = (self.focal * self.baseline / min_depth.max(1e-3)).ceil().min(1e6) as usize + 2;
+        let d = (self.focal * self.baseline / min_depth.max(1e-3))
+            .ceil()
+            .min(1e6) as usize
+            + 2;
         d.div_ceil(16).saturating_mul(16).max(16)
     }
 
@@ -66,14 +77,44 @@ impl StereoRig {
 mod tests {
     use super::*;
 
-    const P2: [f64; 12] = [718.856, 0.0, 607.1928, 45.38225, 0.0, 718.856, 185.2157, -0.1130887, 0.0, 0.0, 1.0, 0.003779761];
-    const P3: [f64; 12] = [718.856, 0.0, 607.1928, -337.2877, 0.0, 718.856, 185.2157, 2.369057, 0.0, 0.0, 1.0, 0.004915215];
+    const P2: [f64; 12] = [
+        718.856,
+        0.0,
+        607.1928,
+        45.38225,
+        0.0,
+        718.856,
+        185.2157,
+        -0.1130887,
+        0.0,
+        0.0,
+        1.0,
+        0.003779761,
+    ];
+    const P3: [f64; 12] = [
+        718.856,
+        0.0,
+        607.1928,
+        -337.2877,
+        0.0,
+        718.856,
+        185.2157,
+        2.369057,
+        0.0,
+        0.0,
+        1.0,
+        0.004915215,
+    ];
 
     #[test]
     fn kitti_rig() {
         let r = StereoRig::from_projections(&P2, &P3).unwrap();
         assert!((r.baseline - 0.5323).abs() < 1e-3, "{r:?}");
-        assert_eq!(r.disparities_for(3.0), 144, "128 px for 3 m, + 2, to a multiple of 16");
+        assert_eq!(
+            r.disparities_for(3.0),
+            144,
+            "128 px for 3 m, + 2, to a multiple of 16"
+        );
         assert_eq!(r.disparities_for(2.5), 160);
         assert_eq!(r.disparities_for(2.0), 208);
         assert_eq!(r.disparities_for(0.1), 3840);
@@ -82,10 +123,20 @@ mod tests {
         assert_eq!(r.depth(0.0, 80.0), 0.0);
         assert_eq!(r.depth(1.0, 80.0), 0.0, "beyond 80 m");
         // Swapped cameras, or another principal point, are refused.
-        assert!(StereoRig::from_projections(&P3, &P2).unwrap_err().to_string().contains("not to the right"));
+        assert!(
+            StereoRig::from_projections(&P3, &P2)
+                .unwrap_err()
+                .to_string()
+                .contains("not to the right")
+        );
         let mut p3 = P3;
         p3[2] += 20.0;
-        assert!(StereoRig::from_projections(&P2, &p3).unwrap_err().to_string().contains("principal point"));
+        assert!(
+            StereoRig::from_projections(&P2, &p3)
+                .unwrap_err()
+                .to_string()
+                .contains("principal point")
+        );
     }
 
     const INVALID_D: f32 = crate::INVALID;

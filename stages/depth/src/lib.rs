@@ -66,10 +66,17 @@ impl Depth {
             _ => None,
         };
         let stereo = match &settings.depth {
-            Some(d) if sources.contains(&DepthSource::Stereo) => Some(StereoDepth::new(settings.threads, d.min_depth).map_err(fatal)?),
+            Some(d) if sources.contains(&DepthSource::Stereo) => {
+                Some(StereoDepth::new(settings.threads, d.min_depth).map_err(fatal)?)
+            }
             _ => None,
         };
-        Ok(Depth { readers, sources, model, stereo })
+        Ok(Depth {
+            readers,
+            sources,
+            model,
+            stereo,
+        })
     }
 
     /// The stage under its output edge's contract.
@@ -81,20 +88,35 @@ impl Depth {
     }
 
     /// The depth map of the frame in `input`, row-major [h, w].
-    fn depth_of(&mut self, input: &MessageView<'_>, w: u32, h: u32) -> Result<Vec<f32>, StageError> {
+    fn depth_of(
+        &mut self,
+        input: &MessageView<'_>,
+        w: u32,
+        h: u32,
+    ) -> Result<Vec<f32>, StageError> {
         let seq = input.sequence() as usize;
-        let reader = self.readers.get(seq).ok_or_else(|| failed("unknown sequence index"))?;
+        let reader = self
+            .readers
+            .get(seq)
+            .ok_or_else(|| failed("unknown sequence index"))?;
         let frame_no = u32::try_from(input.frame()).map_err(failed)?;
         match self.sources.get(seq).copied().unwrap_or(DepthSource::File) {
             DepthSource::File => return Ok(reader.depth(frame_no, (w, h)).map_err(failed)?.data),
             DepthSource::Stereo => {
-                let stereo = self.stereo.as_mut().ok_or_else(|| fatal("the stereo matcher was not started"))?;
+                let stereo = self
+                    .stereo
+                    .as_mut()
+                    .ok_or_else(|| fatal("the stereo matcher was not started"))?;
                 let left = input.require_as::<u8>(IMAGE)?;
-                return stereo.depth(reader, frame_no, LeftImage::Planar(left, w, h)).map_err(failed);
+                return stereo
+                    .depth(reader, frame_no, LeftImage::Planar(left, w, h))
+                    .map_err(failed);
             }
             DepthSource::Model => {}
         }
-        let Some((model, dev, path)) = &self.model else { return Err(fatal("the depth model was not loaded")) };
+        let Some((model, dev, path)) = &self.model else {
+            return Err(fatal("the depth model was not loaded"));
+        };
         let image = wrap(input, IMAGE)?;
         let x = image.to_device(*dev).to_kind(Kind::Float).unsqueeze(0) / 255.0;
         let y: Tensor = tch::no_grad(|| model.forward_ts(&[x]))

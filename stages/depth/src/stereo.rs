@@ -43,34 +43,57 @@ impl StereoDepth {
             .thread_name(|i| format!("stereo-{i}"))
             .build()
             .map_err(|e| format!("stereo matcher: cannot start {threads} threads: {e}"))?;
-        Ok(StereoDepth { pool, min_depth, matcher: None })
+        Ok(StereoDepth {
+            pool,
+            min_depth,
+            matcher: None,
+        })
     }
 
     /// The depth map (metres, row-major [h, w], 0 = none) of frame `frame` of `reader`,
     /// whose left image is `left`. Errors name the file (the right image, `calib.txt`).
-    pub fn depth(&mut self, reader: &SequenceReader, frame: u32, left: LeftImage<'_>) -> Result<Vec<f32>, String> {
+    pub fn depth(
+        &mut self,
+        reader: &SequenceReader,
+        frame: u32,
+        left: LeftImage<'_>,
+    ) -> Result<Vec<f32>, String> {
         let (w, h) = match left {
-            LeftImage::Planar(_, w, h) | LeftImage::Interleaved(_, w, h) => (w as usize, h as usize),
+            LeftImage::Planar(_, w, h) | LeftImage::Interleaved(_, w, h) => {
+                (w as usize, h as usize)
+            }
         };
         let calib = reader.calib();
-        let rig = StereoRig::from_projections(&calib.p[2], &calib.p[3]).map_err(|e| format!("{}: {e}", reader.calib_origin().display()))?;
+        let rig = StereoRig::from_projections(&calib.p[2], &calib.p[3])
+            .map_err(|e| format!("{}: {e}", reader.calib_origin().display()))?;
         let levels = rig.disparities_for(self.min_depth);
         let params = Params::for_image(levels, w, h);
         if self.matcher.as_ref().is_none_or(|m| *m.params() != params) {
             self.matcher = None; // free the old volumes first
-            self.matcher = Some(Matcher::new(params).map_err(|e| format!("{}: {e}", reader.calib_origin().display()))?);
+            self.matcher = Some(
+                Matcher::new(params)
+                    .map_err(|e| format!("{}: {e}", reader.calib_origin().display()))?,
+            );
         }
         let right = reader.image_right(frame).map_err(|e| e.to_string())?;
         if (right.width as usize, right.height as usize) != (w, h) {
-            return Err(format!("{}: the right image is {}x{} but the left one is {w}x{h}", reader.image_right_origin(frame).display(), right.width, right.height));
+            return Err(format!(
+                "{}: the right image is {}x{} but the left one is {w}x{h}",
+                reader.image_right_origin(frame).display(),
+                right.width,
+                right.height
+            ));
         }
         let grey_left = match left {
             LeftImage::Planar(rgb, ..) => GrayImage::from_rgb_planar(rgb, w, h),
             LeftImage::Interleaved(rgb, ..) => GrayImage::from_rgb_interleaved(rgb, w, h),
         }
         .map_err(|e| e.to_string())?;
-        let grey_right = GrayImage::from_rgb_interleaved(&right.data, w, h).map_err(|e| format!("{}: {e}", reader.image_right_origin(frame).display()))?;
+        let grey_right = GrayImage::from_rgb_interleaved(&right.data, w, h)
+            .map_err(|e| format!("{}: {e}", reader.image_right_origin(frame).display()))?;
         let matcher = self.matcher.as_mut().ok_or("stereo matcher missing")?;
-        self.pool.install(|| matcher.depth(&grey_left, &grey_right, &rig, MAX_DEPTH)).map_err(|e| e.to_string())
+        self.pool
+            .install(|| matcher.depth(&grey_left, &grey_right, &rig, MAX_DEPTH))
+            .map_err(|e| e.to_string())
     }
 }

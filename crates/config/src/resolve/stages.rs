@@ -23,7 +23,10 @@ pub(crate) fn depth_model(ctx: &Ctx<'_>) -> Result<Option<PathBuf>, ConfigError>
 /// `stages.depth.source` (with `model`, which means `"model"`) and `min_depth`, checked to
 /// agree with each other. Each sequence's source is settled against its files by
 /// [`super::dataset`].
-pub(crate) fn depth_settings(ctx: &Ctx<'_>, depth_model: Option<&PathBuf>) -> Result<DepthSettings, ConfigError> {
+pub(crate) fn depth_settings(
+    ctx: &Ctx<'_>,
+    depth_model: Option<&PathBuf>,
+) -> Result<DepthSettings, ConfigError> {
     let d = &ctx.file.stages.depth;
     let source = match (d.source, depth_model) {
         (Some(DepthSource::Model), None) => {
@@ -36,7 +39,10 @@ pub(crate) fn depth_settings(ctx: &Ctx<'_>, depth_model: Option<&PathBuf>) -> Re
         (Some(s @ (DepthSource::File | DepthSource::Stereo)), Some(m)) => {
             return Err(ctx.from_file("stages.depth.source").err(
                 format!("\"{}\"", s.name()),
-                format!("contradicts stages.depth.model = {} (a depth model is source \"model\")", m.display()),
+                format!(
+                    "contradicts stages.depth.model = {} (a depth model is source \"model\")",
+                    m.display()
+                ),
                 "remove stages.depth.model, or set source = \"model\" (or leave source out)",
             ));
         }
@@ -46,13 +52,20 @@ pub(crate) fn depth_settings(ctx: &Ctx<'_>, depth_model: Option<&PathBuf>) -> Re
     let min_depth = match d.min_depth {
         None => DEFAULT_MIN_DEPTH,
         Some(v) if !(v.is_finite() && (0.5..=100.0).contains(&v)) => {
-            return Err(ctx.from_file("stages.depth.min_depth").err(v, "is not a depth in 0.5..=100 metres", "give the nearest depth the stereo matcher should find, e.g. 2.5"));
+            return Err(ctx.from_file("stages.depth.min_depth").err(
+                v,
+                "is not a depth in 0.5..=100 metres",
+                "give the nearest depth the stereo matcher should find, e.g. 2.5",
+            ));
         }
         Some(v) => {
             if let Some(s @ (DepthSource::File | DepthSource::Model)) = source {
                 return Err(ctx.from_file("stages.depth.min_depth").err(
                     v,
-                    format!("applies to source = \"stereo\" only, and the source is \"{}\"", s.name()),
+                    format!(
+                        "applies to source = \"stereo\" only, and the source is \"{}\"",
+                        s.name()
+                    ),
                     "remove stages.depth.min_depth, or set source = \"stereo\"",
                 ));
             }
@@ -62,7 +75,11 @@ pub(crate) fn depth_settings(ctx: &Ctx<'_>, depth_model: Option<&PathBuf>) -> Re
     Ok(DepthSettings { source, min_depth })
 }
 
-pub(crate) fn resolve(ctx: &Ctx<'_>, depth_model: Option<PathBuf>, depth: DepthSettings) -> Result<Vec<StageSettings>, ConfigError> {
+pub(crate) fn resolve(
+    ctx: &Ctx<'_>,
+    depth_model: Option<PathBuf>,
+    depth: DepthSettings,
+) -> Result<Vec<StageSettings>, ConfigError> {
     let (s, cli) = (&ctx.file.stages, ctx.cli);
     let positive = |key: &str, v: Option<usize>, default: usize| -> Result<usize, ConfigError> {
         match v {
