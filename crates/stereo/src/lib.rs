@@ -128,14 +128,27 @@ impl Params {
     /// 1226 x 370, proportionally fewer (at least 4) on smaller images.
     pub fn for_image(disparities: usize, width: usize, height: usize) -> Params {
         let area = (width * height) as f64 / (1226.0 * 370.0);
-        Params { speckle_size: ((100.0 * area).round() as usize).max(4), ..Params::new(disparities) }
+        Params {
+            speckle_size: ((100.0 * area).round() as usize).max(4),
+            ..Params::new(disparities)
+        }
     }
 
     /// Checks every field.
     pub fn validate(&self) -> Result<(), StereoError> {
-        let bad = |name: &'static str, value: String, problem: &str| Err(StereoError::Params { name, value, problem: problem.to_owned() });
+        let bad = |name: &'static str, value: String, problem: &str| {
+            Err(StereoError::Params {
+                name,
+                value,
+                problem: problem.to_owned(),
+            })
+        };
         if !(2..=MAX_DISPARITIES).contains(&self.disparities) {
-            return bad("disparities", self.disparities.to_string(), "must be in 2..=1024 (raise the nearest depth searched)");
+            return bad(
+                "disparities",
+                self.disparities.to_string(),
+                "must be in 2..=1024 (raise the nearest depth searched)",
+            );
         }
         if self.p1 == 0 {
             return bad("p1", "0".into(), "must be at least 1");
@@ -144,10 +157,25 @@ impl Params {
             return bad("p2", self.p2.to_string(), "must be larger than p1");
         }
         if self.uniqueness > 50 {
-            return bad("uniqueness", self.uniqueness.to_string(), "must be a percentage in 0..=50");
+            return bad(
+                "uniqueness",
+                self.uniqueness.to_string(),
+                "must be a percentage in 0..=50",
+            );
+        }
+        if self.median_radius > select::MAX_MEDIAN_RADIUS {
+            return bad(
+                "median_radius",
+                self.median_radius.to_string(),
+                "must be at most 3 (a 7 x 7 window)",
+            );
         }
         if !(self.speckle_max_diff.is_finite() && self.speckle_max_diff >= 0.0) {
-            return bad("speckle_max_diff", self.speckle_max_diff.to_string(), "must be a finite number of pixels >= 0");
+            return bad(
+                "speckle_max_diff",
+                self.speckle_max_diff.to_string(),
+                "must be a finite number of pixels >= 0",
+            );
         }
         Ok(())
     }
@@ -176,7 +204,14 @@ impl Matcher {
     /// A matcher with `params` (checked).
     pub fn new(params: Params) -> Result<Matcher, StereoError> {
         params.validate()?;
-        Ok(Matcher { params, census_left: Vec::new(), census_right: Vec::new(), cost: Vec::new(), sum: Vec::new(), disparity: Vec::new() })
+        Ok(Matcher {
+            params,
+            census_left: Vec::new(),
+            census_right: Vec::new(),
+            cost: Vec::new(),
+            sum: Vec::new(),
+            disparity: Vec::new(),
+        })
     }
 
     /// The settings.
@@ -186,10 +221,17 @@ impl Matcher {
 
     /// The left image's disparity map, row-major, [`INVALID`] where unmatched. Runs on the
     /// current rayon pool.
-    pub fn disparity(&mut self, left: &GrayImage, right: &GrayImage) -> Result<&[f32], StereoError> {
+    pub fn disparity(
+        &mut self,
+        left: &GrayImage,
+        right: &GrayImage,
+    ) -> Result<&[f32], StereoError> {
         let (w, h) = (left.width, left.height);
         if (right.width, right.height) != (w, h) {
-            return Err(StereoError::Images(format!("left image is {w}x{h}, right image is {}x{}", right.width, right.height)));
+            return Err(StereoError::Images(format!(
+                "left image is {w}x{h}, right image is {}x{}",
+                right.width, right.height
+            )));
         }
         left.check()?;
         right.check()?;
@@ -212,18 +254,36 @@ impl Matcher {
         }
         census::census(left, &mut self.census_left);
         census::census(right, &mut self.census_right);
-        cost::cost_volume(&self.census_left, &self.census_right, w, d_n, &mut self.cost);
+        cost::cost_volume(
+            &self.census_left,
+            &self.census_right,
+            w,
+            d_n,
+            &mut self.cost,
+        );
         let pen = aggregate::Penalties::of(&self.params);
         aggregate::aggregate(&self.cost, left, d_n, pen, &mut self.sum);
         select::select(&self.sum, left, right, &self.params, &mut self.disparity);
         select::median(&mut self.disparity, w, h, self.params.median_radius);
-        select::remove_speckles(&mut self.disparity, w, h, self.params.speckle_size, self.params.speckle_max_diff);
+        select::remove_speckles(
+            &mut self.disparity,
+            w,
+            h,
+            self.params.speckle_size,
+            self.params.speckle_max_diff,
+        );
         Ok(&self.disparity)
     }
 
     /// The left image's depth map in metres, row-major, 0 where unmatched or beyond
     /// `max_depth` metres (see [`StereoRig::depth`]).
-    pub fn depth(&mut self, left: &GrayImage, right: &GrayImage, rig: &StereoRig, max_depth: f32) -> Result<Vec<f32>, StereoError> {
+    pub fn depth(
+        &mut self,
+        left: &GrayImage,
+        right: &GrayImage,
+        rig: &StereoRig,
+        max_depth: f32,
+    ) -> Result<Vec<f32>, StereoError> {
         let disparity = self.disparity(left, right)?;
         Ok(disparity.iter().map(|&d| rig.depth(d, max_depth)).collect())
     }

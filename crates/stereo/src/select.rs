@@ -60,18 +60,28 @@ pub(crate) struct Window<'a> {
 pub fn select(sum: &[i16], left: &GrayImage, right: &GrayImage, params: &Params, out: &mut [f32]) {
     let (w, h) = (left.width, left.height);
     let d_n = params.disparities;
-    let checks = Checks { uniqueness: i32::from(params.uniqueness), lr_max_diff: i32::from(params.lr_max_diff) };
+    let checks = Checks {
+        uniqueness: i32::from(params.uniqueness),
+        lr_max_diff: i32::from(params.lr_max_diff),
+    };
     debug_assert_eq!(out.len(), w * h);
     let (pl, pr) = (padded(left), padded(right));
     let pw = w + 2 * PAD_X;
-    out.par_chunks_mut(w).zip(sum.par_chunks(w * d_n)).enumerate().for_each_init(
-        || (vec![0i16; w], vec![0u16; w]),
-        |(best, arg), (y, (o, s))| {
-            let rows = y * pw..(y + 2 * WY + 1) * pw;
-            let win = Window { left: &pl[rows.clone()], right: &pr[rows], pw };
-            crate::simd::select_row(s, d_n, checks, &win, best, arg, o)
-        },
-    );
+    out.par_chunks_mut(w)
+        .zip(sum.par_chunks(w * d_n))
+        .enumerate()
+        .for_each_init(
+            || (vec![0i16; w], vec![0u16; w]),
+            |(best, arg), (y, (o, s))| {
+                let rows = y * pw..(y + 2 * WY + 1) * pw;
+                let win = Window {
+                    left: &pl[rows.clone()],
+                    right: &pr[rows],
+                    pw,
+                };
+                crate::simd::select_row(s, d_n, checks, &win, best, arg, o)
+            },
+        );
 }
 
 /// Sum of absolute grey differences between the window around left pixel `x` and the one
@@ -83,14 +93,26 @@ fn sad(win: &Window<'_>, x: usize, d: usize) -> i32 {
         // Padded column of left pixel x - WX is x - WX + PAD_X = x + 1.
         let l = &win.left[j * win.pw + x + PAD_X - WX..][..2 * WX + 1];
         let r = &win.right[j * win.pw + x + PAD_X - WX - d..][..2 * WX + 1];
-        total += l.iter().zip(r).map(|(&a, &b)| i32::from(a.abs_diff(b))).sum::<i32>();
+        total += l
+            .iter()
+            .zip(r)
+            .map(|(&a, &b)| i32::from(a.abs_diff(b)))
+            .sum::<i32>();
     }
     total
 }
 
 /// One row: `best` / `arg` are scratch rows of the right image's minimum and disparity.
 #[inline(always)]
-pub(crate) fn select_row_impl(sum: &[i16], d_n: usize, checks: Checks, win: &Window<'_>, best: &mut [i16], arg: &mut [u16], out: &mut [f32]) {
+pub(crate) fn select_row_impl(
+    sum: &[i16],
+    d_n: usize,
+    checks: Checks,
+    win: &Window<'_>,
+    best: &mut [i16],
+    arg: &mut [u16],
+    out: &mut [f32],
+) {
     let w = out.len();
     best.fill(i16::MAX);
     arg.fill(0);
@@ -113,8 +135,14 @@ pub(crate) fn select_row_impl(sum: &[i16], d_n: usize, checks: Checks, win: &Win
             continue;
         }
         if checks.uniqueness > 0 {
-            let lo = s[..d.saturating_sub(1)].iter().copied().fold(i16::MAX, i16::min);
-            let hi = s[(d + 2).min(d_n)..].iter().copied().fold(i16::MAX, i16::min);
+            let lo = s[..d.saturating_sub(1)]
+                .iter()
+                .copied()
+                .fold(i16::MAX, i16::min);
+            let hi = s[(d + 2).min(d_n)..]
+                .iter()
+                .copied()
+                .fold(i16::MAX, i16::min);
             let second = i32::from(lo.min(hi));
             if second * (100 - checks.uniqueness) < i32::from(min) * 100 {
                 continue;
@@ -137,36 +165,53 @@ fn subpixel(s: &[i16], win: &Window<'_>, x: usize, d: usize) -> f32 {
     }
     let (a, b, c) = (i32::from(s[d - 1]), i32::from(s[d]), i32::from(s[d + 1]));
     let denom = a + c - 2 * b;
-    if denom > 0 { (a - c) as f32 / (2 * denom) as f32 } else { 0.0 }
+    if denom > 0 {
+        (a - c) as f32 / (2 * denom) as f32
+    } else {
+        0.0
+    }
 }
+
+/// The largest radius of [`median`] (a 7 x 7 window).
+pub const MAX_MEDIAN_RADIUS: usize = 3;
 
 /// Replaces every valid disparity by the median of the valid ones in its
 /// `(2 radius + 1)^2` window (the lower middle of an even count), from a copy of `disp`, rows
 /// in parallel. Invalid pixels stay invalid: the filter evens out the matcher's noise on
-/// surfaces and removes isolated outliers, it fills no hole. `radius` 0 does nothing.
+/// surfaces and removes isolated outliers, it fills no hole. `radius` 0 does nothing; more
+/// than [`MAX_MEDIAN_RADIUS`] counts as that ([`Params::validate`] refuses it).
+///
+/// Valid disparities are non-negative floats, whose bit patterns order like the values, so
+/// the window is gathered as `u32` bits into a stack array and the median chosen by
+/// selection rather than a sort; the value chosen is the same element a sort would give.
 pub fn median(disp: &mut [f32], w: usize, h: usize, radius: usize) {
+    let radius = radius.min(MAX_MEDIAN_RADIUS);
     if radius == 0 || w == 0 || h == 0 {
         return;
     }
-    let src = disp.to_vec();
-    disp.par_chunks_mut(w).enumerate().for_each_init(
-        || Vec::with_capacity((2 * radius + 1) * (2 * radius + 1)),
-        |window: &mut Vec<f32>, (y, row)| {
-            let (y0, y1) = (y.saturating_sub(radius), (y + radius).min(h - 1));
-            for (x, o) in row.iter_mut().enumerate() {
-                if *o < 0.0 {
-                    continue;
-                }
-                let (x0, x1) = (x.saturating_sub(radius), (x + radius).min(w - 1));
-                window.clear();
-                for yy in y0..=y1 {
-                    window.extend(src[yy * w + x0..=yy * w + x1].iter().copied().filter(|v| *v >= 0.0));
-                }
-                window.sort_unstable_by(f32::total_cmp);
-                *o = window[(window.len() - 1) / 2];
+    let src: Vec<u32> = disp
+        .iter()
+        .map(|v| if *v >= 0.0 { v.to_bits() } else { u32::MAX })
+        .collect();
+    disp.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
+        let mut window = [0u32; (2 * MAX_MEDIAN_RADIUS + 1) * (2 * MAX_MEDIAN_RADIUS + 1)];
+        let (y0, y1) = (y.saturating_sub(radius), (y + radius).min(h - 1));
+        for (x, o) in row.iter_mut().enumerate() {
+            if *o < 0.0 {
+                continue;
             }
-        },
-    );
+            let (x0, x1) = (x.saturating_sub(radius), (x + radius).min(w - 1));
+            let mut n = 0;
+            for yy in y0..=y1 {
+                for &v in &src[yy * w + x0..=yy * w + x1] {
+                    window[n] = v;
+                    n += usize::from(v != u32::MAX);
+                }
+            }
+            let (_, mid, _) = window[..n].select_nth_unstable((n - 1) / 2);
+            *o = f32::from_bits(*mid);
+        }
+    });
 }
 
 /// Invalidates every 4-connected region of valid disparities (neighbours differing by at
@@ -234,6 +279,53 @@ mod tests {
     }
 
     #[test]
+    fn the_median_is_the_sorted_windows_lower_middle() {
+        let (w, h) = (23, 17);
+        let mut state = 7u64;
+        let d: Vec<f32> = (0..w * h)
+            .map(|_| {
+                state = state
+                    .wrapping_mul(6_364_136_223_846_793_005)
+                    .wrapping_add(1_442_695_040_888_963_407);
+                let r = (state >> 33) as u32;
+                if r.is_multiple_of(5) {
+                    INVALID
+                } else {
+                    (r % 4000) as f32 / 16.0
+                }
+            })
+            .collect();
+        for radius in 1..=MAX_MEDIAN_RADIUS {
+            let mut fast = d.clone();
+            median(&mut fast, w, h, radius);
+            for y in 0..h {
+                for x in 0..w {
+                    let want = if d[y * w + x] < 0.0 {
+                        INVALID
+                    } else {
+                        let mut win: Vec<f32> = (y.saturating_sub(radius)
+                            ..=(y + radius).min(h - 1))
+                            .flat_map(|yy| {
+                                (x.saturating_sub(radius)..=(x + radius).min(w - 1))
+                                    .map(move |xx| (yy, xx))
+                            })
+                            .map(|(yy, xx)| d[yy * w + xx])
+                            .filter(|v| *v >= 0.0)
+                            .collect();
+                        win.sort_by(f32::total_cmp);
+                        win[(win.len() - 1) / 2]
+                    };
+                    assert_eq!(
+                        fast[y * w + x].to_bits(),
+                        want.to_bits(),
+                        "radius {radius} at ({x}, {y})"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
     fn speckles_go_and_large_regions_stay() {
         let (w, h) = (6, 4);
         let mut d = vec![5.0f32; w * h];
@@ -256,12 +348,19 @@ mod tests {
             50, 10, 12, 50,
         ];
         let mut out = vec![0.0f32; 3];
-        let checks = Checks { uniqueness: 5, lr_max_diff: 1 };
+        let checks = Checks {
+            uniqueness: 5,
+            lr_max_diff: 1,
+        };
         // Flat images: the window SAD is 0 everywhere, no minimum to fit, so the parabola
         // through the aggregated costs gives the offset.
         let flat = GrayImage::new(3, 1, vec![9; 3]).unwrap();
         let (pl, pr) = (padded(&flat), padded(&flat));
-        let win = Window { left: &pl, right: &pr, pw: 3 + 2 * PAD_X };
+        let win = Window {
+            left: &pl,
+            right: &pr,
+            pw: 3 + 2 * PAD_X,
+        };
         select_row_impl(&sum, 4, checks, &win, &mut [0; 3], &mut [0; 3], &mut out);
         let expected = 1.0 + (50.0 - 12.0) / (2.0 * (50.0 + 12.0 - 20.0));
         assert!((out[2] - expected).abs() < 1e-6, "{out:?}");
@@ -269,7 +368,10 @@ mod tests {
         // Pixel 1: its best d = 1 matches right pixel 0, whose best is d = 0: within 1 px.
         assert!((out[1] - (1.0 - 20.0 / 124.0)).abs() < 1e-6, "{out:?}");
         // A right disparity 1 px off fails an exact left-right check.
-        let checks = Checks { uniqueness: 5, lr_max_diff: 0 };
+        let checks = Checks {
+            uniqueness: 5,
+            lr_max_diff: 0,
+        };
         select_row_impl(&sum, 4, checks, &win, &mut [0; 3], &mut [0; 3], &mut out);
         assert_eq!(out[1], INVALID, "{out:?}");
     }
