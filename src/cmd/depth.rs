@@ -61,25 +61,40 @@ fn descriptor(args: &DepthArgs) -> Result<Dataset> {
     let root = &args.data;
     let d = match &args.dataset {
         Some(name) => Dataset::by_name_or_path(name),
-        None if root.join("dataset.toml").is_file() => Dataset::from_file(&root.join("dataset.toml")),
-        None if proood_formats::packed::is_packed(root) && matches!(proood_formats::packed::descriptor_text(root), Ok(Some(_))) => Dataset::from_packed(root),
+        None if root.join("dataset.toml").is_file() => {
+            Dataset::from_file(&root.join("dataset.toml"))
+        }
+        None if proood_formats::packed::is_packed(root)
+            && matches!(proood_formats::packed::descriptor_text(root), Ok(Some(_))) =>
+        {
+            Dataset::from_packed(root)
+        }
         None => Dataset::builtin("semantic-kitti"),
     };
-    Ok(d.context("--dataset: give a built-in descriptor (semantic-kitti, kitti-360, synthetic, ...) or a descriptor .toml")?)
+    d.context("--dataset: give a built-in descriptor (semantic-kitti, kitti-360, synthetic, ...) or a descriptor .toml")
 }
 
 /// Runs `proood depth`.
 pub fn run(args: DepthArgs) -> Result<()> {
     if !args.data.is_dir() && !proood_formats::packed::is_packed(&args.data) {
-        bail!("--data {}: no such directory or .mcap file; give the dataset root in the KITTI layout (sequences/<seq>/image_2, image_3, calib.txt)", args.data.display());
+        bail!(
+            "--data {}: no such directory or .mcap file; give the dataset root in the KITTI layout (sequences/<seq>/image_2, image_3, calib.txt)",
+            args.data.display()
+        );
     }
     let out = match (&args.out, proood_formats::packed::is_packed(&args.data)) {
         (Some(o), _) => o.clone(),
         (None, false) => args.data.clone(),
-        (None, true) => bail!("--data {} is a packed .mcap, which cannot take new files: give --out DIR (then run with the maps under DIR, e.g. [layout] depth_dir of your descriptor)", args.data.display()),
+        (None, true) => bail!(
+            "--data {} is a packed .mcap, which cannot take new files: give --out DIR (then run with the maps under DIR, e.g. [layout] depth_dir of your descriptor)",
+            args.data.display()
+        ),
     };
     if !(args.min_depth.is_finite() && (0.5..=100.0).contains(&args.min_depth)) {
-        bail!("--min-depth {}: give the nearest depth to find in 0.5..=100 metres (default {DEFAULT_MIN_DEPTH})", args.min_depth);
+        bail!(
+            "--min-depth {}: give the nearest depth to find in 0.5..=100 metres (default {DEFAULT_MIN_DEPTH})",
+            args.min_depth
+        );
     }
     let threads = match args.threads {
         Some(0) => bail!("--threads 0: give at least 1"),
@@ -101,11 +116,27 @@ pub fn run(args: DepthArgs) -> Result<()> {
     let mut work: Vec<(SequenceReader, Vec<u32>)> = Vec::new();
     let mut existing: Vec<PathBuf> = Vec::new();
     for seq in &sequences {
-        let reader = SequenceReader::open(&args.data, &dataset, seq).with_context(|| format!("sequence {seq} of {}", args.data.display()))?;
-        let frames: Vec<u32> = reader.frames().iter().copied().filter(|f| range.0.is_none_or(|a| *f >= a) && range.1.is_none_or(|b| *f < b)).collect();
-        let Some(&first) = frames.first() else { bail!("--frames {:?} selects no frame of sequence {seq}", args.frames.as_deref().unwrap_or("..")) };
-        check_pair(&reader, first)?;
-        existing.extend(frames.iter().map(|&f| layout.depth_path(seq, f)).filter(|p| p.exists()));
+        let reader = SequenceReader::open(&args.data, &dataset, seq)
+            .with_context(|| format!("sequence {seq} of {}", args.data.display()))?;
+        let frames: Vec<u32> = reader
+            .frames()
+            .iter()
+            .copied()
+            .filter(|f| range.0.is_none_or(|a| *f >= a) && range.1.is_none_or(|b| *f < b))
+            .collect();
+        let Some(&first) = frames.first() else {
+            bail!(
+                "--frames {:?} selects no frame of sequence {seq}",
+                args.frames.as_deref().unwrap_or("..")
+            )
+        };
+        check_pair(&reader, first, args.min_depth)?;
+        existing.extend(
+            frames
+                .iter()
+                .map(|&f| layout.depth_path(seq, f))
+                .filter(|p| p.exists()),
+        );
         work.push((reader, frames));
     }
     let total: usize = work.iter().map(|(_, f)| f.len()).sum();
@@ -120,9 +151,11 @@ pub fn run(args: DepthArgs) -> Result<()> {
     let mut stereo = StereoDepth::new(threads, args.min_depth).map_err(anyhow::Error::msg)?;
     let bar = ProgressBar::new(total as u64);
     bar.set_style(
-        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} depth maps, {per_sec}, ETA {eta} {msg}")
-            .map(|s| s.progress_chars("=> "))
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+        ProgressStyle::with_template(
+            "{elapsed_precise} [{bar:30}] {pos}/{len} depth maps, {per_sec}, ETA {eta} {msg}",
+        )
+        .map(|s| s.progress_chars("=> "))
+        .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
     let started = Instant::now();
     let (mut valid, mut pixels) = (0usize, 0usize);
@@ -132,11 +165,15 @@ pub fn run(args: DepthArgs) -> Result<()> {
         for &f in frames {
             let left = reader.image(f)?;
             let (w, h) = (left.width, left.height);
-            let depth = stereo.depth(reader, f, LeftImage::Interleaved(&left.data, w, h)).map_err(anyhow::Error::msg).with_context(|| format!("sequence {seq} frame {f:06}"))?;
+            let depth = stereo
+                .depth(reader, f, LeftImage::Interleaved(&left.data, w, h))
+                .map_err(anyhow::Error::msg)
+                .with_context(|| format!("sequence {seq} frame {f:06}"))?;
             valid += depth.iter().filter(|z| **z > 0.0).count();
             pixels += depth.len();
             let path = layout.depth_path(seq, f);
-            proood_formats::npy::write_npy(&path, &[h as usize, w as usize], &depth).with_context(|| format!("writing {}", path.display()))?;
+            proood_formats::npy::write_npy(&path, &[h as usize, w as usize], &depth)
+                .with_context(|| format!("writing {}", path.display()))?;
             bar.inc(1);
         }
     }
@@ -148,25 +185,61 @@ pub fn run(args: DepthArgs) -> Result<()> {
         secs / total.max(1) as f64,
         100.0 * valid as f64 / pixels.max(1) as f64
     );
-    println!("  written under {}", layout.depth_path(&sequences[0], 0).parent().and_then(Path::parent).unwrap_or(&out).display());
+    println!(
+        "  written under {}",
+        layout
+            .depth_path(&sequences[0], 0)
+            .parent()
+            .and_then(Path::parent)
+            .unwrap_or(&out)
+            .display()
+    );
     Ok(())
 }
 
 /// The pair of frame `frame` can be matched: the right image exists at the left image's
-/// size and P2 / P3 make a rectified pair.
-fn check_pair(reader: &SequenceReader, frame: u32) -> Result<()> {
-    let seq = reader.name();
+/// size and P2 / P3 make a rectified pair whose range down to `min_depth` the matcher can
+/// search.
+fn check_pair(reader: &SequenceReader, frame: u32, min_depth: f64) -> Result<()> {
     if !reader.has_image_right(frame) {
+        let folder = reader
+            .image_right_origin(frame)
+            .parent()
+            .map(|p| p.display().to_string())
+            .unwrap_or_default();
         bail!(
-            "sequence {seq}: no right camera image {}; `proood depth` matches the stereo pair image_2 + image_3 (KITTI odometry colour images, rectified), so add image_3",
-            reader.image_right_origin(frame).display()
+            "{}; `proood depth` matches the stereo pair image_2 + image_3: put the right camera's images into {folder} (KITTI odometry colour image_3, rectified like image_2, of its size)",
+            reader.missing_right_image(frame)
         );
     }
     let (left, right) = (reader.image(frame)?, reader.image_right(frame)?);
     if (left.width, left.height) != (right.width, right.height) {
-        bail!("{}: the right image is {}x{} but the left one is {}x{}", reader.image_right_origin(frame).display(), right.width, right.height, left.width, left.height);
+        bail!(
+            "{}: the right image is {}x{} but the left one is {}x{}",
+            reader.image_right_origin(frame).display(),
+            right.width,
+            right.height,
+            left.width,
+            left.height
+        );
     }
-    proood_stereo::StereoRig::from_projections(&reader.calib().p[2], &reader.calib().p[3])
-        .map_err(|e| anyhow::anyhow!("{}: {e}; give the rectified P2 and P3 of the KITTI odometry calib.txt", reader.calib_origin().display()))?;
+    let rig =
+        proood_stereo::StereoRig::from_projections(&reader.calib().p[2], &reader.calib().p[3])
+            .map_err(|e| {
+                anyhow::anyhow!(
+                    "{}: {e}; give the rectified P2 and P3 of the KITTI odometry calib.txt",
+                    reader.calib_origin().display()
+                )
+            })?;
+    let levels = rig.disparities_for(min_depth);
+    if levels > proood_stereo::MAX_DISPARITIES {
+        bail!(
+            "{}: --min-depth {min_depth} needs {levels} disparities with this rig (f {:.1} px, baseline {:.3} m), more than the matcher's {}; raise --min-depth",
+            reader.calib_origin().display(),
+            rig.focal,
+            rig.baseline,
+            proood_stereo::MAX_DISPARITIES
+        );
+    }
     Ok(())
 }

@@ -220,6 +220,25 @@ impl SequenceReader {
         }
     }
 
+    /// What is missing when frame `frame` has no right camera image, for an error message:
+    /// the image, and the folder when the sequence has no `image_3` folder at all.
+    pub fn missing_right_image(&self, frame: u32) -> String {
+        let image = self.image_right_origin(frame);
+        match &self.source {
+            Source::Dir(l) if !l.right_image_dir(&self.seq).is_dir() => format!(
+                "sequence {} has no right camera image {} (no folder {})",
+                self.seq,
+                image.display(),
+                l.right_image_dir(&self.seq).display()
+            ),
+            _ => format!(
+                "sequence {} has no right camera image {}",
+                self.seq,
+                image.display()
+            ),
+        }
+    }
+
     /// True when the frame has a right camera image.
     pub fn has_image_right(&self, frame: u32) -> bool {
         match &self.source {

@@ -23,7 +23,11 @@ pub(crate) struct DatasetPart {
     pub notices: Vec<String>,
 }
 
-pub(crate) fn resolve(ctx: &Ctx<'_>, shard: Option<Shard>, depth: &DepthSettings) -> Result<DatasetPart, ConfigError> {
+pub(crate) fn resolve(
+    ctx: &Ctx<'_>,
+    shard: Option<Shard>,
+    depth: &DepthSettings,
+) -> Result<DatasetPart, ConfigError> {
     let (file, cli) = (&ctx.file.dataset, ctx.cli);
     let (root, src) = ctx.pick_path(
         &cli.data,
@@ -138,11 +142,33 @@ pub(crate) fn resolve(ctx: &Ctx<'_>, shard: Option<Shard>, depth: &DepthSettings
         let source = if selected.is_empty() {
             depth.source.unwrap_or(DepthSource::File)
         } else {
-            depth_source(ctx, &root, r, probe, (image.width, image.height), depth, &seq_src, &mut notices)?
+            depth_source(
+                ctx,
+                &root,
+                r,
+                probe,
+                (image.width, image.height),
+                depth,
+                &seq_src,
+                &mut notices,
+            )?
         };
-        plans.push(SequencePlan { name: r.name().to_owned(), image_size: (image.width, image.height), todo: selected.clone(), selected, depth: source });
+        plans.push(SequencePlan {
+            name: r.name().to_owned(),
+            image_size: (image.width, image.height),
+            todo: selected.clone(),
+            selected,
+            depth: source,
+        });
     }
-    Ok(DatasetPart { root, descriptor, dataset, readers, plans, notices })
+    Ok(DatasetPart {
+        root,
+        descriptor,
+        dataset,
+        readers,
+        plans,
+        notices,
+    })
 }
 
 /// The source of sequence `r`'s depth maps, checked on frame `probe`: the configured one, or
@@ -162,7 +188,9 @@ fn depth_source(
     let key = ctx.from_file("stages.depth.source");
     let map = r.depth_path(probe);
     let (seq, root) = (r.name(), root.display());
-    let compute = format!("compute them once with `proood depth --data {root} --sequences {seq}` (from image_2 + image_3 and P2 / P3 of calib.txt)");
+    let compute = format!(
+        "compute them once with `proood depth --data {root} --sequences {seq}` (from image_2 + image_3 and P2 / P3 of calib.txt)"
+    );
     match depth.source {
         Some(DepthSource::Model) => Ok(DepthSource::Model),
         Some(DepthSource::File) => {
@@ -176,12 +204,12 @@ fn depth_source(
             Ok(DepthSource::File)
         }
         Some(DepthSource::Stereo) => {
-            check_stereo(r, probe, size, depth.min_depth, &key)?;
+            check_stereo(r, probe, size, depth.min_depth, &key, "\"stereo\"")?;
             Ok(DepthSource::Stereo)
         }
         None if r.has_depth(probe) => Ok(DepthSource::File),
         None if r.has_image_right(probe) => {
-            check_stereo(r, probe, size, depth.min_depth, seq_src)?;
+            check_stereo(r, probe, size, depth.min_depth, seq_src, seq)?;
             let dir = map.parent().unwrap_or(&map).display().to_string();
             notices.push(format!("depth: no precomputed depth maps under {dir}; computing them from the stereo pair (image_2 + image_3)"));
             Ok(DepthSource::Stereo)
@@ -198,30 +226,63 @@ fn depth_source(
 
 /// What stereo matching needs of sequence `r`: the right image of frame `probe`, of the left
 /// image's `size`, and P2 / P3 making a rectified pair whose disparity range for
-/// `min_depth` the matcher can search.
-fn check_stereo(r: &SequenceReader, probe: u32, size: (u32, u32), min_depth: f64, src: &Src) -> Result<(), ConfigError> {
-    let seq = r.name();
+/// `min_depth` the matcher can search. Errors are `src` = `value`.
+fn check_stereo(
+    r: &SequenceReader,
+    probe: u32,
+    size: (u32, u32),
+    min_depth: f64,
+    src: &Src,
+    value: &str,
+) -> Result<(), ConfigError> {
     let origin = r.image_right_origin(probe);
-    let fix_images = "add the stereo pair's right camera images (KITTI odometry colour image_3, rectified like image_2), or choose another stages.depth.source";
+    let folder = origin
+        .parent()
+        .map(|p| p.display().to_string())
+        .unwrap_or_default();
+    let fix_images = format!(
+        "put the stereo pair's right camera images into {folder} (KITTI odometry colour image_3: rectified like image_2, of its size, one <frame>.png per left image), or choose another stages.depth.source (\"file\" with precomputed maps, or \"model\")"
+    );
     if !r.has_image_right(probe) {
-        return Err(src.err("\"stereo\"", format!("sequence {seq} has no right camera image {}", origin.display()), fix_images));
+        return Err(src.err(value, r.missing_right_image(probe), fix_images));
     }
-    let right = r.image_right(probe).map_err(|e| src.err("\"stereo\"", e.to_string(), fix_images))?;
+    let right = r
+        .image_right(probe)
+        .map_err(|e| src.err(value, e.to_string(), fix_images.as_str()))?;
     if (right.width, right.height) != size {
         return Err(src.err(
-            "\"stereo\"",
-            format!("{}: the right image is {}x{} but the left one is {}x{}", origin.display(), right.width, right.height, size.0, size.1),
-            "give the right images at the left images' size",
+            value,
+            format!(
+                "{}: the right image is {}x{} but the left one is {}x{}",
+                origin.display(),
+                right.width,
+                right.height,
+                size.0,
+                size.1
+            ),
+            "give the right images at the left images' size (both rectified the same way)",
         ));
     }
     let calib = r.calib_origin();
     let rig = proood_stereo::StereoRig::from_projections(&r.calib().p[2], &r.calib().p[3])
-        .map_err(|e| src.err("\"stereo\"", format!("{}: {e}", calib.display()), "give the rectified P2 and P3 of the KITTI odometry calib.txt of this sequence"))?;
+        .map_err(|e| {
+            src.err(
+                value,
+                format!("{}: {e}", calib.display()),
+                "give the rectified P2 and P3 of the KITTI odometry calib.txt of this sequence",
+            )
+        })?;
     let levels = rig.disparities_for(min_depth);
     if levels > proood_stereo::MAX_DISPARITIES {
         return Err(src.err(
-            "\"stereo\"",
-            format!("{}: stages.depth.min_depth = {min_depth} m needs {levels} disparities with this rig (f {:.1} px, baseline {:.3} m), more than the matcher's {}", calib.display(), rig.focal, rig.baseline, proood_stereo::MAX_DISPARITIES),
+            value,
+            format!(
+                "{}: stages.depth.min_depth = {min_depth} m needs {levels} disparities with this rig (f {:.1} px, baseline {:.3} m), more than the matcher's {}",
+                calib.display(),
+                rig.focal,
+                rig.baseline,
+                proood_stereo::MAX_DISPARITIES
+            ),
             "raise stages.depth.min_depth",
         ));
     }
