@@ -30,7 +30,7 @@ pub mod shipped;
 pub use error::ConfigError;
 pub use overrides::Overrides;
 pub use resolved::{
-    McapOutput, OnFrameError, OutputSettings, ResolvedPipeline, SequencePlan, Shard, StageName,
-    StageSettings, Transport,
+    DepthSettings, DepthSource, McapOutput, OnFrameError, OutputSettings, ResolvedPipeline,
+    SequencePlan, Shard, StageName, StageSettings, Transport,
 };
 pub use score_flags::ScoreFlags;
