@@ -561,6 +561,7 @@ pub struct NetworkFacts {
 
 /// A checkpoint of either network.
 #[derive(Debug)]
+#[allow(clippy::large_enum_variant)] // one per stage process, read once: its size does not matter
 pub enum AnyCheckpoint {
     /// The project's network.
     Proood(Checkpoint),

@@ -1,7 +1,7 @@
 //! Training losses and their weighted sum (REFERENCE.md section 3):
-//! 3 x class-weighted SSC cross-entropy + 0.2 x auxiliary occupancy BCE + 1 x L_tail (Eq. 11)
-//! + 1 x L_proto (PBCL, Eq. 14, after maturity) + 1 x sem_scal + 1 x geo_scal (the scene-class
-//! affinity losses of the SGN code base, `scal`).
+//! 3 x class-weighted SSC cross-entropy, plus 0.2 x auxiliary occupancy BCE, plus 1 x L_tail
+//! (Eq. 11), plus 1 x L_proto (PBCL, Eq. 14, after maturity), plus 1 x sem_scal and 1 x
+//! geo_scal (the scene-class affinity losses of the SGN code base, `scal`).
 //!
 //! SSC class weights as the SSC code bases compute them: w_k = 1 / ln(f_k + 0.001) with f_k
 //! the class's voxel COUNT over the training set (not a share: ln of a share < 1 is negative).

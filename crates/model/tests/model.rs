@@ -304,8 +304,7 @@ fn the_head_adds_its_depth_hit_weight_exactly_at_the_label_voxels_hit() {
         "initialised to zero"
     );
     tch::no_grad(|| {
-        let _ = w
-            .shallow_clone()
+        w.shallow_clone()
             .copy_(&(Tensor::arange(k, (Kind::Float, Device::Cpu)) + 1.0));
     });
     let out = m.forward(&inputs).unwrap();
