@@ -42,6 +42,39 @@ pub struct Fingerprint {
     /// object-level counts depend on them); `None` in fingerprints of runs made before them.
     #[serde(default)]
     pub candidates: Option<(f32, usize)>,
+    /// Where each sequence's depth comes from (`07: stereo (min depth 2.5 m)`, `08: file`,
+    /// `model <path>`); `None` in fingerprints of runs made before it (then not compared).
+    #[serde(default)]
+    pub depth: Option<Vec<String>>,
+}
+
+/// Each sequence's depth source as it bears on the outputs: stereo with its nearest depth,
+/// a model with its file.
+fn depth_sources(cfg: &ResolvedPipeline) -> Vec<String> {
+    let settings = cfg.stage(crate::resolved::StageName::Depth);
+    cfg.sequences
+        .iter()
+        .map(|p| {
+            let how = match p.depth {
+                crate::DepthSource::Stereo => format!(
+                    "stereo (min depth {} m)",
+                    settings
+                        .depth
+                        .as_ref()
+                        .map_or(crate::resolved::DEFAULT_MIN_DEPTH, |d| d.min_depth)
+                ),
+                crate::DepthSource::Model => format!(
+                    "model {}",
+                    settings
+                        .model
+                        .as_ref()
+                        .map_or_else(String::new, |m| m.display().to_string())
+                ),
+                other => other.name().to_owned(),
+            };
+            format!("{}: {how}", p.name)
+        })
+        .collect()
 }
 
 fn released_norm() -> String {
@@ -107,6 +140,7 @@ impl Fingerprint {
                 cfg.outputs.candidates_threshold,
                 cfg.outputs.candidates_min_voxels,
             )),
+            depth: Some(depth_sources(cfg)),
         }
     }
 
@@ -195,6 +229,11 @@ impl Fingerprint {
                 show(self.candidates),
             ));
         }
+        if let (Some(was), Some(now)) = (&old.depth, &self.depth) {
+            if was != now {
+                return Err(diff("depth", was.join(", "), now.join(", ")));
+            }
+        }
         Ok(())
     }
 }
@@ -217,6 +256,7 @@ mod tests {
             depth_conflict: no_depth_conflict(),
             radii_m: vec![0.8, 1.0, 1.2],
             candidates,
+            depth: Some(vec!["07: file".into()]),
         }
     }
 
@@ -246,6 +286,43 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("no candidates"), "{e}");
+    }
+
+    #[test]
+    fn another_depth_source_or_nearest_depth_refuses_the_resume() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("fingerprint.json");
+        let with = |d: &str| Fingerprint {
+            depth: Some(vec![d.to_owned()]),
+            ..fingerprint(None)
+        };
+        with("07: stereo (min depth 2.5 m)").save(&path).unwrap();
+        assert!(
+            with("07: stereo (min depth 2.5 m)")
+                .check_against(&path)
+                .is_ok()
+        );
+        let e = with("07: stereo (min depth 4 m)")
+            .check_against(&path)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("min depth 2.5 m") && e.contains("min depth 4 m"),
+            "{e}"
+        );
+        assert!(with("07: file").check_against(&path).is_err());
+        // A fingerprint from before the field: nothing to compare.
+        let old = serde_json::to_string(&Fingerprint {
+            depth: None,
+            ..fingerprint(None)
+        })
+        .unwrap();
+        std::fs::write(&path, old.replace(",\"depth\":null", "")).unwrap();
+        assert!(
+            with("07: stereo (min depth 4 m)")
+                .check_against(&path)
+                .is_ok()
+        );
     }
 
     #[test]
