@@ -510,3 +510,96 @@ fn images_smaller_than_the_released_crop_are_refused_before_any_process_starts()
         );
     }
 }
+
+fn as_strs(a: &[String]) -> Vec<&str> {
+    a.iter().map(String::as_str).collect()
+}
+
+#[test]
+fn released_point_files_give_the_maps_of_the_depth_they_were_made_from() {
+    let f = fixture();
+    let dir = scratch(f, "points");
+    let data = data_with_image(f, &dir, 330, 100);
+    // The reference's pseudo-LiDAR of the frame's depth map, as the released preprocessing
+    // writes it (float32 x, y, z, 1), and no depth map beside it.
+    let xyz: Vec<f32> = read_npy(&f.dump.join("points.npy"), None).unwrap();
+    let bin: Vec<u8> = xyz
+        .chunks_exact(3)
+        .flat_map(|p| [p[0], p[1], p[2], 1.0])
+        .flat_map(f32::to_le_bytes)
+        .collect();
+    let points_dir = data.join("sequences_msnet3d_lidar/sequences/00");
+    std::fs::create_dir_all(&points_dir).unwrap();
+    std::fs::write(points_dir.join("000000.bin"), &bin).unwrap();
+    std::fs::remove_file(data.join("depth/sequences/00/000000.npy")).unwrap();
+    let toml = dir.join("points.toml");
+    std::fs::write(&toml, "[stages.depth]\nsource = \"points\"\n").unwrap();
+
+    let with_depth = dir.join("depth-out");
+    proood_ok(&run_args(f, "infer", &with_depth, &["--threads", "1"]));
+    let args = |command: &'static str, out: &Path, extra: &[&str]| -> Vec<String> {
+        let mut a: Vec<String> = [
+            command,
+            s(&toml),
+            "--data",
+            s(&data),
+            "--sequences",
+            "00",
+            "--model",
+            s(&f.model),
+            "--out",
+            s(out),
+        ]
+        .iter()
+        .map(|x| x.to_string())
+        .collect();
+        a.extend(extra.iter().map(|x| x.to_string()));
+        a
+    };
+    let from_points = dir.join("points-infer");
+    proood_ok(&as_strs(&args("infer", &from_points, &["--threads", "1"])));
+    let from_points_run = dir.join("points-run");
+    proood_ok(&as_strs(&args("run", &from_points_run, &[])));
+    for file in [
+        "predictions/000000.label",
+        "ood/000000.npy",
+        "candidates/000000.json",
+    ] {
+        let want = read_file(&with_depth.join("sequences/00").join(file));
+        assert!(
+            read_file(&from_points.join("sequences/00").join(file)) == want,
+            "{file}: infer on the point file differs from infer on the depth map"
+        );
+        assert!(
+            read_file(&from_points_run.join("sequences/00").join(file)) == want,
+            "{file}: run on the point file differs from infer on the depth map"
+        );
+    }
+
+    // The unseen floor traces the depth map's pixels: refused with points, before any work.
+    let refused_out = dir.join("refused");
+    let err = proood_err(&as_strs(&args("run", &refused_out, &["--unseen", "floor"])));
+    assert!(
+        err.contains("stages.depth.source") && err.contains("unseen"),
+        "{err}"
+    );
+    // A frame without its point file: named, with the folder to fix.
+    std::fs::remove_file(points_dir.join("000000.bin")).unwrap();
+    let err = proood_err(&as_strs(&args("infer", &refused_out, &[])));
+    assert!(
+        err.contains("sequences_msnet3d_lidar/sequences/00/000000.bin")
+            && err.contains("points_dir"),
+        "{err}"
+    );
+    // A truncated one: the file and the byte count.
+    std::fs::write(points_dir.join("000000.bin"), &bin[..bin.len() - 5]).unwrap();
+    let err = proood_err(&as_strs(&args("infer", &refused_out, &[])));
+    assert!(
+        err.contains("000000.bin") && err.contains("whole number of points"),
+        "{err}"
+    );
+    assert!(
+        !refused_out.join("sequences/00/ood/000000.npy").exists(),
+        "an output was written for a bad frame"
+    );
+}

@@ -29,6 +29,8 @@ pub const GUIDANCE: &str = "guidance";
 pub const HEAD_FEATURES: &str = "head_features";
 /// Depth map in metres, f32 [H, W].
 pub const DEPTH: &str = "depth";
+/// Precomputed pseudo-LiDAR points (the released point files), velodyne x, y, z, f32 [N, 3].
+pub const POINTS: &str = "points";
 /// Ground truth in training ids, u8 [X, Y, Z] (only for frames that have it).
 pub const GT: &str = "gt";
 /// F_coarse, f32 [C, x, y, z].
@@ -76,6 +78,8 @@ pub enum Dim {
     LabelVoxels,
     /// Up to every voxel of the feature grid (x * y * z): a list of feature voxels.
     FeatureVoxels,
+    /// Up to one row a pixel of the largest image (H * W): a list of points.
+    Pixels,
 }
 
 /// When a tensor is on its edge at all.
@@ -94,6 +98,10 @@ pub enum When {
     EchoFeatures,
     /// The depth-conflict rule is on in a run that records an MCAP (its OOD points).
     ScoredPred,
+    /// The run's depth comes as depth maps (every source but `"points"`).
+    DepthMaps,
+    /// The run's depth comes as the released point files (`[stages.depth] source = "points"`).
+    PointFiles,
 }
 
 /// Whether a tensor on its edge is in every frame's message.
@@ -191,7 +199,9 @@ const fn carried(def: TensorDef, when: When) -> TensorDef {
     }
 }
 
-use Dim::{Channels, Classes, Feature, FeatureVoxels, Fixed, Height, Label, LabelVoxels, Width};
+use Dim::{
+    Channels, Classes, Feature, FeatureVoxels, Fixed, Height, Label, LabelVoxels, Pixels, Width,
+};
 
 const LABEL_GRID: &[Dim] = &[Label(0), Label(1), Label(2)];
 const FEATURE_GRID: &[Dim] = &[Feature(0), Feature(1), Feature(2)];
@@ -277,8 +287,19 @@ pub const EDGES: [EdgeDef; 6] = [
                 DType::F32,
                 &[Height, Width],
                 false,
-                When::Always,
+                When::DepthMaps,
                 "depth map, metres",
+            ),
+            only(
+                Family::Released,
+                made(
+                    POINTS,
+                    DType::F32,
+                    &[Pixels, Fixed(3)],
+                    false,
+                    When::PointFiles,
+                    "the released point file's points, velodyne x, y, z",
+                ),
             ),
             GT_CARRIED,
         ],
@@ -451,6 +472,8 @@ pub struct Shapes {
     pub echo_features: bool,
     /// The run records an MCAP.
     pub mcap: bool,
+    /// The depth comes as the released point files, not as depth maps.
+    pub points: bool,
     /// The checkpoint's network.
     pub network: proood_model::NetworkKind,
 }
@@ -475,6 +498,8 @@ impl Shapes {
             When::Seen => self.seen,
             When::EchoFeatures => self.echo_features,
             When::ScoredPred => self.depth_conflict && self.mcap,
+            When::DepthMaps => !self.points,
+            When::PointFiles => self.points,
         }
     }
 
@@ -490,6 +515,7 @@ impl Shapes {
             Dim::Label(a) => u(self.label_grid[a]),
             Dim::LabelVoxels => self.label_grid.iter().map(|&v| u(v)).product(),
             Dim::FeatureVoxels => self.feature_grid.iter().map(|&v| u(v)).product(),
+            Dim::Pixels => u64::from(self.image.0) * u64::from(self.image.1),
         }
     }
 }
@@ -617,6 +643,8 @@ fn when_text(w: When) -> &'static str {
         When::Seen => " (`unseen = \"floor\"`)",
         When::EchoFeatures => " (EchoOOD and its cues)",
         When::ScoredPred => " (`depth_conflict` > 0 in a run recording an MCAP)",
+        When::DepthMaps => " (every depth source but `points`)",
+        When::PointFiles => " (`[stages.depth] source = \"points\"`)",
     }
 }
 
@@ -631,6 +659,7 @@ fn dim_text(d: Dim) -> String {
         Dim::Label(a) => ["X", "Y", "Z"][a].into(),
         Dim::LabelVoxels => "X*Y*Z".into(),
         Dim::FeatureVoxels => "n <= x*y*z".into(),
+        Dim::Pixels => "N <= H*W".into(),
     }
 }
 
@@ -707,6 +736,7 @@ pub fn tiny_full_size() -> Shapes {
         seen: true,
         echo_features: true,
         mcap: true,
+        points: false,
         network: proood_model::NetworkKind::Proood,
     }
 }
@@ -878,6 +908,25 @@ mod tests {
             .unwrap()
             .contract();
         assert_eq!(refine.carried, vec![GUIDANCE, LABEL_HITS, SEEN, GT]);
+        assert_eq!(
+            names(StageName::Depth),
+            vec![IMAGE, IMAGE_FROM_VELO, CALIB, DEPTH, GT]
+        );
+        // With the released point files the depth stage sends their points instead of a map.
+        let points = Shapes {
+            points: true,
+            seen: false,
+            ..released
+        };
+        let plans = plan_edges(&points, &|_| 2);
+        let depth = plans.iter().find(|e| e.from == StageName::Depth).unwrap();
+        assert_eq!(
+            depth.contract().allowed,
+            vec![IMAGE, IMAGE_FROM_VELO, CALIB, POINTS, GT]
+        );
+        let spec = depth.tensors.iter().find(|t| t.name == POINTS).unwrap();
+        assert_eq!(spec.shape, vec![1226 * 370, 3]);
+        assert!(depth.max_message_len >= 1226 * 370 * 3 * 4);
     }
 
     #[test]

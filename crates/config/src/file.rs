@@ -48,6 +48,10 @@ pub enum DepthSource {
     Stereo,
     /// A TorchScript depth model (`stages.depth.model`).
     Model,
+    /// The released preprocessing's pseudo-LiDAR point files (`[layout] points_dir` of the
+    /// descriptor, `<seq>/<frame>.bin`), fed to the released network's depth branch as they
+    /// are; no depth map (the released network only).
+    Points,
 }
 
 impl DepthSource {
@@ -57,6 +61,7 @@ impl DepthSource {
             DepthSource::File => "file",
             DepthSource::Stereo => "stereo",
             DepthSource::Model => "model",
+            DepthSource::Points => "points",
         }
     }
 }

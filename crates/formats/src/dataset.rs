@@ -120,6 +120,11 @@ pub struct LayoutSpec {
     pub labels_dir: String,
     /// `depth/sequences` (`<seq>/<frame>.npy`), under the root.
     pub depth_dir: String,
+    /// The released pseudo-LiDAR point files (`<seq>/<frame>.bin`, float32 x 4 a point), under
+    /// the root, e.g. `sequences_msnet3d_lidar/sequences`; read only with `[stages.depth]
+    /// source = "points"`. Default: none.
+    #[serde(default)]
+    pub points_dir: Option<String>,
     /// The images' usual size (width, height).
     pub image_size: [u32; 2],
 }

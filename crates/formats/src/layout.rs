@@ -84,6 +84,17 @@ impl KittiLayout {
             .join(format!("{}.npy", frame_name(frame)))
     }
 
+    /// `<points_dir>/<seq>/<frame>.bin`, where the descriptor names a points folder.
+    pub fn points_path(&self, seq: &str, frame: u32) -> Option<PathBuf> {
+        let dir = self.layout.points_dir.as_ref()?;
+        Some(
+            self.root
+                .join(dir)
+                .join(seq)
+                .join(format!("{}.bin", frame_name(frame))),
+        )
+    }
+
     /// `sequences/<seq>/calib.txt`.
     pub fn calib_path(&self, seq: &str) -> PathBuf {
         self.sequence_dir(seq).join("calib.txt")

@@ -296,6 +296,28 @@ impl SequenceReader {
         }
     }
 
+    /// The frame's released point file, where the descriptor names a points folder (`None`
+    /// for a packed dataset, which holds none).
+    pub fn points_path(&self, frame: u32) -> Option<PathBuf> {
+        match &self.source {
+            Source::Dir(l) => l.points_path(&self.seq, frame),
+            Source::Packed(_) => None,
+        }
+    }
+
+    /// The frame's released pseudo-LiDAR points, velodyne x, y, z flat [N * 3]
+    /// ([`crate::points::read_point_file`]).
+    pub fn points(&self, frame: u32) -> Result<Vec<f32>> {
+        let path = self.points_path(frame).ok_or_else(|| {
+            FormatError::Invalid(format!(
+                "sequence {}: the dataset names no point files ([layout] points_dir of its descriptor){}",
+                self.seq,
+                if matches!(self.source, Source::Packed(_)) { "; a packed .mcap holds none" } else { "" }
+            ))
+        })?;
+        crate::points::read_point_file(&path)
+    }
+
     /// The precomputed depth map of a frame, checked against the image size.
     pub fn depth(&self, frame: u32, image_size: (u32, u32)) -> Result<DepthMap> {
         match &self.source {

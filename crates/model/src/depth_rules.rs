@@ -79,6 +79,34 @@ impl DepthRules {
         })
     }
 
+    /// The points per label voxel of precomputed pseudo-LiDAR points (velodyne x, y, z,
+    /// float [N, 3], e.g. the released point files), uint8 [X, Y, Z] saturated at 255, with the
+    /// same point filter as [`DepthRules::hits`].
+    pub fn hits_of_points(&self, points: &Tensor) -> Result<Tensor> {
+        let s = points.size();
+        if s.len() != 2 || s[1] != 3 {
+            return Err(shape_error("points", "[N, 3] (velodyne x, y, z)", s));
+        }
+        if !matches!(points.kind(), Kind::Float | Kind::Double) {
+            return Err(input_error(
+                "points",
+                format!("dtype {:?} unsupported; pass float32", points.kind()),
+            ));
+        }
+        let pts = points.to_device(self.device).to_kind(Kind::Float);
+        let keep = pts
+            .select(1, 0)
+            .ge(self.filter.min_x)
+            .logical_and(&pts.select(1, 2).lt(self.filter.max_height));
+        let kept = pts.index_select(0, &keep.nonzero().squeeze_dim(1));
+        let g = GridGeometry {
+            dims: self.grid.dims,
+            voxel: [self.grid.voxel; 3],
+            origin: self.grid.origin,
+        };
+        Ok(proposal::hit_counts(&kept, g))
+    }
+
     /// The frame's seen space at the label grid, bool [X, Y, Z], `margin` metres deep.
     pub fn seen(&self, depth: &Tensor, proj: &ImageFromVelo, margin: f64) -> Result<Tensor> {
         proj.validate()?;

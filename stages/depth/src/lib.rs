@@ -5,6 +5,9 @@
 //!   pixel);
 //! - `stereo`: semi-global matching of the left image (from the message) and the right
 //!   image `image_3` (read here), [`stereo`];
+//! - `points`: no depth map; the released point file `<points_dir>/<seq>/<frame>.bin` is read
+//!   and its points sent as `points` f32 [N, 3] (the released network's depth branch takes
+//!   them as they are);
 //! - `model`: a TorchScript module (`stages.depth.model`):
 //!   `forward(image float [1, 3, H, W] in [0, 1])` must return H x W depths in metres (any
 //!   shape with that many elements, e.g. [1, 1, H, W]).
@@ -13,13 +16,13 @@
 //! `image`, `image_from_velo` and `gt` are carried on by the runtime (one copy each: every
 //! edge has its own shared memory).
 //!
-//! In: `image`, `image_from_velo`, `gt`?  Out: the same plus `depth` f32 [H, W].
+//! In: `image`, `image_from_velo`, `gt`?  Out: the same plus `depth` f32 [H, W] (or `points`).
 
 pub mod stereo;
 
 use std::path::PathBuf;
 
-use proood_config::edges::{DEPTH, IMAGE};
+use proood_config::edges::{DEPTH, IMAGE, POINTS};
 use proood_config::{DepthSource, ResolvedPipeline, StageName};
 use proood_formats::sequence::SequenceReader;
 use proood_runtime::message::{DType, MessageView};
@@ -87,6 +90,26 @@ impl Depth {
         ))
     }
 
+    /// The released point file of the frame in `input`, x, y, z flat; at most `max_points`
+    /// points (one a pixel: what the edge is sized for).
+    fn points_of(&self, input: &MessageView<'_>, max_points: u64) -> Result<Vec<f32>, StageError> {
+        let reader = self
+            .readers
+            .get(input.sequence() as usize)
+            .ok_or_else(|| failed("unknown sequence index"))?;
+        let frame_no = u32::try_from(input.frame()).map_err(failed)?;
+        let points = reader.points(frame_no).map_err(failed)?;
+        let n = (points.len() / 3) as u64;
+        if n > max_points {
+            let path = reader.points_path(frame_no).unwrap_or_default();
+            return Err(failed(format!(
+                "{}: {n} points, more than the image's {max_points} pixels (a released point file holds at most one point a pixel); is it the frame's file?",
+                path.display()
+            )));
+        }
+        Ok(points)
+    }
+
     /// The depth map of the frame in `input`, row-major [h, w].
     fn depth_of(
         &mut self,
@@ -113,6 +136,7 @@ impl Depth {
                     .map_err(failed);
             }
             DepthSource::Model => {}
+            DepthSource::Points => return Err(fatal("a points sequence has no depth map")),
         }
         let Some((model, dev, path)) = &self.model else {
             return Err(fatal("the depth model was not loaded"));
@@ -151,6 +175,12 @@ impl Process for Depth {
                 "image of shape {shape:?}, expected [3, H, W]"
             )));
         };
+        let seq = input.sequence() as usize;
+        if self.sources.get(seq) == Some(&DepthSource::Points) {
+            let points = self.points_of(input, w * h)?;
+            let n = (points.len() / 3) as u64;
+            return Ok(Outgoing::new().values(POINTS, DType::F32, &[n, 3], points));
+        }
         let depth = self.depth_of(input, w as u32, h as u32)?;
         Ok(Outgoing::new().values(DEPTH, DType::F32, &[h, w], depth))
     }

@@ -7,15 +7,17 @@
 //! copy); the outputs are computed by libtorch and copied once into the loan (the model's
 //! layers allocate their outputs). `gt` is carried on by the runtime.
 //!
-//! In: `image` u8 [3, H, W], `depth` f32 [H, W], `image_from_velo` f64 [3, 4], `calib` f64
-//! [3, 3, 4] (P0, P2, Tr), `gt`?
+//! In: `image` u8 [3, H, W], `depth` f32 [H, W] (the released network: or `points` f32 [N, 3],
+//! the released point file's), `image_from_velo` f64 [3, 4], `calib` f64 [3, 3, 4] (P0, P2,
+//! Tr), `gt`?
 //! Out: `coarse` f32 [C, x, y, z]; the project's network `visible` bool [x, y, z], the
 //! released network `occupancy` f32 [x, y, z] and `guidance` f32 [8, x, y, z]; `label_hits`
 //! u8 [X, Y, Z] (points per voxel; a head that takes them, or `[score] depth_conflict` > 0),
 //! `seen` bool [X, Y, Z] (the frame's seen space, with `[score] unseen = "floor"`), `gt`?
 
 use proood_config::edges::{
-    CALIB, COARSE, DEPTH, GUIDANCE, IMAGE, IMAGE_FROM_VELO, LABEL_HITS, OCCUPANCY, SEEN, VISIBLE,
+    CALIB, COARSE, DEPTH, GUIDANCE, IMAGE, IMAGE_FROM_VELO, LABEL_HITS, OCCUPANCY, POINTS, SEEN,
+    VISIBLE,
 };
 use proood_config::{ResolvedPipeline, StageName};
 use proood_model::released::checkpoint::prefixes;
@@ -129,10 +131,10 @@ impl Process for LiftStage {
 
     fn process(&mut self, input: &MessageView<'_>) -> Result<Outgoing<'static>, StageError> {
         let image = wrap(input, IMAGE)?;
-        let depth = wrap(input, DEPTH)?;
         let proj = projection(input)?;
         match &self.network {
             Network::Proood(lift) => {
+                let depth = wrap(input, DEPTH)?;
                 let inputs = FrameInputs {
                     image: image.handle(),
                     depth: depth.handle(),
@@ -155,23 +157,38 @@ impl Process for LiftStage {
                 Ok(out)
             }
             Network::Released { lift, rules } => {
-                let (image, depth) = (image.handle(), depth.handle());
+                let image = image.handle();
+                // The depth map, or the released point file's points (`source = "points"`).
+                let (depth, points) = if input.tensor(POINTS).is_some() {
+                    (None, Some(wrap(input, POINTS)?.handle()))
+                } else {
+                    (Some(wrap(input, DEPTH)?.handle()), None)
+                };
                 let inputs = LiftInputs {
                     image: &image,
-                    depth: Some(&depth),
-                    points: None,
+                    depth: depth.as_ref(),
+                    points: points.as_ref(),
                     calib: calibration(input)?,
                 };
+                let no_depth = || failed("the frame has neither a depth map nor points");
                 let lifted = lift.forward(&inputs).map_err(failed)?;
                 let mut out = Outgoing::new()
                     .tensor(COARSE, lifted.features)?
                     .tensor(OCCUPANCY, lifted.occupancy)?
                     .tensor(GUIDANCE, lifted.guidance)?;
                 if self.send_hits {
-                    out = out.tensor(LABEL_HITS, rules.hits(&depth, &proj).map_err(failed)?)?;
+                    let hits = match (&depth, &points) {
+                        (Some(d), _) => rules.hits(d, &proj),
+                        (None, Some(p)) => rules.hits_of_points(p),
+                        (None, None) => return Err(no_depth()),
+                    };
+                    out = out.tensor(LABEL_HITS, hits.map_err(failed)?)?;
                 }
                 if let Some(margin) = self.seen_margin {
-                    out = out.tensor(SEEN, rules.seen(&depth, &proj, margin).map_err(failed)?)?;
+                    let depth = depth
+                        .as_ref()
+                        .ok_or_else(|| failed("the seen space needs a depth map"))?;
+                    out = out.tensor(SEEN, rules.seen(depth, &proj, margin).map_err(failed)?)?;
                 }
                 Ok(out)
             }

@@ -207,6 +207,23 @@ fn depth_source(
             check_stereo(r, probe, size, depth.min_depth, &key, "\"stereo\"")?;
             Ok(DepthSource::Stereo)
         }
+        Some(DepthSource::Points) => {
+            let Some(path) = r.points_path(probe) else {
+                return Err(key.err(
+                    "\"points\"",
+                    format!("the dataset names no point files for sequence {seq} ([layout] points_dir of its descriptor; a packed .mcap holds none)"),
+                    "set [layout] points_dir in the dataset's descriptor (e.g. \"sequences_msnet3d_lidar/sequences\"), or choose another source",
+                ));
+            };
+            if !path.is_file() {
+                return Err(key.err(
+                    "\"points\"",
+                    format!("sequence {seq} has no point file {}", path.display()),
+                    "point [layout] points_dir at the released preprocessing's pseudo-LiDAR folder, or choose source = \"file\" or \"stereo\"",
+                ));
+            }
+            Ok(DepthSource::Points)
+        }
         None if r.has_depth(probe) => Ok(DepthSource::File),
         None if r.has_image_right(probe) => {
             check_stereo(r, probe, size, depth.min_depth, seq_src, seq)?;

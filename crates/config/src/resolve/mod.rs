@@ -21,7 +21,7 @@ use std::path::{Path, PathBuf};
 
 use crate::edges::{Shapes, plan_edges};
 use crate::error::ConfigError;
-use crate::file::PipelineFile;
+use crate::file::{DepthSource, PipelineFile};
 use crate::fingerprint::Fingerprint;
 use crate::overrides::Overrides;
 use crate::resolved::{ResolvedPipeline, Transport};
@@ -177,6 +177,7 @@ pub fn resolve(
     let data = dataset::resolve(&ctx, run.shard, &depth)?;
     let model = model::resolve(&ctx, &data.dataset, &data.plans, env)?;
     let (score, radii_m) = score::resolve(&ctx, &data.dataset)?;
+    stages::check_points(&ctx, &data.plans, &model.facts, &score)?;
     let outputs = outputs::resolve(&ctx)?;
     let stages = stages::resolve(&ctx, depth_model, depth)?;
     let mcap = outputs::mcap(&ctx, data.plans.len(), run.shard, &run.out)?;
@@ -196,6 +197,7 @@ pub fn resolve(
         seen: score.needs_seen(),
         echo_features: score.needs_features(),
         mcap: mcap.is_some(),
+        points: data.plans.iter().any(|p| p.depth == DepthSource::Points),
         network: model.facts.network,
     };
     let edges = plan_edges(&shapes, &|to| stages[to.index()].queue_depth);

@@ -36,7 +36,7 @@ pub(crate) fn depth_settings(
                 "set stages.depth.model = \"PATH.pt\", or choose source = \"file\" or \"stereo\"",
             ));
         }
-        (Some(s @ (DepthSource::File | DepthSource::Stereo)), Some(m)) => {
+        (Some(s @ (DepthSource::File | DepthSource::Stereo | DepthSource::Points)), Some(m)) => {
             return Err(ctx.from_file("stages.depth.source").err(
                 format!("\"{}\"", s.name()),
                 format!(
@@ -59,7 +59,8 @@ pub(crate) fn depth_settings(
             ));
         }
         Some(v) => {
-            if let Some(s @ (DepthSource::File | DepthSource::Model)) = source {
+            if let Some(s @ (DepthSource::File | DepthSource::Model | DepthSource::Points)) = source
+            {
                 return Err(ctx.from_file("stages.depth.min_depth").err(
                     v,
                     format!(
@@ -73,6 +74,35 @@ pub(crate) fn depth_settings(
         }
     };
     Ok(DepthSettings { source, min_depth })
+}
+
+/// `source = "points"`: the released network only, every sequence of the run on point files,
+/// and no score rule that needs a depth map (the seen space is traced along its pixels).
+pub(crate) fn check_points(
+    ctx: &Ctx<'_>,
+    plans: &[crate::resolved::SequencePlan],
+    model: &crate::resolved::ModelFacts,
+    score: &proood_model::ScoreOptions,
+) -> Result<(), ConfigError> {
+    if !plans.iter().any(|p| p.depth == DepthSource::Points) {
+        return Ok(());
+    }
+    let key = ctx.from_file("stages.depth.source");
+    if model.network != proood_model::NetworkKind::ReleasedSgn {
+        return Err(key.err(
+            "\"points\"",
+            format!("point files feed the released network's depth branch, and the model `{}` lifts the image with a depth map", model.name),
+            "use an imported released checkpoint (`proood model import`), or a depth source (\"file\", \"stereo\", \"model\")",
+        ));
+    }
+    if score.needs_seen() {
+        return Err(key.err(
+            "\"points\"",
+            "`[score] unseen = \"floor\"` needs a depth map (the seen space is traced along its pixels), and point files have none",
+            "set unseen = \"keep\", or a depth source (\"file\", \"stereo\")",
+        ));
+    }
+    Ok(())
 }
 
 pub(crate) fn resolve(
