@@ -534,3 +534,35 @@ fn proood_depth_reads_a_packed_dataset_and_refuses_bad_arguments() {
     );
     assert!(!out.join("report.json").exists());
 }
+
+#[test]
+fn point_files_are_refused_for_the_projects_network() {
+    let _turn = serial();
+    let f = stereo_fixture();
+    let dir = scratch("points-tiny");
+    let data = without_depth(f, &dir, "data");
+    let points = data.join("sequences_msnet3d_lidar/sequences/07");
+    std::fs::create_dir_all(&points).unwrap();
+    let one_point: Vec<u8> = [10.0f32, 0.0, 0.0, 1.0]
+        .iter()
+        .flat_map(|v| v.to_le_bytes())
+        .collect();
+    for frame in 0..3 {
+        std::fs::write(points.join(format!("{frame:06}.bin")), &one_point).unwrap();
+    }
+    let toml = dir.join("points.toml");
+    std::fs::write(&toml, "[stages.depth]\nsource = \"points\"\n").unwrap();
+    let out = dir.join("out");
+    let mut args = run_args(f, &data, &out);
+    args.insert(1, toml.display().to_string());
+    let o = proood(&strs(&args));
+    let e = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert!(!o.status.success() && !e.contains("panicked"), "{e}");
+    assert!(
+        e.contains("`stages.depth.source` = \"points\"")
+            && e.contains("released network")
+            && e.contains("proood model import"),
+        "{e}"
+    );
+    assert!(!out.join("report.json").exists());
+}
