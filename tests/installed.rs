@@ -33,6 +33,8 @@ impl Installed {
             .current_dir(self.path("elsewhere"))
             .env("PROOOD_CACHE", self.path("cache"))
             .env_remove("XDG_CACHE_HOME")
+            // libtorch is found through the binary's run path, as for `cargo install`.
+            .env_remove("LD_LIBRARY_PATH")
             .output()
             .expect("spawn the copied proood");
         assert!(
