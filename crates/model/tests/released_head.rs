@@ -96,38 +96,9 @@ fn to_safetensors(pth: &Path, out: &Path) {
     );
 }
 
-/// The fixture's folder: `$PROOOD_RELEASED_FIXTURE`, else a folder under the test target's
-/// temporary directory named by a hash of the reference scripts (a changed script makes a new
-/// fixture; folders of other hashes are removed).
+/// The fixture's folder (`common::released::cached_dir`, its hash also over the converter).
 fn fixture_dir() -> PathBuf {
-    if let Some(d) = std::env::var_os("PROOOD_RELEASED_FIXTURE") {
-        std::fs::create_dir_all(&d).unwrap();
-        return PathBuf::from(d);
-    }
-    use std::hash::{Hash, Hasher};
-    let scripts = reference_dir().join("released_sgn");
-    let mut names: Vec<PathBuf> = std::fs::read_dir(&scripts)
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .filter(|p| p.extension().is_some_and(|e| e == "py"))
-        .collect();
-    names.sort();
-    let mut h = std::collections::hash_map::DefaultHasher::new();
-    for n in &names {
-        std::fs::read(n).unwrap().hash(&mut h);
-    }
-    PTH_TO_SAFETENSORS.hash(&mut h);
-    let name = format!("released-head-{:016x}", h.finish());
-    let root = Path::new(env!("CARGO_TARGET_TMPDIR"));
-    for e in std::fs::read_dir(root).into_iter().flatten().flatten() {
-        let n = e.file_name().to_string_lossy().into_owned();
-        if n.starts_with("released-head-") && n != name {
-            let _ = std::fs::remove_dir_all(e.path());
-        }
-    }
-    let dir = root.join(name);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+    common::released::cached_dir("released-head", PTH_TO_SAFETENSORS)
 }
 
 fn fixture() -> &'static Fixture {

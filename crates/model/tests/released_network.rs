@@ -179,7 +179,7 @@ fn imported_checkpoint_forward_equals_the_released_forward() {
 #[test]
 #[ignore = "full size: about 3 minutes on two cores (run with --ignored)"]
 fn full_size_imported_checkpoint_forward_equals_the_released_forward() {
-    let dir = fixture::cached_dir("released-full");
+    let dir = fixture::cached_dir("released-full", "");
     let s = |p: &Path| p.to_str().unwrap().to_owned();
     let (pth, raw, frame, dump) = (
         dir.join("ckpt.pth"),

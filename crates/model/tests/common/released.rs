@@ -43,7 +43,7 @@ pub struct SmallFixture {
 pub fn small() -> &'static SmallFixture {
     static FIXTURE: OnceLock<SmallFixture> = OnceLock::new();
     FIXTURE.get_or_init(|| {
-        let dir = cached_dir("released-small");
+        let dir = cached_dir("released-small", "");
         let s = |p: &Path| p.to_str().unwrap().to_owned();
         let fx = SmallFixture {
             pth: dir.join("ckpt.pth"),
@@ -88,9 +88,10 @@ pub fn small() -> &'static SmallFixture {
 }
 
 /// A folder under the test target's temporary directory named `<prefix>-<hash>`, the hash
-/// over the released reference scripts and the reader; folders of other hashes are removed.
-/// `PROOOD_RELEASED_FIXTURE` names another parent folder.
-pub fn cached_dir(prefix: &str) -> PathBuf {
+/// over the released reference scripts, the reader and `extra` (what else the fixture is
+/// made with); folders of other hashes are removed. `PROOOD_RELEASED_FIXTURE` names another
+/// parent folder.
+pub fn cached_dir(prefix: &str, extra: &str) -> PathBuf {
     let scripts = reference_dir().join("released_sgn");
     let mut names: Vec<PathBuf> = std::fs::read_dir(&scripts)
         .unwrap()
@@ -103,6 +104,7 @@ pub fn cached_dir(prefix: &str) -> PathBuf {
         std::fs::read(n).unwrap().hash(&mut h);
     }
     READ_PTH_PY.hash(&mut h);
+    extra.hash(&mut h);
     let name = format!("{prefix}-{:016x}", h.finish());
     let root = std::env::var_os("PROOOD_RELEASED_FIXTURE")
         .map(PathBuf::from)
