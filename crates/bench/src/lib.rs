@@ -58,7 +58,7 @@ pub struct Ctx {
     pub work: PathBuf,
     /// Small sizes and one or two repetitions: checks the machinery, not figures.
     pub quick: bool,
-    /// Also the slow cases (the `sgn` model: about 40 s a frame on a 2-core CPU).
+    /// Also the slow cases (the `sgn-dense` model: about 40 s a frame on a 2-core CPU).
     pub full: bool,
     /// The full-size `tiny` checkpoint (256 x 256 x 32).
     pub model: PathBuf,

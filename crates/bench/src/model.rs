@@ -1,6 +1,6 @@
 //! `proood bench model`: milliseconds per frame of each model part (lift, refine, backbone
 //! with its heads, the EchoOOD score) of `tiny` (the shipped checkpoint) and, with `--full`,
-//! `sgn` (random weights; about 40 s a frame on a 2-core CPU) at 1 and 2 libtorch threads,
+//! `sgn-dense` (random weights; about 40 s a frame on a 2-core CPU) at 1 and 2 libtorch threads,
 //! on a synthetic 1226 x 370 frame; the achieved GFLOP/s from the analytic FLOPs of
 //! `proood model info` (crates/model summary.rs) against this CPU's measured conv3d
 //! throughput (a 3x3x3 C -> C conv3d at 128 x 128 x 16, timed in the same run).

@@ -1,4 +1,4 @@
-//! Times one inference frame (image 1226 x 370 -> 256 x 256 x 32) of the `tiny` and `sgn`
+//! Times one inference frame (image 1226 x 370 -> 256 x 256 x 32) of the `tiny` and `sgn-dense`
 //! presets on the CPU with 1 and 2 intra-op threads, per part, and prints the analytic
 //! parameter / FLOP summary. Run: `cargo run --release -p proood-model --example time_forward
 //! [tiny|sgn|both] [repeats] [--threads 1,2] [--no-scores] [--cuda]`.

@@ -12,7 +12,7 @@
 //!
 //! [`ProoodModel`] owns all parts plus the EMA [`Prototypes`] for training
 //! (`forward_train`) and single-process inference (`forward`). [`ModelConfig`] has the presets
-//! `tiny` (CPU) and `sgn` (the paper's SGN dimensions) and the ablation switches. Scores are in
+//! `tiny` (CPU) and `sgn-dense` (the paper's SGN dimensions) and the ablation switches. Scores are in
 //! [`score`]: EchoOOD and the baselines. Build with libtorch from the venv
 //! (`source scripts/env.sh`); see `build.rs` for the rpath the binaries need.
 #![deny(missing_docs)]

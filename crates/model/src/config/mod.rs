@@ -1,5 +1,5 @@
 //! `ModelConfig`: every shape and hyper-parameter of the ProOOD network, with the two presets
-//! `tiny` (CPU-sized, one code path with `sgn`) and `sgn` (the paper's SGN dimensions), the
+//! `tiny` (CPU-sized, one code path with `sgn-dense`) and `sgn-dense` (the paper's SGN dimensions), the
 //! ablation switches, the checks between parts and the field-by-field differences.
 //!
 //! Each part's own config lives beside the part and checks its own fields: the encoder and the

@@ -12,7 +12,7 @@ use super::ModelConfig;
 use crate::error::{Result, config_error};
 
 impl ModelConfig {
-    /// A preset (`tiny`, `sgn`) by name, or the config in a `.toml` file.
+    /// A preset (`tiny`, `sgn-dense`) by name, or the config in a `.toml` file.
     pub fn preset_or_file(name: &str) -> Result<ModelConfig> {
         if !(name.ends_with(".toml") || Path::new(name).is_file()) {
             return ModelConfig::preset(name);

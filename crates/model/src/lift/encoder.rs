@@ -1,7 +1,7 @@
 //! The 2D image encoder of the lift part: a ResNet (torchvision layout and key names: `conv1`,
 //! `bn1`, `layer1..`, blocks `0..`, `downsample.0/1`) followed by a small top-down neck that
 //! fuses the last `fuse_stages` stages into F^2D (paper Sec. 3.2, "2D image encoder that
-//! extracts multi-scale features"). `sgn` is ResNet-50 (the paper's encoder for ProOOD+SGN);
+//! extracts multi-scale features"). `sgn-dense` is ResNet-50 (the paper's encoder for ProOOD+SGN);
 //! `tiny` a two-stage ResNet-18-style net.
 //!
 //! Differs from SGN: SGN feeds its own multi-scale 2D decoder; here one 1x1 lateral per fused
