@@ -287,8 +287,13 @@ fn the_seven_processes_inproc_and_infer_give_the_same_bytes_with_candidates_prev
 #[test]
 fn model_info_names_the_released_source_and_its_sha256() {
     let f = fixture();
-    let info = proood_ok(&["model", "info", "--config", s(&f.model)]);
+    let info = proood_ok(&["model", "info", s(&f.model)]);
     let text = String::from_utf8_lossy(&info.stdout);
+    let by_flag = proood_ok(&["model", "info", "--config", s(&f.model)]);
+    assert_eq!(
+        by_flag.stdout, info.stdout,
+        "the positional and the flag differ"
+    );
     let sha = python()
         .args([
             "-c",

@@ -24,9 +24,13 @@ enum ModelCommand {
     /// Parameters and FLOPs per frame of each part of a model config; or, given a checkpoint
     /// file, its network, config, source and tensors per part.
     Info {
-        /// A preset (tiny, sgn-dense), a model config file (.toml) or a checkpoint (.safetensors).
-        #[arg(long, default_value = "tiny")]
-        config: String,
+        /// A preset (tiny, sgn-dense), a model config file (.toml) or a checkpoint
+        /// (.safetensors), e.g. `proood model info M.safetensors`. Default: tiny.
+        #[arg(value_name = "CONFIG", conflicts_with = "config")]
+        what: Option<String>,
+        /// The same, as a flag.
+        #[arg(long)]
+        config: Option<String>,
         /// Camera image WIDTHxHEIGHT the FLOPs are counted for.
         #[arg(long, default_value = "1226x370")]
         image: String,
@@ -57,10 +61,11 @@ enum ModelCommand {
 pub fn run(args: ModelArgs) -> Result<()> {
     match args.command {
         ModelCommand::Info {
+            what,
             config,
             image,
             toml,
-        } => info(&config, &image, toml),
+        } => info(what.or(config).as_deref().unwrap_or("tiny"), &image, toml),
         ModelCommand::Import {
             source,
             config,
