@@ -265,6 +265,53 @@ pub(crate) struct Stored {
     pub(crate) data: Vec<u8>,
 }
 
+/// Strictly copies the stored `tensors` of `path` into `vars`: every variable must be stored,
+/// with its kind and shape, and every stored tensor `in_scope` must be a variable; else an
+/// error naming them (`parts`: what was being loaded). Nothing is copied on an error.
+pub(crate) fn copy_strict(
+    path: &Path,
+    tensors: &BTreeMap<String, Stored>,
+    vars: &BTreeMap<String, Tensor>,
+    parts: Vec<String>,
+    in_scope: impl Fn(&str) -> bool,
+) -> Result<()> {
+    let missing: Vec<String> = vars
+        .keys()
+        .filter(|n| !tensors.contains_key(*n))
+        .cloned()
+        .collect();
+    let unexpected: Vec<String> = tensors
+        .keys()
+        .filter(|n| in_scope(n) && !vars.contains_key(*n))
+        .cloned()
+        .collect();
+    if !missing.is_empty() || !unexpected.is_empty() {
+        return Err(ModelError::CheckpointTensors {
+            path: path.to_path_buf(),
+            parts,
+            missing,
+            unexpected,
+        });
+    }
+    for (name, var) in vars {
+        let st = &tensors[name];
+        if st.kind != var.kind() || st.shape != var.size() {
+            return Err(ModelError::CheckpointTensor {
+                path: path.to_path_buf(),
+                name: name.clone(),
+                expected: format!("{:?} {:?}", var.kind(), var.size()),
+                found: format!("{:?} {:?}", st.kind, st.shape),
+            });
+        }
+    }
+    tch::no_grad(|| -> Result<()> {
+        for (name, var) in vars {
+            var.shallow_clone().f_copy_(&tensors[name].to_tensor()?)?;
+        }
+        Ok(())
+    })
+}
+
 impl Stored {
     /// As a tensor on the CPU.
     pub(crate) fn to_tensor(&self) -> Result<Tensor> {
@@ -392,52 +439,16 @@ impl Checkpoint {
                 ),
             ));
         }
-        let in_file: BTreeSet<&String> = self
-            .tensors
-            .keys()
-            .filter(|n| match Part::of_name(n) {
+        copy_strict(
+            &self.path,
+            &self.tensors,
+            &vars,
+            part_names,
+            |n| match Part::of_name(n) {
                 Some(p) => selected.contains(&p),
                 None => true, // unknown prefixes are always unexpected
-            })
-            .collect();
-        let missing: Vec<String> = vars
-            .keys()
-            .filter(|n| !self.tensors.contains_key(*n))
-            .cloned()
-            .collect();
-        let unexpected: Vec<String> = in_file
-            .iter()
-            .filter(|n| !vars.contains_key(**n))
-            .map(|n| (*n).clone())
-            .collect();
-        if !missing.is_empty() || !unexpected.is_empty() {
-            return Err(ModelError::CheckpointTensors {
-                path: self.path.clone(),
-                parts: part_names,
-                missing,
-                unexpected,
-            });
-        }
-        for (name, var) in &vars {
-            let st = &self.tensors[name];
-            if st.kind != var.kind() || st.shape != var.size() {
-                return Err(ModelError::CheckpointTensor {
-                    path: self.path.clone(),
-                    name: name.clone(),
-                    expected: format!("{:?} {:?}", var.kind(), var.size()),
-                    found: format!("{:?} {:?}", st.kind, st.shape),
-                });
-            }
-        }
-        tch::no_grad(|| -> Result<()> {
-            for (name, var) in &vars {
-                let st = &self.tensors[name];
-                let src = Tensor::f_from_data_size(&st.data, &st.shape, st.kind)?;
-                let mut dst = var.shallow_clone();
-                dst.f_copy_(&src)?;
-            }
-            Ok(())
-        })
+            },
+        )
     }
 
     /// Builds something on a fresh var store from the stored config and loads `parts` into it.

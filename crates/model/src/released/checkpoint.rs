@@ -17,9 +17,10 @@ use tch::{Device, Tensor, nn};
 
 use super::config::ReleasedConfig;
 use crate::checkpoint::{
-    FORMAT, KEY_CONFIG, KEY_FORMAT, KEY_NETWORK, NETWORK_RELEASED_SGN, Stored, ck_err, read_file,
+    FORMAT, KEY_CONFIG, KEY_FORMAT, KEY_NETWORK, NETWORK_RELEASED_SGN, Stored, ck_err, copy_strict,
+    read_file,
 };
-use crate::error::{ModelError, Result};
+use crate::error::Result;
 
 /// Metadata key: the released checkpoint's file name.
 pub const KEY_SOURCE_FILE: &str = "proood.source.file";
@@ -195,46 +196,12 @@ impl ReleasedCheckpoint {
         let vs = nn::VarStore::new(device);
         let part = build(&vs.root(), &self.config)?;
         let vars: BTreeMap<String, Tensor> = vs.variables().into_iter().collect();
-        let missing: Vec<String> = vars
-            .keys()
-            .filter(|n| !self.tensors.contains_key(*n))
-            .cloned()
+        let parts = prefixes
+            .iter()
+            .map(|p| p.trim_end_matches('.').to_owned())
             .collect();
-        let unexpected: Vec<String> = self
-            .tensors
-            .keys()
-            .filter(|n| prefixes.iter().any(|p| n.starts_with(p)) && !vars.contains_key(*n))
-            .cloned()
-            .collect();
-        if !missing.is_empty() || !unexpected.is_empty() {
-            return Err(ModelError::CheckpointTensors {
-                path: self.path.clone(),
-                parts: prefixes
-                    .iter()
-                    .map(|p| p.trim_end_matches('.').to_owned())
-                    .collect(),
-                missing,
-                unexpected,
-            });
-        }
-        for (name, var) in &vars {
-            let st = &self.tensors[name];
-            if st.kind != var.kind() || st.shape != var.size() {
-                return Err(ModelError::CheckpointTensor {
-                    path: self.path.clone(),
-                    name: name.clone(),
-                    expected: format!("{:?} {:?}", var.kind(), var.size()),
-                    found: format!("{:?} {:?}", st.kind, st.shape),
-                });
-            }
-        }
-        tch::no_grad(|| -> Result<()> {
-            for (name, var) in &vars {
-                let src = self.tensors[name].to_tensor()?;
-                let mut dst = var.shallow_clone();
-                dst.f_copy_(&src)?;
-            }
-            Ok(())
+        copy_strict(&self.path, &self.tensors, &vars, parts, |n| {
+            prefixes.iter().any(|p| n.starts_with(p))
         })?;
         Ok(LoadedReleased { vs, part })
     }
