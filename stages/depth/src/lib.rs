@@ -47,6 +47,17 @@ fn failed(e: impl std::fmt::Display) -> StageError {
     StageError::Frame(e.to_string())
 }
 
+/// The reader of the sequence of the frame in `input`, and the frame's number.
+fn reader_and_frame<'a>(
+    readers: &'a [SequenceReader],
+    input: &MessageView<'_>,
+) -> Result<(&'a SequenceReader, u32), StageError> {
+    let reader = readers
+        .get(input.sequence() as usize)
+        .ok_or_else(|| failed("unknown sequence index"))?;
+    Ok((reader, u32::try_from(input.frame()).map_err(failed)?))
+}
+
 impl Depth {
     /// Opens the sequences, loads the depth model or starts the stereo matcher's threads, as
     /// the sequences' sources need.
@@ -93,11 +104,7 @@ impl Depth {
     /// The released point file of the frame in `input`, x, y, z flat; at most `max_points`
     /// points (one a pixel: what the edge is sized for).
     fn points_of(&self, input: &MessageView<'_>, max_points: u64) -> Result<Vec<f32>, StageError> {
-        let reader = self
-            .readers
-            .get(input.sequence() as usize)
-            .ok_or_else(|| failed("unknown sequence index"))?;
-        let frame_no = u32::try_from(input.frame()).map_err(failed)?;
+        let (reader, frame_no) = reader_and_frame(&self.readers, input)?;
         let points = reader.points(frame_no).map_err(failed)?;
         let n = (points.len() / 3) as u64;
         if n > max_points {
@@ -118,11 +125,7 @@ impl Depth {
         h: u32,
     ) -> Result<Vec<f32>, StageError> {
         let seq = input.sequence() as usize;
-        let reader = self
-            .readers
-            .get(seq)
-            .ok_or_else(|| failed("unknown sequence index"))?;
-        let frame_no = u32::try_from(input.frame()).map_err(failed)?;
+        let (reader, frame_no) = reader_and_frame(&self.readers, input)?;
         match self.sources.get(seq).copied().unwrap_or(DepthSource::File) {
             DepthSource::File => return Ok(reader.depth(frame_no, (w, h)).map_err(failed)?.data),
             DepthSource::Stereo => {
