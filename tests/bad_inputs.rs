@@ -60,19 +60,7 @@ fn good_predictions() -> &'static Path {
     P.get_or_init(|| {
         let f = fixture();
         let out = scratch("bad-inputs-predictions");
-        proood_ok(&[
-            "infer",
-            "--data",
-            f.data.to_str().unwrap(),
-            "--model",
-            f.model.to_str().unwrap(),
-            "--sequences",
-            "07",
-            "--out",
-            out.to_str().unwrap(),
-            "--threads",
-            "1",
-        ]);
+        infer_one_thread(&f.data, &f.model, "07", &out);
         out
     })
 }
@@ -631,19 +619,7 @@ fn truncated_bin_is_not_read() {
         truncate(&data.join(format!("sequences/07/voxels/{frame:06}.bin")), 3);
     }
     let out = dir.join("infer");
-    proood_ok(&[
-        "infer",
-        "--data",
-        data.to_str().unwrap(),
-        "--model",
-        f.model.to_str().unwrap(),
-        "--sequences",
-        "07",
-        "--out",
-        out.to_str().unwrap(),
-        "--threads",
-        "1",
-    ]);
+    infer_one_thread(&data, &f.model, "07", &out);
     assert_same_files(
         &frame_outputs(good_predictions()),
         &frame_outputs(&out),

@@ -30,19 +30,7 @@ fn reference() -> &'static Path {
     R.get_or_init(|| {
         let f = fixture();
         let out = scratch("faults-reference");
-        proood_ok(&[
-            "infer",
-            "--data",
-            f.data.to_str().unwrap(),
-            "--model",
-            f.model.to_str().unwrap(),
-            "--sequences",
-            SEQ,
-            "--out",
-            out.to_str().unwrap(),
-            "--threads",
-            "1",
-        ]);
+        infer_one_thread(&f.data, &f.model, SEQ, &out);
         out
     })
 }

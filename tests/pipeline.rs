@@ -33,19 +33,7 @@ fn run_args<'a>(f: &'a Fixture, out: &'a str, seq: &'a str, transport: &'a str) 
 
 /// `proood infer --threads 1` of a sequence into `out`.
 fn infer(f: &Fixture, seq: &str, out: &Path) {
-    proood_ok(&[
-        "infer",
-        "--data",
-        f.data.to_str().unwrap(),
-        "--model",
-        f.model.to_str().unwrap(),
-        "--sequences",
-        seq,
-        "--out",
-        out.to_str().unwrap(),
-        "--threads",
-        "1",
-    ]);
+    infer_one_thread(&f.data, &f.model, seq, out);
 }
 
 /// The report's metrics without its `candidates` section, which metric state files do not

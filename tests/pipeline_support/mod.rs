@@ -97,6 +97,24 @@ pub fn fixture() -> &'static Fixture {
 /// A `tiny` checkpoint at the dataset's grid, trained for a few steps on sequences 00 and 07
 /// (OOD voxels ignored), with every prototype gate at 0 so the prototypes are used: its
 /// predictions and OOD scores vary from voxel to voxel, so byte-identity is a strong check.
+/// `proood infer --threads 1` of sequence `seq` of `data` with `model` into `out` (the
+/// reference the pipeline's outputs are compared with).
+pub fn infer_one_thread(data: &Path, model: &Path, seq: &str, out: &Path) {
+    proood_ok(&[
+        "infer",
+        "--data",
+        data.to_str().unwrap(),
+        "--model",
+        model.to_str().unwrap(),
+        "--sequences",
+        seq,
+        "--out",
+        out.to_str().unwrap(),
+        "--threads",
+        "1",
+    ]);
+}
+
 pub fn make_checkpoint(data: &Path, out: &Path) {
     make_checkpoint_with(data, out, |_| {});
 }

@@ -14,7 +14,7 @@ mod common;
 use std::path::Path;
 use std::time::Instant;
 
-use common::released::{SmallFixture, npy, read_calib, run_python};
+use common::released::{Fixture, npy, read_calib, run_python};
 use common::{reference_dir, run_reference};
 use proood_model::released::{
     Calibration, LiftInputs, ReleasedCamera, ReleasedConfig, ReleasedLift, lift, points, view,
@@ -26,7 +26,7 @@ const REL_TOL: f64 = 1e-5;
 /// Seeds may differ where the logit is this close to 0.
 const SEED_NEAR_TIE: f64 = 1e-4;
 
-fn fixture() -> &'static SmallFixture {
+fn fixture() -> &'static Fixture {
     common::released::small()
 }
 

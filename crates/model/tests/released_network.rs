@@ -16,8 +16,7 @@ mod common;
 
 use std::path::Path;
 
-use common::released::{self as fixture, npy, read_calib, run_python};
-use common::run_reference;
+use common::released::{self as fixture, npy, read_calib};
 use proood_model::released::checkpoint::prefixes;
 use proood_model::released::{
     self, LiftInputs, ReleasedBackbone, ReleasedCheckpoint, ReleasedConfig, ReleasedLift,
@@ -179,68 +178,15 @@ fn imported_checkpoint_forward_equals_the_released_forward() {
 #[test]
 #[ignore = "full size: about 3 minutes on two cores (run with --ignored)"]
 fn full_size_imported_checkpoint_forward_equals_the_released_forward() {
-    let dir = fixture::cached_dir("released-full", "");
-    let s = |p: &Path| p.to_str().unwrap().to_owned();
-    let (pth, raw, frame, dump) = (
-        dir.join("ckpt.pth"),
-        dir.join("ckpt.raw.safetensors"),
-        dir.join("frame"),
-        dir.join("dump"),
-    );
-    if !dir.join("fixture.done").exists() {
-        let part = dir.join("ckpt.part.pth");
-        run_reference(
-            "released_sgn/make_checkpoint.py",
-            &[&s(&part), "--calib-variant", "small"],
-        );
-        std::fs::rename(&part, &pth).unwrap();
-        run_reference(
-            "released_sgn/synthetic_frame.py",
-            &[&s(&frame), "--size", "full"],
-        );
-        let (png, depth, calib) = (
-            frame.join("image_2/000000.png"),
-            frame.join("depth/000000.npy"),
-            frame.join("calib.txt"),
-        );
-        run_reference(
-            "released_sgn/run_reference.py",
-            &[
-                "--checkpoint",
-                &s(&pth),
-                "--image",
-                &s(&png),
-                "--depth",
-                &s(&depth),
-                "--calib",
-                &s(&calib),
-                "--variant",
-                "full",
-                "--out",
-                &s(&dump),
-                "--skip-large",
-            ],
-        );
-        let reader = dir.join("read_pth.py");
-        std::fs::write(&reader, released::READ_PTH_PY).unwrap();
-        run_python(&[&s(&reader), &s(&pth), &s(&raw)]);
-        let code = format!(
-            "import sys, numpy as np; sys.path.insert(0, {:?}); import synthetic_frame as sf; np.save({:?}, sf.read_image({:?}))",
-            s(&common::reference_dir().join("released_sgn")),
-            s(&dir.join("image.npy")),
-            s(&png)
-        );
-        run_python(&["-c", &code]);
-        std::fs::write(dir.join("fixture.done"), "").unwrap();
-    }
+    let fx = fixture::make("full", &["--skip-large"]);
     let work = tempfile::tempdir().unwrap();
-    let image = image_chw(&dir.join("image.npy"));
-    let depth = Tensor::read_npy(frame.join("depth/000000.npy")).unwrap();
+    let image = image_chw(&fx.image);
+    let depth = Tensor::read_npy(&fx.depth).unwrap();
     let ours = import_and_run(
-        &raw,
+        &fx.raw,
         "proood-sgn",
         work.path(),
-        &frame_inputs(&image, &depth, &frame.join("calib.txt")),
+        &frame_inputs(&image, &depth, &fx.calib),
     );
-    check_against(&ours, &dump, "full");
+    check_against(&ours, &fx.dump, "full");
 }

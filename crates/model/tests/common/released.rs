@@ -9,6 +9,7 @@
 //! named by a hash of the reference scripts and the reader (a changed script makes a new
 //! fixture; older ones are removed). The `.pth` is kept: the import tests read it. Included by
 //! path from the product's tests too (with `reference.rs` beside it as `reference`).
+#![allow(dead_code)]
 
 use std::hash::{Hash, Hasher};
 use std::path::{Path, PathBuf};
@@ -20,9 +21,9 @@ use tch::Tensor;
 pub use super::reference::run_python;
 use super::reference::{reference_dir, run_reference};
 
-/// The files of the small fixture.
+/// The files of a fixture.
 #[derive(Debug)]
-pub struct SmallFixture {
+pub struct Fixture {
     /// The seeded checkpoint in the released (mmcv) format.
     pub pth: PathBuf,
     /// The same tensors as `read_pth.py` writes them (plain safetensors, released names).
@@ -39,52 +40,80 @@ pub struct SmallFixture {
     pub dump: PathBuf,
 }
 
-/// The small fixture, made on first use.
-pub fn small() -> &'static SmallFixture {
-    static FIXTURE: OnceLock<SmallFixture> = OnceLock::new();
-    FIXTURE.get_or_init(|| {
-        let dir = cached_dir("released-small", "");
-        let s = |p: &Path| p.to_str().unwrap().to_owned();
-        let fx = SmallFixture {
-            pth: dir.join("ckpt.pth"),
-            raw: dir.join("ckpt.raw.safetensors"),
-            png: dir.join("frame/image_2/000000.png"),
-            image: dir.join("image.npy"),
-            depth: dir.join("frame/depth/000000.npy"),
-            calib: dir.join("frame/calib.txt"),
-            dump: dir.join("dump"),
-        };
-        if dir.join("fixture.done").exists() {
-            return fx;
-        }
-        let t0 = std::time::Instant::now();
-        let part = dir.join("ckpt.part.pth");
-        run_reference("released_sgn/make_checkpoint.py", &[&s(&part), "--calib-variant", "small"]);
-        std::fs::rename(&part, &fx.pth).unwrap();
-        run_reference("released_sgn/synthetic_frame.py", &[&s(&dir.join("frame")), "--size", "small"]);
-        run_reference(
-            "released_sgn/run_reference.py",
-            &[
-                "--checkpoint", &s(&fx.pth), "--image", &s(&fx.png), "--depth", &s(&fx.depth),
-                "--calib", &s(&fx.calib), "--variant", "small", "--out", &s(&fx.dump),
-                "--threads", "1",
-            ],
-        );
-        let reader = dir.join("read_pth.py");
-        std::fs::write(&reader, READ_PTH_PY).unwrap();
-        run_python(&[&s(&reader), &s(&fx.pth), &s(&fx.raw)]);
-        // The PNG as uint8 [H, W, 3], decoded by the reference's own codec.
-        let code = format!(
-            "import sys, numpy as np; sys.path.insert(0, {:?}); import synthetic_frame as sf; np.save({:?}, sf.read_image({:?}))",
-            s(&reference_dir().join("released_sgn")),
-            s(&fx.image),
-            s(&fx.png)
-        );
-        run_python(&["-c", &code]);
-        std::fs::write(dir.join("fixture.done"), "").unwrap();
-        eprintln!("released small fixture made in {:.1} s", t0.elapsed().as_secs_f64());
-        fx
-    })
+/// The small fixture (the reference run with one thread), made on first use.
+pub fn small() -> &'static Fixture {
+    static FIXTURE: OnceLock<Fixture> = OnceLock::new();
+    FIXTURE.get_or_init(|| make("small", &["--threads", "1"]))
+}
+
+/// The fixture of the reference's `size` (`small`, `full`) in `released-<size>-<hash>`, made
+/// unless it is there; `reference_args` go to `run_reference.py` as well.
+pub fn make(size: &str, reference_args: &[&str]) -> Fixture {
+    let dir = cached_dir(&format!("released-{size}"), "");
+    let s = |p: &Path| p.to_str().unwrap().to_owned();
+    let fx = Fixture {
+        pth: dir.join("ckpt.pth"),
+        raw: dir.join("ckpt.raw.safetensors"),
+        png: dir.join("frame/image_2/000000.png"),
+        image: dir.join("image.npy"),
+        depth: dir.join("frame/depth/000000.npy"),
+        calib: dir.join("frame/calib.txt"),
+        dump: dir.join("dump"),
+    };
+    if dir.join("fixture.done").exists() {
+        return fx;
+    }
+    let t0 = std::time::Instant::now();
+    let part = dir.join("ckpt.part.pth");
+    run_reference(
+        "released_sgn/make_checkpoint.py",
+        &[&s(&part), "--calib-variant", "small"],
+    );
+    std::fs::rename(&part, &fx.pth).unwrap();
+    run_reference(
+        "released_sgn/synthetic_frame.py",
+        &[&s(&dir.join("frame")), "--size", size],
+    );
+    let (pth, png, depth, calib, dump) = (
+        s(&fx.pth),
+        s(&fx.png),
+        s(&fx.depth),
+        s(&fx.calib),
+        s(&fx.dump),
+    );
+    let mut args = vec![
+        "--checkpoint",
+        &pth,
+        "--image",
+        &png,
+        "--depth",
+        &depth,
+        "--calib",
+        &calib,
+        "--variant",
+        size,
+        "--out",
+        &dump,
+    ];
+    args.extend_from_slice(reference_args);
+    run_reference("released_sgn/run_reference.py", &args);
+    let reader = dir.join("read_pth.py");
+    std::fs::write(&reader, READ_PTH_PY).unwrap();
+    run_python(&[&s(&reader), &s(&fx.pth), &s(&fx.raw)]);
+    // The PNG as uint8 [H, W, 3], decoded by the reference's own codec.
+    let code = format!(
+        "import sys, numpy as np; sys.path.insert(0, {:?}); import synthetic_frame as sf; np.save({:?}, sf.read_image({:?}))",
+        s(&reference_dir().join("released_sgn")),
+        s(&fx.image),
+        s(&fx.png)
+    );
+    run_python(&["-c", &code]);
+    std::fs::write(dir.join("fixture.done"), "").unwrap();
+    eprintln!(
+        "released {size} fixture made in {:.1} s",
+        t0.elapsed().as_secs_f64()
+    );
+    fx
 }
 
 /// A folder under the test target's temporary directory named `<prefix>-<hash>`, the hash
