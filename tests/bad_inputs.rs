@@ -947,3 +947,49 @@ fn mcap_info_on_damaged_files() {
         "{want}:\n{stderr}"
     );
 }
+
+/// `precision`: bf16 is the released network's, never the score stage's, and a typo in
+/// the value is named with the valid ones; all refused before anything starts.
+#[test]
+fn precision_outside_what_a_stage_computes_in_is_refused() {
+    let f = fixture();
+    let dir = scratch("bad-precision");
+    let out = dir.join("out");
+    let base = [
+        "--data",
+        f.data.to_str().unwrap(),
+        "--model",
+        f.model.to_str().unwrap(),
+        "--sequences",
+        "07",
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    let o = proood(&[&["run", "--precision", "bf16"], base.as_slice()].concat());
+    let stderr = failed(&o, "--precision bf16 with the project's network");
+    assert!(
+        stderr.contains("`--precision`")
+            && stderr.contains("released network")
+            && stderr.contains("Fix:"),
+        "{stderr}"
+    );
+    for (text, needles) in [
+        (
+            "[stages.score]\nprecision = \"bf16\"\n",
+            &["`stages.score.precision`", "float32", "Fix:"][..],
+        ),
+        (
+            "[stages.backbone]\nprecision = \"bf61\"\n",
+            &["stages.backbone.precision", "bf61", "fp32", "bf16"][..],
+        ),
+    ] {
+        let toml = dir.join("p.toml");
+        std::fs::write(&toml, text).unwrap();
+        let o = proood(&[&["run", toml.to_str().unwrap()], base.as_slice()].concat());
+        let stderr = failed(&o, text);
+        for n in needles {
+            assert!(stderr.contains(n), "{text}: no {n:?} in\n{stderr}");
+        }
+    }
+    assert!(!out.exists());
+}

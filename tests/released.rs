@@ -608,3 +608,95 @@ fn released_point_files_give_the_maps_of_the_depth_they_were_made_from() {
         "an output was written for a bad frame"
     );
 }
+
+/// `--precision bf16`: the lift, refine and backbone stages cast the released weights and
+/// their activations to bf16 (float32 between stages). The seven processes give the bytes of
+/// `infer --threads 1` at bf16 too, the profile names each stage's precision, the maps stay
+/// near the float32 ones (the seeded image branch is ill-conditioned, so the whole chain
+/// moves more than each part: `crates/model/tests/released_network.rs` bounds the parts),
+/// and `--resume` refuses the other precision.
+#[test]
+fn bf16_runs_in_every_model_stage_and_stays_near_float32() {
+    let f = fixture();
+    let fp32 = scratch(f, "bf16-fp32");
+    proood_ok(&run_args(f, "infer", &fp32, &["--threads", "1"]));
+    let infer = scratch(f, "bf16-infer");
+    proood_ok(&run_args(
+        f,
+        "infer",
+        &infer,
+        &["--threads", "1", "--precision", "bf16"],
+    ));
+    let shm = scratch(f, "bf16-shm");
+    proood_ok(&run_args(
+        f,
+        "run",
+        &shm,
+        &["--precision", "bf16", "--profile"],
+    ));
+    for file in ["predictions/000000.label", "ood/000000.npy"] {
+        let a = read_file(&infer.join("sequences/00").join(file));
+        let b = read_file(&shm.join("sequences/00").join(file));
+        assert!(a == b, "{file}: the bf16 run differs from infer at bf16");
+    }
+    let profile: serde_json::Value =
+        serde_json::from_slice(&read_file(&shm.join("profile.json"))).unwrap();
+    for stage in profile["stages"].as_array().unwrap() {
+        let want = match stage["stage"].as_str().unwrap() {
+            "lift" | "refine" | "backbone" => "bf16",
+            _ => "fp32",
+        };
+        assert_eq!(stage["precision"], want, "{stage}");
+    }
+
+    let labels = |dir: &Path| read_file(&dir.join("sequences/00/predictions/000000.label"));
+    let (a, b) = (labels(&fp32), labels(&infer));
+    let same = a
+        .chunks_exact(2)
+        .zip(b.chunks_exact(2))
+        .filter(|(x, y)| x == y)
+        .count() as f64
+        / (a.len() / 2) as f64;
+    let ood = |dir: &Path| -> Vec<f32> {
+        read_npy(
+            &dir.join("sequences/00/ood/000000.npy"),
+            Some(&[64, 64, 32]),
+        )
+        .unwrap()
+    };
+    let (o32, o16) = (ood(&fp32), ood(&infer));
+    let mean = o32
+        .iter()
+        .zip(&o16)
+        .map(|(x, y)| (x - y).abs() as f64)
+        .sum::<f64>()
+        / o32.len() as f64;
+    eprintln!(
+        "bf16 vs fp32 through infer: predictions agree on {:.2} %, OOD mean |diff| {mean:.2e}",
+        100.0 * same
+    );
+    assert!(
+        o32 != o16,
+        "the bf16 OOD map is the float32 one: nothing ran in bf16"
+    );
+    assert!(
+        same >= 0.85,
+        "bf16 predictions agree on only {:.2} %",
+        100.0 * same
+    );
+    assert!(
+        mean <= 0.05,
+        "the bf16 OOD map moved by {mean:.3e} on average"
+    );
+
+    let err = proood_err(&run_args(
+        f,
+        "infer",
+        &fp32,
+        &["--threads", "1", "--precision", "bf16", "--resume"],
+    ));
+    assert!(
+        err.contains("--resume") && err.contains("precision") && err.contains("lift fp32"),
+        "{err}"
+    );
+}

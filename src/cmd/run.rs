@@ -60,6 +60,10 @@ pub struct PipelineArgs {
     /// Device of every model stage (cpu, cuda, cuda:N).
     #[arg(long)]
     pub device: Option<String>,
+    /// What the lift, refine and backbone stages compute in: fp32, or bf16 for the released
+    /// network (for GPUs); overrides stages.<name>.precision.
+    #[arg(long, value_enum)]
+    pub precision: Option<proood_model::Precision>,
     /// Record the run (one sequence) as a Foxglove-viewable MCAP file; `[outputs] mcap = true`
     /// records every sequence to OUT/mcap/<seq>.mcap.
     #[arg(long, value_name = "FILE")]
@@ -107,6 +111,7 @@ impl RunArgs {
             previews: p.previews,
             threads: self.threads,
             device: p.device.clone(),
+            precision: p.precision,
             profile: self.profile,
             mcap: p.mcap.clone(),
         }

@@ -271,6 +271,10 @@ pub struct ModelStageSection {
     pub threads: Option<usize>,
     /// `cpu`, `cuda` or `cuda:N`. Default `cpu`.
     pub device: Option<String>,
+    /// What the stage computes in: `"fp32"` (default) or `"bf16"` (the released network's
+    /// lift, refine and backbone: weights and activations cast inside the stage, float32
+    /// between stages; meant for GPUs). The score stage computes in float32.
+    pub precision: Option<proood_model::Precision>,
     /// Frames that may wait in this stage's input queue (shared memory is preallocated for
     /// them). Default 2.
     pub queue_depth: Option<usize>,

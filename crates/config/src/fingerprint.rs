@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use crate::error::ConfigError;
-use crate::resolved::ResolvedPipeline;
+use crate::resolved::{ResolvedPipeline, StageName};
 
 /// What must be equal for outputs to be resumable.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -46,6 +46,10 @@ pub struct Fingerprint {
     /// `model <path>`); `None` in fingerprints of runs made before it (then not compared).
     #[serde(default)]
     pub depth: Option<Vec<String>>,
+    /// What each model stage computes in (`lift fp32`, ...); `None` in fingerprints of runs
+    /// made before it (then not compared).
+    #[serde(default)]
+    pub precision: Option<Vec<String>>,
 }
 
 /// Each sequence's depth source as it bears on the outputs: stereo with its nearest depth,
@@ -141,6 +145,18 @@ impl Fingerprint {
                 cfg.outputs.candidates_min_voxels,
             )),
             depth: Some(depth_sources(cfg)),
+            precision: Some(
+                cfg.stages
+                    .iter()
+                    .filter(|s| {
+                        matches!(
+                            s.name,
+                            StageName::Lift | StageName::Refine | StageName::Backbone
+                        )
+                    })
+                    .map(|s| format!("{} {}", s.name, s.precision))
+                    .collect(),
+            ),
         }
     }
 
@@ -234,6 +250,11 @@ impl Fingerprint {
                 return Err(diff("depth", was.join(", "), now.join(", ")));
             }
         }
+        if let (Some(was), Some(now)) = (&old.precision, &self.precision) {
+            if was != now {
+                return Err(diff("precision", was.join(", "), now.join(", ")));
+            }
+        }
         Ok(())
     }
 }
@@ -257,6 +278,7 @@ mod tests {
             radii_m: vec![0.8, 1.0, 1.2],
             candidates,
             depth: Some(vec!["07: file".into()]),
+            precision: Some(vec!["lift fp32".into()]),
         }
     }
 

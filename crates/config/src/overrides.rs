@@ -43,6 +43,8 @@ pub struct Overrides {
     pub threads: Option<usize>,
     /// `--device`: device of every model stage.
     pub device: Option<String>,
+    /// `--precision`: compute precision of the lift, refine and backbone stages.
+    pub precision: Option<proood_model::Precision>,
     /// `--profile`.
     pub profile: bool,
     /// `--mcap FILE`: record the run (one sequence) into this MCAP file.

@@ -131,6 +131,9 @@ pub struct StageSettings {
     pub threads: usize,
     /// libtorch device name.
     pub device: String,
+    /// What a model stage computes in (float32 for the others).
+    #[serde(default)]
+    pub precision: proood_model::Precision,
     /// Capacity of the input queue (0 for decode, which has none).
     pub queue_depth: usize,
     /// decode: frames decoded ahead.

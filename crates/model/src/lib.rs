@@ -32,6 +32,7 @@ pub mod lift;
 pub mod losses;
 pub mod model;
 pub mod pbcl;
+pub mod precision;
 pub mod prototypes;
 pub mod refine;
 pub mod released;
@@ -54,6 +55,7 @@ pub use interfaces::{BackboneOutput, FrameInputs, LiftOutput, ModelOutputs, Refi
 pub use lift::Lift;
 pub use losses::{ClassWeights, LossTerms, LossValues, total_loss};
 pub use model::{ProoodModel, TrainBatch};
+pub use precision::Precision;
 pub use prototypes::{PrototypeView, Prototypes};
 pub use refine::Refine;
 pub use score::{CueNorm, LogitCue, ScoreMethod, ScoreOptionError, ScoreOptions, Unseen};

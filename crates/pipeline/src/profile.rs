@@ -51,6 +51,7 @@ pub fn profile_json(
                 "peak_rss_bytes": r.peak_rss_bytes,
                 "threads": cfg.stage(r.stage).threads,
                 "device": cfg.stage(r.stage).device,
+                "precision": cfg.stage(r.stage).precision.name(),
                 "input_queue_depth": edge_in.map(|e| e.depth),
             })
         })

@@ -59,7 +59,8 @@ impl BackboneStage {
             AnyCheckpoint::Released(c) => (
                 Network::Released(
                     c.build(device, prefixes::BACKBONE, ReleasedBackbone::new)
-                        .map_err(fatal)?,
+                        .map_err(fatal)?
+                        .at_precision(cfg.stage(StageName::Backbone).precision),
                 ),
                 out.has(HEAD_FEATURES),
             ),

@@ -64,7 +64,8 @@ impl LiftStage {
                 Network::Released {
                     lift: c
                         .build(device, prefixes::LIFT, ReleasedLift::new)
-                        .map_err(fatal)?,
+                        .map_err(fatal)?
+                        .at_precision(cfg.stage(StageName::Lift).precision),
                     rules,
                 }
             }

@@ -49,7 +49,8 @@ impl RefineStage {
             AnyCheckpoint::Proood(c) => Network::Proood(c.load_refine(device).map_err(fatal)?),
             AnyCheckpoint::Released(c) => Network::Released(
                 c.build(device, prefixes::REFINE, ReleasedRefine::new)
-                    .map_err(fatal)?,
+                    .map_err(fatal)?
+                    .at_precision(cfg.stage(StageName::Refine).precision),
             ),
         };
         Ok(RefineStage { network })

@@ -179,7 +179,7 @@ pub fn resolve(
     let (score, radii_m) = score::resolve(&ctx, &data.dataset)?;
     stages::check_points(&ctx, &data.plans, &model.facts, &score)?;
     let outputs = outputs::resolve(&ctx)?;
-    let stages = stages::resolve(&ctx, depth_model, depth)?;
+    let stages = stages::resolve(&ctx, &model.facts, depth_model, depth)?;
     let mcap = outputs::mcap(&ctx, data.plans.len(), run.shard, &run.out)?;
 
     // Edges, sized for the largest frame.
@@ -409,5 +409,12 @@ mod tests {
                 (Some(1), Some(2), Some("cpu"))
             );
         }
+        for s in [&f.stages.lift, &f.stages.refine, &f.stages.backbone] {
+            assert_eq!(s.precision, Some(proood_model::Precision::Fp32));
+        }
+        assert_eq!(
+            f.stages.score.precision, None,
+            "the score stage has no precision"
+        );
     }
 }

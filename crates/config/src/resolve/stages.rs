@@ -7,6 +7,7 @@ use super::{Ctx, Src, absolute};
 use crate::error::ConfigError;
 use crate::file::DepthSource;
 use crate::resolved::{DEFAULT_MIN_DEPTH, DepthSettings, StageName, StageSettings};
+use proood_model::Precision;
 
 /// `stages.depth.model`, checked to exist.
 pub(crate) fn depth_model(ctx: &Ctx<'_>) -> Result<Option<PathBuf>, ConfigError> {
@@ -105,8 +106,49 @@ pub(crate) fn check_points(
     Ok(())
 }
 
+/// A model stage's precision: `--precision`, else its `precision`, else fp32. bf16 is the
+/// released network's (the project's networks compute in float32) and not the score stage's
+/// (`--precision` leaves the score stage at fp32).
+fn precision(
+    ctx: &Ctx<'_>,
+    model: &crate::resolved::ModelFacts,
+    stage: StageName,
+    file: Option<Precision>,
+) -> Result<Precision, ConfigError> {
+    let key = format!("stages.{stage}.precision");
+    if stage == StageName::Score {
+        return match file {
+            Some(Precision::Bf16) => Err(ctx.from_file(&key).err(
+                "\"bf16\"",
+                "the score stage computes EchoOOD and the metrics' inputs in float32",
+                "remove stages.score.precision (bf16 applies to lift, refine and backbone)",
+            )),
+            _ => Ok(Precision::Fp32),
+        };
+    }
+    let (p, src) = ctx.pick(
+        &ctx.cli.precision,
+        "--precision",
+        &file,
+        &key,
+        Precision::Fp32,
+    );
+    if p == Precision::Bf16 && model.network != proood_model::NetworkKind::ReleasedSgn {
+        return Err(src.err(
+            "\"bf16\"",
+            format!(
+                "bf16 is implemented for the released network, and the model `{}` computes in float32",
+                model.name
+            ),
+            "use an imported released checkpoint (`proood model import`), or precision = \"fp32\"",
+        ));
+    }
+    Ok(p)
+}
+
 pub(crate) fn resolve(
     ctx: &Ctx<'_>,
+    model: &crate::resolved::ModelFacts,
     depth_model: Option<PathBuf>,
     depth: DepthSettings,
 ) -> Result<Vec<StageSettings>, ConfigError> {
@@ -151,6 +193,7 @@ pub(crate) fn resolve(
             name: StageName::Decode,
             threads: positive("stages.decode.threads", s.decode.threads, 2)?,
             device: "cpu".into(),
+            precision: Precision::Fp32,
             queue_depth: 0,
             prefetch: positive("stages.decode.prefetch", s.decode.prefetch, 4)?,
             model: None,
@@ -160,6 +203,7 @@ pub(crate) fn resolve(
             name: StageName::Depth,
             threads: threads("stages.depth.threads", s.depth.threads)?,
             device: device("stages.depth.device", &s.depth.device)?,
+            precision: Precision::Fp32,
             queue_depth: positive("stages.depth.queue_depth", s.depth.queue_depth, 2)?,
             prefetch: 0,
             model: depth_model,
@@ -176,6 +220,7 @@ pub(crate) fn resolve(
             name,
             threads: threads(&format!("stages.{name}.threads"), sec.threads)?,
             device: device(&format!("stages.{name}.device"), &sec.device)?,
+            precision: precision(ctx, model, name, sec.precision)?,
             queue_depth: positive(&format!("stages.{name}.queue_depth"), sec.queue_depth, 2)?,
             prefetch: 0,
             model: None,
@@ -186,6 +231,7 @@ pub(crate) fn resolve(
         name: StageName::Metrics,
         threads: 1,
         device: "cpu".into(),
+        precision: Precision::Fp32,
         queue_depth: positive("stages.metrics.queue_depth", s.metrics.queue_depth, 2)?,
         prefetch: 0,
         model: None,

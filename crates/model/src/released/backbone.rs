@@ -79,7 +79,7 @@ impl ReleasedBackbone {
             ));
         }
         Ok(tch::no_grad(|| {
-            let f = |t: &Tensor| t.to_device(self.device).to_kind(Kind::Float);
+            let f = |t: &Tensor| t.to_device(self.device).to_kind(self.kind());
             let both = Tensor::cat(
                 &[
                     f(refined).reshape([EMBED, -1]),
@@ -92,6 +92,7 @@ impl ReleasedBackbone {
                 &grid_rows(&self.sdb.forward(&input).squeeze_dim(0)),
                 self.grid,
             )
+            .to_kind(Kind::Float)
         }))
     }
 
@@ -101,14 +102,21 @@ impl ReleasedBackbone {
     pub fn header(&self, features: &Tensor) -> Tensor {
         tch::no_grad(|| {
             let s = features.size();
-            let rows = grid_rows(&features.to_device(self.device).to_kind(Kind::Float));
+            let rows = grid_rows(&features.to_device(self.device).to_kind(self.kind()));
             let normed = self.norm.forward(&rows);
             self.fc
                 .bias
                 .unsqueeze(1)
                 .addmm(&self.fc.weight, &normed.tr())
                 .view([self.classes, s[1], s[2], s[3]])
+                .to_kind(Kind::Float)
         })
+    }
+
+    /// The kind the part computes in: float32, or bfloat16 once its var store is cast
+    /// ([`super::LoadedReleased::at_precision`]); its outputs are float32 either way.
+    pub fn kind(&self) -> Kind {
+        self.fc.weight.kind()
     }
 
     /// Number of classes K.

@@ -92,6 +92,19 @@ pub struct LoadedReleased<P> {
     pub part: P,
 }
 
+impl<P> LoadedReleased<P> {
+    /// The part computing in `precision`: for bf16 every float variable (weights, norms'
+    /// statistics, prototype buffers) is cast in place, and the part's forward casts its
+    /// inputs to the weights' kind and its outputs back to float32.
+    pub fn at_precision(mut self, precision: crate::Precision) -> LoadedReleased<P> {
+        match precision {
+            crate::Precision::Fp32 => self.vs.float(),
+            crate::Precision::Bf16 => self.vs.bfloat16(),
+        }
+        self
+    }
+}
+
 impl<P> std::ops::Deref for LoadedReleased<P> {
     type Target = P;
     fn deref(&self) -> &P {

@@ -196,9 +196,16 @@ impl ImageBranch {
         }
     }
 
-    /// The normalised image [3, H, W] -> (layer3 [1024, h, w], FPN output [128, h, w]),
-    /// h = ceil-ish H / 16 as the strided convolutions round (24 x 77 at 370 x 1220).
+    /// The kind the branch computes in (its weights'; float32 unless the var store was cast).
+    pub(crate) fn kind(&self) -> Kind {
+        self.stem.conv.ws.kind()
+    }
+
+    /// The normalised image [3, H, W] -> (layer3 [1024, h, w], FPN output [128, h, w]) in
+    /// the branch's kind, h = ceil-ish H / 16 as the strided convolutions round (24 x 77 at
+    /// 370 x 1220).
     pub(crate) fn forward(&self, image: &Tensor) -> (Tensor, Tensor) {
+        let image = image.to_kind(self.kind());
         let x = self.stem.forward(&image.unsqueeze(0)).relu().max_pool2d(
             [3, 3],
             [2, 2],

@@ -129,8 +129,15 @@ impl ReleasedLift {
                 features,
                 occupancy,
                 guidance,
-            })
+            }
+            .to_float())
         })
+    }
+
+    /// The kind the part computes in: float32, or bfloat16 once its var store is cast
+    /// ([`super::LoadedReleased::at_precision`]); its outputs are float32 either way.
+    pub fn kind(&self) -> Kind {
+        self.image.kind()
     }
 
     /// The forward with every intermediate kept. `soft_occupancy`, when given ([X, Y, Z]
@@ -158,7 +165,7 @@ impl ReleasedLift {
             let voxels = voxelise(&self.cfg, &points)?;
             let voxel_features = self.voxel_features(&voxels);
             let soft = match soft_occupancy {
-                Some(s) => s.to_device(self.device).to_kind(Kind::Float),
+                Some(s) => s.to_device(self.device).to_kind(self.kind()),
                 None => self.point_stage(&voxels.voxels, &voxel_features)?,
             };
             let (bev, occupancy, guidance) = self.occupancy_from_soft(&soft)?;
@@ -177,7 +184,8 @@ impl ReleasedLift {
                     features,
                     occupancy,
                     guidance,
-                },
+                }
+                .to_float(),
             })
         })
     }

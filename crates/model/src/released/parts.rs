@@ -43,6 +43,17 @@ pub struct LiftOut {
     pub guidance: Tensor,
 }
 
+impl LiftOut {
+    /// Every tensor as float32 (the part's outputs when it computes in bf16).
+    pub(crate) fn to_float(self) -> LiftOut {
+        LiftOut {
+            features: self.features.to_kind(tch::Kind::Float),
+            occupancy: self.occupancy.to_kind(tch::Kind::Float),
+            guidance: self.guidance.to_kind(tch::Kind::Float),
+        }
+    }
+}
+
 /// Output of the refine part, input of backbone (with the guidance).
 #[derive(Debug)]
 pub struct RefineOut {

@@ -8,7 +8,7 @@
 //! sparse kernels run over (x, y, z) (quirk 5; SGB uses (z, y, x)). The 1x1x1 convs apply the
 //! stored matrix transposed (quirk 5).
 
-use tch::{Device, Kind, Tensor, nn};
+use tch::{Device, Tensor, nn};
 
 use super::config::ReleasedConfig;
 use super::sgfe::Sgfe;
@@ -61,7 +61,7 @@ impl PointStage {
     /// `voxel_coords`: int64 `[V, 3]` (x, y, z), inside the grid, sorted lexicographically and
     /// unique (as `torch.unique(dim=0)` gives them); any device (moved to the part's).
     /// `voxel_feats`: float32 `[V, 16]` on the part's device, row i = voxel i.
-    /// Returns float32 `[X, Y, Z]` (contiguous, on the part's device): the sigmoid of the
+    /// Returns `[X, Y, Z]` in the features' kind (contiguous, on the part's device): the sigmoid of the
     /// single output channel at each voxel, 0 elsewhere.
     pub fn forward(&self, voxel_coords: &Tensor, voxel_feats: &Tensor) -> Result<Tensor> {
         let (coords, keys) = sorted_unique_xyz(
@@ -81,7 +81,7 @@ impl PointStage {
             self.device,
         )?;
         let [x, y, z] = self.grid;
-        let dense = Tensor::f_zeros([x * y * z], (Kind::Float, self.device))?;
+        let dense = Tensor::f_zeros([x * y * z], (voxel_feats.kind(), self.device))?;
         if v == 0 {
             return Ok(dense.f_reshape([x, y, z])?);
         }

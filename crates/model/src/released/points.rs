@@ -239,7 +239,7 @@ impl PointMlp {
         }
     }
 
-    /// Point features [M, 9] -> voxel features [V, 16] on `device`.
+    /// Point features [M, 9] -> voxel features [V, 16] on `device`, in the weights' kind.
     pub(crate) fn forward(
         &self,
         features: &Tensor,
@@ -249,6 +249,7 @@ impl PointMlp {
     ) -> Tensor {
         let h = features
             .to_device(device)
+            .to_kind(self.fc0.ws.kind())
             .apply(&self.fc0)
             .apply(&self.norm)
             .relu()

@@ -176,6 +176,12 @@ impl ReleasedRefine {
         })
     }
 
+    /// The kind the part computes in: float32, or bfloat16 once its var store is cast
+    /// ([`super::LoadedReleased::at_precision`]); its outputs are float32 either way.
+    pub fn kind(&self) -> Kind {
+        self.prior0.weight.kind()
+    }
+
     /// [`ReleasedRefine::forward`] with SGB's output given: `sgb_out` [S, 128], one row per
     /// seed in ascending flat order ([`Seeds::indices`]).
     pub fn forward_with_sgb_output(&self, lift: &LiftOut, sgb_out: &Tensor) -> Result<RefineOut> {
@@ -203,7 +209,7 @@ impl ReleasedRefine {
                 features.size(),
             ));
         }
-        Ok(features.to_device(self.device).to_kind(Kind::Float))
+        Ok(features.to_device(self.device).to_kind(self.kind()))
     }
 
     /// The seeds of an occupancy logit [x, y, z]: logit > 0; fewer than 2 such voxels makes
@@ -261,7 +267,7 @@ impl ReleasedRefine {
         let _ = rows.index_copy_(
             0,
             &seeds.indices,
-            &sgb_out.to_device(self.device).to_kind(Kind::Float),
+            &sgb_out.to_device(self.device).to_kind(self.kind()),
         );
         Ok(rows.view([x, y, z, EMBED]).permute([3, 0, 1, 2]))
     }
@@ -294,7 +300,7 @@ impl ReleasedRefine {
                 Tensor::zeros([0], (Kind::Int64, self.device))
             };
             Ok(RefineOut {
-                features: rows_to_grid(&rows, self.grid),
+                features: rows_to_grid(&rows, self.grid).to_kind(Kind::Float),
                 tail_indices,
             })
         })
@@ -306,10 +312,13 @@ impl ReleasedRefine {
     fn pgsi(&self, rows: &Tensor, seed_mask: &Tensor, aux: &Tensor) -> Tensor {
         let m = &self.shared_prototypes;
         let live = m.initialized().to_kind(Kind::Bool).nonzero().squeeze_dim(1);
-        let p = m.prototypes().index_select(0, &live).to_kind(Kind::Float);
+        let kind = rows.kind();
+        let p = m.prototypes().index_select(0, &live).to_kind(kind);
         let sim = normalize_rows(rows).matmul(&normalize_rows(&p).tr()); // [N, K']
-        let weights = (sim / PGSI_TEMPERATURE).softmax(1, Kind::Float);
-        let add = weights.matmul(&p) * m.alpha().to_kind(Kind::Float);
+        let weights = (sim / PGSI_TEMPERATURE)
+            .softmax(1, Kind::Float)
+            .to_kind(kind);
+        let add = weights.matmul(&p) * m.alpha().to_kind(kind);
         let mask = seed_mask
             .reshape([-1])
             .logical_not()
@@ -341,7 +350,7 @@ impl ReleasedRefine {
             .shared_prototypes
             .prototypes()
             .index_select(0, &self.tail_rows)
-            .to_kind(Kind::Float);
+            .to_kind(rows.kind());
         let pn = normalize_rows(&p);
         let best = normalize_rows(rows)
             .matmul(&pn.tr())
@@ -357,8 +366,9 @@ impl ReleasedRefine {
         };
         let chosen = order.narrow(0, 0, k);
         let sel = rows.index_select(0, &chosen);
-        let w =
-            (normalize_rows(&sel).matmul(&pn.tr()) * TAIL_SOFTMAX_SCALE).softmax(1, Kind::Float);
+        let w = (normalize_rows(&sel).matmul(&pn.tr()) * TAIL_SOFTMAX_SCALE)
+            .softmax(1, Kind::Float)
+            .to_kind(rows.kind());
         let residual = self
             .adapter2
             .forward(&self.adapter0.forward(&w.matmul(&p)).relu());

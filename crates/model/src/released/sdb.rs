@@ -61,7 +61,8 @@ impl Mpac {
         for pass in &self.passes {
             let g = gates
                 .narrow(1, 3 * pass.gate_group, 3)
-                .softmax(1, tch::Kind::Float);
+                .softmax(1, tch::Kind::Float)
+                .to_kind(x.kind());
             let mut acc: Option<Tensor> = None;
             for (i, conv) in pass.convs.iter().enumerate() {
                 let t = conv.forward(&y).relu() * g.narrow(1, i as i64, 1);

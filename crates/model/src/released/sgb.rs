@@ -14,7 +14,7 @@
 //! (z, y, x) on the grid (Z/2, Y/2, X/2). The 1x1x1 convs apply the stored matrix transposed
 //! (quirk 5 as well).
 
-use tch::{Device, Kind, Tensor, nn};
+use tch::{Device, Tensor, nn};
 
 use super::config::{EMBED, ReleasedConfig};
 use super::sgfe::{Linear, Sgfe};
@@ -69,13 +69,16 @@ impl Sgb {
     /// `seed_feats`: float32 `[S, 128]` on the part's device (the lifted features at the
     /// seeds). `seed_xyz`: int64 `[S, 3]` (x, y, z) on the half grid, sorted lexicographically
     /// and unique (ascending flat index, as `nonzero` of the seed mask gives them); any device
-    /// (moved to the part's). Returns float32 `[S, 128]`, row i = seed i.
+    /// (moved to the part's). Returns `[S, 128]` in the features' kind, row i = seed i.
     pub fn forward(&self, seed_feats: &Tensor, seed_xyz: &Tensor) -> Result<Tensor> {
         let (xyz, _) = sorted_unique_xyz("seed_xyz", "seed", seed_xyz, self.grid, self.device)?;
         let s = xyz.size()[0];
         site_features("seed_feats", "seed", seed_feats, s, EMBED, self.device)?;
         if s == 0 {
-            return Ok(Tensor::f_zeros([0, EMBED], (Kind::Float, self.device))?);
+            return Ok(Tensor::f_zeros(
+                [0, EMBED],
+                (seed_feats.kind(), self.device),
+            )?);
         }
         // Quirk 5: the sparse tensor is addressed (z, y, x).
         let zyx = xyz.f_flip([1_i64])?.f_contiguous()?;

@@ -109,15 +109,15 @@ pub(crate) fn site_features(
     if size.len() != 2 || size[0] != rows || size[1] != channels {
         return Err(shape_error(
             name,
-            format!("[{rows}, {channels}] float32 (one row of {channels} channels per {what})"),
+            format!("[{rows}, {channels}] float (one row of {channels} channels per {what})"),
             size,
         ));
     }
-    if features.kind() != Kind::Float {
+    if !matches!(features.kind(), Kind::Float | Kind::BFloat16) {
         return Err(input_error(
             name,
             format!(
-                "features must be float32 (the released weights' kind), found {:?}",
+                "features must be float32 or bfloat16 (the released weights' kind), found {:?}",
                 features.kind()
             ),
         ));

@@ -16,8 +16,8 @@
 //! of the released network is square, so shapes do not reveal it). [`OneByOne`] says which
 //! one a layer applies; for kernels > 1 it has no effect.
 
-use tch::Tensor;
 use tch::nn::{self, Init};
+use tch::{Kind, Tensor};
 
 use super::rulebook::{MAX_DILATION, MAX_KERNEL, Rulebook};
 use super::sites::{Sites, check_site_features};
@@ -258,10 +258,14 @@ pub fn subm_conv3d(
     } else {
         per_offset.f_select(0, centre)?
     };
+    // Reduced-precision features (bf16) sum their k^3 per-offset products in float32, as a
+    // tensor core accumulates; float32 and float64 sum in their own kind.
+    let acc = accumulator_kind(features.kind());
     let mut out = match bias {
         Some(b) => b.f_addmm(features, &centre_matrix)?,
         None => features.f_matmul(&centre_matrix)?,
-    };
+    }
+    .f_to_kind(acc)?;
     for o in 0..k3 {
         let Some((input, output)) = rulebook.pairs(o) else {
             continue;
@@ -271,9 +275,17 @@ pub fn subm_conv3d(
         }
         let gathered = features.f_index_select(0, input)?;
         let product = gathered.f_matmul(&per_offset.f_select(0, o)?)?;
-        let _ = out.f_index_add_(0, output, &product)?;
+        let _ = out.f_index_add_(0, output, &product.f_to_kind(acc)?)?;
     }
-    Ok(out)
+    Ok(out.f_to_kind(features.kind())?)
+}
+
+/// The kind a convolution of `kind` features sums in.
+fn accumulator_kind(kind: Kind) -> Kind {
+    match kind {
+        Kind::BFloat16 | Kind::Half => Kind::Float,
+        other => other,
+    }
 }
 
 /// BatchNorm1d over site features `[N, C]` with PyTorch's initialisation (weight 1, bias 0,
