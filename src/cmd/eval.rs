@@ -301,7 +301,7 @@ fn evaluate(
                     gt: &gt,
                     pred: &pred,
                     scores: &scores,
-                    probs: None,
+                    ece: None,
                 },
             )
             .with_context(|| format!("frame {id}"))?;

@@ -71,7 +71,7 @@ pub fn run(ctx: &Ctx) -> Result<Section> {
                 gt: &d.gt,
                 pred: &d.pred,
                 scores: &d.scores,
-                probs: Some(&probs),
+                ece: Some(proood_metrics::EceInput::Probs(&probs)),
             };
             acc.add_frame(&format!("00/{i:06}"), input)?;
         }

@@ -4,10 +4,15 @@
 //!
 //! - pipeline: end-to-end fps of `proood run` (shm, 1 libtorch thread per stage, the `tiny`
 //!   checkpoint, full-size synthetic frames) against (a) its slowest stage alone: frames /
-//!   that stage's busy time in the same run, read from `profile.json` (goal >= 0.95), and (b)
-//!   the sequential reference `proood infer --threads 1` (one frame in flight), and (c) the
-//!   lower of (a) and the core limit, cores / CPU seconds of all stages per frame (from each
-//!   stage process's getrusage), which is what bounds a run with fewer cores than stages;
+//!   that stage's busy time in the same run, read from `profile.json` (goal >= 0.95), (b)
+//!   the sequential reference `proood infer --threads 1` (one frame in flight), (c) what a
+//!   user would otherwise run, `proood infer` with its default threads (every core; goal
+//!   >= 1.5), and (d) the lower of (a) and the core limit, cores / CPU seconds of all stages
+//!   per frame (from each stage process's getrusage), which is what bounds a run with fewer
+//!   cores than stages; then the CPU seconds a frame of every stage and of all (target
+//!   <= 0.6 for `tiny`), and the roofline ratio: the model's analytic FLOPs (`proood model
+//!   info`) at this CPU's measured one-thread conv3d rate, over the CPU seconds a frame of
+//!   the model stages (lift, refine, backbone, score);
 //! - transports: the same run over `--transport shm` vs `--transport inproc` (goal: shm
 //!   within 2 %);
 //! - memory: peak RSS (VmHWM, `profile.json` `peak_rss_bytes`) of every stage process for
@@ -88,6 +93,12 @@ pub struct Runs {
     pub frames: usize,
     /// `proood infer --threads 1` fps per repetition.
     pub infer_fps: Vec<f64>,
+    /// `proood infer` with its default threads (every core) fps per repetition.
+    pub infer_default_fps: Vec<f64>,
+    /// The model's analytic GFLOP a frame (`proood model info`).
+    pub model_gflop: f64,
+    /// This CPU's one-thread conv3d GFLOP/s, per repetition.
+    pub conv3d_gflops: Vec<f64>,
     /// `proood run --transport shm` per repetition.
     pub shm: Vec<RunFacts>,
     /// `proood run --transport inproc` per repetition.
@@ -282,20 +293,29 @@ pub fn measure(ctx: &Ctx) -> Result<Runs> {
             &frames.to_string(),
         ],
     )?;
+    let config = proood_model::Checkpoint::read(&ctx.model)?.config().clone();
+    tch::set_num_threads(1);
     let mut runs = Runs {
         frames,
         infer_fps: Vec::new(),
+        infer_default_fps: Vec::new(),
+        model_gflop: config.summary([370, 1226]).total_flops() / 1e9,
+        conv3d_gflops: crate::model::conv3d_gflops(64, reps.max(2))?,
         shm: Vec::new(),
         inproc: Vec::new(),
     };
     for rep in 0..reps {
-        // Interleaved, so a change of the machine's load affects all three alike.
-        let out = ctx.work.join(format!("infer-{rep}"));
-        let _ = std::fs::remove_dir_all(&out);
-        let (m, o) = (ctx.model.display().to_string(), out.display().to_string());
-        proood(
-            ctx,
-            &[
+        // Interleaved, so a change of the machine's load affects every run alike.
+        for (threads, fps) in [
+            (Some("1"), &mut runs.infer_fps),
+            (None, &mut runs.infer_default_fps),
+        ] {
+            let out = ctx
+                .work
+                .join(format!("infer-{}-{rep}", threads.unwrap_or("default")));
+            let _ = std::fs::remove_dir_all(&out);
+            let (m, o) = (ctx.model.display().to_string(), out.display().to_string());
+            let mut args = vec![
                 "infer",
                 "--data",
                 &d,
@@ -305,13 +325,14 @@ pub fn measure(ctx: &Ctx) -> Result<Runs> {
                 &m,
                 "--out",
                 &o,
-                "--threads",
-                "1",
-            ],
-        )?;
-        let report = out.join("report.json");
-        runs.infer_fps
-            .push(f64_at(&read_json(&report)?, &report, "/run/fps")?);
+            ];
+            if let Some(t) = threads {
+                args.extend(["--threads", t]);
+            }
+            proood(ctx, &args)?;
+            let report = out.join("report.json");
+            fps.push(f64_at(&read_json(&report)?, &report, "/run/fps")?);
+        }
         runs.shm.push(run_pipeline(
             ctx,
             &data,
@@ -397,6 +418,97 @@ pub fn pipeline_section(runs: &Runs) -> Section {
             )),
         )
         .map(|f| f.with_goal("well above sequential (> 1)", Some(1.0), None)),
+    );
+    sec.push(
+        "infer",
+        Figure::new(
+            "proood run fps",
+            "frames/s",
+            Better::Higher,
+            runs.shm.iter().map(|r| r.fps).collect(),
+            Some((
+                "proood infer, default threads (every core), same frames",
+                runs.infer_default_fps.clone(),
+            )),
+        )
+        .map(|f| f.with_goal(">= 1.5 x proood infer", Some(1.5), None)),
+    );
+    // CPU seconds a frame: every stage's and all of them, and the model stages' against
+    // what the arithmetic needs at this CPU's conv3d rate.
+    let per_frame = |r: &RunFacts, pick: &dyn Fn(&StageFacts) -> bool| -> Option<f64> {
+        let cpu: f64 = r
+            .stages
+            .iter()
+            .filter(|s| pick(s))
+            .map(|s| s.cpu_s)
+            .sum::<Option<f64>>()?;
+        (r.frames > 0).then(|| cpu / r.frames as f64)
+    };
+    let all: Vec<f64> = runs
+        .shm
+        .iter()
+        .filter_map(|r| per_frame(r, &|_| true))
+        .collect();
+    sec.push(
+        "cpu",
+        Figure::new(
+            "CPU seconds a frame, all stages (getrusage of each stage process)",
+            "s",
+            Better::Lower,
+            all.clone(),
+            None,
+        ),
+    );
+    if let Some(first) = runs.shm.first() {
+        for s in &first.stages {
+            let v: Vec<f64> = runs
+                .shm
+                .iter()
+                .filter_map(|r| per_frame(r, &|t| t.name == s.name))
+                .collect();
+            sec.push(
+                &format!("cpu-{}", s.name),
+                Figure::new(
+                    &format!("CPU seconds a frame, {}", s.name),
+                    "s",
+                    Better::Lower,
+                    v,
+                    None,
+                ),
+            );
+        }
+    }
+    if let Some(s) = crate::stats::Summary::of(&all) {
+        let target = 0.6;
+        sec.notes.push(format!(
+            "CPU seconds a frame over all stages: median {:.2} s, target <= {target} s for tiny: {}",
+            s.median,
+            if s.median <= target { "met" } else { "not met" }
+        ));
+    }
+    let model_stages = ["lift", "refine", "backbone", "score"];
+    let rate = crate::stats::Summary::of(&runs.conv3d_gflops).map(|s| s.median);
+    let roofline: Vec<f64> = runs
+        .shm
+        .iter()
+        .filter_map(|r| {
+            let cpu = per_frame(r, &|s| model_stages.contains(&s.name.as_str()))?;
+            Some(runs.model_gflop / rate? / cpu)
+        })
+        .collect();
+    sec.push(
+        "roofline",
+        Figure::new(
+            &format!(
+                "roofline ratio: {:.1} GFLOP a frame at {:.0} GFLOP/s (one-thread conv3d 3x3x3 64->64 at 128x128x16, same run) over the model stages' CPU seconds a frame",
+                runs.model_gflop,
+                rate.unwrap_or(0.0)
+            ),
+            "ratio",
+            Better::Higher,
+            roofline,
+            None,
+        ),
     );
     // With fewer cores than stages the slowest stage alone is not reachable: the run can be
     // no faster than the cores doing nothing but stage work, whichever limit is lower.

@@ -41,21 +41,20 @@ pub const VISIBLE: &str = "visible";
 pub const LABEL_HITS: &str = "label_hits";
 /// The frame's seen space at the label grid, bool [X, Y, Z].
 pub const SEEN: &str = "seen";
-/// F' (refine -> backbone, feature grid) or upsampled F_refined (backbone -> score, label
-/// grid), f32.
+/// F' (refine -> backbone) or F_refined (backbone -> score), f32 at the feature grid.
 pub const FEATURES: &str = "features";
 /// I_tail, i64 [n].
 pub const TAIL_INDICES: &str = "tail_indices";
-/// SSC logits, f32 [K, X, Y, Z].
-pub const LOGITS: &str = "logits";
 /// Predicted training ids, u8 [X*Y*Z].
 pub const PRED: &str = "pred";
 /// The primary OOD score, f32 [X*Y*Z].
 pub const SCORES: &str = "scores";
 /// The classes the scores saw (`pred` with the depth-conflict rule's voxels occupied), u8.
 pub const SCORED_PRED: &str = "scored_pred";
-/// Softmax probabilities, f32 [K, X, Y, Z] (class-major).
-pub const PROBS: &str = "probs";
+/// The frame's ECE bins, made by the score stage from the softmax and the ground truth
+/// ([`proood_metrics::EceFrame::to_bytes`]), u8 [`proood_metrics::EceFrame::BYTES`]; the
+/// metrics stage adds them exactly as the 168 MB of probabilities they replace.
+pub const ECE_BINS: &str = "ece_bins";
 
 /// One dimension of a tensor, resolved against the run's [`Shapes`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -90,12 +89,8 @@ pub enum When {
     /// The label-grid depth hits travel from lift: the SSC head takes them, or the
     /// depth-conflict rule is on.
     Hits,
-    /// The depth-conflict rule is on (the score stage needs the hits).
-    HitsToScore,
     /// `[score] unseen = "floor"` (the score stage needs the seen space).
     Seen,
-    /// A score needs the label-grid features (EchoOOD and its cues).
-    EchoFeatures,
     /// The depth-conflict rule is on in a run that records an MCAP (its OOD points).
     ScoredPred,
     /// The run's depth comes as depth maps (every source but `"points"`).
@@ -199,9 +194,7 @@ const fn carried(def: TensorDef, when: When) -> TensorDef {
     }
 }
 
-use Dim::{
-    Channels, Classes, Feature, FeatureVoxels, Fixed, Height, Label, LabelVoxels, Pixels, Width,
-};
+use Dim::{Channels, Feature, FeatureVoxels, Fixed, Height, Label, LabelVoxels, Pixels, Width};
 
 const LABEL_GRID: &[Dim] = &[Label(0), Label(1), Label(2)];
 const FEATURE_GRID: &[Dim] = &[Feature(0), Feature(1), Feature(2)];
@@ -371,23 +364,15 @@ pub const EDGES: [EdgeDef; 6] = [
     EdgeDef {
         from: StageName::Backbone,
         tensors: &[
-            made(
-                LOGITS,
-                DType::F32,
-                &[Classes, Label(0), Label(1), Label(2)],
-                true,
-                When::Always,
-                "SSC logits",
-            ),
             only(
                 Family::Proood,
                 made(
                     FEATURES,
                     DType::F32,
-                    &[Channels, Label(0), Label(1), Label(2)],
+                    &[Channels, Feature(0), Feature(1), Feature(2)],
                     true,
-                    When::EchoFeatures,
-                    "F_refined at the label grid",
+                    When::Always,
+                    "F_refined at the feature grid (the score stage runs the SSC head)",
                 ),
             ),
             only(
@@ -397,11 +382,11 @@ pub const EDGES: [EdgeDef; 6] = [
                     DType::F32,
                     &[Fixed(64), Feature(0), Feature(1), Feature(2)],
                     true,
-                    When::EchoFeatures,
-                    "SDB output (upsampled by the score stage)",
+                    When::Always,
+                    "SDB output (the score stage upsamples it and runs the header)",
                 ),
             ),
-            carried(HITS_DEF, When::HitsToScore),
+            carried(HITS_DEF, When::Hits),
             carried(SEEN_DEF, When::Seen),
             GT_CARRIED,
         ],
@@ -436,12 +421,12 @@ pub const EDGES: [EdgeDef; 6] = [
             TensorDef {
                 presence: Presence::FramesWithGt,
                 ..made(
-                    PROBS,
-                    DType::F32,
-                    &[Classes, Label(0), Label(1), Label(2)],
+                    ECE_BINS,
+                    DType::U8,
+                    &[Fixed(proood_metrics::EceFrame::BYTES as u64)],
                     false,
                     When::Always,
-                    "softmax probabilities (for ECE)",
+                    "the frame's ECE bins (from the softmax and gt)",
                 )
             },
             GT_CARRIED,
@@ -468,8 +453,6 @@ pub struct Shapes {
     pub depth_conflict: bool,
     /// `[score] unseen = "floor"`.
     pub seen: bool,
-    /// A score needs the features.
-    pub echo_features: bool,
     /// The run records an MCAP.
     pub mcap: bool,
     /// The depth comes as the released point files, not as depth maps.
@@ -494,9 +477,7 @@ impl Shapes {
         match when {
             When::Always => true,
             When::Hits => self.head_hits || self.depth_conflict,
-            When::HitsToScore => self.depth_conflict,
             When::Seen => self.seen,
-            When::EchoFeatures => self.echo_features,
             When::ScoredPred => self.depth_conflict && self.mcap,
             When::DepthMaps => !self.points,
             When::PointFiles => self.points,
@@ -639,9 +620,7 @@ fn when_text(w: When) -> &'static str {
     match w {
         When::Always => "",
         When::Hits => " (the head takes the hits, or `depth_conflict` > 0)",
-        When::HitsToScore => " (`depth_conflict` > 0)",
         When::Seen => " (`unseen = \"floor\"`)",
-        When::EchoFeatures => " (EchoOOD and its cues)",
         When::ScoredPred => " (`depth_conflict` > 0 in a run recording an MCAP)",
         When::DepthMaps => " (every depth source but `points`)",
         When::PointFiles => " (`[stages.depth] source = \"points\"`)",
@@ -734,7 +713,6 @@ pub fn tiny_full_size() -> Shapes {
         head_hits: true,
         depth_conflict: true,
         seen: true,
-        echo_features: true,
         mcap: true,
         points: false,
         network: proood_model::NetworkKind::Proood,
@@ -774,8 +752,16 @@ mod tests {
         check(StageName::Depth, image + 96 + 288 + 4 * 370 * 1226 + n);
         check(StageName::Lift, 16 * f * 4 + 32 + f + 24 + n);
         check(StageName::Refine, 16 * f * 4 + 32 + 8 * f + 8 + n);
-        check(StageName::Backbone, 20 * n * 4 + 32 + 16 * n * 4 + 32 + n);
-        check(StageName::Score, n + 4 * n + 20 * n * 4 + n);
+        // backbone -> score: F_refined at the feature grid (and its strides companion), the
+        // ground truth; the score stage runs the SSC head. score -> metrics: the classes, the
+        // score, the ECE bins and the ground truth.
+        check(StageName::Backbone, 16 * f * 4 + 32 + n);
+        check(
+            StageName::Score,
+            n + 4 * n + proood_metrics::EceFrame::BYTES + n,
+        );
+        assert!(max_message_len(StageName::Backbone, &s).unwrap() <= 40_000_000);
+        assert!(max_message_len(StageName::Score, &s).unwrap() <= 20_000_000);
         assert_eq!(max_message_len(StageName::Metrics, &s), None);
         // The label-grid hits: one byte per label voxel more from lift and refine (a head that
         // takes them), and on to the score stage only with the depth-conflict rule, which also
@@ -793,12 +779,9 @@ mod tests {
                 "{stage}"
             );
         }
-        for stage in [
-            StageName::Decode,
-            StageName::Depth,
-            StageName::Backbone,
-            StageName::Score,
-        ] {
+        // ... and on to the score stage, which runs the head.
+        assert!((n + 24..n + 24 + 256).contains(&more(&hits, StageName::Backbone)));
+        for stage in [StageName::Decode, StageName::Depth, StageName::Score] {
             assert_eq!(more(&hits, stage), 0, "{stage}");
         }
         let rule = Shapes {
@@ -834,12 +817,6 @@ mod tests {
             );
         }
         assert_eq!(more(&seen, StageName::Score), 0);
-        // No score needs the features: the backbone sends the logits alone.
-        let plain = Shapes {
-            echo_features: false,
-            ..base()
-        };
-        assert!(max_message_len(StageName::Backbone, &plain).unwrap() < 20 * n * 4 + n + 4096);
     }
 
     #[test]
@@ -870,10 +847,7 @@ mod tests {
             .unwrap()
             .contract();
         assert_eq!(backbone.carried, vec![LABEL_HITS, SEEN, GT]);
-        assert_eq!(
-            backbone.allowed,
-            vec![LOGITS, FEATURES, LABEL_HITS, SEEN, GT]
-        );
+        assert_eq!(backbone.allowed, vec![FEATURES, LABEL_HITS, SEEN, GT]);
         // The released network sends its own tensors between the model stages.
         let released = Shapes {
             network: proood_model::NetworkKind::ReleasedSgn,
@@ -900,7 +874,7 @@ mod tests {
         );
         assert_eq!(
             names(StageName::Backbone),
-            vec![LOGITS, HEAD_FEATURES, LABEL_HITS, SEEN, GT]
+            vec![HEAD_FEATURES, LABEL_HITS, SEEN, GT]
         );
         let refine = plans
             .iter()

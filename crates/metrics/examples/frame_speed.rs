@@ -70,7 +70,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             gt: &gt,
             pred: &pred,
             scores: &scores,
-            probs: None,
+            ece: None,
         };
         acc.add_frame(&format!("{f:06}"), input)?;
         let dt = t.elapsed().as_secs_f64();

@@ -107,8 +107,19 @@ pub struct FrameInput<'a> {
     pub pred: &'a [u8],
     /// OOD score per voxel, higher = more anomalous; NaN is an error.
     pub scores: &'a [f32],
-    /// Class probabilities [K, X, Y, Z] (class-major) when ECE is enabled.
-    pub probs: Option<&'a [f32]>,
+    /// ECE's input when ECE is enabled: the class probabilities, or the frame's bins made
+    /// from them where they were computed.
+    pub ece: Option<EceInput<'a>>,
+}
+
+/// What ECE takes of a frame.
+#[derive(Clone, Copy, Debug)]
+pub enum EceInput<'a> {
+    /// Class probabilities [K, X, Y, Z] (class-major).
+    Probs(&'a [f32]),
+    /// The frame's bins ([`crate::EceAccumulator::frame_bins`] of an accumulator of the same
+    /// configuration): added exactly as the probabilities they were made from.
+    Bins(&'a crate::ece::EceFrame),
 }
 
 /// SSC + OOD + optional ECE accumulators of one run or shard.
@@ -180,13 +191,16 @@ impl RunAccumulator {
             gt,
             pred,
             scores,
-            probs,
+            ece,
         } = input;
         let ssc = self
             .ssc
             .stage(&self.ssc.count_frame(frame_id, dims, gt, pred)?, 1)?;
-        let ece = match (&self.ece, probs) {
-            (Some(e), Some(p)) => Some(e.stage(&e.count_frame(frame_id, dims, p, gt)?, 1)?),
+        let ece = match (&self.ece, ece) {
+            (Some(e), Some(EceInput::Probs(p))) => {
+                Some(e.stage(&e.count_frame(frame_id, dims, p, gt)?, 1)?)
+            }
+            (Some(e), Some(EceInput::Bins(bins))) => Some(e.stage(bins, 1)?),
             (Some(_), None) => {
                 return Err(MetricsError::Input {
                     frame: frame_id.to_string(),

@@ -288,10 +288,89 @@ pub struct EceAccumulator {
     tail_mask: [bool; 256],
 }
 
-/// Bins of one frame (or of a merged accumulator), computed before anything is added.
-pub(crate) struct EceFrame {
+/// The bins of one frame (or of a merged accumulator), computed before anything is added:
+/// what [`EceAccumulator::frame_bins`] returns where the probabilities are (the pipeline's
+/// score stage), to be added exactly where the run is accumulated
+/// ([`crate::EceInput::Bins`]). [`EceFrame::to_bytes`] is its fixed-size message form.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct EceFrame {
     ours: EceVariants,
     released: Option<EceVariants>,
+}
+
+/// u64 words of one [`EceBins`] in [`EceFrame::to_bytes`]: the total, the counts, the correct
+/// counts and the fixed-point sums (two words each, low first).
+const BINS_WORDS: usize = 1 + 2 * ECE_BINS + 2 * ECE_BINS;
+
+impl EceFrame {
+    /// Bytes of [`EceFrame::to_bytes`]: a released flag word, then six [`EceBins`] (ours
+    /// `sem`, `tail`, `geo`, then the released protocol's), little-endian u64 words.
+    pub const BYTES: usize = 8 * (1 + 6 * BINS_WORDS);
+
+    /// The fixed-size little-endian form (see [`EceFrame::BYTES`]).
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let mut w: Vec<u64> = Vec::with_capacity(Self::BYTES / 8);
+        w.push(self.released.is_some() as u64);
+        let empty = EceVariants::default();
+        let released = self.released.as_ref().unwrap_or(&empty);
+        for bins in [
+            &self.ours.sem,
+            &self.ours.tail,
+            &self.ours.geo,
+            &released.sem,
+            &released.tail,
+            &released.geo,
+        ] {
+            w.push(bins.total);
+            w.extend_from_slice(&bins.count);
+            w.extend_from_slice(&bins.correct);
+            for s in bins.conf_sum {
+                w.push(s as u64);
+                w.push((s >> 64) as u64);
+            }
+        }
+        w.iter().flat_map(|v| v.to_le_bytes()).collect()
+    }
+
+    /// Reads [`EceFrame::to_bytes`]' form back; `None` when `bytes` is not of that size or a
+    /// flag is not 0 or 1.
+    pub fn from_bytes(bytes: &[u8]) -> Option<EceFrame> {
+        if bytes.len() != Self::BYTES {
+            return None;
+        }
+        let w: Vec<u64> = bytes
+            .chunks_exact(8)
+            .map(|c| u64::from_le_bytes(c.try_into().expect("8 bytes")))
+            .collect();
+        if w[0] > 1 {
+            return None;
+        }
+        let bins = |i: usize| {
+            let v = &w[1 + i * BINS_WORDS..1 + (i + 1) * BINS_WORDS];
+            let mut b = EceBins {
+                total: v[0],
+                ..EceBins::default()
+            };
+            b.count.copy_from_slice(&v[1..1 + ECE_BINS]);
+            b.correct
+                .copy_from_slice(&v[1 + ECE_BINS..1 + 2 * ECE_BINS]);
+            for (j, s) in b.conf_sum.iter_mut().enumerate() {
+                let lo = v[1 + 2 * ECE_BINS + 2 * j] as u128;
+                let hi = v[2 + 2 * ECE_BINS + 2 * j] as u128;
+                *s = lo | (hi << 64);
+            }
+            b
+        };
+        let variants = |i: usize| EceVariants {
+            sem: bins(i),
+            tail: bins(i + 1),
+            geo: bins(i + 2),
+        };
+        Some(EceFrame {
+            ours: variants(0),
+            released: (w[0] == 1).then(|| variants(3)),
+        })
+    }
 }
 
 impl EceAccumulator {
@@ -335,6 +414,19 @@ impl EceAccumulator {
         let staged = self.stage(&bins, 1)?;
         self.apply(staged);
         Ok(())
+    }
+
+    /// The bins of one frame, nothing added: `probs` and `gt` as [`EceAccumulator::add_frame`]
+    /// takes them. An accumulator of the same configuration adds them with the same result
+    /// as adding the probabilities ([`crate::EceInput::Bins`]).
+    pub fn frame_bins(
+        &self,
+        frame: &str,
+        dims: [usize; 3],
+        probs: &[f32],
+        gt: &[u8],
+    ) -> Result<EceFrame> {
+        self.count_frame(frame, dims, probs, gt)
     }
 
     pub(crate) fn count_frame(

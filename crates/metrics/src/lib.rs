@@ -73,8 +73,10 @@ mod report;
 mod ssc;
 pub mod state_file;
 
-pub use accumulator::{FrameInput, RunAccumulator, RunConfig};
-pub use ece::{ECE_BINS, EceAccumulator, EceBins, EceConfig, EceMetrics, EceState, EceVariants};
+pub use accumulator::{EceInput, FrameInput, RunAccumulator, RunConfig};
+pub use ece::{
+    ECE_BINS, EceAccumulator, EceBins, EceConfig, EceFrame, EceMetrics, EceState, EceVariants,
+};
 pub use error::{MetricsError, Result};
 pub use labels::{DEFAULT_OOD_ID, DEFAULT_OOD_RANGE, IGNORE_ID, LabelConfig};
 pub use named::NamedValues;

@@ -7,8 +7,8 @@ mod common;
 
 use common::*;
 use proood_metrics::{
-    FrameInput, MetricsError, OodAccumulator, OodConfig, RunAccumulator, RunConfig, SpillConfig,
-    SscConfig, render_markdown, state_file,
+    EceAccumulator, EceConfig, EceFrame, EceInput, FrameInput, MetricsError, OodAccumulator,
+    OodConfig, RunAccumulator, RunConfig, SpillConfig, SscConfig, render_markdown, state_file,
 };
 
 const TOL: f64 = 1e-6;
@@ -392,7 +392,7 @@ fn frames_counted_twice_are_errors() {
         gt: &f.gt,
         pred: &f.pred,
         scores: &f.scores,
-        probs: f.probs.as_deref(),
+        ece: f.probs.as_deref().map(EceInput::Probs),
     };
     assert!(matches!(
         a.add_frame("000000", input),
@@ -419,7 +419,7 @@ fn bad_frames_are_errors_and_add_nothing() {
         gt: &f.gt,
         pred: &f.pred,
         scores: &scores,
-        probs: f.probs.as_deref(),
+        ece: f.probs.as_deref().map(EceInput::Probs),
     };
     let err = acc.add_frame("08/000123", input).unwrap_err();
     let msg = err.to_string();
@@ -436,7 +436,7 @@ fn bad_frames_are_errors_and_add_nothing() {
         gt: &f.gt,
         pred: &f.pred,
         scores: &f.scores,
-        probs: None,
+        ece: None,
     };
     assert!(matches!(
         acc.add_frame("x", no_probs),
@@ -460,10 +460,58 @@ fn bad_frames_are_errors_and_add_nothing() {
         gt: &f.gt,
         pred: &f.pred,
         scores: &f.scores,
-        probs: f.probs.as_deref(),
+        ece: f.probs.as_deref().map(EceInput::Probs),
     };
     acc.add_frame("08/000123", good).unwrap();
     assert_eq!(acc.finish().unwrap().frames, 1);
+}
+
+/// ECE bins made where the probabilities are (the pipeline's score stage), sent as bytes and
+/// added where the run is accumulated, give the state of adding the probabilities there.
+#[test]
+fn ece_frame_bins_through_bytes_add_exactly_as_the_probabilities() {
+    let case = random_case(
+        "bins",
+        77,
+        [9, 7, 5],
+        kitti(vec![1], true),
+        3,
+        &FrameSpec::default(),
+    );
+    let mut direct = RunAccumulator::new(case.config.clone(), SpillConfig::default()).unwrap();
+    let mut binned = RunAccumulator::new(case.config.clone(), SpillConfig::default()).unwrap();
+    let maker = EceAccumulator::new(EceConfig::from_ssc(&case.config.ssc)).unwrap();
+    for (i, f) in case.frames.iter().enumerate() {
+        let id = format!("{i:06}");
+        let probs = f.probs.as_deref().unwrap();
+        let input = |ece| FrameInput {
+            dims: case.dims,
+            gt: &f.gt,
+            pred: &f.pred,
+            scores: &f.scores,
+            ece: Some(ece),
+        };
+        direct
+            .add_frame(&id, input(EceInput::Probs(probs)))
+            .unwrap();
+        let bytes = maker
+            .frame_bins(&id, case.dims, probs, &f.gt)
+            .unwrap()
+            .to_bytes();
+        assert_eq!(bytes.len(), EceFrame::BYTES);
+        let bins = EceFrame::from_bytes(&bytes).unwrap();
+        binned.add_frame(&id, input(EceInput::Bins(&bins))).unwrap();
+    }
+    assert_eq!(
+        direct.ece().unwrap().state(),
+        binned.ece().unwrap().state(),
+        "the bins' state equals the probabilities'"
+    );
+    assert!(direct.ece().unwrap().state().sem.total > 0);
+    assert!(EceFrame::from_bytes(&[0u8; 16]).is_none());
+    let mut bad_flag = vec![0u8; EceFrame::BYTES];
+    bad_flag[0] = 2;
+    assert!(EceFrame::from_bytes(&bad_flag).is_none());
 }
 
 #[test]

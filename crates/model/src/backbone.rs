@@ -237,6 +237,31 @@ impl Backbone {
         }
     }
 
+    /// Inference up to the SSC head (no gradients, running batch-norm statistics): F'
+    /// [C, x, y, z] -> F_refined [1, C, x, y, z] at the feature grid (channels-last storage),
+    /// what [`SscHead::forward`] takes. The pipeline's backbone stage sends this and the score
+    /// stage runs the head ([`crate::Checkpoint::load_ssc_head`]).
+    pub fn refined_features(&self, features: &Tensor) -> Result<Tensor> {
+        let [x, y, z] = self.grid;
+        let c = self.channels;
+        if features.size() != [c, x, y, z] {
+            return Err(shape_error(
+                "features",
+                format!("[{c}, {x}, {y}, {z}]"),
+                features.size(),
+            ));
+        }
+        Ok(tch::no_grad(|| {
+            let f = channels_last(
+                &features
+                    .to_device(self.device)
+                    .to_kind(Kind::Float)
+                    .unsqueeze(0),
+            );
+            self.unet(&f, false)
+        }))
+    }
+
     /// Forward pass from F', I_tail and, when the head takes them
     /// ([`Backbone::takes_depth_hits`]), the label-grid depth hits; `train` selects batch-norm
     /// batch statistics.

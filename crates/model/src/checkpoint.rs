@@ -20,6 +20,7 @@ use tch::{Device, Kind, Tensor};
 use crate::backbone::Backbone;
 use crate::config::ModelConfig;
 use crate::error::{ModelError, Result};
+use crate::heads::SscHead;
 use crate::interfaces::{LiftOutput, RefineOutput};
 use crate::lift::Lift;
 use crate::prototypes::Prototypes;
@@ -489,6 +490,27 @@ impl Checkpoint {
     pub fn load_backbone(&self, device: Device) -> Result<LoadedPart<Backbone>> {
         self.build(device, &[Part::Backbone], |root, cfg| {
             Backbone::new(&(root / "backbone"), cfg)
+        })
+    }
+
+    /// The SSC head alone (`backbone.ssc_head.*`, for the scoring stage: the head runs where
+    /// its logits are consumed).
+    pub fn load_ssc_head(&self, device: Device) -> Result<LoadedPart<SscHead>> {
+        const PREFIX: &str = "backbone.ssc_head.";
+        let vs = nn::VarStore::new(device);
+        let part = SscHead::new_for(&(vs.root() / "backbone" / "ssc_head"), &self.config);
+        let vars: BTreeMap<String, Tensor> = vs.variables().into_iter().collect();
+        copy_strict(
+            &self.path,
+            &self.tensors,
+            &vars,
+            vec![PREFIX.trim_end_matches('.').to_owned()],
+            |n| n.starts_with(PREFIX),
+        )?;
+        Ok(LoadedPart {
+            vs,
+            part,
+            config: self.config.clone(),
         })
     }
 

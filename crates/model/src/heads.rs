@@ -42,9 +42,12 @@ pub(crate) fn upsample_to(x: &Tensor, grid: [i64; 3]) -> Tensor {
     x.upsample_trilinear3d(grid, true, None, None, None)
 }
 
-/// SSC head.
+/// The SSC head (`backbone.ssc_head.*`): refined features at the feature grid -> the
+/// features at the label grid and the logits. Built alone ([`SscHead::new_for`], loaded by
+/// [`crate::Checkpoint::load_ssc_head`]) it runs where the logits are consumed, so that only
+/// the feature grid crosses the backbone -> score edge.
 #[derive(Debug)]
-pub(crate) struct SscHead {
+pub struct SscHead {
     head: NormLinearHead,
     placement: HeadPlacement,
     label_grid: [i64; 3],
@@ -75,20 +78,33 @@ impl SscHead {
         }
     }
 
+    /// The head of `cfg` on `p` (use `&vs.root() / "backbone" / "ssc_head"`).
+    pub fn new_for(p: &nn::Path, cfg: &crate::ModelConfig) -> SscHead {
+        SscHead::new(
+            p,
+            cfg.feat_channels,
+            cfg.num_classes,
+            cfg.backbone.head,
+            cfg.backbone.head_layer_norm,
+            cfg.label_grid,
+            cfg.backbone.head_depth_hits,
+        )
+    }
+
     /// The label grid [X, Y, Z] of the logits.
-    pub(crate) fn label_grid(&self) -> [i64; 3] {
+    pub fn label_grid(&self) -> [i64; 3] {
         self.label_grid
     }
 
     /// Whether the head takes the label-grid depth hits.
-    pub(crate) fn takes_depth_hits(&self) -> bool {
+    pub fn takes_depth_hits(&self) -> bool {
         self.hit_weight.is_some()
     }
 
-    /// refined [1, C, x, y, z] and, when the head takes them, the label-grid depth hits
-    /// [X, Y, Z] (points per voxel, or a bool mask) -> (features [1, C, X, Y, Z], logits
-    /// [1, K, X, Y, Z]).
-    pub(crate) fn forward(&self, refined: &Tensor, hits: Option<&Tensor>) -> (Tensor, Tensor) {
+    /// refined [1, C, x, y, z] (channels-last storage is the fast case) and, when the head
+    /// takes them, the label-grid depth hits [X, Y, Z] (points per voxel, or a bool mask) ->
+    /// (features [1, C, X, Y, Z], logits [1, K, X, Y, Z]).
+    pub fn forward(&self, refined: &Tensor, hits: Option<&Tensor>) -> (Tensor, Tensor) {
         let features = upsample_to(refined, self.label_grid);
         let mut logits = match self.placement {
             HeadPlacement::LabelGrid => head_per_voxel(&self.head, &features),

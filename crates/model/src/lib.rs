@@ -51,6 +51,7 @@ pub use config::{HeadPlacement, ImageFeatures, ModelConfig, ModuleSwitches};
 pub use depth_rules::DepthRules;
 pub use error::{ModelError, Result};
 pub use geometry::ImageFromVelo;
+pub use heads::SscHead;
 pub use interfaces::{BackboneOutput, FrameInputs, LiftOutput, ModelOutputs, RefineOutput};
 pub use lift::Lift;
 pub use losses::{ClassWeights, LossTerms, LossValues, total_loss};

@@ -18,16 +18,16 @@
 //! made at the end and linked from `report.md`.
 //!
 //! In: `pred` u8, `scores` f32, `scored_pred` u8 (`[score] depth_conflict` > 0: the MCAP's OOD
-//! points are the voxels it holds occupied), `probs` f32 (frames with ground truth), `gt` u8?
+//! points are the voxels it holds occupied), `ece_bins` u8 (the score stage's ECE bins of a frame with ground truth), `gt` u8?
 //! Out: none.
 
 use std::collections::BTreeSet;
 use std::time::Instant;
 
-use proood_config::edges::{GT, PRED, PROBS, SCORED_PRED, SCORES};
+use proood_config::edges::{ECE_BINS, GT, PRED, SCORED_PRED, SCORES};
 use proood_config::{ResolvedPipeline, Transport};
 use proood_formats::sequence::SequenceReader;
-use proood_metrics::{FrameInput, RunAccumulator, RunConfig, SpillConfig};
+use proood_metrics::{EceFrame, EceInput, FrameInput, RunAccumulator, RunConfig, SpillConfig};
 use proood_outputs::{RunInfo, frame_id, write_report};
 use proood_runtime::clock::{now_ns, run_started_ns};
 use proood_runtime::message::MessageView;
@@ -188,12 +188,18 @@ impl MetricsStage {
             input.require_as::<u8>(PRED)?,
             input.require_as::<f32>(SCORES)?,
         );
+        let bins = EceFrame::from_bytes(input.require_as::<u8>(ECE_BINS)?).ok_or_else(|| {
+            failed(format!(
+                "{id}: `{ECE_BINS}` is not the {} bytes of a frame's ECE bins",
+                EceFrame::BYTES
+            ))
+        })?;
         let frame_input = FrameInput {
             dims: self.cfg.grid,
             gt,
             pred,
             scores,
-            probs: Some(input.require_as::<f32>(PROBS)?),
+            ece: Some(EceInput::Bins(&bins)),
         };
         let mut one =
             RunAccumulator::new(self.config.clone(), SpillConfig::default()).map_err(fatal)?;

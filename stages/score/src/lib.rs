@@ -1,42 +1,55 @@
-//! Stage `score`: the frame's OOD score(s) (paper Sec. 3.5: EchoOOD, Eqs. 15-19, its cues, or a
-//! baseline), its predicted classes and its softmax probabilities (for ECE), all through
+//! Stage `score`: the SSC head on the backbone's feature grid (the project's `backbone.
+//! ssc_head.*`; the released x2 upsampling and `pts_bbox_head.ssc_header.*`), then the
+//! frame's OOD score(s) (paper Sec. 3.5: EchoOOD, Eqs. 15-19, its cues, or a
+//! baseline), its predicted classes and its ECE bins (from the softmax and the ground truth),
+//! all through
 //! [`proood_model::score::score_frame`] with the run's [`proood_model::ScoreOptions`] (the
 //! depth-conflict rule and the unseen-space floor included); then the frame's files through
 //! [`proood_outputs::write_frame`]: the OOD candidate objects, the preview picture with
 //! `[outputs] previews = true` (the camera image is read again from the dataset), the extra
 //! methods' maps, the prediction (`.label`, raw ids) and the OOD map (`.npy`), atomically.
-//! Loads only the checkpoint's prototypes (the released network: its output prototype
-//! module, every row).
+//! Loads only the checkpoint's SSC head and prototypes (the released network: its header and
+//! its output prototype module, every row).
 //!
-//! The logits and features are read in place. The probabilities are computed by libtorch
-//! straight into the loaned message (`softmax(out=...)`, no copy; on a GPU computed there and
-//! copied once). `gt` is carried on by the runtime.
+//! The logits and features are read in place. For a frame with ground truth the softmax is
+//! binned here ([`proood_metrics::EceAccumulator::frame_bins`]) and only the bins (about 3 KB)
+//! go on, where the probabilities were 168 MB at 256 x 256 x 32 with 20 classes; the metrics
+//! stage adds them exactly. `gt` is carried on by the runtime.
 //!
-//! In: `logits` f32 [K, X, Y, Z], `features` f32 [C, X, Y, Z] (EchoOOD; the released network:
-//! `head_features` f32 [64, x, y, z], upsampled x2 here as its header does), `label_hits` u8
-//! [X, Y, Z] (`depth_conflict` > 0), `seen` bool [X, Y, Z] (`unseen = "floor"`), `gt`?
+//! In: `features` f32 [C, x, y, z] (the released network: `head_features` f32 [64, x, y, z]),
+//! upsampled to the label grid here as the head does, `label_hits` u8 [X, Y, Z] (a head that
+//! takes them, or `depth_conflict` > 0), `seen` bool [X, Y, Z] (`unseen = "floor"`), `gt`?
 //! Out: `pred` u8 [X*Y*Z], `scores` f32 [X*Y*Z], `scored_pred` u8 [X*Y*Z] (the classes the
-//! scores saw: `depth_conflict` > 0 in a run recording an MCAP), `probs` f32 [K, X, Y, Z]
-//! (frames with `gt`), `gt`?
+//! scores saw: `depth_conflict` > 0 in a run recording an MCAP), `ece_bins` u8 (frames with
+//! `gt`), `gt`?
 
 use proood_config::edges::{
-    FEATURES, GT, HEAD_FEATURES, LABEL_HITS, LOGITS, PRED, PROBS, SCORED_PRED, SCORES, SEEN,
+    ECE_BINS, FEATURES, GT, HEAD_FEATURES, LABEL_HITS, PRED, SCORED_PRED, SCORES, SEEN,
 };
 use proood_config::{ResolvedPipeline, StageName};
 use proood_formats::calib::Mat34;
 use proood_formats::dataset::Dataset;
 use proood_formats::sequence::SequenceReader;
 use proood_model::released::checkpoint::prefixes;
-use proood_model::released::{ReleasedPrototypeModule, scoring_prototypes, upsample_features};
+use proood_model::released::{
+    LoadedReleased, ReleasedHeader, ReleasedPrototypeModule, scoring_prototypes, upsample_features,
+};
 use proood_model::score::{ScoreInputs, score_frame};
-use proood_model::{AnyCheckpoint, ScoreOptions};
+use proood_model::{AnyCheckpoint, LoadedPart, ScoreOptions, SscHead};
 use proood_outputs::{FrameResults, OutputLayout, PreviewInputs, write_frame};
 use proood_runtime::message::{DType, MessageView};
 use proood_runtime::{Outgoing, Process, ProcessStage, StageError, wrap};
 use tch::{Device, Kind, Tensor};
 
+/// The SSC head of either network.
+enum Head {
+    Proood(LoadedPart<SscHead>),
+    Released(LoadedReleased<ReleasedHeader>),
+}
+
 /// The score stage.
 pub struct ScoreStage {
+    head: Head,
     dataset: Dataset,
     options: ScoreOptions,
     voxel_size: f64,
@@ -47,6 +60,8 @@ pub struct ScoreStage {
     out: OutputLayout,
     params: proood_labelling::CandidateParams,
     previews: bool,
+    /// Bins each frame's ECE (nothing is added to it).
+    ece: proood_metrics::EceAccumulator,
     /// Per sequence of the run: its name, reader (for previews' images), `P2 @ [Tr; 0 0 0 1]`
     /// and image size.
     sequences: Vec<(String, SequenceReader, Mat34, (u32, u32))>,
@@ -78,15 +93,21 @@ impl ScoreStage {
     /// Loads the prototypes (for EchoOOD's global score) and the score settings.
     pub fn new(cfg: &ResolvedPipeline) -> Result<ScoreStage, StageError> {
         let device = cfg.device(StageName::Score).map_err(fatal)?;
-        let prototypes = match AnyCheckpoint::read(&cfg.checkpoint).map_err(fatal)? {
-            AnyCheckpoint::Proood(c) => c.load_prototypes(device).map_err(fatal)?.for_scoring(),
+        let (head, prototypes) = match AnyCheckpoint::read(&cfg.checkpoint).map_err(fatal)? {
+            AnyCheckpoint::Proood(c) => (
+                Head::Proood(c.load_ssc_head(device).map_err(fatal)?),
+                c.load_prototypes(device).map_err(fatal)?.for_scoring(),
+            ),
             AnyCheckpoint::Released(c) => {
                 let output = c
                     .build(device, prefixes::SCORING, |p, r| {
                         Ok(ReleasedPrototypeModule::output(p, r))
                     })
                     .map_err(fatal)?;
-                scoring_prototypes(&output)
+                let header = c
+                    .build(device, prefixes::HEADER, ReleasedHeader::new)
+                    .map_err(fatal)?;
+                (Head::Released(header), scoring_prototypes(&output))
             }
         };
         let dataset = cfg.dataset().map_err(fatal)?;
@@ -97,7 +118,14 @@ impl ScoreStage {
             let camera = reader.calib().cam2_from_velo();
             sequences.push((plan.name.clone(), reader, camera, plan.image_size));
         }
+        // The metrics stage's ECE configuration, so that its bins add as its own would.
+        let run =
+            proood_metrics::RunConfig::for_dataset(&dataset, &cfg.radii_m, true).map_err(fatal)?;
+        let ece =
+            proood_metrics::EceAccumulator::new(proood_metrics::EceConfig::from_ssc(&run.ssc))
+                .map_err(fatal)?;
         Ok(ScoreStage {
+            head,
             dataset,
             options: cfg.score.clone(),
             voxel_size: cfg.model.voxel_size,
@@ -111,6 +139,7 @@ impl ScoreStage {
             out: cfg.output_layout(),
             params: cfg.outputs.candidate_params(),
             previews: cfg.outputs.previews,
+            ece,
             sequences,
         })
     }
@@ -135,22 +164,31 @@ impl Process for ScoreStage {
             .get(input.sequence() as usize)
             .ok_or_else(|| failed("sequence index out of range"))?;
         let frame_no = u32::try_from(input.frame()).map_err(failed)?;
-        let logits = wrap(input, LOGITS)?.to_device(self.device);
-        let features = if input.tensor(FEATURES).is_some() {
-            Some(wrap(input, FEATURES)?.to_device(self.device))
-        } else if input.tensor(HEAD_FEATURES).is_some() {
-            Some(upsample_features(
-                &wrap(input, HEAD_FEATURES)?.to_device(self.device),
-                self.label_grid,
-            ))
-        } else {
-            None
-        };
-        let hits = if self.options.needs_hits() {
+        let takes_hits = matches!(&self.head, Head::Proood(h) if h.takes_depth_hits());
+        let hits = if self.options.needs_hits() || takes_hits {
             Some(wrap(input, LABEL_HITS)?.to_device(self.device))
         } else {
             None
         };
+        // The head at the label grid, from the feature grid (as the backbone part's forward
+        // runs it): the upsampled features are EchoOOD's.
+        let (features, logits) = tch::no_grad(|| -> Result<(Tensor, Tensor), StageError> {
+            Ok(match &self.head {
+                Head::Proood(head) => {
+                    let refined = wrap(input, FEATURES)?.to_device(self.device).unsqueeze(0);
+                    let (up, logits) = head.forward(&refined, hits.as_ref().filter(|_| takes_hits));
+                    (up.squeeze_dim(0), logits.squeeze_dim(0))
+                }
+                Head::Released(header) => {
+                    let sdb = wrap(input, HEAD_FEATURES)?.to_device(self.device);
+                    let up = upsample_features(&sdb, self.label_grid);
+                    let logits = header.forward(&up);
+                    (up, logits)
+                }
+            })
+        })?;
+        let features = self.options.needs_features().then_some(features);
+        let hits = hits.filter(|_| self.options.needs_hits());
         let seen = if self.options.needs_seen() {
             Some(wrap(input, SEEN)?.to_device(self.device))
         } else {
@@ -212,32 +250,26 @@ impl Process for ScoreStage {
         if let Some(c) = scored_pred {
             out = out.values(SCORED_PRED, DType::U8, &[n], c);
         }
-        if gt.is_some() {
-            // Softmax over the classes, computed by libtorch directly into the loan.
-            let shape: Vec<u64> = logits.size().iter().map(|&d| d as u64).collect();
-            out = out.fill(PROBS, DType::F32, &shape, move |dst| {
-                let size = logits.size();
-                // SAFETY: `dst` is the probs slot: numel(logits) f32 values, 64-byte aligned,
-                // exclusively borrowed here; the wrapper is C-contiguous over exactly that slot
-                // and is dropped before the borrow ends.
-                let mut target = unsafe {
-                    Tensor::f_from_blob(dst.as_mut_ptr(), &size, &[], Kind::Float, Device::Cpu)
-                }
-                .map_err(failed)?;
-                tch::no_grad(|| -> Result<(), StageError> {
-                    if logits.device() == Device::Cpu {
-                        let _in_place = logits
-                            .f_softmax_int_out(&target, 0, Kind::Float)
-                            .map_err(failed)?;
-                    } else {
-                        // On a GPU: the softmax where it is computed, then one copy.
-                        target
-                            .f_copy_(&logits.f_softmax(0, Kind::Float).map_err(failed)?)
-                            .map_err(failed)?;
-                    }
-                    Ok(())
-                })
-            });
+        if let Some(gt) = gt {
+            let bins = tch::no_grad(|| -> Result<Vec<u8>, StageError> {
+                let probs = logits
+                    .f_softmax(0, Kind::Float)
+                    .and_then(|p| p.f_to_device(Device::Cpu))
+                    .and_then(|p| p.f_contiguous())
+                    .map_err(failed)?;
+                let n = probs.numel();
+                // SAFETY: `probs` is a contiguous float32 CPU tensor of `n` values, alive and
+                // unchanged while the slice is.
+                let values =
+                    unsafe { std::slice::from_raw_parts(probs.data_ptr() as *const f32, n) };
+                let s = logits.size();
+                let dims = [s[1] as usize, s[2] as usize, s[3] as usize];
+                let id = proood_outputs::frame_id(seq, frame_no);
+                let bins = self.ece.frame_bins(&id, dims, values, gt).map_err(failed)?;
+                Ok(bins.to_bytes())
+            })?;
+            let len = bins.len() as u64;
+            out = out.values(ECE_BINS, DType::U8, &[len], bins);
         }
         Ok(out)
     }

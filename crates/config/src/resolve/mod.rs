@@ -195,7 +195,6 @@ pub fn resolve(
         head_hits: model.facts.label_hits,
         depth_conflict: score.needs_hits(),
         seen: score.needs_seen(),
-        echo_features: score.needs_features(),
         mcap: mcap.is_some(),
         points: data.plans.iter().any(|p| p.depth == DepthSource::Points),
         network: model.facts.network,

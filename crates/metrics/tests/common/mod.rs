@@ -6,7 +6,7 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use proood_metrics::{FrameInput, RunAccumulator, RunConfig, RunMetrics, SpillConfig};
+use proood_metrics::{EceInput, FrameInput, RunAccumulator, RunConfig, RunMetrics, SpillConfig};
 use serde_json::{Value, json};
 
 /// splitmix64.
@@ -288,7 +288,7 @@ pub fn accumulate(
             gt: &f.gt,
             pred: &f.pred,
             scores: &f.scores,
-            probs: f.probs.as_deref(),
+            ece: f.probs.as_deref().map(EceInput::Probs),
         };
         acc.add_frame(&frame_id(i), input)
             .unwrap_or_else(|e| panic!("{}: frame {i}: {e}", case.name));

@@ -22,12 +22,60 @@ const SDB_DEPTH: usize = 3;
 #[derive(Debug)]
 pub struct ReleasedBackbone {
     sdb: Sdb,
-    norm: LayerNorm,
-    fc: Linear,
+    header: ReleasedHeader,
     grid: [i64; 3],
     label_grid: [i64; 3],
+}
+
+/// The SSC header alone (`pts_bbox_head.ssc_header.mlp_head.{0,1}`, [`super::prefixes::HEADER`]):
+/// LayerNorm(64) + Linear 64 -> K per voxel of the upsampled SDB output.
+#[derive(Debug)]
+pub struct ReleasedHeader {
+    norm: LayerNorm,
+    fc: Linear,
     classes: i64,
     device: Device,
+}
+
+impl ReleasedHeader {
+    /// Builds the header's variables under `root` (the checkpoint root).
+    pub fn new(root: &nn::Path, cfg: &ReleasedConfig) -> Result<ReleasedHeader> {
+        cfg.validate()?;
+        let mh = root / "pts_bbox_head" / "ssc_header" / "mlp_head";
+        Ok(ReleasedHeader {
+            norm: LayerNorm::new(&(&mh / "0"), HEAD_CHANNELS),
+            fc: Linear::new(&(&mh / "1"), HEAD_CHANNELS, cfg.num_classes),
+            classes: cfg.num_classes,
+            device: root.device(),
+        })
+    }
+
+    /// The header on features [64, X, Y, Z] (any strides; channels-last storage is the fast
+    /// case, as [`upsample_features`] gives): LayerNorm over the 64 channels and Linear per
+    /// voxel -> logits [K, X, Y, Z] float32, C order (class-major).
+    pub fn forward(&self, features: &Tensor) -> Tensor {
+        tch::no_grad(|| {
+            let s = features.size();
+            let rows = grid_rows(&features.to_device(self.device).to_kind(self.kind()));
+            let normed = self.norm.forward(&rows);
+            self.fc
+                .bias
+                .unsqueeze(1)
+                .addmm(&self.fc.weight, &normed.tr())
+                .view([self.classes, s[1], s[2], s[3]])
+                .to_kind(Kind::Float)
+        })
+    }
+
+    /// The kind it computes in (its weights').
+    pub fn kind(&self) -> Kind {
+        self.fc.weight.kind()
+    }
+
+    /// Number of classes K.
+    pub fn num_classes(&self) -> i64 {
+        self.classes
+    }
 }
 
 impl ReleasedBackbone {
@@ -36,7 +84,6 @@ impl ReleasedBackbone {
     pub fn new(root: &nn::Path, cfg: &ReleasedConfig) -> Result<ReleasedBackbone> {
         cfg.validate()?;
         let h = root / "pts_bbox_head";
-        let mh = &h / "ssc_header" / "mlp_head";
         Ok(ReleasedBackbone {
             sdb: Sdb::new(
                 &(&h / "sdb"),
@@ -44,12 +91,9 @@ impl ReleasedBackbone {
                 HEAD_CHANNELS,
                 SDB_DEPTH,
             ),
-            norm: LayerNorm::new(&(&mh / "0"), HEAD_CHANNELS),
-            fc: Linear::new(&(&mh / "1"), HEAD_CHANNELS, cfg.num_classes),
+            header: ReleasedHeader::new(root, cfg)?,
             grid: cfg.feature_grid(),
             label_grid: cfg.label_grid,
-            classes: cfg.num_classes,
-            device: root.device(),
         })
     }
 
@@ -79,7 +123,7 @@ impl ReleasedBackbone {
             ));
         }
         Ok(tch::no_grad(|| {
-            let f = |t: &Tensor| t.to_device(self.device).to_kind(self.kind());
+            let f = |t: &Tensor| t.to_device(self.header.device).to_kind(self.kind());
             let both = Tensor::cat(
                 &[
                     f(refined).reshape([EMBED, -1]),
@@ -96,32 +140,20 @@ impl ReleasedBackbone {
         }))
     }
 
-    /// The SSC header on header features [64, X, Y, Z] (any strides; channels-last storage
-    /// is the fast case): LayerNorm over the 64 channels and Linear per voxel -> logits
-    /// [K, X, Y, Z], C order (class-major).
+    /// The SSC header on header features [64, X, Y, Z] ([`ReleasedHeader::forward`]).
     pub fn header(&self, features: &Tensor) -> Tensor {
-        tch::no_grad(|| {
-            let s = features.size();
-            let rows = grid_rows(&features.to_device(self.device).to_kind(self.kind()));
-            let normed = self.norm.forward(&rows);
-            self.fc
-                .bias
-                .unsqueeze(1)
-                .addmm(&self.fc.weight, &normed.tr())
-                .view([self.classes, s[1], s[2], s[3]])
-                .to_kind(Kind::Float)
-        })
+        self.header.forward(features)
     }
 
     /// The kind the part computes in: float32, or bfloat16 once its var store is cast
     /// ([`super::LoadedReleased::at_precision`]); its outputs are float32 either way.
     pub fn kind(&self) -> Kind {
-        self.fc.weight.kind()
+        self.header.kind()
     }
 
     /// Number of classes K.
     pub fn num_classes(&self) -> i64 {
-        self.classes
+        self.header.num_classes()
     }
 }
 

@@ -52,6 +52,8 @@ pub mod prefixes {
     pub const BACKBONE: &[&str] = &["pts_bbox_head.sdb.", "pts_bbox_head.ssc_header."];
     /// What the score stage reads: the output prototypes.
     pub const SCORING: &[&str] = &["pts_bbox_head.output_prototype_module."];
+    /// The SSC header alone (the score stage runs it where its logits are consumed).
+    pub const HEADER: &[&str] = &["pts_bbox_head.ssc_header."];
 }
 
 /// Where an imported checkpoint came from.

@@ -46,7 +46,7 @@ pub mod sparse_block;
 pub mod unused_keys;
 pub mod view;
 
-pub use backbone::{ReleasedBackbone, upsample_features};
+pub use backbone::{ReleasedBackbone, ReleasedHeader, upsample_features};
 pub use camera::ReleasedCamera;
 pub use checkpoint::{LoadedReleased, ReleasedCheckpoint, Source};
 pub use config::{CalibrationSource, ReleasedConfig, TailTieBreak};
