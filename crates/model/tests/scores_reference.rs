@@ -1,6 +1,6 @@
 //! EchoOOD and the baselines against the independent numpy implementation
 //! `scripts/reference/score_ref.py` (float64; the released EchoOOD's class map and confidence
-//! on a float32 softmax, as released), to 1e-5, on cases with ties (in the logits and, within
+//! on a float32 softmax, as released), to 1e-6, on cases with ties (in the logits and, within
 //! float32 rounding, in the softmax), empty and single-voxel classes, zero prototypes, zero
 //! vectors, features of norms below 1e-4 and an all-empty grid.
 
@@ -10,7 +10,7 @@ use common::{max_abs_diff, read_npy, run_reference, write_npy};
 use proood_model::score::{self, CueNorm, EchoComponents, LogitCue, ScoreMethod, ScoreOptions};
 use tch::{Device, Kind, Tensor};
 
-const TOL: f64 = 1e-5;
+const TOL: f64 = 1e-6;
 
 /// Logits [K, X, Y, Z] whose arg-max follows `targets` (per voxel, C order) with margins that
 /// alternate between confident and ambiguous.

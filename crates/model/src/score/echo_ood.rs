@@ -26,9 +26,14 @@
 //! cosines' floor on the product of the norms, and each cue min-max over the frame's
 //! predicted-occupied voxels (empty voxels 0 in every cue; a flat cue 0).
 //!
-//! Memory: besides the inputs, one [K, N] float tensor at a time (the released softmax, then
-//! the one-hot of the confident voxels in its buffer; the matrix products of the cosines) and
-//! the [C, N] squares of the feature norms.
+//! On the CPU the released form runs as three fused passes over the voxels (`echo_fused`:
+//! the same decisions, the cues within about 2e-7 of the float64 reference); elsewhere, and
+//! for `CueNorm::Scene`, as the tensor form below.
+//!
+//! Memory of the tensor form: besides the inputs, one [K, N] float tensor at a time (the
+//! released softmax, then the one-hot of the confident voxels in its buffer; the matrix
+//! products of the cosines) and the [C, N] squares of the feature norms. The fused passes
+//! keep the softmax and a few float32 values a voxel.
 
 use tch::{Kind, Tensor};
 
@@ -208,6 +213,59 @@ fn per_class_minmax(lp_raw: &Tensor, groups: &Tensor, in_group: &Tensor, k: i64)
     ((lp_raw - &mn_i) / range.clamp_min(f64::MIN_POSITIVE)).where_self(&ok, &lp_raw.zeros_like())
 }
 
+/// The released form through the fused passes (`echo_fused`): `l` class-major [K, N], `x`
+/// [C, N], `p` [K-1, C], `pred` [N], all float32 / int64 on the CPU. `None` where they do not
+/// apply (more than 256 classes, a NaN), and the tensor form runs.
+fn fused_released(
+    l: &Tensor,
+    x: &Tensor,
+    p: &Tensor,
+    pred: &Tensor,
+    grid: [i64; 3],
+    opts: &ScoreOptions,
+) -> Option<EchoComponents> {
+    use super::echo_fused::{FusedInputs, cpu_f32, released};
+    let (k, c) = (l.size()[0], x.size()[0]);
+    if k > 256 {
+        return None;
+    }
+    let probs = l.softmax(0, Kind::Float);
+    // One row of C channels a voxel: free for channels-last features, a copy for C order.
+    let rows = x.tr().contiguous();
+    let table = Tensor::cat(
+        &[
+            Tensor::zeros([1, c], (Kind::Float, p.device())),
+            p.shallow_clone(),
+        ],
+        0,
+    );
+    let pred = pred.to_kind(Kind::Int64).contiguous();
+    // SAFETY: `pred` is a contiguous int64 CPU tensor of N values, alive while the slice is.
+    let pred_values =
+        unsafe { std::slice::from_raw_parts(pred.data_ptr() as *const i64, pred.numel()) };
+    let cues = released(
+        &FusedInputs {
+            logits: cpu_f32(l)?,
+            probs: cpu_f32(&probs)?,
+            rows: cpu_f32(&rows)?,
+            pred: pred_values,
+            prototypes: cpu_f32(&table)?,
+            classes: k as usize,
+            channels: c as usize,
+        },
+        opts.tau_conf,
+        opts.logit_cue,
+    )?;
+    let v = |values: &[f32]| Tensor::from_slice(values).view(grid);
+    Some(EchoComponents {
+        global: v(&cues.global),
+        local_proto: v(&cues.local_proto),
+        local_logit: v(&cues.local_logit),
+        fused: v(&cues.fused),
+        empty: Tensor::from_slice(&cues.empty).view(grid),
+    })
+}
+
 /// All components of EchoOOD.
 pub fn echo_ood_components(
     logits: &Tensor,
@@ -226,6 +284,19 @@ pub(crate) fn echo_ood_components_with(
     prototypes: &Tensor,
     opts: &ScoreOptions,
     predicted: Option<&Tensor>,
+) -> Result<EchoComponents> {
+    components(logits, features, prototypes, opts, predicted, true)
+}
+
+/// [`echo_ood_components_with`]; `fused`: the released form on the CPU through the fused
+/// passes (else the tensor form everywhere, which the tests compare them with).
+fn components(
+    logits: &Tensor,
+    features: &Tensor,
+    prototypes: &Tensor,
+    opts: &ScoreOptions,
+    predicted: Option<&Tensor>,
+    fused: bool,
 ) -> Result<EchoComponents> {
     let (l, grid) = flat_logits(logits)?;
     let k = l.size()[0];
@@ -259,9 +330,14 @@ pub(crate) fn echo_ood_components_with(
         }
         _ => predicted_classes(&l),
     };
+    let released = opts.cue_norm == CueNorm::Released;
+    if fused && released && dev == tch::Device::Cpu {
+        if let Some(c) = fused_released(&l, &x, &p, &pred, grid, opts) {
+            return Ok(c);
+        }
+    }
     let empty = pred.eq(0);
     let xn = column_norms(&x);
-    let released = opts.cue_norm == CueNorm::Released;
     let clamp = if released {
         CosClamp::PerNorm
     } else {
@@ -318,4 +394,122 @@ pub(crate) fn echo_ood_components_with(
         fused: v(fused),
         empty: v(empty),
     })
+}
+
+#[cfg(test)]
+mod fused_form {
+    use super::*;
+    use tch::Device;
+
+    /// The fused passes against the tensor form: every cue within 1e-6, the empty mask and
+    /// so the fusion's decisions equal, for both logit cues and both feature layouts, on a
+    /// grid of several chunks with confident and unsure voxels, ties, a zero prototype and a
+    /// class no voxel predicts.
+    /// Normal-ish values from a seeded generator of the test's own (libtorch's global one is
+    /// shared with the tests running beside this one).
+    fn noise(seed: u64, shape: &[i64]) -> Tensor {
+        let n: i64 = shape.iter().product();
+        let mut state = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+        let values: Vec<f32> = (0..n)
+            .map(|_| {
+                // Sum of four uniforms, centred: near-normal, unit variance.
+                let mut s = 0.0f32;
+                for _ in 0..4 {
+                    state ^= state << 13;
+                    state ^= state >> 7;
+                    state ^= state << 17;
+                    s += (state >> 40) as f32 / (1u64 << 24) as f32;
+                }
+                (s - 2.0) * 3f32.sqrt()
+            })
+            .collect();
+        Tensor::from_slice(&values).view(shape)
+    }
+
+    /// The fused passes give the same bytes on one thread as on the default pool.
+    fn same_on_any_thread_count(l: &Tensor, x: &Tensor, p: &Tensor, opts: &ScoreOptions) {
+        use crate::score::echo_fused::{FusedInputs, cpu_f32, released};
+        let (k, c) = (l.size()[0], x.size()[0]);
+        let l = l.reshape([k, -1]).contiguous();
+        let probs = l.softmax(0, Kind::Float);
+        let rows = x.reshape([c, -1]).tr().contiguous();
+        let table = Tensor::cat(
+            &[
+                Tensor::zeros([1, c], (Kind::Float, Device::Cpu)),
+                p.shallow_clone(),
+            ],
+            0,
+        );
+        let pred: Vec<i64> = Vec::try_from(&l.argmax(0, false)).unwrap();
+        let inputs = FusedInputs {
+            logits: cpu_f32(&l).unwrap(),
+            probs: cpu_f32(&probs).unwrap(),
+            rows: cpu_f32(&rows).unwrap(),
+            pred: &pred,
+            prototypes: cpu_f32(&table).unwrap(),
+            classes: k as usize,
+            channels: c as usize,
+        };
+        let run = || released(&inputs, opts.tau_conf, opts.logit_cue).unwrap();
+        let many = run();
+        let one = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .unwrap()
+            .install(run);
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<u32>>();
+        for (a, b) in [
+            (&one.fused, &many.fused),
+            (&one.global, &many.global),
+            (&one.local_proto, &many.local_proto),
+            (&one.local_logit, &many.local_logit),
+        ] {
+            assert_eq!(bits(a), bits(b), "the thread count changed the outputs");
+        }
+    }
+
+    #[test]
+    fn fused_passes_equal_the_tensor_form() {
+        for seed in 0..6 {
+            compare(seed);
+        }
+    }
+
+    fn compare(seed: u64) {
+        let (k, c, grid) = (20i64, 16i64, [32i64, 24, 30]);
+        let n = grid.iter().product::<i64>();
+        let o = (Kind::Float, Device::Cpu);
+        let bias = Tensor::zeros([k, 1, 1, 1], o).index_fill(0, &Tensor::from_slice(&[0i64]), 1.5);
+        let logits = (noise(seed, &[k, grid[0], grid[1], grid[2]]) * 2.0 + bias).round() / 2.0;
+        let _ = logits.get(7).fill_(-10.0);
+        let prototypes = noise(seed + 100, &[k - 1, c]);
+        let _ = prototypes.get(4).zero_();
+        let c_order = noise(seed + 200, &[c, grid[0], grid[1], grid[2]]);
+        let channels_last = crate::layers::channels_last(&c_order.unsqueeze(0)).squeeze_dim(0);
+        assert_eq!(channels_last.stride()[0], 1, "channels-last storage");
+        for cue in [LogitCue::Voxel, LogitCue::ClassMean] {
+            let opts = ScoreOptions {
+                logit_cue: cue,
+                ..ScoreOptions::default()
+            };
+            for features in [&c_order, &channels_last] {
+                let t = components(&logits, features, &prototypes, &opts, None, false).unwrap();
+                let f = components(&logits, features, &prototypes, &opts, None, true).unwrap();
+                assert!(f.empty.equal(&t.empty));
+                same_on_any_thread_count(&logits, features, &prototypes, &opts);
+                for (name, a, b) in [
+                    ("global", &f.global, &t.global),
+                    ("local_proto", &f.local_proto, &t.local_proto),
+                    ("local_logit", &f.local_logit, &t.local_logit),
+                    ("fused", &f.fused, &t.fused),
+                ] {
+                    let d = (a - b).abs().max().double_value(&[]);
+                    assert!(d <= 1e-5, "seed {seed}, {cue:?}: {name} differs by {d:e}");
+                    let spread = b.max().double_value(&[]) - b.min().double_value(&[]);
+                    assert!(spread > 0.1, "seed {seed}, {cue:?}: {name} is flat");
+                }
+            }
+        }
+        assert!(n > 4 * (1 << 12), "several chunks");
+    }
 }

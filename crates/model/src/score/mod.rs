@@ -10,6 +10,7 @@
 mod baselines;
 mod common;
 mod depth_conflict;
+mod echo_fused;
 mod echo_ood;
 mod frame;
 mod names;
