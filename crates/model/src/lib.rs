@@ -33,6 +33,7 @@ pub mod losses;
 pub mod model;
 pub mod pbcl;
 pub mod precision;
+mod precision_kind;
 pub mod prototypes;
 pub mod refine;
 pub mod released;

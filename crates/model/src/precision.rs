@@ -1,9 +1,10 @@
 //! The arithmetic a model stage computes in: float32 (the default, the golden tests' and the
 //! byte-identity checks' precision) or bfloat16 (weights and activations cast, for the GPU's
-//! tensor cores). Tensors between stages stay float32 either way.
+//! tensor cores). Tensors between stages stay float32 either way. (No libtorch here: the
+//! fuzz targets include this file with `pipeline.toml`'s sections; the tensor kind is in
+//! `precision_kind.rs`.)
 
 use serde::{Deserialize, Serialize};
-use tch::Kind;
 
 /// A model stage's compute precision (`precision` of `[stages.lift]`, `[stages.refine]`,
 /// `[stages.backbone]`; `proood infer --precision`).
@@ -26,14 +27,6 @@ impl Precision {
         match self {
             Precision::Fp32 => "fp32",
             Precision::Bf16 => "bf16",
-        }
-    }
-
-    /// The tensor kind computed in.
-    pub fn kind(self) -> Kind {
-        match self {
-            Precision::Fp32 => Kind::Float,
-            Precision::Bf16 => Kind::BFloat16,
         }
     }
 }
