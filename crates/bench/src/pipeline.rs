@@ -17,7 +17,8 @@
 //!   within 2 %);
 //! - memory: peak RSS (VmHWM, `profile.json` `peak_rss_bytes`) of every stage process for
 //!   10 N vs N frames of a small grid (64 x 64 x 8, 160 x 48 images, an untrained `tiny`
-//!   checkpoint made for that grid; goal: flat, ratio <= 1.05).
+//!   checkpoint made for that grid; goal: flat, ratio <= 1.05), three interleaved
+//!   repetitions of each so that noise can be told from growth.
 //!
 //! The pipeline section also gives the run's rate once full: frames after the slowest stage's
 //! first over the time between its first and last frame, from the run's `trace.json`.
@@ -630,51 +631,70 @@ pub fn memory(ctx: &Ctx) -> Result<Section> {
     )?;
     let model = ctx.work.join("tiny-64x64x8.safetensors");
     small_checkpoint(&data, &model)?;
-    let few = run_pipeline(
-        ctx,
-        &data,
-        &model,
-        &ctx.work.join("memory-few"),
-        "shm",
-        Some(format!("0..{n}").as_str()),
-    )?;
-    let many = run_pipeline(
-        ctx,
-        &data,
-        &model,
-        &ctx.work.join("memory-many"),
-        "shm",
-        None,
-    )?;
-    if few.frames != n as u64 || many.frames != 10 * n as u64 {
-        return Err(measurement(
-            "memory",
-            format!(
-                "runs did {} and {} frames, expected {n} and {}",
-                few.frames,
-                many.frames,
-                10 * n
-            ),
-        ));
+    // Interleaved repetitions, so that run-to-run noise can be told from growth.
+    let reps = if ctx.quick { 1 } else { 3 };
+    let (mut few, mut many) = (Vec::new(), Vec::new());
+    for rep in 0..reps {
+        let f = run_pipeline(
+            ctx,
+            &data,
+            &model,
+            &ctx.work.join(format!("memory-few-{rep}")),
+            "shm",
+            Some(format!("0..{n}").as_str()),
+        )?;
+        let m = run_pipeline(
+            ctx,
+            &data,
+            &model,
+            &ctx.work.join(format!("memory-many-{rep}")),
+            "shm",
+            None,
+        )?;
+        if f.frames != n as u64 || m.frames != 10 * n as u64 {
+            return Err(measurement(
+                "memory",
+                format!(
+                    "runs did {} and {} frames, expected {n} and {}",
+                    f.frames,
+                    m.frames,
+                    10 * n
+                ),
+            ));
+        }
+        few.push(f);
+        many.push(m);
     }
-    for (s, b) in many.stages.iter().zip(&few.stages) {
-        let mib = |x: u64| x as f64 / (1u64 << 20) as f64;
+    let mib = |x: u64| x as f64 / (1u64 << 20) as f64;
+    let peaks = |runs: &[RunFacts], stage: &str| -> Vec<f64> {
+        runs.iter()
+            .filter_map(|r| r.stages.iter().find(|s| s.name == stage))
+            .map(|s| mib(s.peak_rss_bytes))
+            .collect()
+    };
+    for s in &many[0].stages {
         sec.push(
             &s.name,
             Figure::new(
                 &format!("{} peak RSS, {} frames", s.name, 10 * n),
                 "MiB",
                 Better::Lower,
-                vec![mib(s.peak_rss_bytes)],
-                Some((format!("{n} frames").as_str(), vec![mib(b.peak_rss_bytes)])),
+                peaks(&many, &s.name),
+                Some((format!("{n} frames").as_str(), peaks(&few, &s.name))),
             )
             .map(|f| f.with_goal("flat (<= 1.05)", None, Some(1.05))),
         );
     }
+    let fps = |runs: &[RunFacts]| {
+        runs.iter()
+            .map(|r| format!("{:.1}", r.fps))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
     sec.notes.push(format!(
-        "fps {:.1} ({n} frames) and {:.1} ({} frames); one run each",
-        few.fps,
-        many.fps,
+        "fps {} ({n} frames) and {} ({} frames); {reps} repetition(s), interleaved",
+        fps(&few),
+        fps(&many),
         10 * n
     ));
     Ok(sec)
