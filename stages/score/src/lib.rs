@@ -11,8 +11,8 @@
 //! Loads only the checkpoint's SSC head and prototypes (the released network: its header and
 //! its output prototype module, every row).
 //!
-//! The logits and features are read in place. For a frame with ground truth the softmax is
-//! binned here ([`proood_metrics::EceAccumulator::frame_bins`]) and only the bins (about 3 KB)
+//! The logits and features are read in place. For a frame with ground truth the softmax
+//! (EchoOOD's, where it computed one from the network's logits) is binned here ([`proood_metrics::EceAccumulator::frame_bins`]) and only the bins (about 3 KB)
 //! go on, where the probabilities were 168 MB at 256 x 256 x 32 with 20 classes; the metrics
 //! stage adds them exactly. `gt` is carried on by the runtime.
 //!
@@ -202,7 +202,7 @@ impl Process for ScoreStage {
             seen: seen.as_ref(),
             voxel_size: self.voxel_size,
         };
-        let scored = score_frame(&inputs, &self.options).map_err(failed)?;
+        let mut scored = score_frame(&inputs, &self.options).map_err(failed)?;
         let pred: Vec<u8> = cpu_vec(&scored.classes, Kind::Uint8)?;
         let mut maps = Vec::with_capacity(scored.scores.len());
         for (m, s) in &scored.scores {
@@ -212,6 +212,11 @@ impl Process for ScoreStage {
             (true, Some(c)) => Some(cpu_vec::<u8>(&c, Kind::Uint8)?),
             _ => None,
         };
+        // ECE's softmax of the network's logits: EchoOOD's where it kept it.
+        let probs = input
+            .tensor(GT)
+            .is_some()
+            .then(|| tch::no_grad(|| scored.take_probs(&logits)));
         drop(scored);
 
         let gt = match input.tensor(GT) {
@@ -250,11 +255,10 @@ impl Process for ScoreStage {
         if let Some(c) = scored_pred {
             out = out.values(SCORED_PRED, DType::U8, &[n], c);
         }
-        if let Some(gt) = gt {
+        if let (Some(gt), Some(probs)) = (gt, probs) {
             let bins = tch::no_grad(|| -> Result<Vec<u8>, StageError> {
-                let probs = logits
-                    .f_softmax(0, Kind::Float)
-                    .and_then(|p| p.f_to_device(Device::Cpu))
+                let probs = probs
+                    .f_to_device(Device::Cpu)
                     .and_then(|p| p.f_contiguous())
                     .map_err(failed)?;
                 let n = probs.numel();

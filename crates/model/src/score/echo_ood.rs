@@ -57,6 +57,10 @@ pub struct EchoComponents {
     pub fused: Tensor,
     /// Predicted-empty voxels (bool).
     pub empty: Tensor,
+    /// The float32 softmax of the logits over the classes, class-major [K, X, Y, Z], when the
+    /// form that ran kept it (the fused passes do; the tensor form reuses its buffer): the
+    /// same values as `logits.softmax(0)`, for a caller that needs them too (ECE).
+    pub probs: Option<Tensor>,
 }
 
 /// One part of EchoOOD as a score of its own, for ablations of its cues.
@@ -263,6 +267,7 @@ fn fused_released(
         local_logit: v(&cues.local_logit),
         fused: v(&cues.fused),
         empty: Tensor::from_slice(&cues.empty).view(grid),
+        probs: Some(probs.view([k, grid[0], grid[1], grid[2]])),
     })
 }
 
@@ -393,6 +398,7 @@ fn components(
         local_logit: v(local_logit),
         fused: v(fused),
         empty: v(empty),
+        probs: None,
     })
 }
 

@@ -38,12 +38,23 @@ pub struct ScoredFrame {
     pub scores: Vec<(ScoreMethod, Tensor)>,
     /// The logits the scores saw, when the depth-conflict rule changed them.
     scored_logits: Option<Tensor>,
+    /// The network's softmax, when EchoOOD computed it from the network's own logits.
+    probs: Option<Tensor>,
 }
 
 impl ScoredFrame {
     /// The primary score (the first method's).
     pub fn primary(&self) -> &Tensor {
         &self.scores[0].1
+    }
+
+    /// The float32 softmax of the network's logits over the classes, [K, X, Y, Z]: EchoOOD's
+    /// when it computed it from them (no depth-conflict rule changed them), else computed
+    /// here; the same values either way.
+    pub fn take_probs(&mut self, logits: &Tensor) -> Tensor {
+        self.probs
+            .take()
+            .unwrap_or_else(|| logits.softmax(0, tch::Kind::Float))
     }
 
     /// The classes the scores saw, int64 [X, Y, Z], when the depth-conflict rule is on (the
@@ -99,6 +110,10 @@ pub fn score_frame(inputs: &ScoreInputs<'_>, opts: &ScoreOptions) -> Result<Scor
         } else {
             None
         };
+        let probs = match &components {
+            Some(c) if scored_logits.is_none() => c.probs.as_ref().map(Tensor::shallow_clone),
+            _ => None,
+        };
         let mut scores = Vec::with_capacity(opts.methods.len());
         for &m in &opts.methods {
             let part = match m {
@@ -124,6 +139,7 @@ pub fn score_frame(inputs: &ScoreInputs<'_>, opts: &ScoreOptions) -> Result<Scor
             classes,
             scores,
             scored_logits,
+            probs,
         })
     })
 }
