@@ -90,7 +90,8 @@ where
 }
 
 impl ScoreStage {
-    /// Loads the prototypes (for EchoOOD's global score) and the score settings.
+    /// Loads the SSC head and the prototypes (for EchoOOD's global score) and the score
+    /// settings.
     pub fn new(cfg: &ResolvedPipeline) -> Result<ScoreStage, StageError> {
         let device = cfg.device(StageName::Score).map_err(fatal)?;
         let (head, prototypes) = match AnyCheckpoint::read(&cfg.checkpoint).map_err(fatal)? {
