@@ -242,6 +242,13 @@ impl Backbone {
     /// what [`SscHead::forward`] takes. The pipeline's backbone stage sends this and the score
     /// stage runs the head ([`crate::Checkpoint::load_ssc_head`]).
     pub fn refined_features(&self, features: &Tensor) -> Result<Tensor> {
+        let f = self.unet_input(features)?;
+        Ok(tch::no_grad(|| self.unet(&f, false)))
+    }
+
+    /// F' [C, x, y, z] checked against the feature grid, as the U-Net takes it: float32
+    /// [1, C, x, y, z] on the part's device, channels-last storage.
+    fn unet_input(&self, features: &Tensor) -> Result<Tensor> {
         let [x, y, z] = self.grid;
         let c = self.channels;
         if features.size() != [c, x, y, z] {
@@ -251,15 +258,12 @@ impl Backbone {
                 features.size(),
             ));
         }
-        Ok(tch::no_grad(|| {
-            let f = channels_last(
-                &features
-                    .to_device(self.device)
-                    .to_kind(Kind::Float)
-                    .unsqueeze(0),
-            );
-            self.unet(&f, false)
-        }))
+        Ok(channels_last(
+            &features
+                .to_device(self.device)
+                .to_kind(Kind::Float)
+                .unsqueeze(0),
+        ))
     }
 
     /// Forward pass from F', I_tail and, when the head takes them
@@ -272,15 +276,8 @@ impl Backbone {
         hits: Option<&Tensor>,
         train: bool,
     ) -> Result<BackboneOutput> {
+        let f = self.unet_input(features)?;
         let [x, y, z] = self.grid;
-        let c = self.channels;
-        if features.size() != [c, x, y, z] {
-            return Err(shape_error(
-                "features",
-                format!("[{c}, {x}, {y}, {z}]"),
-                features.size(),
-            ));
-        }
         let ts = tail_indices.size();
         if ts.len() != 1 {
             return Err(shape_error("tail_indices", "[n]", ts));
@@ -297,12 +294,6 @@ impl Backbone {
                 ));
             }
         }
-        let f = channels_last(
-            &features
-                .to_device(self.device)
-                .to_kind(Kind::Float)
-                .unsqueeze(0),
-        );
         let refined = self.unet(&f, train);
         let (up, logits) = self.ssc_head.forward(&refined, label_hits.as_ref());
         let tail_logits = match &self.tail_head {
