@@ -198,7 +198,7 @@ impl RunAccumulator {
             .stage(&self.ssc.count_frame(frame_id, dims, gt, pred)?, 1)?;
         let ece = match (&self.ece, ece) {
             (Some(e), Some(EceInput::Probs(p))) => {
-                Some(e.stage(&e.count_frame(frame_id, dims, p, gt)?, 1)?)
+                Some(e.stage(&e.frame_bins(frame_id, dims, p, gt)?, 1)?)
             }
             (Some(e), Some(EceInput::Bins(bins))) => Some(e.stage(bins, 1)?),
             (Some(_), None) => {

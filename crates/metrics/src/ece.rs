@@ -410,7 +410,7 @@ impl EceAccumulator {
         probs: &[f32],
         gt: &[u8],
     ) -> Result<()> {
-        let bins = self.count_frame(frame, dims, probs, gt)?;
+        let bins = self.frame_bins(frame, dims, probs, gt)?;
         let staged = self.stage(&bins, 1)?;
         self.apply(staged);
         Ok(())
@@ -420,16 +420,6 @@ impl EceAccumulator {
     /// takes them. An accumulator of the same configuration adds them with the same result
     /// as adding the probabilities ([`crate::EceInput::Bins`]).
     pub fn frame_bins(
-        &self,
-        frame: &str,
-        dims: [usize; 3],
-        probs: &[f32],
-        gt: &[u8],
-    ) -> Result<EceFrame> {
-        self.count_frame(frame, dims, probs, gt)
-    }
-
-    pub(crate) fn count_frame(
         &self,
         frame: &str,
         dims: [usize; 3],
