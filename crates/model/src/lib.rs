@@ -20,6 +20,7 @@
 pub mod backbone;
 pub mod checkpoint;
 pub mod config;
+pub mod cpu_values;
 pub mod depth_rules;
 pub mod error;
 pub mod fixtures;

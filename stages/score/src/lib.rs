@@ -262,11 +262,9 @@ impl Process for ScoreStage {
                     .f_to_device(Device::Cpu)
                     .and_then(|p| p.f_contiguous())
                     .map_err(failed)?;
-                let n = probs.numel();
-                // SAFETY: `probs` is a contiguous float32 CPU tensor of `n` values, alive and
-                // unchanged while the slice is.
-                let values =
-                    unsafe { std::slice::from_raw_parts(probs.data_ptr() as *const f32, n) };
+                // SAFETY: `probs` lives to the end of this closure and nothing writes to it.
+                let values = unsafe { proood_model::cpu_values::cpu_values::<f32>(&probs) }
+                    .ok_or_else(|| failed("the softmax is not a contiguous float32 CPU tensor"))?;
                 let s = logits.size();
                 let dims = [s[1] as usize, s[2] as usize, s[3] as usize];
                 let id = proood_outputs::frame_id(seq, frame_no);

@@ -20,7 +20,6 @@
 //! decisions (class maps, confidence, empty voxels) are the tensor form's exactly.
 
 use rayon::prelude::*;
-use tch::{Device, Kind, Tensor};
 
 use super::LogitCue;
 use super::common::COS_EPS;
@@ -393,14 +392,4 @@ pub(crate) fn released(inp: &FusedInputs<'_>, tau_conf: f64, cue: LogitCue) -> O
             }
         });
     Some(out)
-}
-
-/// A float32 CPU tensor's values, when it is contiguous.
-pub(crate) fn cpu_f32(t: &Tensor) -> Option<&[f32]> {
-    if t.kind() != Kind::Float || t.device() != Device::Cpu || !t.is_contiguous() {
-        return None;
-    }
-    // SAFETY: a contiguous float32 CPU tensor of numel values; the slice borrows `t`, which
-    // the caller keeps alive and unchanged (under no_grad) while it is used.
-    Some(unsafe { std::slice::from_raw_parts(t.data_ptr() as *const f32, t.numel()) })
 }

@@ -228,7 +228,8 @@ fn fused_released(
     grid: [i64; 3],
     opts: &ScoreOptions,
 ) -> Option<EchoComponents> {
-    use super::echo_fused::{FusedInputs, cpu_f32, released};
+    use super::echo_fused::{FusedInputs, released};
+    use crate::cpu_values::cpu_values;
     let (k, c) = (l.size()[0], x.size()[0]);
     if k > 256 {
         return None;
@@ -244,16 +245,15 @@ fn fused_released(
         0,
     );
     let pred = pred.to_kind(Kind::Int64).contiguous();
-    // SAFETY: `pred` is a contiguous int64 CPU tensor of N values, alive while the slice is.
-    let pred_values =
-        unsafe { std::slice::from_raw_parts(pred.data_ptr() as *const i64, pred.numel()) };
+    // SAFETY: these tensors live until the end of this function and nothing writes to them
+    // (no_grad, no in-place op) while `released` reads them.
     let cues = released(
         &FusedInputs {
-            logits: cpu_f32(l)?,
-            probs: cpu_f32(&probs)?,
-            rows: cpu_f32(&rows)?,
-            pred: pred_values,
-            prototypes: cpu_f32(&table)?,
+            logits: unsafe { cpu_values(l) }?,
+            probs: unsafe { cpu_values(&probs) }?,
+            rows: unsafe { cpu_values(&rows) }?,
+            pred: unsafe { cpu_values(&pred) }?,
+            prototypes: unsafe { cpu_values(&table) }?,
             classes: k as usize,
             channels: c as usize,
         },
@@ -434,7 +434,8 @@ mod fused_form {
 
     /// The fused passes give the same bytes on one thread as on the default pool.
     fn same_on_any_thread_count(l: &Tensor, x: &Tensor, p: &Tensor, opts: &ScoreOptions) {
-        use crate::score::echo_fused::{FusedInputs, cpu_f32, released};
+        use crate::cpu_values::cpu_values;
+        use crate::score::echo_fused::{FusedInputs, released};
         let (k, c) = (l.size()[0], x.size()[0]);
         let l = l.reshape([k, -1]).contiguous();
         let probs = l.softmax(0, Kind::Float);
@@ -447,12 +448,13 @@ mod fused_form {
             0,
         );
         let pred: Vec<i64> = Vec::try_from(&l.argmax(0, false)).unwrap();
+        // SAFETY: the tensors outlive `inputs` and nothing writes to them.
         let inputs = FusedInputs {
-            logits: cpu_f32(&l).unwrap(),
-            probs: cpu_f32(&probs).unwrap(),
-            rows: cpu_f32(&rows).unwrap(),
+            logits: unsafe { cpu_values(&l) }.unwrap(),
+            probs: unsafe { cpu_values(&probs) }.unwrap(),
+            rows: unsafe { cpu_values(&rows) }.unwrap(),
             pred: &pred,
-            prototypes: cpu_f32(&table).unwrap(),
+            prototypes: unsafe { cpu_values(&table) }.unwrap(),
             classes: k as usize,
             channels: c as usize,
         };
