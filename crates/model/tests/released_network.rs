@@ -19,9 +19,9 @@ use std::path::Path;
 use common::released::{self as fixture, npy, read_calib};
 use proood_model::released::checkpoint::prefixes;
 use proood_model::released::{
-    self, BackboneOut, LiftInputs, ReleasedBackbone, ReleasedCheckpoint, ReleasedConfig,
-    ReleasedLift, ReleasedPrototypeModule, ReleasedRefine, Source, scoring_prototypes,
-    upsample_features,
+    self, BackboneOut, LiftInputs, LoadedReleased, ReleasedBackbone, ReleasedCheckpoint,
+    ReleasedConfig, ReleasedLift, ReleasedPrototypeModule, ReleasedRefine, Source,
+    scoring_prototypes, upsample_features,
 };
 use proood_model::score::{ScoreInputs, score_frame};
 use proood_model::{Precision, ScoreMethod, ScoreOptions};
@@ -53,19 +53,8 @@ struct Forward {
 fn import_and_run(raw: &Path, preset: &str, dir: &Path, inputs: &LiftInputs<'_>) -> Forward {
     let cfg = ReleasedConfig::preset(preset).unwrap();
     let ck = import_into(raw, &cfg, dir);
-    let dev = Device::Cpu;
-    let lift = ck.build(dev, prefixes::LIFT, ReleasedLift::new).unwrap();
-    let refine = ck
-        .build(dev, prefixes::REFINE, ReleasedRefine::new)
-        .unwrap();
-    let backbone = ck
-        .build(dev, prefixes::BACKBONE, ReleasedBackbone::new)
-        .unwrap();
-    let output = ck
-        .build(dev, prefixes::SCORING, |p, c| {
-            Ok(ReleasedPrototypeModule::output(p, c))
-        })
-        .unwrap();
+    let (lift, refine, backbone) = model_parts(&ck, Precision::Fp32);
+    let output = scoring_part(&ck);
     let lifted = lift.forward(inputs).unwrap();
     let refined = refine.forward(&lifted).unwrap();
     let out = backbone
@@ -77,6 +66,42 @@ fn import_and_run(raw: &Path, preset: &str, dir: &Path, inputs: &LiftInputs<'_>)
         echo,
         classes,
     }
+}
+
+/// The lift, refine and backbone parts of `ck`, built by their key prefixes (as the stages
+/// build them) and computing in `precision`.
+fn model_parts(
+    ck: &ReleasedCheckpoint,
+    precision: Precision,
+) -> (
+    LoadedReleased<ReleasedLift>,
+    LoadedReleased<ReleasedRefine>,
+    LoadedReleased<ReleasedBackbone>,
+) {
+    let dev = Device::Cpu;
+    let parts = (
+        ck.build(dev, prefixes::LIFT, ReleasedLift::new)
+            .unwrap()
+            .at_precision(precision),
+        ck.build(dev, prefixes::REFINE, ReleasedRefine::new)
+            .unwrap()
+            .at_precision(precision),
+        ck.build(dev, prefixes::BACKBONE, ReleasedBackbone::new)
+            .unwrap()
+            .at_precision(precision),
+    );
+    for kind in [parts.0.kind(), parts.1.kind(), parts.2.kind()] {
+        assert_eq!(kind, precision.kind(), "the parts compute in {precision}");
+    }
+    parts
+}
+
+/// The output prototype module of `ck` (what the score stage reads).
+fn scoring_part(ck: &ReleasedCheckpoint) -> LoadedReleased<ReleasedPrototypeModule> {
+    ck.build(Device::Cpu, prefixes::SCORING, |p, c| {
+        Ok(ReleasedPrototypeModule::output(p, c))
+    })
+    .unwrap()
 }
 
 /// Imports `raw` (read_pth.py's output) as `cfg` into `dir` and reads the imported file.
@@ -253,31 +278,9 @@ fn bf16_parts_stay_close_to_float32() {
     let image = image_chw(&fx.image);
     let depth = Tensor::read_npy(&fx.depth).unwrap();
     let inputs = frame_inputs(&image, &depth, &fx.calib);
-    let dev = Device::Cpu;
-    let at = |p: Precision| {
-        let parts = (
-            ck.build(dev, prefixes::LIFT, ReleasedLift::new)
-                .unwrap()
-                .at_precision(p),
-            ck.build(dev, prefixes::REFINE, ReleasedRefine::new)
-                .unwrap()
-                .at_precision(p),
-            ck.build(dev, prefixes::BACKBONE, ReleasedBackbone::new)
-                .unwrap()
-                .at_precision(p),
-        );
-        for kind in [parts.0.kind(), parts.1.kind(), parts.2.kind()] {
-            assert_eq!(kind, p.kind(), "the parts compute in {p}");
-        }
-        parts
-    };
-    let (lift32, refine32, backbone32) = at(Precision::Fp32);
-    let (lift16, refine16, backbone16) = at(Precision::Bf16);
-    let output = ck
-        .build(dev, prefixes::SCORING, |p, c| {
-            Ok(ReleasedPrototypeModule::output(p, c))
-        })
-        .unwrap();
+    let (lift32, refine32, backbone32) = model_parts(&ck, Precision::Fp32);
+    let (lift16, refine16, backbone16) = model_parts(&ck, Precision::Bf16);
+    let output = scoring_part(&ck);
 
     let l32 = lift32.forward(&inputs).unwrap();
     let l16 = lift16.forward(&inputs).unwrap();
