@@ -77,38 +77,16 @@ impl StereoRig {
 mod tests {
     use super::*;
 
-    const P2: [f64; 12] = [
-        718.856,
-        0.0,
-        607.1928,
-        45.38225,
-        0.0,
-        718.856,
-        185.2157,
-        -0.1130887,
-        0.0,
-        0.0,
-        1.0,
-        0.003779761,
-    ];
-    const P3: [f64; 12] = [
-        718.856,
-        0.0,
-        607.1928,
-        -337.2877,
-        0.0,
-        718.856,
-        185.2157,
-        2.369057,
-        0.0,
-        0.0,
-        1.0,
-        0.004915215,
-    ];
+    /// P2 and P3 of KITTI odometry sequence 00.
+    fn kitti() -> ([f64; 12], [f64; 12]) {
+        let c = proood_formats::calib::Calib::kitti_odometry_00();
+        (c.p[2], c.p[3])
+    }
 
     #[test]
     fn kitti_rig() {
-        let r = StereoRig::from_projections(&P2, &P3).unwrap();
+        let (p2, p3) = kitti();
+        let r = StereoRig::from_projections(&p2, &p3).unwrap();
         assert!((r.baseline - 0.5323).abs() < 1e-3, "{r:?}");
         assert_eq!(
             r.disparities_for(3.0),
@@ -124,15 +102,15 @@ mod tests {
         assert_eq!(r.depth(1.0, 80.0), 0.0, "beyond 80 m");
         // Swapped cameras, or another principal point, are refused.
         assert!(
-            StereoRig::from_projections(&P3, &P2)
+            StereoRig::from_projections(&p3, &p2)
                 .unwrap_err()
                 .to_string()
                 .contains("not to the right")
         );
-        let mut p3 = P3;
-        p3[2] += 20.0;
+        let mut shifted = p3;
+        shifted[2] += 20.0;
         assert!(
-            StereoRig::from_projections(&P2, &p3)
+            StereoRig::from_projections(&p2, &shifted)
                 .unwrap_err()
                 .to_string()
                 .contains("principal point")
