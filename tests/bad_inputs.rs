@@ -993,3 +993,64 @@ fn precision_outside_what_a_stage_computes_in_is_refused() {
     }
     assert!(!out.exists());
 }
+
+#[test]
+fn replicas_of_a_stage_that_runs_once_or_out_of_range_are_refused() {
+    let f = fixture();
+    let dir = scratch("bad-replicas");
+    let out = dir.join("out");
+    let base = [
+        "--data",
+        f.data.to_str().unwrap(),
+        "--model",
+        f.model.to_str().unwrap(),
+        "--sequences",
+        "07",
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    for (flag, needles) in [
+        (
+            "decode=2",
+            &["`--replicas`", "decode stage runs as one process", "Fix:"][..],
+        ),
+        ("metrics=3", &["accumulates the whole run", "Fix:"][..]),
+        (
+            "scor=2",
+            &[
+                "`scor` is not a stage",
+                "depth, lift, refine, backbone, score",
+            ][..],
+        ),
+        ("score=0", &["1..=64", "Fix:"][..]),
+        ("score", &["STAGE=N", "--replicas score=2"][..]),
+    ] {
+        let o = proood(&[&["run", "--replicas", flag], base.as_slice()].concat());
+        let stderr = failed(&o, flag);
+        for n in needles {
+            assert!(
+                stderr.contains(n),
+                "--replicas {flag}: no {n:?} in\n{stderr}"
+            );
+        }
+    }
+    for (text, needles) in [
+        (
+            "[stages.lift]\nreplicas = 0\n",
+            &["`stages.lift.replicas`", "1..=64", "line"][..],
+        ),
+        (
+            "[stages.decode]\nreplicas = 2\n",
+            &["stages.decode", "replicas", "threads", "prefetch"][..],
+        ),
+    ] {
+        let toml = dir.join("p.toml");
+        std::fs::write(&toml, text).unwrap();
+        let o = proood(&[&["run", toml.to_str().unwrap()], base.as_slice()].concat());
+        let stderr = failed(&o, text);
+        for n in needles {
+            assert!(stderr.contains(n), "{text}: no {n:?} in\n{stderr}");
+        }
+    }
+    assert!(!out.exists());
+}

@@ -1195,3 +1195,418 @@ fn shards_cover_the_run_and_their_states_merge_into_the_whole_runs_metrics() {
         "merged shards = the whole run"
     );
 }
+
+/// The replicas of the replicated run below: every way two neighbouring stages can pair up
+/// (1 -> 2 dealt, 2 -> 3, 3 -> 1 merged, 1 -> 2, 2 -> 1).
+const REPLICAS: [&str; 6] = [
+    "--replicas",
+    "lift=2",
+    "--replicas",
+    "refine=3",
+    "--replicas",
+    "score=2",
+];
+
+#[test]
+fn replicated_stages_write_the_bytes_of_infer_and_show_each_replica() {
+    let _turn = serial();
+    let f = fixture();
+    let dir = scratch("replicas");
+    let (reference, shm, inproc) = (dir.join("infer"), dir.join("shm"), dir.join("inproc"));
+    infer(f, "00,07", &reference);
+    let out = proood_ok(
+        &[
+            run_args(f, shm.to_str().unwrap(), "00,07", "shm"),
+            REPLICAS.to_vec(),
+            vec!["--profile"],
+        ]
+        .concat(),
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("11 stage processes"), "{stdout}");
+    proood_ok(
+        &[
+            run_args(f, inproc.to_str().unwrap(), "00,07", "inproc"),
+            REPLICAS.to_vec(),
+        ]
+        .concat(),
+    );
+    let expected = frame_outputs(&reference);
+    assert_eq!(expected.len(), 18);
+    assert_same_files(&expected, &frame_outputs(&shm), "replicated shm vs infer");
+    assert_same_files(
+        &expected,
+        &frame_outputs(&inproc),
+        "replicated inproc vs infer",
+    );
+    let metrics = report_metrics(&reference);
+    assert_eq!(
+        report_metrics(&shm),
+        metrics,
+        "replicated shm report metrics"
+    );
+    assert_eq!(
+        report_metrics(&inproc),
+        metrics,
+        "replicated inproc report metrics"
+    );
+
+    // The profile: one entry and process per replica, frames dealt round-robin.
+    let p = profile(&shm);
+    assert_eq!(p["run"]["distinct_stage_processes"], 11, "{p}");
+    let stages = p["stages"].as_array().unwrap();
+    let of = |name: &str| -> Vec<&serde_json::Value> {
+        stages.iter().filter(|s| s["stage"] == name).collect()
+    };
+    for (name, replicas) in [
+        ("decode", 1),
+        ("depth", 1),
+        ("lift", 2),
+        ("refine", 3),
+        ("backbone", 1),
+        ("score", 2),
+        ("metrics", 1),
+    ] {
+        let r = of(name);
+        assert_eq!(r.len(), replicas, "{name}: {p}");
+        for (i, s) in r.iter().enumerate() {
+            assert_eq!(s["replica"], i, "{s}");
+            assert_eq!(s["replicas"], replicas, "{s}");
+            assert_eq!(
+                s["frames"],
+                6 / replicas,
+                "{name} replica {i} gets every {replicas}th frame: {s}"
+            );
+        }
+    }
+    let lanes: Vec<u64> = p["edges"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| e["lanes"].as_u64().unwrap())
+        .collect();
+    assert_eq!(lanes, [1, 2, 6, 3, 2, 2], "{p}");
+    let record: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(shm.join(".proood/run.json")).unwrap())
+            .unwrap();
+    for key in [
+        "decode", "lift.0", "lift.1", "refine.2", "score.1", "metrics",
+    ] {
+        assert!(record["stages"][key].is_u64(), "{key} in {record}");
+    }
+    // The trace: a track per replica, each frame's span on the replica that took it.
+    let trace: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(shm.join("trace.json")).unwrap()).unwrap();
+    let events = trace["traceEvents"].as_array().unwrap();
+    let track = |name: &str| {
+        events
+            .iter()
+            .find(|e| e["ph"] == "M" && e["name"] == "thread_name" && e["args"]["name"] == name)
+            .unwrap_or_else(|| panic!("no track {name}"))["tid"]
+            .clone()
+    };
+    let spans_of = |tid: &serde_json::Value| {
+        events
+            .iter()
+            .filter(|e| e["ph"] == "X" && &e["tid"] == tid)
+            .count()
+    };
+    assert_eq!(spans_of(&track("refine.1")), 2);
+    assert_eq!(spans_of(&track("score.0")), 3);
+    assert_eq!(events.iter().filter(|e| e["ph"] == "X").count(), 7 * 6);
+    let svg = std::fs::read_to_string(shm.join("timeline.svg")).unwrap();
+    assert!(
+        svg.contains(">refine.2</text>"),
+        "the timeline has a row per replica"
+    );
+}
+
+#[test]
+fn a_killed_replica_is_named_and_the_run_resumes_with_other_replicas() {
+    let _turn = serial();
+    let f = fixture();
+    let dir = scratch("kill-replica");
+    let reference = dir.join("infer");
+    infer(f, "09", &reference);
+    let out = dir.join("shm");
+    let args = run_args(f, out.to_str().unwrap(), "09", "shm");
+    let mut child = Command::new(PROOOD)
+        .args(&args)
+        .args(["--replicas", "score=2"])
+        .env("PROOOD_DEBUG_STAGE_DELAY_MS", "score=150")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let record = out.join(".proood/run.json");
+    let written = out.join("sequences/09/ood");
+    let count = || std::fs::read_dir(&written).map(|d| d.count()).unwrap_or(0);
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while !(record.is_file() && count() >= 2) {
+        assert!(
+            Instant::now() < deadline && child.try_wait().unwrap().is_none(),
+            "the run did not get going"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let run: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&record).unwrap()).unwrap();
+    let victim = run["stages"]["score.1"].as_u64().unwrap().to_string();
+    assert!(
+        Command::new("kill")
+            .args(["-9", &victim])
+            .status()
+            .unwrap()
+            .success()
+    );
+    let output = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(!output.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("stage `score.1`") && stderr.contains("signal 9 (SIGKILL)"),
+        "the replica is named:\n{stderr}"
+    );
+    for pid in run["stages"].as_object().unwrap().values() {
+        assert!(!alive(pid.as_u64().unwrap() as u32), "stage {pid} survived");
+    }
+    assert!(shm_files_of(run["run_id"].as_str().unwrap()).is_empty());
+    assert!(count() < 12, "the run was stopped in the middle");
+
+    // Resume with three replicas instead of two: the replicas are not part of the result.
+    proood_ok(&[args.clone(), vec!["--resume", "--replicas", "score=3"]].concat());
+    assert_same_files(
+        &frame_outputs(&reference),
+        &frame_outputs(&out),
+        "resumed replicated run vs infer",
+    );
+    assert_eq!(report_metrics(&out), report_metrics(&reference));
+    assert_eq!(report_run(&out)["frames_written"], 12);
+}
+
+#[test]
+fn merge_refuses_a_missing_a_doubled_a_foreign_or_an_unfinished_shard() {
+    let _turn = serial();
+    let f = fixture();
+    let dir = scratch("merge");
+    let reference = dir.join("infer");
+    infer(f, "00,07", &reference);
+    let out = dir.join("out");
+    let o = out.to_str().unwrap();
+    for shard in ["0/3", "1/3", "2/3"] {
+        proood_ok(&[run_args(f, o, "00,07", "inproc"), vec!["--shard", shard]].concat());
+    }
+    let refused = |args: &[&str], needles: &[&str]| {
+        let r = proood(&[&["merge"], args].concat());
+        let stderr = String::from_utf8_lossy(&r.stderr);
+        assert!(!r.status.success(), "merge {args:?} must fail");
+        for n in needles {
+            assert!(stderr.contains(n), "merge {args:?}: no {n:?} in\n{stderr}");
+        }
+        assert!(!out.join("report.json").exists() && !out.join("merge.json").exists());
+    };
+    // A missing shard.
+    let aside = dir.join("aside");
+    std::fs::rename(out.join("shard-2-of-3"), &aside).unwrap();
+    refused(&[o], &["shard 2 of 3", "missing", "--shard 2/3"]);
+    std::fs::rename(&aside, out.join("shard-2-of-3")).unwrap();
+    // One given twice.
+    let one = out.join("shard-1-of-3");
+    refused(
+        &[o, one.to_str().unwrap()],
+        &["shard 1 of 3", "given twice"],
+    );
+    // Shards of another configuration and of another model.
+    let other = dir.join("other");
+    let other_s = other.to_str().unwrap();
+    proood_ok(
+        &[
+            run_args(f, other_s, "00,07", "inproc"),
+            vec!["--shard", "1/3", "--candidates-threshold", "0.9"],
+        ]
+        .concat(),
+    );
+    let mixed = [
+        out.join("shard-0-of-3"),
+        other.join("shard-1-of-3"),
+        out.join("shard-2-of-3"),
+    ];
+    let mixed: Vec<&str> = mixed.iter().map(|p| p.to_str().unwrap()).collect();
+    refused(
+        &mixed,
+        &[
+            "shard 1 of 3",
+            "candidates_threshold",
+            "threshold 0.9",
+            "Fix:",
+        ],
+    );
+    let model = dir.join("copy.safetensors");
+    std::fs::copy(&f.model, &model).unwrap();
+    let mut args = run_args(f, other_s, "00,07", "inproc");
+    let m = args.iter().position(|a| *a == "--model").unwrap();
+    args[m + 1] = model.to_str().unwrap();
+    proood_ok(&[args, vec!["--shard", "1/3"]].concat());
+    refused(&mixed, &["shard 1 of 3", "checkpoint", "copy.safetensors"]);
+    // A shard of a run in another number of shards.
+    proood_ok(&[run_args(f, o, "00,07", "inproc"), vec!["--shard", "0/2"]].concat());
+    refused(&[o], &["shard 0 of 3", "run in 3 shards", "in 2"]);
+    std::fs::remove_dir_all(out.join("shard-0-of-2")).unwrap();
+    // A shard that did not finish.
+    let report = out.join("shard-0-of-3/report.json");
+    std::fs::rename(&report, dir.join("report.json")).unwrap();
+    refused(&[o], &["shard 0 of 3", "not finished", "--resume"]);
+    std::fs::rename(dir.join("report.json"), &report).unwrap();
+
+    // Every shard once: the whole run's report, as one run's.
+    let merged = proood_ok(&["merge", o]);
+    assert!(String::from_utf8_lossy(&merged.stdout).contains("3 shards, 6 frames"));
+    assert_eq!(
+        report_metrics(&out),
+        report_metrics(&reference),
+        "merged report"
+    );
+    assert_eq!(report_run(&out)["mode"], "merge");
+    assert_eq!(report_run(&out)["frames_written"], 6);
+    assert_same_files(
+        &frame_outputs(&reference),
+        &frame_outputs(&out),
+        "shards vs infer",
+    );
+    let status = proood_ok(&["status", o, "--json"]);
+    let s: serde_json::Value = serde_json::from_slice(&status.stdout).unwrap();
+    assert_eq!(
+        (s["complete"].clone(), s["merged"].clone()),
+        (true.into(), true.into()),
+        "{s}"
+    );
+}
+
+/// The values of `key: value` lines of a manifest, and the items of its `args:` lists.
+fn manifest(path: &str) -> (Vec<(String, String)>, Vec<String>) {
+    let text = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join(path)).unwrap();
+    let (mut keys, mut args, mut in_args) = (Vec::new(), Vec::new(), false);
+    for line in text.lines().filter(|l| !l.trim_start().starts_with('#')) {
+        let t = line.trim();
+        if let Some(list) = t.strip_prefix("args: [") {
+            args.extend(
+                list.trim_end_matches(']')
+                    .split(',')
+                    .map(|a| a.trim().to_owned()),
+            );
+        } else if t == "args:" {
+            in_args = true;
+        } else if in_args && t.starts_with("- ") {
+            args.push(t[2..].trim_matches('"').to_owned());
+        } else {
+            in_args = false;
+            if let Some((k, v)) = t.trim_start_matches("- ").split_once(": ") {
+                keys.push((k.to_owned(), v.trim_matches('"').to_owned()));
+            }
+        }
+    }
+    (keys, args)
+}
+
+#[test]
+fn the_kubernetes_indexed_job_and_its_merge_job_run_the_shards_and_merge_them() {
+    let _turn = serial();
+    let f = fixture();
+    let dir = scratch("kubernetes");
+    let (keys, args) = manifest("deploy/kubernetes/proood-shards.yaml");
+    let key = |k: &str| {
+        keys.iter()
+            .find(|(a, _)| a == k)
+            .map(|(_, v)| v.clone())
+            .unwrap_or_else(|| panic!("no {k}"))
+    };
+    assert_eq!(key("completionMode"), "Indexed");
+    let count = key("completions");
+    assert_eq!(
+        keys.iter()
+            .find(|(_, v)| *v == "JOB_COMPLETION_COUNT")
+            .map(|_| ()),
+        Some(())
+    );
+    assert_eq!(
+        key("value"),
+        count,
+        "JOB_COMPLETION_COUNT must equal completions"
+    );
+    assert_eq!(args[0], "run");
+    assert!(
+        args.windows(2).any(|w| w == ["--shard", "auto"]) && args.contains(&"--resume".to_owned()),
+        "{args:?}"
+    );
+    // The pod's command on the fixture: its paths mapped onto the test's folders.
+    let pipeline = dir.join("pipeline.toml");
+    std::fs::write(&pipeline, "").unwrap();
+    let out = dir.join("out");
+    let map = |a: &str| match a {
+        "/config/pipeline.toml" => pipeline.to_str().unwrap().to_owned(),
+        "/data/semantic-kitti" => f.data.to_str().unwrap().to_owned(),
+        "/out/run" => out.to_str().unwrap().to_owned(),
+        "08" => "10".to_owned(),
+        other => other.to_owned(),
+    };
+    let pod: Vec<String> = args.iter().map(|a| map(a)).collect();
+    let extra = [
+        "--model",
+        f.model.to_str().unwrap(),
+        "--frames",
+        "0..16",
+        "--transport",
+        "inproc",
+        "--threads",
+        "1",
+    ];
+    let n: u32 = count.parse().unwrap();
+    for index in 0..n {
+        let o = Command::new(PROOOD)
+            .args(&pod)
+            .args(extra)
+            .env("JOB_COMPLETION_INDEX", index.to_string())
+            .env("JOB_COMPLETION_COUNT", &count)
+            .output()
+            .unwrap();
+        assert!(
+            o.status.success(),
+            "pod {index}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        assert!(
+            out.join(format!("shard-{index}-of-{n}/shard.json"))
+                .is_file()
+        );
+    }
+    let (_, merge_args) = manifest("deploy/kubernetes/proood-merge.yaml");
+    assert_eq!(merge_args, ["merge", "/out/run"]);
+    let merge: Vec<String> = merge_args.iter().map(|a| map(a)).collect();
+    let m: Vec<&str> = merge.iter().map(String::as_str).collect();
+    proood_ok(&m);
+    let reference = dir.join("infer");
+    proood_ok(&[
+        "infer",
+        "--data",
+        f.data.to_str().unwrap(),
+        "--model",
+        f.model.to_str().unwrap(),
+        "--sequences",
+        "10",
+        "--frames",
+        "0..16",
+        "--out",
+        reference.to_str().unwrap(),
+        "--threads",
+        "1",
+    ]);
+    assert_eq!(
+        report_metrics(&out),
+        report_metrics(&reference),
+        "the merge job's report"
+    );
+    assert_same_files(
+        &frame_outputs(&reference),
+        &frame_outputs(&out),
+        "Indexed Job vs infer",
+    );
+}

@@ -28,6 +28,7 @@ pub fn run(args: InferArgs) -> Result<()> {
         pipeline: args.pipeline,
         transport: Some(Transport::Sequential),
         threads: Some(threads),
+        replicas: Vec::new(),
         profile: false,
         print_config: false,
     };

@@ -10,11 +10,14 @@ mod depth;
 mod eval;
 mod infer;
 mod mcap;
+mod merge;
 mod model;
 mod preview;
 pub mod run;
 mod score;
+mod slurm;
 mod stage;
+mod status;
 mod synth;
 mod train;
 
@@ -55,6 +58,12 @@ enum Command {
     Mcap(mcap::McapArgs),
     /// The streaming pipeline: seven stage processes over shared memory (pipeline.toml).
     Run(run::RunArgs),
+    /// The report of a sharded run: checks that every shard is there once, of one configuration, and complete, then merges them.
+    Merge(merge::MergeArgs),
+    /// Where a run stands, from its output folder: per shard frames done, fps, ETA, failed or stale shards.
+    Status(status::StatusArgs),
+    /// Slurm: submit a sharded run as a job array with a merge job, or resubmit its failed shards.
+    Slurm(slurm::SlurmArgs),
     /// Throughput, latency and memory figures against baselines of the same run (bench.json, bench.md).
     Bench(bench::BenchArgs),
     /// One process of the transport / pass-through benchmarks (started by `proood bench`).
@@ -86,6 +95,9 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Demo(a) => demo::run(a),
         Command::Mcap(a) => mcap::run(a),
         Command::Run(a) => run::run(a),
+        Command::Merge(a) => merge::run(a),
+        Command::Status(a) => status::run(a),
+        Command::Slurm(a) => slurm::run(a),
         Command::Stage(a) => stage::run(a),
         Command::Candidates(a) => candidates::run(a),
         Command::Calibrate(a) => calibrate::run(a),

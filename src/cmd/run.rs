@@ -36,7 +36,7 @@ pub struct PipelineArgs {
     /// Keep frames whose outputs are complete from an earlier run; compute the rest.
     #[arg(long)]
     pub resume: bool,
-    /// Run shard INDEX/COUNT of the frames (default: JOB_COMPLETION_INDEX/_COUNT or SLURM_ARRAY_TASK_ID/_COUNT when set).
+    /// Run shard INDEX/COUNT of the frames; `auto` (or no flag) takes it from a Slurm job array (SLURM_ARRAY_TASK_ID / _COUNT / _MIN) or a Kubernetes Indexed Job (JOB_COMPLETION_INDEX / _COUNT) when set.
     #[arg(long)]
     pub shard: Option<String>,
     /// What a frame that fails in a stage does; overrides run.on_frame_error.
@@ -83,6 +83,11 @@ pub struct RunArgs {
     /// libtorch threads of every model stage.
     #[arg(long)]
     pub threads: Option<usize>,
+    /// Run N processes of a stage (depth, lift, refine, backbone or score), frames dealt
+    /// round-robin and merged back in order; repeat for several stages; overrides
+    /// stages.<name>.replicas.
+    #[arg(long, value_name = "STAGE=N")]
+    pub replicas: Vec<String>,
     /// Also write timeline.svg and trace.json (Chrome trace) of the stages.
     #[arg(long)]
     pub profile: bool,
@@ -110,6 +115,7 @@ impl RunArgs {
             candidates_min_voxels: p.candidates_min_voxels,
             previews: p.previews,
             threads: self.threads,
+            replicas: self.replicas.clone(),
             device: p.device.clone(),
             precision: p.precision,
             profile: self.profile,
@@ -242,7 +248,7 @@ pub fn run(args: RunArgs) -> Result<()> {
 pub fn print_summary(r: &RunResult) {
     let cfg = &r.config;
     let s = &r.summary;
-    let frames = s.monitor.stages[StageName::Metrics.index()].frames;
+    let frames = s.monitor.frames_of(StageName::Metrics);
     let pids: std::collections::BTreeSet<u32> = s.outcome.reports.iter().map(|r| r.pid).collect();
     let how = match cfg.transport {
         Transport::Shm => format!("{} stage processes over shared memory", pids.len()),
@@ -300,7 +306,8 @@ pub fn print_summary(r: &RunResult) {
     }
 }
 
-fn print_headline(report: &Path) {
+/// The report's headline figures on one line (IoU, mIoU, AuROC), if it has them.
+pub fn print_headline(report: &Path) {
     let Ok(text) = std::fs::read_to_string(report) else {
         return;
     };

@@ -1,10 +1,10 @@
-//! `proood stage <name> --run-id ID --config FILE` (hidden): one stage of a `proood run` as
-//! its own process. `proood run` spawns seven of these; the stage's code lives in
+//! `proood stage <name> --replica K --run-id ID --config FILE` (hidden): one stage replica
+//! of a `proood run` as its own process. `proood run` spawns one of these per replica; the stage's code lives in
 //! `stages/<name>`, the process protocol (ready, start signal, events, exit codes) in
 //! `proood_pipeline::child`.
 
 use anyhow::{Context, Result};
-use proood_config::{ResolvedPipeline, StageName};
+use proood_config::{ResolvedPipeline, StageInstance, StageName};
 use proood_pipeline::child;
 use proood_pipeline::observe::Event;
 use proood_runtime::{Stage, StageError};
@@ -15,6 +15,9 @@ use std::path::PathBuf;
 pub struct StageArgs {
     /// decode, depth, lift, refine, backbone, score or metrics.
     pub name: String,
+    /// Which of the stage's replicas (from 0).
+    #[arg(long, default_value_t = 0)]
+    pub replica: usize,
     /// The run id (names the run's shared memory).
     #[arg(long)]
     pub run_id: String,
@@ -50,6 +53,18 @@ pub fn run(args: StageArgs) -> Result<()> {
             child::exit_now(child::EXIT_STAGE_FAILED)
         }
     };
-    let code = child::run(&cfg, name, &args.run_id, stage);
+    let replicas = cfg.replicas(name);
+    if args.replica >= replicas {
+        anyhow::bail!(
+            "stage {name}: --replica {} is not below the stage's {replicas} replica(s)",
+            args.replica
+        );
+    }
+    let me = StageInstance {
+        name,
+        replica: args.replica,
+        replicas,
+    };
+    let code = child::run(&cfg, me, &args.run_id, stage);
     child::exit_now(code)
 }

@@ -12,7 +12,9 @@
 //!   cores than stages; then the CPU seconds a frame of every stage and of all (target
 //!   <= 0.6 for `tiny`), and the roofline ratio: the model's analytic FLOPs (`proood model
 //!   info`) at this CPU's measured one-thread conv3d rate, over the CPU seconds a frame of
-//!   the model stages (lift, refine, backbone, score);
+//!   the model stages (lift, refine, backbone, score); and the same run with the slowest
+//!   stage at two replicas (`--replicas STAGE=2`) against `proood infer` with its default
+//!   threads;
 //! - transports: the same run over `--transport shm` vs `--transport inproc` (goal: shm
 //!   within 2 %);
 //! - memory: peak RSS (VmHWM, `profile.json` `peak_rss_bytes`) of every stage process for
@@ -70,12 +72,19 @@ pub struct StageFacts {
 }
 
 impl RunFacts {
-    /// The stage with the largest busy time per frame, and its fps alone.
+    /// The stage with the largest busy time per frame over its replicas (divided by their
+    /// number), and its fps alone: its frames over the mean busy time of its replicas.
     pub fn slowest(&self) -> Option<(String, f64)> {
-        self.stages
-            .iter()
-            .filter(|s| s.frames > 0 && s.busy_s > 0.0)
-            .map(|s| (s.name.clone(), s.frames as f64 / s.busy_s))
+        let mut names: Vec<&str> = self.stages.iter().map(|s| s.name.as_str()).collect();
+        names.dedup();
+        names
+            .into_iter()
+            .filter_map(|name| {
+                let of: Vec<&StageFacts> = self.stages.iter().filter(|s| s.name == name).collect();
+                let frames: u64 = of.iter().map(|s| s.frames).sum();
+                let busy: f64 = of.iter().map(|s| s.busy_s).sum::<f64>() / of.len() as f64;
+                (frames > 0 && busy > 0.0).then(|| (name.to_owned(), frames as f64 / busy))
+            })
             .min_by(|a, b| a.1.total_cmp(&b.1))
     }
 
@@ -104,6 +113,10 @@ pub struct Runs {
     pub shm: Vec<RunFacts>,
     /// `proood run --transport inproc` per repetition.
     pub inproc: Vec<RunFacts>,
+    /// The stage given two replicas (the slowest of the first shm run).
+    pub replicated_stage: String,
+    /// `proood run --transport shm --replicas <stage>=2` per repetition.
+    pub replicated: Vec<RunFacts>,
 }
 
 /// Runs `proood ARGS`, failing with the end of its stderr.
@@ -228,6 +241,7 @@ fn run_pipeline(
     out: &Path,
     transport: &str,
     frames: Option<&str>,
+    replicas: Option<&str>,
 ) -> Result<RunFacts> {
     let _ = std::fs::remove_dir_all(out);
     let file = empty_pipeline(ctx)?;
@@ -256,6 +270,9 @@ fn run_pipeline(
     ];
     if let Some(f) = frames {
         args.extend(["--frames", f]);
+    }
+    if let Some(r) = replicas {
+        args.extend(["--replicas", r]);
     }
     proood(ctx, &args)?;
     read_profile(Path::new(&out))
@@ -304,6 +321,8 @@ pub fn measure(ctx: &Ctx) -> Result<Runs> {
         conv3d_gflops: crate::model::conv3d_gflops(64, reps.max(2))?,
         shm: Vec::new(),
         inproc: Vec::new(),
+        replicated_stage: String::new(),
+        replicated: Vec::new(),
     };
     for rep in 0..reps {
         // Interleaved, so a change of the machine's load affects every run alike.
@@ -341,6 +360,7 @@ pub fn measure(ctx: &Ctx) -> Result<Runs> {
             &ctx.work.join(format!("run-shm-{rep}")),
             "shm",
             None,
+            None,
         )?);
         runs.inproc.push(run_pipeline(
             ctx,
@@ -349,6 +369,24 @@ pub fn measure(ctx: &Ctx) -> Result<Runs> {
             &ctx.work.join(format!("run-inproc-{rep}")),
             "inproc",
             None,
+            None,
+        )?);
+        if runs.replicated_stage.is_empty() {
+            runs.replicated_stage = runs.shm[0]
+                .slowest()
+                .map(|s| s.0)
+                .filter(|s| !["decode", "metrics"].contains(&s.as_str()))
+                .unwrap_or_else(|| "score".to_owned());
+        }
+        let replicas = format!("{}=2", runs.replicated_stage);
+        runs.replicated.push(run_pipeline(
+            ctx,
+            &data,
+            &ctx.model,
+            &ctx.work.join(format!("run-replicas-{rep}")),
+            "shm",
+            None,
+            Some(&replicas),
         )?);
     }
     Ok(runs)
@@ -434,6 +472,36 @@ pub fn pipeline_section(runs: &Runs) -> Section {
         )
         .map(|f| f.with_goal(">= 1.5 x proood infer", Some(1.5), None)),
     );
+    if !runs.replicated.is_empty() {
+        let stage = &runs.replicated_stage;
+        sec.push(
+            "replicas",
+            Figure::new(
+                &format!("proood run --replicas {stage}=2 fps (the slowest stage at two replicas)"),
+                "frames/s",
+                Better::Higher,
+                runs.replicated.iter().map(|r| r.fps).collect(),
+                Some((
+                    "proood infer, default threads (every core), same frames",
+                    runs.infer_default_fps.clone(),
+                )),
+            )
+            .map(|f| f.with_goal(">= 1.5 x proood infer", Some(1.5), None)),
+        );
+        sec.push(
+            "replicas-vs-one",
+            Figure::new(
+                &format!("proood run --replicas {stage}=2 fps"),
+                "frames/s",
+                Better::Higher,
+                runs.replicated.iter().map(|r| r.fps).collect(),
+                Some((
+                    "proood run, one replica a stage, same frames",
+                    runs.shm.iter().map(|r| r.fps).collect(),
+                )),
+            ),
+        );
+    }
     // CPU seconds a frame: every stage's and all of them, and the model stages' against
     // what the arithmetic needs at this CPU's conv3d rate.
     let per_frame = |r: &RunFacts, pick: &dyn Fn(&StageFacts) -> bool| -> Option<f64> {
@@ -642,6 +710,7 @@ pub fn memory(ctx: &Ctx) -> Result<Section> {
             &ctx.work.join(format!("memory-few-{rep}")),
             "shm",
             Some(format!("0..{n}").as_str()),
+            None,
         )?;
         let m = run_pipeline(
             ctx,
@@ -649,6 +718,7 @@ pub fn memory(ctx: &Ctx) -> Result<Section> {
             &model,
             &ctx.work.join(format!("memory-many-{rep}")),
             "shm",
+            None,
             None,
         )?;
         if f.frames != n as u64 || m.frames != 10 * n as u64 {
@@ -737,6 +807,19 @@ mod tests {
             None,
             "an inproc run has no per-stage CPU time"
         );
+        // "b" at two replicas of 2 frames each, 2 s busy each: its 4 frames in 2 s of the
+        // stream's time, 2 fps, below "a" (4 frames in 1.5 s).
+        let half = |busy_s| StageFacts {
+            frames: 2,
+            ..stage("b", busy_s, None)
+        };
+        let replicated = RunFacts {
+            fps: 1.0,
+            frames: 4,
+            stages: vec![stage("a", 1.5, None), half(2.0), half(2.0)],
+            steady_fps: None,
+        };
+        assert_eq!(replicated.slowest(), Some(("b".to_owned(), 2.0)));
     }
 
     #[test]

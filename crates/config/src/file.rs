@@ -260,6 +260,10 @@ pub struct DepthSection {
     pub threads: Option<usize>,
     /// `cpu`, `cuda` or `cuda:N` for the depth model. Default `cpu`.
     pub device: Option<String>,
+    /// Processes of this stage (threads with `transport = "inproc"`): frames are dealt
+    /// round-robin and merged back in frame order, so the outputs are the same bytes for any
+    /// count. Default 1; `proood infer` runs one.
+    pub replicas: Option<usize>,
 }
 
 /// `[stages.lift]`, `[stages.refine]`, `[stages.backbone]`, `[stages.score]`.
@@ -276,8 +280,13 @@ pub struct ModelStageSection {
     /// between stages; meant for GPUs). The score stage computes in float32.
     pub precision: Option<proood_model::Precision>,
     /// Frames that may wait in this stage's input queue (shared memory is preallocated for
-    /// them). Default 2.
+    /// them, per replica). Default 2.
     pub queue_depth: Option<usize>,
+    /// Processes of this stage (threads with `transport = "inproc"`), each with its own
+    /// copy of the stage's part of the model and `threads` libtorch threads: frames are
+    /// dealt round-robin and merged back in frame order, so the outputs are the same bytes
+    /// for any count. Default 1; `proood infer` runs one.
+    pub replicas: Option<usize>,
 }
 
 /// `[stages.metrics]`.

@@ -182,31 +182,47 @@ impl Fingerprint {
         let Ok(old) = serde_json::from_str::<Fingerprint>(&text) else {
             return Ok(());
         };
-        let diff = |what: &str, was: String, now: String| {
-            ConfigError::key(
+        match self.difference_from(&old) {
+            None => Ok(()),
+            Some(d) => Err(ConfigError::key(
                 "command line: ",
                 "--resume",
                 path.display(),
-                format!("the outputs were written with {what} {was}, this run uses {now}"),
+                format!(
+                    "the outputs were written with {} {}, this run uses {}",
+                    d.what, d.was, d.now
+                ),
                 "resume with the same settings, or write to a new --out (or drop --resume to recompute every frame)",
-            )
+            )),
+        }
+    }
+
+    /// The first setting that differs between `old` and this fingerprint, if any. Depth
+    /// sources are compared for the sequences both name.
+    pub fn difference_from(&self, old: &Fingerprint) -> Option<Difference> {
+        let diff = |what: &str, was: String, now: String| {
+            Some(Difference {
+                what: what.to_owned(),
+                was,
+                now,
+            })
         };
         if old.checkpoint != self.checkpoint
             || old.checkpoint_bytes != self.checkpoint_bytes
             || old.checkpoint_mtime_ns != self.checkpoint_mtime_ns
         {
-            return Err(diff(
+            return diff(
                 "checkpoint",
                 old.checkpoint.display().to_string(),
                 format!("{} (or it changed since)", self.checkpoint.display()),
-            ));
+            );
         }
         if old.dataset_root != self.dataset_root || old.descriptor != self.descriptor {
-            return Err(diff(
+            return diff(
                 "dataset",
                 format!("{} ({})", old.dataset_root.display(), old.descriptor),
                 format!("{} ({})", self.dataset_root.display(), self.descriptor),
-            ));
+            );
         }
         if old.methods != self.methods
             || old.logit_cue != self.logit_cue
@@ -224,14 +240,14 @@ impl Fingerprint {
                     conflict_rule(&f.depth_conflict)
                 )
             };
-            return Err(diff("score methods", show(&old), show(self)));
+            return diff("score methods", show(old), show(self));
         }
         if old.radii_m != self.radii_m {
-            return Err(diff(
+            return diff(
                 "metrics.radii_m",
                 format!("{:?}", old.radii_m),
                 format!("{:?}", self.radii_m),
-            ));
+            );
         }
         if old.candidates != self.candidates {
             let show = |c: Option<(f32, usize)>| {
@@ -239,24 +255,40 @@ impl Fingerprint {
                     format!("threshold {t}, min_voxels {n}")
                 })
             };
-            return Err(diff(
+            return diff(
                 "outputs.candidates_threshold / candidates_min_voxels",
                 show(old.candidates),
                 show(self.candidates),
-            ));
+            );
         }
         if let (Some(was), Some(now)) = (&old.depth, &self.depth) {
-            if was != now {
-                return Err(diff("depth", was.join(", "), now.join(", ")));
+            let sequence = |e: &String| e.split_once(": ").map(|(s, _)| s.to_owned());
+            for w in was {
+                if let Some(n) = now.iter().find(|n| sequence(n) == sequence(w))
+                    && n != w
+                {
+                    return diff("depth", w.clone(), n.clone());
+                }
             }
         }
-        if let (Some(was), Some(now)) = (&old.precision, &self.precision) {
-            if was != now {
-                return Err(diff("precision", was.join(", "), now.join(", ")));
-            }
+        if let (Some(was), Some(now)) = (&old.precision, &self.precision)
+            && was != now
+        {
+            return diff("precision", was.join(", "), now.join(", "));
         }
-        Ok(())
+        None
     }
+}
+
+/// A setting that differs between two fingerprints.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Difference {
+    /// Which (`checkpoint`, `score methods`, ...).
+    pub what: String,
+    /// In the older (or first) one.
+    pub was: String,
+    /// In this one.
+    pub now: String,
 }
 
 #[cfg(test)]

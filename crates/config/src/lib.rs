@@ -25,12 +25,13 @@ pub mod overrides;
 pub mod resolve;
 pub mod resolved;
 pub mod score_flags;
+pub mod shard_plan;
 pub mod shipped;
 
 pub use error::ConfigError;
 pub use overrides::Overrides;
 pub use resolved::{
     DepthSettings, DepthSource, McapOutput, OnFrameError, OutputSettings, ResolvedPipeline,
-    SequencePlan, Shard, StageName, StageSettings, Transport,
+    SequencePlan, Shard, StageInstance, StageName, StageSettings, Transport,
 };
 pub use score_flags::ScoreFlags;

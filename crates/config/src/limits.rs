@@ -71,12 +71,20 @@ pub fn check(
     let need: u64 = cfg
         .edges
         .iter()
-        .map(|e| edge_shm_bytes(e.depth, e.max_message_len))
+        .map(|e| edge_shm_bytes(e.depth, e.max_message_len) * cfg.lanes(e).len() as u64)
         .sum();
     let per_edge = || {
         cfg.edges
             .iter()
-            .map(|e| format!("{} {} x {}", e.name, e.depth, mb(e.max_message_len as u64)))
+            .map(|e| match cfg.lanes(e).len() {
+                1 => format!("{} {} x {}", e.name, e.depth, mb(e.max_message_len as u64)),
+                n => format!(
+                    "{} {n} lanes x {} x {}",
+                    e.name,
+                    e.depth,
+                    mb(e.max_message_len as u64)
+                ),
+            })
             .collect::<Vec<_>>()
             .join(", ")
     };
@@ -90,7 +98,7 @@ pub fn check(
                 mb(need),
                 mb(MAX_RUN_SHM_BYTES)
             ),
-            "lower the queue depths, or use --transport inproc",
+            "lower the queue depths or the replicas, or use --transport inproc",
         ));
     }
     let free = match env(FREE_BYTES_HOOK).and_then(|v| v.trim().parse::<u64>().ok()) {

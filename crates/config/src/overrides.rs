@@ -45,6 +45,8 @@ pub struct Overrides {
     pub device: Option<String>,
     /// `--precision`: compute precision of the lift, refine and backbone stages.
     pub precision: Option<proood_model::Precision>,
+    /// `--replicas STAGE=N`, each as given.
+    pub replicas: Vec<String>,
     /// `--profile`.
     pub profile: bool,
     /// `--mcap FILE`: record the run (one sequence) into this MCAP file.
@@ -81,7 +83,8 @@ pub fn shard_from(
     cli: Option<&str>,
     env: &dyn Fn(&str) -> Option<String>,
 ) -> Result<Option<Shard>, ConfigError> {
-    if let Some(v) = cli {
+    let auto = cli.is_some_and(|v| v.trim() == "auto");
+    if let Some(v) = cli.filter(|_| !auto) {
         return parse_shard("--shard", v).map(Some);
     }
     let pairs = [
@@ -131,6 +134,15 @@ pub fn shard_from(
         })?;
         return parse_shard(index_var, &format!("{i}/{}", num(count_var, &count)?)).map(Some);
     }
+    if auto {
+        return Err(ConfigError::key(
+            "command line: ",
+            "--shard",
+            "auto",
+            "neither SLURM_ARRAY_TASK_ID (a Slurm job array) nor JOB_COMPLETION_INDEX (a Kubernetes Indexed Job) is set",
+            "run it as a task of a job array or Indexed Job, or give the shard as --shard INDEX/COUNT",
+        ));
+    }
     Ok(None)
 }
 
@@ -148,6 +160,20 @@ mod tests {
         assert!(shard_from(Some("4/4"), &none).is_err());
         assert!(shard_from(Some("x"), &none).is_err());
         assert_eq!(shard_from(None, &none).unwrap(), None);
+        let e = shard_from(Some("auto"), &none).unwrap_err().to_string();
+        assert!(
+            e.contains("SLURM_ARRAY_TASK_ID") && e.contains("--shard INDEX/COUNT"),
+            "{e}"
+        );
+        let slurm = |k: &str| match k {
+            "SLURM_ARRAY_TASK_ID" => Some("1".to_owned()),
+            "SLURM_ARRAY_TASK_COUNT" => Some("3".to_owned()),
+            _ => None,
+        };
+        assert_eq!(
+            shard_from(Some("auto"), &slurm).unwrap(),
+            Some(Shard { index: 1, count: 3 })
+        );
         let k8s = |k: &str| match k {
             "JOB_COMPLETION_INDEX" => Some("2".to_owned()),
             "JOB_COMPLETION_COUNT" => Some("3".to_owned()),

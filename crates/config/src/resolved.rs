@@ -107,6 +107,42 @@ impl std::str::FromStr for StageName {
     }
 }
 
+fn one() -> usize {
+    1
+}
+
+/// One process (or thread) of a stage: the stage and which of its replicas.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub struct StageInstance {
+    /// The stage.
+    pub name: StageName,
+    /// 0-based replica.
+    pub replica: usize,
+    /// Replicas of the stage.
+    pub replicas: usize,
+}
+
+impl StageInstance {
+    /// The replica as the transports' lane rule sees it.
+    pub fn replica(self) -> proood_runtime::transport::Replica {
+        proood_runtime::transport::Replica {
+            index: self.replica,
+            count: self.replicas,
+        }
+    }
+}
+
+/// `score` for a stage of one replica, `score.1` for replica 1 of several.
+impl std::fmt::Display for StageInstance {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        if self.replicas <= 1 {
+            write!(f, "{}", self.name)
+        } else {
+            write!(f, "{}.{}", self.name, self.replica)
+        }
+    }
+}
+
 /// The edge name between two stages.
 pub fn edge_name(from: StageName, to: StageName) -> String {
     format!("{from}-{to}")
@@ -122,6 +158,32 @@ pub struct Shard {
     pub count: u32,
 }
 
+/// The frames of a whole run, every shard together: their number and a digest of the list.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct WholeRun {
+    /// Frames over all sequences.
+    pub frames: u64,
+    /// SHA-256 (hex) of `<sequence> <frame>` lines of every frame in stream order.
+    pub digest: String,
+}
+
+impl WholeRun {
+    /// Of `frames` ((sequence name, frame) in stream order).
+    pub fn of<'a>(frames: impl Iterator<Item = (&'a str, u32)>) -> WholeRun {
+        use sha2::Digest;
+        let mut hash = sha2::Sha256::new();
+        let mut n = 0;
+        for (seq, f) in frames {
+            hash.update(format!("{seq} {f}\n").as_bytes());
+            n += 1;
+        }
+        WholeRun {
+            frames: n,
+            digest: hash.finalize().iter().map(|b| format!("{b:02x}")).collect(),
+        }
+    }
+}
+
 /// Settings of one stage.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct StageSettings {
@@ -134,8 +196,11 @@ pub struct StageSettings {
     /// What a model stage computes in (float32 for the others).
     #[serde(default)]
     pub precision: proood_model::Precision,
-    /// Capacity of the input queue (0 for decode, which has none).
+    /// Capacity of the input queue (0 for decode, which has none), per replica.
     pub queue_depth: usize,
+    /// Processes (threads) of this stage; 1 for decode and metrics, and in `sequential`.
+    #[serde(default = "one")]
+    pub replicas: usize,
     /// decode: frames decoded ahead.
     pub prefetch: usize,
     /// depth: a TorchScript depth model instead of the precomputed maps.
@@ -218,6 +283,10 @@ pub struct ResolvedPipeline {
     pub resume: bool,
     /// The shard, if any.
     pub shard: Option<Shard>,
+    /// The frames of the whole run before the shard took its share (the same for every
+    /// shard of a run).
+    #[serde(default)]
+    pub whole_run: WholeRun,
     /// Dataset root.
     pub dataset_root: PathBuf,
     /// Descriptor: built-in name or absolute path of a `.toml`.
@@ -341,6 +410,41 @@ impl ResolvedPipeline {
     pub fn stage(&self, name: StageName) -> &StageSettings {
         // `stages` holds all seven in order (built by resolve).
         &self.stages[name.index()]
+    }
+
+    /// Every process (thread) of the run, in stream order: each stage's replicas in turn.
+    pub fn instances(&self) -> Vec<StageInstance> {
+        StageName::ALL
+            .into_iter()
+            .flat_map(|name| {
+                let replicas = self.replicas(name);
+                (0..replicas).map(move |replica| StageInstance {
+                    name,
+                    replica,
+                    replicas,
+                })
+            })
+            .collect()
+    }
+
+    /// Replicas of a stage.
+    pub fn replicas(&self, name: StageName) -> usize {
+        self.stage(name).replicas.max(1)
+    }
+
+    /// The lanes of an edge: `(upstream replica, downstream replica, lane name)`.
+    pub fn lanes(&self, edge: &EdgePlan) -> Vec<(usize, usize, String)> {
+        let (a, b) = (self.replicas(edge.from), self.replicas(edge.to));
+        proood_runtime::transport::lanes::lanes(a, b)
+            .into_iter()
+            .map(|(k, r)| {
+                (
+                    k,
+                    r,
+                    proood_runtime::transport::lanes::lane_name(&edge.name, a, b, (k, r)),
+                )
+            })
+            .collect()
     }
 
     /// The edge into a stage.

@@ -1,5 +1,5 @@
-//! The stage-process side of a shared-memory run (`proood stage <name> --run-id ID --config
-//! FILE`): create this stage's edges, say ready, wait for the start signal on stdin, run the
+//! The stage-process side of a shared-memory run (`proood stage <name> --replica K --run-id
+//! ID --config FILE`): create this stage replica's lanes of its edges, say ready, wait for the start signal on stdin, run the
 //! stage loop, report. Exit codes tell the orchestrator who is to blame:
 //!
 //! | code | meaning |
@@ -14,11 +14,12 @@ use std::time::Duration;
 
 use proood_runtime::stage::{FrameErrorPolicy, RunError, RunOptions, run_stage_with};
 use proood_runtime::transport::shm::{RunPaths, ShmPublisher, ShmSubscriber};
+use proood_runtime::transport::{Dealer, Merger};
 use proood_runtime::{EdgeConfig, Publisher, Stage, Subscriber, TransportError, WaitPolicy};
 
 use crate::observe::{Event, Observed, StageReport, peak_rss_bytes, set_run_started};
 use proood_config::edges::EdgePlan;
-use proood_config::{OnFrameError, ResolvedPipeline, StageName};
+use proood_config::{OnFrameError, ResolvedPipeline, StageInstance};
 
 /// Exit code: normal end.
 pub const EXIT_OK: i32 = 0;
@@ -118,16 +119,96 @@ pub fn describe(cfg: &ResolvedPipeline, e: &RunError) -> String {
     }
 }
 
-/// Runs `stage` as stage `name` of run `run_id` and returns the exit code (see the module
-/// docs). Every outcome is also reported as an [`Event`] on stdout.
+/// The input of stage replica `me` over its lanes `(upstream replica, subscriber)`: the one
+/// subscriber itself when neither end is replicated, else a [`Merger`] that takes the
+/// messages back in stream order.
+pub fn merged_input<S: Subscriber + 'static>(
+    cfg: &ResolvedPipeline,
+    me: StageInstance,
+    mut lanes: Vec<(usize, S)>,
+) -> Result<Option<Box<dyn Subscriber>>, TransportError> {
+    let Some(edge) = cfg.input_edge(me.name) else {
+        return Ok(None);
+    };
+    let upstream = cfg.replicas(edge.from);
+    if upstream == 1 && me.replicas == 1 && lanes.len() == 1 {
+        return Ok(lanes.pop().map(|(_, s)| Box::new(s) as Box<dyn Subscriber>));
+    }
+    Ok(Some(Box::new(Merger::new(
+        &edge.name,
+        me.replica(),
+        upstream,
+        lanes,
+    )?)))
+}
+
+/// The output of stage replica `me` over its lanes `(downstream replica, publisher)`: the one
+/// publisher itself when neither end is replicated, else a [`Dealer`] that deals the frames
+/// round-robin.
+pub fn dealt_output<P: Publisher + 'static>(
+    cfg: &ResolvedPipeline,
+    me: StageInstance,
+    mut lanes: Vec<(usize, P)>,
+) -> Result<Option<Box<dyn Publisher>>, TransportError> {
+    let Some(edge) = cfg.output_edge(me.name) else {
+        return Ok(None);
+    };
+    let downstream = cfg.replicas(edge.to);
+    if downstream == 1 && me.replicas == 1 && lanes.len() == 1 {
+        return Ok(lanes.pop().map(|(_, p)| Box::new(p) as Box<dyn Publisher>));
+    }
+    Ok(Some(Box::new(Dealer::new(
+        &edge.name,
+        me.replica(),
+        downstream,
+        lanes,
+    )?)))
+}
+
+/// Opens this replica's lanes of its input and output edges in shared memory.
+fn shm_edges(
+    cfg: &ResolvedPipeline,
+    me: StageInstance,
+    paths: &RunPaths,
+) -> Result<(Option<Box<dyn Subscriber>>, Option<Box<dyn Publisher>>), TransportError> {
+    let mut inputs = Vec::new();
+    if let Some(edge) = cfg.input_edge(me.name) {
+        for (k, r, lane) in cfg.lanes(edge) {
+            if r == me.replica {
+                inputs.push((
+                    k,
+                    ShmSubscriber::create(paths, &lane, &edge_config(cfg, edge))?,
+                ));
+            }
+        }
+    }
+    let mut outputs = Vec::new();
+    if let Some(edge) = cfg.output_edge(me.name) {
+        for (k, r, lane) in cfg.lanes(edge) {
+            if k == me.replica {
+                outputs.push((
+                    r,
+                    ShmPublisher::create(paths, &lane, &edge_config(cfg, edge))?,
+                ));
+            }
+        }
+    }
+    Ok((
+        merged_input(cfg, me, inputs)?,
+        dealt_output(cfg, me, outputs)?,
+    ))
+}
+
+/// Runs `stage` as the stage replica `me` of run `run_id` and returns the exit code (see the
+/// module docs). Every outcome is also reported as an [`Event`] on stdout.
 pub fn run(
     cfg: &ResolvedPipeline,
-    name: StageName,
+    me: StageInstance,
     run_id: &str,
     stage: Box<dyn Stage + '_>,
 ) -> i32 {
     let fail = |message: String, code: i32| {
-        eprintln!("proood stage {name}: {message}");
+        eprintln!("proood stage {me}: {message}");
         emit(&Event::Error { message });
         code
     };
@@ -135,19 +216,9 @@ pub fn run(
         Ok(p) => p,
         Err(e) => return fail(e.to_string(), EXIT_STAGE_FAILED),
     };
-    let input: Option<Box<dyn Subscriber>> = match cfg.input_edge(name) {
-        Some(edge) => match ShmSubscriber::create(&paths, &edge.name, &edge_config(cfg, edge)) {
-            Ok(s) => Some(Box::new(s)),
-            Err(e) => return fail(e.to_string(), EXIT_STAGE_FAILED),
-        },
-        None => None,
-    };
-    let output: Option<Box<dyn Publisher>> = match cfg.output_edge(name) {
-        Some(edge) => match ShmPublisher::create(&paths, &edge.name, &edge_config(cfg, edge)) {
-            Ok(p) => Some(Box::new(p)),
-            Err(e) => return fail(e.to_string(), EXIT_STAGE_FAILED),
-        },
-        None => None,
+    let (input, output) = match shm_edges(cfg, me, &paths) {
+        Ok(ends) => ends,
+        Err(e) => return fail(e.to_string(), EXIT_STAGE_FAILED),
     };
     let pid = std::process::id();
     emit(&Event::Ready { pid });
@@ -168,12 +239,13 @@ pub fn run(
             );
         }
     }
-    let mut observed = Observed::new(name, stage, Box::new(|e| emit(&e)));
+    let mut observed = Observed::new(me.name, stage, Box::new(|e| emit(&e)));
     match run_stage_with(&mut observed, input, output, &frame_policy(cfg)) {
         Ok(profile) => {
             emit(&Event::Done {
                 report: StageReport {
-                    stage: name,
+                    stage: me.name,
+                    replica: me.replica,
                     pid,
                     peak_rss_bytes: peak_rss_bytes(),
                     profile,

@@ -11,10 +11,13 @@ use std::time::{Duration, Instant};
 
 use crossbeam::channel::{bounded, unbounded};
 use proood_runtime::stage::run_stage_with;
-use proood_runtime::transport::inproc;
-use proood_runtime::{CancelFlag, Publisher, Stage, Subscriber};
+use proood_runtime::transport::inproc::{InprocPublisher, InprocSubscriber};
+use proood_runtime::transport::lanes::inproc_lanes;
+use proood_runtime::{CancelFlag, Stage};
 
-use crate::child::{describe, edge_config, frame_policy, is_neighbour_failure};
+use crate::child::{
+    dealt_output, describe, edge_config, frame_policy, is_neighbour_failure, merged_input,
+};
 use crate::error::PipelineError;
 use crate::monitor::Monitor;
 use crate::observe::{Event, Observed, StageReport, now_ns, peak_rss_bytes, set_run_started};
@@ -34,7 +37,44 @@ enum Ended {
     Neighbour(String),
 }
 
-/// Runs every stage of `cfg` as a thread (see the module docs).
+/// Every replica's lanes of every edge, by position in `cfg.instances()`.
+#[allow(clippy::type_complexity)]
+fn lanes_by_instance(
+    cfg: &ResolvedPipeline,
+    cancel: &CancelFlag,
+) -> Result<
+    (
+        Vec<Vec<(usize, InprocSubscriber)>>,
+        Vec<Vec<(usize, InprocPublisher)>>,
+    ),
+    PipelineError,
+> {
+    let instances = cfg.instances();
+    let position = |name: StageName, replica: usize| {
+        instances
+            .iter()
+            .position(|i| i.name == name && i.replica == replica)
+            .unwrap_or(0)
+    };
+    let mut inputs: Vec<Vec<_>> = instances.iter().map(|_| Vec::new()).collect();
+    let mut outputs: Vec<Vec<_>> = instances.iter().map(|_| Vec::new()).collect();
+    for e in &cfg.edges {
+        let mut c = edge_config(cfg, e);
+        c.wait.cancel = cancel.clone();
+        let (a, b) = (cfg.replicas(e.from), cfg.replicas(e.to));
+        let (publishers, subscribers) =
+            inproc_lanes(&e.name, a, b, &c).map_err(|e| PipelineError::Run(e.to_string()))?;
+        for (k, lanes) in publishers.into_iter().enumerate() {
+            outputs[position(e.from, k)] = lanes;
+        }
+        for (r, lanes) in subscribers.into_iter().enumerate() {
+            inputs[position(e.to, r)] = lanes;
+        }
+    }
+    Ok((inputs, outputs))
+}
+
+/// Runs every stage replica of `cfg` as a thread (see the module docs).
 pub fn run_threads(
     cfg: &ResolvedPipeline,
     factory: &Factory<'_>,
@@ -43,32 +83,24 @@ pub fn run_threads(
     tick: &mut dyn FnMut(&Monitor),
 ) -> Result<RunOutcome, PipelineError> {
     let cancel = CancelFlag::new();
-    let mut publishers: Vec<Option<inproc::InprocPublisher>> =
-        (0..StageName::ALL.len()).map(|_| None).collect();
-    let mut subscribers: Vec<Option<inproc::InprocSubscriber>> =
-        (0..StageName::ALL.len()).map(|_| None).collect();
-    for e in &cfg.edges {
-        let mut c = edge_config(cfg, e);
-        c.wait.cancel = cancel.clone();
-        let (p, s) = inproc::channel(&e.name, &c).map_err(|e| PipelineError::Run(e.to_string()))?;
-        publishers[e.from.index()] = Some(p);
-        subscribers[e.to.index()] = Some(s);
-    }
+    let instances = cfg.instances();
+    let (mut inputs, mut outputs) = lanes_by_instance(cfg, &cancel)?;
     let (events, incoming) = unbounded::<(usize, Event)>();
     let pid = std::process::id();
     let policy = frame_policy(cfg);
     std::thread::scope(|scope| {
         let mut go = Vec::new();
         let mut handles = Vec::new();
-        for (i, name) in StageName::ALL.into_iter().enumerate() {
+        for (i, me) in instances.iter().copied().enumerate() {
+            let name = me.name;
             let (go_tx, go_rx) = bounded::<u64>(1);
             go.push(go_tx);
-            let input = subscribers[i].take();
-            let output = publishers[i].take();
+            let input = std::mem::take(&mut inputs[i]);
+            let output = std::mem::take(&mut outputs[i]);
             let events = events.clone();
             let policy = policy.clone();
             let handle = std::thread::Builder::new()
-                .name(format!("stage-{name}"))
+                .name(format!("stage-{me}"))
                 .spawn_scoped(scope, move || {
                     let send = |e: Event| {
                         let _ = events.send((i, e));
@@ -93,13 +125,24 @@ pub fn run_threads(
                             let _ = sink.send((i, e));
                         }),
                     );
-                    let input = input.map(|s| Box::new(s) as Box<dyn Subscriber>);
-                    let output = output.map(|p| Box::new(p) as Box<dyn Publisher>);
+                    let ends = merged_input(cfg, me, input)
+                        .and_then(|i| Ok((i, dealt_output(cfg, me, output)?)));
+                    let (input, output) = match ends {
+                        Ok(ends) => ends,
+                        Err(e) => {
+                            let message = e.to_string();
+                            send(Event::Error {
+                                message: message.clone(),
+                            });
+                            return Ended::Failed(message);
+                        }
+                    };
                     match run_stage_with(&mut observed, input, output, &policy) {
                         Ok(profile) => {
                             send(Event::Done {
                                 report: StageReport {
                                     stage: name,
+                                    replica: me.replica,
                                     pid,
                                     peak_rss_bytes: peak_rss_bytes(),
                                     profile,
@@ -121,7 +164,7 @@ pub fn run_threads(
                     }
                 });
             match handle {
-                Ok(h) => handles.push((name, h)),
+                Ok(h) => handles.push((me, h)),
                 Err(e) => {
                     cancel.cancel();
                     return Err(PipelineError::Run(format!(
@@ -137,7 +180,7 @@ pub fn run_threads(
         let ready_by = Instant::now() + Duration::from_secs(cfg.watchdog_s);
         while !monitor.stages.iter().all(|s| s.ready) {
             if let Ok((i, e)) = incoming.recv_timeout(Duration::from_millis(50)) {
-                monitor.on_event(StageName::ALL[i], &e);
+                monitor.on_event(i, &e);
             }
             if handles.iter().any(|(_, h)| h.is_finished())
                 || interrupt.received().is_some()
@@ -163,7 +206,7 @@ pub fn run_threads(
         while !handles.iter().all(|(_, h)| h.is_finished()) {
             if let Ok((i, e)) = incoming.recv_timeout(Duration::from_millis(50)) {
                 let is_error = matches!(e, Event::Error { .. });
-                monitor.on_event(StageName::ALL[i], &e);
+                monitor.on_event(i, &e);
                 if is_error {
                     cancel.cancel();
                 }
@@ -178,15 +221,13 @@ pub fn run_threads(
             }
         }
         while let Ok((i, e)) = incoming.try_recv() {
-            monitor.on_event(StageName::ALL[i], &e);
+            monitor.on_event(i, &e);
         }
         let wall_s = started.elapsed().as_secs_f64();
         let mut own: Option<String> = None;
         let mut neighbour: Option<String> = None;
-        for (name, h) in handles {
-            let last = monitor.stages[name.index()]
-                .last_frame
-                .map(|f| monitor.frame_id(f));
+        for (i, (name, h)) in handles.into_iter().enumerate() {
+            let last = monitor.stages[i].last_frame.map(|f| monitor.frame_id(f));
             let last = last.map_or("it had not finished any frame".to_owned(), |f| {
                 format!("its last finished frame was {f}")
             });
@@ -217,7 +258,7 @@ pub fn run_threads(
             return Err(PipelineError::Run(m));
         }
         let mut reports = Vec::new();
-        for (name, s) in StageName::ALL.iter().zip(&monitor.stages) {
+        for (name, s) in instances.iter().zip(&monitor.stages) {
             reports.push(s.report.clone().ok_or_else(|| {
                 PipelineError::Run(format!("stage {name} ended without its report"))
             })?);

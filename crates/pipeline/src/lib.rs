@@ -10,7 +10,8 @@
 //!
 //! Around them: [`orchestrate`] (the run: output folder, fingerprint, the executor, the
 //! profile), [`observe`] (what a stage reports), [`monitor`] (progress), [`profile`]
-//! (`profile.json`, trace, timeline), [`signals`]. No stage depends on this crate.
+//! (`profile.json`, trace, timeline), [`progress`] (the progress file) and [`status`]
+//! (`proood status`), [`slurm`] (batch scripts), [`signals`]. No stage depends on this crate.
 
 #![deny(missing_docs)]
 
@@ -21,8 +22,11 @@ pub mod monitor;
 pub mod observe;
 pub mod orchestrate;
 pub mod profile;
+pub mod progress;
 pub mod sequential;
 pub mod signals;
+pub mod slurm;
+pub mod status;
 pub mod supervise;
 
 pub use error::PipelineError;

@@ -21,6 +21,9 @@ pub const LINE_PREFIX: &str = "@proood ";
 pub struct StageReport {
     /// The stage.
     pub stage: StageName,
+    /// Which of its replicas (0 when it has one).
+    #[serde(default)]
+    pub replica: usize,
     /// Its process id (the orchestrator's for `inproc`).
     pub pid: u32,
     /// Peak resident memory of the process (VmHWM), bytes.

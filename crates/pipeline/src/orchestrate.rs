@@ -7,9 +7,11 @@ use std::path::{Path, PathBuf};
 use crate::error::PipelineError;
 use crate::inproc::{Factory, run_threads};
 use crate::monitor::Monitor;
+use crate::progress::ProgressWriter;
 use crate::signals::Interrupt;
 use crate::supervise::{RunOutcome, cleanup, run_processes};
 use proood_config::fingerprint::Fingerprint;
+use proood_config::shard_plan::ShardPlan;
 use proood_config::{ResolvedPipeline, Transport};
 
 /// What a finished run gives back.
@@ -53,7 +55,21 @@ pub fn run(
     cfg.save(&config_file)?;
     Fingerprint::of(cfg).save(&Fingerprint::path(cfg))?;
     let names = cfg.sequences.iter().map(|s| s.name.clone()).collect();
-    let mut monitor = Monitor::new(cfg.frames_todo() as u64, names, cfg.profile);
+    let mut monitor = Monitor::new(
+        cfg.frames_todo() as u64,
+        names,
+        cfg.profile,
+        cfg.instances(),
+    );
+    if let Some(plan) = ShardPlan::of(cfg) {
+        plan.save(&cfg.run_dir)?;
+    }
+    let mut progress = ProgressWriter::start(cfg);
+    let mut tick = |m: &Monitor| {
+        progress.tick(m);
+        tick(m);
+    };
+    let tick: &mut dyn FnMut(&Monitor) = &mut tick;
     let outcome = match cfg.transport {
         Transport::Shm => run_processes(
             cfg,
@@ -72,6 +88,10 @@ pub fn run(
     // Every stage process is reaped by now: what a killed or failed writer left half-written
     // (a hidden temporary sibling) goes, so every file of the output folder is complete.
     remove_temp_files(&cfg.out);
+    progress.end(
+        monitor.frames_done(),
+        outcome.as_ref().err().map(|e| e.to_string()),
+    );
     let outcome = outcome?;
     crate::profile::write_all(cfg, &run_id, &outcome, &monitor)?;
     Ok(RunSummary {

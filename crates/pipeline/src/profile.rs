@@ -21,7 +21,7 @@ pub fn profile_json(
     outcome: &RunOutcome,
     monitor: &Monitor,
 ) -> serde_json::Value {
-    let frames = monitor.stages[StageName::Metrics.index()].frames;
+    let frames = monitor.frames_of(StageName::Metrics);
     let stages: Vec<serde_json::Value> = outcome
         .reports
         .iter()
@@ -30,6 +30,8 @@ pub fn profile_json(
             let edge_in = cfg.input_edge(r.stage);
             json!({
                 "stage": r.stage.as_str(),
+                "replica": r.replica,
+                "replicas": cfg.replicas(r.stage),
                 "pid": r.pid,
                 "frames": p.frames,
                 "frames_failed": p.frames_failed,
@@ -60,7 +62,7 @@ pub fn profile_json(
         .edges
         .iter()
         .map(
-            |e| json!({ "edge": e.name, "depth": e.depth, "max_message_bytes": e.max_message_len }),
+            |e| json!({ "edge": e.name, "depth": e.depth, "max_message_bytes": e.max_message_len, "lanes": cfg.lanes(e).len() }),
         )
         .collect();
     json!({
@@ -73,7 +75,8 @@ pub fn profile_json(
             "frames_skipped": monitor.failed_frames.len(),
             "fps": frames as f64 / outcome.wall_s.max(1e-9),
             "distinct_stage_processes": distinct_pids(outcome),
-            "slowest_stage": monitor.slowest().map(|(s, ms)| json!({ "stage": s.as_str(), "mean_busy_ms": ms })),
+            // Busy time a frame over the stage's replicas, divided by their number.
+            "slowest_stage": monitor.slowest().map(|(s, ms)| json!({ "stage": s.as_str(), "replicas": cfg.replicas(s), "busy_ms_per_frame": ms })),
         },
         "stages": stages,
         "edges": edges,
@@ -87,30 +90,31 @@ fn distinct_pids(outcome: &RunOutcome) -> usize {
     pids.len()
 }
 
-/// Chrome trace events: one complete event ("X") per stage and frame, one track per stage.
+/// Chrome trace events: one complete event ("X") per stage replica and frame, one track per
+/// stage replica (named `score`, or `score.0`, `score.1`, ... for a replicated stage).
 pub fn chrome_trace(outcome: &RunOutcome, monitor: &Monitor) -> serde_json::Value {
     let t0 = outcome.started_ns;
-    let pid_of = |s: StageName| outcome.reports.get(s.index()).map_or(0, |r| r.pid);
+    let pid_of = |i: usize| outcome.reports.get(i).map_or(0, |r| r.pid);
     let mut events = Vec::new();
-    for s in StageName::ALL {
-        events.push(json!({ "name": "thread_name", "ph": "M", "pid": pid_of(s), "tid": s.index(), "args": { "name": s.as_str() } }));
-        events.push(json!({ "name": "process_name", "ph": "M", "pid": pid_of(s), "tid": s.index(), "args": { "name": format!("proood stage {s}") } }));
+    for (i, s) in monitor.instances.iter().enumerate() {
+        events.push(json!({ "name": "thread_name", "ph": "M", "pid": pid_of(i), "tid": i, "args": { "name": s.to_string() } }));
+        events.push(json!({ "name": "process_name", "ph": "M", "pid": pid_of(i), "tid": i, "args": { "name": format!("proood stage {s}") } }));
     }
     for span in &monitor.spans {
         events.push(json!({
             "name": monitor.frame_id((span.sequence, span.frame)),
-            "cat": span.stage.as_str(),
+            "cat": monitor.instances[span.instance].name.as_str(),
             "ph": "X",
             "ts": span.start_ns.saturating_sub(t0) as f64 / 1e3,
             "dur": span.end_ns.saturating_sub(span.start_ns) as f64 / 1e3,
-            "pid": pid_of(span.stage),
-            "tid": span.stage.index(),
+            "pid": pid_of(span.instance),
+            "tid": span.instance,
         }));
     }
     json!({ "traceEvents": events, "displayTimeUnit": "ms" })
 }
 
-/// The timeline picture: one row per stage, one box per frame it worked on.
+/// The timeline picture: one row per stage replica, one box per frame it worked on.
 pub fn timeline_svg(outcome: &RunOutcome, monitor: &Monitor) -> String {
     let (left, width, row, top) = (90.0, 900.0, 26.0, 30.0);
     let t0 = outcome.started_ns as f64;
@@ -122,15 +126,16 @@ pub fn timeline_svg(outcome: &RunOutcome, monitor: &Monitor) -> String {
         .map_or(t0 + 1.0, |e| e as f64)
         .max(t0 + 1.0);
     let x = |t: u64| left + (t as f64 - t0).max(0.0) / (t1 - t0) * width;
-    let height = top + row * StageName::ALL.len() as f64 + 30.0;
+    let rows = monitor.instances.len();
+    let height = top + row * rows as f64 + 30.0;
     let mut svg = format!(
         "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{}\" height=\"{height}\" font-family=\"sans-serif\" font-size=\"12\">\n\
          <text x=\"{left}\" y=\"18\">proood run: stages over time ({:.2} s, one box per frame)</text>\n",
         left + width + 20.0,
         (t1 - t0) / 1e9
     );
-    for s in StageName::ALL {
-        let y = top + row * s.index() as f64;
+    for (i, s) in monitor.instances.iter().enumerate() {
+        let y = top + row * i as f64;
         let _ = writeln!(svg, "<text x=\"8\" y=\"{}\">{s}</text>", y + 17.0);
         let _ = writeln!(
             svg,
@@ -144,7 +149,7 @@ pub fn timeline_svg(outcome: &RunOutcome, monitor: &Monitor) -> String {
         "#4e79a7", "#f28e2b", "#59a14f", "#e15759", "#76b7b2", "#edc948", "#b07aa1", "#ff9da7",
     ];
     for span in &monitor.spans {
-        let y = top + row * span.stage.index() as f64 + 3.0;
+        let y = top + row * span.instance as f64 + 3.0;
         let (a, b) = (x(span.start_ns), x(span.end_ns));
         let colour = palette[(span.frame as usize + span.sequence as usize) % palette.len()];
         let _ = writeln!(
@@ -152,12 +157,12 @@ pub fn timeline_svg(outcome: &RunOutcome, monitor: &Monitor) -> String {
             "<rect x=\"{a:.2}\" y=\"{y}\" width=\"{:.2}\" height=\"{}\" fill=\"{colour}\"><title>{} {}: {:.1} ms</title></rect>",
             (b - a).max(0.5),
             row - 6.0,
-            span.stage,
+            monitor.instances[span.instance],
             monitor.frame_id((span.sequence, span.frame)),
             (span.end_ns - span.start_ns) as f64 / 1e6
         );
     }
-    let axis_y = top + row * StageName::ALL.len() as f64 + 16.0;
+    let axis_y = top + row * rows as f64 + 16.0;
     for i in 0..=5 {
         let t = (t1 - t0) * i as f64 / 5.0;
         let _ = writeln!(

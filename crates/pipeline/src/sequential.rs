@@ -65,7 +65,7 @@ pub fn run_in_line(
             stage,
             Box::new(move |e| sink.borrow_mut().push((i, e))),
         );
-        monitor.on_event(name, &Event::Ready { pid });
+        monitor.on_event(i, &Event::Ready { pid });
         line.push(InLine {
             name,
             stage: observed,
@@ -133,7 +133,7 @@ pub fn run_in_line(
                 l.output.as_mut().map(|p| p as &mut dyn Publisher),
             );
             for (i, e) in events.borrow_mut().drain(..) {
-                monitor.on_event(StageName::ALL[i], &e);
+                monitor.on_event(i, &e);
             }
             if flow.map_err(|e| fail(monitor, l.name, describe(cfg, &e)))? == Flow::Ended {
                 l.ended = true;
@@ -155,12 +155,13 @@ pub fn run_in_line(
         }
         let report = StageReport {
             stage: l.name,
+            replica: 0,
             pid,
             peak_rss_bytes: peak_rss_bytes(),
             profile: runner.into_profile(),
         };
         monitor.on_event(
-            l.name,
+            l.name.index(),
             &Event::Done {
                 report: report.clone(),
             },

@@ -1,6 +1,6 @@
 //! Running the stages as OS processes (`transport = "shm"`) and supervising them.
 //!
-//! 1. Spawn `proood stage <name>` for each stage, each in its own process group (a Ctrl-C
+//! 1. Spawn `proood stage <name> --replica K` for each stage replica, each in its own process group (a Ctrl-C
 //!    at the terminal reaches only the orchestrator, which then stops the stages in order)
 //!    and with a parent-death signal (SIGKILL), so no stage outlives a killed orchestrator.
 //! 2. Wait until every stage is ready (model loaded, edges created), then send the start
@@ -29,7 +29,7 @@ use crate::error::PipelineError;
 use crate::monitor::Monitor;
 use crate::observe::{Event, StageReport, now_ns};
 use crate::signals::Interrupt;
-use proood_config::{ResolvedPipeline, StageName};
+use proood_config::{ResolvedPipeline, StageInstance};
 
 /// Lines of a stage's stderr kept for error messages.
 const TAIL_LINES: usize = 12;
@@ -60,7 +60,7 @@ enum Msg {
 }
 
 struct Proc {
-    name: StageName,
+    name: StageInstance,
     child: Child,
     stdin: Option<ChildStdin>,
     tail: Arc<Mutex<VecDeque<String>>>,
@@ -127,13 +127,15 @@ fn spawn(
     cfg_file: &Path,
     exe: &Path,
     run_id: &str,
-    name: StageName,
+    name: StageInstance,
     tx: &Sender<Msg>,
     index: usize,
 ) -> Result<Proc, PipelineError> {
     let mut cmd = Command::new(exe);
     cmd.arg("stage")
-        .arg(name.as_str())
+        .arg(name.name.as_str())
+        .arg("--replica")
+        .arg(name.replica.to_string())
         .arg("--run-id")
         .arg(run_id)
         .arg("--config")
@@ -214,7 +216,7 @@ pub fn run_processes(
     let (tx, rx) = unbounded();
     let mut procs = Vec::new();
     let mut result = Ok(());
-    for (i, name) in StageName::ALL.into_iter().enumerate() {
+    for (i, name) in cfg.instances().into_iter().enumerate() {
         match spawn(config_file, exe, run_id, name, &tx, i) {
             Ok(p) => procs.push(p),
             Err(e) => {
@@ -236,7 +238,7 @@ pub fn run_processes(
     }
 }
 
-fn drain(rx: &Receiver<Msg>, procs: &[Proc], monitor: &mut Monitor, wait: Duration) {
+fn drain(rx: &Receiver<Msg>, monitor: &mut Monitor, wait: Duration) {
     let mut first = true;
     loop {
         let msg = if first {
@@ -246,7 +248,7 @@ fn drain(rx: &Receiver<Msg>, procs: &[Proc], monitor: &mut Monitor, wait: Durati
         };
         first = false;
         match msg {
-            Some(Msg::Event(i, e)) => monitor.on_event(procs[i].name, &e),
+            Some(Msg::Event(i, e)) => monitor.on_event(i, &e),
             Some(Msg::Closed) => {}
             None => return,
         }
@@ -265,14 +267,14 @@ fn supervise(
     // Set-up: every stage loads its part of the model and creates its edges.
     let ready_by = Instant::now() + Duration::from_secs(cfg.watchdog_s);
     while !monitor.stages.iter().all(|s| s.ready) {
-        drain(rx, procs, monitor, POLL);
+        drain(rx, monitor, POLL);
         check(procs, monitor, interrupt, rx)?;
         if Instant::now() > ready_by {
-            let waiting: Vec<&str> = procs
+            let waiting: Vec<String> = procs
                 .iter()
                 .zip(&monitor.stages)
                 .filter(|(_, s)| !s.ready)
-                .map(|(p, _)| p.name.as_str())
+                .map(|(p, _)| p.name.to_string())
                 .collect();
             return Err(PipelineError::Run(format!(
                 "stage(s) {} did not get ready within run.watchdog_s = {} s",
@@ -292,7 +294,7 @@ fn supervise(
         }
     }
     loop {
-        drain(rx, procs, monitor, POLL);
+        drain(rx, monitor, POLL);
         tick(monitor);
         check(procs, monitor, interrupt, rx)?;
         if procs.iter().all(|p| p.status.is_some_and(|s| s.success())) {
@@ -305,7 +307,7 @@ fn supervise(
     // for them a moment before calling a report missing.
     let reports_by = Instant::now() + REPORT_GRACE;
     loop {
-        drain(rx, procs, monitor, POLL);
+        drain(rx, monitor, POLL);
         if monitor.stages.iter().all(|s| s.report.is_some()) || Instant::now() > reports_by {
             break;
         }
@@ -351,7 +353,7 @@ fn check(
     // Give the neighbours a moment to notice and report, then find the cause.
     let settle = Instant::now() + SETTLE;
     while Instant::now() < settle {
-        drain(rx, procs, monitor, POLL);
+        drain(rx, monitor, POLL);
         for p in procs.iter_mut() {
             p.poll();
         }
@@ -378,7 +380,12 @@ fn blame(procs: &[Proc], monitor: &Monitor) -> String {
     let Some((p, status)) = culprit else {
         return "a stage failed".to_owned();
     };
-    let state = &monitor.stages[p.name.index()];
+    let state = procs
+        .iter()
+        .position(|q| q.name == p.name)
+        .and_then(|i| monitor.stages.get(i))
+        .cloned()
+        .unwrap_or_default();
     let last = match state.last_frame {
         Some(f) => format!("its last finished frame was {}", monitor.frame_id(f)),
         None => "it had not finished any frame".to_owned(),
@@ -415,7 +422,7 @@ fn stop_all(procs: &mut [Proc], rx: &Receiver<Msg>, monitor: &mut Monitor) {
     }
     let deadline = Instant::now() + TERM_GRACE;
     while procs.iter_mut().any(|p| p.poll().is_none()) && Instant::now() < deadline {
-        drain(rx, procs, monitor, POLL);
+        drain(rx, monitor, POLL);
     }
     for p in procs.iter_mut() {
         if p.poll().is_none() {
@@ -425,7 +432,7 @@ fn stop_all(procs: &mut [Proc], rx: &Receiver<Msg>, monitor: &mut Monitor) {
             }
         }
     }
-    drain(rx, procs, monitor, Duration::ZERO);
+    drain(rx, monitor, Duration::ZERO);
 }
 
 /// Removes the run's iceoryx2 resources and checks that nothing is left in /dev/shm.
@@ -448,7 +455,7 @@ pub fn cleanup(run_id: &str) -> Result<(), PipelineError> {
 fn write_run_record(cfg: &ResolvedPipeline, run_id: &str, procs: &[Proc]) {
     let stages: serde_json::Map<String, serde_json::Value> = procs
         .iter()
-        .map(|p| (p.name.as_str().to_owned(), serde_json::json!(p.child.id())))
+        .map(|p| (p.name.to_string(), serde_json::json!(p.child.id())))
         .collect();
     let record = serde_json::json!({ "run_id": run_id, "orchestrator_pid": std::process::id(), "stages": stages });
     let _ = proood_formats::atomic::write_bytes(

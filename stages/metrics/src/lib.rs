@@ -61,6 +61,8 @@ pub struct MetricsStage {
     objects: proood_labelling::ObjectCounts,
     /// Frames complete on disk, counted by `finish`.
     frames_written: usize,
+    /// Writing the report of merged shards: its wall time (the longest shard's).
+    merged_seconds: Option<f64>,
 }
 
 impl MetricsStage {
@@ -86,6 +88,7 @@ impl MetricsStage {
             stopped: None,
             objects: Default::default(),
             frames_written: 0,
+            merged_seconds: None,
         })
     }
 
@@ -309,12 +312,20 @@ impl Sink for MetricsStage {
         if self.stopped.is_none() {
             self.run.save(&run_layout.metrics_state()).map_err(fatal)?;
         }
-        let seconds = match run_started_ns() {
-            Some(t0) => now_ns().saturating_sub(t0) as f64 / 1e9,
-            None => self.first_input.map_or(0.0, |t| t.elapsed().as_secs_f64()),
+        let seconds = match (self.merged_seconds, run_started_ns()) {
+            (Some(s), _) => s,
+            (None, Some(t0)) => now_ns().saturating_sub(t0) as f64 / 1e9,
+            (None, None) => self.first_input.map_or(0.0, |t| t.elapsed().as_secs_f64()),
+        };
+        let frames_run = if self.merged_seconds.is_some() {
+            frames_written as u64
+        } else {
+            self.frames_this_run
         };
         let info = RunInfo {
-            mode: if self.cfg.transport == Transport::Sequential {
+            mode: if self.merged_seconds.is_some() {
+                "merge"
+            } else if self.cfg.transport == Transport::Sequential {
                 "infer"
             } else {
                 "pipeline"
@@ -328,7 +339,7 @@ impl Sink for MetricsStage {
             frames_without_gt: without_gt,
             frames_skipped: std::mem::take(&mut self.skipped),
             seconds,
-            fps: self.frames_this_run as f64 / seconds.max(1e-9),
+            fps: frames_run as f64 / seconds.max(1e-9),
             complete: self.stopped.is_none(),
             frames_selected: self.cfg.frames_selected(),
             stopped: self.stopped.clone(),
@@ -352,6 +363,18 @@ impl Sink for MetricsStage {
         self.frames_written = frames_written;
         Ok(())
     }
+}
+
+/// The report of a sharded run's shards merged (`proood merge`): `cfg` is the whole run
+/// (every shard's frames, none left to do, `run_dir` its output root), whose frames are all
+/// on disk. Their saved contributions merge exactly, in stream order, as a resumed run's do,
+/// so `report.json`'s metrics and `metrics.state` equal an uninterrupted single run's; `run`
+/// says `"mode": "merge"`, with the longest shard's `seconds`. Returns the frames complete.
+pub fn write_merged_report(cfg: &ResolvedPipeline, seconds: f64) -> Result<usize, StageError> {
+    let mut stage = MetricsStage::new(cfg)?;
+    stage.merged_seconds = Some(seconds);
+    stage.finish()?;
+    Ok(stage.frames_written)
 }
 
 /// After a run was stopped (a signal, a failed stage, a full disk): `report.json` /

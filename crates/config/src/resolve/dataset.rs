@@ -21,6 +21,7 @@ pub(crate) struct DatasetPart {
     pub readers: Vec<SequenceReader>,
     pub plans: Vec<SequencePlan>,
     pub notices: Vec<String>,
+    pub whole_run: crate::resolved::WholeRun,
 }
 
 pub(crate) fn resolve(
@@ -117,6 +118,8 @@ pub(crate) fn resolve(
             "widen the range (frames are numbered by their image file names)",
         ));
     }
+    let whole_run =
+        crate::resolved::WholeRun::of(all.iter().map(|(s, f)| (readers[*s].name(), *f)));
     if let Some(Shard { index, count }) = shard {
         let n = all.len();
         let (a, b) = (
@@ -168,6 +171,7 @@ pub(crate) fn resolve(
         readers,
         plans,
         notices,
+        whole_run,
     })
 }
 

@@ -179,7 +179,8 @@ pub fn resolve(
     let (score, radii_m) = score::resolve(&ctx, &data.dataset)?;
     stages::check_points(&ctx, &data.plans, &model.facts, &score)?;
     let outputs = outputs::resolve(&ctx)?;
-    let stages = stages::resolve(&ctx, &model.facts, depth_model, depth)?;
+    let mut stages = stages::resolve(&ctx, &model.facts, depth_model, depth)?;
+    stages::replicas(&ctx, &mut stages, run.transport)?;
     let mcap = outputs::mcap(&ctx, data.plans.len(), run.shard, &run.out)?;
 
     // Edges, sized for the largest frame.
@@ -211,6 +212,7 @@ pub fn resolve(
         profile: run.profile,
         resume: cli.resume,
         shard: run.shard,
+        whole_run: data.whole_run,
         dataset_root: data.root,
         descriptor: data.descriptor,
         dataset_name: data.dataset.name.clone(),

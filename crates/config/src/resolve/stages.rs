@@ -146,6 +146,110 @@ fn precision(
     Ok(p)
 }
 
+/// The most replicas of one stage.
+pub const MAX_REPLICAS: usize = 64;
+
+/// The stages that may run as several replicas: every one between the source and the sink
+/// (decode reads each sequence in order; metrics accumulates the whole run).
+pub const REPLICABLE: [StageName; 5] = [
+    StageName::Depth,
+    StageName::Lift,
+    StageName::Refine,
+    StageName::Backbone,
+    StageName::Score,
+];
+
+/// Each stage's replicas: `--replicas STAGE=N`, else `stages.<name>.replicas`, else 1; one
+/// each when the stages run in line (`sequential`, `proood infer`).
+pub(crate) fn replicas(
+    ctx: &Ctx<'_>,
+    stages: &mut [StageSettings],
+    transport: crate::resolved::Transport,
+) -> Result<(), ConfigError> {
+    let s = &ctx.file.stages;
+    let file = |name: StageName| match name {
+        StageName::Depth => s.depth.replicas,
+        StageName::Lift => s.lift.replicas,
+        StageName::Refine => s.refine.replicas,
+        StageName::Backbone => s.backbone.replicas,
+        StageName::Score => s.score.replicas,
+        StageName::Decode | StageName::Metrics => None,
+    };
+    let mut cli: Vec<(StageName, usize)> = Vec::new();
+    for value in &ctx.cli.replicas {
+        cli.push(parse_replicas(ctx, value)?);
+    }
+    for settings in stages.iter_mut() {
+        let name = settings.name;
+        let key = format!("stages.{name}.replicas");
+        let n = match cli.iter().rev().find(|(s, _)| *s == name) {
+            Some((_, n)) => *n,
+            None => match file(name) {
+                Some(n) if n == 0 || n > MAX_REPLICAS => {
+                    return Err(ctx.from_file(&key).err(
+                        n,
+                        format!("must be in 1..={MAX_REPLICAS}"),
+                        "give the number of processes of the stage, e.g. 2",
+                    ));
+                }
+                Some(n) => n,
+                None => 1,
+            },
+        };
+        settings.replicas = if transport == crate::resolved::Transport::Sequential {
+            1
+        } else {
+            n
+        };
+    }
+    Ok(())
+}
+
+/// One `--replicas STAGE=N`.
+fn parse_replicas(ctx: &Ctx<'_>, value: &str) -> Result<(StageName, usize), ConfigError> {
+    let src = ctx.from_cli("--replicas");
+    let names = REPLICABLE.map(|n| n.as_str()).join(", ");
+    let Some((stage, n)) = value.split_once('=') else {
+        return Err(src.err(
+            value,
+            "is not of the form STAGE=N",
+            format!("give e.g. --replicas score=2 (STAGE: {names})"),
+        ));
+    };
+    let stage: StageName = match stage.trim().parse() {
+        Ok(s) if REPLICABLE.contains(&s) => s,
+        Ok(s) => {
+            return Err(src.err(
+                value,
+                format!(
+                    "the {s} stage runs as one process ({})",
+                    if s == StageName::Decode {
+                        "it reads each sequence in order"
+                    } else {
+                        "it accumulates the whole run"
+                    }
+                ),
+                format!("replicate one of {names}"),
+            ));
+        }
+        Err(_) => {
+            return Err(src.err(
+                value,
+                format!("`{}` is not a stage", stage.trim()),
+                format!("name one of {names}"),
+            ));
+        }
+    };
+    match n.trim().parse::<usize>() {
+        Ok(n) if (1..=MAX_REPLICAS).contains(&n) => Ok((stage, n)),
+        _ => Err(src.err(
+            value,
+            format!("N must be a number in 1..={MAX_REPLICAS}"),
+            "give the number of processes of the stage, e.g. score=2",
+        )),
+    }
+}
+
 pub(crate) fn resolve(
     ctx: &Ctx<'_>,
     model: &crate::resolved::ModelFacts,
@@ -195,6 +299,7 @@ pub(crate) fn resolve(
             device: "cpu".into(),
             precision: Precision::Fp32,
             queue_depth: 0,
+            replicas: 1,
             prefetch: positive("stages.decode.prefetch", s.decode.prefetch, 4)?,
             model: None,
             depth: None,
@@ -205,6 +310,7 @@ pub(crate) fn resolve(
             device: device("stages.depth.device", &s.depth.device)?,
             precision: Precision::Fp32,
             queue_depth: positive("stages.depth.queue_depth", s.depth.queue_depth, 2)?,
+            replicas: 1,
             prefetch: 0,
             model: depth_model,
             depth: Some(depth),
@@ -222,6 +328,7 @@ pub(crate) fn resolve(
             device: device(&format!("stages.{name}.device"), &sec.device)?,
             precision: precision(ctx, model, name, sec.precision)?,
             queue_depth: positive(&format!("stages.{name}.queue_depth"), sec.queue_depth, 2)?,
+            replicas: 1,
             prefetch: 0,
             model: None,
             depth: None,
@@ -233,6 +340,7 @@ pub(crate) fn resolve(
         device: "cpu".into(),
         precision: Precision::Fp32,
         queue_depth: positive("stages.metrics.queue_depth", s.metrics.queue_depth, 2)?,
+        replicas: 1,
         prefetch: 0,
         model: None,
         depth: None,

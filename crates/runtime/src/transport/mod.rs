@@ -22,6 +22,7 @@
 //!   producer is gone and everything was received, [`Subscriber::recv`] returns `Ok(None)`.
 
 pub mod inproc;
+pub mod lanes;
 pub mod shm;
 
 mod error;
@@ -29,6 +30,7 @@ mod message;
 mod policy;
 
 pub use error::TransportError;
+pub use lanes::{Dealer, Merger, Replica};
 pub use message::{LoanedMessage, ReceivedMessage};
 pub use policy::{CancelFlag, EdgeConfig, WaitPolicy};
 
