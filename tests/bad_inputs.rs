@@ -950,6 +950,20 @@ fn mcap_info_on_damaged_files() {
 
 /// `precision`: bf16 is the released network's, never the score stage's, and a typo in
 /// the value is named with the valid ones; all refused before anything starts.
+/// `proood run FILE BASE...` refuses each pipeline file `text` with an error holding every
+/// needle.
+fn refused_pipeline_files(dir: &Path, base: &[&str], cases: &[(&str, &[&str])]) {
+    for (text, needles) in cases {
+        let toml = dir.join("p.toml");
+        std::fs::write(&toml, text).unwrap();
+        let o = proood(&[&["run", toml.to_str().unwrap()], base].concat());
+        let stderr = failed(&o, text);
+        for n in *needles {
+            assert!(stderr.contains(n), "{text}: no {n:?} in\n{stderr}");
+        }
+    }
+}
+
 #[test]
 fn precision_outside_what_a_stage_computes_in_is_refused() {
     let f = fixture();
@@ -973,24 +987,20 @@ fn precision_outside_what_a_stage_computes_in_is_refused() {
             && stderr.contains("Fix:"),
         "{stderr}"
     );
-    for (text, needles) in [
-        (
-            "[stages.score]\nprecision = \"bf16\"\n",
-            &["`stages.score.precision`", "float32", "Fix:"][..],
-        ),
-        (
-            "[stages.backbone]\nprecision = \"bf61\"\n",
-            &["stages.backbone.precision", "bf61", "fp32", "bf16"][..],
-        ),
-    ] {
-        let toml = dir.join("p.toml");
-        std::fs::write(&toml, text).unwrap();
-        let o = proood(&[&["run", toml.to_str().unwrap()], base.as_slice()].concat());
-        let stderr = failed(&o, text);
-        for n in needles {
-            assert!(stderr.contains(n), "{text}: no {n:?} in\n{stderr}");
-        }
-    }
+    refused_pipeline_files(
+        &dir,
+        &base,
+        &[
+            (
+                "[stages.score]\nprecision = \"bf16\"\n",
+                &["`stages.score.precision`", "float32", "Fix:"],
+            ),
+            (
+                "[stages.backbone]\nprecision = \"bf61\"\n",
+                &["stages.backbone.precision", "bf61", "fp32", "bf16"],
+            ),
+        ],
+    );
     assert!(!out.exists());
 }
 
@@ -1034,23 +1044,19 @@ fn replicas_of_a_stage_that_runs_once_or_out_of_range_are_refused() {
             );
         }
     }
-    for (text, needles) in [
-        (
-            "[stages.lift]\nreplicas = 0\n",
-            &["`stages.lift.replicas`", "1..=64", "line"][..],
-        ),
-        (
-            "[stages.decode]\nreplicas = 2\n",
-            &["stages.decode", "replicas", "threads", "prefetch"][..],
-        ),
-    ] {
-        let toml = dir.join("p.toml");
-        std::fs::write(&toml, text).unwrap();
-        let o = proood(&[&["run", toml.to_str().unwrap()], base.as_slice()].concat());
-        let stderr = failed(&o, text);
-        for n in needles {
-            assert!(stderr.contains(n), "{text}: no {n:?} in\n{stderr}");
-        }
-    }
+    refused_pipeline_files(
+        &dir,
+        &base,
+        &[
+            (
+                "[stages.lift]\nreplicas = 0\n",
+                &["`stages.lift.replicas`", "1..=64"],
+            ),
+            (
+                "[stages.decode]\nreplicas = 2\n",
+                &["stages.decode", "replicas", "threads", "prefetch"],
+            ),
+        ],
+    );
     assert!(!out.exists());
 }

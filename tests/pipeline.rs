@@ -88,33 +88,58 @@ fn profile(dir: &Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(dir.join("profile.json")).unwrap()).unwrap()
 }
 
-#[test]
-fn shm_inproc_and_infer_outputs_are_byte_identical() {
-    let _turn = serial();
-    let f = fixture();
-    let dir = scratch("identical");
+/// `proood infer --threads 1` of sequences 00 and 07 into `dir/infer`, then `proood run` with
+/// `extra` flags over shared memory (`--profile`) into `dir/shm` and over threads into
+/// `dir/inproc`; checks that both wrote infer's frame files and report metrics. Returns the
+/// three folders and the shm run's stdout.
+fn runs_equal_to_infer(
+    f: &Fixture,
+    dir: &Path,
+    extra: &[&str],
+) -> (PathBuf, PathBuf, PathBuf, String) {
     let (reference, shm, inproc) = (dir.join("infer"), dir.join("shm"), dir.join("inproc"));
     infer(f, "00,07", &reference);
     let out = proood_ok(
         &[
             run_args(f, shm.to_str().unwrap(), "00,07", "shm"),
+            extra.to_vec(),
             vec!["--profile"],
         ]
         .concat(),
     );
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        stdout.contains("6 frames") && stdout.contains("7 stage processes"),
-        "{stdout}"
+    proood_ok(
+        &[
+            run_args(f, inproc.to_str().unwrap(), "00,07", "inproc"),
+            extra.to_vec(),
+        ]
+        .concat(),
     );
-    proood_ok(&run_args(f, inproc.to_str().unwrap(), "00,07", "inproc"));
-
     let expected = frame_outputs(&reference);
     assert_eq!(
         expected.len(),
         18,
         "6 frames x (prediction + OOD map + candidates)"
     );
+    assert_same_files(&expected, &frame_outputs(&shm), "shm vs infer");
+    assert_same_files(&expected, &frame_outputs(&inproc), "inproc vs infer");
+    let metrics = report_metrics(&reference);
+    assert_eq!(report_metrics(&shm), metrics, "shm report metrics");
+    assert_eq!(report_metrics(&inproc), metrics, "inproc report metrics");
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+    (reference, shm, inproc, stdout)
+}
+
+#[test]
+fn shm_inproc_and_infer_outputs_are_byte_identical() {
+    let _turn = serial();
+    let f = fixture();
+    let dir = scratch("identical");
+    let (reference, shm, inproc, stdout) = runs_equal_to_infer(f, &dir, &[]);
+    assert!(
+        stdout.contains("6 frames") && stdout.contains("7 stage processes"),
+        "{stdout}"
+    );
+    let expected = frame_outputs(&reference);
     assert_eq!(
         expected
             .keys()
@@ -124,15 +149,11 @@ fn shm_inproc_and_infer_outputs_are_byte_identical() {
         "{:?}",
         expected.keys()
     );
-    assert_same_files(&expected, &frame_outputs(&shm), "shm vs infer");
-    assert_same_files(&expected, &frame_outputs(&inproc), "inproc vs infer");
     let metrics = report_metrics(&reference);
     assert!(
         metrics["ssc"]["miou"].is_number() && metrics["ece"].is_object(),
         "{metrics}"
     );
-    assert_eq!(report_metrics(&shm), metrics, "shm report metrics");
-    assert_eq!(report_metrics(&inproc), metrics, "inproc report metrics");
     let run = report_run(&shm);
     assert_eq!(run["mode"], "pipeline");
     assert_eq!(run["frames_written"], 6);
@@ -1212,44 +1233,8 @@ fn replicated_stages_write_the_bytes_of_infer_and_show_each_replica() {
     let _turn = serial();
     let f = fixture();
     let dir = scratch("replicas");
-    let (reference, shm, inproc) = (dir.join("infer"), dir.join("shm"), dir.join("inproc"));
-    infer(f, "00,07", &reference);
-    let out = proood_ok(
-        &[
-            run_args(f, shm.to_str().unwrap(), "00,07", "shm"),
-            REPLICAS.to_vec(),
-            vec!["--profile"],
-        ]
-        .concat(),
-    );
-    let stdout = String::from_utf8_lossy(&out.stdout);
+    let (_, shm, _, stdout) = runs_equal_to_infer(f, &dir, &REPLICAS);
     assert!(stdout.contains("11 stage processes"), "{stdout}");
-    proood_ok(
-        &[
-            run_args(f, inproc.to_str().unwrap(), "00,07", "inproc"),
-            REPLICAS.to_vec(),
-        ]
-        .concat(),
-    );
-    let expected = frame_outputs(&reference);
-    assert_eq!(expected.len(), 18);
-    assert_same_files(&expected, &frame_outputs(&shm), "replicated shm vs infer");
-    assert_same_files(
-        &expected,
-        &frame_outputs(&inproc),
-        "replicated inproc vs infer",
-    );
-    let metrics = report_metrics(&reference);
-    assert_eq!(
-        report_metrics(&shm),
-        metrics,
-        "replicated shm report metrics"
-    );
-    assert_eq!(
-        report_metrics(&inproc),
-        metrics,
-        "replicated inproc report metrics"
-    );
 
     // The profile: one entry and process per replica, frames dealt round-robin.
     let p = profile(&shm);
@@ -1464,6 +1449,11 @@ fn merge_refuses_a_missing_a_doubled_a_foreign_or_an_unfinished_shard() {
         report_metrics(&out),
         report_metrics(&reference),
         "merged report"
+    );
+    assert!(
+        std::fs::read(out.join("metrics.state")).unwrap()
+            == std::fs::read(reference.join("metrics.state")).unwrap(),
+        "the merged metrics.state is the single run's, byte for byte"
     );
     assert_eq!(report_run(&out)["mode"], "merge");
     assert_eq!(report_run(&out)["frames_written"], 6);

@@ -289,6 +289,11 @@ fn same_as(reference: &Path, out: &Path, what: &str) {
         report_metrics(reference),
         "{what}: merged report metrics"
     );
+    assert!(
+        std::fs::read(out.join("metrics.state")).unwrap()
+            == std::fs::read(reference.join("metrics.state")).unwrap(),
+        "{what}: the merged metrics.state is the single run's, byte for byte"
+    );
     assert_eq!(report_run(out)["mode"], "merge", "{what}");
     assert_eq!(report_run(out)["complete"], true, "{what}");
 }
@@ -327,7 +332,7 @@ fn a_slurm_job_array_and_its_merge_equal_one_run_even_after_a_cancelled_shard() 
     let reference = dir.join("infer-09");
     infer_one_thread(&f.data, &f.model, "00,09", &reference);
     let out = dir.join("out-cancelled");
-    let slow = [("PROOOD_DEBUG_STAGE_DELAY_MS", "score=400")];
+    let slow = [("PROOOD_DEBUG_STAGE_DELAY_MS", "score=600")];
     let (array, merge) = submit(&cluster, f, "00,09", &out, &slow);
     let deadline = Instant::now() + Duration::from_secs(300);
     loop {
