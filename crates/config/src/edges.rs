@@ -65,8 +65,6 @@ pub enum Dim {
     Height,
     /// Image width W.
     Width,
-    /// Classes K.
-    Classes,
     /// Feature channels C.
     Channels,
     /// Feature grid axis 0, 1, 2.
@@ -445,8 +443,6 @@ pub struct Shapes {
     pub feature_grid: [i64; 3],
     /// Feature channels C.
     pub channels: i64,
-    /// Classes K.
-    pub classes: i64,
     /// The SSC head takes the label-grid depth hits.
     pub head_hits: bool,
     /// The depth-conflict rule is on.
@@ -490,7 +486,6 @@ impl Shapes {
             Dim::Fixed(n) => n,
             Dim::Height => u64::from(self.image.1),
             Dim::Width => u64::from(self.image.0),
-            Dim::Classes => u(self.classes),
             Dim::Channels => u(self.channels),
             Dim::Feature(a) => u(self.feature_grid[a]),
             Dim::Label(a) => u(self.label_grid[a]),
@@ -632,7 +627,6 @@ fn dim_text(d: Dim) -> String {
         Dim::Fixed(n) => n.to_string(),
         Dim::Height => "H".into(),
         Dim::Width => "W".into(),
-        Dim::Classes => "K".into(),
         Dim::Channels => "C".into(),
         Dim::Feature(a) => ["x", "y", "z"][a].into(),
         Dim::Label(a) => ["X", "Y", "Z"][a].into(),
@@ -709,7 +703,6 @@ pub fn tiny_full_size() -> Shapes {
         label_grid: [256, 256, 32],
         feature_grid: [128, 128, 16],
         channels: 16,
-        classes: 20,
         head_hits: true,
         depth_conflict: true,
         seen: true,

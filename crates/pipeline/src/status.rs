@@ -225,10 +225,13 @@ pub fn render(s: &RunStatus) -> String {
     let secs = |v: Option<f64>| v.map_or("-".to_owned(), |v| format!("{v:.0} s"));
     for sh in &s.shard_status {
         let planned = sh.frames_planned.map_or("?".to_owned(), |p| p.to_string());
+        let who = if sh.count > 1 {
+            format!("shard {}/{}", sh.index, sh.count)
+        } else {
+            "run".to_owned()
+        };
         let mut line = format!(
-            "shard {}/{}  {:<11}  {:>6} / {:<6} frames",
-            sh.index,
-            sh.count,
+            "{who:<9}  {:<11}  {:>6} / {:<6} frames",
             sh.state.name(),
             sh.frames_done,
             planned

@@ -192,7 +192,6 @@ pub fn resolve(
         label_grid: model.facts.label_grid,
         feature_grid: model.facts.feature_grid,
         channels: model.facts.channels,
-        classes: model.facts.classes,
         head_hits: model.facts.label_hits,
         depth_conflict: score.needs_hits(),
         seen: score.needs_seen(),
