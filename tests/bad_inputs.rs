@@ -806,16 +806,7 @@ fn limits_are_enforced_before_any_process_starts() {
     let out = dir.join("out");
     let toml = dir.join("deep.toml");
     std::fs::write(&toml, "[stages.refine]\nqueue_depth = 65\n").unwrap();
-    let base = [
-        "--data",
-        f.data.to_str().unwrap(),
-        "--model",
-        f.model.to_str().unwrap(),
-        "--sequences",
-        "07",
-        "--out",
-        out.to_str().unwrap(),
-    ];
+    let base = run_on_07(f, &out);
     let o = proood(&[&["run", toml.to_str().unwrap()], base.as_slice()].concat());
     let stderr = failed(&o, "queue_depth = 65");
     assert!(
@@ -950,6 +941,20 @@ fn mcap_info_on_damaged_files() {
 
 /// `precision`: bf16 is the released network's, never the score stage's, and a typo in
 /// the value is named with the valid ones; all refused before anything starts.
+/// `--data --model --sequences 07 --out OUT` of the fixture.
+fn run_on_07<'a>(f: &'a Fixture, out: &'a Path) -> [&'a str; 8] {
+    [
+        "--data",
+        f.data.to_str().unwrap(),
+        "--model",
+        f.model.to_str().unwrap(),
+        "--sequences",
+        "07",
+        "--out",
+        out.to_str().unwrap(),
+    ]
+}
+
 /// `proood run FILE BASE...` refuses each pipeline file `text` with an error holding every
 /// needle.
 fn refused_pipeline_files(dir: &Path, base: &[&str], cases: &[(&str, &[&str])]) {
@@ -969,16 +974,7 @@ fn precision_outside_what_a_stage_computes_in_is_refused() {
     let f = fixture();
     let dir = scratch("bad-precision");
     let out = dir.join("out");
-    let base = [
-        "--data",
-        f.data.to_str().unwrap(),
-        "--model",
-        f.model.to_str().unwrap(),
-        "--sequences",
-        "07",
-        "--out",
-        out.to_str().unwrap(),
-    ];
+    let base = run_on_07(f, &out);
     let o = proood(&[&["run", "--precision", "bf16"], base.as_slice()].concat());
     let stderr = failed(&o, "--precision bf16 with the project's network");
     assert!(
@@ -1009,16 +1005,7 @@ fn replicas_of_a_stage_that_runs_once_or_out_of_range_are_refused() {
     let f = fixture();
     let dir = scratch("bad-replicas");
     let out = dir.join("out");
-    let base = [
-        "--data",
-        f.data.to_str().unwrap(),
-        "--model",
-        f.model.to_str().unwrap(),
-        "--sequences",
-        "07",
-        "--out",
-        out.to_str().unwrap(),
-    ];
+    let base = run_on_07(f, &out);
     for (flag, needles) in [
         (
             "decode=2",

@@ -670,6 +670,43 @@ fn frames_are_never_lost_over_a_long_sequence() {
     }
 }
 
+/// Starts `proood ARGS EXTRA` with the stage delays `delay` (`PROOOD_DEBUG_STAGE_DELAY_MS`)
+/// and waits until it has written its run record and two frames' predictions into `out`:
+/// the run is then surely in the middle. Returns it and its run record.
+fn start_in_the_middle(
+    args: &[&str],
+    extra: &[&str],
+    delay: &str,
+    out: &Path,
+) -> (std::process::Child, serde_json::Value) {
+    let mut child = Command::new(PROOOD)
+        .args(args)
+        .args(extra)
+        .env("PROOOD_DEBUG_STAGE_DELAY_MS", delay)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let record = out.join(".proood/run.json");
+    let predictions = out.join("sequences/09/predictions");
+    let count = || {
+        std::fs::read_dir(&predictions)
+            .map(|d| d.count())
+            .unwrap_or(0)
+    };
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while !(record.is_file() && count() >= 2) {
+        assert!(Instant::now() < deadline, "the run did not get going");
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "the run ended before the kill"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let run = serde_json::from_str(&std::fs::read_to_string(&record).unwrap()).unwrap();
+    (child, run)
+}
+
 #[test]
 fn killed_stage_stops_the_run_cleanly_and_resume_completes_it() {
     let _turn = serial();
@@ -680,31 +717,13 @@ fn killed_stage_stops_the_run_cleanly_and_resume_completes_it() {
     let out = dir.join("shm");
     let args = run_args(f, out.to_str().unwrap(), "09", "shm");
     // Slow the backbone down so the run is surely in the middle when it is killed.
-    let mut child = Command::new(PROOOD)
-        .args(&args)
-        .env("PROOOD_DEBUG_STAGE_DELAY_MS", "backbone=150")
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let record = out.join(".proood/run.json");
+    let (child, run) = start_in_the_middle(&args, &[], "backbone=150", &out);
     let predictions = out.join("sequences/09/predictions");
-    let deadline = Instant::now() + Duration::from_secs(120);
     let count = || {
         std::fs::read_dir(&predictions)
             .map(|d| d.count())
             .unwrap_or(0)
     };
-    while !(record.is_file() && count() >= 2) {
-        assert!(Instant::now() < deadline, "the run did not get going");
-        assert!(
-            child.try_wait().unwrap().is_none(),
-            "the run ended before the kill"
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    let run: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&record).unwrap()).unwrap();
     let pids: Vec<u32> = run["stages"]
         .as_object()
         .unwrap()
@@ -1315,27 +1334,9 @@ fn a_killed_replica_is_named_and_the_run_resumes_with_other_replicas() {
     infer(f, "09", &reference);
     let out = dir.join("shm");
     let args = run_args(f, out.to_str().unwrap(), "09", "shm");
-    let mut child = Command::new(PROOOD)
-        .args(&args)
-        .args(["--replicas", "score=2"])
-        .env("PROOOD_DEBUG_STAGE_DELAY_MS", "score=150")
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let record = out.join(".proood/run.json");
+    let (child, run) = start_in_the_middle(&args, &["--replicas", "score=2"], "score=150", &out);
     let written = out.join("sequences/09/ood");
     let count = || std::fs::read_dir(&written).map(|d| d.count()).unwrap_or(0);
-    let deadline = Instant::now() + Duration::from_secs(120);
-    while !(record.is_file() && count() >= 2) {
-        assert!(
-            Instant::now() < deadline && child.try_wait().unwrap().is_none(),
-            "the run did not get going"
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    let run: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&record).unwrap()).unwrap();
     let victim = run["stages"]["score.1"].as_u64().unwrap().to_string();
     assert!(
         Command::new("kill")
