@@ -34,6 +34,8 @@ fn program(name: &str) -> PathBuf {
 struct Cluster {
     dir: PathBuf,
     conf: PathBuf,
+    /// The user the daemons and jobs run as.
+    user: String,
 }
 
 impl Cluster {
@@ -100,6 +102,7 @@ impl Cluster {
         let cluster = Cluster {
             dir: dir.to_owned(),
             conf,
+            user,
         };
         for daemon in ["slurmctld", "slurmd"] {
             let status = Command::new(program(daemon))
@@ -175,20 +178,7 @@ impl Cluster {
 
 impl Drop for Cluster {
     fn drop(&mut self) {
-        let _ = self
-            .client("scancel")
-            .arg("--user")
-            .arg(
-                String::from_utf8_lossy(
-                    &Command::new("id")
-                        .arg("-un")
-                        .output()
-                        .map(|o| o.stdout)
-                        .unwrap_or_default(),
-                )
-                .trim(),
-            )
-            .status();
+        let _ = self.client("scancel").args(["--user", &self.user]).status();
         for daemon in ["slurmd", "slurmctld", "munged"] {
             let Ok(pid) = std::fs::read_to_string(self.dir.join(format!("{daemon}.pid"))) else {
                 continue;

@@ -175,12 +175,6 @@ fn sbatch(args: &[String], script: &Path) -> Result<String> {
     Ok(id)
 }
 
-fn unix_now() -> u64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.as_secs())
-}
-
 /// Writes both scripts of a submission of `indices` (or prints them) and queues them; the
 /// merge job waits for `also_wait_for` (jobs of an earlier submission still queued) too.
 fn queue(
@@ -229,7 +223,7 @@ fn queue(
         array_job,
         merge_job,
         shards: indices.to_vec(),
-        submitted_unix_s: unix_now(),
+        submitted_unix_s: proood_pipeline::progress::unix_now() as u64,
     };
     record.submissions.push(s.clone());
     record.save().map_err(anyhow::Error::msg)?;

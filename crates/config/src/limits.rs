@@ -9,13 +9,16 @@
 //! | free space of `/dev/shm` (`statvfs`) | >= what the run's edges preallocate | else the first loan of a full `/dev/shm` ends a stage with SIGBUS mid-run |
 //!
 //! The bytes an edge preallocates are the runtime's ([`edge_shm_bytes`]): `depth` chunks of
-//! the edge's largest message plus headers. Test hook: `PROOOD_DEBUG_DEV_SHM_FREE_BYTES=N`
+//! the edge's largest message plus headers, once per lane between replicas
+//! ([`ResolvedPipeline::shm_bytes`](crate::ResolvedPipeline::shm_bytes)). Test hook: `PROOOD_DEBUG_DEV_SHM_FREE_BYTES=N`
 //! makes the check believe `/dev/shm` has `N` bytes free (a real `/dev/shm` cannot be
 //! shrunk by a test).
 
 use std::path::Path;
 
-use proood_runtime::transport::shm::{DEV_SHM, edge_shm_bytes};
+use proood_runtime::transport::shm::DEV_SHM;
+#[cfg(doc)]
+use proood_runtime::transport::shm::edge_shm_bytes;
 
 use crate::error::ConfigError;
 use crate::resolved::ResolvedPipeline;
@@ -68,11 +71,7 @@ pub fn check(
     if !shm {
         return Ok(());
     }
-    let need: u64 = cfg
-        .edges
-        .iter()
-        .map(|e| edge_shm_bytes(e.depth, e.max_message_len) * cfg.lanes(e).len() as u64)
-        .sum();
+    let need = cfg.shm_bytes();
     let per_edge = || {
         cfg.edges
             .iter()
@@ -136,6 +135,7 @@ pub fn free_bytes(path: &Path) -> Option<u64> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use proood_runtime::transport::shm::edge_shm_bytes;
 
     #[test]
     fn edge_bytes_are_depth_chunks_plus_overhead() {

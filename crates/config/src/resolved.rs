@@ -447,6 +447,18 @@ impl ResolvedPipeline {
             .collect()
     }
 
+    /// The shared memory every queue of the run preallocates with `transport = "shm"`: each
+    /// edge's, once per lane.
+    pub fn shm_bytes(&self) -> u64 {
+        self.edges
+            .iter()
+            .map(|e| {
+                proood_runtime::transport::shm::edge_shm_bytes(e.depth, e.max_message_len)
+                    * self.lanes(e).len() as u64
+            })
+            .sum()
+    }
+
     /// The edge into a stage.
     pub fn input_edge(&self, name: StageName) -> Option<&EdgePlan> {
         self.edges.iter().find(|e| e.to == name)

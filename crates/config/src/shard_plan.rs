@@ -146,15 +146,11 @@ pub fn shard_dirs(out: &Path) -> Vec<(u32, u32, PathBuf)> {
         return found;
     };
     for e in entries.flatten() {
-        let name = e.file_name().to_string_lossy().into_owned();
-        let parsed = name
-            .strip_prefix("shard-")
-            .and_then(|r| r.split_once("-of-"))
-            .and_then(|(i, n)| Some((i.parse::<u32>().ok()?, n.parse::<u32>().ok()?)));
-        if let Some((i, n)) = parsed
-            && e.path().is_dir()
+        let path = e.path();
+        if let Some((i, n)) = folder_shard(&path)
+            && path.is_dir()
         {
-            found.push((n, i, e.path()));
+            found.push((n, i, path));
         }
     }
     found.sort();

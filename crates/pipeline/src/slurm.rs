@@ -45,15 +45,7 @@ impl Resources {
                 )
             })
             .count() as u64;
-        let shm_mib: u64 = cfg
-            .edges
-            .iter()
-            .map(|e| {
-                proood_runtime::transport::shm::edge_shm_bytes(e.depth, e.max_message_len)
-                    * cfg.lanes(e).len() as u64
-            })
-            .sum::<u64>()
-            .div_ceil(1 << 20);
+        let shm_mib = cfg.shm_bytes().div_ceil(1 << 20);
         Resources {
             cpus_per_task: cpus,
             mem_mib: PROCESS_MIB * instances.len() as u64

@@ -371,21 +371,16 @@ fn blame(procs: &[Proc], monitor: &Monitor) -> String {
     };
     let culprit = procs
         .iter()
-        .filter_map(|p| {
+        .zip(&monitor.stages)
+        .filter_map(|(p, state)| {
             p.status
                 .filter(|s| !s.success() && !p.stopped_by_us)
-                .map(|s| (p, s))
+                .map(|s| (p, state, s))
         })
-        .min_by_key(|(p, s)| (rank(s), p.exited_at));
-    let Some((p, status)) = culprit else {
+        .min_by_key(|(p, _, s)| (rank(s), p.exited_at));
+    let Some((p, state, status)) = culprit else {
         return "a stage failed".to_owned();
     };
-    let state = procs
-        .iter()
-        .position(|q| q.name == p.name)
-        .and_then(|i| monitor.stages.get(i))
-        .cloned()
-        .unwrap_or_default();
     let last = match state.last_frame {
         Some(f) => format!("its last finished frame was {}", monitor.frame_id(f)),
         None => "it had not finished any frame".to_owned(),

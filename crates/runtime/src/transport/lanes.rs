@@ -123,33 +123,12 @@ impl<P: Publisher> Dealer<P> {
         downstream: usize,
         lanes: Vec<(usize, P)>,
     ) -> Result<Dealer<P>, TransportError> {
-        let mut by_target: Vec<Option<P>> = (0..downstream).map(|_| None).collect();
-        for (r, p) in lanes {
-            if r >= downstream {
-                return Err(lane_error(
-                    edge,
-                    format!("lane to replica {r} of {downstream}"),
-                ));
-            }
-            by_target[r] = Some(p);
-        }
         let expected: Vec<usize> = self::lanes(me.count, downstream)
             .into_iter()
             .filter(|(k, _)| *k == me.index)
             .map(|(_, r)| r)
             .collect();
-        let given: Vec<usize> = (0..downstream)
-            .filter(|r| by_target[*r].is_some())
-            .collect();
-        if expected != given {
-            return Err(lane_error(
-                edge,
-                format!(
-                    "replica {} of {} needs lanes to {expected:?}, was given {given:?}",
-                    me.index, me.count
-                ),
-            ));
-        }
+        let by_target = by_replica(edge, me, "to", downstream, &expected, lanes)?;
         Ok(Dealer {
             edge: edge.to_owned(),
             me,
@@ -166,6 +145,39 @@ impl<P: Publisher> Dealer<P> {
             .as_mut()
             .ok_or_else(|| lane_error(edge, format!("no lane to replica {r}")))
     }
+}
+
+/// The ends of `me`'s lanes `(other replica, end)` indexed by the other stage's replica (of
+/// `others`), checked to be exactly the lanes `expected` ("to" / "from" those replicas).
+fn by_replica<T>(
+    edge: &str,
+    me: Replica,
+    direction: &str,
+    others: usize,
+    expected: &[usize],
+    lanes: Vec<(usize, T)>,
+) -> Result<Vec<Option<T>>, TransportError> {
+    let mut by: Vec<Option<T>> = (0..others).map(|_| None).collect();
+    for (r, end) in lanes {
+        if r >= others {
+            return Err(lane_error(
+                edge,
+                format!("lane {direction} replica {r} of {others}"),
+            ));
+        }
+        by[r] = Some(end);
+    }
+    let given: Vec<usize> = (0..others).filter(|r| by[*r].is_some()).collect();
+    if expected != given {
+        return Err(lane_error(
+            edge,
+            format!(
+                "replica {} of {} needs lanes {direction} {expected:?}, was given {given:?}",
+                me.index, me.count
+            ),
+        ));
+    }
+    Ok(by)
 }
 
 fn lane_error(edge: &str, problem: String) -> TransportError {
@@ -242,31 +254,12 @@ impl<S: Subscriber> Merger<S> {
         upstream: usize,
         lanes: Vec<(usize, S)>,
     ) -> Result<Merger<S>, TransportError> {
-        let mut by_source: Vec<Option<S>> = (0..upstream).map(|_| None).collect();
-        for (k, s) in lanes {
-            if k >= upstream {
-                return Err(lane_error(
-                    edge,
-                    format!("lane from replica {k} of {upstream}"),
-                ));
-            }
-            by_source[k] = Some(s);
-        }
         let expected: Vec<usize> = self::lanes(upstream, me.count)
             .into_iter()
             .filter(|(_, r)| *r == me.index)
             .map(|(k, _)| k)
             .collect();
-        let given: Vec<usize> = (0..upstream).filter(|k| by_source[*k].is_some()).collect();
-        if expected != given {
-            return Err(lane_error(
-                edge,
-                format!(
-                    "replica {} of {} needs lanes from {expected:?}, was given {given:?}",
-                    me.index, me.count
-                ),
-            ));
-        }
+        let by_source = by_replica(edge, me, "from", upstream, &expected, lanes)?;
         Ok(Merger {
             edge: edge.to_owned(),
             me,
@@ -305,10 +298,10 @@ impl<S: Subscriber> Subscriber for Merger<S> {
             return Ok(None);
         }
         let k = merge_source(self.me.index, self.upstream, self.me.count, self.received);
-        let edge = self.edge.clone();
+        let edge = &self.edge;
         let lane = self.lanes[k]
             .as_mut()
-            .ok_or_else(|| lane_error(&edge, format!("no lane from replica {k}")))?;
+            .ok_or_else(|| lane_error(edge, format!("no lane from replica {k}")))?;
         let Some(message) = lane.recv()? else {
             return Ok(None);
         };
@@ -324,7 +317,7 @@ impl<S: Subscriber> Subscriber for Merger<S> {
                     Some(m) if is_end_of_stream(&m) => {}
                     Some(_) => {
                         return Err(lane_error(
-                            &edge,
+                            edge,
                             format!(
                                 "replica {j} sent a frame after replica {k} ended the stream; the upstream replicas are out of step"
                             ),
