@@ -166,6 +166,7 @@ pub fn run(args: ScoreArgs) -> Result<()> {
     };
     let inputs = ScoreInputs {
         logits: &logits,
+        classes: None,
         features: feats.as_ref(),
         prototypes: protos.as_ref(),
         hits: hits.as_ref(),

@@ -87,6 +87,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .double_value(&[]);
     let inputs = ScoreInputs {
         logits: &logits,
+        classes: None,
         features: Some(&features),
         prototypes: Some(&prototypes),
         hits: None,

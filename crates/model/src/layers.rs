@@ -201,6 +201,12 @@ impl NormLinearHead {
         }
     }
 
+    /// The Linear's weight [K, C] and bias [K], and the LayerNorm's weight and bias when
+    /// normed.
+    pub(crate) fn parts(&self) -> (&Tensor, &Tensor, Option<&(Tensor, Tensor)>) {
+        (&self.fc_w, &self.fc_b, self.norm.as_ref())
+    }
+
     fn normed(&self, x: &Tensor) -> Tensor {
         match &self.norm {
             Some((w, b)) => x.layer_norm([self.cin], Some(w), Some(b), 1e-5, false),

@@ -134,6 +134,7 @@ fn echo_ood(
     let scored = score_frame(
         &ScoreInputs {
             logits: &out.logits,
+            classes: None,
             features: Some(&features),
             prototypes: Some(&prototypes),
             hits: None,

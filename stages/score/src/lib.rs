@@ -35,7 +35,7 @@ use proood_model::released::{
     LoadedReleased, ReleasedHeader, ReleasedPrototypeModule, scoring_prototypes, upsample_features,
 };
 use proood_model::score::{ScoreInputs, score_frame};
-use proood_model::{AnyCheckpoint, LoadedPart, ScoreOptions, SscHead};
+use proood_model::{AnyCheckpoint, LoadedPart, ScoreOptions, ScoringOutputs, SscHead};
 use proood_outputs::{FrameResults, OutputLayout, PreviewInputs, write_frame};
 use proood_runtime::message::{DType, MessageView};
 use proood_runtime::{Outgoing, Process, ProcessStage, StageError, wrap};
@@ -173,21 +173,29 @@ impl Process for ScoreStage {
         };
         // The head at the label grid, from the feature grid (as the backbone part's forward
         // runs it): the upsampled features are EchoOOD's.
-        let (features, logits) = tch::no_grad(|| -> Result<(Tensor, Tensor), StageError> {
+        let head = tch::no_grad(|| -> Result<ScoringOutputs, StageError> {
             Ok(match &self.head {
                 Head::Proood(head) => {
                     let refined = wrap(input, FEATURES)?.to_device(self.device).unsqueeze(0);
-                    let (up, logits) = head.forward(&refined, hits.as_ref().filter(|_| takes_hits));
-                    (up.squeeze_dim(0), logits.squeeze_dim(0))
+                    head.scoring_outputs(&refined, hits.as_ref().filter(|_| takes_hits))
                 }
                 Head::Released(header) => {
                     let sdb = wrap(input, HEAD_FEATURES)?.to_device(self.device);
-                    let up = upsample_features(&sdb, self.label_grid);
-                    let logits = header.forward(&up);
-                    (up, logits)
+                    let features = upsample_features(&sdb, self.label_grid);
+                    let logits = header.forward(&features);
+                    ScoringOutputs {
+                        features,
+                        logits,
+                        classes: None,
+                    }
                 }
             })
         })?;
+        let ScoringOutputs {
+            features,
+            logits,
+            classes,
+        } = head;
         let features = self.options.needs_features().then_some(features);
         let hits = hits.filter(|_| self.options.needs_hits());
         let seen = if self.options.needs_seen() {
@@ -197,6 +205,7 @@ impl Process for ScoreStage {
         };
         let inputs = ScoreInputs {
             logits: &logits,
+            classes: classes.as_ref(),
             features: features.as_ref(),
             prototypes: Some(&self.prototypes),
             hits: hits.as_ref(),

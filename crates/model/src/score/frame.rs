@@ -17,6 +17,9 @@ use crate::error::{Result, input_error};
 pub struct ScoreInputs<'a> {
     /// SSC logits [K, X, Y, Z].
     pub logits: &'a Tensor,
+    /// Their arg-max, int64 [X, Y, Z] (ties to the lowest class), when the caller has it
+    /// ([`crate::ScoringOutputs::classes`]); computed here otherwise.
+    pub classes: Option<&'a Tensor>,
     /// Refined features [C, X, Y, Z] (EchoOOD and its cues).
     pub features: Option<&'a Tensor>,
     /// Global prototypes [K-1, C], a zero row for a class without one (EchoOOD and its cues).
@@ -69,7 +72,23 @@ impl ScoredFrame {
 /// space for the floor; a missing one is an error naming it.
 pub fn score_frame(inputs: &ScoreInputs<'_>, opts: &ScoreOptions) -> Result<ScoredFrame> {
     tch::no_grad(|| {
-        let classes = predicted_classes(inputs.logits);
+        let classes = match inputs.classes {
+            Some(c) => {
+                let grid = &inputs.logits.size()[1..];
+                if c.size() != grid || c.kind() != tch::Kind::Int64 {
+                    return Err(input_error(
+                        "classes",
+                        format!(
+                            "the logits' arg-max must be int64 {grid:?}, got {:?} {:?}",
+                            c.kind(),
+                            c.size()
+                        ),
+                    ));
+                }
+                c.shallow_clone()
+            }
+            None => predicted_classes(inputs.logits),
+        };
         let rule = opts.depth_conflict_rule(inputs.voxel_size);
         let scored_logits = if rule.is_on() {
             let hits = inputs.hits.ok_or_else(|| {

@@ -339,6 +339,7 @@ pub fn evaluate(
             for (options, members) in &groups {
                 let inputs = ScoreInputs {
                     logits,
+                    classes: None,
                     features: Some(&out.backbone.features),
                     prototypes: Some(&protos),
                     hits: hits.as_ref(),
