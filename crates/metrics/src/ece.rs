@@ -213,9 +213,36 @@ fn released_bin_of(conf: f64) -> usize {
     }
 }
 
+/// floor(conf 2^90) for a finite conf >= 0, the value of `(conf * 2^90) as u128` (an exact
+/// scaling by a power of two, truncated toward zero), from the float's bits: a shift of its
+/// 53-bit significand, where the conversion through `as` is a software routine that cost
+/// more than the rest of a voxel's binning.
+#[inline]
 fn to_fixed(conf: f64) -> u128 {
-    // Exact scaling by a power of two; `as` truncates toward zero (conf >= 0 here).
-    (conf * 2f64.powi(FRAC_BITS)) as u128
+    let bits = conf.to_bits();
+    let biased = ((bits >> 52) & 0x7ff) as i32;
+    if conf.is_sign_negative() || biased == 0x7ff {
+        // Not reached for a confidence (>= 0, finite); as `as` does: 0 below, saturated above.
+        return (conf * 2f64.powi(FRAC_BITS)) as u128;
+    }
+    let fraction = u128::from(bits & ((1u64 << 52) - 1));
+    // value = significand 2^(exponent - 52); a subnormal has no implicit bit and exponent -1022.
+    let (significand, exponent) = if biased == 0 {
+        (fraction, -1022)
+    } else {
+        (fraction | (1u128 << 52), biased - 1023)
+    };
+    let shift = exponent - 52 + FRAC_BITS;
+    if shift > 75 {
+        // At least 2^128: `as` saturates.
+        u128::MAX
+    } else if shift >= 0 {
+        significand << shift
+    } else if shift > -128 {
+        significand >> -shift
+    } else {
+        0
+    }
 }
 
 /// The bins of the three variants of one protocol.
@@ -454,7 +481,11 @@ impl EceAccumulator {
                     let row = &probs[class * n + i0..class * n + i1];
                     // NaN, and anything outside [0, 1] (no softmax gives it; in the fixed-point
                     // sums an infinite or huge value would overflow).
-                    if let Some(j) = row.iter().position(|v| !(0.0..=1.0).contains(v)) {
+                    // One branch-free test over the row (it vectorises), the search only when
+                    // it fails.
+                    let in_range = |v: &f32| *v >= 0.0 && *v <= 1.0;
+                    if !row.iter().fold(true, |ok, v| ok & in_range(v)) {
+                        let j = row.iter().position(|v| !in_range(v)).unwrap_or(0);
                         return Err((i0 + j, Some(class), 0));
                     }
                     if class == 0 {
@@ -657,6 +688,44 @@ mod tests {
         assert_eq!(bin_of(1.0 + 1e-12), None);
         for i in 1..ECE_BINS {
             assert_eq!(bin_of(edge(i)), Some(i - 1));
+        }
+    }
+
+    /// The fixed-point confidence from the float's bits equals the conversion through `as`,
+    /// on every kind of value a sum may see and on a spread of others.
+    #[test]
+    fn fixed_point_from_the_bits_equals_the_float_conversion() {
+        let slow = |c: f64| (c * 2f64.powi(FRAC_BITS)) as u128;
+        let mut values = vec![
+            0.0,
+            -0.0,
+            f64::MIN_POSITIVE,
+            f64::from_bits(1),
+            2f64.powi(-67),
+            2f64.powi(-91),
+            2f64.powi(-90),
+            0.5,
+            1.0 / 15.0,
+            1.0 - f64::EPSILON,
+            1.0,
+            1.0 + 1e-9,
+            2f64.powi(37),
+            2f64.powi(38),
+            1e300,
+            f64::INFINITY,
+            -1.0,
+        ];
+        let mut state = 0x9E37_79B9_7F4A_7C15u64;
+        for _ in 0..100_000 {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            let f = f32::from_bits((state >> 32) as u32 & 0x3fff_ffff); // [0, 2)
+            values.push(f64::from(f));
+            values.push((state >> 11) as f64 / (1u64 << 53) as f64);
+        }
+        for c in values {
+            assert_eq!(to_fixed(c), slow(c), "{c:e}");
         }
     }
 

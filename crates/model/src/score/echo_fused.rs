@@ -145,9 +145,22 @@ fn cosine(dot: f32, na: f32, nb: f32) -> f32 {
     dot / den
 }
 
-/// The dot product of two vectors, float32.
+/// The dot product of two vectors, float32: eight interleaved partial sums (so that it
+/// vectorises instead of waiting on one chain of additions), added pairwise.
+#[inline(always)]
 fn dot(a: &[f32], b: &[f32]) -> f32 {
-    a.iter().zip(b).map(|(x, y)| x * y).sum()
+    let mut acc = [0f32; 8];
+    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for l in 0..8 {
+            acc[l] += x[l] * y[l];
+        }
+    }
+    for (l, (x, y)) in ra.iter().zip(rb).enumerate() {
+        acc[l] += x * y;
+    }
+    ((acc[0] + acc[4]) + (acc[2] + acc[6])) + ((acc[1] + acc[5]) + (acc[3] + acc[7]))
 }
 
 /// The norm of a vector, float32.
