@@ -164,6 +164,7 @@ fn dot(a: &[f32], b: &[f32]) -> f32 {
 }
 
 /// The norm of a vector, float32.
+#[inline(always)]
 fn norm(a: &[f32]) -> f32 {
     dot(a, a).sqrt()
 }
