@@ -126,82 +126,88 @@ pub(crate) fn label_grid_head(
         Axis::new(grids.feature[2], zl),
     ];
     let logits = LogitsPtr(out.logits.as_mut_ptr());
+    let inputs = Inputs {
+        features,
+        hits,
+        head,
+        grids,
+        axes: &axes,
+    };
     out.rows
         .par_chunks_mut(slab * c)
         .zip(out.classes.par_chunks_mut(slab))
         .enumerate()
         .map(|(xi, (rows, classes))| {
-            let hits = hits.map(|h| &h[xi * slab..(xi + 1) * slab]);
             // SAFETY: slab xi writes columns xi * slab .. (xi + 1) * slab of every class row
             // of the [K, N] logits, which no other slab touches; the buffer outlives the
             // parallel loop (it is borrowed mutably by `out` for this whole function).
-            let columns: Vec<&mut [f32]> = (0..k)
+            let logits: Vec<&mut [f32]> = (0..k)
                 .map(|class| unsafe { logits.slice(class * n + xi * slab, slab) })
                 .collect();
-            slab_dispatch(
-                features, hits, head, grids, &axes, xi, rows, columns, classes,
-            )
+            let out = SlabOut {
+                rows,
+                logits,
+                classes,
+            };
+            slab_dispatch(&inputs, xi, out)
         })
         .reduce(|| false, |a, b| a | b)
 }
 
-/// [`slab`] with AVX2 where the CPU has it.
-#[allow(clippy::too_many_arguments)]
-fn slab_dispatch(
-    features: &[f32],
-    hits: Option<&[u8]>,
-    head: &HeadWeights<'_>,
+/// What every slab reads.
+struct Inputs<'a> {
+    features: &'a [f32],
+    hits: Option<&'a [u8]>,
+    head: &'a HeadWeights<'a>,
     grids: Grids,
-    axes: &[Axis; 3],
-    xi: usize,
-    rows: &mut [f32],
-    logits: Vec<&mut [f32]>,
-    classes: &mut [i64],
-) -> bool {
+    axes: &'a [Axis; 3],
+}
+
+/// Where one slab writes: its rows [S, C], its columns of every class row of the logits, its
+/// arg-max [S].
+struct SlabOut<'a> {
+    rows: &'a mut [f32],
+    logits: Vec<&'a mut [f32]>,
+    classes: &'a mut [i64],
+}
+
+/// [`slab`] with AVX2 where the CPU has it.
+fn slab_dispatch(inp: &Inputs<'_>, xi: usize, out: SlabOut<'_>) -> bool {
     #[cfg(target_arch = "x86_64")]
     if std::is_x86_feature_detected!("avx2") {
         // SAFETY: the CPU has AVX2 (checked just above).
-        return unsafe { slab_avx2(features, hits, head, grids, axes, xi, rows, logits, classes) };
+        return unsafe { slab_avx2(inp, xi, out) };
     }
-    slab(features, hits, head, grids, axes, xi, rows, logits, classes)
+    slab(inp, xi, out)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-#[allow(clippy::too_many_arguments)]
-unsafe fn slab_avx2(
-    features: &[f32],
-    hits: Option<&[u8]>,
-    head: &HeadWeights<'_>,
-    grids: Grids,
-    axes: &[Axis; 3],
-    xi: usize,
-    rows: &mut [f32],
-    logits: Vec<&mut [f32]>,
-    classes: &mut [i64],
-) -> bool {
-    slab(features, hits, head, grids, axes, xi, rows, logits, classes)
+unsafe fn slab_avx2(inp: &Inputs<'_>, xi: usize, out: SlabOut<'_>) -> bool {
+    slab(inp, xi, out)
 }
 
 /// One X slab of the label grid (Y * Z voxels): the upsampled rows, the logits' columns and
 /// the arg-max (first maximum: ties to the lowest class). Returns whether a logit was NaN.
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
-fn slab(
-    features: &[f32],
-    hits: Option<&[u8]>,
-    head: &HeadWeights<'_>,
-    grids: Grids,
-    axes: &[Axis; 3],
-    xi: usize,
-    rows: &mut [f32],
-    mut logits: Vec<&mut [f32]>,
-    classes: &mut [i64],
-) -> bool {
+fn slab(inp: &Inputs<'_>, xi: usize, out: SlabOut<'_>) -> bool {
+    let Inputs {
+        features,
+        hits,
+        head,
+        grids,
+        axes,
+    } = *inp;
+    let SlabOut {
+        rows,
+        mut logits,
+        classes,
+    } = out;
     let [_, yf, zf] = grids.feature;
     let [_, yl, zl] = grids.label;
     let c = grids.channels;
     let s = yl * zl;
+    let hits = hits.map(|h| &h[xi * s..(xi + 1) * s]);
     let plane = yf * zf * c;
     // Along X: the feature plane at this slab's position, [y, z, C].
     let (x0, x1, a, b) = axes[0].taps[xi];
@@ -339,13 +345,8 @@ mod tests {
             assert!(!nan);
             (rows, logits, classes)
         };
-        let many = run();
-        let one = rayon::ThreadPoolBuilder::new()
-            .num_threads(1)
-            .build()
-            .unwrap()
-            .install(run);
-        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<u32>>();
+        let (many, one) = crate::thread_check::on_pool_and_one_thread(run);
+        let bits = crate::thread_check::bits;
         assert_eq!(bits(&one.0), bits(&many.0));
         assert_eq!(bits(&one.1), bits(&many.1));
         assert_eq!(one.2, many.2);

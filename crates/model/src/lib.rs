@@ -44,6 +44,8 @@ pub mod score;
 pub mod seen;
 pub mod sparse;
 pub mod summary;
+#[cfg(test)]
+mod thread_check;
 
 pub use backbone::Backbone;
 pub use checkpoint::{

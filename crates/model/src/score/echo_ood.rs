@@ -459,13 +459,8 @@ mod fused_form {
             channels: c as usize,
         };
         let run = || released(&inputs, opts.tau_conf, opts.logit_cue).unwrap();
-        let many = run();
-        let one = rayon::ThreadPoolBuilder::new()
-            .num_threads(1)
-            .build()
-            .unwrap()
-            .install(run);
-        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<u32>>();
+        let (many, one) = crate::thread_check::on_pool_and_one_thread(run);
+        let bits = crate::thread_check::bits;
         for (a, b) in [
             (&one.fused, &many.fused),
             (&one.global, &many.global),
