@@ -284,8 +284,8 @@ mod one_pass {
     }
 
     /// The one pass against libtorch's upsampling and head: features and logits within float32
-    /// rounding and its arg-max that of its own logits exactly, for odd scales, the identity scale, a LayerNorm, depth hits and
-    /// C-order as well as channels-last features.
+    /// rounding and its arg-max that of its own logits exactly, for odd scales, the identity
+    /// scale, a LayerNorm, depth hits and C-order as well as channels-last features.
     #[test]
     fn one_pass_equals_the_tensor_head() {
         let o = (Kind::Float, Device::Cpu);

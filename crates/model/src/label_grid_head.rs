@@ -13,13 +13,15 @@
 
 use rayon::prelude::*;
 
+use crate::layers::HEAD_NORM_EPS;
+
 /// The head's parameters as float32 slices.
 pub(crate) struct HeadWeights<'a> {
     /// Linear weight [K, C].
     pub weight: &'a [f32],
     /// Linear bias [K].
     pub bias: &'a [f32],
-    /// LayerNorm weight and bias over the channels, [C] each (eps 1e-5).
+    /// LayerNorm weight and bias over the channels, [C] each (eps `HEAD_NORM_EPS`).
     pub norm: Option<(&'a [f32], &'a [f32])>,
     /// w_hit [K], added where a voxel has a depth hit.
     pub hit_weight: Option<&'a [f32]>,
@@ -290,13 +292,13 @@ fn slab(inp: &Inputs<'_>, xi: usize, out: SlabOut<'_>) -> bool {
     nan
 }
 
-/// LayerNorm over one row (biased variance, eps 1e-5, as torch's `layer_norm`).
+/// LayerNorm over one row (biased variance, eps `HEAD_NORM_EPS`, as torch's `layer_norm`).
 #[inline(always)]
 fn layer_norm(x: &[f32], gamma: &[f32], beta: &[f32], out: &mut [f32]) {
     let n = x.len() as f32;
     let mean = x.iter().sum::<f32>() / n;
     let var = x.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / n;
-    let rstd = 1.0 / (var + 1e-5).sqrt();
+    let rstd = 1.0 / (var + HEAD_NORM_EPS as f32).sqrt();
     for (((o, v), g), b) in out.iter_mut().zip(x).zip(gamma).zip(beta) {
         *o = (v - mean) * rstd * g + b;
     }

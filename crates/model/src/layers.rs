@@ -164,6 +164,9 @@ impl ResBlock3d {
     }
 }
 
+/// The eps of the heads' LayerNorm (torch's default).
+pub(crate) const HEAD_NORM_EPS: f64 = 1e-5;
+
 /// Optional LayerNorm over channels followed by a Linear layer, applied per voxel (SGN /
 /// VoxFormer's `mlp_head`). Parameters `norm.weight`, `norm.bias` (when normed), `fc.weight`
 /// [K, C], `fc.bias` [K].
@@ -209,7 +212,7 @@ impl NormLinearHead {
 
     fn normed(&self, x: &Tensor) -> Tensor {
         match &self.norm {
-            Some((w, b)) => x.layer_norm([self.cin], Some(w), Some(b), 1e-5, false),
+            Some((w, b)) => x.layer_norm([self.cin], Some(w), Some(b), HEAD_NORM_EPS, false),
             None => x.shallow_clone(),
         }
     }

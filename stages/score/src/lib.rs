@@ -173,7 +173,11 @@ impl Process for ScoreStage {
         };
         // The head at the label grid, from the feature grid (as the backbone part's forward
         // runs it): the upsampled features are EchoOOD's.
-        let head = tch::no_grad(|| -> Result<ScoringOutputs, StageError> {
+        let ScoringOutputs {
+            features,
+            logits,
+            classes,
+        } = tch::no_grad(|| -> Result<ScoringOutputs, StageError> {
             Ok(match &self.head {
                 Head::Proood(head) => {
                     let refined = wrap(input, FEATURES)?.to_device(self.device).unsqueeze(0);
@@ -191,11 +195,6 @@ impl Process for ScoreStage {
                 }
             })
         })?;
-        let ScoringOutputs {
-            features,
-            logits,
-            classes,
-        } = head;
         let features = self.options.needs_features().then_some(features);
         let hits = hits.filter(|_| self.options.needs_hits());
         let seen = if self.options.needs_seen() {
